@@ -1,0 +1,62 @@
+"""The exception types of rfc.
+
+Every error says what was wrong, the offending value, and what to do about it.
+All derive from :class:`RfcError`, so ``except rfc.RfcError`` catches them all.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Iterable
+
+
+class RfcError(Exception):
+    """Base class of every error raised by rfc."""
+
+
+class ConfigError(RfcError, ValueError):
+    """A configuration value is unknown, of the wrong type, or out of range.
+
+    Attributes: ``key`` (dotted path, e.g. ``"gains.k_p"``), ``value``, ``allowed``.
+    """
+
+    def __init__(self, key: str, value: Any, allowed: str):
+        self.key, self.value, self.allowed = key, value, allowed
+        super().__init__(f"config key '{key}' = {value!r} is not allowed: expected {allowed}")
+
+
+class URDFError(RfcError, ValueError):
+    """A URDF could not be read; the message carries the parser's own reason."""
+
+
+class FrameNotFoundError(RfcError, KeyError):
+    """A frame name does not exist in the model; the message lists those that do."""
+
+    def __init__(self, name: str, available: Iterable[str], what: str = "frame"):
+        self.name = name
+        self.available = list(available)
+        super().__init__(
+            f"{what} '{name}' not found; the model has: " + ", ".join(self.available)
+        )
+
+    def __str__(self) -> str:  # KeyError would repr() the message
+        return self.args[0]
+
+
+class SingularJacobianError(RfcError, ArithmeticError):
+    """The estimated image Jacobian J_hat lost rank (precondition P4)."""
+
+
+class DepthEstimateError(RfcError, ArithmeticError):
+    """The estimated depth Z_hat is not positive (precondition P4)."""
+
+
+class DivergenceError(RfcError, RuntimeError):
+    """The closed loop produced NaN or an exploding state.
+
+    ``result`` holds everything logged up to the failing step (a
+    :class:`rfc.simulation.Result`), so nothing is lost.
+    """
+
+    def __init__(self, message: str, result: Any = None):
+        self.result = result
+        super().__init__(message)
