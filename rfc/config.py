@@ -1,0 +1,269 @@
+"""Experiment configuration: a TOML file checked against a schema.
+
+Every key is declared in :data:`SCHEMA` with its type, default and allowed range.
+An unknown key, a wrong type or a value out of range raises
+:class:`rfc.errors.ConfigError` naming the dotted key, the value and what is allowed.
+The table ``[paper]`` is free-form: it records the paper's own values beside the
+ones used and is copied into the summary, never read by the simulation.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+try:  # Python >= 3.11
+    import tomllib
+except ModuleNotFoundError:  # pragma: no cover
+    import tomli as tomllib
+
+from .errors import ConfigError
+
+REQUIRED = object()
+
+
+@dataclass(frozen=True)
+class Field:
+    kind: str  # "float", "int", "bool", "str", "floats", "bools", "matrix" (number | list | list of lists)
+    default: Any = REQUIRED
+    allowed: str = ""
+    check: Callable[[Any], bool] | None = None
+    length: int | None = None
+    choices: tuple | None = None
+
+
+def _f(default=REQUIRED, lo=None, hi=None, lo_open=False, hi_open=False):
+    def check(v):
+        if not math.isfinite(v):
+            return False
+        if lo is not None and (v <= lo if lo_open else v < lo):
+            return False
+        if hi is not None and (v >= hi if hi_open else v > hi):
+            return False
+        return True
+
+    parts = []
+    if lo is not None:
+        parts.append(f"{'>' if lo_open else '>='} {lo}")
+    if hi is not None:
+        parts.append(f"{'<' if hi_open else '<='} {hi}")
+    allowed = "a finite number" + (" " + " and ".join(parts) if parts else "")
+    return Field("float", default, allowed, check)
+
+
+def _vec(n, default=REQUIRED, positive=False):
+    return Field("floats", default, f"{n} finite numbers" + (" >= 0" if positive else ""),
+                 (lambda v: all(math.isfinite(x) and x >= 0 for x in v)) if positive else
+                 (lambda v: all(math.isfinite(x) for x in v)), length=n)
+
+
+def _int(default=REQUIRED, lo=None, even=False):
+    allowed = "an integer" + (f" >= {lo}" if lo is not None else "") + (", even" if even else "")
+    return Field("int", default, allowed, lambda v: (lo is None or v >= lo) and (not even or v % 2 == 0))
+
+
+def _choice(default, *choices):
+    return Field("str", default, "one of " + ", ".join(repr(c) for c in choices), choices=choices)
+
+
+def _gain(default):
+    return Field("matrix", default, "a number > 0, a list of numbers > 0 (diagonal) or an SPD matrix")
+
+
+CAMERA = {
+    "kind": _choice("psd", "psd"),
+    "target": _vec(2),
+    "height": _f(REQUIRED, 0.0, lo_open=True),
+    "tilt_deg": _f(0.0, -60.0, 60.0),
+    "tilt_axis": _vec(3, [1.0, 0.0, 0.0]),
+    "focal_scale": _f(1.0, 0.0, lo_open=True),
+    "yaw_deg": _f(0.0, -180.0, 180.0),
+}
+
+SCHEMA: dict[str, Any] = {
+    "name": Field("str", "experiment"),
+    "description": Field("str", ""),
+    "robot": {
+        "urdf": Field("str", ""),
+        "example_robot_data": Field("str", ""),
+        "flange": Field("str", "flange"),
+        "plane_height": Field("float", REQUIRED, "the height of the motion plane (m)", math.isfinite),
+    },
+    "tool": {
+        "true_offset": _vec(3),
+        "true_mass": _f(0.0, 0.0),
+        "nominal_offset": _vec(3),
+    },
+    "dynamics": {
+        "nominal_scale": _f(1.0, 0.0, lo_open=True),
+    },
+    "camera": {
+        "true": CAMERA,
+        "nominal": CAMERA,
+        "sensor": {
+            "rate_hz": _f(1000.0, 0.0, lo_open=True),
+            "noise_std": _f(0.0, 0.0),
+            "velocity": _choice("exact", "exact", "filtered"),
+            "velocity_filter_s": _f(0.01, 0.0, lo_open=True),
+        },
+    },
+    "regions": {
+        "x_E": _vec(2),
+        "a": _vec(2, positive=True),
+        "n_E": _int(4, lo=2, even=True),
+        "kappa": _f(0.6, 0.0, 1.0, lo_open=True, hi_open=True),
+        "xb_plus": _vec(2),
+        "xb_minus": _vec(2),
+        "delta": _f(0.3, 0.0, 1.0, lo_open=True),
+        "N": _int(4, lo=4, even=True),
+    },
+    "cartesian": {
+        "centre": _vec(3),
+        "half_width": _vec(3, positive=True),
+        "constrain": Field("bools", [True, True, False], "3 booleans", length=3),
+    },
+    "trajectory": {
+        "centre": _vec(2),
+        "radius": _f(REQUIRED, 0.0, lo_open=True),
+        "omega": Field("float", REQUIRED, "a finite non-zero number (rad/s)", lambda v: math.isfinite(v) and v != 0),
+    },
+    "gains": {
+        "k_p": _f(1.0, 0.0, lo_open=True),
+        "alpha_x": _f(1.0, 0.0),
+        "alpha_r": _f(REQUIRED, 0.0),
+        "K_s": _gain(5.0),
+        "L_d": Field("matrix", 1e-3, "a number >= 0, a list or an SPD matrix (0 turns the adaptation off)"),
+        "L_k": Field("matrix", 1e-3, "a number >= 0, a list or an SPD matrix (0 turns the adaptation off)"),
+        "L_z": Field("matrix", 1e-3, "a number >= 0, a list or an SPD matrix (0 turns the adaptation off)"),
+        "k_xE": _f(0.01, 0.0, lo_open=True),
+        "k_T": _f(0.1, 0.0, lo_open=True),
+    },
+    "start": {
+        "q": Field("floats", REQUIRED, "joint positions (rad), one per joint", lambda v: all(map(math.isfinite, v))),
+        "qd": Field("floats", [], "joint velocities (rad/s), one per joint, or empty for zero",
+                    lambda v: all(map(math.isfinite, v))),
+    },
+    "sim": {
+        "duration": _f(60.0, 0.0, lo_open=True),
+        "dt": _f(1e-3, 0.0, 0.1, lo_open=True),
+        "qr_dd": _choice("filtered", "filtered", "exact"),
+        "qr_dd_filter_s": _f(0.02, 0.0, lo_open=True),
+        "log_every": _int(1, lo=1),
+        "saturate": Field("bool", False, "true or false"),
+        "seed": _int(0, lo=0),
+        "max_joint_speed": _f(100.0, 0.0, lo_open=True),
+        "jacobian_tol": _f(1e-8, 0.0, lo_open=True),
+        "b_margin_tol": _f(0.01, 0.0, 1.0, lo_open=True, hi_open=True),
+    },
+    "paper": Field("table", {}),
+}
+
+
+def _type_ok(kind, v) -> bool:
+    num = (int, float)
+    if kind == "float":
+        return isinstance(v, num) and not isinstance(v, bool)
+    if kind == "int":
+        return isinstance(v, int) and not isinstance(v, bool)
+    if kind == "bool":
+        return isinstance(v, bool)
+    if kind == "str":
+        return isinstance(v, str)
+    if kind == "floats":
+        return isinstance(v, list) and all(isinstance(x, num) and not isinstance(x, bool) for x in v)
+    if kind == "bools":
+        return isinstance(v, list) and all(isinstance(x, bool) for x in v)
+    if kind == "table":
+        return isinstance(v, dict)
+    if kind == "matrix":
+        if isinstance(v, num) and not isinstance(v, bool):
+            return True
+        if isinstance(v, list):
+            return all(_type_ok("floats", row) for row in v) if v and isinstance(v[0], list) else _type_ok("floats", v)
+    return False
+
+
+_TYPE_NAMES = {"float": "a number", "int": "an integer", "bool": "true or false", "str": "a string",
+               "floats": "a list of numbers", "bools": "a list of booleans", "table": "a table",
+               "matrix": "a number, a list of numbers or a list of lists"}
+
+
+def _validate(schema: dict, data: dict, prefix: str) -> dict:
+    if not isinstance(data, dict):
+        raise ConfigError(prefix.rstrip("."), data, "a table")
+    out = {}
+    for key in data:
+        if key not in schema:
+            raise ConfigError(prefix + key, data[key], "a known key: unknown key; this table allows "
+                              + ", ".join(sorted(schema)))
+    for key, spec in schema.items():
+        dotted = prefix + key
+        if isinstance(spec, dict):
+            out[key] = _validate(spec, data.get(key, {}), dotted + ".")
+            continue
+        if key not in data:
+            if spec.default is REQUIRED:
+                raise ConfigError(dotted, None, f"a value ({spec.allowed or _TYPE_NAMES[spec.kind]}); it is required")
+            out[key] = copy.deepcopy(spec.default)
+            continue
+        v = data[key]
+        if not _type_ok(spec.kind, v):
+            raise ConfigError(dotted, v, f"{_TYPE_NAMES[spec.kind]}" + (f" ({spec.allowed})" if spec.allowed else ""))
+        if spec.kind == "float":
+            v = float(v)
+        if spec.kind == "floats":
+            v = [float(x) for x in v]
+        if spec.length is not None and len(v) != spec.length:
+            raise ConfigError(dotted, v, spec.allowed or f"{spec.length} entries")
+        if spec.choices is not None and v not in spec.choices:
+            raise ConfigError(dotted, v, spec.allowed)
+        if spec.check is not None and not spec.check(v):
+            raise ConfigError(dotted, v, spec.allowed)
+        out[key] = v
+    return out
+
+
+def validate(data: dict) -> dict:
+    """Check a parsed config against :data:`SCHEMA`; return it with defaults filled in."""
+    cfg = _validate(SCHEMA, data, "")
+    robot = cfg["robot"]
+    if bool(robot["urdf"]) == bool(robot["example_robot_data"]):
+        raise ConfigError("robot.urdf", robot["urdf"], "exactly one of robot.urdf and robot.example_robot_data")
+    if any(b <= a for a, b in zip(cfg["regions"]["xb_minus"], cfg["regions"]["xb_plus"])):
+        raise ConfigError("regions.xb_minus", cfg["regions"]["xb_minus"],
+                          f"each entry < regions.xb_plus = {cfg['regions']['xb_plus']}")
+    if cfg["sim"]["duration"] < cfg["sim"]["dt"]:
+        raise ConfigError("sim.duration", cfg["sim"]["duration"], f">= sim.dt = {cfg['sim']['dt']}")
+    return cfg
+
+
+def load(path: str | Path) -> dict:
+    """Read and validate a TOML experiment file. Relative URDF paths resolve against its folder."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError("config", str(path), f"a readable TOML file ({exc.strerror})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError("config", str(path), f"valid TOML ({exc})") from None
+    cfg = validate(data)
+    cfg["_source"] = str(path.resolve())
+    cfg["_text"] = text
+    return cfg
+
+
+def loads(text: str) -> dict:
+    """Validate a TOML experiment given as text."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError("config", "<string>", f"valid TOML ({exc})") from None
+    cfg = validate(data)
+    cfg["_source"] = ""
+    cfg["_text"] = text
+    return cfg

@@ -1,0 +1,482 @@
+"""The adaptive regional controller, eq. (22)–(31) of Li & Cheah.
+
+:class:`RegionalController` receives only what a real controller has: the joint
+state q, q̇, the camera's measurement (or ``None`` when the tip is out of view), the
+time t, and its own nominal guesses (the known arm model, the nominal camera and
+tool mapped to θ̂_k(0), θ̂_z(0), and nominal inertias mapped to θ̂_d(0)). It never
+reads the true tool, camera or inertias.
+
+One step (spec section 5):
+
+* (22) x̂˙ = Ẑ⁻¹ Ĵ q̇
+* (23) x_d = x_c + w x_v(t), w = σ(−f_Er(x)/δ), ẇ = cᵀ x̂˙
+* (24) ẋ_a = S ẋ_d = ẋ_f + A x̂˙, ẋ_f = w S ẋ_v, A = S x_v cᵀ (the exact rank-one A)
+* (25)–(27) B = I − Ĵ⁺ Ẑ A Ẑ⁻¹ Ĵ,
+  q̂˙_r = B⁻¹ (Ĵ⁺ Ẑ ẋ_f − α_x Ĵᵀ Ẑ⁻¹ Δε_x − α_r J_rᵀ Δε_r), ŝ = q̇ − q̂˙_r
+* (28) τ = −Bᵀ [k_p α_x Ĵᵀ Ẑ⁻¹ Δε_x + k_p α_r J_rᵀ Δε_r] − K_s ŝ + Y_d θ̂_d
+* (29) θ̂˙_d = −L_d Y_dᵀ ŝ, (30) θ̂˙_k = k_p α_x L_k Y_kᵀ Ẑ⁻¹ Δε_x,
+  (31) θ̂˙_z = −k_p α_x L_z Y_zᵀ Ẑ⁻¹ Δε_x  (Y_z with the measured ẋ)
+
+Out of view: Δε_x = 0, w = 0, ẋ_a = 0, B = I, θ̂_k and θ̂_z frozen,
+q̂˙_r = −α_r J_rᵀ Δε_r.
+
+With one feature (m = 1) the scalar Ẑ cancels in Ẑ A Ẑ⁻¹, and A is rank one, so B
+is I − β γᵀ with β = Ĵ⁺ S x_v, γ = Ĵᵀ c, and B⁻¹ = I + β γᵀ / (1 − γᵀ β)
+(Sherman–Morrison); B is singular exactly when cᵀ S x_v = 1 (for Ĵ of full row rank).
+
+q̂¨_r, needed by Y_d, is a spec decision, configurable (``qr_dd``):
+
+* ``"filtered"`` (default): the backward difference of q̂˙_r low-passed with a
+  first-order filter of time constant ``qr_dd_filter_s`` (a raw difference at
+  1 kHz made the dynamic adaptation diverge in a test; 20 ms is stable);
+* ``"exact"``: the total time derivative of q̂˙_r(q, x, t, θ̂) along the current
+  motion (q̇, the measured ẋ, 1, θ̂˙), by a central difference of step 1e-6 s — the
+  analytic derivative up to O(h²); it costs two more kinematics evaluations.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from .errors import ConfigError, DepthEstimateError, SingularJacobianError
+from .regions import cartesian_potential, external_potential, task_potential, task_ratio, weight
+from .regressors import depth_features, jacobian_estimate, kinematic_regressor, tip_velocity_basis
+
+# layout of the packed parameter vector P
+_KP, _AX, _AR = 0, 1, 2
+_KXE, _KT, _KAPPA, _DELTA = 3, 4, 5, 6
+_XE, _A, _XBP, _XBM = 7, 9, 11, 13
+_RC, _HALF, _MASK = 15, 18, 21
+_XC = 24
+_JTOL = 26
+_BTOL = 27
+_NP = 28
+
+# layout of the diagnostics vector
+D_W, D_XD, D_ZHAT, D_MODE, D_COND, D_DEX, D_DER, D_XHATD, D_BMARGIN = 0, 1, 3, 4, 5, 6, 8, 11, 13
+N_DIAG = 14
+
+MODE_CARTESIAN = 1  # bit: the Cartesian term Δε_r is non-zero
+MODE_VISION = 2  # bit: the image term Δε_x is non-zero
+
+STATUS_OK, STATUS_SINGULAR_J, STATUS_DEPTH, STATUS_SINGULAR_B = 0, 1, 2, 3
+
+
+@njit(cache=True)
+def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, idx_k, idx_z,
+                 Lk, Lz, qr_d, tau_a, dthk, dthz, diag):
+    """Everything of eq. (22)–(31) except the Y_d terms; returns a status code.
+
+    Writes q̂˙_r into ``qr_d``, τ_a = −Bᵀ[…] (without −K_s ŝ and Y_d θ̂_d) into
+    ``tau_a``, θ̂˙_k, θ̂˙_z (base coordinates) into ``dthk``, ``dthz`` and the
+    diagnostics (w, x_d, Ẑ, feedback mode, conditioning of Ĵ, Δε_x, Δε_r, x̂˙) into
+    ``diag``.
+    """
+    n = qd.shape[0]
+    kp = P[_KP]
+    ax = P[_AX]
+    ar = P[_AR]
+    # Cartesian term, eq. (19)–(21)
+    dEr = np.empty(3)
+    cartesian_potential(r, P[_RC:_RC + 3], P[_HALF:_HALF + 3], P[_MASK:_MASK + 3], N, dEr)
+    JrT_dEr = np.zeros(n)
+    for c in range(n):
+        JrT_dEr[c] = Jr[0, c] * dEr[0] + Jr[1, c] * dEr[1] + Jr[2, c] * dEr[2]
+    mode = 0.0
+    if dEr[0] != 0.0 or dEr[1] != 0.0 or dEr[2] != 0.0:
+        mode += MODE_CARTESIAN
+    diag[D_DER] = dEr[0]
+    diag[D_DER + 1] = dEr[1]
+    diag[D_DER + 2] = dEr[2]
+    if not seen:
+        # out of view: only the Cartesian term acts
+        for c in range(n):
+            qr_d[c] = -ar * JrT_dEr[c]
+            tau_a[c] = -kp * ar * JrT_dEr[c]
+        for c in range(dthk.shape[0]):
+            dthk[c] = 0.0
+        for c in range(dthz.shape[0]):
+            dthz[c] = 0.0
+        diag[D_W] = 0.0
+        diag[D_XD] = P[_XC]
+        diag[D_XD + 1] = P[_XC + 1]
+        diag[D_ZHAT] = np.nan
+        diag[D_MODE] = mode
+        diag[D_COND] = np.nan
+        diag[D_DEX] = 0.0
+        diag[D_DEX + 1] = 0.0
+        diag[D_XHATD] = np.nan
+        diag[D_XHATD + 1] = np.nan
+        diag[D_BMARGIN] = 1.0
+        return STATUS_OK
+
+    # estimates Ĵ, Ẑ (22)
+    J = np.empty((2, n))
+    jacobian_estimate(x, R, Jr, Jw, thk, J)
+    phi = np.empty(13)
+    depth_features(r, R, phi)
+    Zh = 0.0
+    for c in range(13):
+        Zh += phi[c] * thz[c]
+    diag[D_ZHAT] = Zh
+    if not Zh > 0.0:
+        return STATUS_DEPTH
+    # Ĵ⁺ = Ĵᵀ (Ĵ Ĵᵀ)⁻¹ and its conditioning
+    g00 = 0.0
+    g01 = 0.0
+    g11 = 0.0
+    for c in range(n):
+        g00 += J[0, c] * J[0, c]
+        g01 += J[0, c] * J[1, c]
+        g11 += J[1, c] * J[1, c]
+    det = g00 * g11 - g01 * g01
+    tr = g00 + g11
+    # ratio of the squared singular values of Ĵ, σ_min²/σ_max²
+    disc = np.sqrt(max(0.0, 0.25 * (g00 - g11) ** 2 + g01 * g01))
+    lmax = 0.5 * tr + disc
+    cond = (det / lmax) / lmax if lmax > 0.0 else 0.0
+    diag[D_COND] = cond
+    if not cond > P[_JTOL]:
+        return STATUS_SINGULAR_J
+    i00 = g11 / det
+    i01 = -g01 / det
+    i11 = g00 / det
+    Jp = np.empty((n, 2))
+    for c in range(n):
+        Jp[c, 0] = J[0, c] * i00 + J[1, c] * i01
+        Jp[c, 1] = J[0, c] * i01 + J[1, c] * i11
+    # x̂˙ (22)
+    xh0 = 0.0
+    xh1 = 0.0
+    for c in range(n):
+        xh0 += J[0, c] * qd[c]
+        xh1 += J[1, c] * qd[c]
+    xh0 /= Zh
+    xh1 /= Zh
+    diag[D_XHATD] = xh0
+    diag[D_XHATD + 1] = xh1
+    # weight and desired trajectory (23)
+    cw = np.empty(2)
+    w = weight(x, P[_XE:_XE + 2], P[_A:_A + 2], nE, P[_KAPPA], P[_DELTA], cw)
+    xd = np.empty(2)
+    xd[0] = P[_XC] + w * xv[0]
+    xd[1] = P[_XC + 1] + w * xv[1]
+    diag[D_W] = w
+    diag[D_XD] = xd[0]
+    diag[D_XD + 1] = xd[1]
+    # image region error Δε_x (16)–(18)
+    gT = np.empty(2)
+    gE = np.empty(2)
+    task_potential(x, xd, P[_XBP:_XBP + 2], P[_XBM:_XBM + 2], P[_KT], N, gT)
+    external_potential(x, P[_XE:_XE + 2], P[_A:_A + 2], nE, P[_KAPPA], P[_KXE], N, gE)
+    de0 = gT[0] + gE[0]
+    de1 = gT[1] + gE[1]
+    diag[D_DEX] = de0
+    diag[D_DEX + 1] = de1
+    if de0 != 0.0 or de1 != 0.0:
+        mode += MODE_VISION
+    diag[D_MODE] = mode
+    # (24): S, ẋ_f = w S ẋ_v, A = S x_v cᵀ = a cᵀ
+    S = np.empty(2)
+    task_ratio(x, xd, P[_XBP:_XBP + 2], P[_XBM:_XBM + 2], S)
+    xf0 = w * S[0] * xv[2]
+    xf1 = w * S[1] * xv[3]
+    a0 = S[0] * xv[0]
+    a1 = S[1] * xv[1]
+    # B = I − β γᵀ, β = Ĵ⁺ a, γ = Ĵᵀ c  (Ẑ cancels for m = 1)
+    beta = np.empty(n)
+    gam = np.empty(n)
+    gb = 0.0
+    for c in range(n):
+        beta[c] = Jp[c, 0] * a0 + Jp[c, 1] * a1
+        gam[c] = J[0, c] * cw[0] + J[1, c] * cw[1]
+        gb += gam[c] * beta[c]
+    one_m = 1.0 - gb
+    diag[D_BMARGIN] = one_m
+    if not abs(one_m) > P[_BTOL]:
+        return STATUS_SINGULAR_B
+    # y = Ĵ⁺ Ẑ ẋ_f − α_x Ĵᵀ Ẑ⁻¹ Δε_x − α_r J_rᵀ Δε_r
+    y = np.empty(n)
+    JT_dEx = np.empty(n)
+    for c in range(n):
+        JT_dEx[c] = (J[0, c] * de0 + J[1, c] * de1) / Zh
+        y[c] = Zh * (Jp[c, 0] * xf0 + Jp[c, 1] * xf1) - ax * JT_dEx[c] - ar * JrT_dEr[c]
+    # q̂˙_r = B⁻¹ y = y + β (γᵀ y)/(1 − γᵀβ)
+    gy = 0.0
+    for c in range(n):
+        gy += gam[c] * y[c]
+    gy /= one_m
+    for c in range(n):
+        qr_d[c] = y[c] + beta[c] * gy
+    # τ_a = −Bᵀ u, u = k_p (α_x Ĵᵀ Ẑ⁻¹ Δε_x + α_r J_rᵀ Δε_r);  Bᵀ u = u − γ (βᵀ u)
+    bu = 0.0
+    u = np.empty(n)
+    for c in range(n):
+        u[c] = kp * (ax * JT_dEx[c] + ar * JrT_dEr[c])
+        bu += beta[c] * u[c]
+    for c in range(n):
+        tau_a[c] = -(u[c] - gam[c] * bu)
+    # adaptation (30)–(31)
+    G = np.empty((3, 4))
+    tip_velocity_basis(R, Jr, Jw, qd, G)
+    nk = idx_k.shape[0]
+    Yk = np.empty((2, nk))
+    kinematic_regressor(x, G, idx_k, Yk)
+    e0 = kp * ax * de0 / Zh
+    e1 = kp * ax * de1 / Zh
+    ytk = np.empty(nk)
+    for c in range(nk):
+        ytk[c] = Yk[0, c] * e0 + Yk[1, c] * e1
+    for c in range(nk):
+        s = 0.0
+        for d in range(nk):
+            s += Lk[c, d] * ytk[d]
+        dthk[c] = s
+    nz = idx_z.shape[0]
+    xe = xdot[0] * e0 + xdot[1] * e1  # Y_zᵀ v = φ (ẋᵀ v)
+    for c in range(nz):
+        s = 0.0
+        for d in range(nz):
+            s += Lz[c, d] * phi[idx_z[d]]
+        dthz[c] = -s * xe
+    return STATUS_OK
+
+
+def _spd(key: str, value, n: int, allow_zero: bool = False) -> np.ndarray:
+    """A scalar (times I), a list of n diagonal entries, or an n×n SPD matrix.
+
+    With ``allow_zero`` a zero (scalar, list or matrix) is accepted: that
+    adaptation is switched off (the paper's comparisons; the proof then fails).
+    """
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        arr = float(arr) * np.eye(n)
+    elif arr.ndim == 1 and arr.size == n:
+        arr = np.diag(arr)
+    if arr.shape != (n, n) or not np.all(np.isfinite(arr)):
+        raise ConfigError(key, np.asarray(value).tolist(), f"a number, {n} numbers or a {n}×{n} matrix")
+    if allow_zero and not arr.any():
+        return arr
+    if not np.allclose(arr, arr.T) or np.linalg.eigvalsh(0.5 * (arr + arr.T)).min() <= 0:
+        raise ConfigError(key, arr.tolist(), "a symmetric positive definite matrix (all entries > 0 if diagonal)")
+    return arr
+
+
+@dataclass
+class Gains:
+    """Gains of eq. (25)–(31): scalars > 0; K_s, L_d, L_k, L_z each a scalar (× I),
+    a diagonal (list) or a full SPD matrix, sized when bound to a controller."""
+
+    k_p: float = 1.0
+    alpha_x: float = 1.0
+    alpha_r: float = 3e-7
+    K_s: object = 5.0
+    L_d: object = 1e-3
+    L_k: object = 1e-3
+    L_z: object = 1e-3
+
+    def __post_init__(self):
+        for key in ("k_p", "alpha_x", "alpha_r"):
+            v = getattr(self, key)
+            if isinstance(v, bool) or not np.isfinite(float(v)) or float(v) < 0:
+                raise ConfigError(f"gains.{key}", v, "a finite number >= 0")
+        if self.k_p <= 0:
+            raise ConfigError("gains.k_p", self.k_p, "a finite number > 0")
+
+
+class RegionalController:
+    """The adaptive regional controller (eq. 22–31) for one image feature.
+
+    Args:
+        robot: the known model up to the flange (:class:`rfc.robot.RobotModel`).
+        kin: its :class:`rfc.regressors.KinematicRegressors`.
+        regions: :class:`rfc.regions.ImageRegions` (image units).
+        box: :class:`rfc.regions.CartesianBox` of the flange (m).
+        trajectory: desired image trajectory (:class:`rfc.trajectory.CircleTrajectory`).
+        gains: :class:`Gains`.
+        theta_d0: θ̂_d(0) in the base coordinates of ``base_d`` (nominal inertias).
+        theta_k0, theta_z0: θ̂_k(0), θ̂_z(0) in base coordinates (nominal camera and tool).
+        base_d: the dynamic base reduction (:class:`rfc.base_params.BaseReduction`).
+        dt: control period (s); the estimates are integrated with it (explicit Euler).
+        qr_dd: ``"filtered"`` or ``"exact"`` (see the module docstring).
+        qr_dd_filter_s: time constant of the ``"filtered"`` derivative (s).
+        jacobian_tol: smallest σ_min²/σ_max² of Ĵ accepted before
+            :class:`SingularJacobianError` (precondition P4).
+        b_margin_tol: smallest |1 − cᵀ S x_v| (= |det B| for m = 1) accepted before
+            :class:`SingularJacobianError`: B⁻¹ amplifies q̂˙_r by about its inverse.
+    """
+
+    def __init__(self, robot, kin, regions, box, trajectory, gains: Gains, theta_d0, theta_k0, theta_z0,
+                 base_d, dt: float = 1e-3, qr_dd: str = "filtered", qr_dd_filter_s: float = 0.02,
+                 jacobian_tol: float = 1e-8, b_margin_tol: float = 0.01):
+        if qr_dd not in ("filtered", "exact"):
+            raise ConfigError("sim.qr_dd", qr_dd, "'filtered' or 'exact'")
+        if not dt > 0:
+            raise ConfigError("sim.dt", dt, "a number > 0 (s)")
+        if not qr_dd_filter_s > 0:
+            raise ConfigError("sim.qr_dd_filter_s", qr_dd_filter_s, "a number > 0 (s)")
+        self.robot, self.kin, self.regions, self.box, self.trajectory = robot, kin, regions, box, trajectory
+        self.gains = gains
+        n = robot.nv
+        self.n = n
+        self.dt = float(dt)
+        self.qr_dd_mode = qr_dd
+        self.qr_dd_filter_s = float(qr_dd_filter_s)
+        self.base_d = base_d
+        self.idx_d = base_d.independent
+        self.K_s = _spd("gains.K_s", gains.K_s, n)
+        self.L_d = _spd("gains.L_d", gains.L_d, base_d.n_base, allow_zero=True)
+        self.L_k = _spd("gains.L_k", gains.L_k, kin.n_k, allow_zero=True)
+        self.L_z = _spd("gains.L_z", gains.L_z, kin.n_z, allow_zero=True)
+        P = np.zeros(_NP)
+        P[_KP], P[_AX], P[_AR] = gains.k_p, gains.alpha_x, gains.alpha_r
+        P[_KXE], P[_KT], P[_KAPPA], P[_DELTA] = regions.k_xE, regions.k_T, regions.kappa, regions.delta
+        P[_XE:_XE + 2], P[_A:_A + 2] = regions.x_E, regions.a
+        P[_XBP:_XBP + 2], P[_XBM:_XBM + 2] = regions.xb_plus, regions.xb_minus
+        P[_RC:_RC + 3], P[_HALF:_HALF + 3], P[_MASK:_MASK + 3] = box.centre, box.half, box.mask
+        P[_XC:_XC + 2] = trajectory.centre
+        P[_JTOL] = jacobian_tol
+        P[_BTOL] = b_margin_tol
+        self._P = P
+        self._N = int(regions.N)
+        if int(box.N) != self._N:
+            raise ConfigError("regions.N", box.N, f"the same N for the image regions ({self._N}) and the box")
+        self._nE = int(regions.n_E)
+        self.theta_d0 = np.array(theta_d0, float)
+        self.theta_k0 = np.array(theta_k0, float)
+        self.theta_z0 = np.array(theta_z0, float)
+        if self.theta_d0.shape != (base_d.n_base,):
+            raise ConfigError("theta_d0", self.theta_d0.shape, f"{base_d.n_base} base parameters")
+        # work arrays (no allocation on the hot path beyond what Pinocchio returns)
+        self._xv = np.zeros(4)
+        self._qr_d = np.zeros(n)
+        self._tau_a = np.zeros(n)
+        self._dthk = np.zeros(kin.n_k)
+        self._dthz = np.zeros(kin.n_z)
+        self.diag = np.zeros(N_DIAG)
+        self._zero2 = np.zeros(2)
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to θ̂(0) and an empty q̂¨_r filter."""
+        self.theta_d = self.theta_d0.copy()
+        self.theta_k = self.theta_k0.copy()
+        self.theta_z = self.theta_z0.copy()
+        self._thk_full = self.kin.embed_k(self.theta_k)
+        self._thz_full = self.kin.embed_z(self.theta_z)
+        self.qr_d = np.zeros(self.n)
+        self.qr_dd = np.zeros(self.n)
+        self.s_hat = np.zeros(self.n)
+        self.tau = np.zeros(self.n)
+        self._qr_d_prev = None
+        self._det_prev = 1.0
+        self.status = STATUS_OK
+
+    # ------------------------------------------------------------------ core
+    def _core(self, t, q, qd, x, xdot, seen, thk_full, thz_full, qr_d_out):
+        r, R, Jr, Jw = self.robot.kinematics(q)
+        self.trajectory.evaluate(t, self._xv)
+        status = control_core(self._P, self._N, self._nE, self._xv, qd, r, R, Jr, Jw, seen, x, xdot,
+                              thk_full, thz_full, self.kin.idx_k, self.kin.idx_z, self.L_k, self.L_z,
+                              qr_d_out, self._tau_a, self._dthk, self._dthz, self.diag)
+        return status
+
+    def _raise(self, status, t):
+        d = self.diag
+        if status == STATUS_SINGULAR_J:
+            raise SingularJacobianError(
+                f"t = {t:.4f} s: the estimated image Jacobian J_hat is near-singular "
+                f"(sigma_min^2/sigma_max^2 = {d[D_COND]:.3g} <= jacobian_tol = {self._P[_JTOL]:.3g}); "
+                "precondition P4 fails. Keep the arm away from its singularities (e.g. a stretched SCARA) "
+                "or lower the adaptation gains L_k."
+            )
+        if status == STATUS_DEPTH:
+            raise DepthEstimateError(
+                f"t = {t:.4f} s: the estimated depth Z_hat = {d[D_ZHAT]:.4g} m is not positive; "
+                "precondition P4 fails. Check the nominal camera (theta_z(0)) or lower L_z."
+            )
+        raise SingularJacobianError(
+            f"t = {t:.4f} s: B = I - J_hat^+ Z A Z^-1 J_hat is near-singular: det B = 1 - c^T S x_v = "
+            f"{d[D_BMARGIN]:.3g}, |det B| <= sim.b_margin_tol = {self._P[_BTOL]:.3g}. The weight w rises "
+            "while the circle's offset x_v points where the tip is heading; widen the weight's transition "
+            "(raise regions.delta), or change when the tip enters the reference region."
+        )
+
+    def step(self, t: float, q: np.ndarray, qd: np.ndarray, measurement) -> np.ndarray:
+        """One control step: joint torque τ (N·m, n) from eq. (28); updates θ̂ by (29)–(31).
+
+        Args:
+            t: time (s).
+            q, qd: joint positions (rad) and velocities (rad/s).
+            measurement: the camera's :class:`rfc.camera.Measurement` (image position x
+                and velocity ẋ, image units), or ``None`` when the tip is not seen.
+
+        Returns the torque array (owned by the controller; copy it to keep it).
+        Raises :class:`SingularJacobianError` / :class:`DepthEstimateError` when
+        precondition P4 fails.
+        """
+        seen = measurement is not None
+        if seen:
+            x, xdot = measurement.x, measurement.x_dot
+        else:
+            x = xdot = self._zero2
+        qr_d = self.qr_d
+        status = self._core(t, q, qd, x, xdot, seen, self._thk_full, self._thz_full, qr_d)
+        if not status and seen:
+            det = self.diag[D_BMARGIN]
+            if det * self._det_prev < 0.0:  # det B changed sign between two steps
+                status = STATUS_SINGULAR_B
+            self._det_prev = det
+        elif not seen:
+            self._det_prev = 1.0
+        if status:
+            self.status = status
+            self._raise(status, t)
+        dthk, dthz = self._dthk, self._dthz
+        # q̂¨_r
+        if self.qr_dd_mode == "filtered":
+            if self._qr_d_prev is None:
+                self._qr_d_prev = qr_d.copy()
+            else:
+                k = self.dt / (self.qr_dd_filter_s + self.dt)
+                self.qr_dd += k * ((qr_d - self._qr_d_prev) / self.dt - self.qr_dd)
+                self._qr_d_prev[:] = qr_d
+        else:
+            self.qr_dd = self._exact_qr_dd(t, q, qd, x, xdot, seen, dthk.copy(), dthz.copy())
+        # Y_d terms (28)–(29)
+        Yd = self.robot.regressor(q, qd, qr_d, self.qr_dd)[:, self.idx_d]
+        s = qd - qr_d
+        self.s_hat = s
+        self.tau = self._tau_a - self.K_s @ s + Yd @ self.theta_d
+        # integrate the estimates (explicit Euler over the control period)
+        dt = self.dt
+        self.theta_d -= dt * (self.L_d @ (Yd.T @ s))
+        if seen:
+            self.theta_k += dt * dthk
+            self.theta_z += dt * dthz
+            self._thk_full[self.kin.idx_k] = self.theta_k
+            self._thz_full[self.kin.idx_z] = self.theta_z
+        return self.tau
+
+    def _exact_qr_dd(self, t, q, qd, x, xdot, seen, dthk, dthz, h: float = 1e-6) -> np.ndarray:
+        """d/dt q̂˙_r along (q̇, ẋ, 1, θ̂˙) by a central difference of step h (s)."""
+        out_p = np.empty(self.n)
+        out_m = np.empty(self.n)
+        kin = self.kin
+        saved = (self._tau_a.copy(), self._dthk.copy(), self._dthz.copy(), self.diag.copy())
+        thk_p = self._thk_full.copy()
+        thk_m = self._thk_full.copy()
+        thz_p = self._thz_full.copy()
+        thz_m = self._thz_full.copy()
+        if seen:
+            thk_p[kin.idx_k] += h * dthk
+            thk_m[kin.idx_k] -= h * dthk
+            thz_p[kin.idx_z] += h * dthz
+            thz_m[kin.idx_z] -= h * dthz
+        self._core(t + h, q + h * qd, qd, x + h * xdot, xdot, seen, thk_p, thz_p, out_p)
+        self._core(t - h, q - h * qd, qd, x - h * xdot, xdot, seen, thk_m, thz_m, out_m)
+        self._tau_a[:], self._dthk[:], self._dthz[:], self.diag[:] = saved
+        return (out_p - out_m) / (2.0 * h)

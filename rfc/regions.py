@@ -1,0 +1,311 @@
+"""Region functions, potentials, their gradients and the weight w (eq. 10–21, 23).
+
+The functions are numba-compiled so that the controller kernel can call them on
+its hot path; :class:`ImageRegions` and :class:`CartesianBox` hold validated
+parameters and give the same quantities for plain Python use (tests, plots,
+the Lyapunov monitor).
+
+Notation per feature, image axis c ∈ {h, v} (the spec's section 4):
+
+* (10) external region  f_E(x)  = Σ_c ((x_c − x_E,c)/a_c)^{n_E} − 1 ≤ 0
+* (11) reference region f_Er(x) = Σ_c ((x_c − x_E,c)/(κ_E a_c))^{n_E} − 1 ≤ 0
+* (12) P_E = k_xE/N² · u^N, u = min{0, [min(0, f_E)]^N − (κ_E^{n_E} − 1)^N}
+* (13) task region f_T(x) = Σ_c (x_c − x_d,c)²/(x_b,c − x_d,c)² − 1 ≤ 0,
+  with the four-part boundary x_b,c = x_b,c⁺ if x_c ≥ x_d,c else x_b,c⁻
+* (14) P_T = k_T/N · (1 − [min(0, f_T)]^N)
+* (19)–(21) Cartesian box f_C,j = (r_j − r_c,j)²/h_j² − 1 ≥ 0,
+  P_C = k_p α_r/N Σ_j [max(0, f_C,j)]^N, Δε_r = Σ_j [max(0, f_C,j)]^{N−1} ∂f_C,j/∂r
+* (23) w = σ(−f_Er/δ), σ(u) = 10u³ − 15u⁴ + 6u⁵ on [0, 1] (spec decision)
+
+Image quantities are in image units (volts for the PSD camera), Cartesian ones in
+metres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+
+from .errors import ConfigError
+
+# ---------------------------------------------------------------- compiled core
+
+
+@njit(cache=True, fastmath=False)
+def superellipse(x, centre, semi, n, grad):
+    """f = Σ_c ((x_c − centre_c)/semi_c)^n − 1; writes ∂f/∂x into ``grad``. Eq. (10)/(11)."""
+    f = -1.0
+    for c in range(2):
+        d = (x[c] - centre[c]) / semi[c]
+        dn1 = d ** (n - 1)
+        f += dn1 * d
+        grad[c] = n * dn1 / semi[c]
+    return f
+
+
+@njit(cache=True)
+def external_potential(x, xE, a, nE, kappa, kxE, N, grad):
+    """P_E of eq. (12); writes ∂P_E/∂x of eq. (17) into ``grad``; returns P_E."""
+    gf = np.empty(2)
+    fE = superellipse(x, xE, a, nE, gf)
+    m = min(0.0, fE)
+    u = min(0.0, m ** N - (kappa ** nE - 1.0) ** N)
+    if u == 0.0 or m == 0.0:
+        grad[0] = 0.0
+        grad[1] = 0.0
+    else:
+        s = kxE * u ** (N - 1) * m ** (N - 1)
+        grad[0] = s * gf[0]
+        grad[1] = s * gf[1]
+    return kxE / (N * N) * u ** N
+
+
+@njit(cache=True)
+def task_ratio(x, xd, xb_plus, xb_minus, S):
+    """Per-axis boundary distance (x_b,c − x_d,c) of the four-part boundary (13).
+
+    Writes the ratios S_c = (x_b,c − x_c)/(x_b,c − x_d,c) of eq. (24) into ``S`` and
+    returns nothing; the boundary picked is x_b⁺ where x_c ≥ x_d,c, else x_b⁻.
+    """
+    for c in range(2):
+        xb = xb_plus[c] if x[c] >= xd[c] else xb_minus[c]
+        S[c] = (xb - x[c]) / (xb - xd[c])
+
+
+@njit(cache=True)
+def task_potential(x, xd, xb_plus, xb_minus, kT, N, grad):
+    """P_T of eq. (14); writes ∂P_T/∂x of eq. (18) into ``grad``; returns P_T."""
+    fT = -1.0
+    g0 = 0.0
+    g1 = 0.0
+    for c in range(2):
+        xb = xb_plus[c] if x[c] >= xd[c] else xb_minus[c]
+        den = (xb - xd[c]) ** 2
+        e = x[c] - xd[c]
+        fT += e * e / den
+        if c == 0:
+            g0 = 2.0 * e / den
+        else:
+            g1 = 2.0 * e / den
+    m = min(0.0, fT)
+    if m == 0.0:
+        grad[0] = 0.0
+        grad[1] = 0.0
+    else:
+        s = -kT * m ** (N - 1)
+        grad[0] = s * g0
+        grad[1] = s * g1
+    return kT / N * (1.0 - m ** N)
+
+
+@njit(cache=True)
+def task_function(x, xd, xb_plus, xb_minus):
+    """f_T of eq. (13) with the four-part boundary."""
+    fT = -1.0
+    for c in range(2):
+        xb = xb_plus[c] if x[c] >= xd[c] else xb_minus[c]
+        e = x[c] - xd[c]
+        fT += e * e / (xb - xd[c]) ** 2
+    return fT
+
+
+@njit(cache=True)
+def smoothstep5(u):
+    """σ(u) of the spec's decision on (23) and its derivative σ'(u)."""
+    if u <= 0.0:
+        return 0.0, 0.0
+    if u >= 1.0:
+        return 1.0, 0.0
+    u2 = u * u
+    return u2 * u * (10.0 - 15.0 * u + 6.0 * u2), 30.0 * u2 * (1.0 - 2.0 * u + u2)
+
+
+@njit(cache=True)
+def weight(x, xE, a, nE, kappa, delta, grad):
+    """w = σ(−f_Er(x)/δ) of (23); writes c = ∂w/∂x into ``grad``; returns w."""
+    semi = np.empty(2)
+    semi[0] = kappa * a[0]
+    semi[1] = kappa * a[1]
+    gf = np.empty(2)
+    fEr = superellipse(x, xE, semi, nE, gf)
+    w, dw = smoothstep5(-fEr / delta)
+    grad[0] = -dw / delta * gf[0]
+    grad[1] = -dw / delta * gf[1]
+    return w
+
+
+@njit(cache=True)
+def cartesian_potential(r, rc, half, mask, N, grad):
+    """Σ_j [max(0, f_C,j)]^N / N and Δε_r of (20)–(21) (without k_p α_r).
+
+    ``mask[j]`` is 1.0 for the constrained coordinates, 0.0 for the free ones.
+    Writes Δε_r (3,) into ``grad`` and returns Σ_j [max(0, f_C,j)]^N / N.
+    """
+    P = 0.0
+    for j in range(3):
+        grad[j] = 0.0
+        if mask[j] != 0.0:
+            e = r[j] - rc[j]
+            f = e * e / (half[j] * half[j]) - 1.0
+            if f > 0.0:
+                fN1 = f ** (N - 1)
+                P += fN1 * f / N
+                grad[j] = fN1 * 2.0 * e / (half[j] * half[j])
+    return P
+
+
+# ---------------------------------------------------------------- validated parameters
+
+
+def _even_int(key: str, value, minimum: int) -> int:
+    if isinstance(value, bool) or not float(value).is_integer() or int(value) % 2 or int(value) < minimum:
+        raise ConfigError(key, value, f"an even integer >= {minimum}")
+    return int(value)
+
+
+def _positive(key: str, value) -> float:
+    v = float(value)
+    if not np.isfinite(v) or v <= 0.0:
+        raise ConfigError(key, value, "a finite number > 0")
+    return v
+
+
+def _vec(key: str, value, n: int, positive: bool = False) -> np.ndarray:
+    arr = np.asarray(value, dtype=float).reshape(-1)
+    if arr.size != n or not np.all(np.isfinite(arr)):
+        raise ConfigError(key, value, f"{n} finite numbers")
+    if positive and np.any(arr <= 0):
+        raise ConfigError(key, value, f"{n} numbers > 0")
+    return arr
+
+
+@dataclass(frozen=True)
+class ImageRegions:
+    """External, reference and task regions of one image feature (eq. 10–18, 23).
+
+    Args:
+        x_E: centre of the external region (image units, 2).
+        a: its semi-axes a_h, a_v (image units, 2, > 0).
+        n_E: order of the external region function (even integer ≥ 2).
+        kappa: κ_E, reference region = external region scaled by κ_E (0 < κ_E < 1).
+        xb_plus, xb_minus: the four-part task boundary x_b⁺, x_b⁻ (image units, 2 each),
+            with xb_minus < x_d < xb_plus on the whole trajectory.
+        N: order of the potentials (even integer ≥ 4; C² only then).
+        k_xE, k_T: gains of P_E and P_T (> 0).
+        delta: δ of the weight w (0 < δ ≤ 1).
+    """
+
+    x_E: np.ndarray
+    a: np.ndarray
+    n_E: int
+    kappa: float
+    xb_plus: np.ndarray
+    xb_minus: np.ndarray
+    N: int = 4
+    k_xE: float = 0.01
+    k_T: float = 0.1
+    delta: float = 0.3
+    _scratch: np.ndarray = field(default_factory=lambda: np.empty(2), repr=False, compare=False)
+
+    def __post_init__(self):
+        set_ = object.__setattr__
+        set_(self, "x_E", _vec("regions.x_E", self.x_E, 2))
+        set_(self, "a", _vec("regions.a", self.a, 2, positive=True))
+        set_(self, "n_E", _even_int("regions.n_E", self.n_E, 2))
+        set_(self, "N", _even_int("regions.N", self.N, 4))
+        k = float(self.kappa)
+        if not 0.0 < k < 1.0:
+            raise ConfigError("regions.kappa", self.kappa, "0 < kappa < 1")
+        set_(self, "kappa", k)
+        set_(self, "k_xE", _positive("gains.k_xE", self.k_xE))
+        set_(self, "k_T", _positive("gains.k_T", self.k_T))
+        d = float(self.delta)
+        if not 0.0 < d <= 1.0:
+            raise ConfigError("regions.delta", self.delta, "0 < delta <= 1")
+        set_(self, "delta", d)
+        set_(self, "xb_plus", _vec("regions.xb_plus", self.xb_plus, 2))
+        set_(self, "xb_minus", _vec("regions.xb_minus", self.xb_minus, 2))
+        if np.any(self.xb_minus >= self.xb_plus):
+            raise ConfigError(
+                "regions.xb_minus", self.xb_minus.tolist(), f"each component < xb_plus = {self.xb_plus.tolist()}"
+            )
+
+    # --- plain-Python views of the compiled functions (not for the hot path)
+    def f_E(self, x) -> float:
+        """Eq. (10)."""
+        return superellipse(np.asarray(x, float), self.x_E, self.a, self.n_E, self._scratch)
+
+    def f_Er(self, x) -> float:
+        """Eq. (11)."""
+        return superellipse(np.asarray(x, float), self.x_E, self.kappa * self.a, self.n_E, self._scratch)
+
+    def f_T(self, x, x_d) -> float:
+        """Eq. (13)."""
+        return task_function(np.asarray(x, float), np.asarray(x_d, float), self.xb_plus, self.xb_minus)
+
+    def P_E(self, x) -> tuple[float, np.ndarray]:
+        """Eq. (12) and its gradient (17)."""
+        g = np.empty(2)
+        P = external_potential(np.asarray(x, float), self.x_E, self.a, self.n_E, self.kappa, self.k_xE, self.N, g)
+        return P, g
+
+    def P_T(self, x, x_d) -> tuple[float, np.ndarray]:
+        """Eq. (14) and its gradient (18)."""
+        g = np.empty(2)
+        P = task_potential(np.asarray(x, float), np.asarray(x_d, float), self.xb_plus, self.xb_minus, self.k_T, self.N, g)
+        return P, g
+
+    def w(self, x) -> tuple[float, np.ndarray]:
+        """The weight of (23) and c = ∂w/∂x."""
+        g = np.empty(2)
+        return weight(np.asarray(x, float), self.x_E, self.a, self.n_E, self.kappa, self.delta, g), g
+
+    def task_ratios(self, x, x_d) -> np.ndarray:
+        """S of (24): (x_b,c − x_c)/(x_b,c − x_d,c)."""
+        S = np.empty(2)
+        task_ratio(np.asarray(x, float), np.asarray(x_d, float), self.xb_plus, self.xb_minus, S)
+        return S
+
+
+@dataclass(frozen=True)
+class CartesianBox:
+    """The Cartesian region (19) of the flange: a box of half-widths ``half`` about ``centre``.
+
+    Args:
+        centre: r_c (m, 3).
+        half: |r_b − r_c| per coordinate (m, 3, > 0 where constrained).
+        mask: which coordinates are constrained (3 bools); a planar SCARA leaves z free.
+        N: order of the potential (even integer ≥ 4).
+    """
+
+    centre: np.ndarray
+    half: np.ndarray
+    mask: np.ndarray = field(default_factory=lambda: np.array([1.0, 1.0, 0.0]))
+    N: int = 4
+
+    def __post_init__(self):
+        set_ = object.__setattr__
+        set_(self, "centre", _vec("cartesian.centre", self.centre, 3))
+        mask = np.asarray(self.mask, dtype=float).reshape(-1)
+        if mask.size != 3 or not np.all(np.isin(mask, (0.0, 1.0))) or not mask.any():
+            raise ConfigError("cartesian.constrain", self.mask, "3 booleans, at least one true")
+        set_(self, "mask", mask)
+        half = _vec("cartesian.half_width", self.half, 3)
+        if np.any(half[mask > 0] <= 0):
+            raise ConfigError("cartesian.half_width", self.half, "> 0 on every constrained coordinate")
+        set_(self, "half", np.where(mask > 0, half, 1.0))
+        set_(self, "N", _even_int("regions.N", self.N, 4))
+
+    def potential(self, r) -> tuple[float, np.ndarray]:
+        """P_C/(k_p α_r) of (20) and Δε_r of (21)."""
+        g = np.empty(3)
+        P = cartesian_potential(np.asarray(r, float), self.centre, self.half, self.mask, self.N, g)
+        return P, g
+
+    def contains(self, r) -> bool:
+        """True when every constrained f_C,j < 0 (the flange is inside the box)."""
+        r = np.asarray(r, float)
+        inside = np.abs(r - self.centre) < self.half
+        return bool(np.all(inside[self.mask > 0]))

@@ -1,0 +1,537 @@
+"""The robot: any URDF on Pinocchio, its flange frame, kinematics and dynamics.
+
+This is the *known portion* of spec section 2: the arm from its base up to a named
+flange frame F. It gives
+
+- the flange kinematics r = p_F(q), R_F(q), J_r(q), J_ω(q) (frame Jacobian in
+  ``LOCAL_WORLD_ALIGNED``), used by eq. (3) ``ṙ_t = (J_r + J_t) q̇`` and the
+  Cartesian feedback;
+- the rigid-body dynamics M(q) q̈ + C(q, q̇) q̇ + g(q) = τ with the Christoffel C
+  (so Ṁ − 2C is skew-symmetric), eq. (8);
+- the Slotine–Li regressor Y_d(q, q̇, q̇_r, q̈_r) with
+  Y_d θ_d = M q̈_r + C(q, q̇) q̇_r + g, eq. (9), and its base-parameter reduction
+  (spec section 3).
+
+A :class:`RobotModel` holds an immutable Pinocchio ``model`` and one ``data``
+workspace that every method reuses (Pinocchio's model/data separation). It is not
+thread-safe: give each thread its own :class:`RobotModel`.
+
+Units are SI throughout: q in rad (m for prismatic joints), q̇ in rad/s, q̈ in
+rad/s², τ in N·m (N), positions in m, masses in kg, inertias in kg·m².
+"""
+
+from __future__ import annotations
+
+import ctypes
+import importlib.metadata
+import os
+import sys
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Iterator, Sequence
+
+import numpy as np
+import pinocchio as pin
+
+from .base_params import BaseReduction
+from .errors import ConfigError, FrameNotFoundError, URDFError
+
+__all__ = ["RobotModel", "EXAMPLE_ROBOTS", "example_robot_data_dir"]
+
+# Robots of example-robot-data that from_example_robot_data() supports:
+# name -> (URDF path under .../example-robot-data/robots, default flange, joints to lock)
+EXAMPLE_ROBOTS: dict[str, tuple[str, str, tuple[str, ...]]] = {
+    "ur3": ("ur_description/urdf/ur3_robot.urdf", "tool0", ()),
+    "ur5": ("ur_description/urdf/ur5_robot.urdf", "tool0", ()),
+    "ur10": ("ur_description/urdf/ur10_robot.urdf", "tool0", ()),
+    "panda": (
+        "panda_description/urdf/panda.urdf",
+        "panda_hand",
+        ("panda_finger_joint1", "panda_finger_joint2"),
+    ),
+}
+
+_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+_INV_2SQRT2 = 0.5 / np.sqrt(2.0)
+
+
+def example_robot_data_dir() -> Path:
+    """The ``robots`` folder of the installed example-robot-data (version ≥ 6: data only).
+
+    Its parent's parent (``.../share``) is what Pinocchio needs as ``package_dirs``
+    so that ``package://example-robot-data/robots/...`` mesh paths resolve.
+    """
+    try:
+        dist = importlib.metadata.distribution("example-robot-data")
+    except importlib.metadata.PackageNotFoundError as exc:
+        raise URDFError(
+            "example-robot-data is not installed; install it with "
+            "'pip install example-robot-data'"
+        ) from exc
+    robots = Path(str(dist.locate_file("cmeel.prefix/share/example-robot-data/robots")))
+    if not robots.is_dir():
+        raise URDFError(
+            f"example-robot-data is installed but its robots folder {robots} does not "
+            "exist; reinstall example-robot-data (version >= 6 ships its data there)"
+        )
+    return robots
+
+
+def _fflush_c_stdio() -> None:
+    """Flush C stdio buffers (urdfdom writes through ``stderr`` of the C library)."""
+    try:
+        ctypes.CDLL(None).fflush(None)
+    except (OSError, AttributeError):  # pragma: no cover - non-POSIX platform
+        pass
+
+
+@contextmanager
+def _capture_fd2() -> Iterator[list[str]]:
+    """Redirect the C-level file descriptor 2 into a temporary file.
+
+    urdfdom reports why a URDF is invalid only on fd 2 (Pinocchio then raises a bare
+    ``ValueError``). The yielded list receives the captured text when the block ends.
+    fd 2 is process-wide: other threads' stderr output during the block is captured too.
+    """
+    sys.stderr.flush()
+    saved = os.dup(2)
+    captured: list[str] = []
+    with tempfile.TemporaryFile() as tmp:
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield captured
+        finally:
+            _fflush_c_stdio()
+            os.dup2(saved, 2)
+            os.close(saved)
+            tmp.seek(0)
+            captured.append(tmp.read().decode("utf-8", errors="replace"))
+
+
+def _is_xml(urdf: object) -> bool:
+    return isinstance(urdf, str) and "<robot" in urdf
+
+
+def _read_urdf(urdf: str | os.PathLike) -> tuple[str, Path | None]:
+    """(XML text, path or None) of a URDF given as a path or as XML text."""
+    if _is_xml(urdf):
+        return str(urdf), None
+    if not isinstance(urdf, (str, os.PathLike)):
+        raise URDFError(
+            f"a URDF must be a file path or a string of URDF XML, got {type(urdf).__name__}"
+        )
+    path = Path(urdf).expanduser()
+    if not path.is_file():
+        raise URDFError(
+            f"URDF file '{path}' does not exist (and the argument is not URDF XML: "
+            "no '<robot' tag); check the path"
+        )
+    try:
+        return path.read_text(encoding="utf-8"), path
+    except (OSError, UnicodeDecodeError) as exc:
+        raise URDFError(f"cannot read URDF file '{path}': {exc}") from exc
+
+
+def _build_model(xml: str, path: Path | None) -> pin.Model:
+    """Pinocchio model of a URDF; URDFError with urdfdom's own reason on failure."""
+    where = f"file '{path}'" if path is not None else "given as an XML string"
+    error: Exception | None = None
+    with _capture_fd2() as err:
+        try:
+            model = (
+                pin.buildModelFromUrdf(str(path))
+                if path is not None
+                else pin.buildModelFromXML(xml)
+            )
+        except (ValueError, RuntimeError) as exc:
+            error = exc
+    text = err[0].strip() if err else ""
+    if error is not None:
+        reason = text or "(urdfdom printed no reason)"
+        raise URDFError(
+            f"invalid URDF ({where}): {reason}\n[pinocchio: {error}]"
+        ) from error
+    if text:  # warnings of a successful load: pass them on, never swallow them
+        sys.stderr.write(text + "\n")
+    return model
+
+
+def _lock(model: pin.Model, joints: Sequence[str]) -> pin.Model:
+    """The model with ``joints`` locked at their neutral position (buildReducedModel)."""
+    if not joints:
+        return model
+    ids = []
+    for j in joints:
+        if not model.existJointName(j):
+            raise FrameNotFoundError(j, list(model.names)[1:], what="joint to lock")
+        ids.append(model.getJointId(j))
+    return pin.buildReducedModel(model, ids, pin.neutral(model))
+
+
+def _frame_id(model: pin.Model, name: str, what: str = "frame") -> int:
+    """Index of a frame by name, preferring a BODY (link) frame; FrameNotFoundError else."""
+    if model.existFrame(name, pin.FrameType.BODY):
+        return int(model.getFrameId(name, pin.FrameType.BODY))
+    if model.existFrame(name):
+        return int(model.getFrameId(name))
+    raise FrameNotFoundError(name, [f.name for f in model.frames], what=what)
+
+
+class RobotModel:
+    """A manipulator loaded from a URDF, with a named flange frame F (spec section 2).
+
+    Attributes
+    ----------
+    model : pinocchio.Model
+        The kinematic tree and inertias (do not modify).
+    data : pinocchio.Data
+        The workspace reused by every method (read-only attribute).
+    flange : str
+        Name of the flange frame F, the end of the known portion of the arm.
+    flange_id : int
+        Its index in ``model.frames``.
+    nq, nv : int
+        Configuration and velocity dimensions (equal for revolute/prismatic arms).
+    effort_limit, velocity_limit : ndarray (nv,)
+        |τ| bounds in N·m (N) and |q̇| bounds in rad/s (m/s), from the URDF.
+    lower, upper : ndarray (nq,)
+        Position limits in rad (m), from the URDF.
+    source : str
+        Where the model came from (file path, "<xml string>", example-robot-data name).
+    urdf_xml : str
+        The URDF text the model was built from (the visualizer uses it).
+    package_dirs : list[str]
+        Folders that resolve ``package://`` paths of the URDF's meshes.
+    locked_joints : tuple[str, ...]
+        Joints removed by ``pinocchio.buildReducedModel`` (e.g. Panda's fingers).
+    """
+
+    def __init__(
+        self,
+        model: pin.Model,
+        flange: str,
+        *,
+        source: str,
+        urdf_xml: str,
+        package_dirs: Sequence[str | os.PathLike] | None = None,
+        locked_joints: Sequence[str] = (),
+    ):
+        self.model = model
+        self._data = model.createData()
+        self.flange = flange
+        self.flange_id = _frame_id(model, flange, what="flange frame")
+        self.nq = int(model.nq)
+        self.nv = int(model.nv)
+        self.effort_limit = np.array(model.effortLimit, dtype=float)
+        self.velocity_limit = np.array(model.velocityLimit, dtype=float)
+        self.lower = np.array(model.lowerPositionLimit, dtype=float)
+        self.upper = np.array(model.upperPositionLimit, dtype=float)
+        self.source = source
+        self.urdf_xml = urdf_xml
+        self.package_dirs = [str(p) for p in (package_dirs or [])]
+        self.locked_joints = tuple(locked_joints)
+        self._base_cache: dict[tuple[int, int], BaseReduction] = {}
+        self._bind_workspace()
+
+    def _bind_workspace(self) -> None:
+        """Hot-path caches bound to ``self._data``.
+
+        ``data.oMf[i]`` returns a *reference* into data (its arrays are views that
+        the next call overwrites), so it is bound once here and read with
+        ``.homogeneous``, which returns a fresh 4x4 copy. A copied or unpickled
+        reference would be a frozen value, hence ``__getstate__``/``__setstate__``.
+        """
+        self._oMf_flange = self._data.oMf[self.flange_id]
+        self._buf_a = np.empty(self.nv)
+        self._buf_b = np.empty(self.nv)
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        for key in ("_data", "_oMf_flange", "_buf_a", "_buf_b"):
+            state.pop(key, None)
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._data = self.model.createData()
+        self._bind_workspace()
+
+    # ------------------------------------------------------------------ loading
+    @classmethod
+    def from_urdf(
+        cls,
+        urdf: str | os.PathLike,
+        flange: str,
+        package_dirs: Sequence[str | os.PathLike] | None = None,
+        *,
+        lock_joints: Sequence[str] = (),
+    ) -> "RobotModel":
+        """Load any URDF.
+
+        Parameters
+        ----------
+        urdf : str or path-like
+            A path to a ``.urdf`` file, or the URDF XML itself (a string containing
+            ``<robot``).
+        flange : str
+            Name of the frame F (a link name, usually) that ends the known portion.
+        package_dirs : sequence of paths, optional
+            Folders that resolve ``package://`` mesh paths (kept for the visualizer;
+            the kinematic/dynamic model needs no meshes). Defaults to the URDF file's
+            folder when ``urdf`` is a path.
+        lock_joints : sequence of str, optional
+            Joints to remove, locked at their neutral position
+            (``pinocchio.buildReducedModel``); e.g. ``robot.locked_joints`` of an
+            example-robot-data Panda when loading it again with a tool attached.
+
+        Raises
+        ------
+        URDFError
+            The file does not exist, or the URDF is malformed; the message carries
+            urdfdom's own reason (captured from file descriptor 2) and the path.
+        FrameNotFoundError
+            ``flange`` is not a frame of the model (or a joint in ``lock_joints`` is
+            not a joint); the message lists those that exist.
+        """
+        xml, path = _read_urdf(urdf)
+        model = _lock(_build_model(xml, path), lock_joints)
+        if package_dirs is None and path is not None:
+            package_dirs = [str(path.parent)]
+        source = str(path.resolve()) if path is not None else f"<xml string: robot '{model.name}'>"
+        return cls(model, flange, source=source, urdf_xml=xml, package_dirs=package_dirs,
+                   locked_joints=lock_joints)
+
+    @classmethod
+    def from_example_robot_data(cls, name: str, flange: str | None = None) -> "RobotModel":
+        """Load a robot shipped by example-robot-data (≥ 6, data only).
+
+        Parameters
+        ----------
+        name : str
+            One of :data:`EXAMPLE_ROBOTS`: ``"ur3"``, ``"ur5"``, ``"ur10"`` (6 DoF,
+            default flange ``"tool0"``) or ``"panda"`` (7 DoF: the two finger joints
+            are locked at 0 with ``pinocchio.buildReducedModel``; default flange
+            ``"panda_hand"``).
+        flange : str, optional
+            Another frame to use as the flange.
+
+        Raises
+        ------
+        ConfigError
+            Unknown ``name``; the message lists the supported ones.
+        URDFError, FrameNotFoundError
+            As :meth:`from_urdf`.
+        """
+        if name not in EXAMPLE_ROBOTS:
+            raise ConfigError(
+                "robot.example_robot_data", name, "one of the example-robot-data robots " + ", ".join(EXAMPLE_ROBOTS)
+            )
+        rel, default_flange, lock = EXAMPLE_ROBOTS[name]
+        robots = example_robot_data_dir()
+        path = robots / rel
+        xml, path = _read_urdf(path)
+        model = _lock(_build_model(xml, path), lock)
+        return cls(
+            model,
+            flange or default_flange,
+            source=f"example-robot-data:{name} ({path})",
+            urdf_xml=xml,
+            package_dirs=[str(robots.parent.parent)],  # the 'share' folder
+            locked_joints=lock,
+        )
+
+    # ------------------------------------------------------------------ names
+    @property
+    def data(self) -> pin.Data:
+        """The Pinocchio workspace reused by every method."""
+        return self._data
+
+    @property
+    def joint_names(self) -> list[str]:
+        """Names of the (unlocked) joints, in the order of q."""
+        return list(self.model.names)[1:]
+
+    def frame_names(self) -> list[str]:
+        """Names of every frame of the model (links, joints, 'universe'), in index order."""
+        return [f.name for f in self.model.frames]
+
+    def frame_id(self, name: str) -> int:
+        """Index of frame ``name`` in ``model.frames`` (a link frame if there are several).
+
+        Raises FrameNotFoundError listing the frames when it does not exist.
+        """
+        return _frame_id(self.model, name)
+
+    # ------------------------------------------------------------------ kinematics
+    def kinematics(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Flange kinematics of spec section 2 (used by eq. 3): ``(r, R_F, J_r, J_ω)``.
+
+        Parameters
+        ----------
+        q : ndarray (nq,), float64
+            Joint configuration in rad (m).
+
+        Returns
+        -------
+        r : ndarray (3,)
+            Flange position p_F(q) in the world frame, m.
+        R_F : ndarray (3, 3)
+            Flange orientation (columns: flange axes in world coordinates).
+        J_r : ndarray (3, nv)
+            ṙ = J_r q̇ in m/s: linear rows of the frame Jacobian in
+            ``LOCAL_WORLD_ALIGNED`` (the velocity of the flange origin, in world axes).
+        J_ω : ndarray (3, nv)
+            ω = J_ω q̇ in rad/s, in world axes: the angular rows.
+
+        Hot path (called every control step): one ``computeFrameJacobian`` (which
+        runs the forward kinematics and updates ``data.oMf[flange_id]`` itself), no
+        separate forward-kinematics call. The arrays are fresh (not overwritten by a
+        later call); ``J_r`` and ``J_ω`` are views of one 6×nv array.
+        """
+        J = pin.computeFrameJacobian(self.model, self._data, q, self.flange_id, _LWA)
+        H = self._oMf_flange.homogeneous
+        return H[:3, 3], H[:3, :3], J[:3], J[3:]
+
+    def frame_position(self, q: np.ndarray, frame_name: str) -> np.ndarray:
+        """World position (m, shape (3,)) of frame ``frame_name`` at configuration q (rad).
+
+        Raises FrameNotFoundError listing the frames when the name does not exist.
+        """
+        fid = _frame_id(self.model, frame_name)
+        pin.forwardKinematics(self.model, self._data, q)
+        return pin.updateFramePlacement(self.model, self._data, fid).translation.copy()
+
+    # ------------------------------------------------------------------ dynamics
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        """Joint-space inertia M(q) (nv, nv) in kg·m² (eq. 8), symmetric, by CRBA.
+
+        Pinocchio's C++ CRBA fills only the upper triangle; the lower one is filled here
+        (whatever the binding returns). Joint armature, if the model has any, is included.
+        """
+        M = pin.crba(self.model, self._data, q)
+        return np.triu(M) + np.triu(M, 1).T
+
+    def coriolis_matrix(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Coriolis/centrifugal matrix C(q, q̇) (nv, nv), N·m·s/rad (eq. 8).
+
+        q in rad, v = q̇ in rad/s. Pinocchio's ``computeCoriolisMatrix`` builds the
+        Christoffel form, so Ṁ − 2C is skew-symmetric and C(q, q̇) q̇ is the Coriolis and
+        centrifugal torque.
+        """
+        return pin.computeCoriolisMatrix(self.model, self._data, q, v)
+
+    def gravity(self, q: np.ndarray) -> np.ndarray:
+        """Gravity torque g(q) (nv,) in N·m at configuration q (rad); model.gravity is used."""
+        return pin.computeGeneralizedGravity(self.model, self._data, q)
+
+    def dynamic_parameters(self) -> np.ndarray:
+        """The model's true inertial parameters θ_d, shape (10·(njoints−1),) = (10 n,).
+
+        Per joint j = 1..n (order of q), ``model.inertias[j].toDynamicParameters()`` =
+        [m, m c_x, m c_y, m c_z, I_xx, I_xy, I_yy, I_xz, I_yz, I_zz] in kg, kg·m, kg·m²,
+        with c and I about the joint frame origin in joint axes: the column order of
+        :meth:`regressor`.
+        """
+        return np.concatenate(
+            [self.model.inertias[j].toDynamicParameters() for j in range(1, self.model.njoints)]
+        )
+
+    def regressor(
+        self, q: np.ndarray, v: np.ndarray, v_r: np.ndarray, a_r: np.ndarray
+    ) -> np.ndarray:
+        """Slotine–Li regressor Y_d(q, q̇, q̇_r, q̈_r), shape (nv, 10 n) (eq. 9).
+
+        Y_d θ_d = M(q) q̈_r + C(q, q̇) q̇_r + g(q)   with the Christoffel C of eq. (8),
+        θ_d = :meth:`dynamic_parameters` (10 per joint).
+
+        Parameters
+        ----------
+        q : ndarray (nq,)   configuration, rad
+        v : ndarray (nv,)   q̇, joint velocity, rad/s
+        v_r : ndarray (nv,) q̇_r, reference velocity, rad/s
+        a_r : ndarray (nv,) q̈_r, reference acceleration, rad/s²
+
+        Returns Y_d in units such that Y_d θ_d is in N·m.
+
+        Spec section 3 writes it with R = ``pinocchio.computeJointTorqueRegressor``
+        (R(q, v, a) θ = M a + C(q, v) v + g, exactly quadratic in v) as
+
+            Y_d = R(q, 0, q̈_r) + ¼ [R(q, q̇ + q̇_r, 0) − R(q, q̇ − q̇_r, 0)].
+
+        Hot path: this evaluates the same matrix with two regressor calls instead of
+        three. Writing R(q, v, a) = A(a) + Q(v) + G with Q(v) = Γ(v, v) the
+        symmetric Christoffel form, and a = q̇ + q̇_r, b = q̇ − q̇_r,
+
+            2 R(q, a/(2√2), q̈_r) − R(q, b/2, q̈_r)
+              = (2 − 1) A(q̈_r) + ¼ Q(a) − ¼ Q(b) + (2 − 1) G = Y_d.
+
+        The result is a fresh array (not a view of ``data``).
+        """
+        R = pin.computeJointTorqueRegressor
+        a, b = self._buf_a, self._buf_b
+        np.add(v, v_r, out=a)
+        np.multiply(a, _INV_2SQRT2, out=a)
+        np.subtract(v, v_r, out=b)
+        np.multiply(b, 0.5, out=b)
+        Y = R(self.model, self._data, q, a, a_r)
+        Y *= 2.0
+        Y -= R(self.model, self._data, q, b, a_r)
+        return Y
+
+    # ------------------------------------------------------------------ base parameters
+    def random_state(
+        self, rng: np.random.Generator
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """A random (q, q̇, q̇_r, q̈_r) inside the joint limits, from ``rng``.
+
+        q uniform in [lower, upper] (±π where a bound is infinite, then normalized
+        for joints such as continuous ones); q̇ and q̇_r uniform in ±velocity_limit
+        (±1 rad/s where it is 0 or infinite); q̈_r uniform in ±5 rad/s².
+        """
+        lo = np.where(np.isfinite(self.lower), self.lower, -np.pi)
+        hi = np.where(np.isfinite(self.upper), self.upper, np.pi)
+        q = pin.normalize(self.model, rng.uniform(lo, hi))
+        vmax = np.where(
+            np.isfinite(self.velocity_limit) & (self.velocity_limit > 0), self.velocity_limit, 1.0
+        )
+        v = rng.uniform(-vmax, vmax)
+        v_r = rng.uniform(-vmax, vmax)
+        a_r = rng.uniform(-5.0, 5.0, self.nv)
+        return q, v, v_r, a_r
+
+    def base_dynamics(self, samples: int = 100, seed: int = 0) -> BaseReduction:
+        """Base-parameter reduction of the dynamic regressor (spec section 3, eq. 9).
+
+        Stacks :meth:`regressor` over ``samples`` random states of
+        :meth:`random_state` (seeded by ``seed``) and runs
+        :meth:`rfc.base_params.BaseReduction.from_samples`: Y_d θ_d = Y_B θ_base with
+        Y_B = ``reduction.reduce_regressor(Y_d)``,
+        θ_base = ``reduction.reduce_parameters(θ_d)``. Results are cached per
+        (samples, seed).
+
+        Raises ConfigError when ``samples · nv`` is below the number of parameters.
+        """
+        key = (int(samples), int(seed))
+        if key in self._base_cache:
+            return self._base_cache[key]
+        n_full = 10 * (self.model.njoints - 1)
+        if samples * self.nv < n_full:
+            raise ConfigError(
+                "samples", samples, f"an integer with samples * nv >= {n_full} (nv = {self.nv})"
+            )
+        rng = np.random.default_rng(seed)
+        Y = np.vstack([self.regressor(*self.random_state(rng)) for _ in range(samples)])
+        red = BaseReduction.from_samples(Y)
+        self._base_cache[key] = red
+        return red
+
+    def base_parameters(self, samples: int = 100, seed: int = 0) -> np.ndarray:
+        """θ_base = θ_B + K θ_D of the model's true inertias (:meth:`dynamic_parameters`)."""
+        return self.base_dynamics(samples, seed).reduce_parameters(self.dynamic_parameters())
+
+    def __repr__(self) -> str:
+        return (
+            f"RobotModel({self.model.name!r}, nq={self.nq}, nv={self.nv}, "
+            f"flange={self.flange!r}, source={self.source!r})"
+        )

@@ -1,0 +1,141 @@
+"""Build an experiment from a validated config: the truth and the controller's guesses.
+
+The data flow is one-way (design notes): the config makes a :class:`Setup`, which
+holds the *plant* (true robot + true tool), the *true camera* and its sensor, and
+the *controller*, which is built from nominal guesses only (the known arm, the
+nominal tool and camera, nominal inertias). The truth is kept beside the
+controller for the Lyapunov monitor, never handed to it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .camera import CameraSensor, PinholeCamera
+from .controller import Gains, RegionalController
+from .errors import ConfigError
+from .regions import CartesianBox, ImageRegions
+from .regressors import KinematicRegressors
+from .robot import RobotModel
+from .tool import attach_tool
+from .trajectory import CircleTrajectory
+
+URDF_DIR = Path(__file__).resolve().parent.parent / "urdf"
+
+
+def resolve_urdf(name: str, config_source: str = "") -> Path:
+    """A URDF path as given, else relative to the config file, else in rfc's urdf/ folder."""
+    p = Path(name)
+    candidates = [p] if p.is_absolute() else []
+    if config_source:
+        candidates.append(Path(config_source).parent / p)
+    candidates += [Path.cwd() / p, URDF_DIR / p, Path(__file__).resolve().parent / "data" / p.name]
+    for c in candidates:
+        if c.is_file():
+            return c
+    raise ConfigError("robot.urdf", name, "an existing URDF file (looked in: "
+                      + ", ".join(str(c.parent) for c in candidates) + ")")
+
+
+def make_camera(c: dict, plane_height: float, key: str) -> PinholeCamera:
+    """A camera from a ``[camera.true]`` / ``[camera.nominal]`` table (PSD preset)."""
+    try:
+        return PinholeCamera.psd([c["target"][0], c["target"][1], plane_height], c["height"], c["tilt_deg"],
+                                 c["tilt_axis"], focal_scale=c["focal_scale"])
+    except ConfigError as exc:  # re-key it to the config's dotted path
+        raise ConfigError(f"{key}.{exc.key}", exc.value, exc.allowed) from None
+
+
+@dataclass
+class Truth:
+    """What only the simulator knows (θ in the controller's base coordinates)."""
+
+    theta_d: np.ndarray
+    theta_k: np.ndarray
+    theta_z: np.ndarray
+    tool_offset: np.ndarray
+
+
+@dataclass
+class Setup:
+    cfg: dict
+    known: RobotModel  # the controller's model: the arm up to the flange
+    plant: RobotModel  # the true robot with the true tool; its "flange" is the tool tip
+    camera: PinholeCamera  # true camera
+    camera_nominal: PinholeCamera
+    sensor: CameraSensor
+    kin: KinematicRegressors
+    regions: ImageRegions
+    box: CartesianBox
+    trajectory: CircleTrajectory
+    gains: Gains
+    controller: RegionalController
+    truth: Truth
+    q0: np.ndarray
+    qd0: np.ndarray
+    plane_point: np.ndarray
+    plane_normal: np.ndarray
+
+
+def build(cfg: dict) -> Setup:
+    """Make every object of an experiment from a validated config (:func:`rfc.config.load`)."""
+    rc = cfg["robot"]
+    if rc["urdf"]:
+        path = resolve_urdf(rc["urdf"], cfg.get("_source", ""))
+        known = RobotModel.from_urdf(path, rc["flange"])
+    else:
+        known = RobotModel.from_example_robot_data(rc["example_robot_data"], rc["flange"] or None)
+    tc = cfg["tool"]
+    plant_xml = attach_tool(known.urdf_xml, np.array(tc["true_offset"]), parent=known.model.frames[known.flange_id].name,
+                            mass=tc["true_mass"])
+    plant = RobotModel.from_urdf(plant_xml, "tool_tip", package_dirs=known.package_dirs or None,
+                                 lock_joints=known.locked_joints)
+    n = known.nv
+    sc = cfg["start"]
+    q0 = np.array(sc["q"], float)
+    if q0.shape != (known.nq,):
+        raise ConfigError("start.q", sc["q"], f"{known.nq} joint positions (rad)")
+    qd0 = np.array(sc["qd"] or [0.0] * n, float)
+    if qd0.shape != (n,):
+        raise ConfigError("start.qd", sc["qd"], f"{n} joint velocities (rad/s) or []")
+    bad = (q0 < known.lower - 1e-12) | (q0 > known.upper + 1e-12)
+    if bad.any():
+        j = int(np.flatnonzero(bad)[0])
+        raise ConfigError("start.q", sc["q"], f"inside the joint limits; joint {j} allows "
+                          f"[{known.lower[j]:.4g}, {known.upper[j]:.4g}] rad")
+    h = rc["plane_height"]
+    cam = make_camera(cfg["camera"]["true"], h, "camera.true")
+    cam_nom = make_camera(cfg["camera"]["nominal"], h, "camera.nominal")
+    s = cfg["camera"]["sensor"]
+    sensor = CameraSensor(cam, rate_hz=s["rate_hz"], noise_std=s["noise_std"], seed=cfg["sim"]["seed"],
+                          velocity=s["velocity"], velocity_filter_s=s["velocity_filter_s"])
+    g = cfg["gains"]
+    rg = cfg["regions"]
+    regions = ImageRegions(rg["x_E"], rg["a"], rg["n_E"], rg["kappa"], rg["xb_plus"], rg["xb_minus"],
+                           N=rg["N"], k_xE=g["k_xE"], k_T=g["k_T"], delta=rg["delta"])
+    lo, hi = cam.sensor[0:2], cam.sensor[2:4]
+    ext_lo, ext_hi = regions.x_E - regions.a, regions.x_E + regions.a
+    if ext_lo[0] < lo[0] or ext_hi[0] > lo[1] or ext_lo[1] < hi[0] or ext_hi[1] > hi[1]:
+        raise ConfigError("regions.a", rg["a"], f"an external region inside the sensor {list(cam.sensor)} "
+                          f"(x_E ± a spans {ext_lo.tolist()}..{ext_hi.tolist()})")
+    cc = cfg["cartesian"]
+    box = CartesianBox(cc["centre"], cc["half_width"], [float(b) for b in cc["constrain"]], N=rg["N"])
+    tr = cfg["trajectory"]
+    traj = CircleTrajectory(tuple(tr["centre"]), tr["radius"], tr["omega"])
+    gains = Gains(k_p=g["k_p"], alpha_x=g["alpha_x"], alpha_r=g["alpha_r"], K_s=g["K_s"], L_d=g["L_d"],
+                  L_k=g["L_k"], L_z=g["L_z"])
+    kin = KinematicRegressors(known, image_range=(min(cam.sensor), max(cam.sensor)), seed=cfg["sim"]["seed"])
+    base_d = known.base_dynamics(seed=cfg["sim"]["seed"])
+    theta_d0 = base_d.reduce_parameters(known.dynamic_parameters() * cfg["dynamics"]["nominal_scale"])
+    theta_k0, theta_z0 = kin.parameters(cam_nom.projection_matrix, np.array(tc["nominal_offset"]))
+    sim = cfg["sim"]
+    controller = RegionalController(known, kin, regions, box, traj, gains, theta_d0, theta_k0, theta_z0, base_d,
+                                    dt=sim["dt"], qr_dd=sim["qr_dd"], qr_dd_filter_s=sim["qr_dd_filter_s"],
+                                    jacobian_tol=sim["jacobian_tol"], b_margin_tol=sim["b_margin_tol"])
+    th_k, th_z = kin.parameters(cam.projection_matrix, np.array(tc["true_offset"]))
+    truth = Truth(base_d.reduce_parameters(plant.dynamic_parameters()), th_k, th_z, np.array(tc["true_offset"]))
+    return Setup(cfg, known, plant, cam, cam_nom, sensor, kin, regions, box, traj, gains, controller, truth,
+                 q0, qd0, np.array([0.0, 0.0, h]), np.array([0.0, 0.0, 1.0]))

@@ -1,0 +1,206 @@
+"""The closed loop: true plant (Pinocchio ABA), sampled camera, controller; logging.
+
+Fixed-step semi-implicit Euler at ``sim.dt`` (1 kHz by default): at every step the
+camera samples the true tool tip (at its own rate, held in between), the controller
+computes τ from (q, q̇, measurement, t), the plant's forward dynamics (ABA) gives q̈,
+then q̇ ← q̇ + dt q̈, q ← q ⊕ dt q̇.
+
+A divergence (NaN, a joint speed above ``sim.max_joint_speed``, or a controller
+error such as a singular Ĵ) stops the run with :class:`rfc.errors.DivergenceError`
+whose ``result`` keeps the log up to that step.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+import pinocchio as pin
+
+from .controller import D_BMARGIN, D_COND, D_MODE, D_W, D_XD, D_ZHAT
+from .errors import DivergenceError, RfcError
+
+_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+
+class Plant:
+    """The true robot with the true tool, integrated by ABA (no controller knowledge).
+
+    Args:
+        robot: a :class:`rfc.robot.RobotModel` of the plant whose flange frame is the
+            tool tip (``tool_tip`` from :func:`rfc.tool.attach_tool`).
+        saturate: clip τ to the URDF's effort limits (the proof assumes no saturation).
+    """
+
+    def __init__(self, robot, saturate: bool = False):
+        self.robot = robot
+        self.model = robot.model
+        self.data = self.model.createData()
+        self.tip_id = robot.flange_id
+        self.saturate = bool(saturate)
+        self.effort = robot.effort_limit.copy()
+        self._euclidean = robot.nq == robot.nv
+        self._tip = self.data.oMf[self.tip_id]
+
+    def tip_state(self, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """True tool-tip position (m) and linear velocity (m/s), world frame."""
+        pin.forwardKinematics(self.model, self.data, q, v)
+        pin.updateFramePlacement(self.model, self.data, self.tip_id)
+        vel = pin.getFrameVelocity(self.model, self.data, self.tip_id, _LWA)
+        return self._tip.translation, vel.linear
+
+    def step(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Semi-implicit Euler step of M q̈ + C q̇ + g = τ (eq. 8) by ABA."""
+        a = pin.aba(self.model, self.data, q, v, tau)
+        v = v + dt * a
+        q = q + dt * v if self._euclidean else pin.integrate(self.model, q, dt * v)
+        return q, v
+
+
+#: logged signals: name -> (shape after the step axis, description)
+def _signals(n: int, nd: int, nk: int, nz: int) -> dict[str, tuple]:
+    return {
+        "t": ((), "time (s)"),
+        "q": ((n,), "joint positions (rad)"),
+        "qd": ((n,), "joint velocities (rad/s)"),
+        "tau": ((n,), "applied joint torques (N m)"),
+        "tau_cmd": ((n,), "commanded joint torques before saturation (N m)"),
+        "r": ((3,), "flange position (m)"),
+        "r_t": ((3,), "true tool-tip position (m)"),
+        "x": ((2,), "true image position of the tip, also when not seen (image units)"),
+        "x_meas": ((2,), "measured image position, NaN when not seen (image units)"),
+        "xd_meas": ((2,), "measured image velocity, NaN when not seen (image units/s)"),
+        "seen": ((), "1 when the camera measured the tip"),
+        "x_d": ((2,), "desired image position x_c + w x_v (image units)"),
+        "w": ((), "weight w of (23)"),
+        "mode": ((), "bit 1: Cartesian term acts, bit 2: image term acts"),
+        "Z": ((), "true depth of the tip (m)"),
+        "Z_hat": ((), "estimated depth, NaN when not seen (m)"),
+        "cond_J": ((), "sigma_min^2/sigma_max^2 of J_hat, NaN when not seen"),
+        "det_B": ((), "det B = 1 - c^T S x_v (1 when not seen)"),
+        "s_hat": ((n,), "sliding vector s_hat = qd - qr_d (rad/s)"),
+        "qr_d": ((n,), "reference velocity (rad/s)"),
+        "theta_d": ((nd,), "dynamic parameter estimate (base coordinates)"),
+        "theta_k": ((nk,), "kinematic parameter estimate (base coordinates)"),
+        "theta_z": ((nz,), "depth parameter estimate (base coordinates)"),
+    }
+
+
+@dataclass
+class Result:
+    """Everything a run logged (arrays over logged steps) and its bookkeeping."""
+
+    setup: object
+    log: dict[str, np.ndarray]
+    steps: int
+    wall_seconds: float
+    error: str = ""
+    descriptions: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def t(self) -> np.ndarray:
+        return self.log["t"]
+
+    def __len__(self) -> int:
+        return len(self.log["t"])
+
+
+def simulate(setup, duration: float | None = None, progress: Callable[[float, float], None] | None = None) -> Result:
+    """Run the closed loop of ``setup`` (:func:`rfc.setup.build`) and return its :class:`Result`.
+
+    Args:
+        duration: simulated time (s); default ``sim.duration`` of the config.
+        progress: called as ``progress(t, duration)`` about every simulated second.
+
+    Raises :class:`DivergenceError` (with ``.result``) if the run diverges.
+    """
+    cfg = setup.cfg
+    sim = cfg["sim"]
+    dt = sim["dt"]
+    T = sim["duration"] if duration is None else float(duration)
+    steps = int(round(T / dt))
+    every = sim["log_every"]
+    ctrl = setup.controller
+    ctrl.reset()
+    sensor = setup.sensor
+    sensor.reset()
+    plant = Plant(setup.plant, saturate=sim["saturate"])
+    cam = setup.camera
+    known = setup.known
+    n = known.nv
+    spec = _signals(n, len(ctrl.theta_d), len(ctrl.theta_k), len(ctrl.theta_z))
+    n_log = steps // every + 1
+    log = {k: np.full((n_log,) + shp, np.nan) for k, (shp, _) in spec.items()}
+    q = setup.q0.copy()
+    v = setup.qd0.copy()
+    vmax = sim["max_joint_speed"]
+    effort = plant.effort
+    saturate = plant.saturate
+    diag = ctrl.diag
+    Pi = cam.projection_matrix
+    next_progress = 1.0
+    i = 0
+    error = ""
+    wall0 = time.perf_counter()
+    k = 0
+    for k in range(steps + 1):
+        t = k * dt
+        p, pv = plant.tip_state(q, v)
+        meas = sensor.sample(t, p, pv)
+        logging = k % every == 0
+        if logging:
+            log["theta_d"][i] = ctrl.theta_d
+            log["theta_k"][i] = ctrl.theta_k
+            log["theta_z"][i] = ctrl.theta_z
+        try:
+            tau_cmd = ctrl.step(t, q, v, meas)
+        except RfcError as exc:
+            error = f"controller stopped at t = {t:.4f} s: {exc}"
+            break
+        tau = np.clip(tau_cmd, -effort, effort) if saturate else tau_cmd
+        if logging:
+            ph = Pi[:, :3] @ p + Pi[:, 3]
+            log["t"][i] = t
+            log["q"][i] = q
+            log["qd"][i] = v
+            log["tau"][i] = tau
+            log["tau_cmd"][i] = tau_cmd
+            r, _, _, _ = known.kinematics(q)
+            log["r"][i] = r
+            log["r_t"][i] = p
+            log["x"][i] = ph[:2] / ph[2]
+            log["Z"][i] = ph[2]
+            if meas is not None:
+                log["x_meas"][i] = meas.x
+                log["xd_meas"][i] = meas.x_dot
+                log["seen"][i] = 1.0
+            else:
+                log["seen"][i] = 0.0
+            log["x_d"][i] = diag[D_XD:D_XD + 2]
+            log["w"][i] = diag[D_W]
+            log["mode"][i] = diag[D_MODE]
+            log["Z_hat"][i] = diag[D_ZHAT]
+            log["cond_J"][i] = diag[D_COND]
+            log["det_B"][i] = diag[D_BMARGIN]
+            log["s_hat"][i] = ctrl.s_hat
+            log["qr_d"][i] = ctrl.qr_d
+            i += 1
+        if k == steps:
+            break
+        q, v = plant.step(q, v, tau, dt)
+        if not (np.all(np.isfinite(q)) and np.all(np.abs(v) <= vmax)):
+            bad = "NaN" if not np.all(np.isfinite(v)) else f"|q_dot| = {np.abs(v).max():.3g} rad/s > sim.max_joint_speed = {vmax}"
+            error = f"diverged at t = {t + dt:.4f} s: {bad} (|tau| was {np.abs(tau).max():.3g} N m)"
+            break
+        if progress is not None and t >= next_progress:
+            progress(t, T)
+            next_progress += 1.0
+    wall = time.perf_counter() - wall0
+    log = {key: val[:i] for key, val in log.items()}
+    result = Result(setup, log, k, wall, error, {key: d for key, (_, d) in spec.items()})
+    if error:
+        raise DivergenceError(error + f"; the log up to t = {log['t'][-1] if i else 0.0:.4f} s is kept in .result",
+                              result)
+    return result
