@@ -372,7 +372,7 @@ class RegionalController:
         self.s_hat = np.zeros(self.n)
         self.tau = np.zeros(self.n)
         self._qr_d_prev = None
-        self._det_prev = 1.0
+        self._det_prev = None
         self.status = STATUS_OK
 
     # ------------------------------------------------------------------ core
@@ -427,11 +427,11 @@ class RegionalController:
         status = self._core(t, q, qd, x, xdot, seen, self._thk_full, self._thz_full, qr_d)
         if not status and seen:
             det = self.diag[D_BMARGIN]
-            if det * self._det_prev < 0.0:  # det B changed sign between two steps
+            if self._det_prev is not None and det * self._det_prev < 0.0:  # det B crossed zero
                 status = STATUS_SINGULAR_B
             self._det_prev = det
         elif not seen:
-            self._det_prev = 1.0
+            self._det_prev = None
         if status:
             self.status = status
             self._raise(status, t)

@@ -159,21 +159,36 @@ def cartesian_potential(r, rc, half, mask, N, grad):
 # ---------------------------------------------------------------- validated parameters
 
 
+def _number(key: str, value, allowed: str) -> float:
+    """float(value), or ConfigError naming the key when it is not a real number."""
+    if isinstance(value, (bool, np.bool_)):
+        raise ConfigError(key, value, allowed)
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise ConfigError(key, value, allowed) from None
+
+
 def _even_int(key: str, value, minimum: int) -> int:
-    if isinstance(value, bool) or not float(value).is_integer() or int(value) % 2 or int(value) < minimum:
-        raise ConfigError(key, value, f"an even integer >= {minimum}")
-    return int(value)
+    allowed = f"an even integer >= {minimum}"
+    v = _number(key, value, allowed)
+    if not np.isfinite(v) or not v.is_integer() or int(v) % 2 or int(v) < minimum:
+        raise ConfigError(key, value, allowed)
+    return int(v)
 
 
 def _positive(key: str, value) -> float:
-    v = float(value)
+    v = _number(key, value, "a finite number > 0")
     if not np.isfinite(v) or v <= 0.0:
         raise ConfigError(key, value, "a finite number > 0")
     return v
 
 
 def _vec(key: str, value, n: int, positive: bool = False) -> np.ndarray:
-    arr = np.asarray(value, dtype=float).reshape(-1)
+    try:
+        arr = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise ConfigError(key, value, f"{n} finite numbers") from None
     if arr.size != n or not np.all(np.isfinite(arr)):
         raise ConfigError(key, value, f"{n} finite numbers")
     if positive and np.any(arr <= 0):
@@ -215,13 +230,13 @@ class ImageRegions:
         set_(self, "a", _vec("regions.a", self.a, 2, positive=True))
         set_(self, "n_E", _even_int("regions.n_E", self.n_E, 2))
         set_(self, "N", _even_int("regions.N", self.N, 4))
-        k = float(self.kappa)
+        k = _number("regions.kappa", self.kappa, "0 < kappa < 1")
         if not 0.0 < k < 1.0:
             raise ConfigError("regions.kappa", self.kappa, "0 < kappa < 1")
         set_(self, "kappa", k)
         set_(self, "k_xE", _positive("gains.k_xE", self.k_xE))
         set_(self, "k_T", _positive("gains.k_T", self.k_T))
-        d = float(self.delta)
+        d = _number("regions.delta", self.delta, "0 < delta <= 1")
         if not 0.0 < d <= 1.0:
             raise ConfigError("regions.delta", self.delta, "0 < delta <= 1")
         set_(self, "delta", d)

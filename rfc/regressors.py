@@ -230,3 +230,35 @@ class KinematicRegressors:
     def Z_hat(self, q, theta_z_base) -> float:
         """Ẑ(q, θ̂_z) = φᵀ θ̂_z (m)."""
         return float(self.phi(q) @ np.asarray(theta_z_base, float))
+
+
+def estimate_tool(kin: KinematicRegressors, theta_k: np.ndarray, theta_z: np.ndarray, Pi0: np.ndarray,
+                  p0: np.ndarray, regularization: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
+    """The tool offset p̂ (m) and projection Π̂ (3×4) that best explain θ̂_k, θ̂_z.
+
+    θ_k and θ_z are products of camera and tool parameters, reduced to base
+    coordinates, so the tool is not read off directly: this solves the nonlinear
+    least-squares problem min ‖reduce(θ(Π, p)) − θ̂‖² (both vectors, each scaled by
+    its norm) starting from the nominal (Π0, p0), with a small pull towards them
+    (``regularization``) for the directions the robot cannot observe (a planar arm
+    never sees the tool's offset along its joint axes). For plots and summaries;
+    the controller never uses it.
+    """
+    import scipy.optimize
+
+    th_k = np.asarray(theta_k, float)
+    th_z = np.asarray(theta_z, float)
+    sk = max(np.linalg.norm(th_k), 1e-12)
+    sz = max(np.linalg.norm(th_z), 1e-12)
+    x0 = np.concatenate([np.asarray(Pi0, float).reshape(-1), np.asarray(p0, float)])
+    scale = np.abs(x0) + 1e-2
+
+    def resid(u):
+        x = x0 + u * scale
+        Pi, p = x[:12].reshape(3, 4), x[12:]
+        k, z = kin.parameters(Pi, p)
+        return np.concatenate([(k - th_k) / sk, (z - th_z) / sz, regularization * u])
+
+    sol = scipy.optimize.least_squares(resid, np.zeros_like(x0), method="lm", xtol=1e-12, ftol=1e-12)
+    x = x0 + sol.x * scale
+    return x[12:], x[:12].reshape(3, 4)

@@ -76,6 +76,7 @@ def summarize(result) -> dict:
         "w_reached_1_s": t_full,
         "rms_error_first_period_V": rms_first,
         "rms_error_last_period_V": rms_last,
+        "final_error_V": float(err[-1]) if len(t) else None,
         "max_error_last_period_V": float(err[t >= t[-1] - period].max()) if rms_last is not None else None,
         "lyapunov_initial": float(V[0]) if len(V) else None,
         "lyapunov_final": float(V[-1]) if len(V) else None,

@@ -59,6 +59,43 @@ class Plant:
         return q, v
 
 
+class ClosedLoop:
+    """One step of the loop without logging: camera → controller → plant (what the bench times)."""
+
+    def __init__(self, setup):
+        self.setup = setup
+        self.dt = setup.cfg["sim"]["dt"]
+        self.controller = setup.controller
+        self.sensor = setup.sensor
+        self.plant = Plant(setup.plant, saturate=setup.cfg["sim"]["saturate"])
+        self.reset()
+
+    def reset(self) -> None:
+        self.controller.reset()
+        self.sensor.reset()
+        self.q = self.setup.q0.copy()
+        self.v = self.setup.qd0.copy()
+        self.k = 0
+
+    def control(self):
+        """Camera and controller at t_k: returns (t, tip position p, measurement, τ commanded, τ applied)."""
+        t = self.k * self.dt
+        p, pv = self.plant.tip_state(self.q, self.v)
+        meas = self.sensor.sample(t, p, pv)
+        tau_cmd = self.controller.step(t, self.q, self.v, meas)
+        tau = np.clip(tau_cmd, -self.plant.effort, self.plant.effort) if self.plant.saturate else tau_cmd
+        return t, p, meas, tau_cmd, tau
+
+    def advance(self, tau: np.ndarray) -> None:
+        """The plant's step from t_k to t_k+1 under τ."""
+        self.q, self.v = self.plant.step(self.q, self.v, tau, self.dt)
+        self.k += 1
+
+    def step(self) -> None:
+        """One whole period: :meth:`control` then :meth:`advance`."""
+        self.advance(self.control()[4])
+
+
 #: logged signals: name -> (shape after the step axis, description)
 def _signals(n: int, nd: int, nk: int, nz: int) -> dict[str, tuple]:
     return {
@@ -122,22 +159,14 @@ def simulate(setup, duration: float | None = None, progress: Callable[[float, fl
     T = sim["duration"] if duration is None else float(duration)
     steps = int(round(T / dt))
     every = sim["log_every"]
-    ctrl = setup.controller
-    ctrl.reset()
-    sensor = setup.sensor
-    sensor.reset()
-    plant = Plant(setup.plant, saturate=sim["saturate"])
+    loop = ClosedLoop(setup)
+    ctrl = loop.controller
     cam = setup.camera
     known = setup.known
-    n = known.nv
-    spec = _signals(n, len(ctrl.theta_d), len(ctrl.theta_k), len(ctrl.theta_z))
+    spec = _signals(known.nv, len(ctrl.theta_d), len(ctrl.theta_k), len(ctrl.theta_z))
     n_log = steps // every + 1
     log = {k: np.full((n_log,) + shp, np.nan) for k, (shp, _) in spec.items()}
-    q = setup.q0.copy()
-    v = setup.qd0.copy()
     vmax = sim["max_joint_speed"]
-    effort = plant.effort
-    saturate = plant.saturate
     diag = ctrl.diag
     Pi = cam.projection_matrix
     next_progress = 1.0
@@ -146,20 +175,17 @@ def simulate(setup, duration: float | None = None, progress: Callable[[float, fl
     wall0 = time.perf_counter()
     k = 0
     for k in range(steps + 1):
-        t = k * dt
-        p, pv = plant.tip_state(q, v)
-        meas = sensor.sample(t, p, pv)
         logging = k % every == 0
-        if logging:
+        if logging:  # the estimates at t_k, before this step updates them
             log["theta_d"][i] = ctrl.theta_d
             log["theta_k"][i] = ctrl.theta_k
             log["theta_z"][i] = ctrl.theta_z
+        q, v = loop.q, loop.v
         try:
-            tau_cmd = ctrl.step(t, q, v, meas)
+            t, p, meas, tau_cmd, tau = loop.control()
         except RfcError as exc:
-            error = f"controller stopped at t = {t:.4f} s: {exc}"
+            error = f"controller stopped at t = {k * dt:.4f} s: {exc}"
             break
-        tau = np.clip(tau_cmd, -effort, effort) if saturate else tau_cmd
         if logging:
             ph = Pi[:, :3] @ p + Pi[:, 3]
             log["t"][i] = t
@@ -167,8 +193,7 @@ def simulate(setup, duration: float | None = None, progress: Callable[[float, fl
             log["qd"][i] = v
             log["tau"][i] = tau
             log["tau_cmd"][i] = tau_cmd
-            r, _, _, _ = known.kinematics(q)
-            log["r"][i] = r
+            log["r"][i] = known.kinematics(q)[0]
             log["r_t"][i] = p
             log["x"][i] = ph[:2] / ph[2]
             log["Z"][i] = ph[2]
@@ -189,8 +214,9 @@ def simulate(setup, duration: float | None = None, progress: Callable[[float, fl
             i += 1
         if k == steps:
             break
-        q, v = plant.step(q, v, tau, dt)
-        if not (np.all(np.isfinite(q)) and np.all(np.abs(v) <= vmax)):
+        loop.advance(tau)
+        v = loop.v
+        if not (np.all(np.isfinite(loop.q)) and np.all(np.abs(v) <= vmax)):
             bad = "NaN" if not np.all(np.isfinite(v)) else f"|q_dot| = {np.abs(v).max():.3g} rad/s > sim.max_joint_speed = {vmax}"
             error = f"diverged at t = {t + dt:.4f} s: {bad} (|tau| was {np.abs(tau).max():.3g} N m)"
             break

@@ -1,0 +1,120 @@
+"""The closed loop: plant dynamics, the Lyapunov function as an oracle, divergence, limits."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from rfc.errors import DivergenceError
+from rfc.experiments import paper_config, simulate, with_changes
+from rfc.monitor import geometric_preconditions, lyapunov
+from rfc.setup import build
+from rfc.simulation import Plant, simulate as run_loop
+
+
+@pytest.fixture(scope="module")
+def paper_run():
+    """25 s of the paper's experiment: out of view, entry, w ramp, tracking."""
+    return simulate(paper_config(), duration=25.0)
+
+
+def test_plant_step_is_forward_dynamics(scara):
+    s = build(paper_config())
+    plant = Plant(s.plant)
+    rng = np.random.default_rng(0)
+    q, v, tau = rng.uniform(-1, 1, 2), rng.normal(size=2), rng.normal(size=2)
+    M = s.plant.mass_matrix(q)
+    C = s.plant.coriolis_matrix(q, v)
+    g = s.plant.gravity(q)
+    a = np.linalg.solve(M, tau - C @ v - g)
+    dt = 1e-3
+    q1, v1 = plant.step(q, v, tau, dt)
+    np.testing.assert_allclose(v1, v + dt * a, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(q1, q + dt * v1, rtol=1e-12, atol=1e-14)  # semi-implicit Euler
+    # tip state: position of the tool tip and its velocity J q̇
+    p, pv = plant.tip_state(q, v)
+    r, R, Jr, Jw = s.plant.kinematics(q)
+    np.testing.assert_allclose(p, r, atol=1e-14)
+    np.testing.assert_allclose(pv, Jr @ v, atol=1e-13)
+
+
+def test_lyapunov_never_rises(paper_run):
+    """Theorem (37): V̇ ≤ 0; over logged steps V may not rise beyond round-off."""
+    result, summary = paper_run
+    V = result.log["V"]
+    assert summary["entered_view_s"] is not None and summary["w_reached_1_s"] is not None, (
+        "the 25 s run must cover entry and the w ramp for this test to mean something")
+    assert np.diff(V).max() <= 1e-9 * V[0]
+    assert V[-1] < V[0]
+
+
+def test_lyapunov_terms_recomputed_independently(paper_run):
+    result, _ = paper_run
+    s = result.setup
+    log = result.log
+    i = len(log["t"]) // 2
+    M = pin.crba(s.plant.model, s.plant.model.createData(), log["q"][i])
+    M = np.triu(M) + np.triu(M, 1).T
+    kin = 0.5 * log["s_hat"][i] @ M @ log["s_hat"][i]
+    c = s.controller
+    dk = s.truth.theta_k - log["theta_k"][i]
+    V_terms = log["V_terms"][i]
+    np.testing.assert_allclose(V_terms[0], kin, rtol=1e-12)
+    np.testing.assert_allclose(V_terms[4], 0.5 * dk @ np.linalg.solve(c.L_k, dk), rtol=1e-10)
+    V, terms = lyapunov(result)
+    np.testing.assert_allclose(V, terms.sum(axis=1))
+
+
+def test_the_run_enters_the_view_and_tracks(paper_run):
+    result, summary = paper_run
+    assert summary["start_outside_view"] is True
+    assert summary["start_distance_outside_fov_m"] >= 0.05
+    log = result.log
+    late = log["t"] > summary["w_reached_1_s"] + 3.0
+    err = np.linalg.norm(log["x"][late] - log["x_d"][late], axis=1)
+    assert err.max() < 0.05  # V
+    assert set(np.unique(log["mode"]).astype(int)) >= {1, 2}
+    assert summary["preconditions"]["P0"] and summary["preconditions"]["P1"]
+    assert summary["peak_torque_fraction"] <= 1.0 and summary["peak_velocity_fraction"] <= 1.0
+
+
+def test_preconditions_detect_a_task_region_outside_the_external_one():
+    """P0 fails when the task boundary reaches outside the external region."""
+    s = build(with_changes(paper_config(), {"regions": {"xb_plus": [4.99, 4.9], "xb_minus": [1.0, -1.9]}}))
+    assert geometric_preconditions(s)["P0"] is False
+    assert geometric_preconditions(build(paper_config()))["P0"] is True
+
+
+def test_divergence_stops_with_message_and_keeps_the_log():
+    cfg = with_changes(paper_config(), {"gains": {"alpha_r": 1e-2}, "sim": {"max_joint_speed": 20.0}})
+    s = build(cfg)
+    with pytest.raises(DivergenceError, match=r"diverged at t = .* s: \|q_dot\|") as e:
+        run_loop(s, duration=5.0)
+    res = e.value.result
+    n = len(res.log["t"])
+    assert 0 < n < 5000
+    assert np.all(np.isfinite(res.log["q"])) and res.error
+    # the one-call API returns the partial result with the reason in the summary
+    result, summary = simulate(cfg, duration=5.0)
+    assert summary["diverged"] and "diverged at t" in summary["error"]
+    assert summary["sim_seconds"] == pytest.approx(res.log["t"][-1])
+
+
+def test_saturation_clips_to_the_urdf_limits():
+    cfg = with_changes(paper_config(), {"gains": {"alpha_r": 6e-5}, "sim": {"saturate": True}})
+    result, summary = simulate(cfg, duration=0.5)
+    eff = result.setup.known.effort_limit
+    assert np.all(np.abs(result.log["tau"]) <= eff + 1e-12)
+    assert np.any(np.abs(result.log["tau_cmd"]) > eff), "this start should command more than the limit"
+    assert summary["saturation"] is True and summary["saturated_steps"] > 0
+
+
+def test_camera_rate_holds_measurements():
+    cfg = with_changes(paper_config(), {"camera": {"sensor": {"rate_hz": 50.0}}, "start": {"q": [-0.3, 1.6]}})
+    result, _ = simulate(cfg, duration=0.2)
+    xm = result.log["x_meas"][:, 0]
+    assert np.all(np.isfinite(xm)), "this start is in view"
+    changes = np.flatnonzero(np.diff(xm) != 0) + 1
+    assert len(changes) >= 5
+    assert np.all(np.diff(changes) == 20)  # 1 kHz loop, 50 Hz camera
