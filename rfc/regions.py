@@ -118,8 +118,13 @@ def smoothstep5(u):
         return 0.0, 0.0
     if u >= 1.0:
         return 1.0, 0.0
-    u2 = u * u
-    return u2 * u * (10.0 - 15.0 * u + 6.0 * u2), 30.0 * u2 * (1.0 - 2.0 * u + u2)
+    # σ(u) = 1 − σ(1 − u): evaluate the half nearer 0 so that σ stays ≤ 1 and
+    # monotone in floating point just below u = 1
+    v = u if u <= 0.5 else 1.0 - u
+    v2 = v * v
+    s = v2 * v * (10.0 - 15.0 * v + 6.0 * v2)
+    ds = 30.0 * v2 * (1.0 - 2.0 * v + v2)
+    return (s, ds) if u <= 0.5 else (1.0 - s, ds)
 
 
 @njit(cache=True)
