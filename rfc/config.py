@@ -80,7 +80,6 @@ CAMERA = {
     "tilt_deg": _f(0.0, -60.0, 60.0),
     "tilt_axis": _vec(3, [1.0, 0.0, 0.0]),
     "focal_scale": _f(1.0, 0.0, lo_open=True),
-    "yaw_deg": _f(0.0, -180.0, 180.0),
 }
 
 SCHEMA: dict[str, Any] = {
