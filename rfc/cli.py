@@ -114,7 +114,7 @@ def comparison_table(rows: dict) -> str:
     fields = [("start outside view", "start_outside_view"), ("entered view (s)", "entered_view_s"),
               ("w reached 1 (s)", "w_reached_1_s"), ("RMS error, first period (V)", "rms_error_first_period_V"),
               ("RMS error, last period (V)", "rms_error_last_period_V"),
-              ("final |x - x_d| (V)", "final_error_V"),
+              ("final \\|x - x_d\\| (V)", "final_error_V"),
               ("max V increase / V(0)", "max_lyapunov_increase_relative"),
               ("final depth estimate (m)", "final_depth_estimate_m"), ("true depth (m)", "final_true_depth_m"),
               ("peak torque / limit", "peak_torque_fraction"), ("peak speed / limit", "peak_velocity_fraction"),
