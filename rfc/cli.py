@@ -63,6 +63,8 @@ def cmd_run(args) -> int:
     result, summary, folder = run(cfg, out=args.out, duration=args.duration, overwrite=args.overwrite,
                                   progress=Progress(cfg["name"], args.quiet), scene=not args.no_scene)
     print(f"[rfc] run written to {folder}/ ({_outputs(folder)})")
+    if (folder / "scene.html").exists():
+        print(f"[rfc] 3-D scene: {folder / 'scene.html'} (opens offline), or live: rfc view {folder}")
     _print_summary(summary, folder, args.quiet)
     return 1 if summary["diverged"] else 0
 
@@ -91,6 +93,8 @@ def cmd_paper(args) -> int:
             write_json(tmp / "comparison.json", rows)
             (tmp / "comparison.md").write_text(comparison_table(rows))
     print(f"[rfc] paper experiment written to {target}/ ({_outputs(target)})")
+    if (target / "scene.html").exists():
+        print(f"[rfc] 3-D scene: {target / 'scene.html'} (opens offline), or live: rfc view {target}")
     _print_summary(rows["regional_adaptive"], target, args.quiet)
     if args.compare:
         print(f"[rfc] comparison: {target / 'comparison.md'}; variants under {target / 'compare'}/")
