@@ -39,6 +39,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import pinocchio as pin
 from numba import njit
 
 from .errors import ConfigError, DepthEstimateError, SingularJacobianError
@@ -476,7 +477,12 @@ class RegionalController:
             thk_m[kin.idx_k] -= h * dthk
             thz_p[kin.idx_z] += h * dthz
             thz_m[kin.idx_z] -= h * dthz
-        self._core(t + h, q + h * qd, qd, x + h * xdot, xdot, seen, thk_p, thz_p, out_p)
-        self._core(t - h, q - h * qd, qd, x - h * xdot, xdot, seen, thk_m, thz_m, out_m)
+        if self.robot.nq == self.robot.nv:
+            q_p, q_m = q + h * qd, q - h * qd
+        else:  # continuous joints etc.: move on the configuration manifold
+            q_p = pin.integrate(self.robot.model, q, h * qd)
+            q_m = pin.integrate(self.robot.model, q, -h * qd)
+        self._core(t + h, q_p, qd, x + h * xdot, xdot, seen, thk_p, thz_p, out_p)
+        self._core(t - h, q_m, qd, x - h * xdot, xdot, seen, thk_m, thz_m, out_m)
         self._tau_a[:], self._dthk[:], self._dthz[:], self.diag[:] = saved
         return (out_p - out_m) / (2.0 * h)

@@ -149,15 +149,13 @@ class KinematicRegressors:
         self.robot = robot
         rng = np.random.default_rng(seed)
         n = robot.nv
-        lo = np.where(np.isfinite(robot.lower), robot.lower, -np.pi)
-        hi = np.where(np.isfinite(robot.upper), robot.upper, np.pi)
         G = np.empty((3, 4))
         Yk_rows, phi_rows = [], []
         all_k = np.arange(N_K)
         Yk = np.empty((2, N_K))
         phi = np.empty(N_Z)
         for _ in range(samples):
-            q = rng.uniform(lo, hi)
+            q = robot.random_state(rng)[0]  # inside the limits, normalized for continuous joints
             qd = rng.normal(size=n)
             x = rng.uniform(*image_range, size=2)
             r, R, Jr, Jw = robot.kinematics(q)

@@ -34,3 +34,15 @@ def test_new_run_dir_never_reuses_a_name(tmp_path):
     a.mkdir()
     b = new_run_dir(tmp_path, "paper")
     assert a != b and not b.exists() and b.name.startswith("paper-")
+
+
+def test_run_folder_has_ordinary_permissions(tmp_path):
+    import os
+
+    umask = os.umask(0o022)
+    try:
+        with RunFolder(tmp_path / "perm"):
+            pass
+    finally:
+        os.umask(umask)
+    assert (tmp_path / "perm").stat().st_mode & 0o777 == 0o755
