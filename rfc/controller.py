@@ -372,6 +372,7 @@ class RegionalController:
         self.qr_dd = np.zeros(self.n)
         self.s_hat = np.zeros(self.n)
         self.tau = np.zeros(self.n)
+        self.flange_position = np.full(3, np.nan)
         self._qr_d_prev = None
         self._det_prev = None
         self.status = STATUS_OK
@@ -379,6 +380,7 @@ class RegionalController:
     # ------------------------------------------------------------------ core
     def _core(self, t, q, qd, x, xdot, seen, thk_full, thz_full, qr_d_out):
         r, R, Jr, Jw = self.robot.kinematics(q)
+        self._r_last = r
         self.trajectory.evaluate(t, self._xv)
         status = control_core(self._P, self._N, self._nE, self._xv, qd, r, R, Jr, Jw, seen, x, xdot,
                               thk_full, thz_full, self.kin.idx_k, self.kin.idx_z, self.L_k, self.L_z,
@@ -426,6 +428,7 @@ class RegionalController:
             x = xdot = self._zero2
         qr_d = self.qr_d
         status = self._core(t, q, qd, x, xdot, seen, self._thk_full, self._thz_full, qr_d)
+        self.flange_position = self._r_last  # r(q) of this step, before any perturbed evaluation
         if not status and seen:
             det = self.diag[D_BMARGIN]
             if self._det_prev is not None and det * self._det_prev < 0.0:  # det B crossed zero

@@ -64,6 +64,9 @@ def test_lyapunov_terms_recomputed_independently(paper_run):
     np.testing.assert_allclose(V_terms[4], 0.5 * dk @ np.linalg.solve(c.L_k, dk), rtol=1e-10)
     V, terms = lyapunov(result)
     np.testing.assert_allclose(V, terms.sum(axis=1))
+    # the logged flange position is the known model's, at the logged q (not a perturbed one)
+    for j in (0, i, len(log["t"]) - 1):
+        np.testing.assert_allclose(log["r"][j], s.known.frame_position(log["q"][j], "flange"), atol=1e-14)
 
 
 def test_the_run_enters_the_view_and_tracks(paper_run):
