@@ -1,0 +1,1 @@
+../../urdf/scara_tool.urdf
