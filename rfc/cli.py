@@ -39,7 +39,7 @@ class Progress:
               file=sys.stderr, flush=True)
 
 
-def _print_summary(summary: dict, folder: Path, quiet: bool) -> None:
+def _print_summary(summary: dict, quiet: bool) -> None:
     if quiet:
         return
     for k in KEY_FIGURES:
@@ -65,12 +65,12 @@ def cmd_run(args) -> int:
     print(f"[rfc] run written to {folder}/ ({_outputs(folder)})")
     if (folder / "scene.html").exists():
         print(f"[rfc] 3-D scene: {folder / 'scene.html'} (opens offline), or live: rfc view {folder}")
-    _print_summary(summary, folder, args.quiet)
+    _print_summary(summary, args.quiet)
     return 1 if summary["diverged"] else 0
 
 
 def cmd_paper(args) -> int:
-    from .experiments import COMPARISONS, paper_config, run, save, simulate, with_changes
+    from .experiments import COMPARISONS, paper_config, save, simulate, with_changes
     from .results import RunFolder, new_run_dir, write_json
 
     base = paper_config()
@@ -95,7 +95,7 @@ def cmd_paper(args) -> int:
     print(f"[rfc] paper experiment written to {target}/ ({_outputs(target)})")
     if (target / "scene.html").exists():
         print(f"[rfc] 3-D scene: {target / 'scene.html'} (opens offline), or live: rfc view {target}")
-    _print_summary(rows["regional_adaptive"], target, args.quiet)
+    _print_summary(rows["regional_adaptive"], args.quiet)
     if args.compare:
         print(f"[rfc] comparison: {target / 'comparison.md'}; variants under {target / 'compare'}/")
         if not args.quiet:

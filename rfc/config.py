@@ -252,7 +252,6 @@ def load(path: str | Path) -> dict:
         raise ConfigError("config", str(path), f"valid TOML ({exc})") from None
     cfg = validate(data)
     cfg["_source"] = str(path.resolve())
-    cfg["_text"] = text
     return cfg
 
 
@@ -264,5 +263,4 @@ def loads(text: str) -> dict:
         raise ConfigError("config", "<string>", f"valid TOML ({exc})") from None
     cfg = validate(data)
     cfg["_source"] = ""
-    cfg["_text"] = text
     return cfg

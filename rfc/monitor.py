@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .regions import CartesianBox, ImageRegions
+from .regions import CartesianBox, ImageRegions, superellipse_points, task_boundary_points
 
 V_TERMS = ("kinetic", "P_O", "P_C", "theta_d", "theta_k", "theta_z")
 
@@ -51,23 +51,6 @@ def lyapunov(result) -> tuple[np.ndarray, np.ndarray]:
     return terms.sum(axis=1), terms
 
 
-def _task_boundary(reg: ImageRegions, xd: np.ndarray, n: int = 64) -> np.ndarray:
-    """Points on the four quarter-ellipses of the task region (13) about x_d."""
-    a = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
-    c, s = np.cos(a), np.sin(a)
-    rh = np.where(c >= 0, reg.xb_plus[0] - xd[0], xd[0] - reg.xb_minus[0])
-    rv = np.where(s >= 0, reg.xb_plus[1] - xd[1], xd[1] - reg.xb_minus[1])
-    return np.stack([xd[0] + rh * c, xd[1] + rv * s], axis=1)
-
-
-def _superellipse_boundary(centre, semi, n_E, n: int = 128) -> np.ndarray:
-    a = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
-    c, s = np.cos(a), np.sin(a)
-    e = 2.0 / n_E
-    return np.stack([centre[0] + semi[0] * np.sign(c) * np.abs(c) ** e,
-                     centre[1] + semi[1] * np.sign(s) * np.abs(s) ** e], axis=1)
-
-
 def desired_positions(setup, n: int = 90) -> np.ndarray:
     """Every x_d the trajectory can ask for: x_c + w x_v(t), w ∈ [0, 1], over one period."""
     tr = setup.trajectory
@@ -80,8 +63,9 @@ def geometric_preconditions(setup) -> dict[str, bool]:
     """P0, P1 (region geometry over the whole trajectory) and P5 (parameters)."""
     reg = setup.regions
     xds = desired_positions(setup)
-    p0 = all(max(reg.f_E(p) for p in _task_boundary(reg, xd)) < 0.0 for xd in xds)
-    ref = _superellipse_boundary(reg.x_E, reg.kappa * reg.a, reg.n_E)
+    p0 = all(max(reg.f_E(p) for p in task_boundary_points(xd, reg.xb_plus, reg.xb_minus, 64)) < 0.0
+             for xd in xds)
+    ref = superellipse_points(reg.x_E, reg.kappa * reg.a, reg.n_E, 128)
     p1 = all(max(reg.f_T(p, xd) for p in ref) <= 0.0 for xd in xds)
     c = setup.controller
     g = c.gains

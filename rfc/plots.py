@@ -38,6 +38,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Polygon, Rectangle
 
 from . import style
+from .regions import superellipse_points, task_boundary_points
 
 __all__ = [
     "plot_paths",
@@ -178,24 +179,6 @@ def _mode_collection(xy: np.ndarray, mode: np.ndarray, valid: np.ndarray | None 
 def _mode_handles(codes) -> list[Line2D]:
     return [Line2D([], [], color=_mode_colour(c), lw=2, label="tip: " + style.MODES.get(c, (f"mode {c}",))[0])
             for c in codes]
-
-
-def _superellipse(centre, semi, n_E: int, n: int = 256) -> np.ndarray:
-    """Boundary points of Σ_c ((x_c − centre_c)/semi_c)^{n_E} = 1."""
-    a = np.linspace(0.0, 2.0 * np.pi, n)
-    c, s = np.cos(a), np.sin(a)
-    e = 2.0 / n_E
-    return np.stack([centre[0] + semi[0] * np.sign(c) * np.abs(c) ** e,
-                     centre[1] + semi[1] * np.sign(s) * np.abs(s) ** e], axis=1)
-
-
-def _task_boundary(reg, xd, n: int = 256) -> np.ndarray:
-    """Boundary of the task region (13) about x_d: four quarter-ellipses reaching x_b±."""
-    a = np.linspace(0.0, 2.0 * np.pi, n)
-    c, s = np.cos(a), np.sin(a)
-    rh = np.where(c >= 0, reg.xb_plus[0] - xd[0], xd[0] - reg.xb_minus[0])
-    rv = np.where(s >= 0, reg.xb_plus[1] - xd[1], xd[1] - reg.xb_minus[1])
-    return np.stack([xd[0] + rh * c, xd[1] + rv * s], axis=1)
 
 
 def _desired_circle(setup, n: int = 200) -> np.ndarray:
@@ -399,8 +382,8 @@ def _draw_image_static(ax, s, final_xd=None, lw: float = 1.0, legend: list | Non
     reg = s.regions
     u0, u1, v0, v1 = s.camera.sensor
     ax.add_patch(Rectangle((u0, v0), u1 - u0, v1 - v0, fill=False, ec=style.FOV, lw=lw * 1.2))
-    ext = _superellipse(reg.x_E, reg.a, reg.n_E)
-    ref = _superellipse(reg.x_E, reg.kappa * reg.a, reg.n_E)
+    ext = superellipse_points(reg.x_E, reg.a, reg.n_E)
+    ref = superellipse_points(reg.x_E, reg.kappa * reg.a, reg.n_E)
     ax.plot(ext[:, 0], ext[:, 1], color=style.EXTERNAL, lw=lw)
     ax.plot(ref[:, 0], ref[:, 1], color=style.REFERENCE, lw=lw)
     circ = _desired_circle(s)
@@ -413,7 +396,7 @@ def _draw_image_static(ax, s, final_xd=None, lw: float = 1.0, legend: list | Non
                           label=f"reference region (11), $\\kappa_E$ = {reg.kappa:g}"),
                    Line2D([], [], color=style.DESIRED, lw=lw, ls="--", label="desired circle, centre $x_c$ (+)")]
     if final_xd is not None and np.all(np.isfinite(final_xd)):
-        tb = _task_boundary(reg, final_xd)
+        tb = task_boundary_points(final_xd, reg.xb_plus, reg.xb_minus)
         ax.plot(tb[:, 0], tb[:, 1], color=style.TASK, lw=lw)
         if legend is not None:
             legend.append(Line2D([], [], color=style.TASK, lw=lw, label="task region (13) about the final $x_d$"))

@@ -96,8 +96,8 @@ class ClosedLoop:
         self.advance(self.control()[4])
 
 
-#: logged signals: name -> (shape after the step axis, description)
 def _signals(n: int, nd: int, nk: int, nz: int) -> dict[str, tuple]:
+    """The logged signals: name -> (shape after the step axis, description)."""
     return {
         "t": ((), "time (s)"),
         "q": ((n,), "joint positions (rad)"),
@@ -168,7 +168,6 @@ def simulate(setup, duration: float | None = None, progress: Callable[[float, fl
     log = {k: np.full((n_log,) + shp, np.nan) for k, (shp, _) in spec.items()}
     vmax = sim["max_joint_speed"]
     diag = ctrl.diag
-    Pi = cam.projection_matrix
     next_progress = 1.0
     i = 0
     error = ""
@@ -187,7 +186,7 @@ def simulate(setup, duration: float | None = None, progress: Callable[[float, fl
             error = f"controller stopped at t = {k * dt:.4f} s: {exc}"
             break
         if logging:
-            ph = Pi[:, :3] @ p + Pi[:, 3]
+            x_true, Z_true = cam.project(p)
             log["t"][i] = t
             log["q"][i] = q
             log["qd"][i] = v
@@ -195,8 +194,8 @@ def simulate(setup, duration: float | None = None, progress: Callable[[float, fl
             log["tau_cmd"][i] = tau_cmd
             log["r"][i] = ctrl.flange_position
             log["r_t"][i] = p
-            log["x"][i] = ph[:2] / ph[2]
-            log["Z"][i] = ph[2]
+            log["x"][i] = x_true
+            log["Z"][i] = Z_true
             if meas is not None:
                 log["x_meas"][i] = meas.x
                 log["xd_meas"][i] = meas.x_dot

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from rfc.camera import Measurement
+from rfc.controller import D_W
 from rfc.errors import DepthEstimateError, SingularJacobianError
 from rfc.experiments import paper_config, with_changes
 from rfc.setup import build
@@ -111,7 +112,7 @@ def test_in_view_step_matches_reference(setup):
         np.testing.assert_allclose(dth[2], ref["dthd"], rtol=1e-6, atol=1e-11)
         # (25) and (26)-(27): s_q = B s_hat
         np.testing.assert_allclose(ref["sq_25"], ref["B"] @ ref["s_hat"], rtol=1e-9, atol=1e-12)
-        checked += abs(s.diag_w if hasattr(s, "diag_w") else c.diag[0]) > 0
+        checked += c.diag[D_W] > 0
     assert checked > 5, "too few samples had w > 0: the A block was barely exercised"
 
 
@@ -130,7 +131,7 @@ def test_out_of_view_only_the_cartesian_term_acts(setup):
     np.testing.assert_array_equal(c.theta_k, th[0])
     np.testing.assert_array_equal(c.theta_z, th[1])
     assert np.linalg.norm(qr_d) > 0, "the start is outside the box: the Cartesian term must act"
-    assert c.diag[0] == 0.0  # w = 0
+    assert c.diag[D_W] == 0.0  # w = 0
 
 
 def test_filtered_qr_dd_is_a_low_passed_difference(setup):

@@ -25,7 +25,7 @@ def test_partial_results_are_kept_on_error(tmp_path):
     with pytest.raises(ZeroDivisionError):
         with RunFolder(target) as tmp:
             (tmp / "log.npz").write_text("partial")
-            1 / 0
+            raise ZeroDivisionError("a run that fails half-way")
     assert (target / "log.npz").read_text() == "partial"
 
 

@@ -95,10 +95,8 @@ def save(folder: Path, result, summary: dict, figures: bool = True, scene: bool 
 
         save_figures(result, folder)
     if scene:
-        try:
-            from ..viz import save_scene
-        except ImportError:  # the scene module is optional until it exists
-            return
+        from ..viz import save_scene
+
         save_scene(result, folder)
 
 

@@ -63,6 +63,7 @@ import numpy as np
 
 from ..errors import ConfigError, RfcError
 from .. import style
+from ..regions import superellipse_points, task_boundary_points
 
 __all__ = [
     "LAYERS",
@@ -289,28 +290,6 @@ def _backproject(camera, x: np.ndarray, plane_point, plane_normal) -> np.ndarray
             except ConfigError:
                 pass
     return out
-
-
-def superellipse_points(centre, semi, n: int, count: int = 256) -> np.ndarray:
-    """(count, 2) points of Σ_c ((x_c − centre_c)/semi_c)^n = 1 (image units), closed loop.
-
-    x(θ) = centre + semi ⊙ (sgn cos θ |cos θ|^{2/n}, sgn sin θ |sin θ|^{2/n}).
-    """
-    th = np.linspace(0.0, 2.0 * np.pi, count)
-    c, s = np.cos(th), np.sin(th)
-    e = 2.0 / n
-    return np.stack([centre[0] + semi[0] * np.sign(c) * np.abs(c) ** e,
-                     centre[1] + semi[1] * np.sign(s) * np.abs(s) ** e], axis=1)
-
-
-def task_boundary_points(xd, xb_plus, xb_minus, count: int = 256) -> np.ndarray:
-    """(count, 2) points of the four-part task boundary f_T = 0 of (13) about ``xd``."""
-    th = np.linspace(0.0, 2.0 * np.pi, count)
-    c, s = np.cos(th), np.sin(th)
-    xd = np.asarray(xd, float)
-    su = np.where(c >= 0, xb_plus[0] - xd[0], xd[0] - xb_minus[0])
-    sv = np.where(s >= 0, xb_plus[1] - xd[1], xd[1] - xb_minus[1])
-    return np.stack([xd[0] + su * c, xd[1] + sv * s], axis=1)
 
 
 def _ribbon(points: np.ndarray, half_width: float, normal: np.ndarray,
