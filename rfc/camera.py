@@ -533,8 +533,9 @@ class PinholeCamera:
         v0: float = 0.0,
         skew: float = 0.0,
         sensor: Sequence[float],
+        roll_deg: float = 0.0,
     ) -> "PinholeCamera":
-        """A camera ``height`` metres above a horizontal plane, looking down, tilted.
+        """A camera ``height`` metres above a horizontal plane, looking down, tilted and rolled.
 
         World z is up; the motion plane is z = ``point_on_plane[2]``. Start from the
         untilted camera straight above ``point_on_plane`` (axes x_c = +x, y_c = −y,
@@ -551,9 +552,16 @@ class PinholeCamera:
         (0, sin, −cos)); depth then grows towards image −v (world +y). The image axes
         are carried along by the tilt (u along R_tilt x̂, v along −R_tilt ŷ).
 
+        Roll: ``roll_deg`` (degrees) turns the camera about its own optical axis z_c
+        (right-hand rule about z_c, applied last): its axes become
+        (x_c, y_c) ← (cos ψ x_c + sin ψ y_c, −sin ψ x_c + cos ψ y_c), so the image of
+        a fixed scene turns by −ψ about the principal point. The optical axis, the
+        camera centre and hence every depth are unchanged.
+
         Intrinsics and ``sensor`` as in :meth:`looking_at`.
         """
         p0 = _finite_array("point_on_plane", point_on_plane, (3,))
+        roll = _finite_float("roll_deg", roll_deg, "a finite angle in degrees")
         h = _positive("height", height, "metres above the plane")
         tilt = _finite_float("tilt_deg", tilt_deg, "a finite angle in degrees, |tilt_deg| < 90")
         if not abs(tilt) < 90.0:
@@ -563,7 +571,7 @@ class PinholeCamera:
             raise ConfigError("tilt_axis", tilt_axis, "a horizontal direction (z component 0)")
         th = math.radians(tilt)
         Rt = _rotation_about(axis, th)
-        R_wc = Rt @ np.diag([1.0, -1.0, -1.0])
+        R_wc = Rt @ np.diag([1.0, -1.0, -1.0]) @ _rotation_about(np.array([0.0, 0.0, 1.0]), math.radians(roll))
         c = p0 + (h / math.cos(th)) * (Rt @ np.array([0.0, 0.0, 1.0]))
         return cls.from_pose(
             R_wc, c, alpha_u=alpha_u, alpha_v=alpha_v, u0=u0, v0=v0, skew=skew, sensor=sensor
@@ -578,6 +586,7 @@ class PinholeCamera:
         tilt_axis=(1.0, 0.0, 0.0),
         *,
         focal_scale: float = 1.0,
+        roll_deg: float = 0.0,
     ) -> "PinholeCamera":
         """The paper's Hamamatsu PSD C5949 camera (spec section 7), posed as :meth:`tilted_above`.
 
@@ -587,13 +596,13 @@ class PinholeCamera:
         ``focal_scale`` (> 0, dimensionless) models a nominal camera whose focal
         scale is off (e.g. 1.1 for 10 % too long). Pose arguments: ``point_on_plane``
         (3,) m, ``height`` m, ``tilt_deg`` degrees (the paper's camera: 6.6),
-        ``tilt_axis`` (3,) horizontal.
+        ``tilt_axis`` (3,) horizontal, ``roll_deg`` degrees about the optical axis.
         """
         fs = _positive("focal_scale", focal_scale, "dimensionless")
         alpha = fs * PSD_FOCAL_LENGTH_M * PSD_VOLTS_PER_M
         return cls.tilted_above(
             point_on_plane, height, tilt_deg, tilt_axis,
-            alpha_u=alpha, alpha_v=alpha, sensor=PSD_SENSOR_V,
+            alpha_u=alpha, alpha_v=alpha, sensor=PSD_SENSOR_V, roll_deg=roll_deg,
         )
 
 

@@ -1,6 +1,6 @@
 """The ``rfc`` command.
 
-    rfc run CONFIG.toml [--out DIR] [--duration S] [--overwrite] [--quiet]
+    rfc run CONFIG.toml [--out DIR] [--compare] [--duration S] [--overwrite] [--quiet]
     rfc paper [--out DIR] [--compare] [--duration S] [--overwrite] [--quiet]
     rfc view RUN_DIR [--no-browser]
 
@@ -54,83 +54,39 @@ def _outputs(folder: Path) -> str:
 
 
 def cmd_run(args) -> int:
-    from .experiments import run
-
-    cfg_path = Path(args.config)
     from .config import load
 
-    cfg = load(cfg_path)
-    result, summary, folder = run(cfg, out=args.out, duration=args.duration, overwrite=args.overwrite,
-                                  progress=Progress(cfg["name"], args.quiet), scene=not args.no_scene)
-    print(f"[rfc] run written to {folder}/ ({_outputs(folder)})")
-    if (folder / "scene.html").exists():
-        print(f"[rfc] 3-D scene: {folder / 'scene.html'} (opens offline), or live: rfc view {folder}")
-    _print_summary(summary, args.quiet)
-    return 1 if summary["diverged"] else 0
+    return _run_config(load(Path(args.config)), args)
 
 
 def cmd_paper(args) -> int:
-    from .experiments import COMPARISONS, paper_config, save, simulate, with_changes
-    from .results import RunFolder, new_run_dir, write_json
+    from .experiments import paper_config
 
-    base = paper_config()
-    target = Path(args.out) if args.out else new_run_dir("runs", "paper")
-    rf = RunFolder(target, overwrite=args.overwrite)
-    rows = {}
-    with rf as tmp:
-        names = list(COMPARISONS) if args.compare else ["regional_adaptive"]
-        for name in names:
-            desc, changes = COMPARISONS[name]
-            cfg = with_changes(base, changes)
-            cfg["name"] = name if name != "regional_adaptive" else "paper"
-            result, summary = simulate(cfg, duration=args.duration, progress=Progress(name, args.quiet))
-            folder = tmp if name == "regional_adaptive" else tmp / "compare" / name
-            save(folder, result, summary, figures=True, scene=(name == "regional_adaptive") and not args.no_scene)
-            rows[name] = {"description": desc, **summary}
-            if not args.quiet:
-                print(f"[rfc] {name}: {desc}", file=sys.stderr)
-        if args.compare:
-            write_json(tmp / "comparison.json", rows)
-            (tmp / "comparison.md").write_text(comparison_table(rows))
-    print(f"[rfc] paper experiment written to {target}/ ({_outputs(target)})")
-    if (target / "scene.html").exists():
-        print(f"[rfc] 3-D scene: {target / 'scene.html'} (opens offline), or live: rfc view {target}")
-    _print_summary(rows["regional_adaptive"], args.quiet)
+    return _run_config(paper_config(), args)
+
+
+def _run_config(cfg: dict, args) -> int:
+    """One run, or with ``--compare`` the full method and its variants, into one folder."""
+    from .experiments import comparison_table, run, run_comparison
+
     if args.compare:
-        print(f"[rfc] comparison: {target / 'comparison.md'}; variants under {target / 'compare'}/")
+        rows, folder = run_comparison(cfg, out=args.out, duration=args.duration, overwrite=args.overwrite,
+                                      progress=lambda name: Progress(name, args.quiet), scene=not args.no_scene,
+                                      log=None if args.quiet else (lambda m: print(f"[rfc] {m}", file=sys.stderr)))
+        summary = rows["regional_adaptive"]
+    else:
+        _, summary, folder = run(cfg, out=args.out, duration=args.duration, overwrite=args.overwrite,
+                                 progress=Progress(cfg["name"], args.quiet), scene=not args.no_scene)
+    print(f"[rfc] {cfg['name']} written to {folder}/ ({_outputs(folder)})")
+    if (folder / "scene.html").exists():
+        print(f"[rfc] 3-D scene: {folder / 'scene.html'} (opens offline), or live: rfc view {folder}")
+    _print_summary(summary, args.quiet)
+    if args.compare:
+        print(f"[rfc] comparison: {folder / 'comparison.md'}, {folder / 'comparison.png'}; "
+              f"variants under {folder / 'compare'}/")
         if not args.quiet:
             print(comparison_table(rows))
-    return 1 if rows["regional_adaptive"]["diverged"] else 0
-
-
-def _fmt(v) -> str:
-    if v is None:
-        return "–"
-    if isinstance(v, bool):
-        return "yes" if v else "no"
-    if isinstance(v, float):
-        return f"{v:.3g}"
-    return str(v)
-
-
-def comparison_table(rows: dict) -> str:
-    """A Markdown table of the comparison's numbers, one column per variant."""
-    fields = [("start outside view", "start_outside_view"), ("entered view (s)", "entered_view_s"),
-              ("w reached 1 (s)", "w_reached_1_s"), ("RMS error, first period (V)", "rms_error_first_period_V"),
-              ("RMS error, last period (V)", "rms_error_last_period_V"),
-              ("final \\|x - x_d\\| (V)", "final_error_V"),
-              ("max V increase / V(0)", "max_lyapunov_increase_relative"),
-              ("final depth estimate (m)", "final_depth_estimate_m"), ("true depth (m)", "final_true_depth_m"),
-              ("peak torque / limit", "peak_torque_fraction"), ("peak speed / limit", "peak_velocity_fraction"),
-              ("stopped early", "diverged")]
-    names = list(rows)
-    out = ["| | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
-    for label, key in fields:
-        out.append(f"| {label} | " + " | ".join(_fmt(rows[n].get(key)) for n in names) + " |")
-    out.append("")
-    for n in names:
-        out.append(f"- **{n}**: {rows[n]['description']}" + (f" — {rows[n]['error']}" if rows[n].get("error") else ""))
-    return "\n".join(out) + "\n"
+    return 1 if summary["diverged"] else 0
 
 
 def cmd_view(args) -> int:
@@ -154,6 +110,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="run an experiment described in TOML")
     r.add_argument("config", help="experiment TOML file")
+    r.add_argument("--compare", action="store_true",
+                   help="also run the image-only, exact-kinematics and no-adaptation variants from the same start, "
+                        "with one overlay figure of their image errors (comparison.png)")
     common(r)
     r.set_defaults(func=cmd_run)
     pp = sub.add_parser("paper", help="the paper's experiment (config shipped with rfc)")

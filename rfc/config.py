@@ -80,6 +80,7 @@ CAMERA = {
     "tilt_deg": _f(0.0, -60.0, 60.0),
     "tilt_axis": _vec(3, [1.0, 0.0, 0.0]),
     "focal_scale": _f(1.0, 0.0, lo_open=True),
+    "roll_deg": _f(0.0, -180.0, 180.0),
 }
 
 SCHEMA: dict[str, Any] = {
@@ -123,6 +124,19 @@ SCHEMA: dict[str, Any] = {
         "centre": _vec(3),
         "half_width": _vec(3, positive=True),
         "constrain": Field("bools", [True, True, False], "3 booleans", length=3),
+        "potential": _choice("bounded", "bounded", "paper"),
+        "saturation_m": _f(0.05, 0.0, lo_open=True),
+        "fade_s": _f(3.0, 0.0),
+    },
+    "controller": {
+        "reference": _choice("clock", "clock", "paper"),
+        "T_w": _f(2.0, 0.0, lo_open=True),
+    },
+    "adaptation": {
+        "form": _choice("scaled", "scaled", "raw"),
+        "projection": Field("bool", True, "true or false"),
+        "depth_floor": _f(0.5, 0.0, 1.0, lo_open=True, hi_open=True),
+        "jacobian_margin": _f(0.1, 0.0, 1.0, lo_open=True, hi_open=True),
     },
     "trajectory": {
         "centre": _vec(2),

@@ -4,10 +4,28 @@ The simulator knows the truth, so V is evaluated at every logged step with the t
 inertia matrix M(q), the true image position x of the tip (also when the camera does
 not see it) and the true parameters θ (in the controller's base coordinates):
 
-    V = ½ ŝᵀ M ŝ + P_O(x) + P_C(r) + ½ Δθ_dᵀ L_d⁻¹ Δθ_d + ½ Δθ_kᵀ L_k⁻¹ Δθ_k + ½ Δθ_zᵀ L_z⁻¹ Δθ_z
+    V = ½ ŝᵀ M ŝ + P_O(x) + (1 − σ(ϑ/T_c)) P_C(r) + ½ Δθ_dᵀ L_d⁻¹ Δθ_d + ½ Δθ_kᵀ L_k⁻¹ Δθ_k + ½ Δθ_zᵀ L_z⁻¹ Δθ_z
 
-with Δθ = θ − θ̂. A term whose adaptation gain is zero (adaptation off) is left out
-of V: its Δθ is then constant and the proof does not cover the run.
+with Δθ = θ − θ̂ and the fade factor of spec 8.5 d (1 without a fade). A term whose
+adaptation gain is zero (adaptation off) is left out of V: its Δθ is then constant
+and the proof does not cover the run.
+
+The energy-balance oracle (spec 8.3): (37) is an equality, V̇ = −D with the
+dissipation D the controller reports (:class:`rfc.controller.RegionalController`),
+so per logged step
+
+    ρ_k = V_{k+1} − V_k + Δt · D_k − ΔE_proj,k − ΔE_Euler,k
+
+must vanish up to discretisation; ΔE_proj,k ≤ 0 is the change of the parameter
+energy caused by the projection at that step (from the logged corrections), and
+ΔE_Euler,k = ½ δᵀ L⁻¹ δ ≥ 0, δ = θ̂_{k+1} − θ̂_k − (projection), is the
+second-order term of the explicit-Euler update of θ̂: E(θ̂ + δ) − E(θ̂) =
+−δᵀ L⁻¹ Δθ + ½ δᵀ L⁻¹ δ, whose first part is what the proof cancels and whose second
+part grows with L (it is the discrete-time reason why too large an adaptation gain
+makes V rise). Both are known without the truth. The
+summary reports Σρ / Σ(Δt · D) as ``energy_residual``: a wrong update law breaks the
+cancellations of the proof and leaves a residual of the order of the dissipation
+itself, while "V never rises" cannot see it because V is mostly parameter energy.
 """
 
 from __future__ import annotations
@@ -40,7 +58,7 @@ def lyapunov(result) -> tuple[np.ndarray, np.ndarray]:
         PE, _ = reg.P_E(x)
         terms[i, 1] = g.k_p * g.alpha_x * (PT + PE)
         PC, _ = box.potential(log["r"][i])
-        terms[i, 2] = g.k_p * g.alpha_r * PC
+        terms[i, 2] = g.k_p * g.alpha_r * PC * (log["fade"][i] if "fade" in log else 1.0)
     for col, key, L, th in ((3, "theta_d", ctrl.L_d, truth.theta_d), (4, "theta_k", ctrl.L_k, truth.theta_k),
                             (5, "theta_z", ctrl.L_z, truth.theta_z)):
         if not L.any():
@@ -49,6 +67,58 @@ def lyapunov(result) -> tuple[np.ndarray, np.ndarray]:
         Linv = np.linalg.inv(L)
         terms[:, col] = 0.5 * np.einsum("ij,jk,ik->i", d, Linv, d)
     return terms.sum(axis=1), terms
+
+
+def parameter_energies(result, theta_k: np.ndarray, theta_z: np.ndarray) -> np.ndarray:
+    """½ Δθᵀ L⁻¹ Δθ of the kinematic and depth terms for rows of estimates (n_log,)."""
+    s = result.setup
+    ctrl, truth = s.controller, s.truth
+    out = np.zeros(len(theta_k))
+    for L, th, est in ((ctrl.L_k, truth.theta_k, theta_k), (ctrl.L_z, truth.theta_z, theta_z)):
+        if L.any():
+            d = th[None, :] - est
+            out += 0.5 * np.einsum("ij,jk,ik->i", d, np.linalg.inv(L), d)
+    return out
+
+
+def energy_balance(result, V: np.ndarray | None = None) -> dict:
+    """The oracle of spec 8.3: residual ρ per logged step and its summary numbers.
+
+    Returns ``rho`` (n_log − 1,), ``energy_residual`` = Σρ / Σ(Δt D),
+    ``energy_residual_max_step`` = max |ρ_k| / mean(Δt D) (the largest single step in
+    units of the mean dissipation per step), ``dissipated`` = Σ Δt D, and
+    ``projection_energy`` = Σ ΔE_proj (≤ 0), ``euler_energy`` = Σ ΔE_Euler (≥ 0).
+    Exact only with ``sim.log_every = 1``.
+    """
+    log = result.log
+    if V is None:
+        V, _ = lyapunov(result)
+    n = len(V)
+    if n < 2 or "dissipation" not in log:
+        return {"rho": np.zeros(0), "energy_residual": None, "energy_residual_max_step": None,
+                "dissipated": 0.0, "projection_energy": 0.0, "euler_energy": 0.0}
+    dt = np.diff(log["t"])
+    D = log["dissipation"][:-1]
+    # the projection at step k moved θ̂_{k+1} by c_k: ΔE = E(θ̂_{k+1}) − E(θ̂_{k+1} − c_k)
+    thk1, thz1 = log["theta_k"][1:], log["theta_z"][1:]
+    ck, cz = log["proj_k"][:-1], log["proj_z"][:-1]
+    moved = np.flatnonzero(np.any(ck != 0, axis=1) | np.any(cz != 0, axis=1))
+    dE = np.zeros(n - 1)
+    if moved.size:
+        dE[moved] = parameter_energies(result, thk1[moved], thz1[moved]) - \
+            parameter_energies(result, thk1[moved] - ck[moved], thz1[moved] - cz[moved])
+    ctrl = result.setup.controller
+    dEu = np.zeros(n - 1)
+    for key, L, pk in (("theta_d", ctrl.L_d, None), ("theta_k", ctrl.L_k, "proj_k"), ("theta_z", ctrl.L_z, "proj_z")):
+        if L.any():
+            d = np.diff(log[key], axis=0) - (log[pk][:-1] if pk else 0.0)
+            dEu += 0.5 * np.einsum("ij,jk,ik->i", d, np.linalg.inv(L), d)
+    rho = np.diff(V) + dt * D - dE - dEu
+    total = float(np.sum(dt * D))
+    mean = total / (n - 1)
+    return {"rho": rho, "energy_residual": float(rho.sum() / total) if total > 0 else None,
+            "energy_residual_max_step": float(np.abs(rho).max() / mean) if mean > 0 else None,
+            "dissipated": total, "projection_energy": float(dE.sum()), "euler_energy": float(dEu.sum())}
 
 
 def desired_positions(setup, n: int = 90) -> np.ndarray:

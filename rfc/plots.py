@@ -13,6 +13,7 @@ computed with :func:`rfc.monitor.lyapunov`.
 * :func:`plot_lyapunov` – V of eq. (34), its six terms and the increments ΔV.
 * :func:`camera_gif`    – animated image plane (Pillow, palette GIF).
 * :func:`save_figures`  – all of the above into a folder, each file written atomically.
+* :func:`plot_comparison` – the image errors of several runs of one config, overlaid.
 
 Colours come from :mod:`rfc.style`: the tip's path is coloured by the ``mode``
 signal (which feedback acts) everywhere. Image axes follow rfc.camera's
@@ -49,6 +50,7 @@ __all__ = [
     "camera_gif",
     "camera_frame",
     "save_figures",
+    "plot_comparison",
     "FIGURES",
 ]
 
@@ -895,3 +897,55 @@ def save_figures(run, folder) -> list[Path]:
     out.append(p)
     out.append(camera_gif(run, folder / "camera_view.gif"))
     return out
+
+
+# --------------------------------------------------------------------------- comparison overlay
+
+_VARIANT_STYLE = ("-", "--", "-.", ":")
+_VARIANT_COLOURS = ("#000000", "#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#8c564b")
+
+
+def plot_comparison(runs: dict, title: str = "") -> Figure:
+    """|x − x_d| (V, log scale) against time (s) for each run of ``runs`` (name -> run), overlaid.
+
+    Each line is the true image error (also where the tip is not seen); the legend
+    gives each variant's RMS error over the last period of the trajectory when it
+    was tracking by then.
+    """
+    fig = _figure(6.6, 3.8)
+    ax = fig.subplots()
+    lo, hi = np.inf, 0.0
+    for k, (name, run) in enumerate(runs.items()):
+        r = _Run(run)
+        if not r.n:
+            continue
+        err = np.linalg.norm(np.asarray(r.log["x"], float) - np.asarray(r.log["x_d"], float), axis=1)
+        pos = err[np.isfinite(err) & (err > 0)]
+        if pos.size:
+            lo, hi = min(lo, pos.min()), max(hi, pos.max())
+        period = r.setup.trajectory.period
+        label = name
+        if r.w_full is not None and r.T - period >= r.w_full:
+            last = (r.t >= r.T - period) & np.isfinite(err)
+            label += f" (RMS last period {np.sqrt(np.mean(err[last] ** 2)):.2g} V)"
+        else:
+            label += " (never tracked the whole trajectory)"
+        idx = _decimate(r.n, 4000)
+        ax.plot(r.t[idx], np.maximum(err[idx], 1e-12), lw=1.2, ls=_VARIANT_STYLE[k % 4],
+                color=_VARIANT_COLOURS[k % len(_VARIANT_COLOURS)], label=label)
+    if hi > 0:
+        ax.set_yscale("log")
+        ax.set_ylim(max(lo, hi * 1e-6) / 1.5, hi * 1.5)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel(r"$|x - x_d|$ (V)")
+    ax.set_title(title or "Image error of each variant, same start", fontsize=10)
+    ax.grid(True, lw=0.3, alpha=0.5)
+    ax.legend(fontsize=7, loc="upper right", framealpha=0.9)
+    return fig
+
+
+def save_comparison(runs: dict, path, title: str = "") -> Path:
+    """:func:`plot_comparison` into ``path`` (PNG), written atomically."""
+    path = Path(path)
+    _save_fig(plot_comparison(runs, title), path)
+    return path

@@ -142,11 +142,20 @@ def weight(x, xE, a, nE, kappa, delta, grad):
 
 
 @njit(cache=True)
-def cartesian_potential(r, rc, half, mask, N, grad):
-    """Σ_j [max(0, f_C,j)]^N / N and Δε_r of (20)–(21) (without k_p α_r).
+def cartesian_potential(r, rc, half, mask, N, Ps, grad):
+    """Σ_j ψ_j of (20) and Δε_r = Σ_j ∂ψ_j/∂r of (21), without k_p α_r.
 
     ``mask[j]`` is 1.0 for the constrained coordinates, 0.0 for the free ones.
-    Writes Δε_r (3,) into ``grad`` and returns Σ_j [max(0, f_C,j)]^N / N.
+    Per coordinate the paper's term is P_j = [max(0, f_C,j)]^N / N. With
+    ``Ps[j] == 0`` that is ψ_j = P_j (the paper's potential, eq. 20). With
+    ``Ps[j] > 0`` it is the *bounded* potential (spec 8.4 b)
+
+        ψ_j = 2N P_s [(1 + P_j/P_s)^{1/(2N)} − 1],   ∂ψ_j/∂P_j = (1 + P_j/P_s)^{1/(2N) − 1},
+
+    equal to P_j to first order near the box (P_j ≪ P_s) and growing linearly in
+    the distance far from it, so that its gradient saturates (see
+    :meth:`CartesianBox.saturated_gradient`). Writes Δε_r (3,) into ``grad`` and
+    returns Σ_j ψ_j.
     """
     P = 0.0
     for j in range(3):
@@ -156,8 +165,16 @@ def cartesian_potential(r, rc, half, mask, N, grad):
             f = e * e / (half[j] * half[j]) - 1.0
             if f > 0.0:
                 fN1 = f ** (N - 1)
-                P += fN1 * f / N
-                grad[j] = fN1 * 2.0 * e / (half[j] * half[j])
+                Pj = fN1 * f / N
+                gj = fN1 * 2.0 * e / (half[j] * half[j])
+                if Ps[j] > 0.0:
+                    ratio = 1.0 + Pj / Ps[j]
+                    b = ratio ** (1.0 / (2.0 * N))
+                    P += 2.0 * N * Ps[j] * (b - 1.0)
+                    grad[j] = gj * b / ratio
+                else:
+                    P += Pj
+                    grad[j] = gj
     return P
 
 
@@ -315,6 +332,9 @@ class ImageRegions:
         return S
 
 
+POTENTIALS = ("paper", "bounded")
+
+
 @dataclass(frozen=True)
 class CartesianBox:
     """The Cartesian region (19) of the flange: a box of half-widths ``half`` about ``centre``.
@@ -324,12 +344,18 @@ class CartesianBox:
         half: |r_b − r_c| per coordinate (m, 3, > 0 where constrained).
         mask: which coordinates are constrained (3 bools); a planar SCARA leaves z free.
         N: order of the potential (even integer ≥ 4).
+        potential: ``"paper"`` (eq. 20, grows like distance^{2N}) or ``"bounded"``
+            (spec 8.4 b: the paper's near the box, gradient saturating far from it).
+        saturation: for ``"bounded"``, the distance outside the box (m, > 0) at which
+            the paper's term P_j reaches P_s, where the gradient starts to saturate.
     """
 
     centre: np.ndarray
     half: np.ndarray
     mask: np.ndarray = field(default_factory=lambda: np.array([1.0, 1.0, 0.0]))
     N: int = 4
+    potential_kind: str = "paper"
+    saturation: float = 0.05
 
     def __post_init__(self):
         set_ = object.__setattr__
@@ -343,12 +369,31 @@ class CartesianBox:
             raise ConfigError("cartesian.half_width", self.half, "> 0 on every constrained coordinate")
         set_(self, "half", np.where(mask > 0, half, 1.0))
         set_(self, "N", _even_int("regions.N", self.N, 4))
+        if self.potential_kind not in POTENTIALS:
+            raise ConfigError("cartesian.potential", self.potential_kind, "one of " + ", ".join(map(repr, POTENTIALS)))
+        set_(self, "saturation", _positive("cartesian.saturation_m", self.saturation))
+        if self.potential_kind == "bounded":
+            h = self.half
+            fs = ((h + self.saturation) ** 2 - h ** 2) / h ** 2
+            set_(self, "Ps", np.where(mask > 0, fs ** self.N / self.N, 0.0))
+        else:
+            set_(self, "Ps", np.zeros(3))
 
     def potential(self, r) -> tuple[float, np.ndarray]:
-        """P_C/(k_p α_r) of (20) and Δε_r of (21)."""
+        """P_C/(k_p α_r) of (20) (or its bounded variant) and Δε_r of (21)."""
         g = np.empty(3)
-        P = cartesian_potential(np.asarray(r, float), self.centre, self.half, self.mask, self.N, g)
+        P = cartesian_potential(np.asarray(r, float), self.centre, self.half, self.mask, self.N, self.Ps, g)
         return P, g
+
+    def saturated_gradient(self) -> np.ndarray:
+        """lim |Δε_r,j| far from the box (m⁻¹) per coordinate: 2N P_s^{1−1/(2N)} / (h_j N^{1/(2N)}).
+
+        Infinite for the paper's potential (its gradient grows like distance^{2N−1}).
+        """
+        N = self.N
+        if self.potential_kind != "bounded":
+            return np.where(self.mask > 0, np.inf, 0.0)
+        return np.where(self.mask > 0, 2 * N * self.Ps ** (1 - 1 / (2 * N)) / (self.half * N ** (1 / (2 * N))), 0.0)
 
     def contains(self, r) -> bool:
         """True when every constrained f_C,j < 0 (the flange is inside the box)."""

@@ -21,12 +21,20 @@ import numpy as np
 
 from . import __version__
 from .errors import RfcError
-from .monitor import V_TERMS, lyapunov, preconditions
+from .monitor import V_TERMS, energy_balance, lyapunov, preconditions
 
 
 def _rms_window(t, err, t0, t1):
     m = (t >= t0 - 1e-12) & (t <= t1 + 1e-12)
     return float(np.sqrt(np.mean(err[m] ** 2))) if m.any() else None
+
+
+def _relative_change(theta: np.ndarray) -> float | None:
+    """‖θ̂(T) − θ̂(0)‖ / ‖θ̂(0)‖ over a logged run: how far the adaptation moved."""
+    if len(theta) < 2:
+        return None
+    n0 = float(np.linalg.norm(theta[0]))
+    return float(np.linalg.norm(theta[-1] - theta[0]) / n0) if n0 > 0 else None
 
 
 def git_revision() -> str:
@@ -50,6 +58,7 @@ def summarize(result) -> dict:
     V, terms = lyapunov(result)
     result.log["V"] = V
     result.log["V_terms"] = terms
+    eb = energy_balance(result, V)
     err = np.linalg.norm(log["x"] - log["x_d"], axis=1)
     period = s.trajectory.period
     full = np.flatnonzero(seen & (log["w"] >= 1.0 - 1e-12))
@@ -82,6 +91,16 @@ def summarize(result) -> dict:
         "lyapunov_final": float(V[-1]) if len(V) else None,
         "max_lyapunov_increase": float(dV.max()) if dV.size else 0.0,
         "max_lyapunov_increase_relative": float(dV.max() / V[0]) if dV.size and V[0] > 0 else None,
+        "energy_residual": eb["energy_residual"],
+        "energy_residual_max_step": eb["energy_residual_max_step"],
+        "energy_dissipated": eb["dissipated"],
+        "projection_energy": eb["projection_energy"],
+        "euler_energy": eb["euler_energy"],
+        "projected_steps": int(np.count_nonzero(np.any(log["proj_k"] != 0, axis=1) | np.any(log["proj_z"] != 0, axis=1))),
+        "theta_relative_change": {key: _relative_change(log[key]) for key in ("theta_d", "theta_k", "theta_z")},
+        "reference": cfg["controller"]["reference"],
+        "clock_final_s": float(log["clock"][-1]) if len(t) else None,
+        "fade_final": float(log["fade"][-1]) if len(t) else None,
         "lyapunov_terms_initial": dict(zip(V_TERMS, map(float, terms[0]))) if len(V) else {},
         "lyapunov_terms_final": dict(zip(V_TERMS, map(float, terms[-1]))) if len(V) else {},
         "final_depth_estimate_m": float(log["Z_hat"][seen][-1]) if seen.any() else None,

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .adaptation import GainScales, Projection, gain_scales
 from .camera import CameraSensor, PinholeCamera
 from .controller import Gains, RegionalController
 from .errors import ConfigError
@@ -44,7 +45,7 @@ def make_camera(c: dict, plane_height: float, key: str) -> PinholeCamera:
     """A camera from a ``[camera.true]`` / ``[camera.nominal]`` table (PSD preset)."""
     try:
         return PinholeCamera.psd([c["target"][0], c["target"][1], plane_height], c["height"], c["tilt_deg"],
-                                 c["tilt_axis"], focal_scale=c["focal_scale"])
+                                 c["tilt_axis"], focal_scale=c["focal_scale"], roll_deg=c["roll_deg"])
     except ConfigError as exc:  # re-key it to the config's dotted path
         raise ConfigError(f"{key}.{exc.key}", exc.value, exc.allowed) from None
 
@@ -78,6 +79,7 @@ class Setup:
     qd0: np.ndarray
     plane_point: np.ndarray
     plane_normal: np.ndarray
+    gain_scales: GainScales | None = None  # the scaled form's normalisations (nominal knowledge only)
 
 
 def build(cfg: dict) -> Setup:
@@ -122,20 +124,38 @@ def build(cfg: dict) -> Setup:
         raise ConfigError("regions.a", rg["a"], f"an external region inside the sensor {list(cam.sensor)} "
                           f"(x_E ± a spans {ext_lo.tolist()}..{ext_hi.tolist()})")
     cc = cfg["cartesian"]
-    box = CartesianBox(cc["centre"], cc["half_width"], [float(b) for b in cc["constrain"]], N=rg["N"])
+    box = CartesianBox(cc["centre"], cc["half_width"], [float(b) for b in cc["constrain"]], N=rg["N"],
+                       potential_kind=cc["potential"], saturation=cc["saturation_m"])
     tr = cfg["trajectory"]
     traj = CircleTrajectory(tuple(tr["centre"]), tr["radius"], tr["omega"])
-    gains = Gains(k_p=g["k_p"], alpha_x=g["alpha_x"], alpha_r=g["alpha_r"], K_s=g["K_s"], L_d=g["L_d"],
-                  L_k=g["L_k"], L_z=g["L_z"])
     kin = KinematicRegressors(known, image_range=(min(cam.sensor), max(cam.sensor)), seed=cfg["sim"]["seed"])
     base_d = known.base_dynamics(seed=cfg["sim"]["seed"])
     theta_d0 = base_d.reduce_parameters(known.dynamic_parameters() * cfg["dynamics"]["nominal_scale"])
     theta_k0, theta_z0 = kin.parameters(cam_nom.projection_matrix, np.array(tc["nominal_offset"]))
+    ad = cfg["adaptation"]
+    L = {key: g[key] for key in ("L_d", "L_k", "L_z")}
+    scales = None
+    if ad["form"] == "scaled":
+        for key in L:
+            if not isinstance(L[key], (int, float)) or L[key] < 0:
+                raise ConfigError(f"gains.{key}", L[key], "with adaptation.form = 'scaled', one rate gamma >= 0 "
+                                  "(1/s: a typical parameter moves by about gamma of its nominal size per second); "
+                                  "matrices need adaptation.form = 'raw'")
+        scales = gain_scales(known, kin, base_d, theta_d0, theta_k0, theta_z0, cam_nom.projection_matrix,
+                             np.array(tc["nominal_offset"]), regions, traj, g["k_p"], g["alpha_x"],
+                             seed=cfg["sim"]["seed"])
+        L = {"L_d": L["L_d"] * scales.N_d, "L_k": L["L_k"] * scales.N_k, "L_z": L["L_z"] * scales.N_z}
+    gains = Gains(k_p=g["k_p"], alpha_x=g["alpha_x"], alpha_r=g["alpha_r"], K_s=g["K_s"], **L)
     sim = cfg["sim"]
+    ctrl_args = dict(dt=sim["dt"], qr_dd=sim["qr_dd"], qr_dd_filter_s=sim["qr_dd_filter_s"],
+                     jacobian_tol=sim["jacobian_tol"], b_margin_tol=sim["b_margin_tol"],
+                     reference=cfg["controller"]["reference"], T_w=cfg["controller"]["T_w"], fade_s=cc["fade_s"])
     controller = RegionalController(known, kin, regions, box, traj, gains, theta_d0, theta_k0, theta_z0, base_d,
-                                    dt=sim["dt"], qr_dd=sim["qr_dd"], qr_dd_filter_s=sim["qr_dd_filter_s"],
-                                    jacobian_tol=sim["jacobian_tol"], b_margin_tol=sim["b_margin_tol"])
+                                    **ctrl_args)
+    if ad["projection"]:
+        controller.projection = Projection(kin, theta_k0, theta_z0, controller.L_k, controller.L_z,
+                                           depth_floor=ad["depth_floor"], jacobian_margin=ad["jacobian_margin"])
     th_k, th_z = kin.parameters(cam.projection_matrix, np.array(tc["true_offset"]))
     truth = Truth(base_d.reduce_parameters(plant.dynamic_parameters()), th_k, th_z, np.array(tc["true_offset"]))
     return Setup(cfg, known, plant, cam, cam_nom, sensor, kin, regions, box, traj, gains, controller, truth,
-                 q0, qd0, np.array([0.0, 0.0, h]), np.array([0.0, 0.0, 1.0]))
+                 q0, qd0, np.array([0.0, 0.0, h]), np.array([0.0, 0.0, 1.0]), scales)

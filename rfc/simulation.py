@@ -116,7 +116,13 @@ def _signals(n: int, nd: int, nk: int, nz: int) -> dict[str, tuple]:
         "Z": ((), "true depth of the tip (m)"),
         "Z_hat": ((), "estimated depth, NaN when not seen (m)"),
         "cond_J": ((), "sigma_min^2/sigma_max^2 of J_hat, NaN when not seen"),
-        "det_B": ((), "det B = 1 - c^T S x_v (1 when not seen)"),
+        "det_B": ((), "det B = 1 - c^T S x_v of the paper's law (1 for the clock and when not seen)"),
+        "clock": ((), "the trajectory clock theta (s of clock time)"),
+        "clock_rate": ((), "d theta/dt used at the step"),
+        "fade": ((), "fade factor 1 - sigma(theta/T_c) of the Cartesian term (1 without a fade)"),
+        "dissipation": ((), "D of (37) with the fade term: the predicted -dV/dt (W-like units of V per s)"),
+        "proj_k": ((nk,), "the projection's correction of theta_k at the step (base coordinates)"),
+        "proj_z": ((nz,), "the projection's correction of theta_z at the step (base coordinates)"),
         "s_hat": ((n,), "sliding vector s_hat = qd - qr_d (rad/s)"),
         "qr_d": ((n,), "reference velocity (rad/s)"),
         "theta_d": ((nd,), "dynamic parameter estimate (base coordinates)"),
@@ -179,6 +185,7 @@ def simulate(setup, duration: float | None = None, progress: Callable[[float, fl
             log["theta_d"][i] = ctrl.theta_d
             log["theta_k"][i] = ctrl.theta_k
             log["theta_z"][i] = ctrl.theta_z
+            log["clock"][i] = ctrl.clock
         q, v = loop.q, loop.v
         try:
             t, p, meas, tau_cmd, tau = loop.control()
@@ -208,6 +215,11 @@ def simulate(setup, duration: float | None = None, progress: Callable[[float, fl
             log["Z_hat"][i] = diag[D_ZHAT]
             log["cond_J"][i] = diag[D_COND]
             log["det_B"][i] = diag[D_BMARGIN]
+            log["clock_rate"][i] = ctrl.clock_rate
+            log["fade"][i] = ctrl.fade
+            log["dissipation"][i] = ctrl.dissipation
+            log["proj_k"][i] = ctrl.proj_k
+            log["proj_z"][i] = ctrl.proj_z
             log["s_hat"][i] = ctrl.s_hat
             log["qr_d"][i] = ctrl.qr_d
             i += 1

@@ -14,9 +14,63 @@ from rfc.experiments import paper_config, with_changes
 from rfc.setup import build
 
 
+PAPER_LAW = {"controller": {"reference": "paper"}, "cartesian": {"fade_s": 0.0}, "adaptation": {"projection": False}}
+
+
 @pytest.fixture(scope="module")
 def setup():
+    """The paper's experiment with the paper's reference law (25)-(27), no fade, no projection."""
+    return build(with_changes(paper_config(), PAPER_LAW))
+
+
+@pytest.fixture(scope="module")
+def clock_setup():
+    """The default config: the trajectory clock with the fade."""
     return build(paper_config())
+
+
+def smooth(u):
+    """σ(u) = 10u³ − 15u⁴ + 6u⁵ on [0, 1] and its derivative, written out."""
+    u = min(max(u, 0.0), 1.0)
+    return 10 * u**3 - 15 * u**4 + 6 * u**5, 30 * u**2 - 60 * u**3 + 30 * u**4
+
+
+def reference_clock_step(s, theta, q, qd, x, xdot, th_k, th_z, th_d, qr_dd):
+    """The clock law of spec 8.1 with the fade of 8.5 d, with matrices and pinv (no shortcuts)."""
+    c = s.controller
+    g = c.gains
+    reg, box, kin, robot, tr = s.regions, s.box, s.kin, s.known, s.trajectory
+    Tc, Tw = s.cfg["cartesian"]["fade_s"], s.cfg["controller"]["T_w"]
+    r, R, Jr, Jw = robot.kinematics(q)
+    _, dEr = box.potential(r)
+    sc, dsc = smooth(theta / Tc)
+    ar = g.alpha_r * (1.0 - sc)
+    J = kin.J_hat(x, q, th_k)
+    Z = kin.Z_hat(q, th_z)
+    tau_v = max(0.0, theta - Tc)
+    w, dw = smooth(tau_v / Tw)
+    dw = dw / Tw if theta > Tc else 0.0
+    xv = tr.radius * np.array([np.cos(tr.omega * tau_v), np.sin(tr.omega * tau_v)])
+    xvd = tr.omega * np.array([-xv[1], xv[0]])
+    xd = np.asarray(tr.centre) + w * xv
+    dxd_dtheta = dw * xv + w * xvd
+    gx, _ = reg.w(x)  # the clock rate g(x) = σ(−f_Er/δ)
+    _, gT = reg.P_T(x, xd)
+    _, gE = reg.P_E(x)
+    dEx = gT + gE
+    xb = np.where(x >= xd, reg.xb_plus, reg.xb_minus)
+    S = np.diag((xb - x) / (xb - xd))
+    xa = S @ (gx * dxd_dtheta)
+    Jp = np.linalg.pinv(J)
+    u = g.alpha_x * J.T @ dEx / Z + ar * Jr.T @ dEr
+    qr_d = Jp @ (Z * xa) - u
+    s_hat = qd - qr_d
+    Yd = robot.regressor(q, qd, qr_d, qr_dd)[:, c.idx_d]
+    tau = -g.k_p * u - c.K_s @ s_hat + Yd @ th_d
+    D = s_hat @ c.K_s @ s_hat + g.k_p * u @ u + g.k_p * g.alpha_r * (dsc / Tc) * gx * box.potential(r)[0]
+    return {"qr_d": qr_d, "tau": tau, "x_d": xd, "rate": gx, "dissipation": D,
+            "dthk": g.k_p * g.alpha_x * c.L_k @ kin.Y_k(x, q, qd).T @ dEx / Z,
+            "dthz": -g.k_p * g.alpha_x * c.L_z @ kin.Y_z(q, xdot).T @ dEx / Z}
 
 
 def reference_step(s, t, q, qd, x, xdot, th_k, th_z, th_d, qr_dd):
@@ -114,6 +168,50 @@ def test_in_view_step_matches_reference(setup):
         np.testing.assert_allclose(ref["sq_25"], ref["B"] @ ref["s_hat"], rtol=1e-9, atol=1e-12)
         checked += c.diag[D_W] > 0
     assert checked > 5, "too few samples had w > 0: the A block was barely exercised"
+
+
+def test_clock_step_matches_reference(clock_setup):
+    """The default law (spec 8.1 clock, 8.5 d fade) against the plain-numpy reading, at
+    clock values before, inside and after the fade (B = I: no det B anywhere)."""
+    s = clock_setup
+    c = s.controller
+    rng = np.random.default_rng(4)
+    Tc = s.cfg["cartesian"]["fade_s"]
+    moving = 0
+    for k in range(30):
+        c.reset()
+        c.clock = [0.0, 0.4 * Tc, 0.9 * Tc, Tc + 0.7, Tc + 5.0][k % 5]
+        theta = c.clock
+        q, x = random_in_view_state(s, rng)
+        qd = rng.normal(scale=0.3, size=2)
+        xdot = rng.normal(scale=0.5, size=2)
+        tau, qr_d, dth, th = controller_step(s, 7.0, q, qd, Measurement(x, xdot, 7.0))
+        ref = reference_clock_step(s, theta, q, qd, x, xdot, th[0], th[1], th[2], np.zeros(2))
+        np.testing.assert_allclose(qr_d, ref["qr_d"], rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(tau, ref["tau"], rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(c.diag[1:3], ref["x_d"], rtol=1e-12)
+        np.testing.assert_allclose(dth[0], ref["dthk"], rtol=1e-7, atol=1e-14)
+        np.testing.assert_allclose(dth[1], ref["dthz"], rtol=1e-7, atol=1e-14)
+        assert c.dissipation == pytest.approx(ref["dissipation"], rel=1e-9)
+        assert c.clock == pytest.approx(theta + c.dt * ref["rate"], abs=1e-15)  # ϑ̇ = g(x)
+        moving += ref["rate"] > 0 and theta > Tc
+    assert moving > 3, "too few samples with a moving x_d and g > 0"
+
+
+def test_clock_rewinds_out_of_view_after_the_fade(clock_setup):
+    """Leaving the view after the fade restarts the trajectory at ϑ = T_c and rewinds ϑ at rate 1."""
+    s = clock_setup
+    c = s.controller
+    Tc = s.cfg["cartesian"]["fade_s"]
+    c.reset()
+    c.clock = Tc + 4.0
+    c.step(1.0, s.q0.copy(), np.zeros(2), None)
+    assert c.clock == pytest.approx(Tc - c.dt)
+    assert c.fade == pytest.approx(1.0 - smooth(1.0)[0])  # the fade factor at ϑ = T_c: 0
+    for _ in range(int(round(Tc / c.dt)) + 5):
+        c.step(1.0, s.q0.copy(), np.zeros(2), None)
+    assert c.clock == 0.0 and c.fade == 1.0  # the whole Cartesian pull is back
+    c.reset()
 
 
 def test_out_of_view_only_the_cartesian_term_acts(setup):

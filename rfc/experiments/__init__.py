@@ -4,7 +4,9 @@
   writes its folder and returns ``(result, summary, folder)``.
 * :func:`paper_config` is the paper's experiment shipped with the package
   (``paper.toml`` beside this file); :data:`COMPARISONS` are the variants that
-  ``rfc paper --compare`` runs beside it.
+  ``rfc paper --compare`` and ``rfc run CONFIG --compare`` run beside it, and
+  :func:`run_comparison` runs them for any config.
+* :func:`shipped` names the shipped experiments (``paper``, ``rolled_camera``, ``ur5``).
 """
 
 from __future__ import annotations
@@ -17,6 +19,18 @@ from typing import Callable
 from .. import config as _config
 
 PAPER_TOML = Path(str(resources.files(__package__) / "paper.toml"))
+ROLLED_TOML = Path(str(resources.files(__package__) / "rolled_camera.toml"))
+
+
+def shipped(name: str) -> Path:
+    """The path of a shipped experiment TOML by name (``"paper"``, ``"rolled_camera"``, ``"ur5"``)."""
+    from ..errors import ConfigError
+
+    p = Path(str(resources.files(__package__) / f"{name}.toml"))
+    if not p.is_file():
+        names = sorted(q.stem for q in Path(str(resources.files(__package__))).glob("*.toml"))
+        raise ConfigError("experiment", name, "a shipped experiment: " + ", ".join(names))
+    return p
 
 #: name -> (description, changes to the config) for ``rfc paper --compare``
 COMPARISONS: dict[str, tuple[str, dict]] = {
@@ -117,3 +131,72 @@ def run(cfg, out: str | Path | None = None, duration: float | None = None, overw
     with rf as tmp:
         save(tmp, result, summary, figures=figures, scene=scene)
     return result, summary, target
+
+
+def run_comparison(cfg, out: str | Path | None = None, duration: float | None = None, overwrite: bool = False,
+                   progress: Callable | None = None, scene: bool = True, names=None, log=None):
+    """Run ``cfg`` and the variants of :data:`COMPARISONS` from the same start; write one folder.
+
+    The full method's run goes to the folder itself, each variant to
+    ``compare/NAME/``, plus ``comparison.json``, ``comparison.md`` (a table) and
+    ``comparison.png`` (the image errors of all variants overlaid). ``progress`` is
+    called as ``progress(name)`` and must return a progress callback for that run
+    (or ``None``). Returns ``(rows, folder)`` with rows name -> summary.
+    """
+    from ..plots import save_comparison
+    from ..results import RunFolder, new_run_dir, write_json
+
+    cfg = as_config(cfg)
+    target = Path(out) if out is not None else new_run_dir("runs", cfg["name"])
+    rf = RunFolder(target, overwrite=overwrite)
+    rows, results = {}, {}
+    names = list(COMPARISONS) if names is None else list(names)
+    with rf as tmp:
+        for name in names:
+            desc, changes = COMPARISONS[name]
+            c = with_changes(cfg, changes)
+            if name != "regional_adaptive":
+                c["name"] = f"{cfg['name']}-{name}"
+            result, summary = simulate(c, duration=duration, progress=progress(name) if progress else None)
+            folder = tmp if name == "regional_adaptive" else tmp / "compare" / name
+            save(folder, result, summary, figures=True, scene=(name == "regional_adaptive") and scene)
+            rows[name] = {"description": desc, **summary}
+            results[name] = result
+            if log is not None:
+                log(f"{name}: {desc}")
+        if len(names) > 1:
+            write_json(tmp / "comparison.json", rows)
+            (tmp / "comparison.md").write_text(comparison_table(rows))
+            save_comparison(results, tmp / "comparison.png", title=f"{cfg['name']}: image error of each variant")
+    return rows, target
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return f"{v:.3g}"
+    return str(v)
+
+
+def comparison_table(rows: dict) -> str:
+    """A Markdown table of the comparison's numbers, one column per variant."""
+    fields = [("start outside view", "start_outside_view"), ("entered view (s)", "entered_view_s"),
+              ("w reached 1 (s)", "w_reached_1_s"), ("RMS error, first period (V)", "rms_error_first_period_V"),
+              ("RMS error, last period (V)", "rms_error_last_period_V"),
+              ("final \\|x - x_d\\| (V)", "final_error_V"),
+              ("energy residual", "energy_residual"),
+              ("max V increase / V(0)", "max_lyapunov_increase_relative"),
+              ("final depth estimate (m)", "final_depth_estimate_m"), ("true depth (m)", "final_true_depth_m"),
+              ("peak torque / limit", "peak_torque_fraction"), ("peak speed / limit", "peak_velocity_fraction"),
+              ("stopped early", "diverged")]
+    names = list(rows)
+    out = ["| | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    for label, key in fields:
+        out.append(f"| {label} | " + " | ".join(_fmt(rows[n].get(key)) for n in names) + " |")
+    out.append("")
+    for n in names:
+        out.append(f"- **{n}**: {rows[n]['description']}" + (f" — {rows[n]['error']}" if rows[n].get("error") else ""))
+    return "\n".join(out) + "\n"

@@ -1,0 +1,241 @@
+"""Adaptation gains in a scale-free form, and the projection of the update laws (spec 8.2).
+
+Scale-free gains
+----------------
+The update laws (29)–(31) are θ̂˙ = L Yᵀ e with e = −ŝ (29) or e = ±k_p α_x Ẑ⁻¹ Δε_x
+(30)–(31). A raw L means nothing across robots and cameras: the spec measured θ̂_k
+moving 2·10⁻⁶ of its error in 60 s with L = 10⁻³. In the ``"scaled"`` form a gain
+γ (1/s) is turned into
+
+    L = γ · diag(s)² / (ȳ · ē),
+
+* s: the nominal magnitude of each base parameter, s_i = max(|θ̂_i(0)|, 0.05 max_j |θ̂_j(0)|)
+  (the floor lets a parameter the nominal model puts at zero, such as a rolled
+  camera's cross terms, move too);
+* ȳ: the RMS size of a scaled regressor column |Y_{:,i}| s_i over a nominal motion
+  (random joint configurations within the limits; for (30)–(31) the nominal tip
+  moving in the image at the trajectory's speed |ω| ρ; for (29) an energetic motion
+  of the arm, q̇ = q̇_r uniform within ±0.3 of the URDF's velocity limits and q̈_r
+  within ±0.3 of the accelerations its effort limits give, τ_max / diag M(q));
+* ē: the error signal's reference size: for (30)–(31) k_p α_x (k_T / b̄) / Z̄₀, the
+  task-region gradient half-way to the task boundary (b̄ its mean half-width, Z̄₀
+  the nominal depth); for (29) a tenth of the RMS joint speed limit of the URDF.
+
+Then the relative rate of a typical parameter, (θ̂˙_i/s_i), is about γ per second
+when the error signal is at its reference size: one number means "adapts within
+about 1/γ seconds" on any robot and camera. Everything here comes from nominal
+knowledge (known arm, nominal camera and tool, regions, trajectory), never from the
+truth. In the ``"raw"`` form L is the configured matrix as before.
+
+Projection
+----------
+After each explicit-Euler update θ̂⁺ = θ̂ + dt θ̂˙, the estimate is projected, in the
+metric of L⁻¹ (the metric of V's parameter terms), onto
+
+* the depth half-space  { θ_z : φ(q)ᵀ θ_z ≥ Z_min(q) },  Z_min(q) = ρ_Z · φ(q)ᵀ θ̂_z(0),
+* the Jacobian set      { θ_k : λ_min(sym(Ĵ(θ_k) Ĵ₀⁺)) ≥ ε },  Ĵ₀ = Ĵ(θ̂_k(0)),
+
+at the current state (q, x). Both are convex: the first is a half-space; the second
+is a super-level set of the concave function λ_min of a matrix affine in θ_k. The
+second guarantees rank Ĵ = 2 (a matrix whose symmetric part is positive definite is
+non-singular). The Jacobian set is reached by projecting onto its supporting
+half-space λ(θ̂⁺) + ∇λᵀ(θ − θ̂⁺) ≥ ε (which contains the set because λ_min is concave),
+repeated at most a few times.
+
+Why V̇ ≤ 0 survives: projecting a point p onto a closed convex set C in a norm
+‖·‖_{L⁻¹} gives ‖P(p) − θ‖ ≤ ‖p − θ‖ for every θ ∈ C (the obtuse-angle property), so
+if the truth θ lies in C the parameter energy ½ Δθᵀ L⁻¹ Δθ can only fall. This holds
+step by step even though C moves with the state. The truth lies in C when the
+true depth exceeds ρ_Z times the nominal one (ρ_Z = 0.5 by default) and when the
+true image Jacobian is the nominal one rotated by less than arccos(ε/k) and scaled by
+k (e.g. a camera rolled by 60° with its focal scale within ±20 %: sym(R(60°)) k = 0.5 k I
+≥ ε = 0.1 I): declared assumptions, documented in docs/theory.md.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .regressors import depth_features, kinematic_regressor, tip_velocity_basis
+
+FORMS = ("scaled", "raw")
+
+
+def nominal_magnitudes(theta0: np.ndarray, floor: float = 0.05) -> np.ndarray:
+    """s_i = max(|θ_i(0)|, floor · max_j |θ_j(0)|) (1 where everything is zero)."""
+    a = np.abs(np.asarray(theta0, float))
+    top = float(a.max()) if a.size else 0.0
+    if top == 0.0:
+        return np.ones_like(a)
+    return np.maximum(a, floor * top)
+
+
+@dataclass
+class GainScales:
+    """The normalisations of the scaled form: L_X = γ_X · N_X (each N_X diagonal)."""
+
+    N_d: np.ndarray
+    N_k: np.ndarray
+    N_z: np.ndarray
+    report: dict
+
+
+def gain_scales(known, kin, base_d, theta_d0, theta_k0, theta_z0, Pi_nominal, p_nominal, regions, trajectory,
+                k_p: float, alpha_x: float, seed: int = 0, samples: int = 64) -> GainScales:
+    """N_d, N_k, N_z of the scaled form from nominal knowledge only (see the module docstring).
+
+    Args: the known arm (:class:`rfc.robot.RobotModel`), its kinematic regressors and
+    dynamic base reduction, θ̂(0) in base coordinates, the *nominal* camera Π (3×4) and
+    tool offset (m), the image regions and trajectory, k_p, α_x and a seed.
+    """
+    rng = np.random.default_rng(seed)
+    n = known.nv
+    Pi = np.asarray(Pi_nominal, float)
+    p = np.asarray(p_nominal, float)
+    v_ref = abs(trajectory.omega) * trajectory.radius  # image speed of the trajectory (image units/s)
+    G = np.empty((3, 4))
+    phi = np.empty(13)
+    Yk = np.empty((2, kin.n_k))
+    Yk_all = np.empty((2, 36))
+    yk, yz, yd, qds, Zs = [], [], [], [], []
+    thk0_full = kin.embed_k(theta_k0)
+    tries = 0
+    while len(yk) < samples and tries < 20 * samples:
+        tries += 1
+        q = known.random_state(rng)[0]
+        r, R, Jr, Jw = known.kinematics(q)
+        rt = r + R @ p
+        h = Pi @ np.append(rt, 1.0)
+        if not h[2] > 0:
+            continue
+        Z = h[2]
+        x = np.clip(h[:2] / Z, regions.x_E - regions.a, regions.x_E + regions.a)
+        qd = rng.normal(size=n)
+        tip_velocity_basis(R, Jr, Jw, qd, G)
+        kinematic_regressor(x, G, np.arange(36), Yk_all)
+        xdot = (Yk_all @ thk0_full) / Z  # nominal image velocity
+        sp = float(np.linalg.norm(xdot))
+        if not sp > 1e-12:
+            continue
+        qd *= v_ref / sp
+        xdot *= v_ref / sp
+        tip_velocity_basis(R, Jr, Jw, qd, G)
+        kinematic_regressor(x, G, kin.idx_k, Yk)
+        yk.append(Yk.copy())
+        depth_features(r, R, phi)
+        yz.append(np.outer(xdot, phi[kin.idx_z]))
+        vd = 0.3 * np.asarray(known.velocity_limit, float) * rng.uniform(-1.0, 1.0, n)
+        ad = 0.3 * np.asarray(known.effort_limit, float) / np.diag(known.mass_matrix(q)) * rng.uniform(-1.0, 1.0, n)
+        yd.append(known.regressor(q, vd, vd, ad)[:, base_d.independent])
+        qds.append(qd)
+        Zs.append(Z)
+    if not yk:
+        raise ValueError("no joint configuration puts the nominal tool tip in front of the nominal camera")
+    s_k, s_z, s_d = (nominal_magnitudes(t) for t in (theta_k0, theta_z0, theta_d0))
+
+    def col_rms(Ys, s):
+        Y = np.stack(Ys)  # (samples, rows, cols)
+        return float(np.sqrt(np.mean(np.sum(Y ** 2, axis=1) * s[None, :] ** 2)))
+
+    b_bar = float(np.mean(np.concatenate([regions.xb_plus - np.asarray(trajectory.centre),
+                                          np.asarray(trajectory.centre) - regions.xb_minus])))
+    Z_bar = float(np.mean(Zs))
+    e_kz = k_p * alpha_x * regions.k_T / b_bar / Z_bar
+    vlim = np.asarray(known.velocity_limit, float)
+    e_d = 0.1 * float(np.sqrt(np.mean(vlim ** 2)))
+    y_k, y_z, y_d = col_rms(yk, s_k), col_rms(yz, s_z), col_rms(yd, s_d)
+    report = {"samples": len(yk), "image_speed": v_ref, "e_ref_kz": e_kz, "e_ref_d_rad_s": e_d,
+              "y_rms_k": y_k, "y_rms_z": y_z, "y_rms_d": y_d, "nominal_depth_m": Z_bar}
+    return GainScales(np.diag(s_d ** 2 / (y_d * e_d)), np.diag(s_k ** 2 / (y_k * e_kz)),
+                      np.diag(s_z ** 2 / (y_z * e_kz)), report)
+
+
+class Projection:
+    """Projection of θ̂_k, θ̂_z onto the convex sets of the module docstring (metric L⁻¹).
+
+    Args:
+        kin: :class:`rfc.regressors.KinematicRegressors`.
+        theta_k0, theta_z0: the nominal estimates (base coordinates).
+        L_k, L_z: the adaptation gains (a zero matrix switches that projection off).
+        depth_floor: ρ_Z, Z_min(q) = ρ_Z Ẑ(q, θ̂_z(0)) (0 < ρ_Z < 1).
+        jacobian_margin: ε > 0, the smallest λ_min(sym(Ĵ Ĵ₀⁺)) allowed.
+    """
+
+    def __init__(self, kin, theta_k0, theta_z0, L_k, L_z, depth_floor: float = 0.5,
+                 jacobian_margin: float = 0.1, iterations: int = 6):
+        self.kin = kin
+        self.theta_k0 = np.asarray(theta_k0, float)
+        self.theta_z0 = np.asarray(theta_z0, float)
+        self.L_k, self.L_z = L_k, L_z
+        self.on_k, self.on_z = bool(L_k.any()), bool(L_z.any())
+        self.depth_floor = float(depth_floor)
+        self.eps = float(jacobian_margin)
+        self.iterations = int(iterations)
+        self._phi = np.empty(13)
+        self._G = np.empty((3, 4))
+        self._Yk = np.empty((2, kin.n_k))
+
+    def depth(self, theta_z: np.ndarray, r, R) -> bool:
+        """Project θ̂_z (in place) onto φᵀθ_z ≥ ρ_Z φᵀθ̂_z(0); True if it moved."""
+        if not self.on_z:
+            return False
+        depth_features(r, R, self._phi)
+        f = self._phi[self.kin.idx_z]
+        zmin = self.depth_floor * float(f @ self.theta_z0)
+        gap = zmin - float(f @ theta_z)
+        if gap <= 0.0:
+            return False
+        Lf = self.L_z @ f
+        theta_z += Lf * (gap / float(f @ Lf))
+        return True
+
+    def jacobian_basis(self, x, R, Jr, Jw) -> np.ndarray:
+        """A (n_k, 2, n): ∂Ĵ/∂θ_i for each base parameter i at image point x."""
+        n = Jr.shape[1]
+        A = np.empty((self.kin.n_k, 2, n))
+        e = np.zeros(n)
+        for c in range(n):
+            e[:] = 0.0
+            e[c] = 1.0
+            tip_velocity_basis(R, Jr, Jw, e, self._G)
+            kinematic_regressor(x, self._G, self.kin.idx_k, self._Yk)
+            A[:, :, c] = self._Yk.T
+        return A
+
+    def jacobian(self, theta_k: np.ndarray, x, R, Jr, Jw) -> bool:
+        """Project θ̂_k (in place) onto λ_min(sym(Ĵ Ĵ₀⁺)) ≥ ε; True if it moved."""
+        if not self.on_k:
+            return False
+        A = self.jacobian_basis(np.asarray(x, float), R, Jr, Jw)
+        J0 = np.tensordot(self.theta_k0, A, axes=1)
+        G0 = J0 @ J0.T
+        if not np.linalg.det(G0) > 0:
+            return False
+        J0p = J0.T @ np.linalg.inv(G0)
+        B = np.einsum("iab,bc->iac", A, J0p)
+        B = 0.5 * (B + np.transpose(B, (0, 2, 1)))  # (n_k, 2, 2) symmetric
+        moved = False
+        for _ in range(self.iterations):
+            M = np.tensordot(theta_k, B, axes=1)
+            lam, vec = np.linalg.eigh(M)
+            if lam[0] >= self.eps - 1e-12:
+                break
+            v = vec[:, 0]
+            grad = np.einsum("a,iab,b->i", v, B, v)
+            Lg = self.L_k @ grad
+            den = float(grad @ Lg)
+            if not den > 0:
+                break
+            theta_k += Lg * ((self.eps - lam[0]) / den)
+            moved = True
+        return moved
+
+    def margin(self, theta_k: np.ndarray, x, R, Jr, Jw) -> float:
+        """λ_min(sym(Ĵ(θ_k) Ĵ₀⁺)) at image point x (for tests and reports)."""
+        A = self.jacobian_basis(np.asarray(x, float), R, Jr, Jw)
+        J0 = np.tensordot(self.theta_k0, A, axes=1)
+        J = np.tensordot(np.asarray(theta_k, float), A, axes=1)
+        M = J @ J0.T @ np.linalg.inv(J0 @ J0.T)
+        return float(np.linalg.eigvalsh(0.5 * (M + M.T))[0])
