@@ -389,11 +389,37 @@ class CartesianBox:
         """lim |Δε_r,j| far from the box (m⁻¹) per coordinate: 2N P_s^{1−1/(2N)} / (h_j N^{1/(2N)}).
 
         Infinite for the paper's potential (its gradient grows like distance^{2N−1}).
+        The bounded gradient overshoots this limit a little at a few saturation
+        distances before settling (:meth:`max_gradient` gives its supremum).
         """
         N = self.N
         if self.potential_kind != "bounded":
             return np.where(self.mask > 0, np.inf, 0.0)
         return np.where(self.mask > 0, 2 * N * self.Ps ** (1 - 1 / (2 * N)) / (self.half * N ** (1 / (2 * N))), 0.0)
+
+    def max_gradient(self, samples: int = 4000) -> np.ndarray:
+        """sup over the distance of |Δε_r,j| per coordinate (m⁻¹), from a dense 1-D profile.
+
+        Infinite for the paper's potential. For the bounded one it is the largest
+        reference speed factor the pull can ask for, anywhere: the speed bound of an
+        approach is α_r ‖J_r J_rᵀ‖ times this.
+        """
+        if self.potential_kind != "bounded":
+            return np.where(self.mask > 0, np.inf, 0.0)
+        out = np.zeros(3)
+        g = np.empty(3)
+        for j in range(3):
+            if self.mask[j] == 0:
+                continue
+            d = self.half[j] * np.geomspace(1e-4, 1e4, samples)
+            best = 0.0
+            for dj in d:
+                r = self.centre.copy()
+                r[j] += self.half[j] + dj
+                cartesian_potential(r, self.centre, self.half, self.mask, self.N, self.Ps, g)
+                best = max(best, abs(g[j]))
+            out[j] = best
+        return out
 
     def contains(self, r) -> bool:
         """True when every constrained f_C,j < 0 (the flange is inside the box)."""

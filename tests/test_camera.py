@@ -596,3 +596,26 @@ def test_raw_constructor_matches_preset():
     raw = PinholeCamera(_K(), R_down, T0, PSD_SENSOR_V)  # 1 m above the origin, looking down
     assert raw == PinholeCamera.psd((0.0, 0.0, 0.0), 1.0)
     np.testing.assert_allclose(raw.position, [0.0, 0.0, 1.0], atol=1e-15)
+
+
+@pytest.mark.parametrize("roll", [-170.0, -60.0, 25.0, 90.0])
+def test_roll_turns_the_image_about_the_principal_point_and_keeps_depth(roll):
+    """roll_deg turns the camera about its optical axis: the image of every point turns by −roll."""
+    base = PinholeCamera.psd([0.3, 0.4, 0.4], 1.1, 6.6, (1.0, 0.0, 0.0))
+    rolled = PinholeCamera.psd([0.3, 0.4, 0.4], 1.1, 6.6, (1.0, 0.0, 0.0), roll_deg=roll)
+    np.testing.assert_allclose(rolled.position, base.position, atol=1e-12)
+    np.testing.assert_allclose(rolled.optical_axis, base.optical_axis, atol=1e-12)
+    rng = np.random.default_rng(2)
+    a = math.radians(-roll)
+    Rimg = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+    for _ in range(20):
+        p = np.array([0.3, 0.4, 0.4]) + rng.uniform(-0.2, 0.2, 3)
+        x0, Z0 = base.project(p)
+        x1, Z1 = rolled.project(p)
+        assert Z1 == pytest.approx(Z0, rel=1e-12)
+        np.testing.assert_allclose(x1, Rimg @ x0, atol=1e-9)
+
+
+def test_roll_must_be_finite():
+    with pytest.raises(ConfigError, match="roll_deg"):
+        PinholeCamera.psd([0.3, 0.4, 0.4], 1.1, roll_deg=float("nan"))

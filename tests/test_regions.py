@@ -523,3 +523,42 @@ def test_non_numeric_scalar_refused_with_config_error(key, value):
     with pytest.raises(ConfigError) as info:
         ImageRegions(**{**GOOD, key: value})
     assert key in info.value.key and repr(value) in str(info.value)
+
+
+# ---------------------------------------------------------------- the bounded Cartesian potential (spec 8.4 b)
+
+
+@SETTINGS
+@given(box=boxes(), u=st.tuples(fl(-40, 40), fl(-40, 40), fl(-40, 40)), sat=fl(0.005, 0.1))
+def test_bounded_PC_gradient_is_its_potentials_and_saturates(box, u, sat):
+    b = CartesianBox(box.centre, box.half, box.mask, box.N, potential_kind="bounded", saturation=sat)
+    r = b.centre + np.asarray(u) * b.half  # up to 40 half-widths away
+    P, g = b.potential(r)
+    h = 1e-7 * float(b.half.min()) * max(1.0, float(np.max(np.abs(u))))
+    g_fd = central_gradient(lambda y: b.potential(y)[0], r, h)
+    assert_gradient(g, g_fd, scale=float(np.linalg.norm(g)) + 1e-9, rtol=1e-4)
+    # bounded: never steeper than its supremum (per coordinate), and never steeper than the paper's
+    assert np.all(np.abs(g) <= b.max_gradient() * (1 + 1e-3) + 1e-12)
+    _, g_paper = box.potential(r)
+    assert np.all(np.abs(g) <= np.abs(g_paper) * (1 + 1e-12) + 1e-300)
+
+
+def test_bounded_PC_is_the_papers_near_the_box_and_linear_far_away():
+    paper = CartesianBox([0.43, 0.25, 0.4], [0.06, 0.06, 1.0], [1, 1, 0], 4)
+    b = CartesianBox([0.43, 0.25, 0.4], [0.06, 0.06, 1.0], [1, 1, 0], 4, potential_kind="bounded", saturation=0.01)
+    near = np.array([0.43 + 0.0605, 0.25, 0.4])  # 0.5 mm outside
+    assert b.potential(near)[0] == pytest.approx(paper.potential(near)[0], rel=1e-3)
+    np.testing.assert_allclose(b.potential(near)[1], paper.potential(near)[1], rtol=1e-3)
+    g_lim = b.saturated_gradient()[0]
+    for d in (0.5, 1.0):  # far: the gradient is within 2 % of its limit, the potential grows linearly
+        g = b.potential([0.43 + d, 0.25, 0.4])[1][0]
+        assert g == pytest.approx(g_lim, rel=0.02)
+    P1, P2 = b.potential([0.43 + 1.0, 0.25, 0.4])[0], b.potential([0.43 + 2.0, 0.25, 0.4])[0]
+    assert (P2 - P1) / 1.0 == pytest.approx(g_lim, rel=0.02)
+
+
+def test_bounded_PC_rejects_a_bad_kind_or_saturation():
+    with pytest.raises(ConfigError, match="cartesian.potential"):
+        CartesianBox([0, 0, 0], [0.1, 0.1, 0.1], potential_kind="steep")
+    with pytest.raises(ConfigError, match="cartesian.saturation_m"):
+        CartesianBox([0, 0, 0], [0.1, 0.1, 0.1], potential_kind="bounded", saturation=-0.01)

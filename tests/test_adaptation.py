@@ -1,0 +1,138 @@
+"""Scale-free adaptation gains and the projection of the update laws (spec 8.2, rfc.adaptation)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rfc.adaptation import Projection, nominal_magnitudes
+from rfc.errors import ConfigError
+from rfc.experiments import paper_config, with_changes
+from rfc.setup import build
+
+
+@pytest.fixture(scope="module")
+def setup():
+    return build(paper_config())
+
+
+def energy(L, a, b):
+    d = a - b
+    return float(d @ np.linalg.solve(L, d))
+
+
+def in_view_state(s, rng):
+    while True:
+        q = s.q0 + rng.uniform(-0.6, 0.6, size=2) + np.array([0.6, -0.2])
+        x = s.camera.measure(s.plant.kinematics(q)[0])
+        if x is not None and s.regions.f_E(x) < 0:
+            return q, x
+
+
+def test_depth_projection_lands_on_the_floor_and_never_moves_away_from_any_admissible_theta(setup):
+    s = setup
+    c = s.controller
+    pr: Projection = c.projection
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        q, _ = in_view_state(s, rng)
+        r, R, _, _ = s.known.kinematics(q)
+        phi = s.kin.phi(q)
+        zmin = pr.depth_floor * phi @ c.theta_z0
+        theta = c.theta_z0 * rng.uniform(-1.0, 0.4)  # depth far below the floor
+        before = theta.copy()
+        assert pr.depth(theta, r, R)
+        assert phi @ theta == pytest.approx(zmin, rel=1e-10)
+        for _ in range(10):  # any θ* with φᵀθ* ≥ Z_min is no farther away after the projection
+            star = c.theta_z0 + rng.normal(scale=0.5, size=theta.size) * np.abs(c.theta_z0).max()
+            if phi @ star < zmin:
+                continue
+            assert energy(c.L_z, theta, star) <= energy(c.L_z, before, star) * (1 + 1e-12)
+        # a θ inside the set is left alone
+        ok = c.theta_z0.copy()
+        assert not pr.depth(ok, r, R) and np.array_equal(ok, c.theta_z0)
+
+
+def test_jacobian_projection_restores_the_margin_without_moving_away_from_admissible_thetas(setup):
+    s = setup
+    c = s.controller
+    pr: Projection = c.projection
+    rng = np.random.default_rng(1)
+    moved = 0
+    for _ in range(20):
+        q, x = in_view_state(s, rng)
+        _, R, Jr, Jw = s.known.kinematics(q)
+        # shrink and rotate the nominal estimate towards rank loss
+        theta = c.theta_k0 * rng.uniform(-0.3, 0.15) + rng.normal(scale=0.5, size=c.theta_k0.size)
+        before = theta.copy()
+        if pr.margin(theta, x, R, Jr, Jw) >= pr.eps:
+            continue
+        assert pr.jacobian(theta, x, R, Jr, Jw)
+        moved += 1
+        assert pr.margin(theta, x, R, Jr, Jw) >= pr.eps - 1e-6
+        J = s.kin.J_hat(x, q, theta)
+        assert np.linalg.matrix_rank(J) == 2
+        for _ in range(20):
+            star = c.theta_k0 * rng.uniform(0.3, 1.5) + rng.normal(scale=0.3, size=theta.size)
+            if pr.margin(star, x, R, Jr, Jw) < pr.eps:
+                continue
+            assert energy(c.L_k, theta, star) <= energy(c.L_k, before, star) * (1 + 1e-12)
+    assert moved >= 5
+
+
+def test_the_truth_is_inside_the_projection_sets_of_the_shipped_experiments(setup):
+    """The declared assumption, checked on the paper's truth: true depth ≥ ρ_Z Ẑ₀, margin of J ≥ ε."""
+    s = setup
+    c, pr = s.controller, s.controller.projection
+    rng = np.random.default_rng(2)
+    for _ in range(30):
+        q, x = in_view_state(s, rng)
+        _, R, Jr, Jw = s.known.kinematics(q)
+        phi = s.kin.phi(q)
+        assert phi @ s.truth.theta_z >= pr.depth_floor * phi @ c.theta_z0
+        assert pr.margin(s.truth.theta_k, x, R, Jr, Jw) >= pr.eps
+
+
+def test_scaled_gains_and_projection_never_see_the_truth():
+    """Changing the true tool, camera and inertias leaves every designed gain unchanged."""
+    a = build(paper_config())
+    b = build(with_changes(paper_config(), {
+        "tool": {"true_offset": [0.13, -0.05, 0.0], "true_mass": 0.2},
+        "camera": {"true": {"height": 0.9, "tilt_deg": 11.0, "roll_deg": 15.0, "focal_scale": 0.87,
+                            "target": [0.27, 0.45]}},
+    }))
+    assert not np.allclose(a.truth.theta_k, b.truth.theta_k)
+    for key in ("L_d", "L_k", "L_z"):
+        np.testing.assert_array_equal(getattr(a.controller, key), getattr(b.controller, key))
+    for key in ("N_d", "N_k", "N_z"):
+        np.testing.assert_array_equal(getattr(a.gain_scales, key), getattr(b.gain_scales, key))
+    assert a.gain_scales.report == b.gain_scales.report
+
+
+def test_scaled_gain_is_rate_times_the_normalisation(setup):
+    s = setup
+    g = s.cfg["gains"]
+    np.testing.assert_allclose(s.controller.L_k, g["L_k"] * s.gain_scales.N_k, rtol=1e-15)
+    np.testing.assert_allclose(s.controller.L_z, g["L_z"] * s.gain_scales.N_z, rtol=1e-15)
+    # each diagonal entry is γ s_i² / (ȳ ē): proportional to the nominal magnitude squared
+    s_k = nominal_magnitudes(s.controller.theta_k0)
+    ratio = np.diag(s.gain_scales.N_k) / s_k ** 2
+    np.testing.assert_allclose(ratio, ratio[0], rtol=1e-12)
+
+
+def test_scaled_form_refuses_a_matrix_and_names_the_key():
+    with pytest.raises(ConfigError, match="gains.L_k") as e:
+        build(with_changes(paper_config(), {"gains": {"L_k": [1.0] * 12}}))
+    assert "adaptation.form = 'raw'" in str(e.value)
+
+
+def test_raw_form_uses_the_matrices_as_given():
+    s = build(with_changes(paper_config(), {"adaptation": {"form": "raw"}, "gains": {"L_k": 0.5, "L_z": 0.7}}))
+    np.testing.assert_array_equal(s.controller.L_k, 0.5 * np.eye(12))
+    np.testing.assert_array_equal(s.controller.L_z, 0.7 * np.eye(5))
+    assert s.gain_scales is None
+
+
+def test_nominal_magnitudes_floor():
+    np.testing.assert_array_equal(nominal_magnitudes(np.array([2.0, 0.0, -0.5])), [2.0, 0.1, 0.5])
+    np.testing.assert_array_equal(nominal_magnitudes(np.zeros(3)), np.ones(3))
