@@ -3,7 +3,8 @@
 
 Nominal tool 0.05 m (true 0.102 m at 11.3°), nominal camera 1.6 m above the plane
 with a 40 % focal-scale error and its axis 10 cm off (true: 1.1 m, tilted 6.6°), for
-kinematic/depth adaptation gains L_k = L_z ∈ {0, 1e-3, 0.1, 1}. Prints a Markdown table.
+kinematic adaptation rates γ_k ∈ {0, 3, 10, 30} (scaled form, 1/s; γ_z and γ_d as
+shipped, and all three 0 in the first column). Prints a Markdown table.
 
     .venv/bin/python scripts/uncertainty_study.py
 """
@@ -17,15 +18,15 @@ HARD = {"tool": {"nominal_offset": [0.05, 0.0, 0.0]},
 KEYS = [("entered view (s)", "entered_view_s"), ("RMS error, last period (V)", "rms_error_last_period_V"),
         ("final \\|x − x_d\\| (V)", "final_error_V"), ("final depth estimate (m)", "final_depth_estimate_m"),
         ("true depth (m)", "final_true_depth_m"), ("peak torque / limit", "peak_torque_fraction"),
-        ("max V increase / V(0)", "max_lyapunov_increase_relative")]
+        ("max V increase / V(0)", "max_lyapunov_increase_relative"), ("energy residual", "energy_residual")]
 
 
 def main() -> None:
     cols = {}
-    for L in (0.0, 1e-3, 0.1, 1.0):
-        changes = {**HARD, "gains": {"L_k": L, "L_z": L}}
-        _, summary = simulate(with_changes(paper_config(), changes))
-        cols[f"L_k = L_z = {L:g}"] = summary
+    for L in (0.0, 3.0, 10.0, 30.0):
+        gains = {"L_k": L} if L else {"L_d": 0.0, "L_k": 0.0, "L_z": 0.0}
+        _, summary = simulate(with_changes(paper_config(), {**HARD, "gains": gains}))
+        cols[f"γ_k = {L:g}" if L else "no adaptation"] = summary
     print("| | " + " | ".join(cols) + " |")
     print("|---|" + "---|" * len(cols))
     for label, key in KEYS:
