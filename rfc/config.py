@@ -190,6 +190,47 @@ _TYPE_NAMES = {"float": "a number", "int": "an integer", "bool": "true or false"
                "matrix": "a number, a list of numbers or a list of lists"}
 
 
+def _matrix_problem(v, allow_zero: bool) -> str | None:
+    """Why a "matrix" value (number | diagonal list | list of lists) is not allowed, or None.
+
+    The size is checked when the controller is built (it needs the number of
+    parameters); everything else here, so the message quotes what was written.
+    """
+    sign = ">= 0" if allow_zero else "> 0"
+    off = " (0 switches the adaptation off)" if allow_zero else ""
+    if not isinstance(v, list):
+        if not math.isfinite(v):
+            return f"a finite number {sign}{off}"
+        if v < 0 or (v == 0 and not allow_zero):
+            return f"a number {sign}{off}"
+        return None
+    if not v:
+        return "a number, a non-empty list of numbers (the diagonal) or a square matrix; got an empty list"
+    if not isinstance(v[0], list):
+        if not all(math.isfinite(x) for x in v):
+            return "a list of finite numbers (the diagonal)"
+        if allow_zero and all(x == 0 for x in v):
+            return None
+        if not all(x > 0 for x in v):
+            return ("a diagonal with every entry > 0" + (", or all 0 to switch the adaptation off" if allow_zero
+                                                          else ""))
+        return None
+    n = len(v)
+    if any(len(row) != n for row in v):
+        return f"a square matrix: {n} rows of {n} numbers each (row lengths {[len(r) for r in v]})"
+    if not all(math.isfinite(x) for row in v for x in row):
+        return "a matrix of finite numbers"
+    if allow_zero and all(x == 0 for row in v for x in row):
+        return None
+    if any(abs(v[i][j] - v[j][i]) > 1e-9 * max(1.0, abs(v[i][j])) for i in range(n) for j in range(i)):
+        return "a symmetric matrix"
+    import numpy as np
+
+    if np.linalg.eigvalsh(np.array(v, dtype=float)).min() <= 0:
+        return "a symmetric positive definite matrix" + (", or all 0" if allow_zero else "")
+    return None
+
+
 def _validate(schema: dict, data: dict, prefix: str) -> dict:
     if not isinstance(data, dict):
         raise ConfigError(prefix.rstrip("."), data, "a table")
@@ -211,6 +252,10 @@ def _validate(schema: dict, data: dict, prefix: str) -> dict:
         v = data[key]
         if not _type_ok(spec.kind, v):
             raise ConfigError(dotted, v, f"{_TYPE_NAMES[spec.kind]}" + (f" ({spec.allowed})" if spec.allowed else ""))
+        if spec.kind == "matrix":
+            problem = _matrix_problem(v, allow_zero=">= 0" in spec.allowed)
+            if problem is not None:
+                raise ConfigError(dotted, v, problem)
         if spec.kind == "float":
             v = float(v)
         if spec.kind == "floats":

@@ -60,3 +60,40 @@ class DivergenceError(RfcError, RuntimeError):
     def __init__(self, message: str, result: Any = None):
         self.result = result
         super().__init__(message)
+
+
+class OutputError(RfcError):
+    """A run's output location cannot be written (or a file in it could not be).
+
+    Attributes: ``path`` (the folder or file) and ``reason`` (the operating
+    system's words, e.g. "Permission denied", or rfc's own).
+    """
+
+    def __init__(self, path: Any, reason: str, hint: str = ""):
+        self.path, self.reason = str(path), reason
+        super().__init__(f"cannot write '{self.path}': {reason}" + (f"; {hint}" if hint else ""))
+
+
+class IncompleteRunError(RfcError):
+    """A folder is not a complete run (interrupted, killed, or not a run at all).
+
+    Attribute ``folder``; the message says what is missing.
+    """
+
+    def __init__(self, folder: Any, reason: str):
+        self.folder = str(folder)
+        super().__init__(f"'{self.folder}' is not a run folder rfc can open: {reason}")
+
+
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C (SIGINT) or SIGTERM arrived; ``signum`` says which.
+
+    A subclass of KeyboardInterrupt (not of :class:`RfcError`), so that code that
+    cleans up on Ctrl-C cleans up on SIGTERM too. ``removed`` lists the partial
+    folders that were deleted on the way out.
+    """
+
+    def __init__(self, signum: int):
+        self.signum = signum
+        self.removed: list[str] = []
+        super().__init__(signum)

@@ -8,19 +8,24 @@ whole run or does not exist; an existing folder is never overwritten unless aske
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
+import glob
 import json
 import math
 import os
+import re
 import shutil
+import signal
 import subprocess
 import tempfile
+import threading
 from pathlib import Path
 
 import numpy as np
 
 from . import __version__
-from .errors import RfcError
+from .errors import IncompleteRunError, OutputError, RfcError
 from .monitor import V_TERMS, lyapunov, preconditions
 
 
@@ -113,7 +118,54 @@ def summarize(result) -> dict:
         "git_revision": git_revision(),
         "paper": cfg.get("paper", {}),
     }
+    false_s, first_s = precondition_false_s(result)
+    summary["precondition_false_s"] = false_s
+    summary["precondition_first_false_at_s"] = first_s
     return summary
+
+
+#: What each precondition of the proof (spec section 6) says, for people.
+PRECONDITIONS = {
+    "P0": "the task region lies inside the external region for every desired position",
+    "P1": "the reference region lies inside the task region",
+    "P2": "the reference region is reached only with the flange inside its box",
+    "P3": "the flange is inside its box only with the tip inside the external region",
+    "P4": "the estimated depth stays > 0 and the estimated image Jacobian well conditioned",
+    "P5": "N and n_E even, 0 < kappa < 1, every gain > 0, K_s and each L positive definite",
+}
+
+
+def precondition_false_s(result) -> tuple[dict, dict]:
+    """For how long (s) each of P2–P4 was false along the run, and when it first was.
+
+    Returns ``({"P2": s, "P3": s, "P4": s}, {"P2": t or None, ...})``. Each logged
+    step counts ``dt · log_every``; the tests are those of
+    :func:`rfc.monitor.preconditions` (P2: tip seen in the reference region with the
+    flange outside the box; P3: flange in the box with the tip not seen inside the
+    external region; P4: tip seen with Ẑ ≤ 0 or Ĵ's conditioning at or below
+    ``sim.jacobian_tol``). A run that stopped early makes P4 false at its last step.
+    """
+    s = result.setup
+    log = result.log
+    t = log["t"]
+    n = len(t)
+    if n == 0:
+        return {k: 0.0 for k in ("P2", "P3", "P4")}, {k: None for k in ("P2", "P3", "P4")}
+    reg, box = s.regions, s.box
+    x, seen = log["x"], log["seen"] > 0
+    in_ref = np.array([bool(seen[i]) and reg.f_Er(x[i]) <= 0.0 for i in range(n)], dtype=bool)
+    in_box = np.array([box.contains(r) for r in log["r"]], dtype=bool)
+    in_ext = np.array([bool(seen[i]) and reg.f_E(x[i]) < 0.0 for i in range(n)], dtype=bool)
+    with np.errstate(invalid="ignore"):
+        bad4 = seen & ~((log["Z_hat"] > 0) & (log["cond_J"] > s.cfg["sim"]["jacobian_tol"]))
+    if result.error:
+        bad4[-1] = True
+    step = s.cfg["sim"]["dt"] * s.cfg["sim"]["log_every"]
+    out, first = {}, {}
+    for key, bad in (("P2", in_ref & ~in_box), ("P3", in_box & ~in_ext), ("P4", bad4)):
+        out[key] = float(np.count_nonzero(bad) * step)
+        first[key] = float(t[np.flatnonzero(bad)[0]]) if bad.any() else None
+    return out, first
 
 
 def _clean(o):
@@ -140,47 +192,263 @@ def new_run_dir(parent: str | Path, name: str) -> Path:
         k += 1
 
 
-class RunFolder:
-    """Context manager: files go to a temporary folder renamed to ``target`` on success.
+#: The file written last into a run folder, just before it is renamed into place: a
+#: folder without it is not a complete run (``rfc view`` and :class:`LoadedRun` refuse it).
+MARKER = ".complete"
+_PARTIAL = re.compile(r"^\.(?P<name>.+)\.(?P<kind>tmp|old)-(?:(?P<pid>\d+)-)?")
 
-    If ``target`` exists it is refused unless ``overwrite`` (then it is replaced only
-    at the very end, when the new run is complete). On an exception the temporary
-    folder is still moved into place (with whatever was written, e.g. a partial log
-    of a diverged run) when ``keep_partial`` is set, else removed.
+
+def _reason(exc: OSError) -> str:
+    return exc.strerror or str(exc)
+
+
+def _pid_alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # exists, owned by someone else
+        return True
+    return True
+
+
+def partial_siblings(target: str | Path) -> list[Path]:
+    """Leftover temporary folders of runs named like ``target`` (``.NAME.tmp-*``, ``.NAME.old-*``).
+
+    They stay behind only when a process was killed with SIGKILL (or lost its power)
+    while writing that run; they are never runs.
+    """
+    target = Path(target)
+    try:
+        return sorted(p for p in target.parent.glob(f".{glob.escape(target.name)}.*-*")
+                      if _PARTIAL.match(p.name) and _PARTIAL.match(p.name)["name"] == target.name)
+    except OSError:
+        return []
+
+
+def _owner(p: Path) -> int | None:
+    m = _PARTIAL.match(p.name)
+    return int(m["pid"]) if m and m["pid"] else None
+
+
+@contextlib.contextmanager
+def _signals_deferred():
+    """Hold Ctrl-C and SIGTERM back for a few system calls (in the main thread).
+
+    A signal that arrives meanwhile is delivered, to the handler that was in place,
+    when the block ends, so a rename and its marker are never torn apart.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    got: list[int] = []
+    sigs = [signal.SIGINT, signal.SIGTERM]
+    old = {}
+    for sg in sigs:
+        old[sg] = signal.signal(sg, lambda signum, frame: got.append(signum))
+    try:
+        yield
+    finally:
+        for sg in sigs:
+            signal.signal(sg, old[sg])
+        for signum in got[:1]:
+            h = old[signum]
+            if callable(h):
+                h(signum, None)
+            elif h == signal.SIG_DFL:
+                os.kill(os.getpid(), signum)
+
+
+def mark_complete(folder: str | Path) -> None:
+    """Write the completion marker: the names and sizes of every file, as the last file."""
+    folder = Path(folder)
+    files = {str(p.relative_to(folder)): p.stat().st_size for p in sorted(folder.rglob("*"))
+             if p.is_file() and p.name != MARKER}
+    body = {"rfc_version": __version__, "completed": _dt.datetime.now().isoformat(timespec="seconds"),
+            "files": files}
+    tmp = folder / (MARKER + ".tmp")
+    with open(tmp, "w") as fh:
+        fh.write(json.dumps(body, indent=1) + "\n")
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, folder / MARKER)
+
+
+def check_complete(folder: str | Path) -> None:
+    """Raise :class:`IncompleteRunError` unless ``folder`` is a whole run written by rfc."""
+    folder = Path(folder)
+    m = _PARTIAL.match(folder.name)
+    if m:
+        raise IncompleteRunError(folder, f"it is the temporary folder of a run named '{m['name']}' that was "
+                                 "killed before it finished (rfc writes a run into .NAME.tmp-* and renames "
+                                 "it to NAME as its last step); it holds no usable run: delete it")
+    if not folder.exists():
+        extra = partial_siblings(folder)
+        hint = (f"; an interrupted run of that name left {', '.join(p.name for p in extra)} (not a run)"
+                if extra else "")
+        raise IncompleteRunError(folder, "no such folder" + hint)
+    if not folder.is_dir():
+        raise IncompleteRunError(folder, "it is a file, not a folder")
+    core = [f for f in ("config.toml", "log.npz", "summary.json") if not (folder / f).is_file()]
+    marker = folder / MARKER
+    if not marker.is_file():
+        what = f"missing {', '.join(core)}; " if core else ""
+        raise IncompleteRunError(folder, f"{what}it has no completion marker '{MARKER}' (rfc writes it last, "
+                                 "so the run was interrupted before it finished, or the folder was not written "
+                                 "by rfc run/paper): run it again")
+    try:
+        files = json.loads(marker.read_text())["files"]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise IncompleteRunError(folder, f"its completion marker '{MARKER}' is unreadable ({exc})") from None
+    for name, size in files.items():
+        p = folder / name
+        if not p.is_file():
+            raise IncompleteRunError(folder, f"'{name}' was written with the run but is missing now")
+        if p.stat().st_size != size:
+            raise IncompleteRunError(folder, f"'{name}' has {p.stat().st_size} bytes, the run wrote {size}")
+    if core:
+        raise IncompleteRunError(folder, f"missing {', '.join(core)}")
+
+
+class RunFolder:
+    """Context manager: files go to a temporary sibling renamed to ``target`` on success.
+
+    * Construction checks everything that can be checked before a run is spent: an
+      existing ``target`` is refused unless ``overwrite`` (and even then only a run
+      folder or an empty folder is replaced, never another kind of folder or a file);
+      a leftover ``.NAME.tmp-*`` of a killed run is explained (``overwrite`` clears it);
+      the parent folder is made writable-tested with a probe folder.
+    * The block writes into ``.NAME.tmp-PID-XXXX`` beside the target. On success the
+      completion marker (:data:`MARKER`) is written last and the folder renamed into
+      place; an existing target is replaced only then.
+    * On any exception, Ctrl-C or SIGTERM the temporary folder is removed, so a folder
+      under the final name is always complete. ``removed`` then lists what was
+      deleted (also set on a :class:`rfc.errors.Interrupted` as ``removed``).
+
+    Every ``OSError`` becomes an :class:`rfc.errors.OutputError` with the path and
+    the operating system's reason.
     """
 
-    def __init__(self, target: str | Path, overwrite: bool = False, keep_partial: bool = True):
+    def __init__(self, target: str | Path, overwrite: bool = False):
         self.target = Path(target)
         self.overwrite = overwrite
-        self.keep_partial = keep_partial
-        if self.target.exists() and not overwrite:
-            raise RfcError(f"output folder '{self.target}' already exists; rfc never overwrites a run unasked: "
-                           "choose another --out or pass --overwrite")
+        self.removed: list[str] = []
+        self.tmp: Path | None = None
+        t = self.target
+        if t.name in ("", ".", ".."):
+            raise OutputError(t, "a run folder needs a name of its own (not '.', '..' or a root)")
+        if _PARTIAL.match(t.name):
+            raise OutputError(t, "names like .NAME.tmp-* and .NAME.old-* are rfc's temporary folders")
+        if t.is_symlink() or t.exists():
+            self._check_replaceable()
+        self._stale = []
+        for p in partial_siblings(t):
+            pid = _owner(p)
+            if pid is not None and _pid_alive(pid):
+                raise OutputError(t, f"another rfc process (pid {pid}) is writing a run of that name now, "
+                                  f"into '{p}'", "wait for it or choose another --out")
+            self._stale.append(p)
+        if self._stale and not overwrite:
+            raise OutputError(t, "a run of that name was killed before it finished and left "
+                              + ", ".join(f"'{p}'" for p in self._stale)
+                              + " (a temporary folder, not a run)",
+                              "delete it, choose another --out, or pass --overwrite to clear it")
+        self._probe()
+
+    def _check_replaceable(self) -> None:
+        t = self.target
+        if not t.is_dir():
+            raise OutputError(t, "it exists and is not a folder (a file is in the way)",
+                              "choose another --out")
+        if not self.overwrite:
+            raise OutputError(t, "the folder already exists; rfc never overwrites a run unasked",
+                              "choose another --out or pass --overwrite")
+        try:
+            names = {p.name for p in t.iterdir()}
+        except OSError as exc:
+            raise OutputError(t, _reason(exc)) from None
+        if names and MARKER not in names and not {"config.toml", "summary.json"} <= names:
+            raise OutputError(t, "it exists and is not a run folder (no config.toml and summary.json); "
+                              "--overwrite replaces only run folders", "choose another --out")
+
+    def _probe(self) -> None:
+        """Make sure a folder can be created beside the target (before the run is spent)."""
+        parent = self.target.parent
+        anc = parent
+        while not anc.exists() and not anc.is_symlink() and anc != anc.parent:
+            anc = anc.parent
+        if not anc.is_dir():
+            raise OutputError(self.target, f"'{anc}' is a file, not a folder")
+        try:
+            d = tempfile.mkdtemp(prefix=f".{self.target.name}.probe-", dir=anc)
+            os.rmdir(d)
+        except OSError as exc:
+            raise OutputError(self.target, f"no folder can be created in '{anc}' ({_reason(exc)})",
+                              "choose another --out") from None
 
     def __enter__(self) -> Path:
-        self.target.parent.mkdir(parents=True, exist_ok=True)
-        self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.tmp-", dir=self.target.parent))
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(self.tmp, 0o777 & ~umask)  # mkdtemp makes it 0700; a run folder is an ordinary folder
+        try:
+            self.target.parent.mkdir(parents=True, exist_ok=True)
+            self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.tmp-{os.getpid()}-",
+                                             dir=self.target.parent))
+            umask = os.umask(0)
+            os.umask(umask)
+            os.chmod(self.tmp, 0o777 & ~umask)  # mkdtemp makes it 0700; a run folder is an ordinary folder
+        except OSError as exc:
+            raise OutputError(exc.filename or self.target.parent, _reason(exc)) from None
         return self.tmp
 
-    def __exit__(self, exc_type, exc, tb):
-        if exc_type is not None and not self.keep_partial:
-            shutil.rmtree(self.tmp, ignore_errors=True)
-            return False
-        if self.target.exists():
-            if not self.overwrite:
+    def _discard(self) -> None:
+        if self.tmp is not None and self.tmp.exists():
+            with _signals_deferred():
                 shutil.rmtree(self.tmp, ignore_errors=True)
-                raise RfcError(f"output folder '{self.target}' appeared while the run was going; "
-                               "the new run was not written")
-            old = self.target.with_name(f".{self.target.name}.old-{os.getpid()}")
-            os.rename(self.target, old)
-            os.rename(self.tmp, self.target)
+            self.removed.append(str(self.tmp))
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is not None:
+            self._discard()
+            if isinstance(exc, KeyboardInterrupt):
+                removed = getattr(exc, "removed", None)
+                if isinstance(removed, list):
+                    removed.extend(self.removed)
+                else:
+                    try:
+                        exc.removed = list(self.removed)
+                    except AttributeError:  # pragma: no cover
+                        pass
+            if isinstance(exc, OSError):
+                raise OutputError(exc.filename or self.target, _reason(exc),
+                                  "nothing was written under the final name") from exc
+            return False
+        try:
+            with _signals_deferred():
+                self._finish()
+        except BaseException as e:
+            self._discard()
+            if isinstance(e, OSError):
+                raise OutputError(e.filename or self.target, _reason(e),
+                                  "nothing was written under the final name") from e
+            raise
+        return False
+
+    def _finish(self) -> None:
+        mark_complete(self.tmp)
+        for p in self._stale:
+            shutil.rmtree(p, ignore_errors=True)
+            self.removed.append(str(p))
+        t = self.target
+        if t.exists() or t.is_symlink():
+            if not self.overwrite:
+                raise OutputError(t, "the folder appeared while the run was going; the new run was not written")
+            old = t.with_name(f".{t.name}.old-{os.getpid()}-{os.urandom(3).hex()}")
+            os.rename(t, old)
+            os.rename(self.tmp, t)
             shutil.rmtree(old, ignore_errors=True)
         else:
-            os.rename(self.tmp, self.target)
-        return False
+            os.rename(self.tmp, t)
+        self.tmp = None
 
 
 def write_json(path: Path, obj) -> None:
@@ -213,9 +481,7 @@ class LoadedRun:
         from .setup import build
 
         self.folder = Path(folder)
-        missing = [f for f in ("config.toml", "log.npz", "summary.json") if not (self.folder / f).is_file()]
-        if missing:
-            raise RfcError(f"'{self.folder}' is not a run folder: missing {', '.join(missing)}")
+        check_complete(self.folder)
         self.cfg = load(self.folder / "config.toml")
         self.setup = build(self.cfg)
         with np.load(self.folder / "log.npz") as z:

@@ -110,7 +110,149 @@ def _capture_fd2() -> Iterator[list[str]]:
 
 
 def _is_xml(urdf: object) -> bool:
-    return isinstance(urdf, str) and "<robot" in urdf
+    return isinstance(urdf, str) and ("<robot" in urdf or urdf.lstrip().startswith("<"))
+
+
+#: The joint types of the URDF specification (urdfdom knows no others).
+JOINT_TYPES = ("revolute", "continuous", "prismatic", "fixed", "floating", "planar")
+
+
+def _floats(el, attr: str, n: int, what: str, default: str | None = None) -> list[float]:
+    text = el.get(attr, default)
+    if text is None:
+        raise URDFError(f"{what} has no '{attr}' attribute")
+    try:
+        vals = [float(x) for x in text.split()]
+    except ValueError:
+        raise URDFError(f"{what}: {attr}=\"{text}\" is not {n} number{'s' if n > 1 else ''}") from None
+    if len(vals) != n or not all(np.isfinite(vals)):
+        raise URDFError(f"{what}: {attr}=\"{text}\" is not {n} finite number{'s' if n > 1 else ''}")
+    return vals
+
+
+def _check_inertial(link_name: str, inertial) -> None:
+    what = f"link '{link_name}': <inertial>"
+    mass_el = inertial.find("mass")
+    if mass_el is None:
+        raise URDFError(f"{what} has no <mass> element")
+    (m,) = _floats(mass_el, "value", 1, f"{what} <mass>")
+    if m < 0:
+        raise URDFError(f"{what} <mass value=\"{mass_el.get('value')}\"> is negative; a mass is >= 0 kg")
+    I_el = inertial.find("inertia")
+    if I_el is None:
+        if m > 0:
+            raise URDFError(f"{what} has a mass but no <inertia> element")
+        return
+    g = {k: _floats(I_el, k, 1, f"{what} <inertia>")[0] for k in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")}
+    Imat = np.array([[g["ixx"], g["ixy"], g["ixz"]], [g["ixy"], g["iyy"], g["iyz"]], [g["ixz"], g["iyz"], g["izz"]]])
+    if m == 0:
+        if np.any(Imat != 0):
+            raise URDFError(f"{what} has <mass value=\"0\"> but a non-zero <inertia>; give the link its mass, "
+                            "or zero inertia for a massless frame")
+        return
+    eig = np.linalg.eigvalsh(Imat)
+    scale = max(float(np.abs(eig).max()), 1e-300)
+    if eig.min() <= 1e-12 * scale:
+        raise URDFError(f"{what} <inertia> of a {m:g} kg body is not positive definite (principal moments "
+                        f"{', '.join(f'{e:.3g}' for e in eig)} kg m^2); a body with mass has three moments > 0")
+    if eig[0] + eig[1] < eig[2] * (1.0 - 1e-6):
+        raise URDFError(f"{what} <inertia> is not physically consistent: the principal moments "
+                        f"{', '.join(f'{e:.3g}' for e in eig)} kg m^2 break the triangle inequality "
+                        "(the two smaller must add up to at least the largest)")
+
+
+def _check_urdf_xml(xml: str, where: str) -> None:
+    """Check a URDF's structure and numbers before urdfdom reads it; URDFError naming the element.
+
+    urdfdom accepts negative masses, non-positive inertias and, when a number does
+    not parse, drops the whole <inertial> with only a message on stderr (docs/quirks.md).
+    What urdfdom itself refuses with a message naming the element (a joint without
+    limits, a missing parent link, two roots) is left to it.
+    """
+    from lxml import etree
+
+    parser = etree.XMLParser(resolve_entities=False, no_network=True, huge_tree=False)
+    try:
+        root = etree.fromstring(xml.encode("utf-8"), parser)
+    except etree.XMLSyntaxError as exc:
+        raise URDFError(f"invalid URDF ({where}): not well-formed XML: {exc}") from None
+    except ValueError as exc:  # e.g. an encoding declaration lxml refuses
+        raise URDFError(f"invalid URDF ({where}): {exc}") from None
+    if root.tag != "robot":
+        raise URDFError(f"invalid URDF ({where}): the root element is <{root.tag}>; a URDF's is <robot>")
+    links: set[str] = set()
+    for el in root.findall("link"):
+        name = el.get("name")
+        if not name:
+            raise URDFError(f"invalid URDF ({where}): a <link> (line {el.sourceline}) has no name")
+        if name in links:
+            raise URDFError(f"invalid URDF ({where}): two links are named '{name}'")
+        links.add(name)
+        for inertial in el.findall("inertial"):
+            try:
+                _check_inertial(name, inertial)
+            except URDFError as exc:
+                raise URDFError(f"invalid URDF ({where}): {exc}") from None
+    if not links:
+        raise URDFError(f"invalid URDF ({where}): no <link> element")
+    joints: set[str] = set()
+    for el in root.findall("joint"):  # not <transmission><joint name=...>
+        name = el.get("name")
+        if not name:
+            raise URDFError(f"invalid URDF ({where}): a <joint> (line {el.sourceline}) has no name")
+        what = f"joint '{name}'"
+        if name in joints:
+            raise URDFError(f"invalid URDF ({where}): two joints are named '{name}'")
+        joints.add(name)
+        jtype = el.get("type")
+        if jtype not in JOINT_TYPES:
+            raise URDFError(f"invalid URDF ({where}): {what} has type {jtype!r}; a URDF joint is one of "
+                            + ", ".join(JOINT_TYPES))
+        # a missing or unknown parent/child link: urdfdom's own message names both (kept)
+        try:
+            origin = el.find("origin")
+            if origin is not None:
+                _floats(origin, "xyz", 3, f"{what} <origin>", "0 0 0")
+                _floats(origin, "rpy", 3, f"{what} <origin>", "0 0 0")
+            axis = el.find("axis")
+            if axis is not None and jtype in ("revolute", "continuous", "prismatic", "planar"):
+                if np.linalg.norm(_floats(axis, "xyz", 3, f"{what} <axis>")) == 0:
+                    raise URDFError(f"{what} <axis xyz=\"{axis.get('xyz')}\"> is the zero vector")
+            limit = el.find("limit")
+            if limit is not None and jtype in ("revolute", "prismatic", "continuous"):
+                vals = {}
+                for attr in ("lower", "upper", "effort", "velocity"):
+                    if limit.get(attr) is not None:
+                        (vals[attr],) = _floats(limit, attr, 1, f"{what} <limit>")
+                for attr in ("effort", "velocity"):
+                    if vals.get(attr, 0.0) < 0:
+                        raise URDFError(f"{what} <limit {attr}=\"{limit.get(attr)}\"> is negative")
+                if jtype != "continuous" and vals.get("lower", 0.0) > vals.get("upper", 0.0):
+                    raise URDFError(f"{what} <limit lower=\"{limit.get('lower')}\" upper=\"{limit.get('upper')}\">: "
+                                    "lower is above upper")
+        except URDFError as exc:
+            raise URDFError(f"invalid URDF ({where}): {exc}") from None
+
+
+def _check_model(model: pin.Model, where: str) -> None:
+    """Every moving joint must move some mass: M(q) positive definite (at neutral)."""
+    if model.nv == 0:
+        return
+    data = model.createData()
+    q = pin.neutral(model)
+    M = pin.crba(model, data, q)
+    M = np.triu(M) + np.triu(M, 1).T
+    if not np.all(np.isfinite(M)):
+        raise URDFError(f"invalid URDF ({where}): the mass matrix is not finite")
+    eig = np.linalg.eigvalsh(M)
+    if eig.min() <= 1e-12 * max(1.0, float(np.abs(eig).max())):
+        diag = np.diag(M)
+        names = [model.names[j] for j in range(1, model.njoints)
+                 if any(diag[model.idx_vs[j] + k] <= 1e-12 for k in range(model.nvs[j]))]
+        who = (("joints " if len(names) > 1 else "joint ") + ", ".join(f"'{n}'" for n in names)) if names \
+            else "a joint"
+        raise URDFError(f"invalid URDF ({where}): {who} moves no mass (the mass matrix is singular, "
+                        f"smallest eigenvalue {eig.min():.3g}); give the links after it an <inertial>")
 
 
 def _read_urdf(urdf: str | os.PathLike) -> tuple[str, Path | None]:
@@ -121,8 +263,12 @@ def _read_urdf(urdf: str | os.PathLike) -> tuple[str, Path | None]:
         raise URDFError(
             f"a URDF must be a file path or a string of URDF XML, got {type(urdf).__name__}"
         )
-    path = Path(urdf).expanduser()
-    if not path.is_file():
+    try:
+        path = Path(urdf).expanduser()
+        is_file = path.is_file()
+    except (OSError, ValueError) as exc:  # e.g. a name too long, a NUL byte
+        raise URDFError(f"'{str(urdf)[:80]}' is neither URDF XML nor a usable file path ({exc})") from None
+    if not is_file:
         raise URDFError(
             f"URDF file '{path}' does not exist (and the argument is not URDF XML: "
             "no '<robot' tag); check the path"
@@ -136,6 +282,7 @@ def _read_urdf(urdf: str | os.PathLike) -> tuple[str, Path | None]:
 def _build_model(xml: str, path: Path | None) -> pin.Model:
     """Pinocchio model of a URDF; URDFError with urdfdom's own reason on failure."""
     where = f"file '{path}'" if path is not None else "given as an XML string"
+    _check_urdf_xml(xml, where)
     error: Exception | None = None
     with _capture_fd2() as err:
         try:
@@ -152,6 +299,8 @@ def _build_model(xml: str, path: Path | None) -> pin.Model:
         raise URDFError(
             f"invalid URDF ({where}): {reason}\n[pinocchio: {error}]"
         ) from error
+    if "Error" in text:  # urdfdom dropped an element but returned a model: refuse it
+        raise URDFError(f"invalid URDF ({where}): {text}")
     if text:  # warnings of a successful load: pass them on, never swallow them
         sys.stderr.write(text + "\n")
     return model
@@ -296,6 +445,7 @@ class RobotModel:
         """
         xml, path = _read_urdf(urdf)
         model = _lock(_build_model(xml, path), lock_joints)
+        _check_model(model, f"file '{path}'" if path is not None else "given as an XML string")
         if package_dirs is None and path is not None:
             package_dirs = [str(path.parent)]
         source = str(path.resolve()) if path is not None else f"<xml string: robot '{model.name}'>"
@@ -332,6 +482,7 @@ class RobotModel:
         path = robots / rel
         xml, path = _read_urdf(path)
         model = _lock(_build_model(xml, path), lock)
+        _check_model(model, f"file '{path}'")
         return cls(
             model,
             flange or default_flange,

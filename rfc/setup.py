@@ -27,17 +27,58 @@ URDF_DIR = Path(__file__).resolve().parent.parent / "urdf"
 
 
 def resolve_urdf(name: str, config_source: str = "") -> Path:
-    """A URDF path as given, else relative to the config file, else in rfc's urdf/ folder."""
-    p = Path(name)
-    candidates = [p] if p.is_absolute() else []
-    if config_source:
-        candidates.append(Path(config_source).parent / p)
-    candidates += [Path.cwd() / p, URDF_DIR / p, Path(__file__).resolve().parent / "data" / p.name]
+    """The file that ``robot.urdf = name`` means.
+
+    * A bare file name (no folder in it, e.g. ``"scara_tool.urdf"``) is looked for
+      beside the config file, then in the current folder, then among the URDFs
+      shipped with rfc.
+    * A path (absolute, ``~/...``, or with a folder in it) means that file only:
+      a relative one is taken beside the config file, then in the current folder.
+      It is never replaced by a bundled URDF of the same name.
+
+    Raises ConfigError (key ``robot.urdf``) naming each place looked in, once.
+    """
+    raw = str(name)
+    p = Path(raw).expanduser()
+    bare = p.name == raw and "/" not in raw and "\\" not in raw and not raw.startswith("~")
+    candidates: list[Path] = []
+    if p.is_absolute():
+        candidates.append(p)
+    else:
+        if config_source:
+            candidates.append(Path(config_source).parent / p)
+        candidates.append(Path.cwd() / p)
+        if bare:
+            candidates += [d / p for d in (URDF_DIR, Path(__file__).resolve().parent / "data") if d.is_dir()]
+    seen: set[Path] = set()
+    unique: list[Path] = []
     for c in candidates:
-        if c.is_file():
-            return c
-    raise ConfigError("robot.urdf", name, "an existing URDF file (looked in: "
-                      + ", ".join(str(c.parent) for c in candidates) + ")")
+        try:
+            key = c.resolve()
+        except (OSError, RuntimeError):
+            key = c
+        if key not in seen:
+            seen.add(key)
+            unique.append(c)
+    for c in unique:
+        try:
+            if c.is_file():
+                return c
+        except OSError:
+            continue
+    where = ", ".join(f"'{c}'" for c in unique)
+    why = "no such file"
+    for c in unique:
+        try:
+            if c.exists():
+                why = f"'{c}' is not a regular file"
+                break
+        except OSError as exc:
+            why = f"'{c}': {exc.strerror or exc}"
+            break
+    hint = ("" if bare or why != "no such file" else "; a path is used as written and never replaced by a URDF shipped with rfc "
+            f"(write the bare name '{p.name}' to use one of those)")
+    raise ConfigError("robot.urdf", raw, f"an existing URDF file ({why}; looked for {where}{hint})")
 
 
 def make_camera(c: dict, plane_height: float, key: str) -> PinholeCamera:

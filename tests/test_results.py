@@ -1,9 +1,9 @@
-"""Run folders: atomic, never overwritten unasked, partial results kept."""
+"""Run folders: atomic, never overwritten unasked; a folder under the final name is complete."""
 
 import pytest
 
-from rfc.errors import RfcError
-from rfc.results import RunFolder, new_run_dir
+from rfc.errors import IncompleteRunError, OutputError, RfcError
+from rfc.results import MARKER, RunFolder, check_complete, new_run_dir
 
 
 def test_run_folder_is_atomic_and_refuses_to_overwrite(tmp_path):
@@ -18,15 +18,72 @@ def test_run_folder_is_atomic_and_refuses_to_overwrite(tmp_path):
         (tmp / "b.txt").write_text("2")
     assert not (target / "a.txt").exists() and (target / "b.txt").read_text() == "2"
     assert [p.name for p in tmp_path.iterdir()] == ["run"]
+    assert (target / MARKER).is_file(), "the completion marker is written with the folder"
 
 
-def test_partial_results_are_kept_on_error(tmp_path):
+@pytest.mark.parametrize("exc", [ZeroDivisionError("a run that fails half-way"), KeyboardInterrupt()])
+def test_an_error_or_ctrl_c_leaves_nothing_under_the_final_name(tmp_path, exc):
     target = tmp_path / "partial"
-    with pytest.raises(ZeroDivisionError):
-        with RunFolder(target) as tmp:
+    rf = RunFolder(target)
+    with pytest.raises(type(exc)) as info:
+        with rf as tmp:
             (tmp / "log.npz").write_text("partial")
-            raise ZeroDivisionError("a run that fails half-way")
-    assert (target / "log.npz").read_text() == "partial"
+            raise exc
+    assert list(tmp_path.iterdir()) == [], "neither the final folder nor the temporary sibling is left"
+    assert rf.removed == [str(tmp)]
+    if isinstance(exc, KeyboardInterrupt):
+        assert info.value.removed == [str(tmp)], "Ctrl-C carries what was removed, for the command to say"
+
+
+def test_an_os_error_while_writing_becomes_an_output_error(tmp_path):
+    target = tmp_path / "r"
+    with pytest.raises(OutputError) as info:
+        with RunFolder(target) as tmp:
+            (tmp / "no_such_dir" / "x.txt").write_text("1")
+    assert "No such file" in str(info.value) and "no_such_dir" in str(info.value)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_leftover_of_a_killed_run_is_explained_and_cleared_by_overwrite(tmp_path):
+    target = tmp_path / "run"
+    leftover = tmp_path / ".run.tmp-999999999-abcd"  # a pid that cannot be alive
+    leftover.mkdir()
+    (leftover / "config.toml").write_text("")
+    with pytest.raises(OutputError, match=r"killed before it finished.*--overwrite"):
+        RunFolder(target)
+    with pytest.raises(IncompleteRunError, match="killed before it finished"):
+        check_complete(leftover)
+    with pytest.raises(IncompleteRunError, match=r"no such folder.*\.run\.tmp-"):
+        check_complete(target)
+    rf = RunFolder(target, overwrite=True)
+    with rf:
+        pass
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"] and str(leftover) in rf.removed
+
+
+def test_overwrite_replaces_only_run_folders(tmp_path):
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "thesis.tex").write_text("precious")
+    with pytest.raises(OutputError, match="not a run folder"):
+        RunFolder(tmp_path / "mine", overwrite=True)
+    (tmp_path / "f").write_text("a file")
+    with pytest.raises(OutputError, match="not a folder"):
+        RunFolder(tmp_path / "f", overwrite=True)
+    assert (tmp_path / "mine" / "thesis.tex").read_text() == "precious"
+
+
+def test_a_folder_without_the_marker_is_refused(tmp_path):
+    run = tmp_path / "run"
+    with RunFolder(run) as tmp:
+        for name in ("config.toml", "log.npz", "summary.json"):
+            (tmp / name).write_text("x")
+    check_complete(run)
+    (run / "log.npz").write_text("shorter")  # changed after the run
+    with pytest.raises(IncompleteRunError, match="log.npz"):
+        check_complete(run)
+    (run / MARKER).unlink()
+    with pytest.raises(IncompleteRunError, match="completion marker"):
+        check_complete(run)
 
 
 def test_new_run_dir_never_reuses_a_name(tmp_path):

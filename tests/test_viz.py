@@ -212,10 +212,11 @@ def test_dead_server_is_an_error_not_a_hang(monkeypatch):
 
 @pytest.fixture(scope="module")
 def run_dir(short_run, tmp_path_factory):
-    from rfc.results import write_run
+    from rfc.results import mark_complete, write_run
 
     folder = tmp_path_factory.mktemp("run")
     write_run(folder, short_run[0], short_run[1])
+    mark_complete(folder)  # what RunFolder writes last; rfc view refuses a folder without it
     return folder
 
 
