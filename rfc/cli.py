@@ -1,26 +1,47 @@
 """The ``rfc`` command.
 
-    rfc run CONFIG.toml [--out DIR] [--duration S] [--overwrite] [--quiet]
-    rfc paper [--out DIR] [--compare] [--duration S] [--overwrite] [--quiet]
+    rfc run CONFIG.toml [--out DIR] [--duration S] [--overwrite] [--quiet] [--no-scene]
+    rfc paper [--out DIR] [--compare] [--duration S] [--overwrite] [--quiet] [--no-scene]
     rfc view RUN_DIR [--no-browser]
+    rfc --version
 
-Exit codes: 0 done; 1 the run diverged (what it logged is written, the summary
-says why); 2 bad input (the message names what is wrong).
+Exit codes:
+
+* 0: done (the run finished and its folder is written);
+* 1: the run did not succeed (it diverged or the controller stopped); its folder is
+  still written, complete, with the log up to the stop, and the summary says why;
+* 2: bad input: a config key, a URDF, an output folder that cannot be written, a
+  folder that is not a complete run; the message names it and nothing was simulated
+  or written;
+* 130: interrupted by Ctrl-C (SIGINT); 143: stopped by SIGTERM. Either way the
+  partial run folder is removed (the message says which) and nothing is left under
+  the final name.
+
+Every run folder is written into a temporary sibling ``.NAME.tmp-PID-XXXX`` and
+renamed into place last (:class:`rfc.results.RunFolder`), so a folder under the
+final name is always complete; ``rfc view`` refuses anything else.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import contextlib
+import math
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
-from .errors import RfcError
+from . import __version__
+from .errors import Interrupted, RfcError
+from .results import PRECONDITIONS
 
 KEY_FIGURES = ("start_outside_view", "entered_view_s", "rms_error_first_period_V", "rms_error_last_period_V",
                "lyapunov_initial", "max_lyapunov_increase", "final_depth_estimate_m", "final_true_depth_m",
                "peak_torque_fraction", "peak_velocity_fraction", "preconditions", "sim_seconds", "wall_seconds")
+
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_SIGINT, EXIT_SIGTERM = 0, 1, 2, 130, 143
 
 
 class Progress:
@@ -39,13 +60,83 @@ class Progress:
               file=sys.stderr, flush=True)
 
 
+def _num(v, fmt: str = ".3g", unit: str = "") -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "n/a"
+    return f"{v:{fmt}}" + (f" {unit}" if unit else "")
+
+
+def summary_text(summary: dict) -> str:
+    """The summary of a run as a person reads it: outcome, key figures with units, P0–P5 in words."""
+    lines = []
+    outcome = summary.get("outcome")
+    if outcome:
+        reason = summary.get("outcome_reason") or ""
+        lines.append(f"outcome: {str(outcome).replace('_', ' ')}" + (f": {reason}" if reason else ""))
+    elif summary.get("diverged"):
+        lines.append(f"outcome: stopped early: {summary.get('error') or 'no reason recorded'}")
+    else:
+        lines.append(f"outcome: finished the {_num(summary.get('sim_seconds'), '.1f', 's')} it was asked to run"
+                     " (tracking quality below)")
+    d = summary.get("start_distance_outside_fov_m")
+    if summary.get("start_outside_view"):
+        lines.append(f"start: the tool tip outside the camera's view ({_num(d, '.3f', 'm')} outside its footprint)")
+    elif summary.get("start_outside_view") is False:
+        lines.append("start: the tool tip already inside the camera's view")
+    ent = summary.get("entered_view_s")
+    if ent is None:
+        lines.append("view: the camera never saw the tool tip")
+    else:
+        w1 = summary.get("w_reached_1_s")
+        lines.append(f"view: entered at t = {_num(ent, '.2f', 's')}"
+                     + (f"; the full trajectory (w = 1) from t = {_num(w1, '.2f', 's')}" if w1 is not None else
+                        "; the weight w never reached 1 (the trajectory never got its full radius)")
+                     + ("; it left the view again later" if summary.get("left_view_after_entry") else ""))
+    lines.append("image error: RMS over the first full period " + _num(summary.get("rms_error_first_period_V"),
+                 ".3g", "V") + ", over the last period " + _num(summary.get("rms_error_last_period_V"), ".3g", "V")
+                 + ", final |x - x_d| " + _num(summary.get("final_error_V"), ".3g", "V"))
+    inc = summary.get("max_lyapunov_increase")
+    rel = summary.get("max_lyapunov_increase_relative")
+    lines.append(f"Lyapunov function V (eq. 34, with the truth): V(0) = {_num(summary.get('lyapunov_initial'))}, "
+                 f"final {_num(summary.get('lyapunov_final'))}; "
+                 + ("it never rose" if inc is not None and inc <= 0 else
+                    f"largest rise in one step {_num(inc)}" + (f" ({_num(rel)} of V(0))" if rel is not None else "")))
+    lines.append(f"depth: estimate {_num(summary.get('final_depth_estimate_m'), '.3f', 'm')}, true "
+                 f"{_num(summary.get('final_true_depth_m'), '.3f', 'm')} (started from "
+                 f"{_num(summary.get('initial_depth_estimate_m'), '.3f', 'm')})")
+    tq, vq = summary.get("peak_torque_fraction"), summary.get("peak_velocity_fraction")
+    sat = (f"; torque saturation on, {summary.get('saturated_steps', 0)} steps saturated"
+           if summary.get("saturation") else "")
+    lines.append(f"limits: peak torque {_num(None if tq is None else 100 * tq, '.0f', '%')} of the URDF's effort "
+                 f"limit, peak joint speed {_num(None if vq is None else 100 * vq, '.0f', '%')} of its velocity "
+                 f"limit{sat}")
+    if "energy_residual" in summary:
+        lines.append(f"energy residual: {_num(summary.get('energy_residual'))}")
+    lines.append(f"time: {_num(summary.get('sim_seconds'), '.2f', 's')} simulated in "
+                 f"{_num(summary.get('wall_seconds'), '.1f', 's')} of wall time ({summary.get('steps', 'n/a')} steps)")
+    pre = summary.get("preconditions") or {}
+    if pre:
+        lines.append("preconditions of the convergence proof (spec section 6):")
+        false_s = summary.get("precondition_false_s") or {}
+        first = summary.get("precondition_first_false_at_s") or {}
+        for key in sorted(pre):
+            ok = pre[key]
+            text = f"{key} ({PRECONDITIONS.get(key, '')}): {'true' if ok else 'false'}"
+            if not ok and key in false_s:
+                text += f" for {_num(false_s[key], '.3g', 's')}"
+                if first.get(key) is not None:
+                    text += f" (first at t = {_num(first[key], '.2f', 's')})"
+            lines.append("  " + text)
+        if not all(pre.values()):
+            lines.append("  (a false precondition means the proof does not cover this run, not that it failed)")
+    return "\n".join(lines)
+
+
 def _print_summary(summary: dict, quiet: bool) -> None:
     if quiet:
         return
-    for k in KEY_FIGURES:
-        print(f"  {k}: {json.dumps(summary.get(k))}")
-    if summary.get("error"):
-        print(f"  stopped: {summary['error']}")
+    for line in summary_text(summary).splitlines():
+        print("  " + line)
 
 
 def _outputs(folder: Path) -> str:
@@ -53,20 +144,39 @@ def _outputs(folder: Path) -> str:
     return ", ".join(names)
 
 
+def _check_duration(args, dt: float) -> None:
+    """--duration must be finite, > 0 and at least one step (refused before any work)."""
+    d = getattr(args, "duration", None)
+    if d is None:
+        return
+    if not (math.isfinite(d) and d > 0):
+        raise RfcError(f"--duration {d!r} is not allowed: expected a finite number of simulated seconds > 0")
+    if d < dt:
+        raise RfcError(f"--duration {d!r} is not allowed: it is shorter than one control step "
+                       f"(sim.dt = {dt} s), so nothing would be simulated; give at least {dt}")
+    from .config import too_many_steps
+
+    problem = too_many_steps(d, dt)
+    if problem:
+        raise RfcError(f"--duration {d!r} is not allowed: {problem}")
+
+
 def cmd_run(args) -> int:
-    from .experiments import run
-
-    cfg_path = Path(args.config)
     from .config import load
+    from .experiments import run
+    from .results import new_run_dir
 
-    cfg = load(cfg_path)
-    result, summary, folder = run(cfg, out=args.out, duration=args.duration, overwrite=args.overwrite,
+    cfg = load(Path(args.config))
+    _check_duration(args, cfg["sim"]["dt"])
+    target = Path(args.out) if args.out else new_run_dir("runs", cfg["name"])
+    args._target = target
+    result, summary, folder = run(cfg, out=target, duration=args.duration, overwrite=args.overwrite,
                                   progress=Progress(cfg["name"], args.quiet), scene=not args.no_scene)
     print(f"[rfc] run written to {folder}/ ({_outputs(folder)})")
     if (folder / "scene.html").exists():
         print(f"[rfc] 3-D scene: {folder / 'scene.html'} (opens offline), or live: rfc view {folder}")
     _print_summary(summary, args.quiet)
-    return 1 if summary["diverged"] else 0
+    return EXIT_FAILED if summary["diverged"] else EXIT_OK
 
 
 def cmd_paper(args) -> int:
@@ -74,8 +184,10 @@ def cmd_paper(args) -> int:
     from .results import RunFolder, new_run_dir, write_json
 
     base = paper_config()
+    _check_duration(args, base["sim"]["dt"])
     target = Path(args.out) if args.out else new_run_dir("runs", "paper")
-    rf = RunFolder(target, overwrite=args.overwrite)
+    args._target = target
+    rf = RunFolder(target, overwrite=args.overwrite)  # refused or probed before any simulation
     rows = {}
     with rf as tmp:
         names = list(COMPARISONS) if args.compare else ["regional_adaptive"]
@@ -100,7 +212,7 @@ def cmd_paper(args) -> int:
         print(f"[rfc] comparison: {target / 'comparison.md'}; variants under {target / 'compare'}/")
         if not args.quiet:
             print(comparison_table(rows))
-    return 1 if rows["regional_adaptive"]["diverged"] else 0
+    return EXIT_FAILED if rows["regional_adaptive"]["diverged"] else EXIT_OK
 
 
 def _fmt(v) -> str:
@@ -134,21 +246,31 @@ def comparison_table(rows: dict) -> str:
 
 
 def cmd_view(args) -> int:
+    from .results import check_complete
     from .viz import view
 
+    check_complete(args.run_dir)  # before a server is started
     view(args.run_dir, open_browser=not args.no_browser)
-    return 0
+    return EXIT_OK
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="rfc", description="Adaptive regional feedback control (Li & Cheah) on Pinocchio")
+    p = argparse.ArgumentParser(
+        prog="rfc", description="Adaptive regional feedback control (Li & Cheah) on Pinocchio",
+        epilog="exit codes: 0 done; 1 the run did not succeed (diverged or stopped; its folder is written); "
+               "2 bad input (nothing simulated or written); 130 Ctrl-C; 143 SIGTERM (the partial folder is "
+               "removed)")
+    p.add_argument("--version", action="version", version=f"rfc {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
     def common(sp):
         sp.add_argument("--out", help="the run's folder (default runs/NAME-YYYYmmdd-HHMMSS); never overwritten "
-                        "unless --overwrite")
-        sp.add_argument("--duration", type=float, help="simulated seconds (default: the config's sim.duration)")
-        sp.add_argument("--overwrite", action="store_true", help="replace an existing --out folder")
+                        "unless --overwrite; checked as writable before anything is simulated")
+        sp.add_argument("--duration", type=float, help="simulated seconds (default: the config's sim.duration; "
+                        "at least one step, sim.dt)")
+        sp.add_argument("--overwrite", action="store_true",
+                        help="replace an existing run folder --out (only a run folder) and clear the leftover "
+                             "of a killed run of that name")
         sp.add_argument("--quiet", action="store_true", help="no progress and no summary on the terminal")
         sp.add_argument("--no-scene", action="store_true", help="skip the meshcat scene.html")
 
@@ -162,25 +284,70 @@ def build_parser() -> argparse.ArgumentParser:
     common(pp)
     pp.set_defaults(func=cmd_paper)
     v = sub.add_parser("view", help="open the live meshcat viewer on a run folder")
-    v.add_argument("run_dir")
+    v.add_argument("run_dir", help="a complete run folder written by rfc run or rfc paper (e.g. runs/paper-...); "
+                   "an interrupted one is refused with the reason")
     v.add_argument("--no-browser", action="store_true", help="only print the viewer's URL")
     v.set_defaults(func=cmd_view)
     return p
 
 
+@contextlib.contextmanager
+def _signals_as_interrupted(restore: bool = True):
+    """Ctrl-C and SIGTERM raise :class:`rfc.errors.Interrupted` (main thread only).
+
+    With ``restore`` false (the command line: the process ends next) they are
+    ignored afterwards, so a signal during the interpreter's shutdown cannot turn a
+    finished, complete run into a silent death by SIGINT.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        raise Interrupted(signum)
+
+    old = {sg: signal.signal(sg, handler) for sg in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sg, h in old.items():
+            signal.signal(sg, h if restore else signal.SIG_IGN)
+
+
+def _interrupted(exc: KeyboardInterrupt, args) -> int:
+    signum = getattr(exc, "signum", signal.SIGINT)
+    name = "SIGTERM" if signum == signal.SIGTERM else "Ctrl-C (SIGINT)"
+    removed = getattr(exc, "removed", None) or []
+    target = getattr(args, "_target", None)
+    msg = f"rfc: interrupted by {name}"
+    if removed:
+        msg += "; removed the partial run folder " + ", ".join(f"'{p}'" for p in removed)
+    if target is not None:
+        msg += (f"; '{target}' holds the complete run (it was finished before the signal)" if Path(target).exists()
+                else f"; nothing was written under '{target}'")
+    print(msg, file=sys.stderr, flush=True)
+    return EXIT_SIGTERM if signum == signal.SIGTERM else EXIT_SIGINT
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if getattr(args, "duration", None) is not None and not args.duration > 0:
-        print("rfc: error: --duration must be > 0 (simulated seconds)", file=sys.stderr)
-        return 2
-    try:
-        return args.func(args)
-    except RfcError as exc:
-        print(f"rfc: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("rfc: interrupted", file=sys.stderr)
-        return 130
+    with _signals_as_interrupted(restore=argv is not None):
+        try:
+            try:
+                return args.func(args)
+            except RfcError as exc:
+                print(f"rfc: error: {exc}", file=sys.stderr)
+                return EXIT_BAD_INPUT
+            except OSError as exc:  # the last resort: still a message, never a traceback
+                where = f" '{exc.filename}'" if exc.filename else ""
+                print(f"rfc: error:{where} {exc.strerror or exc}", file=sys.stderr)
+                return EXIT_BAD_INPUT
+            except MemoryError:
+                print("rfc: error: out of memory; try a shorter --duration or a larger sim.log_every",
+                      file=sys.stderr)
+                return EXIT_BAD_INPUT
+        except KeyboardInterrupt as exc:  # also SIGTERM, as Interrupted; and one that arrives while reporting
+            return _interrupted(exc, args)
 
 
 if __name__ == "__main__":  # pragma: no cover

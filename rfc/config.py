@@ -165,8 +165,8 @@ def _type_ok(kind, v) -> bool:
     num = (int, float)
     if kind == "float":
         return isinstance(v, num) and not isinstance(v, bool)
-    if kind == "int":
-        return isinstance(v, int) and not isinstance(v, bool)
+    if kind == "int":  # TOML integers are 64-bit
+        return isinstance(v, int) and not isinstance(v, bool) and -2**63 <= v < 2**63
     if kind == "bool":
         return isinstance(v, bool)
     if kind == "str":
@@ -185,7 +185,7 @@ def _type_ok(kind, v) -> bool:
     return False
 
 
-_TYPE_NAMES = {"float": "a number", "int": "an integer", "bool": "true or false", "str": "a string",
+_TYPE_NAMES = {"float": "a number", "int": "a (64-bit) integer", "bool": "true or false", "str": "a string",
                "floats": "a list of numbers", "bools": "a list of booleans", "table": "a table",
                "matrix": "a number, a list of numbers or a list of lists"}
 
@@ -281,7 +281,52 @@ def validate(data: dict) -> dict:
                           f"each entry < regions.xb_plus = {cfg['regions']['xb_plus']}")
     if cfg["sim"]["duration"] < cfg["sim"]["dt"]:
         raise ConfigError("sim.duration", cfg["sim"]["duration"], f">= sim.dt = {cfg['sim']['dt']}")
+    for key in ("camera.true.tilt_axis", "camera.nominal.tilt_axis", "tool.true_offset", "tool.nominal_offset"):
+        table, last = key.rsplit(".", 1)
+        node = cfg
+        for k in table.split("."):
+            node = node[k]
+        v = node[last]
+        length = math.sqrt(sum(x * x for x in v)) if all(abs(x) < 1e150 for x in v) else math.inf
+        if not math.isfinite(length) or (key.endswith("tilt_axis") and length == 0.0):
+            raise ConfigError(key, v, "a vector of finite length" + (", not zero" if key.endswith("axis") else "")
+                              + " (each entry below 1e150 in size)")
+    for key in ("robot.plane_height", "camera.true.height", "camera.true.target", "camera.nominal.height",
+                "camera.nominal.target", "cartesian.centre", "cartesian.half_width"):
+        node = cfg
+        for k in key.split("."):
+            node = node[k]
+        if any(abs(x) > MAX_LENGTH_M for x in (node if isinstance(node, list) else [node])):
+            raise ConfigError(key, node, f"lengths of at most {MAX_LENGTH_M:g} m in size (a camera's geometry "
+                              "is lost in rounding beyond that)")
+    for key in ("camera.true", "camera.nominal"):
+        fs = cfg["camera"][key.split(".")[1]]["focal_scale"]
+        if not MIN_FOCAL_SCALE <= fs <= MAX_FOCAL_SCALE:
+            raise ConfigError(key + ".focal_scale", fs, f"a number in [{MIN_FOCAL_SCALE:g}, {MAX_FOCAL_SCALE:g}] "
+                              "(a factor on the PSD's 25 mm focal length; beyond, the footprint degenerates)")
+    steps_problem = too_many_steps(cfg["sim"]["duration"], cfg["sim"]["dt"])
+    if steps_problem:
+        raise ConfigError("sim.duration", cfg["sim"]["duration"], steps_problem)
     return cfg
+
+
+#: The range of camera.*.focal_scale.
+MIN_FOCAL_SCALE, MAX_FOCAL_SCALE = 1e-3, 1e3
+
+#: The largest position or height in the camera geometry (m).
+MAX_LENGTH_M = 1e4
+
+#: The most steps one run may take (about 7 h of wall time at 27 µs a step).
+MAX_STEPS = 10**9
+
+
+def too_many_steps(duration: float, dt: float) -> str:
+    """Why ``duration / dt`` steps are too many for one run, or "" (a run that would never end)."""
+    steps = duration / dt
+    if steps > MAX_STEPS:
+        return (f"at most {MAX_STEPS:.0e} steps of sim.dt = {dt} s: this would be {steps:.3g} steps "
+                "(shorten the run or raise sim.dt)")
+    return ""
 
 
 def load(path: str | Path) -> dict:

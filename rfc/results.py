@@ -385,7 +385,9 @@ class RunFolder:
             d = tempfile.mkdtemp(prefix=f".{self.target.name}.probe-", dir=anc)
             os.rmdir(d)
         except OSError as exc:
-            raise OutputError(self.target, f"no folder can be created in '{anc}' ({_reason(exc)})",
+            kernel = str(anc.resolve()).split("/")[1:2] in (["proc"], ["sys"], ["dev"])
+            raise OutputError(self.target, f"no folder can be created in '{anc}' ({_reason(exc)}"
+                              + ("; it is a kernel file system, not storage" if kernel else "") + ")",
                               "choose another --out") from None
 
     def __enter__(self) -> Path:

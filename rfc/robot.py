@@ -196,6 +196,7 @@ def _check_urdf_xml(xml: str, where: str) -> None:
     if not links:
         raise URDFError(f"invalid URDF ({where}): no <link> element")
     joints: set[str] = set()
+    parent_of: dict[str, tuple[str, str]] = {}  # child link -> (joint, parent link)
     for el in root.findall("joint"):  # not <transmission><joint name=...>
         name = el.get("name")
         if not name:
@@ -209,6 +210,13 @@ def _check_urdf_xml(xml: str, where: str) -> None:
             raise URDFError(f"invalid URDF ({where}): {what} has type {jtype!r}; a URDF joint is one of "
                             + ", ".join(JOINT_TYPES))
         # a missing or unknown parent/child link: urdfdom's own message names both (kept)
+        p_el, c_el = el.find("parent"), el.find("child")
+        if p_el is not None and c_el is not None and p_el.get("link") and c_el.get("link"):
+            child = c_el.get("link")
+            if child in parent_of:
+                raise URDFError(f"invalid URDF ({where}): link '{child}' is the child of two joints, "
+                                f"'{parent_of[child][0]}' and '{name}'; a URDF is a tree")
+            parent_of[child] = (name, p_el.get("link"))
         try:
             origin = el.find("origin")
             if origin is not None:
@@ -232,6 +240,16 @@ def _check_urdf_xml(xml: str, where: str) -> None:
                                     "lower is above upper")
         except URDFError as exc:
             raise URDFError(f"invalid URDF ({where}): {exc}") from None
+    for start in parent_of:  # urdfdom silently drops links on a loop that has no root
+        chain, link = [], start
+        while link in parent_of:
+            if link in chain:
+                loop = chain[chain.index(link):]
+                raise URDFError(f"invalid URDF ({where}): joints "
+                                + ", ".join(f"'{parent_of[k][0]}'" for k in loop)
+                                + " form a loop (link '" + link + "' is its own ancestor); a URDF is a tree")
+            chain.append(link)
+            link = parent_of[link][1]
 
 
 def _check_model(model: pin.Model, where: str) -> None:

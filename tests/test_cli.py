@@ -32,7 +32,7 @@ def test_run_writes_a_complete_folder_and_never_overwrites(tmp_path, capsys):
     names = {p.name for p in out.iterdir()}
     assert {"config.toml", "log.npz", "summary.json", "paths.png", "image.png", "error.png", "depth.png",
             "lyapunov.png"} <= names
-    assert not any(n.startswith(".") for n in names)
+    assert [n for n in names if n.startswith(".")] == [".complete"], "only the completion marker is hidden"
     summary = json.loads((out / "summary.json").read_text())
     for key in ("start_outside_view", "entered_view_s", "rms_error_first_period_V", "rms_error_last_period_V",
                 "lyapunov_initial", "max_lyapunov_increase", "final_depth_estimate_m", "final_true_depth_m",
