@@ -1,0 +1,49 @@
+"""The soak script in its CI length (30 s): no NaN, no stop, memory flat, every number reported.
+
+The 10-minute run is a benchmark, not a test: ``scripts/soak.py`` (docs/reliability.md).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "soak.py"
+
+
+@pytest.fixture(scope="module")
+def soak():
+    res = subprocess.run([sys.executable, str(SCRIPT), "--duration", "30"], capture_output=True, text=True,
+                         timeout=600)
+    report = json.loads(res.stdout.strip().splitlines()[-1])
+    return res, report
+
+
+def test_soak_30s_has_no_nan_and_does_not_stop(soak):
+    res, r = soak
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert (r["camera_rate_hz"], r["noise_std_V"], r["saturate"]) == (30.0, 0.01, True)
+    assert r["nan_in"] == [] and not r["stopped_early"] and r["steps"] == 30000
+    assert "energy residual" in res.stdout and "peak RSS at t = 15.0 s" in res.stdout
+
+
+def test_soak_memory_stays_flat(soak):
+    _, r = soak
+    mem = r["memory"]
+    ck, end = mem["checkpoint"], mem["end_of_simulation"]
+    assert ck["t_s"] == pytest.approx(15.0, abs=1.0) and end["t_s"] == pytest.approx(30.0)
+    # the log is allocated before the loop: the second half of the run must not grow the process
+    assert end["peak_rss_mb"] <= ck["peak_rss_mb"] * 1.05 + 5.0, mem
+
+
+@pytest.mark.xfail(strict=True, reason="measured: with a 30 Hz camera the tip enters the view at 8.8 s, then "
+                   "leaves it (for good after 31 s in the 10-minute run); 1 kHz with the same noise tracks to "
+                   "0.006 V RMS; docs/reliability.md")
+def test_soak_keeps_tracking_with_a_30hz_camera(soak):
+    _, r = soak
+    assert r["entered_view_s"] is not None and r["final_error_V"] is not None
+    assert not r["left_view_after_entry"] and r["final_error_V"] < 0.05, r
