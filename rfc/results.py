@@ -1,9 +1,13 @@
 """A run's numbers (``summary.json``) and its folder, written atomically.
 
 A run folder holds the config it ran (``config.toml``), the log (``log.npz``),
-``summary.json`` and the figures. It is assembled in a hidden temporary folder
-beside the target and renamed into place at the end, so a folder either holds a
-whole run or does not exist; an existing folder is never overwritten unless asked.
+``summary.json``, the figures and the completion marker ``.complete`` (the names and
+sizes of every file, written last). It is assembled in a hidden temporary folder
+``.NAME.tmp-PID-XXXX`` beside the target and renamed into place at the end, so a
+folder either holds a whole run or does not exist: on an error, Ctrl-C or SIGTERM
+the temporary folder is removed; after SIGKILL it stays, is never taken for a run
+(:func:`check_complete`), and the next run of that name explains it. An existing
+folder is never overwritten unless asked. See docs/reliability.md.
 """
 
 from __future__ import annotations
@@ -195,7 +199,7 @@ def new_run_dir(parent: str | Path, name: str) -> Path:
 #: The file written last into a run folder, just before it is renamed into place: a
 #: folder without it is not a complete run (``rfc view`` and :class:`LoadedRun` refuse it).
 MARKER = ".complete"
-_PARTIAL = re.compile(r"^\.(?P<name>.+)\.(?P<kind>tmp|old)-(?:(?P<pid>\d+)-)?")
+_PARTIAL = re.compile(r"^\.(?P<name>.+)\.(?P<kind>tmp|old|probe)-(?:(?P<pid>\d+)-)?")
 
 
 def _reason(exc: OSError) -> str:
