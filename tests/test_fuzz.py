@@ -269,6 +269,8 @@ def test_mutated_urdfs_load_or_name_the_element(mut):
     ('<parent link="link1"/>', '<parent link="linkX"/>', ["linkX", "joint2"]),
     ('<axis xyz="0 0 1"/>\n    <limit lower="-2.5"', '<axis xyz="0 0 0"/>\n    <limit lower="-2.5"',
      ["joint2", "axis"]),
+    ('<parent link="world"/>', '<parent link="link1"/>', ["loop", "base_joint", "joint1"]),
+    ('<child link="flange"/>', '<child link="link2"/>', ["link2", "child of two joints"]),
 ])
 def test_each_urdf_defect_names_its_element(old, new, words):
     from rfc.errors import URDFError
