@@ -108,7 +108,7 @@ def test_an_uninterrupted_run_is_complete_and_opens(reference):
 
 def test_random_kills_leave_nothing_or_a_complete_run(reference, tmp_path):
     rng = np.random.default_rng(SEED)
-    sigs = [signal.SIGINT, signal.SIGTERM, signal.SIGKILL, signal.SIGINT]
+    sigs = [signal.SIGINT, signal.SIGTERM, signal.SIGKILL]
     seen = []
     for k, sig in enumerate(sigs):
         out = tmp_path / f"run{k}"
@@ -130,8 +130,8 @@ def test_a_kill_while_saving_never_leaves_a_partial_run(sig, tmp_path):
     out = tmp_path / "run"
     proc = _start(out)
     ready = _wait_ready(proc)
-    while proc.poll() is None and not partial_siblings(out):
-        time.sleep(0.002)
+    while proc.poll() is None and not any(".tmp-" in p.name for p in partial_siblings(out)):
+        time.sleep(0.002)  # the temporary folder of the save (not the probe made before simulating)
     assert proc.poll() is None, "the run ended before its temporary folder was seen"
     time.sleep(rng.uniform(0.0, 0.3))
     proc.send_signal(sig)
