@@ -179,8 +179,8 @@ def _type_ok(kind, v) -> bool:
     num = (int, float)
     if kind == "float":
         return isinstance(v, num) and not isinstance(v, bool)
-    if kind == "int":
-        return isinstance(v, int) and not isinstance(v, bool)
+    if kind == "int":  # TOML integers are 64-bit
+        return isinstance(v, int) and not isinstance(v, bool) and -2**63 <= v < 2**63
     if kind == "bool":
         return isinstance(v, bool)
     if kind == "str":
@@ -199,9 +199,50 @@ def _type_ok(kind, v) -> bool:
     return False
 
 
-_TYPE_NAMES = {"float": "a number", "int": "an integer", "bool": "true or false", "str": "a string",
+_TYPE_NAMES = {"float": "a number", "int": "a (64-bit) integer", "bool": "true or false", "str": "a string",
                "floats": "a list of numbers", "bools": "a list of booleans", "table": "a table",
                "matrix": "a number, a list of numbers or a list of lists"}
+
+
+def _matrix_problem(v, allow_zero: bool) -> str | None:
+    """Why a "matrix" value (number | diagonal list | list of lists) is not allowed, or None.
+
+    The size is checked when the controller is built (it needs the number of
+    parameters); everything else here, so the message quotes what was written.
+    """
+    sign = ">= 0" if allow_zero else "> 0"
+    off = " (0 switches the adaptation off)" if allow_zero else ""
+    if not isinstance(v, list):
+        if not math.isfinite(v):
+            return f"a finite number {sign}{off}"
+        if v < 0 or (v == 0 and not allow_zero):
+            return f"a number {sign}{off}"
+        return None
+    if not v:
+        return "a number, a non-empty list of numbers (the diagonal) or a square matrix; got an empty list"
+    if not isinstance(v[0], list):
+        if not all(math.isfinite(x) for x in v):
+            return "a list of finite numbers (the diagonal)"
+        if allow_zero and all(x == 0 for x in v):
+            return None
+        if not all(x > 0 for x in v):
+            return ("a diagonal with every entry > 0" + (", or all 0 to switch the adaptation off" if allow_zero
+                                                          else ""))
+        return None
+    n = len(v)
+    if any(len(row) != n for row in v):
+        return f"a square matrix: {n} rows of {n} numbers each (row lengths {[len(r) for r in v]})"
+    if not all(math.isfinite(x) for row in v for x in row):
+        return "a matrix of finite numbers"
+    if allow_zero and all(x == 0 for row in v for x in row):
+        return None
+    if any(abs(v[i][j] - v[j][i]) > 1e-9 * max(1.0, abs(v[i][j])) for i in range(n) for j in range(i)):
+        return "a symmetric matrix"
+    import numpy as np
+
+    if np.linalg.eigvalsh(np.array(v, dtype=float)).min() <= 0:
+        return "a symmetric positive definite matrix" + (", or all 0" if allow_zero else "")
+    return None
 
 
 def _validate(schema: dict, data: dict, prefix: str) -> dict:
@@ -225,6 +266,10 @@ def _validate(schema: dict, data: dict, prefix: str) -> dict:
         v = data[key]
         if not _type_ok(spec.kind, v):
             raise ConfigError(dotted, v, f"{_TYPE_NAMES[spec.kind]}" + (f" ({spec.allowed})" if spec.allowed else ""))
+        if spec.kind == "matrix":
+            problem = _matrix_problem(v, allow_zero=">= 0" in spec.allowed)
+            if problem is not None:
+                raise ConfigError(dotted, v, problem)
         if spec.kind == "float":
             v = float(v)
         if spec.kind == "floats":
@@ -250,7 +295,52 @@ def validate(data: dict) -> dict:
                           f"each entry < regions.xb_plus = {cfg['regions']['xb_plus']}")
     if cfg["sim"]["duration"] < cfg["sim"]["dt"]:
         raise ConfigError("sim.duration", cfg["sim"]["duration"], f">= sim.dt = {cfg['sim']['dt']}")
+    for key in ("camera.true.tilt_axis", "camera.nominal.tilt_axis", "tool.true_offset", "tool.nominal_offset"):
+        table, last = key.rsplit(".", 1)
+        node = cfg
+        for k in table.split("."):
+            node = node[k]
+        v = node[last]
+        length = math.sqrt(sum(x * x for x in v)) if all(abs(x) < 1e150 for x in v) else math.inf
+        if not math.isfinite(length) or (key.endswith("tilt_axis") and length == 0.0):
+            raise ConfigError(key, v, "a vector of finite length" + (", not zero" if key.endswith("axis") else "")
+                              + " (each entry below 1e150 in size)")
+    for key in ("robot.plane_height", "camera.true.height", "camera.true.target", "camera.nominal.height",
+                "camera.nominal.target", "cartesian.centre", "cartesian.half_width"):
+        node = cfg
+        for k in key.split("."):
+            node = node[k]
+        if any(abs(x) > MAX_LENGTH_M for x in (node if isinstance(node, list) else [node])):
+            raise ConfigError(key, node, f"lengths of at most {MAX_LENGTH_M:g} m in size (a camera's geometry "
+                              "is lost in rounding beyond that)")
+    for key in ("camera.true", "camera.nominal"):
+        fs = cfg["camera"][key.split(".")[1]]["focal_scale"]
+        if not MIN_FOCAL_SCALE <= fs <= MAX_FOCAL_SCALE:
+            raise ConfigError(key + ".focal_scale", fs, f"a number in [{MIN_FOCAL_SCALE:g}, {MAX_FOCAL_SCALE:g}] "
+                              "(a factor on the PSD's 25 mm focal length; beyond, the footprint degenerates)")
+    steps_problem = too_many_steps(cfg["sim"]["duration"], cfg["sim"]["dt"])
+    if steps_problem:
+        raise ConfigError("sim.duration", cfg["sim"]["duration"], steps_problem)
     return cfg
+
+
+#: The range of camera.*.focal_scale.
+MIN_FOCAL_SCALE, MAX_FOCAL_SCALE = 1e-3, 1e3
+
+#: The largest position or height in the camera geometry (m).
+MAX_LENGTH_M = 1e4
+
+#: The most steps one run may take (about 7 h of wall time at 27 µs a step).
+MAX_STEPS = 10**9
+
+
+def too_many_steps(duration: float, dt: float) -> str:
+    """Why ``duration / dt`` steps are too many for one run, or "" (a run that would never end)."""
+    steps = duration / dt
+    if steps > MAX_STEPS:
+        return (f"at most {MAX_STEPS:.0e} steps of sim.dt = {dt} s: this would be {steps:.3g} steps "
+                "(shorten the run or raise sim.dt)")
+    return ""
 
 
 def load(path: str | Path) -> dict:
