@@ -121,7 +121,9 @@ SCHEMA: dict[str, Any] = {
         "N": _int(4, lo=4, even=True),
     },
     "cartesian": {
-        "centre": _vec(3),
+        "centre": Field("floats_or_auto", REQUIRED, "3 finite numbers (m), or \"auto\": the flange position that puts the "
+                        "nominal tool tip at the trajectory's centre in the nominal camera (rfc.design)",
+                        lambda v: v == "auto" or (len(v) == 3 and all(map(math.isfinite, v)))),
         "half_width": _vec(3, positive=True),
         "constrain": Field("bools", [True, True, False], "3 booleans", length=3),
         "potential": _choice("bounded", "bounded", "paper"),
@@ -187,6 +189,8 @@ def _type_ok(kind, v) -> bool:
         return isinstance(v, str)
     if kind == "floats":
         return isinstance(v, list) and all(isinstance(x, num) and not isinstance(x, bool) for x in v)
+    if kind == "floats_or_auto":
+        return v == "auto" or _type_ok("floats", v)
     if kind == "bools":
         return isinstance(v, list) and all(isinstance(x, bool) for x in v)
     if kind == "table":
@@ -200,7 +204,8 @@ def _type_ok(kind, v) -> bool:
 
 
 _TYPE_NAMES = {"float": "a number", "int": "a (64-bit) integer", "bool": "true or false", "str": "a string",
-               "floats": "a list of numbers", "bools": "a list of booleans", "table": "a table",
+               "floats": "a list of numbers", "floats_or_auto": "a list of numbers or \"auto\"",
+               "bools": "a list of booleans", "table": "a table",
                "matrix": "a number, a list of numbers or a list of lists"}
 
 
@@ -272,7 +277,7 @@ def _validate(schema: dict, data: dict, prefix: str) -> dict:
                 raise ConfigError(dotted, v, problem)
         if spec.kind == "float":
             v = float(v)
-        if spec.kind == "floats":
+        if spec.kind == "floats" or (spec.kind == "floats_or_auto" and v != "auto"):
             v = [float(x) for x in v]
         if spec.length is not None and len(v) != spec.length:
             raise ConfigError(dotted, v, spec.allowed or f"{spec.length} entries")
@@ -310,7 +315,7 @@ def validate(data: dict) -> dict:
         node = cfg
         for k in key.split("."):
             node = node[k]
-        if any(abs(x) > MAX_LENGTH_M for x in (node if isinstance(node, list) else [node])):
+        if node != "auto" and any(abs(x) > MAX_LENGTH_M for x in (node if isinstance(node, list) else [node])):
             raise ConfigError(key, node, f"lengths of at most {MAX_LENGTH_M:g} m in size (a camera's geometry "
                               "is lost in rounding beyond that)")
     for key in ("camera.true", "camera.nominal"):

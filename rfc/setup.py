@@ -16,6 +16,7 @@ import numpy as np
 
 from .adaptation import GainScales, Projection, gain_scales
 from .camera import CameraSensor, PinholeCamera
+from .design import nominal_box_centre
 from .controller import Gains, RegionalController
 from .errors import ConfigError
 from .regions import CartesianBox, ImageRegions
@@ -165,9 +166,13 @@ def build(cfg: dict) -> Setup:
         raise ConfigError("regions.a", rg["a"], f"an external region inside the sensor {list(cam.sensor)} "
                           f"(x_E ± a spans {ext_lo.tolist()}..{ext_hi.tolist()})")
     cc = cfg["cartesian"]
-    box = CartesianBox(cc["centre"], cc["half_width"], [float(b) for b in cc["constrain"]], N=rg["N"],
-                       potential_kind=cc["potential"], saturation=cc["saturation_m"])
     tr = cfg["trajectory"]
+    centre = cc["centre"]
+    if centre == "auto":  # from nominal knowledge only (rfc.design)
+        centre = nominal_box_centre(known, cam_nom, tc["nominal_offset"], tr["centre"], np.array([0.0, 0.0, h]),
+                                    np.array([0.0, 0.0, 1.0]), q0, mask=[float(b) for b in cc["constrain"]])
+    box = CartesianBox(centre, cc["half_width"], [float(b) for b in cc["constrain"]], N=rg["N"],
+                       potential_kind=cc["potential"], saturation=cc["saturation_m"])
     traj = CircleTrajectory(tuple(tr["centre"]), tr["radius"], tr["omega"])
     kin = KinematicRegressors(known, image_range=(min(cam.sensor), max(cam.sensor)), seed=cfg["sim"]["seed"])
     base_d = known.base_dynamics(seed=cfg["sim"]["seed"])

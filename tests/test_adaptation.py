@@ -136,3 +136,35 @@ def test_raw_form_uses_the_matrices_as_given():
 def test_nominal_magnitudes_floor():
     np.testing.assert_array_equal(nominal_magnitudes(np.array([2.0, 0.0, -0.5])), [2.0, 0.1, 0.5])
     np.testing.assert_array_equal(nominal_magnitudes(np.zeros(3)), np.ones(3))
+
+
+def test_the_auto_box_comes_from_nominal_knowledge_only():
+    """cartesian.centre = "auto": the nominal tip images at x_c in the nominal camera; the truth is not read."""
+    from rfc.design import nominal_box_centre  # noqa: F401  (the function the setup calls)
+
+    a = build(paper_config())
+    assert a.cfg["cartesian"]["centre"] == "auto"
+    b = build(with_changes(paper_config(), {
+        "tool": {"true_offset": [0.14, 0.06, 0.0], "true_mass": 0.15},
+        "camera": {"true": {"height": 1.2, "tilt_deg": 12.0, "roll_deg": -20.0, "focal_scale": 1.15}}}))
+    np.testing.assert_array_equal(a.box.centre, b.box.centre)
+    # independent check: find the configuration with this flange position and image its nominal tip
+    s = a
+    q = s.q0.copy()
+    for _ in range(100):  # inverse kinematics of the flange alone
+        r, _, Jr, _ = s.known.kinematics(q)
+        q = q + np.linalg.solve(Jr[:2], (s.box.centre - r)[:2])
+    r, R, _, _ = s.known.kinematics(q)
+    tip = r + R @ np.array(s.cfg["tool"]["nominal_offset"])
+    x, _ = s.camera_nominal.project(tip)
+    np.testing.assert_allclose(x, s.trajectory.centre, atol=1e-8)
+    # and through the true camera and tool it is elsewhere: the box is not the truth's
+    x_true, _ = s.camera.project(s.plant.kinematics(q)[0])
+    assert np.linalg.norm(x_true - np.array(s.trajectory.centre)) > 0.1
+
+
+def test_an_unreachable_auto_box_is_a_named_error():
+    with pytest.raises(ConfigError, match="cartesian.centre") as e:
+        build(with_changes(paper_config(), {"trajectory": {"centre": [4.9, -4.9]}, "regions": {
+            "x_E": [3.12, 1.57]}, "camera": {"nominal": {"target": [2.0, 2.0]}}}))
+    assert "nominal" in str(e.value)

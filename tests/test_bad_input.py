@@ -125,10 +125,12 @@ def test_ctrl_c_during_paper_leaves_no_folder_and_does_not_block_the_name(tmp_pa
 
     monkeypatch.setattr(experiments, "simulate", interrupted)
     out = tmp_path / "paper"
-    assert cli.main(["paper", "--out", str(out), "--quiet", "--duration", "1"]) == 130
-    assert "removed the partial run folder" in capsys.readouterr().err
-    assert list(tmp_path.iterdir()) == []
-    RunFolder(out)  # the name is free
+    # a single run simulates before its temporary folder exists; --compare writes variants as it goes
+    for extra, said in (([], "nothing was written"), (["--compare"], "removed the partial run folder")):
+        assert cli.main(["paper", "--out", str(out), "--quiet", "--duration", "1", *extra]) == 130
+        assert said in capsys.readouterr().err
+        assert list(tmp_path.iterdir()) == []
+        RunFolder(out)  # the name is free
 
 
 # --- row 5: a duration shorter than one step ---------------------------------------------

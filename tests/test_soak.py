@@ -40,10 +40,16 @@ def test_soak_memory_stays_flat(soak):
     assert end["peak_rss_mb"] <= ck["peak_rss_mb"] * 1.05 + 5.0, mem
 
 
-@pytest.mark.xfail(strict=True, reason="measured: with a 30 Hz camera the tip enters the view at 8.8 s, then "
-                   "leaves it (for good after 31 s in the 10-minute run); 1 kHz with the same noise tracks to "
-                   "0.006 V RMS; docs/reliability.md")
-def test_soak_keeps_tracking_with_a_30hz_camera(soak):
+def test_soak_stays_in_view_with_a_30hz_camera(soak):
+    """With the trajectory clock, the fade and the bounded pull the tip enters and never leaves."""
     _, r = soak
     assert r["entered_view_s"] is not None and r["final_error_V"] is not None
     assert not r["left_view_after_entry"] and r["final_error_V"] < 0.05, r
+
+
+@pytest.mark.xfail(strict=True, reason="measured: with a 30 Hz camera, 0.01 V noise and saturation the tip stays "
+                   "in view but the RMS error over the last period is 0.04 V (60 s run), above the 0.01 V of "
+                   "'tracked'; 1 kHz with the same noise tracks; docs/reliability.md")
+def test_soak_tracks_with_a_30hz_camera(soak):
+    _, r = soak
+    assert r["rms_error_last_period_V"] is not None and r["rms_error_last_period_V"] <= 0.01, r
