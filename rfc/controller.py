@@ -90,6 +90,19 @@ STATUS_OK, STATUS_SINGULAR_J, STATUS_DEPTH, STATUS_SINGULAR_B = 0, 1, 2, 3
 
 
 @njit(cache=True)
+def gram2(J):
+    """The entries (00, 01, 11) of the 2×2 Gram matrix J Jᵀ of a 2×n matrix."""
+    a = 0.0
+    b = 0.0
+    d = 0.0
+    for c in range(J.shape[1]):
+        a += J[0, c] * J[0, c]
+        b += J[0, c] * J[1, c]
+        d += J[1, c] * J[1, c]
+    return a, b, d
+
+
+@njit(cache=True)
 def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, idx_k, idx_z,
                  Lk, Lz, ar, qr_d, tau_a, dthk, dthz, diag):
     """Everything of eq. (22)–(31) except the Y_d terms; returns a status code.
@@ -163,13 +176,7 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
     if not Zh > 0.0:
         return STATUS_DEPTH
     # Ĵ⁺ = Ĵᵀ (Ĵ Ĵᵀ)⁻¹ and its conditioning
-    g00 = 0.0
-    g01 = 0.0
-    g11 = 0.0
-    for c in range(n):
-        g00 += J[0, c] * J[0, c]
-        g01 += J[0, c] * J[1, c]
-        g11 += J[1, c] * J[1, c]
+    g00, g01, g11 = gram2(J)
     det = g00 * g11 - g01 * g01
     tr = g00 + g11
     # ratio of the squared singular values of Ĵ, σ_min²/σ_max²
@@ -189,13 +196,7 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
     # margin of the projection: λ_min of sym(Ĵ Ĵ₀⁺), Ĵ₀ the nominal estimate
     J0 = np.empty((2, n))
     jacobian_estimate(x, R, Jr, Jw, thk0, J0)
-    h00 = 0.0
-    h01 = 0.0
-    h11 = 0.0
-    for c in range(n):
-        h00 += J0[0, c] * J0[0, c]
-        h01 += J0[0, c] * J0[1, c]
-        h11 += J0[1, c] * J0[1, c]
+    h00, h01, h11 = gram2(J0)
     hdet = h00 * h11 - h01 * h01
     if hdet > 0.0:
         # M = Ĵ Ĵ₀ᵀ (Ĵ₀ Ĵ₀ᵀ)⁻¹
