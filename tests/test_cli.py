@@ -122,3 +122,28 @@ def test_readme_example_runs(tmp_path, monkeypatch):
     namespace: dict = {}
     exec(compile(blocks[0], "README.md", "exec"), namespace)
     assert "summary" in namespace and namespace["summary"]["start_outside_view"] is True
+
+
+def test_run_compare_writes_every_variant_and_one_overlay_figure(tmp_path, capsys):
+    """`rfc run CONFIG --compare` runs the variants of `rfc paper --compare` for any config."""
+    from PIL import Image
+
+    from rfc.experiments import COMPARISONS, ROLLED_TOML
+
+    text = ROLLED_TOML.read_text().replace("duration = 60.0", "duration = 1.0")
+    text = text.replace('urdf = "scara_tool.urdf"', f'urdf = "{ROOT / "urdf" / "scara_tool.urdf"}"')
+    cfg = tmp_path / "rolled.toml"
+    cfg.write_text(text)
+    out = tmp_path / "cmp"
+    assert cli.main(["run", str(cfg), "--compare", "--out", str(out), "--quiet", "--no-scene"]) == 0
+    rows = json.loads((out / "comparison.json").read_text())
+    assert list(rows) == list(COMPARISONS)
+    assert rows["image_only"]["entered_view_s"] is None  # no Cartesian pull: never sees the target
+    assert rows["no_adaptation"]["theta_relative_change"]["theta_k"] == 0.0
+    assert rows["regional_adaptive"]["theta_relative_change"]["theta_k"] > 0.0
+    for name in list(COMPARISONS)[1:]:
+        assert (out / "compare" / name / "summary.json").is_file()
+    with Image.open(out / "comparison.png") as im:
+        assert im.size[0] > 600 and im.size[1] > 300
+    md = (out / "comparison.md").read_text()
+    assert all(name in md for name in COMPARISONS) and "energy residual" in md
