@@ -245,10 +245,11 @@ class RobotModel:
         self._oMf_flange = self._data.oMf[self.flange_id]
         self._buf_a = np.empty(self.nv)
         self._buf_b = np.empty(self.nv)
+        self._strict_lower = np.tri(self.nv, k=-1, dtype=bool)  # mass_matrix's mirror mask
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
-        for key in ("_data", "_oMf_flange", "_buf_a", "_buf_b"):
+        for key in ("_data", "_oMf_flange", "_buf_a", "_buf_b", "_strict_lower"):
             state.pop(key, None)
         return state
 
@@ -407,10 +408,17 @@ class RobotModel:
         """Joint-space inertia M(q) (nv, nv) in kg·m² (eq. 8), symmetric, by CRBA.
 
         Pinocchio's C++ CRBA fills only the upper triangle; the lower one is filled here
-        (whatever the binding returns). Joint armature, if the model has any, is included.
+        (whatever the binding returns) by copying the upper one over it in place, so M is
+        exactly symmetric. Joint armature, if the model has any, is included.
+
+        Hot path of the Lyapunov monitor (one call per logged step): one masked
+        ``np.copyto`` (about 1 µs for the SCARA, 2 µs for a 6-DoF arm) instead of two
+        ``np.triu`` and a sum (11–16 µs); docs/performance.md. The result is a fresh
+        array (not a view of ``data.M``).
         """
-        M = pin.crba(self.model, self._data, q)
-        return np.triu(M) + np.triu(M, 1).T
+        M = np.array(pin.crba(self.model, self._data, q), order="C")
+        np.copyto(M, M.T, where=self._strict_lower)
+        return M
 
     def coriolis_matrix(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Coriolis/centrifugal matrix C(q, q̇) (nv, nv), N·m·s/rad (eq. 8).
