@@ -3,9 +3,13 @@
     rfc run CONFIG.toml [--out DIR] [--duration S] [--overwrite] [--quiet]
     rfc paper [--out DIR] [--compare] [--duration S] [--overwrite] [--quiet]
     rfc view RUN_DIR [--no-browser]
+    rfc sweep SWEEP.toml --out DIR [--workers N | --scheduler tcp://HOST:PORT | --jobs N]
+              [--keep-logs failed|all|none] [--limit N] [--quiet]
+    rfc sweep --status DIR
 
 Exit codes: 0 done; 1 the run diverged (what it logged is written, the summary
-says why); 2 bad input (the message names what is wrong).
+says why); 2 bad input (the message names what is wrong). A sweep exits 0 when it
+completed, failed runs included (it prints the counts), and 2 for a bad sweep file.
 """
 
 from __future__ import annotations
@@ -140,6 +144,34 @@ def cmd_view(args) -> int:
     return 0
 
 
+def cmd_sweep(args) -> int:
+    from .sweep import load_spec, run_sweep, status
+
+    if args.status:
+        st = status(args.status)
+        print(f"[rfc] sweep {args.status}: {st['done']} of {st['total']} runs done ({st['ok']} ok, "
+              f"{st['failed']} failed), {st['left']} left")
+        return 0
+    if not args.sweep or not args.out:
+        print("rfc: error: rfc sweep needs SWEEP.toml and --out DIR (or --status DIR)", file=sys.stderr)
+        return 2
+    if args.scheduler and args.workers:
+        print("rfc: error: give --scheduler or --workers, not both", file=sys.stderr)
+        return 2
+    spec = load_spec(args.sweep)
+    c = run_sweep(spec, args.out, scheduler=args.scheduler, workers=args.workers, processes=args.jobs,
+                  keep_logs=args.keep_logs, limit=args.limit, progress=not args.quiet)
+    outcomes = ", ".join(f"{n} {o}" for o, n in sorted(c["outcomes"].items()))
+    print(f"[rfc] sweep {spec.name}: {c['computed']} runs computed now ({c['ok']} ok, {c['failed']} failed), "
+          f"{c['skipped']} already done; {c['done']} of {c['total']} done, {c['left']} left")
+    if outcomes:
+        print(f"[rfc] outcomes: {outcomes}")
+    print(f"[rfc] table: {Path(args.out) / 'table.parquet'}, figures: {Path(args.out) / 'figures'}/")
+    if c["left"]:
+        print("[rfc] rerun the same command to do the runs left", file=sys.stderr)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="rfc", description="Adaptive regional feedback control (Li & Cheah) on Pinocchio")
     sub = p.add_subparsers(dest="command", required=True)
@@ -165,6 +197,18 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("run_dir")
     v.add_argument("--no-browser", action="store_true", help="only print the viewer's URL")
     v.set_defaults(func=cmd_view)
+    sw = sub.add_parser("sweep", help="run a sweep of configs (docs/sweeps.md); rerun to resume")
+    sw.add_argument("sweep", nargs="?", help="sweep TOML file")
+    sw.add_argument("--out", help="the sweep's folder (resumed if it holds this sweep)")
+    sw.add_argument("--status", metavar="DIR", help="print how many runs of the sweep in DIR are done, failed, left")
+    sw.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run on this running Dask cluster")
+    sw.add_argument("--workers", type=int, metavar="N", help="start a Dask LocalCluster of N worker processes")
+    sw.add_argument("--jobs", type=int, metavar="N", help="processes of the default local pool (default: all cores)")
+    sw.add_argument("--keep-logs", choices=("failed", "all", "none"), default="failed",
+                    help="full run folders under DIR/logs/ for runs not tracked (default), all or none")
+    sw.add_argument("--limit", type=int, metavar="N", help="stop after N runs (the rest stay left)")
+    sw.add_argument("--quiet", action="store_true", help="no progress bar")
+    sw.set_defaults(func=cmd_sweep)
     return p
 
 

@@ -1,0 +1,154 @@
+"""Figures of a sweep: where it succeeds on the motion plane, and how often per swept key.
+
+* ``success_map.png``: each run's tool-tip start on the motion plane (from its log),
+  coloured by outcome, over the true camera's field-of-view footprint and the Cartesian
+  box of the base config.
+* ``success_by_axis.png``: the success rate (the spec's ``success`` outcomes) against
+  each swept key, binned, with 95 % Wilson intervals and the number of runs per bin.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+OUTCOME_STYLE = {  # colour, marker, label
+    "tracked": ("#1b9e77", "o", "tracked (RMS error, last period <= 0.01 V)"),
+    "not_tracked": ("#e6ab02", "o", "entered the view, not tracked"),
+    "never_entered": ("#7570b3", "s", "never entered the view"),
+    "diverged": ("#d95f02", "^", "diverged"),
+    "failed": ("#222222", "x", "failed (raised)"),
+}
+
+
+def _wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    if n == 0:
+        return (math.nan, math.nan)
+    p = k / n
+    d = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return max(0.0, c - h), min(1.0, c + h)
+
+
+def success_map(table, spec, path: Path) -> Path:
+    fig, ax = plt.subplots(figsize=(6.4, 5.2), dpi=150)
+    try:
+        from .setup import build
+
+        s = build(spec.base)
+        fp = s.camera.footprint(s.plane_point, s.plane_normal)[:, :2]
+        ax.fill(fp[:, 0], fp[:, 1], color="#cfe3f5", alpha=0.6, lw=1.0, ec="#4a7fb0",
+                label="camera view on the plane (base config)")
+        c, hw = np.array(s.box.centre)[:2], np.array(s.box.half)[:2]
+        ax.add_patch(plt.Rectangle(c - hw, *(2 * hw), fill=False, ls="--", ec="#555555", lw=0.9,
+                                   label="Cartesian box (base config)"))
+    except Exception:  # noqa: BLE001 - the map is still useful without the base geometry
+        pass
+    has_xy = {"start_tip_x_m", "start_tip_y_m"} <= set(table.columns)
+    for outcome, (colour, marker, label) in OUTCOME_STYLE.items():
+        sel = table[table["outcome"] == outcome] if has_xy else table.iloc[0:0]
+        sel = sel[np.isfinite(sel["start_tip_x_m"].astype(float))] if len(sel) else sel
+        if not len(sel):
+            continue
+        ax.scatter(sel["start_tip_x_m"], sel["start_tip_y_m"], c=colour, marker=marker, s=28,
+                   lw=1.2 if marker == "x" else 0.4, ec=None if marker == "x" else "white",
+                   label=f"{label}: {len(sel)}", zorder=3)
+    n_failed = int((table["outcome"] == "failed").sum())
+    ax.set_xlabel("tool-tip start x (m)")
+    ax.set_ylabel("tool-tip start y (m)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(True, lw=0.3, alpha=0.5)
+    title = f"{spec.name}: outcome by start position ({len(table)} runs)"
+    if n_failed:
+        title += f"\n{n_failed} failed runs have no start position and are not drawn"
+    ax.set_title(title, fontsize=10)
+    ax.legend(fontsize=7, loc="best", framealpha=0.9)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def _numeric(values) -> np.ndarray | None:
+    try:
+        arr = np.array([float(v) for v in values])
+    except (TypeError, ValueError):
+        return None
+    return arr
+
+
+def success_by_axis(table, spec, path: Path) -> Path:
+    keys = [k for k in spec.swept if k in table.columns]
+    n = max(1, len(keys))
+    cols = min(3, n)
+    rows = math.ceil(n / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 2.9 * rows), dpi=150, squeeze=False)
+    success = table["outcome"].isin(list(spec.success)).to_numpy()
+    label = " or ".join(spec.success)
+    for ax, key in zip(axes.flat, keys):
+        raw = table[key].tolist()
+        x = _numeric(raw)
+        distinct = sorted(set(raw), key=str)
+        dist = spec.distributions.get(key)
+        continuous = dist is not None and next(iter(dist)) != "choice"
+        if x is not None and continuous and np.nanmax(x) > np.nanmin(x):
+            nb = int(np.clip(round(math.sqrt(len(x))), 2, 10))  # equal-width bins of the drawn values
+            edges = np.linspace(np.nanmin(x), np.nanmax(x), nb + 1)
+            idx = np.clip(np.digitize(x, edges[1:-1]), 0, nb - 1)
+            centres = 0.5 * (edges[:-1] + edges[1:])
+            groups = [(centres[b], idx == b) for b in range(nb)]
+            width = (edges[1] - edges[0]) * 0.85
+        elif x is not None and dist is None:  # a grid axis of numbers: one point per value
+            vals = sorted(set(x.tolist()))
+            groups = [(v, x == v) for v in vals]
+            width = None
+        else:
+            groups = [(i, np.array([str(r) == str(d) for r in raw])) for i, d in enumerate(distinct)]
+            ax.set_xticks(range(len(distinct)), [str(d) for d in distinct], rotation=30, fontsize=7)
+            width = 0.6
+        xs, rate, lo, hi, ns = [], [], [], [], []
+        for centre, m in groups:
+            k, cnt = int(success[m].sum()), int(m.sum())
+            if cnt == 0:
+                continue
+            a, b = _wilson(k, cnt)
+            xs.append(centre), rate.append(k / cnt), lo.append(k / cnt - a), hi.append(b - k / cnt), ns.append(cnt)
+        if width is None:
+            ax.errorbar(xs, rate, yerr=[lo, hi], fmt="o-", color="#1b9e77", ms=4, capsize=3, lw=1.0)
+        else:
+            ax.bar(xs, rate, width=width, color="#1b9e77", alpha=0.8, yerr=[lo, hi], capsize=3,
+                   error_kw={"lw": 0.8})
+        for xi, ri, ni in zip(xs, rate, ns):
+            ax.annotate(f"n={ni}", (xi, ri), textcoords="offset points", xytext=(0, 4), ha="center", fontsize=6)
+        ax.set_ylim(-0.02, 1.12)
+        ax.set_xlabel(key, fontsize=8)
+        ax.set_ylabel(f"P({label})", fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.grid(True, lw=0.3, alpha=0.5)
+    for ax in list(axes.flat)[len(keys):]:
+        ax.axis("off")
+    if not keys:
+        axes.flat[0].text(0.5, 0.5, "nothing swept", ha="center", va="center")
+    fig.suptitle(f"{spec.name}: success rate per swept key (95 % Wilson intervals)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def save_figures(table, spec, folder: Path) -> list[Path]:
+    """Both figures of a sweep's table into ``folder``; returns their paths."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    return [success_map(table, spec, folder / "success_map.png"),
+            success_by_axis(table, spec, folder / "success_by_axis.png")]
+
+
+__all__ = ["save_figures", "success_map", "success_by_axis", "OUTCOME_STYLE"]

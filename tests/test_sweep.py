@@ -1,0 +1,304 @@
+"""Sweeps (rfc.sweep, rfc sweep): the sweep file, the plan, the run function, the engines,
+resuming, failures and the table. Every run here simulates 1-2 s."""
+
+from __future__ import annotations
+
+import json
+import os
+import uuid
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from rfc import cli, sweep
+from rfc.errors import ConfigError
+from rfc.experiments import paper_config, with_changes
+
+ROOT = Path(__file__).resolve().parents[1]
+SMALL = ROOT / "rfc" / "experiments" / "sweep_small.toml"
+
+
+# ---------------------------------------------------------------- task functions the workers import
+def _mark(task):
+    """A marker file per computed run, in the folder the config's description names."""
+    desc = task["config"]["description"]
+    if desc.startswith("markers:"):
+        Path(desc[len("markers:"):], f"{task['key']}-{uuid.uuid4().hex}").touch()
+
+
+def counting_task(task):
+    """sweep._task, leaving a marker file per computed run."""
+    _mark(task)
+    return sweep._task(task)
+
+
+def crashing_task(task):
+    """Kills its worker process when the config's name is 'crash'."""
+    _mark(task)
+    if task["config"]["name"] == "crash":
+        os._exit(3)
+    return sweep._task(task)
+
+
+@pytest.fixture
+def markers(tmp_path):
+    folder = tmp_path / "markers"
+    folder.mkdir()
+    return folder
+
+
+def computed(markers, keys) -> dict:
+    keys = set(keys)
+    out = {k: 0 for k in keys}
+    for p in markers.iterdir():
+        k = p.name.split("-")[0]
+        if k in keys:
+            out[k] += 1
+    return out
+
+
+@pytest.fixture(scope="module")
+def dask_cluster():
+    import dask
+    from distributed import LocalCluster
+
+    with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
+        cluster = LocalCluster(processes=True, n_workers=2, threads_per_worker=1, dashboard_address=None)
+    yield cluster
+    cluster.close()
+
+
+def write_spec(tmp_path: Path, body: str, name: str = "s.toml", duration: float = 1.0, markers=None) -> Path:
+    p = tmp_path / name
+    mark = f'description = "markers:{markers}"\n' if markers else ""
+    p.write_text(f'base = "paper"\n{body}\n[overrides]\n"sim.duration" = {duration}\n{mark}')
+    return p
+
+
+# ---------------------------------------------------------------- the sweep file
+@pytest.mark.parametrize("body, key, words", [
+    ("colour = 1", "colour", "unknown"),
+    ('[axes]\n"gains.k_X" = [1.0]', "axes.gains.k_X", "k_T"),
+    ('[axes]\n"gain.k_T" = [1.0]', "axes.gain.k_T", "gains"),
+    ('[axes]\n"gains" = [1.0]', "axes.gains", "gains.k_T"),
+    ('[axes]\n"gains.k_T.0" = [1.0]', "axes.gains.k_T.0", "list index"),
+    ('[overrides]\n"sim.durat" = 1.0', "overrides.sim.durat", "duration"),
+    ('[axes]\n"gains.k_T" = []', "axes.gains.k_T", "non-empty"),
+    ('draws = 3\n[distributions]\n"gains.k_T" = {uniform = [2.0, 1.0]}', "distributions.gains.k_T", "low <= high"),
+    ('draws = 2\n[distributions]\n"gains.k_T" = {beta = [1, 2]}', "distributions.gains.k_T", "choice"),
+    ("draws = 3", "draws", "no [distributions]"),
+    ('[axes]\n"gains.k_T" = [1.0, -2.0]', "gains.k_T", "> 0.0"),  # every run validated up front
+    ('[axes]\n"tool.true_offset.5" = [0.1]', "tool.true_offset.5", "index below 3"),
+    ('[axes]\n"paper.k_T" = [0.1]', "axes.paper.k_T", "free-form"),
+])
+def test_a_bad_sweep_file_is_refused_with_the_key_value_and_what_is_allowed(tmp_path, body, key, words):
+    p = tmp_path / "bad.toml"
+    p.write_text(f'base = "paper"\n{body}\n')
+    with pytest.raises(ConfigError) as e:
+        sweep.load_spec(p)
+    assert e.value.key == key
+    assert words in e.value.allowed
+
+
+def test_base_is_a_shipped_experiment_or_a_path_relative_to_the_sweep_file(tmp_path):
+    (tmp_path / "cfgs").mkdir()
+    text = (ROOT / "rfc" / "experiments" / "paper.toml").read_text().replace("name = \"paper\"", "name = \"mine\"")
+    (tmp_path / "cfgs" / "mine.toml").write_text(text)
+    p = tmp_path / "s.toml"
+    p.write_text('base = "cfgs/mine.toml"\n')
+    assert sweep.load_spec(p).base["name"] == "mine"
+    p.write_text('base = "nope"\n')
+    with pytest.raises(ConfigError, match="paper, ur5"):
+        sweep.load_spec(p)
+
+
+def test_a_bad_sweep_file_exits_2_before_anything_runs(tmp_path, capsys):
+    p = write_spec(tmp_path, '[axes]\n"gains.kT" = [1.0]')
+    out = tmp_path / "out"
+    assert cli.main(["sweep", str(p), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "axes.gains.kT" in err and "k_T" in err
+    assert not out.exists()
+
+
+# ---------------------------------------------------------------- the plan
+def test_plan_is_the_grid_times_the_draws_and_reproducible_from_the_seed(tmp_path):
+    body = ('seed = 7\ndraws = 3\n[axes]\n"gains.k_T" = [0.5, 1.0]\n'
+            '[distributions]\n"tool.true_offset.0" = {uniform = [0.05, 0.14]}\n'
+            '"trajectory.omega" = {choice = [0.4, -0.4]}\n"sim.seed" = {randint = [0, 9]}')
+    spec = sweep.load_spec(write_spec(tmp_path, body))
+    runs = sweep.plan(spec)
+    assert [r.index for r in runs] == list(range(6))
+    assert [r.values["gains.k_T"] for r in runs] == [0.5] * 3 + [1.0] * 3
+    again = sweep.plan(sweep.load_spec(write_spec(tmp_path, body, "t.toml")))
+    assert [r.key for r in runs] == [r.key for r in again]
+    # draw d is the same random point at every grid point
+    for d in range(3):
+        a, b = runs[d].values, runs[3 + d].values
+        assert {k: v for k, v in a.items() if k != "gains.k_T"} == {k: v for k, v in b.items() if k != "gains.k_T"}
+    offsets = [r.values["tool.true_offset.0"] for r in runs[:3]]
+    assert len(set(offsets)) == 3 and all(0.05 <= x <= 0.14 for x in offsets)
+    for r in runs:  # the index sets one entry of the list, the rest is the base's
+        assert r.config["tool"]["true_offset"] == [r.values["tool.true_offset.0"], 0.02, 0.0]
+        assert r.config["trajectory"]["omega"] == r.values["trajectory.omega"]
+        assert r.config["sim"]["duration"] == 1.0 and r.config["gains"]["k_T"] == r.values["gains.k_T"]
+    other = sweep.plan(sweep.load_spec(write_spec(tmp_path, body.replace("seed = 7", "seed = 8"), "u.toml")))
+    assert [r.values["tool.true_offset.0"] for r in other[:3]] != offsets
+
+
+def test_the_key_is_a_hash_of_the_resolved_config_and_the_version(monkeypatch):
+    cfg = with_changes(paper_config(), {"sim": {"duration": 1.0}})
+    k = sweep.run_key(cfg)
+    assert len(k) == 16 and k == sweep.run_key(dict(cfg, _source="/elsewhere/paper.toml"))
+    assert sweep.run_key(with_changes(cfg, {"gains": {"k_T": 1.5}})) != k
+    monkeypatch.setattr(sweep, "__version__", "9.9.9")
+    assert sweep.run_key(cfg) != k
+
+
+@pytest.mark.parametrize("summary, outcome", [
+    ({"outcome": "custom"}, "custom"),
+    ({"diverged": True, "rms_error_last_period_V": 0.001, "entered_view_s": 1.0}, "diverged"),
+    ({"diverged": False, "rms_error_last_period_V": 0.01, "entered_view_s": 1.0}, "tracked"),
+    ({"diverged": False, "rms_error_last_period_V": 0.02, "entered_view_s": 1.0}, "not_tracked"),
+    ({"diverged": False, "rms_error_last_period_V": None, "entered_view_s": 3.0}, "not_tracked"),
+    ({"diverged": False, "rms_error_last_period_V": None, "entered_view_s": None}, "never_entered"),
+])
+def test_outcome_of_a_summary(summary, outcome):
+    assert sweep.outcome_of(summary) == outcome
+
+
+# ---------------------------------------------------------------- the run function
+def test_run_one_is_a_flat_row_of_the_summary_and_records_what_raises():
+    cfg = with_changes(paper_config(), {"sim": {"duration": 1.0}, "start": {"q": [-0.6, 1.85]}})
+    row = sweep.run_one(cfg)
+    assert row["key"] == sweep.run_key(cfg) and row["status"] == "ok" and row["error"] is None
+    assert row["outcome"] == "not_tracked" and row["entered_view_s"] == 0.0  # starts in view
+    assert row["preconditions.P0"] in (True, False) and "time_in_mode_s.both" in row
+    assert json.loads(row["peak_torque_fraction_per_joint"])  # lists travel as JSON text
+    assert not any(isinstance(v, (dict, list)) for v in row.values())
+    assert np.isfinite(row["start_tip_x_m"]) and row["steps"] == 1000
+    same = sweep.run_one(cfg)
+    assert {k: v for k, v in row.items() if k not in sweep.VOLATILE_COLUMNS} == \
+        {k: v for k, v in same.items() if k not in sweep.VOLATILE_COLUMNS}
+    bad = with_changes(cfg, {"robot": {"flange": "no_such_frame"}})
+    row = sweep.run_one(bad)
+    assert row["status"] == "failed" and row["outcome"] == "failed"
+    assert row["error_type"] == "FrameNotFoundError" and "no_such_frame" in row["error"]
+    assert "Traceback" in row["traceback"]
+
+
+# ---------------------------------------------------------------- sweeps
+def test_the_shipped_small_sweep_runs_with_the_command(tmp_path, capsys):
+    """What CI runs: 4 draws of 2 s over the paper's config."""
+    out = tmp_path / "small"
+    assert cli.main(["sweep", str(SMALL), "--out", str(out), "--quiet", "--jobs", "2"]) == 0
+    text = capsys.readouterr().out
+    assert "4 runs computed now" in text and "4 of 4 done, 0 left" in text
+    df = pd.read_parquet(out / "table.parquet")
+    assert len(df) == 4 and df["key"].is_unique and set(df["status"]) == {"ok"}
+    assert {"tool.true_offset.0", "trajectory.omega", "start.q.0", "outcome", "entered_view_s",
+            "start_tip_x_m", "start_tip_y_m"} <= set(df.columns)
+    assert df["sim_seconds"].tolist() == pytest.approx([2.0] * 4)
+    assert set(df["trajectory.omega"]) <= {0.4, -0.4}
+    for f in ("success_map.png", "success_by_axis.png"):
+        assert (out / "figures" / f).stat().st_size > 10_000
+    assert (out / "sweep.toml").read_text() == SMALL.read_text()
+    capsys.readouterr()
+    assert cli.main(["sweep", "--status", str(out)]) == 0
+    assert "4 of 4 runs done (4 ok, 0 failed), 0 left" in capsys.readouterr().out
+
+
+def test_a_sweep_survives_a_run_that_raises_and_records_its_error(tmp_path, capsys):
+    p = write_spec(tmp_path, '[axes]\n"robot.flange" = ["flange", "no_such_frame"]\n"gains.k_T" = [1.0, 2.0]')
+    out = tmp_path / "out"
+    assert cli.main(["sweep", str(p), "--out", str(out), "--quiet", "--jobs", "2", "--keep-logs", "failed"]) == 0
+    assert "4 runs computed now (2 ok, 2 failed)" in capsys.readouterr().out
+    df = sweep.read_table(out)
+    assert df["index"].tolist() == [0, 1, 2, 3]
+    ok, failed = df[df["status"] == "ok"], df[df["status"] == "failed"]
+    assert set(ok["robot.flange"]) == {"flange"} and set(failed["robot.flange"]) == {"no_such_frame"}
+    assert all("no_such_frame" in e and "FrameNotFoundError" in e for e in failed["error"])
+    assert ok["steps"].tolist() == [1000, 1000] and failed["steps"].isna().all()
+    for key in failed["key"]:  # a failed run's kept "log": its config and the error
+        assert "no_such_frame" in (out / "logs" / key / "error.txt").read_text()
+        assert (out / "logs" / key / "config.toml").is_file()
+    for key in ok["key"]:  # not tracked in 1 s: kept as well, as a run folder
+        assert {"config.toml", "log.npz", "summary.json"} <= {f.name for f in (out / "logs" / key).iterdir()}
+    st = sweep.status(out)
+    assert (st["done"], st["ok"], st["failed"], st["left"]) == (4, 2, 2, 0)
+
+
+def test_resume_computes_only_the_runs_left_and_never_rewrites_a_part(tmp_path, markers, dask_cluster):
+    p = write_spec(tmp_path, '[axes]\n"gains.k_T" = [0.5, 1.0, 1.5, 2.0, 2.5, 3.0]', markers=markers)
+    out = tmp_path / "out"
+    keys = [r.key for r in sweep.plan(sweep.load_spec(p))]
+    c = sweep.run_sweep(p, out, processes=2, limit=2, progress=False, keep_logs="none", fn=counting_task)
+    assert (c["computed"], c["done"], c["left"]) == (2, 2, 4)
+    assert sweep.status(out) == {"total": 6, "done": 2, "ok": 2, "failed": 0, "left": 4, "parts": 1}
+    first = {q.name: q.read_bytes() for q in (out / "parts").iterdir()}
+    first_keys = set(pd.read_parquet(out / "parts" / next(iter(first)))["key"])
+    assert sum(computed(markers, keys).values()) == 2
+    # the same call again, on the other engine (a Dask cluster): the 4 left
+    c = sweep.run_sweep(p, out, scheduler=dask_cluster.scheduler_address, progress=False, keep_logs="none",
+                        fn=counting_task)
+    assert (c["computed"], c["skipped"], c["done"], c["left"]) == (4, 2, 6, 0)
+    assert computed(markers, keys) == {k: 1 for k in keys}  # each run computed exactly once
+    for name, data in first.items():
+        assert (out / "parts" / name).read_bytes() == data
+    new = [q for q in (out / "parts").iterdir() if q.name not in first]
+    new_keys = set(pd.concat([pd.read_parquet(q) for q in new])["key"])
+    assert new_keys == set(keys) - first_keys and len(new_keys) == 4
+    assert sweep.read_table(out)["key"].tolist() == keys
+    assert not (out / "logs").exists()  # --keep-logs none
+    # a third time: nothing left to do
+    c = sweep.run_sweep(p, out, processes=2, progress=False, fn=counting_task)
+    assert (c["computed"], c["skipped"]) == (0, 6)
+
+
+def test_a_folder_of_another_sweep_is_refused(tmp_path):
+    out = tmp_path / "out"
+    p = write_spec(tmp_path, '[axes]\n"gains.k_T" = [0.5]')
+    sweep.run_sweep(p, out, processes=1, progress=False, figures=False)
+    q = write_spec(tmp_path, '[axes]\n"gains.k_T" = [0.7]', "q.toml")
+    with pytest.raises(sweep.RfcError, match="another sweep"):
+        sweep.run_sweep(q, out, processes=1, progress=False)
+
+
+def _rows(df):
+    return df.drop(columns=[c for c in sweep.VOLATILE_COLUMNS if c in df.columns]).sort_values("key") \
+        .reset_index(drop=True)
+
+
+def test_a_2_worker_local_cluster_gives_the_same_rows_as_the_local_pool(tmp_path):
+    body = ('draws = 4\n[distributions]\n"start.q.0" = {uniform = [-0.95, -0.6]}\n'
+            '"tool.true_offset.0" = {uniform = [0.05, 0.14]}')
+    p = write_spec(tmp_path, body)
+    sweep.run_sweep(p, tmp_path / "local", processes=2, progress=False, figures=False)
+    sweep.run_sweep(p, tmp_path / "dask", workers=2, progress=False, figures=False)  # rfc sweep --workers 2
+    a, b = sweep.read_table(tmp_path / "local"), sweep.read_table(tmp_path / "dask")
+    assert len(a) == 4 and set(a["status"]) == {"ok"}
+    pd.testing.assert_frame_equal(_rows(a), _rows(b))
+
+
+def test_a_killed_worker_s_run_is_retried_once_then_recorded_as_failed_local_pool(tmp_path, markers):
+    p = write_spec(tmp_path, '[axes]\nname = ["a", "crash", "b"]', markers=markers)
+    keys = {r.values["name"]: r.key for r in sweep.plan(sweep.load_spec(p))}
+    c = sweep.run_sweep(p, tmp_path / "out", processes=2, progress=False, figures=False, fn=crashing_task)
+    assert (c["ok"], c["failed"], c["left"]) == (2, 1, 0)
+    df = sweep.read_table(tmp_path / "out").set_index("name")
+    assert df.loc["crash", "status"] == "failed" and "died" in df.loc["crash", "error"]
+    assert set(df.drop(index="crash")["status"]) == {"ok"}
+    assert computed(markers, [keys["crash"]])[keys["crash"]] == 2  # tried, retried once
+
+
+def test_a_killed_worker_s_run_is_retried_once_then_recorded_as_failed_dask(tmp_path, markers, dask_cluster):
+    p = write_spec(tmp_path, '[axes]\nname = ["crash", "d"]', duration=1.5, markers=markers)
+    keys = {r.values["name"]: r.key for r in sweep.plan(sweep.load_spec(p))}
+    c = sweep.run_sweep(p, tmp_path / "out", scheduler=dask_cluster.scheduler_address, progress=False,
+                        figures=False, fn=crashing_task)
+    assert (c["ok"], c["failed"]) == (1, 1)
+    df = sweep.read_table(tmp_path / "out").set_index("name")
+    assert df.loc["crash", "status"] == "failed" and "KilledWorker" in df.loc["crash", "error"]
+    assert computed(markers, [keys["crash"]])[keys["crash"]] == 2
