@@ -7,15 +7,30 @@ Prints one JSON line:
   floor_us_scara      median time of only the Pinocchio calls such a step makes (µs)
   us_per_step_arm6, floor_us_arm6: the same for the UR5 example (rfc/experiments/ur5.toml)
 plus the out-of-view and in-view medians of each. Logging is not part of a step.
+And the whole-run and sweep figures (docs/performance.md):
+  run_wall_s          median wall time of rfc.simulation.simulate + rfc.results.summarize
+                      for the paper's 60 s run (the build is not timed)
+  floor_run_s         60 000 x floor_us_scara: the Pinocchio floor of those 60 000 steps
+  sweep_runs_per_min_2w  paper-size (60 s) runs per minute of a sweep on a 2-worker
+                      LocalCluster (rfc.sweep.run_sweep; the cluster is started and
+                      warmed before the clock starts)
+  sweep_runs_per_min_1w  the same sweep on 1 worker, in the same bench run
+  scaling_2w          sweep_runs_per_min_2w / (2 x sweep_runs_per_min_1w)
+  loadavg_1m_start/end  the 1-minute load average before and after (other processes
+                      on a shared machine lower every figure, scaling_2w most)
 
-    .venv/bin/python scripts/bench.py [--seconds 30]
+    .venv/bin/python scripts/bench.py [--seconds 30] [--quick]
+
+--quick: 10 s of steps per robot, one timed run, 6 sweep runs instead of 40.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
+import tempfile
 import time
 from pathlib import Path
 
@@ -78,22 +93,89 @@ def time_floor(setup, reps: int = 20000) -> float:
     return float(np.median(out) / 1e3)
 
 
+def time_run(repeats: int) -> float:
+    """Median wall time (s) of simulate + summarize for the paper's 60 s run."""
+    from rfc.results import summarize
+    from rfc.simulation import simulate
+
+    cfg = config.load(PAPER_TOML)
+    times = []
+    for _ in range(repeats):
+        setup = build(cfg)
+        t0 = time.perf_counter()
+        summarize(simulate(setup))
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def _warm_worker() -> None:
+    """On a worker: import rfc and run 0.1 s once (numba's cache, Pinocchio's first calls)."""
+    from rfc.experiments import paper_config, simulate, with_changes
+
+    simulate(with_changes(paper_config(), {"sim": {"duration": 0.1}}))
+
+
+def sweep_throughput(runs: int, workers: int) -> float:
+    """Paper-size runs per minute of a sweep of ``runs`` draws (sim.seed drawn: the same
+    dynamics each time, distinct keys) on a LocalCluster of ``workers`` processes, started
+    and warmed before the clock starts (the sweep itself is timed: plan, tasks, parts, table)."""
+    import dask
+    from distributed import Client, LocalCluster
+
+    from rfc.sweep import loads_spec, plan, run_sweep
+
+    spec = loads_spec(f'base = "paper"\nseed = {workers}\ndraws = {runs}\n'
+                      '[distributions]\n"sim.seed" = {randint = [0, 1000000000]}\n', name=f"bench{workers}w")
+    assert len(plan(spec)) == runs
+    with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0")
+    try:
+        with Client(cluster) as client, tempfile.TemporaryDirectory() as tmp:
+            client.run(_warm_worker)
+            t0 = time.perf_counter()
+            c = run_sweep(spec, Path(tmp) / "sweep", scheduler=cluster.scheduler_address, keep_logs="none",
+                          progress=False, figures=False)
+            wall = time.perf_counter() - t0
+    finally:
+        cluster.close()
+    assert c["computed"] == runs and c["failed"] == 0, c
+    return runs / wall * 60.0
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=30.0, help="simulated seconds timed per robot")
+    ap.add_argument("--seconds", type=float, default=None, help="simulated seconds timed per robot (30; 10 --quick)")
+    ap.add_argument("--quick", action="store_true", help="fewer runs: 1 timed run, 6 sweep runs")
     args = ap.parse_args()
+    seconds = args.seconds if args.seconds is not None else (10.0 if args.quick else 30.0)
+    sweep_runs = 6 if args.quick else 40
     here = Path(__file__).resolve().parents[1]
-    scara = time_loop(PAPER_TOML, args.seconds)
-    arm6 = time_loop(here / "rfc" / "experiments" / "ur5.toml", args.seconds)
+    load_start = os.getloadavg()[0]  # the machine may be shared: say how busy it was
+    scara = time_loop(PAPER_TOML, seconds)
+    arm6 = time_loop(here / "rfc" / "experiments" / "ur5.toml", seconds)
+    floor_scara = time_floor(scara["setup"])
+    run_wall = time_run(1 if args.quick else 3)
+    per_min_1 = sweep_throughput(sweep_runs, 1)
+    per_min_2 = sweep_throughput(sweep_runs, 2)
     print(json.dumps({
         "us_per_step_scara": round(scara["median"], 2),
-        "floor_us_scara": round(time_floor(scara["setup"]), 2),
+        "floor_us_scara": round(floor_scara, 2),
         "us_per_step_arm6": round(arm6["median"], 2),
         "floor_us_arm6": round(time_floor(arm6["setup"]), 2),
         "us_per_step_scara_out_of_view": round(scara["out_of_view"], 2) if scara["out_of_view"] else None,
         "us_per_step_scara_in_view": round(scara["in_view"], 2) if scara["in_view"] else None,
         "us_per_step_arm6_in_view": round(arm6["in_view"], 2) if arm6["in_view"] else None,
-        "seconds_timed": args.seconds,
+        "run_wall_s": round(run_wall, 3),
+        "floor_run_s": round(60000 * floor_scara / 1e6, 3),
+        "sweep_runs_per_min_2w": round(per_min_2, 2),
+        "sweep_runs_per_min_1w": round(per_min_1, 2),
+        "scaling_2w": round(per_min_2 / (2 * per_min_1), 3),
+        "sweep_runs": sweep_runs,
+        "seconds_timed": seconds,
+        "quick": bool(args.quick),
+        "loadavg_1m_start": round(load_start, 2),
+        "loadavg_1m_end": round(os.getloadavg()[0], 2),
+        "cores": os.cpu_count(),
         "python": platform.python_version(),
         "pinocchio": pin.__version__,
     }))
