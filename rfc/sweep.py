@@ -588,12 +588,28 @@ def _local_pool(runs: list[Run], processes: int, keep_logs: str, fn: Callable) -
         pool.shutdown(wait=False, cancel_futures=True)
 
 
+_ONE_THREAD = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")  # as Dask's nanny sets them
+
+
 def _mp_context():
     try:
         ctx = multiprocessing.get_context("forkserver")
     except ValueError:  # pragma: no cover - no fork server on this platform
         return multiprocessing.get_context("spawn")
+    from multiprocessing import forkserver
+
     ctx.set_forkserver_preload(["rfc.sweep", "rfc.experiments", "rfc.setup", "rfc.simulation", "rfc.results"])
+    saved = {k: os.environ.get(k) for k in _ONE_THREAD}
+    try:  # one process per run: no BLAS/OpenMP threads fighting over the cores
+        for k in _ONE_THREAD:
+            os.environ.setdefault(k, "1")
+        forkserver.ensure_running()
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
     return ctx
 
 

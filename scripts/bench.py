@@ -20,6 +20,7 @@ And the whole-run and sweep figures (docs/performance.md):
                       on a shared machine lower every figure, scaling_2w most)
 
     .venv/bin/python scripts/bench.py [--seconds 30] [--quick]
+    .venv/bin/python scripts/bench.py --monitor   # old vs new mass_matrix in the monitor
 
 --quick: 10 s of steps per robot, one timed run, 6 sweep runs instead of 40.
 """
@@ -142,11 +143,57 @@ def sweep_throughput(runs: int, workers: int) -> float:
     return runs / wall * 60.0
 
 
+def _mass_matrix_before(self, q):
+    """RobotModel.mass_matrix as it was before docs/performance.md's change (two np.triu)."""
+    M = pin.crba(self.model, self._data, q)
+    return np.triu(M) + np.triu(M, 1).T
+
+
+def monitor_before_after(repeats: int = 3) -> dict:
+    """The Lyapunov monitor with the old and the new mass_matrix, alternated in one process
+    (so both see the same machine load): medians of a call, of lyapunov() and summarize()
+    over the paper's 60 s run."""
+    from rfc.monitor import lyapunov
+    from rfc.results import summarize
+    from rfc.robot import RobotModel
+    from rfc.simulation import simulate
+
+    new = RobotModel.mass_matrix
+    setup = build(config.load(PAPER_TOML))
+    result = simulate(setup)
+    q = result.log["q"][100]
+    out = {n: {"mass_matrix_us": [], "lyapunov_s": [], "summarize_s": []} for n in ("before", "after")}
+    try:
+        for _ in range(repeats):
+            for name, f in (("before", _mass_matrix_before), ("after", new)):
+                RobotModel.mass_matrix = f
+                t0 = time.perf_counter()
+                for _ in range(20000):
+                    setup.plant.mass_matrix(q)
+                out[name]["mass_matrix_us"].append((time.perf_counter() - t0) / 20000 * 1e6)
+                t0 = time.perf_counter()
+                lyapunov(result)
+                out[name]["lyapunov_s"].append(time.perf_counter() - t0)
+                t0 = time.perf_counter()
+                summarize(result)
+                out[name]["summarize_s"].append(time.perf_counter() - t0)
+    finally:
+        RobotModel.mass_matrix = new
+    return {f"{k}_{n}": round(float(np.median(v)), 3) for n, d in out.items() for k, v in d.items()}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=None, help="simulated seconds timed per robot (30; 10 --quick)")
     ap.add_argument("--quick", action="store_true", help="fewer runs: 1 timed run, 6 sweep runs")
+    ap.add_argument("--monitor", action="store_true",
+                    help="only the Lyapunov monitor with the old and the new mass_matrix (docs/performance.md)")
     args = ap.parse_args()
+    if args.monitor:
+        load = os.getloadavg()[0]
+        print(json.dumps({**monitor_before_after(), "loadavg_1m_start": round(load, 2),
+                          "loadavg_1m_end": round(os.getloadavg()[0], 2)}))
+        return
     seconds = args.seconds if args.seconds is not None else (10.0 if args.quick else 30.0)
     sweep_runs = 6 if args.quick else 40
     here = Path(__file__).resolve().parents[1]
