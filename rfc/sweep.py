@@ -684,6 +684,8 @@ def _prepare(spec: SweepSpec, out: Path, runs: list[Run]) -> None:
 
     out.mkdir(parents=True, exist_ok=True)
     old = out / "sweep.toml"
+    if not old.is_file() and any(p.name != ".lock" for p in out.iterdir()):
+        raise RfcError(f"'{out}' exists and is not a sweep folder (no sweep.toml); choose another --out")
     if old.is_file() and old.read_text() != spec.text:
         raise RfcError(f"'{out}' holds another sweep (its sweep.toml differs from this one); rerun with the "
                        "same sweep file to resume it, or choose another --out")
@@ -711,7 +713,8 @@ def _keep(out: Path, row: dict, payload: dict, run: Run) -> None:
 def run_sweep(spec: SweepSpec | str | Path, out: str | Path, *, scheduler: str | None = None,
               workers: int | None = None, processes: int | None = None, keep_logs: str = "failed",
               limit: int | None = None, progress: bool = True, batch_size: int = 16,
-              flush_seconds: float = 10.0, figures: bool = True, fn: Callable = _task) -> dict:
+              flush_seconds: float = 10.0, figures: bool = True, fn: Callable = _task,
+              connect_timeout: float = 30.0) -> dict:
     """Run the runs of a sweep that are not finished in ``out`` yet; returns counts.
 
     Engine: ``scheduler`` (``tcp://HOST:PORT``) a running Dask cluster; else ``workers``
@@ -721,9 +724,13 @@ def run_sweep(spec: SweepSpec | str | Path, out: str | Path, *, scheduler: str |
     ``keep_logs``: failed (every run not tracked) | all | none write full run folders to
     ``out/logs/<key>/``. ``limit`` stops after that many runs (the rest stay left).
     ``fn`` is the task function (tests swap it; it must be importable by the workers).
+    ``connect_timeout``: seconds to wait for the ``scheduler`` to answer.
     """
     if keep_logs not in KEEP_LOGS:
         raise ConfigError("--keep-logs", keep_logs, "one of " + ", ".join(KEEP_LOGS))
+    for name, n in (("--workers", workers), ("--jobs", processes)):
+        if n is not None and (not isinstance(n, int) or n < 1):
+            raise ConfigError(name, n, "an integer >= 1")
     if not isinstance(spec, SweepSpec):
         spec = load_spec(spec)
     out = Path(out)
@@ -758,7 +765,7 @@ def run_sweep(spec: SweepSpec | str | Path, out: str | Path, *, scheduler: str |
                 bar = tqdm(total=len(todo), desc=f"sweep {spec.name}", unit="run", file=sys.stderr,
                            disable=not progress, dynamic_ncols=True, smoothing=0.1)
                 if scheduler or workers:
-                    client, cluster = _dask_client(scheduler, workers)
+                    client, cluster = _dask_client(scheduler, workers, connect_timeout)
                     results = _dask(todo, client, keep_logs, fn)
                 else:
                     results = _local_pool(todo, processes or os.cpu_count() or 1, keep_logs, fn)
@@ -802,12 +809,16 @@ def run_sweep(spec: SweepSpec | str | Path, out: str | Path, *, scheduler: str |
     return counts
 
 
-def _dask_client(scheduler: str | None, workers: int | None):
+def _dask_client(scheduler: str | None, workers: int | None, connect_timeout: float = 30.0):
     import dask
     from distributed import Client, LocalCluster
 
     if scheduler:
-        return Client(scheduler, timeout="30s"), None
+        try:
+            return Client(scheduler, timeout=f"{connect_timeout}s"), None
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise RfcError(f"cannot reach the Dask scheduler at {scheduler!r} ({type(exc).__name__}: {exc}); "
+                           "start one with 'dask scheduler' or drop --scheduler") from None
     with dask.config.set({"distributed.scheduler.allowed-failures": 1}):  # retry a killed worker's run once
         cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
                                dashboard_address=":0")  # no fixed port: another cluster may hold 8787

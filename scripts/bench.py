@@ -16,6 +16,11 @@ And the whole-run and sweep figures (docs/performance.md):
                       warmed before the clock starts)
   sweep_runs_per_min_1w  the same sweep on 1 worker, in the same bench run
   scaling_2w          sweep_runs_per_min_2w / (2 x sweep_runs_per_min_1w)
+  sweep_busy_1w, sweep_busy_2w  sum of the runs' own wall times (run_wall_s column) /
+                      (workers x the sweep's wall time): 1 means no time lost in the
+                      engine; a run's own time grows when the cores are shared
+  sweep_run_s_1w, sweep_run_s_2w  median of a run's own wall time on 1 and on 2 workers
+                      (scaling_2w ~ busy_2w / busy_1w x run_s_1w / run_s_2w)
   loadavg_1m_start/end  the 1-minute load average before and after (other processes
                       on a shared machine lower every figure, scaling_2w most)
 
@@ -116,14 +121,14 @@ def _warm_worker() -> None:
     simulate(with_changes(paper_config(), {"sim": {"duration": 0.1}}))
 
 
-def sweep_throughput(runs: int, workers: int) -> float:
+def sweep_throughput(runs: int, workers: int) -> tuple[float, float, float]:
     """Paper-size runs per minute of a sweep of ``runs`` draws (sim.seed drawn: the same
     dynamics each time, distinct keys) on a LocalCluster of ``workers`` processes, started
     and warmed before the clock starts (the sweep itself is timed: plan, tasks, parts, table)."""
     import dask
     from distributed import Client, LocalCluster
 
-    from rfc.sweep import loads_spec, plan, run_sweep
+    from rfc.sweep import loads_spec, plan, read_table, run_sweep
 
     spec = loads_spec(f'base = "paper"\nseed = {workers}\ndraws = {runs}\n'
                       '[distributions]\n"sim.seed" = {randint = [0, 1000000000]}\n', name=f"bench{workers}w")
@@ -137,10 +142,11 @@ def sweep_throughput(runs: int, workers: int) -> float:
             c = run_sweep(spec, Path(tmp) / "sweep", scheduler=cluster.scheduler_address, keep_logs="none",
                           progress=False, figures=False)
             wall = time.perf_counter() - t0
+            run_s = read_table(Path(tmp) / "sweep")["run_wall_s"]
     finally:
         cluster.close()
     assert c["computed"] == runs and c["failed"] == 0, c
-    return runs / wall * 60.0
+    return runs / wall * 60.0, float(run_s.sum()) / (workers * wall), float(run_s.median())
 
 
 def _mass_matrix_before(self, q):
@@ -202,8 +208,8 @@ def main() -> None:
     arm6 = time_loop(here / "rfc" / "experiments" / "ur5.toml", seconds)
     floor_scara = time_floor(scara["setup"])
     run_wall = time_run(1 if args.quick else 3)
-    per_min_1 = sweep_throughput(sweep_runs, 1)
-    per_min_2 = sweep_throughput(sweep_runs, 2)
+    per_min_1, busy_1, run_s_1 = sweep_throughput(sweep_runs, 1)
+    per_min_2, busy_2, run_s_2 = sweep_throughput(sweep_runs, 2)
     print(json.dumps({
         "us_per_step_scara": round(scara["median"], 2),
         "floor_us_scara": round(floor_scara, 2),
@@ -217,6 +223,10 @@ def main() -> None:
         "sweep_runs_per_min_2w": round(per_min_2, 2),
         "sweep_runs_per_min_1w": round(per_min_1, 2),
         "scaling_2w": round(per_min_2 / (2 * per_min_1), 3),
+        "sweep_busy_1w": round(busy_1, 3),
+        "sweep_busy_2w": round(busy_2, 3),
+        "sweep_run_s_1w": round(run_s_1, 3),
+        "sweep_run_s_2w": round(run_s_2, 3),
         "sweep_runs": sweep_runs,
         "seconds_timed": seconds,
         "quick": bool(args.quick),

@@ -114,6 +114,17 @@ def test_base_is_a_shipped_experiment_or_a_path_relative_to_the_sweep_file(tmp_p
         sweep.load_spec(p)
 
 
+def test_bad_engine_arguments_exit_2(tmp_path, capsys):
+    p = write_spec(tmp_path, '[axes]\n"gains.k_T" = [1.0]')
+    assert cli.main(["sweep", str(p), "--out", str(tmp_path / "o"), "--workers", "0", "--quiet"]) == 2
+    assert "--workers" in capsys.readouterr().err
+    with pytest.raises(sweep.RfcError, match="cannot reach the Dask scheduler"):
+        sweep.run_sweep(p, tmp_path / "o", scheduler="tcp://127.0.0.1:1", connect_timeout=1, progress=False)
+    assert cli.main(["sweep", str(p), "--quiet"]) == 2  # no --out
+    assert cli.main(["sweep", "--status", str(tmp_path)]) == 2
+    assert "not a sweep folder" in capsys.readouterr().err
+
+
 def test_a_bad_sweep_file_exits_2_before_anything_runs(tmp_path, capsys):
     p = write_spec(tmp_path, '[axes]\n"gains.kT" = [1.0]')
     out = tmp_path / "out"
@@ -264,6 +275,11 @@ def test_a_folder_of_another_sweep_is_refused(tmp_path):
     q = write_spec(tmp_path, '[axes]\n"gains.k_T" = [0.7]', "q.toml")
     with pytest.raises(sweep.RfcError, match="another sweep"):
         sweep.run_sweep(q, out, processes=1, progress=False)
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "summary.json").write_text("{}")
+    with pytest.raises(sweep.RfcError, match="not a sweep folder"):
+        sweep.run_sweep(p, tmp_path / "other", processes=1, progress=False)
+    assert sweep.status(out)["done"] == 1
 
 
 def _rows(df):
