@@ -3,13 +3,9 @@
     rfc run CONFIG.toml [--out DIR] [--duration S] [--overwrite] [--quiet]
     rfc paper [--out DIR] [--compare] [--duration S] [--overwrite] [--quiet]
     rfc view RUN_DIR [--no-browser]
-    rfc sweep SWEEP.toml --out DIR [--workers N | --scheduler tcp://HOST:PORT | --jobs N]
-              [--keep-logs failed|all|none] [--limit N] [--quiet]
-    rfc sweep --status DIR
 
 Exit codes: 0 done; 1 the run diverged (what it logged is written, the summary
-says why); 2 bad input (the message names what is wrong). A sweep exits 0 when it
-completed, failed runs included (it prints the counts), and 2 for a bad sweep file.
+says why); 2 bad input (the message names what is wrong).
 """
 
 from __future__ import annotations
@@ -145,6 +141,9 @@ def cmd_view(args) -> int:
 
 
 def cmd_sweep(args) -> int:
+    """rfc sweep SWEEP.toml --out DIR [--workers N | --scheduler ADDR | --jobs N] [--keep-logs ...] [--limit N];
+    rfc sweep --status DIR. Exit 0 when the sweep completed (failed runs included: it prints the
+    counts), 2 for a bad sweep file or arguments (docs/sweeps.md)."""
     from .sweep import load_spec, run_sweep, status
 
     if args.status:
