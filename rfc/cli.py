@@ -3,6 +3,8 @@
     rfc run CONFIG.toml [--out DIR] [--compare] [--duration S] [--overwrite] [--quiet] [--no-scene]
     rfc paper [--out DIR] [--compare] [--duration S] [--overwrite] [--quiet] [--no-scene]
     rfc view RUN_DIR [--no-browser]
+    rfc sweep SWEEP.toml --out DIR [--workers N | --scheduler tcp://HOST:PORT] [--keep-logs failed|all|none]
+    rfc sweep --status DIR
     rfc --version
 
 Exit codes:

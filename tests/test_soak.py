@@ -49,7 +49,7 @@ def test_soak_stays_in_view_with_a_30hz_camera(soak):
 
 @pytest.mark.xfail(strict=True, reason="measured: with a 30 Hz camera, 0.01 V noise and saturation the tip stays "
                    "in view but the RMS error over the last period is 0.04 V (60 s run), above the 0.01 V of "
-                   "'tracked'; 1 kHz with the same noise tracks; docs/reliability.md")
+                   "'tracked': the adaptation integrates the noise (docs/reliability.md)")
 def test_soak_tracks_with_a_30hz_camera(soak):
     _, r = soak
     assert r["rms_error_last_period_V"] is not None and r["rms_error_last_period_V"] <= 0.01, r
