@@ -9,9 +9,13 @@
 
 Exit codes:
 
-* 0: done (the run finished and its folder is written);
-* 1: the run did not succeed (it diverged or the controller stopped); its folder is
+* 0: the run tracked (outcome ``tracked``: RMS image error ≤ 0.01 V over the last
+  period of the trajectory) and its folder is written;
+* 1: the run did not succeed (outcome ``diverged`` or ``stopped``); its folder is
   still written, complete, with the log up to the stop, and the summary says why;
+* 3: the run ran to its end without tracking (outcome ``never_entered``, ``stalled``
+  or ``left_view``; a run too short to track a whole period is ``stalled``, and the
+  sentence says so); its folder is written;
 * 2: bad input: a config key, a URDF, an output folder that cannot be written, a
   folder that is not a complete run; the message names it and nothing was simulated
   or written;
@@ -43,7 +47,15 @@ KEY_FIGURES = ("start_outside_view", "entered_view_s", "rms_error_first_period_V
                "lyapunov_initial", "max_lyapunov_increase", "final_depth_estimate_m", "final_true_depth_m",
                "peak_torque_fraction", "peak_velocity_fraction", "preconditions", "sim_seconds", "wall_seconds")
 
-EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_SIGINT, EXIT_SIGTERM = 0, 1, 2, 130, 143
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_NOT_TRACKED, EXIT_SIGINT, EXIT_SIGTERM = 0, 1, 2, 3, 130, 143
+
+
+def exit_code(summary: dict) -> int:
+    """0 tracked; 1 diverged or stopped by a guard; 3 ran to its end without tracking."""
+    outcome = summary.get("outcome")
+    if summary.get("diverged") or outcome in ("diverged", "stopped"):
+        return EXIT_FAILED
+    return EXIT_OK if outcome == "tracked" else EXIT_NOT_TRACKED
 
 
 class Progress:
@@ -202,7 +214,7 @@ def _run_config(cfg: dict, args) -> int:
               f"variants under {folder / 'compare'}/")
         if not args.quiet:
             print(comparison_table(rows))
-    return EXIT_FAILED if summary["diverged"] else EXIT_OK
+    return exit_code(summary)
 
 
 def cmd_view(args) -> int:
@@ -248,7 +260,8 @@ def cmd_sweep(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="rfc", description="Adaptive regional feedback control (Li & Cheah) on Pinocchio",
-        epilog="exit codes: 0 done; 1 the run did not succeed (diverged or stopped; its folder is written); "
+        epilog="exit codes: 0 the run tracked; 1 it diverged or a guard stopped it; 3 it ran to its end "
+               "without tracking (never entered, stalled, left the view); the folder is written in all three; "
                "2 bad input (nothing simulated or written); 130 Ctrl-C; 143 SIGTERM (the partial folder is "
                "removed)")
     p.add_argument("--version", action="version", version=f"rfc {__version__}")

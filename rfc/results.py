@@ -141,6 +141,12 @@ def summarize(result) -> dict:
         "git_revision": git_revision(),
         "paper": cfg.get("paper", {}),
     }
+    from .outcome import classify
+
+    outcome, when, reason = classify(result, summary)
+    summary["outcome"] = outcome
+    summary["outcome_time_s"] = when
+    summary["outcome_reason"] = reason
     false_s, first_s = precondition_false_s(result)
     summary["precondition_false_s"] = false_s
     summary["precondition_first_false_at_s"] = first_s

@@ -51,6 +51,7 @@ import numpy as np
 from . import __version__
 from . import config as _config
 from .errors import ConfigError, RfcError
+from .outcome import OUTCOMES as RUN_OUTCOMES
 
 __all__ = ["SweepSpec", "Run", "load_spec", "loads_spec", "plan", "run_key", "run_one", "outcome_of",
            "run_sweep", "status", "read_table", "KEEP_LOGS", "OUTCOMES", "VOLATILE_COLUMNS"]
@@ -64,7 +65,7 @@ DISTRIBUTIONS = {
     "randint": "randint = [low, high] (integers, low <= high, both included)",
 }
 #: outcome of a run; "failed" is a run that raised (status "failed")
-OUTCOMES = ("tracked", "not_tracked", "never_entered", "diverged", "failed")
+OUTCOMES = (*RUN_OUTCOMES, "not_tracked", "failed")  # rfc.outcome's six; not_tracked for summaries without one
 KEEP_LOGS = ("failed", "all", "none")
 #: columns that differ between two runs of the same config (timing, where it ran)
 VOLATILE_COLUMNS = ("wall_seconds", "run_wall_s", "git_revision", "host")

@@ -186,9 +186,9 @@ def test_view_help_and_version(capsys):
 # --- row 10: the summary a person reads ------------------------------------------------------
 def test_the_terminal_summary_is_in_words(tmp_path, capsys):
     out = tmp_path / "r"
-    assert cli.main(["run", str(short_config(tmp_path, duration=1.0)), "--out", str(out), "--no-scene"]) == 0
+    assert cli.main(["run", str(short_config(tmp_path, duration=1.0)), "--out", str(out), "--no-scene"]) == 3
     text = capsys.readouterr().out
-    assert "outcome: finished the 1.0 s" in text
+    assert "outcome: stalled: at the end the tip is" in text and "before one whole period of tracking" in text
     assert "start: the tool tip outside the camera's view (0.106 m outside its footprint)" in text
     assert re.search(r"peak torque \d+ % of the URDF's effort limit", text)
     assert "P2 (the reference region is reached only with the flange inside its box): true" in text

@@ -28,7 +28,7 @@ def short_config(tmp_path: Path, duration: float = 1.0, extra: str = "") -> Path
 def test_run_writes_a_complete_folder_and_never_overwrites(tmp_path, capsys):
     cfg = short_config(tmp_path)
     out = tmp_path / "run1"
-    assert cli.main(["run", str(cfg), "--out", str(out), "--quiet", "--no-scene"]) == 0
+    assert cli.main(["run", str(cfg), "--out", str(out), "--quiet", "--no-scene"]) == cli.EXIT_NOT_TRACKED  # 1 s
     names = {p.name for p in out.iterdir()}
     assert {"config.toml", "log.npz", "summary.json", "paths.png", "image.png", "error.png", "depth.png",
             "lyapunov.png"} <= names
@@ -52,7 +52,7 @@ def test_run_writes_a_complete_folder_and_never_overwrites(tmp_path, capsys):
     assert cli.main(["run", str(cfg), "--out", str(out), "--quiet", "--no-scene"]) == 2
     assert "already exists" in capsys.readouterr().err
     assert (out / "summary.json").read_text() == before  # untouched
-    assert cli.main(["run", str(cfg), "--out", str(out), "--quiet", "--no-scene", "--overwrite"]) == 0
+    assert cli.main(["run", str(cfg), "--out", str(out), "--quiet", "--no-scene", "--overwrite"]) == 3
     assert not list(tmp_path.glob(".run1*")), "no temporary folder left behind"
 
 
@@ -80,7 +80,7 @@ def test_diverged_run_keeps_its_log(tmp_path, capsys):
 def test_paper_compare_table(tmp_path):
     out = tmp_path / "paper"
     rc = cli.main(["paper", "--compare", "--duration", "2", "--out", str(out), "--quiet", "--no-scene"])
-    assert rc == 0
+    assert rc == cli.EXIT_NOT_TRACKED  # 2 s: too short to track a whole period
     table = (out / "comparison.md").read_text()
     for name in ("regional_adaptive", "image_only", "exact_kinematics_assumed", "no_adaptation"):
         assert name in table
@@ -135,7 +135,7 @@ def test_run_compare_writes_every_variant_and_one_overlay_figure(tmp_path, capsy
     cfg = tmp_path / "rolled.toml"
     cfg.write_text(text)
     out = tmp_path / "cmp"
-    assert cli.main(["run", str(cfg), "--compare", "--out", str(out), "--quiet", "--no-scene"]) == 0
+    assert cli.main(["run", str(cfg), "--compare", "--out", str(out), "--quiet", "--no-scene"]) == 3
     rows = json.loads((out / "comparison.json").read_text())
     assert list(rows) == list(COMPARISONS)
     assert rows["image_only"]["entered_view_s"] is None  # no Cartesian pull: never sees the target

@@ -31,6 +31,8 @@ pytestmark = pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="
 
 SEED = 9
 CMD = [sys.executable, "-m", "rfc.cli", "run", str(PAPER_TOML), "--duration", "2", "--no-scene", "--quiet"]
+# a run that finished: 0 tracked, 3 ran to its end without tracking (a 2 s run is too short to track)
+DONE = (0, 3)
 EXPECTED_RC = {signal.SIGINT: 130, signal.SIGTERM: 143, signal.SIGKILL: -signal.SIGKILL}
 
 
@@ -72,12 +74,12 @@ def _check_invariants(out: Path, sig: int, rc: int, err: str, ready: bool) -> st
     leftovers = partial_siblings(out)
     if sig != signal.SIGKILL:
         assert not leftovers, f"{signal.Signals(sig).name} left {leftovers}"
-    if rc == 0:
-        assert state == "complete", "exit 0 without a run folder"
+    if rc in DONE:
+        assert state == "complete", f"exit {rc} without a run folder"
     if ready:
-        assert rc in (0, EXPECTED_RC[sig]), (rc, err)
+        assert rc in (*DONE, EXPECTED_RC[sig]), (rc, err)
         assert "Traceback" not in err, err
-        if sig != signal.SIGKILL and rc != 0:
+        if sig != signal.SIGKILL and rc not in DONE:
             assert "interrupted by" in err and ("nothing was written" in err or "holds the complete run" in err), err
             if "removed the partial run folder" in err:
                 assert state == "absent"
@@ -94,7 +96,7 @@ def reference(tmp_path_factory):
     t_ready = time.monotonic() - t0
     _, err = proc.communicate(timeout=300)
     total = time.monotonic() - t0
-    assert proc.returncode == 0, err
+    assert proc.returncode in DONE, err
     assert ready
     check_complete(out)
     return {"out": out, "ready_s": t_ready, "total_s": total}
@@ -120,7 +122,7 @@ def test_random_kills_leave_nothing_or_a_complete_run(reference, tmp_path):
         _, err = proc.communicate(timeout=120)
         seen.append((signal.Signals(sig).name, proc.returncode,
                      _check_invariants(out, sig, proc.returncode, err, ready)))
-    assert any(state == "absent" for *_, state in seen) or any(rc == 0 for _, rc, _ in seen), seen
+    assert any(state == "absent" for *_, state in seen) or any(rc in DONE for _, rc, _ in seen), seen
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL], ids=lambda s: s.name)
@@ -155,7 +157,7 @@ def test_a_kill_while_saving_never_leaves_a_partial_run(sig, tmp_path):
     assert again.returncode == 2 and "killed before it finished" in again.stderr and "--overwrite" in again.stderr
     assert not out.exists()
     again = subprocess.run(CMD + ["--out", str(out), "--overwrite"], capture_output=True, text=True, timeout=300)
-    assert again.returncode == 0, again.stderr
+    assert again.returncode in DONE, again.stderr
     check_complete(out)
     assert partial_siblings(out) == []
 

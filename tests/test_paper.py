@@ -26,6 +26,7 @@ def test_paper_acceptance(paper):
     assert abs(s["energy_residual"]) <= 0.01
     assert s["peak_torque_fraction"] <= 1.0 and s["peak_velocity_fraction"] <= 1.0
     assert s["preconditions"]["P0"] and s["preconditions"]["P1"]
+    assert s["outcome"] == "tracked" and "RMS image error" in s["outcome_reason"]
     # the estimates start from the paper's guesses
     assert s["initial_depth_estimate_m"] == pytest.approx(1.3, abs=1e-9)
     assert s["nominal_tool_length_m"] == pytest.approx(0.07)
