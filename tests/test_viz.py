@@ -305,7 +305,8 @@ def test_scene_draws_in_headless_chromium(scene_file, short_run, tmp_path):
     # the paths' colours appear, drawn by WebGL (unlit, so exact up to antialiasing)
     mode = short_run[0].log["mode"].astype(int)
     dt = float(np.median(np.diff(short_run[0].log["t"])))
-    expected = {style.MODES[m][1]: style.MODES[m][0] for m in (1, 3, 2) if np.sum(mode == m) * dt > 1.0}
+    # each for at least 0.3 s (the bounded pull brings the tip into view in 0.64 s)
+    expected = {style.MODES[m][1]: style.MODES[m][0] for m in (1, 3, 2) if np.sum(mode == m) * dt > 0.3}
     assert len(expected) == 3, expected  # the short run shows all three kinds of feedback
     expected[style.FLANGE] = "flange path"
     expected[style.EXTERNAL] = "external region"
