@@ -58,6 +58,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from numba import njit
+
 from .regressors import depth_features, kinematic_regressor, tip_velocity_basis
 
 FORMS = ("scaled", "raw")
@@ -193,44 +195,16 @@ class Projection:
 
     def jacobian_basis(self, x, R, Jr, Jw) -> np.ndarray:
         """A (n_k, 2, n): ∂Ĵ/∂θ_i for each base parameter i at image point x."""
-        n = Jr.shape[1]
-        A = np.empty((self.kin.n_k, 2, n))
-        e = np.zeros(n)
-        for c in range(n):
-            e[:] = 0.0
-            e[c] = 1.0
-            tip_velocity_basis(R, Jr, Jw, e, self._G)
-            kinematic_regressor(x, self._G, self.kin.idx_k, self._Yk)
-            A[:, :, c] = self._Yk.T
+        A = np.empty((self.kin.n_k, 2, Jr.shape[1]))
+        _jacobian_basis(np.asarray(x, float), R, Jr, Jw, self.kin.idx_k, self._G, self._Yk, A)
         return A
 
     def jacobian(self, theta_k: np.ndarray, x, R, Jr, Jw) -> bool:
-        """Project θ̂_k (in place) onto λ_min(sym(Ĵ Ĵ₀⁺)) ≥ ε; True if it moved."""
+        """Project θ̂_k (in place) onto λ_min(sym(Ĵ Ĵ₀⁺)) ≥ ε; True if it moved (one compiled kernel)."""
         if not self.on_k:
             return False
-        A = self.jacobian_basis(np.asarray(x, float), R, Jr, Jw)
-        J0 = np.tensordot(self.theta_k0, A, axes=1)
-        G0 = J0 @ J0.T
-        if not np.linalg.det(G0) > 0:
-            return False
-        J0p = J0.T @ np.linalg.inv(G0)
-        B = np.einsum("iab,bc->iac", A, J0p)
-        B = 0.5 * (B + np.transpose(B, (0, 2, 1)))  # (n_k, 2, 2) symmetric
-        moved = False
-        for _ in range(self.iterations):
-            M = np.tensordot(theta_k, B, axes=1)
-            lam, vec = np.linalg.eigh(M)
-            if lam[0] >= self.eps - 1e-12:
-                break
-            v = vec[:, 0]
-            grad = np.einsum("a,iab,b->i", v, B, v)
-            Lg = self.L_k @ grad
-            den = float(grad @ Lg)
-            if not den > 0:
-                break
-            theta_k += Lg * ((self.eps - lam[0]) / den)
-            moved = True
-        return moved
+        A = self.jacobian_basis(x, R, Jr, Jw)
+        return bool(_project_jacobian(theta_k, self.theta_k0, A, self.L_k, self.eps, self.iterations))
 
     def margin(self, theta_k: np.ndarray, x, R, Jr, Jw) -> float:
         """λ_min(sym(Ĵ(θ_k) Ĵ₀⁺)) at image point x (for tests and reports)."""
@@ -239,3 +213,106 @@ class Projection:
         J = np.tensordot(np.asarray(theta_k, float), A, axes=1)
         M = J @ J0.T @ np.linalg.inv(J0 @ J0.T)
         return float(np.linalg.eigvalsh(0.5 * (M + M.T))[0])
+
+
+@njit(cache=True)
+def _jacobian_basis(x, R, Jr, Jw, idx_k, G, Yk, A):
+    """A[i, :, c] = Y_k(x, q, e_c)[:, i]: the columns of ∂Ĵ/∂θ_i (Ĵ q̇ = Y_k θ_k for every q̇)."""
+    n = Jr.shape[1]
+    e = np.zeros(n)
+    for c in range(n):
+        for d in range(n):
+            e[d] = 0.0
+        e[c] = 1.0
+        tip_velocity_basis(R, Jr, Jw, e, G)
+        kinematic_regressor(x, G, idx_k, Yk)
+        for i in range(Yk.shape[1]):
+            A[i, 0, c] = Yk[0, i]
+            A[i, 1, c] = Yk[1, i]
+
+
+@njit(cache=True)
+def _min_eig_sym2(a, b, d):
+    """Smallest eigenvalue of [[a, b], [b, d]] and its unit eigenvector."""
+    h = 0.5 * (a - d)
+    r = np.sqrt(h * h + b * b)
+    lam = 0.5 * (a + d) - r
+    # (A − λI) v = 0: v ∝ (b, λ − a) or (λ − d, b), whichever is better conditioned
+    v0, v1 = b, lam - a
+    w0, w1 = lam - d, b
+    if v0 * v0 + v1 * v1 < w0 * w0 + w1 * w1:
+        v0, v1 = w0, w1
+    nv = np.sqrt(v0 * v0 + v1 * v1)
+    if nv == 0.0:
+        return lam, 1.0, 0.0
+    return lam, v0 / nv, v1 / nv
+
+
+@njit(cache=True)
+def _project_jacobian(theta, theta0, A, L, eps, iterations):
+    """The Jacobian projection of :class:`Projection` on θ (in place); returns True if θ moved.
+
+    B_i = sym(A_i Ĵ₀⁺), M(θ) = Σ θ_i B_i; while λ_min(M) < ε, project θ in the L⁻¹
+    metric onto the supporting half-space λ(θ) + ∇λᵀ(θ' − θ) ≥ ε, ∇λ_i = vᵀ B_i v.
+    """
+    nk, _, n = A.shape
+    J0 = np.zeros((2, n))
+    for i in range(nk):
+        for r in range(2):
+            for c in range(n):
+                J0[r, c] += theta0[i] * A[i, r, c]
+    g00 = 0.0
+    g01 = 0.0
+    g11 = 0.0
+    for c in range(n):
+        g00 += J0[0, c] * J0[0, c]
+        g01 += J0[0, c] * J0[1, c]
+        g11 += J0[1, c] * J0[1, c]
+    det = g00 * g11 - g01 * g01
+    if not det > 0.0:
+        return False
+    # Ĵ₀⁺ = Ĵ₀ᵀ (Ĵ₀ Ĵ₀ᵀ)⁻¹ (n × 2)
+    P = np.empty((n, 2))
+    for c in range(n):
+        P[c, 0] = (J0[0, c] * g11 - J0[1, c] * g01) / det
+        P[c, 1] = (-J0[0, c] * g01 + J0[1, c] * g00) / det
+    B = np.empty((nk, 3))  # (00, 01, 11) of each symmetric 2×2 B_i
+    for i in range(nk):
+        m00 = 0.0
+        m01 = 0.0
+        m10 = 0.0
+        m11 = 0.0
+        for c in range(n):
+            m00 += A[i, 0, c] * P[c, 0]
+            m01 += A[i, 0, c] * P[c, 1]
+            m10 += A[i, 1, c] * P[c, 0]
+            m11 += A[i, 1, c] * P[c, 1]
+        B[i, 0] = m00
+        B[i, 1] = 0.5 * (m01 + m10)
+        B[i, 2] = m11
+    moved = False
+    grad = np.empty(nk)
+    for _ in range(iterations):
+        a = 0.0
+        b = 0.0
+        d = 0.0
+        for i in range(nk):
+            a += theta[i] * B[i, 0]
+            b += theta[i] * B[i, 1]
+            d += theta[i] * B[i, 2]
+        lam, v0, v1 = _min_eig_sym2(a, b, d)
+        if lam >= eps - 1e-12:
+            break
+        for i in range(nk):
+            grad[i] = v0 * v0 * B[i, 0] + 2.0 * v0 * v1 * B[i, 1] + v1 * v1 * B[i, 2]
+        Lg = L @ grad
+        den = 0.0
+        for i in range(nk):
+            den += grad[i] * Lg[i]
+        if not den > 0.0:
+            break
+        step = (eps - lam) / den
+        for i in range(nk):
+            theta[i] += Lg[i] * step
+        moved = True
+    return moved
