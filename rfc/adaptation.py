@@ -60,7 +60,7 @@ import numpy as np
 
 from numba import njit
 
-from .regressors import depth_features, kinematic_regressor, tip_velocity_basis
+from .regressors import depth_features, gram2, kinematic_regressor, tip_velocity_basis
 
 FORMS = ("scaled", "raw")
 
@@ -261,13 +261,7 @@ def _project_jacobian(theta, theta0, A, L, eps, iterations):
         for r in range(2):
             for c in range(n):
                 J0[r, c] += theta0[i] * A[i, r, c]
-    g00 = 0.0
-    g01 = 0.0
-    g11 = 0.0
-    for c in range(n):
-        g00 += J0[0, c] * J0[0, c]
-        g01 += J0[0, c] * J0[1, c]
-        g11 += J0[1, c] * J0[1, c]
+    g00, g01, g11 = gram2(J0)
     det = g00 * g11 - g01 * g01
     if not det > 0.0:
         return False

@@ -62,7 +62,7 @@ from numba import njit
 
 from .errors import ConfigError, DepthEstimateError, SingularJacobianError
 from .regions import cartesian_potential, external_potential, smoothstep5, task_potential, task_ratio, weight
-from .regressors import depth_features, jacobian_estimate, kinematic_regressor, tip_velocity_basis
+from .regressors import depth_features, gram2, jacobian_estimate, kinematic_regressor, tip_velocity_basis
 
 # layout of the packed parameter vector P
 _KP, _AX, _AR = 0, 1, 2
@@ -87,19 +87,6 @@ MODE_CARTESIAN = 1  # bit: the Cartesian term Δε_r is non-zero
 MODE_VISION = 2  # bit: the image term Δε_x is non-zero
 
 STATUS_OK, STATUS_SINGULAR_J, STATUS_DEPTH, STATUS_SINGULAR_B = 0, 1, 2, 3
-
-
-@njit(cache=True)
-def gram2(J):
-    """The entries (00, 01, 11) of the 2×2 Gram matrix J Jᵀ of a 2×n matrix."""
-    a = 0.0
-    b = 0.0
-    d = 0.0
-    for c in range(J.shape[1]):
-        a += J[0, c] * J[0, c]
-        b += J[0, c] * J[1, c]
-        d += J[1, c] * J[1, c]
-    return a, b, d
 
 
 @njit(cache=True)

@@ -135,6 +135,19 @@ def jacobian_estimate(x, R, Jr, Jw, thk_full, Jhat):
         Jhat[1, c] = M[1, c] - x[1] * M[2, c]
 
 
+@njit(cache=True)
+def gram2(J):
+    """The entries (00, 01, 11) of the 2×2 Gram matrix J Jᵀ of a 2×n matrix (Ĵ, Ĵ₀)."""
+    a = 0.0
+    b = 0.0
+    d = 0.0
+    for c in range(J.shape[1]):
+        a += J[0, c] * J[0, c]
+        b += J[0, c] * J[1, c]
+        d += J[1, c] * J[1, c]
+    return a, b, d
+
+
 class KinematicRegressors:
     """Y_k, Y_z, Ĵ, Ẑ of spec section 3 for one robot, with base-parameter reduction.
 
