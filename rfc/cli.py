@@ -200,11 +200,13 @@ def _run_config(cfg: dict, args) -> int:
     if args.compare:
         rows, folder = run_comparison(cfg, out=target, duration=args.duration, overwrite=args.overwrite,
                                       progress=lambda name: Progress(name, args.quiet), scene=not args.no_scene,
-                                      log=None if args.quiet else (lambda m: print(f"[rfc] {m}", file=sys.stderr)))
+                                      log=None if args.quiet else (lambda m: print(f"[rfc] {m}", file=sys.stderr)),
+                                      full_log=args.full_log)
         summary = rows["regional_adaptive"]
     else:
         _, summary, folder = run(cfg, out=target, duration=args.duration, overwrite=args.overwrite,
-                                 progress=Progress(cfg["name"], args.quiet), scene=not args.no_scene)
+                                 progress=Progress(cfg["name"], args.quiet), scene=not args.no_scene,
+                                 full_log=args.full_log)
     print(f"[rfc] {cfg['name']} written to {folder}/ ({_outputs(folder)})")
     if (folder / "scene.html").exists():
         print(f"[rfc] 3-D scene: {folder / 'scene.html'} (opens offline), or live: rfc view {folder}")
@@ -277,6 +279,9 @@ def build_parser() -> argparse.ArgumentParser:
                              "of a killed run of that name")
         sp.add_argument("--quiet", action="store_true", help="no progress and no summary on the terminal")
         sp.add_argument("--no-scene", action="store_true", help="skip the meshcat scene.html")
+        sp.add_argument("--full-log", action="store_true",
+                        help="save every logged step in float64 (default: log.npz keeps about 6000 steps, every "
+                             "event among them, in float32: about 1.5 MB for 60 s at 1 kHz)")
 
     r = sub.add_parser("run", help="run an experiment described in TOML")
     r.add_argument("config", help="experiment TOML file")

@@ -496,11 +496,48 @@ def config_text(cfg: dict) -> str:
     return head + tomli_w.dumps({k: v for k, v in cfg.items() if not k.startswith("_")})
 
 
-def write_run(folder: Path, result, summary: dict) -> None:
-    """config.toml, log.npz and summary.json of one run into ``folder`` (already temporary)."""
+#: a saved log keeps at most about this many samples unless the full log is asked for
+SAVED_SAMPLES = 6000
+
+
+def saved_indices(log: dict, samples: int = SAVED_SAMPLES) -> np.ndarray:
+    """The logged steps a saved log keeps: every k-th (k = ⌈n/samples⌉) plus every event.
+
+    Events are the first and the last step, every step where ``seen`` changes (so the
+    entry and exit times are exact), and the first step with w = 1.
+    """
+    n = len(log["t"])
+    k = max(1, -(-n // samples))
+    keep = np.zeros(n, dtype=bool)
+    keep[::k] = True
+    if n:
+        keep[[0, n - 1]] = True
+        seen = log["seen"] > 0
+        change = np.flatnonzero(np.diff(seen.astype(int)) != 0)
+        keep[change] = True
+        keep[change + 1] = True
+        full = np.flatnonzero(log["w"] >= 1.0 - 1e-12)
+        if full.size:
+            keep[full[0]] = True
+    return np.flatnonzero(keep)
+
+
+def saved_log(log: dict, full: bool = False) -> dict:
+    """What ``log.npz`` holds: the log at :func:`saved_indices`, time in float64 and every
+    other signal in float32 (about 1.5 MB for a 60 s run at 1 kHz), or the whole log in
+    float64 with ``full``. Every figure and the scene draw from either; the summary is
+    computed from the whole log in memory before it is saved."""
+    if full:
+        return dict(log)
+    idx = saved_indices(log)
+    return {key: (val[idx] if key == "t" else val[idx].astype(np.float32)) for key, val in log.items()}
+
+
+def write_run(folder: Path, result, summary: dict, full_log: bool = False) -> None:
+    """config.toml, log.npz (:func:`saved_log`) and summary.json of one run into ``folder`` (already temporary)."""
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "config.toml").write_text(config_text(result.setup.cfg))
-    np.savez_compressed(folder / "log.npz", **result.log)
+    np.savez_compressed(folder / "log.npz", **saved_log(result.log, full=full_log))
     write_json(folder / "summary.json", summary)
 
 

@@ -1,5 +1,6 @@
 """Run folders: atomic, never overwritten unasked; a folder under the final name is complete."""
 
+import numpy as np
 import pytest
 
 from rfc.errors import IncompleteRunError, OutputError, RfcError
@@ -103,3 +104,33 @@ def test_run_folder_has_ordinary_permissions(tmp_path):
     finally:
         os.umask(umask)
     assert (tmp_path / "perm").stat().st_mode & 0o777 == 0o755
+
+
+def test_the_saved_log_is_small_and_reproduces_the_summary(tmp_path):
+    """Issue #8: a 60 s run's default log.npz is at most 3 MB, decimated and float32; from it the entry time
+    comes out exactly and the RMS over the last period to 1e-6 V; the figures draw from it."""
+    from rfc.experiments import paper_config, simulate
+    from rfc.plots import plot_error
+    from rfc.results import LoadedRun, saved_log, write_run
+
+    result, summary = simulate(paper_config())
+    assert len(result.log["t"]) == 60001
+    folder = tmp_path / "run"
+    write_run(folder, result, summary)
+    assert (folder / "log.npz").stat().st_size <= 3 * 2**20
+    log = saved_log(result.log)
+    t, seen = log["t"], log["seen"] > 0
+    assert len(t) <= 6100 and log["x"].dtype == np.float32 and t.dtype == np.float64
+    assert float(t[np.flatnonzero(seen)[0]]) == summary["entered_view_s"]
+    err = np.linalg.norm(log["x"].astype(float) - log["x_d"].astype(float), axis=1)
+    last = t >= t[-1] - result.setup.trajectory.period - 1e-12
+    assert abs(float(np.sqrt(np.mean(err[last] ** 2))) - summary["rms_error_last_period_V"]) <= 1e-6
+    # the full log on request is the log as it was
+    full = saved_log(result.log, full=True)
+    assert all(np.array_equal(full[k], result.log[k], equal_nan=True) for k in result.log)
+    # and a figure draws from the folder read back
+    from rfc.results import mark_complete
+
+    mark_complete(folder)
+    fig = plot_error(LoadedRun(folder))
+    assert fig.axes

@@ -99,11 +99,13 @@ def simulate(cfg, duration: float | None = None, progress: Callable | None = Non
     return result, summarize(result)
 
 
-def save(folder: Path, result, summary: dict, figures: bool = True, scene: bool = True) -> None:
-    """Write one run's files into ``folder``: config, log, summary, figures, scene."""
+def save(folder: Path, result, summary: dict, figures: bool = True, scene: bool = True,
+         full_log: bool = False) -> None:
+    """Write one run's files into ``folder``: config, log (decimated float32 unless ``full_log``),
+    summary, figures, scene."""
     from ..results import write_run
 
-    write_run(folder, result, summary)
+    write_run(folder, result, summary, full_log=full_log)
     if figures:
         from ..plots import save_figures
 
@@ -115,7 +117,7 @@ def save(folder: Path, result, summary: dict, figures: bool = True, scene: bool 
 
 
 def run(cfg, out: str | Path | None = None, duration: float | None = None, overwrite: bool = False,
-        progress: Callable | None = None, figures: bool = True, scene: bool = True):
+        progress: Callable | None = None, figures: bool = True, scene: bool = True, full_log: bool = False):
     """Run an experiment and write its folder; returns ``(result, summary, folder)``.
 
     ``out`` is the run's folder (default ``runs/NAME-YYYYmmdd-HHMMSS``); an existing
@@ -129,12 +131,13 @@ def run(cfg, out: str | Path | None = None, duration: float | None = None, overw
     rf = RunFolder(target, overwrite=overwrite)  # refuse before spending the time
     result, summary = simulate(cfg, duration=duration, progress=progress)
     with rf as tmp:
-        save(tmp, result, summary, figures=figures, scene=scene)
+        save(tmp, result, summary, figures=figures, scene=scene, full_log=full_log)
     return result, summary, target
 
 
 def run_comparison(cfg, out: str | Path | None = None, duration: float | None = None, overwrite: bool = False,
-                   progress: Callable | None = None, scene: bool = True, names=None, log=None):
+                   progress: Callable | None = None, scene: bool = True, names=None, log=None,
+                   full_log: bool = False):
     """Run ``cfg`` and the variants of :data:`COMPARISONS` from the same start; write one folder.
 
     The full method's run goes to the folder itself, each variant to
@@ -159,7 +162,8 @@ def run_comparison(cfg, out: str | Path | None = None, duration: float | None = 
                 c["name"] = f"{cfg['name']}-{name}"
             result, summary = simulate(c, duration=duration, progress=progress(name) if progress else None)
             folder = tmp if name == "regional_adaptive" else tmp / "compare" / name
-            save(folder, result, summary, figures=True, scene=(name == "regional_adaptive") and scene)
+            save(folder, result, summary, figures=True, scene=(name == "regional_adaptive") and scene,
+                 full_log=full_log)
             rows[name] = {"description": desc, **summary}
             results[name] = result
             if log is not None:
