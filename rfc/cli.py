@@ -66,6 +66,7 @@ class Progress:
         self.t0 = self.last = time.perf_counter()
 
     def __call__(self, t: float, total: float) -> None:
+        raise_pending()  # a checkpoint about every simulated second
         now = time.perf_counter()
         if self.quiet or now - self.last < 2.0:
             return
@@ -328,14 +329,34 @@ def _signals_as_interrupted(restore: bool = True):
         return
 
     def handler(signum, frame):
+        _PENDING[0] = signum
         raise Interrupted(signum)
 
+    def unraisable(u, default=sys.unraisablehook):
+        # a signal that lands in a finalizer (a weakref callback, a __del__) is "ignored" by Python with
+        # a traceback on stderr; keep it pending instead, to be raised at the next checkpoint
+        if isinstance(u.exc_value, Interrupted):
+            return
+        default(u)
+
     old = {sg: signal.signal(sg, handler) for sg in (signal.SIGINT, signal.SIGTERM)}
+    old_hook, sys.unraisablehook = sys.unraisablehook, unraisable
+    _PENDING[0] = None
     try:
         yield
     finally:
+        sys.unraisablehook = old_hook
         for sg, h in old.items():
             signal.signal(sg, h if restore else signal.SIG_IGN)
+
+
+_PENDING: list = [None]  # the signal last delivered by _signals_as_interrupted's handler
+
+
+def raise_pending() -> None:
+    """Raise :class:`Interrupted` for a signal that a finalizer swallowed (a checkpoint)."""
+    if _PENDING[0] is not None:
+        raise Interrupted(_PENDING[0])
 
 
 def _interrupted(exc: KeyboardInterrupt, args) -> int:
@@ -358,7 +379,9 @@ def main(argv: list[str] | None = None) -> int:
     with _signals_as_interrupted(restore=argv is not None):
         try:
             try:
-                return args.func(args)
+                rc = args.func(args)
+                raise_pending()  # a signal swallowed while the folder was written: report it
+                return rc
             except RfcError as exc:
                 print(f"rfc: error: {exc}", file=sys.stderr)
                 return EXIT_BAD_INPUT
