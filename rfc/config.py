@@ -348,13 +348,18 @@ def too_many_steps(duration: float, dt: float) -> str:
     return ""
 
 
+def read_text(path: Path, key: str, what: str) -> str:
+    """The text of ``path``, or :class:`ConfigError` naming ``key``, the path and why it cannot be read."""
+    try:
+        return path.read_text()
+    except OSError as exc:
+        raise ConfigError(key, str(path), f"{what} ({exc.strerror})") from None
+
+
 def load(path: str | Path) -> dict:
     """Read and validate a TOML experiment file. Relative URDF paths resolve against its folder."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ConfigError("config", str(path), f"a readable TOML file ({exc.strerror})") from None
+    text = read_text(path, "config", "a readable TOML file")
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

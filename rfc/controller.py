@@ -510,7 +510,7 @@ class RegionalController:
         r, R, Jr, Jw = self.robot.kinematics(q)
         self._kin_last = (r, R, Jr, Jw)
         w = self.desired(t, theta, self._xv)
-        fade, _ = self.fade_factor(theta)
+        self._fade_pair = fade, _ = self.fade_factor(theta)
         status = control_core(self._P, self._N, self._nE, self._xv, qd, r, R, Jr, Jw, seen, x, xdot,
                               thk_full, thz_full, self._thk0_full, self.kin.idx_k, self.kin.idx_z, self.L_k,
                               self.L_z, self.gains.alpha_r * fade, qr_d_out, self._tau_a, self._dthk, self._dthz,
@@ -584,7 +584,7 @@ class RegionalController:
             self.status = status
             self._raise(status, t)
         rate = self._clock_rate(seen)
-        fade, dfade = self.fade_factor(theta)
+        fade, dfade = self._fade_pair  # of this step's own kernel call (not the perturbed ones below)
         self.fade = fade
         self.w = self.diag[D_W]
         self.clock_rate = rate

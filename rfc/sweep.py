@@ -273,10 +273,7 @@ def loads_spec(text: str, folder: Path | None = None, name: str = "sweep", path:
 def load_spec(path: str | Path) -> SweepSpec:
     """Read and check a sweep file (see :func:`loads_spec`)."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ConfigError("sweep", str(path), f"a readable sweep TOML file ({exc.strerror})") from None
+    text = _config.read_text(path, "sweep", "a readable sweep TOML file")
     return loads_spec(text, folder=path.resolve().parent, name=path.stem, path=path.resolve())
 
 
