@@ -33,6 +33,7 @@ class Field:
     check: Callable[[Any], bool] | None = None
     length: int | None = None
     choices: tuple | None = None
+    auto: bool = False  # the design step (rfc.design) can fill it: the value "auto"
 
 
 def _f(default=REQUIRED, lo=None, hi=None, lo_open=False, hi_open=False):
@@ -123,7 +124,7 @@ SCHEMA: dict[str, Any] = {
     "cartesian": {
         "centre": Field("floats_or_auto", REQUIRED, "3 finite numbers (m), or \"auto\": the flange position that puts the "
                         "nominal tool tip at the trajectory's centre in the nominal camera (rfc.design)",
-                        lambda v: v == "auto" or (len(v) == 3 and all(map(math.isfinite, v)))),
+                        lambda v: v == "auto" or (len(v) == 3 and all(map(math.isfinite, v))), auto=True),
         "half_width": _vec(3, positive=True),
         "constrain": Field("bools", [True, True, False], "3 booleans", length=3),
         "potential": _choice("bounded", "bounded", "paper"),

@@ -540,6 +540,14 @@ class RegionalController:
             "use controller.reference = 'clock', whose B is the identity, or widen regions.delta."
         )
 
+    def set_box_centre(self, centre) -> None:
+        """Move the Cartesian box (19) to ``centre`` (m, 3), from the next step on (the seek, spec 8.5 e)."""
+        c = np.asarray(centre, float).reshape(3)
+        if not np.all(np.isfinite(c)):
+            raise ConfigError("cartesian.centre", c.tolist(), "3 finite numbers (m)")
+        object.__setattr__(self.box, "centre", c.copy())
+        self._P[_RC:_RC + 3] = c
+
     def _clock_rate(self, seen: bool) -> float:
         """ϑ̇ at this step: g(x) in view; out of view after the fade, rewind at rate 1."""
         if seen:
