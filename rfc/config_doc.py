@@ -1,0 +1,371 @@
+"""docs/config.md, generated from :data:`rfc.config.SCHEMA`.
+
+The schema gives each key's type, default, allowed values and whether the design
+step can fill it (``Field.auto``); :data:`DOCS` below adds what the schema does not
+hold: the unit and a one-line meaning, keyed by the dotted path. A key added to the
+schema without an entry in :data:`DOCS` still renders (marked undocumented) and
+:func:`undocumented` names it, so ``tests/test_config_doc.py`` fails saying which
+entries to write.
+
+    python -m rfc.config_doc            # print the Markdown
+    python -m rfc.config_doc --write    # write docs/config.md (atomically)
+    python -m rfc.config_doc --check    # exit 1 if docs/config.md is out of date
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any, Iterator, NamedTuple
+
+from .config import REQUIRED, SCHEMA, Field
+from .errors import ConfigError
+
+#: Where ``--write`` puts the file: docs/config.md of the source tree.
+DOC_PATH = Path(__file__).resolve().parent.parent / "docs" / "config.md"
+
+REGENERATE = "python -m rfc.config_doc --write"
+
+
+class Doc(NamedTuple):
+    """What the schema does not say about a key."""
+
+    unit: str  # "m", "rad/s", "V" (image units of the PSD), "1" (a pure number), "gain", "—" (not a quantity)
+    meaning: str  # one line
+    also: str = ""  # a rule checked outside the key's own Field (validate() across keys, or at build)
+
+
+# Units: "V" is the PSD camera's image unit (volts); "1" a dimensionless number;
+# "—" a string, a boolean or a choice.
+_CAMERA = {
+    "kind": Doc("—", "the camera model; only the Hamamatsu PSD C5949 preset (f = 25 mm, 10 mm sensor, ±5 V)"),
+    "target": Doc("m", "the point (x, y) on the motion plane that the optical axis passes through"),
+    "height": Doc("m", "the camera centre's height above the motion plane"),
+    "tilt_deg": Doc("deg", "the optical axis's angle from the vertical, right-hand rule about tilt_axis"),
+    "tilt_axis": Doc("1", "the horizontal direction the camera tilts about (normalised; any length but 0)",
+                     "a horizontal direction (z component 0), checked when the camera is built"),
+    "focal_scale": Doc("1", "a factor on the PSD's 25 mm focal length (1.1 = 10 % too long)",
+                       "also within [0.001, 1000] (rfc.config.MIN_FOCAL_SCALE, MAX_FOCAL_SCALE)"),
+    "roll_deg": Doc("deg", "the camera's turn about its own optical axis, applied after the tilt"),
+}
+_LENGTHS = "at most 1e4 m in size (rfc.config.MAX_LENGTH_M)"
+
+#: Unit and one-line meaning of every config key, by dotted path. Add one line per new key.
+DOCS: dict[str, Doc] = {
+    "name": Doc("—", "the experiment's name: in the summary, and the run folder's name when no --out is given"),
+    "description": Doc("—", "one line saying what the experiment is"),
+    "paper": Doc("—", "the paper's own values, recorded beside the ones used; copied into the summary, never "
+                      "read by the simulation"),
+    # [robot]
+    "robot.urdf": Doc("—", "the known arm up to its flange: a URDF file (a bare name is also looked for among "
+                           "rfc's URDFs)", "exactly one of robot.urdf and robot.example_robot_data"),
+    "robot.example_robot_data": Doc("—", "the known arm from the example-robot-data package, by name (e.g. "
+                                         "\"ur5\")", "exactly one of robot.urdf and robot.example_robot_data"),
+    "robot.flange": Doc("—", "the frame the tool is attached to: the end of what the controller knows"),
+    "robot.plane_height": Doc("m", "the height z of the motion plane, on which the cameras' targets lie",
+                              _LENGTHS),
+    # [tool]
+    "tool.true_offset": Doc("m", "the true tool tip in the flange frame (only the simulator knows it)",
+                            "a vector of finite length"),
+    "tool.true_mass": Doc("kg", "the true tool's mass, added to the plant at the tool tip"),
+    "tool.nominal_offset": Doc("m", "the controller's guess of the tool tip in the flange frame: θ̂_k(0)",
+                               "a vector of finite length"),
+    # [dynamics]
+    "dynamics.nominal_scale": Doc("1", "θ̂_d(0) is this factor times the URDF's inertial parameters"),
+    # [camera.*]
+    **{f"camera.{which}.{k}": Doc(d.unit, who + d.meaning,
+                                  "; ".join(filter(None, [d.also, _LENGTHS if k in ("target", "height") else ""])))
+       for which, who in (("true", "true camera: "), ("nominal", "the controller's guess: "))
+       for k, d in _CAMERA.items()},
+    "camera.sensor.rate_hz": Doc("Hz", "the true camera's frame rate; between frames the last image is held"),
+    "camera.sensor.noise_std": Doc("V", "standard deviation of the Gaussian noise added to each image coordinate"),
+    "camera.sensor.velocity": Doc("—", "the image velocity the controller gets: \"exact\" (from the true motion) or "
+                                       "\"filtered\" (low-passed difference of the samples)"),
+    "camera.sensor.velocity_filter_s": Doc("s", "the time constant of the \"filtered\" image velocity"),
+    # [regions]
+    "regions.x_E": Doc("V", "the centre of the external region (10) in the image"),
+    "regions.a": Doc("V", "the external region's semi-axes (a_h, a_v)",
+                     "each > 0 and x_E ± a inside the sensor, checked at build"),
+    "regions.n_E": Doc("1", "the order of the external region function (10)"),
+    "regions.kappa": Doc("1", "κ_E: the reference region (11) is the external one scaled by κ_E"),
+    "regions.xb_plus": Doc("V", "x_b⁺: the task region's (13) upper boundary, image position per axis"),
+    "regions.xb_minus": Doc("V", "x_b⁻: the task region's (13) lower boundary, image position per axis",
+                            "each entry < regions.xb_plus"),
+    "regions.delta": Doc("1", "δ, the transition width of g(x) = σ(−f_Er/δ): the clock's rate (the paper "
+                              "law's weight w)"),
+    "regions.N": Doc("1", "the order of the potentials P_E, P_T, P_C (C² from 4 on)"),
+    # [cartesian]
+    "cartesian.centre": Doc("m", "the centre r_c of the Cartesian box (19) the flange is pulled into", _LENGTHS),
+    "cartesian.half_width": Doc("m", "the box's half-widths h_j along world x, y, z",
+                                _LENGTHS + "; > 0 on every constrained coordinate, checked at build"),
+    "cartesian.constrain": Doc("—", "which of world x, y, z the box constrains"),
+    "cartesian.potential": Doc("—", "\"paper\": the paper's (20); \"bounded\": (20) near the box, its gradient "
+                                    "saturating beyond saturation_m (spec 8.4 b)"),
+    "cartesian.saturation_m": Doc("m", "the distance outside the box beyond which the bounded potential's "
+                                       "gradient saturates"),
+    "cartesian.fade_s": Doc("s", "T_c: the Cartesian pull fades out over this much clock time once vision "
+                                 "holds the tip; 0 keeps it for ever"),
+    # [controller]
+    "controller.reference": Doc("—", "\"clock\": the trajectory runs on its own clock, B = I (spec 8.1); "
+                                     "\"paper\": the paper's reference law (25)–(27)"),
+    "controller.T_w": Doc("s", "the clock's ramp time: x_d leaves x_c as σ(τ/T_w)"),
+    # [adaptation]
+    "adaptation.form": Doc("—", "\"scaled\": gains.L_* are rates γ normalised by nominal magnitudes; "
+                                "\"raw\": they are the paper's matrices L"),
+    "adaptation.projection": Doc("—", "project the estimates onto the depth floor and the Jacobian margin "
+                                      "after each update"),
+    "adaptation.depth_floor": Doc("1", "ρ_Z: the projection keeps Ẑ ≥ ρ_Z × the nominal depth"),
+    "adaptation.jacobian_margin": Doc("1", "ε: the projection keeps λ_min(sym(Ĵ Ĵ₀⁺)) ≥ ε"),
+    # [trajectory]
+    "trajectory.centre": Doc("V", "x_c: the circle's centre in the image"),
+    "trajectory.radius": Doc("V", "the circle's radius in the image"),
+    "trajectory.omega": Doc("rad/s", "the angular rate round the circle; its sign is the direction"),
+    # [gains]
+    "gains.k_p": Doc("N m s/rad", "k_p: the gain on the feedback u = α_x Ĵᵀ Ẑ⁻¹ Δε_x + ᾱ_r J_rᵀ Δε_r (a joint "
+                                  "velocity) in τ (28)"),
+    "gains.alpha_x": Doc("gain", "α_x: the weight of the image feedback (vision) in u"),
+    "gains.alpha_r": Doc("gain", "α_r: the weight of the Cartesian feedback (the box's pull) in u"),
+    "gains.K_s": Doc("N m s/rad", "K_s: the damping of the sliding vector ŝ in τ (28); a number means K_s I",
+                     "a list or matrix the size of the joint count, checked at build"),
+    "gains.L_d": Doc("1/s (scaled)", "the adaptation gain of the dynamic parameters θ̂_d (29)",
+                     "with adaptation.form = \"scaled\", one number; size checked at build"),
+    "gains.L_k": Doc("1/s (scaled)", "the adaptation gain of the tool/camera parameters θ̂_k (30)",
+                     "with adaptation.form = \"scaled\", one number; size checked at build"),
+    "gains.L_z": Doc("1/s (scaled)", "the adaptation gain of the depth parameters θ̂_z (31)",
+                     "with adaptation.form = \"scaled\", one number; size checked at build"),
+    "gains.k_xE": Doc("gain", "k_xE: the gain of the external-region potential P_E (12)"),
+    "gains.k_T": Doc("gain", "k_T: the gain of the task-region potential P_T (14)"),
+    # [start]
+    "start.q": Doc("rad", "the start configuration, one entry per joint (m for a prismatic joint)",
+                   "inside the joint limits; the count is checked at build"),
+    "start.qd": Doc("rad/s", "the start joint velocities; empty for zero", "the count is checked at build"),
+    # [sim]
+    "sim.duration": Doc("s", "the simulated time", ">= sim.dt, and at most 1e9 steps of sim.dt"),
+    "sim.dt": Doc("s", "the integration and control step"),
+    "sim.qr_dd": Doc("—", "how q̂¨_r is formed: \"filtered\" (a low-passed difference of q̂˙_r) or \"exact\""),
+    "sim.qr_dd_filter_s": Doc("s", "the time constant of the \"filtered\" q̂¨_r"),
+    "sim.log_every": Doc("1", "log every this many steps"),
+    "sim.saturate": Doc("—", "clip τ to the URDF's effort limits (the proof assumes no saturation)"),
+    "sim.seed": Doc("1", "the seed of the sensor noise and of the random samples of the set-up"),
+    "sim.max_joint_speed": Doc("rad/s", "a joint speed above this counts as divergence and stops the run"),
+    "sim.jacobian_tol": Doc("1", "the smallest σ_min²/σ_max² of Ĵ accepted before the run stops (P4)"),
+    "sim.b_margin_tol": Doc("1", "the smallest |det B| the paper's reference law accepts before the run stops"),
+}
+
+
+# --------------------------------------------------------------------------- the schema walk
+
+def fields(schema: dict | None = None, prefix: str = "") -> Iterator[tuple[str, Field]]:
+    """Every (dotted key, Field) of ``schema`` (default :data:`SCHEMA`), in schema order."""
+    for key, spec in (SCHEMA if schema is None else schema).items():
+        if isinstance(spec, dict):
+            yield from fields(spec, prefix + key + ".")
+        else:
+            yield prefix + key, spec
+
+
+def undocumented(schema: dict | None = None, docs: dict | None = None) -> list[str]:
+    """The schema's keys that have no entry in ``docs`` (default :data:`DOCS`)."""
+    docs = DOCS if docs is None else docs
+    return [k for k, _ in fields(schema) if k not in docs]
+
+
+def stale(schema: dict | None = None, docs: dict | None = None) -> list[str]:
+    """The entries of ``docs`` for keys the schema no longer has."""
+    keys = {k for k, _ in fields(schema)}
+    return sorted(k for k in (DOCS if docs is None else docs) if k not in keys)
+
+
+# --------------------------------------------------------------------------- Markdown
+
+_TYPES = {"float": "number", "int": "integer", "bool": "boolean", "str": "string", "floats": "list of numbers",
+          "floats_or_auto": "list of numbers or \"auto\"", "bools": "list of booleans", "table": "table",
+          "matrix": "number, list or matrix"}
+
+
+def toml_value(v: Any) -> str:
+    """``v`` written as a TOML value (what a user would type)."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return repr(v) if math.isfinite(v) else ("nan" if v != v else ("inf" if v > 0 else "-inf"))
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{k} = {toml_value(x)}" for k, x in v.items()) + "}"
+    return repr(v)
+
+
+def _cell(text: str) -> str:
+    return text.replace("|", "\\|").replace("\n", " ")
+
+
+def _type(spec: Field) -> str:
+    name = _TYPES.get(spec.kind, spec.kind)
+    if spec.length is not None and spec.kind in ("floats", "bools"):
+        name = f"{spec.length} " + name.replace("list of ", "")
+    return name
+
+
+def _allowed(spec: Field, doc: Doc | None) -> str:
+    text = spec.allowed or (_TYPES.get(spec.kind, spec.kind) if spec.kind != "str" else "any string")
+    if doc is not None and doc.also:
+        text += "; " + doc.also
+    return text
+
+
+def _row(key: str, spec: Field, doc: Doc | None) -> str:
+    default = "required" if spec.default is REQUIRED else f"`{toml_value(spec.default)}`"
+    unit = doc.unit if doc else "**?**"
+    meaning = doc.meaning if doc else f"**undocumented**: add `\"{key}\": Doc(unit, meaning)` to DOCS in rfc/config_doc.py"
+    cells = [f"`{key}`", _type(spec), unit, default, _allowed(spec, doc), "yes" if spec.auto else "no", meaning]
+    return "| " + " | ".join(_cell(c) for c in cells) + " |"
+
+
+def _example_error() -> str:
+    """A real refusal, formatted by rfc.errors.ConfigError with the schema's own allowed range."""
+    spec = SCHEMA.get("gains", {}).get("k_p") if isinstance(SCHEMA.get("gains"), dict) else None
+    allowed = spec.allowed if isinstance(spec, Field) and spec.allowed else "a finite number > 0.0"
+    return str(ConfigError("gains.k_p", -1.0, allowed))
+
+
+def _header() -> str:
+    return f"""# Config keys
+
+<!-- Generated from rfc/config.py (SCHEMA) and rfc/config_doc.py (units, meanings) by
+     `{REGENERATE}`; do not edit by hand. tests/test_config_doc.py keeps it in step. -->
+
+An experiment is one TOML file (`rfc run my.toml --out DIR`, `rfc.config.load`).
+Each section below is one TOML table (`[gains]`, `[camera.true]`); a key left out
+takes its default, and a key whose default reads *required* must be written. Shipped
+examples, with a comment beside most values: [`paper.toml`](../rfc/experiments/paper.toml),
+[`rolled_camera.toml`](../rfc/experiments/rolled_camera.toml),
+[`ur5.toml`](../rfc/experiments/ur5.toml).
+
+**"auto".** A key whose *design can fill it* column says *yes* may be given the string `"auto"`:
+the design step (`rfc.design`) then fills it from nominal knowledge only (the known
+arm, the nominal tool and camera, the task), never from `tool.true_*` or
+`camera.true`. Other keys refuse `"auto"` (a string key takes it literally).
+
+**Errors.** An unknown key, a wrong type or a value outside its allowed range stops
+before anything is simulated, with exit code 2 and a message naming the dotted key,
+the value written and what is allowed, for instance
+
+    {_example_error()}
+
+The *allowed values* column is what that message quotes. Text after a ";" there is a
+further rule: one across keys is checked once the whole file is read; one marked
+"checked at build" needs the robot or the camera (the number of joints, joint limits,
+the sensor's size, matrix sizes) and is checked when the experiment is built, before
+anything runs, with the same kind of message.
+
+Units: `V` is the PSD camera's image unit (volts on the sensor, ±5 V); `1` a pure
+number; `gain` a weight whose unit follows from the equation it enters
+([theory.md](theory.md)); `—` a string, boolean or choice. Lengths are in metres in
+the world frame; angles in degrees where the key ends in `_deg`, else radians.
+Equation numbers are the paper's (Li & Cheah).
+
+To regenerate this file after changing the schema: `{REGENERATE}`.
+"""
+
+
+_COLUMNS = "| key | type | unit | default | allowed values | design can fill it | meaning |\n|---|---|---|---|---|---|---|"
+
+
+def _sections(schema: dict, prefix: str = "") -> Iterator[tuple[str, list[tuple[str, Field]], list[tuple[str, Field]]]]:
+    """(table name, its plain keys, its free-form table keys) per table, depth first, in schema order."""
+    plain = [(prefix + k, v) for k, v in schema.items() if isinstance(v, Field) and v.kind != "table"]
+    free = [(prefix + k, v) for k, v in schema.items() if isinstance(v, Field) and v.kind == "table"]
+    yield prefix.rstrip("."), plain, []
+    for k, v in schema.items():
+        if isinstance(v, dict):
+            yield from _sections(v, prefix + k + ".")
+    for key, spec in free:
+        yield key, [], [(key, spec)]
+
+
+def render(schema: dict | None = None, docs: dict | None = None) -> str:
+    """docs/config.md as a string: the header, then one section per table, one row per key.
+
+    A key without an entry in ``docs`` is rendered with its unit and meaning marked
+    undocumented (see :func:`undocumented`), never an error.
+    """
+    schema = SCHEMA if schema is None else schema
+    docs = DOCS if docs is None else docs
+    out = [_header()]
+    for table, plain, free in _sections(schema):
+        if not plain and not free:
+            continue  # a table that holds only sub-tables
+        out.append("## Top level (no table)" if not table else f"## `[{table}]`")
+        out.append("")
+        for key, spec in free:
+            doc = docs.get(key)
+            out.append(f"Free-form (any keys and values): {doc.meaning if doc else '**undocumented**'}. "
+                       f"Default `{toml_value(spec.default)}`; the design step does not fill it.")
+        if plain:
+            out.append(_COLUMNS)
+            out.extend(_row(key, spec, docs.get(key)) for key, spec in plain)
+        out.append("")
+    return "\n".join(out)
+
+
+def write(path: Path = DOC_PATH, text: str | None = None) -> Path:
+    """Write ``text`` (default :func:`render`) to ``path`` atomically: a temporary file beside it, then a rename."""
+    text = render() if text is None else text
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m rfc.config_doc", description="Print docs/config.md, generated "
+                                "from rfc.config.SCHEMA. Exits 1 when a key has no unit and meaning in "
+                                "rfc/config_doc.py DOCS (the file is still printed or written).")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--write", action="store_true", help=f"write {DOC_PATH} (atomically)")
+    g.add_argument("--check", action="store_true", help="exit 1 if the file differs from what would be written")
+    args = p.parse_args(argv)
+    text = render()
+    status = 0
+    if args.check:
+        current = DOC_PATH.read_text(encoding="utf-8") if DOC_PATH.exists() else ""
+        if current != text:
+            print(f"{DOC_PATH} is out of date: run `{REGENERATE}`", file=sys.stderr)
+            status = 1
+    elif args.write:
+        write(DOC_PATH, text)
+        print(f"wrote {DOC_PATH}", file=sys.stderr)
+    else:
+        sys.stdout.write(text)
+    missing, gone = undocumented(), stale()
+    if missing:
+        print("undocumented config keys (add a unit and a meaning to DOCS in rfc/config_doc.py): "
+              + ", ".join(missing), file=sys.stderr)
+        status = 1
+    if gone:
+        print("DOCS entries for keys the schema no longer has (remove them): " + ", ".join(gone), file=sys.stderr)
+        status = 1
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(main())
