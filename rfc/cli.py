@@ -5,6 +5,7 @@
     rfc view RUN_DIR [--no-browser]
     rfc sweep SWEEP.toml --out DIR [--workers N | --scheduler tcp://HOST:PORT] [--keep-logs failed|all|none]
     rfc sweep --status DIR
+    rfc check CONFIG.toml|SWEEP.toml [--all]
     rfc --version
 
 Exit codes:
@@ -16,6 +17,9 @@ Exit codes:
 * 3: the run ran to its end without tracking (outcome ``never_entered``, ``stalled``
   or ``left_view``; a run too short to track a whole period is ``stalled``, and the
   sentence says so); its folder is written;
+* 4: the pre-flight found the design infeasible (``rfc check``, and before every
+  run): the message gives the conflicting numbers and one change that fixes it;
+  nothing was simulated or written;
 * 2: bad input: a config key, a URDF, an output folder that cannot be written, a
   folder that is not a complete run; the message names it and nothing was simulated
   or written;
@@ -40,7 +44,7 @@ import time
 from pathlib import Path
 
 from . import __version__
-from .errors import Interrupted, RfcError
+from .errors import InfeasibleError, Interrupted, RfcError
 from .results import PRECONDITIONS
 
 KEY_FIGURES = ("start_outside_view", "entered_view_s", "rms_error_first_period_V", "rms_error_last_period_V",
@@ -48,6 +52,7 @@ KEY_FIGURES = ("start_outside_view", "entered_view_s", "rms_error_first_period_V
                "peak_torque_fraction", "peak_velocity_fraction", "preconditions", "sim_seconds", "wall_seconds")
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_NOT_TRACKED, EXIT_SIGINT, EXIT_SIGTERM = 0, 1, 2, 3, 130, 143
+EXIT_INFEASIBLE = 4
 
 
 def exit_code(summary: dict) -> int:
@@ -260,12 +265,53 @@ def cmd_sweep(args) -> int:
     return 0
 
 
+def cmd_check(args) -> int:
+    """rfc check CONFIG: the pre-flight (rfc.preflight) without simulating; exit 0 feasible, 4 infeasible.
+
+    A sweep file checks its base config, or with --all every run of its plan."""
+    from .config import load
+    from .preflight import check
+
+    path = Path(args.config)
+    from .sweep import is_sweep_file, load_spec, plan
+
+    if is_sweep_file(path):
+        spec = load_spec(path)
+        runs = plan(spec)
+        todo = [(f"run {r.index}", r.config) for r in runs] if args.all else [("run 0", runs[0].config)]
+        print(f"[rfc] {path}: a sweep of {len(runs)} runs (plan valid); checking "
+              + ("every run" if args.all else "its first run (--all for every run)"))
+    else:
+        todo = [(path.name, load(path))]
+    bad = 0
+    for name, cfg in todo:
+        rep = check(cfg)
+        state = "INFEASIBLE" if rep.infeasible else ("feasible, with warnings" if rep.warnings else "feasible")
+        print(f"[rfc] pre-flight of {name}: {state}")
+        if rep.designed and not args.quiet:
+            print("  designed from nominal knowledge: " + "; ".join(f"{k} = {_short(v)}" for k, v in
+                                                                     sorted(rep.designed.items())))
+        if not args.quiet or rep.infeasible:
+            print(rep.text())
+        bad += bool(rep.infeasible)
+    if len(todo) > 1:
+        print(f"[rfc] {bad} of {len(todo)} runs infeasible")
+    return EXIT_INFEASIBLE if bad else EXIT_OK
+
+
+def _short(v):
+    if isinstance(v, list):
+        return "[" + ", ".join(f"{x:.4g}" for x in v) + "]"
+    return f"{v:.4g}" if isinstance(v, float) else str(v)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="rfc", description="Adaptive regional feedback control (Li & Cheah) on Pinocchio",
         epilog="exit codes: 0 the run tracked; 1 it diverged or a guard stopped it; 3 it ran to its end "
                "without tracking (never entered, stalled, left the view); the folder is written in all three; "
-               "2 bad input (nothing simulated or written); 130 Ctrl-C; 143 SIGTERM (the partial folder is "
+               "2 bad input (nothing simulated or written); 4 the pre-flight found the design infeasible (nothing "
+               "simulated); 130 Ctrl-C; 143 SIGTERM (the partial folder is "
                "removed)")
     p.add_argument("--version", action="version", version=f"rfc {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
@@ -313,6 +359,12 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--limit", type=int, metavar="N", help="stop after N runs (the rest stay left)")
     sw.add_argument("--quiet", action="store_true", help="no progress bar")
     sw.set_defaults(func=cmd_sweep)
+    ck = sub.add_parser("check", help="the pre-flight: check a design statically, without simulating "
+                        "(exit 0 feasible, 4 infeasible)")
+    ck.add_argument("config", help="experiment TOML file, or a sweep TOML file (checks its first run)")
+    ck.add_argument("--all", action="store_true", help="for a sweep file: check every run of its plan")
+    ck.add_argument("--quiet", action="store_true", help="print only the verdicts and any infeasible check")
+    ck.set_defaults(func=cmd_check)
     return p
 
 
@@ -382,6 +434,9 @@ def main(argv: list[str] | None = None) -> int:
                 rc = args.func(args)
                 raise_pending()  # a signal swallowed while the folder was written: report it
                 return rc
+            except InfeasibleError as exc:
+                print(f"rfc: error: {exc}", file=sys.stderr)
+                return EXIT_INFEASIBLE
             except RfcError as exc:
                 print(f"rfc: error: {exc}", file=sys.stderr)
                 return EXIT_BAD_INPUT

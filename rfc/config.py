@@ -74,6 +74,27 @@ def _gain(default):
     return Field("matrix", default, "a number > 0, a list of numbers > 0 (diagonal) or an SPD matrix")
 
 
+def _opt(lo=None, hi=None, what=""):
+    """An optional number: absent (None) unless written."""
+    f = _f(None, lo, hi)
+    return Field("float", None, f.allowed + (f" ({what})" if what else ""), f.check)
+
+
+def _auto_vec(n, what, positive=False):
+    """n finite numbers, or "auto" (filled by rfc.design)."""
+    return Field("floats_or_auto", "auto", f"{n} finite numbers{' > 0' if positive else ''}, or \"auto\": {what}",
+                 lambda v: v == "auto" or (len(v) == n and all(math.isfinite(x) and (x > 0 or not positive)
+                                                                 for x in v)), auto=True)
+
+
+def _range(lo=None, hi=None, unit=""):
+    """A declared bound [low, high] of an unknown (the [uncertainty] table); [] = the nominal value only."""
+    lims = (f" within [{lo}, {hi}]" if lo is not None and hi is not None else f" >= {lo}" if lo is not None else "")
+    return Field("floats", [], f"[] (known: the nominal value) or [low, high]{lims}, low <= high{unit}",
+                 lambda v: len(v) == 0 or (len(v) == 2 and all(map(math.isfinite, v)) and v[0] <= v[1]
+                                           and (lo is None or v[0] >= lo) and (hi is None or v[1] <= hi)))
+
+
 CAMERA = {
     "kind": _choice("psd", "psd"),
     "target": _vec(2),
@@ -82,6 +103,7 @@ CAMERA = {
     "tilt_axis": _vec(3, [1.0, 0.0, 0.0]),
     "focal_scale": _f(1.0, 0.0, lo_open=True),
     "roll_deg": _f(0.0, -180.0, 180.0),
+    "tilt_azimuth_deg": _opt(-360.0, 360.0, "deg; when given, tilt_axis = (cos, sin, 0) of it: a horizontal axis"),
 }
 
 SCHEMA: dict[str, Any] = {
@@ -90,11 +112,18 @@ SCHEMA: dict[str, Any] = {
     "robot": {
         "urdf": Field("str", ""),
         "example_robot_data": Field("str", ""),
-        "flange": Field("str", "flange"),
-        "plane_height": Field("float", REQUIRED, "the height of the motion plane (m)", math.isfinite),
+        "flange": Field("str", "", "a frame name, or empty: the example-robot-data robot's own (tool0, panda_hand), "
+                        "else the frame named 'flange'"),
+        "plane_height": Field("float_or_auto", "auto", "the height of the motion plane (m), or \"auto\": the "
+                              "height of the nominal tool tip at the reference configuration (rfc.design)",
+                              lambda v: v == "auto" or math.isfinite(v), auto=True),
+        "lock_joints": Field("strs", [], "a list of joint names, each locked at its neutral position"),
     },
     "tool": {
         "true_offset": _vec(3),
+        "true_length": _opt(0.0, None, "m; when given, the true offset's in-plane part is "
+                            "(true_length cos true_angle_deg, true_length sin true_angle_deg)"),
+        "true_angle_deg": _opt(-180.0, 180.0, "deg, the grasp angle about the flange z; used with true_length"),
         "true_mass": _f(0.0, 0.0),
         "nominal_offset": _vec(3),
     },
@@ -112,24 +141,30 @@ SCHEMA: dict[str, Any] = {
         },
     },
     "regions": {
-        "x_E": _vec(2),
-        "a": _vec(2, positive=True),
+        "x_E": _auto_vec(2, "the trajectory's centre"),
+        "a": _auto_vec(2, "96 % of the room between x_E and the sensor's edge", positive=True),
         "n_E": _int(4, lo=2, even=True),
         "kappa": _f(0.6, 0.0, 1.0, lo_open=True, hi_open=True),
-        "xb_plus": _vec(2),
-        "xb_minus": _vec(2),
-        "delta": _f(0.3, 0.0, 1.0, lo_open=True),
+        "xb_plus": _auto_vec(2, "x_E + 0.9 a"),
+        "xb_minus": _auto_vec(2, "x_E - 0.9 a"),
+        "delta": _f(0.5, 0.0, 1.0, lo_open=True),
         "N": _int(4, lo=4, even=True),
     },
     "cartesian": {
-        "centre": Field("floats_or_auto", REQUIRED, "3 finite numbers (m), or \"auto\": the flange position that puts the "
+        "centre": Field("floats_or_auto", "auto", "3 finite numbers (m), or \"auto\": the flange position that puts the "
                         "nominal tool tip at the trajectory's centre in the nominal camera (rfc.design)",
                         lambda v: v == "auto" or (len(v) == 3 and all(map(math.isfinite, v))), auto=True),
         "half_width": _vec(3, positive=True),
         "constrain": Field("bools", [True, True, False], "3 booleans", length=3),
         "potential": _choice("bounded", "bounded", "paper"),
-        "saturation_m": _f(0.05, 0.0, lo_open=True),
+        "saturation_m": _f(0.01, 0.0, lo_open=True),
         "fade_s": _f(3.0, 0.0),
+        "reach_speed": _f(0.2, 0.0, lo_open=True),
+        "seek": Field("bool", True, "true or false (spec 8.5 e: move the box through the flange positions the "
+                      "[uncertainty] bounds allow while the tip is unseen)"),
+        "seek_speed": _f(0.05, 0.0, lo_open=True),
+        "settle_speed": _f(0.01, 0.0, lo_open=True),
+        "settle_s": _f(0.5, 0.0, lo_open=True),
     },
     "controller": {
         "reference": _choice("clock", "clock", "paper"),
@@ -149,16 +184,27 @@ SCHEMA: dict[str, Any] = {
     "gains": {
         "k_p": _f(1.0, 0.0, lo_open=True),
         "alpha_x": _f(1.0, 0.0),
-        "alpha_r": _f(REQUIRED, 0.0),
-        "K_s": _gain(5.0),
-        "L_d": Field("matrix", 1e-3, "a number >= 0, a list or an SPD matrix (0 turns the adaptation off)"),
-        "L_k": Field("matrix", 1e-3, "a number >= 0, a list or an SPD matrix (0 turns the adaptation off)"),
-        "L_z": Field("matrix", 1e-3, "a number >= 0, a list or an SPD matrix (0 turns the adaptation off)"),
-        "k_xE": _f(0.01, 0.0, lo_open=True),
-        "k_T": _f(0.1, 0.0, lo_open=True),
+        "alpha_r": Field("float_or_auto", "auto", "a finite number >= 0, or \"auto\": the saturated pull "
+                         "of the bounded potential moves the flange at cartesian.reach_speed (rfc.design)",
+                         lambda v: v == "auto" or (math.isfinite(v) and v >= 0), auto=True),
+        "K_s": Field("matrix_or_auto", "auto", "a number > 0, a list of numbers > 0 (diagonal) or an SPD matrix, or "
+                     "\"auto\": a quarter of the explicit-Euler bound 2 / (dt max lambda(M^-1)) over the box",
+                     auto=True),
+        "L_d": Field("matrix", 3.0, "a number >= 0, a list or an SPD matrix (0 turns the adaptation off)"),
+        "L_k": Field("matrix", 10.0, "a number >= 0, a list or an SPD matrix (0 turns the adaptation off)"),
+        "L_z": Field("matrix", 0.01, "a number >= 0, a list or an SPD matrix (0 turns the adaptation off)"),
+        "k_xE": _f(1.0, 0.0, lo_open=True),
+        "k_T": _f(1.0, 0.0, lo_open=True),
     },
     "start": {
-        "q": Field("floats", REQUIRED, "joint positions (rad), one per joint", lambda v: all(map(math.isfinite, v))),
+        "q": Field("floats_or_auto", "auto", "joint positions (rad), one per joint, or \"auto\": the nominal tool "
+                   "tip start.outside_m outside the nominal camera's view in the direction start.side_deg (rfc.design)",
+                   lambda v: v == "auto" or all(map(math.isfinite, v)), auto=True),
+        "outside_m": _f(0.1, 0.0, lo_open=True),
+        "side_deg": _f(180.0, -360.0, 360.0),
+        "q_ref": Field("floats", [], "joint positions (rad), one per joint, or empty for the joint-limit midpoint: "
+                       "where the design's inverse kinematics begins (it keeps this elbow)",
+                       lambda v: all(map(math.isfinite, v))),
         "qd": Field("floats", [], "joint velocities (rad/s), one per joint, or empty for zero",
                     lambda v: all(map(math.isfinite, v))),
     },
@@ -166,13 +212,23 @@ SCHEMA: dict[str, Any] = {
         "duration": _f(60.0, 0.0, lo_open=True),
         "dt": _f(1e-3, 0.0, 0.1, lo_open=True),
         "qr_dd": _choice("filtered", "filtered", "exact"),
-        "qr_dd_filter_s": _f(0.02, 0.0, lo_open=True),
+        "qr_dd_filter_s": _f(0.005, 0.0, lo_open=True),
         "log_every": _int(1, lo=1),
         "saturate": Field("bool", False, "true or false"),
         "seed": _int(0, lo=0),
         "max_joint_speed": _f(100.0, 0.0, lo_open=True),
         "jacobian_tol": _f(1e-8, 0.0, lo_open=True),
         "b_margin_tol": _f(0.01, 0.0, 1.0, lo_open=True, hi_open=True),
+    },
+    "uncertainty": {  # declared bounds on the unknowns (nominal knowledge): the design, pre-flight and seek use them
+        "tool_length_m": _range(0.0, None, " (m)"),
+        "tool_angle_deg": _range(-180.0, 180.0, " (deg, grasp angle about the flange z)"),
+        "camera_height_m": _range(0.0, None, " (m above the plane)"),
+        "camera_tilt_deg": _range(0.0, 60.0, " (deg about any horizontal axis)"),
+        "camera_roll_deg": _range(-180.0, 180.0, " (deg)"),
+        "camera_focal_scale": _range(1e-3, 1e3),
+        "camera_target_x_m": _range(None, None, " (m)"),
+        "camera_target_y_m": _range(None, None, " (m)"),
     },
     "paper": Field("table", {}),
 }
@@ -192,6 +248,12 @@ def _type_ok(kind, v) -> bool:
         return isinstance(v, list) and all(isinstance(x, num) and not isinstance(x, bool) for x in v)
     if kind == "floats_or_auto":
         return v == "auto" or _type_ok("floats", v)
+    if kind == "float_or_auto":
+        return v == "auto" or _type_ok("float", v)
+    if kind == "matrix_or_auto":
+        return v == "auto" or _type_ok("matrix", v)
+    if kind == "strs":
+        return isinstance(v, list) and all(isinstance(x, str) for x in v)
     if kind == "bools":
         return isinstance(v, list) and all(isinstance(x, bool) for x in v)
     if kind == "table":
@@ -206,6 +268,8 @@ def _type_ok(kind, v) -> bool:
 
 _TYPE_NAMES = {"float": "a number", "int": "a (64-bit) integer", "bool": "true or false", "str": "a string",
                "floats": "a list of numbers", "floats_or_auto": "a list of numbers or \"auto\"",
+               "float_or_auto": "a number or \"auto\"", "matrix_or_auto": "a number, a list, a matrix or \"auto\"",
+               "strs": "a list of strings",
                "bools": "a list of booleans", "table": "a table",
                "matrix": "a number, a list of numbers or a list of lists"}
 
@@ -270,13 +334,16 @@ def _validate(schema: dict, data: dict, prefix: str) -> dict:
             out[key] = copy.deepcopy(spec.default)
             continue
         v = data[key]
+        if v is None and spec.default is None:  # an optional key left unset (a resolved config keeps it)
+            out[key] = None
+            continue
         if not _type_ok(spec.kind, v):
             raise ConfigError(dotted, v, f"{_TYPE_NAMES[spec.kind]}" + (f" ({spec.allowed})" if spec.allowed else ""))
-        if spec.kind == "matrix":
+        if spec.kind in ("matrix", "matrix_or_auto") and v != "auto":
             problem = _matrix_problem(v, allow_zero=">= 0" in spec.allowed)
             if problem is not None:
                 raise ConfigError(dotted, v, problem)
-        if spec.kind == "float":
+        if spec.kind == "float" or (spec.kind == "float_or_auto" and v != "auto"):
             v = float(v)
         if spec.kind == "floats" or (spec.kind == "floats_or_auto" and v != "auto"):
             v = [float(x) for x in v]
@@ -296,7 +363,20 @@ def validate(data: dict) -> dict:
     robot = cfg["robot"]
     if bool(robot["urdf"]) == bool(robot["example_robot_data"]):
         raise ConfigError("robot.urdf", robot["urdf"], "exactly one of robot.urdf and robot.example_robot_data")
-    if any(b <= a for a, b in zip(cfg["regions"]["xb_minus"], cfg["regions"]["xb_plus"])):
+    tool = cfg["tool"]
+    if tool["true_angle_deg"] is not None and tool["true_length"] is None:
+        raise ConfigError("tool.true_angle_deg", tool["true_angle_deg"], "given together with tool.true_length")
+    if tool["true_length"] is not None:  # the polar form defines the offset's in-plane part
+        ang = math.radians(tool["true_angle_deg"] or 0.0)
+        tool["true_offset"] = [tool["true_length"] * math.cos(ang), tool["true_length"] * math.sin(ang),
+                               tool["true_offset"][2]]
+    for which in ("true", "nominal"):
+        cam = cfg["camera"][which]
+        if cam["tilt_azimuth_deg"] is not None:
+            az = math.radians(cam["tilt_azimuth_deg"])
+            cam["tilt_axis"] = [math.cos(az), math.sin(az), 0.0]
+    rg = cfg["regions"]
+    if "auto" not in (rg["xb_minus"], rg["xb_plus"]) and any(b <= a for a, b in zip(rg["xb_minus"], rg["xb_plus"])):
         raise ConfigError("regions.xb_minus", cfg["regions"]["xb_minus"],
                           f"each entry < regions.xb_plus = {cfg['regions']['xb_plus']}")
     if cfg["sim"]["duration"] < cfg["sim"]["dt"]:

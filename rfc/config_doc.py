@@ -51,6 +51,8 @@ _CAMERA = {
     "focal_scale": Doc("1", "a factor on the PSD's 25 mm focal length (1.1 = 10 % too long)",
                        "also within [0.001, 1000] (rfc.config.MIN_FOCAL_SCALE, MAX_FOCAL_SCALE)"),
     "roll_deg": Doc("deg", "the camera's turn about its own optical axis, applied after the tilt"),
+    "tilt_azimuth_deg": Doc("deg", "when given, the tilt axis is the horizontal direction (cos, sin, 0) of this "
+                                   "angle from world x (it replaces tilt_axis); absent by default"),
 }
 _LENGTHS = "at most 1e4 m in size (rfc.config.MAX_LENGTH_M)"
 
@@ -66,12 +68,17 @@ DOCS: dict[str, Doc] = {
     "robot.example_robot_data": Doc("—", "the known arm from the example-robot-data package, by name (e.g. "
                                          "\"ur5\")", "exactly one of robot.urdf and robot.example_robot_data"),
     "robot.flange": Doc("—", "the frame the tool is attached to: the end of what the controller knows"),
+    "robot.lock_joints": Doc("—", "joints removed from the model, locked at their neutral position (e.g. the "
+                                  "Panda's fingers); empty keeps an example-robot-data robot's own default"),
     "robot.plane_height": Doc("m", "the height z of the motion plane, on which the cameras' targets lie",
                               _LENGTHS),
     # [tool]
     "tool.true_offset": Doc("m", "the true tool tip in the flange frame (only the simulator knows it)",
                             "a vector of finite length"),
     "tool.true_mass": Doc("kg", "the true tool's mass, added to the plant at the tool tip"),
+    "tool.true_length": Doc("m", "when given, the true offset's x–y part is true_length (cos, sin) of "
+                                 "true_angle_deg (it replaces true_offset's first two entries); absent by default"),
+    "tool.true_angle_deg": Doc("deg", "the true grasp angle about the flange z, with true_length (0 when absent)"),
     "tool.nominal_offset": Doc("m", "the controller's guess of the tool tip in the flange frame: θ̂_k(0)",
                                "a vector of finite length"),
     # [dynamics]
@@ -109,6 +116,13 @@ DOCS: dict[str, Doc] = {
                                        "gradient saturates"),
     "cartesian.fade_s": Doc("s", "T_c: the Cartesian pull fades out over this much clock time once vision "
                                  "holds the tip; 0 keeps it for ever"),
+    "cartesian.reach_speed": Doc("m/s", "the flange speed the saturated pull asks for: what gains.alpha_r = "
+                                        "\"auto\" is designed from"),
+    "cartesian.seek": Doc("—", "the seek (spec 8.5 e): while the tip is not yet in the reference region, a "
+                               "settled flange moves the box through the positions the [uncertainty] bounds allow"),
+    "cartesian.seek_speed": Doc("m/s", "how fast the seek moves the box centre"),
+    "cartesian.settle_speed": Doc("m/s", "the seek counts the flange as settled below this speed ..."),
+    "cartesian.settle_s": Doc("s", "... held for this long"),
     # [controller]
     "controller.reference": Doc("—", "\"clock\": the trajectory runs on its own clock, B = I (spec 8.1); "
                                      "\"paper\": the paper's reference law (25)–(27)"),
@@ -143,6 +157,23 @@ DOCS: dict[str, Doc] = {
     "start.q": Doc("rad", "the start configuration, one entry per joint (m for a prismatic joint)",
                    "inside the joint limits; the count is checked at build"),
     "start.qd": Doc("rad/s", "the start joint velocities; empty for zero", "the count is checked at build"),
+    "start.outside_m": Doc("m", "with start.q = \"auto\": how far outside the nominal camera's view the nominal "
+                                "tool tip starts"),
+    "start.side_deg": Doc("deg", "with start.q = \"auto\": the direction from the nominal view's centre, from "
+                                 "world x, in which the tip starts"),
+    "start.q_ref": Doc("rad", "where the design's inverse kinematics begins (it keeps this elbow); empty: the "
+                              "joint-limit midpoint. Ignored when start.q is given (it is used instead)",
+                       "the count is checked at build"),
+    # [uncertainty]: declared bounds of the unknowns (nominal knowledge: the design, the pre-flight and the seek)
+    "uncertainty.tool_length_m": Doc("m", "the true tool's length (in the flange's x–y plane) lies in [low, high]"),
+    "uncertainty.tool_angle_deg": Doc("deg", "the true tool's grasp angle about the flange z lies in [low, high]"),
+    "uncertainty.camera_height_m": Doc("m", "the true camera's height above the plane lies in [low, high]"),
+    "uncertainty.camera_tilt_deg": Doc("deg", "the true camera's tilt, about any horizontal axis, lies in "
+                                              "[low, high]"),
+    "uncertainty.camera_roll_deg": Doc("deg", "the true camera's roll lies in [low, high]"),
+    "uncertainty.camera_focal_scale": Doc("1", "the true camera's focal scale lies in [low, high]"),
+    "uncertainty.camera_target_x_m": Doc("m", "the x of the true optical axis's target lies in [low, high]"),
+    "uncertainty.camera_target_y_m": Doc("m", "the y of the true optical axis's target lies in [low, high]"),
     # [sim]
     "sim.duration": Doc("s", "the simulated time", ">= sim.dt, and at most 1e9 steps of sim.dt"),
     "sim.dt": Doc("s", "the integration and control step"),
@@ -223,7 +254,8 @@ def _allowed(spec: Field, doc: Doc | None) -> str:
 
 
 def _row(key: str, spec: Field, doc: Doc | None) -> str:
-    default = "required" if spec.default is REQUIRED else f"`{toml_value(spec.default)}`"
+    default = ("required" if spec.default is REQUIRED else "absent" if spec.default is None
+               else f"`{toml_value(spec.default)}`")
     unit = doc.unit if doc else "**?**"
     meaning = doc.meaning if doc else f"**undocumented**: add `\"{key}\": Doc(unit, meaning)` to DOCS in rfc/config_doc.py"
     cells = [f"`{key}`", _type(spec), unit, default, _allowed(spec, doc), "yes" if spec.auto else "no", meaning]

@@ -416,6 +416,7 @@ class RegionalController:
         self.L_k = _spd("gains.L_k", gains.L_k, kin.n_k, allow_zero=True)
         self.L_z = _spd("gains.L_z", gains.L_z, kin.n_z, allow_zero=True)
         self.projection = projection
+        self.seek = None  # an rfc.seek.Seek, or None: the box stays where it was designed
         P = np.zeros(_NP)
         P[_KP], P[_AX], P[_AR] = gains.k_p, gains.alpha_x, gains.alpha_r
         P[_KXE], P[_KT], P[_KAPPA], P[_DELTA] = regions.k_xE, regions.k_T, regions.kappa, regions.delta
@@ -472,6 +473,10 @@ class RegionalController:
         self._qr_d_prev = None
         self._det_prev = None
         self.status = STATUS_OK
+        seek = getattr(self, "seek", None)
+        if seek is not None:
+            seek.reset()
+            self.set_box_centre(seek.start)
 
     # ------------------------------------------------------------------ clock
     def fade_factor(self, theta: float) -> tuple[float, float]:
@@ -581,6 +586,9 @@ class RegionalController:
         status = self._core(t, theta, q, qd, x, xdot, seen, self._thk_full, self._thz_full, qr_d)
         r, R, Jr, Jw = self._kin_last
         self.flange_position = r  # r(q) of this step, before any perturbed evaluation
+        sk = self.seek
+        if sk is not None and sk.active and sk.update(t, r, x if seen else None):
+            self.set_box_centre(sk.centre)  # from the next step on (spec 8.5 e)
         if not status and seen and not self.clock_law:
             det = self.diag[D_BMARGIN]
             if self._det_prev is not None and det * self._det_prev < 0.0:  # det B crossed zero

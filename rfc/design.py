@@ -1,59 +1,442 @@
-"""Design from nominal knowledge only (spec 8.4 a; the first piece of issue #7).
+"""Design from nominal knowledge only (spec 8.4 a, 8.5 e; issue #7).
 
-A design function takes what a user knows — the known arm, the nominal tool and
-camera, the task — and never a truth argument, so it cannot read one.
+Every function here takes what a user knows — the known arm, the nominal tool and
+camera, the task and the declared bounds of the ``[uncertainty]`` table — and never a
+truth argument. :func:`resolve` is the one entry point: it fills every ``"auto"`` of a
+validated config and reads only the keys in :data:`NOMINAL_KEYS`; a test changes every
+``tool.true_*`` and ``camera.true.*`` key and checks that nothing designed moves.
 
-* :func:`nominal_box_centre`: the flange position that puts the *nominal* tool tip on
-  the trajectory's centre x_c as the *nominal* camera sees it: x_c is back-projected
-  through the nominal camera onto the motion plane, and the flange is placed there by
-  inverse kinematics of the known arm with the nominal tool (Gauss–Newton on the tip
-  position, from the start configuration, so the elbow of the start is kept).
-  ``cartesian.centre = "auto"`` uses it.
+What ``"auto"`` means, key by key:
+
+* ``robot.plane_height``: the height of the nominal tool tip at the reference
+  configuration q_ref (``start.q`` when given, else ``start.q_ref``, else the middle of
+  the joint limits).
+* ``regions.x_E``, ``regions.a``, ``regions.xb_plus``, ``regions.xb_minus``: the
+  external region (10) centred on the trajectory's centre x_c, its half-axes 96 % of
+  the room between x_c and the sensor's edge, the task boundaries (13) at x_E ± 0.9 a
+  (so reference ⊂ task ⊂ external: P0 and P1).
+* ``cartesian.centre``: :func:`nominal_box_centre`, the flange position that puts the
+  tip of the middle tool of the declared bounds (:func:`middle_tool`; the nominal tool
+  without bounds) at x_c as the middle camera of the bounds sees it (the nominal one
+  without bounds).
+* ``gains.K_s``: a quarter of the explicit-Euler bound K_s < 2 / (dt λ_max(M̂⁻¹)) over
+  the box (:func:`euler_bound_K_s`; M̂ the nominal mass matrix, a lower bound of the
+  true one when the nominal inertias are low and the tool adds mass).
+* ``gains.alpha_r``: the saturated pull of the bounded potential (spec 8.4 b) moves the
+  flange at ``cartesian.reach_speed``: α_r = v / (|Δε_r|_max λ_max(J_r J_rᵀ)) at the
+  box centre (:func:`reach_alpha_r`); ṙ = −α_r J_r J_rᵀ Δε_r far from the box.
+* ``start.q``: the nominal tool tip ``start.outside_m`` outside the nominal camera's
+  footprint, in the direction ``start.side_deg`` from the footprint's centre
+  (:func:`start_configuration`).
+
+The declared bounds give the *hypotheses* (:func:`tool_hypotheses`,
+:func:`camera_hypotheses`): the corners and the middle of the declared set. The
+pre-flight (:mod:`rfc.preflight`) checks the design over them, and the seek
+(:func:`seek_centres`) visits the flange positions they allow.
 """
 
 from __future__ import annotations
+
+import copy
+import itertools
+import math
 
 import numpy as np
 import pinocchio as pin
 
 from .errors import ConfigError
 
+#: The config keys the design may read (everything else, above all tool.true_* and camera.true.*, it never sees).
+NOMINAL_KEYS = ("robot", "tool.nominal_offset", "dynamics", "camera.nominal", "regions",
+                "cartesian", "controller", "trajectory", "gains", "start", "sim.dt", "sim.jacobian_tol", "uncertainty")
+
+#: Fraction of the room between x_E and the sensor edge given to the external region's half-axes.
+REGION_ROOM = 0.96
+#: Task boundaries at x_E ± TASK_FRACTION · a.
+TASK_FRACTION = 0.9
+#: K_s = KS_FRACTION × the explicit-Euler bound.
+KS_FRACTION = 0.25
+
+
+# ---------------------------------------------------------------------------- kinematics
+def reference_q(known, start: dict) -> np.ndarray:
+    """q_ref: ``start.q`` when given, else ``start.q_ref``, else the middle of the joint limits."""
+    if start["q"] != "auto":
+        return np.array(start["q"], float)
+    if start["q_ref"]:
+        q = np.array(start["q_ref"], float)
+        if q.shape != (known.nq,):
+            raise ConfigError("start.q_ref", start["q_ref"], f"{known.nq} joint positions (rad), or []")
+        return q
+    lo, hi = known.lower, known.upper
+    return np.where(np.isfinite(lo) & np.isfinite(hi), 0.5 * (lo + hi), 0.0)
+
+
+def solve_tip(known, offset, target, q0, mask=(1.0, 1.0, 0.0), iterations: int = 100):
+    """(q, error): Gauss–Newton on the tip r + R_F p = target (masked rows) from ``q0``, inside the limits.
+
+    The elbow of ``q0`` is kept. A straight (singular) ``q0`` is nudged first.
+    """
+    p = np.asarray(offset, float)
+    rows = np.flatnonzero(np.asarray(mask, float) > 0)
+    target = np.asarray(target, float)
+    best = (None, np.inf)
+    for nudge in (0.0, 0.3, -0.3):
+        q = np.array(q0, float) + nudge
+        q = np.clip(q, known.lower, known.upper)
+        err = np.inf
+        for _ in range(iterations):
+            r, R, Jr, Jw = known.kinematics(q)
+            Rp = R @ p
+            e = (target - (r + Rp))[rows]
+            err = float(np.linalg.norm(e))
+            if err < 1e-10:
+                break
+            J = (Jr - np.cross(Rp, Jw.T).T)[rows]  # ṙ_t = (J_r − [R_F p]× J_ω) q̇ (eq. 3)
+            dq = J.T @ np.linalg.solve(J @ J.T + 1e-9 * np.eye(len(rows)), e)
+            step = np.linalg.norm(dq)
+            if step > 0.5:
+                dq *= 0.5 / step
+            q = q + dq if known.nq == known.nv else pin.integrate(known.model, q, dq)
+            q = np.clip(q, known.lower, known.upper)
+        if err < best[1]:
+            best = (q.copy(), err)
+        if err < 1e-6:
+            break
+    return best
+
+
+def tip_position(known, q, offset) -> np.ndarray:
+    r, R, _, _ = known.kinematics(np.asarray(q, float))
+    return r + R @ np.asarray(offset, float)
+
+
+def plane_height(known, nominal_offset, q_ref) -> float:
+    """``robot.plane_height = "auto"``: the height of the nominal tool tip at q_ref (m)."""
+    return float(tip_position(known, q_ref, nominal_offset)[2])
+
 
 def nominal_box_centre(known, camera_nominal, nominal_offset, x_c, plane_point, plane_normal, q_start,
                        mask=(1.0, 1.0, 0.0), iterations: int = 100) -> np.ndarray:
     """Flange position (m, 3) whose nominal tool tip images at ``x_c`` (image units) in the nominal camera.
 
-    Args:
-        known: the known arm (:class:`rfc.robot.RobotModel`), flange frame F.
-        camera_nominal: the controller's camera guess (:class:`rfc.camera.PinholeCamera`).
-        nominal_offset: the nominal tool-tip offset in F (m, 3).
-        x_c: the trajectory's centre (image units, 2).
-        plane_point, plane_normal: the motion plane (m).
-        q_start: the start configuration (rad), where the inverse kinematics begins.
-        mask: the box's constrained coordinates; only those of the tip are solved for.
-
-    Raises :class:`ConfigError` (key ``cartesian.centre``) when no configuration of the
-    arm puts the nominal tip there.
+    x_c is back-projected through the nominal camera onto the motion plane and the
+    flange placed there by inverse kinematics of the known arm with the nominal tool
+    (:func:`solve_tip`, from ``q_start``). Raises :class:`ConfigError` (key
+    ``cartesian.centre``) when no configuration of the arm puts the nominal tip there.
     """
     target = camera_nominal.backproject_to_plane(np.asarray(x_c, float), plane_point, plane_normal)
-    p = np.asarray(nominal_offset, float)
-    rows = np.flatnonzero(np.asarray(mask, float) > 0)
-    q = np.array(q_start, float)
-    err = np.inf
-    for _ in range(iterations):
-        r, R, Jr, Jw = known.kinematics(q)
-        Rp = R @ p
-        e = (target - (r + Rp))[rows]
-        err = float(np.linalg.norm(e))
-        if err < 1e-10:
-            break
-        J = (Jr - np.cross(Rp, Jw.T).T)[rows]  # ṙ_t = (J_r − [R_F p]× J_ω) q̇ (eq. 3)
-        dq = J.T @ np.linalg.solve(J @ J.T + 1e-9 * np.eye(len(rows)), e)
-        q = q + dq if known.nq == known.nv else pin.integrate(known.model, q, dq)
-        q = np.clip(q, known.lower, known.upper)
+    q, err = solve_tip(known, nominal_offset, target, q_start, mask, iterations)
     if err > 1e-6:
         raise ConfigError("cartesian.centre", "auto",
                           f"a reachable box: no configuration of the arm puts the nominal tool tip at the nominal "
                           f"back-projection {np.round(target, 4).tolist()} m of x_c (closest {err:.3g} m away); "
                           "give the centre by hand or check the nominal camera")
     return known.kinematics(q)[0].copy()
+
+
+def flange_configuration(known, r, q0, mask):
+    """q that puts the flange at ``r`` (masked coordinates), from q0; None when unreachable."""
+    q, err = solve_tip(known, np.zeros(3), r, q0, mask)
+    return q if err < 1e-6 else None
+
+
+# ---------------------------------------------------------------------------- regions
+def design_regions(sensor, x_c, radius, kappa) -> dict:
+    """x_E, a, xb_plus, xb_minus of ``regions = "auto"`` (image units).
+
+    Raises ConfigError (key ``trajectory.radius``) when the circle does not fit in the
+    reference region that the sensor allows.
+    """
+    u_min, u_max, v_min, v_max = sensor
+    x_c = np.asarray(x_c, float)
+    room = np.array([min(u_max - x_c[0], x_c[0] - u_min), min(v_max - x_c[1], x_c[1] - v_min)])
+    if np.any(room <= 0):
+        raise ConfigError("trajectory.centre", x_c.tolist(), f"a point on the sensor [{u_min:g}, {u_max:g}] × "
+                          f"[{v_min:g}, {v_max:g}]")
+    a = REGION_ROOM * room
+    if radius >= kappa * a.min():
+        raise ConfigError("trajectory.radius", radius,
+                          f"a circle inside the reference region the sensor allows: radius < kappa a_min = "
+                          f"{kappa:g} x {a.min():.4g} = {kappa * a.min():.4g} (x_c is {room.min():.4g} from the "
+                          f"sensor's edge); move trajectory.centre towards the sensor's centre or shrink the radius")
+    return {"x_E": x_c.tolist(), "a": a.tolist(), "xb_plus": (x_c + TASK_FRACTION * a).tolist(),
+            "xb_minus": (x_c - TASK_FRACTION * a).tolist()}
+
+
+# ---------------------------------------------------------------------------- gains
+def box_configurations(known, box_centre, half, mask, q0, n: int = 5) -> list[np.ndarray]:
+    """Configurations that put the flange on an n × n grid over the box's constrained coordinates."""
+    rows = np.flatnonzero(np.asarray(mask, float) > 0)
+    axes = [np.linspace(-1.0, 1.0, n) if j in rows else [0.0] for j in range(3)]
+    out = []
+    for d in itertools.product(*axes):
+        r = np.asarray(box_centre, float) + np.asarray(d) * np.asarray(half, float)
+        q = flange_configuration(known, r, q0, mask)
+        if q is not None:
+            out.append(q)
+    return out
+
+
+def max_inverse_inertia(known, configurations, nominal_scale: float) -> float:
+    """max over the configurations of λ_max(M̂⁻¹), M̂ = nominal_scale × M (Pinocchio's CRBA)."""
+    worst = 0.0
+    for q in configurations:
+        M = nominal_scale * known.mass_matrix(q)
+        worst = max(worst, 1.0 / float(np.linalg.eigvalsh(M).min()))
+    return worst
+
+
+def euler_bound_K_s(known, configurations, nominal_scale: float, dt: float) -> float:
+    """The explicit-Euler bound on a scalar K_s: 2 / (dt max λ(M̂⁻¹)) (issue #7, item 1).
+
+    The damping −K_s s of (28) integrated by explicit Euler over dt is stable only when
+    dt K_s λ(M⁻¹) < 2 for every eigenvalue; the worst configuration over the box rules.
+    """
+    return 2.0 / (dt * max_inverse_inertia(known, configurations, nominal_scale))
+
+
+def reach_alpha_r(known, box, q_centre, reach_speed: float) -> float:
+    """α_r of ``gains.alpha_r = "auto"``: the saturated pull moves the flange at ``reach_speed`` (m/s).
+
+    Far from the box |Δε_r,j| → the saturated gradient G_j of the bounded potential
+    (:meth:`rfc.regions.CartesianBox.max_gradient`), and the reference velocity
+    −α_r J_rᵀ Δε_r moves the flange at ṙ = −α_r J_r J_rᵀ Δε_r, so
+    α_r = v / (max_j G_j · λ_max(J_r J_rᵀ)) on the constrained rows at the box centre.
+    """
+    if box.potential_kind != "bounded":
+        raise ConfigError("gains.alpha_r", "auto", "a number with cartesian.potential = 'paper' (its gradient "
+                          "grows without bound, so no speed fixes alpha_r); 'auto' needs the bounded potential")
+    G = float(np.max(box.max_gradient(600)))
+    _, _, Jr, _ = known.kinematics(q_centre)
+    J = Jr[box.mask > 0]
+    lam = float(np.linalg.eigvalsh(J @ J.T).max())
+    return reach_speed / (G * lam)
+
+
+# ---------------------------------------------------------------------------- start
+def start_configuration(known, camera_nominal, nominal_offset, plane_point, plane_normal, outside_m: float,
+                        side_deg: float, q0, mask=(1.0, 1.0, 0.0)) -> np.ndarray:
+    """``start.q = "auto"``: the nominal tip ``outside_m`` outside the nominal footprint, towards ``side_deg``.
+
+    The direction is measured in the plane from the world x axis, starting at the
+    footprint's centre (the mean of its corners); the point on that ray whose distance
+    outside the footprint is ``outside_m`` is found by bisection, and the arm is put
+    there by :func:`solve_tip` from ``q0``. Raises ConfigError (key ``start.side_deg``)
+    when the arm cannot reach it.
+    """
+    C = camera_nominal.footprint(plane_point, plane_normal)
+    centre = C.mean(axis=0)
+    u = np.array([math.cos(math.radians(side_deg)), math.sin(math.radians(side_deg)), 0.0])
+    lo, hi = 0.0, 10.0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        d = camera_nominal.distance_outside_footprint(centre + mid * u, plane_point, plane_normal)
+        lo, hi = (mid, hi) if d < outside_m else (lo, mid)
+    target = centre + hi * u
+    q, err = solve_tip(known, nominal_offset, target, q0, mask)
+    if err > 1e-6:  # the other elbow
+        q, err = solve_tip(known, nominal_offset, target, np.clip(-np.asarray(q0, float), known.lower, known.upper),
+                           mask)
+    if err > 1e-6:
+        raise ConfigError("start.side_deg", side_deg,
+                          f"a direction in which the arm reaches {outside_m:g} m outside the nominal camera's view: "
+                          f"the point {np.round(target, 3).tolist()} m is {err:.3g} m out of reach; "
+                          "pick another side or a smaller start.outside_m")
+    return q
+
+
+# ---------------------------------------------------------------------------- the declared bounds
+def _levels(bounds, nominal, n=3):
+    if not bounds:
+        return [nominal]
+    lo, hi = bounds
+    return sorted({lo, hi, 0.5 * (lo + hi)}) if n == 3 else [lo, hi]
+
+
+def middle_tool(nominal_offset, unc: dict) -> np.ndarray:
+    """The tool offset (m, 3) at the middle of the declared length and angle bounds (the nominal one without)."""
+    p = np.asarray(nominal_offset, float)
+    if not unc["tool_length_m"] and not unc["tool_angle_deg"]:
+        return p.copy()
+    L = 0.5 * sum(unc["tool_length_m"]) if unc["tool_length_m"] else float(np.hypot(p[0], p[1]))
+    a = (0.5 * sum(unc["tool_angle_deg"]) if unc["tool_angle_deg"] else math.degrees(math.atan2(p[1], p[0])))
+    return np.array([L * math.cos(math.radians(a)), L * math.sin(math.radians(a)), p[2]])
+
+
+def tool_hypotheses(nominal_offset, unc: dict) -> list[np.ndarray]:
+    """Tool offsets (m, 3) at the corners and middle of the declared length × angle bounds.
+
+    Length and grasp angle are the polar form of the offset's part in the flange's x–y
+    plane (its z part kept); without tool bounds, the nominal offset alone.
+    """
+    p = np.asarray(nominal_offset, float)
+    if not unc["tool_length_m"] and not unc["tool_angle_deg"]:
+        return [p.copy()]
+    L0 = float(np.hypot(p[0], p[1]))
+    a0 = math.degrees(math.atan2(p[1], p[0]))
+    out = []
+    for L in _levels(unc["tool_length_m"], L0):
+        for a in _levels(unc["tool_angle_deg"], a0):
+            out.append(np.array([L * math.cos(math.radians(a)), L * math.sin(math.radians(a)), p[2]]))
+    return out
+
+
+def camera_hypotheses(nominal: dict, unc: dict) -> list[dict]:
+    """Camera tables (as in ``[camera.nominal]``) over the declared bounds.
+
+    The middle of the declared set, then each bound at its low and high end with the
+    others at the middle, then the tilt at its largest about four horizontal axes.
+    Without bounds, the nominal camera alone.
+    """
+    keys = {"camera_height_m": "height", "camera_roll_deg": "roll_deg", "camera_focal_scale": "focal_scale"}
+    mid = copy.deepcopy(nominal)
+    for k, field in keys.items():
+        if unc[k]:
+            mid[field] = 0.5 * sum(unc[k])
+    for i, k in enumerate(("camera_target_x_m", "camera_target_y_m")):
+        if unc[k]:
+            mid["target"] = list(mid["target"])
+            mid["target"][i] = 0.5 * sum(unc[k])
+    if unc["camera_tilt_deg"]:
+        mid["tilt_deg"] = 0.0 if unc["camera_tilt_deg"][0] <= 0 else unc["camera_tilt_deg"][0]
+    out = [mid]
+    for k, field in keys.items():
+        for v in unc[k]:
+            c = copy.deepcopy(mid)
+            c[field] = v
+            out.append(c)
+    for i, k in enumerate(("camera_target_x_m", "camera_target_y_m")):
+        for v in unc[k]:
+            c = copy.deepcopy(mid)
+            c["target"] = list(c["target"])
+            c["target"][i] = v
+            out.append(c)
+    if unc["camera_tilt_deg"]:
+        for az in (0.0, 90.0, 180.0, 270.0):
+            c = copy.deepcopy(mid)
+            c["tilt_deg"] = unc["camera_tilt_deg"][1]
+            c["tilt_axis"] = [math.cos(math.radians(az)), math.sin(math.radians(az)), 0.0]
+            out.append(c)
+    return out
+
+
+def seek_centres(known, cameras, tools, x_c, plane_point, plane_normal, first_centre, q0, mask,
+                 min_spacing: float) -> list[np.ndarray]:
+    """The flange positions the seek visits (spec 8.5 e), in visiting order.
+
+    For every camera × tool hypothesis, the flange position that puts that tool's tip on
+    x_c as that camera sees it (unreachable ones dropped). Positions within
+    ``min_spacing`` of one already kept are merged; the tour starts at the box's own
+    centre and goes to the nearest unvisited position each time.
+    """
+    cands = []
+    for cam in cameras:
+        target = cam.backproject_to_plane(np.asarray(x_c, float), plane_point, plane_normal)
+        for p in tools:
+            q, err = solve_tip(known, p, target, q0, mask)
+            if err < 1e-6:
+                cands.append(known.kinematics(q)[0].copy())
+    m = np.asarray(mask, float) > 0
+    kept = [np.asarray(first_centre, float)]
+    for c in cands:
+        if all(np.linalg.norm((c - k)[m]) >= min_spacing for k in kept):
+            kept.append(c)
+    tour = [kept.pop(0)]
+    while kept:
+        i = int(np.argmin([np.linalg.norm((k - tour[-1])[m]) for k in kept]))
+        tour.append(kept.pop(i))
+    return tour[1:]
+
+
+# ---------------------------------------------------------------------------- the one entry point
+def _nominal_view(cfg: dict) -> dict:
+    """The part of a config the design may read (a copy): :data:`NOMINAL_KEYS`."""
+    out: dict = {}
+    for key in NOMINAL_KEYS:
+        src, dst = cfg, out
+        parts = key.split(".")
+        for k in parts[:-1]:
+            src = src[k]
+            dst = dst.setdefault(k, {})
+        dst[parts[-1]] = copy.deepcopy(src[parts[-1]])
+    return out
+
+
+def resolve(cfg: dict, known, make_camera) -> tuple[dict, dict]:
+    """(config with every "auto" filled, {dotted key: designed value}), from nominal knowledge only.
+
+    ``known`` is the known arm, ``make_camera(table, plane_height, key)`` builds a camera
+    from a ``[camera.*]`` table. Only :data:`NOMINAL_KEYS` are read: the design works on
+    a copy holding those alone, so it cannot see the truth.
+    """
+    from .regions import CartesianBox
+
+    nom = _nominal_view(cfg)
+    designed: dict = {}
+    rc, st, cc, rg, g = nom["robot"], nom["start"], nom["cartesian"], nom["regions"], nom["gains"]
+    p_nom = np.asarray(nom["tool"]["nominal_offset"], float)
+    mask = [float(b) for b in cc["constrain"]]
+    q_ref = reference_q(known, st)
+    if rc["plane_height"] == "auto":
+        designed["robot.plane_height"] = rc["plane_height"] = plane_height(known, p_nom, q_ref)
+    h = rc["plane_height"]
+    plane_point, plane_normal = np.array([0.0, 0.0, h]), np.array([0.0, 0.0, 1.0])
+    cam_nom = make_camera(nom["camera"]["nominal"], h, "camera.nominal")
+    tr = nom["trajectory"]
+    if "auto" in (rg["x_E"], rg["a"], rg["xb_plus"], rg["xb_minus"]):
+        reg = design_regions(cam_nom.sensor, tr["centre"], tr["radius"], rg["kappa"])
+        for k, v in reg.items():
+            if rg[k] == "auto":
+                designed[f"regions.{k}"] = rg[k] = v
+    if cc["centre"] == "auto":  # about the middle of the declared bounds (the nominal tool and camera without bounds)
+        unc = nom["uncertainty"]
+        cam_mid = make_camera(camera_hypotheses(nom["camera"]["nominal"], unc)[0], h, "camera.nominal")
+        designed["cartesian.centre"] = cc["centre"] = nominal_box_centre(
+            known, cam_mid, middle_tool(p_nom, unc), tr["centre"], plane_point, plane_normal, q_ref,
+            mask=mask).tolist()
+    box = CartesianBox(cc["centre"], cc["half_width"], mask, N=rg["N"], potential_kind=cc["potential"],
+                       saturation=cc["saturation_m"])
+    q_centre = flange_configuration(known, box.centre, q_ref, mask)
+    if q_centre is None:
+        raise ConfigError("cartesian.centre", cc["centre"], "a flange position the arm reaches")
+    if st["q"] == "auto":
+        designed["start.q"] = st["q"] = start_configuration(
+            known, cam_nom, p_nom, plane_point, plane_normal, st["outside_m"], st["side_deg"], q_centre,
+            mask).tolist()
+    if g["K_s"] == "auto":
+        configs = box_configurations(known, box.centre, box.half, mask, q_centre) + [np.array(st["q"], float)]
+        bound = euler_bound_K_s(known, configs, nom["dynamics"]["nominal_scale"], nom["sim"]["dt"])
+        designed["gains.K_s"] = g["K_s"] = KS_FRACTION * bound
+    if g["alpha_r"] == "auto":
+        designed["gains.alpha_r"] = g["alpha_r"] = reach_alpha_r(known, box, q_centre, cc["reach_speed"])
+    out = copy.deepcopy(cfg)
+    for key, v in designed.items():
+        node = out
+        parts = key.split(".")
+        for k in parts[:-1]:
+            node = node[k]
+        node[parts[-1]] = v
+    out["_design"] = {**cfg.get("_design", {}), **designed}  # what was designed, also in an earlier pass
+    return out, designed
+
+
+def seek_positions(cfg: dict, known, make_camera) -> list[np.ndarray]:
+    """The seek's tour (:func:`seek_centres`) for a resolved config, from nominal knowledge only.
+
+    Hypotheses: :func:`camera_hypotheses` × :func:`tool_hypotheses` of the
+    ``[uncertainty]`` bounds; positions closer than half the box's smallest half-width
+    are merged.
+    """
+    nom = _nominal_view(cfg)
+    cc, h = nom["cartesian"], nom["robot"]["plane_height"]
+    mask = [float(b) for b in cc["constrain"]]
+    plane_point, plane_normal = np.array([0.0, 0.0, h]), np.array([0.0, 0.0, 1.0])
+    unc = nom["uncertainty"]
+    cameras = [make_camera(c, h, "camera.nominal") for c in camera_hypotheses(nom["camera"]["nominal"], unc)]
+    tools = tool_hypotheses(nom["tool"]["nominal_offset"], unc)
+    half = np.asarray(cc["half_width"], float)
+    spacing = 0.5 * float(half[np.asarray(mask) > 0].min())
+    q0 = reference_q(known, nom["start"])
+    return seek_centres(known, cameras, tools, nom["trajectory"]["centre"], plane_point, plane_normal,
+                        cc["centre"], q0, mask, spacing)

@@ -62,6 +62,18 @@ class DivergenceError(RfcError, RuntimeError):
         super().__init__(message)
 
 
+class InfeasibleError(RfcError, ValueError):
+    """The pre-flight (:mod:`rfc.preflight`) found a design that cannot work; nothing was simulated.
+
+    ``findings`` is a list of (check, the conflicting numbers, one change that fixes it).
+    """
+
+    def __init__(self, findings):
+        self.findings = list(findings)
+        parts = [f"{c}: {m}" + (f" Fix: {f}" if f else "") for c, m, f in self.findings]
+        super().__init__("the pre-flight found the design infeasible, nothing was simulated: " + " | ".join(parts))
+
+
 class OutputError(RfcError):
     """A run's output location cannot be written (or a file in it could not be).
 

@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .regions import CartesianBox, ImageRegions, superellipse_points, task_boundary_points
+from .regions import CartesianBox, ImageRegions, cartesian_potential, superellipse_points, task_boundary_points
 
 V_TERMS = ("kinetic", "P_O", "P_C", "theta_d", "theta_k", "theta_z")
 
@@ -49,6 +49,7 @@ def lyapunov(result) -> tuple[np.ndarray, np.ndarray]:
     box: CartesianBox = s.box
     g = ctrl.gains
     truth = s.truth
+    centres = log.get("box_centre")
     for i in range(n_log):
         sh = log["s_hat"][i]
         M = plant.mass_matrix(log["q"][i])
@@ -57,7 +58,7 @@ def lyapunov(result) -> tuple[np.ndarray, np.ndarray]:
         PT, _ = reg.P_T(x, log["x_d"][i])
         PE, _ = reg.P_E(x)
         terms[i, 1] = g.k_p * g.alpha_x * (PT + PE)
-        PC, _ = box.potential(log["r"][i])
+        PC = box_potential(box, log["r"][i], None if centres is None else centres[i])
         terms[i, 2] = g.k_p * g.alpha_r * PC * (log["fade"][i] if "fade" in log else 1.0)
     for col, key, L, th in ((3, "theta_d", ctrl.L_d, truth.theta_d), (4, "theta_k", ctrl.L_k, truth.theta_k),
                             (5, "theta_z", ctrl.L_z, truth.theta_z)):
@@ -67,6 +68,49 @@ def lyapunov(result) -> tuple[np.ndarray, np.ndarray]:
         Linv = np.linalg.inv(L)
         terms[:, col] = 0.5 * np.einsum("ij,jk,ik->i", d, Linv, d)
     return terms.sum(axis=1), terms
+
+
+def box_potential(box: CartesianBox, r, centre=None) -> float:
+    """P_C/(k_p α_r) of the box at r, about ``centre`` (the box's own centre when None)."""
+    if centre is None:
+        return box.potential(r)[0]
+    g = np.empty(3)
+    return cartesian_potential(np.asarray(r, float), np.asarray(centre, float), box.half, box.mask, box.N, box.Ps, g)
+
+
+def seek_energy(result) -> np.ndarray:
+    """ΔE_seek,k = k_p α_r fade_{k+1} [P̄_C(r_{k+1}; r_c,k+1) − P̄_C(r_{k+1}; r_c,k)] per logged step (rfc.seek).
+
+    The explicit change of V when the seek moves the box between two steps; zero where
+    the box did not move.
+    """
+    log = result.log
+    n = len(log["t"])
+    out = np.zeros(max(n - 1, 0))
+    c = log.get("box_centre")
+    if c is None or n < 2:
+        return out
+    moved = np.flatnonzero(np.any(c[1:] != c[:-1], axis=1))
+    if not moved.size:
+        return out
+    s = result.setup
+    g = s.controller.gains
+    box = s.box
+    fade = log["fade"] if "fade" in log else np.ones(n)
+    for k in moved:
+        r = log["r"][k + 1]
+        out[k] = g.k_p * g.alpha_r * fade[k + 1] * (box_potential(box, r, c[k + 1]) - box_potential(box, r, c[k]))
+    return out
+
+
+def box_mask(result) -> np.ndarray:
+    """Per logged step: the flange inside its box (about the centre used at that step)."""
+    log, box = result.log, result.setup.box
+    c = log.get("box_centre")
+    if c is None:
+        return np.array([box.contains(r) for r in log["r"]], dtype=bool)
+    inside = np.abs(log["r"] - c) < box.half
+    return np.all(inside[:, box.mask > 0], axis=1)
 
 
 def parameter_energies(result, theta_k: np.ndarray, theta_z: np.ndarray) -> np.ndarray:
@@ -96,7 +140,7 @@ def energy_balance(result, V: np.ndarray | None = None) -> dict:
     n = len(V)
     if n < 2 or "dissipation" not in log:
         return {"rho": np.zeros(0), "energy_residual": None, "energy_residual_max_step": None,
-                "dissipated": 0.0, "projection_energy": 0.0, "euler_energy": 0.0}
+                "dissipated": 0.0, "projection_energy": 0.0, "euler_energy": 0.0, "seek_energy": 0.0}
     dt = np.diff(log["t"])
     D = log["dissipation"][:-1]
     # the projection at step k moved θ̂_{k+1} by c_k: ΔE = E(θ̂_{k+1}) − E(θ̂_{k+1} − c_k)
@@ -113,12 +157,14 @@ def energy_balance(result, V: np.ndarray | None = None) -> dict:
         if L.any():
             d = np.diff(log[key], axis=0) - (log[pk][:-1] if pk else 0.0)
             dEu += 0.5 * np.einsum("ij,jk,ik->i", d, np.linalg.inv(L), d)
-    rho = np.diff(V) + dt * D - dE - dEu
+    dS = seek_energy(result)
+    rho = np.diff(V) + dt * D - dE - dEu - dS
     total = float(np.sum(dt * D))
     mean = total / (n - 1)
     return {"rho": rho, "energy_residual": float(rho.sum() / total) if total > 0 else None,
             "energy_residual_max_step": float(np.abs(rho).max() / mean) if mean > 0 else None,
-            "dissipated": total, "projection_energy": float(dE.sum()), "euler_energy": float(dEu.sum())}
+            "dissipated": total, "projection_energy": float(dE.sum()), "euler_energy": float(dEu.sum()),
+            "seek_energy": float(dS.sum())}
 
 
 def desired_positions(setup, n: int = 90) -> np.ndarray:
@@ -129,14 +175,27 @@ def desired_positions(setup, n: int = 90) -> np.ndarray:
     return np.vstack(out)
 
 
+def static_region_preconditions(reg, trajectory, n: int = 90) -> tuple[bool, bool]:
+    """(P0, P1) over every x_d = x_c + w x_v(t) the trajectory can ask for (w ∈ [0, 1], one period)."""
+    t = np.linspace(0.0, trajectory.period, n, endpoint=False)
+    xds = np.vstack([trajectory.sample(t, w) for w in np.linspace(0.0, 1.0, 6)])
+    # P0: f_E (10) < 0 on every task boundary (13); vectorised over x_d and the boundary points
+    tb = np.stack([task_boundary_points(xd, reg.xb_plus, reg.xb_minus, 64) for xd in xds])  # (k, 64, 2)
+    fE = np.sum(((tb - reg.x_E) / reg.a) ** reg.n_E, axis=-1) - 1.0
+    p0 = bool(np.all(fE < 0.0))
+    # P1: f_T (13) <= 0 on the reference region's boundary (11), with the four-part boundary
+    ref = superellipse_points(reg.x_E, reg.kappa * reg.a, reg.n_E, 128)[None]  # (1, 128, 2)
+    xd = xds[:, None, :]
+    xb = np.where(ref >= xd, reg.xb_plus, reg.xb_minus)
+    fT = np.sum((ref - xd) ** 2 / (xb - xd) ** 2, axis=-1) - 1.0
+    p1 = bool(np.all(fT <= 0.0))
+    return p0, p1
+
+
 def geometric_preconditions(setup) -> dict[str, bool]:
     """P0, P1 (region geometry over the whole trajectory) and P5 (parameters)."""
     reg = setup.regions
-    xds = desired_positions(setup)
-    p0 = all(max(reg.f_E(p) for p in task_boundary_points(xd, reg.xb_plus, reg.xb_minus, 64)) < 0.0
-             for xd in xds)
-    ref = superellipse_points(reg.x_E, reg.kappa * reg.a, reg.n_E, 128)
-    p1 = all(max(reg.f_T(p, xd) for p in ref) <= 0.0 for xd in xds)
+    p0, p1 = static_region_preconditions(reg, setup.trajectory)
     c = setup.controller
     g = c.gains
     gains_ok = g.k_p > 0 and g.alpha_x > 0 and g.alpha_r > 0 and reg.k_xE > 0 and reg.k_T > 0
@@ -153,7 +212,7 @@ def preconditions(result) -> dict[str, bool]:
     reg, box = s.regions, s.box
     x, seen = log["x"], log["seen"] > 0
     in_ref = np.array([seen[i] and reg.f_Er(x[i]) <= 0.0 for i in range(len(x))], dtype=bool)
-    in_box = np.array([box.contains(r) for r in log["r"]], dtype=bool)
+    in_box = box_mask(result)
     in_ext = np.array([seen[i] and reg.f_E(x[i]) < 0.0 for i in range(len(x))], dtype=bool)
     out["P2"] = bool(np.all(in_box[in_ref]))
     out["P3"] = bool(np.all(in_ext[in_box]))

@@ -50,11 +50,21 @@ def classify(result, summary: dict) -> tuple[str, float | None, str]:
         r = log["r"][-1] if len(t) else None
         box = result.setup.box
         in_box = r is not None and box.contains(r)
+        sk = summary.get("seek") or {}
+        if sk.get("state") == "exhausted":
+            seek = (f"; the seek visited all {sk['positions']} flange positions the declared bounds allow "
+                    f"({sk['path_m']:.3g} m of box travel, exhausted at {sk['exhausted_s']:.3g} s), so the truth "
+                    "lies outside the [uncertainty] bounds or the start is too far")
+        elif sk.get("state") in ("settling", "moving"):
+            seek = (f"; the seek was still under way at the end ({sk['visited']} of {sk['positions']} positions "
+                    "visited): a longer run may find the tip")
+        else:
+            seek = ""
         return "never_entered", t_end, (
             f"the camera never saw the tip in {t_end:.3g} s (it started {d:.3g} m outside the view); at the end the "
             f"flange is {'inside' if in_box else 'outside'} its Cartesian box"
-            + (", so the box does not put the tip in view: the box or the nominal camera is off" if in_box else
-               ", still on its way or held back"))
+            + ((", so the box does not put the tip in view: the box or the nominal camera is off" if in_box else
+                ", still on its way or held back") if not seek else "") + seek)
     rms = summary.get("rms_error_last_period_V")
     if rms is not None and rms <= TRACKED_RMS:
         return "tracked", summary.get("w_reached_1_s"), (

@@ -30,7 +30,7 @@ import numpy as np
 
 from . import __version__
 from .errors import IncompleteRunError, OutputError, RfcError
-from .monitor import V_TERMS, energy_balance, lyapunov, preconditions
+from .monitor import V_TERMS, box_mask, energy_balance, lyapunov, preconditions
 
 
 def _rms_window(t, err, t0, t1):
@@ -105,6 +105,10 @@ def summarize(result) -> dict:
         "energy_dissipated": eb["dissipated"],
         "projection_energy": eb["projection_energy"],
         "euler_energy": eb["euler_energy"],
+        "seek_energy": eb["seek_energy"],
+        "designed": dict(cfg.get("_design") or {}),
+        "preflight": s.preflight,
+        "seek": result.setup.controller.seek.summary() if result.setup.controller.seek is not None else None,
         "projected_steps": int(np.count_nonzero(np.any(log["proj_k"] != 0, axis=1) | np.any(log["proj_z"] != 0, axis=1))),
         "theta_relative_change": {key: _relative_change(log[key]) for key in ("theta_d", "theta_k", "theta_z")},
         "reference": cfg["controller"]["reference"],
@@ -183,7 +187,7 @@ def precondition_false_s(result) -> tuple[dict, dict]:
     reg, box = s.regions, s.box
     x, seen = log["x"], log["seen"] > 0
     in_ref = np.array([bool(seen[i]) and reg.f_Er(x[i]) <= 0.0 for i in range(n)], dtype=bool)
-    in_box = np.array([box.contains(r) for r in log["r"]], dtype=bool)
+    in_box = box_mask(result)
     in_ext = np.array([bool(seen[i]) and reg.f_E(x[i]) < 0.0 for i in range(n)], dtype=bool)
     with np.errstate(invalid="ignore"):
         bad4 = seen & ~((log["Z_hat"] > 0) & (log["cond_J"] > s.cfg["sim"]["jacobian_tol"]))
@@ -492,8 +496,14 @@ def config_text(cfg: dict) -> str:
     """The effective config (defaults filled in, overrides applied) as TOML."""
     import tomli_w
 
+    def unset_dropped(d):  # an optional key left unset is None, which TOML cannot write: leave it out
+        return {k: unset_dropped(v) if isinstance(v, dict) else v for k, v in d.items() if v is not None}
+
     head = f"# effective config of this run (rfc {__version__}); source: {cfg.get('_source') or '<in memory>'}\n"
-    return head + tomli_w.dumps({k: v for k, v in cfg.items() if not k.startswith("_")})
+    designed = cfg.get("_design") or {}
+    if designed:
+        head += "# designed from nominal knowledge (\"auto\", rfc.design): " + ", ".join(sorted(designed)) + "\n"
+    return head + tomli_w.dumps(unset_dropped({k: v for k, v in cfg.items() if not k.startswith("_")}))
 
 
 #: a saved log keeps at most about this many samples unless the full log is asked for

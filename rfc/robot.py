@@ -472,7 +472,8 @@ class RobotModel:
                    locked_joints=lock_joints)
 
     @classmethod
-    def from_example_robot_data(cls, name: str, flange: str | None = None) -> "RobotModel":
+    def from_example_robot_data(cls, name: str, flange: str | None = None,
+                                lock_joints: Sequence[str] | None = None) -> "RobotModel":
         """Load a robot shipped by example-robot-data (≥ 6, data only).
 
         Parameters
@@ -484,6 +485,9 @@ class RobotModel:
             ``"panda_hand"``).
         flange : str, optional
             Another frame to use as the flange.
+        lock_joints : sequence of str, optional
+            Joints to lock at their neutral position instead of the robot's default
+            (the Panda's two fingers); ``[]`` locks none.
 
         Raises
         ------
@@ -497,6 +501,8 @@ class RobotModel:
                 "robot.example_robot_data", name, "one of the example-robot-data robots " + ", ".join(EXAMPLE_ROBOTS)
             )
         rel, default_flange, lock = EXAMPLE_ROBOTS[name]
+        if lock_joints is not None:
+            lock = tuple(lock_joints)
         robots = example_robot_data_dir()
         path = robots / rel
         xml, path = _read_urdf(path)

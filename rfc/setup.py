@@ -16,12 +16,13 @@ import numpy as np
 
 from .adaptation import GainScales, Projection, gain_scales
 from .camera import CameraSensor, PinholeCamera
-from .design import nominal_box_centre
+from .design import resolve, seek_positions
 from .controller import Gains, RegionalController
 from .errors import ConfigError
 from .regions import CartesianBox, ImageRegions
 from .regressors import KinematicRegressors
 from .robot import RobotModel
+from .seek import PlaneGuide, Seek
 from .tool import attach_tool
 from .trajectory import CircleTrajectory
 
@@ -83,6 +84,16 @@ def resolve_urdf(name: str, config_source: str = "") -> Path:
     raise ConfigError("robot.urdf", raw, f"an existing URDF file ({why}; looked for {where}{hint})")
 
 
+def known_arm(cfg: dict) -> RobotModel:
+    """The controller's model of the arm up to its flange (``[robot]``)."""
+    rc = cfg["robot"]
+    if rc["urdf"]:
+        path = resolve_urdf(rc["urdf"], cfg.get("_source", ""))
+        return RobotModel.from_urdf(path, rc["flange"] or "flange", lock_joints=rc["lock_joints"])
+    return RobotModel.from_example_robot_data(rc["example_robot_data"], rc["flange"] or None,
+                                              lock_joints=rc["lock_joints"] or None)
+
+
 def make_camera(c: dict, plane_height: float, key: str) -> PinholeCamera:
     """A camera from a ``[camera.true]`` / ``[camera.nominal]`` table (PSD preset)."""
     try:
@@ -122,16 +133,14 @@ class Setup:
     plane_point: np.ndarray
     plane_normal: np.ndarray
     gain_scales: GainScales | None = None  # the scaled form's normalisations (nominal knowledge only)
+    preflight: dict | None = None  # the pre-flight's summary (rfc.preflight), when it ran
 
 
 def build(cfg: dict) -> Setup:
     """Make every object of an experiment from a validated config (:func:`rfc.config.load`)."""
+    known = known_arm(cfg)
+    cfg, _ = resolve(cfg, known, make_camera)  # every "auto", from nominal knowledge only (cfg["_design"])
     rc = cfg["robot"]
-    if rc["urdf"]:
-        path = resolve_urdf(rc["urdf"], cfg.get("_source", ""))
-        known = RobotModel.from_urdf(path, rc["flange"])
-    else:
-        known = RobotModel.from_example_robot_data(rc["example_robot_data"], rc["flange"] or None)
     tc = cfg["tool"]
     plant_xml = attach_tool(known.urdf_xml, np.array(tc["true_offset"]), parent=known.model.frames[known.flange_id].name,
                             mass=tc["true_mass"])
@@ -167,11 +176,7 @@ def build(cfg: dict) -> Setup:
                           f"(x_E ± a spans {ext_lo.tolist()}..{ext_hi.tolist()})")
     cc = cfg["cartesian"]
     tr = cfg["trajectory"]
-    centre = cc["centre"]
-    if centre == "auto":  # from nominal knowledge only (rfc.design)
-        centre = nominal_box_centre(known, cam_nom, tc["nominal_offset"], tr["centre"], np.array([0.0, 0.0, h]),
-                                    np.array([0.0, 0.0, 1.0]), q0, mask=[float(b) for b in cc["constrain"]])
-    box = CartesianBox(centre, cc["half_width"], [float(b) for b in cc["constrain"]], N=rg["N"],
+    box = CartesianBox(cc["centre"], cc["half_width"], [float(b) for b in cc["constrain"]], N=rg["N"],
                        potential_kind=cc["potential"], saturation=cc["saturation_m"])
     traj = CircleTrajectory(tuple(tr["centre"]), tr["radius"], tr["omega"])
     kin = KinematicRegressors(known, image_range=(min(cam.sensor), max(cam.sensor)), seed=cfg["sim"]["seed"])
@@ -201,6 +206,10 @@ def build(cfg: dict) -> Setup:
     if ad["projection"]:
         controller.projection = Projection(kin, theta_k0, theta_z0, controller.L_k, controller.L_z,
                                            depth_floor=ad["depth_floor"], jacobian_margin=ad["jacobian_margin"])
+    if cc["seek"]:  # spec 8.5 e: the tour of flange positions the declared bounds allow
+        guide = PlaneGuide(cam_nom, tr["centre"], np.array([0.0, 0.0, h]), np.array([0.0, 0.0, 1.0]))
+        controller.seek = Seek(seek_positions(cfg, known, make_camera), box.centre, box.half, box.mask,
+                               cc["seek_speed"], cc["settle_speed"], cc["settle_s"], sim["dt"], regions, guide=guide)
     th_k, th_z = kin.parameters(cam.projection_matrix, np.array(tc["true_offset"]))
     truth = Truth(base_d.reduce_parameters(plant.dynamic_parameters()), th_k, th_z, np.array(tc["true_offset"]))
     return Setup(cfg, known, plant, cam, cam_nom, sensor, kin, regions, box, traj, gains, controller, truth,

@@ -128,6 +128,7 @@ def _signals(n: int, nd: int, nk: int, nz: int) -> dict[str, tuple]:
         "theta_d": ((nd,), "dynamic parameter estimate (base coordinates)"),
         "theta_k": ((nk,), "kinematic parameter estimate (base coordinates)"),
         "theta_z": ((nz,), "depth parameter estimate (base coordinates)"),
+        "box_centre": ((3,), "centre r_c of the Cartesian box used at the step (m; moves only during the seek)"),
     }
 
 
@@ -186,6 +187,7 @@ def simulate(setup, duration: float | None = None, progress: Callable[[float, fl
             log["theta_k"][i] = ctrl.theta_k
             log["theta_z"][i] = ctrl.theta_z
             log["clock"][i] = ctrl.clock
+            log["box_centre"][i] = ctrl.box.centre
         q, v = loop.q, loop.v
         try:
             t, p, meas, tau_cmd, tau = loop.control()

@@ -50,7 +50,7 @@ import numpy as np
 
 from . import __version__
 from . import config as _config
-from .errors import ConfigError, RfcError
+from .errors import ConfigError, InfeasibleError, RfcError
 from .outcome import OUTCOMES as RUN_OUTCOMES
 
 __all__ = ["SweepSpec", "Run", "load_spec", "loads_spec", "plan", "run_key", "run_one", "outcome_of",
@@ -63,9 +63,10 @@ DISTRIBUTIONS = {
     "loguniform": "loguniform = [low, high] (0 < low <= high)",
     "normal": "normal = [mean, std] (std >= 0)",
     "randint": "randint = [low, high] (integers, low <= high, both included)",
+    "intervals": "intervals = [[low, high], ...] (uniform over the union, each low <= high, finite)",
 }
 #: outcome of a run; "failed" is a run that raised (status "failed")
-OUTCOMES = (*RUN_OUTCOMES, "not_tracked", "failed")  # rfc.outcome's six; not_tracked for summaries without one
+OUTCOMES = (*RUN_OUTCOMES, "not_tracked", "infeasible", "failed")  # rfc.outcome's six; not_tracked for summaries without one
 KEEP_LOGS = ("failed", "all", "none")
 #: columns that differ between two runs of the same config (timing, where it ran)
 VOLATILE_COLUMNS = ("wall_seconds", "run_wall_s", "git_revision", "host")
@@ -132,7 +133,7 @@ def _schema_field(key: str, value: Any, where: str) -> tuple[list[str], int | No
         raise ConfigError(f"{where}.{key}", value, f"a key the simulation reads ('{path[0]}' is a free-form record)")
     if not rest:
         return path, None
-    if len(rest) == 1 and rest[0].isdigit() and node.kind in ("floats", "bools", "matrix"):
+    if len(rest) == 1 and rest[0].isdigit() and node.kind in ("floats", "floats_or_auto", "bools", "matrix", "matrix_or_auto"):
         return path, int(rest[0])
     raise ConfigError(f"{where}.{key}", value, f"'{'.'.join(path)}' then nothing, or a list index "
                       f"'.N' (for a list-valued key)")
@@ -164,6 +165,10 @@ def _check_distribution(key: str, d: Any) -> None:
     num = lambda x: isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)  # noqa: E731
     if kind == "choice":
         ok = isinstance(args, list) and len(args) > 0
+    elif kind == "intervals":
+        ok = (isinstance(args, list) and len(args) > 0
+              and all(isinstance(iv, list) and len(iv) == 2 and all(map(num, iv)) and iv[0] <= iv[1] for iv in args)
+              and sum(iv[1] - iv[0] for iv in args) > 0)
     elif kind == "randint":
         ok = (isinstance(args, list) and len(args) == 2 and all(isinstance(x, int) and not isinstance(x, bool)
                                                                 for x in args) and args[0] <= args[1])
@@ -189,11 +194,27 @@ def _sample(d: dict, rng: np.random.Generator):
         return float(math.exp(rng.uniform(math.log(args[0]), math.log(args[1]))))
     if kind == "normal":
         return float(rng.normal(args[0], args[1]))
+    if kind == "intervals":  # one uniform draw mapped onto the union, by length
+        lengths = np.array([hi - lo for lo, hi in args], float)
+        u = float(rng.uniform(0.0, lengths.sum()))
+        for (lo, hi), length in zip(args, lengths):
+            if u <= length:
+                return float(lo + u)
+            u -= length
+        return float(args[-1][1])
     return int(rng.integers(args[0], args[1] + 1))
 
 
+def is_sweep_file(path: Path) -> bool:
+    """True for a sweep file (a TOML file with a top-level ``base`` key), False for an experiment config."""
+    try:
+        return "base" in tomllib.loads(Path(path).read_text())
+    except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError):
+        return False
+
+
 def _resolve_base(ref: Any, folder: Path | None) -> dict:
-    shipped = sorted(p.stem for p in _EXPERIMENTS.glob("*.toml") if not p.stem.startswith("sweep"))
+    shipped = sorted(p.stem for p in _EXPERIMENTS.glob("*.toml") if not is_sweep_file(p))
     allowed = ("a config TOML file (relative to the sweep file) or a shipped experiment: " + ", ".join(shipped))
     if not isinstance(ref, str) or not ref:
         raise ConfigError("base", ref, allowed)
@@ -397,6 +418,10 @@ def _execute(cfg: dict, values: dict | None = None, keep_log: str = "none"):
         row.update(start_tip_x_m=float(tip[0]), start_tip_y_m=float(tip[1]),
                    start_flange_x_m=float(flange[0]), start_flange_y_m=float(flange[1]))
         row.update(_flatten({k: v for k, v in summary.items() if k not in ("paper", "error")}))
+    except InfeasibleError as exc:  # the pre-flight refused it: counted and listed apart, with its reason
+        row.update(status="ok", outcome="infeasible", error=str(exc), error_type="InfeasibleError", traceback=None,
+                   outcome_reason=str(exc))
+        outcome = "infeasible"
     except Exception as exc:  # noqa: BLE001 - a sweep records every failure and goes on
         row.update(status="failed", outcome="failed", error=f"{type(exc).__name__}: {exc}",
                    error_type=type(exc).__name__, traceback="".join(traceback.format_exc(limit=8)))

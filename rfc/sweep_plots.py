@@ -45,13 +45,15 @@ def success_map(table, spec, path: Path) -> Path:
     try:
         from .setup import build
 
-        s = build(spec.base)
-        fp = s.camera.footprint(s.plane_point, s.plane_normal)[:, :2]
+        from .sweep import plan
+
+        s = build(plan(spec)[0].config)  # the nominal camera and the designed box are the same in every draw
+        fp = s.camera_nominal.footprint(s.plane_point, s.plane_normal)[:, :2]
         ax.fill(fp[:, 0], fp[:, 1], color="#cfe3f5", alpha=0.6, lw=1.0, ec="#4a7fb0",
-                label="camera view on the plane (base config)")
+                label="nominal camera's view on the plane")
         c, hw = np.array(s.box.centre)[:2], np.array(s.box.half)[:2]
         ax.add_patch(plt.Rectangle(c - hw, *(2 * hw), fill=False, ls="--", ec="#555555", lw=0.9,
-                                   label="Cartesian box (base config)"))
+                                   label="Cartesian box as designed (first run)"))
     except Exception:  # noqa: BLE001 - the map is still useful without the base geometry
         pass
     has_xy = {"start_tip_x_m", "start_tip_y_m"} <= set(table.columns)

@@ -142,8 +142,9 @@ def test_the_auto_box_comes_from_nominal_knowledge_only():
     """cartesian.centre = "auto": the nominal tip images at x_c in the nominal camera; the truth is not read."""
     from rfc.design import nominal_box_centre  # noqa: F401  (the function the setup calls)
 
+    assert paper_config()["cartesian"]["centre"] == "auto"
     a = build(paper_config())
-    assert a.cfg["cartesian"]["centre"] == "auto"
+    assert a.cfg["_design"]["cartesian.centre"] == a.cfg["cartesian"]["centre"] == a.box.centre.tolist()
     b = build(with_changes(paper_config(), {
         "tool": {"true_offset": [0.14, 0.06, 0.0], "true_mass": 0.15},
         "camera": {"true": {"height": 1.2, "tilt_deg": 12.0, "roll_deg": -20.0, "focal_scale": 1.15}}}))

@@ -169,6 +169,9 @@ def test_documented_defaults_are_the_ones_filled_in():
     for key, row in _documented().items():
         if row["default"] == "required" or _has(MINIMAL, key):
             continue
+        if row["default"] == "absent":  # an optional key: unset unless written
+            assert _get(cfg, key) is None, f"{key}: docs/config.md says absent, loads fills {_get(cfg, key)!r}"
+            continue
         documented = tomllib.loads("v = " + row["default"].strip("`"))["v"]
         assert _get(cfg, key) == documented, f"{key}: docs/config.md says {row['default']}, loads fills {_get(cfg, key)!r}"
         assert type(_get(cfg, key)) is type(documented) or isinstance(documented, (int, float)), key
@@ -210,7 +213,7 @@ def test_keys_the_design_cannot_fill_refuse_auto():
     rows = _documented()
     # a string key takes "auto" as its literal value (a frame or file named auto), so only the others
     no = [k for k, r in rows.items() if r["design can fill it"] == "no" and r["type"] != "string"]
-    for key in ("gains.k_p", "sim.dt", "tool.nominal_offset", "gains.K_s", "cartesian.half_width"):
+    for key in ("gains.k_p", "sim.dt", "tool.nominal_offset", "gains.k_T", "cartesian.half_width"):
         assert key in no, key
     for key in no:
         with pytest.raises(ConfigError) as e:

@@ -81,17 +81,25 @@ def as_config(cfg) -> dict:
 
 
 def simulate(cfg, duration: float | None = None, progress: Callable | None = None):
-    """Build and run an experiment; returns ``(result, summary)``. Nothing is written.
+    """Pre-flight, build and run an experiment; returns ``(result, summary)``. Nothing is written.
+
+    The pre-flight (:func:`rfc.preflight.check`) runs first: an infeasible design raises
+    :class:`rfc.errors.InfeasibleError` before anything is simulated; its warnings go
+    into ``summary["preflight"]``.
 
     A diverged run does not raise here: its partial result is returned and
     ``summary["diverged"]`` is true with the reason in ``summary["error"]``.
     """
     from ..errors import DivergenceError
+    from ..preflight import check
     from ..results import summarize
     from ..setup import build
     from ..simulation import simulate as _simulate
 
-    setup = build(as_config(cfg))
+    report = check(as_config(cfg))  # the pre-flight: InfeasibleError before anything is simulated
+    report.raise_if_infeasible()
+    setup = build(report.cfg)
+    setup.preflight = report.summary()
     try:
         result = _simulate(setup, duration=duration, progress=progress)
     except DivergenceError as exc:

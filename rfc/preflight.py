@@ -1,0 +1,370 @@
+"""The pre-flight (issue #7, item 2): check a design statically before simulating it.
+
+:func:`check` resolves the config's ``"auto"`` values (:func:`rfc.design.resolve`) and
+checks, from nominal knowledge and the declared ``[uncertainty]`` bounds only (never
+the truth), over the whole box and every hypothesis of the bounds
+(:func:`rfc.design.tool_hypotheses` × :func:`rfc.design.camera_hypotheses`), not only
+over the states a run happens to visit:
+
+========== =========== ==============================================================
+check      if it fails what it checks
+========== =========== ==============================================================
+sensor     infeasible  the external region lies on the sensor, the trajectory circle in
+                       the reference region, the task region's boundaries on the sensor
+P0, P1     infeasible  reference ⊂ task ⊂ external for every x_d of the trajectory
+P5         infeasible  N, n_E even, 0 < κ < 1, every gain > 0, K_s positive definite
+euler      infeasible  dt λ_max(M̂⁻¹ K_s) < 2 over the box and at the start (explicit
+                       Euler of the damping term); a warning above 1
+det_B      warning     with ``controller.reference = "paper"``: min det B = 1 − cᵀ S x_v
+                       over the transition band and the circle stays > sim.b_margin_tol
+                       (a warning: the guard stops a run only if its path goes there)
+view       infeasible  the nominal camera sees the middle tool's tip with the flange at
+                       the box centre
+start      warning     the start's nominal tip is outside the nominal view, and for
+                       every hypothesis (else the reach into the view is not exercised)
+P4         infeasible  the nominal depth Ẑ > 0 and Ĵ₀ of full rank over the box
+P3         warning     the flange in the box puts the tip inside the external region,
+                       for every hypothesis and box point
+P2         warning     the reference region is reached only with the flange in its box,
+                       for every hypothesis (the fade makes P2 unnecessary after T_c)
+seek       warning     the hypotheses whose tip is outside the reference region with the
+                       flange settled where it arrives from the start: these need the
+                       seek (spec 8.5 e)
+========== =========== ==============================================================
+
+An infeasible check stops ``rfc run`` and every sweep run before simulating, with
+:class:`rfc.errors.InfeasibleError` naming the numbers and one change that fixes it;
+warnings go into the run's summary (``preflight``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import design
+from .errors import ConfigError, InfeasibleError
+
+
+@dataclass
+class Finding:
+    check: str
+    level: str  # "ok", "warning", "infeasible"
+    message: str
+    fix: str = ""
+
+
+@dataclass
+class Report:
+    """The pre-flight's findings and the config it resolved."""
+
+    cfg: dict
+    designed: dict
+    findings: list[Finding] = field(default_factory=list)
+
+    def add(self, check, level, message, fix=""):
+        self.findings.append(Finding(check, level, message, fix))
+
+    @property
+    def infeasible(self) -> list[Finding]:
+        return [f for f in self.findings if f.level == "infeasible"]
+
+    @property
+    def warnings(self) -> list[Finding]:
+        return [f for f in self.findings if f.level == "warning"]
+
+    def summary(self) -> dict:
+        """For the run's summary: the warnings and what was designed."""
+        return {"infeasible": [f"{f.check}: {f.message}" for f in self.infeasible],
+                "warnings": [f"{f.check}: {f.message}" for f in self.warnings],
+                "designed": sorted(self.designed)}
+
+    def text(self) -> str:
+        mark = {"ok": "ok  ", "warning": "warn", "infeasible": "FAIL"}
+        lines = []
+        for f in self.findings:
+            lines.append(f"  [{mark[f.level]}] {f.check}: {f.message}" + (f" Fix: {f.fix}" if f.fix else ""))
+        return "\n".join(lines)
+
+    def raise_if_infeasible(self) -> None:
+        bad = self.infeasible
+        if bad:
+            raise InfeasibleError([(f.check, f.message, f.fix) for f in bad])
+
+
+def _fmt(v, d=3):
+    return np.round(np.asarray(v, float), d).tolist()
+
+
+def check(cfg: dict) -> Report:
+    """Every check of the module docstring on a validated config (never reads the truth)."""
+    from .regions import CartesianBox, ImageRegions
+    from .setup import known_arm, make_camera
+    from .trajectory import CircleTrajectory
+
+    known = known_arm(cfg)
+    rcfg, designed = design.resolve(cfg, known, make_camera)
+    rep = Report(rcfg, designed)
+    nom = design._nominal_view(rcfg)
+    rc, cc, rg, g, tr, st = (nom["robot"], nom["cartesian"], nom["regions"], nom["gains"], nom["trajectory"],
+                             nom["start"])
+    unc = nom["uncertainty"]
+    h = rc["plane_height"]
+    plane_point, plane_normal = np.array([0.0, 0.0, h]), np.array([0.0, 0.0, 1.0])
+    cam_nom = make_camera(nom["camera"]["nominal"], h, "camera.nominal")
+    mask = [float(b) for b in cc["constrain"]]
+    p_nom = np.asarray(nom["tool"]["nominal_offset"], float)
+    sensor = cam_nom.sensor
+    regions = ImageRegions(rg["x_E"], rg["a"], rg["n_E"], rg["kappa"], rg["xb_plus"], rg["xb_minus"], N=rg["N"],
+                           k_xE=g["k_xE"], k_T=g["k_T"], delta=rg["delta"])
+    box = CartesianBox(cc["centre"], cc["half_width"], mask, N=rg["N"], potential_kind=cc["potential"],
+                       saturation=cc["saturation_m"])
+    traj = CircleTrajectory(tuple(tr["centre"]), tr["radius"], tr["omega"])
+    _sensor_checks(rep, regions, traj, sensor)
+    _p5(rep, rg, g, known.nv)
+    q_ref = design.reference_q(known, st)
+    q_c = design.flange_configuration(known, box.centre, q_ref, mask)
+    q0 = np.array(st["q"], float)
+    configs = design.box_configurations(known, box.centre, box.half, mask, q_c) + [q0]
+    _euler(rep, known, configs, g["K_s"], nom["dynamics"]["nominal_scale"], nom["sim"]["dt"])
+    if nom["controller"]["reference"] == "paper":
+        _det_b(rep, regions, traj, cfg["sim"]["b_margin_tol"])
+    cameras_t = design.camera_hypotheses(nom["camera"]["nominal"], unc)
+    cameras = [make_camera(c, h, "camera.nominal") for c in cameras_t]
+    tools = design.tool_hypotheses(p_nom, unc)
+    # the view: the middle tool at the box centre, nominal camera
+    tip_c = design.tip_position(known, q_c, design.middle_tool(p_nom, unc))
+    xc_img = cam_nom.measure(tip_c)
+    if xc_img is None:
+        x_img, _ = cam_nom.project(tip_c)
+        rep.add("view", "infeasible", f"the nominal camera does not see the box: with the flange at the box centre "
+                f"{_fmt(box.centre)} m the tool tip {_fmt(tip_c)} m images at {_fmt(x_img)} (sensor {list(sensor)})",
+                "set cartesian.centre = \"auto\" (or move it under the camera), or check camera.nominal.target")
+    else:
+        rep.add("view", "ok", f"the nominal camera sees the tip with the flange at the box centre (at {_fmt(xc_img)})")
+    # the start
+    tip0 = design.tip_position(known, q0, p_nom)
+    d0 = cam_nom.distance_outside_footprint(tip0, plane_point, plane_normal)
+    if d0 <= 0:
+        rep.add("start", "warning", f"the start is inside the nominal view: its nominal tip {_fmt(tip0)} m is "
+                f"{-d0:.3g} m inside the footprint, so the run does not exercise the reach into the view "
+                "(start.q = \"auto\" with start.outside_m > 0 starts outside)")
+    else:
+        seen_by = sum(cam.sees(design.tip_position(known, q0, p)) for cam in cameras for p in tools)
+        n_h = len(cameras) * len(tools)
+        if seen_by:
+            rep.add("start", "warning", f"the start's nominal tip is {d0:.3g} m outside the nominal view, but "
+                    f"{seen_by} of {n_h} hypotheses of the bounds would see the tip from the start")
+        else:
+            rep.add("start", "ok", f"the start's nominal tip is {d0:.3g} m outside the nominal view, and outside "
+                    f"it for all {n_h} hypotheses of the bounds")
+    _p4(rep, nom, known, configs, cam_nom)
+    _p3(rep, known, configs[:-1], tools, cameras, regions)
+    _p2(rep, known, tools, cameras, regions, box, plane_point, plane_normal, q_c, mask)
+    _seek(rep, known, q0, q_c, box, tools, cameras, cameras_t, regions, cc["seek"], mask)
+    return rep
+
+
+def _sensor_checks(rep, regions, traj, sensor):
+    u0, u1, v0, v1 = sensor
+    lo, hi = regions.x_E - regions.a, regions.x_E + regions.a
+    if lo[0] < u0 or hi[0] > u1 or lo[1] < v0 or hi[1] > v1:
+        rep.add("sensor", "infeasible", f"the external region x_E ± a = {_fmt(lo)}..{_fmt(hi)} leaves the sensor "
+                f"[{u0:g}, {u1:g}] × [{v0:g}, {v1:g}]", "set regions.x_E, regions.a, xb_plus and xb_minus to \"auto\"")
+        return
+    ref = regions.kappa * regions.a
+    worst = max(abs(traj.centre[0] - regions.x_E[0]) + traj.radius - ref[0],
+                abs(traj.centre[1] - regions.x_E[1]) + traj.radius - ref[1])
+    if worst >= 0 or max(regions.f_Er(p) for p in traj.sample(np.linspace(0, traj.period, 64))) >= 0:
+        rep.add("sensor", "infeasible", f"the trajectory (centre {_fmt(traj.centre)}, radius {traj.radius:g}) leaves "
+                f"the reference region x_E ± κ a = {_fmt(regions.x_E - ref)}..{_fmt(regions.x_E + ref)}",
+                f"shrink trajectory.radius below {max(0.0, traj.radius - worst):.3g} or set the regions to \"auto\"")
+        return
+    bp, bm = regions.xb_plus, regions.xb_minus
+    if bm[0] < u0 or bp[0] > u1 or bm[1] < v0 or bp[1] > v1:
+        rep.add("sensor", "infeasible", f"the task boundaries {_fmt(bm)}..{_fmt(bp)} leave the sensor",
+                "set regions.xb_plus and regions.xb_minus to \"auto\"")
+        return
+    from .monitor import static_region_preconditions
+
+    p0, p1 = static_region_preconditions(regions, traj)
+    for name, ok, what in (("P0", p0, "the task region lies inside the external region"),
+                           ("P1", p1, "the reference region lies inside the task region")):
+        rep.add(name, "ok" if ok else "infeasible", what + (" for every x_d" if ok else " fails for some x_d"),
+                "" if ok else "set regions.xb_plus, regions.xb_minus (and a) to \"auto\"")
+    rep.add("sensor", "ok", "the regions, the trajectory and its task region fit on the sensor")
+
+
+def _p5(rep, rg, g, n):
+    zero = [k for k in ("alpha_x", "alpha_r") if not g[k] > 0]  # allowed: the image-only / Cartesian-only variants
+    bad = [k for k in ("k_p", "k_xE", "k_T") if not g[k] > 0]
+    K = np.asarray(g["K_s"], float)
+    K = K * np.eye(n) if K.ndim == 0 else (np.diag(K) if K.ndim == 1 else K)
+    if K.shape != (n, n) or np.linalg.eigvalsh(0.5 * (K + K.T)).min() <= 0:
+        bad.append("K_s")
+    if bad:
+        rep.add("P5", "infeasible", "gains not > 0 (or not positive definite): " + ", ".join(f"gains.{k}" for k in bad),
+                "give each a positive value (K_s may be \"auto\")")
+    elif zero:
+        rep.add("P5", "warning", "the proof needs every gain > 0, and " + ", ".join(f"gains.{k}" for k in zero)
+                + " = 0: a variant of the method (alpha_r = 0: nothing pulls a tip outside the view into it)")
+    else:
+        rep.add("P5", "ok", "N, n_E even, 0 < kappa < 1, every gain > 0, K_s positive definite")
+
+
+def _euler(rep, known, configs, K_s, scale, dt):
+    n = known.nv
+    K = np.asarray(K_s, float)
+    K = K * np.eye(n) if K.ndim == 0 else (np.diag(K) if K.ndim == 1 else K)
+    worst, q_w = 0.0, None
+    for q in configs:
+        M = scale * known.mass_matrix(q)
+        lam = float(np.max(np.real(np.linalg.eigvals(np.linalg.solve(M, K)))))
+        if lam > worst:
+            worst, q_w = lam, q
+    margin = dt * worst
+    bound = design.euler_bound_K_s(known, configs, scale, dt)
+    msg = (f"dt λ_max(M̂⁻¹ K_s) = {margin:.3g} over the box and the start (stable below 2; at q = {_fmt(q_w)}); "
+           f"a scalar K_s must stay below {bound:.4g}")
+    if margin >= 2.0:
+        rep.add("euler", "infeasible", "explicit Euler is unstable: " + msg,
+                f"lower gains.K_s below {bound:.4g} (\"auto\" gives {design.KS_FRACTION * bound:.4g}) or shorten sim.dt")
+    elif margin > 1.0:
+        rep.add("euler", "warning", "less than a factor 2 from the explicit-Euler bound: " + msg)
+    else:
+        rep.add("euler", "ok", msg)
+
+
+def _det_b(rep, regions, traj, tol):
+    pts = []
+    for s in np.linspace(0.55, 1.0, 10):  # the transition band of w: 0 < −f_Er < δ, sampled on superellipses
+        from .regions import superellipse_points
+
+        pts.append(superellipse_points(regions.x_E, regions.kappa * regions.a * s, regions.n_E, 48))
+    xs = [x for x in np.vstack(pts) if -regions.delta < regions.f_Er(x) < 0.0]
+    ts = np.linspace(0.0, traj.period, 48, endpoint=False)
+    xv = traj.sample(ts) - np.asarray(traj.centre)
+    worst = np.inf
+    for x in xs:
+        w, c = regions.w(x)
+        for v in xv:
+            S = regions.task_ratios(x, np.asarray(traj.centre) + w * v)
+            worst = min(worst, 1.0 - float(c @ (S * v)))
+    if not np.isfinite(worst):
+        rep.add("det_B", "ok", "det B = 1 everywhere sampled")
+    elif worst <= tol:  # risky, not certain: a run stops only if its path reaches that part of the band
+        rep.add("det_B", "warning", f"the paper's law can reach det B = 1 − cᵀ S x_v = {worst:.3g} ≤ "
+                f"sim.b_margin_tol = {tol:g} in the transition band of w (the run stops there if it does); "
+                "controller.reference = \"clock\" has B = I")
+    else:
+        rep.add("det_B", "ok", f"min det B = {worst:.3g} over the transition band and the circle (> {tol:g})")
+
+
+def _p4(rep, nom, known, configs, cam_nom):
+    p = np.asarray(nom["tool"]["nominal_offset"], float)
+    worst_z, worst_c = np.inf, np.inf
+    for q in configs:
+        tip = design.tip_position(known, q, p)
+        x, Z = cam_nom.project(tip)
+        worst_z = min(worst_z, Z)
+        _, R, Jr, Jw = known.kinematics(q)
+        Jt = Jr - np.cross(R @ p, Jw.T).T
+        L, _ = cam_nom.interaction_matrix(tip)
+        J = L @ Jt
+        sv = np.linalg.svd(J, compute_uv=False)
+        worst_c = min(worst_c, (sv[-1] / sv[0]) ** 2 if sv[0] > 0 else 0.0)
+    if worst_z <= 0:
+        rep.add("P4", "infeasible", f"the nominal depth of the tip reaches {worst_z:.3g} m ≤ 0 over the box",
+                "check camera.nominal.height")
+    elif worst_c <= nom["sim"]["jacobian_tol"]:
+        rep.add("P4", "infeasible", f"the nominal image Jacobian loses rank over the box (σ²_min/σ²_max = {worst_c:.3g})",
+                "move the box away from the arm's singular configurations")
+    else:
+        rep.add("P4", "ok", f"nominal depth ≥ {worst_z:.3g} m and σ²_min/σ²_max(Ĵ₀) ≥ {worst_c:.3g} over the box")
+
+
+def _images(cam, tips):
+    x, Z = cam.project_points(np.asarray(tips))
+    return x, Z
+
+
+def _p3(rep, known, configs, tools, cameras, regions):
+    total = bad = 0
+    for q in configs:
+        r, R, _, _ = known.kinematics(q)
+        tips = r[None, :] + (R @ np.array(tools).T).T
+        for cam in cameras:
+            x, Z = _images(cam, tips)
+            for xi, zi in zip(x, Z):
+                total += 1
+                bad += not (zi > 0 and regions.f_E(xi) < 0.0)
+    if bad:
+        rep.add("P3", "warning", f"the flange in its box puts the tip outside the external region for {bad} of "
+                f"{total} (box point × tool × camera) hypotheses of the bounds: the image terms cannot pull there "
+                "(spec 8.4); the seek moves the box")
+    else:
+        rep.add("P3", "ok", f"the flange in its box puts the tip inside the external region for all {total} "
+                "hypotheses")
+
+
+def _p2(rep, known, tools, cameras, regions, box, plane_point, plane_normal, q_c, mask):
+    from .regions import superellipse_points
+
+    xs = np.vstack([superellipse_points(regions.x_E, regions.kappa * regions.a, regions.n_E, 8), regions.x_E[None]])
+    total = bad = 0
+    for cam in cameras:
+        for x in xs:
+            target = cam.backproject_to_plane(x, plane_point, plane_normal)
+            q_prev = q_c
+            for p in tools:  # adjacent hypotheses: warm-started from the last solution
+                q, err = design.solve_tip(known, p, target, q_prev, mask, iterations=40)
+                if err > 1e-6:
+                    continue
+                q_prev = q
+                total += 1
+                bad += not box.contains(known.kinematics(q)[0])
+    if bad:
+        rep.add("P2", "warning", f"the tip reaches the reference region with the flange outside its box for {bad} "
+                f"of {total} (region point × tool × camera) hypotheses; the fade (cartesian.fade_s) removes the "
+                "Cartesian pull once the clock runs, so P2 is not needed after it (spec 8.5 d)")
+    else:
+        rep.add("P2", "ok", f"the reference region is reached only with the flange in its box, for all {total} "
+                "hypotheses")
+
+
+def _seek(rep, known, q0, q_c, box, tools, cameras, cameras_t, regions, seek_on, mask):
+    """Which hypotheses need the seek from this start: the tip outside the reference region with the
+    flange where it settles (the box point nearest the start's flange)."""
+    r0 = known.kinematics(q0)[0]
+    m = np.asarray(mask) > 0
+    settle = box.centre.copy()
+    settle[m] = np.clip(r0[m], (box.centre - box.half)[m], (box.centre + box.half)[m])
+    q = design.flange_configuration(known, settle, q_c, mask)
+    if q is None:
+        return
+    r, R, _, _ = known.kinematics(q)
+    need = []
+    for cam, ct in zip(cameras, cameras_t):
+        tips = r[None, :] + (R @ np.array(tools).T).T
+        x, Z = _images(cam, tips)
+        for p, xi, zi in zip(tools, x, Z):
+            if not (zi > 0 and regions.f_Er(xi) <= 0.0):
+                need.append((p, ct))
+    n_h = len(cameras) * len(tools)
+    if not need:
+        rep.add("seek", "ok", f"from this start every one of the {n_h} hypotheses has the tip in the reference "
+                "region once the flange settles in its box: no seek needed")
+        return
+    ex = need[-1]
+    if len(tools) > 1:
+        lengths = sorted({round(float(np.hypot(p[0], p[1])), 3) for p, _ in need})
+        tool = (f"tool lengths {lengths} m; e.g. a {np.hypot(ex[0][0], ex[0][1]):.3g} m tool at "
+                f"{np.degrees(np.arctan2(ex[0][1], ex[0][0])):.0f}°")
+    else:
+        tool = f"the tool {_fmt(ex[0])} m"
+    example = (f"{tool} with a camera {ex[1]['height']:.3g} m high, tilted {ex[1]['tilt_deg']:.3g}°, rolled "
+               f"{ex[1]['roll_deg']:.3g}°")
+    msg = (f"from this start {len(need)} of {n_h} hypotheses leave the tip outside the reference region with the "
+           f"flange settled at {_fmt(settle)} m ({example}): these need the seek")
+    rep.add("seek", "warning", msg + ("" if seek_on else ", and it is off (cartesian.seek = false)"))

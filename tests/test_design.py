@@ -1,0 +1,189 @@
+"""Design from nominal knowledge (issue #7, item 1; rfc.design): never the truth, and each value from its reason."""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import numpy as np
+import pytest
+
+from rfc import config, design
+from rfc.errors import ConfigError
+from rfc.experiments import paper_config
+from rfc.regions import CartesianBox, ImageRegions
+from rfc.setup import known_arm, make_camera
+from rfc.trajectory import CircleTrajectory
+from rfc.monitor import static_region_preconditions
+
+UNCERTAINTY = {"tool_length_m": [0.05, 0.14], "tool_angle_deg": [-35.0, 35.0], "camera_tilt_deg": [0.0, 12.0],
+               "camera_roll_deg": [-20.0, 20.0], "camera_height_m": [0.935, 1.265],
+               "camera_focal_scale": [0.85, 1.15], "camera_target_x_m": [0.27, 0.33],
+               "camera_target_y_m": [0.39, 0.45]}
+
+
+def _all_auto() -> dict:
+    cfg = paper_config()
+    cfg["robot"]["plane_height"] = "auto"
+    for k in ("x_E", "a", "xb_plus", "xb_minus"):
+        cfg["regions"][k] = "auto"
+    cfg["cartesian"]["centre"] = "auto"
+    cfg["gains"]["K_s"] = "auto"
+    cfg["gains"]["alpha_r"] = "auto"
+    cfg["start"]["q"] = "auto"
+    cfg["start"]["q_ref"] = [-0.95, 1.85]
+    cfg["start"]["outside_m"] = 0.1
+    cfg["start"]["side_deg"] = 300.0
+    cfg["uncertainty"].update(UNCERTAINTY)
+    return config.validate({k: v for k, v in cfg.items() if not k.startswith("_")})
+
+
+def _resolve(cfg):
+    return design.resolve(cfg, known_arm(cfg), make_camera)
+
+
+def test_the_design_never_reads_the_truth():
+    cfg = _all_auto()
+    _, designed = _resolve(cfg)
+    assert set(designed) == {"robot.plane_height", "regions.x_E", "regions.a", "regions.xb_plus", "regions.xb_minus",
+                             "cartesian.centre", "gains.K_s", "gains.alpha_r", "start.q"}
+    other = copy.deepcopy(cfg)
+    other["tool"].update(true_offset=[0.14, -0.05, 0.01], true_mass=0.2)
+    other["camera"]["true"].update(target=[0.1, 0.6], height=0.7, tilt_deg=25.0, tilt_axis=[0.0, 1.0, 0.0],
+                                   focal_scale=0.6, roll_deg=45.0)
+    other["dynamics"] = dict(other["dynamics"])  # nominal inertias unchanged
+    _, designed2 = _resolve(other)
+    assert designed2 == designed
+    assert not any("true" in k for k in design.NOMINAL_KEYS)
+    view = design._nominal_view(cfg)
+    assert "true" not in view["camera"] and set(view["tool"]) == {"nominal_offset"}
+    seek1 = design.seek_positions(_resolve(cfg)[0], known_arm(cfg), make_camera)
+    seek2 = design.seek_positions(_resolve(other)[0], known_arm(other), make_camera)
+    assert len(seek1) > 1 and all(np.array_equal(a, b) for a, b in zip(seek1, seek2))
+
+
+def test_the_designed_values_change_with_the_nominal_knowledge():
+    """The converse: the design does read what it is meant to (an independence test that could not fail otherwise)."""
+    cfg = _all_auto()
+    _, d1 = _resolve(cfg)
+    cfg2 = copy.deepcopy(cfg)
+    cfg2["camera"]["nominal"]["target"] = [0.36, 0.35]
+    cfg2["uncertainty"]["tool_length_m"] = [0.05, 0.10]
+    _, d2 = _resolve(cfg2)
+    assert d1["cartesian.centre"] != d2["cartesian.centre"]
+
+
+def test_plane_height_is_the_scara_joint_plane():
+    cfg = _all_auto()
+    _, d = _resolve(cfg)
+    assert d["robot.plane_height"] == pytest.approx(0.40, abs=1e-12)  # the URDF's joint frames lie at z = 0.40
+
+
+def test_regions_are_nested_and_fit_the_sensor():
+    cfg = _all_auto()
+    _, d = _resolve(cfg)
+    x_c = np.array(cfg["trajectory"]["centre"])
+    room = np.array([5.0 - x_c[0], 5.0 - x_c[1]])  # the PSD's ±5 V sensor; x_c lies right of and above its centre
+    assert d["regions.a"] == pytest.approx((design.REGION_ROOM * room).tolist())
+    assert d["regions.a"] == pytest.approx(paper_config()["regions"]["a"], rel=0.01)  # the paper config's hand-set a
+    reg = ImageRegions(d["regions.x_E"], d["regions.a"], 4, 0.6, d["regions.xb_plus"], d["regions.xb_minus"])
+    assert static_region_preconditions(reg, CircleTrajectory(tuple(x_c), 0.7, 0.4)) == (True, True)
+
+
+def test_a_trajectory_larger_than_the_sensor_is_refused_with_the_numbers():
+    cfg = _all_auto()
+    cfg["trajectory"]["radius"] = 4.0
+    with pytest.raises(ConfigError) as e:
+        _resolve(cfg)
+    assert e.value.key == "trajectory.radius" and "reference region" in str(e.value) and "shrink" in str(e.value)
+
+
+def test_K_s_is_a_quarter_of_the_explicit_euler_bound():
+    """dt λ_max(M̂⁻¹ K_s) = 2 is where the explicit-Euler map of the damping q̇ ← (I − dt M̂⁻¹ K_s) q̇ turns unstable."""
+    cfg = _all_auto()
+    rcfg, d = _resolve(cfg)
+    known = known_arm(cfg)
+    box = CartesianBox(rcfg["cartesian"]["centre"], rcfg["cartesian"]["half_width"], [1.0, 1.0, 0.0])
+    qc = design.flange_configuration(known, box.centre, np.array(rcfg["start"]["q"]), [1, 1, 0])
+    configs = design.box_configurations(known, box.centre, box.half, [1, 1, 0], qc) + [np.array(rcfg["start"]["q"])]
+    bound = d["gains.K_s"] / design.KS_FRACTION
+    dt, scale = cfg["sim"]["dt"], cfg["dynamics"]["nominal_scale"]
+
+    def radius(K):
+        return max(np.abs(np.linalg.eigvals(np.eye(2) - dt * np.linalg.solve(scale * known.mass_matrix(q),
+                                                                               K * np.eye(2)))).max()
+                   for q in configs)
+
+    assert radius(0.99 * bound) < 1.0 < radius(1.01 * bound)
+    assert radius(d["gains.K_s"]) < 1.0
+
+
+def test_alpha_r_moves_the_flange_at_the_reach_speed():
+    cfg = _all_auto()
+    rcfg, d = _resolve(cfg)
+    known = known_arm(cfg)
+    cc = rcfg["cartesian"]
+    box = CartesianBox(cc["centre"], cc["half_width"], [1.0, 1.0, 0.0], potential_kind="bounded",
+                       saturation=cc["saturation_m"])
+    q = design.flange_configuration(known, box.centre, np.array(rcfg["start"]["q"]), [1, 1, 0])
+    _, _, Jr, _ = known.kinematics(q)
+    A = Jr[:2] @ Jr[:2].T
+    lam, vec = np.linalg.eigh(A)
+    G = box.max_gradient(600).max()
+    speed = np.linalg.norm(d["gains.alpha_r"] * A @ (G * vec[:, -1]))  # ṙ = α_r J_r J_rᵀ Δε_r, Δε_r saturated
+    assert speed == pytest.approx(cc["reach_speed"], rel=1e-9)
+    cfg["cartesian"]["potential"] = "paper"
+    with pytest.raises(ConfigError, match="bounded potential"):
+        _resolve(cfg)
+
+
+def test_the_start_is_outside_the_nominal_view_by_the_asked_distance_and_side():
+    cfg = _all_auto()
+    rcfg, _ = _resolve(cfg)
+    known = known_arm(cfg)
+    cam = make_camera(cfg["camera"]["nominal"], 0.40, "camera.nominal")
+    tip = design.tip_position(known, rcfg["start"]["q"], cfg["tool"]["nominal_offset"])
+    pp, pn = np.array([0, 0, 0.4]), np.array([0, 0, 1.0])
+    assert cam.distance_outside_footprint(tip, pp, pn) == pytest.approx(0.1, abs=1e-6)
+    centre = cam.footprint(pp, pn).mean(axis=0)
+    ang = math.degrees(math.atan2(tip[1] - centre[1], tip[0] - centre[0])) % 360
+    assert ang == pytest.approx(300.0, abs=1e-6)
+
+
+def test_a_start_out_of_reach_names_the_side():
+    cfg = _all_auto()
+    cfg["start"]["side_deg"] = 45.0  # up and right of the view: beyond the SCARA's 0.79 m reach
+    cfg["start"]["outside_m"] = 0.15
+    with pytest.raises(ConfigError) as e:
+        _resolve(cfg)
+    assert e.value.key == "start.side_deg" and "out of reach" in str(e.value)
+
+
+def test_the_box_puts_the_middle_tool_on_x_c_in_the_middle_camera():
+    cfg = _all_auto()
+    rcfg, d = _resolve(cfg)
+    known = known_arm(cfg)
+    unc = rcfg["uncertainty"]
+    cam = make_camera(design.camera_hypotheses(rcfg["camera"]["nominal"], unc)[0], 0.4, "camera.nominal")
+    q = design.flange_configuration(known, np.array(d["cartesian.centre"]), np.array(rcfg["start"]["q"]), [1, 1, 0])
+    tip = design.tip_position(known, q, design.middle_tool(rcfg["tool"]["nominal_offset"], unc))
+    x, _ = cam.project(tip)
+    assert x == pytest.approx(cfg["trajectory"]["centre"], abs=1e-6)
+    mid = design.middle_tool([0.07, 0.0, 0.0], unc)
+    assert mid == pytest.approx([0.095, 0.0, 0.0])
+
+
+def test_hypotheses_span_the_declared_bounds():
+    unc = dict(UNCERTAINTY)
+    tools = design.tool_hypotheses([0.07, 0.0, 0.0], unc)
+    lengths = sorted({round(float(np.hypot(*p[:2])), 6) for p in tools})
+    assert lengths == [0.05, 0.095, 0.14] and len(tools) == 9
+    cams = design.camera_hypotheses({"kind": "psd", "target": [0.33, 0.38], "height": 1.3, "tilt_deg": 0.0,
+                                     "tilt_axis": [1.0, 0.0, 0.0], "focal_scale": 1.1, "roll_deg": 0.0,
+                                     "tilt_azimuth_deg": None}, unc)
+    heights = {c["height"] for c in cams}
+    assert min(heights) == 0.935 and max(heights) == 1.265
+    assert max(c["tilt_deg"] for c in cams) == 12.0
+    none = {k: [] for k in unc}
+    assert len(design.tool_hypotheses([0.0, 0.0, 0.07], none)) == 1  # no bounds: the nominal tool itself
+    assert design.tool_hypotheses([0.0, 0.0, 0.07], none)[0] == pytest.approx([0.0, 0.0, 0.07])

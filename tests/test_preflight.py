@@ -1,0 +1,130 @@
+"""The pre-flight (issue #7, item 2; rfc.preflight): each failure with its message, before anything is simulated."""
+
+from __future__ import annotations
+
+import pytest
+
+from rfc import cli, preflight
+from rfc.errors import InfeasibleError
+from rfc.experiments import paper_config, simulate, with_changes
+
+SHIPPED = ["paper", "rolled_camera", "ur5"]
+
+
+def _levels(rep):
+    return {f.check: f.level for f in rep.findings}
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_the_shipped_experiments_pass_their_preflight(name):
+    from rfc.config import load
+    from rfc.experiments import shipped
+
+    rep = preflight.check(load(shipped(name)))
+    assert not rep.infeasible, rep.text()
+    levels = _levels(rep)
+    for check in ("sensor", "P0", "P1", "P5", "euler", "view", "start", "P4", "P3", "P2", "seek"):
+        assert check in levels, check
+
+
+def test_a_camera_that_never_sees_the_box_is_infeasible_with_the_numbers():
+    cfg = with_changes(paper_config(), {"cartesian": {"centre": [0.10, 0.60, 0.4]}})  # a box far from the view
+    rep = preflight.check(cfg)
+    bad = {f.check: f for f in rep.infeasible}
+    assert "view" in bad and "does not see the box" in bad["view"].message and "images at" in bad["view"].message
+    assert "cartesian.centre" in bad["view"].fix
+    with pytest.raises(InfeasibleError, match="view: the nominal camera does not see the box") as e:
+        simulate(cfg, duration=0.01)
+    assert e.value.findings[0][0] == "view"
+
+
+def test_a_trajectory_larger_than_its_regions_is_infeasible():
+    cfg = with_changes(paper_config(), {"trajectory": {"radius": 1.5}})  # hand-set regions: κ a_h = 1.08 V < 1.5
+    rep = preflight.check(cfg)
+    bad = {f.check: f for f in rep.infeasible}
+    assert "sensor" in bad and "leaves the reference region" in bad["sensor"].message
+    assert "trajectory.radius" in bad["sensor"].fix
+
+
+def test_an_external_region_off_the_sensor_is_infeasible():
+    cfg = with_changes(paper_config(), {"regions": {"a": [2.5, 3.3]}})  # 3.12 + 2.5 > 5 V
+    bad = {f.check: f for f in preflight.check(cfg).infeasible}
+    assert "sensor" in bad and "leaves the sensor" in bad["sensor"].message
+
+
+def test_task_boundaries_outside_the_external_region_break_P0():
+    cfg = with_changes(paper_config(), {"regions": {"xb_plus": [4.95, 4.54]}})  # beyond x_E + a = 4.92 V
+    rep = preflight.check(cfg)
+    bad = {f.check: f for f in rep.infeasible}
+    assert "P0" in bad or "sensor" in bad, rep.text()
+
+
+def test_K_s_beyond_the_explicit_euler_bound_is_infeasible_with_the_bound():
+    cfg = with_changes(paper_config(), {"gains": {"K_s": 500.0}})
+    bad = {f.check: f for f in preflight.check(cfg).infeasible}
+    assert "euler" in bad and "unstable" in bad["euler"].message
+    bound = float(bad["euler"].fix.split("below ")[1].split(" ")[0])
+    assert 50.0 < bound < 500.0  # the shipped K_s = 5 is far inside it
+    # and the bound is real: well above it the simulated plant diverges, inside it it does not (the pre-flight
+    # is bypassed here: build and simulate directly)
+    from rfc.errors import DivergenceError
+    from rfc.setup import build
+    from rfc.simulation import simulate as raw_simulate
+
+    with pytest.raises(DivergenceError):
+        raw_simulate(build(with_changes(paper_config(), {"gains": {"K_s": 3.0 * bound}})), duration=1.0)
+    raw_simulate(build(with_changes(paper_config(), {"gains": {"K_s": 0.5 * bound}})), duration=1.0)
+
+
+def test_the_paper_law_gets_a_det_B_warning_and_the_clock_none():
+    rep = preflight.check(with_changes(paper_config(), {"controller": {"reference": "paper"}}))
+    assert _levels(rep)["det_B"] == "warning"
+    assert "det_B" not in _levels(preflight.check(paper_config()))
+
+
+def test_a_start_inside_the_view_is_a_warning():
+    rep = preflight.check(with_changes(paper_config(), {"start": {"q": [-0.6, 1.8]}}))
+    assert _levels(rep)["start"] == "warning"
+    assert "inside the nominal view" in next(f.message for f in rep.findings if f.check == "start")
+
+
+def test_warnings_go_into_the_summary():
+    _, s = simulate(paper_config(), duration=0.05)
+    assert s["preflight"]["infeasible"] == []
+    assert any(w.startswith("P2:") for w in s["preflight"]["warnings"])
+    assert s["designed"]["cartesian.centre"] == pytest.approx([0.4544, 0.2397, 0.40], abs=1e-4)
+
+
+def test_rfc_check_exits_4_on_an_infeasible_config_and_0_on_the_shipped_ones(tmp_path, capsys):
+    from rfc.experiments import shipped
+
+    assert cli.main(["check", str(shipped("paper")), "--quiet"]) == 0
+    text = shipped("paper").read_text().replace("K_s = 5.0 ", "K_s = 900.0 ")
+    assert "K_s = 900.0" in text
+    p = tmp_path / "bad.toml"
+    p.write_text(text)
+    capsys.readouterr()
+    assert cli.main(["check", str(p)]) == cli.EXIT_INFEASIBLE == 4
+    out = capsys.readouterr().out
+    assert "INFEASIBLE" in out and "[FAIL] euler" in out and "Fix: lower gains.K_s below" in out
+    assert cli.main(["run", str(p), "--out", str(tmp_path / "r"), "--quiet"]) == 4
+    assert not (tmp_path / "r").exists()  # nothing simulated, nothing written
+
+
+def test_rfc_check_on_a_sweep_file_checks_its_first_run(capsys):
+    from rfc.experiments import shipped
+
+    assert cli.main(["check", str(shipped("robustness")), "--quiet"]) == 0
+    assert "a sweep of 200 runs" in capsys.readouterr().out
+
+
+def test_the_preflight_says_which_hypotheses_need_the_seek():
+    from rfc.sweep import load_spec, plan
+    from rfc.experiments import shipped
+
+    cfg = plan(load_spec(shipped("robustness")))[2].config
+    rep = preflight.check(cfg)
+    seek = next(f for f in rep.findings if f.check == "seek")
+    assert seek.level == "warning" and "need the seek" in seek.message and "0.14 m tool" in seek.message
+    n_need, n_all = map(int, seek.message.split("from this start ")[1].split(" hypotheses")[0].split(" of "))
+    assert 0 < n_need < n_all == 135

@@ -1,0 +1,92 @@
+"""The seek (spec 8.5 e; rfc.seek): it finds a tip the designed box leaves unseen, V's rise is bounded and
+accounted for, and exhausted bounds end in never_entered with the reason."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+
+from rfc.experiments import shipped, simulate, with_changes
+from rfc.monitor import lyapunov, seek_energy
+from rfc.regions import CartesianBox
+from rfc.seek import Seek
+from rfc.sweep import load_spec, plan
+
+
+@pytest.fixture(scope="module")
+def draw2():
+    """Draw 2 of the robustness set: a 0.075 m tool, camera tilted 8°, start below the view; with the designed
+    box its tip stops outside the reference region."""
+    return plan(load_spec(shipped("robustness")))[2].config
+
+
+@pytest.fixture(scope="module")
+def with_and_without(draw2):
+    on = simulate(draw2, duration=16.0)
+    off = simulate(with_changes(draw2, {"cartesian": {"seek": False}}), duration=16.0)
+    return on, off
+
+
+def test_without_the_seek_the_tip_never_reaches_the_reference_region(with_and_without):
+    _, (res, s) = with_and_without
+    assert s["outcome"] in ("never_entered", "stalled") and s["seek"] is None
+    reg = res.setup.regions
+    seen = np.flatnonzero(res.log["seen"] > 0)
+    assert all(reg.f_Er(res.log["x"][i]) > 0 for i in seen)  # the clock never starts: nothing to track
+
+
+def test_the_seek_finds_it(with_and_without):
+    (res, s), _ = with_and_without
+    assert s["seek"]["state"] == "found" and s["seek"]["path_m"] > 0.01  # it moved the box (a tour or guided shift)
+    assert s["entered_view_s"] is not None and s["entered_view_s"] <= s["seek"]["found_s"]
+    c = res.log["box_centre"]
+    assert np.linalg.norm(c[-1] - c[0]) > 0.01  # the box moved ...
+    found = np.searchsorted(res.log["t"], s["seek"]["found_s"])
+    assert np.all(c[found + 1:] == c[-1])  # ... and stays once the tip is in the reference region
+
+
+def test_V_rises_only_by_the_seek_term_and_that_is_bounded(with_and_without, draw2):
+    (res, s), _ = with_and_without
+    V, _ = lyapunov(res)
+    dS = seek_energy(res)
+    assert dS.sum() > 0  # the moving box did raise V ...
+    g = res.setup.controller.gains
+    box = res.setup.box
+    bound = g.k_p * g.alpha_r * float(np.max(box.max_gradient(600))) * s["seek"]["path_m"]
+    assert dS.sum() <= bound  # ... by at most k_p α_r max|Δε_r| × the path (rfc.seek's docstring)
+    assert np.all(np.abs(dS) <= g.k_p * g.alpha_r * float(np.max(box.max_gradient(600)))
+                  * draw2["cartesian"]["seek_speed"] * draw2["sim"]["dt"] * 1.01 + 1e-12)
+    assert abs(s["energy_residual"]) < 0.02, s["energy_residual"]  # and the oracle balances with the term
+
+
+def test_exhausted_bounds_end_in_never_entered_with_the_reason(draw2):
+    cfg = copy.deepcopy(draw2)  # declared bounds far too narrow for this draw's truth
+    cfg["uncertainty"].update(tool_length_m=[0.06, 0.07], tool_angle_deg=[-2.0, 2.0], camera_tilt_deg=[],
+                              camera_roll_deg=[], camera_height_m=[], camera_focal_scale=[], camera_target_x_m=[],
+                              camera_target_y_m=[])
+    res, s = simulate(cfg, duration=14.0)
+    assert s["seek"]["state"] == "exhausted", s["seek"]
+    assert s["outcome"] == "never_entered"
+    assert "the seek visited all" in s["outcome_reason"] and "outside the [uncertainty] bounds" in s["outcome_reason"]
+
+
+class _Regions:
+    def f_Er(self, x):
+        return -1.0 if x is not None and x[0] > 0 else 1.0
+
+
+def test_the_state_machine_settles_moves_and_gives_up():
+    box = CartesianBox([0.0, 0.0, 0.0], [0.05, 0.05, 1.0], [1.0, 1.0, 0.0])
+    sk = Seek([np.array([0.1, 0.0, 0.0])], box.centre, box.half, box.mask, speed=0.1, settle_speed=0.01,
+              settle_s=0.01, dt=0.001, regions=_Regions())
+    r = np.zeros(3)
+    moved = [sk.update(0.001 * k, r, None) for k in range(20)]
+    assert sk.state == "moving" and any(moved)  # settled for 10 ms, then off to the next position
+    for k in range(2000):
+        sk.update(0.02 + 0.001 * k, r, None)
+    assert sk.state == "exhausted" and sk.visited == 1 and sk.path_m == pytest.approx(0.1)
+    sk.reset()
+    sk.update(0.0, r, np.array([1.0, 0.0]))
+    assert sk.state == "found" and not sk.active
