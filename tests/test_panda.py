@@ -1,0 +1,56 @@
+"""Any URDF for real (issue #7, item 7): the Panda from example-robot-data and from a plain URDF path."""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+
+from rfc import config, preflight
+from rfc.errors import FrameNotFoundError
+from rfc.experiments import shipped, simulate
+from rfc.robot import EXAMPLE_ROBOTS, example_robot_data_dir
+from rfc.setup import known_arm
+
+FINGERS = ["panda_finger_joint1", "panda_finger_joint2"]
+
+
+def _lines(path) -> int:
+    return sum(1 for line in path.read_text().splitlines() if line.strip() and not line.strip().startswith("#"))
+
+
+@pytest.fixture(scope="module")
+def panda():
+    return config.load(shipped("panda"))
+
+
+def test_panda_toml_is_short_and_designed(panda):
+    assert _lines(shipped("panda")) <= 25
+    rep = preflight.check(panda)
+    assert not rep.infeasible, rep.text()
+    assert {"robot.plane_height", "cartesian.centre", "gains.K_s", "gains.alpha_r", "start.q",
+            "regions.x_E", "regions.a"} <= set(rep.designed)
+
+
+def test_lock_joints_locks_the_fingers(panda):
+    assert known_arm(panda).nq == 7
+    cfg = copy.deepcopy(panda)
+    cfg["robot"]["lock_joints"] = ["panda_finger_joint1"]
+    assert known_arm(cfg).nq == 8
+    cfg["robot"]["lock_joints"] = ["panda_thumb"]
+    with pytest.raises(FrameNotFoundError, match="panda_finger_joint2"):  # the message lists the joints
+        known_arm(cfg)
+
+
+def test_a_plain_urdf_path_designs_the_same_and_runs(panda, tmp_path):
+    path = example_robot_data_dir() / EXAMPLE_ROBOTS["panda"][0]
+    cfg = copy.deepcopy(panda)
+    cfg["robot"].update(example_robot_data="", urdf=str(path), flange="panda_hand", lock_joints=FINGERS)
+    cfg = config.validate({k: v for k, v in cfg.items() if not k.startswith("_")})
+    a, b = preflight.check(panda), preflight.check(cfg)
+    assert not b.infeasible
+    assert b.designed.keys() == a.designed.keys()
+    for k in a.designed:
+        assert b.designed[k] == pytest.approx(a.designed[k], abs=1e-9), k
+    _, s = simulate(cfg, duration=1.0)
+    assert not s["diverged"] and s["outcome"] in ("never_entered", "stalled")  # 1 s: still reaching
