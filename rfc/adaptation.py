@@ -50,6 +50,32 @@ true depth exceeds ρ_Z times the nominal one (ρ_Z = 0.5 by default) and when t
 true image Jacobian is the nominal one rotated by less than arccos(ε/k) and scaled by
 k (e.g. a camera rolled by 60° with its focal scale within ±20 %: sym(R(60°)) k = 0.5 k I
 ≥ ε = 0.1 I): declared assumptions, documented in docs/theory.md.
+
+Dead zone (robustness to measurement noise)
+-------------------------------------------
+With a noisy camera the laws (29)–(31) integrate the noise: the regressors are
+correlated with it through the closed loop (the arm reacts to a noisy image within
+a frame, and the filtered q̂¨_r of (29) is a lagged derivative of the noisy q̂˙_r), so
+their mean is not zero and θ̂ drifts (docs/reliability.md measures it). The
+standard remedy for a bounded disturbance is a dead zone (e.g. Ioannou & Sun,
+*Robust Adaptive Control*, 8.4; Slotine & Li, *Applied Nonlinear Control*, 8.8):
+adapt only while the error is larger than what the noise alone can produce. Here,
+with a declared image noise level σ_n (``adaptation.noise_level``, image units, per
+coordinate) and a multiple c (``adaptation.dead_zone``), the dynamic law (29) — or,
+with ``adaptation.dead_zone_laws = "all"``, each of (29)–(31) — is scaled by
+
+    ζ = σ((‖x̂ − x_d‖ − c σ_n) / (c σ_n)) ∈ [0, 1]
+
+(σ the quintic smoothstep: ζ = 0 up to c σ_n, 1 from 2 c σ_n on, C² between), in
+view; out of view (no image, no image noise) ζ = 1. σ_n = 0 switches it off
+(ζ ≡ 1). What it does to V is in docs/theory.md ("Noise"): V̇ = −D + (1 − ζ)·(the
+terms the scaled laws cancel), so V decreases wherever the laws act and may rise only
+inside the dead zone, where the image error is below 2 c σ_n: the error is
+uniformly ultimately bounded instead of converging. Why (29) only by default: with
+a 30 Hz camera and 0.01 V noise it is (29) that drifts (its filtered q̂¨_r is a lagged
+derivative of the noisy q̂˙_r, so its regressor is correlated with the noise in ŝ),
+while gating (30)–(31) too left θ̂_k to move only on the noise's large excursions,
+a biased sample, and tracked worse (docs/reliability.md).
 """
 
 from __future__ import annotations
@@ -60,9 +86,12 @@ import numpy as np
 
 from numba import njit
 
+from .errors import ConfigError
+from .regions import smoothstep5
 from .regressors import depth_features, gram2, kinematic_regressor, tip_velocity_basis
 
 FORMS = ("scaled", "raw")
+DEAD_ZONE_LAWS = ("dynamic", "all")
 
 
 def nominal_magnitudes(theta0: np.ndarray, floor: float = 0.05) -> np.ndarray:
@@ -152,6 +181,39 @@ def gain_scales(known, kin, base_d, theta_d0, theta_k0, theta_z0, Pi_nominal, p_
               "y_rms_k": y_k, "y_rms_z": y_z, "y_rms_d": y_d, "nominal_depth_m": Z_bar}
     return GainScales(np.diag(s_d ** 2 / (y_d * e_d)), np.diag(s_k ** 2 / (y_k * e_kz)),
                       np.diag(s_z ** 2 / (y_z * e_kz)), report)
+
+
+@dataclass
+class DeadZone:
+    """The dead zone of the module docstring: ζ(‖x̂ − x_d‖) for the declared noise level.
+
+    Args:
+        noise_level: σ_n, the declared standard deviation of the image noise per
+            coordinate (image units); 0 switches the dead zone off.
+        width: c, the multiple of σ_n below which the gated laws stop (full rate from 2 c σ_n).
+        laws: ``"dynamic"`` (default): ζ scales (29) only; ``"all"``: (29)–(31).
+    """
+
+    noise_level: float = 0.0
+    width: float = 3.0
+    laws: str = "dynamic"
+
+    def __post_init__(self):
+        if self.laws not in DEAD_ZONE_LAWS:
+            raise ConfigError("adaptation.dead_zone_laws", self.laws, "one of " + ", ".join(map(repr, DEAD_ZONE_LAWS)))
+
+    @property
+    def threshold(self) -> float:
+        """c σ_n (image units): ζ = 0 up to here, 1 from twice this on."""
+        return self.width * self.noise_level
+
+    def factor(self, x, x_d) -> float:
+        """ζ ∈ [0, 1] for the estimated image position x̂ and the desired x_d (image units)."""
+        e0 = self.threshold
+        if not e0 > 0.0:
+            return 1.0
+        e = float(np.hypot(x[0] - x_d[0], x[1] - x_d[1]))
+        return smoothstep5((e - e0) / e0)[0]
 
 
 class Projection:

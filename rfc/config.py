@@ -134,12 +134,23 @@ SCHEMA: dict[str, Any] = {
     "controller": {
         "reference": _choice("clock", "clock", "paper"),
         "T_w": _f(2.0, 0.0, lo_open=True),
+        # x_hat between camera frames: "predict" with the controller's own x_hat_dot (22), "hold" the last
+        # frame; observer_gain K: weight of a new frame (1: x_hat = the frame, as at the control rate)
+        "between_frames": _choice("predict", "predict", "hold"),
+        "observer_gain": _f(1.0, 0.0, 1.0, lo_open=True),
     },
     "adaptation": {
         "form": _choice("scaled", "scaled", "raw"),
         "projection": Field("bool", True, "true or false"),
         "depth_floor": _f(0.5, 0.0, 1.0, lo_open=True, hi_open=True),
         "jacobian_margin": _f(0.1, 0.0, 1.0, lo_open=True, hi_open=True),
+        # the dead zone (rfc.adaptation.DeadZone): the declared image noise level sigma_n
+        # (image units per coordinate, nominal knowledge: the sensor's datasheet; 0 = off)
+        # and the multiple c of it below which nothing adapts (full rate from 2 c sigma_n)
+        "noise_level": _f(0.0, 0.0),
+        "dead_zone": _f(3.0, 0.0, 100.0, lo_open=True),
+        # which laws the dead zone scales: "dynamic" (29) only, or "all" of (29)-(31) (docs/theory.md, "Noise")
+        "dead_zone_laws": _choice("dynamic", "dynamic", "all"),
     },
     "trajectory": {
         "centre": _vec(2),

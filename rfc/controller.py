@@ -77,6 +77,7 @@ _PS = 29  # 3 entries: P_s of the bounded Cartesian potential (0: the paper's)
 _NP = 32
 
 REFERENCES = ("clock", "paper")
+BETWEEN_FRAMES = ("predict", "hold")
 
 # layout of the diagnostics vector
 D_W, D_XD, D_ZHAT, D_MODE, D_COND, D_DEX, D_DER, D_XHATD, D_BMARGIN = 0, 1, 3, 4, 5, 6, 8, 11, 13
@@ -380,12 +381,18 @@ class RegionalController:
         T_w: the clock's ramp time (s): x_d leaves x_c as σ(τ_v/T_w).
         fade_s: T_c (s of clock time) of the Cartesian fade; 0 switches the fade off.
         projection: an :class:`rfc.adaptation.Projection`, or ``None`` for none.
+        dead_zone: an :class:`rfc.adaptation.DeadZone` scaling (29)–(31) by ζ, or
+            ``None`` for none (ζ ≡ 1).
+        between_frames: ``"predict"`` (default) or ``"hold"``: what x̂ is between two
+            camera frames (see :meth:`observe`).
+        observer_gain: K ∈ (0, 1], the weight of a new frame in x̂ (1: take it as it is).
     """
 
     def __init__(self, robot, kin, regions, box, trajectory, gains: Gains, theta_d0, theta_k0, theta_z0,
                  base_d, dt: float = 1e-3, qr_dd: str = "filtered", qr_dd_filter_s: float = 0.02,
                  jacobian_tol: float = 1e-8, b_margin_tol: float = 0.01, reference: str = "clock",
-                 T_w: float = 2.0, fade_s: float = 0.0, projection=None):
+                 T_w: float = 2.0, fade_s: float = 0.0, projection=None, dead_zone=None,
+                 between_frames: str = "predict", observer_gain: float = 1.0):
         if qr_dd not in ("filtered", "exact"):
             raise ConfigError("sim.qr_dd", qr_dd, "'filtered' or 'exact'")
         if not dt > 0:
@@ -416,6 +423,14 @@ class RegionalController:
         self.L_k = _spd("gains.L_k", gains.L_k, kin.n_k, allow_zero=True)
         self.L_z = _spd("gains.L_z", gains.L_z, kin.n_z, allow_zero=True)
         self.projection = projection
+        if between_frames not in BETWEEN_FRAMES:
+            raise ConfigError("controller.between_frames", between_frames,
+                              "one of " + ", ".join(map(repr, BETWEEN_FRAMES)))
+        if not (np.isfinite(observer_gain) and 0.0 < observer_gain <= 1.0):
+            raise ConfigError("controller.observer_gain", observer_gain, "a number in (0, 1]")
+        self.dead_zone = dead_zone
+        self.predict = between_frames == "predict"
+        self.observer_gain = float(observer_gain)
         P = np.zeros(_NP)
         P[_KP], P[_AX], P[_AR] = gains.k_p, gains.alpha_x, gains.alpha_r
         P[_KXE], P[_KT], P[_KAPPA], P[_DELTA] = regions.k_xE, regions.k_T, regions.kappa, regions.delta
@@ -469,6 +484,12 @@ class RegionalController:
         self.proj_k = np.zeros(self.kin.n_k)  # the projection's correction at the last step
         self.proj_z = np.zeros(self.kin.n_z)
         self.projected_steps = 0
+        self.adapt_factor = 1.0  # ζ of the dead zone at the last step
+        self.mod_d = np.zeros(len(self.theta_d0))  # the dead zone's correction at the last step
+        self.mod_k = np.zeros(self.kin.n_k)
+        self.mod_z = np.zeros(self.kin.n_z)
+        self._obs_m = None  # the frame x̂ last took in (None: not seen at the last step)
+        self._obs_x = np.zeros(2)
         self._qr_d_prev = None
         self._det_prev = None
         self.status = STATUS_OK
@@ -556,6 +577,31 @@ class RegionalController:
             return -1.0
         return 0.0
 
+    def observe(self, m) -> np.ndarray:
+        """x̂, the image position the controller uses at this step, from the camera's sample ``m``.
+
+        ``"hold"``: the last frame, x̂ = x_m. ``"predict"``: between frames x̂ moves with
+        the controller's own estimate of the image velocity (22), x̂ ← x̂ + dt Ẑ⁻¹ Ĵ q̇
+        (of the last step), and a new frame corrects it, x̂ ← K x_m + (1 − K) x̂ (K = 1:
+        x̂ = x_m at every frame, so a camera at the control rate gives x̂ = x_m exactly).
+        The first frame after the tip was unseen is taken as it is. Only q̇, the
+        controller's estimates and the camera are used (docs/theory.md, "Noise").
+        """
+        if not self.predict:
+            return m.x
+        x = self._obs_x
+        if self._obs_m is None:
+            x[:] = m.x
+        else:
+            xh = self.diag[D_XHATD:D_XHATD + 2]
+            if np.isfinite(xh[0]) and np.isfinite(xh[1]):
+                x += self.dt * xh
+            if m is not self._obs_m:
+                K = self.observer_gain
+                x[:] = K * m.x + (1.0 - K) * x
+        self._obs_m = m
+        return x
+
     def step(self, t: float, q: np.ndarray, qd: np.ndarray, measurement) -> np.ndarray:
         """One control step: joint torque τ (N·m, n) from eq. (28); updates θ̂ by (29)–(31) and ϑ.
 
@@ -571,8 +617,9 @@ class RegionalController:
         """
         seen = measurement is not None
         if seen:
-            x, xdot = measurement.x, measurement.x_dot
+            x, xdot = self.observe(measurement), measurement.x_dot
         else:
+            self._obs_m = None
             x = xdot = self._zero2
             if self.clock_law and self.T_c > 0.0 and self.clock > self.T_c:
                 self.clock = self.T_c  # the tip left after the fade: restart the trajectory (V unchanged)
@@ -597,6 +644,10 @@ class RegionalController:
         self.w = self.diag[D_W]
         self.clock_rate = rate
         dthk, dthz = self._dthk, self._dthz
+        # the dead zone ζ (rfc.adaptation.DeadZone): 1 out of view and without one
+        dz = self.dead_zone
+        zeta = dz.factor(x, self.diag[D_XD:D_XD + 2]) if (seen and dz is not None) else 1.0
+        self.adapt_factor = zeta
         # q̂¨_r
         if self.qr_dd_mode == "filtered":
             if self._qr_d_prev is None:
@@ -606,7 +657,8 @@ class RegionalController:
                 self.qr_dd += k * ((qr_d - self._qr_d_prev) / self.dt - self.qr_dd)
                 self._qr_d_prev[:] = qr_d
         else:
-            self.qr_dd = self._exact_qr_dd(t, theta, rate, q, qd, x, xdot, seen, dthk.copy(), dthz.copy())
+            zk = zeta if (dz is not None and dz.laws == "all") else 1.0
+            self.qr_dd = self._exact_qr_dd(t, theta, rate, q, qd, x, xdot, seen, zk * dthk, zk * dthz)
             self.diag[D_W] = self.w
         # Y_d terms (28)–(29)
         Yd = self.robot.regressor(q, qd, qr_d, self.qr_dd)[:, self.idx_d]
@@ -618,11 +670,22 @@ class RegionalController:
             - g.k_p * g.alpha_r * dfade * rate * self.diag[D_PC]
         # integrate the estimates and the clock (explicit Euler over the control period)
         dt = self.dt
-        self.theta_d -= dt * (self.L_d @ (Yd.T @ s))
+        step_d = -dt * (self.L_d @ (Yd.T @ s))
+        self.theta_d += zeta * step_d
         self.clock = max(0.0, theta + dt * rate)
         if seen:
-            self.theta_k += dt * dthk
-            self.theta_z += dt * dthz
+            step_k, step_z = dt * dthk, dt * dthz
+            zk = zeta if (dz is not None and dz.laws == "all") else 1.0
+            self.theta_k += zk * step_k
+            self.theta_z += zk * step_z
+            if zeta != 1.0:  # the dead zone's correction of the Euler step, for the energy oracle
+                self.mod_d[:] = (zeta - 1.0) * step_d
+                self.mod_k[:] = (zk - 1.0) * step_k
+                self.mod_z[:] = (zk - 1.0) * step_z
+            elif self.mod_k.any() or self.mod_z.any() or self.mod_d.any():
+                self.mod_d[:] = 0.0
+                self.mod_k[:] = 0.0
+                self.mod_z[:] = 0.0
             pr = self.projection
             if pr is not None:
                 self.proj_k[:] = self.theta_k
@@ -638,6 +701,9 @@ class RegionalController:
         else:
             self.proj_k[:] = 0.0
             self.proj_z[:] = 0.0
+            self.mod_d[:] = 0.0
+            self.mod_k[:] = 0.0
+            self.mod_z[:] = 0.0
         return self.tau
 
     def _exact_qr_dd(self, t, theta, rate, q, qd, x, xdot, seen, dthk, dthz, h: float = 1e-6) -> np.ndarray:

@@ -14,11 +14,13 @@ The energy-balance oracle (spec 8.3): (37) is an equality, V̇ = −D with the
 dissipation D the controller reports (:class:`rfc.controller.RegionalController`),
 so per logged step
 
-    ρ_k = V_{k+1} − V_k + Δt · D_k − ΔE_proj,k − ΔE_Euler,k
+    ρ_k = V_{k+1} − V_k + Δt · D_k − ΔE_proj,k − ΔE_mod,k − ΔE_Euler,k
 
 must vanish up to discretisation; ΔE_proj,k ≤ 0 is the change of the parameter
-energy caused by the projection at that step (from the logged corrections), and
-ΔE_Euler,k = ½ δᵀ L⁻¹ δ ≥ 0, δ = θ̂_{k+1} − θ̂_k − (projection), is the
+energy caused by the projection at that step (from the logged corrections),
+ΔE_mod,k the change caused by the dead zone of :class:`rfc.adaptation.DeadZone`
+(the logged corrections ``mod_*``: the update was ζ δ instead of δ; 0 without one), and
+ΔE_Euler,k = ½ δᵀ L⁻¹ δ ≥ 0, δ = θ̂_{k+1} − θ̂_k − (projection) − (dead zone), is the
 second-order term of the explicit-Euler update of θ̂: E(θ̂ + δ) − E(θ̂) =
 −δᵀ L⁻¹ Δθ + ½ δᵀ L⁻¹ δ, whose first part is what the proof cancels and whose second
 part grows with L (it is the discrete-time reason why too large an adaptation gain
@@ -87,7 +89,8 @@ def energy_balance(result, V: np.ndarray | None = None) -> dict:
     Returns ``rho`` (n_log − 1,), ``energy_residual`` = Σρ / Σ(Δt D),
     ``energy_residual_max_step`` = max |ρ_k| / mean(Δt D) (the largest single step in
     units of the mean dissipation per step), ``dissipated`` = Σ Δt D, and
-    ``projection_energy`` = Σ ΔE_proj (≤ 0), ``euler_energy`` = Σ ΔE_Euler (≥ 0).
+    ``projection_energy`` = Σ ΔE_proj (≤ 0), ``euler_energy`` = Σ ΔE_Euler (≥ 0),
+    ``dead_zone_energy`` = Σ ΔE_mod (either sign: what the frozen laws left uncancelled).
     Exact only with ``sim.log_every = 1``.
     """
     log = result.log
@@ -96,7 +99,7 @@ def energy_balance(result, V: np.ndarray | None = None) -> dict:
     n = len(V)
     if n < 2 or "dissipation" not in log:
         return {"rho": np.zeros(0), "energy_residual": None, "energy_residual_max_step": None,
-                "dissipated": 0.0, "projection_energy": 0.0, "euler_energy": 0.0}
+                "dissipated": 0.0, "projection_energy": 0.0, "euler_energy": 0.0, "dead_zone_energy": 0.0}
     dt = np.diff(log["t"])
     D = log["dissipation"][:-1]
     # the projection at step k moved θ̂_{k+1} by c_k: ΔE = E(θ̂_{k+1}) − E(θ̂_{k+1} − c_k)
@@ -108,17 +111,34 @@ def energy_balance(result, V: np.ndarray | None = None) -> dict:
         dE[moved] = parameter_energies(result, thk1[moved], thz1[moved]) - \
             parameter_energies(result, thk1[moved] - ck[moved], thz1[moved] - cz[moved])
     ctrl = result.setup.controller
+    truth = result.setup.truth
     dEu = np.zeros(n - 1)
-    for key, L, pk in (("theta_d", ctrl.L_d, None), ("theta_k", ctrl.L_k, "proj_k"), ("theta_z", ctrl.L_z, "proj_z")):
-        if L.any():
-            d = np.diff(log[key], axis=0) - (log[pk][:-1] if pk else 0.0)
-            dEu += 0.5 * np.einsum("ij,jk,ik->i", d, np.linalg.inv(L), d)
-    rho = np.diff(V) + dt * D - dE - dEu
+    dEm = np.zeros(n - 1)
+    for key, L, pk, mk, th in (("theta_d", ctrl.L_d, None, "mod_d", truth.theta_d),
+                               ("theta_k", ctrl.L_k, "proj_k", "mod_k", truth.theta_k),
+                               ("theta_z", ctrl.L_z, "proj_z", "mod_z", truth.theta_z)):
+        if not L.any():
+            continue
+        Linv = np.linalg.inv(L)
+        d = np.diff(log[key], axis=0) - (log[pk][:-1] if pk else 0.0)
+        if mk in log:
+            # the dead zone at step k changed θ̂ by m_k before the projection:
+            # ΔE_mod = E(θ̂_{k+1} − c_k) − E(θ̂_{k+1} − c_k − m_k)
+            m = log[mk][:-1]
+            rows = np.flatnonzero(np.any(m != 0, axis=1))
+            if rows.size:
+                a = th[None, :] - (log[key][1:][rows] - (log[pk][:-1][rows] if pk else 0.0))
+                b = a + m[rows]
+                dEm[rows] += 0.5 * (np.einsum("ij,jk,ik->i", a, Linv, a) - np.einsum("ij,jk,ik->i", b, Linv, b))
+            d = d - m
+        dEu += 0.5 * np.einsum("ij,jk,ik->i", d, Linv, d)
+    rho = np.diff(V) + dt * D - dE - dEm - dEu
     total = float(np.sum(dt * D))
     mean = total / (n - 1)
     return {"rho": rho, "energy_residual": float(rho.sum() / total) if total > 0 else None,
             "energy_residual_max_step": float(np.abs(rho).max() / mean) if mean > 0 else None,
-            "dissipated": total, "projection_energy": float(dE.sum()), "euler_energy": float(dEu.sum())}
+            "dissipated": total, "projection_energy": float(dE.sum()), "euler_energy": float(dEu.sum()),
+            "dead_zone_energy": float(dEm.sum())}
 
 
 def desired_positions(setup, n: int = 90) -> np.ndarray:

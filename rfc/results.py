@@ -105,6 +105,8 @@ def summarize(result) -> dict:
         "energy_dissipated": eb["dissipated"],
         "projection_energy": eb["projection_energy"],
         "euler_energy": eb["euler_energy"],
+        "dead_zone_energy": eb.get("dead_zone_energy", 0.0),
+        "dead_zone_mean_factor": float(np.mean(log["adapt_factor"][seen])) if "adapt_factor" in log and seen.any() else None,
         "projected_steps": int(np.count_nonzero(np.any(log["proj_k"] != 0, axis=1) | np.any(log["proj_z"] != 0, axis=1))),
         "theta_relative_change": {key: _relative_change(log[key]) for key in ("theta_d", "theta_k", "theta_z")},
         "reference": cfg["controller"]["reference"],

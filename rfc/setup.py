@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .adaptation import GainScales, Projection, gain_scales
+from .adaptation import DeadZone, GainScales, Projection, gain_scales
 from .camera import CameraSensor, PinholeCamera
 from .design import nominal_box_centre
 from .controller import Gains, RegionalController
@@ -195,7 +195,10 @@ def build(cfg: dict) -> Setup:
     sim = cfg["sim"]
     ctrl_args = dict(dt=sim["dt"], qr_dd=sim["qr_dd"], qr_dd_filter_s=sim["qr_dd_filter_s"],
                      jacobian_tol=sim["jacobian_tol"], b_margin_tol=sim["b_margin_tol"],
-                     reference=cfg["controller"]["reference"], T_w=cfg["controller"]["T_w"], fade_s=cc["fade_s"])
+                     reference=cfg["controller"]["reference"], T_w=cfg["controller"]["T_w"], fade_s=cc["fade_s"],
+                     between_frames=cfg["controller"]["between_frames"],
+                     observer_gain=cfg["controller"]["observer_gain"],
+                     dead_zone=DeadZone(ad["noise_level"], ad["dead_zone"], ad["dead_zone_laws"]) if ad["noise_level"] > 0 else None)
     controller = RegionalController(known, kin, regions, box, traj, gains, theta_d0, theta_k0, theta_z0, base_d,
                                     **ctrl_args)
     if ad["projection"]:

@@ -123,6 +123,11 @@ def _signals(n: int, nd: int, nk: int, nz: int) -> dict[str, tuple]:
         "dissipation": ((), "D of (37) with the fade term: the predicted -dV/dt (W-like units of V per s)"),
         "proj_k": ((nk,), "the projection's correction of theta_k at the step (base coordinates)"),
         "proj_z": ((nz,), "the projection's correction of theta_z at the step (base coordinates)"),
+        "adapt_factor": ((), "dead-zone factor zeta of the update laws at the step (1: full rate, 0: frozen)"),
+        "mod_d": ((nd,), "the dead zone's correction of theta_d at the step (base coordinates)"),
+        "mod_k": ((nk,), "the dead zone's correction of theta_k at the step (base coordinates)"),
+        "mod_z": ((nz,), "the dead zone's correction of theta_z at the step (base coordinates)"),
+        "x_hat": ((2,), "the image position the controller used (camera frame, predicted between frames), NaN when not seen"),
         "s_hat": ((n,), "sliding vector s_hat = qd - qr_d (rad/s)"),
         "qr_d": ((n,), "reference velocity (rad/s)"),
         "theta_d": ((nd,), "dynamic parameter estimate (base coordinates)"),
@@ -220,6 +225,12 @@ def simulate(setup, duration: float | None = None, progress: Callable[[float, fl
             log["dissipation"][i] = ctrl.dissipation
             log["proj_k"][i] = ctrl.proj_k
             log["proj_z"][i] = ctrl.proj_z
+            log["adapt_factor"][i] = ctrl.adapt_factor
+            log["mod_d"][i] = ctrl.mod_d
+            log["mod_k"][i] = ctrl.mod_k
+            log["mod_z"][i] = ctrl.mod_z
+            if meas is not None:
+                log["x_hat"][i] = ctrl._obs_x if ctrl.predict else meas.x
             log["s_hat"][i] = ctrl.s_hat
             log["qr_d"][i] = ctrl.qr_d
             i += 1

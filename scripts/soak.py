@@ -4,6 +4,13 @@
     .venv/bin/python scripts/soak.py                  # 10 simulated minutes (docs/reliability.md)
     .venv/bin/python scripts/soak.py --duration 30    # what CI runs (tests/test_soak.py)
 
+What the controller is told (nominal knowledge, never read from the simulated sensor):
+the declared image noise level (``adaptation.noise_level``, default 0.01 V, the
+sensor's datasheet value), which sets the dead zone of the update laws, and the
+observer gain of x̂ between frames (``controller.observer_gain``, default 0.2; x̂
+is predicted between frames, ``controller.between_frames = "predict"``).
+docs/theory.md ("Noise") and docs/reliability.md say why.
+
 It reports whether the run kept tracking (RMS image error over the last period of the
 trajectory), whether any logged value is NaN, the energy residual when the summary
 has one (``summary["energy_residual"]``), and the process's memory: peak RSS
@@ -45,6 +52,12 @@ def main(argv=None) -> int:
     ap.add_argument("--rate-hz", type=float, default=30.0, help="camera rate (default 30 Hz)")
     ap.add_argument("--noise-std", type=float, default=0.01, help="sensor noise (default 0.01 V)")
     ap.add_argument("--no-saturate", action="store_true", help="torque saturation off (default on)")
+    ap.add_argument("--declared-noise", type=float, default=0.01,
+                    help="adaptation.noise_level: the noise level the controller is told (default 0.01 V; 0: no dead zone)")
+    ap.add_argument("--dead-zone", type=float, default=3.0, help="adaptation.dead_zone (default 3)")
+    ap.add_argument("--observer-gain", type=float, default=0.2, help="controller.observer_gain (default 0.2; 1: take each frame)")
+    ap.add_argument("--between-frames", default="predict", choices=("predict", "hold"),
+                    help="controller.between_frames (default predict)")
     args = ap.parse_args(argv)
 
     from rfc.experiments import paper_config, with_changes
@@ -54,7 +67,9 @@ def main(argv=None) -> int:
     from rfc.errors import DivergenceError
 
     changes = {"camera": {"sensor": {"rate_hz": args.rate_hz, "noise_std": args.noise_std}},
-               "sim": {"saturate": not args.no_saturate, "duration": args.duration, "log_every": args.log_every}}
+               "sim": {"saturate": not args.no_saturate, "duration": args.duration, "log_every": args.log_every},
+               "adaptation": {"noise_level": args.declared_noise, "dead_zone": args.dead_zone},
+               "controller": {"observer_gain": args.observer_gain, "between_frames": args.between_frames}}
     cfg = with_changes(paper_config(), changes)
     setup = build(cfg)
     check_t = min(args.checkpoint, args.duration / 2)
@@ -93,6 +108,12 @@ def main(argv=None) -> int:
         "camera_rate_hz": cfg["camera"]["sensor"]["rate_hz"],
         "noise_std_V": cfg["camera"]["sensor"]["noise_std"],
         "saturate": cfg["sim"]["saturate"],
+        "declared_noise_V": cfg["adaptation"]["noise_level"],
+        "dead_zone": cfg["adaptation"]["dead_zone"],
+        "observer_gain": cfg["controller"]["observer_gain"],
+        "between_frames": cfg["controller"]["between_frames"],
+        "dead_zone_mean_factor": summary.get("dead_zone_mean_factor"),
+        "theta_relative_change": summary["theta_relative_change"],
         "log_every": args.log_every,
         "steps": summary["steps"],
         "stopped_early": summary["diverged"],
@@ -129,6 +150,11 @@ def main(argv=None) -> int:
     print(f"[soak] image error over the last period: RMS {g(report['rms_error_last_period_V'], ' V')}, "
           f"max {g(report['max_error_last_period_V'], ' V')}; peak torque {g(report['peak_torque_fraction'])} x "
           f"the limit before saturation, {report['saturated_steps']} steps saturated")
+    tc = report["theta_relative_change"]
+    print(f"[soak] controller told: noise level {report['declared_noise_V']:g} V (dead zone below "
+          f"{report['dead_zone']:g} x it), x_hat {report['between_frames']} between frames, observer gain "
+          f"{report['observer_gain']:g}; mean dead-zone factor in view {g(report['dead_zone_mean_factor'])}; "
+          f"theta moved (relative): d {tc['theta_d']:.3g}, k {tc['theta_k']:.3g}, z {tc['theta_z']:.3g}")
     if "energy_residual" in summary:
         print(f"[soak] energy residual: {summary['energy_residual']}")
     else:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rfc.adaptation import Projection, nominal_magnitudes
+from rfc.adaptation import DeadZone, Projection, nominal_magnitudes
 from rfc.errors import ConfigError
 from rfc.experiments import paper_config, with_changes
 from rfc.setup import build
@@ -168,3 +168,90 @@ def test_an_unreachable_auto_box_is_a_named_error():
         build(with_changes(paper_config(), {"trajectory": {"centre": [4.9, -4.9]}, "regions": {
             "x_E": [3.12, 1.57]}, "camera": {"nominal": {"target": [2.0, 2.0]}}}))
     assert "nominal" in str(e.value)
+
+
+# ------------------------------------------------------------------ noise: the dead zone and the observer
+
+
+
+def test_dead_zone_factor_is_zero_inside_one_outside_and_the_smoothstep_between():
+    dz = DeadZone(noise_level=0.01, width=3.0)
+    xd = np.array([3.0, 1.0])
+    assert dz.threshold == pytest.approx(0.03)
+    for e, want in ((0.0, 0.0), (0.029, 0.0), (0.03, 0.0), (0.06, 1.0), (0.5, 1.0)):
+        assert dz.factor(xd + [0.6 * e, 0.8 * e], xd) == pytest.approx(want, abs=1e-12)
+    es = np.linspace(0.03, 0.06, 31)
+    z = [dz.factor(xd + [0.0, e], xd) for e in es]
+    assert np.all(np.diff(z) >= 0) and 0 < z[15] < 1
+    # between: σ((e − cσ_n)/(cσ_n)), σ the quintic 10u³ − 15u⁴ + 6u⁵
+    u = (0.04 - 0.03) / 0.03
+    assert dz.factor(xd + [0.04, 0.0], xd) == pytest.approx(10 * u**3 - 15 * u**4 + 6 * u**5, rel=1e-12)
+    assert DeadZone(noise_level=0.0).factor(xd, xd) == 1.0  # no declared noise: no dead zone
+
+
+def test_noise_keys_are_refused_out_of_range_with_key_value_and_range():
+    for changes, key, allowed in (({"adaptation": {"noise_level": -0.01}}, "adaptation.noise_level", ">= 0.0"),
+                                  ({"adaptation": {"dead_zone": 0.0}}, "adaptation.dead_zone", "> 0.0"),
+                                  ({"controller": {"observer_gain": 1.5}}, "controller.observer_gain", "<= 1.0"),
+                                  ({"controller": {"observer_gain": 0.0}}, "controller.observer_gain", "> 0.0"),
+                                  ({"controller": {"between_frames": "guess"}}, "controller.between_frames", "'hold'")):
+        with pytest.raises(ConfigError) as e:
+            with_changes(paper_config(), changes)
+        assert e.value.key == key and allowed in str(e.value), str(e.value)
+        assert str(list(list(changes.values())[0].values())[0]) in str(e.value)
+
+
+def test_no_declared_noise_means_no_dead_zone_and_a_declared_one_reaches_the_controller(setup):
+    assert setup.controller.dead_zone is None
+    s = build(with_changes(paper_config(), {"adaptation": {"noise_level": 0.004, "dead_zone": 2.5}}))
+    assert s.controller.dead_zone.threshold == pytest.approx(0.01)
+    # the declared level is nominal knowledge: the simulated sensor's own noise is not read
+    s2 = build(with_changes(paper_config(), {"adaptation": {"noise_level": 0.004, "dead_zone": 2.5},
+                                              "camera": {"sensor": {"noise_std": 0.05}}}))
+    assert s2.controller.dead_zone == s.controller.dead_zone
+
+
+def test_the_oracle_accounts_for_the_dead_zone():
+    """With the dead zone acting (noiseless, a declared level that freezes the laws while tracking),
+    ρ = ΔV + dt·D − ΔE_proj − ΔE_mod − ΔE_Euler still balances to 1 %; without ΔE_mod it does not."""
+    from rfc.experiments import simulate
+    from rfc.monitor import energy_balance
+
+    cfg = with_changes(paper_config(), {"adaptation": {"noise_level": 0.02, "dead_zone": 3.0,
+                                                       "dead_zone_laws": "all"}})
+    result, s = simulate(cfg, duration=20.0)
+    seen = result.log["seen"] > 0
+    zeta = result.log["adapt_factor"][seen]
+    assert np.mean(zeta == 0.0) > 0.3 and np.mean(zeta == 1.0) > 0.01  # it froze and it adapted
+    assert abs(s["energy_residual"]) <= 0.01, s["energy_residual"]
+    assert abs(s["dead_zone_energy"]) > 0.05 * s["energy_dissipated"]
+    log = {k: v for k, v in result.log.items() if not k.startswith("mod_")}
+    blind = energy_balance(type(result)(result.setup, log, result.steps, result.wall_seconds))
+    assert abs(blind["energy_residual"]) > 0.05, blind["energy_residual"]  # measured: +15 % (with it: +0.10 %)
+
+
+def test_between_frames_the_prediction_is_nearer_the_truth_than_the_held_frame():
+    """30 Hz camera, no noise: x̂ (predicted with Ẑ⁻¹Ĵq̇) against the held frame x_m, both against the true x."""
+    from rfc.experiments import simulate
+
+    cfg = with_changes(paper_config(), {"camera": {"sensor": {"rate_hz": 30.0}}, "start": {"q": [-0.3, 1.6]}})
+    result, _ = simulate(cfg, duration=3.0)
+    log = result.log
+    seen = log["seen"] > 0
+    assert seen.all()
+    held = np.linalg.norm(log["x_meas"] - log["x"], axis=1)
+    pred = np.linalg.norm(log["x_hat"] - log["x"], axis=1)
+    assert np.mean(pred) < 0.2 * np.mean(held), (np.mean(pred), np.mean(held))
+    # at each new frame x̂ is the frame (observer gain 1)
+    new = np.flatnonzero(np.diff(log["x_meas"][:, 0]) != 0) + 1
+    np.testing.assert_array_equal(log["x_hat"][new], log["x_meas"][new])
+    # "hold" gives back the frame at every step
+    res_hold, _ = simulate(with_changes(cfg, {"controller": {"between_frames": "hold"}}), duration=0.3)
+    np.testing.assert_array_equal(res_hold.log["x_hat"], res_hold.log["x_meas"])
+
+
+def test_at_the_control_rate_the_observer_takes_every_frame_as_it_is():
+    from rfc.experiments import simulate
+
+    result, _ = simulate(with_changes(paper_config(), {"start": {"q": [-0.3, 1.6]}}), duration=0.2)
+    np.testing.assert_array_equal(result.log["x_hat"], result.log["x_meas"])
