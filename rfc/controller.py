@@ -381,7 +381,7 @@ class RegionalController:
         T_w: the clock's ramp time (s): x_d leaves x_c as σ(τ_v/T_w).
         fade_s: T_c (s of clock time) of the Cartesian fade; 0 switches the fade off.
         projection: an :class:`rfc.adaptation.Projection`, or ``None`` for none.
-        dead_zone: an :class:`rfc.adaptation.DeadZone` scaling (29)–(31) by ζ, or
+        dead_zone: an :class:`rfc.adaptation.DeadZone` scaling (29) (``laws="all"``: (29)–(31)) by ζ, or
             ``None`` for none (ζ ≡ 1).
         between_frames: ``"predict"`` (default) or ``"hold"``: what x̂ is between two
             camera frames (see :meth:`observe`).

@@ -7,7 +7,7 @@
 What the controller is told (nominal knowledge, never read from the simulated sensor):
 the declared image noise level (``adaptation.noise_level``, default 0.01 V, the
 sensor's datasheet value), which sets the dead zone of the update laws, and the
-observer gain of x̂ between frames (``controller.observer_gain``, default 0.2; x̂
+observer gain of x̂ between frames (``controller.observer_gain``, default 0.1; x̂
 is predicted between frames, ``controller.between_frames = "predict"``).
 docs/theory.md ("Noise") and docs/reliability.md say why.
 
@@ -55,7 +55,7 @@ def main(argv=None) -> int:
     ap.add_argument("--declared-noise", type=float, default=0.01,
                     help="adaptation.noise_level: the noise level the controller is told (default 0.01 V; 0: no dead zone)")
     ap.add_argument("--dead-zone", type=float, default=3.0, help="adaptation.dead_zone (default 3)")
-    ap.add_argument("--observer-gain", type=float, default=0.2, help="controller.observer_gain (default 0.2; 1: take each frame)")
+    ap.add_argument("--observer-gain", type=float, default=0.1, help="controller.observer_gain (default 0.1; 1: take each frame)")
     ap.add_argument("--between-frames", default="predict", choices=("predict", "hold"),
                     help="controller.between_frames (default predict)")
     args = ap.parse_args(argv)

@@ -1,4 +1,4 @@
-"""The soak script in its CI length (30 s): no NaN, no stop, memory flat, every number reported.
+"""The soak script in its CI length (30 s): no NaN, no stop, memory flat, tracking, every number reported.
 
 The 10-minute run is a benchmark, not a test: ``scripts/soak.py`` (docs/reliability.md).
 """
@@ -47,9 +47,12 @@ def test_soak_stays_in_view_with_a_30hz_camera(soak):
     assert not r["left_view_after_entry"] and r["final_error_V"] < 0.05, r
 
 
-@pytest.mark.xfail(strict=True, reason="measured: with a 30 Hz camera, 0.01 V noise and saturation the tip stays "
-                   "in view but the RMS error over the last period is 0.04 V (60 s run), above the 0.01 V of "
-                   "'tracked': the adaptation integrates the noise (docs/reliability.md)")
 def test_soak_tracks_with_a_30hz_camera(soak):
+    """Tracked (RMS ≤ 0.01 V over the last period) with x̂ predicted between frames, observer gain 0.1 and
+    the dead zone on (29) from the declared 0.01 V (before them: 0.042 V at 60 s, diverged at 138 s)."""
     _, r = soak
+    assert (r["declared_noise_V"], r["observer_gain"], r["between_frames"]) == (0.01, 0.1, "predict")
     assert r["rms_error_last_period_V"] is not None and r["rms_error_last_period_V"] <= 0.01, r
+    assert r["outcome"] == "tracked" and r["saturated_steps"] == 0, r
+    # the dead zone held the dynamic estimate: it moved less than 5 % of its nominal size
+    assert r["theta_relative_change"]["theta_d"] < 0.05, r
