@@ -127,6 +127,9 @@ DOCS: dict[str, Doc] = {
     "controller.reference": Doc("—", "\"clock\": the trajectory runs on its own clock, B = I (spec 8.1); "
                                      "\"paper\": the paper's reference law (25)–(27)"),
     "controller.T_w": Doc("s", "the clock's ramp time: x_d leaves x_c as σ(τ/T_w)"),
+    "controller.between_frames": Doc("—", "x̂ between camera frames: \"predict\" with the controller's own x̂˙ (22), "
+                                          "\"hold\" the last frame"),
+    "controller.observer_gain": Doc("1", "K: the weight of a new camera frame in x̂ (1: x̂ = the frame)"),
     # [adaptation]
     "adaptation.form": Doc("—", "\"scaled\": gains.L_* are rates γ normalised by nominal magnitudes; "
                                 "\"raw\": they are the paper's matrices L"),
@@ -134,6 +137,11 @@ DOCS: dict[str, Doc] = {
                                       "after each update"),
     "adaptation.depth_floor": Doc("1", "ρ_Z: the projection keeps Ẑ ≥ ρ_Z × the nominal depth"),
     "adaptation.jacobian_margin": Doc("1", "ε: the projection keeps λ_min(sym(Ĵ Ĵ₀⁺)) ≥ ε"),
+    "adaptation.noise_level": Doc("V", "σ_n: the declared image noise per coordinate (the sensor's datasheet); "
+                                       "0 switches the dead zone off"),
+    "adaptation.dead_zone": Doc("1", "c: nothing adapts below c σ_n of image error, full rate from 2 c σ_n"),
+    "adaptation.dead_zone_laws": Doc("—", "which laws the dead zone scales: \"dynamic\" (29) only, or \"all\" of "
+                                          "(29)–(31)"),
     # [trajectory]
     "trajectory.centre": Doc("V", "x_c: the circle's centre in the image"),
     "trajectory.radius": Doc("V", "the circle's radius in the image"),
