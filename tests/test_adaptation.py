@@ -167,7 +167,7 @@ def test_the_auto_box_comes_from_nominal_knowledge_only():
 def test_an_unreachable_auto_box_is_a_named_error():
     with pytest.raises(ConfigError, match="cartesian.centre") as e:
         build(with_changes(paper_config(), {"trajectory": {"centre": [4.9, -4.9]}, "regions": {
-            "x_E": [3.12, 1.57]}, "camera": {"nominal": {"target": [2.0, 2.0]}}}))
+            "x_E": [3.12, 1.57], "a": [1.8, 3.3], "xb_plus": [4.74, 4.54], "xb_minus": [1.5, -1.4]}, "camera": {"nominal": {"target": [2.0, 2.0]}}}))
     assert "nominal" in str(e.value)
 
 

@@ -184,7 +184,7 @@ def test_documented_defaults_are_the_ones_filled_in():
 def test_documented_required_keys_are_required():
     rows = _documented()
     required = [k for k, r in rows.items() if r["default"] == "required"]
-    assert "start.q" in required and "trajectory.omega" in required
+    assert "trajectory.omega" in required and "start.q" not in required  # start.q defaults to "auto"
     for key in required:
         assert _has(MINIMAL, key), f"{key} is documented as required but MINIMAL_TOML does not set it"
         with pytest.raises(ConfigError, match="required") as e:
