@@ -85,7 +85,7 @@ def test_regions_are_nested_and_fit_the_sensor():
     x_c = np.array(cfg["trajectory"]["centre"])
     room = np.array([5.0 - x_c[0], 5.0 - x_c[1]])  # the PSD's ±5 V sensor; x_c lies right of and above its centre
     assert d["regions.a"] == pytest.approx((design.REGION_ROOM * room).tolist())
-    assert d["regions.a"] == pytest.approx(paper_config()["regions"]["a"], rel=0.01)  # the paper config's hand-set a
+    assert d["regions.a"] == pytest.approx([1.8, 3.3], rel=0.01)  # what paper.toml set by hand before issue #7
     reg = ImageRegions(d["regions.x_E"], d["regions.a"], 4, 0.6, d["regions.xb_plus"], d["regions.xb_minus"])
     assert static_region_preconditions(reg, CircleTrajectory(tuple(x_c), 0.7, 0.4)) == (True, True)
 
