@@ -53,7 +53,7 @@ def test_unknown_table_is_refused():
         ("n_E = 4", "n_E = 3", "regions.n_E", "even"),
         ("dt = 0.001", "dt = 0.5", "sim.dt", "<= 0.1"),
         ('qr_dd = "filtered"', 'qr_dd = "magic"', "sim.qr_dd", "'filtered', 'exact'"),
-        ("a = [1.8, 3.3]", "a = [1.8]", "regions.a", "2 finite numbers"),
+        ('a = "auto"', "a = [1.8]", "regions.a", "2 finite numbers"),
         ("saturate = false", "saturate = 1", "sim.saturate", "true or false"),
         ("delta = 0.5", "delta = 0.0", "regions.delta", "> 0.0"),
     ],
@@ -69,8 +69,8 @@ def test_bad_values_name_key_value_and_range(old, new, key, allowed):
 
 
 def test_missing_required_key():
-    with pytest.raises(ConfigError, match="'start.q'.*required"):
-        config.loads(_replace(PAPER, "q = [-0.95, 1.85]", ""))
+    with pytest.raises(ConfigError, match="'trajectory.omega'.*required"):
+        config.loads(_replace(PAPER, "omega = 0.4", ""))
 
 
 def test_unreadable_file_and_bad_toml(tmp_path):
@@ -94,7 +94,7 @@ def test_semantic_checks_at_build():
         build(with_changes(paper_config(), {"gains": {"K_s": [[1.0, 2.0], [2.0, 1.0]]}}))
     # xb_minus must lie below xb_plus
     with pytest.raises(ConfigError, match="regions.xb_minus"):
-        with_changes(paper_config(), {"regions": {"xb_minus": [5.0, -1.4]}})
+        with_changes(paper_config(), {"regions": {"xb_minus": [5.0, -1.4], "xb_plus": [4.74, 4.54]}})
 
 
 def test_as_config_accepts_path_text_and_dict():
