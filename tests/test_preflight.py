@@ -39,7 +39,8 @@ def test_a_camera_that_never_sees_the_box_is_infeasible_with_the_numbers():
 
 
 def test_a_trajectory_larger_than_its_regions_is_infeasible():
-    cfg = with_changes(paper_config(), {"trajectory": {"radius": 1.5}})  # hand-set regions: κ a_h = 1.08 V < 1.5
+    hand = {"x_E": [3.12, 1.57], "a": [1.8, 3.3], "xb_plus": [4.74, 4.54], "xb_minus": [1.5, -1.4]}
+    cfg = with_changes(paper_config(), {"trajectory": {"radius": 1.5}, "regions": hand})  # κ a_h = 1.08 V < 1.5
     rep = preflight.check(cfg)
     bad = {f.check: f for f in rep.infeasible}
     assert "sensor" in bad and "leaves the reference region" in bad["sensor"].message
@@ -47,13 +48,15 @@ def test_a_trajectory_larger_than_its_regions_is_infeasible():
 
 
 def test_an_external_region_off_the_sensor_is_infeasible():
-    cfg = with_changes(paper_config(), {"regions": {"a": [2.5, 3.3]}})  # 3.12 + 2.5 > 5 V
+    cfg = with_changes(paper_config(), {"regions": {"x_E": [3.12, 1.57], "a": [2.5, 3.3], "xb_plus": [4.74, 4.54],
+                                                    "xb_minus": [1.5, -1.4]}})  # 3.12 + 2.5 > 5 V
     bad = {f.check: f for f in preflight.check(cfg).infeasible}
     assert "sensor" in bad and "leaves the sensor" in bad["sensor"].message
 
 
 def test_task_boundaries_outside_the_external_region_break_P0():
-    cfg = with_changes(paper_config(), {"regions": {"xb_plus": [4.95, 4.54]}})  # beyond x_E + a = 4.92 V
+    cfg = with_changes(paper_config(), {"regions": {"x_E": [3.12, 1.57], "a": [1.8, 3.3], "xb_plus": [4.95, 4.54],
+                                                    "xb_minus": [1.5, -1.4]}})  # beyond x_E + a = 4.92 V
     rep = preflight.check(cfg)
     bad = {f.check: f for f in rep.infeasible}
     assert "P0" in bad or "sensor" in bad, rep.text()
