@@ -289,23 +289,33 @@ def _images(cam, tips):
     return x, Z
 
 
+def _tips(known, q, tools) -> np.ndarray:
+    """The tip of every tool hypothesis (rows, m) with the arm at q: r + R_F p."""
+    r, R, _, _ = known.kinematics(q)
+    return r[None, :] + (R @ np.array(tools).T).T
+
+
+def _count(rep, check, bad, warning, ok):
+    """A warning when ``bad`` hypotheses fail the check, else ok (P2, P3)."""
+    if bad:
+        rep.add(check, "warning", warning)
+    else:
+        rep.add(check, "ok", ok)
+
+
 def _p3(rep, known, configs, tools, cameras, regions):
     total = bad = 0
     for q in configs:
-        r, R, _, _ = known.kinematics(q)
-        tips = r[None, :] + (R @ np.array(tools).T).T
+        tips = _tips(known, q, tools)
         for cam in cameras:
             x, Z = _images(cam, tips)
             for xi, zi in zip(x, Z):
                 total += 1
                 bad += not (zi > 0 and regions.f_E(xi) < 0.0)
-    if bad:
-        rep.add("P3", "warning", f"the flange in its box puts the tip outside the external region for {bad} of "
-                f"{total} (box point × tool × camera) hypotheses of the bounds: the image terms cannot pull there "
-                "(spec 8.4); the seek moves the box")
-    else:
-        rep.add("P3", "ok", f"the flange in its box puts the tip inside the external region for all {total} "
-                "hypotheses")
+    _count(rep, "P3", bad, f"the flange in its box puts the tip outside the external region for {bad} of {total} "
+           "(box point × tool × camera) hypotheses of the bounds: the image terms cannot pull there (spec 8.4); the "
+           "seek moves the box", f"the flange in its box puts the tip inside the external region for all {total} "
+           "hypotheses")
 
 
 def _p2(rep, known, tools, cameras, regions, box, plane_point, plane_normal, q_c, mask):
@@ -324,13 +334,10 @@ def _p2(rep, known, tools, cameras, regions, box, plane_point, plane_normal, q_c
                 q_prev = q
                 total += 1
                 bad += not box.contains(known.kinematics(q)[0])
-    if bad:
-        rep.add("P2", "warning", f"the tip reaches the reference region with the flange outside its box for {bad} "
-                f"of {total} (region point × tool × camera) hypotheses; the fade (cartesian.fade_s) removes the "
-                "Cartesian pull once the clock runs, so P2 is not needed after it (spec 8.5 d)")
-    else:
-        rep.add("P2", "ok", f"the reference region is reached only with the flange in its box, for all {total} "
-                "hypotheses")
+    _count(rep, "P2", bad, f"the tip reaches the reference region with the flange outside its box for {bad} of "
+           f"{total} (region point × tool × camera) hypotheses; the fade (cartesian.fade_s) removes the Cartesian "
+           "pull once the clock runs, so P2 is not needed after it (spec 8.5 d)",
+           f"the reference region is reached only with the flange in its box, for all {total} hypotheses")
 
 
 def _seek(rep, known, q0, q_c, box, tools, cameras, cameras_t, regions, seek_on, mask):
@@ -343,10 +350,9 @@ def _seek(rep, known, q0, q_c, box, tools, cameras, cameras_t, regions, seek_on,
     q = design.flange_configuration(known, settle, q_c, mask)
     if q is None:
         return
-    r, R, _, _ = known.kinematics(q)
+    tips = _tips(known, q, tools)
     need = []
     for cam, ct in zip(cameras, cameras_t):
-        tips = r[None, :] + (R @ np.array(tools).T).T
         x, Z = _images(cam, tips)
         for p, xi, zi in zip(tools, x, Z):
             if not (zi > 0 and regions.f_Er(xi) <= 0.0):
