@@ -8,13 +8,19 @@ bounds allow (:func:`rfc.design.seek_centres`: for every tool × camera hypothes
 the flange position that puts that tip on x_c), and the flange settles again. The
 seek ends
 
-* ``found``: the tip is seen inside the reference region (f_Er ≤ 0), where the
-  trajectory clock runs: the box stays where it is and vision takes over (the clock,
-  then the fade of spec 8.5 d);
+* ``found``: the tip has been seen well inside the reference region, where the
+  trajectory clock runs at least at half its rate (g(x) ≥ ½, f_Er ≤ −δ/2), for
+  ``settle_s`` without a break: the box stays where it is
+  and vision takes over (the clock, then the fade of spec 8.5 d). A tip that enters
+  the reference region while the box moves stops the box there; one that only passes
+  through it (it leaves again before ``settle_s``) does not end the seek, which
+  goes on from where the box stopped. (Robustness draw 127 once ended its seek
+  when the tip passed f_Er ≤ 0, then held it at the region's edge, where the clock
+  ran at 1.5 % of its rate and the fade never came: stalled for 47 s.)
 * ``exhausted``: every position was visited and the tip was never found: the run's
   outcome is ``never_entered`` and its reason says so.
 
-While the tip is seen but not yet in the reference region (in view outside the
+While the tip is seen but not yet well inside the reference region (in view outside the
 external region, where the image potentials are flat, or held where the pulls
 balance), a settled flange instead shifts the box by ``guide(x)``: the displacement on
 the motion plane between the nominal camera's back-projections of x and of x_c (a
@@ -67,6 +73,8 @@ class Seek:
         self.state = "settling"
         self.next = 0  # index of the next centre to visit
         self.settled_for = 0.0
+        self.interrupted = False
+        self.inside_for = 0.0  # s the tip has been seen in the reference region without a break
         self.r_prev = None
         self.path_m = 0.0
         self.found_s = None
@@ -87,21 +95,30 @@ class Seek:
         if not self.active:
             return False
         r = np.asarray(r, float)
-        if x is not None and self.regions.f_Er(x) <= 0.0:
+        inside = x is not None and self.regions.f_Er(x) <= -0.5 * self.regions.delta
+        self.inside_for = self.inside_for + self.dt if inside else 0.0
+        if self.inside_for >= self.settle_s:
             self.state = "found"
             self.found_s = t
             return False
         speed = 0.0 if self.r_prev is None else float(np.linalg.norm((r - self.r_prev)[self.mask])) / self.dt
         self.r_prev = r.copy()
+        if inside and self.state == "moving":  # stop the box where the tip came into the reference region
+            self.state = "settling"
+            self.settled_for = 0.0
+            self.interrupted = True  # if the tip leaves again, the box goes on to the same target
+            return False
         if self.state == "settling":
             self.settled_for = self.settled_for + self.dt if speed < self.settle_speed else 0.0
-            if self.settled_for < self.settle_s:
+            if self.settled_for < self.settle_s or inside:
                 return False
             if x is not None and self.guide is not None and self.guided < self.max_guided:
                 # seen, not yet in the reference region: shift the box by what the nominal camera says
                 # separates the tip from x_c on the plane (a Newton step with the nominal camera)
                 self.target = self.centre + np.where(self.mask, self.guide(x), 0.0)
                 self.guided += 1
+            elif self.interrupted:
+                pass  # on to the target the pass through the reference region interrupted
             elif self.next < len(self.centres):
                 self.target = self.centres[self.next]
                 self.next += 1
@@ -110,6 +127,7 @@ class Seek:
                 self.exhausted_s = t
                 return False
             self.state = "moving"
+            self.interrupted = False
         target = self.target
         d = target - self.centre
         dist = float(np.linalg.norm(d))

@@ -73,8 +73,10 @@ def test_exhausted_bounds_end_in_never_entered_with_the_reason(draw2):
 
 
 class _Regions:
+    delta = 0.5  # "well inside" is f_Er <= -delta/2 = -0.25
+
     def f_Er(self, x):
-        return -1.0 if x is not None and x[0] > 0 else 1.0
+        return x[1] if x[0] > 0 else 1.0
 
 
 def test_the_state_machine_settles_moves_and_gives_up():
@@ -88,5 +90,28 @@ def test_the_state_machine_settles_moves_and_gives_up():
         sk.update(0.02 + 0.001 * k, r, None)
     assert sk.state == "exhausted" and sk.visited == 1 and sk.path_m == pytest.approx(0.1)
     sk.reset()
-    sk.update(0.0, r, np.array([1.0, 0.0]))
-    assert sk.state == "found" and not sk.active
+    inside = np.array([1.0, -1.0])
+    for k in range(9):
+        sk.update(0.001 * k, r, inside)
+    assert sk.active  # seen well inside for 9 ms < settle_s: not yet found
+    sk.update(0.009, r, inside)
+    assert sk.state == "found" and not sk.active and sk.found_s == pytest.approx(0.009)
+
+
+def test_a_tip_that_passes_through_the_reference_region_stops_the_box_but_does_not_end_the_seek():
+    box = CartesianBox([0.0, 0.0, 0.0], [0.05, 0.05, 1.0], [1.0, 1.0, 0.0])
+    sk = Seek([np.array([0.1, 0.0, 0.0])], box.centre, box.half, box.mask, speed=0.1, settle_speed=0.01,
+              settle_s=0.01, dt=0.001, regions=_Regions())
+    r = np.zeros(3)
+    for k in range(20):
+        sk.update(0.001 * k, r, None)
+    assert sk.state == "moving"
+    c = sk.centre.copy()
+    assert not sk.update(0.02, r, np.array([1.0, -1.0]))  # well inside while moving: the box stops ...
+    assert sk.state == "settling" and np.array_equal(sk.centre, c)
+    for k in range(5):
+        sk.update(0.021 + 0.001 * k, r, np.array([1.0, -1.0]))
+    assert sk.active  # ... inside for 6 ms, then out again before settle_s: the seek goes on
+    moved = [sk.update(0.03 + 0.001 * k, r, np.array([1.0, -0.1])) for k in range(30)]  # seen, only at the edge
+    assert sk.state == "moving" and any(moved) and sk.active
+    assert np.array_equal(sk.target, [0.1, 0.0, 0.0])  # on to the interrupted target, not past it
