@@ -176,6 +176,7 @@ class Projection:
         self.eps = float(jacobian_margin)
         self.iterations = int(iterations)
         self._phi = np.empty(13)
+        self._work = np.empty(13 + 2 * kin.n_z)
         self._G = np.empty((3, 4))
         self._Yk = np.empty((2, kin.n_k))
 
@@ -183,15 +184,8 @@ class Projection:
         """Project θ̂_z (in place) onto φᵀθ_z ≥ ρ_Z φᵀθ̂_z(0); True if it moved."""
         if not self.on_z:
             return False
-        depth_features(r, R, self._phi)
-        f = self._phi[self.kin.idx_z]
-        zmin = self.depth_floor * float(f @ self.theta_z0)
-        gap = zmin - float(f @ theta_z)
-        if gap <= 0.0:
-            return False
-        Lf = self.L_z @ f
-        theta_z += Lf * (gap / float(f @ Lf))
-        return True
+        return bool(_project_depth(theta_z, np.asarray(r, float), np.asarray(R, float), self.kin.idx_z,
+                                   self.theta_z0, self.L_z, self.depth_floor, self._work))
 
     def jacobian_basis(self, x, R, Jr, Jw) -> np.ndarray:
         """A (n_k, 2, n): ∂Ĵ/∂θ_i for each base parameter i at image point x."""
@@ -213,6 +207,37 @@ class Projection:
         J = np.tensordot(np.asarray(theta_k, float), A, axes=1)
         M = J @ J0.T @ np.linalg.inv(J0 @ J0.T)
         return float(np.linalg.eigvalsh(0.5 * (M + M.T))[0])
+
+
+@njit(cache=True)
+def _project_depth(theta_z, r, R, idx_z, theta_z0, L_z, depth_floor, W):
+    """The depth projection of :meth:`Projection.depth` on θ_z (in place; one compiled
+    kernel, also called by the controller's step kernel); returns True if θ_z moved.
+    ``W``: work, at least 13 + 2 n_z."""
+    phi = W[:13]
+    depth_features(r, R, phi)
+    nz = idx_z.shape[0]
+    f = W[13:13 + nz]
+    z0 = 0.0
+    z = 0.0
+    for i in range(nz):
+        f[i] = phi[idx_z[i]]
+        z0 += f[i] * theta_z0[i]
+        z += f[i] * theta_z[i]
+    gap = depth_floor * z0 - z
+    if gap <= 0.0:
+        return False
+    Lf = W[13 + nz:13 + 2 * nz]
+    Lf[:] = 0.0
+    den = 0.0
+    for i in range(nz):
+        for j in range(nz):
+            Lf[i] += L_z[i, j] * f[j]
+        den += f[i] * Lf[i]
+    k = gap / den
+    for i in range(nz):
+        theta_z[i] += Lf[i] * k
+    return True
 
 
 @njit(cache=True)

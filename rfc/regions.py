@@ -46,10 +46,19 @@ def superellipse(x, centre, semi, n, grad):
 
 
 @njit(cache=True)
+def _superellipse_axis(xc, centre, semi, n):
+    """One axis of :func:`superellipse`: ((x_c − centre)/semi)^n and its derivative (no array)."""
+    d = (xc - centre) / semi
+    dn1 = d ** (n - 1)
+    return dn1 * d, n * dn1 / semi
+
+
+@njit(cache=True)
 def external_potential(x, xE, a, nE, kappa, kxE, N, grad):
     """P_E of eq. (12); writes ∂P_E/∂x of eq. (17) into ``grad``; returns P_E."""
-    gf = np.empty(2)
-    fE = superellipse(x, xE, a, nE, gf)
+    t0, gf0 = _superellipse_axis(x[0], xE[0], a[0], nE)
+    t1, gf1 = _superellipse_axis(x[1], xE[1], a[1], nE)
+    fE = -1.0 + t0 + t1  # superellipse(x, xE, a, nE), without its gradient array
     m = min(0.0, fE)
     u = min(0.0, m ** N - (kappa ** nE - 1.0) ** N)
     if u == 0.0 or m == 0.0:
@@ -57,8 +66,8 @@ def external_potential(x, xE, a, nE, kappa, kxE, N, grad):
         grad[1] = 0.0
     else:
         s = kxE * u ** (N - 1) * m ** (N - 1)
-        grad[0] = s * gf[0]
-        grad[1] = s * gf[1]
+        grad[0] = s * gf0
+        grad[1] = s * gf1
     return kxE / (N * N) * u ** N
 
 
@@ -130,14 +139,12 @@ def smoothstep5(u):
 @njit(cache=True)
 def weight(x, xE, a, nE, kappa, delta, grad):
     """w = σ(−f_Er(x)/δ) of (23); writes c = ∂w/∂x into ``grad``; returns w."""
-    semi = np.empty(2)
-    semi[0] = kappa * a[0]
-    semi[1] = kappa * a[1]
-    gf = np.empty(2)
-    fEr = superellipse(x, xE, semi, nE, gf)
+    t0, gf0 = _superellipse_axis(x[0], xE[0], kappa * a[0], nE)
+    t1, gf1 = _superellipse_axis(x[1], xE[1], kappa * a[1], nE)
+    fEr = -1.0 + t0 + t1  # superellipse(x, xE, κ a, nE) without arrays
     w, dw = smoothstep5(-fEr / delta)
-    grad[0] = -dw / delta * gf[0]
-    grad[1] = -dw / delta * gf[1]
+    grad[0] = -dw / delta * gf0
+    grad[1] = -dw / delta * gf1
     return w
 
 

@@ -102,6 +102,105 @@ def depth_features(r, R, phi):
 
 @njit(cache=True)
 def jacobian_estimate(x, R, Jr, Jw, thk_full, Jhat):
+    """Ĵ = E(x) Σ_k Θ̂_k Γ_k (2×n), the estimate with Ĵ q̇ = Y_k θ̂_k (eq. 22).
+
+    Column by column with scalars (no array allocated): for each column c,
+    M[i, c] = Σ_k Σ_j θ̂_{ijk} Γ_k[j, c] summed in the order k, then j.
+    """
+    n = Jr.shape[1]
+    for c in range(n):
+        w0 = Jw[0, c]
+        w1 = Jw[1, c]
+        w2 = Jw[2, c]
+        m0 = 0.0
+        m1 = 0.0
+        m2 = 0.0
+        for k in range(4):
+            if k == 0:
+                g0 = Jr[0, c]
+                g1 = Jr[1, c]
+                g2 = Jr[2, c]
+            else:
+                e0 = R[0, k - 1]
+                e1 = R[1, k - 1]
+                e2 = R[2, k - 1]
+                # Γ_k = −[e]× J_ω: column c of −[e]× J_ω
+                g0 = -(e1 * w2 - e2 * w1)
+                g1 = -(e2 * w0 - e0 * w2)
+                g2 = -(e0 * w1 - e1 * w0)
+            for i in range(3):
+                for j in range(3):
+                    th = thk_full[12 * i + 4 * j + k]
+                    if th != 0.0:
+                        gj = g0 if j == 0 else (g1 if j == 1 else g2)
+                        if i == 0:
+                            m0 += th * gj
+                        elif i == 1:
+                            m1 += th * gj
+                        else:
+                            m2 += th * gj
+        Jhat[0, c] = m0 - x[0] * m2
+        Jhat[1, c] = m1 - x[1] * m2
+
+
+@njit(cache=True)
+def tip_velocity_basis(R, Jr, Jw, qd, G):
+    """G(q, q̇) of spec section 3 into ``G`` (3×4): ṙ_t = G p̄."""
+    n = qd.shape[0]
+    w0 = 0.0
+    w1 = 0.0
+    w2 = 0.0
+    for j in range(3):
+        s = 0.0
+        for c in range(n):
+            s += Jr[j, c] * qd[c]
+        G[j, 0] = s
+    for c in range(n):
+        w0 += Jw[0, c] * qd[c]
+        w1 += Jw[1, c] * qd[c]
+        w2 += Jw[2, c] * qd[c]
+    for k in range(3):
+        e0 = R[0, k]
+        e1 = R[1, k]
+        e2 = R[2, k]
+        G[0, k + 1] = w1 * e2 - w2 * e1
+        G[1, k + 1] = w2 * e0 - w0 * e2
+        G[2, k + 1] = w0 * e1 - w1 * e0
+
+
+@njit(cache=True)
+def kinematic_regressor(x, G, idx, Yk):
+    """Y_k (2 × len(idx)) of eq. (7) restricted to the base columns ``idx``."""
+    for col in range(idx.shape[0]):
+        full = idx[col]
+        i = full // 12
+        rem = full - 12 * i
+        j = rem // 4
+        k = rem - 4 * j
+        g = G[j, k]
+        if i == 0:
+            Yk[0, col] = g
+            Yk[1, col] = 0.0
+        elif i == 1:
+            Yk[0, col] = 0.0
+            Yk[1, col] = g
+        else:
+            Yk[0, col] = -x[0] * g
+            Yk[1, col] = -x[1] * g
+
+
+@njit(cache=True)
+def depth_features(r, R, phi):
+    """φ(q) = vec([p_F | R_F]) ⊕ 1 (13,), so Z = φᵀ θ_z (spec section 3)."""
+    for j in range(3):
+        phi[4 * j] = r[j]
+        for k in range(3):
+            phi[4 * j + k + 1] = R[j, k]
+    phi[12] = 1.0
+
+
+@njit(cache=True)
+def jacobian_estimate(x, R, Jr, Jw, thk_full, Jhat):
     """Ĵ = E(x) Σ_k Θ̂_k Γ_k (2×n), the estimate with Ĵ q̇ = Y_k θ̂_k (eq. 22)."""
     n = Jr.shape[1]
     # M = Σ_k Θ̂_k Γ_k  (3×n)

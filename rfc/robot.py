@@ -559,9 +559,14 @@ class RobotModel:
         separate forward-kinematics call. The arrays are fresh (not overwritten by a
         later call); ``J_r`` and ``J_ω`` are views of one 6×nv array.
         """
-        J = pin.computeFrameJacobian(self.model, self._data, q, self.flange_id, _LWA)
-        H = self._oMf_flange.homogeneous
+        J, H = self.flange_jacobian(q)
         return H[:3, 3], H[:3, :3], J[:3], J[3:]
+
+    def flange_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(J, H)``: the flange's 6×nv ``LOCAL_WORLD_ALIGNED`` Jacobian (linear rows first)
+        and its 4×4 pose ``H`` (rotation ``H[:3, :3]``, position ``H[:3, 3]``), both fresh
+        arrays: :meth:`kinematics` without the four slices (the controller's hot path)."""
+        return pin.computeFrameJacobian(self.model, self._data, q, self.flange_id, _LWA), self._oMf_flange.homogeneous
 
     def frame_position(self, q: np.ndarray, frame_name: str) -> np.ndarray:
         """World position (m, shape (3,)) of frame ``frame_name`` at configuration q (rad).
@@ -655,6 +660,15 @@ class RobotModel:
         Y *= 2.0
         Y -= R(self.model, self._data, q, b, a_r)
         return Y
+
+    def torque_regressors(self, q: np.ndarray, a: np.ndarray, b: np.ndarray, a_r: np.ndarray
+                          ) -> tuple[np.ndarray, np.ndarray]:
+        """The two Pinocchio calls of :meth:`regressor` without the arithmetic around them:
+        ``(R(q, a, a_r), R(q, b, a_r))`` with ``a = (q̇ + q̇_r)/(2√2)``, ``b = (q̇ − q̇_r)/2``
+        given by the caller, so that Y_d = 2 R₁ − R₂ (fresh arrays; the controller's kernel
+        forms Y_d)."""
+        R = pin.computeJointTorqueRegressor
+        return R(self.model, self._data, q, a, a_r), R(self.model, self._data, q, b, a_r)
 
     # ------------------------------------------------------------------ base parameters
     def random_state(
