@@ -56,6 +56,7 @@ from dataclasses import dataclass
 from typing import Any, Sequence
 
 import numpy as np
+from numba import njit
 
 from .errors import ConfigError
 
@@ -140,6 +141,88 @@ def _rotation_about(axis: np.ndarray, angle: float) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- camera
+
+
+@njit(cache=True)
+def _project_rows(Pf, pts, x, Z):
+    """PinholeCamera.project of each row of ``pts`` into ``x``, ``Z`` (the same operations in the same order)."""
+    P00, P01, P02, P03, P10, P11, P12, P13, P20, P21, P22, P23 = (Pf[0], Pf[1], Pf[2], Pf[3], Pf[4], Pf[5],
+                                                                  Pf[6], Pf[7], Pf[8], Pf[9], Pf[10], Pf[11])
+    for i in range(pts.shape[0]):
+        px = pts[i, 0]
+        py = pts[i, 1]
+        pz = pts[i, 2]
+        z = P20 * px + P21 * py + P22 * pz + P23
+        Z[i] = z
+        if z != 0.0:
+            x[i, 0] = (P00 * px + P01 * py + P02 * pz + P03) / z
+            x[i, 1] = (P10 * px + P11 * py + P12 * pz + P13) / z
+        else:
+            x[i, 0] = np.nan
+            x[i, 1] = np.nan
+
+
+# the sensor's state vector (CameraSensor._st) and constants (CameraSensor._C)
+_ST_HAS_PREV, _ST_PREV_T, _ST_PREV_U, _ST_PREV_V, _ST_YU, _ST_YV, _ST_NOISE_I = range(7)
+_C_BOUNDS, _C_EXACT, _C_STD, _C_TAU = 12, 16, 17, 18
+
+
+@njit(cache=True)
+def _take_sample(C, st, t, p, v, have_v, noise, out):
+    """One sample of :class:`CameraSensor` (see :meth:`CameraSensor.sample`): 1 and
+    out = [u, v, u̇, v̇] when the tip is seen, 0 when not, 3 when ``velocity="exact"``
+    needs the tip velocity and none was given. Python's float arithmetic, in the same order."""
+    px = p[0]
+    py = p[1]
+    pz = p[2]
+    Z = C[8] * px + C[9] * py + C[10] * pz + C[11]
+    if Z <= 0.0:
+        st[_ST_HAS_PREV] = 0.0
+        return 0
+    u = (C[0] * px + C[1] * py + C[2] * pz + C[3]) / Z
+    w = (C[4] * px + C[5] * py + C[6] * pz + C[7]) / Z
+    if not (C[_C_BOUNDS] <= u <= C[_C_BOUNDS + 1] and C[_C_BOUNDS + 2] <= w <= C[_C_BOUNDS + 3]):
+        st[_ST_HAS_PREV] = 0.0
+        return 0
+    exact = C[_C_EXACT] != 0.0
+    du = 0.0
+    dv = 0.0
+    if exact:
+        if not have_v:
+            return 3
+        vx = v[0]
+        vy = v[1]
+        vz = v[2]
+        c = C[8] * vx + C[9] * vy + C[10] * vz
+        du = (C[0] * vx + C[1] * vy + C[2] * vz - u * c) / Z
+        dv = (C[4] * vx + C[5] * vy + C[6] * vz - w * c) / Z
+    std = C[_C_STD]
+    if std > 0.0:
+        i = int(st[_ST_NOISE_I])
+        st[_ST_NOISE_I] = i + 2
+        u += std * noise[i]
+        w += std * noise[i + 1]
+    if not exact:
+        if st[_ST_HAS_PREV] == 0.0:
+            st[_ST_YU] = 0.0
+            st[_ST_YV] = 0.0
+        else:
+            dt = t - st[_ST_PREV_T]
+            tau = C[_C_TAU]
+            a = 1.0 - np.exp(-dt / tau) if tau > 0.0 else 1.0
+            st[_ST_YU] += a * ((u - st[_ST_PREV_U]) / dt - st[_ST_YU])
+            st[_ST_YV] += a * ((w - st[_ST_PREV_V]) / dt - st[_ST_YV])
+        st[_ST_HAS_PREV] = 1.0
+        st[_ST_PREV_T] = t
+        st[_ST_PREV_U] = u
+        st[_ST_PREV_V] = w
+        du = st[_ST_YU]
+        dv = st[_ST_YV]
+    out[0] = u
+    out[1] = w
+    out[2] = du
+    out[3] = dv
+    return 1
 
 
 @dataclass(frozen=True, eq=False)
@@ -290,6 +373,16 @@ class PinholeCamera:
             x[1] = (P10 * px + P11 * py + P12 * pz + P13) / Z
         else:
             x[:] = np.nan
+        return x, Z
+
+    def project_each(self, points) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`project` of each row of ``points`` (N, 3), in one compiled loop with the same
+        arithmetic (so the same bits): x (N, 2), Z (N,). :meth:`project_points` is the
+        matrix form, equal to round-off."""
+        pts = np.ascontiguousarray(points, dtype=float).reshape(-1, 3)
+        x = np.empty((len(pts), 2))
+        Z = np.empty(len(pts))
+        _project_rows(np.array(self._Pf), pts, x, Z)
         return x, Z
 
     def project_points(self, points) -> tuple[np.ndarray, np.ndarray]:
@@ -631,6 +724,7 @@ class Measurement:
 _VELOCITY_MODES = ("exact", "filtered")
 _NOISE_BLOCK = 4096  # standard normals drawn at a time (pairs of 2048 samples)
 _ROUND_OFF = 1e-6  # fraction of a sample period forgiven when comparing times
+_PENDING = object()  # the held sample came from sample_into: its Measurement is made when asked
 
 
 class CameraSensor:
@@ -694,33 +788,36 @@ class CameraSensor:
         if self.velocity_filter_s < 0.0:
             raise ConfigError("velocity_filter_s", velocity_filter_s, tau_allowed)
         self._exact = velocity == "exact"
-        self._Pf = camera._Pf  # hot path: skip one attribute lookup per sample
+        self._Pf = camera._Pf
         self._sensor = camera.sensor
+        # the constants of _take_sample: Π row-major, the sensor bounds, exact, noise_std, filter τ
+        self._C = np.array(camera._Pf + tuple(camera.sensor) + (float(self._exact), self.noise_std,
+                                                                self.velocity_filter_s))
+        self._out = np.empty(4)
+        self._no_v = np.zeros(3)
         self.reset()
 
     def reset(self) -> None:
         """Forget every sample and restart the noise stream from ``seed``."""
         self._rng = np.random.default_rng(self.seed)
-        self._noise: list[float] = []
-        self._noise_i = 0
+        self._noise = np.zeros(0)  # a block of standard normals, consumed in pairs (index in _st)
         self._s_next = -math.inf  # next sample instant, in sample periods
         self._held: Measurement | None = None
-        self._prev: tuple[float, float, float] | None = None  # (t, u, v) of last sample in view
-        self._yu = 0.0
-        self._yv = 0.0
+        self._seen = False  # whether the held sample sees the tip
+        # has_prev, (t, u, v) of the last sample in view, the filter state (u̇, v̇), the noise index
+        self._st = np.zeros(7)
 
     @property
     def last(self) -> Measurement | None:
         """The measurement currently held (what :meth:`sample` returns between instants)."""
+        if self._held is _PENDING:  # sampled by sample_into: make the Measurement once
+            out, t = self._reading
+            x = out[:2].copy()
+            x.setflags(write=False)
+            xd = out[2:].copy()
+            xd.setflags(write=False)
+            self._held = Measurement(x, xd, t)
         return self._held
-
-    def _normals(self) -> tuple[float, float]:
-        i = self._noise_i
-        if i >= len(self._noise):
-            self._noise = self._rng.standard_normal(_NOISE_BLOCK).tolist()
-            i = 0
-        self._noise_i = i + 2
-        return self._noise[i], self._noise[i + 1]
 
     def sample(self, t: float, p, v=None) -> Measurement | None:
         """The camera's output at simulation time ``t`` (s) for the true tip ``p``.
@@ -733,50 +830,59 @@ class CameraSensor:
         """
         s = t * self.rate_hz
         if s < self._s_next:
-            return self._held
-        self._s_next = math.floor(s + _ROUND_OFF) + 1.0 - _ROUND_OFF
-
-        px, py, pz = p.tolist() if type(p) is np.ndarray else map(float, p)
-        P00, P01, P02, P03, P10, P11, P12, P13, P20, P21, P22, P23 = self._Pf
-        Z = P20 * px + P21 * py + P22 * pz + P23
-        if Z <= 0.0:
-            self._held = self._prev = None
+            return self.last
+        r = self._take(t, s, p, v)
+        self._seen = r is not None
+        if r is None:
+            self._held = None
             return None
-        u = (P00 * px + P01 * py + P02 * pz + P03) / Z
-        w = (P10 * px + P11 * py + P12 * pz + P13) / Z
-        u_min, u_max, v_min, v_max = self._sensor
-        if not (u_min <= u <= u_max and v_min <= w <= v_max):
-            self._held = self._prev = None
-            return None
-
-        if self._exact:
-            if v is None:
-                raise ConfigError("v", v, "the tip velocity (3,) in m/s when velocity='exact'")
-            vx, vy, vz = v.tolist() if type(v) is np.ndarray else map(float, v)
-            c = P20 * vx + P21 * vy + P22 * vz
-            du = (P00 * vx + P01 * vy + P02 * vz - u * c) / Z
-            dv = (P10 * vx + P11 * vy + P12 * vz - w * c) / Z
-        if self.noise_std > 0.0:
-            nu, nv = self._normals()
-            u += self.noise_std * nu
-            w += self.noise_std * nv
-        if not self._exact:
-            prev = self._prev
-            if prev is None:
-                self._yu = self._yv = 0.0
-            else:
-                dt = t - prev[0]
-                tau = self.velocity_filter_s
-                a = 1.0 - math.exp(-dt / tau) if tau > 0.0 else 1.0
-                self._yu += a * ((u - prev[1]) / dt - self._yu)
-                self._yv += a * ((w - prev[2]) / dt - self._yv)
-            self._prev = (t, u, w)
-            du, dv = self._yu, self._yv
-
-        x = np.array((u, w))
+        x = r[:2].copy()
         x.setflags(write=False)
-        xd = np.array((du, dv))
+        xd = r[2:].copy()
         xd.setflags(write=False)
         m = Measurement(x, xd, t)
         self._held = m
         return m
+
+    def sample_into(self, t: float, p, v, out: np.ndarray) -> bool:
+        """:meth:`sample` without a :class:`Measurement`: True when the held sample sees the tip.
+
+        At a sample instant where the tip is seen, writes [x, ẋ] into ``out`` (4,); otherwise
+        leaves ``out`` as it was (the simulation passes the same array every step, so it holds
+        the last sample; leave it unchanged in between). The same stream of samples, noise and
+        filter states as :meth:`sample`; :attr:`last` makes the :class:`Measurement` when asked.
+        """
+        s = t * self.rate_hz
+        if s < self._s_next:
+            return self._seen
+        if self._take(t, s, p, v, out) is None:
+            self._held = None
+            self._seen = False
+            return False
+        self._reading = (out, t)  # the held sample stays in out (the caller leaves it alone)
+        self._held = _PENDING
+        self._seen = True
+        return True
+
+    def _take(self, t: float, s: float, p, v, out: np.ndarray | None = None) -> np.ndarray | None:
+        """A new sample at ``t`` (``s`` = t · rate) by :func:`_take_sample`: ``out`` (4,) =
+        (u, v, u̇, v̇), or None when the tip is not seen."""
+        self._s_next = math.floor(s + _ROUND_OFF) + 1.0 - _ROUND_OFF
+        st = self._st
+        if self.noise_std > 0.0 and st[_ST_NOISE_I] >= self._noise.size:
+            self._noise = self._rng.standard_normal(_NOISE_BLOCK)  # the same stream, drawn a block at a time
+            st[_ST_NOISE_I] = 0.0
+        if type(p) is not np.ndarray or p.dtype != np.float64:
+            p = np.asarray(p, dtype=float)
+        have_v = v is not None
+        if not have_v:
+            v = self._no_v
+        elif type(v) is not np.ndarray or v.dtype != np.float64:
+            v = np.asarray(v, dtype=float)
+        out = self._out if out is None else out
+        code = _take_sample(self._C, st, t, p, v, have_v, self._noise, out)
+        if code == 1:
+            return out
+        if code == 3:
+            raise ConfigError("v", None, "the tip velocity (3,) in m/s when velocity='exact'")
+        return None

@@ -62,6 +62,7 @@ from numba import njit
 
 from .errors import ConfigError, DepthEstimateError, SingularJacobianError
 from .regions import cartesian_potential, external_potential, smoothstep5, task_potential, task_ratio, weight
+from .adaptation import _jacobian_basis, _project_depth, _project_jacobian
 from .regressors import depth_features, gram2, jacobian_estimate, kinematic_regressor, tip_velocity_basis
 
 # layout of the packed parameter vector P
@@ -74,7 +75,12 @@ _JTOL = 26
 _BTOL = 27
 _REF = 28  # 0: the trajectory clock, 1: the paper's law
 _PS = 29  # 3 entries: P_s of the bounded Cartesian potential (0: the paper's)
-_NP = 32
+# the rest of one step (the step kernels, :func:`control_step_pre` / :func:`control_step_post`)
+_TR_RADIUS, _TR_OMEGA, _TR_PHASE = 32, 33, 34  # the circle x_v(t) of the trajectory
+_TW, _TC, _DT, _QRF = 35, 36, 37, 38  # T_w, T_c (fade_s), dt, qr_dd_filter_s
+_FILTERED = 39  # 1: the "filtered" q̂¨_r (the kernel), 0: "exact" (Python, around the kernel)
+_PR_ON, _PR_K, _PR_Z, _PR_EPS, _PR_FLOOR, _PR_IT = 40, 41, 42, 43, 44, 45  # the projection
+_NP = 46  # after _NP: the matrices and vectors listed in RegionalController._pack
 
 REFERENCES = ("clock", "paper")
 
@@ -88,17 +94,32 @@ MODE_VISION = 2  # bit: the image term Δε_x is non-zero
 
 STATUS_OK, STATUS_SINGULAR_J, STATUS_DEPTH, STATUS_SINGULAR_B = 0, 1, 2, 3
 
+_INV_2SQRT2 = 0.5 / np.sqrt(2.0)  # as rfc.robot's regressor
+_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+# the int vector I of the step kernels: sizes, then offsets into S (state) and P (matrices), then indices
+_I_N, _I_ND, _I_NK, _I_NZ, _I_NREG, _I_NE = 0, 1, 2, 3, 4, 5
+_S_THD, _S_THK, _S_THZ, _S_CLOCK = 6, 7, 8, 9  # the "pre" record: the estimates and ϑ before a step
+_S_DIAG, _S_R, _S_RATE, _S_FADE, _S_DISS, _S_PROJK, _S_PROJZ, _S_SHAT, _S_QRD, _S_TAU = range(10, 20)  # "post"
+_S_THKF, _S_THZF, _S_QRDD, _S_QRDP, _S_TAUA, _S_DTHK, _S_DTHZ, _S_XV, _S_ROT, _S_VA, _S_VB = range(20, 31)
+_S_DFADE, _S_PSTEPS, _S_HAVEPREV, _S_DETPREV, _S_HAVEDET = range(31, 36)
+_S_QD, _S_J6, _S_M, _S_WORK = range(36, 40)  # copies of this step's q̇, flange Jacobian, [x, ẋ]; work array
+_P_LK, _P_LZ, _P_LD, _P_KS, _P_THK0F, _P_PLK, _P_PLZ, _P_PTHK0, _P_PTHZ0 = range(40, 49)
+_I_IDXK, _I_IDXZ, _I_IDXD = 49, 50, 51
+_NI = 52
+
 
 @njit(cache=True)
 def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, idx_k, idx_z,
-                 Lk, Lz, ar, qr_d, tau_a, dthk, dthz, diag):
+                 Lk, Lz, ar, qr_d, tau_a, dthk, dthz, diag, W):
     """Everything of eq. (22)–(31) except the Y_d terms; returns a status code.
 
     ``xv`` (4,): for the paper's law [x_v(t), ẋ_v(t)]; for the clock
     [x_d − x_c, dx_d/dϑ]. ``ar`` is ᾱ_r, α_r times the fade factor. ``thk0`` is
     θ̂_k(0) embedded (the nominal Ĵ₀ for the projection's margin).
 
-    Writes q̂˙_r into ``qr_d``, τ_a = −Bᵀ k_p u (without −K_s ŝ and Y_d θ̂_d) into
+    ``W``: a work array of at least 26 + 12 n entries (the kernel allocates only for the
+    adaptation's Y_k). Writes q̂˙_r into ``qr_d``, τ_a = −Bᵀ k_p u (without −K_s ŝ and Y_d θ̂_d) into
     ``tau_a``, θ̂˙_k, θ̂˙_z (base coordinates) into ``dthk``, ``dthz`` and the
     diagnostics (w, x_d, Ẑ, feedback mode, conditioning of Ĵ, Δε_x, Δε_r, x̂˙, det B,
     the clock rate g(x), P_C, ‖u‖², λ_min(sym(Ĵ Ĵ₀⁺))) into ``diag``.
@@ -108,10 +129,14 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
     ax = P[_AX]
     clock = P[_REF] == 0.0
     # Cartesian term, eq. (19)–(21)
-    dEr = np.empty(3)
+    wo = 0  # the work array W (at least 26 + 12 n): no allocation on this path
+    dEr = W[wo:wo + 3]
+    wo += 3
     PC = cartesian_potential(r, P[_RC:_RC + 3], P[_HALF:_HALF + 3], P[_MASK:_MASK + 3], N, P[_PS:_PS + 3], dEr)
     diag[D_PC] = PC
-    JrT_dEr = np.zeros(n)
+    JrT_dEr = W[wo:wo + n]
+    wo += n
+    JrT_dEr[:] = 0.0
     for c in range(n):
         JrT_dEr[c] = Jr[0, c] * dEr[0] + Jr[1, c] * dEr[1] + Jr[2, c] * dEr[2]
     mode = 0.0
@@ -152,9 +177,11 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
         return STATUS_OK
 
     # estimates Ĵ, Ẑ (22)
-    J = np.empty((2, n))
+    J = W[wo:wo + 2 * n].reshape((2, n))
+    wo += 2 * n
     jacobian_estimate(x, R, Jr, Jw, thk, J)
-    phi = np.empty(13)
+    phi = W[wo:wo + 13]
+    wo += 13
     depth_features(r, R, phi)
     Zh = 0.0
     for c in range(13):
@@ -176,12 +203,14 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
     i00 = g11 / det
     i01 = -g01 / det
     i11 = g00 / det
-    Jp = np.empty((n, 2))
+    Jp = W[wo:wo + 2 * n].reshape((n, 2))
+    wo += 2 * n
     for c in range(n):
         Jp[c, 0] = J[0, c] * i00 + J[1, c] * i01
         Jp[c, 1] = J[0, c] * i01 + J[1, c] * i11
     # margin of the projection: λ_min of sym(Ĵ Ĵ₀⁺), Ĵ₀ the nominal estimate
-    J0 = np.empty((2, n))
+    J0 = W[wo:wo + 2 * n].reshape((2, n))
+    wo += 2 * n
     jacobian_estimate(x, R, Jr, Jw, thk0, J0)
     h00, h01, h11 = gram2(J0)
     hdet = h00 * h11 - h01 * h01
@@ -215,10 +244,12 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
     diag[D_XHATD] = xh0
     diag[D_XHATD + 1] = xh1
     # weight, clock rate and desired trajectory (23)
-    cw = np.empty(2)
+    cw = W[wo:wo + 2]
+    wo += 2
     g = weight(x, P[_XE:_XE + 2], P[_A:_A + 2], nE, P[_KAPPA], P[_DELTA], cw)
     diag[D_G] = g
-    xd = np.empty(2)
+    xd = W[wo:wo + 2]
+    wo += 2
     if clock:
         xd[0] = P[_XC] + xv[0]
         xd[1] = P[_XC + 1] + xv[1]
@@ -229,8 +260,9 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
     diag[D_XD] = xd[0]
     diag[D_XD + 1] = xd[1]
     # image region error Δε_x (16)–(18)
-    gT = np.empty(2)
-    gE = np.empty(2)
+    gT = W[wo:wo + 2]
+    gE = W[wo + 2:wo + 4]
+    wo += 4
     task_potential(x, xd, P[_XBP:_XBP + 2], P[_XBM:_XBM + 2], P[_KT], N, gT)
     external_potential(x, P[_XE:_XE + 2], P[_A:_A + 2], nE, P[_KAPPA], P[_KXE], N, gE)
     de0 = gT[0] + gE[0]
@@ -241,10 +273,14 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
         mode += MODE_VISION
     diag[D_MODE] = mode
     # (24): S; clock: ẋ_a = S g dx_d/dϑ, B = I. Paper: ẋ_f = w S ẋ_v, A = S x_v cᵀ = a cᵀ
-    S = np.empty(2)
+    S = W[wo:wo + 2]
+    wo += 2
     task_ratio(x, xd, P[_XBP:_XBP + 2], P[_XBM:_XBM + 2], S)
-    beta = np.zeros(n)
-    gam = np.zeros(n)
+    beta = W[wo:wo + n]
+    gam = W[wo + n:wo + 2 * n]
+    wo += 2 * n
+    beta[:] = 0.0
+    gam[:] = 0.0
     if clock:
         xf0 = S[0] * g * xv[2]
         xf1 = S[1] * g * xv[3]
@@ -265,8 +301,9 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
     if not abs(one_m) > P[_BTOL]:
         return STATUS_SINGULAR_B
     # y = Ĵ⁺ Ẑ ẋ_f − α_x Ĵᵀ Ẑ⁻¹ Δε_x − ᾱ_r J_rᵀ Δε_r
-    y = np.empty(n)
-    JT_dEx = np.empty(n)
+    y = W[wo:wo + n]
+    JT_dEx = W[wo + n:wo + 2 * n]
+    wo += 2 * n
     for c in range(n):
         JT_dEx[c] = (J[0, c] * de0 + J[1, c] * de1) / Zh
         y[c] = Zh * (Jp[c, 0] * xf0 + Jp[c, 1] * xf1) - ax * JT_dEx[c] - ar * JrT_dEr[c]
@@ -279,7 +316,7 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
         qr_d[c] = y[c] + beta[c] * gy
     # τ_a = −Bᵀ k_p u, u = α_x Ĵᵀ Ẑ⁻¹ Δε_x + ᾱ_r J_rᵀ Δε_r;  Bᵀ u = u − γ (βᵀ u)
     bu = 0.0
-    u = np.empty(n)
+    u = W[wo:wo + n]
     u2 = 0.0
     for c in range(n):
         u[c] = ax * JT_dEx[c] + ar * JrT_dEr[c]
@@ -312,6 +349,277 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
             s += Lz[c, d] * phi[idx_z[d]]
         dthz[c] = -s * xe
     return STATUS_OK
+
+
+@njit(cache=True)
+def trajectory_input(P, t, theta, out):
+    """The trajectory input of :func:`control_core` into ``out`` (4,); returns the weight w.
+
+    Clock: τ_v = max(0, ϑ − T_c), w = σ(τ_v/T_w),
+    out = [w x_v(τ_v), σ′(τ_v/T_w) x_v(τ_v)/T_w + w ẋ_v(τ_v)] = [x_d − x_c, dx_d/dϑ].
+    Paper: out = [x_v(t), ẋ_v(t)] (the kernel applies w(x)); returns NaN.
+    x_v is the circle of :class:`rfc.trajectory.CircleTrajectory` (P[_TR_*]).
+    """
+    rad = P[_TR_RADIUS]
+    om = P[_TR_OMEGA]
+    if P[_REF] != 0.0:
+        a = om * t + P[_TR_PHASE]
+        c = np.cos(a) * rad
+        s = np.sin(a) * rad
+        out[0] = c
+        out[1] = s
+        out[2] = -om * s
+        out[3] = om * c
+        return np.nan
+    tv = theta - P[_TC]
+    if tv <= 0.0:
+        out[:] = 0.0
+        return 0.0
+    a = om * tv + P[_TR_PHASE]
+    c = np.cos(a) * rad
+    s = np.sin(a) * rad
+    x2 = -om * s
+    x3 = om * c
+    w, dw = smoothstep5(tv / P[_TW])
+    dw /= P[_TW]
+    out[0] = w * c
+    out[1] = w * s
+    out[2] = dw * c + w * x2
+    out[3] = dw * s + w * x3
+    return w
+
+
+@njit(cache=True)
+def fade_pair(P, theta):
+    """(1 − σ(ϑ/T_c), d/dϑ of it); (1, 0) without a fade."""
+    Tc = P[_TC]
+    if Tc <= 0.0:
+        return 1.0, 0.0
+    sg, dsg = smoothstep5(theta / Tc)
+    return 1.0 - sg, -dsg / Tc
+
+
+@njit(cache=True)
+def control_step_pre(P, I, S, t, qd, J6, H, m, seen, main):
+    """The first half of a control step, up to the Slotine–Li regressor: returns a status code.
+
+    The controller's state lives in ``S`` (offsets in ``I``; :class:`RegionalController`
+    names its parts). ``J6``, ``H``: the flange Jacobian and pose at q
+    (:meth:`rfc.robot.RobotModel.flange_jacobian`); ``m`` = [x, ẋ] the measurement (ignored
+    when not ``seen``). q̇, J and m are copied into S for :func:`control_step_post`. In order:
+    the clock's restart when the
+    tip is lost after the fade, the trajectory input and the fade at ϑ, :func:`control_core`
+    with ᾱ_r = α_r (1 − σ(ϑ/T_c)). With ``main`` (not for the perturbed evaluations of the
+    "exact" q̂¨_r) also: the paper law's det B sign check, the clock rate ϑ̇, the filtered
+    q̂¨_r and the two regressor velocities (q̇ + q̂˙_r)/(2√2), (q̇ − q̂˙_r)/2.
+    """
+    n = I[_I_N]
+    nk = I[_I_NK]
+    nz = I[_I_NZ]
+    clock_law = P[_REF] == 0.0
+    Tc = P[_TC]
+    ck = I[_S_CLOCK]
+    if main and not seen and clock_law and Tc > 0.0 and S[ck] > Tc:
+        S[ck] = Tc  # the tip left after the fade: restart the trajectory (V unchanged)
+    theta = S[ck]
+    o = I[_S_QD]
+    S[o:o + n] = qd
+    qd = S[o:o + n]
+    o = I[_S_J6]
+    J = S[o:o + 6 * n].reshape((6, n))
+    J[:, :] = J6
+    o = I[_S_M]
+    S[o:o + 4] = m
+    x = S[o:o + 2]
+    xdot = S[o + 2:o + 4]
+    xv = S[I[_S_XV]:I[_S_XV] + 4]
+    w = trajectory_input(P, t, theta, xv)
+    fade, dfade = fade_pair(P, theta)
+    o = I[_S_R]
+    r = S[o:o + 3]
+    o = I[_S_ROT]
+    R = S[o:o + 9].reshape((3, 3))
+    for i in range(3):
+        r[i] = H[i, 3]
+        for j in range(3):
+            R[i, j] = H[i, j]
+    diag = S[I[_S_DIAG]:I[_S_DIAG] + N_DIAG]
+    qr_d = S[I[_S_QRD]:I[_S_QRD] + n]
+    o = I[_P_LK]
+    Lk = P[o:o + nk * nk].reshape((nk, nk))
+    o = I[_P_LZ]
+    Lz = P[o:o + nz * nz].reshape((nz, nz))
+    idx_k = I[I[_I_IDXK]:I[_I_IDXK] + nk]
+    idx_z = I[I[_I_IDXZ]:I[_I_IDXZ] + nz]
+    status = control_core(P, I[_I_NREG], I[_I_NE], xv, qd, r, R, J[:3], J[3:], seen, x, xdot,
+                          S[I[_S_THKF]:I[_S_THKF] + 36], S[I[_S_THZF]:I[_S_THZF] + 13],
+                          P[I[_P_THK0F]:I[_P_THK0F] + 36], idx_k, idx_z, Lk, Lz, P[_AR] * fade, qr_d,
+                          S[I[_S_TAUA]:I[_S_TAUA] + n], S[I[_S_DTHK]:I[_S_DTHK] + nk],
+                          S[I[_S_DTHZ]:I[_S_DTHZ] + nz], diag, S[I[_S_WORK]:I[_S_WORK] + 26 + 12 * n])
+    if clock_law:
+        diag[D_W] = w
+    if not main:
+        return status
+    if status == STATUS_OK and seen and not clock_law:
+        det = diag[D_BMARGIN]
+        if S[I[_S_HAVEDET]] != 0.0 and det * S[I[_S_DETPREV]] < 0.0:  # det B crossed zero
+            status = STATUS_SINGULAR_B
+        S[I[_S_DETPREV]] = det
+        S[I[_S_HAVEDET]] = 1.0
+    elif not seen:
+        S[I[_S_HAVEDET]] = 0.0
+    if status != STATUS_OK:
+        return status
+    # ϑ̇ at this step: g(x) in view; out of view after the fade, rewind at rate 1
+    if seen:
+        rate = diag[D_G]
+    elif Tc > 0.0 and S[ck] > 0.0:
+        rate = -1.0
+    else:
+        rate = 0.0
+    S[I[_S_RATE]] = rate
+    S[I[_S_FADE]] = fade
+    S[I[_S_DFADE]] = dfade
+    if P[_FILTERED] != 0.0:
+        qr_dd = S[I[_S_QRDD]:I[_S_QRDD] + n]
+        prev = S[I[_S_QRDP]:I[_S_QRDP] + n]
+        if S[I[_S_HAVEPREV]] == 0.0:
+            prev[:] = qr_d
+            S[I[_S_HAVEPREV]] = 1.0
+        else:
+            dt = P[_DT]
+            k = dt / (P[_QRF] + dt)
+            for c in range(n):
+                qr_dd[c] += k * ((qr_d[c] - prev[c]) / dt - qr_dd[c])
+                prev[c] = qr_d[c]
+    va = S[I[_S_VA]:I[_S_VA] + n]
+    vb = S[I[_S_VB]:I[_S_VB] + n]
+    for c in range(n):
+        va[c] = (qd[c] + qr_d[c]) * _INV_2SQRT2
+        vb[c] = (qd[c] - qr_d[c]) * 0.5
+    return STATUS_OK
+
+
+@njit(cache=True)
+def integrate_estimates(P, I, S, Yd, s, seen, W):
+    """The explicit-Euler update of θ̂ over the control period: (29) for θ̂_d and, in view,
+    (30)–(31) for θ̂_k, θ̂_z (their rates from :func:`control_core`), each followed by the
+    projection of :mod:`rfc.adaptation` (its corrections into proj_k, proj_z). ``W``: work
+    (at least nd + 13 + 2 nz)."""
+    n = I[_I_N]
+    nd = I[_I_ND]
+    nk = I[_I_NK]
+    nz = I[_I_NZ]
+    dt = P[_DT]
+    theta_d = S[I[_S_THD]:I[_S_THD] + nd]
+    o = I[_P_LD]
+    Ld = P[o:o + nd * nd].reshape((nd, nd))
+    ys = W[:nd]
+    ys[:] = 0.0
+    for j in range(nd):
+        for i in range(n):
+            ys[j] += Yd[i, j] * s[i]
+    for c in range(nd):
+        acc = 0.0
+        for j in range(nd):
+            acc += Ld[c, j] * ys[j]
+        theta_d[c] -= dt * acc
+    proj_k = S[I[_S_PROJK]:I[_S_PROJK] + nk]
+    proj_z = S[I[_S_PROJZ]:I[_S_PROJZ] + nz]
+    if not seen:
+        proj_k[:] = 0.0
+        proj_z[:] = 0.0
+        return
+    theta_k = S[I[_S_THK]:I[_S_THK] + nk]
+    theta_z = S[I[_S_THZ]:I[_S_THZ] + nz]
+    dthk = S[I[_S_DTHK]:I[_S_DTHK] + nk]
+    dthz = S[I[_S_DTHZ]:I[_S_DTHZ] + nz]
+    for c in range(nk):
+        theta_k[c] += dt * dthk[c]
+    for c in range(nz):
+        theta_z[c] += dt * dthz[c]
+    idx_k = I[I[_I_IDXK]:I[_I_IDXK] + nk]
+    idx_z = I[I[_I_IDXZ]:I[_I_IDXZ] + nz]
+    if P[_PR_ON] != 0.0:
+        proj_k[:] = theta_k
+        proj_z[:] = theta_z
+        moved = False
+        o = I[_S_R]
+        r = S[o:o + 3]
+        o = I[_S_ROT]
+        R = S[o:o + 9].reshape((3, 3))
+        if P[_PR_Z] != 0.0:
+            o = I[_P_PLZ]
+            moved = _project_depth(theta_z, r, R, idx_z, P[I[_P_PTHZ0]:I[_P_PTHZ0] + nz],
+                                   P[o:o + nz * nz].reshape((nz, nz)), P[_PR_FLOOR], W[nd:])
+        eps = P[_PR_EPS]
+        if P[_PR_K] != 0.0 and not S[I[_S_DIAG] + D_LMIN] > 2.0 * eps:
+            A = np.empty((nk, 2, n))
+            o = I[_S_J6]
+            J = S[o:o + 6 * n].reshape((6, n))
+            _jacobian_basis(S[I[_S_M]:I[_S_M] + 2], R, J[:3], J[3:], idx_k, np.empty((3, 4)), np.empty((2, nk)), A)
+            o = I[_P_PLK]
+            if _project_jacobian(theta_k, P[I[_P_PTHK0]:I[_P_PTHK0] + nk], A, P[o:o + nk * nk].reshape((nk, nk)),
+                                 eps, int(P[_PR_IT])):
+                moved = True
+        for c in range(nk):
+            proj_k[c] = theta_k[c] - proj_k[c]
+        for c in range(nz):
+            proj_z[c] = theta_z[c] - proj_z[c]
+        if moved:
+            S[I[_S_PSTEPS]] += 1.0
+    thkf = S[I[_S_THKF]:I[_S_THKF] + 36]
+    thzf = S[I[_S_THZF]:I[_S_THZF] + 13]
+    for c in range(nk):
+        thkf[idx_k[c]] = theta_k[c]
+    for c in range(nz):
+        thzf[idx_z[c]] = theta_z[c]
+
+
+@njit(cache=True)
+def control_step_post(P, I, S, Y1, Y2, seen):
+    """The second half of a control step, after the regressor calls R₁, R₂
+    (:meth:`rfc.robot.RobotModel.torque_regressors`): Y_d = 2 R₁ − R₂ on the base columns,
+    ŝ = q̇ − q̂˙_r, τ of (28), the dissipation D, then :func:`integrate_estimates` and the
+    clock ϑ ← max(0, ϑ + dt ϑ̇)."""
+    n = I[_I_N]
+    nd = I[_I_ND]
+    idx_d = I[I[_I_IDXD]:I[_I_IDXD] + nd]
+    ow = I[_S_WORK]
+    Yd = S[ow:ow + n * nd].reshape((n, nd))
+    qd = S[I[_S_QD]:I[_S_QD] + n]
+    for i in range(n):
+        for j in range(nd):
+            Yd[i, j] = 2.0 * Y1[i, idx_d[j]] - Y2[i, idx_d[j]]
+    qr_d = S[I[_S_QRD]:I[_S_QRD] + n]
+    s = S[I[_S_SHAT]:I[_S_SHAT] + n]
+    for c in range(n):
+        s[c] = qd[c] - qr_d[c]
+    o = I[_P_KS]
+    Ks = P[o:o + n * n].reshape((n, n))
+    theta_d = S[I[_S_THD]:I[_S_THD] + nd]
+    tau_a = S[I[_S_TAUA]:I[_S_TAUA] + n]
+    tau = S[I[_S_TAU]:I[_S_TAU] + n]
+    sKs = 0.0
+    for c in range(n):
+        ks = 0.0
+        for j in range(n):
+            ks += Ks[c, j] * s[j]
+        yt = 0.0
+        for j in range(nd):
+            yt += Yd[c, j] * theta_d[j]
+        tau[c] = tau_a[c] - ks + yt
+        sK = 0.0
+        for j in range(n):
+            sK += s[j] * Ks[j, c]
+        sKs += sK * s[c]
+    diag = S[I[_S_DIAG]:I[_S_DIAG] + N_DIAG]
+    rate = S[I[_S_RATE]]
+    kp = P[_KP]
+    S[I[_S_DISS]] = sKs + kp * diag[D_U2] - kp * P[_AR] * S[I[_S_DFADE]] * rate * diag[D_PC]
+    integrate_estimates(P, I, S, Yd, s, seen, S[ow + n * nd:ow + n * nd + nd + 13 + 2 * I[_I_NZ]])
+    ck = I[_S_CLOCK]
+    S[ck] = max(0.0, S[ck] + P[_DT] * rate)
 
 
 def _spd(key: str, value, n: int, allow_zero: bool = False) -> np.ndarray:
@@ -415,7 +723,6 @@ class RegionalController:
         self.L_d = _spd("gains.L_d", gains.L_d, base_d.n_base, allow_zero=True)
         self.L_k = _spd("gains.L_k", gains.L_k, kin.n_k, allow_zero=True)
         self.L_z = _spd("gains.L_z", gains.L_z, kin.n_z, allow_zero=True)
-        self.projection = projection
         P = np.zeros(_NP)
         P[_KP], P[_AX], P[_AR] = gains.k_p, gains.alpha_x, gains.alpha_r
         P[_KXE], P[_KT], P[_KAPPA], P[_DELTA] = regions.k_xE, regions.k_T, regions.kappa, regions.delta
@@ -427,7 +734,10 @@ class RegionalController:
         P[_BTOL] = b_margin_tol
         P[_REF] = REFERENCES.index(reference)
         P[_PS:_PS + 3] = box.Ps
-        self._P = P
+        P[_TR_RADIUS], P[_TR_OMEGA] = float(trajectory.radius), float(trajectory.omega)
+        P[_TR_PHASE] = float(getattr(trajectory, "phase", 0.0))
+        P[_TW], P[_TC], P[_DT], P[_QRF] = self.T_w, self.T_c, self.dt, self.qr_dd_filter_s
+        P[_FILTERED] = 1.0 if qr_dd == "filtered" else 0.0
         self._N = int(regions.N)
         if int(box.N) != self._N:
             raise ConfigError("regions.N", box.N, f"the same N for the image regions ({self._N}) and the box")
@@ -438,48 +748,176 @@ class RegionalController:
         if self.theta_d0.shape != (base_d.n_base,):
             raise ConfigError("theta_d0", self.theta_d0.shape, f"{base_d.n_base} base parameters")
         self._thk0_full = kin.embed_k(self.theta_k0)
-        # work arrays (no allocation on the hot path beyond what Pinocchio returns)
-        self._xv = np.zeros(4)
-        self._xv4 = np.zeros(4)
-        self._qr_d = np.zeros(n)
-        self._tau_a = np.zeros(n)
-        self._dthk = np.zeros(kin.n_k)
-        self._dthz = np.zeros(kin.n_z)
-        self.diag = np.zeros(N_DIAG)
-        self._zero2 = np.zeros(2)
+        self._pack(P, n)
+        self._zero4 = np.zeros(4)
+        self._m4 = np.zeros(4)
+        self.projection = projection
         self.reset()
+
+    # ------------------------------------------------------------------ packed state
+    def _pack(self, P0: np.ndarray, n: int) -> None:
+        """Lay out the step kernels' arrays: P (parameters, then the gain matrices, θ̂_k(0)
+        embedded and the projection's own), S (the whole state of the controller: the "pre"
+        record θ̂_d, θ̂_k, θ̂_z, ϑ; the "post" record diag, r, ϑ̇, fade, D, proj_k, proj_z, ŝ,
+        q̂˙_r, τ; then work arrays) and I (sizes, offsets, index vectors)."""
+        nd, nk, nz = self.base_d.n_base, self.kin.n_k, self.kin.n_z
+        I = np.zeros(_NI, dtype=np.int64)
+        I[_I_N], I[_I_ND], I[_I_NK], I[_I_NZ], I[_I_NREG], I[_I_NE] = n, nd, nk, nz, self._N, self._nE
+        sizes = {_S_THD: nd, _S_THK: nk, _S_THZ: nz, _S_CLOCK: 1,
+                 _S_DIAG: N_DIAG, _S_R: 3, _S_RATE: 1, _S_FADE: 1, _S_DISS: 1, _S_PROJK: nk, _S_PROJZ: nz,
+                 _S_SHAT: n, _S_QRD: n, _S_TAU: n,
+                 _S_THKF: 36, _S_THZF: 13, _S_QRDD: n, _S_QRDP: n, _S_TAUA: n, _S_DTHK: nk, _S_DTHZ: nz,
+                 _S_XV: 4, _S_ROT: 9, _S_VA: n, _S_VB: n,
+                 _S_DFADE: 1, _S_PSTEPS: 1, _S_HAVEPREV: 1, _S_DETPREV: 1, _S_HAVEDET: 1,
+                 _S_QD: n, _S_J6: 6 * n, _S_M: 4, _S_WORK: max(26 + 12 * n, n * nd + nd + 13 + 2 * nz)}
+        self._slots = {}
+        o = 0
+        for key in range(_S_THD, _S_WORK + 1):  # in this order: the records are contiguous
+            I[key] = o
+            self._slots[key] = (o, sizes[key])
+            o += sizes[key]
+        self._S = np.zeros(o)
+        self._pre = (I[_S_THD], I[_S_CLOCK] + 1)
+        self._post = (I[_S_DIAG], I[_S_TAU] + n)
+        mats = {_P_LK: self.L_k, _P_LZ: self.L_z, _P_LD: self.L_d, _P_KS: self.K_s, _P_THK0F: self._thk0_full,
+                _P_PLK: np.zeros((nk, nk)), _P_PLZ: np.zeros((nz, nz)), _P_PTHK0: np.zeros(nk), _P_PTHZ0: np.zeros(nz)}
+        o = _NP
+        for key in range(_P_LK, _P_PTHZ0 + 1):
+            I[key] = o
+            o += mats[key].size
+        P = np.zeros(o)
+        P[:_NP] = P0
+        for key, m in mats.items():
+            P[I[key]:I[key] + m.size] = np.ascontiguousarray(m, float).reshape(-1)
+        idx = (np.asarray(self.kin.idx_k), np.asarray(self.kin.idx_z), np.asarray(self.idx_d))
+        I = np.concatenate([I, *idx]).astype(np.int64)
+        o = _NI
+        for key, ix in zip((_I_IDXK, _I_IDXZ, _I_IDXD), idx):
+            I[key] = o
+            o += ix.size
+        self._P, self._I = P, I
+        self._bind_views()
+
+    def _bind_views(self) -> None:
+        """Views of S on the hot path (rebuilt after a copy or unpickling)."""
+        S, sl = self._S, self._slots
+        self._tau_v, self._va, self._vb, self._qr_dd_v = (S[sl[k][0]:sl[k][0] + sl[k][1]]
+                                                           for k in (_S_TAU, _S_VA, _S_VB, _S_QRDD))
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        for key in ("_tau_v", "_va", "_vb", "_qr_dd_v"):
+            state.pop(key, None)
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._bind_views()
+
+    def _view(key, doc):  # noqa: N805 (a property factory, used in the class body only)
+        def get(self):
+            o, m = self._slots[key]
+            return self._S[o:o + m]
+
+        def put(self, value):
+            o, m = self._slots[key]
+            self._S[o:o + m] = value
+
+        return property(get, put, doc=doc)
+
+    def _scalar(key, doc, cast=float):  # noqa: N805
+        def get(self):
+            return cast(self._S[self._slots[key][0]])
+
+        def put(self, value):
+            self._S[self._slots[key][0]] = value
+
+        return property(get, put, doc=doc)
+
+    theta_d = _view(_S_THD, "θ̂_d (base coordinates), a view of the controller's state")
+    theta_k = _view(_S_THK, "θ̂_k (base coordinates)")
+    theta_z = _view(_S_THZ, "θ̂_z (base coordinates)")
+    _thk_full = _view(_S_THKF, "θ̂_k embedded in the 36 entries the kernels read")
+    _thz_full = _view(_S_THZF, "θ̂_z embedded in the 13 entries the kernels read")
+    diag = _view(_S_DIAG, "the diagnostics of the last step (layout D_*)")
+    flange_position = _view(_S_R, "r(q) of the last step (m), before any perturbed evaluation")
+    proj_k = _view(_S_PROJK, "the projection's correction of θ̂_k at the last step")
+    proj_z = _view(_S_PROJZ, "the projection's correction of θ̂_z at the last step")
+    s_hat = _view(_S_SHAT, "ŝ = q̇ − q̂˙_r of the last step")
+    qr_d = _view(_S_QRD, "q̂˙_r of the last step")
+    qr_dd = _view(_S_QRDD, "q̂¨_r of the last step")
+    tau = _view(_S_TAU, "τ of the last step (what step returns)")
+    _tau_a = _view(_S_TAUA, "τ_a = −Bᵀ k_p u of the last step")
+    _dthk = _view(_S_DTHK, "θ̂˙_k of the last step")
+    _dthz = _view(_S_DTHZ, "θ̂˙_z of the last step")
+    clock = _scalar(_S_CLOCK, "ϑ (s of clock time)")
+    clock_rate = _scalar(_S_RATE, "ϑ̇ used at the last step")
+    fade = _scalar(_S_FADE, "1 − σ(ϑ/T_c) at the last step")
+    dissipation = _scalar(_S_DISS, "D of (37) at the last step")
+    projected_steps = _scalar(_S_PSTEPS, "steps at which the projection moved θ̂", int)
+    del _view, _scalar
+
+    @property
+    def w(self) -> float:
+        """The weight of the last step (w of (23); the clock's σ(τ_v/T_w))."""
+        return float(self._S[self._slots[_S_DIAG][0] + D_W])
+
+    @property
+    def pre_record(self) -> np.ndarray:
+        """θ̂_d, θ̂_k, θ̂_z, ϑ as one view (what the simulation logs before a step)."""
+        return self._S[self._pre[0]:self._pre[1]]
+
+    @property
+    def post_record(self) -> np.ndarray:
+        """diag, r, ϑ̇, fade, D, proj_k, proj_z, ŝ, q̂˙_r, τ as one view (logged after a step)."""
+        return self._S[self._post[0]:self._post[1]]
+
+    def record_layout(self) -> dict[str, tuple[str, int, int]]:
+        """name -> (record, offset, size) of what :attr:`pre_record` and :attr:`post_record` hold."""
+        names = {_S_THD: "theta_d", _S_THK: "theta_k", _S_THZ: "theta_z", _S_CLOCK: "clock", _S_DIAG: "diag",
+                 _S_R: "r", _S_RATE: "clock_rate", _S_FADE: "fade", _S_DISS: "dissipation", _S_PROJK: "proj_k",
+                 _S_PROJZ: "proj_z", _S_SHAT: "s_hat", _S_QRD: "qr_d", _S_TAU: "tau_cmd"}
+        out = {}
+        for key, name in names.items():
+            o, m = self._slots[key]
+            rec, base = ("pre", self._pre[0]) if key <= _S_CLOCK else ("post", self._post[0])
+            out[name] = (rec, o - base, m)
+        return out
+
+    @property
+    def projection(self):
+        """The :class:`rfc.adaptation.Projection` after each update, or ``None``."""
+        return self._projection
+
+    @projection.setter
+    def projection(self, pr) -> None:
+        self._projection = pr
+        P, I = self._P, self._I
+        P[_PR_ON] = 0.0 if pr is None else 1.0
+        if pr is None:
+            return
+        P[_PR_K], P[_PR_Z] = float(pr.on_k), float(pr.on_z)
+        P[_PR_EPS], P[_PR_FLOOR], P[_PR_IT] = pr.eps, pr.depth_floor, pr.iterations
+        for key, m in ((_P_PLK, pr.L_k), (_P_PLZ, pr.L_z), (_P_PTHK0, pr.theta_k0), (_P_PTHZ0, pr.theta_z0)):
+            m = np.ascontiguousarray(m, float).reshape(-1)
+            P[I[key]:I[key] + m.size] = m
 
     def reset(self) -> None:
         """Back to θ̂(0), ϑ = 0 and an empty q̂¨_r filter."""
-        self.theta_d = self.theta_d0.copy()
-        self.theta_k = self.theta_k0.copy()
-        self.theta_z = self.theta_z0.copy()
-        self._thk_full = self.kin.embed_k(self.theta_k)
-        self._thz_full = self.kin.embed_z(self.theta_z)
-        self.qr_d = np.zeros(self.n)
-        self.qr_dd = np.zeros(self.n)
-        self.s_hat = np.zeros(self.n)
-        self.tau = np.zeros(self.n)
-        self.flange_position = np.full(3, np.nan)
-        self.clock = 0.0  # ϑ (s of clock time)
-        self.clock_rate = 0.0  # ϑ̇ used at the last step
+        self._S[:] = 0.0
+        self.theta_d = self.theta_d0
+        self.theta_k = self.theta_k0
+        self.theta_z = self.theta_z0
+        self._thk_full = self.kin.embed_k(self.theta_k0)
+        self._thz_full = self.kin.embed_z(self.theta_z0)
+        self.flange_position = np.nan
         self.fade = 1.0  # 1 − σ(ϑ/T_c) at the last step
-        self.w = 0.0
-        self.dissipation = 0.0
-        self.proj_k = np.zeros(self.kin.n_k)  # the projection's correction at the last step
-        self.proj_z = np.zeros(self.kin.n_z)
-        self.projected_steps = 0
-        self._qr_d_prev = None
-        self._det_prev = None
         self.status = STATUS_OK
 
     # ------------------------------------------------------------------ clock
     def fade_factor(self, theta: float) -> tuple[float, float]:
         """(1 − σ(ϑ/T_c), d/dϑ of it); (1, 0) without a fade."""
-        if self.T_c <= 0.0:
-            return 1.0, 0.0
-        sg, dsg = smoothstep5(theta / self.T_c)
-        return 1.0 - sg, -dsg / self.T_c
+        return fade_pair(self._P, float(theta))
 
     def desired(self, t: float, theta: float, out: np.ndarray) -> float:
         """The trajectory input of the kernel into ``out`` (4,); returns the weight w.
@@ -488,36 +926,7 @@ class RegionalController:
         out = [w x_v(τ_v), σ′(τ_v/T_w) x_v(τ_v)/T_w + w ẋ_v(τ_v)] = [x_d − x_c, dx_d/dϑ].
         Paper: out = [x_v(t), ẋ_v(t)] (the kernel applies w(x)).
         """
-        if not self.clock_law:
-            self.trajectory.evaluate(t, out)
-            return np.nan
-        tv = theta - self.T_c
-        if tv <= 0.0:
-            out[:] = 0.0
-            return 0.0
-        xv = self._xv4
-        self.trajectory.evaluate(tv, xv)
-        w, dw = smoothstep5(tv / self.T_w)
-        dw /= self.T_w
-        out[0] = w * xv[0]
-        out[1] = w * xv[1]
-        out[2] = dw * xv[0] + w * xv[2]
-        out[3] = dw * xv[1] + w * xv[3]
-        return w
-
-    # ------------------------------------------------------------------ core
-    def _core(self, t, theta, q, qd, x, xdot, seen, thk_full, thz_full, qr_d_out):
-        r, R, Jr, Jw = self.robot.kinematics(q)
-        self._kin_last = (r, R, Jr, Jw)
-        w = self.desired(t, theta, self._xv)
-        self._fade_pair = fade, _ = self.fade_factor(theta)
-        status = control_core(self._P, self._N, self._nE, self._xv, qd, r, R, Jr, Jw, seen, x, xdot,
-                              thk_full, thz_full, self._thk0_full, self.kin.idx_k, self.kin.idx_z, self.L_k,
-                              self.L_z, self.gains.alpha_r * fade, qr_d_out, self._tau_a, self._dthk, self._dthz,
-                              self.diag)
-        if self.clock_law:
-            self.diag[D_W] = w
-        return status
+        return trajectory_input(self._P, float(t), float(theta), out)
 
     def _raise(self, status, t):
         d = self.diag
@@ -548,14 +957,6 @@ class RegionalController:
         object.__setattr__(self.box, "centre", c.copy())
         self._P[_RC:_RC + 3] = c
 
-    def _clock_rate(self, seen: bool) -> float:
-        """ϑ̇ at this step: g(x) in view; out of view after the fade, rewind at rate 1."""
-        if seen:
-            return float(self.diag[D_G])
-        if self.T_c > 0.0 and self.clock > 0.0:
-            return -1.0
-        return 0.0
-
     def step(self, t: float, q: np.ndarray, qd: np.ndarray, measurement) -> np.ndarray:
         """One control step: joint torque τ (N·m, n) from eq. (28); updates θ̂ by (29)–(31) and ϑ.
 
@@ -569,98 +970,90 @@ class RegionalController:
         Raises :class:`SingularJacobianError` / :class:`DepthEstimateError` when
         precondition P4 fails.
         """
-        seen = measurement is not None
-        if seen:
-            x, xdot = measurement.x, measurement.x_dot
-        else:
-            x = xdot = self._zero2
-            if self.clock_law and self.T_c > 0.0 and self.clock > self.T_c:
-                self.clock = self.T_c  # the tip left after the fade: restart the trajectory (V unchanged)
-        theta = self.clock
-        qr_d = self.qr_d
-        status = self._core(t, theta, q, qd, x, xdot, seen, self._thk_full, self._thz_full, qr_d)
-        r, R, Jr, Jw = self._kin_last
-        self.flange_position = r  # r(q) of this step, before any perturbed evaluation
-        if not status and seen and not self.clock_law:
-            det = self.diag[D_BMARGIN]
-            if self._det_prev is not None and det * self._det_prev < 0.0:  # det B crossed zero
-                status = STATUS_SINGULAR_B
-            self._det_prev = det
-        elif not seen:
-            self._det_prev = None
+        if measurement is not None:
+            m = self._m4
+            m[:2] = measurement.x
+            m[2:] = measurement.x_dot
+            return self.step_measured(t, q, qd, m, True)
+        return self.step_measured(t, q, qd, self._zero4, False)
+
+    def step_measured(self, t: float, q: np.ndarray, qd: np.ndarray, m: np.ndarray, seen: bool) -> np.ndarray:
+        """:meth:`step` with the measurement as one array ``m`` = [x, ẋ] (4,; ignored when not ``seen``).
+
+        The whole step is two compiled kernels around Pinocchio: the flange Jacobian and pose,
+        :func:`control_step_pre`, the two regressor calls, :func:`control_step_post`.
+        """
+        J6, H = self.robot.flange_jacobian(q)
+        status = self._core(t, qd, J6, H, m, seen, True)
         if status:
             self.status = status
             self._raise(status, t)
-        rate = self._clock_rate(seen)
-        fade, dfade = self._fade_pair  # of this step's own kernel call (not the perturbed ones below)
-        self.fade = fade
-        self.w = self.diag[D_W]
-        self.clock_rate = rate
-        dthk, dthz = self._dthk, self._dthz
-        # q̂¨_r
-        if self.qr_dd_mode == "filtered":
-            if self._qr_d_prev is None:
-                self._qr_d_prev = qr_d.copy()
-            else:
-                k = self.dt / (self.qr_dd_filter_s + self.dt)
-                self.qr_dd += k * ((qr_d - self._qr_d_prev) / self.dt - self.qr_dd)
-                self._qr_d_prev[:] = qr_d
-        else:
-            self.qr_dd = self._exact_qr_dd(t, theta, rate, q, qd, x, xdot, seen, dthk.copy(), dthz.copy())
-            self.diag[D_W] = self.w
-        # Y_d terms (28)–(29)
-        Yd = self.robot.regressor(q, qd, qr_d, self.qr_dd)[:, self.idx_d]
-        s = qd - qr_d
-        self.s_hat = s
-        self.tau = self._tau_a - self.K_s @ s + Yd @ self.theta_d
-        g = self.gains
-        self.dissipation = float(s @ self.K_s @ s) + g.k_p * self.diag[D_U2] \
-            - g.k_p * g.alpha_r * dfade * rate * self.diag[D_PC]
-        # integrate the estimates and the clock (explicit Euler over the control period)
-        dt = self.dt
-        self.theta_d -= dt * (self.L_d @ (Yd.T @ s))
-        self.clock = max(0.0, theta + dt * rate)
-        if seen:
-            self.theta_k += dt * dthk
-            self.theta_z += dt * dthz
-            pr = self.projection
-            if pr is not None:
-                self.proj_k[:] = self.theta_k
-                self.proj_z[:] = self.theta_z
-                moved = pr.depth(self.theta_z, r, R)
-                if pr.on_k and not self.diag[D_LMIN] > 2.0 * pr.eps:
-                    moved = pr.jacobian(self.theta_k, x, R, Jr, Jw) or moved
-                self.proj_k[:] = self.theta_k - self.proj_k
-                self.proj_z[:] = self.theta_z - self.proj_z
-                self.projected_steps += moved
-            self._thk_full[self.kin.idx_k] = self.theta_k
-            self._thz_full[self.kin.idx_z] = self.theta_z
-        else:
-            self.proj_k[:] = 0.0
-            self.proj_z[:] = 0.0
-        return self.tau
+        if self.qr_dd_mode != "filtered":
+            self._exact_qr_dd(t, q, qd, m, seen)
+        Y1, Y2 = self.robot.torque_regressors(q, self._va, self._vb, self._qr_dd_v)
+        control_step_post(self._P, self._I, self._S, Y1, Y2, seen)
+        return self._tau_v
 
-    def _exact_qr_dd(self, t, theta, rate, q, qd, x, xdot, seen, dthk, dthz, h: float = 1e-6) -> np.ndarray:
-        """d/dt q̂˙_r along (q̇, ẋ, 1, ϑ̇, θ̂˙) by a central difference of step h (s)."""
-        out_p = np.empty(self.n)
-        out_m = np.empty(self.n)
+    def stepper(self):
+        """:meth:`step_measured` as a closure over its arrays and Pinocchio objects (what the
+        simulation calls every step: no attribute look-ups, no method calls on the way).
+
+        The same operations in the same order as :meth:`step_measured`; valid while this
+        controller and its robot are not copied. A ``_core`` replaced on the class (the law
+        mutations of tests/test_law.py) is called instead of the kernel.
+        """
+        P, I, S = self._P, self._I, self._S
+        robot = self.robot
+        model, data, fid, oMf = robot.model, robot._data, robot.flange_id, robot._oMf_flange
+        cfj, reg, lwa = pin.computeFrameJacobian, pin.computeJointTorqueRegressor, _LWA
+        va, vb, qr_dd, tau = self._va, self._vb, self._qr_dd_v, self._tau_v
+        exact = self.qr_dd_mode != "filtered"
+        pre, post = control_step_pre, control_step_post
+        core = None if type(self)._core is RegionalController.__dict__["_core"] else self._core
+
+        def step(t, q, qd, m, seen):
+            J6 = cfj(model, data, q, fid, lwa)
+            H = oMf.homogeneous
+            status = pre(P, I, S, t, qd, J6, H, m, seen, True) if core is None else core(t, qd, J6, H, m, seen, True)
+            if status:
+                self.status = status
+                self._raise(status, t)
+            if exact:
+                self._exact_qr_dd(t, q, qd, m, seen)
+            post(P, I, S, reg(model, data, q, va, qr_dd), reg(model, data, q, vb, qr_dd), seen)
+            return tau
+
+        return step
+
+    def _core(self, t, qd, J6, H, m, seen, main) -> int:
+        """One evaluation of the control kernel (:func:`control_step_pre`), the law's rates
+        θ̂˙_k, θ̂˙_z in :attr:`_dthk`, :attr:`_dthz` for :func:`control_step_post` to integrate
+        (tests/test_law.py wraps this to mutate the law)."""
+        return control_step_pre(self._P, self._I, self._S, t, qd, J6, H, m, seen, main)
+
+    def _exact_qr_dd(self, t, q, qd, m, seen, h: float = 1e-6) -> None:
+        """q̂¨_r = d/dt q̂˙_r along (q̇, ẋ, 1, ϑ̇, θ̂˙) by a central difference of step h (s)."""
+        S = self._S
+        saved = S.copy()
         kin = self.kin
-        saved = (self._tau_a.copy(), self._dthk.copy(), self._dthz.copy(), self.diag.copy(), self._kin_last)
-        thk_p = self._thk_full.copy()
-        thk_m = self._thk_full.copy()
-        thz_p = self._thz_full.copy()
-        thz_m = self._thz_full.copy()
-        if seen:
-            thk_p[kin.idx_k] += h * dthk
-            thk_m[kin.idx_k] -= h * dthk
-            thz_p[kin.idx_z] += h * dthz
-            thz_m[kin.idx_z] -= h * dthz
+        theta, rate = self.clock, self.clock_rate
+        dthk, dthz = self._dthk.copy(), self._dthz.copy()
+        thk, thz = self._thk_full.copy(), self._thz_full.copy()
         if self.robot.nq == self.robot.nv:
             q_p, q_m = q + h * qd, q - h * qd
         else:  # continuous joints etc.: move on the configuration manifold
             q_p = pin.integrate(self.robot.model, q, h * qd)
             q_m = pin.integrate(self.robot.model, q, -h * qd)
-        self._core(t + h, theta + h * rate, q_p, qd, x + h * xdot, xdot, seen, thk_p, thz_p, out_p)
-        self._core(t - h, max(0.0, theta - h * rate), q_m, qd, x - h * xdot, xdot, seen, thk_m, thz_m, out_m)
-        self._tau_a[:], self._dthk[:], self._dthz[:], self.diag[:], self._kin_last = saved
-        return (out_p - out_m) / (2.0 * h)
+        out = []
+        for sgn, tt, th, qq in ((1.0, t + h, theta + h * rate, q_p), (-1.0, t - h, max(0.0, theta - h * rate), q_m)):
+            thk_s, thz_s = thk.copy(), thz.copy()
+            if seen:
+                thk_s[kin.idx_k] += sgn * h * dthk
+                thz_s[kin.idx_z] += sgn * h * dthz
+            self._thk_full, self._thz_full, self.clock = thk_s, thz_s, th
+            J6, H = self.robot.flange_jacobian(qq)
+            x, xdot = m[:2], m[2:]
+            self._core(tt, qd, J6, H, np.concatenate([x + sgn * h * xdot, xdot]), seen, False)
+            out.append(self.qr_d.copy())
+            S[:] = saved
+        self.qr_dd = (out[0] - out[1]) / (2.0 * h)

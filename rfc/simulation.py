@@ -18,6 +18,7 @@ from typing import Callable
 
 import numpy as np
 import pinocchio as pin
+from numba import njit
 
 from .controller import D_BMARGIN, D_COND, D_MODE, D_W, D_XD, D_ZHAT
 from .errors import DivergenceError, RfcError
@@ -58,42 +59,153 @@ class Plant:
         q = q + dt * v if self._euclidean else pin.integrate(self.model, q, dt * v)
         return q, v
 
+    def step_inplace(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, dt: float,
+                     max_speed: float = np.inf) -> bool:
+        """:meth:`step` into ``q`` and ``v``; returns True while q is finite and every |q̇| ≤ ``max_speed``."""
+        a = pin.aba(self.model, self.data, q, v, tau)
+        if self._euclidean:
+            return _euler(q, v, a, dt, max_speed)
+        v += dt * a
+        q[:] = pin.integrate(self.model, q, dt * v)
+        return bool(np.all(np.isfinite(q)) and np.all(np.abs(v) <= max_speed))
+
+
+@njit(cache=True)
+def _euler(q, v, a, dt, max_speed):
+    """v ← v + dt a, q ← q + dt v in place (Plant.step's arithmetic); True while q is
+    finite and every |v| ≤ max_speed."""
+    ok = True
+    for i in range(v.shape[0]):
+        v[i] = v[i] + dt * a[i]
+        if not abs(v[i]) <= max_speed:
+            ok = False
+    for i in range(q.shape[0]):
+        q[i] = q[i] + dt * v[i]
+        if not np.isfinite(q[i]):
+            ok = False
+    return ok
+
 
 class ClosedLoop:
-    """One step of the loop without logging: camera → controller → plant (what the bench times)."""
+    """One step of the loop without logging: camera → controller → plant (what the bench times).
+
+    The loop's own signals live in one array, :attr:`record` = [t, q, q̇, τ applied, tip
+    position p, seen, x, ẋ] (q, q̇ before the plant's step; x, ẋ the held measurement,
+    stale when not seen), so that logging a step is one copy.
+    """
 
     def __init__(self, setup):
         self.setup = setup
         self.dt = setup.cfg["sim"]["dt"]
+        self.max_speed = setup.cfg["sim"]["max_joint_speed"]
         self.controller = setup.controller
         self.sensor = setup.sensor
         self.plant = Plant(setup.plant, saturate=setup.cfg["sim"]["saturate"])
+        nq, n = setup.plant.nq, setup.plant.nv
+        sizes = {"t": 1, "q": nq, "qd": n, "tau": n, "r_t": 3, "seen": 1, "meas": 4}
+        self.layout, o = {}, 0
+        for key, m in sizes.items():
+            self.layout[key] = (o, m)
+            o += m
+        self.record = np.zeros(o)
+        view = {key: self.record[a:a + m] for key, (a, m) in self.layout.items()}
+        self._q, self._v, self._tau, self._p, self._m = view["q"], view["qd"], view["tau"], view["r_t"], view["meas"]
+        self._iseen = self.layout["seen"][0]
+        self._zero4 = np.zeros(4)
         self.reset()
+        self._bind()
+
+    @property
+    def q(self) -> np.ndarray:
+        """Joint positions now (a view of :attr:`record`, updated in place)."""
+        return self._q
+
+    @q.setter
+    def q(self, value) -> None:
+        self._q[:] = value
+
+    @property
+    def v(self) -> np.ndarray:
+        """Joint velocities now (a view of :attr:`record`, updated in place)."""
+        return self._v
+
+    @v.setter
+    def v(self, value) -> None:
+        self._v[:] = value
 
     def reset(self) -> None:
         self.controller.reset()
         self.sensor.reset()
-        self.q = self.setup.q0.copy()
-        self.v = self.setup.qd0.copy()
+        self.record[:] = 0.0
+        self._q[:] = self.setup.q0
+        self._v[:] = self.setup.qd0
         self.k = 0
+
+    def _bind(self) -> None:
+        """:meth:`control_fast` and :meth:`advance` as closures over the loop's arrays, the
+        plant's Pinocchio objects, the sensor and the controller's :meth:`~rfc.controller.RegionalController.stepper`
+        (the same calls as Plant.tip_state, CameraSensor.sample_into, RegionalController.step_measured
+        and Plant.step_inplace, without the look-ups between them)."""
+        plant, rec, dt = self.plant, self.record, self.dt
+        q, v, tau_buf, p_buf, m, zero4, iseen = self._q, self._v, self._tau, self._p, self._m, self._zero4, self._iseen
+        model, data, tip_id, tip = plant.model, plant.data, plant.tip_id, plant._tip
+        fk, ufp, gfv, aba, lwa = pin.forwardKinematics, pin.updateFramePlacement, pin.getFrameVelocity, pin.aba, _LWA
+        sample = self.sensor.sample_into
+        step = self.controller.stepper()
+        saturate, effort, neg_effort = plant.saturate, plant.effort, -plant.effort
+        euclidean, max_speed, step_inplace = plant._euclidean, self.max_speed, plant.step_inplace
+
+        def control_fast():
+            t = self.k * dt
+            rec[0] = t
+            fk(model, data, q, v)
+            ufp(model, data, tip_id)
+            pv = gfv(model, data, tip_id, lwa).linear
+            p = tip.translation
+            p_buf[:] = p
+            if sample(t, p, pv, m):
+                rec[iseen] = 1.0
+                tau_cmd = step(t, q, v, m, True)
+            else:
+                rec[iseen] = 0.0
+                tau_cmd = step(t, q, v, zero4, False)
+            if saturate:
+                np.clip(tau_cmd, neg_effort, effort, out=tau_buf)
+            else:
+                tau_buf[:] = tau_cmd
+            return t, tau_cmd, tau_buf
+
+        def advance(tau):
+            if euclidean:
+                ok = _euler(q, v, aba(model, data, q, v, tau), dt, max_speed)
+            else:
+                ok = step_inplace(q, v, tau, dt, max_speed)
+            self.k += 1
+            return ok
+
+        control_fast.__doc__ = "Camera and controller at t_k into :attr:`record`: returns (t, τ commanded, τ applied)."
+        advance.__doc__ = ClosedLoop.advance.__doc__
+        self.control_fast, self.advance = control_fast, advance
+
+    def control_fast(self) -> tuple[float, np.ndarray, np.ndarray]:
+        """Camera and controller at t_k into :attr:`record`: returns (t, τ commanded, τ applied)."""
+        self._bind()
+        return self.control_fast()
 
     def control(self):
         """Camera and controller at t_k: returns (t, tip position p, measurement, τ commanded, τ applied)."""
-        t = self.k * self.dt
-        p, pv = self.plant.tip_state(self.q, self.v)
-        meas = self.sensor.sample(t, p, pv)
-        tau_cmd = self.controller.step(t, self.q, self.v, meas)
-        tau = np.clip(tau_cmd, -self.plant.effort, self.plant.effort) if self.plant.saturate else tau_cmd
-        return t, p, meas, tau_cmd, tau
+        t, tau_cmd, tau = self.control_fast()
+        return t, self._p, self.sensor.last if self.record[self._iseen] else None, tau_cmd, tau
 
-    def advance(self, tau: np.ndarray) -> None:
-        """The plant's step from t_k to t_k+1 under τ."""
-        self.q, self.v = self.plant.step(self.q, self.v, tau, self.dt)
-        self.k += 1
+    def advance(self, tau: np.ndarray) -> bool:
+        """The plant's step from t_k to t_k+1 under τ (in place); False once q is not finite or a
+        joint is faster than ``sim.max_joint_speed`` (the divergence check of :func:`simulate`)."""
+        self._bind()
+        return self.advance(tau)
 
-    def step(self) -> None:
-        """One whole period: :meth:`control` then :meth:`advance`."""
-        self.advance(self.control()[4])
+    def step(self) -> bool:
+        """One whole period: :meth:`control_fast` then :meth:`advance`."""
+        return self.advance(self.control_fast()[2])
 
 
 def _signals(n: int, nd: int, nk: int, nz: int) -> dict[str, tuple]:
@@ -158,6 +270,11 @@ def simulate(setup, duration: float | None = None, progress: Callable[[float, fl
         progress: called as ``progress(t, duration)`` about every simulated second.
 
     Raises :class:`DivergenceError` (with ``.result``) if the run diverges.
+
+    A logged step is three row copies: the controller's :attr:`~rfc.controller.RegionalController.pre_record`
+    (the estimates before the step) and ``post_record``, and the loop's :attr:`ClosedLoop.record`;
+    the signals of :func:`_signals` are cut from those rows at the end, and the true image
+    position and depth from the logged tip positions (:meth:`rfc.camera.PinholeCamera.project_each`).
     """
     cfg = setup.cfg
     sim = cfg["sim"]
@@ -167,13 +284,15 @@ def simulate(setup, duration: float | None = None, progress: Callable[[float, fl
     every = sim["log_every"]
     loop = ClosedLoop(setup)
     ctrl = loop.controller
-    cam = setup.camera
     known = setup.known
     spec = _signals(known.nv, len(ctrl.theta_d), len(ctrl.theta_k), len(ctrl.theta_z))
     n_log = steps // every + 1
-    log = {k: np.full((n_log,) + shp, np.nan) for k, (shp, _) in spec.items()}
+    pre, post, rec = ctrl.pre_record, ctrl.post_record, loop.record
+    rows_pre = np.empty((n_log, pre.size))
+    rows_post = np.empty((n_log, post.size))
+    rows = np.empty((n_log, rec.size))
     vmax = sim["max_joint_speed"]
-    diag = ctrl.diag
+    control, advance = loop.control_fast, loop.advance
     next_progress = 1.0
     i = 0
     error = ""
@@ -182,52 +301,20 @@ def simulate(setup, duration: float | None = None, progress: Callable[[float, fl
     for k in range(steps + 1):
         logging = k % every == 0
         if logging:  # the estimates at t_k, before this step updates them
-            log["theta_d"][i] = ctrl.theta_d
-            log["theta_k"][i] = ctrl.theta_k
-            log["theta_z"][i] = ctrl.theta_z
-            log["clock"][i] = ctrl.clock
-        q, v = loop.q, loop.v
+            rows_pre[i] = pre
         try:
-            t, p, meas, tau_cmd, tau = loop.control()
+            t, tau_cmd, tau = control()
         except RfcError as exc:
             error = f"controller stopped at t = {k * dt:.4f} s: {exc}"
             break
         if logging:
-            x_true, Z_true = cam.project(p)
-            log["t"][i] = t
-            log["q"][i] = q
-            log["qd"][i] = v
-            log["tau"][i] = tau
-            log["tau_cmd"][i] = tau_cmd
-            log["r"][i] = ctrl.flange_position
-            log["r_t"][i] = p
-            log["x"][i] = x_true
-            log["Z"][i] = Z_true
-            if meas is not None:
-                log["x_meas"][i] = meas.x
-                log["xd_meas"][i] = meas.x_dot
-                log["seen"][i] = 1.0
-            else:
-                log["seen"][i] = 0.0
-            log["x_d"][i] = diag[D_XD:D_XD + 2]
-            log["w"][i] = diag[D_W]
-            log["mode"][i] = diag[D_MODE]
-            log["Z_hat"][i] = diag[D_ZHAT]
-            log["cond_J"][i] = diag[D_COND]
-            log["det_B"][i] = diag[D_BMARGIN]
-            log["clock_rate"][i] = ctrl.clock_rate
-            log["fade"][i] = ctrl.fade
-            log["dissipation"][i] = ctrl.dissipation
-            log["proj_k"][i] = ctrl.proj_k
-            log["proj_z"][i] = ctrl.proj_z
-            log["s_hat"][i] = ctrl.s_hat
-            log["qr_d"][i] = ctrl.qr_d
+            rows_post[i] = post
+            rows[i] = rec
             i += 1
         if k == steps:
             break
-        loop.advance(tau)
-        v = loop.v
-        if not (np.all(np.isfinite(loop.q)) and np.all(np.abs(v) <= vmax)):
+        if not advance(tau):
+            v = loop.v
             bad = "NaN" if not np.all(np.isfinite(v)) else f"|q_dot| = {np.abs(v).max():.3g} rad/s > sim.max_joint_speed = {vmax}"
             error = f"diverged at t = {t + dt:.4f} s: {bad} (|tau| was {np.abs(tau).max():.3g} N m)"
             break
@@ -235,9 +322,37 @@ def simulate(setup, duration: float | None = None, progress: Callable[[float, fl
             progress(t, T)
             next_progress += 1.0
     wall = time.perf_counter() - wall0
-    log = {key: val[:i] for key, val in log.items()}
+    log = _unpack_log(setup, ctrl, loop, rows_pre[:i], rows_post[:i], rows[:i])
     result = Result(setup, log, k, wall, error, {key: d for key, (_, d) in spec.items()})
     if error:
         raise DivergenceError(error + f"; the log up to t = {log['t'][-1] if i else 0.0:.4f} s is kept in .result",
                               result)
     return result
+
+
+def _unpack_log(setup, ctrl, loop, rows_pre, rows_post, rows) -> dict[str, np.ndarray]:
+    """The signals of :func:`_signals` (each its own float64 array) from the logged rows."""
+    log = {}
+
+    def cut(block, a, m, shape):
+        return np.ascontiguousarray(block[:, a] if shape == () else block[:, a:a + m])
+
+    for key, (a, m) in loop.layout.items():
+        if key != "meas":
+            log[key] = cut(rows, a, m, () if key in ("t", "seen") else (m,))
+    a = loop.layout["meas"][0]
+    unseen = log["seen"] == 0.0
+    for key, b in (("x_meas", a), ("xd_meas", a + 2)):
+        log[key] = cut(rows, b, 2, (2,))
+        log[key][unseen] = np.nan
+    for key, (which, a, m) in ctrl.record_layout().items():
+        block = rows_pre if which == "pre" else rows_post
+        if key == "diag":
+            for name, d, shape in (("x_d", D_XD, (2,)), ("w", D_W, ()), ("mode", D_MODE, ()),
+                                   ("Z_hat", D_ZHAT, ()), ("cond_J", D_COND, ()), ("det_B", D_BMARGIN, ())):
+                log[name] = cut(block, a + d, 2, shape)
+        else:
+            log[key] = cut(block, a, m, () if key in ("clock", "clock_rate", "fade", "dissipation") else (m,))
+    log["x"], log["Z"] = setup.camera.project_each(log["r_t"])
+    order = _signals(ctrl.n, len(ctrl.theta_d), len(ctrl.theta_k), len(ctrl.theta_z))
+    return {key: log[key] for key in order}

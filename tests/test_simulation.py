@@ -121,3 +121,38 @@ def test_camera_rate_holds_measurements():
     changes = np.flatnonzero(np.diff(xm) != 0) + 1
     assert len(changes) >= 5
     assert np.all(np.diff(changes) == 20)  # 1 kHz loop, 50 Hz camera
+
+
+@pytest.mark.parametrize("changes", [{}, {"camera": {"sensor": {"noise_std": 0.002, "velocity": "filtered"}}}],
+                         ids=["paper", "noisy, filtered velocity"])
+def test_the_log_equals_a_plain_loop_over_the_public_api(changes):
+    """simulate's fused loop (ClosedLoop's closures, the in-place plant step, CameraSensor.sample_into,
+    the controller's stepper, the packed log rows) logs bit for bit what a plain loop over the
+    public API computes: CameraSensor.sample, RegionalController.step with the Measurement,
+    Plant.step."""
+    cfg = with_changes(paper_config(), changes)
+    T = 1.5
+    log = run_loop(build(cfg), duration=T).log
+    s = build(cfg)
+    c, sensor, plant, cam = s.controller, s.sensor, Plant(s.plant), s.camera
+    c.reset()
+    sensor.reset()
+    q, v = s.q0.copy(), s.qd0.copy()
+    dt = s.cfg["sim"]["dt"]
+    seen = 0
+    for k in range(len(log["t"])):
+        row = {"theta_d": c.theta_d.copy(), "theta_k": c.theta_k.copy(), "theta_z": c.theta_z.copy(), "clock": c.clock}
+        t = k * dt
+        p, pv = plant.tip_state(q, v)
+        meas = sensor.sample(t, p, pv)
+        tau = c.step(t, q, v, meas).copy()
+        row.update(t=t, q=q, qd=v, tau=tau, tau_cmd=tau, r=c.flange_position, r_t=p, s_hat=c.s_hat, qr_d=c.qr_d,
+                   x=cam.project(p)[0], Z=cam.project(p)[1], w=c.diag[0], clock_rate=c.clock_rate, fade=c.fade,
+                   dissipation=c.dissipation, proj_k=c.proj_k, proj_z=c.proj_z, seen=float(meas is not None),
+                   x_meas=meas.x if meas is not None else np.full(2, np.nan),
+                   xd_meas=meas.x_dot if meas is not None else np.full(2, np.nan))
+        for key, want in row.items():
+            np.testing.assert_array_equal(log[key][k], want, err_msg=f"{key} at step {k}")
+        seen += meas is not None
+        q, v = plant.step(q, v, tau, dt)
+    assert 0 < seen < len(log["t"]) and np.any(log["proj_k"] != 0), "in and out of view, with the projection acting"
