@@ -31,34 +31,86 @@ itself, while "V never rises" cannot see it because V is mostly parameter energy
 from __future__ import annotations
 
 import numpy as np
+import pinocchio as pin
+from numba import njit
 
-from .regions import CartesianBox, ImageRegions, superellipse_points, task_boundary_points
+from .regions import (CartesianBox, ImageRegions, cartesian_potential, external_potential, superellipse,
+                      superellipse_points, task_function, task_potential)
 
 V_TERMS = ("kinetic", "P_O", "P_C", "theta_d", "theta_k", "theta_z")
 
 
+def mass_matrices(robot, q: np.ndarray) -> np.ndarray:
+    """M(q) (n, nv, nv) of ``robot`` (:class:`rfc.robot.RobotModel`) at each row of ``q``, by
+    Pinocchio's CRBA (a fresh Data). Only the upper triangle is meaningful (what the C++
+    CRBA fills; :func:`kinetic_energies` reads only that): :meth:`RobotModel.mass_matrix`
+    without its per-call symmetrisation."""
+    crba, model, data = pin.crba, robot.model, robot.model.createData()
+    out = np.empty((len(q), robot.nv, robot.nv))
+    for i, qi in enumerate(q):
+        out[i] = crba(model, data, qi)
+    return out
+
+
+@njit(cache=True)
+def kinetic_energies(M, s, out):
+    """out[i] = ½ sᵢᵀ Mᵢ sᵢ with Mᵢ symmetric from its upper triangle."""
+    n = s.shape[1]
+    for i in range(s.shape[0]):
+        e = 0.0
+        for a in range(n):
+            e += M[i, a, a] * s[i, a] * s[i, a]
+            for b in range(a + 1, n):
+                e += 2.0 * M[i, a, b] * s[i, a] * s[i, b]
+        out[i] = 0.5 * e
+
+
+@njit(cache=True)
+def _potentials(x, xd, r, rc, xE, a, nE, kappa, kxE, xbp, xbm, kT, N, half, mask, NC, Ps, PO, PC):
+    """P_T + P_E of (12), (14) at each (x, x_d) and P_C/(k_p α_r) of (20) at each r (box centre
+    rc[i], or rc[0] for a fixed box)."""
+    g2 = np.empty(2)
+    g3 = np.empty(3)
+    fixed = rc.shape[0] == 1
+    for i in range(x.shape[0]):
+        PO[i] = task_potential(x[i], xd[i], xbp, xbm, kT, N, g2) + external_potential(x[i], xE, a, nE, kappa, kxE,
+                                                                                        N, g2)
+        PC[i] = cartesian_potential(r[i], rc[0] if fixed else rc[i], half, mask, NC, Ps, g3)
+
+
+def box_centres(result) -> np.ndarray:
+    """The Cartesian box's centre at each logged step (n_log, 3), or (1, 3) for a fixed box
+    (a log with a ``box_centre`` signal: the seek moved it)."""
+    log = result.log
+    if "box_centre" in log:
+        return np.ascontiguousarray(log["box_centre"], dtype=float)
+    return np.asarray(result.setup.box.centre, float).reshape(1, 3)
+
+
 def lyapunov(result) -> tuple[np.ndarray, np.ndarray]:
-    """V of eq. (34) at every logged step and its six terms (columns as :data:`V_TERMS`)."""
+    """V of eq. (34) at every logged step and its six terms (columns as :data:`V_TERMS`).
+
+    Vectorised over the log: the true M(q) of every step by Pinocchio (:func:`mass_matrices`),
+    then one compiled loop each for the kinetic term and the potentials. Equal to the
+    per-step evaluation (tests/test_monitor.py) to round-off.
+    """
     s = result.setup
     ctrl = s.controller
     log = result.log
     n_log = len(log["t"])
     terms = np.zeros((n_log, 6))
-    plant = s.plant
     reg: ImageRegions = s.regions
     box: CartesianBox = s.box
     g = ctrl.gains
     truth = s.truth
-    for i in range(n_log):
-        sh = log["s_hat"][i]
-        M = plant.mass_matrix(log["q"][i])
-        terms[i, 0] = 0.5 * sh @ M @ sh
-        x = log["x"][i]
-        PT, _ = reg.P_T(x, log["x_d"][i])
-        PE, _ = reg.P_E(x)
-        terms[i, 1] = g.k_p * g.alpha_x * (PT + PE)
-        PC, _ = box.potential(log["r"][i])
-        terms[i, 2] = g.k_p * g.alpha_r * PC * (log["fade"][i] if "fade" in log else 1.0)
+    if n_log:
+        f64 = lambda key: np.ascontiguousarray(log[key], dtype=float)  # noqa: E731
+        kinetic_energies(mass_matrices(s.plant, f64("q")), f64("s_hat"), terms[:, 0])
+        PO, PC = np.empty(n_log), np.empty(n_log)
+        _potentials(f64("x"), f64("x_d"), f64("r"), box_centres(result), reg.x_E, reg.a, reg.n_E, reg.kappa,
+                    reg.k_xE, reg.xb_plus, reg.xb_minus, reg.k_T, reg.N, box.half, box.mask, box.N, box.Ps, PO, PC)
+        terms[:, 1] = g.k_p * g.alpha_x * PO
+        terms[:, 2] = g.k_p * g.alpha_r * PC * (log["fade"] if "fade" in log else 1.0)
     for col, key, L, th in ((3, "theta_d", ctrl.L_d, truth.theta_d), (4, "theta_k", ctrl.L_k, truth.theta_k),
                             (5, "theta_z", ctrl.L_z, truth.theta_z)):
         if not L.any():
@@ -129,14 +181,40 @@ def desired_positions(setup, n: int = 90) -> np.ndarray:
     return np.vstack(out)
 
 
+@njit(cache=True)
+def _superellipse_all(pts, centre, semi, n):
+    """max over the rows p of f = Σ_c ((p_c − centre_c)/semi_c)^n − 1 (eq. 10/11)."""
+    g = np.empty(2)
+    top = -np.inf
+    for i in range(pts.shape[0]):
+        top = max(top, superellipse(pts[i], centre, semi, n, g))
+    return top
+
+
+@njit(cache=True)
+def _task_function_max(pts, xds, xb_plus, xb_minus):
+    """max over the rows p of pts and x_d of xds of f_T(p, x_d) (eq. 13)."""
+    top = -np.inf
+    for j in range(xds.shape[0]):
+        for i in range(pts.shape[0]):
+            top = max(top, task_function(pts[i], xds[j], xb_plus, xb_minus))
+    return top
+
+
 def geometric_preconditions(setup) -> dict[str, bool]:
     """P0, P1 (region geometry over the whole trajectory) and P5 (parameters)."""
     reg = setup.regions
     xds = desired_positions(setup)
-    p0 = all(max(reg.f_E(p) for p in task_boundary_points(xd, reg.xb_plus, reg.xb_minus, 64)) < 0.0
-             for xd in xds)
+    # the task boundary of rfc.regions.task_boundary_points about every x_d at once
+    th = np.linspace(0.0, 2.0 * np.pi, 64)
+    c, sn = np.cos(th), np.sin(th)
+    xd0, xd1 = xds[:, :1], xds[:, 1:]
+    su = np.where(c >= 0, reg.xb_plus[0] - xd0, xd0 - reg.xb_minus[0])
+    sv = np.where(sn >= 0, reg.xb_plus[1] - xd1, xd1 - reg.xb_minus[1])
+    pts = np.stack([xd0 + su * c, xd1 + sv * sn], axis=-1).reshape(-1, 2)
+    p0 = _superellipse_all(pts, reg.x_E, reg.a, reg.n_E) < 0.0
     ref = superellipse_points(reg.x_E, reg.kappa * reg.a, reg.n_E, 128)
-    p1 = all(max(reg.f_T(p, xd) for p in ref) <= 0.0 for xd in xds)
+    p1 = _task_function_max(ref, np.ascontiguousarray(xds), reg.xb_plus, reg.xb_minus) <= 0.0
     c = setup.controller
     g = c.gains
     gains_ok = g.k_p > 0 and g.alpha_x > 0 and g.alpha_r > 0 and reg.k_xE > 0 and reg.k_T > 0
@@ -145,16 +223,47 @@ def geometric_preconditions(setup) -> dict[str, bool]:
     return {"P0": bool(p0), "P1": bool(p1), "P5": p5}
 
 
+@njit(cache=True)
+def _region_flags(x, seen, r, rc, xE, a, a_ref, nE, half, mask, in_ref, in_box, in_ext):
+    g = np.empty(2)
+    fixed = rc.shape[0] == 1
+    for i in range(x.shape[0]):
+        if seen[i]:
+            in_ref[i] = superellipse(x[i], xE, a_ref, nE, g) <= 0.0
+            in_ext[i] = superellipse(x[i], xE, a, nE, g) < 0.0
+        else:
+            in_ref[i] = False
+            in_ext[i] = False
+        c = rc[0] if fixed else rc[i]
+        inside = True
+        for j in range(3):
+            if mask[j] > 0 and not abs(r[i, j] - c[j]) < half[j]:
+                inside = False
+        in_box[i] = inside
+
+
+def region_flags(result) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per logged step: (tip seen inside the reference region f_Er ≤ 0, flange inside its box,
+    tip seen inside the external region f_E < 0): the tests of P2 and P3, in one compiled loop."""
+    s = result.setup
+    log = result.log
+    reg, box = s.regions, s.box
+    n = len(log["t"])
+    flags = np.zeros((3, n), dtype=np.bool_)
+    if n:
+        _region_flags(np.ascontiguousarray(log["x"], dtype=float), log["seen"] > 0,
+                      np.ascontiguousarray(log["r"], dtype=float), box_centres(result), reg.x_E, reg.a,
+                      reg.kappa * reg.a, reg.n_E, box.half, box.mask, flags[0], flags[1], flags[2])
+    return flags[0], flags[1], flags[2]
+
+
 def preconditions(result) -> dict[str, bool]:
     """P0–P5 of spec section 6: P0, P1, P5 from the geometry, P2–P4 along the run."""
     s = result.setup
     log = result.log
     out = geometric_preconditions(s)
-    reg, box = s.regions, s.box
-    x, seen = log["x"], log["seen"] > 0
-    in_ref = np.array([seen[i] and reg.f_Er(x[i]) <= 0.0 for i in range(len(x))], dtype=bool)
-    in_box = np.array([box.contains(r) for r in log["r"]], dtype=bool)
-    in_ext = np.array([seen[i] and reg.f_E(x[i]) < 0.0 for i in range(len(x))], dtype=bool)
+    seen = log["seen"] > 0
+    in_ref, in_box, in_ext = region_flags(result)
     out["P2"] = bool(np.all(in_box[in_ref]))
     out["P3"] = bool(np.all(in_ext[in_box]))
     z_ok = np.all(log["Z_hat"][seen] > 0)

@@ -30,7 +30,7 @@ import numpy as np
 
 from . import __version__
 from .errors import IncompleteRunError, OutputError, RfcError
-from .monitor import V_TERMS, energy_balance, lyapunov, preconditions
+from .monitor import V_TERMS, energy_balance, lyapunov, preconditions, region_flags
 
 
 def _rms_window(t, err, t0, t1):
@@ -180,11 +180,8 @@ def precondition_false_s(result) -> tuple[dict, dict]:
     n = len(t)
     if n == 0:
         return {k: 0.0 for k in ("P2", "P3", "P4")}, {k: None for k in ("P2", "P3", "P4")}
-    reg, box = s.regions, s.box
-    x, seen = log["x"], log["seen"] > 0
-    in_ref = np.array([bool(seen[i]) and reg.f_Er(x[i]) <= 0.0 for i in range(n)], dtype=bool)
-    in_box = np.array([box.contains(r) for r in log["r"]], dtype=bool)
-    in_ext = np.array([bool(seen[i]) and reg.f_E(x[i]) < 0.0 for i in range(n)], dtype=bool)
+    seen = log["seen"] > 0
+    in_ref, in_box, in_ext = region_flags(result)
     with np.errstate(invalid="ignore"):
         bad4 = seen & ~((log["Z_hat"] > 0) & (log["cond_J"] > s.cfg["sim"]["jacobian_tol"]))
     if result.error:
