@@ -9,7 +9,8 @@ Prints one JSON line:
 plus the out-of-view and in-view medians of each. Logging is not part of a step.
 And the whole-run and sweep figures (docs/performance.md):
   run_wall_s          median wall time of rfc.simulation.simulate + rfc.results.summarize
-                      for the paper's 60 s run (the build is not timed)
+                      for the paper's 60 s run (the build is not timed; one 1 s run before
+                      loads numba's cache of every kernel, as a sweep worker's first run does)
   floor_run_s         60 000 x floor_us_scara: the Pinocchio floor of those 60 000 steps
   sweep_runs_per_min_2w  paper-size (60 s) runs per minute of a sweep on a 2-worker
                       LocalCluster (rfc.sweep.run_sweep; the cluster is started and
@@ -61,12 +62,12 @@ def time_loop(cfg_path: Path, seconds: float) -> dict:
     times = np.empty(steps)
     seen = np.zeros(steps, dtype=bool)
     clock = time.perf_counter_ns
-    for k in range(steps):
+    control, advance, rec, iseen = loop.control_fast, loop.advance, loop.record, loop.layout["seen"][0]
+    for k in range(steps):  # what rfc.simulation.simulate runs per step, less the logging
         t0 = clock()
-        _, _, meas, _, tau = loop.control()
-        loop.advance(tau)
+        advance(control()[2])
         times[k] = clock() - t0
-        seen[k] = meas is not None
+        seen[k] = rec[iseen] > 0
     us = times / 1e3
     return {"median": float(np.median(us)),
             "out_of_view": float(np.median(us[~seen])) if (~seen).any() else None,
@@ -105,6 +106,7 @@ def time_run(repeats: int) -> float:
     from rfc.simulation import simulate
 
     cfg = config.load(PAPER_TOML)
+    summarize(simulate(build(cfg), duration=1.0))  # load numba's cache of every kernel once, as a sweep worker does
     times = []
     for _ in range(repeats):
         setup = build(cfg)
