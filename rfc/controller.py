@@ -872,6 +872,11 @@ class RegionalController:
         """diag, r, ϑ̇, fade, D, proj_k, proj_z, ŝ, q̂˙_r, τ as one view (logged after a step)."""
         return self._S[self._post[0]:self._post[1]]
 
+    @property
+    def records(self) -> np.ndarray:
+        """:attr:`pre_record` then :attr:`post_record`, one view (they are adjacent in the state)."""
+        return self._S[self._pre[0]:self._post[1]]
+
     def record_layout(self) -> dict[str, tuple[str, int, int]]:
         """name -> (record, offset, size) of what :attr:`pre_record` and :attr:`post_record` hold."""
         names = {_S_THD: "theta_d", _S_THK: "theta_k", _S_THZ: "theta_z", _S_CLOCK: "clock", _S_DIAG: "diag",

@@ -117,7 +117,7 @@ def lyapunov(result) -> tuple[np.ndarray, np.ndarray]:
             continue
         d = th[None, :] - log[key]
         Linv = np.linalg.inv(L)
-        terms[:, col] = 0.5 * np.einsum("ij,jk,ik->i", d, Linv, d)
+        terms[:, col] = 0.5 * np.einsum("ij,ij->i", d @ Linv, d)
     return terms.sum(axis=1), terms
 
 
@@ -129,7 +129,7 @@ def parameter_energies(result, theta_k: np.ndarray, theta_z: np.ndarray) -> np.n
     for L, th, est in ((ctrl.L_k, truth.theta_k, theta_k), (ctrl.L_z, truth.theta_z, theta_z)):
         if L.any():
             d = th[None, :] - est
-            out += 0.5 * np.einsum("ij,jk,ik->i", d, np.linalg.inv(L), d)
+            out += 0.5 * np.einsum("ij,ij->i", d @ np.linalg.inv(L), d)
     return out
 
 
@@ -164,7 +164,7 @@ def energy_balance(result, V: np.ndarray | None = None) -> dict:
     for key, L, pk in (("theta_d", ctrl.L_d, None), ("theta_k", ctrl.L_k, "proj_k"), ("theta_z", ctrl.L_z, "proj_z")):
         if L.any():
             d = np.diff(log[key], axis=0) - (log[pk][:-1] if pk else 0.0)
-            dEu += 0.5 * np.einsum("ij,jk,ik->i", d, np.linalg.inv(L), d)
+            dEu += 0.5 * np.einsum("ij,ij->i", d @ np.linalg.inv(L), d)
     rho = np.diff(V) + dt * D - dE - dEu
     total = float(np.sum(dt * D))
     mean = total / (n - 1)

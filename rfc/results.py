@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime as _dt
+import functools
 import glob
 import json
 import math
@@ -46,7 +47,10 @@ def _relative_change(theta: np.ndarray) -> float | None:
     return float(np.linalg.norm(theta[-1] - theta[0]) / n0) if n0 > 0 else None
 
 
+@functools.lru_cache(maxsize=1)
 def git_revision() -> str:
+    """The short commit of the rfc checkout this process imported, ``-dirty`` with local changes
+    (asked of git once per process: two subprocesses cost about 5–20 ms, a tenth of a sweep run's summary)."""
     try:
         out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=Path(__file__).parent,
                              capture_output=True, text=True, timeout=5)

@@ -271,8 +271,9 @@ def simulate(setup, duration: float | None = None, progress: Callable[[float, fl
 
     Raises :class:`DivergenceError` (with ``.result``) if the run diverges.
 
-    A logged step is three row copies: the controller's :attr:`~rfc.controller.RegionalController.pre_record`
-    (the estimates before the step) and ``post_record``, and the loop's :attr:`ClosedLoop.record`;
+    A logged step is two row copies: the controller's :attr:`~rfc.controller.RegionalController.records`
+    (``pre_record``, the estimates, then ``post_record``; with ``log_every = 1`` the estimates copied
+    after step k are those before step k + 1) and the loop's :attr:`ClosedLoop.record`;
     the signals of :func:`_signals` are cut from those rows at the end, and the true image
     position and depth from the logged tip positions (:meth:`rfc.camera.PinholeCamera.project_each`).
     """
@@ -288,8 +289,9 @@ def simulate(setup, duration: float | None = None, progress: Callable[[float, fl
     spec = _signals(known.nv, len(ctrl.theta_d), len(ctrl.theta_k), len(ctrl.theta_z))
     n_log = steps // every + 1
     pre, post, rec = ctrl.pre_record, ctrl.post_record, loop.record
-    rows_pre = np.empty((n_log, pre.size))
-    rows_post = np.empty((n_log, post.size))
+    both = ctrl.records  # [pre | post], one view
+    rows_ctrl = np.empty((n_log + 1, both.size))  # row i: post of logged step i; pre of the step after it
+    rows_pre = np.empty((n_log, pre.size)) if every > 1 else None
     rows = np.empty((n_log, rec.size))
     vmax = sim["max_joint_speed"]
     control, advance = loop.control_fast, loop.advance
@@ -298,9 +300,10 @@ def simulate(setup, duration: float | None = None, progress: Callable[[float, fl
     error = ""
     wall0 = time.perf_counter()
     k = 0
+    rows_ctrl[0] = both  # the estimates at t_0 (with log_every = 1 each row's copy holds the next step's)
     for k in range(steps + 1):
         logging = k % every == 0
-        if logging:  # the estimates at t_k, before this step updates them
+        if logging and every > 1:  # the estimates at t_k, before this step updates them
             rows_pre[i] = pre
         try:
             t, tau_cmd, tau = control()
@@ -308,7 +311,7 @@ def simulate(setup, duration: float | None = None, progress: Callable[[float, fl
             error = f"controller stopped at t = {k * dt:.4f} s: {exc}"
             break
         if logging:
-            rows_post[i] = post
+            rows_ctrl[i + 1] = both
             rows[i] = rec
             i += 1
         if k == steps:
@@ -322,7 +325,9 @@ def simulate(setup, duration: float | None = None, progress: Callable[[float, fl
             progress(t, T)
             next_progress += 1.0
     wall = time.perf_counter() - wall0
-    log = _unpack_log(setup, ctrl, loop, rows_pre[:i], rows_post[:i], rows[:i])
+    npre = pre.size
+    log = _unpack_log(setup, ctrl, loop, rows_ctrl[:i, :npre] if every == 1 else rows_pre[:i],
+                      rows_ctrl[1:i + 1, npre:], rows[:i])
     result = Result(setup, log, k, wall, error, {key: d for key, (_, d) in spec.items()})
     if error:
         raise DivergenceError(error + f"; the log up to t = {log['t'][-1] if i else 0.0:.4f} s is kept in .result",
