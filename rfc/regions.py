@@ -177,7 +177,8 @@ def cartesian_potential(r, rc, half, mask, N, Ps, grad):
                 if Ps[j] > 0.0:
                     ratio = 1.0 + Pj / Ps[j]
                     b = ratio ** (1.0 / (2.0 * N))
-                    P += 2.0 * N * Ps[j] * (b - 1.0)
+                    # b − 1 by expm1/log1p: near the box Pj/Ps ~ 1e-8 and 1 + Pj/Ps keeps only half its digits
+                    P += 2.0 * N * Ps[j] * np.expm1(np.log1p(Pj / Ps[j]) / (2.0 * N))
                     grad[j] = gj * b / ratio
                 else:
                     P += Pj
