@@ -206,9 +206,11 @@ def main() -> None:
     sweep_runs = 6 if args.quick else 40
     here = Path(__file__).resolve().parents[1]
     load_start = os.getloadavg()[0]  # the machine may be shared: say how busy it was
+    # each floor right after the steps it is compared to (the load of a shared machine drifts)
     scara = time_loop(PAPER_TOML, seconds)
-    arm6 = time_loop(here / "rfc" / "experiments" / "ur5.toml", seconds)
     floor_scara = time_floor(scara["setup"])
+    arm6 = time_loop(here / "rfc" / "experiments" / "ur5.toml", seconds)
+    floor_arm6 = time_floor(arm6["setup"])
     run_wall = time_run(1 if args.quick else 3)
     per_min_1, busy_1, run_s_1 = sweep_throughput(sweep_runs, 1)
     per_min_2, busy_2, run_s_2 = sweep_throughput(sweep_runs, 2)
@@ -216,7 +218,7 @@ def main() -> None:
         "us_per_step_scara": round(scara["median"], 2),
         "floor_us_scara": round(floor_scara, 2),
         "us_per_step_arm6": round(arm6["median"], 2),
-        "floor_us_arm6": round(time_floor(arm6["setup"]), 2),
+        "floor_us_arm6": round(floor_arm6, 2),
         "us_per_step_scara_out_of_view": round(scara["out_of_view"], 2) if scara["out_of_view"] else None,
         "us_per_step_scara_in_view": round(scara["in_view"], 2) if scara["in_view"] else None,
         "us_per_step_arm6_in_view": round(arm6["in_view"], 2) if arm6["in_view"] else None,
