@@ -1014,7 +1014,7 @@ class RegionalController:
         va, vb, qr_dd, tau = self._va, self._vb, self._qr_dd_v, self._tau_v
         exact = self.qr_dd_mode != "filtered"
         pre, post = control_step_pre, control_step_post
-        core = None if type(self)._core is RegionalController.__dict__["_core"] else self._core
+        core = None if type(self)._core is _KERNEL_CORE else self._core
 
         def step(t, q, qd, m, seen):
             J6 = cfj(model, data, q, fid, lwa)
@@ -1062,3 +1062,6 @@ class RegionalController:
             out.append(self.qr_d.copy())
             S[:] = saved
         self.qr_dd = (out[0] - out[1]) / (2.0 * h)
+
+
+_KERNEL_CORE = RegionalController._core  # as defined here (stepper calls the kernel directly unless it was replaced)
