@@ -33,42 +33,93 @@ itself, while "V never rises" cannot see it because V is mostly parameter energy
 from __future__ import annotations
 
 import numpy as np
+import pinocchio as pin
+from numba import njit
 
-from .regions import CartesianBox, ImageRegions, cartesian_potential, superellipse_points, task_boundary_points
+from .regions import (CartesianBox, ImageRegions, cartesian_potential, external_potential, superellipse,
+                      superellipse_points, task_boundary_points, task_potential)
 
 V_TERMS = ("kinetic", "P_O", "P_C", "theta_d", "theta_k", "theta_z")
 
 
+def mass_matrices(robot, q: np.ndarray) -> np.ndarray:
+    """M(q) (n, nv, nv) of ``robot`` (:class:`rfc.robot.RobotModel`) at each row of ``q``, by
+    Pinocchio's CRBA (a fresh Data). Only the upper triangle is meaningful (what the C++
+    CRBA fills; :func:`kinetic_energies` reads only that): :meth:`RobotModel.mass_matrix`
+    without its per-call symmetrisation."""
+    crba, model, data = pin.crba, robot.model, robot.model.createData()
+    out = np.empty((len(q), robot.nv, robot.nv))
+    for i, qi in enumerate(q):
+        out[i] = crba(model, data, qi)
+    return out
+
+
+@njit(cache=True)
+def kinetic_energies(M, s, out):
+    """out[i] = ½ sᵢᵀ Mᵢ sᵢ with Mᵢ symmetric from its upper triangle."""
+    n = s.shape[1]
+    for i in range(s.shape[0]):
+        e = 0.0
+        for a in range(n):
+            e += M[i, a, a] * s[i, a] * s[i, a]
+            for b in range(a + 1, n):
+                e += 2.0 * M[i, a, b] * s[i, a] * s[i, b]
+        out[i] = 0.5 * e
+
+
+@njit(cache=True)
+def _potentials(x, xd, r, rc, xE, a, nE, kappa, kxE, xbp, xbm, kT, N, half, mask, NC, Ps, PO, PC):
+    """P_T + P_E of (12), (14) at each (x, x_d) and P_C/(k_p α_r) of (20) at each r (box centre
+    rc[i], or rc[0] for a fixed box)."""
+    g2 = np.empty(2)
+    g3 = np.empty(3)
+    fixed = rc.shape[0] == 1
+    for i in range(x.shape[0]):
+        PO[i] = task_potential(x[i], xd[i], xbp, xbm, kT, N, g2) + external_potential(x[i], xE, a, nE, kappa, kxE,
+                                                                                        N, g2)
+        PC[i] = cartesian_potential(r[i], rc[0] if fixed else rc[i], half, mask, NC, Ps, g3)
+
+
+def box_centres(result) -> np.ndarray:
+    """The Cartesian box's centre at each logged step (n_log, 3), or (1, 3) for a fixed box
+    (a log with a ``box_centre`` signal: the seek moved it)."""
+    log = result.log
+    if "box_centre" in log:
+        return np.ascontiguousarray(log["box_centre"], dtype=float)
+    return np.asarray(result.setup.box.centre, float).reshape(1, 3)
+
+
 def lyapunov(result) -> tuple[np.ndarray, np.ndarray]:
-    """V of eq. (34) at every logged step and its six terms (columns as :data:`V_TERMS`)."""
+    """V of eq. (34) at every logged step and its six terms (columns as :data:`V_TERMS`).
+
+    Vectorised over the log: the true M(q) of every step by Pinocchio (:func:`mass_matrices`),
+    then one compiled loop each for the kinetic term and the potentials. Equal to the
+    per-step evaluation (tests/test_monitor.py) to round-off.
+    """
     s = result.setup
     ctrl = s.controller
     log = result.log
     n_log = len(log["t"])
     terms = np.zeros((n_log, 6))
-    plant = s.plant
     reg: ImageRegions = s.regions
     box: CartesianBox = s.box
     g = ctrl.gains
     truth = s.truth
-    centres = log.get("box_centre")
-    for i in range(n_log):
-        sh = log["s_hat"][i]
-        M = plant.mass_matrix(log["q"][i])
-        terms[i, 0] = 0.5 * sh @ M @ sh
-        x = log["x"][i]
-        PT, _ = reg.P_T(x, log["x_d"][i])
-        PE, _ = reg.P_E(x)
-        terms[i, 1] = g.k_p * g.alpha_x * (PT + PE)
-        PC = box_potential(box, log["r"][i], None if centres is None else centres[i])
-        terms[i, 2] = g.k_p * g.alpha_r * PC * (log["fade"][i] if "fade" in log else 1.0)
+    if n_log:
+        f64 = lambda key: np.ascontiguousarray(log[key], dtype=float)  # noqa: E731
+        kinetic_energies(mass_matrices(s.plant, f64("q")), f64("s_hat"), terms[:, 0])
+        PO, PC = np.empty(n_log), np.empty(n_log)
+        _potentials(f64("x"), f64("x_d"), f64("r"), box_centres(result), reg.x_E, reg.a, reg.n_E, reg.kappa,
+                    reg.k_xE, reg.xb_plus, reg.xb_minus, reg.k_T, reg.N, box.half, box.mask, box.N, box.Ps, PO, PC)
+        terms[:, 1] = g.k_p * g.alpha_x * PO
+        terms[:, 2] = g.k_p * g.alpha_r * PC * (log["fade"] if "fade" in log else 1.0)
     for col, key, L, th in ((3, "theta_d", ctrl.L_d, truth.theta_d), (4, "theta_k", ctrl.L_k, truth.theta_k),
                             (5, "theta_z", ctrl.L_z, truth.theta_z)):
         if not L.any():
             continue
         d = th[None, :] - log[key]
         Linv = np.linalg.inv(L)
-        terms[:, col] = 0.5 * np.einsum("ij,jk,ik->i", d, Linv, d)
+        terms[:, col] = 0.5 * np.einsum("ij,ij->i", d @ Linv, d)
     return terms.sum(axis=1), terms
 
 
@@ -123,7 +174,7 @@ def parameter_energies(result, theta_k: np.ndarray, theta_z: np.ndarray) -> np.n
     for L, th, est in ((ctrl.L_k, truth.theta_k, theta_k), (ctrl.L_z, truth.theta_z, theta_z)):
         if L.any():
             d = th[None, :] - est
-            out += 0.5 * np.einsum("ij,jk,ik->i", d, np.linalg.inv(L), d)
+            out += 0.5 * np.einsum("ij,ij->i", d @ np.linalg.inv(L), d)
     return out
 
 
@@ -224,16 +275,47 @@ def geometric_preconditions(setup) -> dict[str, bool]:
     return {"P0": bool(p0), "P1": bool(p1), "P5": p5}
 
 
+@njit(cache=True)
+def _region_flags(x, seen, r, rc, xE, a, a_ref, nE, half, mask, in_ref, in_box, in_ext):
+    g = np.empty(2)
+    fixed = rc.shape[0] == 1
+    for i in range(x.shape[0]):
+        if seen[i]:
+            in_ref[i] = superellipse(x[i], xE, a_ref, nE, g) <= 0.0
+            in_ext[i] = superellipse(x[i], xE, a, nE, g) < 0.0
+        else:
+            in_ref[i] = False
+            in_ext[i] = False
+        c = rc[0] if fixed else rc[i]
+        inside = True
+        for j in range(3):
+            if mask[j] > 0 and not abs(r[i, j] - c[j]) < half[j]:
+                inside = False
+        in_box[i] = inside
+
+
+def region_flags(result) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per logged step: (tip seen inside the reference region f_Er ≤ 0, flange inside its box,
+    tip seen inside the external region f_E < 0): the tests of P2 and P3, in one compiled loop."""
+    s = result.setup
+    log = result.log
+    reg, box = s.regions, s.box
+    n = len(log["t"])
+    flags = np.zeros((3, n), dtype=np.bool_)
+    if n:
+        _region_flags(np.ascontiguousarray(log["x"], dtype=float), log["seen"] > 0,
+                      np.ascontiguousarray(log["r"], dtype=float), box_centres(result), reg.x_E, reg.a,
+                      reg.kappa * reg.a, reg.n_E, box.half, box.mask, flags[0], flags[1], flags[2])
+    return flags[0], flags[1], flags[2]
+
+
 def preconditions(result) -> dict[str, bool]:
     """P0–P5 of spec section 6: P0, P1, P5 from the geometry, P2–P4 along the run."""
     s = result.setup
     log = result.log
     out = geometric_preconditions(s)
-    reg, box = s.regions, s.box
-    x, seen = log["x"], log["seen"] > 0
-    in_ref = np.array([seen[i] and reg.f_Er(x[i]) <= 0.0 for i in range(len(x))], dtype=bool)
-    in_box = box_mask(result)
-    in_ext = np.array([seen[i] and reg.f_E(x[i]) < 0.0 for i in range(len(x))], dtype=bool)
+    seen = log["seen"] > 0
+    in_ref, in_box, in_ext = region_flags(result)
     out["P2"] = bool(np.all(in_box[in_ref]))
     out["P3"] = bool(np.all(in_ext[in_box]))
     z_ok = np.all(log["Z_hat"][seen] > 0)

@@ -102,37 +102,45 @@ def depth_features(r, R, phi):
 
 @njit(cache=True)
 def jacobian_estimate(x, R, Jr, Jw, thk_full, Jhat):
-    """Ĵ = E(x) Σ_k Θ̂_k Γ_k (2×n), the estimate with Ĵ q̇ = Y_k θ̂_k (eq. 22)."""
+    """Ĵ = E(x) Σ_k Θ̂_k Γ_k (2×n), the estimate with Ĵ q̇ = Y_k θ̂_k (eq. 22).
+
+    Column by column with scalars (no array allocated): for each column c,
+    M[i, c] = Σ_k Σ_j θ̂_{ijk} Γ_k[j, c] summed in the order k, then j.
+    """
     n = Jr.shape[1]
-    # M = Σ_k Θ̂_k Γ_k  (3×n)
-    M = np.zeros((3, n))
-    Gk = np.empty((3, n))
-    for k in range(4):
-        if k == 0:
-            for a in range(3):
-                for c in range(n):
-                    Gk[a, c] = Jr[a, c]
-        else:
-            e0 = R[0, k - 1]
-            e1 = R[1, k - 1]
-            e2 = R[2, k - 1]
-            # Γ_k = −[e]× J_ω: row a of −[e]× J_ω
-            for c in range(n):
-                w0 = Jw[0, c]
-                w1 = Jw[1, c]
-                w2 = Jw[2, c]
-                Gk[0, c] = -(e1 * w2 - e2 * w1)
-                Gk[1, c] = -(e2 * w0 - e0 * w2)
-                Gk[2, c] = -(e0 * w1 - e1 * w0)
-        for i in range(3):
-            for j in range(3):
-                th = thk_full[12 * i + 4 * j + k]
-                if th != 0.0:
-                    for c in range(n):
-                        M[i, c] += th * Gk[j, c]
     for c in range(n):
-        Jhat[0, c] = M[0, c] - x[0] * M[2, c]
-        Jhat[1, c] = M[1, c] - x[1] * M[2, c]
+        w0 = Jw[0, c]
+        w1 = Jw[1, c]
+        w2 = Jw[2, c]
+        m0 = 0.0
+        m1 = 0.0
+        m2 = 0.0
+        for k in range(4):
+            if k == 0:
+                g0 = Jr[0, c]
+                g1 = Jr[1, c]
+                g2 = Jr[2, c]
+            else:
+                e0 = R[0, k - 1]
+                e1 = R[1, k - 1]
+                e2 = R[2, k - 1]
+                # Γ_k = −[e]× J_ω: column c of −[e]× J_ω
+                g0 = -(e1 * w2 - e2 * w1)
+                g1 = -(e2 * w0 - e0 * w2)
+                g2 = -(e0 * w1 - e1 * w0)
+            for i in range(3):
+                for j in range(3):
+                    th = thk_full[12 * i + 4 * j + k]
+                    if th != 0.0:
+                        gj = g0 if j == 0 else (g1 if j == 1 else g2)
+                        if i == 0:
+                            m0 += th * gj
+                        elif i == 1:
+                            m1 += th * gj
+                        else:
+                            m2 += th * gj
+        Jhat[0, c] = m0 - x[0] * m2
+        Jhat[1, c] = m1 - x[1] * m2
 
 
 @njit(cache=True)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime as _dt
+import functools
 import glob
 import json
 import math
@@ -30,7 +31,7 @@ import numpy as np
 
 from . import __version__
 from .errors import IncompleteRunError, OutputError, RfcError
-from .monitor import V_TERMS, box_mask, energy_balance, lyapunov, preconditions
+from .monitor import V_TERMS, energy_balance, lyapunov, preconditions, region_flags
 
 
 def _rms_window(t, err, t0, t1):
@@ -46,7 +47,10 @@ def _relative_change(theta: np.ndarray) -> float | None:
     return float(np.linalg.norm(theta[-1] - theta[0]) / n0) if n0 > 0 else None
 
 
+@functools.lru_cache(maxsize=1)
 def git_revision() -> str:
+    """The short commit of the rfc checkout this process imported, ``-dirty`` with local changes
+    (asked of git once per process: two subprocesses cost about 5–20 ms, a tenth of a sweep run's summary)."""
     try:
         out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=Path(__file__).parent,
                              capture_output=True, text=True, timeout=5)
@@ -186,11 +190,8 @@ def precondition_false_s(result) -> tuple[dict, dict]:
     n = len(t)
     if n == 0:
         return {k: 0.0 for k in ("P2", "P3", "P4")}, {k: None for k in ("P2", "P3", "P4")}
-    reg, box = s.regions, s.box
-    x, seen = log["x"], log["seen"] > 0
-    in_ref = np.array([bool(seen[i]) and reg.f_Er(x[i]) <= 0.0 for i in range(n)], dtype=bool)
-    in_box = box_mask(result)
-    in_ext = np.array([bool(seen[i]) and reg.f_E(x[i]) < 0.0 for i in range(n)], dtype=bool)
+    seen = log["seen"] > 0
+    in_ref, in_box, in_ext = region_flags(result)
     with np.errstate(invalid="ignore"):
         bad4 = seen & ~((log["Z_hat"] > 0) & (log["cond_J"] > s.cfg["sim"]["jacobian_tol"]))
     if result.error:
