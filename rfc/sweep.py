@@ -571,7 +571,7 @@ def _local_pool(runs: list[Run], processes: int, keep_logs: str, fn: Callable) -
     ctx = _mp_context()
     todo = deque(runs)
     suspects: deque[tuple[Run, str]] = deque()
-    pool = cf.ProcessPoolExecutor(max_workers=processes, mp_context=ctx)
+    pool = _pool(processes, ctx)
     inflight: dict[cf.Future, Run] = {}
     try:
         while todo or inflight or suspects:
@@ -603,12 +603,50 @@ def _local_pool(runs: list[Run], processes: int, keep_logs: str, fn: Callable) -
                         suspects.append((run, "BrokenProcessPool: a process of the pool died while it ran"))
                 inflight.clear()
                 pool.shutdown(wait=False, cancel_futures=True)
-                pool = cf.ProcessPoolExecutor(max_workers=processes, mp_context=ctx)
+                pool = _pool(processes, ctx)
             if suspects:  # one at a time, alone, while the main pool goes on with the rest
                 run, first = suspects.popleft()
                 yield run, _retry_alone(run, first, keep_logs, fn, ctx)
     finally:
         pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` runs (a zombie, killed but not yet reaped, does not)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # pragma: no cover - the pid was reused by another user's process
+        return False
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:  # no /proc (not Linux) or gone meanwhile
+        return True
+
+
+def _watch_parent(pid: int, every_s: float = 0.5) -> None:
+    """Pool initializer: end this worker once the sweep's process ``pid`` is gone.
+
+    The workers are children of the fork server, not of the sweep, so nothing else stops
+    them when the sweep is killed: without this they went on with the run in hand, a
+    minute of both cores each, after a ``kill`` of the sweep.
+    """
+    import threading
+
+    def watch():
+        while True:
+            time.sleep(every_s)
+            if not _alive(pid):
+                os._exit(70)
+
+    threading.Thread(target=watch, name="rfc-watch-parent", daemon=True).start()
+
+
+def _pool(processes: int, ctx) -> cf.ProcessPoolExecutor:
+    return cf.ProcessPoolExecutor(max_workers=processes, mp_context=ctx, initializer=_watch_parent,
+                                  initargs=(os.getpid(),))
 
 
 _ONE_THREAD = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")  # as Dask's nanny sets them
@@ -637,7 +675,7 @@ def _mp_context():
 
 
 def _retry_alone(run: Run, first: str, keep_logs: str, fn: Callable, ctx) -> dict:
-    with cf.ProcessPoolExecutor(max_workers=1, mp_context=ctx) as solo:
+    with _pool(1, ctx) as solo:
         f = solo.submit(fn, _as_task(run, keep_logs))
         try:
             return f.result()

@@ -5,6 +5,9 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
+import sys
+import time
 import uuid
 from pathlib import Path
 
@@ -39,6 +42,14 @@ def crashing_task(task):
     _mark(task)
     if task["config"]["name"] == "crash":
         os._exit(3)
+    return sweep._task(task)
+
+
+def hanging_task(task):
+    """Marks its worker's pid, then runs for a minute (the sweep is killed meanwhile)."""
+    folder = Path(task["config"]["description"].split("markers:", 1)[1])
+    (folder / f"pid-{os.getpid()}").touch()
+    time.sleep(60.0)
     return sweep._task(task)
 
 
@@ -318,3 +329,28 @@ def test_a_killed_worker_s_run_is_retried_once_then_recorded_as_failed_dask(tmp_
     df = sweep.read_table(tmp_path / "out").set_index("name")
     assert df.loc["crash", "status"] == "failed" and "KilledWorker" in df.loc["crash", "error"]
     assert computed(markers, [keys["crash"]])[keys["crash"]] == 2
+
+
+def test_killing_the_sweep_ends_its_workers(tmp_path, markers):
+    """The pool's workers are the fork server's children: SIGKILL of the sweep must not leave them running."""
+    p = write_spec(tmp_path, '[axes]\nname = ["a", "b", "c"]', markers=markers)
+    code = ("import sys; from pathlib import Path; from rfc import sweep; import test_sweep; "
+            f"sweep.run_sweep(Path({str(p)!r}), Path({str(tmp_path / 'out')!r}), processes=2, progress=False, "
+            "figures=False, fn=test_sweep.hanging_task)")
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")]))
+    proc = subprocess.Popen([sys.executable, "-c", code], env=env)
+    try:
+        deadline = time.monotonic() + 120.0
+        while len(list(markers.glob("pid-*"))) < 2 and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.2)
+        pids = [int(m.name.split("-")[1]) for m in markers.glob("pid-*")]
+        assert len(pids) == 2, "the two workers never started"
+        assert all(sweep._alive(pid) for pid in pids)
+    finally:
+        proc.kill()
+        proc.wait()
+    deadline = time.monotonic() + 10.0
+    while any(sweep._alive(pid) for pid in pids) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not any(sweep._alive(pid) for pid in pids), "a worker outlived the killed sweep"
+    assert len(list(markers.glob("pid-*"))) == 2  # and none took the third run
