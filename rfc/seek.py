@@ -48,6 +48,11 @@ SEEK_STATES = ("settling", "moving", "found", "exhausted")
 class Seek:
     """The seek's state machine; :meth:`update` is called once per control step.
 
+    While the box settles, the state is looked at every ``check_s`` (10 ms) only: the
+    flange's speed over that interval, the time the tip has been well inside. That keeps
+    the seek's Python out of most steps (it cost 21 µs a step, half the whole step, when
+    it looked at every one); while the box moves it advances every step.
+
     Args:
         centres: the flange positions to visit, in order (m, k × 3).
         start: the box's designed centre (m, 3).
@@ -58,12 +63,13 @@ class Seek:
     """
 
     def __init__(self, centres, start, half, mask, speed: float, settle_speed: float, settle_s: float, dt: float,
-                 regions, guide=None, max_guided: int = 8):
+                 regions, guide=None, max_guided: int = 8, check_s: float = 0.01):
         self.centres = [np.asarray(c, float) for c in centres]
         self.start = np.asarray(start, float).copy()
         self.half = np.asarray(half, float)
         self.mask = np.asarray(mask, float) > 0
         self.speed, self.settle_speed, self.settle_s, self.dt = float(speed), float(settle_speed), float(settle_s), dt
+        self.every = max(1, int(round(float(check_s) / dt)))  # steps between two looks while settling
         self.regions = regions
         self.guide, self.max_guided = guide, int(max_guided)
         self.reset()
@@ -73,6 +79,7 @@ class Seek:
         self.state = "settling"
         self.next = 0  # index of the next centre to visit
         self.settled_for = 0.0
+        self.tick = 0  # steps since the last look while settling
         self.interrupted = False
         self.inside_for = 0.0  # s the tip has been seen in the reference region without a break
         self.r_prev = None
@@ -94,14 +101,22 @@ class Seek:
         """
         if not self.active:
             return False
+        if self.state == "settling":
+            self.tick += 1
+            if self.tick < self.every:
+                return False
+            self.tick = 0
+            h = self.every * self.dt  # the time since the last look
+        else:
+            h = self.dt
         r = np.asarray(r, float)
         inside = x is not None and self.regions.f_Er(x) <= -0.5 * self.regions.delta
-        self.inside_for = self.inside_for + self.dt if inside else 0.0
-        if self.inside_for >= self.settle_s:
+        self.inside_for = self.inside_for + h if inside else 0.0
+        if self.inside_for >= self.settle_s - 1e-9:
             self.state = "found"
             self.found_s = t
             return False
-        speed = 0.0 if self.r_prev is None else float(np.linalg.norm((r - self.r_prev)[self.mask])) / self.dt
+        speed = 0.0 if self.r_prev is None else float(np.linalg.norm((r - self.r_prev)[self.mask])) / h
         self.r_prev = r.copy()
         if inside and self.state == "moving":  # stop the box where the tip came into the reference region
             self.state = "settling"
@@ -109,8 +124,8 @@ class Seek:
             self.interrupted = True  # if the tip leaves again, the box goes on to the same target
             return False
         if self.state == "settling":
-            self.settled_for = self.settled_for + self.dt if speed < self.settle_speed else 0.0
-            if self.settled_for < self.settle_s or inside:
+            self.settled_for = self.settled_for + h if speed < self.settle_speed else 0.0
+            if self.settled_for < self.settle_s - 1e-9 or inside:
                 return False
             if x is not None and self.guide is not None and self.guided < self.max_guided:
                 # seen, not yet in the reference region: shift the box by what the nominal camera says
