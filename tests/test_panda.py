@@ -54,3 +54,16 @@ def test_a_plain_urdf_path_designs_the_same_and_runs(panda, tmp_path):
         assert b.designed[k] == pytest.approx(a.designed[k], abs=1e-9), k
     _, s = simulate(cfg, duration=1.0)
     assert not s["diverged"] and s["outcome"] in ("never_entered", "stalled")  # 1 s: still reaching
+
+
+@pytest.mark.parametrize("name", ["panda", "ur5"])
+def test_the_6_and_7_dof_examples_track_from_what_the_design_fills(name):
+    """Issue #7: the Panda and UR5 runs track from designed boxes (and designed regions, K_s, α_r)."""
+    cfg = config.load(shipped(name))
+    rep = preflight.check(cfg)
+    assert not rep.infeasible, rep.text()
+    assert {"cartesian.centre", "gains.K_s", "gains.alpha_r", "regions.a", "robot.plane_height"} <= set(rep.designed)
+    res, s = simulate(cfg)
+    assert s["outcome"] == "tracked", s["outcome_reason"]
+    assert s["rms_error_last_period_V"] <= 0.01 and not s["diverged"]
+    assert abs(s["energy_residual"]) < 0.02  # the energy oracle balances: the law is the proof's
