@@ -37,7 +37,9 @@ def _wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     d = 1 + z * z / n
     c = (p + z * z / (2 * n)) / d
     h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
-    return max(0.0, c - h), min(1.0, c + h)
+    # the interval encloses p in exact arithmetic; in floats c + h came out 1e-16 below p = 1 (and
+    # c - h above p = 0) for 77 of the n <= 200, and matplotlib refuses the negative error bar
+    return min(p, max(0.0, c - h)), max(p, min(1.0, c + h))
 
 
 def success_map(table, spec, path: Path) -> Path:

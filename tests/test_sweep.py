@@ -354,3 +354,24 @@ def test_killing_the_sweep_ends_its_workers(tmp_path, markers):
         time.sleep(0.2)
     assert not any(sweep._alive(pid) for pid in pids), "a worker outlived the killed sweep"
     assert len(list(markers.glob("pid-*"))) == 2  # and none took the third run
+
+
+def test_the_wilson_interval_encloses_the_rate_in_floats():
+    from rfc.sweep_plots import _wilson
+
+    for n in range(1, 201):
+        for k in range(n + 1):
+            lo, hi = _wilson(k, n)
+            assert 0.0 <= lo <= k / n <= hi <= 1.0, (k, n, lo, hi)
+
+
+@pytest.mark.parametrize("outcome", ["tracked", "stalled"])
+def test_the_rate_figure_draws_bins_where_every_run_or_none_succeeded(tmp_path, outcome):
+    """The robustness sweep's figures once failed after its 200th run: every draw tracked."""
+    from rfc import sweep_plots
+    from rfc.experiments import shipped
+
+    spec = sweep.load_spec(shipped("robustness"))
+    table = pd.DataFrame([{**r.values, "outcome": outcome} for r in sweep.plan(spec)[:60]])
+    path = sweep_plots.success_by_axis(table, spec, tmp_path / "rates.png")
+    assert path.stat().st_size > 10_000
