@@ -8,7 +8,7 @@ with L_d = L_k = L_z = 0 into OUT/no_adaptation (both resumable: rerun to finish
 prints the acceptance figures: the share of draws tracked, the infeasible ones listed
 apart with their reasons, the median over draws tracked in both of RMS(adaptive) /
 RMS(no adaptation), and every draw that did not track with its outcome and reason.
-``--docs`` also writes docs/img/robustness_map.png and docs/img/robustness_rates.png.
+``--docs`` also writes docs/img/robustness_map.png, robustness_rates.png and robustness_map_L0.png.
 """
 
 from __future__ import annotations
@@ -79,12 +79,13 @@ def report(adaptive, plain) -> dict:
 def figures(out: Path) -> None:
     img = ROOT / "docs" / "img"
     figs = out / "adaptive" / "figures"
-    for src, dst in (("success_map.png", "robustness_map.png"),):
-        if (figs / src).exists():
-            shutil.copyfile(figs / src, img / dst)
-    rates = sorted(figs.glob("success_rate*.png"))
-    if rates:
-        shutil.copyfile(rates[0], img / "robustness_rates.png")
+    plain = out / "no_adaptation" / "figures"
+    for src, dst in ((figs / "success_map.png", "robustness_map.png"),
+                     (figs / "success_by_axis.png", "robustness_rates.png"),
+                     (plain / "success_map.png", "robustness_map_L0.png")):
+        if not src.exists():
+            raise SystemExit(f"robustness.py: the sweep drew no {src}; nothing more copied into docs/img")
+        shutil.copyfile(src, img / dst)
 
 
 def main(argv=None) -> int:
