@@ -300,6 +300,9 @@ def simulate(setup, duration: float | None = None, progress: Callable[[float, fl
     rows_ctrl = np.empty((n_log + 1, both.size))  # row i: post of logged step i; pre of the step after it
     rows_pre = np.empty((n_log, pre.size)) if every > 1 else None
     rows = np.empty((n_log, rec.size))
+    for block in (rows_ctrl, rows_pre, rows):  # touch every page now: the whole log is resident before the
+        if block is not None:                  # loop, so memory stays flat while it runs (np.empty's pages
+            block.fill(0.0)                    # were mapped on first write: RSS grew 100 MB over the soak)
     vmax = sim["max_joint_speed"]
     control, advance = loop.control_fast, loop.advance
     next_progress = 1.0

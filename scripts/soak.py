@@ -81,8 +81,12 @@ def main(argv=None) -> int:
             readings["checkpoint"] = {"t_s": round(t, 1), "wall_s": round(time.perf_counter() - wall0, 1), **rss_mb()}
             print(f"[soak] t = {t:.0f} s: peak RSS {readings['checkpoint']['peak_rss_mb']} MB, "
                   f"RSS {readings['checkpoint']['rss_mb']} MB", file=sys.stderr, flush=True)
-        elif int(t) % 60 == 0:
-            print(f"[soak] t = {t:.0f} / {total:.0f} s", file=sys.stderr, flush=True)
+        else:
+            if "checkpoint" in readings:  # the last of these is the end of the loop, before the log is unpacked
+                readings["end_of_loop"] = {"t_s": round(t, 1), "wall_s": round(time.perf_counter() - wall0, 1),
+                                           **rss_mb()}
+            if int(t) % 60 == 0:
+                print(f"[soak] t = {t:.0f} / {total:.0f} s", file=sys.stderr, flush=True)
 
     try:
         result = simulate(setup, progress=progress)
@@ -159,9 +163,11 @@ def main(argv=None) -> int:
         print(f"[soak] energy residual: {summary['energy_residual']}")
     else:
         print("[soak] energy residual: not in the summary of this rfc version")
-    print(f"[soak] peak RSS at t = {ck['t_s']} s: {ck['peak_rss_mb']} MB (RSS {ck['rss_mb']} MB); at the end of "
-          f"the simulation: {readings['end_of_simulation']['peak_rss_mb']} MB (RSS "
-          f"{readings['end_of_simulation']['rss_mb']} MB); after the summary: {readings['end']['peak_rss_mb']} MB")
+    lp = readings.get("end_of_loop", ck)
+    print(f"[soak] peak RSS at t = {ck['t_s']} s: {ck['peak_rss_mb']} MB (RSS {ck['rss_mb']} MB); at t = {lp['t_s']} s, "
+          f"the loop's last second: {lp['peak_rss_mb']} MB (RSS {lp['rss_mb']} MB); after the log is unpacked: "
+          f"{readings['end_of_simulation']['peak_rss_mb']} MB (RSS {readings['end_of_simulation']['rss_mb']} MB); "
+          f"after the summary: {readings['end']['peak_rss_mb']} MB")
     print(json.dumps(report))
     return 0 if not nan_keys and not summary["diverged"] else 1
 

@@ -34,10 +34,12 @@ def test_soak_30s_has_no_nan_and_does_not_stop(soak):
 def test_soak_memory_stays_flat(soak):
     _, r = soak
     mem = r["memory"]
-    ck, end = mem["checkpoint"], mem["end_of_simulation"]
-    assert ck["t_s"] == pytest.approx(15.0, abs=1.0) and end["t_s"] == pytest.approx(30.0)
-    # the log is allocated before the loop: the second half of the run must not grow the process
-    assert end["peak_rss_mb"] <= ck["peak_rss_mb"] * 1.05 + 5.0, mem
+    ck, loop, end = mem["checkpoint"], mem["end_of_loop"], mem["end_of_simulation"]
+    assert ck["t_s"] == pytest.approx(15.0, abs=1.0) and loop["t_s"] == pytest.approx(29.0, abs=1.0)
+    assert end["t_s"] == pytest.approx(30.0)
+    # the log is allocated and touched before the loop: the second half of the loop must not grow the process
+    assert loop["peak_rss_mb"] <= ck["peak_rss_mb"] + 1.0, mem  # untouched (np.empty) it grew 1.2 MB here
+    assert loop["rss_mb"] is None or loop["rss_mb"] <= ck["rss_mb"] + 1.0, mem
 
 
 def test_soak_stays_in_view_with_a_30hz_camera(soak):
