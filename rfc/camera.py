@@ -727,6 +727,15 @@ _ROUND_OFF = 1e-6  # fraction of a sample period forgiven when comparing times
 _PENDING = object()  # the held sample came from sample_into: its Measurement is made when asked
 
 
+def _measurement(r: np.ndarray, t: float) -> Measurement:
+    """A :class:`Measurement` of read-only copies of r = [x, ẋ] (4,) sampled at ``t``."""
+    x = r[:2].copy()
+    x.setflags(write=False)
+    xd = r[2:].copy()
+    xd.setflags(write=False)
+    return Measurement(x, xd, t)
+
+
 class CameraSensor:
     """A sampled, optionally noisy view of a :class:`PinholeCamera`, as the simulator sees it.
 
@@ -811,12 +820,7 @@ class CameraSensor:
     def last(self) -> Measurement | None:
         """The measurement currently held (what :meth:`sample` returns between instants)."""
         if self._held is _PENDING:  # sampled by sample_into: make the Measurement once
-            out, t = self._reading
-            x = out[:2].copy()
-            x.setflags(write=False)
-            xd = out[2:].copy()
-            xd.setflags(write=False)
-            self._held = Measurement(x, xd, t)
+            self._held = _measurement(*self._reading)
         return self._held
 
     def sample(self, t: float, p, v=None) -> Measurement | None:
@@ -836,13 +840,8 @@ class CameraSensor:
         if r is None:
             self._held = None
             return None
-        x = r[:2].copy()
-        x.setflags(write=False)
-        xd = r[2:].copy()
-        xd.setflags(write=False)
-        m = Measurement(x, xd, t)
-        self._held = m
-        return m
+        self._held = _measurement(r, t)
+        return self._held
 
     def sample_into(self, t: float, p, v, out: np.ndarray) -> int:
         """:meth:`sample` without a :class:`Measurement`: 2 at a sample instant that sees the tip

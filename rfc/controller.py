@@ -821,7 +821,6 @@ class RegionalController:
         self._pack(P, n)
         self._zero4 = np.zeros(4)
         self._m4 = np.zeros(4)
-        self._last_meas = None
         self.projection = projection
         self.dead_zone = dead_zone
         self.reset()

@@ -156,16 +156,6 @@ def seek_energy(result) -> np.ndarray:
     return out
 
 
-def box_mask(result) -> np.ndarray:
-    """Per logged step: the flange inside its box (about the centre used at that step)."""
-    log, box = result.log, result.setup.box
-    c = log.get("box_centre")
-    if c is None:
-        return np.array([box.contains(r) for r in log["r"]], dtype=bool)
-    inside = np.abs(log["r"] - c) < box.half
-    return np.all(inside[:, box.mask > 0], axis=1)
-
-
 def parameter_energies(result, theta_k: np.ndarray, theta_z: np.ndarray) -> np.ndarray:
     """½ Δθᵀ L⁻¹ Δθ of the kinematic and depth terms for rows of estimates (n_log,)."""
     s = result.setup
@@ -238,18 +228,15 @@ def energy_balance(result, V: np.ndarray | None = None) -> dict:
             "dead_zone_energy": float(dEm.sum()), "seek_energy": float(dS.sum())}
 
 
-def desired_positions(setup, n: int = 90) -> np.ndarray:
+def desired_positions(trajectory, n: int = 90) -> np.ndarray:
     """Every x_d the trajectory can ask for: x_c + w x_v(t), w ∈ [0, 1], over one period."""
-    tr = setup.trajectory
-    t = np.linspace(0.0, tr.period, n, endpoint=False)
-    out = [tr.sample(t, w) for w in np.linspace(0.0, 1.0, 6)]
-    return np.vstack(out)
+    t = np.linspace(0.0, trajectory.period, n, endpoint=False)
+    return np.vstack([trajectory.sample(t, w) for w in np.linspace(0.0, 1.0, 6)])
 
 
 def static_region_preconditions(reg, trajectory, n: int = 90) -> tuple[bool, bool]:
     """(P0, P1) over every x_d = x_c + w x_v(t) the trajectory can ask for (w ∈ [0, 1], one period)."""
-    t = np.linspace(0.0, trajectory.period, n, endpoint=False)
-    xds = np.vstack([trajectory.sample(t, w) for w in np.linspace(0.0, 1.0, 6)])
+    xds = desired_positions(trajectory, n)
     # P0: f_E (10) < 0 on every task boundary (13); vectorised over x_d and the boundary points
     tb = np.stack([task_boundary_points(xd, reg.xb_plus, reg.xb_minus, 64) for xd in xds])  # (k, 64, 2)
     fE = np.sum(((tb - reg.x_E) / reg.a) ** reg.n_E, axis=-1) - 1.0

@@ -50,8 +50,9 @@ class Seek:
 
     While the box settles, the state is looked at every ``check_s`` (10 ms) only: the
     flange's speed over that interval, the time the tip has been well inside. That keeps
-    the seek's Python out of most steps (it cost 21 µs a step, half the whole step, when
-    it looked at every one); while the box moves it advances every step.
+    the seek's Python out of most steps (looking at every one cost 15–21 µs a step, a third
+    to a half of a step, in timings on the shared machine that varied that much); while the
+    box moves it advances every step.
 
     Args:
         centres: the flange positions to visit, in order (m, k × 3).
@@ -80,7 +81,6 @@ class Seek:
         self.next = 0  # index of the next centre to visit
         self.settled_for = 0.0
         self.tick = 0  # steps since the last look while settling
-        self.interrupted = False
         self.inside_for = 0.0  # s the tip has been seen in the reference region without a break
         self.r_prev = None
         self.path_m = 0.0
@@ -88,7 +88,7 @@ class Seek:
         self.exhausted_s = None
         self.visited = 0
         self.guided = 0
-        self.target = None
+        self.target = None  # the centre the box is moving to; kept while a pass through the region stops it
 
     @property
     def active(self) -> bool:
@@ -116,14 +116,13 @@ class Seek:
             self.state = "found"
             self.found_s = t
             return False
-        speed = 0.0 if self.r_prev is None else float(np.linalg.norm((r - self.r_prev)[self.mask])) / h
-        self.r_prev = r.copy()
+        r_prev, self.r_prev = self.r_prev, r.copy()
         if inside and self.state == "moving":  # stop the box where the tip came into the reference region
-            self.state = "settling"
+            self.state = "settling"  # (its target stays: if the tip leaves again, the box goes on to it)
             self.settled_for = 0.0
-            self.interrupted = True  # if the tip leaves again, the box goes on to the same target
             return False
         if self.state == "settling":
+            speed = 0.0 if r_prev is None else float(np.linalg.norm((r - r_prev)[self.mask])) / h
             self.settled_for = self.settled_for + h if speed < self.settle_speed else 0.0
             if self.settled_for < self.settle_s - 1e-9 or inside:
                 return False
@@ -132,7 +131,7 @@ class Seek:
                 # separates the tip from x_c on the plane (a Newton step with the nominal camera)
                 self.target = self.centre + np.where(self.mask, self.guide(x), 0.0)
                 self.guided += 1
-            elif self.interrupted:
+            elif self.target is not None:
                 pass  # on to the target the pass through the reference region interrupted
             elif self.next < len(self.centres):
                 self.target = self.centres[self.next]
@@ -142,13 +141,13 @@ class Seek:
                 self.exhausted_s = t
                 return False
             self.state = "moving"
-            self.interrupted = False
         target = self.target
         d = target - self.centre
         dist = float(np.linalg.norm(d))
         step = self.speed * self.dt
         if dist <= step:
             self.centre = target.copy()
+            self.target = None
             self.path_m += dist
             self.visited += 1
             self.state = "settling"

@@ -106,7 +106,7 @@ def _geometric_per_step(setup):
     from rfc.monitor import desired_positions
 
     reg = setup.regions
-    xds = desired_positions(setup)
+    xds = desired_positions(setup.trajectory)
     p0 = all(max(reg.f_E(p) for p in task_boundary_points(xd, reg.xb_plus, reg.xb_minus, 64)) < 0.0 for xd in xds)
     ref = superellipse_points(reg.x_E, reg.kappa * reg.a, reg.n_E, 128)
     p1 = all(max(reg.f_T(p, xd) for p in ref) <= 0.0 for xd in xds)
