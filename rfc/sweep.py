@@ -870,9 +870,33 @@ def run_sweep(spec: SweepSpec | str | Path, out: str | Path, *, scheduler: str |
     return counts
 
 
-def _dask_client(scheduler: str | None, workers: int | None, connect_timeout: float = 30.0):
+# Dask's periodic work that a batch of CPU-bound runs does not need, for the LocalCluster
+# rfc starts: on 2 cores it took 7 % of a core in the driver (scheduler, nannies, client)
+# and 6 % of each worker's run time beside the run itself; with these, 2 % and 0.5 %
+# (docs/performance.md, "Dask's own CPU"). A killed worker's run is retried once.
+LOCAL_CLUSTER_CONFIG = {
+    "distributed.scheduler.allowed-failures": 1,
+    "distributed.worker.profile.enabled": False,  # the statistical profiler samples each task every 10 ms
+    "distributed.admin.tick.interval": "500ms",  # event-loop health check (default 20 ms), in every process
+    "distributed.admin.system-monitor.interval": "5s",  # psutil readings for the dashboard (default 500 ms)
+    "distributed.worker.memory.monitor-interval": "1s",  # the nannies' memory check (default 100 ms)
+}
+
+
+def local_cluster(workers: int):
+    """A Dask ``LocalCluster`` of ``workers`` single-threaded processes for a sweep, with
+    :data:`LOCAL_CLUSTER_CONFIG` (the workers take it when they start) and a dashboard on a
+    free port."""
     import dask
-    from distributed import Client, LocalCluster
+    from distributed import LocalCluster
+
+    with dask.config.set(LOCAL_CLUSTER_CONFIG):
+        return LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
+                            dashboard_address=":0")  # no fixed port: another cluster may hold 8787
+
+
+def _dask_client(scheduler: str | None, workers: int | None, connect_timeout: float = 30.0):
+    from distributed import Client
 
     if scheduler:
         try:
@@ -880,7 +904,5 @@ def _dask_client(scheduler: str | None, workers: int | None, connect_timeout: fl
         except (OSError, TimeoutError, ValueError) as exc:
             raise RfcError(f"cannot reach the Dask scheduler at {scheduler!r} ({type(exc).__name__}: {exc}); "
                            "start one with 'dask scheduler' or drop --scheduler") from None
-    with dask.config.set({"distributed.scheduler.allowed-failures": 1}):  # retry a killed worker's run once
-        cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
-                               dashboard_address=":0")  # no fixed port: another cluster may hold 8787
+    cluster = local_cluster(workers)
     return Client(cluster), cluster

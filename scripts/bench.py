@@ -4,21 +4,30 @@
 Prints one JSON line:
   us_per_step_scara   median wall time of a step of the paper's experiment (µs), over
                       every step of its first 30 s (out of view, entry, tracking)
-  floor_us_scara      median time of only the Pinocchio calls such a step makes (µs)
-  us_per_step_arm6, floor_us_arm6: the same for the UR5 example (rfc/experiments/ur5.toml)
-plus the out-of-view and in-view medians of each. Logging is not part of a step.
-And the whole-run and sweep figures (docs/performance.md):
+  floor_us_scara      median time of only the Pinocchio calls such a step makes (µs), timed
+                      in blocks of 500 after every 500 steps at the state the loop reached,
+                      so that step and floor span the same seconds of the machine
+  ratio_scara         us_per_step_scara / floor_us_scara (target <= 4)
+  us_per_step_arm6, floor_us_arm6, ratio_arm6: the same for the UR5 example
+                      (rfc/experiments/ur5.toml)
+plus the out-of-view and in-view medians of each, and floor_us_*_standalone: the floor
+timed once after the loop (20 000 calls at q0; how the floor was timed before 2026-12-16).
+Logging is not part of a step. And the whole-run and sweep figures (docs/performance.md):
   run_wall_s          median wall time of rfc.simulation.simulate + rfc.results.summarize
                       for the paper's 60 s run (the build is not timed; one 1 s run before
                       loads numba's cache of every kernel, as a sweep worker's first run does)
-  floor_run_s         60 000 x floor_us_scara: the Pinocchio floor of those 60 000 steps
+  floor_run_s         60 000 x the SCARA floor per step, timed in blocks of 10 000 before
+                      and after each timed run: the Pinocchio floor of those 60 000 steps
+  ratio_run           run_wall_s / floor_run_s (target <= 6)
   sweep_runs_per_min_2w  paper-size (60 s) runs per minute of a sweep on a 2-worker
-                      LocalCluster (rfc.sweep.run_sweep; the cluster is started and
-                      warmed before the clock starts)
-  sweep_runs_per_min_1w  the same sweep on 1 worker, in the same bench run
-  scaling_2w          sweep_runs_per_min_2w / (2 x sweep_runs_per_min_1w)
+                      LocalCluster (rfc.sweep.run_sweep; each cluster is started and
+                      warmed before its clock starts)
+  sweep_runs_per_min_1w  the same on 1 worker; the 2-worker runs (sweep_runs, 40) and the
+                      1-worker runs (sweep_runs_1w, 20) are four sweeps in the order 1w, 2w,
+                      2w, 1w, so that both see the same drift of a shared machine
+  scaling_2w          sweep_runs_per_min_2w / (2 x sweep_runs_per_min_1w) (target >= 0.85)
   sweep_busy_1w, sweep_busy_2w  sum of the runs' own wall times (run_wall_s column) /
-                      (workers x the sweep's wall time): 1 means no time lost in the
+                      (workers x the sweeps' wall time): 1 means no time lost in the
                       engine; a run's own time grows when the cores are shared
   sweep_run_s_1w, sweep_run_s_2w  median of a run's own wall time on 1 and on 2 workers
                       (scaling_2w ~ busy_2w / busy_1w x run_s_1w / run_s_2w)
@@ -28,7 +37,8 @@ And the whole-run and sweep figures (docs/performance.md):
     .venv/bin/python scripts/bench.py [--seconds 30] [--quick]
     .venv/bin/python scripts/bench.py --monitor   # old vs new mass_matrix in the monitor
 
---quick: 10 s of steps per robot, one timed run, 6 sweep runs instead of 40.
+--quick: 10 s of steps per robot, one timed run, 8 sweep runs on 2 workers (4 on 1)
+instead of 40 (20).
 """
 
 from __future__ import annotations
@@ -52,68 +62,105 @@ from rfc.simulation import ClosedLoop
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 
-def time_loop(cfg_path: Path, seconds: float) -> dict:
+def _floor_calls(setup) -> tuple:
+    """The objects of the floor's Pinocchio calls (:func:`time_floor_block`), on their own Data."""
+    pm, km = setup.plant.model, setup.known.model
+    return (pm, pm.createData(), km, km.createData(), setup.plant.flange_id, setup.known.flange_id,
+            np.random.default_rng(0).normal(size=setup.known.nv))
+
+
+def time_floor_block(objs: tuple, q, v, tau, reps: int, out: np.ndarray) -> None:
+    """``reps`` timed repetitions into ``out`` (ns) of the Pinocchio calls one step makes at
+    (q, v, τ): the plant's tip state and ABA, the controller's flange Jacobian and two regressors."""
+    pm, pd, km, kd, tip, fl, a = objs
+    fk, ufp, gfv, aba = pin.forwardKinematics, pin.updateFramePlacement, pin.getFrameVelocity, pin.aba
+    cfj, reg = pin.computeFrameJacobian, pin.computeJointTorqueRegressor
+    clock = time.perf_counter_ns
+    for k in range(reps):
+        t0 = clock()
+        fk(pm, pd, q, v)
+        ufp(pm, pd, tip)
+        gfv(pm, pd, tip, LWA)
+        aba(pm, pd, q, v, tau)
+        cfj(km, kd, q, fl, LWA)
+        reg(km, kd, q, v, a)
+        reg(km, kd, q, v, a)
+        out[k] = clock() - t0
+
+
+def time_loop(cfg_path: Path, seconds: float, block: int = 500) -> dict:
+    """Median wall time of a step over the first ``seconds`` of the run, and its floor.
+
+    The floor is timed in blocks of ``block`` repetitions, one after each ``block`` steps,
+    at the state the loop has reached: both medians span the same seconds of the same
+    machine (a shared VM's speed drifts by 2x over seconds; a floor timed once, after the
+    loop, is kept as ``floor_standalone`` for comparison with bench lines before 2026-12-16)."""
     setup = build(config.load(cfg_path))
     loop = ClosedLoop(setup)
     for _ in range(50):  # compile and warm up
         loop.step()
     loop.reset()
+    calls = _floor_calls(setup)
     steps = int(round(seconds / loop.dt))
     times = np.empty(steps)
+    floor = np.empty(steps)
     seen = np.zeros(steps, dtype=bool)
     clock = time.perf_counter_ns
     control, advance, rec, iseen = loop.control_fast, loop.advance, loop.record, loop.layout["seen"][0]
-    for k in range(steps):  # what rfc.simulation.simulate runs per step, less the logging
-        t0 = clock()
-        advance(control()[2])
-        times[k] = clock() - t0
-        seen[k] = rec[iseen] > 0
+    for b in range(0, steps, block):
+        e = min(b + block, steps)
+        for k in range(b, e):  # what rfc.simulation.simulate runs per step, less the logging
+            t0 = clock()
+            advance(control()[2])
+            times[k] = clock() - t0
+            seen[k] = rec[iseen] > 0
+        time_floor_block(calls, loop.q.copy(), loop.v.copy(), loop._tau.copy(),
+                         e - b, floor[b:e])
     us = times / 1e3
     return {"median": float(np.median(us)),
+            "floor": float(np.median(floor) / 1e3),
+            "floor_standalone": time_floor(setup),
             "out_of_view": float(np.median(us[~seen])) if (~seen).any() else None,
             "in_view": float(np.median(us[seen])) if seen.any() else None,
             "setup": setup}
 
 
 def time_floor(setup, reps: int = 20000) -> float:
-    """The Pinocchio calls one step makes: plant tip state + ABA, controller kinematics + 2 regressors."""
-    pm, pd = setup.plant.model, setup.plant.model.createData()
-    km, kd = setup.known.model, setup.known.model.createData()
-    tip, fl = setup.plant.flange_id, setup.known.flange_id
+    """The floor's calls ``reps`` times in a row at q0 and a random v, τ (the floor of the
+    bench lines before 2026-12-16, timed once after the loop)."""
     rng = np.random.default_rng(0)
-    q = setup.q0.copy()
     v = rng.normal(size=setup.known.nv) * 0.1
     tau = rng.normal(size=setup.known.nv)
-    a = rng.normal(size=setup.known.nv)
     out = np.empty(reps)
-    clock = time.perf_counter_ns
-    for k in range(reps):
-        t0 = clock()
-        pin.forwardKinematics(pm, pd, q, v)
-        pin.updateFramePlacement(pm, pd, tip)
-        pin.getFrameVelocity(pm, pd, tip, LWA)
-        pin.aba(pm, pd, q, v, tau)
-        pin.computeFrameJacobian(km, kd, q, fl, LWA)
-        pin.computeJointTorqueRegressor(km, kd, q, v, a)
-        pin.computeJointTorqueRegressor(km, kd, q, v, a)
-        out[k] = clock() - t0
+    time_floor_block(_floor_calls(setup), setup.q0.copy(), v, tau, reps, out)
     return float(np.median(out) / 1e3)
 
 
-def time_run(repeats: int) -> float:
-    """Median wall time (s) of simulate + summarize for the paper's 60 s run."""
+def time_run(repeats: int, floor_reps: int = 10000) -> tuple[float, float]:
+    """Median wall time (s) of simulate + summarize for the paper's 60 s run, and the median
+    floor per step (µs) timed in blocks of ``floor_reps`` before and after each timed run (the
+    floor of the seconds the runs took)."""
     from rfc.results import summarize
     from rfc.simulation import simulate
 
     cfg = config.load(PAPER_TOML)
     summarize(simulate(build(cfg), duration=1.0))  # load numba's cache of every kernel once, as a sweep worker does
     times = []
+    floors = []
+    out = np.empty(floor_reps)
+    rng = np.random.default_rng(0)
     for _ in range(repeats):
         setup = build(cfg)
+        calls = _floor_calls(setup)
+        v, tau = rng.normal(size=setup.known.nv) * 0.1, rng.normal(size=setup.known.nv)
+        time_floor_block(calls, setup.q0.copy(), v, tau, floor_reps, out)
+        floors.append(out.copy())
         t0 = time.perf_counter()
         summarize(simulate(setup))
         times.append(time.perf_counter() - t0)
-    return float(np.median(times))
+        time_floor_block(calls, setup.q0.copy(), v, tau, floor_reps, out)
+        floors.append(out.copy())
+    return float(np.median(times)), float(np.median(np.concatenate(floors)) / 1e3)
 
 
 def _warm_worker() -> None:
@@ -123,32 +170,58 @@ def _warm_worker() -> None:
     simulate(with_changes(paper_config(), {"sim": {"duration": 0.1}}))
 
 
-def sweep_throughput(runs: int, workers: int) -> tuple[float, float, float]:
-    """Paper-size runs per minute of a sweep of ``runs`` draws (sim.seed drawn: the same
-    dynamics each time, distinct keys) on a LocalCluster of ``workers`` processes, started
-    and warmed before the clock starts (the sweep itself is timed: plan, tasks, parts, table)."""
-    import dask
-    from distributed import Client, LocalCluster
+def sweep_throughput(runs: int, workers: int, seed: int) -> tuple[float, list[float]]:
+    """One sweep of ``runs`` paper-size draws (sim.seed drawn: the same dynamics each time,
+    distinct keys) on a LocalCluster of ``workers`` processes, started and warmed before the
+    clock starts (the sweep itself is timed: plan, tasks, parts, table): its wall time (s)
+    and the runs' own wall times."""
+    from distributed import Client
 
-    from rfc.sweep import loads_spec, plan, read_table, run_sweep
+    from rfc.sweep import loads_spec, local_cluster, plan, read_table, run_sweep
 
-    spec = loads_spec(f'base = "paper"\nseed = {workers}\ndraws = {runs}\n'
-                      '[distributions]\n"sim.seed" = {randint = [0, 1000000000]}\n', name=f"bench{workers}w")
+    spec = loads_spec(f'base = "paper"\nseed = {seed}\ndraws = {runs}\n[distributions]\n'
+                      '"sim.seed" = {randint = [0, 1000000000]}\n', name=f"bench{workers}w")
     assert len(plan(spec)) == runs
-    with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0")
+    cluster = local_cluster(workers)  # as `rfc sweep --workers N` starts it
     try:
-        with Client(cluster) as client, tempfile.TemporaryDirectory() as tmp:
+        with Client(cluster) as client:
             client.run(_warm_worker)
+        with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
             c = run_sweep(spec, Path(tmp) / "sweep", scheduler=cluster.scheduler_address, keep_logs="none",
                           progress=False, figures=False)
             wall = time.perf_counter() - t0
-            run_s = read_table(Path(tmp) / "sweep")["run_wall_s"]
+            run_s = [float(x) for x in read_table(Path(tmp) / "sweep")["run_wall_s"]]
     finally:
         cluster.close()
     assert c["computed"] == runs and c["failed"] == 0, c
-    return runs / wall * 60.0, float(run_s.sum()) / (workers * wall), float(run_s.median())
+    return wall, run_s
+
+
+def sweep_scaling(runs_2w: int) -> dict:
+    """``runs_2w`` runs on 2 workers and half as many on 1, in four sweeps ordered 1w, 2w, 2w,
+    1w (each a quarter or a half of its total), so that both see the same drift of a shared
+    machine: runs per minute on each, scaling_2w, busy fractions, median run times."""
+    import pandas  # noqa: F401 - the driver's first sweep would import these inside its clock
+    import pyarrow.parquet  # noqa: F401
+
+    order = ((1, runs_2w // 4), (2, runs_2w // 2), (2, runs_2w - runs_2w // 2), (1, runs_2w // 2 - runs_2w // 4))
+    wall = {1: 0.0, 2: 0.0}
+    run_s: dict[int, list[float]] = {1: [], 2: []}
+    for i, (workers, n) in enumerate(order):
+        w, r = sweep_throughput(n, workers, seed=10 * i + workers)
+        wall[workers] += w
+        run_s[workers] += r
+    per_min = {w: len(run_s[w]) / wall[w] * 60.0 for w in (1, 2)}
+    return {"sweep_runs_per_min_2w": round(per_min[2], 2),
+            "sweep_runs_per_min_1w": round(per_min[1], 2),
+            "scaling_2w": round(per_min[2] / (2 * per_min[1]), 3),
+            "sweep_busy_1w": round(sum(run_s[1]) / wall[1], 3),
+            "sweep_busy_2w": round(sum(run_s[2]) / (2 * wall[2]), 3),
+            "sweep_run_s_1w": round(float(np.median(run_s[1])), 3),
+            "sweep_run_s_2w": round(float(np.median(run_s[2])), 3),
+            "sweep_runs_1w": len(run_s[1]),
+            "sweep_runs": len(run_s[2])}
 
 
 def _mass_matrix_before(self, q):
@@ -193,7 +266,7 @@ def monitor_before_after(repeats: int = 3) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=None, help="simulated seconds timed per robot (30; 10 --quick)")
-    ap.add_argument("--quick", action="store_true", help="fewer runs: 1 timed run, 6 sweep runs")
+    ap.add_argument("--quick", action="store_true", help="fewer runs: 10 s of steps, 1 timed run, 8 + 4 sweep runs")
     ap.add_argument("--monitor", action="store_true",
                     help="only the Lyapunov monitor with the old and the new mass_matrix (docs/performance.md)")
     args = ap.parse_args()
@@ -203,35 +276,29 @@ def main() -> None:
                           "loadavg_1m_end": round(os.getloadavg()[0], 2)}))
         return
     seconds = args.seconds if args.seconds is not None else (10.0 if args.quick else 30.0)
-    sweep_runs = 6 if args.quick else 40
+    sweep_runs = 8 if args.quick else 40
     here = Path(__file__).resolve().parents[1]
     load_start = os.getloadavg()[0]  # the machine may be shared: say how busy it was
-    # each floor right after the steps it is compared to (the load of a shared machine drifts)
     scara = time_loop(PAPER_TOML, seconds)
-    floor_scara = time_floor(scara["setup"])
     arm6 = time_loop(here / "rfc" / "experiments" / "ur5.toml", seconds)
-    floor_arm6 = time_floor(arm6["setup"])
-    run_wall = time_run(1 if args.quick else 3)
-    per_min_1, busy_1, run_s_1 = sweep_throughput(sweep_runs, 1)
-    per_min_2, busy_2, run_s_2 = sweep_throughput(sweep_runs, 2)
+    run_wall, floor_run = time_run(1 if args.quick else 3)
+    sweep = sweep_scaling(sweep_runs)
     print(json.dumps({
         "us_per_step_scara": round(scara["median"], 2),
-        "floor_us_scara": round(floor_scara, 2),
+        "floor_us_scara": round(scara["floor"], 2),
         "us_per_step_arm6": round(arm6["median"], 2),
-        "floor_us_arm6": round(floor_arm6, 2),
+        "floor_us_arm6": round(arm6["floor"], 2),
+        "ratio_scara": round(scara["median"] / scara["floor"], 2),
+        "ratio_arm6": round(arm6["median"] / arm6["floor"], 2),
         "us_per_step_scara_out_of_view": round(scara["out_of_view"], 2) if scara["out_of_view"] else None,
         "us_per_step_scara_in_view": round(scara["in_view"], 2) if scara["in_view"] else None,
         "us_per_step_arm6_in_view": round(arm6["in_view"], 2) if arm6["in_view"] else None,
+        "floor_us_scara_standalone": round(scara["floor_standalone"], 2),
+        "floor_us_arm6_standalone": round(arm6["floor_standalone"], 2),
         "run_wall_s": round(run_wall, 3),
-        "floor_run_s": round(60000 * floor_scara / 1e6, 3),
-        "sweep_runs_per_min_2w": round(per_min_2, 2),
-        "sweep_runs_per_min_1w": round(per_min_1, 2),
-        "scaling_2w": round(per_min_2 / (2 * per_min_1), 3),
-        "sweep_busy_1w": round(busy_1, 3),
-        "sweep_busy_2w": round(busy_2, 3),
-        "sweep_run_s_1w": round(run_s_1, 3),
-        "sweep_run_s_2w": round(run_s_2, 3),
-        "sweep_runs": sweep_runs,
+        "floor_run_s": round(60000 * floor_run / 1e6, 3),
+        "ratio_run": round(run_wall / (60000 * floor_run / 1e6), 2),
+        **sweep,
         "seconds_timed": seconds,
         "quick": bool(args.quick),
         "loadavg_1m_start": round(load_start, 2),

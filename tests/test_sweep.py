@@ -72,13 +72,31 @@ def computed(markers, keys) -> dict:
 
 @pytest.fixture(scope="module")
 def dask_cluster():
-    import dask
-    from distributed import LocalCluster
+    from rfc.sweep import local_cluster
 
-    with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
-        cluster = LocalCluster(processes=True, n_workers=2, threads_per_worker=1, dashboard_address=None)
+    cluster = local_cluster(2)  # as `rfc sweep --workers 2` starts it
     yield cluster
     cluster.close()
+
+
+def test_the_local_cluster_quiets_dask_s_periodic_work_in_its_workers_and_scheduler(dask_cluster):
+    """rfc's LocalCluster config reaches the worker processes (they take it when they start)
+    and the scheduler: no statistical profiler in the workers, slower health ticks, one retry."""
+    import dask
+    from distributed import Client
+
+    from rfc.sweep import LOCAL_CLUSTER_CONFIG
+
+    keys = list(LOCAL_CLUSTER_CONFIG)
+    with Client(dask_cluster) as client:
+        seen = client.run(lambda: [dask.config.get(k) for k in keys])
+        sched = client.run_on_scheduler(lambda dask_scheduler: dask_scheduler.allowed_failures)
+    assert len(seen) == 2
+    for worker, values in seen.items():
+        assert dict(zip(keys, values)) == LOCAL_CLUSTER_CONFIG, worker
+    assert LOCAL_CLUSTER_CONFIG["distributed.worker.profile.enabled"] is False
+    assert sched == 1
+    assert dask.config.get("distributed.worker.profile.enabled") is True  # the caller's config is left as it was
 
 
 def write_spec(tmp_path: Path, body: str, name: str = "s.toml", duration: float = 1.0, markers=None) -> Path:
