@@ -164,7 +164,11 @@ def _project_rows(Pf, pts, x, Z):
 
 # the sensor's state vector (CameraSensor._st) and constants (CameraSensor._C)
 _ST_HAS_PREV, _ST_PREV_T, _ST_PREV_U, _ST_PREV_V, _ST_YU, _ST_YV, _ST_NOISE_I = range(7)
-_C_BOUNDS, _C_EXACT, _C_STD, _C_TAU = 12, 16, 17, 18
+_ST_NEXT, _ST_SEEN, _ST_TAKEN = 7, 8, 9  # next sample instant (in periods), the held sample sees, its time
+_ST_SIZE = 10
+_C_BOUNDS, _C_EXACT, _C_STD, _C_TAU, _C_RATE = 12, 16, 17, 18, 19
+_ROUND_OFF = 1e-6  # fraction of a sample period forgiven when comparing times
+SAMPLE_NONE, SAMPLE_HELD, SAMPLE_NEW, SAMPLE_NO_V, SAMPLE_REFILL = 0, 1, 2, 3, 4  # codes of sample_step
 
 
 @njit(cache=True)
@@ -223,6 +227,28 @@ def _take_sample(C, st, t, p, v, have_v, noise, out):
     out[2] = du
     out[3] = dv
     return 1
+
+
+@njit(cache=True)
+def sample_step(C, st, t, p, v, have_v, noise, out):
+    """:meth:`CameraSensor.sample_into` as one kernel (``C``, ``st``: the sensor's constants and
+    state): SAMPLE_NEW (2) at a sample instant that sees the tip, with out = [u, v, u̇, v̇];
+    SAMPLE_HELD (1) between instants while the held sample sees it (``out`` untouched);
+    SAMPLE_NONE (0) when it is not seen; SAMPLE_NO_V (3) when ``velocity="exact"`` needs the
+    tip velocity and none was given; SAMPLE_REFILL (4), with no state changed, when the noise
+    block is used up (the caller draws the next one and calls again)."""
+    s = t * C[_C_RATE]
+    if s < st[_ST_NEXT]:
+        return SAMPLE_HELD if st[_ST_SEEN] != 0.0 else SAMPLE_NONE
+    if C[_C_STD] > 0.0 and st[_ST_NOISE_I] >= noise.shape[0]:
+        return SAMPLE_REFILL
+    st[_ST_NEXT] = np.floor(s + _ROUND_OFF) + 1.0 - _ROUND_OFF
+    code = _take_sample(C, st, t, p, v, have_v, noise, out)
+    if code == 3:
+        return SAMPLE_NO_V
+    st[_ST_SEEN] = 1.0 if code == 1 else 0.0
+    st[_ST_TAKEN] = t
+    return SAMPLE_NEW if code == 1 else SAMPLE_NONE
 
 
 @dataclass(frozen=True, eq=False)
@@ -723,8 +749,6 @@ class Measurement:
 
 _VELOCITY_MODES = ("exact", "filtered")
 _NOISE_BLOCK = 4096  # standard normals drawn at a time (pairs of 2048 samples)
-_ROUND_OFF = 1e-6  # fraction of a sample period forgiven when comparing times
-_PENDING = object()  # the held sample came from sample_into: its Measurement is made when asked
 
 
 def _measurement(r: np.ndarray, t: float) -> Measurement:
@@ -801,7 +825,7 @@ class CameraSensor:
         self._sensor = camera.sensor
         # the constants of _take_sample: Π row-major, the sensor bounds, exact, noise_std, filter τ
         self._C = np.array(camera._Pf + tuple(camera.sensor) + (float(self._exact), self.noise_std,
-                                                                self.velocity_filter_s))
+                                                                self.velocity_filter_s, self.rate_hz))
         self._out = np.empty(4)
         self._no_v = np.zeros(3)
         self.reset()
@@ -810,18 +834,23 @@ class CameraSensor:
         """Forget every sample and restart the noise stream from ``seed``."""
         self._rng = np.random.default_rng(self.seed)
         self._noise = np.zeros(0)  # a block of standard normals, consumed in pairs (index in _st)
-        self._s_next = -math.inf  # next sample instant, in sample periods
-        self._held: Measurement | None = None
-        self._seen = False  # whether the held sample sees the tip
-        # has_prev, (t, u, v) of the last sample in view, the filter state (u̇, v̇), the noise index
-        self._st = np.zeros(7)
+        # has_prev, (t, u, v) of the last sample in view, the filter state (u̇, v̇), the noise index,
+        # the next sample instant (in periods), whether the held sample sees the tip, its time
+        self._st = np.zeros(_ST_SIZE)
+        self._st[_ST_NEXT] = -math.inf
+        self._held: Measurement | None = None  # the Measurement of the held sample, once made
+        self._buf = self._out  # the array the held sample was written into
 
     @property
     def last(self) -> Measurement | None:
         """The measurement currently held (what :meth:`sample` returns between instants)."""
-        if self._held is _PENDING:  # sampled by sample_into: make the Measurement once
-            self._held = _measurement(*self._reading)
-        return self._held
+        st = self._st
+        if st[_ST_SEEN] == 0.0:
+            return None
+        h = self._held
+        if h is None or h.t != st[_ST_TAKEN]:  # sampled by sample_into: make the Measurement once
+            h = self._held = _measurement(self._buf, float(st[_ST_TAKEN]))
+        return h
 
     def sample(self, t: float, p, v=None) -> Measurement | None:
         """The camera's output at simulation time ``t`` (s) for the true tip ``p``.
@@ -832,46 +861,6 @@ class CameraSensor:
         where it is not (Z ≤ 0 or x off the sensor), and the held previous result
         between sample instants.
         """
-        s = t * self.rate_hz
-        if s < self._s_next:
-            return self.last
-        r = self._take(t, s, p, v)
-        self._seen = r is not None
-        if r is None:
-            self._held = None
-            return None
-        self._held = _measurement(r, t)
-        return self._held
-
-    def sample_into(self, t: float, p, v, out: np.ndarray) -> int:
-        """:meth:`sample` without a :class:`Measurement`: 2 at a sample instant that sees the tip
-        (a new frame), 1 when the held sample of an earlier instant sees it, 0 when it is not seen.
-
-        At a sample instant where the tip is seen, writes [x, ẋ] into ``out`` (4,); otherwise
-        leaves ``out`` as it was (the simulation passes the same array every step, so it holds
-        the last sample; leave it unchanged in between). The same stream of samples, noise and
-        filter states as :meth:`sample`; :attr:`last` makes the :class:`Measurement` when asked.
-        """
-        s = t * self.rate_hz
-        if s < self._s_next:
-            return 1 if self._seen else 0
-        if self._take(t, s, p, v, out) is None:
-            self._held = None
-            self._seen = False
-            return 0
-        self._reading = (out, t)  # the held sample stays in out (the caller leaves it alone)
-        self._held = _PENDING
-        self._seen = True
-        return 2
-
-    def _take(self, t: float, s: float, p, v, out: np.ndarray | None = None) -> np.ndarray | None:
-        """A new sample at ``t`` (``s`` = t · rate) by :func:`_take_sample`: ``out`` (4,) =
-        (u, v, u̇, v̇), or None when the tip is not seen."""
-        self._s_next = math.floor(s + _ROUND_OFF) + 1.0 - _ROUND_OFF
-        st = self._st
-        if self.noise_std > 0.0 and st[_ST_NOISE_I] >= self._noise.size:
-            self._noise = self._rng.standard_normal(_NOISE_BLOCK)  # the same stream, drawn a block at a time
-            st[_ST_NOISE_I] = 0.0
         if type(p) is not np.ndarray or p.dtype != np.float64:
             p = np.asarray(p, dtype=float)
         have_v = v is not None
@@ -879,10 +868,42 @@ class CameraSensor:
             v = self._no_v
         elif type(v) is not np.ndarray or v.dtype != np.float64:
             v = np.asarray(v, dtype=float)
-        out = self._out if out is None else out
-        code = _take_sample(self._C, st, t, p, v, have_v, self._noise, out)
-        if code == 1:
-            return out
-        if code == 3:
+        code = self._sample(t, p, v, have_v, self._out)
+        if code == SAMPLE_NEW:
+            self._held = _measurement(self._out, t)
+            return self._held
+        return self.last if code == SAMPLE_HELD else None
+
+    def sample_into(self, t: float, p, v, out: np.ndarray) -> int:
+        """:meth:`sample` without a :class:`Measurement`: 2 at a sample instant that sees the tip
+        (a new frame), 1 when the held sample of an earlier instant sees it, 0 when it is not seen.
+
+        ``p``, ``v``: float64 arrays (3,) (:meth:`sample` converts other sequences). At a sample
+        instant where the tip is seen, writes [x, ẋ] into ``out`` (4,); otherwise leaves ``out``
+        as it was (the simulation passes the same array every step, so it holds the last sample;
+        leave it unchanged in between). The same stream of samples, noise and filter states as
+        :meth:`sample` (one kernel, :func:`sample_step`); :attr:`last` makes the
+        :class:`Measurement` when asked.
+        """
+        return self._sample(t, p, v, True, out)
+
+    def _sample(self, t: float, p, v, have_v: bool, out: np.ndarray) -> int:
+        code = sample_step(self._C, self._st, t, p, v, have_v, self._noise, out)
+        if code >= SAMPLE_NO_V:
+            code = self.after_sample(code, t, p, v, have_v, out)
+        if code == SAMPLE_NEW:
+            self._buf = out
+        return code
+
+    def after_sample(self, code: int, t: float, p, v, have_v: bool, out: np.ndarray) -> int:
+        """What :func:`sample_step` leaves to Python: draws the next noise block and samples
+        again (SAMPLE_REFILL), raises for a missing tip velocity (SAMPLE_NO_V); returns the code
+        of the sample. (For callers of :func:`sample_step` that then set :attr:`_buf` = ``out``
+        at SAMPLE_NEW, as :meth:`sample_into` does.)"""
+        if code == SAMPLE_REFILL:
+            self._noise = self._rng.standard_normal(_NOISE_BLOCK)  # the same stream, drawn a block at a time
+            self._st[_ST_NOISE_I] = 0.0
+            code = sample_step(self._C, self._st, t, p, v, have_v, self._noise, out)
+        if code == SAMPLE_NO_V:
             raise ConfigError("v", None, "the tip velocity (3,) in m/s when velocity='exact'")
-        return None
+        return code

@@ -1116,18 +1116,43 @@ class RegionalController:
         P, I, S = self._P, self._I, self._S
         robot = self.robot
         model, data, fid, oMf = robot.model, robot._data, robot.flange_id, robot._oMf_flange
-        cfj, reg, lwa = pin.computeFrameJacobian, pin.computeJointTorqueRegressor, _LWA
-        va, vb, qr_dd, tau = self._va, self._vb, self._qr_dd_v, self._tau_v
-        exact = self.qr_dd_mode != "filtered"
-        pre, post = control_step_pre, control_step_post
+        cfj, lwa = pin.computeFrameJacobian, _LWA
         core = None if type(self)._core is _KERNEL_CORE else self._core
-
-        r_v, x_v, x_v4 = self._r_v, self._x_v, self._x_v4
+        pre, finish = control_step_pre, self.finisher()
 
         def step(t, q, qd, m, seen):
             J6 = cfj(model, data, q, fid, lwa)
             H = oMf.homogeneous
             status = pre(P, I, S, t, qd, J6, H, m, seen, True) if core is None else core(t, qd, J6, H, m, seen, True)
+            return finish(t, q, qd, seen, status)
+
+        return step
+
+    def kernel_inputs(self) -> tuple | None:
+        """(P, I, S, model, data, flange id, flange placement): what a caller needs to run
+        the flange Jacobian and :func:`control_step_pre` itself, then :meth:`finisher` (the
+        simulation fuses the camera's kernel with the pre kernel); None when ``_core`` is
+        replaced on the class (tests/test_law.py), whose steps must go through :meth:`stepper`."""
+        if type(self)._core is not _KERNEL_CORE:
+            return None
+        robot = self.robot
+        return self._P, self._I, self._S, robot.model, robot._data, robot.flange_id, robot._oMf_flange
+
+    def finisher(self):
+        """The rest of :meth:`step_measured` after :func:`control_step_pre` returned ``status``,
+        as a closure ``finish(t, q, q̇, seen, status) -> τ``: the seek's update while it is
+        active, the error for a failed precondition, the "exact" q̂¨_r, the two regressors and
+        :func:`control_step_post`."""
+        P, I, S = self._P, self._I, self._S
+        robot = self.robot
+        model, data = robot.model, robot._data
+        reg = pin.computeJointTorqueRegressor
+        va, vb, qr_dd, tau = self._va, self._vb, self._qr_dd_v, self._tau_v
+        exact = self.qr_dd_mode != "filtered"
+        post = control_step_post
+        r_v, x_v, x_v4 = self._r_v, self._x_v, self._x_v4
+
+        def finish(t, q, qd, seen, status):
             sk = self.seek
             if sk is not None and sk.active and sk.update(t, r_v, x_v if seen else None):
                 self.set_box_centre(sk.centre)  # from the next step on (spec 8.5 e)
@@ -1139,7 +1164,7 @@ class RegionalController:
             post(P, I, S, reg(model, data, q, va, qr_dd), reg(model, data, q, vb, qr_dd), seen)
             return tau
 
-        return step
+        return finish
 
     def _core(self, t, qd, J6, H, m, seen, main) -> int:
         """One evaluation of the control kernel (:func:`control_step_pre`), the law's rates

@@ -20,7 +20,8 @@ import numpy as np
 import pinocchio as pin
 from numba import njit
 
-from .controller import D_BMARGIN, D_COND, D_MODE, D_W, D_XD, D_ZHAT
+from .camera import SAMPLE_NEW, SAMPLE_NO_V, sample_step
+from .controller import D_BMARGIN, D_COND, D_MODE, D_W, D_XD, D_ZHAT, control_step_pre
 from .errors import DivergenceError, RfcError
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
@@ -86,6 +87,22 @@ def _euler(q, v, a, dt, max_speed):
     return ok
 
 
+@njit(cache=True)
+def _sense_and_pre(Cc, st, noise, t, p, v, m, zero4, p_buf, P, I, S, qd, J6, H):
+    """The camera's :func:`rfc.camera.sample_step` of the true tip (p, v) into ``m``, then the
+    controller's :func:`rfc.controller.control_step_pre` with the held sample (``zero4`` when
+    not seen), in one kernel; p is copied into ``p_buf`` (the loop's record). Returns the
+    sample's code + 8 x the pre kernel's status, or the sample's code alone when it is
+    SAMPLE_NO_V or SAMPLE_REFILL (then the controller has not run)."""
+    for i in range(3):
+        p_buf[i] = p[i]
+    seen = sample_step(Cc, st, t, p, v, True, noise, m)
+    if seen >= SAMPLE_NO_V:
+        return seen
+    status = control_step_pre(P, I, S, t, qd, J6, H, m if seen else zero4, seen, True)
+    return seen + 8 * status
+
+
 class ClosedLoop:
     """One step of the loop without logging: camera → controller → plant (what the bench times).
 
@@ -143,38 +160,76 @@ class ClosedLoop:
 
     def _bind(self) -> None:
         """:meth:`control_fast` and :meth:`advance` as closures over the loop's arrays, the
-        plant's Pinocchio objects, the sensor and the controller's :meth:`~rfc.controller.RegionalController.stepper`
-        (the same calls as Plant.tip_state, CameraSensor.sample_into, RegionalController.step_measured
-        and Plant.step_inplace, without the look-ups between them)."""
+        plant's Pinocchio objects, the sensor and the controller (the same calls as
+        Plant.tip_state, CameraSensor.sample_into, RegionalController.step_measured and
+        Plant.step_inplace, without the look-ups between them). The camera's sample and the
+        controller's pre kernel are one compiled call (:func:`_sense_and_pre`), unless the
+        controller's ``_core`` is replaced (tests/test_law.py): then its
+        :meth:`~rfc.controller.RegionalController.stepper`."""
         plant, rec, dt = self.plant, self.record, self.dt
         q, v, tau_buf, p_buf, m, zero4, iseen = self._q, self._v, self._tau, self._p, self._m, self._zero4, self._iseen
         model, data, tip_id, tip = plant.model, plant.data, plant.tip_id, plant._tip
         fk, ufp, gfv, aba, lwa = pin.forwardKinematics, pin.updateFramePlacement, pin.getFrameVelocity, pin.aba, _LWA
-        sample = self.sensor.sample_into
-        step = self.controller.stepper()
+        sensor = self.sensor
         saturate, effort, neg_effort = plant.saturate, plant.effort, -plant.effort
         euclidean, max_speed, step_inplace = plant._euclidean, self.max_speed, plant.step_inplace
+        fused = self.controller.kernel_inputs()
 
-        def control_fast():
-            t = self.k * dt
-            rec[0] = t
-            fk(model, data, q, v)
-            ufp(model, data, tip_id)
-            pv = gfv(model, data, tip_id, lwa).linear
-            p = tip.translation
-            p_buf[:] = p
-            seen = sample(t, p, pv, m)  # 2: a new frame, 1: the held one, 0: not seen
-            if seen:
-                rec[iseen] = 1.0
-                tau_cmd = step(t, q, v, m, seen)
-            else:
-                rec[iseen] = 0.0
-                tau_cmd = step(t, q, v, zero4, 0)
-            if saturate:
-                np.clip(tau_cmd, neg_effort, effort, out=tau_buf)
-            else:
-                tau_buf[:] = tau_cmd
-            return t, tau_cmd, tau_buf
+        if fused is None:
+            sample = sensor.sample_into
+            step = self.controller.stepper()
+
+            def control_fast():
+                t = self.k * dt
+                rec[0] = t
+                fk(model, data, q, v)
+                ufp(model, data, tip_id)
+                pv = gfv(model, data, tip_id, lwa).linear
+                p = tip.translation
+                p_buf[:] = p
+                seen = sample(t, p, pv, m)  # 2: a new frame, 1: the held one, 0: not seen
+                if seen:
+                    rec[iseen] = 1.0
+                    tau_cmd = step(t, q, v, m, seen)
+                else:
+                    rec[iseen] = 0.0
+                    tau_cmd = step(t, q, v, zero4, 0)
+                if saturate:
+                    np.clip(tau_cmd, neg_effort, effort, out=tau_buf)
+                else:
+                    tau_buf[:] = tau_cmd
+                return t, tau_cmd, tau_buf
+        else:
+            P, I, S, kmodel, kdata, fid, oMf = fused
+            cfj, finish, sense_pre = pin.computeFrameJacobian, self.controller.finisher(), _sense_and_pre
+            Cc, st = sensor._C, sensor._st
+
+            def control_fast():
+                t = self.k * dt
+                rec[0] = t
+                fk(model, data, q, v)
+                ufp(model, data, tip_id)
+                J6 = cfj(kmodel, kdata, q, fid, lwa)
+                code = sense_pre(Cc, st, sensor._noise, t, tip.translation, gfv(model, data, tip_id, lwa).linear, m,
+                                 zero4, p_buf, P, I, S, v, J6, oMf.homogeneous)
+                if code >= SAMPLE_NO_V and code < 8:  # the next noise block (rare): the camera, then the pre kernel
+                    seen = sensor.after_sample(code, t, p_buf.copy(), gfv(model, data, tip_id, lwa).linear, True, m)
+                    status = control_step_pre(P, I, S, t, v, J6, oMf.homogeneous, m if seen else zero4, seen, True)
+                else:
+                    seen = code & 7
+                    status = code >> 3
+                if seen:
+                    if seen == SAMPLE_NEW:
+                        sensor._buf = m
+                    rec[iseen] = 1.0
+                else:
+                    rec[iseen] = 0.0
+                tau_cmd = finish(t, q, v, seen, status)
+                if saturate:
+                    np.clip(tau_cmd, neg_effort, effort, out=tau_buf)
+                else:
+                    tau_buf[:] = tau_cmd
+                return t, tau_cmd, tau_buf
 
         def advance(tau):
             if euclidean:

@@ -123,15 +123,15 @@ def test_camera_rate_holds_measurements():
     assert np.all(np.diff(changes) == 20)  # 1 kHz loop, 50 Hz camera
 
 
-@pytest.mark.parametrize("changes", [{}, {"camera": {"sensor": {"noise_std": 0.002, "velocity": "filtered"}}}],
+@pytest.mark.parametrize("changes, T", [({}, 1.5), ({"camera": {"sensor": {"noise_std": 0.002, "velocity": "filtered"}}}, 2.2)],
                          ids=["paper", "noisy, filtered velocity"])
-def test_the_log_equals_a_plain_loop_over_the_public_api(changes):
+def test_the_log_equals_a_plain_loop_over_the_public_api(changes, T):
     """simulate's fused loop (ClosedLoop's closures, the in-place plant step, CameraSensor.sample_into,
     the controller's stepper, the packed log rows) logs bit for bit what a plain loop over the
     public API computes: CameraSensor.sample, RegionalController.step with the Measurement,
-    Plant.step."""
+    Plant.step. The noisy run passes the camera's second noise block (2048 samples of 2 normals at
+    1 kHz: 2.048 s), drawn by Python between the fused kernel's two halves."""
     cfg = with_changes(paper_config(), changes)
-    T = 1.5
     log = run_loop(build(cfg), duration=T).log
     s = build(cfg)
     c, sensor, plant, cam = s.controller, s.sensor, Plant(s.plant), s.camera
