@@ -215,9 +215,9 @@ def energy_balance(result, V: np.ndarray | None = None) -> dict:
             if rows.size:
                 a = th[None, :] - (log[key][1:][rows] - (log[pk][:-1][rows] if pk else 0.0))
                 b = a + m[rows]
-                dEm[rows] += 0.5 * (np.einsum("ij,jk,ik->i", a, Linv, a) - np.einsum("ij,jk,ik->i", b, Linv, b))
+                dEm[rows] += 0.5 * (_quadratic_rows(a, Linv) - _quadratic_rows(b, Linv))
             d = d - m
-        dEu += 0.5 * np.einsum("ij,jk,ik->i", d, Linv, d)
+        dEu += 0.5 * _quadratic_rows(d, Linv)
     dS = seek_energy(result)
     rho = np.diff(V) + dt * D - dE - dEm - dEu - dS
     total = float(np.sum(dt * D))
@@ -226,6 +226,12 @@ def energy_balance(result, V: np.ndarray | None = None) -> dict:
             "energy_residual_max_step": float(np.abs(rho).max() / mean) if mean > 0 else None,
             "dissipated": total, "projection_energy": float(dE.sum()), "euler_energy": float(dEu.sum()),
             "dead_zone_energy": float(dEm.sum()), "seek_energy": float(dS.sum())}
+
+
+def _quadratic_rows(d: np.ndarray, A: np.ndarray) -> np.ndarray:
+    """dᵢᵀ A dᵢ for each row dᵢ of ``d`` (a matmul, then row dots: the three-operand einsum
+    "ij,jk,ik->i" loops in C without BLAS and took 0.08 s of the paper run's summary)."""
+    return np.einsum("ij,ij->i", d @ A, d)
 
 
 def desired_positions(trajectory, n: int = 90) -> np.ndarray:
@@ -238,7 +244,7 @@ def static_region_preconditions(reg, trajectory, n: int = 90) -> tuple[bool, boo
     """(P0, P1) over every x_d = x_c + w x_v(t) the trajectory can ask for (w ∈ [0, 1], one period)."""
     xds = desired_positions(trajectory, n)
     # P0: f_E (10) < 0 on every task boundary (13); vectorised over x_d and the boundary points
-    tb = np.stack([task_boundary_points(xd, reg.xb_plus, reg.xb_minus, 64) for xd in xds])  # (k, 64, 2)
+    tb = task_boundary_points(xds, reg.xb_plus, reg.xb_minus, 64)  # (k, 64, 2)
     fE = np.sum(((tb - reg.x_E) / reg.a) ** reg.n_E, axis=-1) - 1.0
     p0 = bool(np.all(fE < 0.0))
     # P1: f_T (13) <= 0 on the reference region's boundary (11), with the four-part boundary

@@ -203,13 +203,15 @@ def superellipse_points(centre, semi, n: int, count: int = 256) -> np.ndarray:
 
 
 def task_boundary_points(xd, xb_plus, xb_minus, count: int = 256) -> np.ndarray:
-    """(count, 2) points of the four-part task boundary f_T = 0 of (13) about ``xd``, closed loop."""
+    """(count, 2) points of the four-part task boundary f_T = 0 of (13) about ``xd`` (2,),
+    closed loop; for ``xd`` of shape (k, 2), the (k, count, 2) points about each."""
     th = np.linspace(0.0, 2.0 * np.pi, count)
     c, s = np.cos(th), np.sin(th)
     xd = np.asarray(xd, float)
-    su = np.where(c >= 0, xb_plus[0] - xd[0], xd[0] - xb_minus[0])
-    sv = np.where(s >= 0, xb_plus[1] - xd[1], xd[1] - xb_minus[1])
-    return np.stack([xd[0] + su * c, xd[1] + sv * s], axis=1)
+    x0, x1 = xd[..., 0, None], xd[..., 1, None]
+    su = np.where(c >= 0, xb_plus[0] - x0, x0 - xb_minus[0])
+    sv = np.where(s >= 0, xb_plus[1] - x1, x1 - xb_minus[1])
+    return np.stack([x0 + su * c, x1 + sv * s], axis=-1)
 
 
 # ---------------------------------------------------------------- validated parameters

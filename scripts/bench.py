@@ -36,6 +36,7 @@ Logging is not part of a step. And the whole-run and sweep figures (docs/perform
 
     .venv/bin/python scripts/bench.py [--seconds 30] [--quick]
     .venv/bin/python scripts/bench.py --monitor   # old vs new mass_matrix in the monitor
+    .venv/bin/python scripts/bench.py --stages    # each call of the SCARA's step timed on its own
 
 --quick: 10 s of steps per robot, one timed run, 8 sweep runs on 2 workers (4 on 1)
 instead of 40 (20).
@@ -224,6 +225,63 @@ def sweep_scaling(runs_2w: int) -> dict:
             "sweep_runs": len(run_s[2])}
 
 
+def stages(cfg_path: Path, seconds: float) -> dict:
+    """Where a step's time goes: the loop of ClosedLoop's fused path with each call timed on
+    its own (µs medians over all steps, and over 2 s windows): the plant's tip state (3
+    Pinocchio calls and 2 conversions), the flange Jacobian and pose, the camera + pre kernel,
+    the controller's finisher (seek check, 2 regressors, post kernel), ABA, the Euler kernel."""
+    from rfc.simulation import _euler, _sense_and_pre
+
+    setup = build(config.load(cfg_path))
+    loop = ClosedLoop(setup)
+    for _ in range(50):
+        loop.step()
+    loop.reset()
+    c, sensor, plant = loop.controller, loop.sensor, loop.plant
+    P, I, S, km, kd, fid, oMf = c.kernel_inputs()
+    finish = c.finisher()
+    pm, pd, tid, tip = plant.model, plant.data, plant.tip_id, plant._tip
+    q, v, m, zero4, p_buf = loop._q, loop._v, loop._m, loop._zero4, loop._p
+    fk, ufp, gfv, cfj, aba = pin.forwardKinematics, pin.updateFramePlacement, pin.getFrameVelocity, \
+        pin.computeFrameJacobian, pin.aba
+    dt, vmax = loop.dt, loop.max_speed
+    clock = time.perf_counter_ns
+    steps = int(round(seconds / dt))
+    T = np.empty((steps, 6))
+    for k in range(steps):
+        t = k * dt
+        t0 = clock()
+        fk(pm, pd, q, v)
+        ufp(pm, pd, tid)
+        pv = gfv(pm, pd, tid, LWA).linear
+        p = tip.translation
+        t1 = clock()
+        J6 = cfj(km, kd, q, fid, LWA)
+        H = oMf.homogeneous
+        t2 = clock()
+        code = _sense_and_pre(sensor._C, sensor._st, sensor._noise, t, p, pv, m, zero4, p_buf, P, I, S, v, J6, H)
+        if 3 <= code < 8:
+            raise SystemExit("--stages needs a run without camera noise")
+        seen = code & 7
+        if seen == 2:
+            sensor._buf = m
+        t3 = clock()
+        tau = finish(t, q, v, seen, code >> 3)
+        t4 = clock()
+        a = aba(pm, pd, q, v, tau)
+        t5 = clock()
+        _euler(q, v, a, dt, vmax)
+        t6 = clock()
+        T[k] = (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5)
+    names = ("tip_state", "flange_jacobian", "camera_and_pre", "finisher", "aba", "euler")
+    us = T / 1e3
+    out = {n: round(float(np.median(us[:, i])), 2) for i, n in enumerate(names)}
+    out["sum"] = round(float(np.median(us, axis=0).sum()), 2)
+    w = int(round(2.0 / dt))
+    out["per_2s"] = [[round(float(x), 1) for x in np.median(us[i:i + w], axis=0)] for i in range(0, steps - w + 1, w)]
+    return out
+
+
 def _mass_matrix_before(self, q):
     """RobotModel.mass_matrix as it was before docs/performance.md's change (two np.triu)."""
     M = pin.crba(self.model, self._data, q)
@@ -267,9 +325,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=None, help="simulated seconds timed per robot (30; 10 --quick)")
     ap.add_argument("--quick", action="store_true", help="fewer runs: 10 s of steps, 1 timed run, 8 + 4 sweep runs")
+    ap.add_argument("--stages", action="store_true",
+                    help="only where a step's time goes: each call of the SCARA's step timed on its own")
     ap.add_argument("--monitor", action="store_true",
                     help="only the Lyapunov monitor with the old and the new mass_matrix (docs/performance.md)")
     args = ap.parse_args()
+    if args.stages:
+        print(json.dumps(stages(PAPER_TOML, args.seconds or 10.0)))
+        return
     if args.monitor:
         load = os.getloadavg()[0]
         print(json.dumps({**monitor_before_after(), "loadavg_1m_start": round(load, 2),

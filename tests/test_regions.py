@@ -562,3 +562,19 @@ def test_bounded_PC_rejects_a_bad_kind_or_saturation():
         CartesianBox([0, 0, 0], [0.1, 0.1, 0.1], potential_kind="steep")
     with pytest.raises(ConfigError, match="cartesian.saturation_m"):
         CartesianBox([0, 0, 0], [0.1, 0.1, 0.1], potential_kind="bounded", saturation=-0.01)
+
+
+def test_task_boundary_points_about_many_centres_are_those_about_each():
+    """The (k, count, 2) form the monitor's P0 check uses equals k calls about one x_d each,
+    and every point lies on f_T = 0 of (13)."""
+    from rfc.regions import task_boundary_points, task_function
+
+    rng = np.random.default_rng(3)
+    xb_plus, xb_minus = np.array([2.5, 3.0]), np.array([-2.0, -3.5])
+    xds = rng.uniform(-1.5, 1.5, size=(9, 2))
+    many = task_boundary_points(xds, xb_plus, xb_minus, 48)
+    assert many.shape == (9, 48, 2)
+    for i, xd in enumerate(xds):
+        np.testing.assert_array_equal(many[i], task_boundary_points(xd, xb_plus, xb_minus, 48))
+        fT = [task_function(p, xd, xb_plus, xb_minus) for p in many[i]]
+        np.testing.assert_allclose(fT, 0.0, atol=1e-12)
