@@ -22,9 +22,9 @@ Logging is not part of a step. And the whole-run and sweep figures (docs/perform
   sweep_runs_per_min_2w  paper-size (60 s) runs per minute of a sweep on a 2-worker
                       LocalCluster (rfc.sweep.run_sweep; each cluster is started and
                       warmed before its clock starts)
-  sweep_runs_per_min_1w  the same on 1 worker; the 2-worker runs (sweep_runs, 40) and the
-                      1-worker runs (sweep_runs_1w, 20) are four sweeps in the order 1w, 2w,
-                      2w, 1w, so that both see the same drift of a shared machine
+  sweep_runs_per_min_1w  the same on 1 worker: one sweep of 40 runs on 2 workers (sweep_runs)
+                      between two of 10 on 1 (sweep_runs_1w = 20), so that both see the same
+                      drift of a shared machine
   scaling_2w          sweep_runs_per_min_2w / (2 x sweep_runs_per_min_1w) (target >= 0.85)
   sweep_busy_1w, sweep_busy_2w  sum of the runs' own wall times (run_wall_s column) /
                       (workers x the sweeps' wall time): 1 means no time lost in the
@@ -38,8 +38,8 @@ Logging is not part of a step. And the whole-run and sweep figures (docs/perform
     .venv/bin/python scripts/bench.py --monitor   # old vs new mass_matrix in the monitor
     .venv/bin/python scripts/bench.py --stages    # each call of the SCARA's step timed on its own
 
---quick: 10 s of steps per robot, one timed run, 8 sweep runs on 2 workers (4 on 1)
-instead of 40 (20).
+--quick: 10 s of steps per robot, one timed run, 8 sweep runs on 2 workers (2 + 2 on 1)
+instead of 40 (10 + 10).
 """
 
 from __future__ import annotations
@@ -200,13 +200,15 @@ def sweep_throughput(runs: int, workers: int, seed: int) -> tuple[float, list[fl
 
 
 def sweep_scaling(runs_2w: int) -> dict:
-    """``runs_2w`` runs on 2 workers and half as many on 1, in four sweeps ordered 1w, 2w, 2w,
-    1w (each a quarter or a half of its total), so that both see the same drift of a shared
-    machine: runs per minute on each, scaling_2w, busy fractions, median run times."""
+    """One sweep of ``runs_2w`` runs on 2 workers between two sweeps of a quarter as many on 1
+    (1w, 2w, 1w: both sides see the same drift of a shared machine, and the 2-worker sweep is
+    one sweep, as `rfc sweep --workers 2` runs it): runs per minute on each, scaling_2w, busy
+    fractions, median run times."""
     import pandas  # noqa: F401 - the driver's first sweep would import these inside its clock
     import pyarrow.parquet  # noqa: F401
 
-    order = ((1, runs_2w // 4), (2, runs_2w // 2), (2, runs_2w - runs_2w // 2), (1, runs_2w // 2 - runs_2w // 4))
+    quarter = max(1, runs_2w // 4)
+    order = ((1, quarter), (2, runs_2w), (1, quarter))
     wall = {1: 0.0, 2: 0.0}
     run_s: dict[int, list[float]] = {1: [], 2: []}
     for i, (workers, n) in enumerate(order):
