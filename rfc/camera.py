@@ -823,7 +823,7 @@ class CameraSensor:
         self._exact = velocity == "exact"
         self._Pf = camera._Pf
         self._sensor = camera.sensor
-        # the constants of _take_sample: Π row-major, the sensor bounds, exact, noise_std, filter τ
+        # the constants of sample_step: Π row-major, the sensor bounds, exact, noise_std, filter τ, rate
         self._C = np.array(camera._Pf + tuple(camera.sensor) + (float(self._exact), self.noise_std,
                                                                 self.velocity_filter_s, self.rate_hz))
         self._out = np.empty(4)

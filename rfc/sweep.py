@@ -873,7 +873,7 @@ def run_sweep(spec: SweepSpec | str | Path, out: str | Path, *, scheduler: str |
 # Dask's periodic work that a batch of CPU-bound runs does not need, for the LocalCluster
 # rfc starts: on 2 cores it took 7 % of a core in the driver (scheduler, nannies, client)
 # and 6 % of each worker's run time beside the run itself; with these, 2 % and 0.5 %
-# (docs/performance.md, "Dask's own CPU"). A killed worker's run is retried once.
+# (docs/sweeps.md, "Dask's own CPU"). A killed worker's run is retried once.
 LOCAL_CLUSTER_CONFIG = {
     "distributed.scheduler.allowed-failures": 1,
     "distributed.worker.profile.enabled": False,  # the statistical profiler samples each task every 10 ms
