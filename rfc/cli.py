@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import faulthandler
 import math
 import signal
 import sys
@@ -426,7 +427,18 @@ def _interrupted(exc: KeyboardInterrupt, args) -> int:
     return EXIT_SIGTERM if signum == signal.SIGTERM else EXIT_SIGINT
 
 
+def _enable_crash_report() -> None:
+    """Python's faulthandler on stderr: a crash inside compiled code (SIGSEGV, SIGABRT, ...)
+    prints the Python stack of every thread before the process dies, instead of nothing (one
+    SIGTERM test of CI died silently with -11 once, and was not reproduced in 41 tries)."""
+    try:  # the process's own stderr (fd 2): a test's captured sys.stderr has no file descriptor
+        faulthandler.enable(file=sys.__stderr__, all_threads=True)
+    except (AttributeError, ValueError, OSError):  # no stderr at all (an embedded interpreter)
+        pass
+
+
 def main(argv: list[str] | None = None) -> int:
+    _enable_crash_report()
     args = build_parser().parse_args(argv)
     with _signals_as_interrupted(restore=argv is not None):
         try:

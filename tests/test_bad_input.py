@@ -233,3 +233,12 @@ def test_the_console_script_exits_143_on_sigterm_without_a_traceback(tmp_path):
     assert proc.returncode == 143, err
     assert "interrupted by SIGTERM" in err and "Traceback" not in err and f"nothing was written under '{out}'" in err
     assert not out.exists() and not partial_siblings(out)
+
+
+def test_a_crash_in_compiled_code_prints_where_it_happened():
+    """rfc's console turns on faulthandler: a segmentation fault prints the Python stack on
+    stderr instead of dying silently (what `rfc.cli.main` calls first)."""
+    code = "from rfc import cli; cli._enable_crash_report(); import ctypes; ctypes.string_at(0)"
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == -signal.SIGSEGV
+    assert "Segmentation fault" in proc.stderr and "File \"<string>\", line 1" in proc.stderr
