@@ -38,6 +38,7 @@ import argparse
 import contextlib
 import faulthandler
 import math
+import os
 import signal
 import sys
 import threading
@@ -437,6 +438,19 @@ def _enable_crash_report() -> None:
         pass
 
 
+def _exit_now(rc: int) -> None:
+    """End an interrupted command-line process at once (``os._exit``), after flushing stdout and
+    stderr: the run's partial folder is already removed and the message printed, and what the
+    signal cut off mid-call (a GIF half encoded, a figure half drawn, a kernel being compiled) is
+    not finalized. Twice in fresh-clone CI (2026-12-16) an interrupted `rfc run` printed its
+    message and then died in the interpreter's shutdown (-6, "PyThreadState_Get ... Python
+    runtime state: finalizing") or with -11 (docs/reliability.md)."""
+    for f in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            f.flush()
+    os._exit(rc)
+
+
 def main(argv: list[str] | None = None) -> int:
     _enable_crash_report()
     args = build_parser().parse_args(argv)
@@ -461,7 +475,10 @@ def main(argv: list[str] | None = None) -> int:
                       file=sys.stderr)
                 return EXIT_BAD_INPUT
         except KeyboardInterrupt as exc:  # also SIGTERM, as Interrupted; and one that arrives while reporting
-            return _interrupted(exc, args)
+            rc = _interrupted(exc, args)
+    if argv is None:  # the command line: end now, without finalizing what the signal cut off
+        _exit_now(rc)
+    return rc
 
 
 if __name__ == "__main__":  # pragma: no cover
