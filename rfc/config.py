@@ -87,6 +87,13 @@ def _auto_vec(n, what, positive=False):
                                                                  for x in v)), auto=True)
 
 
+def _per_joint(unit: str):
+    """One number >= 0 for every joint, or a list of them, one per joint (its length checked at build)."""
+    return Field("float_or_floats", 0.0, f"a number >= 0 or a list of numbers >= 0, one per joint ({unit})",
+                 lambda v: all(math.isfinite(x) and x >= 0 for x in (v if isinstance(v, list) else [v]))
+                 and v != [])
+
+
 def _range(lo=None, hi=None, unit=""):
     """A declared bound [low, high] of an unknown (the [uncertainty] table); [] = the nominal value only."""
     lims = (f" within [{lo}, {hi}]" if lo is not None and hi is not None else f" >= {lo}" if lo is not None else "")
@@ -230,6 +237,13 @@ SCHEMA: dict[str, Any] = {
         "max_joint_speed": _f(100.0, 0.0, lo_open=True),
         "jacobian_tol": _f(1e-8, 0.0, lo_open=True),
         "b_margin_tol": _f(0.01, 0.0, 1.0, lo_open=True, hi_open=True),
+        "plant": _choice("pinocchio", "pinocchio", "mujoco"),
+    },
+    "plant": {  # the true plant's unmodelled joint effects (rfc.plants; sim.plant = "mujoco"): never told the controller
+        "damping": _per_joint("N m s/rad"),
+        "friction": _per_joint("N m, Coulomb"),
+        "armature": _per_joint("kg m^2"),
+        "limits": Field("bool", False, "true or false"),
     },
     "uncertainty": {  # declared bounds on the unknowns (nominal knowledge): the design, pre-flight and seek use them
         "tool_length_m": _range(0.0, None, " (m)"),
@@ -261,6 +275,8 @@ def _type_ok(kind, v) -> bool:
         return v == "auto" or _type_ok("floats", v)
     if kind == "float_or_auto":
         return v == "auto" or _type_ok("float", v)
+    if kind == "float_or_floats":
+        return _type_ok("float", v) or _type_ok("floats", v)
     if kind == "matrix_or_auto":
         return v == "auto" or _type_ok("matrix", v)
     if kind == "strs":
@@ -279,7 +295,8 @@ def _type_ok(kind, v) -> bool:
 
 _TYPE_NAMES = {"float": "a number", "int": "a (64-bit) integer", "bool": "true or false", "str": "a string",
                "floats": "a list of numbers", "floats_or_auto": "a list of numbers or \"auto\"",
-               "float_or_auto": "a number or \"auto\"", "matrix_or_auto": "a number, a list, a matrix or \"auto\"",
+               "float_or_auto": "a number or \"auto\"", "float_or_floats": "a number or a list of numbers",
+               "matrix_or_auto": "a number, a list, a matrix or \"auto\"",
                "strs": "a list of strings",
                "bools": "a list of booleans", "table": "a table",
                "matrix": "a number, a list of numbers or a list of lists"}
@@ -354,8 +371,10 @@ def _validate(schema: dict, data: dict, prefix: str) -> dict:
             problem = _matrix_problem(v, allow_zero=">= 0" in spec.allowed)
             if problem is not None:
                 raise ConfigError(dotted, v, problem)
-        if spec.kind == "float" or (spec.kind == "float_or_auto" and v != "auto"):
+        if spec.kind == "float" or (spec.kind in ("float_or_auto", "float_or_floats") and not isinstance(v, (str, list))):
             v = float(v)
+        if spec.kind == "float_or_floats" and isinstance(v, list):
+            v = [float(x) for x in v]
         if spec.kind == "floats" or (spec.kind == "floats_or_auto" and v != "auto"):
             v = [float(x) for x in v]
         if spec.length is not None and len(v) != spec.length:

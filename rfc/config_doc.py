@@ -193,6 +193,18 @@ DOCS: dict[str, Doc] = {
     "sim.max_joint_speed": Doc("rad/s", "a joint speed above this counts as divergence and stops the run"),
     "sim.jacobian_tol": Doc("1", "the smallest σ_min²/σ_max² of Ĵ accepted before the run stops (P4)"),
     "sim.b_margin_tol": Doc("1", "the smallest |det B| the paper's reference law accepts before the run stops"),
+    "sim.plant": Doc("—", "the true plant the loop integrates (rfc.plants): \"pinocchio\" (ABA, semi-implicit Euler) or "
+                          "\"mujoco\" (the same URDF and true tool compiled by MuJoCo; the optional extra "
+                          "regional-feedback-control[mujoco]); docs/plants.md",
+                     "\"mujoco\" without mujoco installed is refused naming sim.plant"),
+    "plant.damping": Doc("N·m·s/rad", "the true plant's viscous joint damping τ_f = −b q̇, never told the controller",
+                         "non-zero needs sim.plant = \"mujoco\""),
+    "plant.friction": Doc("N·m", "the true plant's Coulomb joint friction (MuJoCo's frictionloss), never told the "
+                                 "controller", "non-zero needs sim.plant = \"mujoco\""),
+    "plant.armature": Doc("kg·m²", "the true plant's rotor inertia added to the diagonal of M, never told the "
+                                   "controller", "non-zero needs sim.plant = \"mujoco\""),
+    "plant.limits": Doc("—", "enforce the URDF's joint ranges in the true plant (MuJoCo's limit constraints)",
+                        "true needs sim.plant = \"mujoco\""),
 }
 
 
@@ -223,7 +235,7 @@ def stale(schema: dict | None = None, docs: dict | None = None) -> list[str]:
 
 _TYPES = {"float": "number", "int": "integer", "bool": "boolean", "str": "string", "floats": "list of numbers",
           "floats_or_auto": "list of numbers or \"auto\"", "bools": "list of booleans", "table": "table",
-          "matrix": "number, list or matrix"}
+          "matrix": "number, list or matrix", "float_or_floats": "number or list of numbers"}
 
 
 def toml_value(v: Any) -> str:

@@ -19,6 +19,7 @@ from .camera import CameraSensor, PinholeCamera
 from .design import resolve, seek_positions
 from .controller import Gains, RegionalController
 from .errors import ConfigError
+from .plants import make_plant
 from .regions import CartesianBox, ImageRegions
 from .regressors import KinematicRegressors
 from .robot import RobotModel
@@ -134,6 +135,7 @@ class Setup:
     plane_normal: np.ndarray
     gain_scales: GainScales | None = None  # the scaled form's normalisations (nominal knowledge only)
     preflight: dict | None = None  # the pre-flight's summary (rfc.preflight), when it ran
+    physics: object | None = None  # the plant the loop integrates (rfc.plants; sim.plant and [plant]), truth only
 
 
 def build(cfg: dict) -> Setup:
@@ -146,6 +148,7 @@ def build(cfg: dict) -> Setup:
                             mass=tc["true_mass"])
     plant = RobotModel.from_urdf(plant_xml, "tool_tip", package_dirs=known.package_dirs or None,
                                  lock_joints=known.locked_joints)
+    physics = make_plant(cfg, plant)  # sim.plant and [plant]: the truth's dynamics, never the controller's
     n = known.nv
     sc = cfg["start"]
     q0 = np.array(sc["q"], float)
@@ -216,4 +219,4 @@ def build(cfg: dict) -> Setup:
     th_k, th_z = kin.parameters(cam.projection_matrix, np.array(tc["true_offset"]))
     truth = Truth(base_d.reduce_parameters(plant.dynamic_parameters()), th_k, th_z, np.array(tc["true_offset"]))
     return Setup(cfg, known, plant, cam, cam_nom, sensor, kin, regions, box, traj, gains, controller, truth,
-                 q0, qd0, np.array([0.0, 0.0, h]), np.array([0.0, 0.0, 1.0]), scales)
+                 q0, qd0, np.array([0.0, 0.0, h]), np.array([0.0, 0.0, 1.0]), scales, physics=physics)

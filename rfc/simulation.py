@@ -1,9 +1,11 @@
-"""The closed loop: true plant (Pinocchio ABA), sampled camera, controller; logging.
+"""The closed loop: a true plant (any object with :mod:`rfc.plants`' protocol), sampled camera, controller; logging.
 
-Fixed-step semi-implicit Euler at ``sim.dt`` (1 kHz by default): at every step the
-camera samples the true tool tip (at its own rate, held in between), the controller
-computes τ from (q, q̇, measurement, t), the plant's forward dynamics (ABA) gives q̈,
-then q̇ ← q̇ + dt q̈, q ← q ⊕ dt q̇.
+Fixed step ``sim.dt`` (1 kHz by default): at every step the camera samples the true tool
+tip (the plant's ``tip_state``; at the camera's own rate, held in between), the controller
+computes τ from (q, q̇, measurement, t), and the plant advances by dt under τ (its
+``step``). The default plant (:class:`rfc.plants.PinocchioPlant`) is ABA with
+semi-implicit Euler, q̇ ← q̇ + dt q̈, q ← q ⊕ dt q̇; ``sim.plant = "mujoco"`` is
+:class:`rfc.plants.MujocoPlant`; ``simulate(setup, plant=obj)`` takes any other.
 
 A divergence (NaN, a joint speed above ``sim.max_joint_speed``, or a controller
 error such as a singular Ĵ) stops the run with :class:`rfc.errors.DivergenceError`
@@ -23,68 +25,13 @@ from numba import njit
 from .camera import SAMPLE_NEW, SAMPLE_NO_V, sample_step
 from .controller import D_BMARGIN, D_COND, D_MODE, D_W, D_XD, D_ZHAT, control_step_pre
 from .errors import DivergenceError, RfcError
+from .plants import PinocchioPlant, _euler, bind_plant, check_plant  # noqa: F401 - _euler: scripts/bench.py
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 
-class Plant:
-    """The true robot with the true tool, integrated by ABA (no controller knowledge).
-
-    Args:
-        robot: a :class:`rfc.robot.RobotModel` of the plant whose flange frame is the
-            tool tip (``tool_tip`` from :func:`rfc.tool.attach_tool`).
-        saturate: clip τ to the URDF's effort limits (the proof assumes no saturation).
-    """
-
-    def __init__(self, robot, saturate: bool = False):
-        self.robot = robot
-        self.model = robot.model
-        self.data = self.model.createData()
-        self.tip_id = robot.flange_id
-        self.saturate = bool(saturate)
-        self.effort = robot.effort_limit.copy()
-        self._euclidean = robot.nq == robot.nv
-        self._tip = self.data.oMf[self.tip_id]
-
-    def tip_state(self, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """True tool-tip position (m) and linear velocity (m/s), world frame."""
-        pin.forwardKinematics(self.model, self.data, q, v)
-        pin.updateFramePlacement(self.model, self.data, self.tip_id)
-        vel = pin.getFrameVelocity(self.model, self.data, self.tip_id, _LWA)
-        return self._tip.translation, vel.linear
-
-    def step(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """Semi-implicit Euler step of M q̈ + C q̇ + g = τ (eq. 8) by ABA."""
-        a = pin.aba(self.model, self.data, q, v, tau)
-        v = v + dt * a
-        q = q + dt * v if self._euclidean else pin.integrate(self.model, q, dt * v)
-        return q, v
-
-    def step_inplace(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, dt: float,
-                     max_speed: float = np.inf) -> bool:
-        """:meth:`step` into ``q`` and ``v``; returns True while q is finite and every |q̇| ≤ ``max_speed``."""
-        a = pin.aba(self.model, self.data, q, v, tau)
-        if self._euclidean:
-            return _euler(q, v, a, dt, max_speed)
-        v += dt * a
-        q[:] = pin.integrate(self.model, q, dt * v)
-        return bool(np.all(np.isfinite(q)) and np.all(np.abs(v) <= max_speed))
-
-
-@njit(cache=True)
-def _euler(q, v, a, dt, max_speed):
-    """v ← v + dt a, q ← q + dt v in place (Plant.step's arithmetic); True while q is
-    finite and every |v| ≤ max_speed."""
-    ok = True
-    for i in range(v.shape[0]):
-        v[i] = v[i] + dt * a[i]
-        if not abs(v[i]) <= max_speed:
-            ok = False
-    for i in range(q.shape[0]):
-        q[i] = q[i] + dt * v[i]
-        if not np.isfinite(q[i]):
-            ok = False
-    return ok
+#: The Pinocchio plant under its old name (it moved to :mod:`rfc.plants`).
+Plant = PinocchioPlant
 
 
 @njit(cache=True)
@@ -111,14 +58,24 @@ class ClosedLoop:
     stale when not seen), so that logging a step is one copy.
     """
 
-    def __init__(self, setup):
+    def __init__(self, setup, plant=None):
+        """``plant``: any object with the plant protocol (:mod:`rfc.plants`), or None for the
+        setup's own (``setup.physics``, the plant ``sim.plant`` names; :func:`rfc.setup.build`
+        makes it). TypeError/ValueError when ``plant`` lacks the protocol or has other sizes."""
         self.setup = setup
         self.dt = setup.cfg["sim"]["dt"]
         self.max_speed = setup.cfg["sim"]["max_joint_speed"]
         self.controller = setup.controller
         self.sensor = setup.sensor
-        self.plant = Plant(setup.plant, saturate=setup.cfg["sim"]["saturate"])
         nq, n = setup.plant.nq, setup.plant.nv
+        if plant is None:
+            plant = getattr(setup, "physics", None)
+            if plant is None:  # a Setup made by hand, without build()
+                plant = PinocchioPlant(setup.plant, saturate=setup.cfg["sim"]["saturate"])
+        check_plant(plant, nq, n)
+        self.plant = plant
+        self.saturate = bool(setup.cfg["sim"]["saturate"])
+        self.effort = setup.plant.effort_limit.copy()
         sizes = {"t": 1, "q": nq, "qd": n, "tau": n, "r_t": 3, "seen": 1, "meas": 4}
         self.layout, o = {}, 0
         for key, m in sizes.items():
@@ -156,23 +113,24 @@ class ClosedLoop:
         self.record[:] = 0.0
         self._q[:] = self.setup.q0
         self._v[:] = self.setup.qd0
+        self.plant.reset(self._q, self._v)
         self.k = 0
 
     def _bind(self) -> None:
         """:meth:`control_fast` and :meth:`advance` as closures over the loop's arrays, the
-        plant's Pinocchio objects, the sensor and the controller (the same calls as
-        Plant.tip_state, CameraSensor.sample_into, RegionalController.step_measured and
-        Plant.step_inplace, without the look-ups between them). The camera's sample and the
-        controller's pre kernel are one compiled call (:func:`_sense_and_pre`), unless the
-        controller's ``_core`` is replaced (tests/test_law.py): then its
+        plant's ``tip_state``/``advance`` (:func:`rfc.plants.bind_plant`: the plant's own fast
+        closures when it has ``bind``, as the Pinocchio plant does), the sensor and the
+        controller (the same calls as CameraSensor.sample_into and
+        RegionalController.step_measured, without the look-ups between them). The camera's
+        sample and the controller's pre kernel are one compiled call (:func:`_sense_and_pre`),
+        unless the controller's ``_core`` is replaced (tests/test_law.py): then its
         :meth:`~rfc.controller.RegionalController.stepper`."""
-        plant, rec, dt = self.plant, self.record, self.dt
+        rec, dt = self.record, self.dt
         q, v, tau_buf, p_buf, m, zero4, iseen = self._q, self._v, self._tau, self._p, self._m, self._zero4, self._iseen
-        model, data, tip_id, tip = plant.model, plant.data, plant.tip_id, plant._tip
-        fk, ufp, gfv, aba, lwa = pin.forwardKinematics, pin.updateFramePlacement, pin.getFrameVelocity, pin.aba, _LWA
+        tip_state, plant_advance = bind_plant(self.plant, q, v, dt, self.max_speed)
+        lwa = _LWA
         sensor = self.sensor
-        saturate, effort, neg_effort = plant.saturate, plant.effort, -plant.effort
-        euclidean, max_speed, step_inplace = plant._euclidean, self.max_speed, plant.step_inplace
+        saturate, effort, neg_effort = self.saturate, self.effort, -self.effort
         fused = self.controller.kernel_inputs()
 
         if fused is None:
@@ -182,10 +140,7 @@ class ClosedLoop:
             def control_fast():
                 t = self.k * dt
                 rec[0] = t
-                fk(model, data, q, v)
-                ufp(model, data, tip_id)
-                pv = gfv(model, data, tip_id, lwa).linear
-                p = tip.translation
+                p, pv = tip_state()
                 p_buf[:] = p
                 seen = sample(t, p, pv, m)  # 2: a new frame, 1: the held one, 0: not seen
                 if seen:
@@ -207,13 +162,11 @@ class ClosedLoop:
             def control_fast():
                 t = self.k * dt
                 rec[0] = t
-                fk(model, data, q, v)
-                ufp(model, data, tip_id)
+                p, pv = tip_state()
                 J6 = cfj(kmodel, kdata, q, fid, lwa)
-                code = sense_pre(Cc, st, sensor._noise, t, tip.translation, gfv(model, data, tip_id, lwa).linear, m,
-                                 zero4, p_buf, P, I, S, v, J6, oMf.homogeneous)
+                code = sense_pre(Cc, st, sensor._noise, t, p, pv, m, zero4, p_buf, P, I, S, v, J6, oMf.homogeneous)
                 if code >= SAMPLE_NO_V and code < 8:  # the next noise block (rare): the camera, then the pre kernel
-                    seen = sensor.after_sample(code, t, p_buf.copy(), gfv(model, data, tip_id, lwa).linear, True, m)
+                    seen = sensor.after_sample(code, t, p_buf.copy(), pv, True, m)
                     status = control_step_pre(P, I, S, t, v, J6, oMf.homogeneous, m if seen else zero4, seen, True)
                 else:
                     seen = code & 7
@@ -232,10 +185,7 @@ class ClosedLoop:
                 return t, tau_cmd, tau_buf
 
         def advance(tau):
-            if euclidean:
-                ok = _euler(q, v, aba(model, data, q, v, tau), dt, max_speed)
-            else:
-                ok = step_inplace(q, v, tau, dt, max_speed)
+            ok = plant_advance(tau)
             self.k += 1
             return ok
 
@@ -324,12 +274,17 @@ class Result:
         return len(self.log["t"])
 
 
-def simulate(setup, duration: float | None = None, progress: Callable[[float, float], None] | None = None) -> Result:
+def simulate(setup, duration: float | None = None, progress: Callable[[float, float], None] | None = None,
+             plant=None) -> Result:
     """Run the closed loop of ``setup`` (:func:`rfc.setup.build`) and return its :class:`Result`.
 
     Args:
         duration: simulated time (s); default ``sim.duration`` of the config.
         progress: called as ``progress(t, duration)`` about every simulated second.
+        plant: the true plant to integrate, any object with the plant protocol
+            (:mod:`rfc.plants`: ``nq``, ``nv``, ``reset(q, v)``, ``tip_state(q, v)``,
+            ``step(q, v, tau, dt)``); default the setup's own (``sim.plant``). The logged
+            ``r_t`` is what its ``tip_state`` returned; the controller never sees the plant.
 
     Raises :class:`DivergenceError` (with ``.result``) if the run diverges.
 
@@ -345,7 +300,7 @@ def simulate(setup, duration: float | None = None, progress: Callable[[float, fl
     T = sim["duration"] if duration is None else float(duration)
     steps = int(round(T / dt))
     every = sim["log_every"]
-    loop = ClosedLoop(setup)
+    loop = ClosedLoop(setup, plant=plant)
     ctrl = loop.controller
     known = setup.known
     spec = _signals(known.nv, len(ctrl.theta_d), len(ctrl.theta_k), len(ctrl.theta_z))
