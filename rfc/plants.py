@@ -349,6 +349,8 @@ class MujocoPlant:
             raise ConfigError("sim.plant", "mujoco", f"a body '{tip_name}' (the tool tip) in MuJoCo's model")
         self.data = mujoco.MjData(m)
         self._jacp = np.zeros((3, m.nv))
+        self._bad = tuple(int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
+                                           mujoco.mjtWarning.mjWARN_BADQACC))
         self._v = np.zeros(self.nv)
 
     def _put(self, q, v) -> None:
@@ -378,8 +380,15 @@ class MujocoPlant:
 
     def step(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """One ``mj_step`` of ``dt`` (s) from (q, q̇) under τ (N·m) as ``qfrc_applied``; q, v updated
-        in place and returned."""
+        in place and returned.
+
+        MuJoCo answers a NaN, infinite or huge (> 1e10) q̈, q̇ or q by resetting its data to the
+        model's qpos0 with only a warning (docs/quirks.md): the step then returns q, q̇ = NaN, so
+        that the loop stops as diverged instead of running on from the reset state."""
         m, d = self.model, self.data
+        warn = d.warning
+        for w in self._bad:
+            warn[w].number = 0
         if m.opt.timestep != dt:
             m.opt.timestep = dt
         self._put(q, v)
@@ -388,6 +397,10 @@ class MujocoPlant:
         else:
             d.qfrc_applied[self._dadr] = tau
         self._mj.mj_step(m, d)
+        if any(warn[w].number for w in self._bad):  # mj_checkPos/Vel/Acc reset the data to qpos0
+            q[:] = np.nan
+            v[:] = np.nan
+            return q, v
         if self._identity:
             q[:] = d.qpos
             v[:] = d.qvel

@@ -12,6 +12,6 @@ stamp=".venv/.rfc-installed"
 if [[ ! -f "$stamp" || pyproject.toml -nt "$stamp" ]]; then
     echo "[rfc] installing rfc and its dependencies into .venv"
     "$PY" -m pip install -q --upgrade pip
-    "$PY" -m pip install -q -e ".[test]"
+    "$PY" -m pip install -q -e ".[test,mujoco]"  # the mujoco extra: CI runs tests/test_plants.py
     touch "$stamp"
 fi
