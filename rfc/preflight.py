@@ -217,6 +217,8 @@ def _euler(rep, known, configs, K_s, scale, dt):
     n = known.nv
     K = np.asarray(K_s, float)
     K = K * np.eye(n) if K.ndim == 0 else (np.diag(K) if K.ndim == 1 else K)
+    if K.shape != (n, n):  # P5 (_p5) has already reported K_s as infeasible
+        return
     worst, q_w = 0.0, None
     for q in configs:
         M = scale * known.mass_matrix(q)
