@@ -82,6 +82,45 @@ def _euler(q, v, a, dt, max_speed):
 
 
 @njit(cache=True)
+def _mj_put(qpos, qvel, q, v):
+    """MuJoCo's qpos, qvel ← q, v (the same joint order)."""
+    for i in range(q.shape[0]):
+        qpos[i] = q[i]
+    for i in range(v.shape[0]):
+        qvel[i] = v[i]
+
+
+@njit(cache=True)
+def _mj_force(qfrc, tau, warn, bad):
+    """qfrc_applied ← τ and the warning counters ``bad`` cleared, before ``mj_step2``."""
+    for i in range(tau.shape[0]):
+        qfrc[i] = tau[i]
+    for w in bad:
+        warn[w] = 0
+
+
+@njit(cache=True)
+def _mj_take(q, v, qpos, qvel, warn, bad, max_speed):
+    """q, v ← MuJoCo's qpos, qvel after a step (NaN when MuJoCo flagged a bad state and reset its
+    data); True while q is finite and every |v| ≤ max_speed."""
+    for w in bad:
+        if warn[w] != 0:
+            q[:] = np.nan
+            v[:] = np.nan
+            return False
+    ok = True
+    for i in range(v.shape[0]):
+        v[i] = qvel[i]
+        if not abs(v[i]) <= max_speed:
+            ok = False
+    for i in range(q.shape[0]):
+        q[i] = qpos[i]
+        if not np.isfinite(q[i]):
+            ok = False
+    return ok
+
+
+@njit(cache=True)
 def _state_ok(q, v, max_speed):
     """True while q and v are finite and every |v| ≤ max_speed (the divergence check for a plant
     without ``bind``)."""
@@ -184,10 +223,16 @@ def check_plant(plant, nq: int, nv: int) -> None:
 
 def bind_plant(plant, q: np.ndarray, v: np.ndarray, dt: float, max_speed: float) -> tuple[Callable, Callable]:
     """(tip_state(), advance(tau) -> bool) for the loop: the plant's own ``bind`` when it has one,
-    else closures over its protocol methods (``step``'s result copied into q, v, then the
-    divergence check: False once q or q̇ is not finite or some |q̇| > ``max_speed``)."""
+    else :func:`protocol_closures`."""
     if callable(getattr(plant, "bind", None)):
         return plant.bind(q, v, dt, max_speed)
+    return protocol_closures(plant, q, v, dt, max_speed)
+
+
+def protocol_closures(plant, q: np.ndarray, v: np.ndarray, dt: float, max_speed: float) -> tuple[Callable, Callable]:
+    """Closures over the plant protocol's own methods: ``tip_state()`` = ``plant.tip_state(q, v)``;
+    ``advance(tau)`` copies ``plant.step(q, v, tau, dt)`` into q, v, then the divergence check
+    (False once q or q̇ is not finite or some |q̇| > ``max_speed``)."""
     tip_of, step = plant.tip_state, plant.step
 
     def tip_state():
@@ -377,6 +422,43 @@ class MujocoPlant:
         mj.mj_comPos(m, d)
         mj.mj_jacBody(m, d, self._jacp, None, self.tip_body)
         return d.xpos[self.tip_body].copy(), self._jacp @ d.qvel
+
+    def bind(self, q: np.ndarray, v: np.ndarray, dt: float, max_speed: float) -> tuple[Callable, Callable]:
+        """The fast path (the same arithmetic as :meth:`tip_state` then :meth:`step`): ``tip_state()``
+        copies (q, q̇) into MuJoCo and runs ``mj_step1`` (position and velocity stages) and
+        ``mj_jacBody``; ``advance(tau)`` runs ``mj_step2`` (forces, q̈, Euler) from there, so the
+        kinematics are computed once per step, and copies the new state back with the divergence
+        check. MuJoCo's arrays are held as views; the copies are compiled kernels. An ``advance``
+        not preceded by ``tip_state`` at the same state runs ``mj_step1`` itself. With MuJoCo's
+        DOFs in another order than Pinocchio's: :func:`protocol_closures`."""
+        if not self._identity:
+            return protocol_closures(self, q, v, dt, max_speed)
+        mj, m, d = self._mj, self.model, self.data
+        m.opt.timestep = float(dt)
+        qpos, qvel, qfrc, warn = d.qpos, d.qvel, d.qfrc_applied, d.warning.number
+        xpos, jacp, body, bad = d.xpos[self.tip_body], self._jacp, self.tip_body, np.array(self._bad)
+        step1, step2, jac_body = mj.mj_step1, mj.mj_step2, mj.mj_jacBody
+        ready = False
+
+        def tip_state():
+            nonlocal ready
+            _mj_put(qpos, qvel, q, v)
+            step1(m, d)
+            jac_body(m, d, jacp, None, body)
+            ready = True
+            return xpos, jacp @ qvel
+
+        def advance(tau):
+            nonlocal ready
+            if not ready:
+                _mj_put(qpos, qvel, q, v)
+                step1(m, d)
+            ready = False
+            _mj_force(qfrc, tau, warn, bad)
+            step2(m, d)
+            return _mj_take(q, v, qpos, qvel, warn, bad, max_speed)
+
+        return tip_state, advance
 
     def step(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """One ``mj_step`` of ``dt`` (s) from (q, q̇) under τ (N·m) as ``qfrc_applied``; q, v updated

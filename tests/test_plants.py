@@ -229,3 +229,38 @@ def test_robustness_mujoco_is_the_robustness_set_on_mujoco():
         assert cb["plant"] == {**ca["plant"], "damping": 0.05, "friction": 0.02}
         assert {k: v for k, v in ca.items() if k not in ("sim", "plant", "name", "description")} == \
             {k: v for k, v in cb.items() if k not in ("sim", "plant", "name", "description")}
+
+
+def test_mujoco_fast_path_equals_its_protocol_methods(paper):
+    """MujocoPlant.bind (mj_step1 in tip_state, mj_step2 in advance) gives the run that its
+    plain tip_state/step methods give (a wrapper without bind), with friction in the solver; an
+    advance without a tip_state before it starts from the current state."""
+    class Plain:
+        def __init__(self, plant):
+            self.plant, self.nq, self.nv = plant, plant.nq, plant.nv
+
+        def reset(self, q, v):
+            self.plant.reset(q, v)
+
+        def tip_state(self, q, v):
+            return self.plant.tip_state(q, v)
+
+        def step(self, q, v, tau, dt):
+            return self.plant.step(q, v, tau, dt)
+
+    kw = dict(damping=0.05, friction=0.02)
+    fast = simulate(paper, duration=2.0, plant=mujoco_plant(paper.plant, **kw)).log
+    plain = simulate(paper, duration=2.0, plant=Plain(mujoco_plant(paper.plant, **kw))).log
+    for key in ("q", "qd", "r_t", "tau"):
+        np.testing.assert_allclose(fast[key], plain[key], rtol=0, atol=1e-12, err_msg=key)
+    mj = mujoco_plant(paper.plant)
+    loop = ClosedLoop(paper, plant=mj)
+    tau = np.array([0.3, -0.2])
+    assert loop.advance(tau) and loop.advance(tau)
+    q, v = paper.q0.copy(), paper.qd0.copy()
+    ref = mujoco_plant(paper.plant)
+    ref.reset(q, v)
+    for _ in range(2):
+        ref.step(q, v, tau, DT)
+    np.testing.assert_allclose(loop.q, q, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(loop.v, v, rtol=0, atol=1e-15)
