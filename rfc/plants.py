@@ -394,6 +394,7 @@ class MujocoPlant:
             raise ConfigError("sim.plant", "mujoco", f"a body '{tip_name}' (the tool tip) in MuJoCo's model")
         self.data = mujoco.MjData(m)
         self._jacp = np.zeros((3, m.nv))
+        self._last = [None]  # the binding (bind) whose mj_step1 MjData holds, if any
         self._bad = tuple(int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
                                            mujoco.mjtWarning.mjWARN_BADQACC))
         self._v = np.zeros(self.nv)
@@ -409,6 +410,7 @@ class MujocoPlant:
 
     def reset(self, q: np.ndarray, v: np.ndarray) -> None:
         """MuJoCo's data reset (warm starts, forces, time cleared), then the state (q, q̇)."""
+        self._last[0] = None
         self._mj.mj_resetData(self.model, self.data)
         self._put(q, v)
         self._mj.mj_forward(self.model, self.data)
@@ -417,6 +419,7 @@ class MujocoPlant:
         """The ``tool_tip`` body's position (m) and linear velocity (m/s), world frame, from
         MuJoCo's kinematics at (q, q̇): ``mj_kinematics``, ``mj_comPos``, ``mj_jacBody``."""
         mj, m, d = self._mj, self.model, self.data
+        self._last[0] = None
         self._put(q, v)
         mj.mj_kinematics(m, d)
         mj.mj_comPos(m, d)
@@ -429,7 +432,8 @@ class MujocoPlant:
         ``mj_jacBody``; ``advance(tau)`` runs ``mj_step2`` (forces, q̈, Euler) from there, so the
         kinematics are computed once per step, and copies the new state back with the divergence
         check. MuJoCo's arrays are held as views; the copies are compiled kernels. An ``advance``
-        not preceded by ``tip_state`` at the same state runs ``mj_step1`` itself. With MuJoCo's
+        not preceded by this binding's ``tip_state`` (another loop's or a method call came between)
+        runs ``mj_step1`` itself. With MuJoCo's
         DOFs in another order than Pinocchio's: :func:`protocol_closures`."""
         if not self._identity:
             return protocol_closures(self, q, v, dt, max_speed)
@@ -438,22 +442,20 @@ class MujocoPlant:
         qpos, qvel, qfrc, warn = d.qpos, d.qvel, d.qfrc_applied, d.warning.number
         xpos, jacp, body, bad = d.xpos[self.tip_body], self._jacp, self.tip_body, np.array(self._bad)
         step1, step2, jac_body = mj.mj_step1, mj.mj_step2, mj.mj_jacBody
-        ready = False
+        last, token = self._last, object()  # who ran mj_step1 last: this binding, another, or a method
 
         def tip_state():
-            nonlocal ready
             _mj_put(qpos, qvel, q, v)
             step1(m, d)
             jac_body(m, d, jacp, None, body)
-            ready = True
+            last[0] = token
             return xpos, jacp @ qvel
 
         def advance(tau):
-            nonlocal ready
-            if not ready:
+            if last[0] is not token:  # no tip_state of this binding since the last step (or another ran)
                 _mj_put(qpos, qvel, q, v)
                 step1(m, d)
-            ready = False
+            last[0] = None
             _mj_force(qfrc, tau, warn, bad)
             step2(m, d)
             return _mj_take(q, v, qpos, qvel, warn, bad, max_speed)
@@ -468,6 +470,7 @@ class MujocoPlant:
         model's qpos0 with only a warning (docs/quirks.md): the step then returns q, q̇ = NaN, so
         that the loop stops as diverged instead of running on from the reset state."""
         m, d = self.model, self.data
+        self._last[0] = None
         warn = d.warning
         for w in self._bad:
             warn[w].number = 0

@@ -264,3 +264,20 @@ def test_mujoco_fast_path_equals_its_protocol_methods(paper):
         ref.step(q, v, tau, DT)
     np.testing.assert_allclose(loop.q, q, rtol=0, atol=1e-15)
     np.testing.assert_allclose(loop.v, v, rtol=0, atol=1e-15)
+
+
+def test_two_loops_may_share_one_mujoco_plant():
+    """Two loops stepping in turn on one MujocoPlant each get the run they get alone (each
+    advance re-reads its own state when the other loop ran mj_step1 in between)."""
+    pytest.importorskip("mujoco")
+    cfg = with_changes(paper_config(), {"sim": {"plant": "mujoco"}})
+    a, b, alone = build(cfg), build(with_changes(cfg, {"start": {"qd": [0.2, -0.1]}})), build(cfg)
+    shared = a.physics
+    la, lb, lc = ClosedLoop(a, plant=shared), ClosedLoop(b, plant=shared), ClosedLoop(alone)
+    for _ in range(300):  # both loops' camera + controller, then both plants' steps
+        ta, tb = la.control_fast()[2], lb.control_fast()[2]
+        assert la.advance(ta) and lb.advance(tb)
+        lc.step()
+    np.testing.assert_allclose(la.q, lc.q, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(la.v, lc.v, rtol=0, atol=1e-14)
+    assert np.abs(lb.q - la.q).max() > 1e-3  # b really ran another motion
