@@ -43,7 +43,7 @@ from numba import njit
 from .errors import ConfigError
 
 __all__ = ["PlantProtocol", "PinocchioPlant", "MujocoPlant", "make_plant", "check_plant", "bind_plant",
-           "mujoco_available", "plant_vector", "PLANT_KINDS"]
+           "protocol_closures", "mujoco_available", "mujoco_xml", "plant_vector", "PLANT_KINDS"]
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
@@ -397,7 +397,6 @@ class MujocoPlant:
         self._last = [None]  # the binding (bind) whose mj_step1 MjData holds, if any
         self._bad = tuple(int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
                                            mujoco.mjtWarning.mjWARN_BADQACC))
-        self._v = np.zeros(self.nv)
 
     def _put(self, q, v) -> None:
         d = self.data
