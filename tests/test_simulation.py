@@ -156,3 +156,28 @@ def test_the_log_equals_a_plain_loop_over_the_public_api(changes, T):
         seen += meas is not None
         q, v = plant.step(q, v, tau, dt)
     assert 0 < seen < len(log["t"]) and np.any(log["proj_k"] != 0), "in and out of view, with the projection acting"
+
+
+def test_the_loop_receives_its_plant_and_the_fast_path_is_the_plants():
+    """ClosedLoop integrates setup.physics (the plant sim.plant names), not a plant of its own;
+    PinocchioPlant.bind (the fused ABA + Euler kernel) gives the run that its protocol methods
+    give through rfc.plants.protocol_closures, to round-off."""
+    from rfc.plants import PinocchioPlant, protocol_closures
+    from rfc.simulation import ClosedLoop
+
+    s = build(paper_config())
+    assert isinstance(s.physics, PinocchioPlant)
+    assert ClosedLoop(s).plant is s.physics
+    fast = run_loop(s, duration=2.0).log
+
+    class Unbound:  # the same object without bind: the loop wraps tip_state and step itself
+        def __init__(self, plant):
+            self.p, self.nq, self.nv = plant, plant.nq, plant.nv
+            self.reset, self.tip_state, self.step = plant.reset, plant.tip_state, plant.step
+
+    plain = run_loop(s, duration=2.0, plant=Unbound(PinocchioPlant(s.plant))).log
+    for key in ("q", "qd", "r_t", "tau", "x"):
+        np.testing.assert_allclose(plain[key], fast[key], rtol=0, atol=1e-12, err_msg=key)
+    q, v = s.q0.copy(), s.qd0.copy()
+    tip, advance = protocol_closures(PinocchioPlant(s.plant), q, v, 1e-3, 1e-9)
+    assert advance(np.array([50.0, 0.0])) is False  # faster than max_speed: the divergence check
