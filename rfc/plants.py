@@ -34,6 +34,8 @@ Two plants ship, chosen by ``sim.plant`` (:func:`make_plant`):
 
 from __future__ import annotations
 
+import sys
+from collections import deque
 from typing import Callable, Protocol, runtime_checkable
 
 import numpy as np
@@ -327,6 +329,23 @@ def mujoco_xml(robot) -> str:
     return etree.tostring(root, encoding="unicode")
 
 
+#: MuJoCo's last warnings (text), when rfc's handler is installed (:func:`_own_mujoco_warnings`).
+MUJOCO_WARNINGS: deque = deque(maxlen=20)
+
+
+def _mujoco_warning(text: str) -> None:
+    MUJOCO_WARNINGS.append(text)
+    print(f"[rfc] MuJoCo warning: {text}", file=sys.stderr)
+
+
+def _own_mujoco_warnings(mujoco) -> None:
+    """Route MuJoCo's warnings to stderr and :data:`MUJOCO_WARNINGS`, unless the process already
+    set a handler: MuJoCo's default writes each warning to a file MUJOCO_LOG.TXT in the current
+    folder as well as to stdout (docs/quirks.md)."""
+    if mujoco.get_mju_user_warning() is None:
+        mujoco.set_mju_user_warning(_mujoco_warning)
+
+
 class MujocoPlant:
     """The true robot with the true tool compiled by MuJoCo from the same URDF (optional extra).
 
@@ -352,6 +371,7 @@ class MujocoPlant:
         import mujoco
 
         self._mj = mujoco
+        _own_mujoco_warnings(mujoco)
         if robot.nq != robot.nv:
             raise ConfigError("sim.plant", "mujoco", f"a robot whose joints are each one coordinate (nq = nv); "
                               f"this one has nq = {robot.nq}, nv = {robot.nv} (continuous or floating joints): "

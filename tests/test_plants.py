@@ -136,12 +136,16 @@ def test_the_tip_state_is_mujocos_own(paper):
         np.testing.assert_allclose(log["r_t"][k] - p_pin, [0.0, 0.0, 0.01], atol=1e-12)
 
 
-def test_a_mujoco_nan_stops_the_run_instead_of_a_silent_reset(paper):
+def test_a_mujoco_nan_stops_the_run_instead_of_a_silent_reset(paper, tmp_path, monkeypatch, capfd):
     """MuJoCo resets its data to qpos0 on a bad q̈ (only a warning); the plant returns NaN instead
-    and the loop stops as diverged, keeping its log."""
+    and the loop stops as diverged. MuJoCo's warning goes to stderr, not to a MUJOCO_LOG.TXT in
+    the current folder."""
+    monkeypatch.chdir(tmp_path)
     mj = mujoco_plant(paper.plant)
     q, v = mj.step(paper.q0.copy(), np.zeros(2), np.array([np.nan, 0.0]), DT)
     assert np.isnan(q).all() and np.isnan(v).all()
+    assert "MuJoCo warning: Nan, Inf or huge value in QACC" in capfd.readouterr().err
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
     loop = ClosedLoop(paper, plant=mj)
     loop.control_fast()
     assert loop.advance(np.array([0.0, 0.0])) is True
