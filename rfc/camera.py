@@ -67,6 +67,8 @@ __all__ = [
     "PSD_FOCAL_LENGTH_M",
     "PSD_VOLTS_PER_M",
     "PSD_SENSOR_V",
+    "dropout_schedule",
+    "WHY_NAMES",
 ]
 
 #: Hamamatsu PSD C5949 (spec section 7): focal length of the lens, metres.
@@ -165,35 +167,56 @@ def _project_rows(Pf, pts, x, Z):
 # the sensor's state vector (CameraSensor._st) and constants (CameraSensor._C)
 _ST_HAS_PREV, _ST_PREV_T, _ST_PREV_U, _ST_PREV_V, _ST_YU, _ST_YV, _ST_NOISE_I = range(7)
 _ST_NEXT, _ST_SEEN, _ST_TAKEN = 7, 8, 9  # next sample instant (in periods), the held sample sees, its time
-_ST_SIZE = 10
+# why the held sample has no measurement (WHY_*), the dropout schedule (the frame index where the
+# current/next burst starts and the first frame after it, the next pair of the drawn block), the
+# latency ring (its oldest entry, the number of entries waiting)
+_ST_WHY, _ST_DROP_START, _ST_DROP_END, _ST_DROP_I, _ST_RING_HEAD, _ST_RING_N = 10, 11, 12, 13, 14, 15
+_ST_SIZE = 16  # then the latency ring (_RING_WIDTH per entry), then the dropout block (pairs G, L)
+_RING_WIDTH = 6  # one frame waiting to be delivered: [t_image, why, u, v, u̇, v̇]
 _C_BOUNDS, _C_EXACT, _C_STD, _C_TAU, _C_RATE = 12, 16, 17, 18, 19
+# latency (s), dropout on (0/1), ring capacity and offset in st, dropout block offset and pairs, occluders
+_C_LAT, _C_DROP, _C_RING_CAP, _C_RING_OFF, _C_DROP_OFF, _C_DROP_PAIRS, _C_NOCC, _C_OCC = range(20, 28)
 _ROUND_OFF = 1e-6  # fraction of a sample period forgiven when comparing times
 SAMPLE_NONE, SAMPLE_HELD, SAMPLE_NEW, SAMPLE_NO_V, SAMPLE_REFILL = 0, 1, 2, 3, 4  # codes of sample_step
+SAMPLE_REFILL_DROPS, SAMPLE_OVERFLOW = 5, 6
+#: why the controller has no measurement (CameraSensor.why, the log's ``sensor_why``)
+WHY_SEEN, WHY_OUT_OF_VIEW, WHY_DROPPED, WHY_OCCLUDED, WHY_WAITING = 0, 1, 2, 3, 4
+WHY_NAMES = ("measured", "out of view", "dropped", "occluded", "waiting for the first frame (latency)")
 
 
 @njit(cache=True)
-def _take_sample(C, st, t, p, v, have_v, noise, out):
-    """One sample of :class:`CameraSensor` (see :meth:`CameraSensor.sample`): 1 and
-    out = [u, v, u̇, v̇] when the tip is seen, 0 when not, 3 when ``velocity="exact"``
-    needs the tip velocity and none was given. Python's float arithmetic, in the same order."""
+def _take_sample(C, st, t, p, v, have_v, noise, dropped, out):
+    """One image of :class:`CameraSensor` (see :meth:`CameraSensor.sample`) into ``out`` = [u, v, u̇, v̇]:
+    returns WHY_SEEN (0) when the tip is measured, else why not: WHY_OUT_OF_VIEW (Z ≤ 0 or off the
+    sensor), WHY_OCCLUDED (its true image inside an occluder), WHY_DROPPED (``dropped``: the frame is
+    lost; the velocity filter keeps its state, so the next difference spans the gap); −1 when
+    ``velocity="exact"`` needs the tip velocity and none was given. Python's float arithmetic, in
+    the same order as :meth:`PinholeCamera.project`."""
     px = p[0]
     py = p[1]
     pz = p[2]
     Z = C[8] * px + C[9] * py + C[10] * pz + C[11]
     if Z <= 0.0:
         st[_ST_HAS_PREV] = 0.0
-        return 0
+        return WHY_OUT_OF_VIEW
     u = (C[0] * px + C[1] * py + C[2] * pz + C[3]) / Z
     w = (C[4] * px + C[5] * py + C[6] * pz + C[7]) / Z
     if not (C[_C_BOUNDS] <= u <= C[_C_BOUNDS + 1] and C[_C_BOUNDS + 2] <= w <= C[_C_BOUNDS + 3]):
         st[_ST_HAS_PREV] = 0.0
-        return 0
+        return WHY_OUT_OF_VIEW
+    for j in range(int(C[_C_NOCC])):
+        o = _C_OCC + 4 * j
+        if C[o] <= u <= C[o + 2] and C[o + 1] <= w <= C[o + 3]:
+            st[_ST_HAS_PREV] = 0.0
+            return WHY_OCCLUDED
+    if dropped:
+        return WHY_DROPPED
     exact = C[_C_EXACT] != 0.0
     du = 0.0
     dv = 0.0
     if exact:
         if not have_v:
-            return 3
+            return -1
         vx = v[0]
         vy = v[1]
         vz = v[2]
@@ -226,29 +249,98 @@ def _take_sample(C, st, t, p, v, have_v, noise, out):
     out[1] = w
     out[2] = du
     out[3] = dv
-    return 1
+    return WHY_SEEN
+
+
+@njit(cache=True)
+def _deliver(C, st, t, out):
+    """The latency ring: hand out every waiting frame whose t_image + latency ≤ t (1e-6 of a period
+    forgiven); the last one handed out becomes the held sample (``out`` = its [x, ẋ] when it sees).
+    SAMPLE_NEW / SAMPLE_NONE when one arrived at this step, else the held sample's code."""
+    cap = int(C[_C_RING_CAP])
+    off = int(C[_C_RING_OFF])
+    lat = C[_C_LAT]
+    slack = _ROUND_OFF / C[_C_RATE]
+    arrived = False
+    while st[_ST_RING_N] > 0.0:
+        e = off + _RING_WIDTH * int(st[_ST_RING_HEAD])
+        if t < st[e] + lat - slack:
+            break
+        why = st[e + 1]
+        st[_ST_WHY] = why
+        st[_ST_TAKEN] = st[e]
+        if why == WHY_SEEN:
+            out[0] = st[e + 2]
+            out[1] = st[e + 3]
+            out[2] = st[e + 4]
+            out[3] = st[e + 5]
+            st[_ST_SEEN] = 1.0
+        else:
+            st[_ST_SEEN] = 0.0
+        st[_ST_RING_HEAD] = (st[_ST_RING_HEAD] + 1.0) % cap
+        st[_ST_RING_N] -= 1.0
+        arrived = True
+    if arrived:
+        return SAMPLE_NEW if st[_ST_SEEN] != 0.0 else SAMPLE_NONE
+    return SAMPLE_HELD if st[_ST_SEEN] != 0.0 else SAMPLE_NONE
 
 
 @njit(cache=True)
 def sample_step(C, st, t, p, v, have_v, noise, out):
     """:meth:`CameraSensor.sample_into` as one kernel (``C``, ``st``: the sensor's constants and
-    state): SAMPLE_NEW (2) at a sample instant that sees the tip, with out = [u, v, u̇, v̇];
-    SAMPLE_HELD (1) between instants while the held sample sees it (``out`` untouched);
-    SAMPLE_NONE (0) when it is not seen; SAMPLE_NO_V (3) when ``velocity="exact"`` needs the
-    tip velocity and none was given; SAMPLE_REFILL (4), with no state changed, when the noise
-    block is used up (the caller draws the next one and calls again)."""
+    state, :meth:`CameraSensor.kernel_arrays`): SAMPLE_NEW (2) when a measurement of the tip arrives
+    at this step, with out = [u, v, u̇, v̇]; SAMPLE_HELD (1) while the held measurement sees it
+    (``out`` untouched); SAMPLE_NONE (0) when there is no measurement (st[_ST_WHY] says why);
+    SAMPLE_NO_V (3) when ``velocity="exact"`` needs the tip velocity and none was given;
+    SAMPLE_REFILL (4) / SAMPLE_REFILL_DROPS (5), before any state the call would repeat has changed,
+    when the noise block / the dropout block is used up (the caller draws the next one and calls
+    again: :meth:`CameraSensor.after_sample`); SAMPLE_OVERFLOW (6) if the latency ring is full
+    (its capacity is proven enough: a bug).
+
+    At a sample instant t_k = k / rate the image is taken (:func:`_take_sample`); frame k is lost
+    when the dropout schedule says so (bursts of drawn lengths separated by drawn good runs, spec:
+    docs/reliability.md "Sensor faults"). Without latency it is the held sample at once; with
+    latency d it waits in a ring in ``st`` and arrives at the first step with t ≥ t_k + d."""
     s = t * C[_C_RATE]
+    lat = C[_C_LAT]
     if s < st[_ST_NEXT]:
+        if lat > 0.0 and st[_ST_RING_N] > 0.0:
+            return _deliver(C, st, t, out)
         return SAMPLE_HELD if st[_ST_SEEN] != 0.0 else SAMPLE_NONE
     if C[_C_STD] > 0.0 and st[_ST_NOISE_I] >= noise.shape[0]:
         return SAMPLE_REFILL
-    st[_ST_NEXT] = np.floor(s + _ROUND_OFF) + 1.0 - _ROUND_OFF
-    code = _take_sample(C, st, t, p, v, have_v, noise, out)
-    if code == 3:
+    k = np.floor(s + _ROUND_OFF)
+    dropped = False
+    if C[_C_DROP] != 0.0:
+        while k >= st[_ST_DROP_END]:  # the next burst: G >= 1 good frames, then L >= 1 lost ones
+            i = int(st[_ST_DROP_I])
+            if i >= int(C[_C_DROP_PAIRS]):
+                return SAMPLE_REFILL_DROPS
+            b = int(C[_C_DROP_OFF]) + 2 * i
+            st[_ST_DROP_START] = st[_ST_DROP_END] + st[b]
+            st[_ST_DROP_END] = st[_ST_DROP_START] + st[b + 1]
+            st[_ST_DROP_I] = i + 1
+        dropped = k >= st[_ST_DROP_START]
+    if lat > 0.0 and st[_ST_RING_N] >= C[_C_RING_CAP]:
+        return SAMPLE_OVERFLOW
+    st[_ST_NEXT] = k + 1.0 - _ROUND_OFF
+    if lat == 0.0:
+        why = _take_sample(C, st, t, p, v, have_v, noise, dropped, out)
+        if why < 0:
+            return SAMPLE_NO_V
+        st[_ST_WHY] = why
+        st[_ST_SEEN] = 1.0 if why == WHY_SEEN else 0.0
+        st[_ST_TAKEN] = t
+        return SAMPLE_NEW if why == WHY_SEEN else SAMPLE_NONE
+    cap = int(C[_C_RING_CAP])
+    e = int(C[_C_RING_OFF]) + _RING_WIDTH * ((int(st[_ST_RING_HEAD]) + int(st[_ST_RING_N])) % cap)
+    why = _take_sample(C, st, t, p, v, have_v, noise, dropped, st[e + 2:e + 6])
+    if why < 0:
         return SAMPLE_NO_V
-    st[_ST_SEEN] = 1.0 if code == 1 else 0.0
-    st[_ST_TAKEN] = t
-    return SAMPLE_NEW if code == 1 else SAMPLE_NONE
+    st[e] = t
+    st[e + 1] = why
+    st[_ST_RING_N] += 1.0
+    return _deliver(C, st, t, out)
 
 
 @dataclass(frozen=True, eq=False)
@@ -749,10 +841,57 @@ class Measurement:
 
 _VELOCITY_MODES = ("exact", "filtered")
 _NOISE_BLOCK = 4096  # standard normals drawn at a time (pairs of 2048 samples)
+_DROP_BLOCK = 1024  # dropout (good run, burst) pairs drawn at a time
+#: the spawn key of the dropout stream: SeedSequence(seed, spawn_key=(_DROP_STREAM,)) ("DROP"),
+#: independent of the noise stream default_rng(seed), so a run without dropout keeps its noise bit for bit
+_DROP_STREAM = 0x44524F50
+
+
+def dropout_schedule(p: float, burst_s: float, rate_hz: float) -> tuple[int, float, float]:
+    """The dropout model of :class:`CameraSensor` (docs/reliability.md, "Sensor faults"):
+    ``(n_max, mean_burst, a)``.
+
+    Frames are lost in bursts of L frames, L uniform on {1, …, n_max} with
+    n_max = max(1, ⌊burst_s · rate_hz⌋) (``burst_s``: the longest burst, s), mean
+    E[L] = (n_max + 1)/2; a burst follows G ≥ 1 good frames, G geometric with
+    P(G = g) = (1 − a)^{g−1} a (mean 1/a), so two bursts never touch and no observed run of
+    lost frames is longer than n_max. The long-run fraction of lost frames is
+    E[L] / (E[G] + E[L]) = p, hence a = p / (E[L] (1 − p)). That needs a ≤ 1:
+    p ≤ E[L] / (E[L] + 1) (at least one good frame after each burst); a larger ``p`` raises
+    ConfigError("dropout_p"). ``p`` = 0: no frame is lost (a = 0, nothing is drawn).
+    """
+    p = _finite_float("dropout_p", p, "a probability in [0, 1)")
+    if not 0.0 <= p < 1.0:
+        raise ConfigError("dropout_p", p, "a probability in [0, 1) (the long-run fraction of frames lost)")
+    burst_s = _finite_float("dropout_burst_s", burst_s, "a finite number >= 0 (s, the longest burst)")
+    if burst_s < 0.0:
+        raise ConfigError("dropout_burst_s", burst_s, "a finite number >= 0 (s, the longest burst)")
+    rate = _positive("rate_hz", rate_hz, "frames per second, Hz")
+    n_max = max(1, int(math.floor(burst_s * rate + 1e-9)))
+    mean = 0.5 * (n_max + 1)
+    p_max = mean / (mean + 1.0)
+    if p > p_max:
+        raise ConfigError("dropout_p", p, f"a probability in [0, {p_max:.6g}] with bursts of at most {n_max} "
+                          f"frame(s) (dropout_burst_s = {burst_s:g} s at rate_hz = {rate:g} Hz, mean burst "
+                          f"{mean:g} frames, at least one good frame after each): a longer dropout_burst_s allows more")
+    return n_max, mean, (p / (mean * (1.0 - p)) if p > 0.0 else 0.0)
+
+
+def _occluders(value) -> tuple[tuple[float, float, float, float], ...]:
+    allowed = ("a list of rectangles [x0, y0, x1, y1] (image units, finite, x0 < x1 and y0 < y1): "
+               "the image regions where the tip is not measured")
+    try:
+        rects = [tuple(float(c) for c in r) for r in value]
+    except (TypeError, ValueError):
+        raise ConfigError("occluders", value, allowed) from None
+    for i, r in enumerate(rects):
+        if len(r) != 4 or not all(map(math.isfinite, r)) or not (r[0] < r[2] and r[1] < r[3]):
+            raise ConfigError("occluders", value, f"{allowed}; rectangle {i} is {list(r)}")
+    return tuple(rects)
 
 
 def _measurement(r: np.ndarray, t: float) -> Measurement:
-    """A :class:`Measurement` of read-only copies of r = [x, ẋ] (4,) sampled at ``t``."""
+    """A :class:`Measurement` of read-only copies of r = [x, ẋ] (4,) taken at ``t``."""
     x = r[:2].copy()
     x.setflags(write=False)
     xd = r[2:].copy()
@@ -761,7 +900,7 @@ def _measurement(r: np.ndarray, t: float) -> Measurement:
 
 
 class CameraSensor:
-    """A sampled, optionally noisy view of a :class:`PinholeCamera`, as the simulator sees it.
+    """A sampled, optionally noisy and faulty view of a :class:`PinholeCamera`, as the simulator sees it.
 
     Parameters
     ----------
@@ -773,7 +912,8 @@ class CameraSensor:
         Standard deviation (≥ 0) of zero-mean Gaussian noise added to each sampled
         image coordinate, image units. Drawn from ``numpy.random.default_rng(seed)``.
     seed : int
-        Seed of the noise generator; :meth:`reset` restarts the same stream.
+        Seed of the noise generator and (an independent stream) of the dropout schedule;
+        :meth:`reset` restarts both.
     velocity : "exact" | "filtered"
         Image velocity reported in the measurement. ``"exact"``: ẋ = Z⁻¹ E(x) Π̄ ṗ
         at the sample instant (spec eq. 4–5), from the true ``p``, ``v``, without
@@ -781,16 +921,30 @@ class CameraSensor:
         ``velocity_filter_s``, of the backward difference of successive sampled
         (noisy) images, y_k = y_{k−1} + (1 − e^{−Δt/τ}) ((x_k − x_{k−1})/Δt − y_{k−1});
         it restarts from y = 0 (and x_dot = 0 on the first sample) whenever the point
-        (re-)enters the view.
+        (re-)enters the view or leaves an occluder; across dropped frames it keeps its
+        state (Δt spans the gap).
     velocity_filter_s : float
         τ, seconds (≥ 0; 0 means the raw backward difference).
+    latency_s : float
+        d ≥ 0, seconds: the image taken at t_k arrives at the first step with t ≥ t_k + d
+        (a ring of the waiting frames in the sensor's state); :attr:`Measurement.t` is t_k.
+    dropout_p, dropout_burst_s : float
+        The long-run fraction of frames lost, in [0, 1), and the longest burst of lost frames
+        (s, ≥ 0): see :func:`dropout_schedule`. A lost frame delivers nothing (``None``) until
+        the next good one; the schedule runs on the frame index, whatever the tip does.
+    occluders : sequence of [x0, y0, x1, y1]
+        Image rectangles (image units, bounds inclusive) where the tip is not measured
+        (decided on its true image, as the field of view is).
 
     :meth:`sample` is called at every simulation step. It takes a new image only
     when t has reached the next sample instant (up to 1e-6 of a period of round-off),
     otherwise it returns the held last result: the *same* :class:`Measurement`
-    object, or ``None`` if the last sample saw nothing. The first call after
-    construction or :meth:`reset` always samples. Visibility (Z > 0, x on the sensor)
-    is decided on the true projection; the noise is added afterwards.
+    object, or ``None`` if the last frame that arrived saw nothing. The first call after
+    construction or :meth:`reset` always samples. Visibility (Z > 0, x on the sensor,
+    not occluded) is decided on the true projection; the noise is added afterwards.
+    :attr:`why` says why there is no measurement (WHY_*), :meth:`age` how old the held one is.
+    With every fault option at its default the samples are those of a sensor without them,
+    bit for bit.
     """
 
     def __init__(
@@ -801,6 +955,10 @@ class CameraSensor:
         seed: int = 0,
         velocity: str = "exact",
         velocity_filter_s: float = 0.01,
+        latency_s: float = 0.0,
+        dropout_p: float = 0.0,
+        dropout_burst_s: float = 0.0,
+        occluders=(),
     ):
         if not isinstance(camera, PinholeCamera):
             raise ConfigError("camera", camera, "a rfc.camera.PinholeCamera")
@@ -820,26 +978,91 @@ class CameraSensor:
         self.velocity_filter_s = _finite_float("velocity_filter_s", velocity_filter_s, tau_allowed)
         if self.velocity_filter_s < 0.0:
             raise ConfigError("velocity_filter_s", velocity_filter_s, tau_allowed)
+        lat_allowed = "a finite number >= 0 (s: the image of t arrives at t + latency_s)"
+        self.latency_s = _finite_float("latency_s", latency_s, lat_allowed)
+        if self.latency_s < 0.0:
+            raise ConfigError("latency_s", latency_s, lat_allowed)
+        self.dropout_burst_frames, _, self._drop_a = dropout_schedule(dropout_p, dropout_burst_s, self.rate_hz)
+        self.dropout_p, self.dropout_burst_s = float(dropout_p), float(dropout_burst_s)
+        self.occluders = _occluders(occluders)
         self._exact = velocity == "exact"
         self._Pf = camera._Pf
         self._sensor = camera.sensor
-        # the constants of sample_step: Π row-major, the sensor bounds, exact, noise_std, filter τ, rate
+        # the latency ring holds every frame taken in the last latency_s: at most ⌊d·rate⌋ + 2 of them
+        # (instants 1/rate apart up to 1e-6 of round-off); the dropout block follows it in st
+        ring = int(math.floor(self.latency_s * self.rate_hz * (1.0 + 1e-5))) + 3 if self.latency_s > 0.0 else 0
+        ring_off = _ST_SIZE
+        drop_off = ring_off + _RING_WIDTH * ring
+        pairs = _DROP_BLOCK if self._drop_a > 0.0 else 0
+        self._st_size = drop_off + 2 * pairs
+        # the constants of sample_step: Π row-major, the sensor bounds, exact, noise_std, filter τ, rate,
+        # then latency, dropout on, the ring's capacity and offset, the dropout block's offset and size,
+        # the occluders (their number, then x0, y0, x1, y1 each)
         self._C = np.array(camera._Pf + tuple(camera.sensor) + (float(self._exact), self.noise_std,
-                                                                self.velocity_filter_s, self.rate_hz))
+                                                                self.velocity_filter_s, self.rate_hz)
+                           + (self.latency_s, float(pairs > 0), float(ring), float(ring_off), float(drop_off),
+                              float(pairs), float(len(self.occluders)))
+                           + tuple(c for r in self.occluders for c in r))
+        self._drop_off, self._drop_pairs = drop_off, pairs
         self._out = np.empty(4)
         self._no_v = np.zeros(3)
+        self._st = np.zeros(self._st_size)
         self.reset()
 
+    @property
+    def faulty(self) -> bool:
+        """True when a fault option (latency, dropout, occluders) is on."""
+        return self.latency_s > 0.0 or self._drop_a > 0.0 or bool(self.occluders)
+
     def reset(self) -> None:
-        """Forget every sample and restart the noise stream from ``seed``."""
+        """Forget every sample and restart the noise stream and the dropout schedule from ``seed``
+        (the state array of :meth:`kernel_arrays` is the same object before and after)."""
         self._rng = np.random.default_rng(self.seed)
         self._noise = np.zeros(0)  # a block of standard normals, consumed in pairs (index in _st)
+        self._drop_rng = np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(_DROP_STREAM,)))
         # has_prev, (t, u, v) of the last sample in view, the filter state (u̇, v̇), the noise index,
-        # the next sample instant (in periods), whether the held sample sees the tip, its time
-        self._st = np.zeros(_ST_SIZE)
-        self._st[_ST_NEXT] = -math.inf
+        # the next sample instant (in periods), whether the held sample sees the tip, its time, why not,
+        # the dropout schedule, the latency ring; then the ring and the dropout block
+        st = self._st
+        st[:] = 0.0
+        st[_ST_NEXT] = -math.inf
+        st[_ST_WHY] = WHY_WAITING
+        st[_ST_DROP_I] = self._drop_pairs  # the first frame draws the first block
         self._held: Measurement | None = None  # the Measurement of the held sample, once made
         self._buf = self._out  # the array the held sample was written into
+
+    def kernel_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(C, st)``: the constants and the state of :func:`sample_step`, for a caller that runs the
+        kernel itself (the fused loop, :func:`rfc.simulation._sense_and_pre`). Both stay the same
+        arrays across :meth:`reset`. Pass :attr:`noise_block` as ``noise`` at each call (a new block
+        is drawn now and then), hand the codes ≥ SAMPLE_NO_V to :meth:`after_sample`, and call
+        :meth:`delivered` with ``out`` after a SAMPLE_NEW."""
+        return self._C, self._st
+
+    @property
+    def noise_block(self) -> np.ndarray:
+        """The block of standard normals :func:`sample_step` draws the noise from (see :meth:`kernel_arrays`)."""
+        return self._noise
+
+    def delivered(self, out: np.ndarray) -> None:
+        """Tell the sensor that the held sample was written into ``out`` (after a SAMPLE_NEW of the
+        caller's own :func:`sample_step` call), so that :attr:`last` reads it from there."""
+        self._buf = out
+
+    @property
+    def why(self) -> int:
+        """Why there is no measurement now: WHY_SEEN (0, there is one), WHY_OUT_OF_VIEW (1),
+        WHY_DROPPED (2), WHY_OCCLUDED (3), WHY_WAITING (4: no frame has arrived yet, latency)."""
+        return int(self._st[_ST_WHY])
+
+    @property
+    def taken(self) -> float:
+        """The time (s) the last frame that arrived was taken (0.0 before the first one)."""
+        return float(self._st[_ST_TAKEN])
+
+    def age(self, t: float) -> float:
+        """How old the held measurement is at time ``t`` (s): t − its image time; NaN when there is none."""
+        return float(t - self._st[_ST_TAKEN]) if self._st[_ST_SEEN] != 0.0 else math.nan
 
     @property
     def last(self) -> Measurement | None:
@@ -857,9 +1080,10 @@ class CameraSensor:
 
         ``p``: (3,) true world position, metres; ``v``: (3,) its velocity, m/s (needed
         for ``velocity="exact"``, ignored otherwise). Returns a new
-        :class:`Measurement` at a sample instant where the point is seen, ``None``
-        where it is not (Z ≤ 0 or x off the sensor), and the held previous result
-        between sample instants.
+        :class:`Measurement` when a frame that sees the point arrives (at a sample instant, or
+        ``latency_s`` after one), ``None`` where there is none (Z ≤ 0, x off the sensor or in an
+        occluder, a dropped frame, nothing arrived yet: :attr:`why`), and the held previous result
+        in between.
         """
         if type(p) is not np.ndarray or p.dtype != np.float64:
             p = np.asarray(p, dtype=float)
@@ -870,16 +1094,17 @@ class CameraSensor:
             v = np.asarray(v, dtype=float)
         code = self._sample(t, p, v, have_v, self._out)
         if code == SAMPLE_NEW:
-            self._held = _measurement(self._out, t)
+            self._held = _measurement(self._out, float(self._st[_ST_TAKEN]))
             return self._held
         return self.last if code == SAMPLE_HELD else None
 
     def sample_into(self, t: float, p, v, out: np.ndarray) -> int:
-        """:meth:`sample` without a :class:`Measurement`: 2 at a sample instant that sees the tip
-        (a new frame), 1 when the held sample of an earlier instant sees it, 0 when it is not seen.
+        """:meth:`sample` without a :class:`Measurement`: 2 when a frame that sees the tip arrives at
+        this step (a new measurement), 1 when the held one of an earlier step sees it, 0 when there is
+        no measurement.
 
-        ``p``, ``v``: float64 arrays (3,) (:meth:`sample` converts other sequences). At a sample
-        instant where the tip is seen, writes [x, ẋ] into ``out`` (4,); otherwise leaves ``out``
+        ``p``, ``v``: float64 arrays (3,) (:meth:`sample` converts other sequences). When a frame that
+        sees the tip arrives, writes [x, ẋ] into ``out`` (4,); otherwise leaves ``out``
         as it was (the simulation passes the same array every step, so it holds the last sample;
         leave it unchanged in between). The same stream of samples, noise and filter states as
         :meth:`sample` (one kernel, :func:`sample_step`); :attr:`last` makes the
@@ -896,14 +1121,25 @@ class CameraSensor:
         return code
 
     def after_sample(self, code: int, t: float, p, v, have_v: bool, out: np.ndarray) -> int:
-        """What :func:`sample_step` leaves to Python: draws the next noise block and samples
-        again (SAMPLE_REFILL), raises for a missing tip velocity (SAMPLE_NO_V); returns the code
-        of the sample. (For callers of :func:`sample_step` that then set :attr:`_buf` = ``out``
-        at SAMPLE_NEW, as :meth:`sample_into` does.)"""
-        if code == SAMPLE_REFILL:
-            self._noise = self._rng.standard_normal(_NOISE_BLOCK)  # the same stream, drawn a block at a time
-            self._st[_ST_NOISE_I] = 0.0
+        """What :func:`sample_step` leaves to Python: draws the next noise block (SAMPLE_REFILL) or
+        dropout block (SAMPLE_REFILL_DROPS) and samples again, raises for a missing tip velocity
+        (SAMPLE_NO_V) or a full latency ring (SAMPLE_OVERFLOW); returns the code of the sample.
+        (For callers of :func:`sample_step` that then call :meth:`delivered` with ``out`` at
+        SAMPLE_NEW, as :meth:`sample_into` does.)"""
+        while code in (SAMPLE_REFILL, SAMPLE_REFILL_DROPS):
+            if code == SAMPLE_REFILL:
+                self._noise = self._rng.standard_normal(_NOISE_BLOCK)  # the same stream, drawn a block at a time
+                self._st[_ST_NOISE_I] = 0.0
+            else:
+                n_max, off, pairs = self.dropout_burst_frames, self._drop_off, self._drop_pairs
+                block = self._st[off:off + 2 * pairs].reshape(pairs, 2)
+                block[:, 0] = self._drop_rng.geometric(self._drop_a, pairs)  # G >= 1 good frames
+                block[:, 1] = self._drop_rng.integers(1, n_max + 1, pairs)  # then L lost frames
+                self._st[_ST_DROP_I] = 0.0
             code = sample_step(self._C, self._st, t, p, v, have_v, self._noise, out)
         if code == SAMPLE_NO_V:
             raise ConfigError("v", None, "the tip velocity (3,) in m/s when velocity='exact'")
+        if code == SAMPLE_OVERFLOW:
+            raise RuntimeError(f"CameraSensor: the latency ring ({int(self._C[_C_RING_CAP])} frames) is full at "
+                               f"t = {t} s (latency_s = {self.latency_s}, rate_hz = {self.rate_hz}): a bug")
         return code

@@ -138,6 +138,14 @@ SCHEMA: dict[str, Any] = {
             "noise_std": _f(0.0, 0.0),
             "velocity": _choice("exact", "exact", "filtered"),
             "velocity_filter_s": _f(0.01, 0.0, lo_open=True),
+            # sensor faults (rfc.camera.CameraSensor; docs/reliability.md, "Sensor faults"), all off by default
+            "latency_s": _f(0.0, 0.0),
+            "dropout_p": _f(0.0, 0.0, 1.0, hi_open=True),
+            "dropout_burst_s": _f(0.0, 0.0),
+            "occluders": Field("rects", [], "a list of rectangles [x0, y0, x1, y1] (image units, finite, x0 < x1 and "
+                               "y0 < y1): the image regions where the tip is not measured",
+                               lambda v: all(len(r) == 4 and all(map(math.isfinite, r)) and r[0] < r[2] and r[1] < r[3]
+                                             for r in v)),
         },
     },
     "regions": {
@@ -269,6 +277,8 @@ def _type_ok(kind, v) -> bool:
         return isinstance(v, list) and all(isinstance(x, bool) for x in v)
     if kind == "table":
         return isinstance(v, dict)
+    if kind == "rects":
+        return isinstance(v, list) and all(_type_ok("floats", r) for r in v)
     if kind == "matrix":
         if isinstance(v, num) and not isinstance(v, bool):
             return True
@@ -280,7 +290,7 @@ def _type_ok(kind, v) -> bool:
 _TYPE_NAMES = {"float": "a number", "int": "a (64-bit) integer", "bool": "true or false", "str": "a string",
                "floats": "a list of numbers", "floats_or_auto": "a list of numbers or \"auto\"",
                "float_or_auto": "a number or \"auto\"", "matrix_or_auto": "a number, a list, a matrix or \"auto\"",
-               "strs": "a list of strings",
+               "strs": "a list of strings", "rects": "a list of lists of numbers",
                "bools": "a list of booleans", "table": "a table",
                "matrix": "a number, a list of numbers or a list of lists"}
 
@@ -358,6 +368,8 @@ def _validate(schema: dict, data: dict, prefix: str) -> dict:
             v = float(v)
         if spec.kind == "floats" or (spec.kind == "floats_or_auto" and v != "auto"):
             v = [float(x) for x in v]
+        if spec.kind == "rects":
+            v = [[float(x) for x in r] for r in v]
         if spec.length is not None and len(v) != spec.length:
             raise ConfigError(dotted, v, spec.allowed or f"{spec.length} entries")
         if spec.choices is not None and v not in spec.choices:
@@ -415,6 +427,14 @@ def validate(data: dict) -> dict:
         if not MIN_FOCAL_SCALE <= fs <= MAX_FOCAL_SCALE:
             raise ConfigError(key + ".focal_scale", fs, f"a number in [{MIN_FOCAL_SCALE:g}, {MAX_FOCAL_SCALE:g}] "
                               "(a factor on the PSD's 25 mm focal length; beyond, the footprint degenerates)")
+    sensor = cfg["camera"]["sensor"]
+    if sensor["dropout_p"] > 0.0:  # the burst model's limit (rfc.camera.dropout_schedule)
+        from .camera import dropout_schedule
+
+        try:
+            dropout_schedule(sensor["dropout_p"], sensor["dropout_burst_s"], sensor["rate_hz"])
+        except ConfigError as exc:
+            raise ConfigError("camera.sensor." + exc.key, exc.value, exc.allowed) from None
     steps_problem = too_many_steps(cfg["sim"]["duration"], cfg["sim"]["dt"])
     if steps_problem:
         raise ConfigError("sim.duration", cfg["sim"]["duration"], steps_problem)

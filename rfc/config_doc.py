@@ -93,6 +93,15 @@ DOCS: dict[str, Doc] = {
     "camera.sensor.velocity": Doc("—", "the image velocity the controller gets: \"exact\" (from the true motion) or "
                                        "\"filtered\" (low-passed difference of the samples)"),
     "camera.sensor.velocity_filter_s": Doc("s", "the time constant of the \"filtered\" image velocity"),
+    "camera.sensor.latency_s": Doc("s", "the true camera's latency: the image taken at t reaches the controller at the "
+                                   "first step at or after t + latency_s (0: none)"),
+    "camera.sensor.dropout_p": Doc("1", "the long-run fraction of frames lost, in [0, 1) (0: none); a lost frame "
+                                   "delivers nothing until the next good one (docs/reliability.md, \"Sensor faults\")"),
+    "camera.sensor.dropout_burst_s": Doc("s", "the longest burst of lost frames: a burst is uniform on 1 to "
+                                         "max(1, floor(dropout_burst_s x rate_hz)) frames, after at least one good "
+                                         "frame (0: single frames)"),
+    "camera.sensor.occluders": Doc("V", "image rectangles [x0, y0, x1, y1] where the tip is not measured (on its "
+                                   "true image, bounds included)"),
     # [regions]
     "regions.x_E": Doc("V", "the centre of the external region (10) in the image"),
     "regions.a": Doc("V", "the external region's semi-axes (a_h, a_v)",

@@ -163,8 +163,13 @@ def build(cfg: dict) -> Setup:
     cam = make_camera(cfg["camera"]["true"], h, "camera.true")
     cam_nom = make_camera(cfg["camera"]["nominal"], h, "camera.nominal")
     s = cfg["camera"]["sensor"]
-    sensor = CameraSensor(cam, rate_hz=s["rate_hz"], noise_std=s["noise_std"], seed=cfg["sim"]["seed"],
-                          velocity=s["velocity"], velocity_filter_s=s["velocity_filter_s"])
+    try:
+        sensor = CameraSensor(cam, rate_hz=s["rate_hz"], noise_std=s["noise_std"], seed=cfg["sim"]["seed"],
+                              velocity=s["velocity"], velocity_filter_s=s["velocity_filter_s"],
+                              latency_s=s["latency_s"], dropout_p=s["dropout_p"],
+                              dropout_burst_s=s["dropout_burst_s"], occluders=s["occluders"])
+    except ConfigError as exc:  # re-key it to the config's dotted path
+        raise ConfigError(f"camera.sensor.{exc.key}", exc.value, exc.allowed) from None
     g = cfg["gains"]
     rg = cfg["regions"]
     regions = ImageRegions(rg["x_E"], rg["a"], rg["n_E"], rg["kappa"], rg["xb_plus"], rg["xb_minus"],

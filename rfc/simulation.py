@@ -20,7 +20,7 @@ import numpy as np
 import pinocchio as pin
 from numba import njit
 
-from .camera import SAMPLE_NEW, SAMPLE_NO_V, sample_step
+from .camera import _ST_TAKEN, _ST_WHY, SAMPLE_NEW, SAMPLE_NO_V, sample_step
 from .controller import D_BMARGIN, D_COND, D_MODE, D_W, D_XD, D_ZHAT, control_step_pre
 from .errors import DivergenceError, RfcError
 
@@ -119,7 +119,7 @@ class ClosedLoop:
         self.sensor = setup.sensor
         self.plant = Plant(setup.plant, saturate=setup.cfg["sim"]["saturate"])
         nq, n = setup.plant.nq, setup.plant.nv
-        sizes = {"t": 1, "q": nq, "qd": n, "tau": n, "r_t": 3, "seen": 1, "meas": 4}
+        sizes = {"t": 1, "q": nq, "qd": n, "tau": n, "r_t": 3, "seen": 1, "meas": 4, "sensor_why": 1, "meas_t": 1}
         self.layout, o = {}, 0
         for key, m in sizes.items():
             self.layout[key] = (o, m)
@@ -128,6 +128,7 @@ class ClosedLoop:
         view = {key: self.record[a:a + m] for key, (a, m) in self.layout.items()}
         self._q, self._v, self._tau, self._p, self._m = view["q"], view["qd"], view["tau"], view["r_t"], view["meas"]
         self._iseen = self.layout["seen"][0]
+        self._iwhy, self._itaken = self.layout["sensor_why"][0], self.layout["meas_t"][0]
         self._zero4 = np.zeros(4)
         self.reset()
         self._bind()
@@ -168,9 +169,11 @@ class ClosedLoop:
         :meth:`~rfc.controller.RegionalController.stepper`."""
         plant, rec, dt = self.plant, self.record, self.dt
         q, v, tau_buf, p_buf, m, zero4, iseen = self._q, self._v, self._tau, self._p, self._m, self._zero4, self._iseen
+        iwhy, itaken = self._iwhy, self._itaken
         model, data, tip_id, tip = plant.model, plant.data, plant.tip_id, plant._tip
         fk, ufp, gfv, aba, lwa = pin.forwardKinematics, pin.updateFramePlacement, pin.getFrameVelocity, pin.aba, _LWA
         sensor = self.sensor
+        Cc, st = sensor.kernel_arrays()
         saturate, effort, neg_effort = plant.saturate, plant.effort, -plant.effort
         euclidean, max_speed, step_inplace = plant._euclidean, self.max_speed, plant.step_inplace
         fused = self.controller.kernel_inputs()
@@ -188,6 +191,8 @@ class ClosedLoop:
                 p = tip.translation
                 p_buf[:] = p
                 seen = sample(t, p, pv, m)  # 2: a new frame, 1: the held one, 0: not seen
+                rec[iwhy] = st[_ST_WHY]
+                rec[itaken] = st[_ST_TAKEN]
                 if seen:
                     rec[iseen] = 1.0
                     tau_cmd = step(t, q, v, m, seen)
@@ -202,7 +207,7 @@ class ClosedLoop:
         else:
             P, I, S, kmodel, kdata, fid, oMf = fused
             cfj, finish, sense_pre = pin.computeFrameJacobian, self.controller.finisher(), _sense_and_pre
-            Cc, st = sensor._C, sensor._st
+            delivered = sensor.delivered
 
             def control_fast():
                 t = self.k * dt
@@ -210,17 +215,19 @@ class ClosedLoop:
                 fk(model, data, q, v)
                 ufp(model, data, tip_id)
                 J6 = cfj(kmodel, kdata, q, fid, lwa)
-                code = sense_pre(Cc, st, sensor._noise, t, tip.translation, gfv(model, data, tip_id, lwa).linear, m,
+                code = sense_pre(Cc, st, sensor.noise_block, t, tip.translation, gfv(model, data, tip_id, lwa).linear, m,
                                  zero4, p_buf, P, I, S, v, J6, oMf.homogeneous)
-                if code >= SAMPLE_NO_V and code < 8:  # the next noise block (rare): the camera, then the pre kernel
+                if code >= SAMPLE_NO_V and code < 8:  # the next noise/dropout block (rare): the camera, then the pre kernel
                     seen = sensor.after_sample(code, t, p_buf.copy(), gfv(model, data, tip_id, lwa).linear, True, m)
                     status = control_step_pre(P, I, S, t, v, J6, oMf.homogeneous, m if seen else zero4, seen, True)
                 else:
                     seen = code & 7
                     status = code >> 3
+                rec[iwhy] = st[_ST_WHY]
+                rec[itaken] = st[_ST_TAKEN]
                 if seen:
                     if seen == SAMPLE_NEW:
-                        sensor._buf = m
+                        delivered(m)
                     rec[iseen] = 1.0
                 else:
                     rec[iseen] = 0.0
@@ -277,7 +284,11 @@ def _signals(n: int, nd: int, nk: int, nz: int) -> dict[str, tuple]:
         "x": ((2,), "true image position of the tip, also when not seen (image units)"),
         "x_meas": ((2,), "measured image position, NaN when not seen (image units)"),
         "xd_meas": ((2,), "measured image velocity, NaN when not seen (image units/s)"),
-        "seen": ((), "1 when the camera measured the tip"),
+        "seen": ((), "1 when the controller had a measurement of the tip"),
+        "sensor_why": ((), "why not (rfc.camera.WHY_NAMES): 0 measured, 1 out of view, 2 frame dropped, 3 occluded, "
+                           "4 no frame arrived yet (latency)"),
+        "meas_age": ((), "age of the measurement the controller had: t minus the time its image was taken (s); "
+                         "NaN when none"),
         "x_d": ((2,), "desired image position x_c + w x_v (image units)"),
         "w": ((), "weight w of (23)"),
         "mode": ((), "bit 1: Cartesian term acts, bit 2: image term acts"),
@@ -409,12 +420,14 @@ def _unpack_log(setup, ctrl, loop, rows_pre, rows_post, rows) -> dict[str, np.nd
 
     for key, (a, m) in loop.layout.items():
         if key != "meas":
-            log[key] = cut(rows, a, m, () if key in ("t", "seen") else (m,))
+            log[key] = cut(rows, a, m, () if key in ("t", "seen", "sensor_why", "meas_t") else (m,))
     a = loop.layout["meas"][0]
     unseen = log["seen"] == 0.0
     for key, b in (("x_meas", a), ("xd_meas", a + 2)):
         log[key] = cut(rows, b, 2, (2,))
         log[key][unseen] = np.nan
+    log["meas_age"] = log["t"] - log.pop("meas_t")
+    log["meas_age"][unseen] = np.nan
     for key, (which, a, m) in ctrl.record_layout().items():
         block = rows_pre if which == "pre" else rows_post
         if key == "diag":
