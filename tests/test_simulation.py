@@ -6,6 +6,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+import rfc.camera as camera_module
 from rfc.errors import DivergenceError
 from rfc.experiments import paper_config, simulate, with_changes
 from rfc.monitor import geometric_preconditions, lyapunov
@@ -123,14 +124,26 @@ def test_camera_rate_holds_measurements():
     assert np.all(np.diff(changes) == 20)  # 1 kHz loop, 50 Hz camera
 
 
-@pytest.mark.parametrize("changes, T", [({}, 1.5), ({"camera": {"sensor": {"noise_std": 0.002, "velocity": "filtered"}}}, 2.2)],
-                         ids=["paper", "noisy, filtered velocity"])
-def test_the_log_equals_a_plain_loop_over_the_public_api(changes, T):
+#: every sensor fault on: 12.3 ms of latency (not a whole number of steps), a fifth of the frames lost in
+#: bursts of up to 20 ms, an occluder the tip crosses at about 1.1 s, noise and the filtered velocity at 500 Hz
+FAULTY = {"camera": {"sensor": {"noise_std": 0.002, "velocity": "filtered", "rate_hz": 500.0, "latency_s": 0.0123,
+                                "dropout_p": 0.2, "dropout_burst_s": 0.02, "occluders": [[2.0, 3.5, 2.3, 3.7]]}}}
+
+
+@pytest.mark.parametrize("changes, T", [({}, 1.5), ({"camera": {"sensor": {"noise_std": 0.002, "velocity": "filtered"}}}, 2.2),
+                                        (FAULTY, 2.5)],
+                         ids=["paper", "noisy, filtered velocity", "every sensor fault"])
+def test_the_log_equals_a_plain_loop_over_the_public_api(changes, T, monkeypatch):
     """simulate's fused loop (ClosedLoop's closures, the in-place plant step, CameraSensor.sample_into,
     the controller's stepper, the packed log rows) logs bit for bit what a plain loop over the
     public API computes: CameraSensor.sample, RegionalController.step with the Measurement,
     Plant.step. The noisy run passes the camera's second noise block (2048 samples of 2 normals at
-    1 kHz: 2.048 s), drawn by Python between the fused kernel's two halves."""
+    1 kHz: 2.048 s), drawn by Python between the fused kernel's two halves. The faulty run draws
+    its noise 32 frames and its dropout schedule 4 bursts at a time, so both refills happen often
+    inside the fused loop."""
+    if changes is FAULTY:
+        monkeypatch.setattr(camera_module, "_NOISE_BLOCK", 64)
+        monkeypatch.setattr(camera_module, "_DROP_BLOCK", 4)
     cfg = with_changes(paper_config(), changes)
     log = run_loop(build(cfg), duration=T).log
     s = build(cfg)
@@ -150,9 +163,16 @@ def test_the_log_equals_a_plain_loop_over_the_public_api(changes, T):
                    x=cam.project(p)[0], Z=cam.project(p)[1], w=c.diag[0], clock_rate=c.clock_rate, fade=c.fade,
                    dissipation=c.dissipation, proj_k=c.proj_k, proj_z=c.proj_z, seen=float(meas is not None),
                    x_meas=meas.x if meas is not None else np.full(2, np.nan),
-                   xd_meas=meas.x_dot if meas is not None else np.full(2, np.nan))
+                   xd_meas=meas.x_dot if meas is not None else np.full(2, np.nan),
+                   sensor_why=sensor.why, meas_age=sensor.age(t))
         for key, want in row.items():
             np.testing.assert_array_equal(log[key][k], want, err_msg=f"{key} at step {k}")
         seen += meas is not None
         q, v = plant.step(q, v, tau, dt)
     assert 0 < seen < len(log["t"]) and np.any(log["proj_k"] != 0), "in and out of view, with the projection acting"
+    why = set(np.unique(log["sensor_why"]).tolist())
+    if changes is FAULTY:
+        assert why == {0, 1, 2, 3, 4}, why  # waiting, out of view, measured, dropped and occluded all happen
+        assert np.nanmin(log["meas_age"]) >= 0.0123 - 1e-9
+    else:
+        assert why == {0, 1} and np.nanmax(log["meas_age"]) == 0.0
