@@ -56,7 +56,7 @@ from .outcome import OUTCOMES as RUN_OUTCOMES
 __all__ = ["SweepSpec", "Run", "load_spec", "loads_spec", "plan", "run_key", "run_one", "outcome_of",
            "run_sweep", "status", "read_table", "KEEP_LOGS", "OUTCOMES", "VOLATILE_COLUMNS"]
 
-SPEC_KEYS = ("name", "description", "base", "seed", "draws", "success", "axes", "distributions", "overrides")
+SPEC_KEYS = ("name", "description", "base", "seed", "draws", "success", "axes", "distributions", "overrides", "links")
 DISTRIBUTIONS = {
     "choice": "choice = [v1, v2, ...] (a non-empty list)",
     "uniform": "uniform = [low, high] (finite, low <= high)",
@@ -100,6 +100,7 @@ class SweepSpec:
     distributions: dict = field(default_factory=dict)
     overrides: dict = field(default_factory=dict)
     description: str = ""
+    links: dict = field(default_factory=dict)  # target key -> source key: the target is set to the source's value
     path: Path | None = None
 
     @property
@@ -154,6 +155,39 @@ def _set(cfg: dict, path: list[str], index: int | None, value: Any, key: str) ->
     current = list(current)
     current[index] = copy.deepcopy(value)
     node[path[-1]] = current
+
+
+def _get(cfg: dict, path: list[str], index: int | None) -> Any:
+    node = cfg
+    for part in path:
+        node = node[part]
+    if index is not None:
+        if not isinstance(node, list) or index >= len(node):
+            raise ConfigError(".".join(path), node, f"a list with an entry {index}")
+        node = node[index]
+    return copy.deepcopy(node)
+
+
+def _check_links(links: dict, tables: dict) -> None:
+    """``[links]``: "target.key" = "source.key" (both config keys; the target set nowhere else, the
+    source not itself a link's target)."""
+    for target, source in links.items():
+        where = f"links.{target}"
+        _schema_field(target, source, "links")
+        if not isinstance(source, str):
+            raise ConfigError(where, source, "a config key as a string (\"camera.sensor.noise_std\"): the run's "
+                              "value of that key is copied into this one")
+        try:
+            _schema_field(source, source, "links")
+        except ConfigError as exc:
+            raise ConfigError(where, source, "a config key to copy the value from: " + exc.allowed) from None
+        for t in ("axes", "distributions", "overrides"):
+            if target in tables[t]:
+                raise ConfigError(where, source, f"a key set only by its link (it is also in [{t}])")
+        if source in links:
+            raise ConfigError(where, source, "a key that is not itself linked (no chains of links)")
+        if source == target:
+            raise ConfigError(where, source, "another key than the one it sets")
 
 
 def _check_distribution(key: str, d: Any) -> None:
@@ -252,7 +286,7 @@ def loads_spec(text: str, folder: Path | None = None, name: str = "sweep", path:
     if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
         raise ConfigError("seed", seed, "an integer >= 0")
     tables = {}
-    for t in ("axes", "distributions", "overrides"):
+    for t in ("axes", "distributions", "overrides", "links"):
         v = data.get(t, {})
         if not isinstance(v, dict):
             raise ConfigError(t, v, "a table of \"dotted.config.key\" = ...")
@@ -280,13 +314,14 @@ def loads_spec(text: str, folder: Path | None = None, name: str = "sweep", path:
             raise ConfigError(f"axes.{key}", values, "a non-empty list of values")
     for key, d in tables["distributions"].items():
         _check_distribution(key, d)
+    _check_links(tables["links"], tables)
     for k in ("name", "description"):
         if k in data and not isinstance(data[k], str):
             raise ConfigError(k, data[k], "a string")
     spec = SweepSpec(text=text, name=data.get("name", name), base=base, base_ref=data["base"], seed=seed,
                      draws=draws, success=tuple(success), axes=tables["axes"],
                      distributions=tables["distributions"], overrides=tables["overrides"],
-                     description=data.get("description", ""), path=path)
+                     description=data.get("description", ""), path=path, links=tables["links"])
     plan(spec)  # validate every run's config now, before anything runs
     return spec
 
@@ -316,6 +351,9 @@ def _config_for(spec: SweepSpec, values: dict, index: int) -> dict:
         for key, value in items.items():
             path, idx = _schema_field(key, value, t or "axes")
             _set(cfg, path, idx, value, key)
+    for target, src in spec.links.items():  # [links]: declared = drawn, visibly (docs/sweeps.md)
+        value = _get(cfg, *_schema_field(src, src, f"links.{target}"))
+        _set(cfg, *_schema_field(target, src, "links"), value, target)
     source = cfg.get("_source", "")
     try:
         out = _config.validate({k: v for k, v in cfg.items() if not k.startswith("_")})

@@ -294,3 +294,36 @@ def test_bad_sensor_config_names_the_dotted_key(sensor, key):
     # the longest burst allowed by the model is in the message of the burst-limited case
     if sensor.get("dropout_p") == 0.55:
         assert "0.5" in str(e.value) and "dropout_burst_s" in str(e.value)
+
+
+# ---------------------------------------------------------------------------- the fault set
+
+def test_the_fault_set_draws_the_robustness_truths_and_the_issue_s_fault_ranges():
+    """faults.toml: draw d has the truth of robustness.toml's draw d (tool, camera, direction, start),
+    plus dropout 0–0.3 with bursts up to 100 ms, latency 0–50 ms, a camera of 30–1000 Hz and noise
+    0–0.01 V; the declared noise level is the drawn one (a visible [links] entry), nothing else is."""
+    from rfc import sweep
+    from rfc.experiments import shipped
+
+    faults, rob = sweep.load_spec(shipped("faults")), sweep.load_spec(shipped("robustness"))
+    assert faults.draws == rob.draws == 200 and faults.seed == rob.seed and faults.success == rob.success
+    truth = {k: d for k, d in faults.distributions.items() if not k.startswith("camera.sensor.")}
+    assert list(truth.items()) == list(rob.distributions.items())
+    assert list(faults.distributions)[:len(truth)] == list(truth)  # drawn first, so the same numbers
+    assert faults.overrides == rob.overrides
+    assert faults.links == {"adaptation.noise_level": "camera.sensor.noise_std"}
+    ranges = {"dropout_p": (0.0, 0.3), "dropout_burst_s": (0.0, 0.1), "latency_s": (0.0, 0.05),
+              "rate_hz": (30.0, 1000.0), "noise_std": (0.0, 0.01)}
+    assert {k.split(".")[-1]: tuple(next(iter(d.values())))
+            for k, d in faults.distributions.items() if k.startswith("camera.sensor.")} == ranges
+    seen_lo = dict.fromkeys(ranges, math.inf)
+    seen_hi = dict.fromkeys(ranges, -math.inf)
+    for a, b in zip(sweep.plan(faults), sweep.plan(rob)):
+        assert {k: v for k, v in a.values.items() if k in truth} == b.values
+        s = a.config["camera"]["sensor"]
+        assert a.config["adaptation"]["noise_level"] == s["noise_std"]
+        for k, (lo, hi) in ranges.items():
+            assert lo <= s[k] <= hi
+            seen_lo[k], seen_hi[k] = min(seen_lo[k], s[k]), max(seen_hi[k], s[k])
+    for k, (lo, hi) in ranges.items():  # 200 draws cover each range to within 5 % of its ends
+        assert seen_lo[k] - lo < 0.05 * (hi - lo) and hi - seen_hi[k] < 0.05 * (hi - lo), k

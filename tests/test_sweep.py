@@ -121,6 +121,13 @@ def write_spec(tmp_path: Path, body: str, name: str = "s.toml", duration: float 
     ('[axes]\n"gains.k_T" = [1.0, -2.0]', "gains.k_T", "> 0.0"),  # every run validated up front
     ('[axes]\n"tool.true_offset.5" = [0.1]', "tool.true_offset.5", "index below 3"),
     ('[axes]\n"paper.k_T" = [0.1]', "axes.paper.k_T", "free-form"),
+    ('[links]\n"adaptation.noise_lvl" = "camera.sensor.noise_std"', "links.adaptation.noise_lvl", "noise_level"),
+    ('[links]\n"adaptation.noise_level" = "camera.sensor.noise"', "links.adaptation.noise_level", "copy the value from"),
+    ('[links]\n"adaptation.noise_level" = 0.01', "links.adaptation.noise_level", "as a string"),
+    ('[overrides]\n"adaptation.noise_level" = 0.01\n[links]\n"adaptation.noise_level" = "camera.sensor.noise_std"',
+     "links.adaptation.noise_level", "also in [overrides]"),
+    ('[links]\n"adaptation.noise_level" = "gains.k_T"\n"gains.k_T" = "gains.k_p"', "links.adaptation.noise_level",
+     "not itself linked"),
 ])
 def test_a_bad_sweep_file_is_refused_with_the_key_value_and_what_is_allowed(tmp_path, body, key, words):
     p = tmp_path / "bad.toml"
@@ -186,6 +193,23 @@ def test_plan_is_the_grid_times_the_draws_and_reproducible_from_the_seed(tmp_pat
         assert r.config["sim"]["duration"] == 1.0 and r.config["gains"]["k_T"] == r.values["gains.k_T"]
     other = sweep.plan(sweep.load_spec(write_spec(tmp_path, body.replace("seed = 7", "seed = 8"), "u.toml")))
     assert [r.values["tool.true_offset.0"] for r in other[:3]] != offsets
+
+
+def test_a_link_sets_a_key_to_the_run_s_value_of_another(tmp_path):
+    """[links]: the declared noise level is the drawn noise of each run (docs/sweeps.md); without the
+    link it stays the base's 0."""
+    body = ('draws = 4\n[distributions]\n"camera.sensor.noise_std" = {uniform = [0.0, 0.01]}\n'
+            '"camera.sensor.latency_s" = {uniform = [0.0, 0.05]}\n'
+            '[links]\n"adaptation.noise_level" = "camera.sensor.noise_std"')
+    runs = sweep.plan(sweep.load_spec(write_spec(tmp_path, body)))
+    drawn = [r.values["camera.sensor.noise_std"] for r in runs]
+    assert len(set(drawn)) == 4
+    assert [r.config["adaptation"]["noise_level"] for r in runs] == drawn
+    assert [r.config["camera"]["sensor"]["noise_std"] for r in runs] == drawn
+    plain = sweep.plan(sweep.load_spec(write_spec(tmp_path, body.split("[links]")[0], "t.toml")))
+    assert [r.values for r in plain] == [r.values for r in runs]  # the link draws nothing
+    assert all(r.config["adaptation"]["noise_level"] == 0.0 for r in plain)
+    assert {r.key for r in plain}.isdisjoint(r.key for r in runs)
 
 
 def test_the_key_is_a_hash_of_the_resolved_config_and_the_version(monkeypatch):
