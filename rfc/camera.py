@@ -20,7 +20,9 @@ per unit normalized coordinate (focal length × sensor gain), s the skew and
 
 The feature is *measured* only when Z > 0 and x lies on the sensor,
 u_min ≤ u ≤ u_max and v_min ≤ v ≤ v_max; otherwise the sensor returns nothing
-(:meth:`PinholeCamera.measure` returns ``None``).
+(:meth:`PinholeCamera.measure` returns ``None``). The simulated sensor
+(:class:`CameraSensor`) adds sampling, noise and faults: latency, dropped frames in
+bursts, occluded image regions (issue #16 item 3; docs/reliability.md, "Sensor faults").
 
 Eq. (4)–(5): differentiating x = (Π r̄)₁,₂ / Z gives
 
@@ -842,6 +844,10 @@ class Measurement:
 _VELOCITY_MODES = ("exact", "filtered")
 _NOISE_BLOCK = 4096  # standard normals drawn at a time (pairs of 2048 samples)
 _DROP_BLOCK = 1024  # dropout (good run, burst) pairs drawn at a time
+#: the most frames a latency may hold in flight (latency_s x rate_hz; the ring is 48 bytes a frame)
+MAX_LATENCY_FRAMES = 1e6
+#: the longest burst of lost frames (dropout_burst_s x rate_hz)
+MAX_BURST_FRAMES = 1e9
 #: the spawn key of the dropout stream: SeedSequence(seed, spawn_key=(_DROP_STREAM,)) ("DROP"),
 #: independent of the noise stream default_rng(seed), so a run without dropout keeps its noise bit for bit
 _DROP_STREAM = 0x44524F50
@@ -867,6 +873,9 @@ def dropout_schedule(p: float, burst_s: float, rate_hz: float) -> tuple[int, flo
     if burst_s < 0.0:
         raise ConfigError("dropout_burst_s", burst_s, "a finite number >= 0 (s, the longest burst)")
     rate = _positive("rate_hz", rate_hz, "frames per second, Hz")
+    if not burst_s * rate <= MAX_BURST_FRAMES:
+        raise ConfigError("dropout_burst_s", burst_s, f"a finite number >= 0 (s, the longest burst) of at most "
+                          f"{MAX_BURST_FRAMES:.0e} frames at rate_hz = {rate:g} Hz")
     n_max = max(1, int(math.floor(burst_s * rate + 1e-9)))
     mean = 0.5 * (n_max + 1)
     p_max = mean / (mean + 1.0)
@@ -875,6 +884,13 @@ def dropout_schedule(p: float, burst_s: float, rate_hz: float) -> tuple[int, flo
                           f"frame(s) (dropout_burst_s = {burst_s:g} s at rate_hz = {rate:g} Hz, mean burst "
                           f"{mean:g} frames, at least one good frame after each): a longer dropout_burst_s allows more")
     return n_max, mean, (p / (mean * (1.0 - p)) if p > 0.0 else 0.0)
+
+
+def check_latency(latency_s: float, rate_hz: float) -> None:
+    """ConfigError("latency_s") when more than :data:`MAX_LATENCY_FRAMES` frames would be in flight."""
+    if not latency_s * rate_hz <= MAX_LATENCY_FRAMES:
+        raise ConfigError("latency_s", latency_s, f"a finite number >= 0 (s) with at most {MAX_LATENCY_FRAMES:.0e} "
+                          f"frames in flight (latency_s x rate_hz, rate_hz = {rate_hz:g} Hz)")
 
 
 def _occluders(value) -> tuple[tuple[float, float, float, float], ...]:
@@ -982,6 +998,7 @@ class CameraSensor:
         self.latency_s = _finite_float("latency_s", latency_s, lat_allowed)
         if self.latency_s < 0.0:
             raise ConfigError("latency_s", latency_s, lat_allowed)
+        check_latency(self.latency_s, self.rate_hz)
         self.dropout_burst_frames, _, self._drop_a = dropout_schedule(dropout_p, dropout_burst_s, self.rate_hz)
         self.dropout_p, self.dropout_burst_s = float(dropout_p), float(dropout_burst_s)
         self.occluders = _occluders(occluders)

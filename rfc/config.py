@@ -428,13 +428,13 @@ def validate(data: dict) -> dict:
             raise ConfigError(key + ".focal_scale", fs, f"a number in [{MIN_FOCAL_SCALE:g}, {MAX_FOCAL_SCALE:g}] "
                               "(a factor on the PSD's 25 mm focal length; beyond, the footprint degenerates)")
     sensor = cfg["camera"]["sensor"]
-    if sensor["dropout_p"] > 0.0:  # the burst model's limit (rfc.camera.dropout_schedule)
-        from .camera import dropout_schedule
+    from .camera import check_latency, dropout_schedule
 
-        try:
-            dropout_schedule(sensor["dropout_p"], sensor["dropout_burst_s"], sensor["rate_hz"])
-        except ConfigError as exc:
-            raise ConfigError("camera.sensor." + exc.key, exc.value, exc.allowed) from None
+    try:  # the ring's size and the burst model's limits (rfc.camera)
+        check_latency(sensor["latency_s"], sensor["rate_hz"])
+        dropout_schedule(sensor["dropout_p"], sensor["dropout_burst_s"], sensor["rate_hz"])
+    except ConfigError as exc:
+        raise ConfigError("camera.sensor." + exc.key, exc.value, exc.allowed) from None
     steps_problem = too_many_steps(cfg["sim"]["duration"], cfg["sim"]["dt"])
     if steps_problem:
         raise ConfigError("sim.duration", cfg["sim"]["duration"], steps_problem)

@@ -286,6 +286,9 @@ def test_bad_sensor_values_name_the_key(kwargs, key, words):
     ({"occluders": [[0.0, 0.0, 1.0]]}, "camera.sensor.occluders"),
     ({"occluders": [[2.0, 0.0, 1.0, 1.0]]}, "camera.sensor.occluders"),
     ({"occluders": [0.0, 0.0, 1.0, 1.0]}, "camera.sensor.occluders"),
+    ({"latency_s": 1e300}, "camera.sensor.latency_s"),  # a ring of 1e303 frames
+    ({"latency_s": 2000.0}, "camera.sensor.latency_s"),  # 2e6 frames at 1 kHz
+    ({"dropout_burst_s": 1e300}, "camera.sensor.dropout_burst_s"),
 ])
 def test_bad_sensor_config_names_the_dotted_key(sensor, key):
     with pytest.raises(ConfigError) as e:

@@ -170,6 +170,8 @@ def test_the_log_equals_a_plain_loop_over_the_public_api(changes, T, monkeypatch
         seen += meas is not None
         q, v = plant.step(q, v, tau, dt)
     assert 0 < seen < len(log["t"]) and np.any(log["proj_k"] != 0), "in and out of view, with the projection acting"
+    np.testing.assert_array_equal(log["seen"] == 1.0, log["sensor_why"] == 0.0)
+    np.testing.assert_array_equal(np.isnan(log["meas_age"]), log["seen"] == 0.0)
     why = set(np.unique(log["sensor_why"]).tolist())
     if changes is FAULTY:
         assert why == {0, 1, 2, 3, 4}, why  # waiting, out of view, measured, dropped and occluded all happen
