@@ -190,7 +190,7 @@ WHY_NAMES = ("measured", "out of view", "dropped", "occluded", "waiting for the 
 def _take_sample(C, st, t, p, v, have_v, noise, dropped, out):
     """One image of :class:`CameraSensor` (see :meth:`CameraSensor.sample`) into ``out`` = [u, v, u̇, v̇]:
     returns WHY_SEEN (0) when the tip is measured, else why not: WHY_OUT_OF_VIEW (Z ≤ 0 or off the
-    sensor), WHY_OCCLUDED (its true image inside an occluder), WHY_DROPPED (``dropped``: the frame is
+    sensor), WHY_OCCLUDED (its true image inside an occluder active at t), WHY_DROPPED (``dropped``: the frame is
     lost; the velocity filter keeps its state, so the next difference spans the gap); −1 when
     ``velocity="exact"`` needs the tip velocity and none was given. Python's float arithmetic, in
     the same order as :meth:`PinholeCamera.project`."""
@@ -207,8 +207,8 @@ def _take_sample(C, st, t, p, v, have_v, noise, dropped, out):
         st[_ST_HAS_PREV] = 0.0
         return WHY_OUT_OF_VIEW
     for j in range(int(C[_C_NOCC])):
-        o = _C_OCC + 4 * j
-        if C[o] <= u <= C[o + 2] and C[o + 1] <= w <= C[o + 3]:
+        o = _C_OCC + 6 * j
+        if C[o + 4] <= t < C[o + 5] and C[o] <= u <= C[o + 2] and C[o + 1] <= w <= C[o + 3]:
             st[_ST_HAS_PREV] = 0.0
             return WHY_OCCLUDED
     if dropped:
@@ -893,17 +893,36 @@ def check_latency(latency_s: float, rate_hz: float) -> None:
                           f"frames in flight (latency_s x rate_hz, rate_hz = {rate_hz:g} Hz)")
 
 
-def _occluders(value) -> tuple[tuple[float, float, float, float], ...]:
-    allowed = ("a list of rectangles [x0, y0, x1, y1] (image units, finite, x0 < x1 and y0 < y1): "
-               "the image regions where the tip is not measured")
+#: what ``occluders`` allows (rfc.config uses the same words)
+OCCLUDERS_ALLOWED = ("a list of rectangles [x0, y0, x1, y1] (image units, finite, x0 < x1 and y0 < y1), each "
+                     "optionally with [..., t_from, t_to] (s, t_from < t_to: there only while t_from <= t < t_to): "
+                     "the image regions where the tip is not measured")
+
+
+def occluder_problem(r) -> str:
+    """Why ``r`` is not an occluder ([x0, y0, x1, y1] or [x0, y0, x1, y1, t_from, t_to]), or ""."""
+    if len(r) not in (4, 6):
+        return f"{len(r)} numbers instead of 4 or 6"
+    if not all(map(math.isfinite, r)):
+        return "not all finite"
+    if not (r[0] < r[2] and r[1] < r[3]):
+        return "not x0 < x1 and y0 < y1"
+    if len(r) == 6 and not r[4] < r[5]:
+        return "not t_from < t_to"
+    return ""
+
+
+def _occluders(value) -> tuple[tuple[float, ...], ...]:
+    """The occluders as 6-tuples (x0, y0, x1, y1, t_from, t_to); a rectangle without times is there always."""
     try:
         rects = [tuple(float(c) for c in r) for r in value]
     except (TypeError, ValueError):
-        raise ConfigError("occluders", value, allowed) from None
+        raise ConfigError("occluders", value, OCCLUDERS_ALLOWED) from None
     for i, r in enumerate(rects):
-        if len(r) != 4 or not all(map(math.isfinite, r)) or not (r[0] < r[2] and r[1] < r[3]):
-            raise ConfigError("occluders", value, f"{allowed}; rectangle {i} is {list(r)}")
-    return tuple(rects)
+        why = occluder_problem(r)
+        if why:
+            raise ConfigError("occluders", value, f"{OCCLUDERS_ALLOWED}; rectangle {i}, {list(r)}, is {why}")
+    return tuple(r if len(r) == 6 else r + (-math.inf, math.inf) for r in rects)
 
 
 def _measurement(r: np.ndarray, t: float) -> Measurement:
@@ -948,9 +967,11 @@ class CameraSensor:
         The long-run fraction of frames lost, in [0, 1), and the longest burst of lost frames
         (s, ≥ 0): see :func:`dropout_schedule`. A lost frame delivers nothing (``None``) until
         the next good one; the schedule runs on the frame index, whatever the tip does.
-    occluders : sequence of [x0, y0, x1, y1]
+    occluders : sequence of [x0, y0, x1, y1] or [x0, y0, x1, y1, t_from, t_to]
         Image rectangles (image units, bounds inclusive) where the tip is not measured
-        (decided on its true image, as the field of view is).
+        (decided on its true image, as the field of view is); with times (s), only for the
+        images taken at t_from ≤ t < t_to (a person walking past; the whole sensor for
+        one frame is one lost frame at a chosen time).
 
     :meth:`sample` is called at every simulation step. It takes a new image only
     when t has reached the next sample instant (up to 1e-6 of a period of round-off),
@@ -1014,7 +1035,7 @@ class CameraSensor:
         self._st_size = drop_off + 2 * pairs
         # the constants of sample_step: Π row-major, the sensor bounds, exact, noise_std, filter τ, rate,
         # then latency, dropout on, the ring's capacity and offset, the dropout block's offset and size,
-        # the occluders (their number, then x0, y0, x1, y1 each)
+        # the occluders (their number, then x0, y0, x1, y1, t_from, t_to each)
         self._C = np.array(camera._Pf + tuple(camera.sensor) + (float(self._exact), self.noise_std,
                                                                 self.velocity_filter_s, self.rate_hz)
                            + (self.latency_s, float(pairs > 0), float(ring), float(ring_off), float(drop_off),

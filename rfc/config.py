@@ -143,9 +143,10 @@ SCHEMA: dict[str, Any] = {
             "dropout_p": _f(0.0, 0.0, 1.0, hi_open=True),
             "dropout_burst_s": _f(0.0, 0.0),
             "occluders": Field("rects", [], "a list of rectangles [x0, y0, x1, y1] (image units, finite, x0 < x1 and "
-                               "y0 < y1): the image regions where the tip is not measured",
-                               lambda v: all(len(r) == 4 and all(map(math.isfinite, r)) and r[0] < r[2] and r[1] < r[3]
-                                             for r in v)),
+                               "y0 < y1), each optionally with [..., t_from, t_to] (s, t_from < t_to: there only while "
+                               "t_from <= t < t_to): the image regions where the tip is not measured",
+                               lambda v: all(len(r) in (4, 6) and all(map(math.isfinite, r)) and r[0] < r[2]
+                                             and r[1] < r[3] and (len(r) == 4 or r[4] < r[5]) for r in v)),
         },
     },
     "regions": {

@@ -100,8 +100,9 @@ DOCS: dict[str, Doc] = {
     "camera.sensor.dropout_burst_s": Doc("s", "the longest burst of lost frames: a burst is uniform on 1 to "
                                          "max(1, floor(dropout_burst_s x rate_hz)) frames, after at least one good "
                                          "frame (0: single frames)"),
-    "camera.sensor.occluders": Doc("V", "image rectangles [x0, y0, x1, y1] where the tip is not measured (on its "
-                                   "true image, bounds included)"),
+    "camera.sensor.occluders": Doc("V, s", "image rectangles [x0, y0, x1, y1] where the tip is not measured (on "
+                                   "its true image, bounds included), optionally only for the images taken at "
+                                   "t_from <= t < t_to: [x0, y0, x1, y1, t_from, t_to]"),
     # [regions]
     "regions.x_E": Doc("V", "the centre of the external region (10) in the image"),
     "regions.a": Doc("V", "the external region's semi-axes (a_h, a_v)",

@@ -232,6 +232,32 @@ def test_an_occluded_tip_is_not_measured_and_outside_it_is():
     assert s2.sample(0.0, np.array([1.0, 0.0, 0.0]), np.zeros(3)) is None and s2.why == WHY_OUT_OF_VIEW
 
 
+def test_an_occluder_with_times_hides_the_tip_only_while_it_is_there():
+    """[x0, y0, x1, y1, t_from, t_to]: the images taken at t_from <= t < t_to (here the whole sensor
+    for 200 ms, and for the one frame of t = 0.5 s) are not measured; all others are."""
+    s = CameraSensor(CAM, rate_hz=1000.0, occluders=[[-5.0, -5.0, 5.0, 5.0, 0.2, 0.4],
+                                                     [-5.0, -5.0, 5.0, 5.0, 0.5, 0.5005]])
+    rows = run(s, 700)
+    hidden = [round(t, 6) for t, m, why, _ in rows if m is None]
+    assert all(why == WHY_OCCLUDED for _, m, why, _ in rows if m is None)
+    assert hidden == [round(0.2 + 1e-3 * i, 6) for i in range(200)] + [0.5]
+
+
+def test_one_frame_occluded_in_a_paper_run_is_one_step_without_a_measurement():
+    """The config form: a whole-sensor occluder for one frame at 1.0 s is one logged step with
+    sensor_why = 3 (occluded), the frames around it measured (the tip is in view from 0.64 s)."""
+    from rfc.setup import build
+    from rfc.simulation import simulate as run_loop
+
+    cfg = with_changes(paper_config(), {"camera": {"sensor": {"occluders": [[-5.0, -5.0, 5.0, 5.0, 1.0, 1.0005]]}},
+                                        "sim": {"duration": 1.1}})
+    log = run_loop(build(cfg)).log
+    after = log["t"] >= 0.9
+    why = log["sensor_why"][after]
+    assert np.flatnonzero(why == WHY_OCCLUDED).tolist() == [100] and np.all(np.delete(why, 100) == WHY_SEEN)
+    assert log["t"][after][100] == 1.0
+
+
 def test_the_filtered_velocity_restarts_after_an_occlusion_and_spans_a_drop():
     """An occluder ends the filter's history like leaving the view (x_dot = 0 on the first frame
     after it); a dropped frame does not (the next difference spans the gap)."""
@@ -270,6 +296,8 @@ def test_the_filtered_velocity_restarts_after_an_occlusion_and_spans_a_drop():
     ({"occluders": [[0.0, 0.0, 1.0]]}, "occluders", "rectangle 0"),
     ({"occluders": [[0.0, 0.0, 1.0, 1.0], [1.0, 0.0, 0.0, 1.0]]}, "occluders", "rectangle 1"),
     ({"occluders": [[0.0, 0.0, 1.0, math.nan]]}, "occluders", "finite"),
+    ({"occluders": [[0.0, 0.0, 1.0, 1.0, 2.0, 1.0]]}, "occluders", "t_from < t_to"),
+    ({"occluders": [[0.0, 0.0, 1.0, 1.0, 2.0]]}, "occluders", "5 numbers instead of 4 or 6"),
     ({"occluders": 3.0}, "occluders", "rectangles"),
 ])
 def test_bad_sensor_values_name_the_key(kwargs, key, words):
@@ -286,6 +314,7 @@ def test_bad_sensor_values_name_the_key(kwargs, key, words):
     ({"occluders": [[0.0, 0.0, 1.0]]}, "camera.sensor.occluders"),
     ({"occluders": [[2.0, 0.0, 1.0, 1.0]]}, "camera.sensor.occluders"),
     ({"occluders": [0.0, 0.0, 1.0, 1.0]}, "camera.sensor.occluders"),
+    ({"occluders": [[0.0, 0.0, 1.0, 1.0, 3.0, 3.0]]}, "camera.sensor.occluders"),
     ({"latency_s": 1e300}, "camera.sensor.latency_s"),  # a ring of 1e303 frames
     ({"latency_s": 2000.0}, "camera.sensor.latency_s"),  # 2e6 frames at 1 kHz
     ({"dropout_burst_s": 1e300}, "camera.sensor.dropout_burst_s"),
