@@ -88,15 +88,18 @@ def _euler(q, v, a, dt, max_speed):
 
 
 @njit(cache=True)
-def _sense_and_pre(Cc, st, noise, t, p, v, m, zero4, p_buf, P, I, S, qd, J6, H):
+def _sense_and_pre(Cc, st, noise, t, p, v, m, zero4, p_buf, why_buf, P, I, S, qd, J6, H):
     """The camera's :func:`rfc.camera.sample_step` of the true tip (p, v) into ``m``, then the
     controller's :func:`rfc.controller.control_step_pre` with the held sample (``zero4`` when
-    not seen), in one kernel; p is copied into ``p_buf`` (the loop's record). Returns the
+    not seen), in one kernel; p is copied into ``p_buf`` and the sensor's why-not code and image
+    time into ``why_buf`` (the loop's record). Returns the
     sample's code + 8 x the pre kernel's status, or the sample's code alone when it is
     SAMPLE_NO_V or SAMPLE_REFILL (then the controller has not run)."""
     for i in range(3):
         p_buf[i] = p[i]
     seen = sample_step(Cc, st, t, p, v, True, noise, m)
+    why_buf[0] = st[_ST_WHY]
+    why_buf[1] = st[_ST_TAKEN]
     if seen >= SAMPLE_NO_V:
         return seen
     status = control_step_pre(P, I, S, t, qd, J6, H, m if seen else zero4, seen, True)
@@ -170,6 +173,7 @@ class ClosedLoop:
         plant, rec, dt = self.plant, self.record, self.dt
         q, v, tau_buf, p_buf, m, zero4, iseen = self._q, self._v, self._tau, self._p, self._m, self._zero4, self._iseen
         iwhy, itaken = self._iwhy, self._itaken
+        why_buf = rec[iwhy:iwhy + 2]  # [sensor_why, meas_t], adjacent in the layout
         model, data, tip_id, tip = plant.model, plant.data, plant.tip_id, plant._tip
         fk, ufp, gfv, aba, lwa = pin.forwardKinematics, pin.updateFramePlacement, pin.getFrameVelocity, pin.aba, _LWA
         sensor = self.sensor
@@ -216,15 +220,15 @@ class ClosedLoop:
                 ufp(model, data, tip_id)
                 J6 = cfj(kmodel, kdata, q, fid, lwa)
                 code = sense_pre(Cc, st, sensor.noise_block, t, tip.translation, gfv(model, data, tip_id, lwa).linear, m,
-                                 zero4, p_buf, P, I, S, v, J6, oMf.homogeneous)
+                                 zero4, p_buf, why_buf, P, I, S, v, J6, oMf.homogeneous)
                 if code >= SAMPLE_NO_V and code < 8:  # the next noise/dropout block (rare): the camera, then the pre kernel
                     seen = sensor.after_sample(code, t, p_buf.copy(), gfv(model, data, tip_id, lwa).linear, True, m)
                     status = control_step_pre(P, I, S, t, v, J6, oMf.homogeneous, m if seen else zero4, seen, True)
+                    rec[iwhy] = st[_ST_WHY]
+                    rec[itaken] = st[_ST_TAKEN]
                 else:
                     seen = code & 7
                     status = code >> 3
-                rec[iwhy] = st[_ST_WHY]
-                rec[itaken] = st[_ST_TAKEN]
                 if seen:
                     if seen == SAMPLE_NEW:
                         delivered(m)
