@@ -173,6 +173,9 @@ _ST_NEXT, _ST_SEEN, _ST_TAKEN = 7, 8, 9  # next sample instant (in periods), the
 # current/next burst starts and the first frame after it, the next pair of the drawn block), the
 # latency ring (its oldest entry, the number of entries waiting)
 _ST_WHY, _ST_DROP_START, _ST_DROP_END, _ST_DROP_I, _ST_RING_HEAD, _ST_RING_N = 10, 11, 12, 13, 14, 15
+#: public indices into the state array of :meth:`CameraSensor.kernel_arrays`: why there is no
+#: measurement (WHY_*) and the time the held frame was taken (s)
+ST_WHY, ST_TAKEN = _ST_WHY, _ST_TAKEN
 _ST_SIZE = 16  # then the latency ring (_RING_WIDTH per entry), then the dropout block (pairs G, L)
 _RING_WIDTH = 6  # one frame waiting to be delivered: [t_image, why, u, v, u̇, v̇]
 _C_BOUNDS, _C_EXACT, _C_STD, _C_TAU, _C_RATE = 12, 16, 17, 18, 19

@@ -20,7 +20,7 @@ import numpy as np
 import pinocchio as pin
 from numba import njit
 
-from .camera import _ST_TAKEN, _ST_WHY, SAMPLE_NEW, SAMPLE_NO_V, sample_step
+from .camera import SAMPLE_NEW, SAMPLE_NO_V, ST_TAKEN, ST_WHY, sample_step
 from .controller import D_BMARGIN, D_COND, D_MODE, D_W, D_XD, D_ZHAT, control_step_pre
 from .errors import DivergenceError, RfcError
 
@@ -98,8 +98,8 @@ def _sense_and_pre(Cc, st, noise, t, p, v, m, zero4, p_buf, why_buf, P, I, S, qd
     for i in range(3):
         p_buf[i] = p[i]
     seen = sample_step(Cc, st, t, p, v, True, noise, m)
-    why_buf[0] = st[_ST_WHY]
-    why_buf[1] = st[_ST_TAKEN]
+    why_buf[0] = st[ST_WHY]
+    why_buf[1] = st[ST_TAKEN]
     if seen >= SAMPLE_NO_V:
         return seen
     status = control_step_pre(P, I, S, t, qd, J6, H, m if seen else zero4, seen, True)
@@ -195,8 +195,8 @@ class ClosedLoop:
                 p = tip.translation
                 p_buf[:] = p
                 seen = sample(t, p, pv, m)  # 2: a new frame, 1: the held one, 0: not seen
-                rec[iwhy] = st[_ST_WHY]
-                rec[itaken] = st[_ST_TAKEN]
+                rec[iwhy] = st[ST_WHY]
+                rec[itaken] = st[ST_TAKEN]
                 if seen:
                     rec[iseen] = 1.0
                     tau_cmd = step(t, q, v, m, seen)
@@ -224,8 +224,8 @@ class ClosedLoop:
                 if code >= SAMPLE_NO_V and code < 8:  # the next noise/dropout block (rare): the camera, then the pre kernel
                     seen = sensor.after_sample(code, t, p_buf.copy(), gfv(model, data, tip_id, lwa).linear, True, m)
                     status = control_step_pre(P, I, S, t, v, J6, oMf.homogeneous, m if seen else zero4, seen, True)
-                    rec[iwhy] = st[_ST_WHY]
-                    rec[itaken] = st[_ST_TAKEN]
+                    rec[iwhy] = st[ST_WHY]
+                    rec[itaken] = st[ST_TAKEN]
                 else:
                     seen = code & 7
                     status = code >> 3
