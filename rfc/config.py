@@ -145,6 +145,15 @@ SCHEMA: dict[str, Any] = {
             "noise_std": _f(0.0, 0.0),
             "velocity": _choice("exact", "exact", "filtered"),
             "velocity_filter_s": _f(0.01, 0.0, lo_open=True),
+            # sensor faults (rfc.camera.CameraSensor; docs/reliability.md, "Sensor faults"), all off by default
+            "latency_s": _f(0.0, 0.0),
+            "dropout_p": _f(0.0, 0.0, 1.0, hi_open=True),
+            "dropout_burst_s": _f(0.0, 0.0),
+            "occluders": Field("rects", [], "a list of rectangles [x0, y0, x1, y1] (image units, finite, x0 < x1 and "
+                               "y0 < y1), each optionally with [..., t_from, t_to] (s, t_from < t_to: there only while "
+                               "t_from <= t < t_to): the image regions where the tip is not measured",
+                               lambda v: all(len(r) in (4, 6) and all(map(math.isfinite, r)) and r[0] < r[2]
+                                             and r[1] < r[3] and (len(r) == 4 or r[4] < r[5]) for r in v)),
         },
     },
     "regions": {
@@ -285,6 +294,8 @@ def _type_ok(kind, v) -> bool:
         return isinstance(v, list) and all(isinstance(x, bool) for x in v)
     if kind == "table":
         return isinstance(v, dict)
+    if kind == "rects":
+        return isinstance(v, list) and all(_type_ok("floats", r) for r in v)
     if kind == "matrix":
         if isinstance(v, num) and not isinstance(v, bool):
             return True
@@ -297,7 +308,7 @@ _TYPE_NAMES = {"float": "a number", "int": "a (64-bit) integer", "bool": "true o
                "floats": "a list of numbers", "floats_or_auto": "a list of numbers or \"auto\"",
                "float_or_auto": "a number or \"auto\"", "float_or_floats": "a number or a list of numbers",
                "matrix_or_auto": "a number, a list, a matrix or \"auto\"",
-               "strs": "a list of strings",
+               "strs": "a list of strings", "rects": "a list of lists of numbers",
                "bools": "a list of booleans", "table": "a table",
                "matrix": "a number, a list of numbers or a list of lists"}
 
@@ -377,6 +388,8 @@ def _validate(schema: dict, data: dict, prefix: str) -> dict:
             v = [float(x) for x in v]
         if spec.kind == "floats" or (spec.kind == "floats_or_auto" and v != "auto"):
             v = [float(x) for x in v]
+        if spec.kind == "rects":
+            v = [[float(x) for x in r] for r in v]
         if spec.length is not None and len(v) != spec.length:
             raise ConfigError(dotted, v, spec.allowed or f"{spec.length} entries")
         if spec.choices is not None and v not in spec.choices:
@@ -434,6 +447,14 @@ def validate(data: dict) -> dict:
         if not MIN_FOCAL_SCALE <= fs <= MAX_FOCAL_SCALE:
             raise ConfigError(key + ".focal_scale", fs, f"a number in [{MIN_FOCAL_SCALE:g}, {MAX_FOCAL_SCALE:g}] "
                               "(a factor on the PSD's 25 mm focal length; beyond, the footprint degenerates)")
+    sensor = cfg["camera"]["sensor"]
+    from .camera import check_latency, dropout_schedule
+
+    try:  # the ring's size and the burst model's limits (rfc.camera)
+        check_latency(sensor["latency_s"], sensor["rate_hz"])
+        dropout_schedule(sensor["dropout_p"], sensor["dropout_burst_s"], sensor["rate_hz"])
+    except ConfigError as exc:
+        raise ConfigError("camera.sensor." + exc.key, exc.value, exc.allowed) from None
     steps_problem = too_many_steps(cfg["sim"]["duration"], cfg["sim"]["dt"])
     if steps_problem:
         raise ConfigError("sim.duration", cfg["sim"]["duration"], steps_problem)

@@ -22,7 +22,7 @@ import numpy as np
 import pinocchio as pin
 from numba import njit
 
-from .camera import SAMPLE_NEW, SAMPLE_NO_V, sample_step
+from .camera import SAMPLE_NEW, SAMPLE_NO_V, ST_TAKEN, ST_WHY, sample_step
 from .controller import D_BMARGIN, D_COND, D_MODE, D_W, D_XD, D_ZHAT, control_step_pre
 from .errors import DivergenceError, RfcError
 from .plants import PinocchioPlant, _euler, bind_plant, check_plant  # noqa: F401 - _euler: scripts/bench.py
@@ -35,15 +35,18 @@ Plant = PinocchioPlant
 
 
 @njit(cache=True)
-def _sense_and_pre(Cc, st, noise, t, p, v, m, zero4, p_buf, P, I, S, qd, J6, H):
+def _sense_and_pre(Cc, st, noise, t, p, v, m, zero4, p_buf, why_buf, P, I, S, qd, J6, H):
     """The camera's :func:`rfc.camera.sample_step` of the true tip (p, v) into ``m``, then the
     controller's :func:`rfc.controller.control_step_pre` with the held sample (``zero4`` when
-    not seen), in one kernel; p is copied into ``p_buf`` (the loop's record). Returns the
+    not seen), in one kernel; p is copied into ``p_buf`` and the sensor's why-not code and image
+    time into ``why_buf`` (the loop's record). Returns the
     sample's code + 8 x the pre kernel's status, or the sample's code alone when it is
     SAMPLE_NO_V or SAMPLE_REFILL (then the controller has not run)."""
     for i in range(3):
         p_buf[i] = p[i]
     seen = sample_step(Cc, st, t, p, v, True, noise, m)
+    why_buf[0] = st[ST_WHY]
+    why_buf[1] = st[ST_TAKEN]
     if seen >= SAMPLE_NO_V:
         return seen
     status = control_step_pre(P, I, S, t, qd, J6, H, m if seen else zero4, seen, True)
@@ -76,7 +79,7 @@ class ClosedLoop:
         self.plant = plant
         self.saturate = bool(setup.cfg["sim"]["saturate"])
         self.effort = setup.plant.effort_limit.copy()
-        sizes = {"t": 1, "q": nq, "qd": n, "tau": n, "r_t": 3, "seen": 1, "meas": 4}
+        sizes = {"t": 1, "q": nq, "qd": n, "tau": n, "r_t": 3, "seen": 1, "meas": 4, "sensor_why": 1, "meas_t": 1}
         self.layout, o = {}, 0
         for key, m in sizes.items():
             self.layout[key] = (o, m)
@@ -85,6 +88,7 @@ class ClosedLoop:
         view = {key: self.record[a:a + m] for key, (a, m) in self.layout.items()}
         self._q, self._v, self._tau, self._p, self._m = view["q"], view["qd"], view["tau"], view["r_t"], view["meas"]
         self._iseen = self.layout["seen"][0]
+        self._iwhy, self._itaken = self.layout["sensor_why"][0], self.layout["meas_t"][0]
         self._zero4 = np.zeros(4)
         self.reset()
         self._bind()
@@ -129,7 +133,10 @@ class ClosedLoop:
         q, v, tau_buf, p_buf, m, zero4, iseen = self._q, self._v, self._tau, self._p, self._m, self._zero4, self._iseen
         tip_state, plant_advance = bind_plant(self.plant, q, v, dt, self.max_speed)
         lwa = _LWA
+        iwhy, itaken = self._iwhy, self._itaken
+        why_buf = rec[iwhy:iwhy + 2]  # [sensor_why, meas_t], adjacent in the layout
         sensor = self.sensor
+        Cc, st = sensor.kernel_arrays()
         saturate, effort, neg_effort = self.saturate, self.effort, -self.effort
         fused = self.controller.kernel_inputs()
 
@@ -143,6 +150,8 @@ class ClosedLoop:
                 p, pv = tip_state()
                 p_buf[:] = p
                 seen = sample(t, p, pv, m)  # 2: a new frame, 1: the held one, 0: not seen
+                rec[iwhy] = st[ST_WHY]
+                rec[itaken] = st[ST_TAKEN]
                 if seen:
                     rec[iseen] = 1.0
                     tau_cmd = step(t, q, v, m, seen)
@@ -157,23 +166,26 @@ class ClosedLoop:
         else:
             P, I, S, kmodel, kdata, fid, oMf = fused
             cfj, finish, sense_pre = pin.computeFrameJacobian, self.controller.finisher(), _sense_and_pre
-            Cc, st = sensor._C, sensor._st
+            delivered = sensor.delivered
 
             def control_fast():
                 t = self.k * dt
                 rec[0] = t
                 p, pv = tip_state()
                 J6 = cfj(kmodel, kdata, q, fid, lwa)
-                code = sense_pre(Cc, st, sensor._noise, t, p, pv, m, zero4, p_buf, P, I, S, v, J6, oMf.homogeneous)
-                if code >= SAMPLE_NO_V and code < 8:  # the next noise block (rare): the camera, then the pre kernel
+                code = sense_pre(Cc, st, sensor.noise_block, t, p, pv, m, zero4, p_buf, why_buf, P, I, S, v, J6,
+                                 oMf.homogeneous)
+                if code >= SAMPLE_NO_V and code < 8:  # the next noise/dropout block (rare): the camera, then the pre kernel
                     seen = sensor.after_sample(code, t, p_buf.copy(), pv, True, m)
                     status = control_step_pre(P, I, S, t, v, J6, oMf.homogeneous, m if seen else zero4, seen, True)
+                    rec[iwhy] = st[ST_WHY]
+                    rec[itaken] = st[ST_TAKEN]
                 else:
                     seen = code & 7
                     status = code >> 3
                 if seen:
                     if seen == SAMPLE_NEW:
-                        sensor._buf = m
+                        delivered(m)
                     rec[iseen] = 1.0
                 else:
                     rec[iseen] = 0.0
@@ -227,7 +239,11 @@ def _signals(n: int, nd: int, nk: int, nz: int) -> dict[str, tuple]:
         "x": ((2,), "true image position of the tip, also when not seen (image units)"),
         "x_meas": ((2,), "measured image position, NaN when not seen (image units)"),
         "xd_meas": ((2,), "measured image velocity, NaN when not seen (image units/s)"),
-        "seen": ((), "1 when the camera measured the tip"),
+        "seen": ((), "1 when the controller had a measurement of the tip"),
+        "sensor_why": ((), "why not (rfc.camera.WHY_NAMES): 0 measured, 1 out of view, 2 frame dropped, 3 occluded, "
+                           "4 no frame arrived yet (latency)"),
+        "meas_age": ((), "age of the measurement the controller had: t minus the time its image was taken (s); "
+                         "NaN when none"),
         "x_d": ((2,), "desired image position x_c + w x_v (image units)"),
         "w": ((), "weight w of (23)"),
         "mode": ((), "bit 1: Cartesian term acts, bit 2: image term acts"),
@@ -364,12 +380,14 @@ def _unpack_log(setup, ctrl, loop, rows_pre, rows_post, rows) -> dict[str, np.nd
 
     for key, (a, m) in loop.layout.items():
         if key != "meas":
-            log[key] = cut(rows, a, m, () if key in ("t", "seen") else (m,))
+            log[key] = cut(rows, a, m, () if key in ("t", "seen", "sensor_why", "meas_t") else (m,))
     a = loop.layout["meas"][0]
     unseen = log["seen"] == 0.0
     for key, b in (("x_meas", a), ("xd_meas", a + 2)):
         log[key] = cut(rows, b, 2, (2,))
         log[key][unseen] = np.nan
+    log["meas_age"] = log["t"] - log.pop("meas_t")
+    log["meas_age"][unseen] = np.nan
     for key, (which, a, m) in ctrl.record_layout().items():
         block = rows_pre if which == "pre" else rows_post
         if key == "diag":
