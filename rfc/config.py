@@ -112,8 +112,8 @@ SCHEMA: dict[str, Any] = {
     "robot": {
         "urdf": Field("str", ""),
         "example_robot_data": Field("str", ""),
-        "flange": Field("str", "", "a frame name, or empty: the example-robot-data robot's own (tool0, panda_hand), "
-                        "else the frame named 'flange'"),
+        "flange": Field("str", "", "a frame name, or empty: the example-robot-data robot's own (tool0, panda_hand, "
+                        "...: rfc.robot.EXAMPLE_ROBOTS), else the frame named 'flange'"),
         "plane_height": Field("float_or_auto", "auto", "the height of the motion plane (m), or \"auto\": the "
                               "height of the nominal tool tip at the reference configuration (rfc.design)",
                               lambda v: v == "auto" or math.isfinite(v), auto=True),
@@ -208,12 +208,12 @@ SCHEMA: dict[str, Any] = {
         "k_T": _f(1.0, 0.0, lo_open=True),
     },
     "start": {
-        "q": Field("floats_or_auto", "auto", "joint positions (rad), one per joint, or \"auto\": the nominal tool "
+        "q": Field("floats_or_auto", "auto", "joint positions (rad), one angle per joint (continuous ones too), or \"auto\": the nominal tool "
                    "tip start.outside_m outside the nominal camera's view in the direction start.side_deg (rfc.design)",
                    lambda v: v == "auto" or all(map(math.isfinite, v)), auto=True),
         "outside_m": _f(0.1, 0.0, lo_open=True),
         "side_deg": _f(180.0, -360.0, 360.0),
-        "q_ref": Field("floats", [], "joint positions (rad), one per joint, or empty for the joint-limit midpoint: "
+        "q_ref": Field("floats", [], "joint positions (rad), one angle per joint, or empty for the arm's ready posture: "
                        "where the design's inverse kinematics begins (it keeps this elbow)",
                        lambda v: all(map(math.isfinite, v))),
         "qd": Field("floats", [], "joint velocities (rad/s), one per joint, or empty for zero",

@@ -65,9 +65,12 @@ DOCS: dict[str, Doc] = {
     # [robot]
     "robot.urdf": Doc("—", "the known arm up to its flange: a URDF file (a bare name is also looked for among "
                            "rfc's URDFs)", "exactly one of robot.urdf and robot.example_robot_data"),
-    "robot.example_robot_data": Doc("—", "the known arm from the example-robot-data package, by name (e.g. "
-                                         "\"ur5\")", "exactly one of robot.urdf and robot.example_robot_data"),
-    "robot.flange": Doc("—", "the frame the tool is attached to: the end of what the controller knows"),
+    "robot.example_robot_data": Doc("—", "the known arm from the example-robot-data package, by name: ur3, ur5, "
+                                         "ur10, panda, kinova, xarm7, z1, so100, so101 (docs/robots.md: each one's "
+                                         "flange and gripper lock)",
+                                    "exactly one of robot.urdf and robot.example_robot_data"),
+    "robot.flange": Doc("—", "the frame the tool is attached to: the end of what the controller knows; a name "
+                             "that is not a frame of the model is refused naming this key and listing the frames"),
     "robot.lock_joints": Doc("—", "joints removed from the model, locked at their neutral position (e.g. the "
                                   "Panda's fingers); empty keeps an example-robot-data robot's own default"),
     "robot.plane_height": Doc("m", "the height z of the motion plane, on which the cameras' targets lie",
@@ -162,16 +165,19 @@ DOCS: dict[str, Doc] = {
     "gains.k_xE": Doc("gain", "k_xE: the gain of the external-region potential P_E (12)"),
     "gains.k_T": Doc("gain", "k_T: the gain of the task-region potential P_T (14)"),
     # [start]
-    "start.q": Doc("rad", "the start configuration, one entry per joint (m for a prismatic joint)",
-                   "inside the joint limits; the count is checked at build"),
+    "start.q": Doc("rad", "the start configuration, one angle per joint (nv entries, m for a prismatic joint; a "
+                          "continuous joint's angle too, converted to Pinocchio's cos, sin)",
+                   "inside the joint limits; a wrong count is refused naming the joints expected"),
     "start.qd": Doc("rad/s", "the start joint velocities; empty for zero", "the count is checked at build"),
     "start.outside_m": Doc("m", "with start.q = \"auto\": how far outside the nominal camera's view the nominal "
                                 "tool tip starts"),
     "start.side_deg": Doc("deg", "with start.q = \"auto\": the direction from the nominal view's centre, from "
                                  "world x, in which the tip starts"),
-    "start.q_ref": Doc("rad", "where the design's inverse kinematics begins (it keeps this elbow); empty: the "
-                              "joint-limit midpoint. Ignored when start.q is given (it is used instead)",
-                       "the count is checked at build"),
+    "start.q_ref": Doc("rad", "where the design's inverse kinematics begins (it keeps this elbow), one angle per "
+                              "joint; empty: the arm's ready posture (rfc.design.ready_configuration: the nominal "
+                              "tool pointing down over the nominal camera's target, elbow up), else the joint-limit "
+                              "midpoint. Ignored when start.q is given (it is used instead)",
+                       "a wrong count is refused naming the joints expected"),
     # [uncertainty]: declared bounds of the unknowns (nominal knowledge: the design, the pre-flight and the seek)
     "uncertainty.tool_length_m": Doc("m", "the true tool's length (in the flange's x–y plane) lies in [low, high]"),
     "uncertainty.tool_angle_deg": Doc("deg", "the true tool's grasp angle about the flange z lies in [low, high]"),

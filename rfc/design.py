@@ -8,9 +8,19 @@ validated config and reads only the keys in :data:`NOMINAL_KEYS`; a test changes
 
 What ``"auto"`` means, key by key:
 
+* ``start.q_ref`` (empty, with ``start.q = "auto"``): the arm's ready posture
+  (:func:`ready_configuration`): the nominal tool pointing straight down, its tip over
+  the nominal camera's target, elbow up, at the height where the tip's Jacobian is best
+  conditioned (between the shoulder's height and half the reach above it, :func:`arm_geometry`); the middle of the joint limits only when the arm has no
+  such posture.
 * ``robot.plane_height``: the height of the nominal tool tip at the reference
-  configuration q_ref (``start.q`` when given, else ``start.q_ref``, else the middle of
-  the joint limits).
+  configuration q_ref (``start.q`` when given, else ``start.q_ref``): the ready posture's
+  tip height. :func:`workspace_findings` checks, for the pre-flight,
+  that the plane and the box lie above the arm's mounting surface, clear of its base and
+  inside its reach.
+
+``start.q`` and ``start.q_ref`` hold one angle per joint (nv), for continuous joints too
+(:meth:`rfc.robot.RobotModel.q_from_angles` converts them to Pinocchio's q at the boundary).
 * ``regions.x_E``, ``regions.a``, ``regions.xb_plus``, ``regions.xb_minus``: the
   external region (10) centred on the trajectory's centre x_c, its half-axes 96 % of
   the room between x_c and the sensor's edge, the task boundaries (13) at x_E ± 0.9 a
@@ -24,7 +34,8 @@ What ``"auto"`` means, key by key:
   true one when the nominal inertias are low and the tool adds mass).
 * ``gains.alpha_r``: the saturated pull of the bounded potential (spec 8.4 b) moves the
   flange at ``cartesian.reach_speed``: α_r = v / (|Δε_r|_max λ_max(J_r J_rᵀ)) at the
-  box centre (:func:`reach_alpha_r`); ṙ = −α_r J_r J_rᵀ Δε_r far from the box.
+  box centre, raised (up to 10 times) so that the flange also leaves the start at v
+  (:func:`reach_alpha_r`); ṙ = −α_r J_r J_rᵀ Δε_r far from the box.
 * ``start.q``: the nominal tool tip ``start.outside_m`` outside the nominal camera's
   footprint, in the direction ``start.side_deg`` from the footprint's centre
   (:func:`start_configuration`).
@@ -60,16 +71,184 @@ KS_FRACTION = 0.25
 
 # ---------------------------------------------------------------------------- kinematics
 def reference_q(known, start: dict) -> np.ndarray:
-    """q_ref: ``start.q`` when given, else ``start.q_ref``, else the middle of the joint limits."""
+    """q_ref (nq,): ``start.q`` when given, else ``start.q_ref``, else the middle of the joint limits.
+
+    ``start.q`` and ``start.q_ref`` hold one angle per joint (nv; issue #17, item 3),
+    converted here to Pinocchio's q (a continuous joint's (cos, sin)); a wrong length
+    raises ConfigError naming the key and the joints. :func:`resolve` fills an empty
+    ``start.q_ref`` with :func:`ready_configuration` first, so the midpoint is only the
+    fallback when the arm has no ready posture.
+    """
     if start["q"] != "auto":
-        return np.array(start["q"], float)
+        return known.q_from_angles(start["q"], "start.q")
     if start["q_ref"]:
-        q = np.array(start["q_ref"], float)
-        if q.shape != (known.nq,):
-            raise ConfigError("start.q_ref", start["q_ref"], f"{known.nq} joint positions (rad), or []")
-        return q
-    lo, hi = known.lower, known.upper
-    return np.where(np.isfinite(lo) & np.isfinite(hi), 0.5 * (lo + hi), 0.0)
+        return known.q_from_angles(start["q_ref"], "start.q_ref")
+    return known.q_from_angles(_angle_midpoint(known), "start.q_ref")
+
+
+def _angle_midpoint(known) -> np.ndarray:
+    lo, hi = known.angle_lower, known.angle_upper
+    ok = np.isfinite(lo) & np.isfinite(hi)
+    return np.where(ok, 0.5 * (np.where(ok, lo, 0.0) + np.where(ok, hi, 0.0)), 0.0)
+
+
+#: The box must stay this far (m, horizontally) from the axis of the arm's first joint (the base).
+BASE_CLEARANCE_M = 0.10
+
+
+def arm_geometry(known) -> dict:
+    """Where the arm stands, from its URDF alone (Pinocchio's kinematics at the neutral posture).
+
+    ``base_xy``: the first joint's axis point on the floor plane (m); ``mount_z``: the
+    height of the mounting surface, the URDF's root link (world z = 0); ``shoulder_z``:
+    the height of the first joint whose axis is not vertical (the shoulder: the height
+    about which the arm's horizontal reach is largest), or of the first joint when every
+    axis is vertical (a SCARA); ``reach``: the largest distance of the flange from the
+    shoulder over 400 seeded samples of the joint limits.
+    """
+    cached = getattr(known, "_rfc_arm_geometry", None)
+    if cached is not None:
+        return dict(cached)
+    m, d = known.model, known.model.createData()
+    q = pin.neutral(m)
+    pin.computeJointJacobians(m, d, q)
+    shoulder = None
+    for j in range(1, m.njoints):
+        if m.joints[j].nv == 0:
+            continue
+        J = pin.getJointJacobian(m, d, j, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        w = J[3:, m.joints[j].idx_v]
+        if np.linalg.norm(w) > 1e-9 and abs(w[2]) / np.linalg.norm(w) < 0.999:
+            shoulder = d.oMi[j].translation.copy()
+            break
+    first = d.oMi[1].translation.copy()
+    if shoulder is None:
+        shoulder = first
+    rng = np.random.default_rng(0)
+    lo = np.where(np.isfinite(known.angle_lower), known.angle_lower, -np.pi)
+    hi = np.where(np.isfinite(known.angle_upper), known.angle_upper, np.pi)
+    reach = 0.0
+    for _ in range(400):
+        r = known.kinematics(known.q_from_angles(rng.uniform(lo, hi)))[0]
+        reach = max(reach, float(np.linalg.norm(r - shoulder)))
+    out = {"base_xy": first[:2], "mount_z": 0.0, "shoulder_z": float(shoulder[2]), "reach": reach}
+    known._rfc_arm_geometry = out  # the arm's own geometry: the same for every call
+    return dict(out)
+
+
+def _skew(v) -> np.ndarray:
+    """[v]×: _skew(v) @ w = v × w."""
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def _ready_at(known, p, target, starts, iterations, with_direction):
+    """Postures [(lowest joint height, q)] with the tip at ``target`` (and the tool down), one per converged start."""
+    L = float(np.linalg.norm(p))
+    lo = np.where(np.isfinite(known.angle_lower), known.angle_lower, -np.inf)
+    hi = np.where(np.isfinite(known.angle_upper), known.angle_upper, np.inf)
+    m, d = known.model, known.model.createData()
+    down = np.array([0.0, 0.0, -1.0])
+    found = []
+    for a0 in starts:
+        a = np.array(a0, float)
+        for _ in range(iterations):
+            r, R, Jr, Jw = known.kinematics(known.q_from_angles(a, "start.q_ref"))
+            Rp = R @ p
+            e = target - (r + Rp)
+            J = Jr - _skew(Rp) @ Jw
+            if with_direction:
+                dvec = Rp / L
+                e = np.concatenate([e, down - dvec])
+                J = np.vstack([J, -_skew(dvec) @ Jw])
+            if np.linalg.norm(e) < 1e-10:
+                break
+            da = J.T @ np.linalg.solve(J @ J.T + 1e-6 * np.eye(len(e)), e)
+            step = np.linalg.norm(da)
+            if step > 0.3:
+                da *= 0.3 / step
+            a = np.clip(a + da, lo, hi)
+        if np.linalg.norm(e) < 1e-6:
+            q = known.q_from_angles(a, "start.q_ref")
+            pin.forwardKinematics(m, d, q)
+            lowest = min(float(d.oMi[j].translation[2]) for j in range(2, m.njoints)) if m.njoints > 2 else 0.0
+            found.append((lowest, q, a))
+    return found
+
+
+def ready_configuration(known, nominal_offset, target_xy, height: float | None = None, seeds: int = 8,
+                        iterations: int = 150):
+    """The arm's ready posture (nq,) for the design, or None: the nominal tool points straight down
+    with its tip over ``target_xy`` (the nominal camera's target), elbow up, at the height where
+    the arm is most dexterous there.
+
+    For each candidate height (``height`` alone when given; else 7 heights from the shoulder's
+    to half the reach above it, :func:`arm_geometry`: above the base), damped
+    Gauss–Newton in joint angles (inside the limits) on the tip position and the tool's
+    direction R_F p̂/|p̂| = −e_z (rows of eq. 3's ṙ_t = (J_r − [R_F p̂]× J_ω) q̇ and
+    ḋ = −[d]× J_ω q̇), from the middle of the limits, seeded perturbations of it and the
+    posture found at the previous height; at each height the posture whose lowest joint is
+    highest (elbow up, above the plane). Of the heights, the one whose tip Jacobian's smallest
+    singular value is largest (m/rad: the farthest from a singularity and the workspace's edge). Without an exact solution with
+    the direction, the same without it; else None. Issue #17, item 4.
+    """
+    p = np.asarray(nominal_offset, float)
+    geo = arm_geometry(known)
+    if height is not None:
+        heights = [float(height)]
+    else:
+        heights = list(geo["shoulder_z"] + np.linspace(0.0, 0.5 * geo["reach"], 7))
+    lo = np.where(np.isfinite(known.angle_lower), known.angle_lower, -np.pi)
+    hi = np.where(np.isfinite(known.angle_upper), known.angle_upper, np.pi)
+    mid = _angle_midpoint(known)
+    rng = np.random.default_rng(0)
+    base_starts = [mid] + [np.clip(mid + rng.uniform(-1.0, 1.0, known.nv), lo, hi) for _ in range(seeds - 1)]
+    for with_direction in ((True, False) if np.linalg.norm(p) > 1e-9 else (False,)):
+        best, prev = None, None
+        for z in heights:
+            target = np.array([float(target_xy[0]), float(target_xy[1]), z])
+            # from the posture at the previous height first (the same elbow); all starts when it fails
+            found = _ready_at(known, p, target, [prev], iterations, with_direction) if prev is not None else []
+            if not found:
+                found = _ready_at(known, p, target, base_starts, iterations, with_direction)
+            if not found:
+                continue
+            _, q, prev = max(found, key=lambda f: f[0])
+            r, R, Jr, Jw = known.kinematics(q)
+            sigma = float(np.linalg.svd(Jr - _skew(R @ p) @ Jw, compute_uv=False).min())
+            if best is None or sigma > best[0] + 1e-12:
+                best = (sigma, q)
+        if best is not None:
+            return best[1]
+    return None
+
+
+def workspace_findings(known, plane_height: float, box_centre, half, mask, reached: int, total: int) -> list:
+    """``[(level, message, fix)]``: the motion plane and the box in the arm's reachable workspace,
+    above its mounting surface and clear of its base (issue #17, item 4); empty when all hold."""
+    geo = arm_geometry(known)
+    c, hw = np.asarray(box_centre, float), np.asarray(half, float)
+    m = np.asarray(mask, float) > 0
+    out = []
+    if plane_height <= geo["mount_z"]:
+        out.append(("warning", f"the motion plane (robot.plane_height = {plane_height:.3g} m) is not above the arm's "
+                    f"mounting surface (z = {geo['mount_z']:g} m, its root link)",
+                    "give robot.plane_height above 0, or leave it \"auto\" with start.q and start.q_ref unset"))
+    low = c[2] - (hw[2] if m[2] else 0.0)
+    if low <= geo["mount_z"]:
+        out.append(("warning", f"the Cartesian box reaches down to z = {low:.3g} m, not above the arm's mounting "
+                    f"surface (z = {geo['mount_z']:g} m): the flange would go under the base",
+                    "raise robot.plane_height or move cartesian.centre up"))
+    dxy = c[:2] - geo["base_xy"]
+    near = max(0.0, float(np.linalg.norm(dxy)) - float(np.linalg.norm(np.where(m[:2], hw[:2], 0.0))))
+    if near < BASE_CLEARANCE_M:
+        out.append(("warning", f"the Cartesian box comes within {near:.3g} m (horizontally) of the axis of the arm's "
+                    f"first joint, its base (clearance {BASE_CLEARANCE_M:g} m)",
+                    "move camera.nominal.target (and the true camera) away from the base, or give cartesian.centre"))
+    if reached < total:
+        out.append(("warning", f"the arm reaches only {reached} of the {total} grid points of the Cartesian box "
+                    f"(its reach is about {geo['reach']:.3g} m from the shoulder)",
+                    "move the camera's target closer to the arm or shrink cartesian.half_width"))
+    return out
 
 
 def solve_tip(known, offset, target, q0, mask=(1.0, 1.0, 0.0), iterations: int = 100):
@@ -92,7 +271,7 @@ def solve_tip(known, offset, target, q0, mask=(1.0, 1.0, 0.0), iterations: int =
             err = float(np.linalg.norm(e))
             if err < 1e-10:
                 break
-            J = (Jr - np.cross(Rp, Jw.T).T)[rows]  # ṙ_t = (J_r − [R_F p]× J_ω) q̇ (eq. 3)
+            J = (Jr - _skew(Rp) @ Jw)[rows]  # ṙ_t = (J_r − [R_F p]× J_ω) q̇ (eq. 3)
             dq = J.T @ np.linalg.solve(J @ J.T + 1e-9 * np.eye(len(rows)), e)
             step = np.linalg.norm(dq)
             if step > 0.5:
@@ -196,13 +375,21 @@ def euler_bound_K_s(known, configurations, nominal_scale: float, dt: float) -> f
     return 2.0 / (dt * max_inverse_inertia(known, configurations, nominal_scale))
 
 
-def reach_alpha_r(known, box, q_centre, reach_speed: float) -> float:
+#: The start's α_r may exceed the box centre's (the old design) by at most this factor.
+ALPHA_R_BOOST_MAX = 10.0
+
+
+def reach_alpha_r(known, box, q_centre, reach_speed: float, q_start=None) -> float:
     """α_r of ``gains.alpha_r = "auto"``: the saturated pull moves the flange at ``reach_speed`` (m/s).
 
     Far from the box |Δε_r,j| → the saturated gradient G_j of the bounded potential
     (:meth:`rfc.regions.CartesianBox.max_gradient`), and the reference velocity
     −α_r J_rᵀ Δε_r moves the flange at ṙ = −α_r J_r J_rᵀ Δε_r, so
-    α_r = v / (max_j G_j · λ_max(J_r J_rᵀ)) on the constrained rows at the box centre.
+    α_c = v / (max_j G_j · λ_max(J_r J_rᵀ)) on the constrained rows at the box centre: at most
+    v anywhere near the box. With the start ``q_start`` outside the box, the flange must also
+    leave the start at v: α_s = v / |J_r J_rᵀ Δε_r| at the start (Δε_r of (21) there). A folded
+    start moves the flange slowly along its weak direction (the Panda's ready posture: 14 times
+    slower along x than λ_max says), so α_r = max(α_c, min(α_s, ALPHA_R_BOOST_MAX α_c)).
     """
     if box.potential_kind != "bounded":
         raise ConfigError("gains.alpha_r", "auto", "a number with cartesian.potential = 'paper' (its gradient "
@@ -211,7 +398,15 @@ def reach_alpha_r(known, box, q_centre, reach_speed: float) -> float:
     _, _, Jr, _ = known.kinematics(q_centre)
     J = Jr[box.mask > 0]
     lam = float(np.linalg.eigvalsh(J @ J.T).max())
-    return reach_speed / (G * lam)
+    alpha_c = reach_speed / (G * lam)
+    if q_start is None:
+        return alpha_c
+    r0, _, Jr0, _ = known.kinematics(np.asarray(q_start, float))
+    _, g = box.potential(r0)
+    v0 = float(np.linalg.norm(Jr0 @ (Jr0.T @ (g * box.mask))))
+    if v0 <= 0.0:  # the start is inside the box: no pull there
+        return alpha_c
+    return max(alpha_c, min(reach_speed / v0, ALPHA_R_BOOST_MAX * alpha_c))
 
 
 # ---------------------------------------------------------------------------- start
@@ -377,6 +572,10 @@ def resolve(cfg: dict, known, make_camera) -> tuple[dict, dict]:
     rc, st, cc, rg, g = nom["robot"], nom["start"], nom["cartesian"], nom["regions"], nom["gains"]
     p_nom = np.asarray(nom["tool"]["nominal_offset"], float)
     mask = [float(b) for b in cc["constrain"]]
+    if st["q"] == "auto" and not st["q_ref"]:  # the ready posture over the nominal camera's target
+        q_ready = ready_configuration(known, p_nom, nom["camera"]["nominal"]["target"])
+        if q_ready is not None:
+            designed["start.q_ref"] = st["q_ref"] = known.angles_from_q(q_ready).tolist()
     q_ref = reference_q(known, st)
     if rc["plane_height"] == "auto":
         designed["robot.plane_height"] = rc["plane_height"] = plane_height(known, p_nom, q_ref)
@@ -401,15 +600,17 @@ def resolve(cfg: dict, known, make_camera) -> tuple[dict, dict]:
     if q_centre is None:
         raise ConfigError("cartesian.centre", cc["centre"], "a flange position the arm reaches")
     if st["q"] == "auto":
-        designed["start.q"] = st["q"] = start_configuration(
+        designed["start.q"] = st["q"] = known.angles_from_q(start_configuration(
             known, cam_nom, p_nom, plane_point, plane_normal, st["outside_m"], st["side_deg"], q_centre,
-            mask).tolist()
+            mask)).tolist()  # one angle per joint, as a user writes it
     if g["K_s"] == "auto":
-        configs = box_configurations(known, box.centre, box.half, mask, q_centre) + [np.array(st["q"], float)]
+        configs = box_configurations(known, box.centre, box.half, mask, q_centre) + [
+            known.q_from_angles(st["q"], "start.q")]
         bound = euler_bound_K_s(known, configs, nom["dynamics"]["nominal_scale"], nom["sim"]["dt"])
         designed["gains.K_s"] = g["K_s"] = KS_FRACTION * bound
     if g["alpha_r"] == "auto":
-        designed["gains.alpha_r"] = g["alpha_r"] = reach_alpha_r(known, box, q_centre, cc["reach_speed"])
+        designed["gains.alpha_r"] = g["alpha_r"] = reach_alpha_r(known, box, q_centre, cc["reach_speed"],
+                                                                 known.q_from_angles(st["q"], "start.q"))
     out = copy.deepcopy(cfg)
     for key, v in designed.items():
         node = out

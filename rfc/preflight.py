@@ -125,8 +125,18 @@ def check(cfg: dict) -> Report:
     _p5(rep, rg, g, known.nv)
     q_ref = design.reference_q(known, st)
     q_c = design.flange_configuration(known, box.centre, q_ref, mask)
-    q0 = np.array(st["q"], float)
+    q0 = known.q_from_angles(st["q"], "start.q")  # one angle per joint -> Pinocchio's q
     configs = design.box_configurations(known, box.centre, box.half, mask, q_c) + [q0]
+    n_grid = 5 ** int(sum(np.asarray(mask) > 0))
+    for level, msg, fix in design.workspace_findings(known, h, box.centre, box.half, mask, len(configs) - 1, n_grid):
+        rep.add("workspace", level, msg, fix)
+    if not any(f.check == "workspace" for f in rep.findings):
+        rep.add("workspace", "ok", "the motion plane and the box lie above the arm's mounting surface, clear of its "
+                "base, inside its reach")
+    if known.missing_meshes:
+        rep.add("meshes", "warning", f"{len(known.missing_meshes)} mesh file(s) of the URDF are not found "
+                f"(e.g. {known.missing_meshes[0]}; package_dirs = {known.package_dirs}): the 3-D scene is drawn "
+                "without them", "put the URDF's packages on ROS_PACKAGE_PATH, or keep the URDF inside its package")
     _euler(rep, known, configs, g["K_s"], nom["dynamics"]["nominal_scale"], nom["sim"]["dt"])
     if nom["controller"]["reference"] == "paper":
         _det_b(rep, regions, traj, cfg["sim"]["b_margin_tol"])
@@ -163,7 +173,21 @@ def check(cfg: dict) -> Report:
     _p3(rep, known, configs[:-1], tools, cameras, regions)
     _p2(rep, known, tools, cameras, regions, box, plane_point, plane_normal, q_c, mask)
     _seek(rep, known, q0, q_c, box, tools, cameras, cameras_t, regions, cc["seek"], mask)
+    _name_the_table(rep, unc)
     return rep
+
+
+def _name_the_table(rep, unc) -> None:
+    """Every "hypotheses" of a finding names where they come from: the ``[uncertainty]`` table's bounds,
+    or, with none declared, the nominal tool and camera alone (issue #17: "1 of 1 hypotheses of the
+    bounds" with no table written)."""
+    import re
+
+    declared = any(bool(v) for v in unc.values())
+    src = ("hypotheses of the [uncertainty] bounds" if declared else
+           "hypotheses (no [uncertainty] bounds declared: the nominal tool and camera alone)")
+    for f in rep.findings:
+        f.message = re.sub(r"hypotheses( of the bounds)?(?! \(no)", src, f.message, count=1)
 
 
 def _sensor_checks(rep, regions, traj, sensor):

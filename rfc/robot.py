@@ -37,10 +37,12 @@ import pinocchio as pin
 from .base_params import BaseReduction
 from .errors import ConfigError, FrameNotFoundError, URDFError
 
-__all__ = ["RobotModel", "EXAMPLE_ROBOTS", "example_robot_data_dir"]
+__all__ = ["RobotModel", "EXAMPLE_ROBOTS", "example_robot_data_dir", "resolve_package_dirs",
+           "urdf_without_meshes"]
 
-# Robots of example-robot-data that from_example_robot_data() supports:
-# name -> (URDF path under .../example-robot-data/robots, default flange, joints to lock)
+# The fixed-base single arms of example-robot-data that from_example_robot_data() loads by name
+# (docs/robots.md lists them, and the package's robots left out, with why):
+# name -> (URDF path under .../example-robot-data/robots, default flange, joints to lock: the gripper's)
 EXAMPLE_ROBOTS: dict[str, tuple[str, str, tuple[str, ...]]] = {
     "ur3": ("ur_description/urdf/ur3_robot.urdf", "tool0", ()),
     "ur5": ("ur_description/urdf/ur5_robot.urdf", "tool0", ()),
@@ -50,6 +52,12 @@ EXAMPLE_ROBOTS: dict[str, tuple[str, str, tuple[str, ...]]] = {
         "panda_hand",
         ("panda_finger_joint1", "panda_finger_joint2"),
     ),
+    # Kinova Jaco² j2s6s200: joints 1, 4 and 6 are continuous (nq = 2 each: cos, sin); its fingers are fixed
+    "kinova": ("kinova_description/robots/kinova.urdf", "j2s6s200_end_effector", ()),
+    "xarm7": ("xarm_description/urdf/xarm7.urdf", "link_eef", ()),
+    "z1": ("z1_description/urdf/z1.urdf", "gripperStator", ("jointGripper",)),
+    "so100": ("so_arm_description/urdf/so100.urdf", "gripper", ("gripper",)),
+    "so101": ("so_arm_description/urdf/so101.urdf", "gripper_frame_link", ("gripper",)),
 }
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
@@ -113,6 +121,9 @@ def _is_xml(urdf: object) -> bool:
     return isinstance(urdf, str) and ("<robot" in urdf or urdf.lstrip().startswith("<"))
 
 
+#: A link of at most this mass (kg) may have a zero inertia: a placeholder, not a body (URDF check).
+NEGLIGIBLE_MASS_KG = 1e-6
+
 #: The joint types of the URDF specification (urdfdom knows no others).
 JOINT_TYPES = ("revolute", "continuous", "prismatic", "fixed", "floating", "planar")
 
@@ -145,6 +156,8 @@ def _check_inertial(link_name: str, inertial) -> None:
         return
     g = {k: _floats(I_el, k, 1, f"{what} <inertia>")[0] for k in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")}
     Imat = np.array([[g["ixx"], g["ixy"], g["ixz"]], [g["ixy"], g["iyy"], g["iyz"]], [g["ixz"], g["iyz"], g["izz"]]])
+    if 0 < m <= NEGLIGIBLE_MASS_KG and not np.any(Imat != 0):
+        return  # a marker frame's placeholder mass with no inertia (the SO-101's gripper_frame_link: 1e-9 kg)
     if m == 0:
         if np.any(Imat != 0):
             raise URDFError(f"{what} has <mass value=\"0\"> but a non-zero <inertia>; give the link its mass, "
@@ -324,6 +337,77 @@ def _build_model(xml: str, path: Path | None) -> pin.Model:
     return model
 
 
+def _mesh_uris(xml: str) -> list[str]:
+    """The distinct ``<mesh filename=...>`` of the URDF's ``<visual>`` elements, in order."""
+    from lxml import etree
+
+    root = etree.fromstring(xml.encode("utf-8"), etree.XMLParser(resolve_entities=False, no_network=True))
+    out: list[str] = []
+    for mesh in root.iterfind(".//visual/geometry/mesh"):
+        f = mesh.get("filename")
+        if f and f not in out:
+            out.append(f)
+    return out
+
+
+def urdf_without_meshes(xml: str, uris: Sequence[str]) -> str:
+    """The URDF with every ``<visual>`` whose mesh is one of ``uris`` removed (a scene without those meshes)."""
+    from lxml import etree
+
+    root = etree.fromstring(xml.encode("utf-8"), etree.XMLParser(resolve_entities=False, no_network=True))
+    drop = set(uris)
+    for vis in list(root.iterfind(".//visual")):
+        mesh = vis.find("geometry/mesh")
+        if mesh is not None and mesh.get("filename") in drop:
+            vis.getparent().remove(vis)
+    return etree.tostring(root, encoding="unicode")
+
+
+def _ros_package_path() -> list[Path]:
+    return [Path(p) for p in os.environ.get("ROS_PACKAGE_PATH", "").split(os.pathsep) if p]
+
+
+def resolve_package_dirs(xml: str, path: Path | None, given: Sequence[str | os.PathLike] | None = None
+                         ) -> tuple[list[str], list[str]]:
+    """``(package_dirs, missing)``: the folders that resolve the URDF's mesh paths, and the meshes none does.
+
+    A ``package://PKG/rest`` mesh is found as ``DIR/PKG/rest`` for a DIR of ``given``, of
+    ``ROS_PACKAGE_PATH``, or among the URDF file's ancestors (the parent of a folder named
+    PKG, or a folder that holds PKG): so ``robot.urdf`` pointing into an installed
+    example-robot-data finds ``package://example-robot-data/...`` without a package path.
+    A ``file://`` or plain mesh path is taken as written, relative to the URDF's folder.
+    This is how Pinocchio's ``buildGeomFromUrdf`` looks them up (``package_dirs``, then
+    ``ROS_PACKAGE_PATH``); checking here, before simulating, turns a mesh that would fail
+    the scene after the run into a warning before it (issue #17, item 2).
+    """
+    dirs = [Path(d) for d in (given or [])]
+    base = path.parent if path is not None else None
+    ancestors = list(base.resolve().parents) if base is not None else []
+    if base is not None:
+        ancestors.insert(0, base.resolve())
+    found: list[Path] = list(dirs)
+    missing: list[str] = []
+    for uri in _mesh_uris(xml):
+        if uri.startswith("package://"):
+            pkg, _, rest = uri[len("package://"):].partition("/")
+            cands = dirs + _ros_package_path()
+            for a in ancestors:
+                cands += [a.parent] if a.name == pkg else []
+                cands += [a] if (a / pkg).is_dir() else []
+            hit = next((d for d in cands if (d / pkg / rest).is_file()), None)
+            if hit is None:
+                missing.append(uri)
+            elif hit not in found:
+                found.append(hit)
+        else:
+            f = Path(uri[len("file://"):] if uri.startswith("file://") else uri).expanduser()
+            if not f.is_absolute():
+                f = (base / f) if base is not None else f
+            if not f.is_file():
+                missing.append(uri)
+    return [str(d) for d in found], missing
+
+
 def _lock(model: pin.Model, joints: Sequence[str]) -> pin.Model:
     """The model with ``joints`` locked at their neutral position (buildReducedModel)."""
     if not joints:
@@ -334,6 +418,34 @@ def _lock(model: pin.Model, joints: Sequence[str]) -> pin.Model:
             raise FrameNotFoundError(j, list(model.names)[1:], what="joint to lock")
         ids.append(model.getJointId(j))
     return pin.buildReducedModel(model, ids, pin.neutral(model))
+
+
+def _fixed_joints_xml(xml: str, joints: Sequence[str]) -> str:
+    """The URDF with ``joints`` turned into fixed joints (locked at q = 0, Pinocchio's neutral of a revolute)."""
+    from lxml import etree
+
+    root = etree.fromstring(xml.encode("utf-8"), etree.XMLParser(resolve_entities=False, no_network=True))
+    for el in root.findall("joint"):
+        if el.get("name") in joints:
+            el.set("type", "fixed")
+            for child in list(el):
+                if child.tag in ("axis", "limit", "mimic", "dynamics", "safety_controller", "calibration"):
+                    el.remove(child)
+    return etree.tostring(root, encoding="unicode")
+
+
+def _load_locked(xml: str, path: Path | None, joints: Sequence[str]) -> pin.Model:
+    """The model of a URDF with ``joints`` locked at neutral (:func:`_lock`).
+
+    ``buildReducedModel`` refuses a joint that shares its name with a link (the SO-100's
+    ``gripper``: "Several frames match the filter"); the same lock is then made in the
+    URDF itself, the joint turned fixed at 0 (the same kinematics and merged inertia).
+    """
+    model = _build_model(xml, path)
+    try:
+        return _lock(model, joints)
+    except ValueError:
+        return _build_model(_fixed_joints_xml(xml, joints), None)
 
 
 def _frame_id(model: pin.Model, name: str, what: str = "frame") -> int:
@@ -372,6 +484,12 @@ class RobotModel:
         Folders that resolve ``package://`` paths of the URDF's meshes.
     locked_joints : tuple[str, ...]
         Joints removed by ``pinocchio.buildReducedModel`` (e.g. Panda's fingers).
+    missing_meshes : tuple[str, ...]
+        Visual mesh paths of the URDF that no folder of ``package_dirs`` resolves
+        (:func:`resolve_package_dirs`); the scene is then drawn without meshes.
+    angle_lower, angle_upper : ndarray (nv,)
+        Position limits per joint as a user writes them (one angle per joint, rad; ±inf
+        for a continuous joint): the bounds of :meth:`angles_from_q`.
     """
 
     def __init__(
@@ -383,6 +501,7 @@ class RobotModel:
         urdf_xml: str,
         package_dirs: Sequence[str | os.PathLike] | None = None,
         locked_joints: Sequence[str] = (),
+        missing_meshes: Sequence[str] = (),
     ):
         self.model = model
         self._data = model.createData()
@@ -398,6 +517,8 @@ class RobotModel:
         self.urdf_xml = urdf_xml
         self.package_dirs = [str(p) for p in (package_dirs or [])]
         self.locked_joints = tuple(locked_joints)
+        self.missing_meshes = tuple(missing_meshes)
+        self._angle_layout()
         self._base_cache: dict[tuple[int, int], BaseReduction] = {}
         self._bind_workspace()
 
@@ -463,13 +584,14 @@ class RobotModel:
             not a joint); the message lists those that exist.
         """
         xml, path = _read_urdf(urdf)
-        model = _lock(_build_model(xml, path), lock_joints)
+        model = _load_locked(xml, path, lock_joints)
         _check_model(model, f"file '{path}'" if path is not None else "given as an XML string")
         if package_dirs is None and path is not None:
             package_dirs = [str(path.parent)]
+        package_dirs, missing = resolve_package_dirs(xml, path, package_dirs)
         source = str(path.resolve()) if path is not None else f"<xml string: robot '{model.name}'>"
         return cls(model, flange, source=source, urdf_xml=xml, package_dirs=package_dirs,
-                   locked_joints=lock_joints)
+                   locked_joints=lock_joints, missing_meshes=missing)
 
     @classmethod
     def from_example_robot_data(cls, name: str, flange: str | None = None,
@@ -479,10 +601,12 @@ class RobotModel:
         Parameters
         ----------
         name : str
-            One of :data:`EXAMPLE_ROBOTS`: ``"ur3"``, ``"ur5"``, ``"ur10"`` (6 DoF,
-            default flange ``"tool0"``) or ``"panda"`` (7 DoF: the two finger joints
-            are locked at 0 with ``pinocchio.buildReducedModel``; default flange
-            ``"panda_hand"``).
+            One of :data:`EXAMPLE_ROBOTS` (docs/robots.md): ``"ur3"``, ``"ur5"``,
+            ``"ur10"`` (6 DoF, default flange ``"tool0"``), ``"panda"`` (7 DoF: the two
+            finger joints are locked at 0 with ``pinocchio.buildReducedModel``; default
+            flange ``"panda_hand"``), ``"kinova"`` (6 DoF, three continuous joints),
+            ``"xarm7"`` (7), ``"z1"`` (6, gripper locked), ``"so100"``, ``"so101"``
+            (5, gripper locked).
         flange : str, optional
             Another frame to use as the flange.
         lock_joints : sequence of str, optional
@@ -506,15 +630,17 @@ class RobotModel:
         robots = example_robot_data_dir()
         path = robots / rel
         xml, path = _read_urdf(path)
-        model = _lock(_build_model(xml, path), lock)
+        model = _load_locked(xml, path, lock)
         _check_model(model, f"file '{path}'")
+        package_dirs, missing = resolve_package_dirs(xml, path, [robots.parent.parent])  # the 'share' folder
         return cls(
             model,
             flange or default_flange,
             source=f"example-robot-data:{name} ({path})",
             urdf_xml=xml,
-            package_dirs=[str(robots.parent.parent)],  # the 'share' folder
+            package_dirs=package_dirs,
             locked_joints=lock,
+            missing_meshes=missing,
         )
 
     # ------------------------------------------------------------------ names
@@ -527,6 +653,65 @@ class RobotModel:
     def joint_names(self) -> list[str]:
         """Names of the (unlocked) joints, in the order of q."""
         return list(self.model.names)[1:]
+
+    # ------------------------------------------------------------------ joint values as a user writes them
+    def _angle_layout(self) -> None:
+        """Per joint: its q slice, v index, and whether it is a continuous one (nq = 2: cos, sin)."""
+        self._layout = []
+        lo, hi = np.full(self.nv, -np.inf), np.full(self.nv, np.inf)
+        for j in range(1, self.model.njoints):
+            jm = self.model.joints[j]
+            if jm.nv == 0:
+                continue
+            if jm.nq == jm.nv:
+                kind = "plain"
+                lo[jm.idx_v:jm.idx_v + jm.nv] = self.lower[jm.idx_q:jm.idx_q + jm.nq]
+                hi[jm.idx_v:jm.idx_v + jm.nv] = self.upper[jm.idx_q:jm.idx_q + jm.nq]
+            elif jm.nq == 2 and jm.nv == 1:
+                kind = "continuous"
+            else:
+                raise URDFError(f"joint '{self.model.names[j]}' ({jm.shortname()}, nq = {jm.nq}, nv = {jm.nv}) is "
+                                "not a joint of a fixed-base arm: rfc takes revolute, continuous and prismatic joints")
+            self._layout.append((jm.idx_q, jm.nq, jm.idx_v, jm.nv, kind))
+        self.angle_lower, self.angle_upper = lo, hi
+
+    def _expected(self) -> str:
+        return f"{self.nv} joint values (rad, m), one per joint: " + ", ".join(self.joint_names)
+
+    def q_from_angles(self, angles, key: str = "start.q") -> np.ndarray:
+        """q (nq,) of one value per joint (nv,): a continuous joint's angle θ becomes (cos θ, sin θ).
+
+        Pinocchio's continuous joints (``JointModelRUB*``) have nq = 2; a user writes one
+        angle per joint (issue #17, item 3). A wrong length raises ConfigError naming
+        ``key`` and the joints expected.
+        """
+        a = np.asarray(angles, float)
+        if a.shape != (self.nv,) or not np.all(np.isfinite(a)):
+            raise ConfigError(key, list(angles) if a.ndim else angles, self._expected())
+        if self.nq == self.nv:
+            return a.copy()
+        q = np.empty(self.nq)
+        for iq, nq, iv, nv, kind in self._layout:
+            if kind == "continuous":
+                q[iq], q[iq + 1] = np.cos(a[iv]), np.sin(a[iv])
+            else:
+                q[iq:iq + nq] = a[iv:iv + nv]
+        return q
+
+    def angles_from_q(self, q) -> np.ndarray:
+        """One value per joint (nv,) of q (nq,): a continuous joint's (cos, sin) becomes atan2(sin, cos) in (−π, π]."""
+        q = np.asarray(q, float)
+        if q.shape != (self.nq,):
+            raise ValueError(f"q must have nq = {self.nq} entries, got shape {q.shape}")
+        if self.nq == self.nv:
+            return q.copy()
+        a = np.empty(self.nv)
+        for iq, nq, iv, nv, kind in self._layout:
+            if kind == "continuous":
+                a[iv] = np.arctan2(q[iq + 1], q[iq])
+            else:
+                a[iv:iv + nv] = q[iq:iq + nq]
+        return a
 
     def frame_names(self) -> list[str]:
         """Names of every frame of the model (links, joints, 'universe'), in index order."""

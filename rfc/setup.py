@@ -18,7 +18,7 @@ from .adaptation import DeadZone, GainScales, Projection, gain_scales
 from .camera import CameraSensor, PinholeCamera
 from .design import resolve, seek_positions
 from .controller import Gains, RegionalController
-from .errors import ConfigError
+from .errors import ConfigError, FrameNotFoundError
 from .regions import CartesianBox, ImageRegions
 from .regressors import KinematicRegressors
 from .robot import RobotModel
@@ -87,11 +87,33 @@ def resolve_urdf(name: str, config_source: str = "") -> Path:
 def known_arm(cfg: dict) -> RobotModel:
     """The controller's model of the arm up to its flange (``[robot]``)."""
     rc = cfg["robot"]
-    if rc["urdf"]:
-        path = resolve_urdf(rc["urdf"], cfg.get("_source", ""))
-        return RobotModel.from_urdf(path, rc["flange"] or "flange", lock_joints=rc["lock_joints"])
-    return RobotModel.from_example_robot_data(rc["example_robot_data"], rc["flange"] or None,
-                                              lock_joints=rc["lock_joints"] or None)
+    try:
+        if rc["urdf"]:
+            path = resolve_urdf(rc["urdf"], cfg.get("_source", ""))
+            return RobotModel.from_urdf(path, rc["flange"] or "flange", lock_joints=rc["lock_joints"])
+        return RobotModel.from_example_robot_data(rc["example_robot_data"], rc["flange"] or None,
+                                                  lock_joints=rc["lock_joints"] or None)
+    except FrameNotFoundError as exc:  # name the config key (issue #17): the flange, or a joint to lock
+        key = "robot.lock_joints" if str(exc).startswith("joint to lock") else "robot.flange"
+        value = rc["lock_joints"] if key == "robot.lock_joints" else (rc["flange"] or exc.name)
+        raise ConfigError(key, value, f"{'joints' if key == 'robot.lock_joints' else 'a frame'} of the model "
+                          f"('{exc.name}' is not one); it has: " + ", ".join(exc.available)) from None
+
+
+def start_q(known: RobotModel, values, key: str = "start.q") -> np.ndarray:
+    """q (nq,) of ``start.q`` / ``start.q_ref``: one value per joint (nv), inside the joint limits.
+
+    A continuous joint's angle becomes Pinocchio's (cos, sin) (:meth:`RobotModel.q_from_angles`);
+    ConfigError naming ``key`` and the joints for a wrong length or a value outside a limit.
+    """
+    a = np.asarray(values, float)
+    q = known.q_from_angles(values, key)
+    bad = (a < known.angle_lower - 1e-12) | (a > known.angle_upper + 1e-12)
+    if bad.any():
+        j = int(np.flatnonzero(bad)[0])
+        raise ConfigError(key, list(values), f"inside the joint limits; joint {j} ('{known.joint_names[j]}') allows "
+                          f"[{known.angle_lower[j]:.4g}, {known.angle_upper[j]:.4g}] rad")
+    return q
 
 
 def make_camera(c: dict, plane_height: float, key: str) -> PinholeCamera:
@@ -148,17 +170,11 @@ def build(cfg: dict) -> Setup:
                                  lock_joints=known.locked_joints)
     n = known.nv
     sc = cfg["start"]
-    q0 = np.array(sc["q"], float)
-    if q0.shape != (known.nq,):
-        raise ConfigError("start.q", sc["q"], f"{known.nq} joint positions (rad)")
+    q0 = start_q(known, sc["q"])
     qd0 = np.array(sc["qd"] or [0.0] * n, float)
     if qd0.shape != (n,):
-        raise ConfigError("start.qd", sc["qd"], f"{n} joint velocities (rad/s) or []")
-    bad = (q0 < known.lower - 1e-12) | (q0 > known.upper + 1e-12)
-    if bad.any():
-        j = int(np.flatnonzero(bad)[0])
-        raise ConfigError("start.q", sc["q"], f"inside the joint limits; joint {j} allows "
-                          f"[{known.lower[j]:.4g}, {known.upper[j]:.4g}] rad")
+        raise ConfigError("start.qd", sc["qd"], f"{n} joint velocities (rad/s), one per joint "
+                          f"({', '.join(known.joint_names)}), or []")
     h = rc["plane_height"]
     cam = make_camera(cfg["camera"]["true"], h, "camera.true")
     cam_nom = make_camera(cfg["camera"]["nominal"], h, "camera.nominal")

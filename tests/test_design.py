@@ -125,13 +125,24 @@ def test_alpha_r_moves_the_flange_at_the_reach_speed():
     cc = rcfg["cartesian"]
     box = CartesianBox(cc["centre"], cc["half_width"], [1.0, 1.0, 0.0], potential_kind="bounded",
                        saturation=cc["saturation_m"])
-    q = design.flange_configuration(known, box.centre, np.array(rcfg["start"]["q"]), [1, 1, 0])
+    q0 = np.array(rcfg["start"]["q"])
+    q = design.flange_configuration(known, box.centre, q0, [1, 1, 0])
     _, _, Jr, _ = known.kinematics(q)
     A = Jr[:2] @ Jr[:2].T
     lam, vec = np.linalg.eigh(A)
     G = box.max_gradient(600).max()
-    speed = np.linalg.norm(d["gains.alpha_r"] * A @ (G * vec[:, -1]))  # ṙ = α_r J_r J_rᵀ Δε_r, Δε_r saturated
+    alpha_c = cc["reach_speed"] / (G * lam[-1])  # at the box centre: at most v in its fastest direction
+    speed = np.linalg.norm(alpha_c * A @ (G * vec[:, -1]))  # ṙ = α_r J_r J_rᵀ Δε_r, Δε_r saturated
     assert speed == pytest.approx(cc["reach_speed"], rel=1e-9)
+    # ... and the flange leaves the start at v (the pull of (21) at the start), within [1, 10] alpha_c
+    r0, _, Jr0, _ = known.kinematics(q0)
+    _, g0 = box.potential(r0)
+    v_start = np.linalg.norm(Jr0 @ Jr0.T @ (g0 * box.mask))
+    alpha_s = cc["reach_speed"] / v_start
+    assert d["gains.alpha_r"] == pytest.approx(min(max(alpha_s, alpha_c), design.ALPHA_R_BOOST_MAX * alpha_c), rel=1e-9)
+    if alpha_c < alpha_s < design.ALPHA_R_BOOST_MAX * alpha_c:
+        assert d["gains.alpha_r"] * v_start == pytest.approx(cc["reach_speed"], rel=1e-9)
+    assert design.reach_alpha_r(known, box, q, cc["reach_speed"]) == pytest.approx(alpha_c, rel=1e-9)
     cfg["cartesian"]["potential"] = "paper"
     with pytest.raises(ConfigError, match="bounded potential"):
         _resolve(cfg)

@@ -7,7 +7,7 @@ import copy
 import pytest
 
 from rfc import config, preflight
-from rfc.errors import FrameNotFoundError
+from rfc.errors import ConfigError
 from rfc.experiments import shipped, simulate
 from rfc.robot import EXAMPLE_ROBOTS, example_robot_data_dir
 from rfc.setup import known_arm
@@ -38,8 +38,9 @@ def test_lock_joints_locks_the_fingers(panda):
     cfg["robot"]["lock_joints"] = ["panda_finger_joint1"]
     assert known_arm(cfg).nq == 8
     cfg["robot"]["lock_joints"] = ["panda_thumb"]
-    with pytest.raises(FrameNotFoundError, match="panda_finger_joint2"):  # the message lists the joints
+    with pytest.raises(ConfigError, match="panda_finger_joint2") as e:  # the message lists the joints
         known_arm(cfg)
+    assert e.value.key == "robot.lock_joints" and "panda_thumb" in str(e.value)
 
 
 def test_a_plain_urdf_path_designs_the_same_and_runs(panda, tmp_path):
@@ -53,7 +54,7 @@ def test_a_plain_urdf_path_designs_the_same_and_runs(panda, tmp_path):
     for k in a.designed:
         assert b.designed[k] == pytest.approx(a.designed[k], abs=1e-9), k
     _, s = simulate(cfg, duration=1.0)
-    assert not s["diverged"] and s["outcome"] in ("never_entered", "stalled")  # 1 s: still reaching
+    assert not s["diverged"] and s["outcome"] in ("never_entered", "stalled", "too_short")  # 1 s: still reaching
 
 
 @pytest.mark.parametrize("name", ["panda", "ur5"])

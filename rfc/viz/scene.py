@@ -459,15 +459,20 @@ def _visual_model(plant):
 
     ``pin.buildModelsFromUrdf`` takes a *file name* only; for URDF text Pinocchio
     has ``buildGeomFromUrdfString(model, xml, GeometryType.VISUAL, package_dirs=...)``.
+    Meshes that no package folder resolves (``plant.missing_meshes``, found when the
+    robot was loaded and warned about by the pre-flight before simulating) are left
+    out: the scene then shows the rest (the tool, primitive shapes) without them.
     """
     import pinocchio as pin
 
-    from ..robot import _capture_fd2
+    from ..robot import _capture_fd2, urdf_without_meshes
 
     error = None
+    missing = tuple(getattr(plant, "missing_meshes", ()))
+    xml = urdf_without_meshes(plant.urdf_xml, missing) if missing else plant.urdf_xml
     with _capture_fd2() as err:
         try:
-            gm = pin.buildGeomFromUrdfString(plant.model, plant.urdf_xml, pin.GeometryType.VISUAL,
+            gm = pin.buildGeomFromUrdfString(plant.model, xml, pin.GeometryType.VISUAL,
                                              package_dirs=list(plant.package_dirs))
         except (ValueError, RuntimeError) as exc:
             error = exc
