@@ -139,7 +139,7 @@ def test_base_is_a_shipped_experiment_or_a_path_relative_to_the_sweep_file(tmp_p
     p.write_text('base = "cfgs/mine.toml"\n')
     assert sweep.load_spec(p).base["name"] == "mine"
     p.write_text('base = "nope"\n')
-    with pytest.raises(ConfigError, match="paper, rolled_camera, ur5"):
+    with pytest.raises(ConfigError, match="paper, .*rolled_camera, .*ur5"):
         sweep.load_spec(p)
 
 
