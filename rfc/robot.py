@@ -589,6 +589,12 @@ class RobotModel:
         if package_dirs is None and path is not None:
             package_dirs = [str(path.parent)]
         package_dirs, missing = resolve_package_dirs(xml, path, package_dirs)
+        if missing and path is not None:  # before anything is simulated (issue #17); the pre-flight lists it too
+            import warnings
+
+            warnings.warn(f"{len(missing)} mesh file(s) of URDF '{path}' are not found (e.g. {missing[0]}; "
+                          f"package_dirs = {package_dirs}, and ROS_PACKAGE_PATH): the 3-D scene is drawn without "
+                          "them", stacklevel=2)
         source = str(path.resolve()) if path is not None else f"<xml string: robot '{model.name}'>"
         return cls(model, flange, source=source, urdf_xml=xml, package_dirs=package_dirs,
                    locked_joints=lock_joints, missing_meshes=missing)

@@ -111,8 +111,8 @@ def start_q(known: RobotModel, values, key: str = "start.q") -> np.ndarray:
     bad = (a < known.angle_lower - 1e-12) | (a > known.angle_upper + 1e-12)
     if bad.any():
         j = int(np.flatnonzero(bad)[0])
-        raise ConfigError(key, list(values), f"inside the joint limits; joint {j} ('{known.joint_names[j]}') allows "
-                          f"[{known.angle_lower[j]:.4g}, {known.angle_upper[j]:.4g}] rad")
+        raise ConfigError(key, list(values), f"inside the joint limits; joint {j} allows "
+                          f"[{known.angle_lower[j]:.4g}, {known.angle_upper[j]:.4g}] rad ('{known.joint_names[j]}')")
     return q
 
 

@@ -88,7 +88,8 @@ def test_meshes_that_cannot_be_found_are_warned_about_before_simulating_and_the_
     src = example_robot_data_dir() / EXAMPLE_ROBOTS["kinova"][0]
     lone = tmp_path / "kinova_alone.urdf"
     shutil.copy(src, lone)  # outside its package: package://example-robot-data/... resolves nowhere
-    arm = RobotModel.from_urdf(lone, "j2s6s200_end_effector")
+    with pytest.warns(UserWarning, match="mesh file.*not found.*drawn without them"):
+        arm = RobotModel.from_urdf(lone, "j2s6s200_end_effector")
     assert arm.missing_meshes and all(m.startswith("package://example-robot-data/") for m in arm.missing_meshes)
     with pytest.raises((ValueError, RuntimeError)):  # what the scene met after the run before issue #17
         pin.buildGeomFromUrdfString(arm.model, arm.urdf_xml, pin.GeometryType.VISUAL, package_dirs=arm.package_dirs)
