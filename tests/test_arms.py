@@ -95,7 +95,8 @@ def test_meshes_that_cannot_be_found_are_warned_about_before_simulating_and_the_
         pin.buildGeomFromUrdfString(arm.model, arm.urdf_xml, pin.GeometryType.VISUAL, package_dirs=arm.package_dirs)
     cfg = config.load(shipped("kinova"))
     cfg["robot"].update(example_robot_data="", urdf=str(lone), flange="j2s6s200_end_effector")
-    rep = preflight.check(_validate(cfg))
+    with pytest.warns(UserWarning, match="mesh file"):  # when the arm is loaded, before the pre-flight's finding
+        rep = preflight.check(_validate(cfg))
     warn = [f for f in rep.warnings if f.check == "meshes"]
     assert len(warn) == 1 and str(len(arm.missing_meshes)) in warn[0].message
     assert not rep.infeasible
