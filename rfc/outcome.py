@@ -9,9 +9,17 @@ Every run ends with one of
   near-singular Ĵ or a non-positive Ẑ);
 * ``never_entered``: the camera never saw the tip;
 * ``left_view``: the tip was seen, and is out of view at the end;
-* ``stalled``: the tip is in view at the end but the run did not track (the sentence
-  says where it is, which terms act, and whether the run was simply too short for a
-  tracked period).
+* ``too_short``: the tip is in view at the end, but the run ended before one whole
+  period of the trajectory had passed since w reached 1 (or, when w never did, since
+  the tip entered the view): the run cannot be judged yet; the sentence gives the RMS
+  image error so far and what acts (issue #17, item 5);
+* ``stalled``: the tip is in view at the end, at least one whole period was tracked,
+  and the RMS error over the last period is above :data:`TRACKED_RMS`, or w never
+  reached 1 in more than a period in view: the run stopped moving onto the trajectory
+  (the sentence says where the tip is, which terms act, and since when it sits there).
+
+The order above is the order of the tests: an error first, then never seen, tracked,
+out of view at the end, too short, stalled.
 
 :func:`classify` reads only the log and the summary numbers; it is called by
 :func:`rfc.results.summarize`.
@@ -21,7 +29,16 @@ from __future__ import annotations
 
 import numpy as np
 
-OUTCOMES = ("tracked", "never_entered", "stalled", "left_view", "diverged", "stopped")
+#: every outcome word, one a line (other outcomes are added here; rfc.sweep and the CLI read this tuple)
+OUTCOMES = (
+    "tracked",
+    "never_entered",
+    "too_short",
+    "stalled",
+    "left_view",
+    "diverged",
+    "stopped",
+)
 TRACKED_RMS = 0.01  # V: "tracked" means an RMS image error at most this over the last period
 
 
@@ -80,12 +97,27 @@ def classify(result, summary: dict) -> tuple[str, float | None, str]:
     mode = int(log["mode"][-1])
     period = result.setup.trajectory.period
     w1 = summary.get("w_reached_1_s")
-    if w1 is None or t_end - period < w1:  # too short to judge: say what acts, not what balances
+    entered = summary.get("entered_view_s")
+    since_t = w1 if w1 is not None else (entered if entered is not None else float(t[0]))
+    where = f"at the end the tip is {_where(result.setup, x)}, {np.linalg.norm(x - xd):.3g} V from x_d"
+    # too short to judge (no whole period after w = 1, so no last-period RMS): say what acts, not what balances
+    if (rms is None) if w1 is not None else (t_end - since_t < period):
         terms = {0: "no feedback term acts", 1: "only the Cartesian term acts", 2: "the image term acts",
                  3: "the Cartesian and the image terms act"}[mode]
-        short = (" The run ended before one whole period of tracking"
-                 + (f" (w reached 1 at {w1:.3g} s, period {period:.3g} s)" if w1 is not None else
-                    " (x_d had not yet reached the whole circle)") + ".")
+        err = np.linalg.norm(log["x"] - log["x_d"], axis=1)
+        m = (t >= since_t - 1e-12) & np.isfinite(err)
+        so_far = float(np.sqrt(np.mean(err[m] ** 2))) if m.any() else float("nan")
+        start = (f"w reached 1 at {w1:.3g} s" if w1 is not None else
+                 f"the tip entered the view at {since_t:.3g} s and x_d had not yet reached the whole circle")
+        return "too_short", t_end, (
+            f"the run ended at {t_end:.3g} s, before one whole period ({period:.3g} s) of tracking ({start}); "
+            f"RMS image error so far {so_far:.3g} V over the {t_end - since_t:.3g} s since; {where}; {terms}")
+    if w1 is None:
+        terms = {0: "no feedback term acts (the tip sits where every potential is flat)",
+                 1: "only the Cartesian term acts", 2: "only the image term acts",
+                 3: "the Cartesian and the image terms act"}[mode]
+        short = (f" The weight w never reached 1 in the {t_end - since_t:.3g} s since the tip entered the view "
+                 f"(period {period:.3g} s).")
     else:
         terms = {0: "no feedback term acts (the tip sits where every potential is flat)",
                  1: "only the Cartesian term acts",
@@ -95,5 +127,4 @@ def classify(result, summary: dict) -> tuple[str, float | None, str]:
     # since when it has been where it is (within 0.05 V of its final image position)
     far = np.flatnonzero(np.linalg.norm(log["x"] - x, axis=1) > 0.05)
     since = float(t[far[-1] + 1]) if far.size and far[-1] + 1 < len(t) else float(t[0])
-    return "stalled", since, (
-        f"at the end the tip is {_where(result.setup, x)}, {np.linalg.norm(x - xd):.3g} V from x_d; {terms}." + short)
+    return "stalled", since, f"{where}; {terms}." + short

@@ -21,7 +21,8 @@ import numpy as np  # noqa: E402
 OUTCOME_STYLE = {  # colour, marker, label
     "tracked": ("#1b9e77", "o", "tracked (RMS error, last period <= 0.01 V)"),
     "not_tracked": ("#e6ab02", "o", "entered the view, not tracked"),
-    "stalled": ("#e6ab02", "o", "stalled in view (or too short to track)"),
+    "too_short": ("#66a61e", "P", "in view, run too short to judge (< 1 period)"),
+    "stalled": ("#e6ab02", "o", "stalled in view"),
     "left_view": ("#a6761d", "D", "left the view"),
     "never_entered": ("#7570b3", "s", "never entered the view"),
     "diverged": ("#d95f02", "^", "diverged"),

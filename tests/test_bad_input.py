@@ -188,7 +188,7 @@ def test_the_terminal_summary_is_in_words(tmp_path, capsys):
     out = tmp_path / "r"
     assert cli.main(["run", str(short_config(tmp_path, duration=1.0)), "--out", str(out), "--no-scene"]) == 3
     text = capsys.readouterr().out
-    assert "outcome: stalled: at the end the tip is" in text and "before one whole period of tracking" in text
+    assert "outcome: too short: the run ended at 1 s, before one whole period" in text and "RMS image error so far" in text
     assert "start: the tool tip outside the camera's view (0.106 m outside its footprint)" in text
     assert re.search(r"peak torque \d+ % of the URDF's effort limit", text)
     assert "P2 (the reference region is reached only with the flange inside its box): true" in text

@@ -1,14 +1,19 @@
-"""Named outcomes (issue #7, item 4): each class from a config made to produce it, and the exit codes."""
+"""Named outcomes (issues #7 item 4, #17 item 5): each class from a config made to produce it, the
+exit codes, and a sweep of six runs whose table names each run's outcome and reason."""
 
 from __future__ import annotations
 
+import re
+
 import pytest
 
-from rfc import cli
+from rfc import cli, sweep
 from rfc.experiments import paper_config, simulate, with_changes
-from rfc.outcome import OUTCOMES
+from rfc.outcome import OUTCOMES, TRACKED_RMS
 
 IN_VIEW = [-0.6, 1.8]  # rad: the tip on the sensor at t = 0
+EXIT = {"tracked": 0, "never_entered": 3, "too_short": 3, "left_view": 3, "stalled": 3, "diverged": 1,
+        "stopped": 1}
 
 
 @pytest.mark.parametrize("name, changes, duration, words", [
@@ -17,17 +22,102 @@ IN_VIEW = [-0.6, 1.8]  # rad: the tip on the sensor at t = 0
     ("stopped", {"trajectory": {"omega": -0.4}, "controller": {"reference": "paper"}, "cartesian": {"fade_s": 0.0}},
      5.0, "det B"),
     ("left_view", {"start": {"q": IN_VIEW, "qd": [-1.5, 0.0]}, "gains": {"alpha_r": 0.0}}, 3.0, "last seen at"),
-    ("stalled", {}, 1.0, "before one whole period of tracking"),
+    ("too_short", {}, 1.0, "before one whole period (15.7 s) of tracking"),
 ])
 def test_each_outcome_from_a_config_made_to_produce_it(name, changes, duration, words):
     _, s = simulate(with_changes(paper_config(), changes), duration=duration)
     assert s["outcome"] == name, (s["outcome"], s["outcome_reason"])
     assert words in s["outcome_reason"]
     assert s["outcome_time_s"] is not None and 0.0 <= s["outcome_time_s"] <= duration + 1e-9
-    assert cli.exit_code(s) == {"never_entered": 3, "left_view": 3, "stalled": 3, "diverged": 1, "stopped": 1}[name]
+    assert cli.exit_code(s) == EXIT[name]
 
 
-def test_tracked_is_an_rms_of_at_most_a_hundredth_of_a_volt_over_the_last_period():
-    s = {"outcome": "tracked", "diverged": False}
-    assert cli.exit_code(s) == 0
-    assert set(OUTCOMES) == {"tracked", "never_entered", "stalled", "left_view", "diverged", "stopped"}
+def test_too_short_gives_the_rms_so_far_and_a_longer_run_tracks():
+    """A fast circle (period π s) from in view: 2 s is too short (the RMS so far is the RMS of
+    |x − x_d| since w reached 1, recomputed here from the log); the same run for 7 s tracks."""
+    import numpy as np
+
+    base = {"start": {"q": IN_VIEW}, "cartesian": {"fade_s": 0.1}, "trajectory": {"omega": 2.0}}
+    res, s = simulate(with_changes(paper_config(), base), duration=2.5)
+    assert s["outcome"] == "too_short", s["outcome_reason"]
+    w1 = s["w_reached_1_s"]
+    t, err = res.log["t"], np.linalg.norm(res.log["x"] - res.log["x_d"], axis=1)
+    since = w1 if w1 is not None else s["entered_view_s"]
+    rms = float(np.sqrt(np.mean(err[t >= since - 1e-12] ** 2)))
+    m = re.search(r"RMS image error so far ([0-9.e+-]+) V", s["outcome_reason"])
+    assert m and float(m.group(1)) == pytest.approx(rms, rel=4e-3)  # printed to 3 digits
+    assert s["rms_error_last_period_V"] is None and s["outcome_time_s"] == pytest.approx(2.5, abs=1e-3)
+    _, s = simulate(with_changes(paper_config(), base), duration=7.0)
+    assert s["outcome"] == "tracked" and s["rms_error_last_period_V"] <= TRACKED_RMS
+
+
+def test_every_outcome_has_an_exit_code_and_a_sweep_colour():
+    from rfc.sweep_plots import OUTCOME_STYLE
+
+    assert {"tracked", "never_entered", "too_short", "stalled", "left_view", "diverged", "stopped"} <= set(OUTCOMES)
+    for o in OUTCOMES:
+        assert o in OUTCOME_STYLE, o
+        assert cli.exit_code({"outcome": o, "diverged": o == "diverged"}) == EXIT.get(o, cli.exit_code(
+            {"outcome": o}))
+    assert cli.exit_code({"outcome": "tracked", "diverged": False}) == 0
+    assert cli.exit_code({"outcome": "too_short", "diverged": False}) == 3
+
+
+# A sweep of six runs, each made to end one way: the tip starts outside the view (the paper's start)
+# or on the sensor, with no kick, a small kick or a large kick of the first joint, and a Cartesian
+# pull (alpha_r = 0.05) too weak to bring the tip in from outside within 7 s. A circle of period
+# π s (omega = 2) makes 7 s enough to track a whole period.
+SWEEP = """
+name = "outcomes"
+base = "paper"
+success = ["tracked", "too_short"]
+[axes]
+"start.q" = [[-0.95, 1.85], [-0.6, 1.8]]
+"start.qd" = [[0.0, 0.0], [-1.5, 0.0], [-5.0, 0.0]]
+[overrides]
+"sim.duration" = 7.0
+"gains.alpha_r" = 0.05
+"trajectory.omega" = 2.0
+"cartesian.fade_s" = 0.1
+"""
+EXPECTED = {  # (start.q[0], start.qd[0]) -> (outcome, words in the reason)
+    (-0.95, 0.0): ("never_entered", r"the camera never saw the tip in 7 s \(it started 0.106 m outside the view\)"),
+    (-0.95, -1.5): ("never_entered", r"the camera never saw the tip in 7 s"),
+    (-0.95, -5.0): ("never_entered", r"the camera never saw the tip in 7 s"),
+    (-0.6, 0.0): ("tracked", r"RMS image error 0\.00[0-9]+ V over the last period \(≤ 0.01 V\)"),
+    (-0.6, -1.5): ("too_short", r"the run ended at 7 s, before one whole period \(3.14 s\) of tracking "
+                                r"\(w reached 1 at [0-9.]+ s\); RMS image error so far [0-9.e-]+ V"),
+    (-0.6, -5.0): ("left_view", r"the tip was last seen at 0.0[0-9]+ s and is out of view at the end \(7 s\)"),
+}
+
+
+def test_a_sweep_of_six_runs_reports_each_outcome_word(tmp_path):
+    import pandas as pd
+
+    spec = sweep.loads_spec(SWEEP)
+    c = sweep.run_sweep(spec, tmp_path / "sw", processes=1, progress=False, keep_logs="none", figures=True)
+    assert c["total"] == 6 and c["done"] == 6 and c["failed"] == 0
+    df = pd.read_parquet(tmp_path / "sw" / "table.parquet")
+    assert len(df) == 6
+    for _, row in df.iterrows():
+        q0 = round(float(row["start.q"].strip("[]").split(",")[0]) if isinstance(row["start.q"], str)
+                   else float(row["start.q"][0]), 3)
+        qd0 = round(float(row["start.qd"].strip("[]").split(",")[0]) if isinstance(row["start.qd"], str)
+                    else float(row["start.qd"][0]), 3)
+        word, pattern = EXPECTED[(q0, qd0)]
+        assert row["outcome"] == word, (q0, qd0, row["outcome"], row["outcome_reason"])
+        assert re.search(pattern, row["outcome_reason"]), (q0, qd0, row["outcome_reason"])
+    assert c["outcomes"] == {"never_entered": 3, "tracked": 1, "too_short": 1, "left_view": 1}
+    assert (tmp_path / "sw" / "figures" / "success_by_axis.png").is_file()
+
+
+def test_the_shipped_small_sweep_counts_a_run_that_entered_as_a_success():
+    """sweep_small's 2 s runs cannot track a whole period (15.7 s): a run in view at the end is
+    too_short, and the file counts it, so its success figures are not 0 % on every axis."""
+    from rfc.experiments import shipped
+
+    spec = sweep.load_spec(shipped("sweep_small"))
+    assert "too_short" in spec.success and "not_tracked" not in spec.success
+    cfg = sweep.plan(spec)[0].config
+    _, s = simulate(cfg)
+    assert s["outcome"] in spec.success, (s["outcome"], s["outcome_reason"])

@@ -53,7 +53,7 @@ def test_a_plain_urdf_path_designs_the_same_and_runs(panda, tmp_path):
     for k in a.designed:
         assert b.designed[k] == pytest.approx(a.designed[k], abs=1e-9), k
     _, s = simulate(cfg, duration=1.0)
-    assert not s["diverged"] and s["outcome"] in ("never_entered", "stalled")  # 1 s: still reaching
+    assert not s["diverged"] and s["outcome"] in ("never_entered", "too_short")  # 1 s: still reaching
 
 
 @pytest.mark.parametrize("name", ["panda", "ur5"])

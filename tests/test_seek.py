@@ -31,7 +31,7 @@ def with_and_without(draw2):
 
 def test_without_the_seek_the_tip_never_reaches_the_reference_region(with_and_without):
     _, (res, s) = with_and_without
-    assert s["outcome"] in ("never_entered", "stalled") and s["seek"] is None
+    assert s["outcome"] in ("never_entered", "too_short") and s["seek"] is None
     reg = res.setup.regions
     seen = np.flatnonzero(res.log["seen"] > 0)
     assert all(reg.f_Er(res.log["x"][i]) > 0 for i in seen)  # the clock never starts: nothing to track

@@ -214,7 +214,7 @@ def test_run_one_is_a_flat_row_of_the_summary_and_records_what_raises():
     cfg = with_changes(paper_config(), {"sim": {"duration": 1.0}, "start": {"q": [-0.6, 1.85]}})
     row = sweep.run_one(cfg)
     assert row["key"] == sweep.run_key(cfg) and row["status"] == "ok" and row["error"] is None
-    assert row["outcome"] == "stalled" and row["entered_view_s"] == 0.0  # starts in view; 1 s is too short
+    assert row["outcome"] == "too_short" and row["entered_view_s"] == 0.0  # starts in view; 1 s is too short
     assert row["preconditions.P0"] in (True, False) and "time_in_mode_s.both" in row
     assert json.loads(row["peak_torque_fraction_per_joint"])  # lists travel as JSON text
     assert not any(isinstance(v, (dict, list)) for v in row.values())
