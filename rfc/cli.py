@@ -136,6 +136,8 @@ def summary_text(summary: dict) -> str:
         lines.append(f"energy residual: {_num(summary.get('energy_residual'))}")
     lines.append(f"time: {_num(summary.get('sim_seconds'), '.2f', 's')} simulated in "
                  f"{_num(summary.get('wall_seconds'), '.1f', 's')} of wall time ({summary.get('steps', 'n/a')} steps)")
+    for name, why in (summary.get("output_failures") or {}).items():
+        lines.append(f"not written: {name} ({why}); the run, its log and summary are complete")
     pre = summary.get("preconditions") or {}
     if pre:
         lines.append("preconditions of the convergence proof (spec section 6):")
@@ -199,23 +201,18 @@ def _run_config(cfg: dict, args) -> int:
     """One run, or with ``--compare`` the full method and its variants, into one folder.
 
     The output folder is refused or probed before any simulation (``RunFolder``)."""
-    from .experiments import comparison_table, run, run_comparison
+    from .experiments import comparison_table
     from .results import new_run_dir
 
     _check_duration(args, cfg["sim"]["dt"])
     target = Path(args.out) if args.out else new_run_dir("runs", cfg["name"])
     args._target = target
-    if args.compare:
-        rows, folder = run_comparison(cfg, out=target, duration=args.duration, overwrite=args.overwrite,
-                                      progress=lambda name: Progress(name, args.quiet), scene=not args.no_scene,
-                                      log=None if args.quiet else (lambda m: print(f"[rfc] {m}", file=sys.stderr)),
-                                      full_log=args.full_log)
-        summary = rows["regional_adaptive"]
-    else:
-        _, summary, folder = run(cfg, out=target, duration=args.duration, overwrite=args.overwrite,
-                                 progress=Progress(cfg["name"], args.quiet), scene=not args.no_scene,
-                                 full_log=args.full_log)
+    with _output_warnings_on_stderr():
+        rows, summary, folder = _simulate_and_write(cfg, args, target)
     print(f"[rfc] {cfg['name']} written to {folder}/ ({_outputs(folder)})")
+    if summary.get("output_failures"):
+        print(f"[rfc] not written after the run: {', '.join(summary['output_failures'])} (the reasons are in "
+              f"{folder / 'summary.json'}, output_failures); the run itself is complete", file=sys.stderr)
     if (folder / "scene.html").exists():
         print(f"[rfc] 3-D scene: {folder / 'scene.html'} (opens offline), or live: rfc view {folder}")
     _print_summary(summary, args.quiet)
@@ -225,6 +222,45 @@ def _run_config(cfg: dict, args) -> int:
         if not args.quiet:
             print(comparison_table(rows))
     return exit_code(summary)
+
+
+def _simulate_and_write(cfg: dict, args, target: Path):
+    """(rows or None, the main summary, folder) of ``rfc run``/``rfc paper``, with or without --compare."""
+    from .experiments import run, run_comparison
+
+    if args.compare:
+        rows, folder = run_comparison(cfg, out=target, duration=args.duration, overwrite=args.overwrite,
+                                      progress=lambda name: Progress(name, args.quiet), scene=not args.no_scene,
+                                      log=None if args.quiet else (lambda m: print(f"[rfc] {m}", file=sys.stderr)),
+                                      full_log=args.full_log)
+        return rows, rows["regional_adaptive"], folder
+    _, summary, folder = run(cfg, out=target, duration=args.duration, overwrite=args.overwrite,
+                             progress=Progress(cfg["name"], args.quiet), scene=not args.no_scene,
+                             full_log=args.full_log)
+    return None, summary, folder
+
+
+@contextlib.contextmanager
+def _output_warnings_on_stderr():
+    """A figure or the scene that failed after the run (:class:`rfc.results.OutputWarning`) is
+    printed as one ``rfc: warning: NAME was not written: WHY`` line on stderr; other warnings
+    pass as usual."""
+    import warnings
+
+    from .results import OutputWarning
+
+    old = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, OutputWarning):
+            print(f"rfc: warning: {message}", file=sys.stderr, flush=True)
+        else:
+            old(message, category, filename, lineno, file, line)
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", OutputWarning)
+        warnings.showwarning = show
+        yield
 
 
 def cmd_view(args) -> int:

@@ -554,6 +554,30 @@ def write_run(folder: Path, result, summary: dict, full_log: bool = False) -> No
     write_json(folder / "summary.json", summary)
 
 
+class OutputWarning(UserWarning):
+    """A figure or the scene of a finished run could not be written (the run itself is kept)."""
+
+
+def note_output_failures(folder: Path | None, summary: dict, failures: dict) -> None:
+    """Record the files of a run that failed after it was simulated (issue #17, item 2).
+
+    Each failure is warned about (:class:`OutputWarning`, naming the file and why); with
+    ``folder`` the summary gets ``output_failures`` (file name -> reason, merged with any
+    recorded before) and ``folder/summary.json`` is rewritten atomically. Nothing is done
+    when ``failures`` is empty.
+    """
+    import warnings
+
+    if not failures:
+        return
+    for name, why in failures.items():
+        warnings.warn(f"{name} was not written: {why} (the run, its log and summary are kept)",
+                      OutputWarning, stacklevel=3)
+    summary["output_failures"] = {**(summary.get("output_failures") or {}), **failures}
+    if folder is not None:
+        write_json(Path(folder) / "summary.json", summary)
+
+
 class LoadedRun:
     """A run folder read back: ``setup`` (rebuilt from its config.toml), ``log``, ``summary``."""
 

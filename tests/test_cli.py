@@ -147,3 +147,52 @@ def test_run_compare_writes_every_variant_and_one_overlay_figure(tmp_path, capsy
         assert im.size[0] > 600 and im.size[1] > 300
     md = (out / "comparison.md").read_text()
     assert all(name in md for name in COMPARISONS) and "energy residual" in md
+
+
+def test_a_figure_or_the_scene_failing_after_the_run_loses_nothing(tmp_path, capsys, monkeypatch):
+    """Issue #17, item 2: the summary and log are written first; a figure and the scene that raise
+    are named (stderr, summary.json) and skipped; the folder is complete; the exit code is the run's."""
+    from rfc import plots, viz
+    from rfc.results import check_complete
+
+    def broken_lyapunov(run):
+        raise RuntimeError("made to fail by the test")
+
+    def broken_scene(run, folder, **kw):
+        raise OSError(2, "No such file or directory", "package://robot/meshes/base.dae")
+
+    monkeypatch.setattr(plots, "plot_lyapunov", broken_lyapunov)
+    monkeypatch.setattr(viz, "save_scene", broken_scene)
+    out = tmp_path / "r"
+    rc = cli.main(["run", str(short_config(tmp_path, duration=1.0)), "--out", str(out)])
+    cap = capsys.readouterr()
+    assert rc == cli.EXIT_NOT_TRACKED, cap.err  # the run's outcome (too_short), not 2 (bad input)
+    check_complete(out)  # the marker and every file it lists
+    names = {p.name for p in out.iterdir()}
+    assert {"config.toml", "log.npz", "summary.json", "paths.png", "image.png", "error.png", "depth.png",
+            "camera_view.png", "camera_view.gif"} <= names
+    assert "lyapunov.png" not in names and "scene.html" not in names
+    s = json.loads((out / "summary.json").read_text())
+    assert s["outcome"] == "too_short"
+    assert s["output_failures"] == {"lyapunov.png": "RuntimeError: made to fail by the test",
+                                    "scene.html": "FileNotFoundError: [Errno 2] No such file or directory: "
+                                                  "'package://robot/meshes/base.dae'"}
+    assert "rfc: warning: lyapunov.png was not written: RuntimeError: made to fail by the test" in cap.err
+    assert "rfc: warning: scene.html was not written: FileNotFoundError" in cap.err
+    assert "not written: lyapunov.png (RuntimeError: made to fail by the test)" in cap.out
+
+
+def test_the_python_api_warns_and_keeps_the_run_when_a_figure_fails(tmp_path, monkeypatch):
+    from rfc import plots
+    from rfc.experiments import paper_config, run
+    from rfc.results import OutputWarning
+
+    def broken(run):
+        raise ValueError("no")
+
+    monkeypatch.setattr(plots, "plot_paths", broken)
+    with pytest.warns(OutputWarning, match="paths.png was not written: ValueError: no"):
+        _, summary, folder = run(paper_config(), out=tmp_path / "r", duration=0.3, scene=False)
+    assert summary["output_failures"] == {"paths.png": "ValueError: no"}
+    assert json.loads((folder / "summary.json").read_text())["output_failures"] == summary["output_failures"]
+    assert (folder / "image.png").is_file() and not (folder / "paths.png").exists()

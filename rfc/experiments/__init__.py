@@ -108,20 +108,34 @@ def simulate(cfg, duration: float | None = None, progress: Callable | None = Non
 
 
 def save(folder: Path, result, summary: dict, figures: bool = True, scene: bool = True,
-         full_log: bool = False) -> None:
-    """Write one run's files into ``folder``: config, log (decimated float32 unless ``full_log``),
-    summary, figures, scene."""
-    from ..results import write_run
+         full_log: bool = False) -> dict:
+    """Write one run's files into ``folder``: config, log (decimated float32 unless ``full_log``)
+    and summary first, then the figures, then the scene (issue #17, item 2).
+
+    A figure or the scene that fails is skipped, named in a :class:`rfc.results.OutputWarning`
+    and recorded in ``summary["output_failures"]`` (file name -> reason; summary.json is
+    rewritten with it), so the run is never lost to its pictures. Returns that dict
+    (empty when everything was written).
+    """
+    from ..results import note_output_failures, write_run
 
     write_run(folder, result, summary, full_log=full_log)
+    failures: dict[str, str] = {}
     if figures:
         from ..plots import save_figures
 
-        save_figures(result, folder)
+        save_figures(result, folder, failures=failures)
     if scene:
-        from ..viz import save_scene
+        from ..plots import failure_text
 
-        save_scene(result, folder)
+        try:
+            from ..viz import save_scene
+
+            save_scene(result, folder)
+        except Exception as exc:  # noqa: BLE001 - named in the summary and a warning; the run is kept
+            failures["scene.html"] = failure_text(exc)
+    note_output_failures(folder, summary, failures)
+    return failures
 
 
 def run(cfg, out: str | Path | None = None, duration: float | None = None, overwrite: bool = False,
@@ -160,7 +174,7 @@ def run_comparison(cfg, out: str | Path | None = None, duration: float | None = 
     cfg = as_config(cfg)
     target = Path(out) if out is not None else new_run_dir("runs", cfg["name"])
     rf = RunFolder(target, overwrite=overwrite)
-    rows, results = {}, {}
+    rows, results, summaries = {}, {}, {}
     names = list(COMPARISONS) if names is None else list(names)
     with rf as tmp:
         for name in names:
@@ -174,12 +188,23 @@ def run_comparison(cfg, out: str | Path | None = None, duration: float | None = 
                  full_log=full_log)
             rows[name] = {"description": desc, **summary}
             results[name] = result
+            summaries[name] = summary
             if log is not None:
                 log(f"{name}: {desc}")
         if len(names) > 1:
             write_json(tmp / "comparison.json", rows)
             (tmp / "comparison.md").write_text(comparison_table(rows))
-            save_comparison(results, tmp / "comparison.png", title=f"{cfg['name']}: image error of each variant")
+            try:
+                save_comparison(results, tmp / "comparison.png", title=f"{cfg['name']}: image error of each variant")
+            except Exception as exc:  # noqa: BLE001 - named in the main run's summary; nothing is lost
+                from ..plots import failure_text
+                from ..results import note_output_failures
+
+                fail = {"comparison.png": failure_text(exc)}
+                main = summaries.get("regional_adaptive")
+                note_output_failures(tmp if main is not None else None, main if main is not None else {}, fail)
+                if main is not None:
+                    rows["regional_adaptive"]["output_failures"] = main["output_failures"]
     return rows, target
 
 
