@@ -265,8 +265,54 @@ def _bounds(pts: list, pad_frac: float = 0.05, min_pad: float = 1e-3, aspect: fl
     return lo, hi
 
 
+#: the largest PNG a figure may be (px at :data:`DPI`): wider figures are laid out smaller
+MAX_PX = (2000, 1400)
+#: a tip that leaves the motion plane by more than this (m) is drawn as the camera sees it
+OFF_PLANE_M = 1e-3
+
+
+def _via_camera(setup, pts: np.ndarray) -> np.ndarray:
+    """World points (N, 3) carried onto the motion plane along the true camera's rays: (N, 2) x, y (m).
+
+    A point on the plane stays where it is; a point above it moves to where the camera's
+    ray through it meets the plane, so a path drawn this way has the shape its image has
+    (the desired image circle carried onto the plane is then where the tracking tip is
+    drawn). Points behind the camera, or on its plane, are NaN.
+    """
+    pts = np.asarray(pts, float).reshape(-1, 3)
+    c = np.asarray(setup.camera.position, float)
+    n = np.asarray(setup.plane_normal, float)
+    n = n / np.linalg.norm(n)
+    d = pts - c
+    den = d @ n
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lam = float((np.asarray(setup.plane_point, float) - c) @ n) / den
+    out = c + lam[:, None] * d
+    out[~(np.isfinite(lam) & (lam > 0))] = np.nan
+    return out[:, :2]
+
+
+def _hull(xy: np.ndarray) -> np.ndarray:
+    """The convex hull of 2-D points, counter-clockwise (Andrew's monotone chain)."""
+    pts = sorted(map(tuple, xy[np.isfinite(xy).all(1)]))
+    if len(pts) < 3:
+        return np.array(pts).reshape(-1, 2)
+
+    def half(seq):
+        out = []
+        for p in seq:
+            while len(out) >= 2 and ((out[-1][0] - out[-2][0]) * (p[1] - out[-2][1])
+                                     - (out[-1][1] - out[-2][1]) * (p[0] - out[-2][0])) <= 0:
+                out.pop()
+            out.append(p)
+        return out
+
+    lower, upper = half(pts), half(reversed(pts))
+    return np.array(lower[:-1] + upper[:-1])
+
+
 def plot_paths(run) -> Figure:
-    """Tool-tip and flange paths in the motion plane (x, y in m, seen from above).
+    """Tool-tip and flange paths on the motion plane (x, y in m).
 
     Left: the whole scene; right: the working area enlarged (its extent is the
     dashed rectangle on the left). The tip's path is coloured by the ``mode``
@@ -274,10 +320,28 @@ def plot_paths(run) -> Figure:
     box of the flange (its constrained axes), the desired image circle carried onto
     the plane through the true camera, the start, and the robot (joint origins →
     flange → tip) at start and end.
+
+    A planar arm (the tip stays on the plane) is drawn seen from above. When the tip
+    leaves the plane by more than :data:`OFF_PLANE_M` (a 6- or 7-DoF arm), every point
+    is drawn as the true camera sees it (:func:`_via_camera`, issue #17 item 6): seen
+    from above, the desired circle carried onto the plane would lie away from where
+    the tip tracks it, since the tip is not on the plane. The PNG stays within
+    :data:`MAX_PX`.
     """
     r = _Run(run)
     s = r.setup
     notes = []
+    n_hat = np.asarray(s.plane_normal, float) / np.linalg.norm(s.plane_normal)
+    p0 = np.asarray(s.plane_point, float)
+    tip3 = np.asarray(r.log["r_t"], float).reshape(-1, 3) if r.n else np.zeros((0, 3))
+    with np.errstate(invalid="ignore"):
+        off = float(np.nanmax(np.abs((tip3 - p0) @ n_hat))) if r.n and np.isfinite(tip3).any() else 0.0
+    camera_view = off > OFF_PLANE_M
+
+    def flat(pts3):
+        pts3 = np.asarray(pts3, float).reshape(-1, 3)
+        return _via_camera(s, pts3) if camera_view else pts3[:, :2]
+
     # --- geometry first (it sets the figure's shape)
     try:
         fp = s.camera.footprint(s.plane_point, s.plane_normal)[:, :2]
@@ -285,7 +349,7 @@ def plot_paths(run) -> Figure:
         fp = None
         notes.append(f"FOV footprint not drawn ({type(exc).__name__})")
     box = s.box
-    c, h, mk = box.centre, box.half, box.mask > 0
+    c, h, mk = np.asarray(box.centre, float), np.asarray(box.half, float), box.mask > 0
     circ = []
     for x in _desired_circle(s, 120):
         try:
@@ -295,25 +359,37 @@ def plot_paths(run) -> Figure:
     circ = np.array(circ).reshape(-1, 2)
     robots = []
     if r.n:
-        tip = np.asarray(r.log["r_t"], float)[:, :2]
-        fl = np.asarray(r.log["r"], float)[:, :2]
+        tip = flat(tip3)
+        fl = flat(r.log["r"])
         q = np.asarray(r.log["q"], float)
         for k, (qq, col, lab) in enumerate(((q[0], "#aaaaaa", "robot at start"), (q[-1], "#333333", "robot at end"))):
             if (k == 0 or r.n > 1) and np.all(np.isfinite(qq)):
-                robots.append((_robot_points(s, qq)[:, :2], col, lab + " (joints, flange, tip)"))
+                robots.append((flat(_robot_points(s, qq)), col, lab + " (joints, flange, tip)"))
     else:
         tip = fl = np.zeros((0, 2))
-    boxpts = np.array([c[:2] - h[:2], c[:2] + h[:2]]) if (mk[0] and mk[1]) else np.zeros((0, 2))
+    box_outline = None
+    if mk[0] and mk[1]:
+        if camera_view:  # the cuboid's outline as the camera sees it (its z extent when constrained)
+            hz = h[2] if mk[2] else 0.0
+            corners = np.array([[c[0] + a * h[0], c[1] + b * h[1], c[2] + e * hz]
+                                for a in (-1, 1) for b in (-1, 1) for e in (-1, 1)])
+            box_outline = _hull(_via_camera(s, corners))
+        else:
+            box_outline = np.array([[c[0] - h[0], c[1] - h[1]], [c[0] + h[0], c[1] - h[1]],
+                                    [c[0] + h[0], c[1] + h[1]], [c[0] - h[0], c[1] + h[1]]])
+    boxpts = box_outline if box_outline is not None else np.zeros((0, 2))
     zoom_pts = [boxpts, circ, tip, fl]
     over = _bounds([*(p for p, _, _ in robots), fp if fp is not None else np.zeros((0, 2))] + zoom_pts)
     if over is None:
         over = (np.array([-0.5, -0.5]), np.array([0.5, 0.5]))
-    aspect = float(np.clip((over[1][0] - over[0][0]) / (over[1][1] - over[0][1]), 0.4, 2.5))
+    aspect = float(np.clip((over[1][0] - over[0][0]) / (over[1][1] - over[0][1]), 0.6, 1.6))
+    over = _bounds([np.array(over)], pad_frac=0.0, min_pad=0.0, aspect=aspect)
     zb = _bounds(zoom_pts, pad_frac=0.08, min_pad=2e-3, aspect=aspect)
-    # --- the figure: two panels of the overview's shape, legend on the right
-    ph = 3.9
+    # --- the figure: two panels of the overview's shape, legend on the right, within MAX_PX
+    legend_w = 3.0
+    ph = min(3.9, (MAX_PX[0] / DPI - 0.3 - legend_w) / (2 * aspect + 0.35))
     pw = ph * aspect
-    fig = _figure(2 * pw + 4.2, ph + 1.0)
+    fig = _figure(2 * pw + legend_w + 0.7, ph + 1.0)
     ax, axz = fig.subplots(1, 2)
     both = (ax, axz)
     handles: list = []
@@ -322,8 +398,8 @@ def plot_paths(run) -> Figure:
             a.add_patch(Polygon(fp, closed=True, fill=False, ec=style.FOV, lw=1.0))
         handles.append(Line2D([], [], color=style.FOV, lw=1.0, label="camera's field of view on the plane"))
     for a in both:
-        if mk[0] and mk[1]:
-            a.add_patch(Rectangle((c[0] - h[0], c[1] - h[1]), 2 * h[0], 2 * h[1], fill=False, ec=style.BOX, lw=1.2))
+        if box_outline is not None:
+            a.add_patch(Polygon(box_outline, closed=True, fill=False, ec=style.BOX, lw=1.2))
         elif mk[0]:
             for v in (c[0] - h[0], c[0] + h[0]):
                 a.axvline(v, color=style.BOX, lw=1.2)
@@ -345,9 +421,9 @@ def plot_paths(run) -> Figure:
             a.add_collection(lc)
         handles.append(Line2D([], [], color=style.FLANGE, lw=1.0, label="flange path"))
         handles += _mode_handles(codes)
-        for p, col, lab in robots:
+        for pts, col, lab in robots:
             for a in both:
-                a.plot(p[:, 0], p[:, 1], "-o", color=col, lw=1.0, ms=3.0, mfc="white", mew=0.8, zorder=2.5)
+                a.plot(pts[:, 0], pts[:, 1], "-o", color=col, lw=1.0, ms=3.0, mfc="white", mew=0.8, zorder=2.5)
             handles.append(Line2D([], [], color=col, lw=1.0, marker="o", ms=3.0, mfc="white", label=lab))
         for a in both:
             a.plot(*tip[0], marker="*", ms=10, color="k", mfc="#ffd700", mew=0.7, zorder=7, ls="none")
@@ -368,7 +444,12 @@ def plot_paths(run) -> Figure:
         a.grid(True, lw=0.3, alpha=0.5)
         a.set_title(title, fontsize=9)
     fig.legend(handles=handles, fontsize=7, loc="outside right upper", frameon=False)
-    fig.suptitle(f"Motion plane (z = {s.plane_point[2]:.3g} m), seen from above", fontsize=10)
+    if camera_view:
+        fig.suptitle(f"Motion plane (z = {s.plane_point[2]:.3g} m) as the true camera sees it: every point carried "
+                     f"onto the plane along the camera's ray\n(the tip leaves the plane by up to {100 * off:.3g} cm; "
+                     "seen from above, its path would not match the circle it tracks in the image)", fontsize=9)
+    else:
+        fig.suptitle(f"Motion plane (z = {s.plane_point[2]:.3g} m), seen from above", fontsize=10)
     note = "; ".join(t for t in (r.note, *notes) if t)
     if note:
         fig.text(0.01, 0.005, note, fontsize=7, color=_NOTE_COLOUR, ha="left", va="bottom")
@@ -477,49 +558,111 @@ def plot_image(run) -> Figure:
 # --------------------------------------------------------------------------- (c) error
 
 
+#: the start of the run is enlarged in error.png when what happens before the image term takes over
+#: (Cartesian feedback, entry into the view) lasts less than this fraction of the run
+ZOOM_FRACTION = 0.1
+
+
+def _zoom_span(r: _Run) -> tuple[float, float] | None:
+    """(t0, t1) of the start enlarged in error.png, or None when it is long enough to see.
+
+    Enlarged when the first constant-mode segment (the Cartesian approach from outside
+    the view, issue #17 item 6) lasts less than :data:`ZOOM_FRACTION` of the run; the
+    span reaches on to 1.2 times the first step where only the image term acts when that
+    is within the first half of the run, else to 2.5 times the first segment.
+    """
+    if r.n < 2:
+        return None
+    t0 = float(r.t[0])
+    change = np.flatnonzero(r.mode != r.mode[0])
+    if not change.size:
+        return None
+    key = float(r.t[change[0]])
+    if key - t0 >= ZOOM_FRACTION * (r.T - t0):
+        return None
+    vision = np.flatnonzero(r.mode == 2)
+    end = t0 + 2.5 * (key - t0)
+    if vision.size and t0 + 1.2 * (r.t[vision[0]] - t0) <= t0 + 0.5 * (r.T - t0):
+        end = max(end, t0 + 1.2 * float(r.t[vision[0]] - t0))
+    return t0, min(r.T, end)
+
+
 def plot_error(run) -> Figure:
-    """|x − x_d| (V, log scale, coloured by mode) and the weight w against time (s)."""
+    """|x − x_d| (V, log scale, coloured by mode) and the weight w against time (s).
+
+    When the Cartesian part of the run (before only the image term acts) is shorter
+    than :data:`ZOOM_FRACTION` of it, a left column shows the start enlarged
+    (:func:`_zoom_span`; the span is shaded on the right), so that segment can be
+    seen (issue #17, item 6). The legend is beside the axes, never on the data.
+    """
     r = _Run(run)
-    fig = _figure(6.6, 4.8)
-    ax, axw = fig.subplots(2, 1, sharex=True, height_ratios=[2.2, 1])
+    span = _zoom_span(r)
+    fig = _figure(8.8 if span else 7.6, 4.8)
+    if span:
+        gs = fig.add_gridspec(2, 2, height_ratios=[2.2, 1], width_ratios=[1, 2.3])
+        axs = fig.add_subplot(gs[0, 0])
+        ax = fig.add_subplot(gs[0, 1], sharey=axs)
+        axsw = fig.add_subplot(gs[1, 0], sharex=axs)
+        axw = fig.add_subplot(gs[1, 1], sharex=ax, sharey=axsw)
+        axs.tick_params(labelbottom=False)
+        ax.tick_params(labelbottom=False, labelleft=False)
+        axw.tick_params(labelleft=False)
+        panels = ((axs, axsw), (ax, axw))
+    else:
+        ax, axw = fig.subplots(2, 1, sharex=True, height_ratios=[2.2, 1])
+        axs = axsw = None
+        panels = ((ax, axw),)
+    title = "Image error (true image of the tip, also where not seen)"
     if r.n:
         x = np.asarray(r.log["x"], float)
         xd = np.asarray(r.log["x_d"], float)
         err = np.linalg.norm(x - xd, axis=1)
         pos = err[np.isfinite(err) & (err > 0)]
         e_plot = np.maximum(err, pos.min() if pos.size else 1e-12)
-        _shade_unseen(ax, r)
-        lc, codes = _mode_collection(np.column_stack([r.t, e_plot]), r.mode, lw=1.3)
-        ax.add_collection(lc)
+        for k, (a, aw) in enumerate(panels):
+            main = a is ax
+            _shade_unseen(a, r, label=main)
+            lc, codes = _mode_collection(np.column_stack([r.t, e_plot]), r.mode, lw=1.3)
+            a.add_collection(lc)
+            _time_markers(a, r, label=main)
+            _time_markers(aw, r, label=False)
+            _shade_unseen(aw, r, label=False)
+            aw.plot(r.t, r.log["w"], color="k", lw=1.1)
         ax.set_xlim(r.t[0], max(r.T, r.t[0] + 1e-3))
+        if span:
+            axs.set_xlim(*span)
+            for a in (ax, axw):
+                a.axvspan(*span, color=style.MODES[1][1], alpha=0.10, lw=0,
+                          label="enlarged on the left" if a is ax else None)
+            axs.set_title(f"the first {span[1] - span[0]:.2g} s enlarged", fontsize=8)
         if pos.size:
             ax.set_yscale("log")
             ax.set_ylim(pos.min() / 1.5, pos.max() * 1.5)
         else:
             ax.set_ylim(-1, 1)
-        _time_markers(ax, r)
-        _time_markers(axw, r, label=False)
         period = r.setup.trajectory.period
         if r.w_full is not None and r.T - period >= r.w_full:
             last = (r.t >= r.T - period) & np.isfinite(err)
             rms = float(np.sqrt(np.mean(err[last] ** 2)))
-            ax.text(0.99, 0.97, f"RMS over the last period ({period:.3g} s): {rms:.3g} V", transform=ax.transAxes,
-                    ha="right", va="top", fontsize=7.5, bbox=dict(fc="white", ec="none", alpha=0.85))
+            title += f"\nRMS over the last period ({period:.3g} s): {rms:.3g} V"
         h, _ = ax.get_legend_handles_labels()
-        ax.legend(handles=_mode_handles(codes) + h, fontsize=7, loc="upper right", bbox_to_anchor=(1.0, 0.9),
-                  frameon=True, framealpha=0.85)
-        _shade_unseen(axw, r, label=False)
-        axw.plot(r.t, r.log["w"], color="k", lw=1.1)
+        ax.legend(handles=_mode_handles(codes) + h, fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0),
+                  frameon=False)
     else:
         _empty(ax, "no logged samples")
-    ax.set_ylabel(r"$|x - x_d|$ (V)")
-    ax.set_title("Image error (true image of the tip, also where not seen)", fontsize=10)
-    axw.set_ylabel("weight $w$")
+    (axs or ax).set_ylabel(r"$|x - x_d|$ (V)")
+    fig.suptitle(title, fontsize=10)
+    (axsw or axw).set_ylabel("weight $w$")
     axw.set_ylim(-0.05, 1.08)
-    axw.set_xlabel("time (s)")
-    for a in (ax, axw):
-        a.grid(True, lw=0.3, alpha=0.5)
-    _add_note(fig, r)
+    for a in (axsw, axw):
+        if a is not None:
+            a.set_xlabel("time (s)")
+    for a in (ax, axw, axs, axsw):
+        if a is not None:
+            a.grid(True, lw=0.3, alpha=0.5)
+    if r.note:
+        fig.text(0.01, 0.005, r.note, fontsize=7, color=_NOTE_COLOUR, ha="left", va="bottom")
+        fig.get_layout_engine().set(rect=(0, 0.04, 1, 0.96))
     return fig
 
 
@@ -557,7 +700,7 @@ def plot_depth(run) -> Figure:
     """Depth estimate Ẑ vs the true depth Z (m), and the tool length |p̂| (mm) vs true and nominal."""
     r = _Run(run)
     s = r.setup
-    fig = _figure(6.6, 5.0)
+    fig = _figure(8.6, 5.0)
     axz, axp = fig.subplots(2, 1, sharex=True)
     true_len = float(np.linalg.norm(s.truth.tool_offset))
     nom_len = float(np.linalg.norm(s.cfg["tool"]["nominal_offset"]))
@@ -569,9 +712,8 @@ def plot_depth(run) -> Figure:
         if np.isfinite(Zh).any():
             axz.plot(r.t, Zh, color="#1f77b4", lw=2.2, alpha=0.8, label=r"estimate $\hat Z$ (while seen)")
             fin = Zh[np.isfinite(Zh)]
-            axz.text(0.99, 0.5, f"$\\hat Z$: {fin[0]:.4f} → {fin[-1]:.4f} m;  $Z$ at the end: {Z[-1]:.4f} m",
-                     transform=axz.transAxes, ha="right", va="center", fontsize=7.5,
-                     bbox=dict(fc="white", ec="none", alpha=0.85))
+            axz.text(1.02, 0.0, f"$\\hat Z$: {fin[0]:.4f} → {fin[-1]:.4f} m\n$Z$ at the end: {Z[-1]:.4f} m",
+                     transform=axz.transAxes, ha="left", va="bottom", fontsize=7)  # beside the data, not on it
         else:
             axz.text(0.5, 0.5, r"never seen: $\hat Z$ was never used or adapted", transform=axz.transAxes,
                      ha="center", va="center", fontsize=8.5, color=_NOTE_COLOUR)
@@ -585,9 +727,8 @@ def plot_depth(run) -> Figure:
         axp.plot(tt, 1e3 * L, color="#1f77b4", lw=2.2, alpha=0.8, label=r"estimate $|\hat p|$ (least-squares fit)")
         if np.isfinite(L).any():
             fin = L[np.isfinite(L)]
-            axp.text(0.99, 0.5, f"$|\\hat p|$: {1e3 * fin[0]:.3f} → {1e3 * fin[-1]:.3f} mm",
-                     transform=axp.transAxes, ha="right", va="center", fontsize=7.5,
-                     bbox=dict(fc="white", ec="none", alpha=0.85))
+            axp.text(1.02, 0.0, f"$|\\hat p|$: {1e3 * fin[0]:.3f} → {1e3 * fin[-1]:.3f} mm",
+                     transform=axp.transAxes, ha="left", va="bottom", fontsize=7)
         _time_markers(axp, r, label=False)
     else:
         _empty(axz, "no logged samples")
@@ -605,7 +746,7 @@ def plot_depth(run) -> Figure:
     for a in (axz, axp):
         a.grid(True, lw=0.3, alpha=0.5)
         if a.get_legend_handles_labels()[0]:
-            a.legend(fontsize=7, loc="center left", frameon=True, framealpha=0.85)
+            a.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     _add_note(fig, r)
     return fig
 
@@ -628,9 +769,12 @@ def plot_lyapunov(run) -> Figure:
             if not np.isfinite(y).any():
                 continue
             lab, col = _TERM_STYLE[key]
-            ax.plot(r.t, y, color=col, lw=1.8 if key.startswith("theta") else 1.1, label=lab)
+            # the terms are wide and translucent, V a thin black line on top of them: where one term
+            # is nearly all of V (θ_z's often is), both stay visible (issue #17, item 6)
+            ax.plot(r.t, y, color=col, lw=3.2 if key.startswith("theta") else 2.2, alpha=0.6, label=lab,
+                    solid_capstyle="butt", zorder=3)
         Vp = np.where(V > 0, V, np.nan)
-        ax.plot(r.t, Vp, color="k", lw=0.9, label="$V$ (sum)", zorder=5)
+        ax.plot(r.t, Vp, color="k", lw=1.0, label="$V$ (sum, drawn on top)", zorder=10)
         if np.isfinite(Vp).any():
             ax.set_yscale("log")
             positive = terms[terms > 0]
@@ -879,24 +1023,40 @@ def _save_fig(fig: Figure, path: Path, dpi: int = DPI) -> None:
     _atomic(path, lambda tmp: fig.savefig(tmp, format="png", dpi=dpi, bbox_inches="tight", pad_inches=0.05))
 
 
-def save_figures(run, folder) -> list[Path]:
+def save_figures(run, folder, failures: dict | None = None) -> list[Path]:
     """Write paths.png, image.png, error.png, depth.png, lyapunov.png, camera_view.png and
-    camera_view.gif into ``folder`` (created if needed); returns their paths.
+    camera_view.gif into ``folder`` (created if needed); returns the paths written.
 
     Each file is written under a temporary name in ``folder`` and renamed into place.
+    With ``failures`` (a dict), a figure that raises is skipped and recorded there as
+    ``name -> "ExceptionType: message"``, and the others are still written (issue #17,
+    item 2: a figure failing after a run never loses the run); without it the first
+    failure is raised.
     """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     out = []
-    for name, func in FIGURES.items():
+    jobs = [(name, lambda p, f=func: _save_fig(globals()[f](run), p)) for name, func in FIGURES.items()]
+    jobs.append(("camera_view.png", lambda p: _save_fig(camera_frame(run), p)))
+    jobs.append(("camera_view.gif", lambda p: camera_gif(run, p)))
+    for name, job in jobs:
         p = folder / name
-        _save_fig(globals()[func](run), p)
+        try:
+            job(p)
+        except Exception as exc:  # noqa: BLE001 - recorded and named; the run is kept
+            if failures is None:
+                raise
+            failures[name] = failure_text(exc)
+            continue
         out.append(p)
-    p = folder / "camera_view.png"
-    _save_fig(camera_frame(run), p)
-    out.append(p)
-    out.append(camera_gif(run, folder / "camera_view.gif"))
     return out
+
+
+def failure_text(exc: BaseException) -> str:
+    """One line naming an exception: its type and its message (first line, at most 300 characters)."""
+    msg = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+    msg = msg if len(msg) <= 300 else msg[:297] + "..."
+    return f"{type(exc).__name__}: {msg}" if msg else type(exc).__name__
 
 
 # --------------------------------------------------------------------------- comparison overlay
@@ -912,7 +1072,7 @@ def plot_comparison(runs: dict, title: str = "") -> Figure:
     gives each variant's RMS error over the last period of the trajectory when it
     was tracking by then.
     """
-    fig = _figure(6.6, 3.8)
+    fig = _figure(7.0, 4.4)
     ax = fig.subplots()
     lo, hi = np.inf, 0.0
     for k, (name, run) in enumerate(runs.items()):
@@ -940,7 +1100,7 @@ def plot_comparison(runs: dict, title: str = "") -> Figure:
     ax.set_ylabel(r"$|x - x_d|$ (V)")
     ax.set_title(title or "Image error of each variant, same start", fontsize=10)
     ax.grid(True, lw=0.3, alpha=0.5)
-    ax.legend(fontsize=7, loc="upper right", framealpha=0.9)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(0.0, -0.16), ncol=2, frameon=False)  # below the data
     return fig
 
 
