@@ -232,11 +232,11 @@ def _simulate_and_write(cfg: dict, args, target: Path):
         rows, folder = run_comparison(cfg, out=target, duration=args.duration, overwrite=args.overwrite,
                                       progress=lambda name: Progress(name, args.quiet), scene=not args.no_scene,
                                       log=None if args.quiet else (lambda m: print(f"[rfc] {m}", file=sys.stderr)),
-                                      full_log=args.full_log)
+                                      full_log=args.full_log, quiet=args.quiet)
         return rows, rows["regional_adaptive"], folder
     _, summary, folder = run(cfg, out=target, duration=args.duration, overwrite=args.overwrite,
                              progress=Progress(cfg["name"], args.quiet), scene=not args.no_scene,
-                             full_log=args.full_log)
+                             full_log=args.full_log, quiet=args.quiet)
     return None, summary, folder
 
 

@@ -18,7 +18,7 @@ from .adaptation import DeadZone, GainScales, Projection, gain_scales
 from .camera import CameraSensor, PinholeCamera
 from .design import resolve, seek_positions
 from .controller import Gains, RegionalController
-from .errors import ConfigError
+from .errors import ConfigError, FrameNotFoundError
 from .regions import CartesianBox, ImageRegions
 from .regressors import KinematicRegressors
 from .robot import RobotModel
@@ -85,7 +85,20 @@ def resolve_urdf(name: str, config_source: str = "") -> Path:
 
 
 def known_arm(cfg: dict) -> RobotModel:
-    """The controller's model of the arm up to its flange (``[robot]``)."""
+    """The controller's model of the arm up to its flange (``[robot]``).
+
+    A flange or a joint to lock that the model lacks is a :class:`ConfigError` naming
+    ``robot.flange`` or ``robot.lock_joints`` (issue #17, item 7)."""
+    try:
+        return _known_arm(cfg)
+    except FrameNotFoundError as exc:
+        lock = str(exc).startswith("joint to lock")
+        what = "a joint of the model to lock" if lock else "a frame of the model (the flange the tool is held by)"
+        raise ConfigError("robot.lock_joints" if lock else "robot.flange", exc.name,
+                          f"{what}: {str(exc).split('; ', 1)[-1]}") from None
+
+
+def _known_arm(cfg: dict) -> RobotModel:
     rc = cfg["robot"]
     if rc["urdf"]:
         path = resolve_urdf(rc["urdf"], cfg.get("_source", ""))

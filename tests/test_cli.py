@@ -196,3 +196,48 @@ def test_the_python_api_warns_and_keeps_the_run_when_a_figure_fails(tmp_path, mo
     assert summary["output_failures"] == {"paths.png": "ValueError: no"}
     assert json.loads((folder / "summary.json").read_text())["output_failures"] == summary["output_failures"]
     assert (folder / "image.png").is_file() and not (folder / "paths.png").exists()
+
+
+def test_the_first_compile_is_announced_unless_quiet(monkeypatch, capsys):
+    """Issue #17, item 7: a cold numba cache makes the first run silent for about 30 s; the notice
+    is printed before the first kernel call when rfc.experiments.cold_kernels finds kernels to compile."""
+    from rfc import experiments
+    from rfc.experiments import COMPILE_NOTICE, paper_config, simulate
+
+    monkeypatch.setattr(experiments, "cold_kernels", lambda: ["rfc.simulation._euler"])
+    simulate(paper_config(), duration=0.01)
+    assert COMPILE_NOTICE in capsys.readouterr().err
+    simulate(paper_config(), duration=0.01, quiet=True)
+    assert COMPILE_NOTICE not in capsys.readouterr().err
+    monkeypatch.setattr(experiments, "cold_kernels", lambda: [])
+    simulate(paper_config(), duration=0.01)
+    assert COMPILE_NOTICE not in capsys.readouterr().err
+
+
+def test_cold_kernels_reads_numbas_own_cache(tmp_path):
+    """In this process the kernels are compiled (none is cold); a process whose numba cache folder
+    is empty finds the simulation's kernels cold (numba's index loader, nothing compiled)."""
+    from rfc.experiments import cold_kernels, paper_config, simulate
+
+    simulate(paper_config(), duration=0.01)
+    assert cold_kernels() == []
+    env = {**__import__("os").environ, "NUMBA_CACHE_DIR": str(tmp_path / "empty"), "PYTHONPATH": str(ROOT)}
+    out = subprocess.run([sys.executable, "-c", "from rfc.experiments import cold_kernels; print(cold_kernels())"],
+                         capture_output=True, text=True, env=env, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert "rfc.simulation._euler" in out.stdout and "rfc.simulation._sense_and_pre" in out.stdout
+
+
+@pytest.mark.parametrize("extra, key, value", [
+    ('flange = "flang"', "robot.flange", "flang"),
+    ('lock_joints = ["joint9"]', "robot.lock_joints", "joint9"),
+])
+def test_a_frame_or_joint_the_model_lacks_names_its_config_key(tmp_path, capsys, extra, key, value):
+    """Issue #17, item 7: the message names the key, the value and what the model has; exit 2."""
+    text = short_config(tmp_path).read_text().replace('flange = "flange"\n', extra + "\n", 1)
+    p = tmp_path / "bad.toml"
+    p.write_text(text)
+    assert cli.main(["check", str(p)]) == cli.EXIT_BAD_INPUT
+    err = capsys.readouterr().err
+    assert f"config key '{key}' = '{value}' is not allowed" in err and "the model has: " in err
+    assert "joint2" in err  # one of the SCARA's names, listed

@@ -225,7 +225,7 @@ def test_run_one_is_a_flat_row_of_the_summary_and_records_what_raises():
     bad = with_changes(cfg, {"robot": {"flange": "no_such_frame"}})
     row = sweep.run_one(bad)
     assert row["status"] == "failed" and row["outcome"] == "failed"
-    assert row["error_type"] == "FrameNotFoundError" and "no_such_frame" in row["error"]
+    assert row["error_type"] == "ConfigError" and "'robot.flange' = 'no_such_frame'" in row["error"]
     assert "Traceback" in row["traceback"]
 
 
@@ -259,7 +259,7 @@ def test_a_sweep_survives_a_run_that_raises_and_records_its_error(tmp_path, caps
     assert df["index"].tolist() == [0, 1, 2, 3]
     ok, failed = df[df["status"] == "ok"], df[df["status"] == "failed"]
     assert set(ok["robot.flange"]) == {"flange"} and set(failed["robot.flange"]) == {"no_such_frame"}
-    assert all("no_such_frame" in e and "FrameNotFoundError" in e for e in failed["error"])
+    assert all("'robot.flange' = 'no_such_frame'" in e and "ConfigError" in e for e in failed["error"])
     assert ok["steps"].tolist() == [1000, 1000] and failed["steps"].isna().all()
     for key in failed["key"]:  # a failed run's kept "log": its config and the error
         assert "no_such_frame" in (out / "logs" / key / "error.txt").read_text()

@@ -80,8 +80,55 @@ def as_config(cfg) -> dict:
     return _config.loads(cfg)
 
 
-def simulate(cfg, duration: float | None = None, progress: Callable | None = None):
+#: what :func:`simulate` prints (stderr) before its first kernel call when numba's cache is cold
+COMPILE_NOTICE = ("[rfc] compiling the control kernels, first run only (numba caches them; about 30 s, "
+                  "then runs start at once)")
+
+
+#: the modules whose kernels a run calls first: rfc.simulation's step kernels, whose compilation
+#: takes in the controller's, the regions' and the camera's (numba compiles what they call with them)
+KERNEL_MODULES = ("rfc.simulation",)
+
+
+def cold_kernels() -> list[str]:
+    """The names of the simulation's compiled kernels (numba, ``cache=True``) that the next run
+    must compile first.
+
+    A kernel of :data:`KERNEL_MODULES` is cold when this process has not compiled it yet and
+    numba's own cache index for it (``__pycache__/*.nbi`` or ``$NUMBA_CACHE_DIR``, read with
+    numba's loader, which also checks that the source is unchanged) holds no compiled
+    version. Empty when they are cached. Issue #17, item 7: the first run is otherwise
+    silent for about 30 s.
+    """
+    import importlib
+
+    try:
+        from numba.core.registry import CPUDispatcher
+    except ImportError:  # pragma: no cover - numba is a dependency
+        return []
+    cold = []
+    for mname in KERNEL_MODULES:
+        mod = importlib.import_module(mname)
+        for attr, obj in sorted(vars(mod).items()):
+            if not isinstance(obj, CPUDispatcher) or getattr(obj, "__module__", mname) != mname:
+                continue
+            if obj.signatures:  # compiled or loaded in this process already
+                continue
+            try:
+                cached = obj._cache._cache_file._load_index()
+            except Exception:  # noqa: BLE001 - an unreadable cache is a cold one
+                cached = {}
+            if not cached:
+                cold.append(f"{mname}.{attr}")
+    return cold
+
+
+def simulate(cfg, duration: float | None = None, progress: Callable | None = None, quiet: bool = False):
     """Pre-flight, build and run an experiment; returns ``(result, summary)``. Nothing is written.
+
+    Unless ``quiet``, :data:`COMPILE_NOTICE` is printed on stderr first when
+    :func:`cold_kernels` finds kernels to compile (the first run after an install or a
+    change of the code).
 
     The pre-flight (:func:`rfc.preflight.check`) runs first: an infeasible design raises
     :class:`rfc.errors.InfeasibleError` before anything is simulated; its warnings go
@@ -96,7 +143,12 @@ def simulate(cfg, duration: float | None = None, progress: Callable | None = Non
     from ..setup import build
     from ..simulation import simulate as _simulate
 
-    report = check(as_config(cfg))  # the pre-flight: InfeasibleError before anything is simulated
+    cfg = as_config(cfg)
+    if not quiet and cold_kernels():
+        import sys
+
+        print(COMPILE_NOTICE, file=sys.stderr, flush=True)
+    report = check(cfg)  # the pre-flight: InfeasibleError before anything is simulated
     report.raise_if_infeasible()
     setup = build(report.cfg)
     setup.preflight = report.summary()
@@ -139,7 +191,8 @@ def save(folder: Path, result, summary: dict, figures: bool = True, scene: bool 
 
 
 def run(cfg, out: str | Path | None = None, duration: float | None = None, overwrite: bool = False,
-        progress: Callable | None = None, figures: bool = True, scene: bool = True, full_log: bool = False):
+        progress: Callable | None = None, figures: bool = True, scene: bool = True, full_log: bool = False,
+        quiet: bool = False):
     """Run an experiment and write its folder; returns ``(result, summary, folder)``.
 
     ``out`` is the run's folder (default ``runs/NAME-YYYYmmdd-HHMMSS``); an existing
@@ -151,7 +204,7 @@ def run(cfg, out: str | Path | None = None, duration: float | None = None, overw
     cfg = as_config(cfg)
     target = Path(out) if out is not None else new_run_dir("runs", cfg["name"])
     rf = RunFolder(target, overwrite=overwrite)  # refuse before spending the time
-    result, summary = simulate(cfg, duration=duration, progress=progress)
+    result, summary = simulate(cfg, duration=duration, progress=progress, quiet=quiet)
     with rf as tmp:
         save(tmp, result, summary, figures=figures, scene=scene, full_log=full_log)
     return result, summary, target
@@ -159,7 +212,7 @@ def run(cfg, out: str | Path | None = None, duration: float | None = None, overw
 
 def run_comparison(cfg, out: str | Path | None = None, duration: float | None = None, overwrite: bool = False,
                    progress: Callable | None = None, scene: bool = True, names=None, log=None,
-                   full_log: bool = False):
+                   full_log: bool = False, quiet: bool = False):
     """Run ``cfg`` and the variants of :data:`COMPARISONS` from the same start; write one folder.
 
     The full method's run goes to the folder itself, each variant to
@@ -182,7 +235,8 @@ def run_comparison(cfg, out: str | Path | None = None, duration: float | None = 
             c = with_changes(cfg, changes)
             if name != "regional_adaptive":
                 c["name"] = f"{cfg['name']}-{name}"
-            result, summary = simulate(c, duration=duration, progress=progress(name) if progress else None)
+            result, summary = simulate(c, duration=duration, progress=progress(name) if progress else None,
+                                       quiet=quiet)
             folder = tmp if name == "regional_adaptive" else tmp / "compare" / name
             save(folder, result, summary, figures=True, scene=(name == "regional_adaptive") and scene,
                  full_log=full_log)
