@@ -44,7 +44,7 @@ def _wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
 
 
 def success_map(table, spec, path: Path) -> Path:
-    fig, ax = plt.subplots(figsize=(6.4, 5.2), dpi=150)
+    fig, ax = plt.subplots(figsize=(8.4, 5.2), dpi=150)
     try:
         from .setup import build
 
@@ -77,9 +77,9 @@ def success_map(table, spec, path: Path) -> Path:
     if n_failed:
         title += f"\n{n_failed} failed runs have no start position and are not drawn"
     ax.set_title(title, fontsize=10)
-    ax.legend(fontsize=7, loc="best", framealpha=0.9)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0), frameon=False)  # beside the map
     fig.tight_layout()
-    fig.savefig(path)
+    fig.savefig(path, bbox_inches="tight", pad_inches=0.05)
     plt.close(fig)
     return path
 
@@ -133,9 +133,11 @@ def success_by_axis(table, spec, path: Path) -> Path:
         else:
             ax.bar(xs, rate, width=width, color="#1b9e77", alpha=0.8, yerr=[lo, hi], capsize=3,
                    error_kw={"lw": 0.8})
-        for xi, ri, ni in zip(xs, rate, ns):
-            ax.annotate(f"n={ni}", (xi, ri), textcoords="offset points", xytext=(0, 4), ha="center", fontsize=6)
-        ax.set_ylim(-0.02, 1.12)
+        for xi, ni in zip(xs, ns):  # along the top, clear of the bars and their intervals
+            ax.annotate(f"n={ni}", (xi, 1.0), xycoords=("data", "axes fraction"), textcoords="offset points",
+                        xytext=(0, -9), ha="center", fontsize=6, color="#444444")
+        ax.set_ylim(-0.02, 1.2)
+        ax.set_yticks(np.linspace(0.0, 1.0, 6))
         ax.set_xlabel(key, fontsize=8)
         ax.set_ylabel(f"P({label})", fontsize=8)
         ax.tick_params(labelsize=7)
