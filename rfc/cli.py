@@ -14,9 +14,11 @@ Exit codes:
   period of the trajectory) and its folder is written;
 * 1: the run did not succeed (outcome ``diverged`` or ``stopped``); its folder is
   still written, complete, with the log up to the stop, and the summary says why;
-* 3: the run ran to its end without tracking (outcome ``never_entered``, ``stalled``
-  or ``left_view``; a run too short to track a whole period is ``stalled``, and the
-  sentence says so); its folder is written;
+* 3: the run ran to its end without tracking (outcome ``never_entered``, ``too_short``
+  (less than one whole period tracked: the sentence gives the RMS so far), ``stalled``
+  or ``left_view``); its folder is written; a figure or the scene that fails after the
+  run is named in a warning and in ``summary.json`` (``output_failures``), and the exit
+  code stays the run's;
 * 4: the pre-flight found the design infeasible (``rfc check``, and before every
   run): the message gives the conflicting numbers and one change that fixes it;
   nothing was simulated or written;
@@ -347,7 +349,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="rfc", description="Adaptive regional feedback control (Li & Cheah) on Pinocchio",
         epilog="exit codes: 0 the run tracked; 1 it diverged or a guard stopped it; 3 it ran to its end "
-               "without tracking (never entered, stalled, left the view); the folder is written in all three; "
+               "without tracking (never entered, too short, stalled, left the view); the folder is written in all three; "
                "2 bad input (nothing simulated or written); 4 the pre-flight found the design infeasible (nothing "
                "simulated); 130 Ctrl-C; 143 SIGTERM (the partial folder is "
                "removed)")
