@@ -72,7 +72,7 @@ def classify(result, summary: dict) -> tuple[str, float | None, str]:
             seek = (f"; the seek visited all {sk['positions']} flange positions the declared bounds allow "
                     f"({sk['path_m']:.3g} m of box travel, exhausted at {sk['exhausted_s']:.3g} s), so the truth "
                     "lies outside the [uncertainty] bounds or the start is too far")
-        elif sk.get("state") in ("settling", "moving"):
+        elif sk.get("state") in ("settling", "moving") and sk.get("positions"):  # a tour of 0 positions is no seek
             seek = (f"; the seek was still under way at the end ({sk['visited']} of {sk['positions']} positions "
                     "visited): a longer run may find the tip")
         else:

@@ -23,6 +23,10 @@ EXIT = {"tracked": 0, "never_entered": 3, "too_short": 3, "left_view": 3, "stall
      5.0, "det B"),
     ("left_view", {"start": {"q": IN_VIEW, "qd": [-1.5, 0.0]}, "gains": {"alpha_r": 0.0}}, 3.0, "last seen at"),
     ("too_short", {}, 1.0, "before one whole period (15.7 s) of tracking"),
+    # a fast circle from in view, a camera rolled 20° and no adaptation: a whole period tracked, 0.03 V off
+    ("stalled", {"start": {"q": IN_VIEW}, "cartesian": {"fade_s": 0.1}, "trajectory": {"omega": 2.0},
+                 "camera": {"true": {"roll_deg": 20.0}}, "gains": {"L_d": 0.0, "L_k": 0.0, "L_z": 0.0}}, 7.0,
+     "only the image term acts, and it holds the tip off its target. RMS error over the last period 0.03"),
 ])
 def test_each_outcome_from_a_config_made_to_produce_it(name, changes, duration, words):
     _, s = simulate(with_changes(paper_config(), changes), duration=duration)
@@ -81,7 +85,8 @@ success = ["tracked", "too_short"]
 "cartesian.fade_s" = 0.1
 """
 EXPECTED = {  # (start.q[0], start.qd[0]) -> (outcome, words in the reason)
-    (-0.95, 0.0): ("never_entered", r"the camera never saw the tip in 7 s \(it started 0.106 m outside the view\)"),
+    (-0.95, 0.0): ("never_entered", r"the camera never saw the tip in 7 s \(it started 0.106 m outside the view\); "
+                                    r"at the end the flange is outside its Cartesian box, still on its way or held back$"),
     (-0.95, -1.5): ("never_entered", r"the camera never saw the tip in 7 s"),
     (-0.95, -5.0): ("never_entered", r"the camera never saw the tip in 7 s"),
     (-0.6, 0.0): ("tracked", r"RMS image error 0\.00[0-9]+ V over the last period \(≤ 0.01 V\)"),
