@@ -669,7 +669,7 @@ def plot_error(run) -> Figure:
 # --------------------------------------------------------------------------- (d) depth and tool
 
 
-def _tool_lengths(r: _Run, samples: int = 150) -> tuple[np.ndarray, np.ndarray]:
+def _tool_lengths(r: _Run, samples: int = 100) -> tuple[np.ndarray, np.ndarray]:
     """Times (s) and |p̂| (m) of the tool estimate on ``samples`` decimated steps."""
     from .regressors import estimate_tool
 

@@ -126,7 +126,7 @@ def test_the_checker_finds_a_legend_on_a_line_and_none_beside_it():
 
 @pytest.fixture(scope="module", params=EXAMPLES)
 def example_run(request):
-    res, summary = simulate(EXPERIMENTS / f"{request.param}.toml", duration=DURATION)
+    res, summary = simulate(EXPERIMENTS / f"{request.param}.toml", duration=DURATION, quiet=True)
     return request.param, res
 
 
