@@ -383,8 +383,10 @@ def plot_paths(run) -> Figure:
     if over is None:
         over = (np.array([-0.5, -0.5]), np.array([0.5, 0.5]))
     aspect = float(np.clip((over[1][0] - over[0][0]) / (over[1][1] - over[0][1]), 0.6, 1.6))
-    over = _bounds([np.array(over)], pad_frac=0.0, min_pad=0.0, aspect=aspect)
     zb = _bounds(zoom_pts, pad_frac=0.08, min_pad=2e-3, aspect=aspect)
+    # the overview holds the enlarged area's dashed outline too, at the panels' shared aspect
+    over = _bounds([np.array(over)] + ([np.array(zb)] if zb is not None else []), pad_frac=0.02, min_pad=0.0,
+                   aspect=aspect)
     # --- the figure: two panels of the overview's shape, legend on the right, within MAX_PX
     legend_w = 3.0
     ph = min(3.9, (MAX_PX[0] / DPI - 0.3 - legend_w) / (2 * aspect + 0.35))
