@@ -179,3 +179,28 @@ def test_the_comparison_figure_keeps_its_legend_off_every_line():
     assert legend_overlaps(fig) == []
     w, h = _png_size(fig)
     assert w <= plots.MAX_PX[0] and h <= plots.MAX_PX[1]
+
+
+@pytest.mark.parametrize("duration, zoom", [(8.0, True), (2.0, False)])
+def test_error_enlarges_the_cartesian_start_only_when_it_is_short(duration, zoom):
+    """The paper's tip is in the Cartesian-only mode until 0.64 s: 8 % of an 8 s run (enlarged on the
+    left, up to past the entry into the view), 32 % of a 2 s run (not enlarged)."""
+    res, s = simulate(paper_config(), duration=duration, quiet=True)
+    fig = plots.plot_error(res)
+    assert len(fig.axes) == (4 if zoom else 2)
+    if zoom:
+        t0, t1 = fig.axes[0].get_xlim()
+        assert t0 == pytest.approx(0.0) and s["entered_view_s"] < t1 < 0.5 * duration
+        assert fig.axes[1].get_xlim()[1] == pytest.approx(duration, abs=1e-3)
+        first = plots._mode_runs(plots._Run(res).mode, np.ones(len(res.log["t"]), bool))[0]
+        assert first[2] == 1  # the first segment is the Cartesian-only one
+
+
+def test_lyapunov_draws_v_above_every_term():
+    res, _ = simulate(paper_config(), duration=1.0, quiet=True)
+    ax = plots.plot_lyapunov(res).axes[0]
+    v = [ln for ln in ax.lines if ln.get_label().startswith("$V$")]
+    terms = [ln for ln in ax.lines if ln.get_label().startswith("$") and ln not in v]
+    assert len(v) == 1 and terms
+    assert all(v[0].get_zorder() > t.get_zorder() for t in terms)
+    assert all(t.get_linewidth() > v[0].get_linewidth() and t.get_alpha() < 1 for t in terms)
