@@ -18,8 +18,8 @@ Every run ends with one of
   reached 1 in more than a period in view: the run stopped moving onto the trajectory
   (the sentence says where the tip is, which terms act, and since when it sits there).
 
-The order above is the order of the tests: an error first, then never seen, tracked,
-out of view at the end, too short, stalled.
+:func:`classify` tests them in this order: an error (diverged, stopped), never seen,
+tracked, out of view at the end, too short, stalled.
 
 :func:`classify` reads only the log and the summary numbers; it is called by
 :func:`rfc.results.summarize`.
