@@ -7,7 +7,7 @@ import copy
 import pytest
 
 from rfc import config, preflight
-from rfc.errors import FrameNotFoundError
+from rfc.errors import ConfigError
 from rfc.experiments import shipped, simulate
 from rfc.robot import EXAMPLE_ROBOTS, example_robot_data_dir
 from rfc.setup import known_arm
@@ -38,7 +38,7 @@ def test_lock_joints_locks_the_fingers(panda):
     cfg["robot"]["lock_joints"] = ["panda_finger_joint1"]
     assert known_arm(cfg).nq == 8
     cfg["robot"]["lock_joints"] = ["panda_thumb"]
-    with pytest.raises(FrameNotFoundError, match="panda_finger_joint2"):  # the message lists the joints
+    with pytest.raises(ConfigError, match="'robot.lock_joints' = 'panda_thumb'.*panda_finger_joint2"):  # key, joints
         known_arm(cfg)
 
 
