@@ -86,7 +86,8 @@ def resolve_urdf(name: str, config_source: str = "") -> Path:
 
 
 def known_arm(cfg: dict) -> RobotModel:
-    """The controller's model of the arm up to its flange (``[robot]``)."""
+    """The controller's model of the arm up to its flange (``[robot]``); a flange or a joint to lock
+    that the model lacks is a :class:`ConfigError` naming ``robot.flange`` or ``robot.lock_joints``."""
     rc = cfg["robot"]
     try:
         if rc["urdf"]:

@@ -238,7 +238,7 @@ def test_run_one_is_a_flat_row_of_the_summary_and_records_what_raises():
     cfg = with_changes(paper_config(), {"sim": {"duration": 1.0}, "start": {"q": [-0.6, 1.85]}})
     row = sweep.run_one(cfg)
     assert row["key"] == sweep.run_key(cfg) and row["status"] == "ok" and row["error"] is None
-    assert row["outcome"] == "stalled" and row["entered_view_s"] == 0.0  # starts in view; 1 s is too short
+    assert row["outcome"] == "too_short" and row["entered_view_s"] == 0.0  # starts in view; 1 s is too short
     assert row["preconditions.P0"] in (True, False) and "time_in_mode_s.both" in row
     assert json.loads(row["peak_torque_fraction_per_joint"])  # lists travel as JSON text
     assert not any(isinstance(v, (dict, list)) for v in row.values())
@@ -249,7 +249,7 @@ def test_run_one_is_a_flat_row_of_the_summary_and_records_what_raises():
     bad = with_changes(cfg, {"robot": {"flange": "no_such_frame"}})
     row = sweep.run_one(bad)
     assert row["status"] == "failed" and row["outcome"] == "failed"
-    assert row["error_type"] == "FrameNotFoundError" and "no_such_frame" in row["error"]
+    assert row["error_type"] == "ConfigError" and "'robot.flange' = 'no_such_frame'" in row["error"]
     assert "Traceback" in row["traceback"]
 
 
@@ -283,7 +283,7 @@ def test_a_sweep_survives_a_run_that_raises_and_records_its_error(tmp_path, caps
     assert df["index"].tolist() == [0, 1, 2, 3]
     ok, failed = df[df["status"] == "ok"], df[df["status"] == "failed"]
     assert set(ok["robot.flange"]) == {"flange"} and set(failed["robot.flange"]) == {"no_such_frame"}
-    assert all("no_such_frame" in e and "FrameNotFoundError" in e for e in failed["error"])
+    assert all("'robot.flange' = 'no_such_frame'" in e and "ConfigError" in e for e in failed["error"])
     assert ok["steps"].tolist() == [1000, 1000] and failed["steps"].isna().all()
     for key in failed["key"]:  # a failed run's kept "log": its config and the error
         assert "no_such_frame" in (out / "logs" / key / "error.txt").read_text()

@@ -80,8 +80,55 @@ def as_config(cfg) -> dict:
     return _config.loads(cfg)
 
 
-def simulate(cfg, duration: float | None = None, progress: Callable | None = None):
+#: what :func:`simulate` prints (stderr) before its first kernel call when numba's cache is cold
+COMPILE_NOTICE = ("[rfc] compiling the control kernels, first run only (numba caches them; about 30 s, "
+                  "then runs start at once)")
+
+
+#: the modules whose kernels a run calls first: rfc.simulation's step kernels, whose compilation
+#: takes in the controller's, the regions' and the camera's (numba compiles what they call with them)
+KERNEL_MODULES = ("rfc.simulation",)
+
+
+def cold_kernels() -> list[str]:
+    """The names of the simulation's compiled kernels (numba, ``cache=True``) that the next run
+    must compile first.
+
+    A kernel of :data:`KERNEL_MODULES` is cold when this process has not compiled it yet and
+    numba's own cache index for it (``__pycache__/*.nbi`` or ``$NUMBA_CACHE_DIR``, read with
+    numba's loader, which also checks that the source is unchanged) holds no compiled
+    version. Empty when they are cached. Issue #17, item 7: the first run is otherwise
+    silent for about 30 s.
+    """
+    import importlib
+
+    try:
+        from numba.core.registry import CPUDispatcher
+    except ImportError:  # pragma: no cover - numba is a dependency
+        return []
+    cold = []
+    for mname in KERNEL_MODULES:
+        mod = importlib.import_module(mname)
+        for attr, obj in sorted(vars(mod).items()):
+            if not isinstance(obj, CPUDispatcher) or getattr(obj, "__module__", mname) != mname:
+                continue
+            if obj.signatures:  # compiled or loaded in this process already
+                continue
+            try:
+                cached = obj._cache._cache_file._load_index()
+            except Exception:  # noqa: BLE001 - an unreadable cache is a cold one
+                cached = {}
+            if not cached:
+                cold.append(f"{mname}.{attr}")
+    return cold
+
+
+def simulate(cfg, duration: float | None = None, progress: Callable | None = None, quiet: bool = False):
     """Pre-flight, build and run an experiment; returns ``(result, summary)``. Nothing is written.
+
+    Unless ``quiet``, :data:`COMPILE_NOTICE` is printed on stderr first when
+    :func:`cold_kernels` finds kernels to compile (the first run after an install or a
+    change of the code).
 
     The pre-flight (:func:`rfc.preflight.check`) runs first: an infeasible design raises
     :class:`rfc.errors.InfeasibleError` before anything is simulated; its warnings go
@@ -96,7 +143,12 @@ def simulate(cfg, duration: float | None = None, progress: Callable | None = Non
     from ..setup import build
     from ..simulation import simulate as _simulate
 
-    report = check(as_config(cfg))  # the pre-flight: InfeasibleError before anything is simulated
+    cfg = as_config(cfg)
+    if not quiet and cold_kernels():
+        import sys
+
+        print(COMPILE_NOTICE, file=sys.stderr, flush=True)
+    report = check(cfg)  # the pre-flight: InfeasibleError before anything is simulated
     report.raise_if_infeasible()
     setup = build(report.cfg)
     setup.preflight = report.summary()
@@ -108,24 +160,39 @@ def simulate(cfg, duration: float | None = None, progress: Callable | None = Non
 
 
 def save(folder: Path, result, summary: dict, figures: bool = True, scene: bool = True,
-         full_log: bool = False) -> None:
-    """Write one run's files into ``folder``: config, log (decimated float32 unless ``full_log``),
-    summary, figures, scene."""
-    from ..results import write_run
+         full_log: bool = False) -> dict:
+    """Write one run's files into ``folder``: config, log (decimated float32 unless ``full_log``)
+    and summary first, then the figures, then the scene (issue #17, item 2).
+
+    A figure or the scene that fails is skipped, named in a :class:`rfc.results.OutputWarning`
+    and recorded in ``summary["output_failures"]`` (file name -> reason; summary.json is
+    rewritten with it), so the run is never lost to its pictures. Returns that dict
+    (empty when everything was written).
+    """
+    from ..results import note_output_failures, write_run
 
     write_run(folder, result, summary, full_log=full_log)
+    failures: dict[str, str] = {}
     if figures:
         from ..plots import save_figures
 
-        save_figures(result, folder)
+        save_figures(result, folder, failures=failures)
     if scene:
-        from ..viz import save_scene
+        from ..plots import failure_text
 
-        save_scene(result, folder)
+        try:
+            from ..viz import save_scene
+
+            save_scene(result, folder)
+        except Exception as exc:  # noqa: BLE001 - named in the summary and a warning; the run is kept
+            failures["scene.html"] = failure_text(exc)
+    note_output_failures(folder, summary, failures)
+    return failures
 
 
 def run(cfg, out: str | Path | None = None, duration: float | None = None, overwrite: bool = False,
-        progress: Callable | None = None, figures: bool = True, scene: bool = True, full_log: bool = False):
+        progress: Callable | None = None, figures: bool = True, scene: bool = True, full_log: bool = False,
+        quiet: bool = False):
     """Run an experiment and write its folder; returns ``(result, summary, folder)``.
 
     ``out`` is the run's folder (default ``runs/NAME-YYYYmmdd-HHMMSS``); an existing
@@ -137,7 +204,7 @@ def run(cfg, out: str | Path | None = None, duration: float | None = None, overw
     cfg = as_config(cfg)
     target = Path(out) if out is not None else new_run_dir("runs", cfg["name"])
     rf = RunFolder(target, overwrite=overwrite)  # refuse before spending the time
-    result, summary = simulate(cfg, duration=duration, progress=progress)
+    result, summary = simulate(cfg, duration=duration, progress=progress, quiet=quiet)
     with rf as tmp:
         save(tmp, result, summary, figures=figures, scene=scene, full_log=full_log)
     return result, summary, target
@@ -145,7 +212,7 @@ def run(cfg, out: str | Path | None = None, duration: float | None = None, overw
 
 def run_comparison(cfg, out: str | Path | None = None, duration: float | None = None, overwrite: bool = False,
                    progress: Callable | None = None, scene: bool = True, names=None, log=None,
-                   full_log: bool = False):
+                   full_log: bool = False, quiet: bool = False):
     """Run ``cfg`` and the variants of :data:`COMPARISONS` from the same start; write one folder.
 
     The full method's run goes to the folder itself, each variant to
@@ -160,7 +227,7 @@ def run_comparison(cfg, out: str | Path | None = None, duration: float | None = 
     cfg = as_config(cfg)
     target = Path(out) if out is not None else new_run_dir("runs", cfg["name"])
     rf = RunFolder(target, overwrite=overwrite)
-    rows, results = {}, {}
+    rows, results, summaries = {}, {}, {}
     names = list(COMPARISONS) if names is None else list(names)
     with rf as tmp:
         for name in names:
@@ -168,18 +235,30 @@ def run_comparison(cfg, out: str | Path | None = None, duration: float | None = 
             c = with_changes(cfg, changes)
             if name != "regional_adaptive":
                 c["name"] = f"{cfg['name']}-{name}"
-            result, summary = simulate(c, duration=duration, progress=progress(name) if progress else None)
+            result, summary = simulate(c, duration=duration, progress=progress(name) if progress else None,
+                                       quiet=quiet)
             folder = tmp if name == "regional_adaptive" else tmp / "compare" / name
             save(folder, result, summary, figures=True, scene=(name == "regional_adaptive") and scene,
                  full_log=full_log)
             rows[name] = {"description": desc, **summary}
             results[name] = result
+            summaries[name] = summary
             if log is not None:
                 log(f"{name}: {desc}")
         if len(names) > 1:
             write_json(tmp / "comparison.json", rows)
             (tmp / "comparison.md").write_text(comparison_table(rows))
-            save_comparison(results, tmp / "comparison.png", title=f"{cfg['name']}: image error of each variant")
+            try:
+                save_comparison(results, tmp / "comparison.png", title=f"{cfg['name']}: image error of each variant")
+            except Exception as exc:  # noqa: BLE001 - named in the main run's summary; nothing is lost
+                from ..plots import failure_text
+                from ..results import note_output_failures
+
+                fail = {"comparison.png": failure_text(exc)}
+                main = summaries.get("regional_adaptive")
+                note_output_failures(tmp if main is not None else None, main if main is not None else {}, fail)
+                if main is not None:
+                    rows["regional_adaptive"]["output_failures"] = main["output_failures"]
     return rows, target
 
 
