@@ -60,7 +60,7 @@ EXIT_INFEASIBLE = 4
 def exit_code(summary: dict) -> int:
     """0 tracked; 1 diverged or stopped by a guard; 3 ran to its end without tracking."""
     outcome = summary.get("outcome")
-    if summary.get("diverged") or outcome in ("diverged", "stopped"):
+    if summary.get("diverged") or outcome in ("diverged", "stopped", "torque_limit"):
         return EXIT_FAILED
     return EXIT_OK if outcome == "tracked" else EXIT_NOT_TRACKED
 

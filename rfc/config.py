@@ -173,6 +173,15 @@ SCHEMA: dict[str, Any] = {
         # frame; observer_gain K: weight of a new frame (1: x_hat = the frame, as at the control rate)
         "between_frames": _choice("predict", "predict", "hold"),
         "observer_gain": _f(1.0, 0.0, 1.0, lo_open=True),
+        # spec 9.1: how long the image terms act on the observer's prediction after a lost measurement at full
+        # weight (then they fade out over as long again); "auto": rfc.controller.auto_hold_s(camera.sensor.rate_hz)
+        "hold_s": Field("float_or_auto", "auto", "a finite number >= 0 (s; 0: no hold), or \"auto\": "
+                        "max(0.05 s, 3 frame periods of camera.sensor.rate_hz)",
+                        lambda v: v == "auto" or (math.isfinite(v) and v >= 0), auto=True),
+        # the time over which the image terms come back after a loss that faded them (rfc.controller)
+        "reentry_s": _f(1.0, 0.0, lo_open=True),
+        # spec 9.2: the declared delivery latency of the camera's measurements (nominal, never the true one)
+        "latency_s": _f(0.0, 0.0),
     },
     "adaptation": {
         "form": _choice("scaled", "scaled", "raw"),
@@ -189,7 +198,7 @@ SCHEMA: dict[str, Any] = {
     },
     "trajectory": {
         "centre": _vec(2),
-        "radius": _f(REQUIRED, 0.0, lo_open=True),
+        "radius": _f(REQUIRED, 0.0),  # 0: a set-point (x_v = 0), issue #16
         "omega": Field("float", REQUIRED, "a finite non-zero number (rad/s)", lambda v: math.isfinite(v) and v != 0),
     },
     "gains": {
@@ -230,6 +239,9 @@ SCHEMA: dict[str, Any] = {
         "max_joint_speed": _f(100.0, 0.0, lo_open=True),
         "jacobian_tol": _f(1e-8, 0.0, lo_open=True),
         "b_margin_tol": _f(0.01, 0.0, 1.0, lo_open=True, hi_open=True),
+        # issue #16: a commanded torque above this multiple of the URDF's effort limit (or not finite) stops
+        # the run at that step with the outcome torque_limit (0: only a non-finite torque stops it)
+        "torque_limit_factor": _f(4.0, 0.0),
     },
     "uncertainty": {  # declared bounds on the unknowns (nominal knowledge): the design, pre-flight and seek use them
         "tool_length_m": _range(0.0, None, " (m)"),

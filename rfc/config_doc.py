@@ -130,6 +130,14 @@ DOCS: dict[str, Doc] = {
     "controller.between_frames": Doc("—", "x̂ between camera frames: \"predict\" with the controller's own x̂˙ (22), "
                                           "\"hold\" the last frame"),
     "controller.observer_gain": Doc("1", "K: the weight of a new camera frame in x̂ (1: x̂ = the frame)"),
+    "controller.hold_s": Doc("s", "t_h (spec 9.1): after a lost measurement the image terms act on the observer's "
+                                  "prediction x̂ at full weight for t_h, then fade out over another t_h (0: no hold); "
+                                  "\"auto\" = max(0.05 s, 3 / camera.sensor.rate_hz), from the declared camera rate"),
+    "controller.reentry_s": Doc("s", "after a loss that faded the image terms, the time over which they come back "
+                                     "on the measurement"),
+    "controller.latency_s": Doc("s", "the declared delivery latency d of the measurements (spec 9.2): each frame "
+                                     "is moved forward by Σ dt Ẑ⁻¹Ĵq̇ over the last d/dt steps. A nominal value, "
+                                     "never the sensor's true latency"),
     # [adaptation]
     "adaptation.form": Doc("—", "\"scaled\": gains.L_* are rates γ normalised by nominal magnitudes; "
                                 "\"raw\": they are the paper's matrices L"),
@@ -144,7 +152,7 @@ DOCS: dict[str, Doc] = {
                                           "(29)–(31)"),
     # [trajectory]
     "trajectory.centre": Doc("V", "x_c: the circle's centre in the image"),
-    "trajectory.radius": Doc("V", "the circle's radius in the image"),
+    "trajectory.radius": Doc("V", "the circle's radius in the image (0: a set-point, x_d → x_c)"),
     "trajectory.omega": Doc("rad/s", "the angular rate round the circle; its sign is the direction"),
     # [gains]
     "gains.k_p": Doc("N m s/rad", "k_p: the gain on the feedback u = α_x Ĵᵀ Ẑ⁻¹ Δε_x + ᾱ_r J_rᵀ Δε_r (a joint "
@@ -193,6 +201,9 @@ DOCS: dict[str, Doc] = {
     "sim.max_joint_speed": Doc("rad/s", "a joint speed above this counts as divergence and stops the run"),
     "sim.jacobian_tol": Doc("1", "the smallest σ_min²/σ_max² of Ĵ accepted before the run stops (P4)"),
     "sim.b_margin_tol": Doc("1", "the smallest |det B| the paper's reference law accepts before the run stops"),
+    "sim.torque_limit_factor": Doc("1", "a commanded torque above this multiple of the URDF's effort limit (or not "
+                                        "finite) is refused and the run ends at that step with the outcome "
+                                        "torque_limit (0: only a non-finite torque)"),
 }
 
 

@@ -60,7 +60,7 @@ import numpy as np
 import pinocchio as pin
 from numba import njit
 
-from .errors import ConfigError, DepthEstimateError, SingularJacobianError
+from .errors import ConfigError, DepthEstimateError, SingularJacobianError, TorqueLimitError
 from .regions import cartesian_potential, external_potential, smoothstep5, task_potential, task_ratio, weight
 from .adaptation import _jacobian_basis, _project_depth, _project_jacobian
 from .regressors import depth_features, gram2, jacobian_estimate, kinematic_regressor, tip_velocity_basis
@@ -82,20 +82,22 @@ _FILTERED = 39  # 1: the "filtered" q̂¨_r (the kernel), 0: "exact" (Python, ar
 _PR_ON, _PR_K, _PR_Z, _PR_EPS, _PR_FLOOR, _PR_IT = 40, 41, 42, 43, 44, 45  # the projection
 _DZ_E0, _DZ_ALL = 46, 47  # the dead zone: c σ_n (0: none), 1 if it gates (29)–(31), 0 if (29) only
 _OBS_PREDICT, _OBS_K = 48, 49  # x̂ between frames: 1 predict, 0 hold; the observer gain K
-_NP = 50  # after _NP: the matrices and vectors listed in RegionalController._pack
+_HOLD, _LAT_N, _TAUF, _TUP = 50, 51, 52, 53  # t_h (s; spec 9.1), latency steps d/dt (9.2), torque-limit
+# factor (0: off), the re-entry ramp time of the vision weight (s)
+_NP = 54  # after _NP: the matrices and vectors listed in RegionalController._pack
 
 REFERENCES = ("clock", "paper")
 BETWEEN_FRAMES = ("predict", "hold")
 
 # layout of the diagnostics vector
 D_W, D_XD, D_ZHAT, D_MODE, D_COND, D_DEX, D_DER, D_XHATD, D_BMARGIN = 0, 1, 3, 4, 5, 6, 8, 11, 13
-D_G, D_PC, D_U2, D_LMIN = 14, 15, 16, 17
-N_DIAG = 18
+D_G, D_PC, D_U2, D_LMIN, D_PO = 14, 15, 16, 17, 18
+N_DIAG = 19
 
 MODE_CARTESIAN = 1  # bit: the Cartesian term Δε_r is non-zero
 MODE_VISION = 2  # bit: the image term Δε_x is non-zero
 
-STATUS_OK, STATUS_SINGULAR_J, STATUS_DEPTH, STATUS_SINGULAR_B = 0, 1, 2, 3
+STATUS_OK, STATUS_SINGULAR_J, STATUS_DEPTH, STATUS_SINGULAR_B, STATUS_TORQUE = 0, 1, 2, 3, 4
 
 _INV_2SQRT2 = 0.5 / np.sqrt(2.0)  # as rfc.robot's regressor
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
@@ -105,22 +107,25 @@ _I_N, _I_ND, _I_NK, _I_NZ, _I_NREG, _I_NE = 0, 1, 2, 3, 4, 5
 _S_THD, _S_THK, _S_THZ, _S_CLOCK = 6, 7, 8, 9  # the "pre" record: the estimates and ϑ before a step
 _S_DIAG, _S_R, _S_RATE, _S_FADE, _S_DISS, _S_PROJK, _S_PROJZ, _S_SHAT, _S_QRD, _S_TAU = range(10, 20)  # "post"
 _S_ZETA, _S_MODD, _S_MODK, _S_MODZ, _S_XHAT, _S_RC = range(20, 26)  # "post" too: dead zone, x̂, box centre
-_S_THKF, _S_THZF, _S_QRDD, _S_QRDP, _S_TAUA, _S_DTHK, _S_DTHZ, _S_XV, _S_ROT, _S_VA, _S_VB = range(26, 37)
-_S_DFADE, _S_PSTEPS, _S_HAVEPREV, _S_DETPREV, _S_HAVEDET, _S_HAVEOBS = range(37, 43)
-_S_QD, _S_J6, _S_M, _S_WORK = range(43, 47)  # copies of this step's q̇, flange Jacobian, [x̂, ẋ]; work array
-_P_LK, _P_LZ, _P_LD, _P_KS, _P_THK0F, _P_PLK, _P_PLZ, _P_PTHK0, _P_PTHZ0 = range(47, 56)
-_I_IDXK, _I_IDXZ, _I_IDXD = 56, 57, 58
-_NI = 59
+_S_CONF, _S_VIS, _S_LOST = range(26, 29)  # "post" too (spec 9.1): confidence c after the step, v, time on x̂
+_S_THKF, _S_THZF, _S_QRDD, _S_QRDP, _S_TAUA, _S_DTHK, _S_DTHZ, _S_XV, _S_ROT, _S_VA, _S_VB = range(29, 40)
+_S_DFADE, _S_PSTEPS, _S_HAVEPREV, _S_DETPREV, _S_HAVEDET, _S_HAVEOBS = range(40, 46)
+_S_CRATE, _S_VISU, _S_VISDOT, _S_VISACT, _S_RING, _S_RINGI, _S_XCORR = range(46, 53)  # spec 9.1, 9.2
+_S_QD, _S_J6, _S_M, _S_WORK = range(53, 57)  # copies of this step's q̇, flange Jacobian, [x̂, ẋ]; work array
+_P_LK, _P_LZ, _P_LD, _P_KS, _P_THK0F, _P_PLK, _P_PLZ, _P_PTHK0, _P_PTHZ0, _P_TAUMAX = range(57, 67)
+_I_IDXK, _I_IDXZ, _I_IDXD = 67, 68, 69
+_NI = 70
 
 
 @njit(cache=True)
 def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, idx_k, idx_z,
-                 Lk, Lz, ar, qr_d, tau_a, dthk, dthz, diag, W):
+                 Lk, Lz, ar, qr_d, tau_a, dthk, dthz, diag, W, vis=1.0):
     """Everything of eq. (22)–(31) except the Y_d terms; returns a status code.
 
     ``xv`` (4,): for the paper's law [x_v(t), ẋ_v(t)]; for the clock
     [x_d − x_c, dx_d/dϑ]. ``ar`` is ᾱ_r, α_r times the fade factor. ``thk0`` is
-    θ̂_k(0) embedded (the nominal Ĵ₀ for the projection's margin).
+    θ̂_k(0) embedded (the nominal Ĵ₀ for the projection's margin). ``vis``: the vision weight v ∈ [0, 1]
+    of spec 9.1 (1 while the measurement is steady): α_x and the clock's rate in ẋ_a are scaled by it.
 
     ``W``: a work array of at least 26 + 12 n entries (the kernel allocates only for the
     adaptation's Y_k). Writes q̂˙_r into ``qr_d``, τ_a = −Bᵀ k_p u (without −K_s ŝ and Y_d θ̂_d) into
@@ -130,7 +135,7 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
     """
     n = qd.shape[0]
     kp = P[_KP]
-    ax = P[_AX]
+    ax = P[_AX] * vis  # spec 9.1: the image terms fade with the vision weight v
     clock = P[_REF] == 0.0
     # Cartesian term, eq. (19)–(21)
     wo = 0  # the work array W (at least 26 + 12 n): no allocation on this path
@@ -178,6 +183,7 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
         diag[D_G] = 0.0
         diag[D_U2] = u2
         diag[D_LMIN] = np.nan
+        diag[D_PO] = 0.0
         return STATUS_OK
 
     # estimates Ĵ, Ẑ (22)
@@ -267,8 +273,8 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
     gT = W[wo:wo + 2]
     gE = W[wo + 2:wo + 4]
     wo += 4
-    task_potential(x, xd, P[_XBP:_XBP + 2], P[_XBM:_XBM + 2], P[_KT], N, gT)
-    external_potential(x, P[_XE:_XE + 2], P[_A:_A + 2], nE, P[_KAPPA], P[_KXE], N, gE)
+    diag[D_PO] = (task_potential(x, xd, P[_XBP:_XBP + 2], P[_XBM:_XBM + 2], P[_KT], N, gT)
+                  + external_potential(x, P[_XE:_XE + 2], P[_A:_A + 2], nE, P[_KAPPA], P[_KXE], N, gE))
     de0 = gT[0] + gE[0]
     de1 = gT[1] + gE[1]
     diag[D_DEX] = de0
@@ -286,8 +292,9 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
     beta[:] = 0.0
     gam[:] = 0.0
     if clock:
-        xf0 = S[0] * g * xv[2]
-        xf1 = S[1] * g * xv[3]
+        gv = g * vis  # the clock's rate ϑ̇ = v g(x) (spec 9.1)
+        xf0 = S[0] * gv * xv[2]
+        xf1 = S[1] * gv * xv[3]
         one_m = 1.0
     else:
         xf0 = g * S[0] * xv[2]
@@ -356,11 +363,13 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
 
 
 @njit(cache=True)
-def trajectory_input(P, t, theta, out):
+def trajectory_input(P, t, theta, conf, out):
     """The trajectory input of :func:`control_core` into ``out`` (4,); returns the weight w.
 
-    Clock: τ_v = max(0, ϑ − T_c), w = σ(τ_v/T_w),
-    out = [w x_v(τ_v), σ′(τ_v/T_w) x_v(τ_v)/T_w + w ẋ_v(τ_v)] = [x_d − x_c, dx_d/dϑ].
+    Clock (spec 8.1, with the split of 9.1): the phase τ_v = max(0, ϑ − T_c) of the circle, the
+    ramp w = σ(max(0, c − T_c)/T_w) from the vision confidence c (c = ϑ until c reaches its cap
+    T_c + T_w, where w = 1; a loss lowers c, never ϑ),
+    out = [w x_v(τ_v), σ′ x_v(τ_v)/T_w + w ẋ_v(τ_v)] = [x_d − x_c, dx_d/dϑ] for ċ = ϑ̇.
     Paper: out = [x_v(t), ẋ_v(t)] (the kernel applies w(x)); returns NaN.
     x_v is the circle of :class:`rfc.trajectory.CircleTrajectory` (P[_TR_*]).
     """
@@ -375,16 +384,17 @@ def trajectory_input(P, t, theta, out):
         out[2] = -om * s
         out[3] = om * c
         return np.nan
-    tv = theta - P[_TC]
-    if tv <= 0.0:
+    tc = conf - P[_TC]
+    if tc <= 0.0:
         out[:] = 0.0
         return 0.0
+    tv = max(0.0, theta - P[_TC])
     a = om * tv + P[_TR_PHASE]
     c = np.cos(a) * rad
     s = np.sin(a) * rad
     x2 = -om * s
     x3 = om * c
-    w, dw = smoothstep5(tv / P[_TW])
+    w, dw = smoothstep5(tc / P[_TW])
     dw /= P[_TW]
     out[0] = w * c
     out[1] = w * s
@@ -394,12 +404,13 @@ def trajectory_input(P, t, theta, out):
 
 
 @njit(cache=True)
-def fade_pair(P, theta):
-    """(1 − σ(ϑ/T_c), d/dϑ of it); (1, 0) without a fade."""
+def fade_pair(P, conf):
+    """(1 − σ(c/T_c), d/dc of it) at the vision confidence c (spec 9.1; c = ϑ while the tip has been
+    seen throughout); (1, 0) without a fade."""
     Tc = P[_TC]
     if Tc <= 0.0:
         return 1.0, 0.0
-    sg, dsg = smoothstep5(theta / Tc)
+    sg, dsg = smoothstep5(conf / Tc)
     return 1.0 - sg, -dsg / Tc
 
 
@@ -408,8 +419,25 @@ def observe(P, I, S, m, fresh, x):
     """x̂ into ``x`` (and S's x̂ record) from the camera's held sample ``m`` = [x_m, ẋ_m], the
     tip seen (docs/theory.md, "Noise"): ``"hold"`` (P[_OBS_PREDICT] = 0) x̂ = x_m;
     ``"predict"`` between frames x̂ ← x̂ + dt x̂˙ (the last step's (22)) and at a ``fresh``
-    frame x̂ ← K x_m + (1 − K) x̂; the first frame after the tip was unseen is taken as it is."""
+    frame x̂ ← K x_m + (1 − K) x̂; the first frame after the tip was unseen is taken as it is.
+
+    Latency (spec 9.2, ``controller.latency_s`` = d declared, P[_LAT_N] = d/dt steps): x_m is the
+    image of t − d, so at a fresh frame x_m is first moved by Σ dt x̂˙ over the last d/dt steps
+    (the ring buffer S[_S_RING], filled by :func:`control_step_pre`): x(t) ≈ x(t − d) + ∫ Ẑ⁻¹Ĵq̇."""
     xo = S[I[_S_XHAT]:I[_S_XHAT] + 2]
+    nl = int(P[_LAT_N])
+    xc = S[I[_S_XCORR]:I[_S_XCORR] + 2]
+    if nl > 0 and fresh:
+        ring = S[I[_S_RING]:I[_S_RING] + 2 * nl]
+        c0 = 0.0
+        c1 = 0.0
+        for j in range(nl):
+            c0 += ring[2 * j]
+            c1 += ring[2 * j + 1]
+        xc[0] = c0
+        xc[1] = c1
+    m0 = m[0] + xc[0]
+    m1 = m[1] + xc[1]
     if P[_OBS_PREDICT] != 0.0 and S[I[_S_HAVEOBS]] != 0.0:
         o = I[_S_DIAG] + D_XHATD
         d0, d1 = S[o], S[o + 1]
@@ -418,11 +446,11 @@ def observe(P, I, S, m, fresh, x):
             xo[1] += P[_DT] * d1
         if fresh:
             K = P[_OBS_K]
-            xo[0] = K * m[0] + (1.0 - K) * xo[0]
-            xo[1] = K * m[1] + (1.0 - K) * xo[1]
+            xo[0] = K * m0 + (1.0 - K) * xo[0]
+            xo[1] = K * m1 + (1.0 - K) * xo[1]
     else:
-        xo[0] = m[0]
-        xo[1] = m[1]
+        xo[0] = m0
+        xo[1] = m1
     S[I[_S_HAVEOBS]] = 1.0
     x[0] = xo[0]
     x[1] = xo[1]
@@ -436,21 +464,24 @@ def control_step_pre(P, I, S, t, qd, J6, H, m, seen, main):
     names its parts). ``J6``, ``H``: the flange Jacobian and pose at q
     (:meth:`rfc.robot.RobotModel.flange_jacobian`); ``m`` = [x, ẋ] the measurement (ignored
     when not ``seen``). q̇, J and m are copied into S for :func:`control_step_post`. In order:
-    the clock's restart when the
-    tip is lost after the fade, the trajectory input and the fade at ϑ, :func:`control_core`
-    with ᾱ_r = α_r (1 − σ(ϑ/T_c)). With ``main`` (not for the perturbed evaluations of the
-    "exact" q̂¨_r) also: the paper law's det B sign check, the clock rate ϑ̇, the filtered
+    (``main``) the latency ring buffer and x̂: :func:`observe` on a measurement; on a loss
+    (spec 9.1) the observer's prediction x̂ ← x̂ + dt Ẑ⁻¹Ĵq̇ while the vision weight v > 0 (it
+    holds for ``hold_s`` = t_h after the last frame, then falls to 0 over another t_h, and rises
+    back over t_h on a measurement); the trajectory input at (ϑ, c) and the fade at c,
+    :func:`control_core` with ᾱ_r = α_r (1 − σ(c/T_c)) and the image terms scaled by v (the
+    Cartesian term alone once v = 0). With ``main`` (not for the perturbed evaluations of the
+    "exact" q̂¨_r) also: the paper law's det B sign check, the rates ϑ̇ = v g(x̂), ċ = v g(x̂)
+    (ϑ̇ = 0, ċ = −1 with v = 0: only rates change on a loss, never ϑ or c), the filtered
     q̂¨_r and the two regressor velocities (q̇ + q̂˙_r)/(2√2), (q̇ − q̂˙_r)/2.
     """
     n = I[_I_N]
     nk = I[_I_NK]
     nz = I[_I_NZ]
     clock_law = P[_REF] == 0.0
-    Tc = P[_TC]
     ck = I[_S_CLOCK]
-    if main and not seen and clock_law and Tc > 0.0 and S[ck] > Tc:
-        S[ck] = Tc  # the tip left after the fade: restart the trajectory (V unchanged)
+    cf = I[_S_CONF]
     theta = S[ck]
+    conf = S[cf]
     o = I[_S_QD]
     S[o:o + n] = qd
     qd = S[o:o + n]
@@ -463,13 +494,60 @@ def control_step_pre(P, I, S, t, qd, J6, H, m, seen, main):
     xdot = S[o + 2:o + 4]
     if main:
         S[I[_S_RC]:I[_S_RC] + 3] = P[_RC:_RC + 3]  # the box centre this step uses (the seek moves it after)
+        dt = P[_DT]
+        o = I[_S_DIAG] + D_XHATD
+        d0, d1 = S[o], S[o + 1]  # x̂˙ of the last step (NaN when it used no image)
+        if not (np.isfinite(d0) and np.isfinite(d1)):
+            d0 = 0.0
+            d1 = 0.0
+        nl = int(P[_LAT_N])
+        if nl > 0:  # spec 9.2: the last d/dt steps of dt x̂˙
+            ri = int(S[I[_S_RINGI]])
+            o = I[_S_RING] + 2 * ri
+            S[o] = dt * d0
+            S[o + 1] = dt * d1
+            S[I[_S_RINGI]] = (ri + 1) % nl
+        u = S[I[_S_VISU]]
+        th = P[_HOLD]
+        du = 0.0
         if seen:
+            S[I[_S_LOST]] = 0.0
             observe(P, I, S, m, seen == 2, x)
+            act = 1.0
+            if u < 1.0:
+                du = 1.0 / P[_TUP]
+                u = min(1.0, u + dt * du)
+        elif S[I[_S_HAVEOBS]] != 0.0 and u > 0.0 and th > 0.0:
+            # a loss (spec 9.1): predict x̂ with the observer, hold v for t_h, then fade it over t_h
+            S[I[_S_LOST]] += dt
+            xo = S[I[_S_XHAT]:I[_S_XHAT] + 2]
+            xo[0] += dt * d0
+            xo[1] += dt * d1
+            x[0] = xo[0]
+            x[1] = xo[1]
+            xdot[0] = d0
+            xdot[1] = d1
+            act = 1.0
+            if S[I[_S_LOST]] > th + 0.5 * dt:
+                du = -1.0 / th
+                u = max(0.0, u + dt * du)
+                if u <= 0.0:
+                    act = 0.0
         else:
+            act = 0.0
+        if act == 0.0:
             S[I[_S_HAVEOBS]] = 0.0
+            S[I[_S_LOST]] = 0.0
+        S[I[_S_VISU]] = u
+        vis, dvis = smoothstep5(u)
+        S[I[_S_VIS]] = vis
+        S[I[_S_VISDOT]] = dvis * du
+        S[I[_S_VISACT]] = act
+    act_seen = S[I[_S_VISACT]] != 0.0
+    vis = S[I[_S_VIS]]
     xv = S[I[_S_XV]:I[_S_XV] + 4]
-    w = trajectory_input(P, t, theta, xv)
-    fade, dfade = fade_pair(P, theta)
+    w = trajectory_input(P, t, theta, conf, xv)
+    fade, dfade = fade_pair(P, conf)
     o = I[_S_R]
     r = S[o:o + 3]
     o = I[_S_ROT]
@@ -486,11 +564,11 @@ def control_step_pre(P, I, S, t, qd, J6, H, m, seen, main):
     Lz = P[o:o + nz * nz].reshape((nz, nz))
     idx_k = I[I[_I_IDXK]:I[_I_IDXK] + nk]
     idx_z = I[I[_I_IDXZ]:I[_I_IDXZ] + nz]
-    status = control_core(P, I[_I_NREG], I[_I_NE], xv, qd, r, R, J[:3], J[3:], seen != 0, x, xdot,
+    status = control_core(P, I[_I_NREG], I[_I_NE], xv, qd, r, R, J[:3], J[3:], act_seen, x, xdot,
                           S[I[_S_THKF]:I[_S_THKF] + 36], S[I[_S_THZF]:I[_S_THZF] + 13],
                           P[I[_P_THK0F]:I[_P_THK0F] + 36], idx_k, idx_z, Lk, Lz, P[_AR] * fade, qr_d,
                           S[I[_S_TAUA]:I[_S_TAUA] + n], S[I[_S_DTHK]:I[_S_DTHK] + nk],
-                          S[I[_S_DTHZ]:I[_S_DTHZ] + nz], diag, S[I[_S_WORK]:I[_S_WORK] + 26 + 12 * n])
+                          S[I[_S_DTHZ]:I[_S_DTHZ] + nz], diag, S[I[_S_WORK]:I[_S_WORK] + 26 + 12 * n], vis)
     if clock_law:
         diag[D_W] = w
     if not main:
@@ -511,14 +589,16 @@ def control_step_pre(P, I, S, t, qd, J6, H, m, seen, main):
     if seen and e0 > 0.0:
         zeta = smoothstep5((np.hypot(x[0] - diag[D_XD], x[1] - diag[D_XD + 1]) - e0) / e0)[0]
     S[I[_S_ZETA]] = zeta
-    # ϑ̇ at this step: g(x) in view; out of view after the fade, rewind at rate 1
-    if seen:
-        rate = diag[D_G]
-    elif Tc > 0.0 and S[ck] > 0.0:
-        rate = -1.0
+    # the rates at this step (spec 9.1): ϑ̇ = ċ = v g(x̂) while the image terms act; without them
+    # ϑ̇ = 0 and ċ = −1 (floored at 0): x_d returns to x_c within T_w, then the Cartesian pull within T_c
+    if act_seen:
+        rate = vis * diag[D_G]
+        crate = rate if S[cf] < P[_TC] + P[_TW] else 0.0
     else:
         rate = 0.0
+        crate = -1.0 if S[cf] > 0.0 else 0.0
     S[I[_S_RATE]] = rate
+    S[I[_S_CRATE]] = crate
     S[I[_S_FADE]] = fade
     S[I[_S_DFADE]] = dfade
     if P[_FILTERED] != 0.0:
@@ -635,8 +715,11 @@ def integrate_estimates(P, I, S, Yd, s, seen, W):
 def control_step_post(P, I, S, Y1, Y2, seen):
     """The second half of a control step, after the regressor calls R₁, R₂
     (:meth:`rfc.robot.RobotModel.torque_regressors`): Y_d = 2 R₁ − R₂ on the base columns,
-    ŝ = q̇ − q̂˙_r, τ of (28), the dissipation D, then :func:`integrate_estimates` and the
-    clock ϑ ← max(0, ϑ + dt ϑ̇)."""
+    ŝ = q̇ − q̂˙_r, τ of (28), the dissipation D, then :func:`integrate_estimates`, the
+    clock ϑ ← ϑ + dt ϑ̇ and the confidence c ← min(T_c + T_w, max(0, c + dt ċ)) (spec 9.1).
+
+    Returns a status: STATUS_TORQUE (nothing integrated) when τ is not finite or some |τ_i|
+    exceeds ``sim.torque_limit_factor`` × the URDF's effort limit (P[_TAUF] > 0)."""
     n = I[_I_N]
     nd = I[_I_ND]
     idx_d = I[I[_I_IDXD]:I[_I_IDXD] + nd]
@@ -664,6 +747,8 @@ def control_step_post(P, I, S, Y1, Y2, seen):
         for j in range(nd):
             yt += Yd[c, j] * theta_d[j]
         tau[c] = tau_a[c] - ks + yt
+        if not (abs(tau[c]) <= P[_TAUF] * P[I[_P_TAUMAX] + c]) and (P[_TAUF] > 0.0 or not np.isfinite(tau[c])):
+            return STATUS_TORQUE
         sK = 0.0
         for j in range(n):
             sK += s[j] * Ks[j, c]
@@ -671,10 +756,37 @@ def control_step_post(P, I, S, Y1, Y2, seen):
     diag = S[I[_S_DIAG]:I[_S_DIAG] + N_DIAG]
     rate = S[I[_S_RATE]]
     kp = P[_KP]
-    S[I[_S_DISS]] = sKs + kp * diag[D_U2] - kp * P[_AR] * S[I[_S_DFADE]] * rate * diag[D_PC]
+    crate = S[I[_S_CRATE]]
+    D = sKs + kp * diag[D_U2] - kp * P[_AR] * S[I[_S_DFADE]] * crate * diag[D_PC]
+    vd = S[I[_S_VISDOT]]
+    if vd != 0.0:  # spec 9.1: V holds v k_p α_x P_O, so a changing v moves it by v̇ k_p α_x P_O(x̂)
+        D -= kp * P[_AX] * vd * diag[D_PO]
+    S[I[_S_DISS]] = D
     integrate_estimates(P, I, S, Yd, s, seen, S[ow + n * nd:ow + n * nd + nd + 13 + 2 * I[_I_NZ]])
     ck = I[_S_CLOCK]
     S[ck] = max(0.0, S[ck] + P[_DT] * rate)
+    cf = I[_S_CONF]
+    c = S[cf] + P[_DT] * crate
+    cap = P[_TC] + P[_TW]
+    S[cf] = cap if c > cap else (0.0 if c < 0.0 else c)
+    return STATUS_OK
+
+
+#: "auto" hold time t_h of spec 9.1: at least this long (s) ...
+HOLD_MIN_S = 0.05
+#: ... and at least this many frame periods of the camera.
+HOLD_FRAMES = 3
+
+
+def auto_hold_s(rate_hz: float) -> float:
+    """``controller.hold_s = "auto"``: t_h = max(:data:`HOLD_MIN_S`, :data:`HOLD_FRAMES` / rate) (s), from
+    the declared camera rate alone. 50 ms bridges a burst of lost frames at any camera rate while the
+    observer's prediction drifts by about |Ẑ⁻¹Ĵ − Z⁻¹J| |q̇| t_h (≈ 1e-3 V on the paper run with 20 %
+    Jacobian error); three periods keep a slow camera (30 Hz: 0.1 s) from fading out between frames
+    of a burst."""
+    if not (np.isfinite(rate_hz) and rate_hz > 0):
+        raise ConfigError("camera.sensor.rate_hz", rate_hz, "a finite number > 0 (Hz)")
+    return max(HOLD_MIN_S, HOLD_FRAMES / float(rate_hz))
 
 
 def _spd(key: str, value, n: int, allow_zero: bool = False) -> np.ndarray:
@@ -748,13 +860,30 @@ class RegionalController:
         between_frames: ``"predict"`` (default) or ``"hold"``: what x̂ is between two
             camera frames (see :meth:`observe`).
         observer_gain: K ∈ (0, 1], the weight of a new frame in x̂ (1: take it as it is).
+        hold_s: t_h of spec 9.1 (s, ≥ 0): after the last measurement the image terms act on the
+            observer's prediction x̂ for t_h at full weight, then their weight v falls to 0 over
+            another t_h (and rises back over t_h on a measurement); 0 turns the hold off (v ≡ 1: a
+            lost measurement drops the image terms at once, as before issue #16).
+        reentry_s: after a loss that faded the image terms (v < 1), the time over which v rises back
+            to 1 on the measurement (s, > 0). The error found at re-entry is the loss's (x_d went back
+            toward x_c, the tip did not): 0.05 s re-engaged the image term on a 0.3 V error within the
+            inner loop's time constant and oscillated to 5.6× the effort limit after a 1 s occlusion
+            of the paper run; 0.3 s and 1 s both recover (docs/reliability.md).
+        latency_s: the declared delivery latency d of the measurements (s, ≥ 0; spec 9.2): a fresh
+            frame is moved forward by Σ dt x̂˙ over the last d/dt steps. A nominal value, never the
+            sensor's true latency.
+        torque_limit_factor: F > 0: a step whose torque is not finite or exceeds F × ``effort``
+            raises :class:`rfc.errors.TorqueLimitError` (nothing is integrated); 0: only a
+            non-finite torque raises.
+        effort: the known arm's effort limits (N·m, n); default the URDF's (``robot.effort_limit``).
     """
 
     def __init__(self, robot, kin, regions, box, trajectory, gains: Gains, theta_d0, theta_k0, theta_z0,
                  base_d, dt: float = 1e-3, qr_dd: str = "filtered", qr_dd_filter_s: float = 0.02,
                  jacobian_tol: float = 1e-8, b_margin_tol: float = 0.01, reference: str = "clock",
                  T_w: float = 2.0, fade_s: float = 0.0, projection=None, dead_zone=None,
-                 between_frames: str = "predict", observer_gain: float = 1.0):
+                 between_frames: str = "predict", observer_gain: float = 1.0, hold_s: float = 0.0,
+                 latency_s: float = 0.0, torque_limit_factor: float = 0.0, effort=None, reentry_s: float = 1.0):
         if qr_dd not in ("filtered", "exact"):
             raise ConfigError("sim.qr_dd", qr_dd, "'filtered' or 'exact'")
         if not dt > 0:
@@ -792,6 +921,22 @@ class RegionalController:
             raise ConfigError("controller.observer_gain", observer_gain, "a number in (0, 1]")
         self.predict = between_frames == "predict"
         self.observer_gain = float(observer_gain)
+        if not (np.isfinite(hold_s) and hold_s >= 0):
+            raise ConfigError("controller.hold_s", hold_s, "a finite number >= 0 (s), or \"auto\"")
+        if not (np.isfinite(latency_s) and latency_s >= 0):
+            raise ConfigError("controller.latency_s", latency_s, "a finite number >= 0 (s)")
+        if not (np.isfinite(torque_limit_factor) and torque_limit_factor >= 0):
+            raise ConfigError("sim.torque_limit_factor", torque_limit_factor, "a finite number >= 0 (0: off)")
+        if not (np.isfinite(reentry_s) and reentry_s > 0):
+            raise ConfigError("controller.reentry_s", reentry_s, "a finite number > 0 (s)")
+        self.hold_s = float(hold_s)
+        self.reentry_s = float(reentry_s)
+        self.latency_s = float(latency_s)
+        self.latency_steps = int(round(self.latency_s / self.dt))
+        self.torque_limit_factor = float(torque_limit_factor)
+        self.effort = np.array(robot.effort_limit if effort is None else effort, float).reshape(-1)
+        if self.effort.shape != (n,) or not np.all(self.effort > 0):
+            raise ConfigError("robot.effort", self.effort.tolist(), f"{n} effort limits > 0 (N m)")
         P = np.zeros(_NP)
         P[_KP], P[_AX], P[_AR] = gains.k_p, gains.alpha_x, gains.alpha_r
         P[_KXE], P[_KT], P[_KAPPA], P[_DELTA] = regions.k_xE, regions.k_T, regions.kappa, regions.delta
@@ -818,6 +963,8 @@ class RegionalController:
             raise ConfigError("theta_d0", self.theta_d0.shape, f"{base_d.n_base} base parameters")
         self._thk0_full = kin.embed_k(self.theta_k0)
         P[_OBS_PREDICT], P[_OBS_K] = float(self.predict), self.observer_gain
+        P[_HOLD], P[_LAT_N], P[_TAUF] = self.hold_s, float(self.latency_steps), self.torque_limit_factor
+        P[_TUP] = self.reentry_s
         self._pack(P, n)
         self._zero4 = np.zeros(4)
         self._m4 = np.zeros(4)
@@ -837,10 +984,12 @@ class RegionalController:
         sizes = {_S_THD: nd, _S_THK: nk, _S_THZ: nz, _S_CLOCK: 1,
                  _S_DIAG: N_DIAG, _S_R: 3, _S_RATE: 1, _S_FADE: 1, _S_DISS: 1, _S_PROJK: nk, _S_PROJZ: nz,
                  _S_SHAT: n, _S_QRD: n, _S_TAU: n, _S_ZETA: 1, _S_MODD: nd, _S_MODK: nk, _S_MODZ: nz, _S_XHAT: 2,
-                 _S_RC: 3,
+                 _S_RC: 3, _S_CONF: 1, _S_VIS: 1, _S_LOST: 1,
                  _S_THKF: 36, _S_THZF: 13, _S_QRDD: n, _S_QRDP: n, _S_TAUA: n, _S_DTHK: nk, _S_DTHZ: nz,
                  _S_XV: 4, _S_ROT: 9, _S_VA: n, _S_VB: n,
                  _S_DFADE: 1, _S_PSTEPS: 1, _S_HAVEPREV: 1, _S_DETPREV: 1, _S_HAVEDET: 1, _S_HAVEOBS: 1,
+                 _S_CRATE: 1, _S_VISU: 1, _S_VISDOT: 1, _S_VISACT: 1, _S_RING: 2 * max(1, self.latency_steps),
+                 _S_RINGI: 1, _S_XCORR: 2,
                  _S_QD: n, _S_J6: 6 * n, _S_M: 4, _S_WORK: max(26 + 12 * n, n * nd + nd + 13 + 2 * nz)}
         self._slots = {}
         o = 0
@@ -850,11 +999,12 @@ class RegionalController:
             o += sizes[key]
         self._S = np.zeros(o)
         self._pre = (I[_S_THD], I[_S_CLOCK] + 1)
-        self._post = (I[_S_DIAG], I[_S_RC] + 3)
+        self._post = (I[_S_DIAG], I[_S_LOST] + 1)
         mats = {_P_LK: self.L_k, _P_LZ: self.L_z, _P_LD: self.L_d, _P_KS: self.K_s, _P_THK0F: self._thk0_full,
-                _P_PLK: np.zeros((nk, nk)), _P_PLZ: np.zeros((nz, nz)), _P_PTHK0: np.zeros(nk), _P_PTHZ0: np.zeros(nz)}
+                _P_PLK: np.zeros((nk, nk)), _P_PLZ: np.zeros((nz, nz)), _P_PTHK0: np.zeros(nk), _P_PTHZ0: np.zeros(nz),
+                _P_TAUMAX: self.effort}
         o = _NP
-        for key in range(_P_LK, _P_PTHZ0 + 1):
+        for key in range(_P_LK, _P_TAUMAX + 1):
             I[key] = o
             o += mats[key].size
         P = np.zeros(o)
@@ -933,6 +1083,10 @@ class RegionalController:
     mod_k = _view(_S_MODK, "the dead zone's correction of θ̂_k at the last step")
     mod_z = _view(_S_MODZ, "the dead zone's correction of θ̂_z at the last step")
     x_hat = _view(_S_XHAT, "x̂, the image position the last step used (:meth:`observe`; stale when unseen)")
+    confidence = _scalar(_S_CONF, "c, the vision confidence of spec 9.1 after the last step (s, in [0, T_c + T_w])")
+    vision = _scalar(_S_VIS, "v, the weight of the image terms at the last step (spec 9.1; 1 while seen steadily)")
+    prediction_s = _scalar(_S_LOST, "s the controller has acted on its prediction x̂ without a measurement, at the "
+                                    "last step (spec 9.1; 0 with a measurement, or with none and nothing to predict)")
     del _view, _scalar
 
     @property
@@ -947,8 +1101,8 @@ class RegionalController:
 
     @property
     def post_record(self) -> np.ndarray:
-        """diag, r, ϑ̇, fade, D, proj_k, proj_z, ŝ, q̂˙_r, τ, ζ, mod_d, mod_k, mod_z, x̂, r_c as one view
-        (logged after a step)."""
+        """diag, r, ϑ̇, fade, D, proj_k, proj_z, ŝ, q̂˙_r, τ, ζ, mod_d, mod_k, mod_z, x̂, r_c, c, v, time
+        unseen as one view (logged after a step)."""
         return self._S[self._post[0]:self._post[1]]
 
     @property
@@ -961,7 +1115,8 @@ class RegionalController:
         names = {_S_THD: "theta_d", _S_THK: "theta_k", _S_THZ: "theta_z", _S_CLOCK: "clock", _S_DIAG: "diag",
                  _S_R: "r", _S_RATE: "clock_rate", _S_FADE: "fade", _S_DISS: "dissipation", _S_PROJK: "proj_k",
                  _S_PROJZ: "proj_z", _S_SHAT: "s_hat", _S_QRD: "qr_d", _S_TAU: "tau_cmd", _S_ZETA: "adapt_factor",
-                 _S_MODD: "mod_d", _S_MODK: "mod_k", _S_MODZ: "mod_z", _S_XHAT: "x_hat", _S_RC: "box_centre"}
+                 _S_MODD: "mod_d", _S_MODK: "mod_k", _S_MODZ: "mod_z", _S_XHAT: "x_hat", _S_RC: "box_centre",
+                 _S_CONF: "confidence", _S_VIS: "vision", _S_LOST: "prediction_s"}
         out = {}
         for key, name in names.items():
             o, m = self._slots[key]
@@ -1009,7 +1164,9 @@ class RegionalController:
         self._thk_full = self.kin.embed_k(self.theta_k0)
         self._thz_full = self.kin.embed_z(self.theta_z0)
         self.flange_position = np.nan
-        self.fade = 1.0  # 1 − σ(ϑ/T_c) at the last step
+        self.fade = 1.0  # 1 − σ(c/T_c) at the last step
+        self._S[self._slots[_S_VISU][0]] = 1.0  # the first entry is taken at full weight (v = 1)
+        self.vision = 1.0
         self.status = STATUS_OK
         seek = getattr(self, "seek", None)
         if seek is not None:
@@ -1017,21 +1174,34 @@ class RegionalController:
             self.set_box_centre(seek.start)
 
     # ------------------------------------------------------------------ clock
-    def fade_factor(self, theta: float) -> tuple[float, float]:
-        """(1 − σ(ϑ/T_c), d/dϑ of it); (1, 0) without a fade."""
-        return fade_pair(self._P, float(theta))
+    def fade_factor(self, conf: float) -> tuple[float, float]:
+        """(1 − σ(c/T_c), d/dc of it) at the confidence c; (1, 0) without a fade."""
+        return fade_pair(self._P, float(conf))
 
-    def desired(self, t: float, theta: float, out: np.ndarray) -> float:
+    def desired(self, t: float, theta: float, out: np.ndarray, conf: float | None = None) -> float:
         """The trajectory input of the kernel into ``out`` (4,); returns the weight w.
 
         Clock: τ_v = max(0, ϑ − T_c), w = σ(τ_v/T_w),
         out = [w x_v(τ_v), σ′(τ_v/T_w) x_v(τ_v)/T_w + w ẋ_v(τ_v)] = [x_d − x_c, dx_d/dϑ].
-        Paper: out = [x_v(t), ẋ_v(t)] (the kernel applies w(x)).
+        Paper: out = [x_v(t), ẋ_v(t)] (the kernel applies w(x)). ``conf``: the confidence c of the
+        ramp (spec 9.1); default c = ϑ (no loss so far).
         """
-        return trajectory_input(self._P, float(t), float(theta), out)
+        return trajectory_input(self._P, float(t), float(theta), float(theta if conf is None else conf), out)
 
     def _raise(self, status, t):
         d = self.diag
+        if status == STATUS_TORQUE:
+            tau, lim = self.tau, self.effort
+            frac = np.abs(tau) / lim
+            i = int(np.argmax(np.where(np.isfinite(frac), frac, np.inf)))
+            what = ("is not finite" if not np.all(np.isfinite(tau)) else
+                    f"exceeds sim.torque_limit_factor = {self.torque_limit_factor:g} x the URDF's effort limit "
+                    f"at joint {i} (|tau| = {abs(tau[i]):.4g} N m, {frac[i]:.3g} x its effort {lim[i]:.4g} N m)")
+            raise TorqueLimitError(
+                f"t = {t:.4f} s: the commanded torque tau = {np.array2string(tau, precision=4)} N m {what}; "
+                "the step is refused (nothing integrated). The law has left the region where the proof holds "
+                "(a lost or delayed measurement, a design the pre-flight could not check): see docs/reliability.md.",
+                t)
         if status == STATUS_SINGULAR_J:
             raise SingularJacobianError(
                 f"t = {t:.4f} s: the estimated image Jacobian J_hat is near-singular "
@@ -1102,7 +1272,10 @@ class RegionalController:
         if self.qr_dd_mode != "filtered":
             self._exact_qr_dd(t, q, qd, self._x_v4.copy(), seen)
         Y1, Y2 = self.robot.torque_regressors(q, self._va, self._vb, self._qr_dd_v)
-        control_step_post(self._P, self._I, self._S, Y1, Y2, seen)
+        status = control_step_post(self._P, self._I, self._S, Y1, Y2, seen)
+        if status:
+            self.status = status
+            self._raise(status, t)
         return self._tau_v
 
     def stepper(self):
@@ -1161,7 +1334,9 @@ class RegionalController:
                 self._raise(status, t)
             if exact:
                 self._exact_qr_dd(t, q, qd, x_v4.copy(), seen)
-            post(P, I, S, reg(model, data, q, va, qr_dd), reg(model, data, q, vb, qr_dd), seen)
+            if post(P, I, S, reg(model, data, q, va, qr_dd), reg(model, data, q, vb, qr_dd), seen):
+                self.status = STATUS_TORQUE
+                self._raise(STATUS_TORQUE, t)
             return tau
 
         return finish
@@ -1173,11 +1348,14 @@ class RegionalController:
         return control_step_pre(self._P, self._I, self._S, t, qd, J6, H, m, seen, main)
 
     def _exact_qr_dd(self, t, q, qd, m, seen, h: float = 1e-6) -> None:
-        """q̂¨_r = d/dt q̂˙_r along (q̇, ẋ, 1, ϑ̇, θ̂˙) by a central difference of step h (s)."""
+        """q̂¨_r = d/dt q̂˙_r along (q̇, ẋ, 1, ϑ̇, ċ, v̇, θ̂˙) by a central difference of step h (s)."""
         S = self._S
         saved = S.copy()
         kin = self.kin
         theta, rate = self.clock, self.clock_rate
+        ic, iv = self._slots[_S_CONF][0], self._slots[_S_VIS][0]
+        conf, crate = S[ic], S[self._slots[_S_CRATE][0]]
+        vis, vdot = S[iv], S[self._slots[_S_VISDOT][0]]
         zk = self.adapt_factor if self._P[_DZ_ALL] != 0.0 else 1.0  # θ̂˙ as the dead zone lets it move
         dthk, dthz = zk * self._dthk, zk * self._dthz
         thk, thz = self._thk_full.copy(), self._thz_full.copy()
@@ -1193,6 +1371,8 @@ class RegionalController:
                 thk_s[kin.idx_k] += sgn * h * dthk
                 thz_s[kin.idx_z] += sgn * h * dthz
             self._thk_full, self._thz_full, self.clock = thk_s, thz_s, th
+            S[ic] = max(0.0, conf + sgn * h * crate)
+            S[iv] = min(1.0, max(0.0, vis + sgn * h * vdot))
             J6, H = self.robot.flange_jacobian(qq)
             x, xdot = m[:2], m[2:]
             self._core(tt, qd, J6, H, np.concatenate([x + sgn * h * xdot, xdot]), seen, False)

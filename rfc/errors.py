@@ -50,6 +50,16 @@ class DepthEstimateError(RfcError, ArithmeticError):
     """The estimated depth Z_hat is not positive (precondition P4)."""
 
 
+class TorqueLimitError(RfcError, ArithmeticError):
+    """A control step's torque is not finite or exceeds ``sim.torque_limit_factor`` × the URDF's
+    effort limit (issue #16): the controller refuses the step instead of returning it.
+    ``t``: the time of the step (s)."""
+
+    def __init__(self, message: str, t: float | None = None):
+        self.t = t
+        super().__init__(message)
+
+
 class DivergenceError(RfcError, RuntimeError):
     """The closed loop produced NaN or an exploding state.
 

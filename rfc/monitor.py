@@ -4,9 +4,10 @@ The simulator knows the truth, so V is evaluated at every logged step with the t
 inertia matrix M(q), the true image position x of the tip (also when the camera does
 not see it) and the true parameters θ (in the controller's base coordinates):
 
-    V = ½ ŝᵀ M ŝ + P_O(x) + (1 − σ(ϑ/T_c)) P_C(r) + ½ Δθ_dᵀ L_d⁻¹ Δθ_d + ½ Δθ_kᵀ L_k⁻¹ Δθ_k + ½ Δθ_zᵀ L_z⁻¹ Δθ_z
+    V = ½ ŝᵀ M ŝ + v P_O(x) + (1 − σ(c/T_c)) P_C(r) + ½ Δθ_dᵀ L_d⁻¹ Δθ_d + ½ Δθ_kᵀ L_k⁻¹ Δθ_k + ½ Δθ_zᵀ L_z⁻¹ Δθ_z
 
-with Δθ = θ − θ̂ and the fade factor of spec 8.5 d (1 without a fade). A term whose
+with Δθ = θ − θ̂, the fade factor of spec 8.5 d at the vision confidence c (1 without a fade) and
+the vision weight v of spec 9.1 (1 while the measurement is steady; logged as ``vision``). A term whose
 adaptation gain is zero (adaptation off) is left out of V: its Δθ is then constant
 and the proof does not cover the run.
 
@@ -16,7 +17,13 @@ so per logged step
 
     ρ_k = V_{k+1} − V_k + Δt · D_k − ΔE_proj,k − ΔE_mod,k − ΔE_Euler,k
 
-must vanish up to discretisation; ΔE_proj,k ≤ 0 is the change of the parameter
+must vanish up to discretisation, on the steps the proof covers: a step whose controller had no
+measurement but acted on its observer's prediction x̂ (spec 9.1, ``prediction_s`` > 0), or
+had none while the true tip was on the sensor (a dropout: P_O moves at the true x with nothing
+cancelling it), is *not covered* — its ρ is reported apart (``uncovered_energy``, ``uncovered_steps``)
+and left out of the residual. The proof says nothing there; what bounds such a stretch is its
+length (at most 2 t_h on the prediction, ``controller.hold_s``) and, after it, the reaching
+phase's k_p α_r max P_C of spec 8.5 d (counted in D through ċ = −1). ΔE_proj,k ≤ 0 is the change of the parameter
 energy caused by the projection at that step (from the logged corrections),
 ΔE_mod,k the change caused by the dead zone of :class:`rfc.adaptation.DeadZone`
 (the logged corrections ``mod_*``: the update was ζ δ instead of δ; 0 without one), and
@@ -111,7 +118,7 @@ def lyapunov(result) -> tuple[np.ndarray, np.ndarray]:
         PO, PC = np.empty(n_log), np.empty(n_log)
         _potentials(f64("x"), f64("x_d"), f64("r"), box_centres(result), reg.x_E, reg.a, reg.n_E, reg.kappa,
                     reg.k_xE, reg.xb_plus, reg.xb_minus, reg.k_T, reg.N, box.half, box.mask, box.N, box.Ps, PO, PC)
-        terms[:, 1] = g.k_p * g.alpha_x * PO
+        terms[:, 1] = g.k_p * g.alpha_x * PO * (log["vision"] if "vision" in log else 1.0)
         terms[:, 2] = g.k_p * g.alpha_r * PC * (log["fade"] if "fade" in log else 1.0)
     for col, key, L, th in ((3, "theta_d", ctrl.L_d, truth.theta_d), (4, "theta_k", ctrl.L_k, truth.theta_k),
                             (5, "theta_z", ctrl.L_z, truth.theta_z)):
@@ -185,7 +192,7 @@ def energy_balance(result, V: np.ndarray | None = None) -> dict:
     if n < 2 or "dissipation" not in log:
         return {"rho": np.zeros(0), "energy_residual": None, "energy_residual_max_step": None,
                 "dissipated": 0.0, "projection_energy": 0.0, "euler_energy": 0.0, "dead_zone_energy": 0.0,
-                "seek_energy": 0.0}
+                "seek_energy": 0.0, "uncovered_energy": 0.0, "uncovered_steps": 0}
     dt = np.diff(log["t"])
     D = log["dissipation"][:-1]
     # the projection at step k moved θ̂_{k+1} by c_k: ΔE = E(θ̂_{k+1}) − E(θ̂_{k+1} − c_k)
@@ -220,12 +227,31 @@ def energy_balance(result, V: np.ndarray | None = None) -> dict:
         dEu += 0.5 * _quadratic_rows(d, Linv)
     dS = seek_energy(result)
     rho = np.diff(V) + dt * D - dE - dEm - dEu - dS
-    total = float(np.sum(dt * D))
-    mean = total / (n - 1)
-    return {"rho": rho, "energy_residual": float(rho.sum() / total) if total > 0 else None,
-            "energy_residual_max_step": float(np.abs(rho).max() / mean) if mean > 0 else None,
+    unc = uncovered_steps(result)[:-1]
+    cov = ~unc
+    total = float(np.sum(dt[cov] * D[cov]))
+    mean = total / max(int(cov.sum()), 1)
+    rc = rho[cov]
+    return {"rho": rho, "energy_residual": float(rc.sum() / total) if total > 0 else None,
+            "energy_residual_max_step": float(np.abs(rc).max() / mean) if mean > 0 and rc.size else None,
             "dissipated": total, "projection_energy": float(dE.sum()), "euler_energy": float(dEu.sum()),
-            "dead_zone_energy": float(dEm.sum()), "seek_energy": float(dS.sum())}
+            "dead_zone_energy": float(dEm.sum()), "seek_energy": float(dS.sum()),
+            "uncovered_energy": float(rho[unc].sum()), "uncovered_steps": int(unc.sum())}
+
+
+def uncovered_steps(result) -> np.ndarray:
+    """Per logged step: True where the proof does not cover the controller's step (spec 9.1): it had no
+    measurement and either acted on its prediction x̂ (``prediction_s`` > 0) or the true tip was on the
+    sensor (a lost frame, latency, an occluder: the image potential moves at the true x uncancelled)."""
+    log = result.log
+    n = len(log["t"])
+    seen = log["seen"] > 0 if n else np.zeros(0, bool)
+    if not n or "prediction_s" not in log:
+        return np.zeros(n, bool)
+    x = log["x"]
+    u0, u1, v0, v1 = result.setup.camera.sensor
+    on_sensor = (x[:, 0] >= u0) & (x[:, 0] <= u1) & (x[:, 1] >= v0) & (x[:, 1] <= v1) & (log["Z"] > 0)
+    return ~seen & ((log["prediction_s"] > 0) | on_sensor)
 
 
 def _quadratic_rows(d: np.ndarray, A: np.ndarray) -> np.ndarray:

@@ -7,6 +7,8 @@ Every run ends with one of
 * ``diverged``: the simulator stopped it (NaN or a joint speed above the bound);
 * ``stopped``: the controller stopped it (a guard: det B of the paper's law, a
   near-singular Ĵ or a non-positive Ẑ);
+* ``torque_limit``: a commanded torque was not finite or above ``sim.torque_limit_factor`` × the
+  URDF's effort limit; the step was refused (issue #16);
 * ``never_entered``: the camera never saw the tip;
 * ``left_view``: the tip was seen, and is out of view at the end;
 * ``stalled``: the tip is in view at the end but the run did not track (the sentence
@@ -21,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-OUTCOMES = ("tracked", "never_entered", "stalled", "left_view", "diverged", "stopped")
+OUTCOMES = ("tracked", "never_entered", "stalled", "left_view", "diverged", "stopped", "torque_limit")
 TRACKED_RMS = 0.01  # V: "tracked" means an RMS image error at most this over the last period
 
 
@@ -42,6 +44,8 @@ def classify(result, summary: dict) -> tuple[str, float | None, str]:
     t_end = float(t[-1]) if len(t) else 0.0
     if err.startswith("diverged"):
         return "diverged", t_end, err
+    if err.startswith("torque_limit"):
+        return "torque_limit", t_end, err
     if err:
         return "stopped", t_end, err
     seen = log["seen"] > 0

@@ -61,6 +61,21 @@ def git_revision() -> str:
         return "unknown"
 
 
+def prediction_summary(result, eb: dict) -> dict:
+    """Spec 9.1: how long the controller acted on its observer's prediction x̂ without a measurement
+    (``predicted_s``, the number of such stretches and the longest; each is at most 2 t_h by
+    construction, ``prediction_bound_s``), and the energy oracle's steps the proof does not cover."""
+    log = result.log
+    c = result.setup.controller
+    dt = result.setup.cfg["sim"]["dt"] * result.setup.cfg["sim"]["log_every"]
+    pr = log["prediction_s"] > 0 if "prediction_s" in log else np.zeros(len(log["t"]), bool)
+    starts = np.flatnonzero(pr & ~np.concatenate([[False], pr[:-1]]))
+    return {"predicted_s": float(pr.sum() * dt), "prediction_stretches": int(starts.size),
+            "longest_prediction_s": float(log["prediction_s"].max()) if pr.any() else 0.0,
+            "prediction_bound_s": 2.0 * c.hold_s, "hold_s": c.hold_s, "latency_declared_s": c.latency_s,
+            "uncovered_steps": eb.get("uncovered_steps", 0), "uncovered_energy": eb.get("uncovered_energy", 0.0)}
+
+
 def summarize(result) -> dict:
     """The summary of a run (keys as issue #2 names them), with V computed from the truth."""
     s = result.setup
@@ -146,6 +161,7 @@ def summarize(result) -> dict:
         "dt": cfg["sim"]["dt"],
         "base_parameters": {"dynamic": int(len(c.theta_d)), "kinematic": int(len(c.theta_k)),
                             "depth": int(len(c.theta_z))},
+        **prediction_summary(result, eb),
         "seed": cfg["sim"]["seed"],
         "rfc_version": __version__,
         "git_revision": git_revision(),
@@ -156,6 +172,10 @@ def summarize(result) -> dict:
     outcome, when, reason = classify(result, summary)
     summary["outcome"] = outcome
     summary["outcome_time_s"] = when
+    if summary["predicted_s"] > 0:
+        reason += (f"; the controller acted {summary['predicted_s']:.3g} s on its predicted x_hat without a measurement "
+                   f"({summary['prediction_stretches']} stretches, the longest {summary['longest_prediction_s']:.3g} s "
+                   f"<= 2 hold_s = {summary['prediction_bound_s']:.3g} s), which the proof does not cover")
     summary["outcome_reason"] = reason
     false_s, first_s = precondition_false_s(result)
     summary["precondition_false_s"] = false_s

@@ -17,7 +17,7 @@ import numpy as np
 from .adaptation import DeadZone, GainScales, Projection, gain_scales
 from .camera import CameraSensor, PinholeCamera
 from .design import resolve, seek_positions
-from .controller import Gains, RegionalController
+from .controller import Gains, RegionalController, auto_hold_s
 from .errors import ConfigError
 from .regions import CartesianBox, ImageRegions
 from .regressors import KinematicRegressors
@@ -203,6 +203,10 @@ def build(cfg: dict) -> Setup:
                      reference=cfg["controller"]["reference"], T_w=cfg["controller"]["T_w"], fade_s=cc["fade_s"],
                      between_frames=cfg["controller"]["between_frames"],
                      observer_gain=cfg["controller"]["observer_gain"],
+                     hold_s=(auto_hold_s(cfg["camera"]["sensor"]["rate_hz"]) if cfg["controller"]["hold_s"] == "auto"
+                             else cfg["controller"]["hold_s"]),
+                     latency_s=cfg["controller"]["latency_s"], torque_limit_factor=sim["torque_limit_factor"],
+                     reentry_s=cfg["controller"]["reentry_s"],
                      dead_zone=DeadZone(ad["noise_level"], ad["dead_zone"], ad["dead_zone_laws"]) if ad["noise_level"] > 0 else None)
     controller = RegionalController(known, kin, regions, box, traj, gains, theta_d0, theta_k0, theta_z0, base_d,
                                     **ctrl_args)

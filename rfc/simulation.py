@@ -22,7 +22,7 @@ from numba import njit
 
 from .camera import SAMPLE_NEW, SAMPLE_NO_V, sample_step
 from .controller import D_BMARGIN, D_COND, D_MODE, D_W, D_XD, D_ZHAT, control_step_pre
-from .errors import DivergenceError, RfcError
+from .errors import DivergenceError, RfcError, TorqueLimitError
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
@@ -302,6 +302,9 @@ def _signals(n: int, nd: int, nk: int, nz: int) -> dict[str, tuple]:
         "theta_k": ((nk,), "kinematic parameter estimate (base coordinates)"),
         "theta_z": ((nz,), "depth parameter estimate (base coordinates)"),
         "box_centre": ((3,), "centre r_c of the Cartesian box used at the step (m; moves only during the seek)"),
+        "confidence": ((), "vision confidence c after the step (s, spec 9.1): the fade and the ramp of x_d read it"),
+        "vision": ((), "weight v of the image terms at the step (spec 9.1): 1 seen steadily, < 1 fading after a loss"),
+        "prediction_s": ((), "time the controller has acted on its predicted x_hat without a measurement (s; spec 9.1)"),
     }
 
 
@@ -372,6 +375,9 @@ def simulate(setup, duration: float | None = None, progress: Callable[[float, fl
             rows_pre[i] = pre
         try:
             t, tau_cmd, tau = control()
+        except TorqueLimitError as exc:  # issue #16: refused before the plant sees it
+            error = f"torque_limit at t = {k * dt:.4f} s: {exc}"
+            break
         except RfcError as exc:
             error = f"controller stopped at t = {k * dt:.4f} s: {exc}"
             break
@@ -422,9 +428,9 @@ def _unpack_log(setup, ctrl, loop, rows_pre, rows_post, rows) -> dict[str, np.nd
                                    ("Z_hat", D_ZHAT, ()), ("cond_J", D_COND, ()), ("det_B", D_BMARGIN, ())):
                 log[name] = cut(block, a + d, 2, shape)
         else:
-            log[key] = cut(block, a, m, () if key in ("clock", "clock_rate", "fade", "dissipation", "adapt_factor")
-                           else (m,))
-    log["x_hat"][unseen] = np.nan
+            log[key] = cut(block, a, m, () if key in ("clock", "clock_rate", "fade", "dissipation", "adapt_factor",
+                                                      "confidence", "vision", "prediction_s") else (m,))
+    log["x_hat"][unseen & (log["prediction_s"] == 0.0)] = np.nan  # kept where the controller predicted it
     log["x"], log["Z"] = setup.camera.project_each(log["r_t"])
     order = _signals(ctrl.n, len(ctrl.theta_d), len(ctrl.theta_k), len(ctrl.theta_z))
     return {key: log[key] for key in order}

@@ -26,6 +26,7 @@ OUTCOME_STYLE = {  # colour, marker, label
     "never_entered": ("#7570b3", "s", "never entered the view"),
     "diverged": ("#d95f02", "^", "diverged"),
     "stopped": ("#e7298a", "v", "stopped by a guard"),
+    "torque_limit": ("#e41a1c", "v", "stopped: torque above the limit"),
     "failed": ("#222222", "x", "failed (raised)"),
 }
 

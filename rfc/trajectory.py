@@ -32,8 +32,8 @@ class CircleTrajectory:
         if c.size != 2 or not np.all(np.isfinite(c)):
             raise ConfigError("trajectory.centre", self.centre, "2 finite numbers (image units)")
         object.__setattr__(self, "centre", (float(c[0]), float(c[1])))
-        if not (math.isfinite(self.radius) and self.radius > 0):
-            raise ConfigError("trajectory.radius", self.radius, "a finite number > 0 (image units)")
+        if not (math.isfinite(self.radius) and self.radius >= 0):
+            raise ConfigError("trajectory.radius", self.radius, "a finite number >= 0 (image units; 0: a set-point)")
         if not (math.isfinite(self.omega) and self.omega != 0):
             raise ConfigError("trajectory.omega", self.omega, "a finite non-zero number (rad/s)")
 

@@ -182,6 +182,7 @@ def test_clock_step_matches_reference(clock_setup):
         c.reset()
         c.clock = [0.0, 0.4 * Tc, 0.9 * Tc, Tc + 0.7, Tc + 5.0][k % 5]
         theta = c.clock
+        c.confidence = min(theta, Tc + c.T_w)  # seen throughout: c = ϑ up to its cap (spec 9.1)
         q, x = random_in_view_state(s, rng)
         qd = rng.normal(scale=0.3, size=2)
         xdot = rng.normal(scale=0.5, size=2)
@@ -198,19 +199,32 @@ def test_clock_step_matches_reference(clock_setup):
     assert moving > 3, "too few samples with a moving x_d and g > 0"
 
 
-def test_clock_rewinds_out_of_view_after_the_fade(clock_setup):
-    """Leaving the view after the fade restarts the trajectory at ϑ = T_c and rewinds ϑ at rate 1."""
+def test_unseen_after_the_fade_lowers_the_confidence_not_the_clock(clock_setup):
+    """Spec 9.1: unseen (and no prediction to hold), ϑ stays where it is and the confidence c falls at
+    rate 1: x_d returns to x_c within T_w, then the Cartesian pull within T_c; no state jumps."""
     s = clock_setup
     c = s.controller
-    Tc = s.cfg["cartesian"]["fade_s"]
+    Tc, Tw = s.cfg["cartesian"]["fade_s"], c.T_w
     c.reset()
     c.clock = Tc + 4.0
+    c.confidence = Tc + Tw
     c.step(1.0, s.q0.copy(), np.zeros(2), None)
-    assert c.clock == pytest.approx(Tc - c.dt)
-    assert c.fade == pytest.approx(1.0 - smooth(1.0)[0])  # the fade factor at ϑ = T_c: 0
-    for _ in range(int(round(Tc / c.dt)) + 5):
+    assert c.clock == Tc + 4.0
+    assert c.confidence == pytest.approx(Tc + Tw - c.dt)
+    assert c.fade == 0.0  # the fade factor at c = T_c + T_w
+    out = np.zeros(4)
+    xd = []
+    for _ in range(int(round((Tc + Tw) / c.dt)) + 5):
         c.step(1.0, s.q0.copy(), np.zeros(2), None)
-    assert c.clock == 0.0 and c.fade == 1.0  # the whole Cartesian pull is back
+        c.desired(1.0, c.clock, out, c.confidence)
+        xd.append(out[:2].copy())
+        assert c.clock == Tc + 4.0
+    assert c.confidence == 0.0 and c.fade == 1.0  # the whole Cartesian pull is back
+    xd = np.array(xd)
+    step = np.abs(np.diff(xd, axis=0)).max()
+    # x_d − x_c = σ(max(0, c − T_c)/T_w) x_v: its rate is at most max σ' · |x_v| / T_w = 1.875 r / T_w
+    assert step <= 1.875 * s.trajectory.radius / Tw * c.dt * (1 + 1e-6)
+    assert np.all(xd[-1] == 0.0)  # back at x_c
     c.reset()
 
 

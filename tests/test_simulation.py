@@ -90,7 +90,9 @@ def test_preconditions_detect_a_task_region_outside_the_external_one():
 
 
 def test_divergence_stops_with_message_and_keeps_the_log():
-    cfg = with_changes(paper_config(), {"gains": {"alpha_r": 1000.0}, "sim": {"max_joint_speed": 20.0}})
+    # the torque guard off (it would stop this run at its first step: tests/test_loss.py): the speed bound acts
+    cfg = with_changes(paper_config(), {"gains": {"alpha_r": 1000.0},
+                                        "sim": {"max_joint_speed": 20.0, "torque_limit_factor": 0.0}})
     s = build(cfg)
     with pytest.raises(DivergenceError, match=r"diverged at t = .* s: \|q_dot\|") as e:
         run_loop(s, duration=5.0)
@@ -105,7 +107,7 @@ def test_divergence_stops_with_message_and_keeps_the_log():
 
 
 def test_saturation_clips_to_the_urdf_limits():
-    cfg = with_changes(paper_config(), {"gains": {"alpha_r": 300.0}, "sim": {"saturate": True}})
+    cfg = with_changes(paper_config(), {"gains": {"alpha_r": 300.0}, "sim": {"saturate": True, "torque_limit_factor": 0.0}})
     result, summary = simulate(cfg, duration=0.5)
     eff = result.setup.known.effort_limit
     assert np.all(np.abs(result.log["tau"]) <= eff + 1e-12)
