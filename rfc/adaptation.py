@@ -14,7 +14,9 @@ moving 2·10⁻⁶ of its error in 60 s with L = 10⁻³. In the ``"scaled"`` fo
   camera's cross terms, move too);
 * ȳ: the RMS size of a scaled regressor column |Y_{:,i}| s_i over a nominal motion
   (random joint configurations within the limits; for (30)–(31) the nominal tip
-  moving in the image at the trajectory's speed |ω| ρ; for (29) an energetic motion
+  moving in the image at the trajectory's speed |ω| ρ, but at least :data:`MIN_IMAGE_SPEED` b̄ per
+  second (issue #16: ȳ ∝ |ω| ρ made L ∝ 1/ρ, 14× the paper's at ρ = 0.05 V and 700× at 0.001 V,
+  which drove Ẑ to 4.4 m and Ĵ singular within 1.7 s; a set-point, ρ = 0, divided by zero); for (29) an energetic motion
   of the arm, q̇ = q̇_r uniform within ±0.3 of the URDF's velocity limits and q̈_r
   within ±0.3 of the accelerations its effort limits give, τ_max / diag M(q));
 * ē: the error signal's reference size: for (30)–(31) k_p α_x (k_T / b̄) / Z̄₀, the
@@ -113,6 +115,11 @@ class GainScales:
     report: dict
 
 
+#: The nominal motion's smallest image speed, in mean task half-widths b̄ per second (0.23 V/s on the paper's
+#: regions, below its circle's 0.28 V/s: the paper's gains are unchanged; issue #16).
+MIN_IMAGE_SPEED = 0.1
+
+
 def gain_scales(known, kin, base_d, theta_d0, theta_k0, theta_z0, Pi_nominal, p_nominal, regions, trajectory,
                 k_p: float, alpha_x: float, seed: int = 0, samples: int = 64) -> GainScales:
     """N_d, N_k, N_z of the scaled form from nominal knowledge only (see the module docstring).
@@ -125,7 +132,10 @@ def gain_scales(known, kin, base_d, theta_d0, theta_k0, theta_z0, Pi_nominal, p_
     n = known.nv
     Pi = np.asarray(Pi_nominal, float)
     p = np.asarray(p_nominal, float)
-    v_ref = abs(trajectory.omega) * trajectory.radius  # image speed of the trajectory (image units/s)
+    b_bar = float(np.mean(np.concatenate([regions.xb_plus - np.asarray(trajectory.centre),
+                                          np.asarray(trajectory.centre) - regions.xb_minus])))
+    # image speed of the nominal motion (image units/s): the trajectory's, at least MIN_IMAGE_SPEED b̄ per second
+    v_ref = max(abs(trajectory.omega) * trajectory.radius, MIN_IMAGE_SPEED * b_bar)
     G = np.empty((3, 4))
     phi = np.empty(13)
     Yk = np.empty((2, kin.n_k))
@@ -170,8 +180,6 @@ def gain_scales(known, kin, base_d, theta_d0, theta_k0, theta_z0, Pi_nominal, p_
         Y = np.stack(Ys)  # (samples, rows, cols)
         return float(np.sqrt(np.mean(np.sum(Y ** 2, axis=1) * s[None, :] ** 2)))
 
-    b_bar = float(np.mean(np.concatenate([regions.xb_plus - np.asarray(trajectory.centre),
-                                          np.asarray(trajectory.centre) - regions.xb_minus])))
     Z_bar = float(np.mean(Zs))
     e_kz = k_p * alpha_x * regions.k_T / b_bar / Z_bar
     vlim = np.asarray(known.velocity_limit, float)

@@ -434,8 +434,12 @@ def observe(P, I, S, m, fresh, x):
         for j in range(nl):
             c0 += ring[2 * j]
             c1 += ring[2 * j + 1]
-        xc[0] = c0
-        xc[1] = c1
+        # the frame's own ẋ_m carries the motion of the delay; the observer adds only how q̇ changed since,
+        # so the error of Ẑ⁻¹Ĵ multiplies the change of the motion, not the whole motion
+        io = 2 * int(S[I[_S_RINGI]])  # the oldest entry: dt x̂˙ at the frame's time
+        o0, o1 = ring[io], ring[io + 1]
+        xc[0] = c0 + nl * (P[_DT] * m[2] - o0)
+        xc[1] = c1 + nl * (P[_DT] * m[3] - o1)
     m0 = m[0] + xc[0]
     m1 = m[1] + xc[1]
     if P[_OBS_PREDICT] != 0.0 and S[I[_S_HAVEOBS]] != 0.0:

@@ -26,7 +26,7 @@ def run(setup, duration: float, drops=(), latency_s: float = 0.0, api: str = "st
     """Run ``setup`` for ``duration`` s; ``drops``: (t0, t1) windows (s) in which the controller is
     given no measurement; ``latency_s``: delivery delay of each frame (whole control periods).
     Returns arrays t, x (true image position), x_d, qr_d, tau, seen (what the controller was given),
-    vision, clock, confidence, and ``error`` ('' or the message of the :class:`rfc.errors.RfcError`
+    vision, clock, confidence, x_hat, and ``error`` ('' or the message of the :class:`rfc.errors.RfcError`
     that stopped it, the arrays up to the step before)."""
     c = setup.controller
     c.reset()
@@ -47,7 +47,7 @@ def run(setup, duration: float, drops=(), latency_s: float = 0.0, api: str = "st
     n = steps + 1
     out = {"t": np.full(n, np.nan), "p": np.zeros((n, 3)), "x_d": np.zeros((n, 2)), "qr_d": np.zeros((n, c.n)),
            "tau": np.zeros((n, c.n)), "seen": np.zeros(n, bool), "vision": np.zeros(n), "clock": np.zeros(n),
-           "confidence": np.zeros(n)}
+           "confidence": np.zeros(n), "x_hat": np.zeros((n, 2))}
     error = ""
     k_end = n
     for k in range(n):
@@ -90,6 +90,7 @@ def run(setup, duration: float, drops=(), latency_s: float = 0.0, api: str = "st
         out["vision"][k] = c.vision
         out["clock"][k] = c.clock
         out["confidence"][k] = c.confidence
+        out["x_hat"][k] = c.x_hat
         if k == steps:
             break
         q, v = plant.step(q, v, tau, dt)
