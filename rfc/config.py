@@ -182,6 +182,10 @@ SCHEMA: dict[str, Any] = {
         "reentry_s": _f(1.0, 0.0, lo_open=True),
         # spec 9.2: the declared delivery latency of the camera's measurements (nominal, never the true one)
         "latency_s": _f(0.0, 0.0),
+        # beta in [0, 1]: how much of the frame's own measured velocity moves it forward (rfc.controller.observe)
+        "latency_velocity_weight": Field("float_or_auto", "auto", "a number in [0, 1], or \"auto\": "
+                                         "min(1, (0.03 s / controller.latency_s)^2)",
+                                         lambda v: v == "auto" or (math.isfinite(v) and 0.0 <= v <= 1.0), auto=True),
     },
     "adaptation": {
         "form": _choice("scaled", "scaled", "raw"),

@@ -138,6 +138,10 @@ DOCS: dict[str, Doc] = {
     "controller.latency_s": Doc("s", "the declared delivery latency d of the measurements (spec 9.2): each frame "
                                      "is moved forward by Σ dt Ẑ⁻¹Ĵq̇ over the last d/dt steps. A nominal value, "
                                      "never the sensor's true latency"),
+    "controller.latency_velocity_weight": Doc("1", "β: a delayed frame is moved forward by Σ dt Ẑ⁻¹Ĵq̇ over d plus "
+                                                   "β d (ẋ_m − Ẑ⁻¹Ĵq̇ at the frame's time); 0: spec 9.2 as written "
+                                                   "(docs/reliability.md: 0, 0.5 and 1 at 10–100 ms); \"auto\" = "
+                                                   "min(1, (0.03 s / d)²), from the declared d"),
     # [adaptation]
     "adaptation.form": Doc("—", "\"scaled\": gains.L_* are rates γ normalised by nominal magnitudes; "
                                 "\"raw\": they are the paper's matrices L"),

@@ -82,9 +82,9 @@ _FILTERED = 39  # 1: the "filtered" q̂¨_r (the kernel), 0: "exact" (Python, ar
 _PR_ON, _PR_K, _PR_Z, _PR_EPS, _PR_FLOOR, _PR_IT = 40, 41, 42, 43, 44, 45  # the projection
 _DZ_E0, _DZ_ALL = 46, 47  # the dead zone: c σ_n (0: none), 1 if it gates (29)–(31), 0 if (29) only
 _OBS_PREDICT, _OBS_K = 48, 49  # x̂ between frames: 1 predict, 0 hold; the observer gain K
-_HOLD, _LAT_N, _TAUF, _TUP = 50, 51, 52, 53  # t_h (s; spec 9.1), latency steps d/dt (9.2), torque-limit
-# factor (0: off), the re-entry ramp time of the vision weight (s)
-_NP = 54  # after _NP: the matrices and vectors listed in RegionalController._pack
+_HOLD, _LAT_N, _TAUF, _TUP, _LAT_VEL = 50, 51, 52, 53, 54  # t_h (s; spec 9.1), latency steps d/dt (9.2),
+# torque-limit factor (0: off), the re-entry ramp time of the vision weight (s), β of the latency prediction
+_NP = 55  # after _NP: the matrices and vectors listed in RegionalController._pack
 
 REFERENCES = ("clock", "paper")
 BETWEEN_FRAMES = ("predict", "hold")
@@ -422,8 +422,13 @@ def observe(P, I, S, m, fresh, x):
     frame x̂ ← K x_m + (1 − K) x̂; the first frame after the tip was unseen is taken as it is.
 
     Latency (spec 9.2, ``controller.latency_s`` = d declared, P[_LAT_N] = d/dt steps): x_m is the
-    image of t − d, so at a fresh frame x_m is first moved by Σ dt x̂˙ over the last d/dt steps
-    (the ring buffer S[_S_RING], filled by :func:`control_step_pre`): x(t) ≈ x(t − d) + ∫ Ẑ⁻¹Ĵq̇."""
+    image of t − d, so at a fresh frame x_m is first moved forward (the ring buffer S[_S_RING] of dt x̂˙
+    over the last d/dt steps, filled by :func:`control_step_pre`):
+    x(t) ≈ x(t − d) + Σ dt Ẑ⁻¹Ĵq̇ + β d (ẋ_m(t − d) − Ẑ⁻¹Ĵq̇(t − d)), β = ``latency_velocity_weight``.
+    β = 0 is spec 9.2 as written (its error: that of Ẑ⁻¹Ĵ times the whole motion over d); β = 1 lets
+    the frame's measured velocity carry the motion and the estimate only its change (the error of
+    Ẑ⁻¹Ĵ times the change), but closes a loop through the delayed velocity that went unstable at
+    50 ms on the paper run; docs/reliability.md has the numbers."""
     xo = S[I[_S_XHAT]:I[_S_XHAT] + 2]
     nl = int(P[_LAT_N])
     xc = S[I[_S_XCORR]:I[_S_XCORR] + 2]
@@ -438,8 +443,9 @@ def observe(P, I, S, m, fresh, x):
         # so the error of Ẑ⁻¹Ĵ multiplies the change of the motion, not the whole motion
         io = 2 * int(S[I[_S_RINGI]])  # the oldest entry: dt x̂˙ at the frame's time
         o0, o1 = ring[io], ring[io + 1]
-        xc[0] = c0 + nl * (P[_DT] * m[2] - o0)
-        xc[1] = c1 + nl * (P[_DT] * m[3] - o1)
+        b = P[_LAT_VEL]
+        xc[0] = c0 + b * nl * (P[_DT] * m[2] - o0)
+        xc[1] = c1 + b * nl * (P[_DT] * m[3] - o1)
     m0 = m[0] + xc[0]
     m1 = m[1] + xc[1]
     if P[_OBS_PREDICT] != 0.0 and S[I[_S_HAVEOBS]] != 0.0:
@@ -793,6 +799,21 @@ def auto_hold_s(rate_hz: float) -> float:
     return max(HOLD_MIN_S, HOLD_FRAMES / float(rate_hz))
 
 
+#: "auto" β of the latency prediction: 1 up to this declared latency (s), then falling as its square.
+LATENCY_FULL_VELOCITY_S = 0.03
+
+
+def auto_latency_weight(latency_s: float) -> float:
+    """``controller.latency_velocity_weight = "auto"``: β = min(1, (:data:`LATENCY_FULL_VELOCITY_S` / d)²)
+    from the declared latency d alone. Measured on the paper run (docs/reliability.md): β = 1 tracks at
+    10 and 30 ms (6.6e-4 V, as without latency) and stops on the torque limit at 50 ms; β = 0.5 tracks at
+    50 ms and stops at 100 ms; β = 0 tracks at 100 ms but leaves 2.3× the no-latency error at 30 ms.
+    The loop through the delayed velocity grows as β d², hence the square."""
+    if not (np.isfinite(latency_s) and latency_s >= 0):
+        raise ConfigError("controller.latency_s", latency_s, "a finite number >= 0 (s)")
+    return 1.0 if latency_s <= LATENCY_FULL_VELOCITY_S else (LATENCY_FULL_VELOCITY_S / latency_s) ** 2
+
+
 def _spd(key: str, value, n: int, allow_zero: bool = False) -> np.ndarray:
     """A scalar (times I), a list of n diagonal entries, or an n×n SPD matrix.
 
@@ -876,6 +897,7 @@ class RegionalController:
         latency_s: the declared delivery latency d of the measurements (s, ≥ 0; spec 9.2): a fresh
             frame is moved forward by Σ dt x̂˙ over the last d/dt steps. A nominal value, never the
             sensor's true latency.
+        latency_velocity_weight: β ∈ [0, 1] of :func:`observe`'s latency prediction (0: spec 9.2 as written).
         torque_limit_factor: F > 0: a step whose torque is not finite or exceeds F × ``effort``
             raises :class:`rfc.errors.TorqueLimitError` (nothing is integrated); 0: only a
             non-finite torque raises.
@@ -887,7 +909,8 @@ class RegionalController:
                  jacobian_tol: float = 1e-8, b_margin_tol: float = 0.01, reference: str = "clock",
                  T_w: float = 2.0, fade_s: float = 0.0, projection=None, dead_zone=None,
                  between_frames: str = "predict", observer_gain: float = 1.0, hold_s: float = 0.0,
-                 latency_s: float = 0.0, torque_limit_factor: float = 0.0, effort=None, reentry_s: float = 1.0):
+                 latency_s: float = 0.0, torque_limit_factor: float = 0.0, effort=None, reentry_s: float = 1.0,
+                 latency_velocity_weight: float = 1.0):
         if qr_dd not in ("filtered", "exact"):
             raise ConfigError("sim.qr_dd", qr_dd, "'filtered' or 'exact'")
         if not dt > 0:
@@ -933,6 +956,9 @@ class RegionalController:
             raise ConfigError("sim.torque_limit_factor", torque_limit_factor, "a finite number >= 0 (0: off)")
         if not (np.isfinite(reentry_s) and reentry_s > 0):
             raise ConfigError("controller.reentry_s", reentry_s, "a finite number > 0 (s)")
+        if not (np.isfinite(latency_velocity_weight) and 0.0 <= latency_velocity_weight <= 1.0):
+            raise ConfigError("controller.latency_velocity_weight", latency_velocity_weight, "a number in [0, 1]")
+        self.latency_velocity_weight = float(latency_velocity_weight)
         self.hold_s = float(hold_s)
         self.reentry_s = float(reentry_s)
         self.latency_s = float(latency_s)
@@ -969,6 +995,7 @@ class RegionalController:
         P[_OBS_PREDICT], P[_OBS_K] = float(self.predict), self.observer_gain
         P[_HOLD], P[_LAT_N], P[_TAUF] = self.hold_s, float(self.latency_steps), self.torque_limit_factor
         P[_TUP] = self.reentry_s
+        P[_LAT_VEL] = self.latency_velocity_weight
         self._pack(P, n)
         self._zero4 = np.zeros(4)
         self._m4 = np.zeros(4)

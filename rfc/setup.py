@@ -17,7 +17,7 @@ import numpy as np
 from .adaptation import DeadZone, GainScales, Projection, gain_scales
 from .camera import CameraSensor, PinholeCamera
 from .design import resolve, seek_positions
-from .controller import Gains, RegionalController, auto_hold_s
+from .controller import Gains, RegionalController, auto_hold_s, auto_latency_weight
 from .errors import ConfigError
 from .regions import CartesianBox, ImageRegions
 from .regressors import KinematicRegressors
@@ -206,7 +206,9 @@ def build(cfg: dict) -> Setup:
                      hold_s=(auto_hold_s(cfg["camera"]["sensor"]["rate_hz"]) if cfg["controller"]["hold_s"] == "auto"
                              else cfg["controller"]["hold_s"]),
                      latency_s=cfg["controller"]["latency_s"], torque_limit_factor=sim["torque_limit_factor"],
-                     reentry_s=cfg["controller"]["reentry_s"],
+                     reentry_s=cfg["controller"]["reentry_s"], latency_velocity_weight=(auto_latency_weight(cfg["controller"]["latency_s"])
+                                              if cfg["controller"]["latency_velocity_weight"] == "auto"
+                                              else cfg["controller"]["latency_velocity_weight"]),
                      dead_zone=DeadZone(ad["noise_level"], ad["dead_zone"], ad["dead_zone_laws"]) if ad["noise_level"] > 0 else None)
     controller = RegionalController(known, kin, regions, box, traj, gains, theta_d0, theta_k0, theta_z0, base_d,
                                     **ctrl_args)
