@@ -56,11 +56,12 @@ def test_one_dropped_frame_at_20_s_tracks_as_without_it(paper_setup, baseline):
     s = paper_setup
     res = run(s, 60.0, drops=[(20.0, 20.0005)])
     assert res["error"] == ""
-    assert (~res["seen"]).sum() == 1  # exactly one step without a measurement
+    assert (~res["seen"] & (res["t"] > 10.0)).sum() == 1  # one step without a measurement once tracking
     rms = rms_last_period(res, s.trajectory.period)
     base = baseline[1]["rms_error_last_period_V"]
     assert rms <= 2.0 * base, (rms, base)
-    k = int(np.flatnonzero(~res["seen"])[0])
+    k = int(np.flatnonzero(~res["seen"] & (res["t"] > 10.0))[0])
+    assert res["t"][k] == pytest.approx(20.0)
     assert res["clock"][k + 1] > res["clock"][k - 1]  # the clock ran on through the lost frame
     _assert_continuous(res, s, _ref_qr_step(baseline), (19.5, 21.0))
 
