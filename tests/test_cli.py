@@ -67,7 +67,8 @@ def test_bad_config_exits_2_and_names_the_key(tmp_path, capsys):
 def test_diverged_run_keeps_its_log(tmp_path, capsys):
     text = "\n".join(["", ""])
     cfg = short_config(tmp_path, duration=3.0)
-    t = cfg.read_text().replace("alpha_r = 0.7 ", "alpha_r = 1000.0 ").replace("seed = 0", "seed = 0\nmax_joint_speed = 20.0")
+    t = cfg.read_text().replace("alpha_r = 0.7 ", "alpha_r = 1000.0 ").replace("seed = 0", "seed = 0\nmax_joint_speed = 20.0"
+                                                                                      "\ntorque_limit_factor = 0.0")
     cfg.write_text(t + text)
     out = tmp_path / "div"
     assert cli.main(["run", str(cfg), "--out", str(out), "--quiet", "--no-scene"]) == 1
