@@ -13,12 +13,14 @@ from rfc.outcome import OUTCOMES, TRACKED_RMS
 
 IN_VIEW = [-0.6, 1.8]  # rad: the tip on the sensor at t = 0
 EXIT = {"tracked": 0, "never_entered": 3, "too_short": 3, "left_view": 3, "stalled": 3, "diverged": 1,
-        "stopped": 1}
+        "stopped": 1, "torque_limit": 1}
 
 
 @pytest.mark.parametrize("name, changes, duration, words", [
     ("never_entered", {"gains": {"alpha_r": 0.0}}, 1.0, "never saw the tip"),
-    ("diverged", {"gains": {"alpha_r": 1000.0}, "sim": {"max_joint_speed": 20.0}}, 3.0, "diverged at t ="),
+    ("diverged", {"gains": {"alpha_r": 1000.0}, "sim": {"max_joint_speed": 20.0, "torque_limit_factor": 0.0}}, 3.0,
+     "diverged at t ="),
+    ("torque_limit", {"gains": {"alpha_r": 1000.0}}, 1.0, "exceeds sim.torque_limit_factor"),
     ("stopped", {"trajectory": {"omega": -0.4}, "controller": {"reference": "paper"}, "cartesian": {"fade_s": 0.0}},
      5.0, "det B"),
     ("left_view", {"start": {"q": IN_VIEW, "qd": [-1.5, 0.0]}, "gains": {"alpha_r": 0.0}}, 3.0, "last seen at"),
