@@ -375,6 +375,26 @@ def euler_bound_K_s(known, configurations, nominal_scale: float, dt: float) -> f
     return 2.0 / (dt * max_inverse_inertia(known, configurations, nominal_scale))
 
 
+def diagonal_K_s(known, configurations, nominal_scale: float, dt: float) -> np.ndarray:
+    """A diagonal K_s of (28) from the per-joint explicit-Euler bound, nominal knowledge only (n,).
+
+    The scalar design (``KS_FRACTION`` × :func:`euler_bound_K_s`) is set by the lightest
+    direction of M̂ and leaves the heavy joints almost undamped (the SO-100: λ_min(M̂) =
+    6.5e-5 kg m², its wrist roll; K_s/M̂_11 = 1.3-3.2 1/s at the shoulder pan). Here joint i gets
+    κ d_i, d_i = 1 / max_q (M̂⁻¹)_ii (the joint's own explicit-Euler scale), κ such that
+    dt λ_max(M̂⁻¹ diag(κ d)) = 2 · KS_FRACTION (the scalar design's margin, 0.5) over the
+    configurations, and no entry below the scalar design (the lightest joint keeps its damping:
+    with less, the SO-100's wrist roll spins up). The result's dt λ_max(M̂⁻¹ K_s) stays near
+    the scalar's 0.5, far below 2 (the pre-flight's ``euler`` check measures it).
+    Not what ``gains.K_s = "auto"`` designs (that stays the scalar); so100.toml writes it out.
+    """
+    Ms = [nominal_scale * known.mass_matrix(q) for q in configurations]
+    d = 1.0 / np.max([np.diag(np.linalg.inv(M)) for M in Ms], axis=0)
+    lam = max(float(np.abs(np.linalg.eigvals(np.linalg.solve(M, np.diag(d)))).max()) for M in Ms)
+    margin = 2.0 * KS_FRACTION  # dt λ_max(M̂⁻¹ K_s) of the scalar design
+    return np.maximum(margin / (dt * lam) * d, KS_FRACTION * euler_bound_K_s(known, configurations, nominal_scale, dt))
+
+
 #: The start's α_r may exceed the box centre's (the old design) by at most this factor.
 ALPHA_R_BOOST_MAX = 10.0
 

@@ -16,8 +16,8 @@ from rfc import config
 from rfc.experiments import shipped, simulate
 from rfc.robot import EXAMPLE_ROBOTS, example_robot_data_dir
 
-#: The arms whose shipped config tracks (docs/robots.md says why the others do not yet).
-TRACKING = ["ur3", "ur10", "panda", "kinova", "xarm7", "z1", "so101"]
+#: The arms whose shipped config is run here: 15 s by name, 1 s by path (docs/robots.md: every arm's 60 s numbers).
+TRACKING = ["ur3", "ur10", "panda", "kinova", "xarm7", "z1", "so100", "so101"]
 DURATION_S = 15.0
 
 _runs: dict = {}

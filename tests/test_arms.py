@@ -34,9 +34,8 @@ def _urdf_path_config(name: str) -> dict:
     return _validate(cfg)
 
 
-#: Arms loadable by name without a shipped config (docs/robots.md says why: none of its configs tracks yet)
-NO_CONFIG = {"so100"}
-SHIPPED = sorted(set(EXAMPLE_ROBOTS) - NO_CONFIG)
+#: Every arm loadable by name has a shipped config (the SO-100's since its wrist-roll analysis, docs/robots.md)
+SHIPPED = sorted(EXAMPLE_ROBOTS)
 
 
 def test_every_listed_arm_has_a_dof_count_and_a_short_shipped_config():
@@ -44,9 +43,8 @@ def test_every_listed_arm_has_a_dof_count_and_a_short_shipped_config():
     for name in SHIPPED:
         assert config.load(shipped(name))["robot"]["example_robot_data"] == name
         assert len(shipped(name).read_text().splitlines()) < 20, name
-    for name in NO_CONFIG:
-        with pytest.raises(ConfigError):
-            shipped(name)
+    with pytest.raises(ConfigError, match="a shipped experiment: .*so100"):
+        shipped("so99")
 
 
 @pytest.mark.parametrize("name", sorted(EXAMPLE_ROBOTS))
@@ -259,3 +257,37 @@ def test_the_urdf_path_designs_what_the_name_designs():
     assert a.designed.keys() == b.designed.keys()
     for k in a.designed:
         assert b.designed[k] == pytest.approx(a.designed[k], abs=1e-9), k
+
+
+def _box_and_start_configurations(cfg: dict):
+    """The configurations K_s is designed over (design.resolve): the box's and the start's."""
+    from rfc.regions import CartesianBox
+    rep = preflight.check(cfg)
+    c, arm = rep.cfg, known_arm(cfg)
+    cc = c["cartesian"]
+    mask = [float(b) for b in cc["constrain"]]
+    box = CartesianBox(cc["centre"], cc["half_width"], mask, N=c["regions"]["N"], potential_kind=cc["potential"],
+                       saturation=cc["saturation_m"])
+    qc = design.flange_configuration(arm, box.centre, design.reference_q(arm, c["start"]), mask)
+    qs = design.box_configurations(arm, box.centre, box.half, mask, qc) + [arm.q_from_angles(c["start"]["q"])]
+    return arm, qs, c
+
+
+def test_the_so100_K_s_is_the_diagonal_design_within_the_euler_bound_and_never_reads_the_truth():
+    """so100.toml's K_s is design.diagonal_K_s of its box (4 digits): the wrist roll (lightest) keeps the scalar
+    design's share, the heavy joints get their own, and dt λ_max(M̂⁻¹ K_s) stays far below 2."""
+    cfg = config.load(shipped("so100"))
+    arm, qs, c = _box_and_start_configurations(cfg)
+    dt, scale = c["sim"]["dt"], c["dynamics"]["nominal_scale"]
+    K = design.diagonal_K_s(arm, qs, scale, dt)
+    np.testing.assert_allclose(cfg["gains"]["K_s"], K, rtol=2e-4)
+    scalar = design.KS_FRACTION * design.euler_bound_K_s(arm, qs, scale, dt)
+    assert K.min() == pytest.approx(scalar) and K[0] > 50.0 * scalar  # the pan: 64 times the scalar's damping
+    margin = max(dt * np.abs(np.linalg.eigvals(np.linalg.solve(scale * arm.mass_matrix(q), np.diag(K)))).max()
+                 for q in qs)
+    assert 2.0 * design.KS_FRACTION <= margin < 0.6  # the scalar design's 0.5, raised only by the floor
+    other = copy.deepcopy({k: v for k, v in cfg.items() if not k.startswith("_")})
+    other["tool"].update(true_offset=[0.03, -0.02, 0.12], true_mass=0.05)
+    other["camera"]["true"].update(target=[0.2, -0.05], height=0.45, tilt_deg=12.0)
+    arm2, qs2, _ = _box_and_start_configurations(_validate(other))
+    np.testing.assert_array_equal(design.diagonal_K_s(arm2, qs2, scale, dt), K)
