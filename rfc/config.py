@@ -88,11 +88,15 @@ def _auto_vec(n, what, positive=False):
 
 
 def _range(lo=None, hi=None, unit=""):
-    """A declared bound [low, high] of an unknown (the [uncertainty] table); [] = the nominal value only."""
+    """A declared bound [low, high] of an unknown (the [uncertainty] table); [] = the nominal value only;
+    "auto" (the default: the key absent) = the documented default bound about the nominal value
+    (:data:`rfc.design.DEFAULT_BOUNDS`, issue #16)."""
     lims = (f" within [{lo}, {hi}]" if lo is not None and hi is not None else f" >= {lo}" if lo is not None else "")
-    return Field("floats", [], f"[] (known: the nominal value) or [low, high]{lims}, low <= high{unit}",
-                 lambda v: len(v) == 0 or (len(v) == 2 and all(map(math.isfinite, v)) and v[0] <= v[1]
-                                           and (lo is None or v[0] >= lo) and (hi is None or v[1] <= hi)))
+    return Field("floats_or_auto", "auto", f"[] (known: the nominal value), [low, high]{lims}, low <= high{unit}, "
+                 "or \"auto\" (the default bound about the nominal value, rfc.design.DEFAULT_BOUNDS)",
+                 lambda v: v == "auto" or len(v) == 0 or (len(v) == 2 and all(map(math.isfinite, v)) and v[0] <= v[1]
+                                                          and (lo is None or v[0] >= lo) and (hi is None or v[1] <= hi)),
+                 auto=True)
 
 
 CAMERA = {
@@ -213,6 +217,7 @@ SCHEMA: dict[str, Any] = {
                    lambda v: v == "auto" or all(map(math.isfinite, v)), auto=True),
         "outside_m": _f(0.1, 0.0, lo_open=True),
         "side_deg": _f(180.0, -360.0, 360.0),
+        "elbow": _choice("auto", "auto", "up", "down"),
         "q_ref": Field("floats", [], "joint positions (rad), one per joint, or empty for the joint-limit midpoint: "
                        "where the design's inverse kinematics begins (it keeps this elbow)",
                        lambda v: all(map(math.isfinite, v))),

@@ -169,6 +169,9 @@ DOCS: dict[str, Doc] = {
                                 "tool tip starts"),
     "start.side_deg": Doc("deg", "with start.q = \"auto\": the direction from the nominal view's centre, from "
                                  "world x, in which the tip starts"),
+    "start.elbow": Doc("—", "with start.q = \"auto\": the elbow branch of the start's inverse kinematics: \"up\" "
+                            "(the arm's second joint at an angle >= 0), \"down\" (< 0), or \"auto\" (the elbow of "
+                            "the box centre's configuration, else the other)"),
     "start.q_ref": Doc("rad", "where the design's inverse kinematics begins (it keeps this elbow); empty: the "
                               "joint-limit midpoint. Ignored when start.q is given (it is used instead)",
                        "the count is checked at build"),

@@ -215,15 +215,28 @@ def reach_alpha_r(known, box, q_centre, reach_speed: float) -> float:
 
 
 # ---------------------------------------------------------------------------- start
-def start_configuration(known, camera_nominal, nominal_offset, plane_point, plane_normal, outside_m: float,
-                        side_deg: float, q0, mask=(1.0, 1.0, 0.0)) -> np.ndarray:
-    """``start.q = "auto"``: the nominal tip ``outside_m`` outside the nominal footprint, towards ``side_deg``.
+class StartUnreachable(ConfigError):
+    """``start.q = "auto"``: the asked start (side, distance, elbow) is out of the arm's reach (a sweep counts
+    such a draw as skipped, :func:`rfc.sweep.start_skip_reason`)."""
+
+
+#: ``start.elbow``: the sign of the elbow joint's angle (the arm's second joint, :data:`ELBOW_JOINT`).
+ELBOWS = ("auto", "up", "down")
+#: The index of the joint whose sign names the elbow branch (the SCARA's elbow; issue #16).
+ELBOW_JOINT = 1
+
+
+def elbow_of(q) -> str:
+    """"up" when the elbow joint's angle is ≥ 0, else "down" (:data:`ELBOW_JOINT`)."""
+    return "up" if float(np.asarray(q, float)[ELBOW_JOINT]) >= 0.0 else "down"
+
+
+def start_target(camera_nominal, plane_point, plane_normal, outside_m: float, side_deg: float) -> np.ndarray:
+    """The point on the plane ``outside_m`` outside the nominal footprint, towards ``side_deg`` from its centre.
 
     The direction is measured in the plane from the world x axis, starting at the
-    footprint's centre (the mean of its corners); the point on that ray whose distance
-    outside the footprint is ``outside_m`` is found by bisection, and the arm is put
-    there by :func:`solve_tip` from ``q0``. Raises ConfigError (key ``start.side_deg``)
-    when the arm cannot reach it.
+    footprint's centre (the mean of its corners); the distance along the ray is found
+    by bisection on :meth:`distance_outside_footprint`.
     """
     C = camera_nominal.footprint(plane_point, plane_normal)
     centre = C.mean(axis=0)
@@ -233,20 +246,133 @@ def start_configuration(known, camera_nominal, nominal_offset, plane_point, plan
         mid = 0.5 * (lo + hi)
         d = camera_nominal.distance_outside_footprint(centre + mid * u, plane_point, plane_normal)
         lo, hi = (mid, hi) if d < outside_m else (lo, mid)
-    target = centre + hi * u
-    q, err = solve_tip(known, nominal_offset, target, q0, mask)
-    if err > 1e-6:  # the other elbow
-        q, err = solve_tip(known, nominal_offset, target, np.clip(-np.asarray(q0, float), known.lower, known.upper),
-                           mask)
-    if err > 1e-6:
-        raise ConfigError("start.side_deg", side_deg,
-                          f"a direction in which the arm reaches {outside_m:g} m outside the nominal camera's view: "
-                          f"the point {np.round(target, 3).tolist()} m is {err:.3g} m out of reach; "
-                          "pick another side or a smaller start.outside_m")
-    return q
+    return centre + hi * u
+
+
+def _elbow_seeds(known, q0, elbow: str):
+    """Starting points of the inverse kinematics on the asked elbow branch: q0 with the elbow joint's sign set,
+    the shoulder (joint 0) turned through eight angles."""
+    q0 = np.asarray(q0, float)
+    if elbow == "auto":
+        yield np.clip(q0, known.lower, known.upper)
+        yield np.clip(-q0, known.lower, known.upper)  # the other elbow (today's fallback)
+        return
+    sign = 1.0 if elbow == "up" else -1.0
+    base = q0.copy()
+    base[ELBOW_JOINT] = sign * max(abs(base[ELBOW_JOINT]), 0.5)
+    for turn in (0.0, 0.8, -0.8, 1.6, -1.6, 2.4, -2.4, math.pi):
+        q = base.copy()
+        q[0] += turn
+        yield np.clip(q, known.lower, known.upper)
+
+
+def start_configuration(known, camera_nominal, nominal_offset, plane_point, plane_normal, outside_m: float,
+                        side_deg: float, q0, mask=(1.0, 1.0, 0.0), elbow: str = "auto",
+                        _try_other: bool = True) -> np.ndarray:
+    """``start.q = "auto"``: the nominal tip ``outside_m`` outside the nominal footprint, towards ``side_deg``.
+
+    The target is :func:`start_target`; the arm is put there by :func:`solve_tip`.
+    ``elbow`` "auto" keeps the elbow of ``q0`` (else takes the other); "up" / "down"
+    solve on that branch only (:func:`elbow_of`: the sign of the elbow joint's angle),
+    from several shoulder angles. Raises :class:`StartUnreachable` (key
+    ``start.side_deg``, or ``start.elbow`` when only the other elbow reaches) when the
+    arm cannot put the nominal tip there.
+    """
+    if elbow not in ELBOWS:
+        raise ConfigError("start.elbow", elbow, "one of " + ", ".join(repr(e) for e in ELBOWS))
+    if elbow != "auto" and known.nq <= ELBOW_JOINT:
+        raise ConfigError("start.elbow", elbow, f"'auto' for an arm of {known.nq} joint(s): 'up' and 'down' name the "
+                          f"sign of joint {ELBOW_JOINT}")
+    target = start_target(camera_nominal, plane_point, plane_normal, outside_m, side_deg)
+    best = (None, np.inf)
+    for seed in _elbow_seeds(known, q0, elbow):
+        q, err = solve_tip(known, nominal_offset, target, seed, mask)
+        if elbow != "auto" and err <= 1e-6 and elbow_of(q) != elbow:
+            continue  # it crossed to the other branch
+        if err < best[1]:
+            best = (q, err)
+        if err <= 1e-6:
+            return q
+    other = None
+    if elbow != "auto" and _try_other:
+        try:
+            other = start_configuration(known, camera_nominal, nominal_offset, plane_point, plane_normal, outside_m,
+                                        side_deg, q0, mask, "down" if elbow == "up" else "up", _try_other=False)
+        except StartUnreachable:
+            other = None
+    if other is not None:
+        raise StartUnreachable("start.elbow", elbow,
+                               f"an elbow that reaches {outside_m:g} m outside the nominal camera's view towards "
+                               f"{side_deg:g}°: the point {np.round(target, 3).tolist()} m is out of reach with the "
+                               f"elbow {elbow} (closest {best[1]:.3g} m) but reached with it "
+                               f"{'down' if elbow == 'up' else 'up'}; pick that elbow or 'auto'")
+    raise StartUnreachable("start.side_deg", side_deg,
+                           f"a direction in which the arm reaches {outside_m:g} m outside the nominal camera's view"
+                           + (f" (elbow {elbow})" if elbow != "auto" else "") +
+                           f": the point {np.round(target, 3).tolist()} m is {best[1]:.3g} m out of reach; "
+                           "pick another side or a smaller start.outside_m")
 
 
 # ---------------------------------------------------------------------------- the declared bounds
+#: The default bound of each ``[uncertainty]`` key left "auto" (absent from the table), about the NOMINAL
+#: value (issue #16, item 2): (kind, size). "scale": nominal × [1 − size, 1 + size]; "plus": nominal ± size;
+#: "tilt": the nominal tilt's size ± size, floored at 0. Never from the truth (tests/test_design.py).
+DEFAULT_BOUNDS = {
+    "tool_length_m": ("scale", 0.5),  # the in-plane length |p_xy| ± 50 %
+    "tool_angle_deg": ("plus", 35.0),  # the grasp angle atan2(p_y, p_x) ± 35°
+    "camera_tilt_deg": ("tilt", 12.0),  # 0–12° about any horizontal axis for an untilted nominal camera
+    "camera_roll_deg": ("plus", 20.0),  # ± 20°
+    "camera_height_m": ("scale", 0.15),  # ± 15 %
+    "camera_focal_scale": ("scale", 0.15),  # ± 15 %
+    "camera_target_x_m": ("plus", 0.03),  # the optical axis's target ± 3 cm
+    "camera_target_y_m": ("plus", 0.03),
+}
+#: Each key's schema range (rfc.config), so that a default bound is itself a valid declared bound.
+_BOUND_LIMITS = {"tool_angle_deg": (-180.0, 180.0), "camera_tilt_deg": (0.0, 60.0), "camera_roll_deg": (-180.0, 180.0),
+                 "camera_focal_scale": (1e-3, 1e3), "camera_height_m": (0.0, math.inf), "tool_length_m": (0.0, math.inf)}
+
+
+def _nominal_of(key: str, nominal_offset, camera_nominal: dict | None) -> float | None:
+    """The nominal value an ``[uncertainty]`` key bounds (None: no nominal value to bound about)."""
+    if key.startswith("tool_"):
+        p = np.asarray(nominal_offset, float)
+        if np.hypot(p[0], p[1]) == 0.0:  # a tool along the flange z: its length and angle in x–y are undefined
+            return None
+        return float(np.hypot(p[0], p[1])) if key == "tool_length_m" else math.degrees(math.atan2(p[1], p[0]))
+    if camera_nominal is None:
+        return None
+    c = camera_nominal
+    return {"camera_tilt_deg": abs(float(c.get("tilt_deg", 0.0))), "camera_roll_deg": float(c.get("roll_deg", 0.0)),
+            "camera_height_m": float(c["height"]), "camera_focal_scale": float(c.get("focal_scale", 1.0)),
+            "camera_target_x_m": float(c["target"][0]), "camera_target_y_m": float(c["target"][1])}[key]
+
+
+def default_bound(key: str, nominal_offset, camera_nominal: dict | None) -> list[float]:
+    """The default bound [low, high] of ``uncertainty.<key>`` about the nominal value (:data:`DEFAULT_BOUNDS`).
+
+    [] when there is no nominal value to bound about (a tool with no part in the
+    flange's x–y plane has no length or grasp angle there).
+    """
+    v0 = _nominal_of(key, nominal_offset, camera_nominal)
+    if v0 is None:
+        return []
+    kind, size = DEFAULT_BOUNDS[key]
+    lo, hi = {"scale": (v0 * (1.0 - size), v0 * (1.0 + size)), "plus": (v0 - size, v0 + size),
+              "tilt": (max(0.0, v0 - size), v0 + size)}[kind]
+    a, b = _BOUND_LIMITS.get(key, (-math.inf, math.inf))
+    return [round(float(min(max(lo, a), b)), 12), round(float(min(max(hi, a), b)), 12)]
+
+
+def fill_bounds(unc: dict, nominal_offset, camera_nominal: dict | None) -> tuple[dict, list[str]]:
+    """(the ``[uncertainty]`` table with every "auto" key replaced by its :func:`default_bound`, those keys)."""
+    out, defaulted = dict(unc), []
+    for key in DEFAULT_BOUNDS:
+        if out.get(key, "auto") == "auto":
+            out[key] = default_bound(key, nominal_offset, camera_nominal)
+            defaulted.append(key)
+    return out, defaulted
+
+
 def _levels(bounds, nominal, n=3):
     if not bounds:
         return [nominal]
@@ -256,6 +382,7 @@ def _levels(bounds, nominal, n=3):
 
 def middle_tool(nominal_offset, unc: dict) -> np.ndarray:
     """The tool offset (m, 3) at the middle of the declared length and angle bounds (the nominal one without)."""
+    unc, _ = fill_bounds(unc, nominal_offset, None)
     p = np.asarray(nominal_offset, float)
     if not unc["tool_length_m"] and not unc["tool_angle_deg"]:
         return p.copy()
@@ -270,6 +397,7 @@ def tool_hypotheses(nominal_offset, unc: dict) -> list[np.ndarray]:
     Length and grasp angle are the polar form of the offset's part in the flange's x–y
     plane (its z part kept); without tool bounds, the nominal offset alone.
     """
+    unc, _ = fill_bounds(unc, nominal_offset, None)
     p = np.asarray(nominal_offset, float)
     if not unc["tool_length_m"] and not unc["tool_angle_deg"]:
         return [p.copy()]
@@ -289,6 +417,7 @@ def camera_hypotheses(nominal: dict, unc: dict) -> list[dict]:
     others at the middle, then the tilt at its largest about four horizontal axes.
     Without bounds, the nominal camera alone.
     """
+    unc, _ = fill_bounds(unc, [0.0, 0.0, 0.0], nominal)
     keys = {"camera_height_m": "height", "camera_roll_deg": "roll_deg", "camera_focal_scale": "focal_scale"}
     mid = copy.deepcopy(nominal)
     for k, field in keys.items():
@@ -298,8 +427,10 @@ def camera_hypotheses(nominal: dict, unc: dict) -> list[dict]:
         if unc[k]:
             mid["target"] = list(mid["target"])
             mid["target"][i] = 0.5 * sum(unc[k])
-    if unc["camera_tilt_deg"]:
-        mid["tilt_deg"] = 0.0 if unc["camera_tilt_deg"][0] <= 0 else unc["camera_tilt_deg"][0]
+    if unc["camera_tilt_deg"]:  # the nominal tilt (about the nominal axis), clipped into the bound
+        lo, hi = unc["camera_tilt_deg"]
+        t0 = float(nominal.get("tilt_deg", 0.0))
+        mid["tilt_deg"] = math.copysign(float(min(max(abs(t0), lo), hi)), t0 if t0 else 1.0)
     out = [mid]
     for k, field in keys.items():
         for v in unc[k]:
@@ -377,6 +508,10 @@ def resolve(cfg: dict, known, make_camera) -> tuple[dict, dict]:
     rc, st, cc, rg, g = nom["robot"], nom["start"], nom["cartesian"], nom["regions"], nom["gains"]
     p_nom = np.asarray(nom["tool"]["nominal_offset"], float)
     mask = [float(b) for b in cc["constrain"]]
+    # the [uncertainty] keys left "auto" (absent): default bounds about the nominal values (issue #16)
+    nom["uncertainty"], defaulted = fill_bounds(nom["uncertainty"], p_nom, nom["camera"]["nominal"])
+    for key in defaulted:
+        designed[f"uncertainty.{key}"] = nom["uncertainty"][key]
     q_ref = reference_q(known, st)
     if rc["plane_height"] == "auto":
         designed["robot.plane_height"] = rc["plane_height"] = plane_height(known, p_nom, q_ref)
@@ -403,7 +538,7 @@ def resolve(cfg: dict, known, make_camera) -> tuple[dict, dict]:
     if st["q"] == "auto":
         designed["start.q"] = st["q"] = start_configuration(
             known, cam_nom, p_nom, plane_point, plane_normal, st["outside_m"], st["side_deg"], q_centre,
-            mask).tolist()
+            mask, st["elbow"]).tolist()
     if g["K_s"] == "auto":
         configs = box_configurations(known, box.centre, box.half, mask, q_centre) + [np.array(st["q"], float)]
         bound = euler_bound_K_s(known, configs, nom["dynamics"]["nominal_scale"], nom["sim"]["dt"])

@@ -121,6 +121,7 @@ def check(cfg: dict) -> Report:
     box = CartesianBox(cc["centre"], cc["half_width"], mask, N=rg["N"], potential_kind=cc["potential"],
                        saturation=cc["saturation_m"])
     traj = CircleTrajectory(tuple(tr["centre"]), tr["radius"], tr["omega"])
+    _bounds(rep, cfg, designed, unc)
     _sensor_checks(rep, regions, traj, sensor)
     _p5(rep, rg, g, known.nv)
     q_ref = design.reference_q(known, st)
@@ -164,6 +165,35 @@ def check(cfg: dict) -> Report:
     _p2(rep, known, tools, cameras, regions, box, plane_point, plane_normal, q_c, mask)
     _seek(rep, known, q0, q_c, box, tools, cameras, cameras_t, regions, cc["seek"], mask)
     return rep
+
+
+_BOUND_UNITS = {"tool_length_m": " m", "tool_angle_deg": "°", "camera_tilt_deg": "°", "camera_roll_deg": "°",
+                "camera_height_m": " m", "camera_focal_scale": "", "camera_target_x_m": " m", "camera_target_y_m": " m"}
+
+
+def _bound_text(key, v) -> str:
+    kind, size = design.DEFAULT_BOUNDS[key]
+    how = {"scale": f"nominal ± {size:.0%}", "plus": f"nominal ± {size:g}{_BOUND_UNITS[key]}",
+           "tilt": f"the nominal tilt ± {size:g}°, at least 0"}[kind]
+    if not v:
+        return f"{key} = [] (no nominal value to bound about: the nominal tool has no part in the flange's x–y plane)"
+    return f"{key} = [{v[0]:.4g}, {v[1]:.4g}]{_BOUND_UNITS[key]} ({how})"
+
+
+def _bounds(rep, cfg, designed, unc):
+    """Which ``[uncertainty]`` bounds are declared and which are the defaults of :data:`rfc.design.DEFAULT_BOUNDS`
+    (issue #16): the design, the pre-flight and the seek use them alike."""
+    defaulted = [k for k in design.DEFAULT_BOUNDS if f"uncertainty.{k}" in designed]
+    if not defaulted:
+        known = [k for k in design.DEFAULT_BOUNDS if not unc[k]]
+        rep.add("bounds", "ok", "every [uncertainty] bound is declared" + (
+            f" (taken as known exactly, []: {', '.join(known)})" if known else ""))
+        return
+    what = "absent" if len(defaulted) == len(design.DEFAULT_BOUNDS) else "partly absent"
+    rep.add("bounds", "warning", f"[uncertainty] {what}: default bounds about the nominal values: "
+            + "; ".join(_bound_text(k, unc[k]) for k in defaulted)
+            + ". The design, the pre-flight and the seek use them",
+            "declare the [uncertainty] table (a bound [low, high] per unknown, [] for one known exactly)")
 
 
 def _sensor_checks(rep, regions, traj, sensor):

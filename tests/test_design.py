@@ -187,3 +187,145 @@ def test_hypotheses_span_the_declared_bounds():
     none = {k: [] for k in unc}
     assert len(design.tool_hypotheses([0.0, 0.0, 0.07], none)) == 1  # no bounds: the nominal tool itself
     assert design.tool_hypotheses([0.0, 0.0, 0.07], none)[0] == pytest.approx([0.0, 0.0, 0.07])
+
+
+# ---------------------------------------------------------------------------- default bounds (issue #16, item 2)
+def _no_uncertainty() -> dict:
+    """The paper config as a user writes it: no [uncertainty] table, the start designed."""
+    cfg = paper_config()
+    assert all(v == "auto" for v in cfg["uncertainty"].values())  # absent keys read "auto"
+    cfg["start"]["q"] = "auto"
+    cfg["start"]["side_deg"] = 100.0
+    cfg["start"]["outside_m"] = 0.107
+    return cfg
+
+
+def test_absent_bounds_are_the_documented_defaults_about_the_nominal_values():
+    cfg = _no_uncertainty()
+    rcfg, d = _resolve(cfg)
+    # paper.toml's nominal tool (0.07, 0, 0) m and camera (1.3 m, focal scale 1.1, target (0.33, 0.38), untilted)
+    expected = {"tool_length_m": [0.035, 0.105], "tool_angle_deg": [-35.0, 35.0], "camera_tilt_deg": [0.0, 12.0],
+                "camera_roll_deg": [-20.0, 20.0], "camera_height_m": [1.3 * 0.85, 1.3 * 1.15],
+                "camera_focal_scale": [1.1 * 0.85, 1.1 * 1.15], "camera_target_x_m": [0.30, 0.36],
+                "camera_target_y_m": [0.35, 0.41]}
+    for k, v in expected.items():
+        assert d[f"uncertainty.{k}"] == pytest.approx(v, abs=1e-12), k
+        assert rcfg["uncertainty"][k] == pytest.approx(v, abs=1e-12)
+    assert len(design.seek_positions(rcfg, known_arm(cfg), make_camera)) > 1  # the seek has a tour
+
+
+def test_declared_bounds_are_kept_and_only_the_absent_ones_defaulted():
+    cfg = _no_uncertainty()
+    cfg["uncertainty"]["tool_length_m"] = [0.05, 0.14]
+    cfg["uncertainty"]["camera_roll_deg"] = []  # declared known exactly
+    _, d = _resolve(cfg)
+    assert "uncertainty.tool_length_m" not in d and "uncertainty.camera_roll_deg" not in d
+    assert d["uncertainty.tool_angle_deg"] == [-35.0, 35.0]
+    cams = design.camera_hypotheses(cfg["camera"]["nominal"], {**cfg["uncertainty"], **{
+        k.split(".")[1]: v for k, v in d.items() if k.startswith("uncertainty.")}})
+    assert {c["roll_deg"] for c in cams} == {0.0}  # [] means the nominal roll alone
+
+
+def test_default_bounds_follow_the_nominal_values_and_never_the_truth():
+    cfg = _no_uncertainty()
+    rcfg, d = _resolve(cfg)
+    other = copy.deepcopy(cfg)  # another truth, far from the nominal values
+    other["tool"].update(true_offset=[0.14, -0.05, 0.01], true_mass=0.2)
+    other["camera"]["true"].update(target=[0.1, 0.6], height=0.7, tilt_deg=25.0, tilt_axis=[0.0, 1.0, 0.0],
+                                   focal_scale=0.6, roll_deg=45.0)
+    rother, d2 = _resolve(other)
+    assert d2 == d
+    s1 = design.seek_positions(rcfg, known_arm(cfg), make_camera)
+    s2 = design.seek_positions(rother, known_arm(other), make_camera)
+    assert len(s1) == len(s2) and all(np.array_equal(a, b) for a, b in zip(s1, s2))
+    nominal = copy.deepcopy(cfg)  # the converse: the defaults are about the nominal values
+    nominal["camera"]["nominal"].update(height=1.0, roll_deg=5.0, tilt_deg=4.0)
+    nominal["tool"]["nominal_offset"] = [0.0, 0.1, 0.0]
+    _, d3 = _resolve(nominal)
+    assert d3["uncertainty.camera_height_m"] == pytest.approx([0.85, 1.15])
+    assert d3["uncertainty.camera_roll_deg"] == pytest.approx([-15.0, 25.0])
+    assert d3["uncertainty.camera_tilt_deg"] == pytest.approx([0.0, 16.0])
+    assert d3["uncertainty.tool_length_m"] == pytest.approx([0.05, 0.15])
+    assert d3["uncertainty.tool_angle_deg"] == pytest.approx([55.0, 125.0])
+
+
+def test_a_tool_along_the_flange_z_has_no_default_length_bound():
+    assert design.default_bound("tool_length_m", [0.0, 0.0, 0.1], None) == []
+    assert design.default_bound("tool_angle_deg", [0.0, 0.0, 0.1], None) == []
+    assert design.tool_hypotheses([0.0, 0.0, 0.1], {"tool_length_m": "auto", "tool_angle_deg": "auto"}) == \
+        [pytest.approx([0.0, 0.0, 0.1])]
+
+
+def test_a_bad_uncertainty_value_names_the_key():
+    with pytest.raises(ConfigError) as e:
+        config.loads(open(paper_config()["_source"]).read() + '\n[uncertainty]\ntool_length_m = [0.2, 0.1]\n')
+    assert e.value.key == "uncertainty.tool_length_m" and "auto" in e.value.allowed
+
+
+# ---------------------------------------------------------------------------- the start: every side, either elbow
+@pytest.mark.parametrize("side,elbow", [(0.0, "up"), (0.0, "down"), (100.0, "up"), (100.0, "down"), (180.0, "up"),
+                                        (270.0, "up"), (270.0, "down")])
+def test_the_start_is_on_the_asked_side_and_elbow(side, elbow):
+    cfg = _all_auto()
+    cfg["start"].update(side_deg=side, elbow=elbow, outside_m=0.05)
+    known = known_arm(cfg)
+    rcfg, _ = _resolve(cfg)
+    q = np.array(rcfg["start"]["q"])
+    assert design.elbow_of(q) == elbow
+    assert np.all(q >= known.lower - 1e-12) and np.all(q <= known.upper + 1e-12)
+    cam = make_camera(cfg["camera"]["nominal"], 0.40, "camera.nominal")
+    pp, pn = np.array([0, 0, 0.4]), np.array([0, 0, 1.0])
+    tip = design.tip_position(known, q, cfg["tool"]["nominal_offset"])
+    assert cam.distance_outside_footprint(tip, pp, pn) == pytest.approx(0.05, abs=1e-6)
+    centre = cam.footprint(pp, pn).mean(axis=0)
+    ang = math.degrees(math.atan2(tip[1] - centre[1], tip[0] - centre[0]))
+    assert (ang - side + 180.0) % 360.0 - 180.0 == pytest.approx(0.0, abs=1e-6)
+
+
+def test_left_of_the_view_near_the_base_only_one_elbow_reaches():
+    """(0.044, 0.38) m, 5 cm left of the view: the down elbow needs the shoulder at 2.74 rad, beyond its 2.6."""
+    cfg = _all_auto()
+    cfg["start"].update(side_deg=180.0, elbow="down", outside_m=0.05)
+    with pytest.raises(design.StartUnreachable) as e:
+        _resolve(cfg)
+    assert e.value.key == "start.elbow" and "reached with it up" in str(e.value)
+
+
+def test_both_elbows_reach_the_same_start_point_on_the_scara():
+    cfg = _all_auto()
+    cfg["start"].update(side_deg=270.0, outside_m=0.1)
+    qs = {}
+    for elbow in ("up", "down"):
+        cfg["start"]["elbow"] = elbow
+        qs[elbow] = np.array(_resolve(cfg)[0]["start"]["q"])
+    known = known_arm(cfg)
+    p = cfg["tool"]["nominal_offset"]
+    assert qs["up"][1] > 0 > qs["down"][1]
+    assert design.tip_position(known, qs["up"], p)[:2] == pytest.approx(design.tip_position(known, qs["down"], p)[:2],
+                                                                         abs=1e-6)
+
+
+def test_an_elbow_that_cannot_reach_says_the_other_does():
+    cfg = _all_auto()
+    known = known_arm(cfg)
+    cam = make_camera(cfg["camera"]["nominal"], 0.40, "camera.nominal")
+    pp, pn = np.array([0, 0, 0.4]), np.array([0, 0, 1.0])
+    found = None  # a side where exactly one elbow reaches (the SCARA's elbow limit of ±2.5 rad near the base)
+    for side in np.arange(0.0, 360.0, 10.0):
+        ok = {}
+        for elbow in ("up", "down"):
+            try:
+                design.start_configuration(known, cam, cfg["tool"]["nominal_offset"], pp, pn, 0.15, side,
+                                           [-0.95, 1.85], elbow=elbow)
+                ok[elbow] = True
+            except design.StartUnreachable as exc:
+                ok[elbow] = exc
+        if (ok["up"] is True) != (ok["down"] is True):
+            found = ok
+            break
+    assert found is not None
+    exc = found["up"] if found["up"] is not True else found["down"]
+    assert exc.key == "start.elbow" and "reached with it" in str(exc)
+    with pytest.raises(ConfigError, match="start.elbow"):
+        design.start_configuration(known, cam, cfg["tool"]["nominal_offset"], pp, pn, 0.1, 0.0, [0.0, 1.0],
+                                   elbow="sideways")

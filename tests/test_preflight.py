@@ -23,7 +23,7 @@ def test_the_shipped_experiments_pass_their_preflight(name):
     rep = preflight.check(load(shipped(name)))
     assert not rep.infeasible, rep.text()
     levels = _levels(rep)
-    for check in ("sensor", "P0", "P1", "P5", "euler", "view", "start", "P4", "P3", "P2", "seek"):
+    for check in ("bounds", "sensor", "P0", "P1", "P5", "euler", "view", "start", "P4", "P3", "P2", "seek"):
         assert check in levels, check
 
 
@@ -131,3 +131,21 @@ def test_the_preflight_says_which_hypotheses_need_the_seek():
     assert seek.level == "warning" and "need the seek" in seek.message and "0.14 m tool" in seek.message
     n_need, n_all = map(int, seek.message.split("from this start ")[1].split(" hypotheses")[0].split(" of "))
     assert 0 < n_need < n_all == 135
+
+
+def test_rfc_check_says_when_the_bounds_are_the_defaults(tmp_path, capsys):
+    """Issue #16: no [uncertainty] table (paper.toml) -> default bounds, named in rfc check; a full table -> ok."""
+    from rfc import design
+    from rfc.experiments import shipped
+
+    assert cli.main(["check", str(shipped("paper"))]) == 0
+    out = capsys.readouterr().out
+    assert "[warn] bounds: [uncertainty] absent: default bounds" in out
+    assert "tool_length_m = [0.035, 0.105] m (nominal ± 50%)" in out and "camera_height_m = [1.105, 1.495] m" in out
+    rep = preflight.check(with_changes(paper_config(), {"uncertainty": {"tool_length_m": [0.05, 0.14]}}))
+    bounds = next(f for f in rep.findings if f.check == "bounds")
+    assert bounds.message.startswith("[uncertainty] partly absent") and "tool_length_m" not in bounds.message
+    full = {k: [] for k in design.DEFAULT_BOUNDS}
+    rep = preflight.check(with_changes(paper_config(), {"uncertainty": full}))
+    bounds = next(f for f in rep.findings if f.check == "bounds")
+    assert bounds.level == "ok" and "known exactly" in bounds.message

@@ -8,7 +8,7 @@ import copy
 import numpy as np
 import pytest
 
-from rfc.experiments import shipped, simulate, with_changes
+from rfc.experiments import paper_config, shipped, simulate, with_changes
 from rfc.monitor import lyapunov, seek_energy
 from rfc.regions import CartesianBox
 from rfc.seek import Seek
@@ -115,3 +115,18 @@ def test_a_tip_that_passes_through_the_reference_region_stops_the_box_but_does_n
     moved = [sk.update(0.03 + 0.001 * k, r, np.array([1.0, -0.1])) for k in range(30)]  # seen, only at the edge
     assert sk.state == "moving" and any(moved) and sk.active
     assert np.array_equal(sk.target, [0.1, 0.0, 0.0])  # on to the interrupted target, not past it
+
+
+def test_the_paper_config_without_bounds_tracks_from_a_start_above_the_view():
+    """Issue #16 (acceptance): paper.toml declares no [uncertainty]; with the default bounds the seek has a tour.
+
+    A start above the view, 10.7 cm outside the nominal view at 100° (90° itself is 7 mm beyond the reach of the
+    nominal 0.07 m tool): before the default bounds the tip entered at 0.57 s, left at 0.71 s, and the seek had
+    0 positions to visit (left_view). Now it tracks.
+    """
+    cfg = with_changes(paper_config(), {"start": {"q": "auto", "side_deg": 100.0, "outside_m": 0.107}})
+    assert all(v == "auto" for v in cfg["uncertainty"].values())
+    res, s = simulate(cfg, duration=40.0)
+    assert s["seek"]["positions"] > 1
+    assert s["start_distance_outside_fov_m"] > 0.0  # the true tip starts outside the true view
+    assert s["outcome"] == "tracked", s["outcome_reason"]
