@@ -245,7 +245,8 @@ def cmd_sweep(args) -> int:
     if args.status:
         st = status(args.status)
         print(f"[rfc] sweep {args.status}: {st['done']} of {st['total']} runs done ({st['ok']} ok, "
-              f"{st['failed']} failed), {st['left']} left")
+              f"{st['failed']} failed), {st['left']} left; {st['skipped_draws']} draws skipped (their start "
+              "out of reach or inside the true view)")
         return 0
     if not args.sweep or not args.out:
         print("rfc: error: rfc sweep needs SWEEP.toml and --out DIR (or --status DIR)", file=sys.stderr)
@@ -261,6 +262,9 @@ def cmd_sweep(args) -> int:
           f"{c['skipped']} already done; {c['done']} of {c['total']} done, {c['left']} left")
     if outcomes:
         print(f"[rfc] outcomes: {outcomes}")
+    if c["outcomes"].get("skipped"):
+        print(f"[rfc] {c['outcomes']['skipped']} draws skipped: their start is out of reach or inside the true view "
+              "(the reason is in the table's outcome_reason)")
     print(f"[rfc] table: {Path(args.out) / 'table.parquet'}, figures: {Path(args.out) / 'figures'}/")
     if c["left"]:
         print("[rfc] rerun the same command to do the runs left", file=sys.stderr)

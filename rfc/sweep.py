@@ -66,7 +66,8 @@ DISTRIBUTIONS = {
     "intervals": "intervals = [[low, high], ...] (uniform over the union, each low <= high, finite)",
 }
 #: outcome of a run; "failed" is a run that raised (status "failed")
-OUTCOMES = (*RUN_OUTCOMES, "not_tracked", "infeasible", "failed")  # rfc.outcome's six; not_tracked for summaries without one
+OUTCOMES = (*RUN_OUTCOMES, "not_tracked", "infeasible", "skipped", "failed")  # rfc.outcome's six; not_tracked for
+# summaries without one; skipped: a draw whose start cannot be realised (start_skip_reason), counted, never redrawn
 KEEP_LOGS = ("failed", "all", "none")
 #: columns that differ between two runs of the same config (timing, where it ran)
 VOLATILE_COLUMNS = ("wall_seconds", "run_wall_s", "git_revision", "host")
@@ -400,6 +401,36 @@ def _values_row(values: dict) -> dict:
     return {k: _cell(v) for k, v in values.items()}
 
 
+def start_skip_reason(cfg: dict) -> tuple[str | None, np.ndarray | None]:
+    """(why this draw's designed start cannot be realised, or None; the true tip at the start (m), or None).
+
+    Only for ``start.q = "auto"`` (a start given by hand is run as given). A draw is
+    skipped (issue #16) when exactly that start (side, distance, elbow) is out of the
+    arm's reach (:class:`rfc.design.StartUnreachable`) or when the true tool tip there
+    is already inside the TRUE camera's view, so the run would not test the reach into
+    the view. The sweep may look at the truth to classify a draw; the design and the
+    controller never do. Skipped draws are counted (outcome ``skipped``), never redrawn.
+    """
+    if cfg["start"]["q"] != "auto":
+        return None, None
+    from . import design
+    from .setup import known_arm, make_camera
+
+    known = known_arm(cfg)
+    try:
+        rcfg, _ = design.resolve(cfg, known, make_camera)
+    except design.StartUnreachable as exc:
+        return f"start out of reach: {exc.allowed}", None
+    h = rcfg["robot"]["plane_height"]
+    tip = design.tip_position(known, np.array(rcfg["start"]["q"], float), cfg["tool"]["true_offset"])
+    x = make_camera(cfg["camera"]["true"], h, "camera.true").measure(tip)
+    if x is not None:
+        return (f"the true tip starts inside the true view (at {np.round(x, 3).tolist()} on the sensor, "
+                f"{cfg['start']['outside_m']:.3g} m outside the nominal view): the reach into the view is not "
+                "tested"), tip
+    return None, tip
+
+
 def _execute(cfg: dict, values: dict | None = None, keep_log: str = "none"):
     """(row, result or None, summary or None): the work of :func:`run_one`, plus the
     :class:`rfc.simulation.Result` when ``keep_log`` asks for this run's log."""
@@ -409,6 +440,15 @@ def _execute(cfg: dict, values: dict | None = None, keep_log: str = "none"):
     row = {"key": run_key(cfg), **_values_row(values or {})}
     result = summary = None
     try:
+        skip, tip0 = start_skip_reason(cfg)
+        if skip is not None:
+            row.update(status="ok", outcome="skipped", error=None, error_type=None, traceback=None,
+                       outcome_reason=skip)
+            if tip0 is not None:
+                row.update(start_tip_x_m=float(tip0[0]), start_tip_y_m=float(tip0[1]))
+            row["run_wall_s"] = time.perf_counter() - t0
+            row["host"] = socket.gethostname()
+            return row, None, None
         result, summary = simulate(cfg)
         outcome = outcome_of(summary)
         row.update(status="ok", outcome=outcome, error=summary.get("error") or None, error_type=None,
@@ -547,7 +587,18 @@ def status(out: str | Path) -> dict:
     finished = _finished_keys(out)
     done = [finished[k] for k in keys if k in finished]
     return {"total": len(keys), "done": len(done), "ok": done.count("ok"), "failed": done.count("failed"),
-            "left": len(keys) - len(done), "parts": len(_part_files(out))}
+            "left": len(keys) - len(done), "parts": len(_part_files(out)), "skipped_draws": _skipped_draws(out, keys)}
+
+
+def _skipped_draws(out: Path, keys: list[str]) -> int:
+    """How many of the plan's runs are done with the outcome ``skipped`` (start_skip_reason)."""
+    import pyarrow.parquet as pq
+
+    wanted, n = set(keys), set()
+    for p in _part_files(out):
+        t = pq.read_table(p, columns=["key", "outcome"]).to_pydict()
+        n.update(k for k, o in zip(t["key"], t["outcome"]) if o == "skipped" and k in wanted)
+    return len(n)
 
 
 # ---------------------------------------------------------------------------- executors

@@ -5,6 +5,9 @@
   box of the base config.
 * ``success_by_axis.png``: the success rate (the spec's ``success`` outcomes) against
   each swept key, binned, with 95 % Wilson intervals and the number of runs per bin.
+* ``success_by_side.png`` (when ``start.side_deg`` is swept): the success rate by the
+  start's side of the view in 30° sectors, one polar panel per ``start.elbow``, with the
+  runs and the skipped draws (issue #16) per sector.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ OUTCOME_STYLE = {  # colour, marker, label
     "diverged": ("#d95f02", "^", "diverged"),
     "stopped": ("#e7298a", "v", "stopped by a guard"),
     "failed": ("#222222", "x", "failed (raised)"),
+    "skipped": ("#bbbbbb", "x", "skipped (start out of reach or inside the true view)"),
 }
 
 
@@ -150,12 +154,67 @@ def success_by_axis(table, spec, path: Path) -> Path:
     return path
 
 
+SIDE_SECTOR_DEG = 30.0
+
+
+def side_sectors(table, success, sector_deg: float = SIDE_SECTOR_DEG) -> dict:
+    """{elbow: [(sector start (deg), successes, runs, skipped), ...]} over ``start.side_deg`` (mod 360).
+
+    Skipped draws are counted apart, not as runs; elbow "all" when ``start.elbow`` is not swept.
+    """
+    side = np.mod(table["start.side_deg"].astype(float).to_numpy(), 360.0)
+    elbows = table["start.elbow"].astype(str).to_numpy() if "start.elbow" in table.columns else \
+        np.array(["all"] * len(table))
+    skipped = (table["outcome"] == "skipped").to_numpy()
+    ok = table["outcome"].isin(list(success)).to_numpy()
+    out = {}
+    edges = np.arange(0.0, 360.0 + 1e-9, sector_deg)
+    for e in sorted(set(elbows)):
+        rows = []
+        for lo in edges[:-1]:
+            m = (elbows == e) & (side >= lo) & (side < lo + sector_deg)
+            rows.append((float(lo), int((ok & m & ~skipped).sum()), int((m & ~skipped).sum()), int((m & skipped).sum())))
+        out[e] = rows
+    return out
+
+
+def success_by_side(table, spec, path: Path) -> Path:
+    sectors = side_sectors(table, spec.success)
+    fig, axes = plt.subplots(1, len(sectors), figsize=(4.2 * len(sectors), 4.4), dpi=150,
+                             subplot_kw={"projection": "polar"}, squeeze=False)
+    width = math.radians(SIDE_SECTOR_DEG)
+    for ax, (elbow, rows) in zip(axes.flat, sectors.items()):
+        th = np.array([math.radians(lo) + width / 2 for lo, *_ in rows])
+        k = np.array([r[1] for r in rows])
+        n = np.array([r[2] for r in rows])
+        sk = np.array([r[3] for r in rows])
+        rate = np.where(n > 0, k / np.maximum(n, 1), 0.0)
+        ax.bar(th, np.ones_like(th), width=width * 0.95, color="#eeeeee", ec="#cccccc", lw=0.5)
+        ax.bar(th, rate, width=width * 0.95, color="#1b9e77", alpha=0.85)
+        for t, ki, ni, si in zip(th, k, n, sk):
+            ax.annotate(f"{ki}/{ni}" + (f"\n+{si} sk" if si else ""), (t, 1.18), ha="center", va="center", fontsize=6)
+        ax.set_ylim(0, 1.3)
+        ax.set_yticks([0.5, 1.0], ["50 %", "100 %"], fontsize=6)
+        ax.tick_params(axis="x", labelsize=7)
+        ax.set_title(f"elbow {elbow}: {int(k.sum())} of {int(n.sum())} {' or '.join(spec.success)}, "
+                     f"{int(sk.sum())} skipped", fontsize=8)
+    fig.suptitle(f"{spec.name}: success by the start's side of the view (deg from world x, "
+                 f"{SIDE_SECTOR_DEG:g}° sectors; k/n runs, sk = skipped draws)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
 def save_figures(table, spec, folder: Path) -> list[Path]:
-    """Both figures of a sweep's table into ``folder``; returns their paths."""
+    """The figures of a sweep's table into ``folder``; returns their paths."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    return [success_map(table, spec, folder / "success_map.png"),
-            success_by_axis(table, spec, folder / "success_by_axis.png")]
+    out = [success_map(table, spec, folder / "success_map.png"),
+           success_by_axis(table, spec, folder / "success_by_axis.png")]
+    if "start.side_deg" in table.columns and len(table):
+        out.append(success_by_side(table, spec, folder / "success_by_side.png"))
+    return out
 
 
-__all__ = ["save_figures", "success_map", "success_by_axis", "OUTCOME_STYLE"]
+__all__ = ["save_figures", "success_map", "success_by_axis", "success_by_side", "side_sectors", "OUTCOME_STYLE"]

@@ -393,3 +393,56 @@ def test_the_rate_figure_draws_bins_where_every_run_or_none_succeeded(tmp_path, 
     table = pd.DataFrame([{**r.values, "outcome": outcome} for r in sweep.plan(spec)[:60]])
     path = sweep_plots.success_by_axis(table, spec, tmp_path / "rates.png")
     assert path.stat().st_size > 10_000
+
+
+# ---------------------------------------------------------------- starts that cannot be realised (issue #16)
+def _designed_start(**start):
+    return with_changes(paper_config(), {"start": {"q": "auto", **start}, "sim": {"duration": 1.0}})
+
+
+def test_a_start_out_of_reach_is_skipped_with_the_reason_and_nothing_simulated():
+    cfg = _designed_start(side_deg=45.0, outside_m=0.15)  # up and right of the view: beyond the 0.79 m reach
+    why, tip = sweep.start_skip_reason(cfg)
+    assert why.startswith("start out of reach") and "start.outside_m" in why and tip is None
+    row = sweep.run_one(cfg)
+    assert (row["status"], row["outcome"]) == ("ok", "skipped") and row["outcome_reason"] == why
+    assert "steps" not in row  # never simulated
+
+
+def test_a_start_inside_the_true_view_is_skipped_and_one_outside_it_is_run():
+    cfg = _designed_start(side_deg=270.0, outside_m=0.05)
+    why, tip = sweep.start_skip_reason(cfg)
+    assert why is None  # the paper's true camera: the tip starts outside its view
+    cam = with_changes(cfg, {"camera": {"true": {"height": 2.5}}})  # a true camera that sees far more of the plane
+    why, tip2 = sweep.start_skip_reason(cam)
+    assert why is not None and "inside the true view" in why
+    assert tip2 == pytest.approx(tip)  # the same designed start: the design does not see the true camera
+    given = with_changes(cam, {"start": {"q": [-0.95, 1.85]}})  # a start given by hand is run as given
+    assert sweep.start_skip_reason(given) == (None, None)
+
+
+def test_skipped_draws_are_counted_by_the_sweep_and_its_status(tmp_path, capsys):
+    p = tmp_path / "s.toml"
+    p.write_text('base = "paper"\n[axes]\n"start.side_deg" = [45.0, 270.0]\n[overrides]\n"start.q" = "auto"\n'
+                 '"start.outside_m" = 0.15\n"sim.duration" = 0.5\n')
+    out = tmp_path / "out"
+    assert cli.main(["sweep", str(p), "--out", str(out), "--quiet", "--jobs", "1"]) == 0
+    text = capsys.readouterr().out
+    assert "1 draws skipped" in text and "1 skipped" in text
+    st = sweep.status(out)
+    assert st["skipped_draws"] == 1 and st["done"] == 2
+    df = sweep.read_table(out)
+    assert df.set_index("start.side_deg").loc[45.0, "outcome"] == "skipped"
+    assert (out / "figures" / "success_by_side.png").stat().st_size > 10_000
+
+
+def test_the_side_sectors_count_runs_and_skipped_draws_apart():
+    from rfc import sweep_plots
+
+    table = pd.DataFrame({"start.side_deg": [5.0, 10.0, 95.0, 359.0, 365.0], "start.elbow": ["up", "up", "down", "up", "up"],
+                          "outcome": ["tracked", "skipped", "stalled", "tracked", "never_entered"]})
+    s = sweep_plots.side_sectors(table, ("tracked",))
+    assert set(s) == {"up", "down"} and len(s["up"]) == 12
+    assert s["up"][0] == (0.0, 1, 2, 1)  # 5° tracked, 365° = 5° never entered; 10° skipped, not a run
+    assert s["up"][11] == (330.0, 1, 1, 0)
+    assert s["down"][3] == (90.0, 0, 1, 0)
