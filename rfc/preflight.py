@@ -152,14 +152,18 @@ def check(cfg: dict) -> Report:
                 f"{-d0:.3g} m inside the footprint, so the run does not exercise the reach into the view "
                 "(start.q = \"auto\" with start.outside_m > 0 starts outside)")
     else:
-        seen_by = sum(cam.sees(design.tip_position(known, q0, p)) for cam in cameras for p in tools)
+        tips0 = [design.tip_position(known, q0, p) for p in tools]
+        seen_by = sum(cam.sees(tip) for cam in cameras for tip in tips0)
         n_h = len(cameras) * len(tools)
+        # how far outside each hypothesis's own view its tip starts (negative: inside)
+        dists = [cam.distance_outside_footprint(tip, plane_point, plane_normal) for cam in cameras for tip in tips0]
+        spread = f"; over the hypotheses {min(dists):.3g} to {max(dists):.3g} m outside their views"
         if seen_by:
             rep.add("start", "warning", f"the start's nominal tip is {d0:.3g} m outside the nominal view, but "
-                    f"{seen_by} of {n_h} hypotheses of the bounds would see the tip from the start")
+                    f"{seen_by} of {n_h} hypotheses of the bounds would see the tip from the start" + spread)
         else:
             rep.add("start", "ok", f"the start's nominal tip is {d0:.3g} m outside the nominal view, and outside "
-                    f"it for all {n_h} hypotheses of the bounds")
+                    f"it for all {n_h} hypotheses of the bounds" + spread)
     _p4(rep, nom, known, configs, cam_nom)
     _p3(rep, known, configs[:-1], tools, cameras, regions)
     _p2(rep, known, tools, cameras, regions, box, plane_point, plane_normal, q_c, mask)

@@ -8,7 +8,9 @@ with L_d = L_k = L_z = 0 into OUT/no_adaptation (both resumable: rerun to finish
 prints the acceptance figures: the share of draws tracked, the infeasible ones listed
 apart with their reasons, the median over draws tracked in both of RMS(adaptive) /
 RMS(no adaptation), and every draw that did not track with its outcome and reason.
-``--docs`` also writes docs/img/robustness_map.png, robustness_rates.png and robustness_map_L0.png.
+``--docs`` also writes docs/img/robustness_map.png, robustness_rates.png, robustness_sides.png and
+robustness_map_L0.png. Draws whose start cannot be realised (out of reach, or the true tip inside the
+true view) are skipped by the sweep and counted apart (issue #16); the shares are of the realised draws.
 """
 
 from __future__ import annotations
@@ -31,7 +33,8 @@ NO_ADAPTATION = '\n"gains.L_d" = 0.0\n"gains.L_k" = 0.0\n"gains.L_z" = 0.0\n'
 AXES = {"tool.true_length": "tool length (m)", "tool.true_angle_deg": "grasp angle (deg)",
         "camera.true.tilt_deg": "camera tilt (deg)", "camera.true.roll_deg": "camera roll (deg)",
         "camera.true.height": "camera height (m)", "camera.true.focal_scale": "focal scale",
-        "start.outside_m": "start outside the view (m)", "trajectory.omega": "omega (rad/s)"}
+        "start.outside_m": "start outside the view (m)", "start.side_deg": "start side (deg)",
+        "start.elbow": "start elbow", "trajectory.omega": "omega (rad/s)"}
 
 
 def spec_text(draws: int | None, no_adaptation: bool) -> str:
@@ -56,13 +59,20 @@ def report(adaptive, plain) -> dict:
     n = len(adaptive)
     out = adaptive["outcome"].value_counts().to_dict()
     infeasible = adaptive[adaptive["outcome"] == "infeasible"]
-    feasible = adaptive[adaptive["outcome"] != "infeasible"]
+    skipped = adaptive[adaptive["outcome"] == "skipped"]  # the start cannot be realised (rfc.sweep.start_skip_reason)
+    realised = adaptive[adaptive["outcome"] != "skipped"]
+    feasible = realised[realised["outcome"] != "infeasible"]
     tracked = int((adaptive["outcome"] == "tracked").sum())
     both = adaptive.merge(plain, on="index", suffixes=("", "_L0"))
     both = both[(both["outcome"] == "tracked") & (both["outcome_L0"] == "tracked")]
     ratio = (both["rms_error_last_period_V"] / both["rms_error_last_period_V_L0"]).to_numpy(float)
-    fails = adaptive[~adaptive["outcome"].isin(["tracked", "infeasible"])]
+    fails = adaptive[~adaptive["outcome"].isin(["tracked", "infeasible", "skipped"])]
+    reach = skipped["outcome_reason"].astype(str).str.startswith("start out of reach")
     res = {"draws": n, "outcomes": out, "tracked": tracked, "tracked_share": tracked / n,
+           "skipped": len(skipped), "skipped_out_of_reach": int(reach.sum()),
+           "skipped_inside_true_view": int((~reach).sum()), "realised": len(realised),
+           "tracked_share_of_realised": tracked / max(1, len(realised)),
+           "diverged": int((adaptive["outcome"] == "diverged").sum()),
            "tracked_share_of_feasible": tracked / max(1, len(feasible)),
            "infeasible": len(infeasible), "infeasible_share": len(infeasible) / n,
            "tracked_without_adaptation": int((plain["outcome"] == "tracked").sum()),
@@ -82,6 +92,7 @@ def figures(out: Path) -> None:
     plain = out / "no_adaptation" / "figures"
     for src, dst in ((figs / "success_map.png", "robustness_map.png"),
                      (figs / "success_by_axis.png", "robustness_rates.png"),
+                     (figs / "success_by_side.png", "robustness_sides.png"),
                      (plain / "success_map.png", "robustness_map_L0.png")):
         if not src.exists():
             raise SystemExit(f"robustness.py: the sweep drew no {src}; nothing more copied into docs/img")
@@ -100,9 +111,10 @@ def main(argv=None) -> int:
     adaptive, plain = run(out, a.draws, a.jobs, a.quiet)
     res = report(adaptive, plain)
     (out / "report.json").write_text(json.dumps(res, indent=2, default=str) + "\n")
-    print(f"draws {res['draws']}: tracked {res['tracked']} ({res['tracked_share']:.1%}; "
-          f"{res['tracked_share_of_feasible']:.1%} of the feasible), infeasible {res['infeasible']} "
-          f"({res['infeasible_share']:.1%}); outcomes {res['outcomes']}")
+    print(f"draws {res['draws']}: skipped {res['skipped']} (start out of reach {res['skipped_out_of_reach']}, "
+          f"inside the true view {res['skipped_inside_true_view']}); of the {res['realised']} realised: tracked "
+          f"{res['tracked']} ({res['tracked_share_of_realised']:.1%}; {res['tracked_share_of_feasible']:.1%} of the "
+          f"feasible), infeasible {res['infeasible']}, diverged {res['diverged']}; outcomes {res['outcomes']}")
     print(f"without adaptation: tracked {res['tracked_without_adaptation']}; tracked in both: {res['tracked_in_both']}; "
           f"median RMS ratio adaptive / L = 0: {res['median_rms_ratio_adaptive_over_L0']}"
           f" ({res['median_rms_adaptive_V']} V vs {res['median_rms_L0_V']} V)")
