@@ -266,9 +266,9 @@ def loads_spec(text: str, folder: Path | None = None, name: str = "sweep", path:
                           "same config)")
     success = data.get("success", ["tracked"])
     if (not isinstance(success, list) or not success
-            or any(s not in OUTCOMES or s == "failed" for s in success)):
+            or any(s not in OUTCOMES or s in ("failed", "skipped") for s in success)):
         raise ConfigError("success", success, "a non-empty list of outcomes from "
-                          + ", ".join(o for o in OUTCOMES if o != "failed"))
+                          + ", ".join(o for o in OUTCOMES if o not in ("failed", "skipped")))
     seen: dict[str, str] = {}
     for t in ("axes", "distributions", "overrides"):
         for key, value in tables[t].items():

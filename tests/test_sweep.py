@@ -121,6 +121,8 @@ def write_spec(tmp_path: Path, body: str, name: str = "s.toml", duration: float 
     ('[axes]\n"gains.k_T" = [1.0, -2.0]', "gains.k_T", "> 0.0"),  # every run validated up front
     ('[axes]\n"tool.true_offset.5" = [0.1]', "tool.true_offset.5", "index below 3"),
     ('[axes]\n"paper.k_T" = [0.1]', "axes.paper.k_T", "free-form"),
+    ('success = ["skipped"]', "success", "stalled"),  # a skipped draw is never a success
+    ('[axes]\n"start.elbow" = ["left"]', "start.elbow", "'up'"),
 ])
 def test_a_bad_sweep_file_is_refused_with_the_key_value_and_what_is_allowed(tmp_path, body, key, words):
     p = tmp_path / "bad.toml"
