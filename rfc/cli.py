@@ -289,9 +289,19 @@ def cmd_check(args) -> int:
               + ("every run" if args.all else "its first run (--all for every run)"))
     else:
         todo = [(path.name, load(path))]
-    bad = 0
+    from .design import StartUnreachable
+
+    bad = skipped = 0
     for name, cfg in todo:
-        rep = check(cfg)
+        try:
+            rep = check(cfg)
+        except StartUnreachable as exc:  # a sweep skips such a draw (rfc.sweep.start_skip_reason)
+            if not is_sweep_file(path):
+                raise
+            print(f"[rfc] pre-flight of {name}: skipped by the sweep: start out of reach ({exc.key} = {exc.value!r}: "
+                  f"{exc.allowed})")
+            skipped += 1
+            continue
         state = "INFEASIBLE" if rep.infeasible else ("feasible, with warnings" if rep.warnings else "feasible")
         print(f"[rfc] pre-flight of {name}: {state}")
         if rep.designed and not args.quiet:
@@ -301,7 +311,8 @@ def cmd_check(args) -> int:
             print(rep.text())
         bad += bool(rep.infeasible)
     if len(todo) > 1:
-        print(f"[rfc] {bad} of {len(todo)} runs infeasible")
+        print(f"[rfc] {bad} of {len(todo)} runs infeasible" + (f", {skipped} skipped (start out of reach)"
+                                                             if skipped else ""))
     return EXIT_INFEASIBLE if bad else EXIT_OK
 
 

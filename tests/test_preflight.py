@@ -149,3 +149,13 @@ def test_rfc_check_says_when_the_bounds_are_the_defaults(tmp_path, capsys):
     rep = preflight.check(with_changes(paper_config(), {"uncertainty": full}))
     bounds = next(f for f in rep.findings if f.check == "bounds")
     assert bounds.level == "ok" and "known exactly" in bounds.message
+
+
+def test_rfc_check_all_counts_the_starts_a_sweep_skips(tmp_path, capsys):
+    p = tmp_path / "s.toml"
+    p.write_text('base = "paper"\n[axes]\n"start.side_deg" = [45.0, 270.0]\n[overrides]\n"start.q" = "auto"\n'
+                 '"start.outside_m" = 0.15\n')
+    assert cli.main(["check", str(p), "--all", "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "run 0: skipped by the sweep: start out of reach (start.side_deg = 45.0" in out
+    assert "0 of 2 runs infeasible, 1 skipped (start out of reach)" in out
