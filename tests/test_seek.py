@@ -18,8 +18,10 @@ from rfc.sweep import load_spec, plan
 @pytest.fixture(scope="module")
 def draw2():
     """Draw 2 of the robustness set: a 0.075 m tool, camera tilted 8°, start below the view; with the designed
-    box its tip stops outside the reference region."""
-    return plan(load_spec(shipped("robustness")))[2].config
+    box its tip stops outside the reference region. (Since issue #16 the set draws the side over 0–360°; the
+    start is pinned at this draw's side before that, 269.87°, on the paper's elbow.)"""
+    return with_changes(plan(load_spec(shipped("robustness")))[2].config,
+                        {"start": {"side_deg": 269.8654009454181, "elbow": "up"}})
 
 
 @pytest.fixture(scope="module")
