@@ -276,9 +276,13 @@ def test_resume_computes_only_the_runs_left_and_never_rewrites_a_part(tmp_path, 
     p = write_spec(tmp_path, '[axes]\n"gains.k_T" = [0.5, 1.0, 1.5, 2.0, 2.5, 3.0]', markers=markers)
     out = tmp_path / "out"
     keys = [r.key for r in sweep.plan(sweep.load_spec(p))]
-    c = sweep.run_sweep(p, out, processes=2, limit=2, progress=False, keep_logs="none", fn=counting_task)
+    # flush_seconds: one part for the two runs however slow the machine (a part is also written every 10 s by
+    # default; with the default [uncertainty] bounds each paper run's pre-flight takes ~1 s more, issue #16)
+    c = sweep.run_sweep(p, out, processes=2, limit=2, progress=False, keep_logs="none", fn=counting_task,
+                        flush_seconds=3600.0)
     assert (c["computed"], c["done"], c["left"]) == (2, 2, 4)
-    assert sweep.status(out) == {"total": 6, "done": 2, "ok": 2, "failed": 0, "left": 4, "parts": 1}
+    assert sweep.status(out) == {"total": 6, "done": 2, "ok": 2, "failed": 0, "left": 4, "parts": 1,
+                                 "skipped_draws": 0}
     first = {q.name: q.read_bytes() for q in (out / "parts").iterdir()}
     first_keys = set(pd.read_parquet(out / "parts" / next(iter(first)))["key"])
     assert sum(computed(markers, keys).values()) == 2
