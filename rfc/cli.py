@@ -283,7 +283,8 @@ def cmd_sweep(args) -> int:
     if args.status:
         st = status(args.status)
         print(f"[rfc] sweep {args.status}: {st['done']} of {st['total']} runs done ({st['ok']} ok, "
-              f"{st['failed']} failed), {st['left']} left")
+              f"{st['failed']} failed), {st['left']} left; {st['skipped_draws']} draws skipped (their start "
+              "out of reach or inside the true view)")
         return 0
     if not args.sweep or not args.out:
         print("rfc: error: rfc sweep needs SWEEP.toml and --out DIR (or --status DIR)", file=sys.stderr)
@@ -299,6 +300,9 @@ def cmd_sweep(args) -> int:
           f"{c['skipped']} already done; {c['done']} of {c['total']} done, {c['left']} left")
     if outcomes:
         print(f"[rfc] outcomes: {outcomes}")
+    if c["outcomes"].get("skipped"):
+        print(f"[rfc] {c['outcomes']['skipped']} draws skipped: their start is out of reach or inside the true view "
+              "(the reason is in the table's outcome_reason)")
     print(f"[rfc] table: {Path(args.out) / 'table.parquet'}, figures: {Path(args.out) / 'figures'}/")
     if c["left"]:
         print("[rfc] rerun the same command to do the runs left", file=sys.stderr)
@@ -323,9 +327,19 @@ def cmd_check(args) -> int:
               + ("every run" if args.all else "its first run (--all for every run)"))
     else:
         todo = [(path.name, load(path))]
-    bad = 0
+    from .design import StartUnreachable
+
+    bad = skipped = 0
     for name, cfg in todo:
-        rep = check(cfg)
+        try:
+            rep = check(cfg)
+        except StartUnreachable as exc:  # a sweep skips such a draw (rfc.sweep.start_skip_reason)
+            if not is_sweep_file(path):
+                raise
+            print(f"[rfc] pre-flight of {name}: skipped by the sweep: start out of reach ({exc.key} = {exc.value!r}: "
+                  f"{exc.allowed})")
+            skipped += 1
+            continue
         state = "INFEASIBLE" if rep.infeasible else ("feasible, with warnings" if rep.warnings else "feasible")
         print(f"[rfc] pre-flight of {name}: {state}")
         if rep.designed and not args.quiet:
@@ -335,7 +349,8 @@ def cmd_check(args) -> int:
             print(rep.text())
         bad += bool(rep.infeasible)
     if len(todo) > 1:
-        print(f"[rfc] {bad} of {len(todo)} runs infeasible")
+        print(f"[rfc] {bad} of {len(todo)} runs infeasible" + (f", {skipped} skipped (start out of reach)"
+                                                             if skipped else ""))
     return EXIT_INFEASIBLE if bad else EXIT_OK
 
 

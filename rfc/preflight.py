@@ -121,6 +121,7 @@ def check(cfg: dict) -> Report:
     box = CartesianBox(cc["centre"], cc["half_width"], mask, N=rg["N"], potential_kind=cc["potential"],
                        saturation=cc["saturation_m"])
     traj = CircleTrajectory(tuple(tr["centre"]), tr["radius"], tr["omega"])
+    _bounds(rep, cfg, designed, unc)
     _sensor_checks(rep, regions, traj, sensor)
     _p5(rep, rg, g, known.nv)
     q_ref = design.reference_q(known, st)
@@ -161,14 +162,18 @@ def check(cfg: dict) -> Report:
                 f"{-d0:.3g} m inside the footprint, so the run does not exercise the reach into the view "
                 "(start.q = \"auto\" with start.outside_m > 0 starts outside)")
     else:
-        seen_by = sum(cam.sees(design.tip_position(known, q0, p)) for cam in cameras for p in tools)
+        tips0 = [design.tip_position(known, q0, p) for p in tools]
+        seen_by = sum(cam.sees(tip) for cam in cameras for tip in tips0)
         n_h = len(cameras) * len(tools)
+        # how far outside each hypothesis's own view its tip starts (negative: inside)
+        dists = [cam.distance_outside_footprint(tip, plane_point, plane_normal) for cam in cameras for tip in tips0]
+        spread = f"; over the hypotheses {min(dists):.3g} to {max(dists):.3g} m outside their views"
         if seen_by:
             rep.add("start", "warning", f"the start's nominal tip is {d0:.3g} m outside the nominal view, but "
-                    f"{seen_by} of {n_h} hypotheses of the bounds would see the tip from the start")
+                    f"{seen_by} of {n_h} hypotheses of the bounds would see the tip from the start" + spread)
         else:
             rep.add("start", "ok", f"the start's nominal tip is {d0:.3g} m outside the nominal view, and outside "
-                    f"it for all {n_h} hypotheses of the bounds")
+                    f"it for all {n_h} hypotheses of the bounds" + spread)
     _p4(rep, nom, known, configs, cam_nom)
     _p3(rep, known, configs[:-1], tools, cameras, regions)
     _p2(rep, known, tools, cameras, regions, box, plane_point, plane_normal, q_c, mask)
@@ -188,6 +193,35 @@ def _name_the_table(rep, unc) -> None:
            "hypotheses (no [uncertainty] bounds declared: the nominal tool and camera alone)")
     for f in rep.findings:
         f.message = re.sub(r"hypotheses( of the bounds)?(?! \(no)", src, f.message, count=1)
+
+
+_BOUND_UNITS = {"tool_length_m": " m", "tool_angle_deg": "°", "camera_tilt_deg": "°", "camera_roll_deg": "°",
+                "camera_height_m": " m", "camera_focal_scale": "", "camera_target_x_m": " m", "camera_target_y_m": " m"}
+
+
+def _bound_text(key, v) -> str:
+    kind, size = design.DEFAULT_BOUNDS[key]
+    how = {"scale": f"nominal ± {size:.0%}", "plus": f"nominal ± {size:g}{_BOUND_UNITS[key]}",
+           "tilt": f"the nominal tilt ± {size:g}°, at least 0"}[kind]
+    if not v:
+        return f"{key} = [] (no nominal value to bound about: the nominal tool has no part in the flange's x–y plane)"
+    return f"{key} = [{v[0]:.4g}, {v[1]:.4g}]{_BOUND_UNITS[key]} ({how})"
+
+
+def _bounds(rep, cfg, designed, unc):
+    """Which ``[uncertainty]`` bounds are declared and which are the defaults of :data:`rfc.design.DEFAULT_BOUNDS`
+    (issue #16): the design, the pre-flight and the seek use them alike."""
+    defaulted = [k for k in design.DEFAULT_BOUNDS if f"uncertainty.{k}" in designed]
+    if not defaulted:
+        known = [k for k in design.DEFAULT_BOUNDS if not unc[k]]
+        rep.add("bounds", "ok", "every [uncertainty] bound is declared" + (
+            f" (taken as known exactly, []: {', '.join(known)})" if known else ""))
+        return
+    what = "absent" if len(defaulted) == len(design.DEFAULT_BOUNDS) else "partly absent"
+    rep.add("bounds", "warning", f"[uncertainty] {what}: default bounds about the nominal values: "
+            + "; ".join(_bound_text(k, unc[k]) for k in defaulted)
+            + ". The design, the pre-flight and the seek use them",
+            "declare the [uncertainty] table (a bound [low, high] per unknown, [] for one known exactly)")
 
 
 def _sensor_checks(rep, regions, traj, sensor):
