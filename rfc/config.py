@@ -186,9 +186,16 @@ SCHEMA: dict[str, Any] = {
         "reference": _choice("clock", "clock", "paper"),
         "T_w": _f(2.0, 0.0, lo_open=True),
         # x_hat between camera frames: "predict" with the controller's own x_hat_dot (22), "hold" the last
-        # frame; observer_gain K: weight of a new frame (1: x_hat = the frame, as at the control rate)
+        # frame; observer_gain K: weight of a new frame (1: x_hat = the frame, as at the control rate);
+        # "auto": the steady-state Kalman gain from adaptation.noise_level, camera.sensor.rate_hz and
+        # prediction_noise (rfc.design.observer_gain; 1 without declared noise)
         "between_frames": _choice("predict", "predict", "hold"),
-        "observer_gain": _f(1.0, 0.0, 1.0, lo_open=True),
+        "observer_gain": Field("float_or_auto", "auto", "a finite number > 0.0 and <= 1.0, or \"auto\": the steady-state Kalman "
+                               "gain for the declared noise adaptation.noise_level at the camera's rate (rfc.design; "
+                               "1 without declared noise)",
+                               lambda v: v == "auto" or (math.isfinite(v) and 0.0 < v <= 1.0), auto=True),
+        # sqrt(q): the intensity of the random walk the prediction error of x_hat makes between frames
+        "prediction_noise": _f(0.0058, 0.0, lo_open=True),
     },
     "adaptation": {
         "form": _choice("scaled", "scaled", "raw"),

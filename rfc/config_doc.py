@@ -139,7 +139,14 @@ DOCS: dict[str, Doc] = {
     "controller.T_w": Doc("s", "the clock's ramp time: x_d leaves x_c as σ(τ/T_w)"),
     "controller.between_frames": Doc("—", "x̂ between camera frames: \"predict\" with the controller's own x̂˙ (22), "
                                           "\"hold\" the last frame"),
-    "controller.observer_gain": Doc("1", "K: the weight of a new camera frame in x̂ (1: x̂ = the frame)"),
+    "controller.observer_gain": Doc("1", "K: the weight of a new camera frame in x̂ (1: x̂ = the frame); \"auto\" "
+                                         "(default): the steady-state Kalman gain K = (−λ + √(λ² + 4λ))/2, "
+                                         "λ = q T / σ_n² (q = prediction_noise², T = 1 / camera.sensor.rate_hz, "
+                                         "σ_n = adaptation.noise_level; 1 when σ_n = 0; rfc.design.observer_gain, "
+                                         "docs/theory.md \"Noise\")"),
+    "controller.prediction_noise": Doc("V/√s", "√q: the intensity of the random walk the prediction error of x̂ "
+                                              "makes between frames (ε̇ = w, E[w(t) w(s)] = q δ(t − s) per "
+                                              "coordinate), the model behind observer_gain = \"auto\""),
     # [adaptation]
     "adaptation.form": Doc("—", "\"scaled\": gains.L_* are rates γ normalised by nominal magnitudes; "
                                 "\"raw\": they are the paper's matrices L"),

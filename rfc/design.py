@@ -25,6 +25,11 @@ What ``"auto"`` means, key by key:
 * ``gains.alpha_r``: the saturated pull of the bounded potential (spec 8.4 b) moves the
   flange at ``cartesian.reach_speed``: α_r = v / (|Δε_r|_max λ_max(J_r J_rᵀ)) at the
   box centre (:func:`reach_alpha_r`); ṙ = −α_r J_r J_rᵀ Δε_r far from the box.
+* ``controller.observer_gain``: the steady-state Kalman gain of the observer x̂ for the
+  *declared* noise ``adaptation.noise_level`` (never ``camera.sensor.noise_std``, the
+  truth) at the camera's rate ``camera.sensor.rate_hz``, with the prediction error
+  modelled as a random walk of intensity ``controller.prediction_noise``²
+  (:func:`observer_gain`; 1 without declared noise: x̂ = each frame, as before).
 * ``start.q``: the nominal tool tip ``start.outside_m`` outside the nominal camera's
   footprint, in the direction ``start.side_deg`` from the footprint's centre
   (:func:`start_configuration`).
@@ -48,7 +53,8 @@ from .errors import ConfigError
 
 #: The config keys the design may read (everything else, above all tool.true_* and camera.true.*, it never sees).
 NOMINAL_KEYS = ("robot", "tool.nominal_offset", "dynamics", "camera.nominal", "regions",
-                "cartesian", "controller", "trajectory", "gains", "start", "sim.dt", "sim.jacobian_tol", "uncertainty")
+                "cartesian", "controller", "trajectory", "gains", "start", "sim.dt", "sim.jacobian_tol", "uncertainty",
+                "adaptation.noise_level", "camera.sensor.rate_hz")
 
 #: Fraction of the room between x_E and the sensor edge given to the external region's half-axes.
 REGION_ROOM = 0.96
@@ -349,6 +355,34 @@ def seek_centres(known, cameras, tools, x_c, plane_point, plane_normal, first_ce
     return tour[1:]
 
 
+# ---------------------------------------------------------------------------- the observer (noise)
+def observer_gain(noise_level: float, rate_hz: float, prediction_noise: float) -> float:
+    """The steady-state Kalman gain K of the observer x̂ (docs/theory.md, "Noise": "An observer gain
+    from the declared noise"), for ``controller.observer_gain = "auto"``.
+
+    The observer predicts x̂ ← x̂ + dt x̂˙ between frames and corrects x̂ ← K x_m + (1 − K) x̂ at
+    each (:func:`rfc.controller.observe`). Model: the prediction error ε = x̂ − x is a random walk,
+    ε̇ = w with E[w(t) w(s)] = q δ(t − s) per coordinate (q = ``prediction_noise``²), so over a
+    frame period T = 1/``rate_hz`` it gains the variance Q = q T; a frame is x_m = x + n, n of
+    variance R = σ_n² (σ_n = ``noise_level``, declared). The scalar Riccati equation
+    P⁻ = K R + Q, K = P⁻/(P⁻ + R) gives K² + λ K − λ = 0, λ = Q/R:
+
+        K = (−λ + √(λ² + 4λ)) / 2  ∈ (0, 1),      K = 1 when σ_n = 0.
+
+    K → 1 as λ → ∞ (noiseless or slow camera), K ≈ √λ for small λ; the noise variance left in
+    x̂ is K/(2 − K) σ_n².
+    """
+    for key, v in (("adaptation.noise_level", noise_level), ("camera.sensor.rate_hz", rate_hz),
+                   ("controller.prediction_noise", prediction_noise)):
+        if not math.isfinite(v) or v < 0 or (v == 0 and key != "adaptation.noise_level"):
+            raise ConfigError(key, v, "a finite number >= 0" if key == "adaptation.noise_level" else "a finite number > 0")
+    if noise_level == 0.0:
+        return 1.0
+    lam = prediction_noise ** 2 / rate_hz / noise_level ** 2
+    # the root in a form without cancellation: (−λ + √(λ² + 4λ))/2 = 2λ / (λ + √(λ² + 4λ))
+    return float(min(1.0, 2.0 * lam / (lam + math.sqrt(lam * lam + 4.0 * lam))))
+
+
 # ---------------------------------------------------------------------------- the one entry point
 def _nominal_view(cfg: dict) -> dict:
     """The part of a config the design may read (a copy): :data:`NOMINAL_KEYS`."""
@@ -410,6 +444,10 @@ def resolve(cfg: dict, known, make_camera) -> tuple[dict, dict]:
         designed["gains.K_s"] = g["K_s"] = KS_FRACTION * bound
     if g["alpha_r"] == "auto":
         designed["gains.alpha_r"] = g["alpha_r"] = reach_alpha_r(known, box, q_centre, cc["reach_speed"])
+    ctl = nom["controller"]
+    if ctl["observer_gain"] == "auto":
+        designed["controller.observer_gain"] = ctl["observer_gain"] = observer_gain(
+            nom["adaptation"]["noise_level"], nom["camera"]["sensor"]["rate_hz"], ctl["prediction_noise"])
     out = copy.deepcopy(cfg)
     for key, v in designed.items():
         node = out

@@ -46,17 +46,19 @@ def test_the_design_never_reads_the_truth():
     cfg = _all_auto()
     _, designed = _resolve(cfg)
     assert set(designed) == {"robot.plane_height", "regions.x_E", "regions.a", "regions.xb_plus", "regions.xb_minus",
-                             "cartesian.centre", "gains.K_s", "gains.alpha_r", "start.q"}
+                             "cartesian.centre", "gains.K_s", "gains.alpha_r", "start.q", "controller.observer_gain"}
     other = copy.deepcopy(cfg)
     other["tool"].update(true_offset=[0.14, -0.05, 0.01], true_mass=0.2)
     other["camera"]["true"].update(target=[0.1, 0.6], height=0.7, tilt_deg=25.0, tilt_axis=[0.0, 1.0, 0.0],
                                    focal_scale=0.6, roll_deg=45.0)
     other["dynamics"] = dict(other["dynamics"])  # nominal inertias unchanged
+    other["camera"]["sensor"]["noise_std"] = 0.05  # the true noise (the declared one is adaptation.noise_level)
     _, designed2 = _resolve(other)
     assert designed2 == designed
     assert not any("true" in k for k in design.NOMINAL_KEYS)
     view = design._nominal_view(cfg)
     assert "true" not in view["camera"] and set(view["tool"]) == {"nominal_offset"}
+    assert set(view["camera"]["sensor"]) == {"rate_hz"}  # never noise_std
     seek1 = design.seek_positions(_resolve(cfg)[0], known_arm(cfg), make_camera)
     seek2 = design.seek_positions(_resolve(other)[0], known_arm(other), make_camera)
     assert len(seek1) > 1 and all(np.array_equal(a, b) for a, b in zip(seek1, seek2))
