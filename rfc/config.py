@@ -196,6 +196,8 @@ SCHEMA: dict[str, Any] = {
                                lambda v: v == "auto" or (math.isfinite(v) and 0.0 < v <= 1.0), auto=True),
         # sqrt(q): the intensity of the random walk the prediction error of x_hat makes between frames
         "prediction_noise": _f(0.0058, 0.0, lo_open=True),
+        # e: a persistent error of the predicted image velocity, as a fraction of the trajectory's r|omega|
+        "prediction_bias": _f(0.07, 0.0),
     },
     "adaptation": {
         "form": _choice("scaled", "scaled", "raw"),

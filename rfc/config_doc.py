@@ -147,6 +147,9 @@ DOCS: dict[str, Doc] = {
     "controller.prediction_noise": Doc("V/√s", "√q: the intensity of the random walk the prediction error of x̂ "
                                               "makes between frames (ε̇ = w, E[w(t) w(s)] = q δ(t − s) per "
                                               "coordinate), the model behind observer_gain = \"auto\""),
+    "controller.prediction_bias": Doc("1", "e: a persistent error of the predicted image velocity x̂˙, as a fraction "
+                                           "of the trajectory's image speed r|ω|; with it \"auto\" minimises noise "
+                                           "plus the observer's lag e r|ω| T (1 − K)/K (rfc.design.observer_gain)"),
     # [adaptation]
     "adaptation.form": Doc("—", "\"scaled\": gains.L_* are rates γ normalised by nominal magnitudes; "
                                 "\"raw\": they are the paper's matrices L"),

@@ -356,7 +356,7 @@ def seek_centres(known, cameras, tools, x_c, plane_point, plane_normal, first_ce
 
 
 # ---------------------------------------------------------------------------- the observer (noise)
-def observer_gain(noise_level: float, rate_hz: float, prediction_noise: float) -> float:
+def observer_gain(noise_level: float, rate_hz: float, prediction_noise: float, prediction_bias: float = 0.0) -> float:
     """The steady-state Kalman gain K of the observer x̂ (docs/theory.md, "Noise": "An observer gain
     from the declared noise"), for ``controller.observer_gain = "auto"``.
 
@@ -371,16 +371,36 @@ def observer_gain(noise_level: float, rate_hz: float, prediction_noise: float) -
 
     K → 1 as λ → ∞ (noiseless or slow camera), K ≈ √λ for small λ; the noise variance left in
     x̂ is K/(2 − K) σ_n².
+
+    With ``prediction_bias`` b > 0 (image units/s: a persistent error of the predicted image
+    velocity, ``controller.prediction_bias`` × the trajectory's image speed r|ω|) the observer
+    also lags by b T (1 − K)/K in steady state, and K minimises the total mean-square error
+
+        J(K) = ((1 − K)² Q + K² R) / (1 − (1 − K)²) + (b T (1 − K)/K)²
+
+    (``scipy.optimize.minimize_scalar`` on (0, 1]; with b = 0 its minimum is the Kalman gain above).
     """
     for key, v in (("adaptation.noise_level", noise_level), ("camera.sensor.rate_hz", rate_hz),
-                   ("controller.prediction_noise", prediction_noise)):
-        if not math.isfinite(v) or v < 0 or (v == 0 and key != "adaptation.noise_level"):
-            raise ConfigError(key, v, "a finite number >= 0" if key == "adaptation.noise_level" else "a finite number > 0")
+                   ("controller.prediction_noise", prediction_noise), ("controller.prediction_bias", prediction_bias)):
+        zero_ok = key in ("adaptation.noise_level", "controller.prediction_bias")
+        if not math.isfinite(v) or v < 0 or (v == 0 and not zero_ok):
+            raise ConfigError(key, v, "a finite number >= 0" if zero_ok else "a finite number > 0")
     if noise_level == 0.0:
         return 1.0
     lam = prediction_noise ** 2 / rate_hz / noise_level ** 2
     # the root in a form without cancellation: (−λ + √(λ² + 4λ))/2 = 2λ / (λ + √(λ² + 4λ))
-    return float(min(1.0, 2.0 * lam / (lam + math.sqrt(lam * lam + 4.0 * lam))))
+    k_kalman = float(min(1.0, 2.0 * lam / (lam + math.sqrt(lam * lam + 4.0 * lam))))
+    if prediction_bias == 0.0:
+        return k_kalman
+    from scipy.optimize import minimize_scalar
+
+    T, Q, R = 1.0 / rate_hz, prediction_noise ** 2 / rate_hz, noise_level ** 2
+
+    def cost(K):
+        return ((1 - K) ** 2 * Q + K ** 2 * R) / (1 - (1 - K) ** 2) + (prediction_bias * T * (1 - K) / K) ** 2
+
+    res = minimize_scalar(cost, bounds=(k_kalman, 1.0), method="bounded", options={"xatol": 1e-10})
+    return float(res.x) if cost(res.x) < cost(1.0) else 1.0
 
 
 # ---------------------------------------------------------------------------- the one entry point
@@ -446,8 +466,10 @@ def resolve(cfg: dict, known, make_camera) -> tuple[dict, dict]:
         designed["gains.alpha_r"] = g["alpha_r"] = reach_alpha_r(known, box, q_centre, cc["reach_speed"])
     ctl = nom["controller"]
     if ctl["observer_gain"] == "auto":
+        speed = float(tr["radius"]) * abs(float(tr["omega"]))  # the circle's image speed r|ω|
         designed["controller.observer_gain"] = ctl["observer_gain"] = observer_gain(
-            nom["adaptation"]["noise_level"], nom["camera"]["sensor"]["rate_hz"], ctl["prediction_noise"])
+            nom["adaptation"]["noise_level"], nom["camera"]["sensor"]["rate_hz"], ctl["prediction_noise"],
+            ctl["prediction_bias"] * speed)
     out = copy.deepcopy(cfg)
     for key, v in designed.items():
         node = out

@@ -13,6 +13,7 @@ from rfc.errors import ConfigError
 from rfc.experiments import paper_config, with_changes
 
 Q_SQRT = 0.0058  # the config's default controller.prediction_noise (V/√s)
+E_BIAS = 0.07  # the config's default controller.prediction_bias (1)
 
 
 def _error_variance(K, Q, R):
@@ -59,7 +60,23 @@ def test_no_declared_noise_means_each_frame_as_it_is_and_more_noise_or_a_faster_
     assert observer_gain(0.01, 1000.0, Q_SQRT) == pytest.approx(math.sqrt(lam), rel=0.01)
 
 
-@pytest.mark.parametrize("args, key", [((-0.01, 30.0, Q_SQRT), "adaptation.noise_level"),
+@pytest.mark.parametrize("sigma, rate, bias", [(0.01, 30.0, 0.02), (0.01, 1000.0, 0.02), (0.001, 60.0, 0.1),
+                                               (0.005, 200.0, 0.005)])
+def test_with_a_prediction_bias_the_gain_minimises_noise_plus_lag(sigma, rate, bias):
+    T, Q, R = 1.0 / rate, Q_SQRT ** 2 / rate, sigma ** 2
+    K = observer_gain(sigma, rate, Q_SQRT, bias)
+
+    def cost(k):
+        return _error_variance(k, Q, R) + (bias * T * (1 - k) / k) ** 2
+
+    Ks = np.linspace(1e-4, 1.0, 200001)
+    assert cost(K) <= cost(Ks).min() * (1 + 1e-6)
+    # a lag can only call for a larger gain than the noise alone, and more lag for a larger one still
+    assert observer_gain(sigma, rate, Q_SQRT) < K < observer_gain(sigma, rate, Q_SQRT, 2 * bias) <= 1.0
+    assert observer_gain(0.0, rate, Q_SQRT, bias) == 1.0
+
+
+@pytest.mark.parametrize("args, key", [((0.01, 30.0, Q_SQRT, -0.1), "controller.prediction_bias"),((-0.01, 30.0, Q_SQRT), "adaptation.noise_level"),
                                        ((math.nan, 30.0, Q_SQRT), "adaptation.noise_level"),
                                        ((0.01, 0.0, Q_SQRT), "camera.sensor.rate_hz"),
                                        ((0.01, 30.0, 0.0), "controller.prediction_noise"),
@@ -72,7 +89,8 @@ def test_bad_input_to_the_gain_names_the_key(args, key):
 
 def test_bad_config_values_are_refused_with_key_value_and_range():
     for changes, key, allowed in (({"controller": {"observer_gain": "guess"}}, "controller.observer_gain", "auto"),
-                                  ({"controller": {"prediction_noise": 0.0}}, "controller.prediction_noise", "> 0.0")):
+                                  ({"controller": {"prediction_noise": 0.0}}, "controller.prediction_noise", "> 0.0"),
+                                  ({"controller": {"prediction_bias": -0.1}}, "controller.prediction_bias", ">= 0.0")):
         with pytest.raises(ConfigError) as e:
             with_changes(paper_config(), changes)
         assert e.value.key == key and allowed in str(e.value)
@@ -83,7 +101,9 @@ def test_the_built_controller_gets_the_designed_gain_from_the_declared_noise_nev
 
     declared = build(with_changes(paper_config(), {"camera": {"sensor": {"rate_hz": 30.0, "noise_std": 0.0}},
                                                    "adaptation": {"noise_level": 0.01}}))
-    assert declared.controller.observer_gain == pytest.approx(observer_gain(0.01, 30.0, Q_SQRT), rel=1e-12)
+    speed = 0.7 * 0.4  # paper.toml's r |ω| (V/s)
+    assert declared.controller.observer_gain == pytest.approx(observer_gain(0.01, 30.0, Q_SQRT, E_BIAS * speed),
+                                                              rel=1e-12)
     assert declared.cfg["_design"]["controller.observer_gain"] == declared.controller.observer_gain
     undeclared = build(with_changes(paper_config(), {"camera": {"sensor": {"rate_hz": 30.0, "noise_std": 0.01}}}))
     assert undeclared.controller.observer_gain == 1.0  # the true noise is not read
