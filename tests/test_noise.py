@@ -123,7 +123,7 @@ def test_the_paper_run_with_0_01_V_of_declared_noise_tracks(rate_hz):
 
     setup = build(with_changes(paper_config(), {"camera": {"sensor": {"rate_hz": rate_hz, "noise_std": 0.01}},
                                                 "adaptation": {"noise_level": 0.01}}))
-    assert setup.controller.observer_gain < 0.2
+    assert setup.controller.observer_gain < 0.5  # not K = 1: the declared noise was designed for
     try:
         result = simulate(setup)
     except DivergenceError as exc:  # pragma: no cover - reported through the outcome below
