@@ -36,6 +36,11 @@ What ``"auto"`` means, key by key:
   flange at ``cartesian.reach_speed``: α_r = v / (|Δε_r|_max λ_max(J_r J_rᵀ)) at the
   box centre, raised (up to 10 times) so that the flange also leaves the start at v
   (:func:`reach_alpha_r`); ṙ = −α_r J_r J_rᵀ Δε_r far from the box.
+* ``controller.observer_gain``: the steady-state Kalman gain of the observer x̂ for the
+  *declared* noise ``adaptation.noise_level`` (never ``camera.sensor.noise_std``, the
+  truth) at the camera's rate ``camera.sensor.rate_hz``, with the prediction error
+  modelled as a random walk of intensity ``controller.prediction_noise``²
+  (:func:`observer_gain`; 1 without declared noise: x̂ = each frame, as before).
 * ``start.q``: the nominal tool tip ``start.outside_m`` outside the nominal camera's
   footprint, in the direction ``start.side_deg`` from the footprint's centre
   (:func:`start_configuration`).
@@ -59,7 +64,8 @@ from .errors import ConfigError
 
 #: The config keys the design may read (everything else, above all tool.true_* and camera.true.*, it never sees).
 NOMINAL_KEYS = ("robot", "tool.nominal_offset", "dynamics", "camera.nominal", "regions",
-                "cartesian", "controller", "trajectory", "gains", "start", "sim.dt", "sim.jacobian_tol", "uncertainty")
+                "cartesian", "controller", "trajectory", "gains", "start", "sim.dt", "sim.jacobian_tol", "uncertainty",
+                "adaptation.noise_level", "camera.sensor.rate_hz")
 
 #: Fraction of the room between x_E and the sensor edge given to the external region's half-axes.
 REGION_ROOM = 0.96
@@ -697,6 +703,54 @@ def seek_centres(known, cameras, tools, x_c, plane_point, plane_normal, first_ce
     return tour[1:]
 
 
+# ---------------------------------------------------------------------------- the observer (noise)
+def observer_gain(noise_level: float, rate_hz: float, prediction_noise: float, prediction_bias: float = 0.0) -> float:
+    """The steady-state Kalman gain K of the observer x̂ (docs/theory.md, "Noise": "An observer gain
+    from the declared noise"), for ``controller.observer_gain = "auto"``.
+
+    The observer predicts x̂ ← x̂ + dt x̂˙ between frames and corrects x̂ ← K x_m + (1 − K) x̂ at
+    each (:func:`rfc.controller.observe`). Model: the prediction error ε = x̂ − x is a random walk,
+    ε̇ = w with E[w(t) w(s)] = q δ(t − s) per coordinate (q = ``prediction_noise``²), so over a
+    frame period T = 1/``rate_hz`` it gains the variance Q = q T; a frame is x_m = x + n, n of
+    variance R = σ_n² (σ_n = ``noise_level``, declared). The scalar Riccati equation
+    P⁻ = K R + Q, K = P⁻/(P⁻ + R) gives K² + λ K − λ = 0, λ = Q/R:
+
+        K = (−λ + √(λ² + 4λ)) / 2  ∈ (0, 1),      K = 1 when σ_n = 0.
+
+    K → 1 as λ → ∞ (noiseless or slow camera), K ≈ √λ for small λ; the noise variance left in
+    x̂ is K/(2 − K) σ_n².
+
+    With ``prediction_bias`` b > 0 (image units/s: a persistent error of the predicted image
+    velocity, ``controller.prediction_bias`` × the trajectory's image speed r|ω|) the observer
+    also lags by b T (1 − K)/K in steady state, and K minimises the total mean-square error
+
+        J(K) = ((1 − K)² Q + K² R) / (1 − (1 − K)²) + (b T (1 − K)/K)²
+
+    (``scipy.optimize.minimize_scalar`` on (0, 1]; with b = 0 its minimum is the Kalman gain above).
+    """
+    for key, v in (("adaptation.noise_level", noise_level), ("camera.sensor.rate_hz", rate_hz),
+                   ("controller.prediction_noise", prediction_noise), ("controller.prediction_bias", prediction_bias)):
+        zero_ok = key in ("adaptation.noise_level", "controller.prediction_bias")
+        if not math.isfinite(v) or v < 0 or (v == 0 and not zero_ok):
+            raise ConfigError(key, v, "a finite number >= 0" if zero_ok else "a finite number > 0")
+    if noise_level == 0.0:
+        return 1.0
+    lam = prediction_noise ** 2 / rate_hz / noise_level ** 2
+    # the root in a form without cancellation: (−λ + √(λ² + 4λ))/2 = 2λ / (λ + √(λ² + 4λ))
+    k_kalman = float(min(1.0, 2.0 * lam / (lam + math.sqrt(lam * lam + 4.0 * lam))))
+    if prediction_bias == 0.0:
+        return k_kalman
+    from scipy.optimize import minimize_scalar
+
+    T, Q, R = 1.0 / rate_hz, prediction_noise ** 2 / rate_hz, noise_level ** 2
+
+    def cost(K):
+        return ((1 - K) ** 2 * Q + K ** 2 * R) / (1 - (1 - K) ** 2) + (prediction_bias * T * (1 - K) / K) ** 2
+
+    res = minimize_scalar(cost, bounds=(k_kalman, 1.0), method="bounded", options={"xatol": 1e-10})
+    return float(res.x) if cost(res.x) < cost(1.0) else 1.0
+
+
 # ---------------------------------------------------------------------------- the one entry point
 def _nominal_view(cfg: dict) -> dict:
     """The part of a config the design may read (a copy): :data:`NOMINAL_KEYS`."""
@@ -768,6 +822,12 @@ def resolve(cfg: dict, known, make_camera) -> tuple[dict, dict]:
     if g["alpha_r"] == "auto":
         designed["gains.alpha_r"] = g["alpha_r"] = reach_alpha_r(known, box, q_centre, cc["reach_speed"],
                                                                  known.q_from_angles(st["q"], "start.q"))
+    ctl = nom["controller"]
+    if ctl["observer_gain"] == "auto":
+        speed = float(tr["radius"]) * abs(float(tr["omega"]))  # the circle's image speed r|ω|
+        designed["controller.observer_gain"] = ctl["observer_gain"] = observer_gain(
+            nom["adaptation"]["noise_level"], nom["camera"]["sensor"]["rate_hz"], ctl["prediction_noise"],
+            ctl["prediction_bias"] * speed)
     out = copy.deepcopy(cfg)
     for key, v in designed.items():
         node = out
