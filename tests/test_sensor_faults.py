@@ -343,7 +343,8 @@ def test_the_fault_set_draws_the_robustness_truths_and_the_issue_s_fault_ranges(
     assert list(truth.items()) == list(rob.distributions.items())
     assert list(faults.distributions)[:len(truth)] == list(truth)  # drawn first, so the same numbers
     assert faults.overrides == rob.overrides
-    assert faults.links == {"adaptation.noise_level": "camera.sensor.noise_std"}
+    assert faults.links == {"adaptation.noise_level": "camera.sensor.noise_std",  # declared = drawn
+                            "controller.latency_s": "camera.sensor.latency_s"}
     ranges = {"dropout_p": (0.0, 0.3), "dropout_burst_s": (0.0, 0.1), "latency_s": (0.0, 0.05),
               "rate_hz": (30.0, 1000.0), "noise_std": (0.0, 0.01)}
     assert {k.split(".")[-1]: tuple(next(iter(d.values())))
