@@ -965,6 +965,7 @@ class RegionalController:
         self.latency_steps = int(round(self.latency_s / self.dt))
         self.torque_limit_factor = float(torque_limit_factor)
         self.effort = np.array(robot.effort_limit if effort is None else effort, float).reshape(-1)
+        self._joint_names = list(robot.joint_names) if hasattr(robot, "joint_names") else []
         if self.effort.shape != (n,) or not np.all(self.effort > 0):
             raise ConfigError("robot.effort", self.effort.tolist(), f"{n} effort limits > 0 (N m)")
         P = np.zeros(_NP)
@@ -1225,13 +1226,16 @@ class RegionalController:
             tau, lim = self.tau, self.effort
             frac = np.abs(tau) / lim
             i = int(np.argmax(np.where(np.isfinite(frac), frac, np.inf)))
+            name = f", '{self._joint_names[i]}'" if i < len(self._joint_names) else ""
             what = ("is not finite" if not np.all(np.isfinite(tau)) else
                     f"exceeds sim.torque_limit_factor = {self.torque_limit_factor:g} x the URDF's effort limit "
-                    f"at joint {i} (|tau| = {abs(tau[i]):.4g} N m, {frac[i]:.3g} x its effort {lim[i]:.4g} N m)")
+                    f"at joint {i + 1} of {len(tau)}{name} (|tau| = {abs(tau[i]):.4g} N m, {frac[i]:.3g} x its effort "
+                    f"{lim[i]:.4g} N m)")
             raise TorqueLimitError(
                 f"t = {t:.4f} s: the commanded torque tau = {np.array2string(tau, precision=4)} N m {what}; "
-                "the step is refused (nothing integrated). The law has left the region where the proof holds "
-                "(a lost or delayed measurement, a design the pre-flight could not check): see docs/reliability.md.",
+                "the step is refused (nothing integrated). Either sim.torque_limit_factor is set below what the "
+                "task needs, or the law has left the region where the proof holds (a lost or delayed measurement, "
+                "a design the pre-flight could not check): see docs/reliability.md.",
                 t)
         if status == STATUS_SINGULAR_J:
             raise SingularJacobianError(

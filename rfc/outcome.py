@@ -92,7 +92,10 @@ def classify(result, summary: dict) -> tuple[str, float | None, str]:
         return "tracked", summary.get("w_reached_1_s"), (
             f"RMS image error {rms:.3g} V over the last period (≤ {TRACKED_RMS} V); tracking since w reached 1 at "
             f"{summary.get('w_reached_1_s'):.3g} s")
-    if not seen[-1]:
+    # out of view at the end: the sensor's why-not code says "out of view" (a dropped, occluded or
+    # still-delayed last frame is not the tip leaving the view)
+    out_at_end = (log["sensor_why"][-1] == 1.0) if "sensor_why" in log else not seen[-1]
+    if out_at_end:
         last = float(t[np.flatnonzero(seen)[-1]])
         return "left_view", last, (
             f"the tip was last seen at {last:.3g} s and is out of view at the end ({t_end:.3g} s)"

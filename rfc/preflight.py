@@ -178,21 +178,24 @@ def check(cfg: dict) -> Report:
     _p3(rep, known, configs[:-1], tools, cameras, regions)
     _p2(rep, known, tools, cameras, regions, box, plane_point, plane_normal, q_c, mask)
     _seek(rep, known, q0, q_c, box, tools, cameras, cameras_t, regions, cc["seek"], mask)
-    _name_the_table(rep, unc)
+    _name_the_table(rep, unc, designed)
     return rep
 
 
-def _name_the_table(rep, unc) -> None:
-    """Every "hypotheses" of a finding names where they come from: the ``[uncertainty]`` table's bounds,
-    or, with none declared, the nominal tool and camera alone (issue #17: "1 of 1 hypotheses of the
-    bounds" with no table written)."""
+def _name_the_table(rep, unc, designed) -> None:
+    """Every "hypotheses" of a finding names where they come from (issue #17: "1 of 1 hypotheses of the
+    bounds" with no table written): the declared ``[uncertainty]`` bounds, the default bounds about the
+    nominal values that the design filled in for the keys left out (issue #16), or, with every bound
+    ``[]``, the nominal tool and camera alone."""
     import re
 
+    defaulted = any(k.startswith("uncertainty.") for k in designed)
     declared = any(bool(v) for v in unc.values())
-    src = ("hypotheses of the [uncertainty] bounds" if declared else
-           "hypotheses (no [uncertainty] bounds declared: the nominal tool and camera alone)")
+    src = ("hypotheses of the [uncertainty] bounds (some or all of them the defaults about the nominal values)"
+           if defaulted else "hypotheses of the [uncertainty] bounds" if declared else
+           "hypotheses (every [uncertainty] bound is []: the nominal tool and camera alone)")
     for f in rep.findings:
-        f.message = re.sub(r"hypotheses( of the bounds)?(?! \(no)", src, f.message, count=1)
+        f.message = re.sub(r"hypotheses( of the bounds)?(?! \(| of the \[)", src, f.message)
 
 
 _BOUND_UNITS = {"tool_length_m": " m", "tool_angle_deg": "°", "camera_tilt_deg": "°", "camera_roll_deg": "°",

@@ -100,7 +100,9 @@ def summarize(result) -> dict:
     p0 = s.plant.kinematics(s.q0)[0]
     start_out = s.camera.distance_outside_footprint(p0, s.plane_point, s.plane_normal)
     entered = float(t[np.flatnonzero(seen)[0]]) if seen.any() else None
-    left = bool(entered is not None and np.any(~seen[np.flatnonzero(seen)[0]:]))
+    # out of view (not a dropped, occluded or delayed frame: the sensor's why-not code, rfc.camera)
+    out = (log["sensor_why"] == 1.0) if "sensor_why" in log else ~seen
+    left = bool(entered is not None and np.any(out[np.flatnonzero(seen)[0]:]))
     mode = log["mode"].astype(int)
     finite = all(np.all(np.isfinite(log[k])) for k in ("q", "qd", "tau"))
     c = s.controller

@@ -347,7 +347,7 @@ def simulate(setup, duration: float | None = None, progress: Callable[[float, fl
         try:
             t, tau_cmd, tau = control()
         except TorqueLimitError as exc:  # issue #16: refused before the plant sees it
-            error = f"torque_limit at t = {k * dt:.4f} s: {exc}"
+            error = f"torque_limit at {exc}"  # the message starts with its time, "t = ... s: "
             break
         except RfcError as exc:
             error = f"controller stopped at t = {k * dt:.4f} s: {exc}"

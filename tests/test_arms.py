@@ -244,11 +244,16 @@ def test_the_arm_design_never_reads_the_truth():
 def test_warnings_name_the_table_their_hypotheses_come_from():
     cfg = config.load(shipped("ur10"))
     text = preflight.check(cfg).text()
-    assert "hypotheses of the bounds" not in text and "no [uncertainty] bounds declared" in text
+    assert "hypotheses of the bounds" not in text  # every one names its table: here the default bounds
+    assert "hypotheses of the [uncertainty] bounds (some or all of them the defaults" in text
     cfg2 = copy.deepcopy(cfg)
     cfg2["uncertainty"]["tool_length_m"] = [0.06, 0.09]
     text2 = preflight.check(_validate(cfg2)).text()
-    assert "hypotheses of the [uncertainty] bounds" in text2 and "no [uncertainty]" not in text2
+    assert "hypotheses of the [uncertainty] bounds" in text2 and "hypotheses of the bounds" not in text2
+    cfg3 = copy.deepcopy(cfg)
+    cfg3["uncertainty"] = {k: [] for k in cfg3["uncertainty"]}  # every bound known exactly
+    text3 = preflight.check(_validate(cfg3)).text()
+    assert "the nominal tool and camera alone" in text3 and "hypotheses of the bounds" not in text3
 
 
 def test_the_urdf_path_designs_what_the_name_designs():

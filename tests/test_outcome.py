@@ -87,8 +87,10 @@ success = ["tracked", "too_short"]
 "cartesian.fade_s" = 0.1
 """
 EXPECTED = {  # (start.q[0], start.qd[0]) -> (outcome, words in the reason)
+    # the paper config declares no [uncertainty]: the default bounds give the seek a tour (issue #16)
     (-0.95, 0.0): ("never_entered", r"the camera never saw the tip in 7 s \(it started 0.106 m outside the view\); "
-                                    r"at the end the flange is outside its Cartesian box, still on its way or held back$"),
+                                    r"at the end the flange is outside its Cartesian box; the seek was still under way "
+                                    r"at the end \(0 of 14 positions visited\): a longer run may find the tip$"),
     (-0.95, -1.5): ("never_entered", r"the camera never saw the tip in 7 s"),
     (-0.95, -5.0): ("never_entered", r"the camera never saw the tip in 7 s"),
     (-0.6, 0.0): ("tracked", r"RMS image error 0\.00[0-9]+ V over the last period \(≤ 0.01 V\)"),
@@ -128,3 +130,17 @@ def test_the_shipped_small_sweep_counts_a_run_that_entered_as_a_success():
     cfg = sweep.plan(spec)[0].config
     _, s = simulate(cfg)
     assert s["outcome"] in spec.success, (s["outcome"], s["outcome_reason"])
+
+
+def test_an_occluded_or_dropped_last_frame_is_not_the_tip_leaving_the_view():
+    """The tip on the sensor at the end but its last frames hidden by an occluder (sensor_why 3):
+    the run is judged on the true state (too_short here), not called left_view, and the summary's
+    left_view_after_entry stays false (the newcomer's run with dropout read 'left the view')."""
+    whole = [-100.0, -100.0, 100.0, 100.0, 1.5, 10.0]  # the whole image, from 1.5 s on
+    _, s = simulate(with_changes(paper_config(), {"start": {"q": IN_VIEW}, "camera": {"sensor": {"occluders": [whole]}}}),
+                    duration=2.0)
+    assert s["outcome"] == "too_short", (s["outcome"], s["outcome_reason"])
+    assert s["left_view_after_entry"] is False
+    _, s2 = simulate(with_changes(paper_config(), {"start": {"q": IN_VIEW, "qd": [-1.5, 0.0]},
+                                                   "gains": {"alpha_r": 0.0}}), duration=3.0)
+    assert s2["outcome"] == "left_view" and s2["left_view_after_entry"] is True  # the tip really left
