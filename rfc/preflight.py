@@ -104,6 +104,7 @@ def check(cfg: dict) -> Report:
     from .trajectory import CircleTrajectory
 
     known = known_arm(cfg)
+    _plant(cfg, known)
     rcfg, designed = design.resolve(cfg, known, make_camera)
     rep = Report(rcfg, designed)
     nom = design._nominal_view(rcfg)
@@ -180,6 +181,22 @@ def check(cfg: dict) -> Report:
     _seek(rep, known, q0, q_c, box, tools, cameras, cameras_t, regions, cc["seek"], mask)
     _name_the_table(rep, unc, designed)
     return rep
+
+
+def _plant(cfg, known) -> None:
+    """The simulated plant ``sim.plant`` can be built (what :func:`rfc.plants.make_plant` refuses at build,
+    refused here before anything is designed or simulated: ``rfc check`` and ``rfc run`` agree)."""
+    from .errors import ConfigError
+    from .plants import mujoco_available
+
+    if cfg["sim"]["plant"] != "mujoco":
+        return
+    if not mujoco_available():
+        raise ConfigError("sim.plant", "mujoco", "\"pinocchio\", or \"mujoco\" once the optional extra is installed: "
+                          "pip install \"regional-feedback-control[mujoco]\" (import mujoco failed)")
+    if known.nq != known.nv:
+        raise ConfigError("sim.plant", "mujoco", f"\"pinocchio\" for this arm: the MuJoCo plant needs one coordinate "
+                          f"per joint, and this arm has nq = {known.nq}, nv = {known.nv} (continuous joints)")
 
 
 def _name_the_table(rep, unc, designed) -> None:
@@ -288,7 +305,7 @@ def _euler(rep, known, configs, K_s, scale, dt):
             worst, q_w = lam, q
     margin = dt * worst
     bound = design.euler_bound_K_s(known, configs, scale, dt)
-    msg = (f"dt λ_max(M̂⁻¹ K_s) = {margin:.3g} over the box and the start (stable below 2; at q = {_fmt(q_w)}); "
+    msg = (f"dt λ_max(M̂⁻¹ K_s) = {margin:.3g} over the box and the start (stable below 2; at the joint angles {_fmt(known.angles_from_q(q_w))} rad); "
            f"a scalar K_s must stay below {bound:.4g}")
     if margin >= 2.0:
         rep.add("euler", "infeasible", "explicit Euler is unstable: " + msg,

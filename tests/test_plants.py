@@ -285,3 +285,19 @@ def test_two_loops_may_share_one_mujoco_plant():
     np.testing.assert_allclose(la.q, lc.q, rtol=0, atol=1e-14)
     np.testing.assert_allclose(la.v, lc.v, rtol=0, atol=1e-14)
     assert np.abs(lb.q - la.q).max() > 1e-3  # b really ran another motion
+
+
+def test_rfc_check_refuses_the_mujoco_plant_where_the_run_would():
+    """The newcomer's Kinova on MuJoCo: `rfc check` said feasible, `rfc run` then refused it (nq ≠ nv).
+    The pre-flight now refuses it first, naming sim.plant; a SCARA on MuJoCo still checks."""
+    from rfc import config, preflight
+    from rfc.errors import ConfigError
+    from rfc.experiments import shipped
+
+    cfg = config.load(shipped("kinova"))
+    cfg["sim"]["plant"] = "mujoco"
+    with pytest.raises(ConfigError, match="sim.plant.*nq = 9, nv = 6"):
+        preflight.check(cfg)
+    ok = config.load(shipped("paper"))
+    ok["sim"]["plant"] = "mujoco"
+    assert not preflight.check(ok).infeasible
