@@ -226,7 +226,7 @@ def test_cold_kernels_reads_numbas_own_cache(tmp_path):
     out = subprocess.run([sys.executable, "-c", "from rfc.experiments import cold_kernels; print(cold_kernels())"],
                          capture_output=True, text=True, env=env, timeout=300)
     assert out.returncode == 0, out.stderr
-    assert "rfc.simulation._euler" in out.stdout and "rfc.simulation._sense_and_pre" in out.stdout
+    assert "rfc.plants._euler" in out.stdout and "rfc.simulation._sense_and_pre" in out.stdout
 
 
 @pytest.mark.parametrize("extra, key, value", [
@@ -240,5 +240,5 @@ def test_a_frame_or_joint_the_model_lacks_names_its_config_key(tmp_path, capsys,
     p.write_text(text)
     assert cli.main(["check", str(p)]) == cli.EXIT_BAD_INPUT
     err = capsys.readouterr().err
-    assert f"config key '{key}' = '{value}' is not allowed" in err and "the model has: " in err
+    assert f"config key '{key}' = " in err and f"'{value}' is not one" in err and "it has: " in err
     assert "joint2" in err  # one of the SCARA's names, listed

@@ -87,14 +87,16 @@ COMPILE_NOTICE = ("[rfc] compiling the control kernels, first run only (numba ca
 
 #: the modules whose kernels a run calls first: rfc.simulation's step kernels, whose compilation
 #: takes in the controller's, the regions' and the camera's (numba compiles what they call with them)
-KERNEL_MODULES = ("rfc.simulation",)
+#: the kernels every run calls first: the loop's fused camera + controller kernel and the Pinocchio
+#: plant's Euler step (rfc.plants since the plant is an object, issue #15); their callees compile with them
+KERNELS = ("rfc.simulation._sense_and_pre", "rfc.plants._euler")
 
 
 def cold_kernels() -> list[str]:
     """The names of the simulation's compiled kernels (numba, ``cache=True``) that the next run
     must compile first.
 
-    A kernel of :data:`KERNEL_MODULES` is cold when this process has not compiled it yet and
+    A kernel of :data:`KERNELS` is cold when this process has not compiled it yet and
     numba's own cache index for it (``__pycache__/*.nbi`` or ``$NUMBA_CACHE_DIR``, read with
     numba's loader, which also checks that the source is unchanged) holds no compiled
     version. Empty when they are cached. Issue #17, item 7: the first run is otherwise
@@ -107,19 +109,17 @@ def cold_kernels() -> list[str]:
     except ImportError:  # pragma: no cover - numba is a dependency
         return []
     cold = []
-    for mname in KERNEL_MODULES:
-        mod = importlib.import_module(mname)
-        for attr, obj in sorted(vars(mod).items()):
-            if not isinstance(obj, CPUDispatcher) or getattr(obj, "__module__", mname) != mname:
-                continue
-            if obj.signatures:  # compiled or loaded in this process already
-                continue
-            try:
-                cached = obj._cache._cache_file._load_index()
-            except Exception:  # noqa: BLE001 - an unreadable cache is a cold one
-                cached = {}
-            if not cached:
-                cold.append(f"{mname}.{attr}")
+    for name in KERNELS:
+        mname, attr = name.rsplit(".", 1)
+        obj = getattr(importlib.import_module(mname), attr)
+        if not isinstance(obj, CPUDispatcher) or obj.signatures:  # compiled or loaded in this process already
+            continue
+        try:
+            cached = obj._cache._cache_file._load_index()
+        except Exception:  # noqa: BLE001 - an unreadable cache is a cold one
+            cached = {}
+        if not cached:
+            cold.append(name)
     return cold
 
 
