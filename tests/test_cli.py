@@ -205,12 +205,12 @@ def test_the_first_compile_is_announced_unless_quiet(monkeypatch, capsys):
     from rfc import experiments
     from rfc.experiments import COMPILE_NOTICE, paper_config, simulate
 
-    monkeypatch.setattr(experiments, "cold_kernels", lambda: ["rfc.simulation._euler"])
+    monkeypatch.setattr(experiments, "cold_kernels", lambda plant=None: ["rfc.simulation._euler"])
     simulate(paper_config(), duration=0.01)
     assert COMPILE_NOTICE in capsys.readouterr().err
     simulate(paper_config(), duration=0.01, quiet=True)
     assert COMPILE_NOTICE not in capsys.readouterr().err
-    monkeypatch.setattr(experiments, "cold_kernels", lambda: [])
+    monkeypatch.setattr(experiments, "cold_kernels", lambda plant=None: [])
     simulate(paper_config(), duration=0.01)
     assert COMPILE_NOTICE not in capsys.readouterr().err
 
@@ -227,6 +227,12 @@ def test_cold_kernels_reads_numbas_own_cache(tmp_path):
                          capture_output=True, text=True, env=env, timeout=300)
     assert out.returncode == 0, out.stderr
     assert "rfc.plants._euler" in out.stdout and "rfc.simulation._sense_and_pre" in out.stdout
+    # a MuJoCo run never calls the Pinocchio plant's Euler step: it must not stay "cold" for ever
+    # (a MuJoCo sweep printed the compile notice before every run)
+    code = "from rfc.experiments import cold_kernels; print(cold_kernels('mujoco'))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert "rfc.plants._euler" not in out.stdout and "rfc.simulation._sense_and_pre" in out.stdout
 
 
 @pytest.mark.parametrize("extra, key, value", [

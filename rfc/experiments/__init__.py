@@ -91,8 +91,12 @@ COMPILE_NOTICE = ("[rfc] compiling the control kernels, first run only (numba ca
 #: plant's Euler step (rfc.plants since the plant is an object, issue #15); their callees compile with them
 KERNELS = ("rfc.simulation._sense_and_pre", "rfc.plants._euler")
 
+#: the kernels of :data:`KERNELS` that only one plant calls (``sim.plant``): the MuJoCo plant never
+#: calls the Pinocchio plant's Euler step, so a sweep on it must not announce a compile every run
+PLANT_KERNELS = {"rfc.plants._euler": "pinocchio"}
 
-def cold_kernels() -> list[str]:
+
+def cold_kernels(plant: str | None = None) -> list[str]:
     """The names of the simulation's compiled kernels (numba, ``cache=True``) that the next run
     must compile first.
 
@@ -100,7 +104,8 @@ def cold_kernels() -> list[str]:
     numba's own cache index for it (``__pycache__/*.nbi`` or ``$NUMBA_CACHE_DIR``, read with
     numba's loader, which also checks that the source is unchanged) holds no compiled
     version. Empty when they are cached. Issue #17, item 7: the first run is otherwise
-    silent for about 30 s.
+    silent for about 30 s. ``plant`` (``sim.plant``): leave out the kernels only another plant
+    calls (:data:`PLANT_KERNELS`); ``None`` checks them all.
     """
     import importlib
 
@@ -110,6 +115,8 @@ def cold_kernels() -> list[str]:
         return []
     cold = []
     for name in KERNELS:
+        if plant is not None and PLANT_KERNELS.get(name, plant) != plant:
+            continue  # a kernel this run's plant never calls
         mname, attr = name.rsplit(".", 1)
         obj = getattr(importlib.import_module(mname), attr)
         if not isinstance(obj, CPUDispatcher) or obj.signatures:  # compiled or loaded in this process already
@@ -144,7 +151,7 @@ def simulate(cfg, duration: float | None = None, progress: Callable | None = Non
     from ..simulation import simulate as _simulate
 
     cfg = as_config(cfg)
-    if not quiet and cold_kernels():
+    if not quiet and cold_kernels(cfg.get("sim", {}).get("plant", "pinocchio")):
         import sys
 
         print(COMPILE_NOTICE, file=sys.stderr, flush=True)
