@@ -24,7 +24,10 @@ import pytest
 from rfc import style
 from rfc.experiments import paper_config, simulate
 from rfc.viz import LAYERS, ViewerError, meshcat_visualizer, save_scene, view
+from rfc.viz import geometry as geometry_mod
+from rfc.viz import live as live_mod
 from rfc.viz import scene as scene_mod
+from rfc.viz import server as server_mod
 
 DURATION_S = 22.0  # the tip enters the view at ~8.8 s; all three feedback modes occur by 19 s
 SERVER_MODULE = "meshcat.servers.zmqserver"
@@ -175,6 +178,26 @@ def test_full_length_run_stays_small(short_run, tmp_path):
     assert path.stat().st_size < 10e6, path.stat().st_size
 
 
+def test_every_public_name_is_one_object_from_rfc_viz_and_from_rfc_viz_scene():
+    """The split (server, geometry, scene, export, live) keeps rfc.viz.scene's names importable."""
+    import importlib
+
+    import rfc.viz as viz
+
+    homes = {"meshcat_visualizer": "server", "ViewerError": "server", "build_scene": "scene",
+             "legend_png": "scene", "SceneInfo": "scene", "scene_html": "export", "save_scene": "export",
+             "sequential_commands": "export", "view": "live"}
+    assert set(homes) <= set(viz.__all__) and set(viz.__all__) <= set(scene_mod.__all__)
+    for name in viz.__all__:
+        obj = getattr(viz, name)
+        assert getattr(scene_mod, name) is obj, name
+        if name in homes:
+            assert getattr(importlib.import_module(f"rfc.viz.{homes[name]}"), name) is obj, name
+            assert getattr(obj, "__module__", None) == f"rfc.viz.{homes[name]}", name
+    with pytest.raises(AttributeError, match="no_such_name"):
+        scene_mod.no_such_name
+
+
 # --------------------------------------------------------------------------- server hygiene
 
 
@@ -200,7 +223,7 @@ def test_save_scene_error_leaves_no_server(tmp_path, short_run):
 
 
 def test_dead_server_is_an_error_not_a_hang(monkeypatch):
-    monkeypatch.setattr(scene_mod, "_REPLY_TIMEOUT_MS", 500)
+    monkeypatch.setattr(server_mod, "_REPLY_TIMEOUT_MS", 500)
     before = ours()
     with pytest.raises(ViewerError, match="did not answer"):
         with meshcat_visualizer() as vis:
@@ -230,14 +253,14 @@ def test_view_returns_url_and_cleans_up(run_dir, capsys):
 
 def test_view_blocks_until_ctrl_c_and_opens_the_browser(run_dir, monkeypatch, capsys):
     opened = []
-    monkeypatch.setattr(scene_mod.webbrowser, "open", lambda u, new=0: opened.append(u))
+    monkeypatch.setattr(live_mod.webbrowser, "open", lambda u, new=0: opened.append(u))
     seen = {}
 
     def interrupt(_s):  # the user presses Ctrl-C while view() waits
         seen["alive"] = ours()
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(scene_mod, "_wait_step", interrupt)
+    monkeypatch.setattr(live_mod, "_wait_step", interrupt)
     before = ours()
     url = view(run_dir)
     assert opened == [url]
@@ -264,7 +287,7 @@ def test_region_footprints_project_back_onto_their_image_curves(short_run):
     pts = scene_mod.superellipse_points(reg.x_E, reg.a, reg.n_E, count=64)
     f = np.sum(((pts - reg.x_E) / reg.a) ** reg.n_E, axis=1) - 1.0
     assert np.max(np.abs(f)) < 1e-12
-    world = scene_mod._backproject(cam, pts, s.plane_point, s.plane_normal)
+    world = geometry_mod._backproject(cam, pts, s.plane_point, s.plane_normal)
     assert np.allclose((world - s.plane_point) @ s.plane_normal, 0.0, atol=1e-12)
     back = np.array([cam.project(p)[0] for p in world])
     assert np.allclose(back, pts, atol=1e-9)
@@ -276,7 +299,7 @@ def test_region_footprints_project_back_onto_their_image_curves(short_run):
 def test_ribbon_keeps_colour_changes_sharp():
     pts = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [np.nan] * 3, [3, 0, 0], [4, 0, 0]], float)
     cols = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 0], [0, 0, 1], [0, 0, 1]], float)
-    v, f, c = scene_mod._ribbon(pts, 0.1, np.array([0, 0, 1.0]), cols)
+    v, f, c = geometry_mod._ribbon(pts, 0.1, np.array([0, 0, 1.0]), cols)
     assert len(f) == 2 * 3 and len(v) == 4 * 3  # the NaN splits the strip; 3 segments
     assert np.allclose(c[:4], [1, 0, 0]) and np.allclose(c[4:8], [0, 1, 0]) and np.allclose(c[8:], [0, 0, 1])
     assert np.allclose(np.abs(v[:, 1]), 0.1)

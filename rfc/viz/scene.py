@@ -27,43 +27,32 @@ viewer's control panel (Scene → ...) switches it off:
     animated markers, the tip and x_d(t) carried back onto the plane
     (``markers/tip``, a ball, and ``markers/x_d``, a ring), and a legend (``legend``).
 
-Lines are drawn as flat ribbons of triangles (WebGL ignores a line width, so meshcat
-lines are always one pixel wide), unlit (``MeshBasicMaterial``), so that their
-colours reach the screen exactly as :mod:`rfc.style` gives them.
-
-Every meshcat server this module starts is ended by :func:`meshcat_visualizer`, a
-context manager: no server outlives :func:`save_scene`, :func:`view` or an exception
-(and, on Linux, not even a killed Python: the server gets ``PR_SET_PDEATHSIG``).
+:func:`build_scene` draws them into a ``meshcat.Visualizer`` (e.g. from
+:func:`rfc.viz.server.meshcat_visualizer`); its legend is a 3D panel
+(:func:`legend_png`) and, in ``scene.html``, an HTML overlay (:func:`_overlay`).
+The rest of :mod:`rfc.viz` lives beside it: the server (:mod:`rfc.viz.server`), the
+geometry (:mod:`rfc.viz.geometry`), the HTML export (:mod:`rfc.viz.export`) and the
+live viewer (:mod:`rfc.viz.live`); their public names are importable from here too.
 Units: metres and seconds; image quantities in image units (volts for the PSD).
 """
 
 from __future__ import annotations
 
-import contextlib
-import ctypes
 import html as _html
 import io
 import math
-import os
-import re
-import select
-import signal
-import subprocess
-import sys
-import tempfile
-import threading
 import time
 import warnings
-import webbrowser
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 
-from ..errors import ConfigError, RfcError
 from .. import style
+from ..errors import ConfigError
 from ..regions import superellipse_points, task_boundary_points
+from .geometry import (_backproject, _closed, _default_eye, _mg, _plane_geometry, _polygon_fill, _pose,
+                       _quat_xyzw, _ribbon, _ribbon_object, _unit, _visual_model)  # noqa: F401 (_ribbon: re-export)
+from .server import ViewerError, _meshcat, meshcat_visualizer  # noqa: F401 (re-exports)
 
 __all__ = [
     "LAYERS",
@@ -71,8 +60,10 @@ __all__ = [
     "SceneInfo",
     "meshcat_visualizer",
     "build_scene",
+    "legend_png",
     "scene_html",
     "save_scene",
+    "sequential_commands",
     "view",
     "DEFAULT_FPS",
 ]
@@ -88,10 +79,6 @@ DEFAULT_FPS = 20.0
 #: Paths are decimated to one vertex per this many seconds (plus every mode change).
 DEFAULT_PATH_STEP_S = 0.01
 
-_SERVER_START_TIMEOUT_S = 30.0
-_REPLY_TIMEOUT_MS = 60_000
-_PR_SET_PDEATHSIG = 1
-
 # ribbon half-widths (m) and heights above the plane (m, against z-fighting)
 _W_TIP = 0.0030
 _W_PATH = 0.0020
@@ -102,26 +89,6 @@ _H_REGION = 0.0010
 _H_FLANGE = 0.0016
 _H_TIP = 0.0022
 _H_DESIRED = 0.0028
-
-
-class ViewerError(RfcError, RuntimeError):
-    """The meshcat server could not be started, or stopped answering."""
-
-
-def _meshcat():
-    """``import meshcat`` without pyzmq's DeprecationWarning about zmq.eventloop.ioloop.
-
-    meshcat 0.3.2's visualizer imports its server module, which imports the
-    deprecated ``zmq.eventloop.ioloop``; the warning is meshcat's, not ours.
-    """
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", category=DeprecationWarning, module=r"meshcat(\.|$)")
-        warnings.filterwarnings("ignore", message=r".*zmq\.eventloop\.ioloop.*", category=DeprecationWarning)
-        import meshcat
-        import meshcat.animation
-        import meshcat.geometry
-        import meshcat.visualizer
-    return meshcat
 
 
 @dataclass
@@ -139,231 +106,6 @@ class SceneInfo:
     camera_position: np.ndarray | None = None
 
 
-# --------------------------------------------------------------------------- server
-
-
-def _set_pdeathsig() -> None:  # pragma: no cover - runs in the child
-    """In the server child: die with SIGTERM when the parent dies (Linux)."""
-    try:
-        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
-    except (OSError, AttributeError):
-        pass
-
-
-def _start_server(timeout_s: float = _SERVER_START_TIMEOUT_S) -> tuple[subprocess.Popen, str, str]:
-    """Start ``python -m meshcat.servers.zmqserver``; (process, zmq_url, web_url).
-
-    Like meshcat's own ``start_zmq_server_as_subprocess`` but with a start timeout
-    (stdout unbuffered, ``bufsize=0``: a buffered reader would swallow the second
-    line while ``select`` waits on the file descriptor),
-    stderr into a temporary file (not an unread pipe that could fill up), and
-    ``PR_SET_PDEATHSIG`` so that the server ends even when this process is killed.
-    """
-    meshcat = _meshcat()
-
-    env = dict(os.environ)
-    site = os.path.dirname(os.path.dirname(os.path.abspath(meshcat.__file__)))
-    env["PYTHONPATH"] = site + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-    err = tempfile.TemporaryFile()
-    proc = subprocess.Popen(
-        [sys.executable, "-u", "-m", "meshcat.servers.zmqserver"],
-        stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=err, env=env, bufsize=0,
-        start_new_session=True, preexec_fn=_set_pdeathsig if sys.platform.startswith("linux") else None,
-    )
-    urls: dict[str, str] = {}
-    deadline = time.monotonic() + timeout_s
-    try:
-        while len(urls) < 2:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                raise ViewerError(f"the meshcat server did not report its URLs within {timeout_s:g} s")
-            ready, _, _ = select.select([proc.stdout], [], [], min(left, 0.5))
-            if ready:
-                line = proc.stdout.readline().decode("utf-8", "replace").strip()
-                if not line and proc.poll() is not None:
-                    err.seek(0)
-                    raise ViewerError("the meshcat server exited at start with code "
-                                      f"{proc.returncode}: {err.read().decode('utf-8', 'replace').strip()}")
-                for key in ("zmq_url", "web_url"):
-                    if line.startswith(key + "="):
-                        urls[key] = line.split("=", 1)[1]
-            elif proc.poll() is not None:
-                err.seek(0)
-                raise ViewerError("the meshcat server exited at start with code "
-                                  f"{proc.returncode}: {err.read().decode('utf-8', 'replace').strip()}")
-    except BaseException:
-        _stop_process(proc)
-        err.close()
-        raise
-    proc._rfc_stderr = err  # closed by _stop_process
-    return proc, urls["zmq_url"], urls["web_url"]
-
-
-def _stop_process(proc: subprocess.Popen | None, timeout_s: float = 5.0) -> None:
-    """Terminate ``proc`` (SIGTERM, then SIGKILL after ``timeout_s``), reap it, close its pipes."""
-    if proc is None:
-        return
-    if proc.poll() is None:
-        try:
-            proc.terminate()
-            proc.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-        except ProcessLookupError:  # pragma: no cover - already gone
-            pass
-    for f in (proc.stdout, proc.stderr, getattr(proc, "_rfc_stderr", None)):
-        if f is not None:
-            with contextlib.suppress(OSError):
-                f.close()
-
-
-@contextlib.contextmanager
-def meshcat_visualizer(timeout_s: float = _SERVER_START_TIMEOUT_S) -> Iterator["meshcat.Visualizer"]:
-    """A :class:`meshcat.Visualizer` on a server of its own, ended when the block ends.
-
-    meshcat's ``Visualizer`` has no ``close()``; this context manager starts the
-    server subprocess, yields the visualizer, and on exit (normal, exception or
-    KeyboardInterrupt) closes the ZeroMQ socket, terminates the server
-    (``vis.window.server_proc``) and waits for it. Requests to the server time out
-    after 60 s (``ViewerError``-worthy: a dead server no longer hangs the caller).
-
-    Example::
-
-        with meshcat_visualizer() as vis:
-            build_scene(vis, run)
-            html = vis.static_html()
-    """
-    import zmq
-
-    meshcat = _meshcat()
-
-    class Window(meshcat.visualizer.ViewerWindow):
-        """meshcat's window whose sockets time out, and which closes the socket it replaces.
-
-        (``ViewerWindow.__init__`` connects twice when it does not start the server,
-        leaking the first REQ socket: a ResourceWarning under ``python -X dev``.)
-        """
-
-        def connect_zmq(self):
-            old = getattr(self, "zmq_socket", None)
-            if old is not None:
-                old.close(linger=0)
-            super().connect_zmq()
-            for opt in (zmq.RCVTIMEO, zmq.SNDTIMEO):
-                self.zmq_socket.setsockopt(opt, _REPLY_TIMEOUT_MS)
-
-    proc, zmq_url, web_url = _start_server(timeout_s)
-    window = None
-    try:
-        with contextlib.redirect_stdout(io.StringIO()):  # ViewerWindow prints the URL
-            window = Window(zmq_url=zmq_url, start_server=False, server_args=[])
-        window.server_proc = proc
-        window.web_url = web_url
-        vis = meshcat.Visualizer(window=window)
-        yield vis
-    except zmq.Again as exc:
-        raise ViewerError(f"the meshcat server at {zmq_url} did not answer within "
-                          f"{_REPLY_TIMEOUT_MS / 1000:g} s") from exc
-    finally:
-        if window is not None:
-            with contextlib.suppress(Exception):
-                window.zmq_socket.close(linger=0)
-        _stop_process(proc)
-
-
-# --------------------------------------------------------------------------- geometry
-
-
-def _unit(v) -> np.ndarray:
-    v = np.asarray(v, float)
-    return v / np.linalg.norm(v)
-
-
-def _backproject(camera, x: np.ndarray, plane_point, plane_normal) -> np.ndarray:
-    """(K, 2) image points -> (K, 3) plane points; NaN rows where the ray misses the plane."""
-    out = np.full((len(x), 3), np.nan)
-    for i, xi in enumerate(np.asarray(x, float)):
-        if np.all(np.isfinite(xi)):
-            try:
-                out[i] = camera.backproject_to_plane(xi, plane_point, plane_normal)
-            except ConfigError:
-                pass
-    return out
-
-
-def _ribbon(points: np.ndarray, half_width: float, normal: np.ndarray,
-            colors: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """A flat strip of triangles along a polyline, lying across ``normal``.
-
-    ``points`` (K, 3) m (NaN rows split the strip); ``half_width`` m; ``colors``
-    None or (K-1, 3) RGB per segment (each segment gets its own 4 vertices, so a
-    colour change is sharp). Returns (vertices (V, 3), faces (F, 3), vertex colours).
-    """
-    pts = np.asarray(points, float)
-    ok = np.all(np.isfinite(pts), axis=1)
-    verts, faces, cols = [], [], []
-    n = _unit(normal)
-    base = 0
-    # split into finite runs
-    idx = np.flatnonzero(ok)
-    if idx.size == 0:
-        return np.zeros((0, 3)), np.zeros((0, 3), int), None if colors is None else np.zeros((0, 3))
-    breaks = np.flatnonzero(np.diff(idx) > 1)
-    runs = np.split(idx, breaks + 1)
-    for run in runs:
-        if run.size < 2:
-            continue
-        p = pts[run]
-        seg = np.diff(p, axis=0)
-        ln = np.linalg.norm(seg, axis=1)
-        keep = ln > 1e-12
-        if not keep.any():
-            continue
-        t_seg = np.zeros_like(seg)
-        t_seg[keep] = seg[keep] / ln[keep, None]
-        # per-vertex tangent: average of adjacent segment tangents
-        t_v = np.zeros_like(p)
-        t_v[:-1] += t_seg
-        t_v[1:] += t_seg
-        side = np.cross(n, t_v)
-        sl = np.linalg.norm(side, axis=1)
-        good = sl > 1e-9
-        fallback = np.cross(n, np.array([1.0, 0.0, 0.0]))
-        if np.linalg.norm(fallback) < 1e-9:
-            fallback = np.cross(n, np.array([0.0, 1.0, 0.0]))
-        side[good] /= sl[good, None]
-        side[~good] = _unit(fallback)
-        # miter length limited to 2x
-        left = p + half_width * side
-        right = p - half_width * side
-        m = len(p) - 1
-        k = np.arange(m)
-        quad = np.empty((m, 4, 3))
-        quad[:, 0] = left[:-1]
-        quad[:, 1] = right[:-1]
-        quad[:, 2] = left[1:]
-        quad[:, 3] = right[1:]
-        verts.append(quad.reshape(-1, 3))
-        f = np.empty((m, 2, 3), int)
-        b = base + 4 * k
-        f[:, 0] = np.stack([b, b + 1, b + 2], axis=1)
-        f[:, 1] = np.stack([b + 1, b + 3, b + 2], axis=1)
-        faces.append(f.reshape(-1, 3))
-        if colors is not None:
-            c = np.asarray(colors, float)[run[:-1]]
-            cols.append(np.repeat(c, 4, axis=0))
-        base += 4 * m
-    if not verts:
-        return np.zeros((0, 3)), np.zeros((0, 3), int), None if colors is None else np.zeros((0, 3))
-    return (np.concatenate(verts), np.concatenate(faces),
-            None if colors is None else np.concatenate(cols))
-
-
-def _closed(points: np.ndarray) -> np.ndarray:
-    return np.vstack([points, points[:1]])
-
-
 def _path_indices(t: np.ndarray, mode: np.ndarray | None, step_s: float) -> np.ndarray:
     """Indices of logged samples kept for drawing: one per ``step_s`` s, every mode change, the last."""
     if len(t) == 0:
@@ -378,111 +120,6 @@ def _path_indices(t: np.ndarray, mode: np.ndarray | None, step_s: float) -> np.n
         keep[ch] = True
         keep[ch + 1] = True
     return np.flatnonzero(keep)
-
-
-# --------------------------------------------------------------------------- meshcat bits
-
-
-def _mg():
-    return _meshcat().geometry
-
-
-def _plane_geometry(width: float, height: float):
-    mg = _mg()
-
-    class PlaneGeometry(mg.Geometry):
-        """three.js PlaneGeometry (meshcat 0.3.2 has no Plane)."""
-
-        def __init__(self, w, h):
-            super().__init__()
-            self.w, self.h = w, h
-
-        def lower(self, object_data):
-            return {"uuid": self.uuid, "type": "PlaneGeometry", "width": self.w, "height": self.h,
-                    "widthSegments": 1, "heightSegments": 1}
-
-    return PlaneGeometry(width, height)
-
-
-def _ribbon_object(points, half_width, normal, color_hex: str | None = None, colors=None,
-                   opacity: float = 1.0):
-    """A meshcat Mesh of :func:`_ribbon` (unlit), one colour or per-segment colours."""
-    mg = _mg()
-    v, f, c = _ribbon(points, half_width, normal, colors)
-    if len(f) == 0:
-        return None
-    if c is not None:
-        geom = mg.TriangularMeshGeometry(v, f, color=c)
-        mat = mg.MeshBasicMaterial(color=0xffffff, vertexColors=True, opacity=opacity)
-    else:
-        geom = mg.TriangularMeshGeometry(v, f)
-        mat = mg.MeshBasicMaterial(color=style.hex_to_int(color_hex), opacity=opacity)
-    return mg.Mesh(geom, mat)
-
-
-def _polygon_fill(points: np.ndarray, color_hex: str, opacity: float):
-    """A filled convex polygon (fan from its centroid), unlit, translucent."""
-    mg = _mg()
-    p = np.asarray(points, float)
-    p = p[np.all(np.isfinite(p), axis=1)]
-    if len(p) < 3:
-        return None
-    c = p.mean(axis=0)
-    v = np.vstack([c, p])
-    k = np.arange(1, len(p) + 1)
-    f = np.stack([np.zeros_like(k), k, np.roll(k, -1)], axis=1)
-    mat = mg.MeshBasicMaterial(color=style.hex_to_int(color_hex), opacity=opacity, transparent=True,
-                               depthWrite=False)
-    return mg.Mesh(mg.TriangularMeshGeometry(v, f), mat)
-
-
-def _pose(R: np.ndarray, p: np.ndarray) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3] = R
-    T[:3, 3] = p
-    return T
-
-
-def _quat_xyzw(R: np.ndarray) -> list[float]:
-    import pinocchio as pin
-
-    q = pin.Quaternion(np.asarray(R, float))
-    q.normalize()
-    return [float(q.x), float(q.y), float(q.z), float(q.w)]
-
-
-# --------------------------------------------------------------------------- the scene
-
-
-def _visual_model(plant):
-    """The plant's visual GeometryModel, from its URDF text (Pinocchio 3/4).
-
-    ``pin.buildModelsFromUrdf`` takes a *file name* only; for URDF text Pinocchio
-    has ``buildGeomFromUrdfString(model, xml, GeometryType.VISUAL, package_dirs=...)``.
-    Meshes that no package folder resolves (``plant.missing_meshes``, found when the
-    robot was loaded and warned about by the pre-flight before simulating) are left
-    out: the scene then shows the rest (the tool, primitive shapes) without them.
-    """
-    import pinocchio as pin
-
-    from ..robot import _capture_fd2, urdf_without_meshes
-
-    error = None
-    missing = tuple(getattr(plant, "missing_meshes", ()))
-    xml = urdf_without_meshes(plant.urdf_xml, missing) if missing else plant.urdf_xml
-    with _capture_fd2() as err:
-        try:
-            gm = pin.buildGeomFromUrdfString(plant.model, xml, pin.GeometryType.VISUAL,
-                                             package_dirs=list(plant.package_dirs))
-        except (ValueError, RuntimeError) as exc:
-            error = exc
-    if error is not None:
-        from ..errors import URDFError
-
-        raise URDFError(f"cannot build the visual model of the robot ({plant.source or 'URDF text'}): "
-                        f"{error}; urdfdom says: {(err[0] if err else '').strip() or 'nothing'}; "
-                        f"package_dirs = {plant.package_dirs}") from error
-    return gm
 
 
 def _frame_times(t: np.ndarray, fps: float) -> tuple[np.ndarray, np.ndarray]:
@@ -739,52 +376,6 @@ def _position_clip(anim, path, frames: list, pos: np.ndarray, fps: float) -> Non
     anim.clips[path] = clip
 
 
-def _default_eye(centre, points: np.ndarray, nrm: np.ndarray, base: np.ndarray,
-                 elevation_deg: float = 65.0, fov_deg: float = 75.0, aspect: float = 1.6,
-                 margin: float = 0.9) -> np.ndarray:
-    """Default eye point: across the workspace from the robot's base, looking back at it.
-
-    Seen from there the arm reaches into the view from behind instead of covering
-    the plane. The eye is ``elevation_deg`` above the motion plane (to the right of
-    the line base -> centre, so the arm is seen from its side) and as close to ``centre`` as lets
-    every one of ``points`` (N, 3) fall inside ``margin`` of the view (meshcat's
-    camera: vertical field of view ``fov_deg``; ``aspect`` width/height of a
-    landscape window, 1280 x 800 for the screenshots).
-    """
-    c = np.asarray(centre, float)
-    toward = c - base
-    toward -= (toward @ nrm) * nrm
-    if np.linalg.norm(toward) < 1e-6:
-        toward = np.array([1.0, 0.0, 0.0]) - nrm[0] * nrm
-    toward = _unit(toward)
-    side = _unit(np.cross(toward, nrm))  # right of base -> centre
-    horiz = _unit(toward + 0.6 * side)
-    el = math.radians(elevation_deg)
-    d = _unit(math.cos(el) * horiz + math.sin(el) * nrm)
-    fwd = -d
-    right = _unit(np.cross(fwd, nrm))
-    up = np.cross(right, fwd)
-    tv = math.tan(math.radians(fov_deg / 2)) * margin
-    th = tv * aspect
-    pts = np.asarray(points, float)
-    pts = pts[np.all(np.isfinite(pts), axis=1)]
-
-    def fits(dist: float) -> bool:
-        v = pts - (c + dist * d)
-        z = v @ fwd
-        if np.any(z <= 1e-3):
-            return False
-        return bool(np.all(np.abs(v @ right) <= th * z) and np.all(np.abs(v @ up) <= tv * z))
-
-    lo, hi = 0.05, 0.5
-    while not fits(hi) and hi < 100.0:
-        lo, hi = hi, 2.0 * hi
-    for _ in range(40):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (lo, mid) if fits(mid) else (mid, hi)
-    return c + hi * d
-
-
 def legend_png(entries: list[tuple[str, str]], title: str = "", scale: int = 2) -> bytes:
     """The legend as a PNG (Pillow's built-in font): a swatch and a label per entry."""
     from PIL import Image, ImageDraw, ImageFont
@@ -847,9 +438,6 @@ def _legend_3d(info: SceneInfo, centre, radius: float, eye: np.ndarray, nrm: np.
     return obj, _pose(R, pos)
 
 
-# --------------------------------------------------------------------------- files
-
-
 def _overlay(info: SceneInfo) -> str:
     """HTML legend overlay for scene.html (bottom right, below meshcat's controls, where the default view is emptiest)."""
     items = "".join(
@@ -873,153 +461,15 @@ def _overlay(info: SceneInfo) -> str:
     )
 
 
-#: scene.html#t=SECONDS opens paused at that time of the run; #no-overlay hides the
-#: HTML legend (a clean picture; the browser test checks colours without it).
-_HASH_JS = """<script>
-(function () {
-  var h = {};
-  location.hash.replace(/^#/, "").split("&").forEach(function (kv) {
-    var p = kv.split("="); if (p[0]) h[decodeURIComponent(p[0])] = p.length > 1 ? decodeURIComponent(p[1]) : "";
-  });
-  var legend = document.getElementById("rfc-legend");
-  if ("no-overlay" in h && legend) legend.style.display = "none";
-  var t = parseFloat(h.t);
-  if (isFinite(t) && typeof viewer !== "undefined" && viewer.animator && viewer.animator.actions.length) {
-    viewer.animator.pause(); viewer.animator.seek(t); viewer.animator.display_progress(t);
-  }
-})();
-</script>"""
+# The HTML export and the live viewer build on this module; their names are
+# importable from here as before (loaded on first use: they import this module).
+_ELSEWHERE = {"scene_html": "export", "save_scene": "export", "sequential_commands": "export",
+              "view": "live"}
 
 
-_FETCH_COMMAND = re.compile(
-    r'fetch\("data:application/octet-binary;base64,([A-Za-z0-9+/=]*)"\)\s*'
-    r'\.then\(res => res\.arrayBuffer\(\)\)\s*'
-    r'\.then\(buffer => viewer\.handle_command_bytearray\(new Uint8Array\(buffer\)\)\);')
-_VIEWER_LINE = "var viewer = new MeshCat.Viewer("
-_RUN_COMMAND_JS = (
-    "function rfc_command(b64) {  // rfc: apply one inlined meshcat command now, in order\n"
-    "  try { var s = atob(b64), a = new Uint8Array(s.length);\n"
-    "    for (var i = 0; i < s.length; i++) a[i] = s.charCodeAt(i);\n"
-    "    viewer.handle_command_bytearray(a); } catch (e) { console.error('rfc scene command', e); }\n"
-    "}\n"
-)
+def __getattr__(name: str):
+    if name in _ELSEWHERE:
+        import importlib
 
-
-def sequential_commands(text: str) -> str:
-    """meshcat's static HTML with its commands applied synchronously, in order.
-
-    ``static_html()`` of meshcat 0.3.2 replays each command as its own
-    ``fetch("data:...").then(...)``: the promises settle in no guaranteed order, so
-    a static transform could land after the animation had moved the node (seen in
-    headless Chromium: the x_d marker stuck at its last pose). Each command becomes
-    ``rfc_command("<base64>")``, decoded with ``atob`` and handled at once, in the
-    tree order meshcat wrote them. HTML of another shape is returned unchanged.
-    """
-    if _VIEWER_LINE not in text or not _FETCH_COMMAND.search(text):
-        return text
-    text = _FETCH_COMMAND.sub(lambda m: f'rfc_command("{m.group(1)}");', text)
-    return text.replace(_VIEWER_LINE, _RUN_COMMAND_JS + _VIEWER_LINE, 1)
-
-
-def scene_html(run, *, fps: float = DEFAULT_FPS, path_step_s: float = DEFAULT_PATH_STEP_S,
-               overlay: bool = True) -> tuple[str, SceneInfo]:
-    """(self-contained HTML of the scene of ``run``, SceneInfo); the server is ended before return."""
-    with meshcat_visualizer() as vis:
-        info = build_scene(vis, run, fps=fps, path_step_s=path_step_s)
-        if overlay:  # the HTML overlay carries the legend; the 3D panel stays switchable
-            vis["paths/legend"].set_property("visible", False)
-        text = vis.static_html()
-    text = sequential_commands(text)
-    text = text.replace("<title>MeshCat</title>", f"<title>rfc scene: {_html.escape(info.title)}</title>", 1)
-    extra = (_overlay(info) if overlay else "") + "\n" + _HASH_JS + "\n"
-    i = text.rfind("</body>")
-    text = text[:i] + extra + text[i:] if i >= 0 else text + extra
-    return text, info
-
-
-def _umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
-def save_scene(run, folder: str | os.PathLike, *, fps: float = DEFAULT_FPS,
-               path_step_s: float = DEFAULT_PATH_STEP_S, name: str = "scene.html") -> Path:
-    """Write ``folder/scene.html``: one self-contained file of the scene of ``run``.
-
-    The file inlines meshcat's viewer (three.js, ~0.85 MB of JavaScript) and every
-    drawing command as a base64 string applied in order (:func:`sequential_commands`);
-    it opens offline from ``file://`` and loads nothing from anywhere. It is
-    written atomically (temporary file in ``folder``, then ``os.replace``). The
-    meshcat server used to build it is ended before this returns, also on error.
-    Returns the path written.
-    """
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    text, _ = scene_html(run, fps=fps, path_step_s=path_step_s)
-    target = folder / name
-    fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".tmp", dir=folder)
-    try:
-        os.fchmod(fd, 0o666 & ~_umask())  # mkstemp makes 0600; a scene is for sharing
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, target)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-    return target
-
-
-# --------------------------------------------------------------------------- live viewer
-
-
-def view(run_dir: str | os.PathLike, open_browser: bool = True, block: bool = True,
-         fps: float = DEFAULT_FPS) -> str:
-    """Serve the scene of the run in ``run_dir`` live in meshcat; returns its URL.
-
-    Loads the run (:class:`rfc.results.LoadedRun`), starts a meshcat server, draws
-    the scene, prints the URL, opens a browser on it unless ``open_browser`` is
-    false, and blocks until Ctrl-C (or SIGTERM) when ``block`` is true. With
-    ``block=False`` it returns at once (for tests). Either way the server is ended
-    before this returns.
-    """
-    from ..results import LoadedRun
-
-    run = LoadedRun(run_dir)
-    with meshcat_visualizer() as vis:
-        build_scene(vis, run, fps=fps)
-        url = vis.url()
-        print(f"meshcat scene of {run_dir}: {url}", flush=True)
-        if open_browser:
-            webbrowser.open(url, new=2)
-        if block:
-            print("press Ctrl-C to stop the viewer", flush=True)
-            _block_until_interrupted(vis.window.server_proc)
-    return url
-
-
-def _wait_step(seconds: float) -> None:
-    """One wait of the blocking loop of :func:`view` (a seam for tests)."""
-    time.sleep(seconds)
-
-
-def _block_until_interrupted(proc: subprocess.Popen) -> None:
-    """Sleep until Ctrl-C, SIGTERM (main thread only) or the server's exit."""
-    old = None
-    main = threading.current_thread() is threading.main_thread()
-
-    def _term(signum, frame):
-        raise KeyboardInterrupt
-
-    if main:
-        old = signal.signal(signal.SIGTERM, _term)
-    try:
-        while proc.poll() is None:
-            _wait_step(0.5)
-        print(f"the meshcat server exited (code {proc.returncode})", file=sys.stderr)
-    except KeyboardInterrupt:
-        print("viewer stopped", flush=True)
-    finally:
-        if main:
-            signal.signal(signal.SIGTERM, old)
+        return getattr(importlib.import_module(f"{__package__}.{_ELSEWHERE[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
