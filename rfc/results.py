@@ -76,6 +76,44 @@ def prediction_summary(result, eb: dict) -> dict:
             "uncovered_steps": eb.get("uncovered_steps", 0), "uncovered_energy": eb.get("uncovered_energy", 0.0)}
 
 
+def joint_speed_summary(t, qd, velocity_limit, joint_names=()) -> dict:
+    """Peak |q̇_i| over the run against the URDF velocity limit of the known model, per joint.
+
+    ``peak_velocity_fraction_per_joint[i]`` = max_t |q̇_i| / velocity_limit_i (None for a joint
+    whose URDF gives no limit: 0 or not finite); ``peak_velocity_fraction`` the largest of them
+    (None when no joint has one); ``joints_over_velocity_limit`` one entry per joint above 1
+    (``joint`` 1-based, ``name`` from the URDF, ``fraction``, ``peak_rad_s``, ``limit_rad_s``, and
+    ``at_s``, the time of the peak).
+    Above its limit is a warning, not an outcome: the simulated plant has no speed limit
+    (``sim.max_joint_speed`` is the simulator's own bound, docs/reliability.md), but the real
+    arm's drive would refuse such a speed.
+    """
+    qd = np.asarray(qd, float)
+    vel = np.asarray(velocity_limit, float)
+    names = list(joint_names)
+    if qd.ndim != 2 or len(qd) == 0:
+        return {"peak_velocity_fraction": None, "peak_velocity_fraction_per_joint": [],
+                "joints_over_velocity_limit": []}
+    peak = np.max(np.abs(qd), axis=0)
+    at = np.asarray(t, float)[np.argmax(np.abs(qd), axis=0)]
+    limited = np.isfinite(vel) & (vel > 0)
+    frac = [float(p / v) if ok else None for p, v, ok in zip(peak, vel, limited)]
+    over = [{"joint": i + 1, "name": names[i] if i < len(names) else "", "fraction": f,
+             "peak_rad_s": float(peak[i]), "limit_rad_s": float(vel[i]), "at_s": float(at[i])}
+            for i, f in enumerate(frac) if f is not None and f > 1.0]
+    known = [f for f in frac if f is not None]
+    return {"peak_velocity_fraction": max(known) if known else None,
+            "peak_velocity_fraction_per_joint": frac, "joints_over_velocity_limit": over}
+
+
+def joint_speed_warning(over: list[dict]) -> str:
+    """One sentence for the joints above their URDF velocity limit (entries of :func:`joint_speed_summary`)."""
+    parts = [f"joint {o['joint']}" + (f" ('{o['name']}')" if o.get("name") else "")
+             + f" reached {100 * o['fraction']:.0f} % of its URDF velocity limit"
+             f" ({o['peak_rad_s']:.3g} of {o['limit_rad_s']:.3g} rad/s, at t = {o['at_s']:.2f} s)" for o in over]
+    return "; ".join(parts) + "; the simulated plant allows it, a real arm's drive would not"
+
+
 def summarize(result) -> dict:
     """The summary of a run (keys as issue #2 names them), with V computed from the truth."""
     s = result.setup
@@ -147,8 +185,7 @@ def summarize(result) -> dict:
         "preconditions": preconditions(result),
         "peak_torque_fraction": float(np.max(np.abs(log["tau_cmd"]) / eff)) if len(t) else None,
         "peak_torque_fraction_per_joint": (np.max(np.abs(log["tau_cmd"]), axis=0) / eff).tolist() if len(t) else [],
-        "peak_velocity_fraction": float(np.max(np.abs(log["qd"]) / vel)) if len(t) else None,
-        "peak_velocity_fraction_per_joint": (np.max(np.abs(log["qd"]), axis=0) / vel).tolist() if len(t) else [],
+        **joint_speed_summary(t, log["qd"], vel, getattr(known, "joint_names", [])),
         "saturation": bool(cfg["sim"]["saturate"]),
         "saturated_steps": int(np.sum(np.any(np.abs(log["tau_cmd"]) > eff, axis=1))) if cfg["sim"]["saturate"] else 0,
         "time_in_mode_s": {name: float(np.sum(mode == m) * cfg["sim"]["dt"] * cfg["sim"]["log_every"])
@@ -178,6 +215,8 @@ def summarize(result) -> dict:
         reason += (f"; the controller acted {summary['predicted_s']:.3g} s on its predicted x_hat without a measurement "
                    f"({summary['prediction_stretches']} stretches, the longest {summary['longest_prediction_s']:.3g} s "
                    f"<= 2 hold_s = {summary['prediction_bound_s']:.3g} s), which the proof does not cover")
+    if summary["joints_over_velocity_limit"]:
+        reason += "; warning: " + joint_speed_warning(summary["joints_over_velocity_limit"])
     summary["outcome_reason"] = reason
     false_s, first_s = precondition_false_s(result)
     summary["precondition_false_s"] = false_s
