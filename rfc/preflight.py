@@ -30,6 +30,8 @@ P2         warning     the reference region is reached only with the flange in i
 seek       warning     the hypotheses whose tip is outside the reference region with the
                        flange settled where it arrives from the start: these need the
                        seek (spec 8.5 e)
+latency    warning     camera.sensor.latency_s > 0 is declared to the controller
+                       (controller.latency_s > 0); undeclared it is not compensated
 ========== =========== ==============================================================
 
 An infeasible check stops ``rfc run`` and every sweep run before simulating, with
@@ -125,6 +127,7 @@ def check(cfg: dict) -> Report:
     _bounds(rep, cfg, designed, unc)
     _sensor_checks(rep, regions, traj, sensor)
     _p5(rep, rg, g, known.nv)
+    _latency_declared(rep, cfg)
     q_ref = design.reference_q(known, st)
     q_c = design.flange_configuration(known, box.centre, q_ref, mask)
     q0 = known.q_from_angles(st["q"], "start.q")  # one angle per joint -> Pinocchio's q
@@ -454,3 +457,25 @@ def _seek(rep, known, q0, q_c, box, tools, cameras, cameras_t, regions, seek_on,
     msg = (f"from this start {len(need)} of {n_h} hypotheses leave the tip outside the reference region with the "
            f"flange settled at {_fmt(settle)} m ({example}): these need the seek")
     rep.add("seek", "warning", msg + ("" if seek_on else ", and it is off (cartesian.seek = false)"))
+
+
+def _latency_declared(rep, cfg) -> None:
+    """A camera latency that the controller is not told of: a warning naming both keys.
+
+    With ``controller.latency_s`` = 0 the controller takes each frame as the image of now, so a
+    delivery latency of d is not compensated (spec 9.2; docs/reliability.md: 0.026 V at d = 30 ms
+    against 6.6e-4 V declared). Only warns; nothing is set from ``camera.sensor.latency_s``:
+    the declared value is the user's knowledge of their camera.
+    """
+    d = float(cfg["camera"]["sensor"]["latency_s"])
+    declared = float(cfg["controller"]["latency_s"])
+    if d <= 0:
+        return
+    if declared > 0:
+        rep.add("latency", "ok", f"the controller is told of a latency (controller.latency_s = {declared:g} s; "
+                f"camera.sensor.latency_s = {d:g} s)")
+        return
+    rep.add("latency", "warning", f"camera.sensor.latency_s = {d:g} s but controller.latency_s = 0: the "
+            "controller takes each frame as the image of now and does not compensate the latency (spec 9.2; "
+            "docs/reliability.md: 0.026 V instead of 6.6e-4 V at 30 ms)",
+            "declare the camera's latency as you know it: controller.latency_s = the delay of its frames (s)")
