@@ -155,6 +155,33 @@ def _legend_entries(mode: np.ndarray) -> list[tuple[str, str]]:
     return entries
 
 
+@dataclass
+class _Canvas:
+    """Where :func:`build_scene` draws: the visualizer, what it drew (``info``), the motion plane."""
+
+    vis: object
+    info: SceneInfo
+    p0: np.ndarray  # a point of the motion plane (m)
+    nrm: np.ndarray  # its unit normal
+
+    def put(self, path: str, obj, T: np.ndarray | None = None) -> None:
+        """Set ``obj`` (skipped when None) at ``path``, with the pose ``T`` if given; note the node."""
+        if obj is None:
+            return
+        self.vis[path].set_object(obj)
+        if T is not None:
+            self.vis[path].set_transform(T)
+        self.info.nodes.append(path)
+
+    def on_plane(self, points: np.ndarray, h: float) -> np.ndarray:
+        """``points`` lifted ``h`` m along the plane's normal (against z-fighting)."""
+        return np.asarray(points, float) + h * self.nrm
+
+    def back(self, camera, x: np.ndarray) -> np.ndarray:
+        """Image points carried back onto the motion plane through ``camera``."""
+        return _backproject(camera, x, self.p0, self.nrm)
+
+
 def build_scene(vis, run, *, fps: float = DEFAULT_FPS, path_step_s: float = DEFAULT_PATH_STEP_S,
                 animate: bool = True) -> SceneInfo:
     """Draw ``run`` into the meshcat visualizer ``vis`` (layers: see the module doc).
@@ -177,33 +204,14 @@ def build_scene(vis, run, *, fps: float = DEFAULT_FPS, path_step_s: float = DEFA
 
     Returns a :class:`SceneInfo` (node paths drawn, frames, timings).
     """
-    import pinocchio as pin
-
-    ma = _meshcat().animation
-    from pinocchio.visualize import MeshcatVisualizer
-
     if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
         raise ConfigError("fps", fps, "a finite number > 0 (frames per second)")
-    mg = _mg()
     t_start = time.perf_counter()
     s = run.setup
     log = run.log
-    cam = s.camera
-    p0 = np.asarray(s.plane_point, float)
-    nrm = _unit(s.plane_normal)
     info = SceneInfo(fps=float(fps))
     info.title = str(s.cfg.get("name", "run")) if isinstance(getattr(s, "cfg", None), dict) else "run"
-
-    def put(path: str, obj, T: np.ndarray | None = None):
-        if obj is None:
-            return
-        vis[path].set_object(obj)
-        if T is not None:
-            vis[path].set_transform(T)
-        info.nodes.append(path)
-
-    def on_plane(points: np.ndarray, h: float) -> np.ndarray:
-        return np.asarray(points, float) + h * nrm
+    cv = _Canvas(vis, info, np.asarray(s.plane_point, float), _unit(s.plane_normal))
 
     vis.delete()
     t = np.asarray(log["t"], float)
@@ -212,51 +220,77 @@ def build_scene(vis, run, *, fps: float = DEFAULT_FPS, path_step_s: float = DEFA
     mode = np.where(np.isfinite(mode), mode, 0).astype(int)
     info.duration_s = float(t[-1] - t[0]) if len(t) else 0.0
 
-    # ---------------------------------------------------------------- robot/
-    plant = s.plant
+    robot = _draw_robot(cv, s.plant, q)
+    foot = _draw_camera(cv, s.camera)
+    ext = _draw_regions(cv, s, log, foot)
+    keep, xd_log = _draw_paths(cv, s, log, mode, path_step_s, foot)
+    pts = [foot, ext]
+    if len(keep) and "r_t" in log:
+        pts.append(np.asarray(log["r_t"], float)[keep])
+    centre, radius, eye = _set_view(cv, np.vstack(pts), robot[1])
+    info.legend = _legend_entries(mode)
+    cv.put("paths/legend", *_legend_3d(info, centre, radius, eye, cv.nrm))
+    if animate and len(t) > 1:
+        _animate(cv, robot, s.camera, log, q, xd_log, fps)
+    info.seconds = time.perf_counter() - t_start
+    return info
+
+
+def _draw_robot(cv: _Canvas, plant, q: np.ndarray):
+    """``robot/``: the plant's URDF visuals at the run's last configuration; (viz, model, visual model)."""
+    import pinocchio as pin
+    from pinocchio.visualize import MeshcatVisualizer
+
     model = plant.model
     vmodel = _visual_model(plant)
     viz = MeshcatVisualizer(model, None, vmodel)
-    viz.initViewer(viewer=vis)
+    viz.initViewer(viewer=cv.vis)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
         viz.loadViewerModel(rootNodeName="robot")
-    q_show = q[-1] if len(q) else pin.neutral(model)
-    viz.display(q_show)
-    info.nodes += [viz.getViewerNodeName(g, pin.GeometryType.VISUAL) for g in vmodel.geometryObjects]
+    viz.display(q[-1] if len(q) else pin.neutral(model))
+    cv.info.nodes += [viz.getViewerNodeName(g, pin.GeometryType.VISUAL) for g in vmodel.geometryObjects]
+    return viz, model, vmodel
 
-    # ---------------------------------------------------------------- camera/
+
+def _draw_camera(cv: _Canvas, cam) -> np.ndarray:
+    """``camera/``: the true camera's body, lens and frustum; returns its FOV footprint (4, 3) m."""
+    mg = _mg()
     c = np.asarray(cam.position, float)
     R_wc = np.asarray(cam.R_cw, float).T
-    foot = cam.footprint(p0, nrm)
+    foot = cam.footprint(cv.p0, cv.nrm)
     size = 0.05
     body = mg.Box([size, size, 1.4 * size])
-    put("camera/body", mg.Mesh(body, mg.MeshLambertMaterial(color=style.hex_to_int(style.CAMERA))),
-        _pose(R_wc, c - R_wc[:, 2] * 0.7 * size))
+    cv.put("camera/body", mg.Mesh(body, mg.MeshLambertMaterial(color=style.hex_to_int(style.CAMERA))),
+           _pose(R_wc, c - R_wc[:, 2] * 0.7 * size))
     lens = mg.Cylinder(0.3 * size, radius=0.3 * size)  # along its y axis
     R_lens = R_wc @ np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])  # y_lens -> z_cam
-    put("camera/lens", mg.Mesh(lens, mg.MeshLambertMaterial(color=0x111111)),
-        _pose(R_lens, c + R_wc[:, 2] * 0.15 * size))
+    cv.put("camera/lens", mg.Mesh(lens, mg.MeshLambertMaterial(color=0x111111)),
+           _pose(R_lens, c + R_wc[:, 2] * 0.15 * size))
     seg = np.vstack([np.vstack([c, fc]) for fc in foot]).astype(np.float32)
-    put("camera/frustum/edges", mg.LineSegments(mg.PointsGeometry(seg.T),
-                                                mg.LineBasicMaterial(color=style.hex_to_int(style.CAMERA))))
+    cv.put("camera/frustum/edges", mg.LineSegments(mg.PointsGeometry(seg.T),
+                                                   mg.LineBasicMaterial(color=style.hex_to_int(style.CAMERA))))
     fv = np.vstack([c, foot])
     ff = np.array([[0, 1, 2], [0, 2, 3], [0, 3, 4], [0, 4, 1]])
-    put("camera/frustum/faces", mg.Mesh(mg.TriangularMeshGeometry(fv, ff),
-                                        mg.MeshBasicMaterial(color=style.hex_to_int(style.CAMERA), opacity=0.05,
-                                                             transparent=True, depthWrite=False)))
+    cv.put("camera/frustum/faces", mg.Mesh(mg.TriangularMeshGeometry(fv, ff),
+                                           mg.MeshBasicMaterial(color=style.hex_to_int(style.CAMERA), opacity=0.05,
+                                                                transparent=True, depthWrite=False)))
+    return foot
 
-    # ---------------------------------------------------------------- regions/
-    reg = s.regions
-    put("regions/fov/fill", _polygon_fill(on_plane(foot, _H_FILL), "#ffffff", 0.55))
-    put("regions/fov/outline", _ribbon_object(on_plane(_closed(foot), _H_REGION), _W_REGION, nrm, style.FOV))
-    ext = _backproject(cam, superellipse_points(reg.x_E, reg.a, reg.n_E), p0, nrm)
-    put("regions/external", _ribbon_object(on_plane(ext, _H_REGION), _W_REGION, nrm, style.EXTERNAL))
-    ref = _backproject(cam, superellipse_points(reg.x_E, reg.kappa * np.asarray(reg.a), reg.n_E), p0, nrm)
-    put("regions/reference", _ribbon_object(on_plane(ref, _H_REGION), _W_REGION, nrm, style.REFERENCE))
+
+def _draw_regions(cv: _Canvas, s, log: dict, foot: np.ndarray) -> np.ndarray:
+    """``regions/``: FOV footprint, regions (10), (11), (13) and the box (19); returns region (10)'s footprint."""
+    mg = _mg()
+    cam, reg, nrm = s.camera, s.regions, cv.nrm
+    cv.put("regions/fov/fill", _polygon_fill(cv.on_plane(foot, _H_FILL), "#ffffff", 0.55))
+    cv.put("regions/fov/outline", _ribbon_object(cv.on_plane(_closed(foot), _H_REGION), _W_REGION, nrm, style.FOV))
+    ext = cv.back(cam, superellipse_points(reg.x_E, reg.a, reg.n_E))
+    cv.put("regions/external", _ribbon_object(cv.on_plane(ext, _H_REGION), _W_REGION, nrm, style.EXTERNAL))
+    ref = cv.back(cam, superellipse_points(reg.x_E, reg.kappa * np.asarray(reg.a), reg.n_E))
+    cv.put("regions/reference", _ribbon_object(cv.on_plane(ref, _H_REGION), _W_REGION, nrm, style.REFERENCE))
     xc = np.asarray(s.trajectory.centre, float)
-    task = _backproject(cam, task_boundary_points(xc, reg.xb_plus, reg.xb_minus), p0, nrm)
-    put("regions/task", _ribbon_object(on_plane(task, _H_REGION), _W_REGION, nrm, style.TASK))
+    task = cv.back(cam, task_boundary_points(xc, reg.xb_plus, reg.xb_minus))
+    cv.put("regions/task", _ribbon_object(cv.on_plane(task, _H_REGION), _W_REGION, nrm, style.TASK))
     box = s.box
     r_all = np.asarray(log["r"], float) if "r" in log else np.zeros((0, 3))
     lo = np.nanmin(np.vstack([foot, r_all]), axis=0) - 0.05
@@ -264,53 +298,60 @@ def build_scene(vis, run, *, fps: float = DEFAULT_FPS, path_step_s: float = DEFA
     bc, bh, bm = np.asarray(box.centre, float), np.asarray(box.half, float), np.asarray(box.mask, float) > 0
     blo = np.where(bm, bc - bh, lo)
     bhi = np.where(bm, bc + bh, hi)
-    free_z = not bm[2]
-    if free_z:  # planar box: a rectangle on the motion plane at the box centre's height
-        zc = p0[2] if abs(nrm[2]) > 0.99 else bc[2]
+    if not bm[2]:  # planar box (z free): a rectangle on the motion plane at the box centre's height
+        zc = cv.p0[2] if abs(nrm[2]) > 0.99 else bc[2]
         rect = np.array([[blo[0], blo[1], zc], [bhi[0], blo[1], zc], [bhi[0], bhi[1], zc], [blo[0], bhi[1], zc]])
-        put("regions/box", _ribbon_object(on_plane(_closed(rect), _H_REGION), _W_REGION, nrm, style.BOX))
+        cv.put("regions/box", _ribbon_object(cv.on_plane(_closed(rect), _H_REGION), _W_REGION, nrm, style.BOX))
     else:
         corners = np.array([[x, y, z] for x in (blo[0], bhi[0]) for y in (blo[1], bhi[1]) for z in (blo[2], bhi[2])])
         edges = [(0, 1), (2, 3), (4, 5), (6, 7), (0, 2), (1, 3), (4, 6), (5, 7), (0, 4), (1, 5), (2, 6), (3, 7)]
         seg = np.vstack([corners[[a, b]] for a, b in edges]).astype(np.float32)
-        put("regions/box", mg.LineSegments(mg.PointsGeometry(seg.T),
-                                           mg.LineBasicMaterial(color=style.hex_to_int(style.BOX))))
+        cv.put("regions/box", mg.LineSegments(mg.PointsGeometry(seg.T),
+                                              mg.LineBasicMaterial(color=style.hex_to_int(style.BOX))))
+    return ext
 
-    # ---------------------------------------------------------------- paths/
+
+def _draw_paths(cv: _Canvas, s, log: dict, mode: np.ndarray, path_step_s: float, foot: np.ndarray):
+    """``paths/``: desired, flange and tip paths, and the two markers; (indices drawn, x_d of the log)."""
+    mg = _mg()
+    cam, nrm = s.camera, cv.nrm
+    t = np.asarray(log["t"], float)
     traj = s.trajectory
     tt = np.linspace(0.0, traj.period, 361)
-    xd_circle = traj.sample(tt, 1.0)
-    desired = _backproject(cam, xd_circle, p0, nrm)
-    put("paths/desired", _ribbon_object(on_plane(desired, _H_DESIRED), _W_DESIRED, nrm, style.DESIRED))
+    desired = cv.back(cam, traj.sample(tt, 1.0))
+    cv.put("paths/desired", _ribbon_object(cv.on_plane(desired, _H_DESIRED), _W_DESIRED, nrm, style.DESIRED))
     keep = _path_indices(t, mode, path_step_s)
     if "r" in log and len(keep) > 1:
-        put("paths/flange", _ribbon_object(on_plane(r_all[keep], _H_FLANGE), _W_PATH, nrm, style.FLANGE))
+        r = np.asarray(log["r"], float)[keep]
+        cv.put("paths/flange", _ribbon_object(cv.on_plane(r, _H_FLANGE), _W_PATH, nrm, style.FLANGE))
     if "r_t" in log and len(keep) > 1:
         tip = np.asarray(log["r_t"], float)[keep]
         seg_col = style.mode_rgb(mode[keep][:-1])
         colors = np.vstack([seg_col, seg_col[-1:]])
-        put("paths/tip", _ribbon_object(on_plane(tip, _H_TIP), _W_TIP, nrm, colors=colors))
+        cv.put("paths/tip", _ribbon_object(cv.on_plane(tip, _H_TIP), _W_TIP, nrm, colors=colors))
 
     # markers
-    put("paths/markers/tip/ball", mg.Mesh(mg.Sphere(0.008), mg.MeshLambertMaterial(color=0x222222)))
+    cv.put("paths/markers/tip/ball", mg.Mesh(mg.Sphere(0.008), mg.MeshLambertMaterial(color=0x222222)))
     # x_d: a ring on the plane around the desired point (the tip's ball sits in it when tracking)
     e1 = _unit(np.cross(nrm, [1.0, 0.0, 0.0]) if abs(nrm[0]) < 0.9 else np.cross(nrm, [0.0, 1.0, 0.0]))
     e2 = np.cross(nrm, e1)
     th = np.linspace(0.0, 2.0 * np.pi, 49)
     ring = 0.013 * (np.outer(np.cos(th), e1) + np.outer(np.sin(th), e2))
-    put("paths/markers/x_d/ring", _ribbon_object(ring, 0.0025, nrm, style.DESIRED))
+    cv.put("paths/markers/x_d/ring", _ribbon_object(ring, 0.0025, nrm, style.DESIRED))
+    c = np.asarray(cam.position, float)
     r_t_last = np.asarray(log["r_t"][-1], float) if "r_t" in log and len(t) else c
-    vis["paths/markers/tip"].set_transform(_pose(np.eye(3), r_t_last + _H_TIP * nrm))
+    cv.vis["paths/markers/tip"].set_transform(_pose(np.eye(3), r_t_last + _H_TIP * nrm))
+    xc = np.asarray(traj.centre, float)
     xd_log = np.asarray(log["x_d"], float) if "x_d" in log else np.tile(xc, (len(t), 1))
-    xd_last = _backproject(cam, xd_log[-1:], p0, nrm)[0] if len(t) else foot.mean(axis=0)
+    xd_last = cv.back(cam, xd_log[-1:])[0] if len(t) else foot.mean(axis=0)
     if np.all(np.isfinite(xd_last)):
-        vis["paths/markers/x_d"].set_transform(_pose(np.eye(3), xd_last + _H_DESIRED * nrm))
+        cv.vis["paths/markers/x_d"].set_transform(_pose(np.eye(3), xd_last + _H_DESIRED * nrm))
+    return keep, xd_log
 
-    # ---------------------------------------------------------------- view + legend
-    pts = [foot, ext]
-    if len(keep) and "r_t" in log:
-        pts.append(np.asarray(log["r_t"], float)[keep])
-    pts = np.vstack(pts)
+
+def _set_view(cv: _Canvas, pts: np.ndarray, model) -> tuple[np.ndarray, float, np.ndarray]:
+    """The default view of the points ``pts`` (N, 3) from across the workspace; (centre, radius, eye)."""
+    vis, info, nrm = cv.vis, cv.info, cv.nrm
     pts = pts[np.all(np.isfinite(pts), axis=1)]
     centre = 0.5 * (pts.min(axis=0) + pts.max(axis=0))
     radius = 0.5 * float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0)))
@@ -328,40 +369,43 @@ def build_scene(vis, run, *, fps: float = DEFAULT_FPS, path_step_s: float = DEFA
     vis["/Axes"].set_property("visible", False)  # it would mark the shifted origin
     vis["/Background"].set_property("top_color", [0.97, 0.97, 0.97])
     vis["/Background"].set_property("bottom_color", [0.80, 0.82, 0.86])
+    return centre, radius, eye
 
-    info.legend = _legend_entries(mode)
-    put("paths/legend", *_legend_3d(info, centre, radius, eye, nrm))
 
-    # ---------------------------------------------------------------- animation
-    if animate and len(t) > 1:
-        ft, idx = _frame_times(t, fps)
-        info.frames = len(ft)
-        anim = ma.Animation(default_framerate=fps)
-        data = model.createData()
-        gdata = vmodel.createData()
-        moving = [g for g in vmodel.geometryObjects if g.parentJoint != 0]
-        tracks = {g.name: ([], []) for g in moving}
-        for k in idx:
-            pin.forwardKinematics(model, data, q[k])
-            pin.updateGeometryPlacements(model, data, vmodel, gdata)
-            for g in moving:
-                M = gdata.oMg[vmodel.getGeometryId(g.name)]
-                tracks[g.name][0].append(M.translation.tolist())
-                tracks[g.name][1].append(_quat_xyzw(M.rotation))
-        frames = (np.round((ft - ft[0]) * fps, 6)).tolist()
+def _animate(cv: _Canvas, robot, cam, log: dict, q: np.ndarray, xd_log: np.ndarray, fps: float) -> None:
+    """The animation: each moving visual's placement, the tip and x_d markers, at ``fps`` frames per second."""
+    import pinocchio as pin
+
+    ma = _meshcat().animation
+    vis, nrm = cv.vis, cv.nrm
+    viz, model, vmodel = robot
+    t = np.asarray(log["t"], float)
+    ft, idx = _frame_times(t, fps)
+    cv.info.frames = len(ft)
+    anim = ma.Animation(default_framerate=fps)
+    data = model.createData()
+    gdata = vmodel.createData()
+    moving = [g for g in vmodel.geometryObjects if g.parentJoint != 0]
+    tracks = {g.name: ([], []) for g in moving}
+    for k in idx:
+        pin.forwardKinematics(model, data, q[k])
+        pin.updateGeometryPlacements(model, data, vmodel, gdata)
         for g in moving:
-            clip = ma.AnimationClip(fps=fps)
-            clip.tracks["position"] = ma.AnimationTrack("position", "vector3", list(frames), tracks[g.name][0])
-            clip.tracks["quaternion"] = ma.AnimationTrack("quaternion", "quaternion", list(frames), tracks[g.name][1])
-            anim.clips[vis[viz.getViewerNodeName(g, pin.GeometryType.VISUAL)].path] = clip
-        if "r_t" in log:
-            tip_f = np.asarray(log["r_t"], float)[idx] + _H_TIP * nrm
-            _position_clip(anim, vis["paths/markers/tip"].path, frames, tip_f, fps)
-        xd_f = _backproject(cam, xd_log[idx], p0, nrm) + _H_DESIRED * nrm
-        _position_clip(anim, vis["paths/markers/x_d"].path, frames, xd_f, fps)
-        vis.set_animation(anim, play=True, repetitions=1)
-    info.seconds = time.perf_counter() - t_start
-    return info
+            M = gdata.oMg[vmodel.getGeometryId(g.name)]
+            tracks[g.name][0].append(M.translation.tolist())
+            tracks[g.name][1].append(_quat_xyzw(M.rotation))
+    frames = (np.round((ft - ft[0]) * fps, 6)).tolist()
+    for g in moving:
+        clip = ma.AnimationClip(fps=fps)
+        clip.tracks["position"] = ma.AnimationTrack("position", "vector3", list(frames), tracks[g.name][0])
+        clip.tracks["quaternion"] = ma.AnimationTrack("quaternion", "quaternion", list(frames), tracks[g.name][1])
+        anim.clips[vis[viz.getViewerNodeName(g, pin.GeometryType.VISUAL)].path] = clip
+    if "r_t" in log:
+        tip_f = np.asarray(log["r_t"], float)[idx] + _H_TIP * nrm
+        _position_clip(anim, vis["paths/markers/tip"].path, frames, tip_f, fps)
+    xd_f = cv.back(cam, xd_log[idx]) + _H_DESIRED * nrm
+    _position_clip(anim, vis["paths/markers/x_d"].path, frames, xd_f, fps)
+    vis.set_animation(anim, play=True, repetitions=1)
 
 
 def _position_clip(anim, path, frames: list, pos: np.ndarray, fps: float) -> None:
