@@ -69,6 +69,7 @@ __all__ = [
     "PSD_FOCAL_LENGTH_M",
     "PSD_VOLTS_PER_M",
     "PSD_SENSOR_V",
+    "PSD_HALF_WIDTH_V",
     "dropout_schedule",
     "WHY_NAMES",
 ]
@@ -79,6 +80,8 @@ PSD_FOCAL_LENGTH_M = 0.025
 PSD_VOLTS_PER_M = 1000.0
 #: Sensor bounds (u_min, u_max, v_min, v_max) of the PSD, volts.
 PSD_SENSOR_V = (-5.0, 5.0, -5.0, 5.0)
+#: The PSD's half-width (V): the reference of :attr:`PinholeCamera.image_scale`.
+PSD_HALF_WIDTH_V = 5.0
 
 _ORTHO_TOL = 1e-9
 
@@ -364,8 +367,12 @@ class PinholeCamera:
         World-to-camera translation, metres: r_c = R_cw r + t_cw.
     sensor : (u_min, u_max, v_min, v_max)
         Sensor bounds, image units, u_min < u_max and v_min < v_max.
+    unit : str
+        The image unit's name, for people: "V" (the PSD, the default) or "px"
+        (:meth:`pinhole`). Every message, summary and figure says it
+        (:attr:`image_scale` carries the image-space constants over).
 
-    Use :meth:`looking_at`, :meth:`tilted_above` or :meth:`psd` rather than the raw
+    Use :meth:`looking_at`, :meth:`tilted_above`, :meth:`psd` or :meth:`pinhole` rather than the raw
     fields. Arrays are stored as read-only float64 copies. Two cameras compare equal
     when all fields are equal.
     """
@@ -374,6 +381,7 @@ class PinholeCamera:
     R_cw: np.ndarray
     t_cw: np.ndarray
     sensor: tuple[float, float, float, float]
+    unit: str = "V"
 
     # ------------------------------------------------------------------ validation
 
@@ -422,6 +430,8 @@ class PinholeCamera:
         s(self, "R_cw", _readonly(R))
         s(self, "t_cw", _readonly(t))
         s(self, "sensor", sensor)
+        if not isinstance(self.unit, str) or not self.unit.strip():
+            raise ConfigError("unit", self.unit, "a non-empty name of the image unit (\"V\", \"px\", ...)")
         s(self, "_P", _readonly(P))
         s(self, "_Pf", tuple(P.ravel().tolist()))  # 12 plain floats, row-major
         s(self, "_center", _readonly(center))
@@ -435,10 +445,11 @@ class PinholeCamera:
             and np.array_equal(self.R_cw, other.R_cw)
             and np.array_equal(self.t_cw, other.t_cw)
             and self.sensor == other.sensor
+            and self.unit == other.unit
         )
 
     def __hash__(self) -> int:
-        return hash((self.K.tobytes(), self.R_cw.tobytes(), self.t_cw.tobytes(), self.sensor))
+        return hash((self.K.tobytes(), self.R_cw.tobytes(), self.t_cw.tobytes(), self.sensor, self.unit))
 
     # ------------------------------------------------------------------ properties
 
@@ -471,6 +482,21 @@ class PinholeCamera:
     def skew(self) -> float:
         """s = K[0, 1], image units."""
         return float(self.K[0, 1])
+
+    @property
+    def half_width(self) -> float:
+        """Half the sensor's width (u_max − u_min)/2, image units: 5 V for the PSD, 320 px for 640 px."""
+        return 0.5 * (self.sensor[1] - self.sensor[0])
+
+    @property
+    def image_scale(self) -> float:
+        """:attr:`half_width` / 5 V, the PSD's half-width (1 for the PSD, 64 for a 640 px wide image).
+
+        Every absolute image-space constant of rfc was set on the PSD (the "tracked" RMS
+        of 0.01 V, the default prediction noise, ...); multiplied by this factor of the
+        *nominal* camera it keeps the same size relative to the sensor (docs/config.md,
+        "Image units")."""
+        return self.half_width / PSD_HALF_WIDTH_V
 
     @property
     def principal_point(self) -> tuple[float, float]:
@@ -820,6 +846,51 @@ class PinholeCamera:
             point_on_plane, height, tilt_deg, tilt_axis,
             alpha_u=alpha, alpha_v=alpha, sensor=PSD_SENSOR_V, roll_deg=roll_deg,
         )
+
+    @classmethod
+    def pinhole(
+        cls,
+        point_on_plane,
+        height: float,
+        tilt_deg: float = 0.0,
+        tilt_axis=(1.0, 0.0, 0.0),
+        *,
+        fx: float,
+        fy: float,
+        cx: float,
+        cy: float,
+        skew: float = 0.0,
+        width: float,
+        height_px: float,
+        focal_scale: float = 1.0,
+        roll_deg: float = 0.0,
+    ) -> "PinholeCamera":
+        """A pixel camera (``camera.*.kind = "pinhole"``), posed as :meth:`tilted_above`.
+
+        K = [[focal_scale·fx, skew, cx], [0, focal_scale·fy, cy], [0, 0, 1]] (pixels), the
+        sensor (0, ``width``, 0, ``height_px``) px (u to the right, v down, the origin at the
+        image's top-left corner), unit "px". The optical axis passes through
+        ``point_on_plane``, which images at the principal point (cx, cy). ``focal_scale``
+        (> 0) scales both focal lengths, as the PSD's does (the ``[uncertainty]`` bound
+        ``camera_focal_scale`` is relative to the written fx, fy).
+        """
+        fs = _positive("focal_scale", focal_scale, "dimensionless")
+        w = _positive("width", width, "pixels")
+        hp = _positive("height_px", height_px, "pixels")
+        fxv = _positive("fx", fx, "pixels")
+        fyv = _positive("fy", fy, "pixels")
+        cxv = _finite_float("cx", cx)
+        cyv = _finite_float("cy", cy)
+        if not 0.0 < cxv < w:
+            raise ConfigError("cx", cx, f"a principal point inside the image: 0 < cx < width = {w:g} px")
+        if not 0.0 < cyv < hp:
+            raise ConfigError("cy", cy, f"a principal point inside the image: 0 < cy < height_px = {hp:g} px")
+        cam = cls.tilted_above(
+            point_on_plane, height, tilt_deg, tilt_axis,
+            alpha_u=fs * fxv, alpha_v=fs * fyv, u0=cxv, v0=cyv, skew=_finite_float("skew", skew),
+            sensor=(0.0, w, 0.0, hp), roll_deg=roll_deg,
+        )
+        return cls(cam.K, cam.R_cw, cam.t_cw, cam.sensor, unit="px")
 
 
 # --------------------------------------------------------------------------- sensor

@@ -116,9 +116,10 @@ def summary_text(summary: dict) -> str:
                      + (f"; the full trajectory (w = 1) from t = {_num(w1, '.2f', 's')}" if w1 is not None else
                         "; the weight w never reached 1 (the trajectory never got its full radius)")
                      + ("; it left the view again later" if summary.get("left_view_after_entry") else ""))
+    unit = summary.get("unit") or "V"  # the nominal camera's image unit (rfc.results.summarize)
     lines.append("image error: RMS over the first full period " + _num(summary.get("rms_error_first_period_V"),
-                 ".3g", "V") + ", over the last period " + _num(summary.get("rms_error_last_period_V"), ".3g", "V")
-                 + ", final |x - x_d| " + _num(summary.get("final_error_V"), ".3g", "V"))
+                 ".3g", unit) + ", over the last period " + _num(summary.get("rms_error_last_period_V"), ".3g", unit)
+                 + ", final |x - x_d| " + _num(summary.get("final_error_V"), ".3g", unit))
     inc = summary.get("max_lyapunov_increase")
     rel = summary.get("max_lyapunov_increase_relative")
     lines.append(f"Lyapunov function V (eq. 34, with the truth): V(0) = {_num(summary.get('lyapunov_initial'))}, "

@@ -106,8 +106,31 @@ def _range(lo=None, hi=None, unit=""):
                  auto=True)
 
 
+def _px(what: str, positive: bool = True):
+    """An optional pixel quantity of ``[camera.*.intrinsics]`` (absent unless written; kind = "pinhole" needs it)."""
+    return Field("float", None, (f"a finite number > 0 (px; {what})" if positive else f"a finite number (px; {what})"),
+                 (lambda v: math.isfinite(v) and v > 0) if positive else math.isfinite)
+
+
+#: ``[camera.true.intrinsics]`` / ``[camera.nominal.intrinsics]``: the pixel camera's K and image size
+#: (rfc.camera.PinholeCamera.pinhole); only with kind = "pinhole". A sub-table, so that its ``height``
+#: (px) cannot be confused with the camera's ``height`` above the plane (m).
+INTRINSICS = {
+    "fx": _px("the focal length along u, alpha_u"),
+    "fy": _px("the focal length along v, alpha_v"),
+    "cx": _px("the principal point's u, 0 < cx < width", positive=False),
+    "cy": _px("the principal point's v, 0 < cy < height", positive=False),
+    "skew": _px("K[0, 1]; absent: 0", positive=False),
+    "width": _px("the image width: the sensor is 0 <= u <= width"),
+    "height": _px("the image height: the sensor is 0 <= v <= height"),
+}
+#: What kind = "pinhole" needs in its intrinsics sub-table (skew may be absent: 0).
+PINHOLE_REQUIRED = ("fx", "fy", "cx", "cy", "width", "height")
+#: The largest image side and focal length accepted (px).
+MAX_PIXELS = 1e6
+
 CAMERA = {
-    "kind": _choice("psd", "psd"),
+    "kind": _choice("psd", "psd", "pinhole"),
     "target": _vec(2),
     "height": _f(REQUIRED, 0.0, lo_open=True),
     "tilt_deg": _f(0.0, -60.0, 60.0),
@@ -115,6 +138,7 @@ CAMERA = {
     "focal_scale": _f(1.0, 0.0, lo_open=True),
     "roll_deg": _f(0.0, -180.0, 180.0),
     "tilt_azimuth_deg": _opt(-360.0, 360.0, "deg; when given, tilt_axis = (cos, sin, 0) of it: a horizontal axis"),
+    "intrinsics": INTRINSICS,
 }
 
 SCHEMA: dict[str, Any] = {
@@ -448,6 +472,9 @@ def validate(data: dict) -> dict:
         if cam["tilt_azimuth_deg"] is not None:
             az = math.radians(cam["tilt_azimuth_deg"])
             cam["tilt_axis"] = [math.cos(az), math.sin(az), 0.0]
+    check_cameras(cfg)
+    if "prediction_noise" not in (data.get("controller") or {}):  # the default follows the image unit
+        cfg["controller"]["prediction_noise"] = PREDICTION_NOISE_V * image_scale(cfg["camera"]["nominal"])
     rg = cfg["regions"]
     if "auto" not in (rg["xb_minus"], rg["xb_plus"]) and any(b <= a for a, b in zip(rg["xb_minus"], rg["xb_plus"])):
         raise ConfigError("regions.xb_minus", cfg["regions"]["xb_minus"],
@@ -489,6 +516,67 @@ def validate(data: dict) -> dict:
     if steps_problem:
         raise ConfigError("sim.duration", cfg["sim"]["duration"], steps_problem)
     return cfg
+
+
+#: ``controller.prediction_noise``'s default for the PSD (V/√s); × :func:`image_scale` for another camera.
+PREDICTION_NOISE_V = 0.0058
+
+
+def image_unit(camera: dict) -> str:
+    """The image unit of a ``[camera.*]`` table: "V" (kind = "psd") or "px" (kind = "pinhole")."""
+    return "px" if camera.get("kind") == "pinhole" else "V"
+
+
+def image_scale(camera: dict) -> float:
+    """Half the image width of a validated ``[camera.*]`` table / the PSD's 5 V (1 for the PSD, 64 for
+    640 px): the factor on rfc's absolute image-space constants (:attr:`rfc.camera.PinholeCamera.image_scale`)."""
+    if camera.get("kind") != "pinhole":
+        return 1.0
+    return 0.5 * float(camera["intrinsics"]["width"]) / 5.0
+
+
+def check_cameras(cfg: dict) -> None:
+    """The ``[camera.*]`` kinds and their intrinsics: ConfigError naming the key, the value and what is allowed.
+
+    kind = "psd" takes no ``intrinsics`` (the preset has its own); kind = "pinhole" needs fx, fy,
+    cx, cy, width and height (skew may be absent: 0), the principal point inside the image; the true
+    and the nominal camera are of one kind (the image unit is the camera's), and a pixel camera's image
+    size is known (the same width and height in both)."""
+    cams = cfg["camera"]
+    for which in ("true", "nominal"):
+        cam = cams[which]
+        key = f"camera.{which}"
+        intr = cam["intrinsics"]
+        given = [k for k in INTRINSICS if intr.get(k) is not None]
+        if cam["kind"] == "psd":
+            if given:
+                raise ConfigError(f"{key}.intrinsics.{given[0]}", intr[given[0]],
+                                  f"absent with {key}.kind = \"psd\" (the PSD preset has its own intrinsics); "
+                                  "set kind = \"pinhole\" to give pixel intrinsics")
+            continue
+        for k in PINHOLE_REQUIRED:
+            if intr.get(k) is None:
+                raise ConfigError(f"{key}.intrinsics.{k}", None, f"a value ({INTRINSICS[k].allowed}); "
+                                  f"{key}.kind = \"pinhole\" needs fx, fy, cx, cy, width and height")
+        for k in ("fx", "fy", "width", "height"):
+            if intr[k] > MAX_PIXELS:
+                raise ConfigError(f"{key}.intrinsics.{k}", intr[k], f"a finite number in (0, {MAX_PIXELS:g}] px")
+        for k, side in (("cx", "width"), ("cy", "height")):
+            if not 0.0 < intr[k] < intr[side]:
+                raise ConfigError(f"{key}.intrinsics.{k}", intr[k], f"a principal point inside the image: "
+                                  f"0 < {k} < {key}.intrinsics.{side} = {intr[side]:g} px")
+        if intr["skew"] is not None and abs(intr["skew"]) > max(intr["fx"], intr["fy"]):
+            raise ConfigError(f"{key}.intrinsics.skew", intr["skew"], f"a finite number of at most "
+                              f"max(fx, fy) = {max(intr['fx'], intr['fy']):g} px in size (0 for square pixels)")
+    if cams["true"]["kind"] != cams["nominal"]["kind"]:
+        raise ConfigError("camera.true.kind", cams["true"]["kind"], f"the kind of camera.nominal.kind = "
+                          f"{cams['nominal']['kind']!r}: the true and the nominal camera share one image unit")
+    if cams["nominal"]["kind"] == "pinhole":
+        for k in ("width", "height"):
+            t, n = cams["true"]["intrinsics"][k], cams["nominal"]["intrinsics"][k]
+            if t != n:
+                raise ConfigError(f"camera.true.intrinsics.{k}", t, f"camera.nominal.intrinsics.{k} = {n:g} px: "
+                                  "the image size is known (the regions and the trajectory are in its pixels)")
 
 
 #: The range of camera.*.focal_scale.

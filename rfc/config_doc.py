@@ -42,19 +42,41 @@ class Doc(NamedTuple):
 # Units: "V" is the PSD camera's image unit (volts); "1" a dimensionless number;
 # "—" a string, a boolean or a choice.
 _CAMERA = {
-    "kind": Doc("—", "the camera model; only the Hamamatsu PSD C5949 preset (f = 25 mm, 10 mm sensor, ±5 V)"),
+    "kind": Doc("—", "the camera model: \"psd\", the Hamamatsu PSD C5949 preset (f = 25 mm, 10 mm sensor, ±5 V; "
+                     "image unit V), or \"pinhole\", a pixel camera with the intrinsics of its [intrinsics] "
+                     "sub-table (image unit px; u right, v down from the top-left corner)",
+                "the true and the nominal camera of one kind"),
     "target": Doc("m", "the point (x, y) on the motion plane that the optical axis passes through"),
     "height": Doc("m", "the camera centre's height above the motion plane"),
     "tilt_deg": Doc("deg", "the optical axis's angle from the vertical, right-hand rule about tilt_axis"),
     "tilt_axis": Doc("1", "the horizontal direction the camera tilts about (normalised; any length but 0)",
                      "a horizontal direction (z component 0), checked when the camera is built"),
-    "focal_scale": Doc("1", "a factor on the PSD's 25 mm focal length (1.1 = 10 % too long)",
+    "focal_scale": Doc("1", "a factor on the focal length: the PSD's 25 mm, or a pinhole camera's fx and fy "
+                            "(1.1 = 10 % too long)",
                        "also within [0.001, 1000] (rfc.config.MIN_FOCAL_SCALE, MAX_FOCAL_SCALE)"),
     "roll_deg": Doc("deg", "the camera's turn about its own optical axis, applied after the tilt"),
     "tilt_azimuth_deg": Doc("deg", "when given, the tilt axis is the horizontal direction (cos, sin, 0) of this "
                                    "angle from world x (it replaces tilt_axis); absent by default"),
 }
 _LENGTHS = "at most 1e4 m in size (rfc.config.MAX_LENGTH_M)"
+#: ``[camera.*.intrinsics]``: only with kind = "pinhole" (rfc.camera.PinholeCamera.pinhole).
+_INTRINSICS = {
+    "fx": Doc("px", "α_u: the focal length along u, in pixels (K[0, 0], × focal_scale)",
+              "required with kind = \"pinhole\", absent with \"psd\"; at most 1e6"),
+    "fy": Doc("px", "α_v: the focal length along v, in pixels (K[1, 1], × focal_scale)",
+              "required with kind = \"pinhole\", absent with \"psd\"; at most 1e6"),
+    "cx": Doc("px", "u₀: the principal point's u (K[0, 2]): where the optical axis's target images",
+              "required with kind = \"pinhole\"; 0 < cx < width"),
+    "cy": Doc("px", "v₀: the principal point's v (K[1, 2])", "required with kind = \"pinhole\"; 0 < cy < height"),
+    "skew": Doc("px", "s = K[0, 1] (absent: 0, square pixels)", "at most max(fx, fy) in size"),
+    "width": Doc("px", "the image width: the sensor is 0 ≤ u ≤ width; its half is the image scale's reference "
+                       "(docs/config.md, \"Image units\")",
+                 "required with kind = \"pinhole\"; at most 1e6; the same for the true and the nominal camera"),
+    "height": Doc("px", "the image height (pixels; not the camera's height above the plane): 0 ≤ v ≤ height",
+                  "required with kind = \"pinhole\"; at most 1e6; the same for the true and the nominal camera"),
+}
+#: The image unit: the camera's (V for the PSD, px for a pinhole camera).
+_IMG = "V or px"
 
 #: Unit and one-line meaning of every config key, by dotted path. Add one line per new key.
 DOCS: dict[str, Doc] = {
@@ -91,8 +113,11 @@ DOCS: dict[str, Doc] = {
                                   "; ".join(filter(None, [d.also, _LENGTHS if k in ("target", "height") else ""])))
        for which, who in (("true", "true camera: "), ("nominal", "the controller's guess: "))
        for k, d in _CAMERA.items()},
+    **{f"camera.{which}.intrinsics.{k}": Doc(d.unit, who + d.meaning, d.also)
+       for which, who in (("true", "true camera: "), ("nominal", "the controller's guess: "))
+       for k, d in _INTRINSICS.items()},
     "camera.sensor.rate_hz": Doc("Hz", "the true camera's frame rate; between frames the last image is held"),
-    "camera.sensor.noise_std": Doc("V", "standard deviation of the Gaussian noise added to each image coordinate"),
+    "camera.sensor.noise_std": Doc(_IMG, "standard deviation of the Gaussian noise added to each image coordinate"),
     "camera.sensor.velocity": Doc("—", "the image velocity the controller gets: \"exact\" (from the true motion) or "
                                        "\"filtered\" (low-passed difference of the samples)"),
     "camera.sensor.velocity_filter_s": Doc("s", "the time constant of the \"filtered\" image velocity"),
@@ -103,17 +128,17 @@ DOCS: dict[str, Doc] = {
     "camera.sensor.dropout_burst_s": Doc("s", "the longest burst of lost frames: a burst is uniform on 1 to "
                                          "max(1, floor(dropout_burst_s x rate_hz)) frames, after at least one good "
                                          "frame (0: single frames)"),
-    "camera.sensor.occluders": Doc("V, s", "image rectangles [x0, y0, x1, y1] where the tip is not measured (on "
+    "camera.sensor.occluders": Doc(_IMG + ", s", "image rectangles [x0, y0, x1, y1] where the tip is not measured (on "
                                    "its true image, bounds included), optionally only for the images taken at "
                                    "t_from <= t < t_to: [x0, y0, x1, y1, t_from, t_to]"),
     # [regions]
-    "regions.x_E": Doc("V", "the centre of the external region (10) in the image"),
-    "regions.a": Doc("V", "the external region's semi-axes (a_h, a_v)",
+    "regions.x_E": Doc(_IMG, "the centre of the external region (10) in the image"),
+    "regions.a": Doc(_IMG, "the external region's semi-axes (a_h, a_v)",
                      "each > 0 and x_E ± a inside the sensor, checked at build"),
     "regions.n_E": Doc("1", "the order of the external region function (10)"),
     "regions.kappa": Doc("1", "κ_E: the reference region (11) is the external one scaled by κ_E"),
-    "regions.xb_plus": Doc("V", "x_b⁺: the task region's (13) upper boundary, image position per axis"),
-    "regions.xb_minus": Doc("V", "x_b⁻: the task region's (13) lower boundary, image position per axis",
+    "regions.xb_plus": Doc(_IMG, "x_b⁺: the task region's (13) upper boundary, image position per axis"),
+    "regions.xb_minus": Doc(_IMG, "x_b⁻: the task region's (13) lower boundary, image position per axis",
                             "each entry < regions.xb_plus"),
     "regions.delta": Doc("1", "δ, the transition width of g(x) = σ(−f_Er/δ): the clock's rate (the paper "
                               "law's weight w)"),
@@ -147,9 +172,11 @@ DOCS: dict[str, Doc] = {
                                          "λ = q T / σ_n² (q = prediction_noise², T = 1 / camera.sensor.rate_hz, "
                                          "σ_n = adaptation.noise_level; 1 when σ_n = 0; rfc.design.observer_gain, "
                                          "docs/theory.md \"Noise\")"),
-    "controller.prediction_noise": Doc("V/√s", "√q: the intensity of the random walk the prediction error of x̂ "
+    "controller.prediction_noise": Doc("V/√s or px/√s", "√q: the intensity of the random walk the prediction error of x̂ "
                                               "makes between frames (ε̇ = w, E[w(t) w(s)] = q δ(t − s) per "
-                                              "coordinate), the model behind observer_gain = \"auto\""),
+                                              "coordinate), the model behind observer_gain = \"auto\"; left out, "
+                                              "0.0058 × the image scale (0.0058 V/√s for the PSD, 0.3712 px/√s for "
+                                              "a 640 px wide image)"),
     "controller.prediction_bias": Doc("1", "e: a persistent error of the predicted image velocity x̂˙, as a fraction "
                                            "of the trajectory's image speed r|ω|; with it \"auto\" minimises noise "
                                            "plus the observer's lag e r|ω| T (1 − K)/K (rfc.design.observer_gain)"),
@@ -172,14 +199,14 @@ DOCS: dict[str, Doc] = {
                                       "after each update"),
     "adaptation.depth_floor": Doc("1", "ρ_Z: the projection keeps Ẑ ≥ ρ_Z × the nominal depth"),
     "adaptation.jacobian_margin": Doc("1", "ε: the projection keeps λ_min(sym(Ĵ Ĵ₀⁺)) ≥ ε"),
-    "adaptation.noise_level": Doc("V", "σ_n: the declared image noise per coordinate (the sensor's datasheet); "
+    "adaptation.noise_level": Doc(_IMG, "σ_n: the declared image noise per coordinate (the sensor's datasheet); "
                                        "0 switches the dead zone off"),
     "adaptation.dead_zone": Doc("1", "c: nothing adapts below c σ_n of image error, full rate from 2 c σ_n"),
     "adaptation.dead_zone_laws": Doc("—", "which laws the dead zone scales: \"dynamic\" (29) only, or \"all\" of "
                                           "(29)–(31)"),
     # [trajectory]
-    "trajectory.centre": Doc("V", "x_c: the circle's centre in the image"),
-    "trajectory.radius": Doc("V", "the circle's radius in the image (0: a set-point, x_d → x_c)"),
+    "trajectory.centre": Doc(_IMG, "x_c: the circle's centre in the image"),
+    "trajectory.radius": Doc(_IMG, "the circle's radius in the image (0: a set-point, x_d → x_c)"),
     "trajectory.omega": Doc("rad/s", "the angular rate round the circle; its sign is the direction"),
     # [gains]
     "gains.k_p": Doc("N m s/rad", "k_p: the gain on the feedback u = α_x Ĵᵀ Ẑ⁻¹ Δε_x + ᾱ_r J_rᵀ Δε_r (a joint "
@@ -363,11 +390,27 @@ further rule: one across keys is checked once the whole file is read; one marked
 the sensor's size, matrix sizes) and is checked when the experiment is built, before
 anything runs, with the same kind of message.
 
-Units: `V` is the PSD camera's image unit (volts on the sensor, ±5 V); `1` a pure
+Units: `V` is the PSD camera's image unit (volts on the sensor, ±5 V), `px` a pinhole
+camera's (pixels); `V or px` is the camera's own image unit (see "Image units" below); `1` a pure
 number; `gain` a weight whose unit follows from the equation it enters
 ([theory.md](theory.md)); `—` a string, boolean or choice. Lengths are in metres in
 the world frame; angles in degrees where the key ends in `_deg`, else radians.
 Equation numbers are the paper's (Li & Cheah).
+
+**Image units.** Every image quantity (the regions, the trajectory, the noise, the
+occluders, the summary's image errors, the messages and the figures) is in the camera's
+own unit: V for `kind = "psd"`, px for `kind = "pinhole"`, whose sensor is
+0 ≤ u ≤ width, 0 ≤ v ≤ height (the summary's `unit` says which). rfc's absolute
+image-space constants were set on the PSD's ±5 V; with another camera each is multiplied
+by the *image scale*, the nominal camera's half-width / 5 V (1 for the PSD, so nothing
+changes there; 64 for a 640 px wide image): the outcome "tracked" (RMS ≤ 0.01 V, i.e.
+0.2 % of the half-width: 0.64 px), the stalled tip's 0.05 V, the default of
+`controller.prediction_noise` (0.0058 V/√s). The others were already relative (the
+adaptation's smallest image speed, 0.1 mean task half-widths per second;
+`controller.prediction_bias`, a fraction of r|ω|; the dead zone, a multiple of the declared
+`adaptation.noise_level`) or are written by the user in the camera's unit (the
+trajectory, the regions, the noise, the occluders). The design fills the regions from
+the nominal camera's sensor, in its unit.
 
 To regenerate this file after changing the schema: `{REGENERATE}`.
 """

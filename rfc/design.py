@@ -329,8 +329,8 @@ def flange_configuration(known, r, q0, mask):
 
 
 # ---------------------------------------------------------------------------- regions
-def design_regions(sensor, x_c, radius, kappa) -> dict:
-    """x_E, a, xb_plus, xb_minus of ``regions = "auto"`` (image units).
+def design_regions(sensor, x_c, radius, kappa, unit: str = "V") -> dict:
+    """x_E, a, xb_plus, xb_minus of ``regions = "auto"`` (image units: the nominal camera's ``unit``).
 
     Raises ConfigError (key ``trajectory.radius``) when the circle does not fit in the
     reference region that the sensor allows.
@@ -340,13 +340,14 @@ def design_regions(sensor, x_c, radius, kappa) -> dict:
     room = np.array([min(u_max - x_c[0], x_c[0] - u_min), min(v_max - x_c[1], x_c[1] - v_min)])
     if np.any(room <= 0):
         raise ConfigError("trajectory.centre", x_c.tolist(), f"a point on the sensor [{u_min:g}, {u_max:g}] × "
-                          f"[{v_min:g}, {v_max:g}]")
+                          f"[{v_min:g}, {v_max:g}] {unit}")
     a = REGION_ROOM * room
     if radius >= kappa * a.min():
         raise ConfigError("trajectory.radius", radius,
                           f"a circle inside the reference region the sensor allows: radius < kappa a_min = "
-                          f"{kappa:g} x {a.min():.4g} = {kappa * a.min():.4g} (x_c is {room.min():.4g} from the "
-                          f"sensor's edge); move trajectory.centre towards the sensor's centre or shrink the radius")
+                          f"{kappa:g} x {a.min():.4g} = {kappa * a.min():.4g} {unit} (x_c is {room.min():.4g} {unit} "
+                          f"from the sensor's edge); move trajectory.centre towards the sensor's centre or shrink the "
+                          "radius")
     return {"x_E": x_c.tolist(), "a": a.tolist(), "xb_plus": (x_c + TASK_FRACTION * a).tolist(),
             "xb_minus": (x_c - TASK_FRACTION * a).tolist()}
 
@@ -795,7 +796,7 @@ def resolve(cfg: dict, known, make_camera) -> tuple[dict, dict]:
     cam_nom = make_camera(nom["camera"]["nominal"], h, "camera.nominal")
     tr = nom["trajectory"]
     if "auto" in (rg["x_E"], rg["a"], rg["xb_plus"], rg["xb_minus"]):
-        reg = design_regions(cam_nom.sensor, tr["centre"], tr["radius"], rg["kappa"])
+        reg = design_regions(cam_nom.sensor, tr["centre"], tr["radius"], rg["kappa"], cam_nom.unit)
         for k, v in reg.items():
             if rg[k] == "auto":
                 designed[f"regions.{k}"] = rg[k] = v

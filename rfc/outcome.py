@@ -3,7 +3,8 @@
 Every run ends with one of
 
 * ``tracked``: RMS image error ≤ 0.01 V (:data:`TRACKED_RMS`) over the last period of
-  the trajectory;
+  the trajectory; for another camera the same fraction of its sensor's half-width, 0.2 %
+  (:func:`tracked_rms`: 0.64 px for a 640 px wide image);
 * ``diverged``: the simulator stopped it (NaN or a joint speed above the bound);
 * ``stopped``: the controller stopped it (a guard: det B of the paper's law, a
   near-singular Ĵ or a non-positive Ẑ);
@@ -42,7 +43,22 @@ OUTCOMES = (
     "stopped",
     "torque_limit",
 )
-TRACKED_RMS = 0.01  # V: "tracked" means an RMS image error at most this over the last period
+TRACKED_RMS = 0.01  # V: "tracked" means an RMS image error at most this over the last period (PSD)
+#: The stalled tip's "where it sits": within this of its final image position (V; × the image scale)
+SETTLED_V = 0.05
+
+
+def image_unit(setup) -> tuple[str, float]:
+    """(the image unit's name, the image scale) of a run's nominal camera: ("V", 1.0) for the PSD,
+    ("px", half-width / 5 V) for a pixel camera (:attr:`rfc.camera.PinholeCamera.image_scale`)."""
+    cam = getattr(setup, "camera_nominal", None)
+    return str(getattr(cam, "unit", "V")), float(getattr(cam, "image_scale", 1.0))
+
+
+def tracked_rms(setup) -> float:
+    """The RMS image error (image units) at most which a run is "tracked": :data:`TRACKED_RMS` × the nominal
+    camera's image scale (0.01 V for the PSD, exactly; 0.2 % of the half-width for any camera)."""
+    return TRACKED_RMS * image_unit(setup)[1]
 
 
 def _where(setup, x) -> str:
@@ -87,10 +103,12 @@ def classify(result, summary: dict) -> tuple[str, float | None, str]:
             f"flange is {'inside' if in_box else 'outside'} its Cartesian box"
             + ((", so the box does not put the tip in view: the box or the nominal camera is off" if in_box else
                 ", still on its way or held back") if not seek else "") + seek)
+    unit, scale = image_unit(result.setup)
+    thr = tracked_rms(result.setup)
     rms = summary.get("rms_error_last_period_V")
-    if rms is not None and rms <= TRACKED_RMS:
+    if rms is not None and rms <= thr:
         return "tracked", summary.get("w_reached_1_s"), (
-            f"RMS image error {rms:.3g} V over the last period (≤ {TRACKED_RMS} V); tracking since w reached 1 at "
+            f"RMS image error {rms:.3g} {unit} over the last period (≤ {thr:.3g} {unit}); tracking since w reached 1 at "
             f"{summary.get('w_reached_1_s'):.3g} s")
     # out of view at the end: the sensor's why-not code says "out of view" (a dropped, occluded or
     # still-delayed last frame is not the tip leaving the view)
@@ -99,7 +117,7 @@ def classify(result, summary: dict) -> tuple[str, float | None, str]:
         last = float(t[np.flatnonzero(seen)[-1]])
         return "left_view", last, (
             f"the tip was last seen at {last:.3g} s and is out of view at the end ({t_end:.3g} s)"
-            + ("" if rms is None else f"; RMS error over the last period {rms:.3g} V"))
+            + ("" if rms is None else f"; RMS error over the last period {rms:.3g} {unit}"))
     x = log["x"][-1]
     xd = log["x_d"][-1]
     mode = int(log["mode"][-1])
@@ -107,7 +125,7 @@ def classify(result, summary: dict) -> tuple[str, float | None, str]:
     w1 = summary.get("w_reached_1_s")
     entered = summary.get("entered_view_s")
     since_t = w1 if w1 is not None else (entered if entered is not None else float(t[0]))
-    where = f"at the end the tip is {_where(result.setup, x)}, {np.linalg.norm(x - xd):.3g} V from x_d"
+    where = f"at the end the tip is {_where(result.setup, x)}, {np.linalg.norm(x - xd):.3g} {unit} from x_d"
     # too short to judge (no whole period after w = 1, so no last-period RMS): say what acts, not what balances
     if (rms is None) if w1 is not None else (t_end - since_t < period):
         terms = {0: "no feedback term acts", 1: "only the Cartesian term acts", 2: "the image term acts",
@@ -119,7 +137,7 @@ def classify(result, summary: dict) -> tuple[str, float | None, str]:
                  f"the tip entered the view at {since_t:.3g} s and x_d had not yet reached the whole circle")
         return "too_short", t_end, (
             f"the run ended at {t_end:.3g} s, before one whole period ({period:.3g} s) of tracking ({start}); "
-            f"RMS image error so far {so_far:.3g} V over the {t_end - since_t:.3g} s since; {where}; {terms}")
+            f"RMS image error so far {so_far:.3g} {unit} over the {t_end - since_t:.3g} s since; {where}; {terms}")
     if w1 is None:
         terms = {0: "no feedback term acts (the tip sits where every potential is flat)",
                  1: "only the Cartesian term acts", 2: "only the image term acts",
@@ -131,8 +149,8 @@ def classify(result, summary: dict) -> tuple[str, float | None, str]:
                  1: "only the Cartesian term acts",
                  2: "only the image term acts, and it holds the tip off its target",
                  3: "the Cartesian and the image pulls balance"}[mode]
-        short = f" RMS error over the last period {rms:.3g} V > {TRACKED_RMS} V."
-    # since when it has been where it is (within 0.05 V of its final image position)
-    far = np.flatnonzero(np.linalg.norm(log["x"] - x, axis=1) > 0.05)
+        short = f" RMS error over the last period {rms:.3g} {unit} > {thr:.3g} {unit}."
+    # since when it has been where it is (within 0.05 V, × the image scale, of its final image position)
+    far = np.flatnonzero(np.linalg.norm(log["x"] - x, axis=1) > SETTLED_V * scale)
     since = float(t[far[-1] + 1]) if far.size and far[-1] + 1 < len(t) else float(t[0])
     return "stalled", since, f"{where}; {terms}." + short

@@ -7,8 +7,8 @@ are taken from the log when :func:`rfc.results.summarize` has added them, else
 computed with :func:`rfc.monitor.lyapunov`.
 
 * :func:`plot_paths`    – tool tip and flange in the motion plane (m), robot at start/end.
-* :func:`plot_image`    – the tip's image path with the sensor and the regions (V).
-* :func:`plot_error`    – image error |x − x_d| (V) and the weight w against time (s).
+* :func:`plot_image`    – the tip's image path with the sensor and the regions (V, or px for a pixel camera).
+* :func:`plot_error`    – image error |x − x_d| (the image unit) and the weight w against time (s).
 * :func:`plot_depth`    – depth estimate Ẑ vs true depth Z (m); tool length |p̂| (mm).
 * :func:`plot_lyapunov` – V of eq. (34), its six terms and the increments ΔV.
 * :func:`camera_gif`    – animated image plane (Pillow, palette GIF).
@@ -104,6 +104,7 @@ class _Run:
         summary = getattr(run, "summary", None) or {}
         self.error = getattr(run, "error", "") or summary.get("error") or ""
         self.name = self.setup.cfg.get("name", "run")
+        self.unit = _unit(self.setup)
 
     @property
     def note(self) -> str:
@@ -181,6 +182,13 @@ def _mode_collection(xy: np.ndarray, mode: np.ndarray, valid: np.ndarray | None 
 def _mode_handles(codes) -> list[Line2D]:
     return [Line2D([], [], color=_mode_colour(c), lw=2, label="tip: " + style.MODES.get(c, (f"mode {c}",))[0])
             for c in codes]
+
+
+def _unit(setup) -> str:
+    """The image unit of the run's nominal camera ("V" for the PSD, "px" for a pixel camera): every axis label."""
+    from .outcome import image_unit
+
+    return image_unit(setup)[0]
 
 
 def _desired_circle(setup, n: int = 200) -> np.ndarray:
@@ -475,7 +483,7 @@ def _draw_image_static(ax, s, final_xd=None, lw: float = 1.0, legend: list | Non
     ax.plot(circ[:, 0], circ[:, 1], color=style.DESIRED, lw=lw, ls="--", zorder=5)
     ax.plot(*s.trajectory.centre, marker="+", color=style.DESIRED, ms=7, mew=1.0, ls="none", zorder=5)
     if legend is not None:
-        legend += [Line2D([], [], color=style.FOV, lw=lw * 1.2, label=f"sensor bounds ({_num(u0)} … {_num(u1)} V)"),
+        legend += [Line2D([], [], color=style.FOV, lw=lw * 1.2, label=f"sensor bounds ({_num(u0)} … {_num(u1)} {_unit(s)})"),
                    Line2D([], [], color=style.EXTERNAL, lw=lw, label=f"external region (10), $n_E$ = {reg.n_E}"),
                    Line2D([], [], color=style.REFERENCE, lw=lw,
                           label=f"reference region (11), $\\kappa_E$ = {reg.kappa:g}"),
@@ -492,12 +500,12 @@ def _image_axes(ax, s, margin: float = 0.2) -> None:
     ax.set_xlim(ul, uh)
     ax.set_ylim(vh, vl)  # v points down: the image looks like the plane seen from above
     ax.set_aspect("equal")
-    ax.set_xlabel("u (V)")
-    ax.set_ylabel("v (V), pointing down")
+    ax.set_xlabel(f"u ({_unit(s)})")
+    ax.set_ylabel(f"v ({_unit(s)}), pointing down")
 
 
 def plot_image(run) -> Figure:
-    """The tip's image path (u, v in V) with the sensor, the regions and the desired circle.
+    """The tip's image path (u, v in the image unit, V or px) with the sensor, the regions and the desired circle.
 
     The measured path (where the camera sees the tip) is coloured by mode; the true
     image of the tip while it is not seen is drawn grey and dotted, and the view is
@@ -523,10 +531,10 @@ def plot_image(run) -> Figure:
             off = unseen & ((x[:, 0] < ul) | (x[:, 0] > uh) | (x[:, 1] < vl) | (x[:, 1] > vh))
             if off.any():
                 xo = x[unseen]
-                extra = (f"view clipped at (u, v) ∈ [{_num(ul)}, {_num(uh)}] × [{_num(vl)}, {_num(vh)}] V; "
+                extra = (f"view clipped at (u, v) ∈ [{_num(ul)}, {_num(uh)}] × [{_num(vl)}, {_num(vh)}] {r.unit}; "
                          "the true image of the unseen tip spans "
                          f"u ∈ [{_num(np.nanmin(xo[:, 0]), '.3g')}, {_num(np.nanmax(xo[:, 0]), '.3g')}], "
-                         f"v ∈ [{_num(np.nanmin(xo[:, 1]), '.3g')}, {_num(np.nanmax(xo[:, 1]), '.3g')}] V")
+                         f"v ∈ [{_num(np.nanmin(xo[:, 1]), '.3g')}, {_num(np.nanmax(xo[:, 1]), '.3g')}] {r.unit}")
         if r.seen.any():
             xm = np.asarray(r.log["x_meas"], float)
             xm = np.where(np.isfinite(xm), xm, x)
@@ -590,7 +598,7 @@ def _zoom_span(r: _Run) -> tuple[float, float] | None:
 
 
 def plot_error(run) -> Figure:
-    """|x − x_d| (V, log scale, coloured by mode) and the weight w against time (s).
+    """|x − x_d| (the image unit, log scale, coloured by mode) and the weight w against time (s).
 
     When the Cartesian part of the run (before only the image term acts) is shorter
     than :data:`ZOOM_FRACTION` of it, a left column shows the start enlarged
@@ -646,13 +654,13 @@ def plot_error(run) -> Figure:
         if r.w_full is not None and r.T - period >= r.w_full:
             last = (r.t >= r.T - period) & np.isfinite(err)
             rms = float(np.sqrt(np.mean(err[last] ** 2)))
-            title += f"\nRMS over the last period ({period:.3g} s): {rms:.3g} V"
+            title += f"\nRMS over the last period ({period:.3g} s): {rms:.3g} {r.unit}"
         h, _ = ax.get_legend_handles_labels()
         ax.legend(handles=_mode_handles(codes) + h, fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0),
                   frameon=False)
     else:
         _empty(ax, "no logged samples")
-    (axs or ax).set_ylabel(r"$|x - x_d|$ (V)")
+    (axs or ax).set_ylabel(r"$|x - x_d|$" + f" ({r.unit})")
     fig.suptitle(title, fontsize=10)
     (axsw or axw).set_ylabel("weight $w$")
     axw.set_ylim(-0.05, 1.08)
@@ -839,7 +847,7 @@ class _CameraView:
         ax.tick_params(labelsize=7)
         ax.xaxis.label.set_size(8)
         ax.yaxis.label.set_size(8)
-        ax.set_ylabel("v (V)")
+        ax.set_ylabel(f"v ({r.unit})")
         # the trail: decimated to ~trail_dt of sim time
         dt = float(np.median(np.diff(r.t))) if r.n > 1 else 1.0
         step = max(1, int(round(trail_dt / dt)))
@@ -878,7 +886,7 @@ class _CameraView:
             self.fig.suptitle(r.note, fontsize=6, color=_NOTE_COLOUR)
         # lay out once with the widest texts, then freeze it: frames must not jitter
         self.stamp.set_text("t = 000.00 s   w = 0.00")
-        self.status.set_text("tip not in view (true image at u = 00.00, v = 00.00 V)")
+        self.status.set_text(f"tip not in view (true image at u = 00.00, v = 00.00 {r.unit})")
         self.fig.canvas.draw()
         self.fig.set_layout_engine("none")
         self.view = _image_view(s, self.margin)
@@ -936,7 +944,7 @@ class _CameraView:
             inside = ul <= u <= uh and vl <= v <= vh
             # an image beyond the view is shown at the view's edge, on the way to it
             self.ghost.set_data([np.clip(u, ul, uh)], [np.clip(v, vl, vh)])
-            self.status.set_text(f"tip not in view (true image at u = {u:.2f}, v = {v:.2f} V"
+            self.status.set_text(f"tip not in view (true image at u = {u:.2f}, v = {v:.2f} {r.unit}"
                                  + (")" if inside else ", off the view)"))
         self.stamp.set_text(f"t = {r.t[k]:6.2f} s   w = {self.w[k]:.2f}")
 
@@ -1068,7 +1076,7 @@ _VARIANT_COLOURS = ("#000000", "#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#8c5
 
 
 def plot_comparison(runs: dict, title: str = "") -> Figure:
-    """|x − x_d| (V, log scale) against time (s) for each run of ``runs`` (name -> run), overlaid.
+    """|x − x_d| (the image unit, log scale) against time (s) for each run of ``runs`` (name -> run), overlaid.
 
     Each line is the true image error (also where the tip is not seen); the legend
     gives each variant's RMS error over the last period of the trajectory when it
@@ -1077,8 +1085,10 @@ def plot_comparison(runs: dict, title: str = "") -> Figure:
     fig = _figure(7.0, 4.4)
     ax = fig.subplots()
     lo, hi = np.inf, 0.0
+    unit = "V"
     for k, (name, run) in enumerate(runs.items()):
         r = _Run(run)
+        unit = r.unit
         if not r.n:
             continue
         err = np.linalg.norm(np.asarray(r.log["x"], float) - np.asarray(r.log["x_d"], float), axis=1)
@@ -1089,7 +1099,7 @@ def plot_comparison(runs: dict, title: str = "") -> Figure:
         label = name
         if r.w_full is not None and r.T - period >= r.w_full:
             last = (r.t >= r.T - period) & np.isfinite(err)
-            label += f" (RMS last period {np.sqrt(np.mean(err[last] ** 2)):.2g} V)"
+            label += f" (RMS last period {np.sqrt(np.mean(err[last] ** 2)):.2g} {unit})"
         else:
             label += " (never tracked the whole trajectory)"
         idx = _decimate(r.n, 4000)
@@ -1099,7 +1109,7 @@ def plot_comparison(runs: dict, title: str = "") -> Figure:
         ax.set_yscale("log")
         ax.set_ylim(max(lo, hi * 1e-6) / 1.5, hi * 1.5)
     ax.set_xlabel("time (s)")
-    ax.set_ylabel(r"$|x - x_d|$ (V)")
+    ax.set_ylabel(r"$|x - x_d|$" + f" ({unit})")
     ax.set_title(title or "Image error of each variant, same start", fontsize=10)
     ax.grid(True, lw=0.3, alpha=0.5)
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(0.0, -0.16), ncol=2, frameon=False)  # below the data

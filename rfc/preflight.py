@@ -123,7 +123,7 @@ def check(cfg: dict) -> Report:
                        saturation=cc["saturation_m"])
     traj = CircleTrajectory(tuple(tr["centre"]), tr["radius"], tr["omega"])
     _bounds(rep, cfg, designed, unc)
-    _sensor_checks(rep, regions, traj, sensor)
+    _sensor_checks(rep, regions, traj, sensor, cam_nom.unit)
     _p5(rep, rg, g, known.nv)
     q_ref = design.reference_q(known, st)
     q_c = design.flange_configuration(known, box.centre, q_ref, mask)
@@ -151,10 +151,12 @@ def check(cfg: dict) -> Report:
     if xc_img is None:
         x_img, _ = cam_nom.project(tip_c)
         rep.add("view", "infeasible", f"the nominal camera does not see the box: with the flange at the box centre "
-                f"{_fmt(box.centre)} m the tool tip {_fmt(tip_c)} m images at {_fmt(x_img)} (sensor {list(sensor)})",
+                f"{_fmt(box.centre)} m the tool tip {_fmt(tip_c)} m images at {_fmt(x_img)} {cam_nom.unit} "
+                f"(sensor {list(sensor)} {cam_nom.unit})",
                 "set cartesian.centre = \"auto\" (or move it under the camera), or check camera.nominal.target")
     else:
-        rep.add("view", "ok", f"the nominal camera sees the tip with the flange at the box centre (at {_fmt(xc_img)})")
+        rep.add("view", "ok", f"the nominal camera sees the tip with the flange at the box centre (at {_fmt(xc_img)} "
+                f"{cam_nom.unit})")
     # the start
     tip0 = design.tip_position(known, q0, p_nom)
     d0 = cam_nom.distance_outside_footprint(tip0, plane_point, plane_normal)
@@ -244,24 +246,26 @@ def _bounds(rep, cfg, designed, unc):
             "declare the [uncertainty] table (a bound [low, high] per unknown, [] for one known exactly)")
 
 
-def _sensor_checks(rep, regions, traj, sensor):
+def _sensor_checks(rep, regions, traj, sensor, unit="V"):
+    """The regions and the trajectory on the sensor; image quantities in the nominal camera's ``unit``."""
     u0, u1, v0, v1 = sensor
     lo, hi = regions.x_E - regions.a, regions.x_E + regions.a
     if lo[0] < u0 or hi[0] > u1 or lo[1] < v0 or hi[1] > v1:
-        rep.add("sensor", "infeasible", f"the external region x_E ± a = {_fmt(lo)}..{_fmt(hi)} leaves the sensor "
-                f"[{u0:g}, {u1:g}] × [{v0:g}, {v1:g}]", "set regions.x_E, regions.a, xb_plus and xb_minus to \"auto\"")
+        rep.add("sensor", "infeasible", f"the external region x_E ± a = {_fmt(lo)}..{_fmt(hi)} {unit} leaves the sensor "
+                f"[{u0:g}, {u1:g}] × [{v0:g}, {v1:g}] {unit}", "set regions.x_E, regions.a, xb_plus and xb_minus to \"auto\"")
         return
     ref = regions.kappa * regions.a
     worst = max(abs(traj.centre[0] - regions.x_E[0]) + traj.radius - ref[0],
                 abs(traj.centre[1] - regions.x_E[1]) + traj.radius - ref[1])
     if worst >= 0 or max(regions.f_Er(p) for p in traj.sample(np.linspace(0, traj.period, 64))) >= 0:
-        rep.add("sensor", "infeasible", f"the trajectory (centre {_fmt(traj.centre)}, radius {traj.radius:g}) leaves "
-                f"the reference region x_E ± κ a = {_fmt(regions.x_E - ref)}..{_fmt(regions.x_E + ref)}",
-                f"shrink trajectory.radius below {max(0.0, traj.radius - worst):.3g} or set the regions to \"auto\"")
+        rep.add("sensor", "infeasible", f"the trajectory (centre {_fmt(traj.centre)} {unit}, radius {traj.radius:g} "
+                f"{unit}) leaves the reference region x_E ± κ a = {_fmt(regions.x_E - ref)}..{_fmt(regions.x_E + ref)} "
+                f"{unit}", f"shrink trajectory.radius below {max(0.0, traj.radius - worst):.3g} {unit} or set the "
+                "regions to \"auto\"")
         return
     bp, bm = regions.xb_plus, regions.xb_minus
     if bm[0] < u0 or bp[0] > u1 or bm[1] < v0 or bp[1] > v1:
-        rep.add("sensor", "infeasible", f"the task boundaries {_fmt(bm)}..{_fmt(bp)} leave the sensor",
+        rep.add("sensor", "infeasible", f"the task boundaries {_fmt(bm)}..{_fmt(bp)} {unit} leave the sensor",
                 "set regions.xb_plus and regions.xb_minus to \"auto\"")
         return
     from .monitor import static_region_preconditions

@@ -77,7 +77,13 @@ def prediction_summary(result, eb: dict) -> dict:
 
 
 def summarize(result) -> dict:
-    """The summary of a run (keys as issue #2 names them), with V computed from the truth."""
+    """The summary of a run (keys as issue #2 names them), with V computed from the truth.
+
+    The image errors (the keys ending in ``_V``, named when the PSD was the only camera) are in the
+    nominal camera's image unit, ``summary["unit"]`` ("V" or "px"); ``tracked_rms`` is the outcome's
+    threshold in that unit (:func:`rfc.outcome.tracked_rms`)."""
+    from .outcome import tracked_rms
+
     s = result.setup
     log = result.log
     cfg = s.cfg
@@ -113,6 +119,10 @@ def summarize(result) -> dict:
         "entered_view_s": entered,
         "left_view_after_entry": left,
         "w_reached_1_s": t_full,
+        # the image unit of every *_V value below: the nominal camera's ("V" for the PSD, "px" for a pixel camera)
+        "unit": s.camera_nominal.unit,
+        "image_half_width": float(s.camera_nominal.half_width),
+        "tracked_rms": float(tracked_rms(s)),
         "rms_error_first_period_V": rms_first,
         "rms_error_last_period_V": rms_last,
         "final_error_V": float(err[-1]) if len(t) else None,

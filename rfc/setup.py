@@ -119,12 +119,22 @@ def start_q(known: RobotModel, values, key: str = "start.q") -> np.ndarray:
 
 
 def make_camera(c: dict, plane_height: float, key: str) -> PinholeCamera:
-    """A camera from a ``[camera.true]`` / ``[camera.nominal]`` table (PSD preset)."""
+    """A camera from a ``[camera.true]`` / ``[camera.nominal]`` table: the PSD preset (kind = "psd") or a
+    pixel camera (kind = "pinhole", its ``[intrinsics]`` sub-table), posed by the shared pose keys."""
+    point = [c["target"][0], c["target"][1], plane_height]
     try:
-        return PinholeCamera.psd([c["target"][0], c["target"][1], plane_height], c["height"], c["tilt_deg"],
+        if c.get("kind", "psd") == "pinhole":
+            k = c["intrinsics"]
+            return PinholeCamera.pinhole(point, c["height"], c["tilt_deg"], c["tilt_axis"], fx=k["fx"], fy=k["fy"],
+                                         cx=k["cx"], cy=k["cy"], skew=k.get("skew") or 0.0, width=k["width"],
+                                         height_px=k["height"], focal_scale=c["focal_scale"], roll_deg=c["roll_deg"])
+        return PinholeCamera.psd(point, c["height"], c["tilt_deg"],
                                  c["tilt_axis"], focal_scale=c["focal_scale"], roll_deg=c["roll_deg"])
     except ConfigError as exc:  # re-key it to the config's dotted path
-        raise ConfigError(f"{key}.{exc.key}", exc.value, exc.allowed) from None
+        name = {"height_px": "intrinsics.height"}.get(exc.key, exc.key)
+        if exc.key in ("fx", "fy", "cx", "cy", "skew", "width"):
+            name = "intrinsics." + exc.key
+        raise ConfigError(f"{key}.{name}", exc.value, exc.allowed) from None
 
 
 @dataclass
@@ -197,8 +207,8 @@ def build(cfg: dict) -> Setup:
     lo, hi = cam.sensor[0:2], cam.sensor[2:4]
     ext_lo, ext_hi = regions.x_E - regions.a, regions.x_E + regions.a
     if ext_lo[0] < lo[0] or ext_hi[0] > lo[1] or ext_lo[1] < hi[0] or ext_hi[1] > hi[1]:
-        raise ConfigError("regions.a", rg["a"], f"an external region inside the sensor {list(cam.sensor)} "
-                          f"(x_E ± a spans {ext_lo.tolist()}..{ext_hi.tolist()})")
+        raise ConfigError("regions.a", rg["a"], f"an external region inside the sensor {list(cam.sensor)} {cam.unit} "
+                          f"(x_E ± a spans {ext_lo.tolist()}..{ext_hi.tolist()} {cam.unit})")
     cc = cfg["cartesian"]
     tr = cfg["trajectory"]
     box = CartesianBox(cc["centre"], cc["half_width"], [float(b) for b in cc["constrain"]], N=rg["N"],

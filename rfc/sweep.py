@@ -400,7 +400,8 @@ def outcome_of(summary: dict) -> str:
     """tracked | not_tracked | never_entered | diverged, from a run's summary.
 
     ``summary["outcome"]`` when the summary has one; else diverged if it diverged,
-    tracked if the RMS image error over the last period is <= 0.01 V, never_entered if
+    tracked if the RMS image error over the last period is <= 0.01 V (its ``tracked_rms`` in its
+    image unit, when the summary has one), never_entered if
     the tip never entered the view, not_tracked otherwise.
     """
     if summary.get("outcome"):
@@ -408,7 +409,7 @@ def outcome_of(summary: dict) -> str:
     if summary.get("diverged"):
         return "diverged"
     rms = summary.get("rms_error_last_period_V")
-    if rms is not None and rms <= TRACKED_RMS_V:
+    if rms is not None and rms <= summary.get("tracked_rms", TRACKED_RMS_V):  # in the summary's own unit
         return "tracked"
     if summary.get("entered_view_s") is None:
         return "never_entered"

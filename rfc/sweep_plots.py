@@ -22,7 +22,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 OUTCOME_STYLE = {  # colour, marker, label
-    "tracked": ("#1b9e77", "o", "tracked (RMS error, last period <= 0.01 V)"),
+    "tracked": ("#1b9e77", "o", "tracked (RMS error, last period <= 0.2 % of the half-width: 0.01 V)"),
     "not_tracked": ("#e6ab02", "o", "entered the view, not tracked"),
     "too_short": ("#66a61e", "P", "in view, run too short to judge (< 1 period)"),
     "stalled": ("#e6ab02", "o", "stalled in view"),
