@@ -105,6 +105,22 @@ def nominal_magnitudes(theta0: np.ndarray, floor: float = 0.05) -> np.ndarray:
     return np.maximum(a, floor * top)
 
 
+def kinematic_magnitudes(theta_k0: np.ndarray, depth_row: np.ndarray, image_scale: float = 1.0,
+                         floor: float = 0.05) -> np.ndarray:
+    """s_i of θ_k: :func:`nominal_magnitudes`, with the floor of the entries of Π's depth row π₃
+    (``depth_row``: θ_k index 12 i + 4 j + k with i = 2, unit-free) divided by ``image_scale``
+    (the same as :func:`nominal_magnitudes` for the PSD, ``image_scale`` = 1)."""
+    s = nominal_magnitudes(theta_k0, floor)
+    if image_scale == 1.0:
+        return s
+    a = np.abs(np.asarray(theta_k0, float))
+    top = float(a.max()) if a.size else 0.0
+    if top == 0.0:
+        return s
+    depth_row = np.asarray(depth_row, bool)
+    return np.where(depth_row, np.maximum(a, floor * top / float(image_scale)), s)
+
+
 @dataclass
 class GainScales:
     """The normalisations of the scaled form: L_X = γ_X · N_X (each N_X diagonal)."""
@@ -121,12 +137,19 @@ MIN_IMAGE_SPEED = 0.1
 
 
 def gain_scales(known, kin, base_d, theta_d0, theta_k0, theta_z0, Pi_nominal, p_nominal, regions, trajectory,
-                k_p: float, alpha_x: float, seed: int = 0, samples: int = 64) -> GainScales:
+                k_p: float, alpha_x: float, seed: int = 0, samples: int = 64,
+                image_scale: float = 1.0) -> GainScales:
     """N_d, N_k, N_z of the scaled form from nominal knowledge only (see the module docstring).
 
     Args: the known arm (:class:`rfc.robot.RobotModel`), its kinematic regressors and
     dynamic base reduction, θ̂(0) in base coordinates, the *nominal* camera Π (3×4) and
-    tool offset (m), the image regions and trajectory, k_p, α_x and a seed.
+    tool offset (m), the image regions and trajectory, k_p, α_x and a seed;
+    ``image_scale``: the nominal camera's :attr:`rfc.camera.PinholeCamera.image_scale`
+    (1 for the PSD). The depth row π₃ of Π is unit-free while its two image rows are in
+    image units, so the floor of :func:`nominal_magnitudes` (a fraction of the largest
+    |θ̂_k|, an image-row entry) is divided by it for the depth row's θ_k entries
+    (:func:`kinematic_magnitudes`): in px the floor would otherwise be 64² times
+    too large for them against the PSD (docs/config.md, "Image units").
     """
     rng = np.random.default_rng(seed)
     n = known.nv
@@ -174,7 +197,8 @@ def gain_scales(known, kin, base_d, theta_d0, theta_k0, theta_z0, Pi_nominal, p_
         Zs.append(Z)
     if not yk:
         raise ValueError("no joint configuration puts the nominal tool tip in front of the nominal camera")
-    s_k, s_z, s_d = (nominal_magnitudes(t) for t in (theta_k0, theta_z0, theta_d0))
+    s_z, s_d = (nominal_magnitudes(t) for t in (theta_z0, theta_d0))
+    s_k = kinematic_magnitudes(theta_k0, np.asarray(kin.idx_k) >= 24, image_scale)
 
     def col_rms(Ys, s):
         Y = np.stack(Ys)  # (samples, rows, cols)

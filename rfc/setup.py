@@ -229,7 +229,7 @@ def build(cfg: dict) -> Setup:
                                   "matrices need adaptation.form = 'raw'")
         scales = gain_scales(known, kin, base_d, theta_d0, theta_k0, theta_z0, cam_nom.projection_matrix,
                              np.array(tc["nominal_offset"]), regions, traj, g["k_p"], g["alpha_x"],
-                             seed=cfg["sim"]["seed"])
+                             seed=cfg["sim"]["seed"], image_scale=cam_nom.image_scale)
         L = {"L_d": L["L_d"] * scales.N_d, "L_k": L["L_k"] * scales.N_k, "L_z": L["L_z"] * scales.N_z}
     gains = Gains(k_p=g["k_p"], alpha_x=g["alpha_x"], alpha_r=g["alpha_r"], K_s=g["K_s"], **L)
     sim = cfg["sim"]
