@@ -160,7 +160,7 @@ def test_the_summary_and_the_sentences_say_px(fast_runs):
     assert "over the last period " + f"{s_p['rms_error_last_period_V']:.3g} px" in text
     # the logged image error is in px: the summary's RMS is the log's
     t, err = res_p.log["t"], np.linalg.norm(res_p.log["x"] - res_p.log["x_d"], axis=1)
-    last = t >= t[-1] - math.pi / 2.0
+    last = t >= t[-1] - math.pi  # the period 2π / ω of the fast circle
     assert s_p["rms_error_last_period_V"] == pytest.approx(float(np.sqrt(np.mean(err[last] ** 2))), rel=1e-3)
 
 
