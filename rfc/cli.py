@@ -11,7 +11,8 @@
 Exit codes:
 
 * 0: the run tracked (outcome ``tracked``: RMS image error ≤ 0.01 V over the last
-  period of the trajectory) and its folder is written;
+  period of the trajectory, 0.2 % of the half-width for a pixel camera: 0.64 px at 640 px)
+  and its folder is written;
 * 1: the run did not succeed (outcome ``diverged`` or ``stopped``); its folder is
   still written, complete, with the log up to the stop, and the summary says why;
 * 3: the run ran to its end without tracking (outcome ``never_entered``, ``too_short``

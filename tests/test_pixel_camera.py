@@ -181,3 +181,27 @@ def test_a_pixel_run_from_outside_enters_the_view():
     assert s["start_outside_view"] is True and s["start_distance_outside_fov_m"] > 0.05
     assert s["entered_view_s"] is not None and s["entered_view_s"] < 2.0
     assert s["outcome"] == "too_short" and " px " in s["outcome_reason"]
+
+
+# ------------------------------------------------------------------- the scaled form in another unit
+def test_the_depth_row_floor_follows_the_image_scale():
+    """θ_k of a camera whose image rows are 64 times the PSD's (the same geometry in px, the origin kept):
+    the image rows' magnitudes are 64 times the PSD's and the depth row's the same, as the units say;
+    the PSD's own magnitudes are nominal_magnitudes' exactly."""
+    from rfc.adaptation import kinematic_magnitudes, nominal_magnitudes
+    from rfc.regressors import theta_k_full
+
+    cam = PinholeCamera.psd([0.33, 0.38, 0.4], 1.3, 0.0, focal_scale=1.1)
+    Pi = cam.projection_matrix.copy()
+    Pi_px = Pi.copy()
+    Pi_px[:2] *= 64.0
+    p = np.array([0.07, 0.0, 0.0])
+    th, th_px = theta_k_full(Pi, p), theta_k_full(Pi_px, p)
+    depth = np.arange(36) >= 24  # θ_k index 12 i + 4 j + k, i = 2: the depth row π₃
+    s = kinematic_magnitudes(th, depth, 1.0)
+    assert np.array_equal(s, nominal_magnitudes(th))
+    s_px = kinematic_magnitudes(th_px, depth, 64.0)
+    assert s_px[~depth] == pytest.approx(64.0 * s[~depth], rel=1e-12)
+    assert s_px[depth] == pytest.approx(s[depth], rel=1e-12)
+    # without the image scale the depth row's floor would be 64 times the PSD's
+    assert nominal_magnitudes(th_px)[depth].max() == pytest.approx(64.0 * s[depth].max(), rel=1e-12)
