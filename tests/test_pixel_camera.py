@@ -205,3 +205,11 @@ def test_the_depth_row_floor_follows_the_image_scale():
     assert s_px[depth] == pytest.approx(s[depth], rel=1e-12)
     # without the image scale the depth row's floor would be 64 times the PSD's
     assert nominal_magnitudes(th_px)[depth].max() == pytest.approx(64.0 * s[depth].max(), rel=1e-12)
+
+
+def test_the_comparison_table_names_the_summaries_unit():
+    from rfc.experiments import comparison_table
+
+    row = {"description": "one variant", "rms_error_last_period_V": 0.0571}
+    assert "RMS error, last period (px) | 0.0571 |" in comparison_table({"a": {**row, "unit": "px"}})
+    assert "RMS error, last period (V) | 0.0571 |" in comparison_table({"a": row})  # a summary before units: V

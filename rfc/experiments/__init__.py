@@ -273,11 +273,13 @@ def _fmt(v) -> str:
 
 
 def comparison_table(rows: dict) -> str:
-    """A Markdown table of the comparison's numbers, one column per variant."""
+    """A Markdown table of the comparison's numbers, one column per variant (image errors in the
+    summaries' image unit, ``summary["unit"]``: V for the PSD, px for a pixel camera)."""
+    unit = next((r.get("unit") for r in rows.values() if r.get("unit")), "V")
     fields = [("start outside view", "start_outside_view"), ("entered view (s)", "entered_view_s"),
-              ("w reached 1 (s)", "w_reached_1_s"), ("RMS error, first period (V)", "rms_error_first_period_V"),
-              ("RMS error, last period (V)", "rms_error_last_period_V"),
-              ("final \\|x - x_d\\| (V)", "final_error_V"),
+              ("w reached 1 (s)", "w_reached_1_s"), (f"RMS error, first period ({unit})", "rms_error_first_period_V"),
+              (f"RMS error, last period ({unit})", "rms_error_last_period_V"),
+              (f"final \\|x - x_d\\| ({unit})", "final_error_V"),
               ("energy residual", "energy_residual"),
               ("max V increase / V(0)", "max_lyapunov_increase_relative"),
               ("final depth estimate (m)", "final_depth_estimate_m"), ("true depth (m)", "final_true_depth_m"),
