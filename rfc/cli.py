@@ -11,7 +11,8 @@
 Exit codes:
 
 * 0: the run tracked (outcome ``tracked``: RMS image error ≤ 0.01 V over the last
-  period of the trajectory) and its folder is written;
+  period of the trajectory, 0.2 % of the half-width for a pixel camera: 0.64 px at 640 px)
+  and its folder is written;
 * 1: the run did not succeed (outcome ``diverged`` or ``stopped``); its folder is
   still written, complete, with the log up to the stop, and the summary says why;
 * 3: the run ran to its end without tracking (outcome ``never_entered``, ``too_short``
@@ -116,9 +117,10 @@ def summary_text(summary: dict) -> str:
                      + (f"; the full trajectory (w = 1) from t = {_num(w1, '.2f', 's')}" if w1 is not None else
                         "; the weight w never reached 1 (the trajectory never got its full radius)")
                      + ("; it left the view again later" if summary.get("left_view_after_entry") else ""))
+    unit = summary.get("unit") or "V"  # the nominal camera's image unit (rfc.results.summarize)
     lines.append("image error: RMS over the first full period " + _num(summary.get("rms_error_first_period_V"),
-                 ".3g", "V") + ", over the last period " + _num(summary.get("rms_error_last_period_V"), ".3g", "V")
-                 + ", final |x - x_d| " + _num(summary.get("final_error_V"), ".3g", "V"))
+                 ".3g", unit) + ", over the last period " + _num(summary.get("rms_error_last_period_V"), ".3g", unit)
+                 + ", final |x - x_d| " + _num(summary.get("final_error_V"), ".3g", unit))
     inc = summary.get("max_lyapunov_increase")
     rel = summary.get("max_lyapunov_increase_relative")
     lines.append(f"Lyapunov function V (eq. 34, with the truth): V(0) = {_num(summary.get('lyapunov_initial'))}, "
