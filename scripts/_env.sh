@@ -15,3 +15,4 @@ if [[ ! -f "$stamp" || pyproject.toml -nt "$stamp" ]]; then
     "$PY" -m pip install -q -e ".[test,mujoco]"  # the mujoco extra: CI runs tests/test_plants.py
     touch "$stamp"
 fi
+"$PY" -m rfc.native.build || true  # rfc.native over Pinocchio's C++, cached per source and pin version; if it cannot build, one warning and the Python path

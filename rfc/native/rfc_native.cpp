@@ -1,0 +1,218 @@
+// rfc_native: a small C ABI over Pinocchio's C++ algorithms, built against the `pin`
+// wheel's own headers and libpinocchio_default (rfc/native/build.py compiles it).
+//
+// Every function is `extern "C"`, takes a model handle as an intptr_t (so numba can pass
+// it as a plain integer) and double* buffers, writes its results row-major (numpy's C
+// order) and returns 0, or a negative code: no C++ exception crosses the boundary
+// (rfc_last_error gives the message of the last one). The caller (rfc/native/__init__.py)
+// checks the buffers' sizes; the C side trusts them.
+#include <chrono>
+#include <cstdint>
+#include <cstring>
+#include <exception>
+#include <string>
+
+#include <pinocchio/multibody.hpp>
+#include <pinocchio/algorithm/aba.hpp>
+#include <pinocchio/algorithm/frames.hpp>
+#include <pinocchio/algorithm/jacobian.hpp>
+#include <pinocchio/algorithm/kinematics.hpp>
+#include <pinocchio/algorithm/regressor.hpp>
+#include <pinocchio/serialization.hpp>
+
+namespace {
+
+using pinocchio::Data;
+using pinocchio::Model;
+using Vec = Eigen::VectorXd;
+using CVecMap = Eigen::Map<const Vec>;
+using RowMat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+using RowMatMap = Eigen::Map<RowMat>;
+constexpr auto LWA = pinocchio::LOCAL_WORLD_ALIGNED;
+
+struct Handle {
+  Model model;
+  Data data;
+  Eigen::Matrix<double, 6, Eigen::Dynamic> J;  // computeFrameJacobian's output (column-major)
+  explicit Handle(const Model &m) : model(m), data(m), J(6, m.nv) { J.setZero(); }
+};
+
+thread_local std::string last_error;
+
+inline Handle *H(intptr_t h) { return reinterpret_cast<Handle *>(h); }
+
+inline bool frame_ok(const Handle *p, int64_t fid) {
+  return fid >= 0 && fid < static_cast<int64_t>(p->model.nframes);
+}
+
+#define RFC_TRY try {
+#define RFC_CATCH                                   \
+  }                                                 \
+  catch (const std::exception &e) {                 \
+    last_error = e.what();                          \
+    return -1;                                      \
+  }                                                 \
+  catch (...) {                                     \
+    last_error = "unknown C++ exception";           \
+    return -1;                                      \
+  }
+
+// The plant's tip state: forwardKinematics(q, v), updateFramePlacement(fid),
+// getFrameVelocity(fid, LOCAL_WORLD_ALIGNED).linear (what PinocchioPlant.tip_state does).
+inline void tip_state_impl(Handle *p, const double *q, const double *v, int64_t fid, double *pos,
+                           double *vel) {
+  pinocchio::forwardKinematics(p->model, p->data, CVecMap(q, p->model.nq), CVecMap(v, p->model.nv));
+  const auto &oMf = pinocchio::updateFramePlacement(p->model, p->data, fid);
+  const pinocchio::Motion mv = pinocchio::getFrameVelocity(p->model, p->data, fid, LWA);
+  Eigen::Map<Eigen::Vector3d> pos_out(pos), vel_out(vel);
+  pos_out = oMf.translation();
+  vel_out = mv.linear();
+}
+
+}  // namespace
+
+extern "C" {
+
+// The version of this ABI (rfc/native/__init__.py refuses a library of another one).
+int rfc_abi_version() { return 1; }
+
+const char *rfc_last_error() { return last_error.c_str(); }
+
+// A model handle from Pinocchio's text serialization (pinocchio.Model.saveToString()); 0 on
+// failure (see rfc_last_error).
+intptr_t rfc_model_from_string(const char *text, int64_t len) {
+  try {
+    Model m;
+    m.loadFromString(std::string(text, static_cast<size_t>(len)));
+    return reinterpret_cast<intptr_t>(new Handle(m));
+  } catch (const std::exception &e) {
+    last_error = e.what();
+  } catch (...) {
+    last_error = "unknown C++ exception";
+  }
+  return 0;
+}
+
+void rfc_model_free(intptr_t h) { delete H(h); }
+
+// nq, nv, njoints, nframes into out[0..3].
+int rfc_model_sizes(intptr_t h, int64_t *out) {
+  const Model &m = H(h)->model;
+  out[0] = m.nq;
+  out[1] = m.nv;
+  out[2] = m.njoints;
+  out[3] = m.nframes;
+  return 0;
+}
+
+// The handle's model serialized again (the check that both sides hold the same model):
+// writes at most cap bytes into buf, returns the full length (call again with a larger buf
+// when it is > cap), or -1.
+int64_t rfc_model_to_string(intptr_t h, char *buf, int64_t cap) {
+  RFC_TRY
+  const std::string s = H(h)->model.saveToString();
+  const int64_t n = static_cast<int64_t>(s.size());
+  std::memcpy(buf, s.data(), static_cast<size_t>(n < cap ? n : cap));
+  return n;
+  RFC_CATCH
+}
+
+// Frame fid's name into buf (at most cap bytes, NUL-terminated); its parent joint, or -2 for
+// a bad fid.
+int rfc_frame_name(intptr_t h, int64_t fid, char *buf, int64_t cap) {
+  const Handle *p = H(h);
+  if (!frame_ok(p, fid) || cap < 1) return -2;
+  const std::string &s = p->model.frames[static_cast<size_t>(fid)].name;
+  const size_t n = s.size() < static_cast<size_t>(cap - 1) ? s.size() : static_cast<size_t>(cap - 1);
+  std::memcpy(buf, s.data(), n);
+  buf[n] = '\0';
+  return static_cast<int>(p->model.frames[static_cast<size_t>(fid)].parentJoint);
+}
+
+// Tip position pos[3] (m) and linear velocity vel[3] (m/s), world frame, of frame fid at (q, v).
+int rfc_tip_state(intptr_t h, const double *q, const double *v, int64_t fid, double *pos, double *vel) {
+  Handle *p = H(h);
+  if (!frame_ok(p, fid)) return -2;
+  RFC_TRY
+  tip_state_impl(p, q, v, fid, pos, vel);
+  return 0;
+  RFC_CATCH
+}
+
+// ddq[nv] = aba(q, v, tau).
+int rfc_aba(intptr_t h, const double *q, const double *v, const double *tau, double *ddq) {
+  Handle *p = H(h);
+  RFC_TRY
+  const int nq = p->model.nq, nv = p->model.nv;
+  Eigen::Map<Vec> out(ddq, nv);
+  out = pinocchio::aba(p->model, p->data, CVecMap(q, nq), CVecMap(v, nv), CVecMap(tau, nv));
+  return 0;
+  RFC_CATCH
+}
+
+// J[6 x nv] (row-major) = computeFrameJacobian(q, fid, LOCAL_WORLD_ALIGNED); and, when oMf is not
+// NULL, the frame's pose as a 4x4 homogeneous matrix (row-major) that the same call updated.
+int rfc_frame_jacobian(intptr_t h, const double *q, int64_t fid, double *J, double *oMf) {
+  Handle *p = H(h);
+  if (!frame_ok(p, fid)) return -2;
+  RFC_TRY
+  const int nv = p->model.nv;
+  pinocchio::computeFrameJacobian(p->model, p->data, CVecMap(q, p->model.nq), fid, LWA, p->J);
+  RowMatMap J_out(J, 6, nv);
+  J_out = p->J;
+  if (oMf) {
+    Eigen::Map<Eigen::Matrix<double, 4, 4, Eigen::RowMajor>> H_out(oMf);
+    H_out = p->data.oMf[static_cast<size_t>(fid)].toHomogeneousMatrix();
+  }
+  return 0;
+  RFC_CATCH
+}
+
+// Y[nv x 10 (njoints - 1)] (row-major) = computeJointTorqueRegressor(q, v, a).
+int rfc_regressor(intptr_t h, const double *q, const double *v, const double *a, double *Y) {
+  Handle *p = H(h);
+  RFC_TRY
+  const int nq = p->model.nq, nv = p->model.nv;
+  const auto &R = pinocchio::computeJointTorqueRegressor(p->model, p->data, CVecMap(q, nq), CVecMap(v, nv),
+                                                          CVecMap(a, nv));
+  RowMatMap Y_out(Y, R.rows(), R.cols());
+  Y_out = R;
+  return 0;
+  RFC_CATCH
+}
+
+// The floor of one step timed inside C++ (scripts/bench.py's time_floor_block): reps timed
+// repetitions (steady_clock, ns into out_ns[reps]) of the seven Pinocchio calls of one step,
+// on the handles' own Data: on the plant forwardKinematics(q, v), updateFramePlacement(tip),
+// getFrameVelocity(tip, LWA), aba(q, v, tau); on the known model computeFrameJacobian(q,
+// flange, LWA) and computeJointTorqueRegressor(q, v, a) twice. Results are not copied out
+// (only the calls are timed), but a checksum of them goes to *sink so none is optimised away.
+int rfc_floor_block(intptr_t hp, intptr_t hk, int64_t tip, int64_t flange, const double *q, const double *v,
+                    const double *tau, const double *a, int64_t reps, double *out_ns, double *sink) {
+  Handle *P = H(hp), *K = H(hk);
+  if (!frame_ok(P, tip) || !frame_ok(K, flange)) return -2;
+  if (P->model.nv != K->model.nv || P->model.nq != K->model.nq) return -3;
+  RFC_TRY
+  const int nq = P->model.nq, nv = P->model.nv;
+  const CVecMap qm(q, nq), vm(v, nv), taum(tau, nv), am(a, nv);
+  double acc = 0.0;
+  using clock = std::chrono::steady_clock;
+  for (int64_t k = 0; k < reps; ++k) {
+    const auto t0 = clock::now();
+    pinocchio::forwardKinematics(P->model, P->data, qm, vm);
+    pinocchio::updateFramePlacement(P->model, P->data, tip);
+    const pinocchio::Motion mv = pinocchio::getFrameVelocity(P->model, P->data, tip, LWA);
+    pinocchio::aba(P->model, P->data, qm, vm, taum);
+    pinocchio::computeFrameJacobian(K->model, K->data, qm, flange, LWA, K->J);
+    pinocchio::computeJointTorqueRegressor(K->model, K->data, qm, vm, am);
+    pinocchio::computeJointTorqueRegressor(K->model, K->data, qm, vm, am);
+    const auto t1 = clock::now();
+    out_ns[k] = static_cast<double>(std::chrono::duration_cast<std::chrono::nanoseconds>(t1 - t0).count());
+    acc += mv.linear()[0] + P->data.ddq[0] + K->J(0, 0) + K->data.jointTorqueRegressor(0, 0);
+  }
+  *sink = acc;
+  return 0;
+  RFC_CATCH
+}
+
+}  // extern "C"
