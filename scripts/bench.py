@@ -10,6 +10,12 @@ Prints one JSON line:
   ratio_scara         us_per_step_scara / floor_us_scara (target <= 4)
   us_per_step_arm6, floor_us_arm6, ratio_arm6: the same for the UR5 example
                       (rfc/experiments/ur5.toml)
+  floor_cpp_us_scara, floor_cpp_us_arm6  the same seven calls made from C++ (rfc.native's
+                      floor_block, steady_clock inside C++, on the wheel's libpinocchio_default),
+                      timed in the same blocks, right after each Python floor block (None when
+                      rfc.native is unavailable)
+  ratio_cpp_scara, ratio_cpp_arm6  us_per_step_* / floor_cpp_us_* (today's Python-driven step
+                      over the C++ floor; issue 19's target for the compiled step is <= 3)
 plus the out-of-view and in-view medians of each, and floor_us_*_standalone: the floor
 timed once after the loop (20 000 calls at q0; how the floor was timed before 2026-12-16).
 Logging is not part of a step. And the whole-run and sweep figures (docs/performance.md):
@@ -89,6 +95,25 @@ def time_floor_block(objs: tuple, q, v, tau, reps: int, out: np.ndarray) -> None
         out[k] = clock() - t0
 
 
+def _cpp_floor_calls(setup, objs: tuple) -> tuple | None:
+    """The C++ floor's handles (rfc.native: copies of the plant's and the known model), frame
+    ids and the regressor's acceleration ``a`` of ``objs``; None when rfc.native is unavailable."""
+    from rfc import native
+
+    if not native.available():
+        return None
+    return (native.NativeModel(setup.plant.model), native.NativeModel(setup.known.model),
+            setup.plant.flange_id, setup.known.flange_id, objs[-1])
+
+
+def time_cpp_floor_block(cpp: tuple, q, v, tau, reps: int, out: np.ndarray) -> None:
+    """:func:`time_floor_block`'s seven calls made from C++, timed there (ns into ``out``)."""
+    from rfc import native
+
+    pm, km, tip, fl, a = cpp
+    native.floor_block(pm, km, tip, fl, q, v, tau, a, reps, out)
+
+
 def time_loop(cfg_path: Path, seconds: float, block: int = 500) -> dict:
     """Median wall time of a step over the first ``seconds`` of the run, and its floor.
 
@@ -102,9 +127,11 @@ def time_loop(cfg_path: Path, seconds: float, block: int = 500) -> dict:
         loop.step()
     loop.reset()
     calls = _floor_calls(setup)
+    cpp = _cpp_floor_calls(setup, calls)
     steps = int(round(seconds / loop.dt))
     times = np.empty(steps)
     floor = np.empty(steps)
+    floor_cpp = np.empty(steps)
     seen = np.zeros(steps, dtype=bool)
     clock = time.perf_counter_ns
     control, advance, rec, iseen = loop.control_fast, loop.advance, loop.record, loop.layout["seen"][0]
@@ -115,11 +142,14 @@ def time_loop(cfg_path: Path, seconds: float, block: int = 500) -> dict:
             advance(control()[2])
             times[k] = clock() - t0
             seen[k] = rec[iseen] > 0
-        time_floor_block(calls, loop.q.copy(), loop.v.copy(), loop._tau.copy(),
-                         e - b, floor[b:e])
+        state = (loop.q.copy(), loop.v.copy(), loop._tau.copy())
+        time_floor_block(calls, *state, e - b, floor[b:e])
+        if cpp is not None:  # the same calls from C++, at the same state, in the same seconds
+            time_cpp_floor_block(cpp, *state, e - b, floor_cpp[b:e])
     us = times / 1e3
     return {"median": float(np.median(us)),
             "floor": float(np.median(floor) / 1e3),
+            "floor_cpp": float(np.median(floor_cpp) / 1e3) if cpp is not None else None,
             "floor_standalone": time_floor(setup),
             "out_of_view": float(np.median(us[~seen])) if (~seen).any() else None,
             "in_view": float(np.median(us[seen])) if seen.any() else None,
@@ -323,6 +353,10 @@ def monitor_before_after(repeats: int = 3) -> dict:
     return {f"{k}_{n}": round(float(np.median(v)), 3) for n, d in out.items() for k, v in d.items()}
 
 
+def _r(x: float | None, n: int) -> float | None:
+    return None if x is None else round(x, n)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=None, help="simulated seconds timed per robot (30; 10 --quick)")
@@ -355,6 +389,10 @@ def main() -> None:
         "floor_us_arm6": round(arm6["floor"], 2),
         "ratio_scara": round(scara["median"] / scara["floor"], 2),
         "ratio_arm6": round(arm6["median"] / arm6["floor"], 2),
+        "floor_cpp_us_scara": _r(scara["floor_cpp"], 3),
+        "floor_cpp_us_arm6": _r(arm6["floor_cpp"], 3),
+        "ratio_cpp_scara": _r(scara["median"] / scara["floor_cpp"] if scara["floor_cpp"] else None, 2),
+        "ratio_cpp_arm6": _r(arm6["median"] / arm6["floor_cpp"] if arm6["floor_cpp"] else None, 2),
         "us_per_step_scara_out_of_view": round(scara["out_of_view"], 2) if scara["out_of_view"] else None,
         "us_per_step_scara_in_view": round(scara["in_view"], 2) if scara["in_view"] else None,
         "us_per_step_arm6_in_view": round(arm6["in_view"], 2) if arm6["in_view"] else None,

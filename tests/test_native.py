@@ -20,7 +20,7 @@ import pytest
 
 from rfc import config, native
 from rfc.experiments import PAPER_TOML
-from rfc.native import build as nbuild
+from rfc.native import _build as nbuild
 from rfc.setup import build
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED

@@ -22,7 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .build import NativeUnavailable, build, cached_library, warn_once
+from ._build import NativeUnavailable, cached_library, warn_once
+from ._build import build as build_library
 
 __all__ = ["NativeUnavailable", "NativeModel", "available", "load", "functions", "njit_tip_and_aba",
            "library_path"]
@@ -75,7 +76,7 @@ def load(build_if_missing: bool = True) -> C.CDLL | None:
         return _lib
     path = cached_library()
     if path is None and build_if_missing:
-        path = build()  # warns once itself on failure
+        path = build_library()  # warns once itself on failure
     elif path is None:
         warn_once("not built: run `python -m rfc.native.build`")
     if path is not None:
