@@ -148,3 +148,22 @@ def test_failing_compile_warns_and_returns_none(monkeypatch, tmp_path):
         assert nbuild.build(compiler=str(fake)) is None
     assert not any(p.suffix == ".so" for p in (tmp_path / "cache").rglob("*"))  # no half-written library left
     assert os.path.isdir(tmp_path / "cache")
+
+
+def test_the_algorithms_are_the_wheels_own_instantiations():
+    """ABA, the frame Jacobian and the regressor are called with the argument types of
+    libpinocchio_default's explicit instantiations, so the library links to the wheel's code
+    (undefined 'U' symbols) instead of compiling its own copy ('W'): docs/quirks.md."""
+    import shutil
+    import subprocess
+
+    _lib_or_skip()
+    if shutil.which("nm") is None:
+        pytest.skip("nm (binutils) is not installed")
+    out = subprocess.run(["nm", "-DC", str(native.library_path())], capture_output=True, text=True,
+                         check=True).stdout
+    for name in ("pinocchio::aba<", "pinocchio::computeFrameJacobian<", "pinocchio::computeJointTorqueRegressor<",
+                 "pinocchio::impl::forwardKinematics<"):
+        kinds = {(line.split()[0] if len(line.split()[0]) == 1 else line.split()[1])
+                 for line in out.splitlines() if name in line}
+        assert kinds == {"U"}, (name, kinds)

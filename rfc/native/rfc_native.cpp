@@ -30,11 +30,24 @@ using RowMat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowM
 using RowMatMap = Eigen::Map<RowMat>;
 constexpr auto LWA = pinocchio::LOCAL_WORLD_ALIGNED;
 
+// The argument types matter: libpinocchio_default instantiates each algorithm for one set of
+// argument types only (the `extern template` declarations of src/algorithm/*.hxx under
+// PINOCCHIO_ENABLE_TEMPLATE_INSTANTIATION): aba for Eigen::Ref<const VectorXd>, computeFrameJacobian
+// for (VectorXd, Matrix6x), computeJointTorqueRegressor for VectorXd. Called with an Eigen::Map,
+// the header instantiates a private copy of the whole algorithm in this library instead (slower
+// to compile, and not the wheel's code): hence the owning VectorXd buffers below, into which the
+// inputs are copied (a few doubles), and Ref views for aba (docs/quirks.md).
+using CRef = Eigen::Ref<const Vec>;
+using Matrix6x = pinocchio::Data::Matrix6x;
+
 struct Handle {
   Model model;
   Data data;
-  Eigen::Matrix<double, 6, Eigen::Dynamic> J;  // computeFrameJacobian's output (column-major)
-  explicit Handle(const Model &m) : model(m), data(m), J(6, m.nv) { J.setZero(); }
+  Matrix6x J;          // computeFrameJacobian's output (column-major)
+  Vec q, v, a;         // the inputs, copied (the argument type of the wheel's instantiations)
+  explicit Handle(const Model &m) : model(m), data(m), J(6, m.nv), q(m.nq), v(m.nv), a(m.nv) {
+    J.setZero();
+  }
 };
 
 thread_local std::string last_error;
@@ -61,7 +74,7 @@ inline bool frame_ok(const Handle *p, int64_t fid) {
 // getFrameVelocity(fid, LOCAL_WORLD_ALIGNED).linear (what PinocchioPlant.tip_state does).
 inline void tip_state_impl(Handle *p, const double *q, const double *v, int64_t fid, double *pos,
                            double *vel) {
-  pinocchio::forwardKinematics(p->model, p->data, CVecMap(q, p->model.nq), CVecMap(v, p->model.nv));
+  pinocchio::forwardKinematics(p->model, p->data, CRef(CVecMap(q, p->model.nq)), CRef(CVecMap(v, p->model.nv)));
   const auto &oMf = pinocchio::updateFramePlacement(p->model, p->data, fid);
   const pinocchio::Motion mv = pinocchio::getFrameVelocity(p->model, p->data, fid, LWA);
   Eigen::Map<Eigen::Vector3d> pos_out(pos), vel_out(vel);
@@ -145,7 +158,8 @@ int rfc_aba(intptr_t h, const double *q, const double *v, const double *tau, dou
   RFC_TRY
   const int nq = p->model.nq, nv = p->model.nv;
   Eigen::Map<Vec> out(ddq, nv);
-  out = pinocchio::aba(p->model, p->data, CVecMap(q, nq), CVecMap(v, nv), CVecMap(tau, nv));
+  const CRef rq(CVecMap(q, nq)), rv(CVecMap(v, nv)), rt(CVecMap(tau, nv));
+  out = pinocchio::aba(p->model, p->data, rq, rv, rt, pinocchio::Convention::LOCAL);
   return 0;
   RFC_CATCH
 }
@@ -157,7 +171,8 @@ int rfc_frame_jacobian(intptr_t h, const double *q, int64_t fid, double *J, doub
   if (!frame_ok(p, fid)) return -2;
   RFC_TRY
   const int nv = p->model.nv;
-  pinocchio::computeFrameJacobian(p->model, p->data, CVecMap(q, p->model.nq), fid, LWA, p->J);
+  p->q = CVecMap(q, p->model.nq);
+  pinocchio::computeFrameJacobian(p->model, p->data, p->q, fid, LWA, p->J);
   RowMatMap J_out(J, 6, nv);
   J_out = p->J;
   if (oMf) {
@@ -173,8 +188,10 @@ int rfc_regressor(intptr_t h, const double *q, const double *v, const double *a,
   Handle *p = H(h);
   RFC_TRY
   const int nq = p->model.nq, nv = p->model.nv;
-  const auto &R = pinocchio::computeJointTorqueRegressor(p->model, p->data, CVecMap(q, nq), CVecMap(v, nv),
-                                                          CVecMap(a, nv));
+  p->q = CVecMap(q, nq);
+  p->v = CVecMap(v, nv);
+  p->a = CVecMap(a, nv);
+  const auto &R = pinocchio::computeJointTorqueRegressor(p->model, p->data, p->q, p->v, p->a);
   RowMatMap Y_out(Y, R.rows(), R.cols());
   Y_out = R;
   return 0;
@@ -194,18 +211,21 @@ int rfc_floor_block(intptr_t hp, intptr_t hk, int64_t tip, int64_t flange, const
   if (P->model.nv != K->model.nv || P->model.nq != K->model.nq) return -3;
   RFC_TRY
   const int nq = P->model.nq, nv = P->model.nv;
-  const CVecMap qm(q, nq), vm(v, nv), taum(tau, nv), am(a, nv);
+  const CRef qm(CVecMap(q, nq)), vm(CVecMap(v, nv)), taum(CVecMap(tau, nv)), am(CVecMap(a, nv));
   double acc = 0.0;
   using clock = std::chrono::steady_clock;
   for (int64_t k = 0; k < reps; ++k) {
-    const auto t0 = clock::now();
+    const auto t0 = clock::now();  // the calls as rfc_tip_state, rfc_aba, rfc_frame_jacobian, rfc_regressor make them
     pinocchio::forwardKinematics(P->model, P->data, qm, vm);
     pinocchio::updateFramePlacement(P->model, P->data, tip);
     const pinocchio::Motion mv = pinocchio::getFrameVelocity(P->model, P->data, tip, LWA);
-    pinocchio::aba(P->model, P->data, qm, vm, taum);
-    pinocchio::computeFrameJacobian(K->model, K->data, qm, flange, LWA, K->J);
-    pinocchio::computeJointTorqueRegressor(K->model, K->data, qm, vm, am);
-    pinocchio::computeJointTorqueRegressor(K->model, K->data, qm, vm, am);
+    pinocchio::aba(P->model, P->data, qm, vm, taum, pinocchio::Convention::LOCAL);
+    K->q = qm;
+    pinocchio::computeFrameJacobian(K->model, K->data, K->q, flange, LWA, K->J);
+    K->v = vm;
+    K->a = am;
+    pinocchio::computeJointTorqueRegressor(K->model, K->data, K->q, K->v, K->a);
+    pinocchio::computeJointTorqueRegressor(K->model, K->data, K->q, K->v, K->a);
     const auto t1 = clock::now();
     out_ns[k] = static_cast<double>(std::chrono::duration_cast<std::chrono::nanoseconds>(t1 - t0).count());
     acc += mv.linear()[0] + P->data.ddq[0] + K->J(0, 0) + K->data.jointTorqueRegressor(0, 0);
