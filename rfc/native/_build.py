@@ -7,8 +7,8 @@ its cmake config, cmeel.prefix/lib/cmake/pinocchio/pinocchioTargets.cmake:
 ``BOOST_MPL_LIMIT_LIST_SIZE=30`` ... and ``PINOCCHIO_ENABLE_TEMPLATE_INSTANTIATION``, so the
 algorithms link to the wheel's own instantiations), Eigen's headers from ``cmeel-eigen``, an
 rpath to the wheel's lib folder. No ``-march=native``: the wheel was built for generic
-x86-64 and Eigen's alignment (EIGEN_MAX_STATIC_ALIGN_BYTES) must be the same on both sides
-of the ABI (docs/quirks.md).
+x86-64, and AVX could change Eigen's alignment (EIGEN_MAX_STATIC_ALIGN_BYTES) on one side of
+the ABI only (a precaution).
 
 The library goes into a per-venv cache folder, ``<sys.prefix>/share/rfc-native/<key>/``
 (or ``~/.cache/rfc-native`` when the venv is read-only), never the git tree; ``<key>`` hashes
