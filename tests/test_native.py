@@ -167,3 +167,20 @@ def test_the_algorithms_are_the_wheels_own_instantiations():
         kinds = {(line.split()[0] if len(line.split()[0]) == 1 else line.split()[1])
                  for line in out.splitlines() if name in line}
         assert kinds == {"U"}, (name, kinds)
+
+
+def test_the_build_command_exits_0_with_one_warning_when_it_cannot_build(tmp_path):
+    """scripts/_env.sh runs `python -m rfc.native.build`: without a compiler it must not fail
+    the install, and it says once why rfc keeps its Python path."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": str(root), "CXX": "/nonexistent/c++"}
+    r = subprocess.run([sys.executable, "-m", "rfc.native.build"], capture_output=True, text=True, env=env,
+                       cwd=tmp_path, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert r.stderr.count("NativeUnavailable") == 1, r.stderr
+    assert "no working C++ compiler '/nonexistent/c++'" in r.stderr
+    assert "rfc uses its Python path" in r.stdout + r.stderr
