@@ -656,6 +656,13 @@ class RobotModel:
         return self._data
 
     @property
+    def flange_placement(self) -> pin.SE3:
+        """The flange's placement in :attr:`data` (``data.oMf[flange_id]``): a live reference that
+        every kinematics call on :attr:`data` updates (read ``.homogeneous`` for a fresh 4×4 copy).
+        For callers that run the flange Jacobian themselves (the controller's step driver)."""
+        return self._oMf_flange
+
+    @property
     def joint_names(self) -> list[str]:
         """Names of the (unlocked) joints, in the order of q."""
         return list(self.model.names)[1:]
