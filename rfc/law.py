@@ -22,7 +22,7 @@ import numpy as np
 from numba import njit
 
 from .adaptation import _jacobian_basis, _project_depth, _project_jacobian
-from .layout import Layout, fixed_accessors, index_accessor, slot_accessor, slot_offset_accessor
+from .layout import Layout, fixed_accessors, follow_sources, index_accessor, slot_accessor, slot_offset_accessor
 from .regions import cartesian_potential, external_potential, smoothstep5, task_potential, task_ratio, weight
 from .regressors import depth_features, gram2, jacobian_estimate, kinematic_regressor, tip_velocity_basis
 
@@ -860,3 +860,11 @@ def control_step_post(P, I, S, Y1, Y2, seen):
     S[cf] = cap if c > cap else (0.0 if c < 0.0 else c)
     return STATUS_OK
 
+
+
+# numba keys each cached kernel on its own file: these kernels also inline the kernels of these
+# files (and this file's tables through rfc.layout), so their cache follows them (docs/quirks.md)
+from . import adaptation as _adaptation, layout as _layout, regions as _regions, regressors as _regressors  # noqa: E402
+
+CACHE_FLUSHED = follow_sources((control_core, trajectory_input, fade_pair, observe, control_step_pre,
+                                integrate_estimates, control_step_post), _adaptation, _layout, _regions, _regressors)

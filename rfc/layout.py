@@ -273,3 +273,39 @@ def index_accessor(layout: Layout, base: int, prefix: str):
         return impl
 
     return ivec
+
+
+def follow_sources(kernels, *modules) -> list[str]:
+    """Make numba's on-disk cache of ``kernels`` follow the source files of ``modules`` too.
+
+    numba keys a cached kernel on its own file only: a kernel that calls (and so inlines) the kernels
+    or layout tables of another file keeps their old code, silently, after that file changed
+    (docs/quirks.md). This hashes the modules' files and, when the hash differs from the one stored
+    beside the kernel's cache, flushes that kernel's cache index, so that it compiles afresh. Call it
+    at import, after the kernels are defined. Returns the names of the kernels it flushed."""
+    import hashlib
+    from pathlib import Path
+
+    h = hashlib.sha256()
+    for m in modules:
+        h.update(Path(m.__file__).read_bytes())
+    digest = h.hexdigest()
+    flushed = []
+    for k in kernels:
+        cache = getattr(k, "_cache", None)
+        path = getattr(cache, "cache_path", None)
+        if not path:
+            continue
+        stamp = Path(path) / f"{k.py_func.__module__}.{k.py_func.__qualname__}.deps"
+        try:
+            old = stamp.read_text()
+        except OSError:
+            old = None
+        if old != digest:
+            cache.flush()
+            flushed.append(k.py_func.__qualname__)
+            try:
+                stamp.write_text(digest)
+            except OSError:
+                pass
+    return flushed

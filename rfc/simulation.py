@@ -22,8 +22,9 @@ import numpy as np
 import pinocchio as pin
 from numba import njit
 
-from .camera import SAMPLE_NEW, SAMPLE_NO_V, ST_TAKEN, ST_WHY, sample_step
-from .controller import D_BMARGIN, D_COND, D_MODE, D_W, D_XD, D_ZHAT, control_step_pre
+from .law import DIAG, STATE, control_step_pre
+from .layout import Layout
+from .sensor import SAMPLE_NEW, SAMPLE_NO_V, sample_step, sget
 from .errors import DivergenceError, RfcError, TorqueLimitError
 from .plants import PinocchioPlant, _euler, bind_plant, check_plant  # noqa: F401 - _euler: scripts/bench.py
 
@@ -32,6 +33,35 @@ _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 #: The Pinocchio plant under its old name (it moved to :mod:`rfc.plants`).
 Plant = PinocchioPlant
+
+#: the loop's own record (:attr:`ClosedLoop.record`), one row a logged step; ``logged``: the log's name
+#: (``meas`` is cut into x_meas, xd_meas; ``meas_t`` becomes meas_age)
+LOOP = Layout("loop record", [
+    ("t", 1, "t", "s", "time (s)"),
+    ("q", "nq", "q", "rad", "joint positions (rad)"),
+    ("qd", "n", "qd", "rad/s", "joint velocities (rad/s)"),
+    ("tau", "n", "tau", "N m", "applied joint torques (N m)"),
+    ("r_t", 3, "r_t", "m", "true tool-tip position (m)"),
+    ("seen", 1, "seen", "-", "1 when the controller had a measurement of the tip"),
+    ("meas", 4, "x_meas", "image", "the held measurement [x, ẋ] (stale when not seen)"),
+    ("sensor_why", 1, "sensor_why", "-", "why not (rfc.camera.WHY_NAMES): 0 measured, 1 out of view, 2 frame dropped, "
+                                         "3 occluded, 4 no frame arrived yet (latency)"),
+    ("meas_t", 1, "meas_age", "s", "the time the held measurement's image was taken (s)"),
+])
+#: the signals of the log that no single row of LOOP, STATE or DIAG holds as it is: name -> (size, meaning)
+DERIVED = {
+    "x": ("2", "true image position of the tip, also when not seen (image units)"),
+    "x_meas": ("2", "measured image position, NaN when not seen (image units)"),
+    "xd_meas": ("2", "measured image velocity, NaN when not seen (image units/s)"),
+    "meas_age": ("1", "age of the measurement the controller had: t minus the time its image was taken (s); "
+                      "NaN when none"),
+    "Z": ("1", "true depth of the tip (m)"),
+}
+#: the log's signals in their order (each described by its table row or DERIVED)
+LOG_ORDER = ("t", "q", "qd", "tau", "tau_cmd", "r", "r_t", "x", "x_meas", "xd_meas", "seen", "sensor_why", "meas_age",
+             "x_d", "w", "mode", "Z", "Z_hat", "cond_J", "det_B", "clock", "clock_rate", "fade", "dissipation",
+             "proj_k", "proj_z", "adapt_factor", "mod_d", "mod_k", "mod_z", "x_hat", "s_hat", "qr_d", "theta_d",
+             "theta_k", "theta_z", "box_centre", "confidence", "vision", "prediction_s")
 
 
 @njit(cache=True)
@@ -45,12 +75,20 @@ def _sense_and_pre(Cc, st, noise, t, p, v, m, zero4, p_buf, why_buf, P, I, S, qd
     for i in range(3):
         p_buf[i] = p[i]
     seen = sample_step(Cc, st, t, p, v, True, noise, m)
-    why_buf[0] = st[ST_WHY]
-    why_buf[1] = st[ST_TAKEN]
+    why_buf[0] = sget(st, "why")
+    why_buf[1] = sget(st, "taken")
     if seen >= SAMPLE_NO_V:
         return seen
     status = control_step_pre(P, I, S, t, qd, J6, H, m if seen else zero4, seen, True)
     return seen + 8 * status
+
+
+# _sense_and_pre inlines the sensor's and the law's kernels and tables: its cache follows their files
+from . import adaptation as _adaptation, law as _law, layout as _layout, regions as _regions  # noqa: E402
+from . import regressors as _regressors, sensor as _sensor  # noqa: E402
+from .layout import follow_sources  # noqa: E402
+
+CACHE_FLUSHED = follow_sources((_sense_and_pre,), _law, _sensor, _layout, _adaptation, _regions, _regressors)
 
 
 class ClosedLoop:
@@ -79,12 +117,8 @@ class ClosedLoop:
         self.plant = plant
         self.saturate = bool(setup.cfg["sim"]["saturate"])
         self.effort = setup.plant.effort_limit.copy()
-        sizes = {"t": 1, "q": nq, "qd": n, "tau": n, "r_t": 3, "seen": 1, "meas": 4, "sensor_why": 1, "meas_t": 1}
-        self.layout, o = {}, 0
-        for key, m in sizes.items():
-            self.layout[key] = (o, m)
-            o += m
-        self.record = np.zeros(o)
+        self.layout = LOOP.slots({"nq": nq, "n": n})
+        self.record = np.zeros(LOOP.total({"nq": nq, "n": n}))
         view = {key: self.record[a:a + m] for key, (a, m) in self.layout.items()}
         self._q, self._v, self._tau, self._p, self._m = view["q"], view["qd"], view["tau"], view["r_t"], view["meas"]
         self._iseen = self.layout["seen"][0]
@@ -150,8 +184,8 @@ class ClosedLoop:
                 p, pv = tip_state()
                 p_buf[:] = p
                 seen = sample(t, p, pv, m)  # 2: a new frame, 1: the held one, 0: not seen
-                rec[iwhy] = st[ST_WHY]
-                rec[itaken] = st[ST_TAKEN]
+                rec[iwhy] = sget(st, "why")
+                rec[itaken] = sget(st, "taken")
                 if seen:
                     rec[iseen] = 1.0
                     tau_cmd = step(t, q, v, m, seen)
@@ -178,8 +212,8 @@ class ClosedLoop:
                 if code >= SAMPLE_NO_V and code < 8:  # the next noise/dropout block (rare): the camera, then the pre kernel
                     seen = sensor.after_sample(code, t, p_buf.copy(), pv, True, m)
                     status = control_step_pre(P, I, S, t, v, J6, oMf.homogeneous, m if seen else zero4, seen, True)
-                    rec[iwhy] = st[ST_WHY]
-                    rec[itaken] = st[ST_TAKEN]
+                    rec[iwhy] = sget(st, "why")
+                    rec[itaken] = sget(st, "taken")
                 else:
                     seen = code & 7
                     status = code >> 3
@@ -226,52 +260,23 @@ class ClosedLoop:
         return self.advance(self.control_fast()[2])
 
 
-def _signals(n: int, nd: int, nk: int, nz: int) -> dict[str, tuple]:
-    """The logged signals: name -> (shape after the step axis, description)."""
-    return {
-        "t": ((), "time (s)"),
-        "q": ((n,), "joint positions (rad)"),
-        "qd": ((n,), "joint velocities (rad/s)"),
-        "tau": ((n,), "applied joint torques (N m)"),
-        "tau_cmd": ((n,), "commanded joint torques before saturation (N m)"),
-        "r": ((3,), "flange position (m)"),
-        "r_t": ((3,), "true tool-tip position (m)"),
-        "x": ((2,), "true image position of the tip, also when not seen (image units)"),
-        "x_meas": ((2,), "measured image position, NaN when not seen (image units)"),
-        "xd_meas": ((2,), "measured image velocity, NaN when not seen (image units/s)"),
-        "seen": ((), "1 when the controller had a measurement of the tip"),
-        "sensor_why": ((), "why not (rfc.camera.WHY_NAMES): 0 measured, 1 out of view, 2 frame dropped, 3 occluded, "
-                           "4 no frame arrived yet (latency)"),
-        "meas_age": ((), "age of the measurement the controller had: t minus the time its image was taken (s); "
-                         "NaN when none"),
-        "x_d": ((2,), "desired image position x_c + w x_v (image units)"),
-        "w": ((), "weight w of (23)"),
-        "mode": ((), "bit 1: Cartesian term acts, bit 2: image term acts"),
-        "Z": ((), "true depth of the tip (m)"),
-        "Z_hat": ((), "estimated depth, NaN when not seen (m)"),
-        "cond_J": ((), "sigma_min^2/sigma_max^2 of J_hat, NaN when not seen"),
-        "det_B": ((), "det B = 1 - c^T S x_v of the paper's law (1 for the clock and when not seen)"),
-        "clock": ((), "the trajectory clock theta (s of clock time)"),
-        "clock_rate": ((), "d theta/dt used at the step"),
-        "fade": ((), "fade factor 1 - sigma(theta/T_c) of the Cartesian term (1 without a fade)"),
-        "dissipation": ((), "D of (37) with the fade term: the predicted -dV/dt (W-like units of V per s)"),
-        "proj_k": ((nk,), "the projection's correction of theta_k at the step (base coordinates)"),
-        "proj_z": ((nz,), "the projection's correction of theta_z at the step (base coordinates)"),
-        "adapt_factor": ((), "dead-zone factor zeta of the update laws at the step (1: full rate, 0: frozen)"),
-        "mod_d": ((nd,), "the dead zone's correction of theta_d at the step (base coordinates)"),
-        "mod_k": ((nk,), "the dead zone's correction of theta_k at the step (base coordinates)"),
-        "mod_z": ((nz,), "the dead zone's correction of theta_z at the step (base coordinates)"),
-        "x_hat": ((2,), "the image position the controller used (camera frame, predicted between frames), NaN when not seen"),
-        "s_hat": ((n,), "sliding vector s_hat = qd - qr_d (rad/s)"),
-        "qr_d": ((n,), "reference velocity (rad/s)"),
-        "theta_d": ((nd,), "dynamic parameter estimate (base coordinates)"),
-        "theta_k": ((nk,), "kinematic parameter estimate (base coordinates)"),
-        "theta_z": ((nz,), "depth parameter estimate (base coordinates)"),
-        "box_centre": ((3,), "centre r_c of the Cartesian box used at the step (m; moves only during the seek)"),
-        "confidence": ((), "vision confidence c after the step (s, spec 9.1): the fade and the ramp of x_d read it"),
-        "vision": ((), "weight v of the image terms at the step (spec 9.1): 1 seen steadily, < 1 fading after a loss"),
-        "prediction_s": ((), "time the controller has acted on its predicted x_hat without a measurement (s; spec 9.1)"),
-    }
+def _signals(n: int, nd: int, nk: int, nz: int, nq: int | None = None) -> dict[str, tuple]:
+    """The logged signals: name -> (shape after the step axis, description), from the tables: the loop's
+    :data:`LOOP`, the controller's :data:`rfc.law.STATE` (rows logged "pre"/"post") and its
+    :data:`rfc.law.DIAG` (rows logged), and :data:`DERIVED`; in :data:`LOG_ORDER`."""
+    dims = {"n": n, "nd": nd, "nk": nk, "nz": nz, "nq": n if nq is None else nq}
+    rows = {}
+    for table in (LOOP, STATE, DIAG):
+        for r in table.rows:
+            if r.logged and r.name not in ("meas", "meas_t", "diag"):
+                rows[r.name] = (table.size_of(r.name, dims), r.size, r.meaning)
+    for name, (size, meaning) in DERIVED.items():
+        rows[name] = (int(size), int(size), meaning)
+    out = {}
+    for name in LOG_ORDER:
+        size, declared, meaning = rows[name]
+        out[name] = (() if declared == 1 else (size,), meaning)  # a field declared of size 1 is a scalar
+    return out
 
 
 @dataclass
@@ -386,7 +391,7 @@ def _unpack_log(setup, ctrl, loop, rows_pre, rows_post, rows) -> dict[str, np.nd
 
     for key, (a, m) in loop.layout.items():
         if key != "meas":
-            log[key] = cut(rows, a, m, () if key in ("t", "seen", "sensor_why", "meas_t") else (m,))
+            log[key] = cut(rows, a, m, () if LOOP.row(key).size == 1 else (m,))
     a = loop.layout["meas"][0]
     unseen = log["seen"] == 0.0
     for key, b in (("x_meas", a), ("xd_meas", a + 2)):
@@ -397,13 +402,12 @@ def _unpack_log(setup, ctrl, loop, rows_pre, rows_post, rows) -> dict[str, np.nd
     for key, (which, a, m) in ctrl.record_layout().items():
         block = rows_pre if which == "pre" else rows_post
         if key == "diag":
-            for name, d, shape in (("x_d", D_XD, (2,)), ("w", D_W, ()), ("mode", D_MODE, ()),
-                                   ("Z_hat", D_ZHAT, ()), ("cond_J", D_COND, ()), ("det_B", D_BMARGIN, ())):
-                log[name] = cut(block, a + d, 2, shape)
+            for r in DIAG.rows:
+                if r.logged:
+                    d = DIAG.offset[r.name]
+                    log[r.name] = cut(block, a + d, r.size, () if r.size == 1 else (r.size,))
         else:
-            log[key] = cut(block, a, m, () if key in ("clock", "clock_rate", "fade", "dissipation", "adapt_factor",
-                                                      "confidence", "vision", "prediction_s") else (m,))
+            log[key] = cut(block, a, m, () if STATE.row(key).size == 1 else (m,))
     log["x_hat"][unseen & (log["prediction_s"] == 0.0)] = np.nan  # kept where the controller predicted it
     log["x"], log["Z"] = setup.camera.project_each(log["r_t"])
-    order = _signals(ctrl.n, len(ctrl.theta_d), len(ctrl.theta_k), len(ctrl.theta_z))
-    return {key: log[key] for key in order}
+    return {key: log[key] for key in LOG_ORDER}

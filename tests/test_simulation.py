@@ -6,7 +6,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-import rfc.camera as camera_module
+import rfc.sensor as camera_module  # the sensor moved out of rfc.camera (its blocks are drawn there)
 from rfc.errors import DivergenceError
 from rfc.experiments import paper_config, simulate, with_changes
 from rfc.monitor import geometric_preconditions, lyapunov
