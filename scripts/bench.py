@@ -242,7 +242,10 @@ def stages(cfg_path: Path, seconds: float) -> dict:
     c, sensor, plant = loop.controller, loop.sensor, loop.plant
     P, I, S, km, kd, fid, oMf = c.kernel_inputs()
     finish = c.finisher()
-    pm, pd, tid, tip = plant.model, plant.data, plant.tip_id, plant._tip
+    pm, pd, tid = plant.model, plant.data, plant.tip_id
+    tip = pd.oMf[tid]  # a live reference into the plant's data
+    Cc, st = sensor.kernel_arrays()
+    why_buf = np.zeros(2)
     q, v, m, zero4, p_buf = loop._q, loop._v, loop._m, loop._zero4, loop._p
     fk, ufp, gfv, cfj, aba = pin.forwardKinematics, pin.updateFramePlacement, pin.getFrameVelocity, \
         pin.computeFrameJacobian, pin.aba
@@ -261,12 +264,12 @@ def stages(cfg_path: Path, seconds: float) -> dict:
         J6 = cfj(km, kd, q, fid, LWA)
         H = oMf.homogeneous
         t2 = clock()
-        code = _sense_and_pre(sensor._C, sensor._st, sensor._noise, t, p, pv, m, zero4, p_buf, P, I, S, v, J6, H)
+        code = _sense_and_pre(Cc, st, sensor.noise_block, t, p, pv, m, zero4, p_buf, why_buf, P, I, S, v, J6, H)
         if 3 <= code < 8:
             raise SystemExit("--stages needs a run without camera noise")
         seen = code & 7
         if seen == 2:
-            sensor._buf = m
+            sensor.delivered(m)
         t3 = clock()
         tau = finish(t, q, v, seen, code >> 3)
         t4 = clock()
