@@ -6,7 +6,7 @@ is timed on the same seconds of a shared machine for both (issue #15 item 1: the
 docs/performance.md). The old version is a copy of an earlier rfc package renamed rfc_before
 (it imports itself relatively); its URDFs beside it:
 
-    mkdir -p /tmp/ab && git archive 325bdcb | tar -x -C /tmp/before
+    mkdir -p /tmp/ab /tmp/before && git archive 325bdcb | tar -x -C /tmp/before
     cp -r /tmp/before/rfc /tmp/ab/rfc_before && cp -r /tmp/before/urdf /tmp/ab/
     PYTHONPATH=/tmp/ab:$PWD .venv/bin/python scripts/bench_layout_ab.py paper.toml 10
     PYTHONPATH=/tmp/ab:$PWD .venv/bin/python scripts/bench_layout_ab.py ur5.toml 10
