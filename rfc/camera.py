@@ -1,4 +1,7 @@
-"""The fixed, uncalibrated camera: pinhole projection, field of view, PSD preset, sampling.
+"""The fixed, uncalibrated camera: pinhole projection, field of view, PSD preset.
+
+The sampled sensor (:class:`rfc.sensor.CameraSensor`: rate, noise, faults, its compiled kernel and
+its layout) lives in :mod:`rfc.sensor`; its names are still importable from here.
 
 Spec section 2 (kinematic partition) and eq. (4)–(5); section 7 (the paper's PSD).
 

@@ -205,8 +205,6 @@ def test_the_log_equals_mains_before_the_layout(reference, case):
 
 
 def importlib_ref():
-    import importlib.util
-
     path = HERE / "data" / "make_layout_reference.py"
     src = path.read_text().split("out = {}")[0]  # the cases only, not the run
     ns = {}
