@@ -120,6 +120,16 @@ class GainScales:
 MIN_IMAGE_SPEED = 0.1
 
 
+def trajectory_speed(trajectory) -> float:
+    """The trajectory's peak image speed max|ẋ_v| (image units/s; a circle's r|ω|)."""
+    speed = getattr(trajectory, "peak_speed", None)
+    if speed is None:
+        from .trajectory import compile_trajectory
+
+        speed = compile_trajectory(trajectory).peak_speed
+    return float(speed)
+
+
 def gain_scales(known, kin, base_d, theta_d0, theta_k0, theta_z0, Pi_nominal, p_nominal, regions, trajectory,
                 k_p: float, alpha_x: float, seed: int = 0, samples: int = 64) -> GainScales:
     """N_d, N_k, N_z of the scaled form from nominal knowledge only (see the module docstring).
@@ -135,7 +145,7 @@ def gain_scales(known, kin, base_d, theta_d0, theta_k0, theta_z0, Pi_nominal, p_
     b_bar = float(np.mean(np.concatenate([regions.xb_plus - np.asarray(trajectory.centre),
                                           np.asarray(trajectory.centre) - regions.xb_minus])))
     # image speed of the nominal motion (image units/s): the trajectory's, at least MIN_IMAGE_SPEED b̄ per second
-    v_ref = max(abs(trajectory.omega) * trajectory.radius, MIN_IMAGE_SPEED * b_bar)
+    v_ref = max(trajectory_speed(trajectory), MIN_IMAGE_SPEED * b_bar)
     G = np.empty((3, 4))
     phi = np.empty(13)
     Yk = np.empty((2, kin.n_k))

@@ -229,10 +229,27 @@ SCHEMA: dict[str, Any] = {
         # which laws the dead zone scales: "dynamic" (29) only, or "all" of (29)-(31) (docs/theory.md, "Noise")
         "dead_zone_laws": _choice("dynamic", "dynamic", "all"),
     },
+    # the union of the keys of every kind (rfc.trajectory.KIND_KEYS says which kind uses which; a key that
+    # the kind does not use, or a missing one it needs, is refused by validate())
     "trajectory": {
-        "centre": _vec(2),
-        "radius": _f(REQUIRED, 0.0),  # 0: a set-point (x_v = 0), issue #16
-        "omega": Field("float", REQUIRED, "a finite non-zero number (rad/s)", lambda v: math.isfinite(v) and v != 0),
+        "kind": _choice("circle", "setpoint", "circle", "lemniscate", "lissajous", "waypoints", "table"),
+        "centre": Field("floats", None, "2 finite numbers (image units)", lambda v: all(map(math.isfinite, v)),
+                        length=2),
+        "radius": _opt(0.0),  # 0: a set-point (x_v = 0), issue #16
+        "omega": Field("float", None, "a finite non-zero number (rad/s)", lambda v: math.isfinite(v) and v != 0),
+        "phase": _opt(-1e3, 1e3, "rad"),
+        "amplitude": Field("floats", None, "2 finite numbers >= 0 (image units)",
+                           lambda v: all(math.isfinite(x) and x >= 0 for x in v), length=2),
+        "frequencies": Field("floats", None, "2 integers in [1, 1000]",
+                             lambda v: all(math.isfinite(x) and x == int(x) and 1 <= x <= 1000 for x in v), length=2),
+        "points": Field("rects", None, "a list of at least 2 image points [x_h, x_v] (finite, image units)",
+                        lambda v: len(v) >= 2 and all(len(p) == 2 and all(map(math.isfinite, p)) for p in v)),
+        "times": Field("floats", None, "one time (s) per point, the first 0, strictly increasing",
+                       lambda v: len(v) >= 2 and v[0] == 0 and all(math.isfinite(x) for x in v)
+                       and all(b > a for a, b in zip(v, v[1:]))),
+        "file": Field("str", None, "a CSV file of rows t, x_h, x_v (path relative to the config file)",
+                      lambda v: v != ""),
+        "periodic": Field("bool", None, "true or false"),
     },
     "gains": {
         "k_p": _f(1.0, 0.0, lo_open=True),
@@ -485,6 +502,9 @@ def validate(data: dict) -> dict:
         dropout_schedule(sensor["dropout_p"], sensor["dropout_burst_s"], sensor["rate_hz"])
     except ConfigError as exc:
         raise ConfigError("camera.sensor." + exc.key, exc.value, exc.allowed) from None
+    from .trajectory import check_keys
+
+    check_keys(cfg["trajectory"])
     steps_problem = too_many_steps(cfg["sim"]["duration"], cfg["sim"]["dt"])
     if steps_problem:
         raise ConfigError("sim.duration", cfg["sim"]["duration"], steps_problem)

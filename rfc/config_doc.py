@@ -178,9 +178,31 @@ DOCS: dict[str, Doc] = {
     "adaptation.dead_zone_laws": Doc("—", "which laws the dead zone scales: \"dynamic\" (29) only, or \"all\" of "
                                           "(29)–(31)"),
     # [trajectory]
-    "trajectory.centre": Doc("V", "x_c: the circle's centre in the image"),
-    "trajectory.radius": Doc("V", "the circle's radius in the image (0: a set-point, x_d → x_c)"),
-    "trajectory.omega": Doc("rad/s", "the angular rate round the circle; its sign is the direction"),
+    "trajectory.kind": Doc("—", "the trajectory's kind (rfc.trajectory): \"setpoint\" (x_d → x_c), \"circle\", "
+                                "\"lemniscate\" (a figure eight), \"lissajous\", \"waypoints\" (points with times), "
+                                "\"table\" (a CSV)", "each kind uses its own keys only (rfc.trajectory.KIND_KEYS)"),
+    "trajectory.centre": Doc("V", "x_c: the image point the trajectory is about (circle, lemniscate, lissajous: "
+                                  "their centre; setpoint: the point held; waypoints, table: default their first point)",
+                             "required by setpoint, circle, lemniscate, lissajous"),
+    "trajectory.radius": Doc("V", "circle: its radius (0: a set-point, x_d → x_c); lemniscate: its half-width",
+                             "required by circle and lemniscate"),
+    "trajectory.omega": Doc("rad/s", "circle, lemniscate, lissajous: the angular rate (period 2π/|ω|); its sign "
+                                     "is the direction", "required by circle, lemniscate and lissajous"),
+    "trajectory.phase": Doc("rad", "circle, lemniscate: the phase at t = 0; lissajous: the horizontal "
+                                   "coordinate's phase δ (default 0)"),
+    "trajectory.amplitude": Doc("V", "lissajous: [A_h, A_v], x_v = (A_h sin(n_h ω t + δ), A_v sin(n_v ω t))",
+                                "required by lissajous"),
+    "trajectory.frequencies": Doc("1", "lissajous: [n_h, n_v], the integer multiples of ω of the two coordinates",
+                                  "required by lissajous"),
+    "trajectory.points": Doc("V", "waypoints: the image points [x_h, x_v] passed at trajectory.times (C², at "
+                                  "rest at the first and the last)", "required by waypoints, one per time"),
+    "trajectory.times": Doc("s", "waypoints: the time of each point (from 0); after the last the last point is "
+                                 "held", "required by waypoints"),
+    "trajectory.file": Doc("—", "table: a CSV of t (s, from 0, increasing), x_h, x_v (V), one row each (a header "
+                                "row is skipped), relative to the config file; interpolated by a C² cubic spline",
+                           "required by table"),
+    "trajectory.periodic": Doc("—", "table: true wraps it (its last row repeats the first; period = the last t); "
+                                    "false (default) clamps it at rest at both ends and holds the last row"),
     # [gains]
     "gains.k_p": Doc("N m s/rad", "k_p: the gain on the feedback u = α_x Ĵᵀ Ẑ⁻¹ Δε_x + ᾱ_r J_rᵀ Δε_r (a joint "
                                   "velocity) in τ (28)"),
@@ -317,9 +339,16 @@ def _allowed(spec: Field, doc: Doc | None) -> str:
     return text
 
 
+def _required_by_default_kind(key: str) -> bool:
+    """A [trajectory] key that the default kind (\"circle\") needs: required unless another kind is chosen."""
+    from .trajectory import KIND_KEYS
+
+    return key.startswith("trajectory.") and key.split(".", 1)[1] in KIND_KEYS["circle"]["required"]
+
+
 def _row(key: str, spec: Field, doc: Doc | None) -> str:
-    default = ("required" if spec.default is REQUIRED else "absent" if spec.default is None
-               else f"`{toml_value(spec.default)}`")
+    default = ("required" if spec.default is REQUIRED or _required_by_default_kind(key) else "absent"
+               if spec.default is None else f"`{toml_value(spec.default)}`")
     unit = doc.unit if doc else "**?**"
     meaning = doc.meaning if doc else f"**undocumented**: add `\"{key}\": Doc(unit, meaning)` to DOCS in rfc/config_doc.py"
     cells = [f"`{key}`", _type(spec), unit, default, _allowed(spec, doc), "yes" if spec.auto else "no", meaning]

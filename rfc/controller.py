@@ -64,6 +64,7 @@ from .errors import ConfigError, DepthEstimateError, SingularJacobianError, Torq
 from .regions import cartesian_potential, external_potential, smoothstep5, task_potential, task_ratio, weight
 from .adaptation import _jacobian_basis, _project_depth, _project_jacobian
 from .regressors import depth_features, gram2, jacobian_estimate, kinematic_regressor, tip_velocity_basis
+from .trajectory import CompiledTrajectory, compile_trajectory, table_eval
 
 # layout of the packed parameter vector P
 _KP, _AX, _AR = 0, 1, 2
@@ -76,7 +77,7 @@ _BTOL = 27
 _REF = 28  # 0: the trajectory clock, 1: the paper's law
 _PS = 29  # 3 entries: P_s of the bounded Cartesian potential (0: the paper's)
 # the rest of one step (the step kernels, :func:`control_step_pre` / :func:`control_step_post`)
-_TR_RADIUS, _TR_OMEGA, _TR_PHASE = 32, 33, 34  # the circle x_v(t) of the trajectory
+_TR_OFF = 32  # the offset in P of the trajectory's table (rfc.trajectory.table_eval); 33, 34 unused
 _TW, _TC, _DT, _QRF = 35, 36, 37, 38  # T_w, T_c (fade_s), dt, qr_dd_filter_s
 _FILTERED = 39  # 1: the "filtered" q̂¨_r (the kernel), 0: "exact" (Python, around the kernel)
 _PR_ON, _PR_K, _PR_Z, _PR_EPS, _PR_FLOOR, _PR_IT = 40, 41, 42, 43, 44, 45  # the projection
@@ -112,9 +113,9 @@ _S_THKF, _S_THZF, _S_QRDD, _S_QRDP, _S_TAUA, _S_DTHK, _S_DTHZ, _S_XV, _S_ROT, _S
 _S_DFADE, _S_PSTEPS, _S_HAVEPREV, _S_DETPREV, _S_HAVEDET, _S_HAVEOBS = range(40, 46)
 _S_CRATE, _S_VISU, _S_VISDOT, _S_VISACT, _S_RING, _S_RINGI, _S_XCORR = range(46, 53)  # spec 9.1, 9.2
 _S_QD, _S_J6, _S_M, _S_WORK = range(53, 57)  # copies of this step's q̇, flange Jacobian, [x̂, ẋ]; work array
-_P_LK, _P_LZ, _P_LD, _P_KS, _P_THK0F, _P_PLK, _P_PLZ, _P_PTHK0, _P_PTHZ0, _P_TAUMAX = range(57, 67)
-_I_IDXK, _I_IDXZ, _I_IDXD = 67, 68, 69
-_NI = 70
+_P_LK, _P_LZ, _P_LD, _P_KS, _P_THK0F, _P_PLK, _P_PLZ, _P_PTHK0, _P_PTHZ0, _P_TAUMAX, _P_TRAJ = range(57, 68)
+_I_IDXK, _I_IDXZ, _I_IDXD = 68, 69, 70
+_NI = 71
 
 
 @njit(cache=True)
@@ -371,29 +372,23 @@ def trajectory_input(P, t, theta, conf, out):
     T_c + T_w, where w = 1; a loss lowers c, never ϑ),
     out = [w x_v(τ_v), σ′ x_v(τ_v)/T_w + w ẋ_v(τ_v)] = [x_d − x_c, dx_d/dϑ] for ċ = ϑ̇.
     Paper: out = [x_v(t), ẋ_v(t)] (the kernel applies w(x)); returns NaN.
-    x_v is the circle of :class:`rfc.trajectory.CircleTrajectory` (P[_TR_*]).
+    x_v and ẋ_v are the trajectory's table in P (:func:`rfc.trajectory.table_eval`, at P[_TR_OFF]):
+    every trajectory (any kind, any object) is compiled into it at build time.
     """
-    rad = P[_TR_RADIUS]
-    om = P[_TR_OMEGA]
+    o = int(P[_TR_OFF])
     if P[_REF] != 0.0:
-        a = om * t + P[_TR_PHASE]
-        c = np.cos(a) * rad
-        s = np.sin(a) * rad
-        out[0] = c
-        out[1] = s
-        out[2] = -om * s
-        out[3] = om * c
+        table_eval(P, o, t, out)
         return np.nan
     tc = conf - P[_TC]
     if tc <= 0.0:
         out[:] = 0.0
         return 0.0
     tv = max(0.0, theta - P[_TC])
-    a = om * tv + P[_TR_PHASE]
-    c = np.cos(a) * rad
-    s = np.sin(a) * rad
-    x2 = -om * s
-    x3 = om * c
+    table_eval(P, o, tv, out)
+    c = out[0]
+    s = out[1]
+    x2 = out[2]
+    x3 = out[3]
     w, dw = smoothstep5(tc / P[_TW])
     dw /= P[_TW]
     out[0] = w * c
@@ -864,7 +859,8 @@ class RegionalController:
         kin: its :class:`rfc.regressors.KinematicRegressors`.
         regions: :class:`rfc.regions.ImageRegions` (image units).
         box: :class:`rfc.regions.CartesianBox` of the flange (m).
-        trajectory: desired image trajectory (:class:`rfc.trajectory.CircleTrajectory`).
+        trajectory: desired image trajectory: any of :mod:`rfc.trajectory` (compiled here unless it is a
+            :class:`rfc.trajectory.CompiledTrajectory` already).
         gains: :class:`Gains` (K_s, L_d, L_k, L_z may be passed already as matrices).
         theta_d0: θ̂_d(0) in the base coordinates of ``base_d`` (nominal inertias).
         theta_k0, theta_z0: θ̂_k(0), θ̂_z(0) in base coordinates (nominal camera and tool).
@@ -974,13 +970,14 @@ class RegionalController:
         P[_XE:_XE + 2], P[_A:_A + 2] = regions.x_E, regions.a
         P[_XBP:_XBP + 2], P[_XBM:_XBM + 2] = regions.xb_plus, regions.xb_minus
         P[_RC:_RC + 3], P[_HALF:_HALF + 3], P[_MASK:_MASK + 3] = box.centre, box.half, box.mask
+        if not isinstance(trajectory, CompiledTrajectory):  # any trajectory: compiled into the kernel's table
+            trajectory = compile_trajectory(trajectory)
+            self.trajectory = trajectory
         P[_XC:_XC + 2] = trajectory.centre
         P[_JTOL] = jacobian_tol
         P[_BTOL] = b_margin_tol
         P[_REF] = REFERENCES.index(reference)
         P[_PS:_PS + 3] = box.Ps
-        P[_TR_RADIUS], P[_TR_OMEGA] = float(trajectory.radius), float(trajectory.omega)
-        P[_TR_PHASE] = float(getattr(trajectory, "phase", 0.0))
         P[_TW], P[_TC], P[_DT], P[_QRF] = self.T_w, self.T_c, self.dt, self.qr_dd_filter_s
         P[_FILTERED] = 1.0 if qr_dd == "filtered" else 0.0
         self._N = int(regions.N)
@@ -1034,13 +1031,14 @@ class RegionalController:
         self._post = (I[_S_DIAG], I[_S_LOST] + 1)
         mats = {_P_LK: self.L_k, _P_LZ: self.L_z, _P_LD: self.L_d, _P_KS: self.K_s, _P_THK0F: self._thk0_full,
                 _P_PLK: np.zeros((nk, nk)), _P_PLZ: np.zeros((nz, nz)), _P_PTHK0: np.zeros(nk), _P_PTHZ0: np.zeros(nz),
-                _P_TAUMAX: self.effort}
+                _P_TAUMAX: self.effort, _P_TRAJ: self.trajectory.table}
         o = _NP
-        for key in range(_P_LK, _P_TAUMAX + 1):
+        for key in range(_P_LK, _P_TRAJ + 1):
             I[key] = o
             o += mats[key].size
         P = np.zeros(o)
         P[:_NP] = P0
+        P[_TR_OFF] = I[_P_TRAJ]
         for key, m in mats.items():
             P[I[key]:I[key] + m.size] = np.ascontiguousarray(m, float).reshape(-1)
         idx = (np.asarray(self.kin.idx_k), np.asarray(self.kin.idx_z), np.asarray(self.idx_d))

@@ -329,10 +329,11 @@ def flange_configuration(known, r, q0, mask):
 
 
 # ---------------------------------------------------------------------------- regions
-def design_regions(sensor, x_c, radius, kappa) -> dict:
+def design_regions(sensor, x_c, radius, kappa, size_key: str = "trajectory.radius") -> dict:
     """x_E, a, xb_plus, xb_minus of ``regions = "auto"`` (image units).
 
-    Raises ConfigError (key ``trajectory.radius``) when the circle does not fit in the
+    ``radius`` is the trajectory's extent max|x_v| (a circle's radius). Raises ConfigError
+    (key ``size_key``, the trajectory's size key) when the trajectory does not fit in the
     reference region that the sensor allows.
     """
     u_min, u_max, v_min, v_max = sensor
@@ -343,10 +344,10 @@ def design_regions(sensor, x_c, radius, kappa) -> dict:
                           f"[{v_min:g}, {v_max:g}]")
     a = REGION_ROOM * room
     if radius >= kappa * a.min():
-        raise ConfigError("trajectory.radius", radius,
-                          f"a circle inside the reference region the sensor allows: radius < kappa a_min = "
-                          f"{kappa:g} x {a.min():.4g} = {kappa * a.min():.4g} (x_c is {room.min():.4g} from the "
-                          f"sensor's edge); move trajectory.centre towards the sensor's centre or shrink the radius")
+        raise ConfigError(size_key, radius,
+                          f"a trajectory inside the reference region the sensor allows: its extent max|x_v| < kappa "
+                          f"a_min = {kappa:g} x {a.min():.4g} = {kappa * a.min():.4g} (x_c is {room.min():.4g} from "
+                          f"the sensor's edge); move trajectory.centre towards the sensor's centre or shrink it")
     return {"x_E": x_c.tolist(), "a": a.tolist(), "xb_plus": (x_c + TASK_FRACTION * a).tolist(),
             "xb_minus": (x_c - TASK_FRACTION * a).tolist()}
 
@@ -765,14 +766,17 @@ def _nominal_view(cfg: dict) -> dict:
     return out
 
 
-def resolve(cfg: dict, known, make_camera) -> tuple[dict, dict]:
+def resolve(cfg: dict, known, make_camera, trajectory=None) -> tuple[dict, dict]:
     """(config with every "auto" filled, {dotted key: designed value}), from nominal knowledge only.
 
     ``known`` is the known arm, ``make_camera(table, plane_height, key)`` builds a camera
     from a ``[camera.*]`` table. Only :data:`NOMINAL_KEYS` are read: the design works on
-    a copy holding those alone, so it cannot see the truth.
+    a copy holding those alone, so it cannot see the truth. ``trajectory`` is a Python
+    trajectory given instead of ``[trajectory]`` (:func:`rfc.trajectory.for_config`); the design
+    reads the trajectory's properties only (centre, extent max|x_v|, peak speed max|ẋ_v|).
     """
     from .regions import CartesianBox
+    from .trajectory import for_config
 
     nom = _nominal_view(cfg)
     designed: dict = {}
@@ -794,8 +798,11 @@ def resolve(cfg: dict, known, make_camera) -> tuple[dict, dict]:
     plane_point, plane_normal = np.array([0.0, 0.0, h]), np.array([0.0, 0.0, 1.0])
     cam_nom = make_camera(nom["camera"]["nominal"], h, "camera.nominal")
     tr = nom["trajectory"]
+    traj = for_config(cfg, trajectory)
+    if tr["centre"] is None or list(tr["centre"]) != list(traj.centre):  # waypoints/table: their first point
+        designed["trajectory.centre"] = tr["centre"] = list(traj.centre)
     if "auto" in (rg["x_E"], rg["a"], rg["xb_plus"], rg["xb_minus"]):
-        reg = design_regions(cam_nom.sensor, tr["centre"], tr["radius"], rg["kappa"])
+        reg = design_regions(cam_nom.sensor, tr["centre"], traj.extent, rg["kappa"], traj.size_key)
         for k, v in reg.items():
             if rg[k] == "auto":
                 designed[f"regions.{k}"] = rg[k] = v
@@ -824,7 +831,7 @@ def resolve(cfg: dict, known, make_camera) -> tuple[dict, dict]:
                                                                  known.q_from_angles(st["q"], "start.q"))
     ctl = nom["controller"]
     if ctl["observer_gain"] == "auto":
-        speed = float(tr["radius"]) * abs(float(tr["omega"]))  # the circle's image speed r|ω|
+        speed = traj.peak_speed  # the trajectory's peak image speed max|ẋ_v| (a circle's r|ω|)
         designed["controller.observer_gain"] = ctl["observer_gain"] = observer_gain(
             nom["adaptation"]["noise_level"], nom["camera"]["sensor"]["rate_hz"], ctl["prediction_noise"],
             ctl["prediction_bias"] * speed)

@@ -62,6 +62,7 @@ class Report:
     cfg: dict
     designed: dict
     findings: list[Finding] = field(default_factory=list)
+    trajectory: object = None  # the compiled trajectory (rfc.trajectory.CompiledTrajectory)
 
     def add(self, check, level, message, fix=""):
         self.findings.append(Finding(check, level, message, fix))
@@ -77,6 +78,7 @@ class Report:
     def summary(self) -> dict:
         """For the run's summary: the warnings and what was designed."""
         return {"infeasible": [f"{f.check}: {f.message}" for f in self.infeasible],
+                "trajectory": self.trajectory.summary() if self.trajectory is not None else None,
                 "warnings": [f"{f.check}: {f.message}" for f in self.warnings],
                 "designed": sorted(self.designed)}
 
@@ -93,20 +95,35 @@ class Report:
             raise InfeasibleError([(f.check, f.message, f.fix) for f in bad])
 
 
+def _trajectory(rep, traj) -> None:
+    """The kernel's table of the trajectory (rfc.trajectory): its fit error, extent, speed and span."""
+    span = (f"period {traj.span:.4g} s" if traj.periodic else f"duration {traj.span:.4g} s, then its end held")
+    rep.add("trajectory", "ok", f"{traj.kind}: {span}, last period {traj.period:.4g} s; extent max|x_v| "
+            f"{traj.extent:.4g}, peak speed max|x_v'| {traj.peak_speed:.4g}/s; the kernel's table "
+            f"({traj.n_segments} quintic segments) fits it to {traj.fit_error:.2e} (its derivative to "
+            f"{traj.fit_error_rate:.2e}/s)")
+
+
 def _fmt(v, d=3):
     return np.round(np.asarray(v, float), d).tolist()
 
 
-def check(cfg: dict) -> Report:
-    """Every check of the module docstring on a validated config (never reads the truth)."""
+def check(cfg: dict, trajectory=None) -> Report:
+    """Every check of the module docstring on a validated config (never reads the truth).
+
+    ``trajectory``: a Python trajectory used instead of ``[trajectory]`` (:func:`rfc.trajectory.for_config`);
+    the report keeps the compiled one (``report.trajectory``) for :func:`rfc.setup.build`."""
     from .regions import CartesianBox, ImageRegions
     from .setup import known_arm, make_camera
-    from .trajectory import CircleTrajectory
+    from .trajectory import for_config
 
     known = known_arm(cfg)
     _plant(cfg, known)
-    rcfg, designed = design.resolve(cfg, known, make_camera)
+    traj = for_config(cfg, trajectory)
+    rcfg, designed = design.resolve(cfg, known, make_camera, traj)
     rep = Report(rcfg, designed)
+    rep.trajectory = traj
+    _trajectory(rep, traj)
     nom = design._nominal_view(rcfg)
     rc, cc, rg, g, tr, st = (nom["robot"], nom["cartesian"], nom["regions"], nom["gains"], nom["trajectory"],
                              nom["start"])
@@ -121,7 +138,6 @@ def check(cfg: dict) -> Report:
                            k_xE=g["k_xE"], k_T=g["k_T"], delta=rg["delta"])
     box = CartesianBox(cc["centre"], cc["half_width"], mask, N=rg["N"], potential_kind=cc["potential"],
                        saturation=cc["saturation_m"])
-    traj = CircleTrajectory(tuple(tr["centre"]), tr["radius"], tr["omega"])
     _bounds(rep, cfg, designed, unc)
     _sensor_checks(rep, regions, traj, sensor)
     _p5(rep, rg, g, known.nv)
@@ -252,12 +268,14 @@ def _sensor_checks(rep, regions, traj, sensor):
                 f"[{u0:g}, {u1:g}] × [{v0:g}, {v1:g}]", "set regions.x_E, regions.a, xb_plus and xb_minus to \"auto\"")
         return
     ref = regions.kappa * regions.a
-    worst = max(abs(traj.centre[0] - regions.x_E[0]) + traj.radius - ref[0],
-                abs(traj.centre[1] - regions.x_E[1]) + traj.radius - ref[1])
-    if worst >= 0 or max(regions.f_Er(p) for p in traj.sample(np.linspace(0, traj.period, 64))) >= 0:
-        rep.add("sensor", "infeasible", f"the trajectory (centre {_fmt(traj.centre)}, radius {traj.radius:g}) leaves "
+    eh, ev = traj.extent_hv  # max |x_v| per image coordinate (a circle's radius)
+    worst = max(abs(traj.centre[0] - regions.x_E[0]) + eh - ref[0],
+                abs(traj.centre[1] - regions.x_E[1]) + ev - ref[1])
+    if worst >= 0 or max(regions.f_Er(p) for p in traj.sample(np.linspace(0, traj.span, 64))) >= 0:
+        rep.add("sensor", "infeasible", f"the trajectory (centre {_fmt(traj.centre)}, extent {traj.extent:g}) leaves "
                 f"the reference region x_E ± κ a = {_fmt(regions.x_E - ref)}..{_fmt(regions.x_E + ref)}",
-                f"shrink trajectory.radius below {max(0.0, traj.radius - worst):.3g} or set the regions to \"auto\"")
+                f"shrink {traj.size_key} (its extent below {max(0.0, traj.extent - worst):.3g}) or set the regions "
+                "to \"auto\"")
         return
     bp, bm = regions.xb_plus, regions.xb_minus
     if bm[0] < u0 or bp[0] > u1 or bm[1] < v0 or bp[1] > v1:
@@ -323,7 +341,7 @@ def _det_b(rep, regions, traj, tol):
 
         pts.append(superellipse_points(regions.x_E, regions.kappa * regions.a * s, regions.n_E, 48))
     xs = [x for x in np.vstack(pts) if -regions.delta < regions.f_Er(x) < 0.0]
-    ts = np.linspace(0.0, traj.period, 48, endpoint=False)
+    ts = np.linspace(0.0, traj.span, 48, endpoint=False)
     xv = traj.sample(ts) - np.asarray(traj.centre)
     worst = np.inf
     for x in xs:

@@ -129,6 +129,7 @@ def summarize(result) -> dict:
         "seek_energy": eb["seek_energy"],
         "designed": dict(cfg.get("_design") or {}),
         "preflight": s.preflight,
+        "trajectory": s.trajectory.summary(),  # its kind, span, last period, the kernel table's fit error
         "seek": result.setup.controller.seek.summary() if result.setup.controller.seek is not None else None,
         "dead_zone_energy": eb.get("dead_zone_energy", 0.0),
         "dead_zone_mean_factor": float(np.mean(log["adapt_factor"][seen])) if "adapt_factor" in log and seen.any() else None,

@@ -25,7 +25,7 @@ from .regressors import KinematicRegressors
 from .robot import RobotModel
 from .seek import PlaneGuide, Seek
 from .tool import attach_tool
-from .trajectory import CircleTrajectory
+from .trajectory import CompiledTrajectory, for_config
 
 URDF_DIR = Path(__file__).resolve().parent.parent / "urdf"
 
@@ -148,7 +148,7 @@ class Setup:
     kin: KinematicRegressors
     regions: ImageRegions
     box: CartesianBox
-    trajectory: CircleTrajectory
+    trajectory: CompiledTrajectory  # any trajectory, compiled into the kernel's table (rfc.trajectory)
     gains: Gains
     controller: RegionalController
     truth: Truth
@@ -161,10 +161,16 @@ class Setup:
     physics: object | None = None  # the plant the loop integrates (rfc.plants; sim.plant and [plant]), truth only
 
 
-def build(cfg: dict) -> Setup:
-    """Make every object of an experiment from a validated config (:func:`rfc.config.load`)."""
+def build(cfg: dict, trajectory=None) -> Setup:
+    """Make every object of an experiment from a validated config (:func:`rfc.config.load`).
+
+    ``trajectory``: any trajectory object (the protocol of :mod:`rfc.trajectory`), a plain callable
+    x_v(s) (x_c is then ``trajectory.centre``) or a compiled one, used instead of ``[trajectory]``;
+    ``setup.trajectory`` is the compiled table the controller runs.
+    """
     known = known_arm(cfg)
-    cfg, _ = resolve(cfg, known, make_camera)  # every "auto", from nominal knowledge only (cfg["_design"])
+    traj = for_config(cfg, trajectory)
+    cfg, _ = resolve(cfg, known, make_camera, traj)  # every "auto", from nominal knowledge only (cfg["_design"])
     rc = cfg["robot"]
     tc = cfg["tool"]
     plant_xml = attach_tool(known.urdf_xml, np.array(tc["true_offset"]), parent=known.model.frames[known.flange_id].name,
@@ -203,7 +209,6 @@ def build(cfg: dict) -> Setup:
     tr = cfg["trajectory"]
     box = CartesianBox(cc["centre"], cc["half_width"], [float(b) for b in cc["constrain"]], N=rg["N"],
                        potential_kind=cc["potential"], saturation=cc["saturation_m"])
-    traj = CircleTrajectory(tuple(tr["centre"]), tr["radius"], tr["omega"])
     kin = KinematicRegressors(known, image_range=(min(cam.sensor), max(cam.sensor)), seed=cfg["sim"]["seed"])
     base_d = known.base_dynamics(seed=cfg["sim"]["seed"])
     theta_d0 = base_d.reduce_parameters(known.dynamic_parameters() * cfg["dynamics"]["nominal_scale"])
@@ -241,7 +246,7 @@ def build(cfg: dict) -> Setup:
         controller.projection = Projection(kin, theta_k0, theta_z0, controller.L_k, controller.L_z,
                                            depth_floor=ad["depth_floor"], jacobian_margin=ad["jacobian_margin"])
     if cc["seek"]:  # spec 8.5 e: the tour of flange positions the declared bounds allow
-        guide = PlaneGuide(cam_nom, tr["centre"], np.array([0.0, 0.0, h]), np.array([0.0, 0.0, 1.0]))
+        guide = PlaneGuide(cam_nom, traj.centre, np.array([0.0, 0.0, h]), np.array([0.0, 0.0, 1.0]))
         controller.seek = Seek(seek_positions(cfg, known, make_camera), box.centre, box.half, box.mask,
                                cc["seek_speed"], cc["settle_speed"], cc["settle_s"], sim["dt"], regions, guide=guide)
     th_k, th_z = kin.parameters(cam.projection_matrix, np.array(tc["true_offset"]))

@@ -123,7 +123,8 @@ def cold_kernels() -> list[str]:
     return cold
 
 
-def simulate(cfg, duration: float | None = None, progress: Callable | None = None, quiet: bool = False):
+def simulate(cfg, duration: float | None = None, progress: Callable | None = None, quiet: bool = False,
+             trajectory=None):
     """Pre-flight, build and run an experiment; returns ``(result, summary)``. Nothing is written.
 
     Unless ``quiet``, :data:`COMPILE_NOTICE` is printed on stderr first when
@@ -136,6 +137,10 @@ def simulate(cfg, duration: float | None = None, progress: Callable | None = Non
 
     A diverged run does not raise here: its partial result is returned and
     ``summary["diverged"]`` is true with the reason in ``summary["error"]``.
+
+    ``trajectory``: a Python trajectory (any object of the protocol of :mod:`rfc.trajectory`, or a
+    plain callable x_v(s) about ``trajectory.centre``) run instead of the config's ``[trajectory]``;
+    ``summary["trajectory"]`` names it.
     """
     from ..errors import DivergenceError
     from ..preflight import check
@@ -148,9 +153,9 @@ def simulate(cfg, duration: float | None = None, progress: Callable | None = Non
         import sys
 
         print(COMPILE_NOTICE, file=sys.stderr, flush=True)
-    report = check(cfg)  # the pre-flight: InfeasibleError before anything is simulated
+    report = check(cfg, trajectory)  # the pre-flight: InfeasibleError before anything is simulated
     report.raise_if_infeasible()
-    setup = build(report.cfg)
+    setup = build(report.cfg, report.trajectory)
     setup.preflight = report.summary()
     try:
         result = _simulate(setup, duration=duration, progress=progress)
@@ -192,8 +197,10 @@ def save(folder: Path, result, summary: dict, figures: bool = True, scene: bool 
 
 def run(cfg, out: str | Path | None = None, duration: float | None = None, overwrite: bool = False,
         progress: Callable | None = None, figures: bool = True, scene: bool = True, full_log: bool = False,
-        quiet: bool = False):
+        quiet: bool = False, trajectory=None):
     """Run an experiment and write its folder; returns ``(result, summary, folder)``.
+
+    ``trajectory``: a Python trajectory instead of ``[trajectory]`` (:func:`simulate`).
 
     ``out`` is the run's folder (default ``runs/NAME-YYYYmmdd-HHMMSS``); an existing
     folder is refused unless ``overwrite``. A diverged run still writes what it
@@ -204,7 +211,7 @@ def run(cfg, out: str | Path | None = None, duration: float | None = None, overw
     cfg = as_config(cfg)
     target = Path(out) if out is not None else new_run_dir("runs", cfg["name"])
     rf = RunFolder(target, overwrite=overwrite)  # refuse before spending the time
-    result, summary = simulate(cfg, duration=duration, progress=progress, quiet=quiet)
+    result, summary = simulate(cfg, duration=duration, progress=progress, quiet=quiet, trajectory=trajectory)
     with rf as tmp:
         save(tmp, result, summary, figures=figures, scene=scene, full_log=full_log)
     return result, summary, target
