@@ -97,7 +97,8 @@ class Report:
 
 def _trajectory(rep, traj) -> None:
     """The kernel's table of the trajectory (rfc.trajectory): its fit error, extent, speed and span."""
-    span = (f"period {traj.span:.4g} s" if traj.periodic else f"duration {traj.span:.4g} s, then its end held")
+    span = (f"period {traj.span:.4g} s" if traj.periodic else f"open-ended (neither a period nor a duration): over "
+            f"the run's {traj.span:.4g} s" if traj.open_ended else f"duration {traj.span:.4g} s, then its end held")
     rep.add("trajectory", "ok", f"{traj.kind}: {span}, last period {traj.period:.4g} s; extent max|x_v| "
             f"{traj.extent:.4g}, peak speed max|x_v'| {traj.peak_speed:.4g}/s; the kernel's table "
             f"({traj.n_segments} quintic segments) fits it to {traj.fit_error:.2e} (its derivative to "

@@ -25,7 +25,9 @@ refused with a :class:`rfc.errors.ConfigError` naming it; nothing is silently re
 
 **The last period** (the outcome "tracked", the summary's RMS over the last period): a periodic
 trajectory's period; for a finite one its duration D, at least :data:`MIN_WINDOW_S` (a set-point:
-:data:`MIN_WINDOW_S`). :attr:`CompiledTrajectory.period` is that window.
+:data:`MIN_WINDOW_S`); for one with neither a period nor a duration (open-ended, e.g. a plain
+callable) :data:`MIN_WINDOW_S`. :attr:`CompiledTrajectory.period` is that window: the RMS is over
+the last window of the run, once w has reached 1 before it.
 
 Units: image units, seconds.
 """
@@ -34,7 +36,7 @@ from __future__ import annotations
 
 import csv
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -46,7 +48,7 @@ from .errors import ConfigError
 KINDS = ("setpoint", "circle", "lemniscate", "lissajous", "waypoints", "table")
 
 #: the shortest "last period" (s) of a trajectory that is not periodic (a set-point's, a short path's)
-MIN_WINDOW_S = 10.0
+MIN_WINDOW_S = 5.0
 
 #: the table's largest segment (s) and its fewest / most segments
 SEGMENT_S = 0.02
@@ -519,13 +521,15 @@ class CompiledTrajectory:
     extent_hv: tuple[float, float]  # max |x_v,h|, max |x_v,v|
     peak_speed: float  # max |ẋ_v| (image units/s)
     size_key: str = "trajectory"
-    notes: list = field(default_factory=list)
+    open_ended: bool = False  # neither a period nor a duration: the table spans the run
 
     @property
     def period(self) -> float:
         """The window of "the last period" (s): the period, or max(duration, MIN_WINDOW_S)."""
         if self.periodic:
             return self.span
+        if self.open_ended:
+            return MIN_WINDOW_S
         return max(self.duration or 0.0, MIN_WINDOW_S)
 
     def __getattr__(self, name):
@@ -562,7 +566,7 @@ class CompiledTrajectory:
         return np.asarray(self.centre) + w[..., None] * np.moveaxis(self.x_v(t), 0, -1)
 
     def summary(self) -> dict:
-        return {"kind": self.kind, "periodic": self.periodic, "span_s": self.span, "duration_s": self.duration,
+        return {"kind": self.kind, "periodic": self.periodic, "open_ended": self.open_ended, "span_s": self.span, "duration_s": self.duration,
                 "last_period_s": self.period, "segments": self.n_segments, "extent": self.extent,
                 "peak_speed": self.peak_speed, "fit_error": self.fit_error, "fit_error_rate": self.fit_error_rate}
 
@@ -597,6 +601,7 @@ def compile_trajectory(obj, run_s: float | None = None, centre=None) -> Compiled
     c = _centre(c, "trajectory.centre")
     period = getattr(obj, "period", None)
     duration = getattr(obj, "duration", None)
+    open_ended = period is None and duration is None
     if period is not None:
         if not (isinstance(period, (int, float, np.floating)) and math.isfinite(period) and period > 0):
             raise ConfigError("trajectory.period", period, f"a finite number > 0 (s) for {_name(obj)}, or None")
@@ -680,7 +685,8 @@ def compile_trajectory(obj, run_s: float | None = None, centre=None) -> Compiled
     ext_hv = np.abs(allX).max(axis=0)
     return CompiledTrajectory(obj, kind, c, periodic, span, None if periodic else span, table, fit, fit_rate,
                               float(np.linalg.norm(allX, axis=1).max()), (float(ext_hv[0]), float(ext_hv[1])),
-                              float(np.linalg.norm(allV, axis=1).max()), getattr(obj, "size_key", "trajectory"))
+                              float(np.linalg.norm(allV, axis=1).max()), getattr(obj, "size_key", "trajectory"),
+                              open_ended)
 
 
 @njit(cache=True)

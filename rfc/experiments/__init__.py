@@ -153,6 +153,11 @@ def simulate(cfg, duration: float | None = None, progress: Callable | None = Non
         import sys
 
         print(COMPILE_NOTICE, file=sys.stderr, flush=True)
+    if trajectory is not None and duration is not None:  # an open-ended one spans the run actually simulated
+        from ..trajectory import compile_trajectory
+
+        trajectory = compile_trajectory(trajectory, max(float(duration), float(cfg["sim"]["duration"])),
+                                        centre=cfg["trajectory"].get("centre"))
     report = check(cfg, trajectory)  # the pre-flight: InfeasibleError before anything is simulated
     report.raise_if_infeasible()
     setup = build(report.cfg, report.trajectory)
