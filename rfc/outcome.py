@@ -116,7 +116,7 @@ def classify(result, summary: dict) -> tuple[str, float | None, str]:
         m = (t >= since_t - 1e-12) & np.isfinite(err)
         so_far = float(np.sqrt(np.mean(err[m] ** 2))) if m.any() else float("nan")
         start = (f"w reached 1 at {w1:.3g} s" if w1 is not None else
-                 f"the tip entered the view at {since_t:.3g} s and x_d had not yet reached the whole circle")
+                 f"the tip entered the view at {since_t:.3g} s and x_d had not yet reached its full size (w < 1)")
         return "too_short", t_end, (
             f"the run ended at {t_end:.3g} s, before one whole period ({period:.3g} s) of tracking ({start}); "
             f"RMS image error so far {so_far:.3g} V over the {t_end - since_t:.3g} s since; {where}; {terms}")

@@ -183,9 +183,15 @@ def _mode_handles(codes) -> list[Line2D]:
             for c in codes]
 
 
+def _kind(setup) -> str:
+    """The trajectory's kind for a legend ("circle", "lissajous", ...; a Python object's class: "path")."""
+    kind = str(getattr(setup.trajectory, "kind", "path") or "path")
+    return "path" if kind.startswith("python") else kind
+
+
 def _desired_circle(setup, n: int = 200) -> np.ndarray:
     tr = setup.trajectory
-    return tr.sample(np.linspace(0.0, tr.period, n), 1.0)
+    return tr.sample(np.linspace(0.0, getattr(tr, "span", None) or tr.period, n), 1.0)  # the whole path
 
 
 def _image_view(setup, margin: float = 0.2) -> tuple[tuple[float, float], tuple[float, float]]:
@@ -415,7 +421,7 @@ def plot_paths(run) -> Figure:
         for a in both:
             a.plot(circ[:, 0], circ[:, 1], color=style.DESIRED, lw=1.0, ls="--", zorder=6)
         handles.append(Line2D([], [], color=style.DESIRED, lw=1.0, ls="--",
-                              label="desired image circle,\ncarried onto the plane"))
+                              label="desired image path,\ncarried onto the plane"))
     if r.n:
         for a in both:
             a.plot(fl[:, 0], fl[:, 1], color=style.FLANGE, lw=1.0, alpha=0.9, zorder=3)
@@ -479,7 +485,7 @@ def _draw_image_static(ax, s, final_xd=None, lw: float = 1.0, legend: list | Non
                    Line2D([], [], color=style.EXTERNAL, lw=lw, label=f"external region (10), $n_E$ = {reg.n_E}"),
                    Line2D([], [], color=style.REFERENCE, lw=lw,
                           label=f"reference region (11), $\\kappa_E$ = {reg.kappa:g}"),
-                   Line2D([], [], color=style.DESIRED, lw=lw, ls="--", label="desired circle, centre $x_c$ (+)")]
+                   Line2D([], [], color=style.DESIRED, lw=lw, ls="--", label=f"desired {_kind(s)}, centre $x_c$ (+)")]
     if final_xd is not None and np.all(np.isfinite(final_xd)):
         tb = task_boundary_points(final_xd, reg.xb_plus, reg.xb_minus)
         ax.plot(tb[:, 0], tb[:, 1], color=style.TASK, lw=lw)
@@ -866,7 +872,7 @@ class _CameraView:
                               zorder=8)
         handles = [Line2D([], [], marker="o", ms=5, mfc="none", mec=style.DESIRED, mew=1.3, ls="none",
                           label="$x_d$"),
-                   Line2D([], [], color=style.DESIRED, lw=0.9, ls="--", label="desired circle"),
+                   Line2D([], [], color=style.DESIRED, lw=0.9, ls="--", label=f"desired {_kind(s)}"),
                    Line2D([], [], color=style.EXTERNAL, lw=0.9, label="external"),
                    Line2D([], [], color=style.REFERENCE, lw=0.9, label="reference")]
         handles += [Line2D([], [], color=c, lw=1.6, label=lab.replace(" feedback", "")) for lab, c in
