@@ -119,6 +119,13 @@ def summary_text(summary: dict) -> str:
     lines.append("image error: RMS over the first full period " + _num(summary.get("rms_error_first_period_V"),
                  ".3g", "V") + ", over the last period " + _num(summary.get("rms_error_last_period_V"), ".3g", "V")
                  + ", final |x - x_d| " + _num(summary.get("final_error_V"), ".3g", "V"))
+    tr = summary.get("trajectory")
+    if tr:  # issue #15: the trajectory as the kernel ran it, and how well its table fits it
+        span = (f"period {_num(tr.get('span_s'), '.4g', 's')}" if tr.get("periodic") else
+                f"duration {_num(tr.get('span_s'), '.4g', 's')}" + ("" if tr.get("open_ended") else ", then held"))
+        lines.append(f"trajectory: {tr.get('kind')}, {span}, last period {_num(tr.get('last_period_s'), '.4g', 's')}; "
+                     f"the kernel's table fits it to {_num(tr.get('fit_error'), '.2g')} image units (its derivative to "
+                     f"{_num(tr.get('fit_error_rate'), '.2g')}/s)")
     inc = summary.get("max_lyapunov_increase")
     rel = summary.get("max_lyapunov_increase_relative")
     lines.append(f"Lyapunov function V (eq. 34, with the truth): V(0) = {_num(summary.get('lyapunov_initial'))}, "
