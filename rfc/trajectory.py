@@ -582,8 +582,9 @@ def compile_trajectory(obj, run_s: float | None = None, centre=None) -> Compiled
     """
     if isinstance(obj, CompiledTrajectory):
         return obj
-    builtin = isinstance(obj, (SetpointTrajectory, CircleTrajectory, LemniscateTrajectory, LissajousTrajectory,
-                               WaypointTrajectory, TableTrajectory))
+    # rfc's own kinds are vectorised; a subclass (which may override x_v with scalar code) is called point by point
+    builtin = type(obj) in (SetpointTrajectory, CircleTrajectory, LemniscateTrajectory, LissajousTrajectory,
+                            WaypointTrajectory, TableTrajectory)
     fx = getattr(obj, "x_v", None)
     if fx is None:
         if not callable(obj):
@@ -651,8 +652,28 @@ def compile_trajectory(obj, run_s: float | None = None, centre=None) -> Compiled
     else:
         sp = CubicSpline(s, X, bc_type="not-a-knot")
     V = _sample(fd, s, "dx_v", builtin) if fd is not None else sp(s, 1)
+    if fd is not None:  # the object's ẋ_v must be the derivative of its x_v (else the table is not the path)
+        Vsp = sp(s, 1)
+        gap = np.abs(V - Vsp).max(axis=1)
+        tol = 0.01 * max(float(np.abs(Vsp).max()), float(np.abs(V).max())) + 1e-9
+        if gap.max() > tol:
+            k = int(np.argmax(gap))
+            raise ConfigError("trajectory", _name(obj), f"a trajectory whose dx_v(s) is the derivative of its x_v(s); "
+                              f"at s = {s[k]:.6g} dx_v = {V[k].tolist()}, while x_v changes at {Vsp[k].tolist()} "
+                              "(per s)")
     if fdd is not None:
         A = _sample(fdd, s, "ddx_v", builtin)
+        Vs = V.copy()
+        if periodic:
+            Vs[-1] = Vs[0]
+        Asp = CubicSpline(s, Vs, bc_type="periodic" if periodic else "not-a-knot")(s, 1)
+        gap = np.abs(A - Asp).max(axis=1)
+        tol = 0.01 * max(float(np.abs(Asp).max()), float(np.abs(A).max())) + 1e-9
+        if gap.max() > tol:  # the object's ẍ_v must be the derivative of its ẋ_v
+            k = int(np.argmax(gap))
+            raise ConfigError("trajectory", _name(obj), f"a trajectory whose ddx_v(s) is the derivative of its dx_v(s); "
+                              f"at s = {s[k]:.6g} ddx_v = {A[k].tolist()}, while dx_v changes at {Asp[k].tolist()} "
+                              "(per s)")
     elif fd is not None:  # the derivative of the object's own ẋ_v: a spline through it
         Vs = V.copy()
         if periodic:

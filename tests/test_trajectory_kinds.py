@@ -202,6 +202,21 @@ class _NotClosed:
         return [0.1 * s, 0.0]
 
 
+class _FasterCircle(CircleTrajectory):
+    """A subclass that overrides x_v (scalar code) but not dx_v: its derivative is not its path's."""
+
+    def x_v(self, s):
+        a = 2 * self.omega * s
+        return [self.radius * math.cos(a), self.radius * math.sin(a)]
+
+
+class _WrongAcceleration(CircleTrajectory):
+    """x_v and dx_v consistent, ddx_v off by a factor 2."""
+
+    def ddx_v(self, s):
+        return 2.0 * CircleTrajectory.ddx_v(self, s)
+
+
 @pytest.mark.parametrize("obj,key,words", [
     (_raises, "trajectory", "raised RuntimeError: no data here"),
     (lambda s: [1.0, 2.0, 3.0], "trajectory", "returns 2 numbers"),
@@ -210,11 +225,38 @@ class _NotClosed:
     (_BadPeriod(), "trajectory.period", "> 0"),
     (_NotClosed(), "trajectory.period", "differs from x_v(0)"),
     (42, "trajectory", "x_v(s)"),
+    (_FasterCircle(XC, 0.5, 0.4), "trajectory", "is the derivative of its x_v"),
+    (_WrongAcceleration(XC, 0.5, 0.4), "trajectory", "ddx_v(s) is the derivative of its dx_v"),
 ])
 def test_python_trajectories_the_kernel_cannot_use_are_refused(obj, key, words):
     with pytest.raises(ConfigError) as e:
         compile_trajectory(obj, run_s=20.0, centre=XC)
     assert e.value.key == key and words in str(e.value)
+
+
+def test_a_subclass_of_circle_is_its_own_trajectory():
+    """Issue #15: a subclass of CircleTrajectory was silently ignored (the kernel wrote the circle itself)."""
+
+    class Slower(CircleTrajectory):
+        ddx_v = None  # not given (the circle's would be wrong): from a spline of dx_v
+
+        @property
+        def period(self):
+            return 4 * math.pi / abs(self.omega)
+
+        def x_v(self, s):  # scalar code, a circle at half the rate
+            a = 0.5 * self.omega * s
+            return [self.radius * math.cos(a), self.radius * math.sin(a)]
+
+        def dx_v(self, s):
+            a = 0.5 * self.omega * s
+            return [-0.5 * self.omega * self.radius * math.sin(a), 0.5 * self.omega * self.radius * math.cos(a)]
+
+    ct = compile_trajectory(Slower(XC, 0.5, 0.4, 0.0))
+    assert ct.kind == "python: Slower" and ct.span == pytest.approx(4 * math.pi / 0.4)
+    s = np.array([1.0, 7.0])
+    x, _ = table(ct, s)
+    np.testing.assert_allclose(x, 0.5 * np.c_[np.cos(0.2 * s), np.sin(0.2 * s)], atol=1e-10)
 
 
 def test_a_plain_callable_needs_a_centre():
