@@ -261,8 +261,11 @@ def _quadratic_rows(d: np.ndarray, A: np.ndarray) -> np.ndarray:
 
 
 def desired_positions(trajectory, n: int = 90) -> np.ndarray:
-    """Every x_d the trajectory can ask for: x_c + w x_v(t), w ∈ [0, 1], over one period."""
-    t = np.linspace(0.0, trajectory.period, n, endpoint=False)
+    """Every x_d the trajectory can ask for: x_c + w x_v(t), w ∈ [0, 1], over its whole span (one period, or
+    its duration: a finite trajectory holds its end point after it)."""
+    span = getattr(trajectory, "span", None) or trajectory.period
+    periodic = getattr(trajectory, "periodic", True)
+    t = np.linspace(0.0, span, n, endpoint=not periodic)
     return np.vstack([trajectory.sample(t, w) for w in np.linspace(0.0, 1.0, 6)])
 
 
