@@ -156,6 +156,16 @@ class CircleTrajectory(_Analytic):
         """Period of the circle (s)."""
         return 2.0 * math.pi / abs(self.omega)
 
+    @property
+    def extent(self) -> float:
+        """max |x_v| (image units): the radius."""
+        return float(self.radius)
+
+    @property
+    def peak_speed(self) -> float:
+        """max |ẋ_v| (image units/s): r |ω|."""
+        return float(self.radius) * abs(float(self.omega))
+
     def x_v(self, s):
         a = self.omega * np.asarray(s, float) + self.phase
         return self.radius * np.array([np.cos(a), np.sin(a)])
@@ -704,10 +714,24 @@ def compile_trajectory(obj, run_s: float | None = None, centre=None) -> Compiled
     allX = np.vstack([X, Xc])
     allV = np.vstack([V, T[:, 2:]])
     ext_hv = np.abs(allX).max(axis=0)
+    extent = _declared(obj, "extent", float(np.linalg.norm(allX, axis=1).max()))
+    peak = _declared(obj, "peak_speed", float(np.linalg.norm(allV, axis=1).max()))
     return CompiledTrajectory(obj, kind, c, periodic, span, None if periodic else span, table, fit, fit_rate,
-                              float(np.linalg.norm(allX, axis=1).max()), (float(ext_hv[0]), float(ext_hv[1])),
-                              float(np.linalg.norm(allV, axis=1).max()), getattr(obj, "size_key", "trajectory"),
-                              open_ended)
+                              extent, (float(ext_hv[0]), float(ext_hv[1])), peak,
+                              getattr(obj, "size_key", "trajectory"), open_ended)
+
+
+def _declared(obj, name: str, sampled: float) -> float:
+    """The object's own exact bound ``name`` (optional: a circle's radius, r|ω|) if it gives one, else the
+    sampled one. A declared bound below the sampled maximum (beyond rounding) is refused by name."""
+    v = getattr(obj, name, None)
+    if v is None or callable(v):
+        return sampled
+    if not (isinstance(v, (int, float, np.floating)) and math.isfinite(v) and v >= 0):
+        raise ConfigError(f"trajectory.{name}", v, f"a finite number >= 0 for {_name(obj)}, or None")
+    if v < sampled * (1.0 - 1e-9) - 1e-12:
+        raise ConfigError(f"trajectory.{name}", v, f"a bound of {_name(obj)} at least its sampled maximum {sampled:.6g}")
+    return float(v)
 
 
 @njit(cache=True)
