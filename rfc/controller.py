@@ -68,6 +68,8 @@ from .law import (  # noqa: F401 - the law's kernels and layouts, re-exported un
     trajectory_input,
 )
 
+from .trajectory import CompiledTrajectory, compile_trajectory
+
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 
@@ -153,7 +155,8 @@ class RegionalController:
         kin: its :class:`rfc.regressors.KinematicRegressors`.
         regions: :class:`rfc.regions.ImageRegions` (image units).
         box: :class:`rfc.regions.CartesianBox` of the flange (m).
-        trajectory: desired image trajectory (:class:`rfc.trajectory.CircleTrajectory`).
+        trajectory: desired image trajectory: any of :mod:`rfc.trajectory` (compiled here unless it is a
+            :class:`rfc.trajectory.CompiledTrajectory` already).
         gains: :class:`Gains` (K_s, L_d, L_k, L_z may be passed already as matrices).
         theta_d0: θ̂_d(0) in the base coordinates of ``base_d`` (nominal inertias).
         theta_k0, theta_z0: θ̂_k(0), θ̂_z(0) in base coordinates (nominal camera and tool).
@@ -272,14 +275,14 @@ class RegionalController:
         parv(P, "box_centre")[:] = box.centre
         parv(P, 'box_half')[:] = box.half
         parv(P, "box_mask")[:] = box.mask
+        if not isinstance(trajectory, CompiledTrajectory):  # any trajectory: compiled into the kernel's table
+            trajectory = compile_trajectory(trajectory)
+            self.trajectory = trajectory
         parv(P, "x_c")[:] = trajectory.centre
         ppar(P, "jacobian_tol", jacobian_tol)
         ppar(P, "b_margin_tol", b_margin_tol)
         ppar(P, "reference", REFERENCES.index(reference))
         parv(P, "box_Ps")[:] = box.Ps
-        ppar(P, "tr_radius", float(trajectory.radius))
-        ppar(P, "tr_omega", float(trajectory.omega))
-        ppar(P, "tr_phase", float(getattr(trajectory, "phase", 0.0)))
         ppar(P, "T_w", self.T_w)
         ppar(P, "T_c", self.T_c)
         ppar(P, "dt", self.dt)
@@ -313,7 +316,7 @@ class RegionalController:
     def _dims(self) -> dict:
         """The dimensions the sized tables (rfc.law.STATE, PMAT, IDX) depend on."""
         return {"n": self.n, "nd": self.base_d.n_base, "nk": self.kin.n_k, "nz": self.kin.n_z,
-                "lat": self.latency_steps}
+                "lat": self.latency_steps, "n_traj": int(self.trajectory.table.size)}
 
     def _pack(self, P0: np.ndarray, n: int) -> None:
         """Lay out the step kernels' arrays from the tables of :mod:`rfc.law`: P (:data:`~rfc.law.PAR`'s
@@ -339,11 +342,12 @@ class RegionalController:
         nk, nz = dims["nk"], dims["nz"]
         mats = {"L_k": self.L_k, "L_z": self.L_z, "L_d": self.L_d, "K_s": self.K_s, "thk0_full": self._thk0_full,
                 "proj_L_k": np.zeros((nk, nk)), "proj_L_z": np.zeros((nz, nz)), "proj_theta_k0": np.zeros(nk),
-                "proj_theta_z0": np.zeros(nz), "effort": self.effort}
+                "proj_theta_z0": np.zeros(nz), "effort": self.effort, "traj": self.trajectory.table}
         PMAT.place(I, I_PMAT, dims, start=NP)
         P = np.zeros(NP + PMAT.total(dims))
         P[:NP] = P0
         PMAT.pack(P, mats, dims, start=NP)
+        ppar(P, "traj_offset", float(I[I_PMAT + PMAT.names.index("traj")]))  # trajectory_input reads P only
         IDX.place(I, I_IDX, dims, start=N_I)
         IDX.pack(I, idx, dims, start=N_I)
         self._P, self._I = P, I

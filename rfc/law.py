@@ -25,6 +25,7 @@ from .adaptation import _jacobian_basis, _project_depth, _project_jacobian
 from .layout import Layout, fixed_accessors, follow_sources, index_accessor, slot_accessor, slot_offset_accessor
 from .regions import cartesian_potential, external_potential, smoothstep5, task_potential, task_ratio, weight
 from .regressors import depth_features, gram2, jacobian_estimate, kinematic_regressor, tip_velocity_basis
+from .trajectory import table_eval
 
 #: P's scalars (the step kernels' parameters), at fixed offsets from 0
 PAR = Layout("P", [
@@ -47,9 +48,7 @@ PAR = Layout("P", [
     ("b_margin_tol", 1, False, "1", "smallest |det B| of the paper's law"),
     ("reference", 1, False, "-", "0: the trajectory clock, 1: the paper's law"),
     ("box_Ps", 3, False, "1", "P_s of the bounded Cartesian potential (0: the paper's)"),
-    ("tr_radius", 1, False, "image", "radius of the circle x_v(t)"),
-    ("tr_omega", 1, False, "rad/s", "angular rate of the circle"),
-    ("tr_phase", 1, False, "rad", "phase of the circle"),
+    ("traj_offset", 1, False, "-", "offset in P of the trajectory's table (rfc.trajectory.table_eval; trajectory_input reads P only)"),
     ("T_w", 1, False, "s", "the clock's ramp time T_w"),
     ("T_c", 1, False, "s", "T_c (fade_s) of the Cartesian fade; 0: no fade"),
     ("dt", 1, False, "s", "control period"),
@@ -83,6 +82,7 @@ PMAT = Layout("P matrices", [
     ("proj_theta_k0", "nk", False, "1", "the projection's θ̂_k(0)"),
     ("proj_theta_z0", "nz", False, "1", "the projection's θ̂_z(0)"),
     ("effort", "n", False, "N m", "the known arm's effort limits"),
+    ("traj", "n_traj", False, "image", "the trajectory's compiled table (rfc.trajectory: a header, then quintic Hermite segments)"),
 ])
 #: the diagnostics vector (S's ``diag``), fixed offsets
 DIAG = Layout("diag", [
@@ -462,29 +462,23 @@ def trajectory_input(P, t, theta, conf, out):
     T_c + T_w, where w = 1; a loss lowers c, never ϑ),
     out = [w x_v(τ_v), σ′ x_v(τ_v)/T_w + w ẋ_v(τ_v)] = [x_d − x_c, dx_d/dϑ] for ċ = ϑ̇.
     Paper: out = [x_v(t), ẋ_v(t)] (the kernel applies w(x)); returns NaN.
-    x_v is the circle of :class:`rfc.trajectory.CircleTrajectory` (P[_TR_*]).
+    x_v and ẋ_v are the trajectory's table in P (:func:`rfc.trajectory.table_eval`, at par(P, "traj_offset")):
+    every trajectory (any kind, any object) is compiled into it at build time.
     """
-    rad = par(P, "tr_radius")
-    om = par(P, "tr_omega")
+    o = int(par(P, "traj_offset"))
     if par(P, "reference") != 0.0:
-        a = om * t + par(P, "tr_phase")
-        c = np.cos(a) * rad
-        s = np.sin(a) * rad
-        out[0] = c
-        out[1] = s
-        out[2] = -om * s
-        out[3] = om * c
+        table_eval(P, o, t, out)
         return np.nan
     tc = conf - par(P, "T_c")
     if tc <= 0.0:
         out[:] = 0.0
         return 0.0
     tv = max(0.0, theta - par(P, "T_c"))
-    a = om * tv + par(P, "tr_phase")
-    c = np.cos(a) * rad
-    s = np.sin(a) * rad
-    x2 = -om * s
-    x3 = om * c
+    table_eval(P, o, tv, out)
+    c = out[0]
+    s = out[1]
+    x2 = out[2]
+    x3 = out[3]
     w, dw = smoothstep5(tc / par(P, "T_w"))
     dw /= par(P, "T_w")
     out[0] = w * c
@@ -865,6 +859,8 @@ def control_step_post(P, I, S, Y1, Y2, seen):
 # numba keys each cached kernel on its own file: these kernels also inline the kernels of these
 # files (and this file's tables through rfc.layout), so their cache follows them (docs/quirks.md)
 from . import adaptation as _adaptation, layout as _layout, regions as _regions, regressors as _regressors  # noqa: E402
+from . import trajectory as _trajectory  # noqa: E402
 
 CACHE_FLUSHED = follow_sources((control_core, trajectory_input, fade_pair, observe, control_step_pre,
-                                integrate_estimates, control_step_post), _adaptation, _layout, _regions, _regressors)
+                                integrate_estimates, control_step_post), _adaptation, _layout, _regions, _regressors,
+                                _trajectory)

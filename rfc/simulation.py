@@ -85,10 +85,11 @@ def _sense_and_pre(Cc, st, noise, t, p, v, m, zero4, p_buf, why_buf, P, I, S, qd
 
 # _sense_and_pre inlines the sensor's and the law's kernels and tables: its cache follows their files
 from . import adaptation as _adaptation, law as _law, layout as _layout, regions as _regions  # noqa: E402
-from . import regressors as _regressors, sensor as _sensor  # noqa: E402
+from . import regressors as _regressors, sensor as _sensor, trajectory as _trajectory  # noqa: E402
 from .layout import follow_sources  # noqa: E402
 
-CACHE_FLUSHED = follow_sources((_sense_and_pre,), _law, _sensor, _layout, _adaptation, _regions, _regressors)
+CACHE_FLUSHED = follow_sources((_sense_and_pre,), _law, _sensor, _layout, _adaptation, _regions, _regressors,
+                               _trajectory)
 
 
 class ClosedLoop:

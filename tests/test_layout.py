@@ -39,7 +39,7 @@ def ctrl():
 
 @pytest.mark.parametrize("table", FIXED + SIZED, ids=lambda t: t.name)
 def test_each_table_is_contiguous_and_packs_and_unpacks_every_field(table):
-    dims = {"n": 3, "nd": 5, "nk": 4, "nz": 2, "nq": 3, "lat": 2}
+    dims = {"n": 3, "nd": 5, "nk": 4, "nz": 2, "nq": 3, "lat": 2, "n_traj": 7}
     slots = table.slots(dims) if not table.fixed or all(r.size is not None for r in table.rows) else None
     if slots is None:  # a fixed table with a tail: the tail gets 6 entries here
         slots = {r.name: (table.offset[r.name], 6 if r.size is None else r.size) for r in table.rows}
