@@ -734,3 +734,26 @@ def __getattr__(name: str):
 
         return getattr(sensor, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def camera_from_config(c: dict, plane_height: float, key: str) -> PinholeCamera:
+    """A camera from a ``[camera.true]`` / ``[camera.nominal]`` table: the PSD preset (kind = "psd") or a
+    pixel camera (kind = "pinhole", its ``[intrinsics]`` sub-table), posed by the shared pose keys.
+
+    ``plane_height``: z of the working plane (m) the optical axis meets at ``target``; ``key``: the
+    table's dotted path, which prefixes every :class:`ConfigError`. A new camera kind is a branch here
+    plus its keys in :mod:`rfc.config` (docs/architecture.md, "Adding a camera")."""
+    point = [c["target"][0], c["target"][1], plane_height]
+    try:
+        if c.get("kind", "psd") == "pinhole":
+            k = c["intrinsics"]
+            return PinholeCamera.pinhole(point, c["height"], c["tilt_deg"], c["tilt_axis"], fx=k["fx"], fy=k["fy"],
+                                         cx=k["cx"], cy=k["cy"], skew=k.get("skew") or 0.0, width=k["width"],
+                                         height_px=k["height"], focal_scale=c["focal_scale"], roll_deg=c["roll_deg"])
+        return PinholeCamera.psd(point, c["height"], c["tilt_deg"],
+                                 c["tilt_axis"], focal_scale=c["focal_scale"], roll_deg=c["roll_deg"])
+    except ConfigError as exc:  # re-key it to the config's dotted path
+        name = {"height_px": "intrinsics.height"}.get(exc.key, exc.key)
+        if exc.key in ("fx", "fy", "cx", "cy", "skew", "width"):
+            name = "intrinsics." + exc.key
+        raise ConfigError(f"{key}.{name}", exc.value, exc.allowed) from None

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .adaptation import DeadZone, GainScales, Projection, gain_scales
-from .camera import CameraSensor, PinholeCamera
+from .camera import CameraSensor, PinholeCamera, camera_from_config
 from .design import resolve, seek_positions
 from .controller import Gains, RegionalController, auto_hold_s, auto_latency_weight
 from .errors import ConfigError, FrameNotFoundError
@@ -119,22 +119,8 @@ def start_q(known: RobotModel, values, key: str = "start.q") -> np.ndarray:
 
 
 def make_camera(c: dict, plane_height: float, key: str) -> PinholeCamera:
-    """A camera from a ``[camera.true]`` / ``[camera.nominal]`` table: the PSD preset (kind = "psd") or a
-    pixel camera (kind = "pinhole", its ``[intrinsics]`` sub-table), posed by the shared pose keys."""
-    point = [c["target"][0], c["target"][1], plane_height]
-    try:
-        if c.get("kind", "psd") == "pinhole":
-            k = c["intrinsics"]
-            return PinholeCamera.pinhole(point, c["height"], c["tilt_deg"], c["tilt_axis"], fx=k["fx"], fy=k["fy"],
-                                         cx=k["cx"], cy=k["cy"], skew=k.get("skew") or 0.0, width=k["width"],
-                                         height_px=k["height"], focal_scale=c["focal_scale"], roll_deg=c["roll_deg"])
-        return PinholeCamera.psd(point, c["height"], c["tilt_deg"],
-                                 c["tilt_axis"], focal_scale=c["focal_scale"], roll_deg=c["roll_deg"])
-    except ConfigError as exc:  # re-key it to the config's dotted path
-        name = {"height_px": "intrinsics.height"}.get(exc.key, exc.key)
-        if exc.key in ("fx", "fy", "cx", "cy", "skew", "width"):
-            name = "intrinsics." + exc.key
-        raise ConfigError(f"{key}.{name}", exc.value, exc.allowed) from None
+    """A camera from a ``[camera.true]`` / ``[camera.nominal]`` table (:func:`rfc.camera.camera_from_config`)."""
+    return camera_from_config(c, plane_height, key)
 
 
 @dataclass
