@@ -82,6 +82,7 @@ a biased sample, and tracked worse (docs/reliability.md).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -93,6 +94,14 @@ from .regions import smoothstep5
 from .regressors import depth_features, gram2, kinematic_regressor, tip_velocity_basis
 
 FORMS = ("scaled", "raw")
+
+
+def benedict_bordner_beta(alpha: float) -> float:
+    """β = α²/(2 − α): the velocity gain of the α–β observer for the position gain α
+    (``controller.observer_velocity_gain = "auto"``; :func:`alpha_beta_update`)."""
+    if not (math.isfinite(alpha) and 0.0 < alpha <= 1.0):
+        raise ConfigError("controller.observer_gain", alpha, "a number in (0, 1]")
+    return alpha * alpha / (2.0 - alpha)
 DEAD_ZONE_LAWS = ("dynamic", "all")
 
 
@@ -405,3 +414,56 @@ def _project_jacobian(theta, theta0, A, L, eps, iterations):
             theta[i] += Lg[i] * step
         moved = True
     return moved
+
+
+@njit(cache=True)
+def _rate_factor(dtheta, theta0, rate_limit):
+    """ρ = min(1, r̄ / max_i |θ̂˙_i| / s_i) ∈ (0, 1]: the factor that bounds the relative rate of an estimate
+    (``adaptation.rate_limit`` = r̄, 1/s; s_i = :func:`nominal_magnitudes` of θ̂(0)); 1 when r̄ ≤ 0.
+
+    Why (issue #16, the fault set's torque_limit runs): (30) moves θ̂_k at k_p α_x L_k Y_kᵀ Ẑ⁻¹ Δε_x, and Y_k
+    grows with the image speed: a tip that enters the view at 10 V/s (35 × the scaled form's reference speed)
+    with the image error of the view's edge moved θ̂_k by 450 of its nominal magnitudes per second, Ĵ went from
+    σ_min²/σ_max² = 0.13 to 0.004 in 25 ms, and q̂˙_r = Ĵ⁺(…) and the torque followed (4 × the effort limit).
+    Scaling the step by ρ keeps its direction (the gradient of V's cross term) and only bounds its length, so
+    θ̂_k and Ĵ(θ̂_k) are Lipschitz in time with the constant r̄ s_i; what ρ < 1 leaves uncancelled in V̇,
+    (1 − ρ) × the law's cross term, goes to the energy oracle like the dead zone's (mod_k, mod_z)."""
+    if not rate_limit > 0.0:
+        return 1.0
+    n = theta0.shape[0]
+    top = 0.0
+    for i in range(n):
+        a = abs(theta0[i])
+        if a > top:
+            top = a
+    worst = 0.0
+    for i in range(n):
+        s = max(abs(theta0[i]), 0.05 * top)
+        if s == 0.0:
+            s = 1.0
+        r = abs(dtheta[i]) / s
+        if r > worst:
+            worst = r
+    if worst <= rate_limit:
+        return 1.0
+    return rate_limit / worst
+
+
+@njit(cache=True)
+def alpha_beta_update(b, r0, r1, beta, elapsed):
+    """The velocity half of the α–β observer of x̂ (rfc.controller.observe; docs/theory.md, "Noise"):
+    b̂ ← b̂ + β r / Δt at a fresh frame, r = x_m − x̂⁻ the frame's residual (after the prediction
+    x̂⁻ = x̂ + Σ dt (Ẑ⁻¹Ĵq̇ + b̂)), Δt = ``elapsed`` the time since the last fresh frame (a lost frame
+    lengthens it). b̂ estimates the persistent part of the prediction's error ẋ − Ẑ⁻¹Ĵq̇, which the
+    position-only observer follows with the lag T (1 − α)/α |ẋ − Ẑ⁻¹Ĵq̇| (0.8 V on a tip that entered
+    a 40 Hz view at 4 V/s with α = 0.15).
+
+    With a constant velocity error and frames every T the error e = x̂ − x, ε_b = b̂ − (ẋ − Ẑ⁻¹Ĵq̇)
+    obeys [e; T ε_b]⁺ = [[1 − α, 1 − α], [−β, 1 − β]] [e; T ε_b], characteristic polynomial
+    z² + (α + β − 2) z + (1 − α): stable for 0 < α ≤ 1, 0 < β < 4 − 2α, and both poles at 0 (dead-beat)
+    for α = β = 1. β = α²/(2 − α) (Benedict–Bordner, ``controller.observer_velocity_gain = "auto"``) is ≤ 1 <
+    4 − 2α, so stable for every α ∈ (0, 1], and dead-beat at α = 1 (a camera without declared noise)."""
+    if beta > 0.0 and elapsed > 0.0:
+        k = beta / elapsed
+        b[0] += k * r0
+        b[1] += k * r1

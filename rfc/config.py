@@ -198,6 +198,10 @@ SCHEMA: dict[str, Any] = {
                                "gain for the declared noise adaptation.noise_level at the camera's rate (rfc.design; "
                                "1 without declared noise)",
                                lambda v: v == "auto" or (math.isfinite(v) and 0.0 < v <= 1.0), auto=True),
+        # beta of the alpha-beta observer (the prediction's velocity error, rfc.adaptation.alpha_beta_update); 0: off
+        "observer_velocity_gain": Field("float_or_auto", "auto", "a number in [0, 1], or \"auto\": beta = K^2 / (2 - K) "
+                                        "(Benedict-Bordner) for K = controller.observer_gain; 0: a position-only observer",
+                                        lambda v: v == "auto" or (math.isfinite(v) and 0.0 <= v <= 1.0), auto=True),
         # sqrt(q): the intensity of the random walk the prediction error of x_hat makes between frames
         "prediction_noise": _f(0.0058, 0.0, lo_open=True),
         # e: a persistent error of the predicted image velocity, as a fraction of the trajectory's r|omega|
@@ -228,6 +232,8 @@ SCHEMA: dict[str, Any] = {
         "dead_zone": _f(3.0, 0.0, 100.0, lo_open=True),
         # which laws the dead zone scales: "dynamic" (29) only, or "all" of (29)-(31) (docs/theory.md, "Noise")
         "dead_zone_laws": _choice("dynamic", "dynamic", "all"),
+        # the bound on the relative rate |dtheta_k,i/dt| / s_i of (30)-(31) (1/s; 0: none; rfc.adaptation._rate_factor)
+        "rate_limit": _f(30.0, 0.0),
     },
     "trajectory": {
         "centre": _vec(2),

@@ -147,6 +147,12 @@ DOCS: dict[str, Doc] = {
                                          "λ = q T / σ_n² (q = prediction_noise², T = 1 / camera.sensor.rate_hz, "
                                          "σ_n = adaptation.noise_level; 1 when σ_n = 0; rfc.design.observer_gain, "
                                          "docs/theory.md \"Noise\")"),
+    "controller.observer_velocity_gain": Doc("1", "β of the α–β observer: at each new frame the prediction's velocity "
+                                                  "error b̂ (added to Ẑ⁻¹Ĵq̇ between frames and through a loss) moves by "
+                                                  "β r / Δt (r the frame's residual, Δt the time since the last frame); "
+                                                  "\"auto\": β = K²/(2 − K) (Benedict–Bordner) for K = observer_gain, 1 "
+                                                  "(dead-beat) without declared noise; 0: a position-only observer "
+                                                  "(rfc.adaptation.alpha_beta_update)"),
     "controller.prediction_noise": Doc("V/√s", "√q: the intensity of the random walk the prediction error of x̂ "
                                               "makes between frames (ε̇ = w, E[w(t) w(s)] = q δ(t − s) per "
                                               "coordinate), the model behind observer_gain = \"auto\""),
@@ -177,6 +183,10 @@ DOCS: dict[str, Doc] = {
     "adaptation.dead_zone": Doc("1", "c: nothing adapts below c σ_n of image error, full rate from 2 c σ_n"),
     "adaptation.dead_zone_laws": Doc("—", "which laws the dead zone scales: \"dynamic\" (29) only, or \"all\" of "
                                           "(29)–(31)"),
+    "adaptation.rate_limit": Doc("1/s", "r̄: the steps of (30)–(31) are scaled so that no base parameter of θ̂_k moves "
+                                      "faster than r̄ s_i per second (s_i its nominal magnitude; 0: no bound); "
+                                      "a tip entering the view fast moved θ̂_k at 450 s_i/s and Ĵ toward rank loss "
+                                      "(rfc.adaptation._rate_factor)"),
     # [trajectory]
     "trajectory.centre": Doc("V", "x_c: the circle's centre in the image"),
     "trajectory.radius": Doc("V", "the circle's radius in the image (0: a set-point, x_d → x_c)"),

@@ -62,7 +62,7 @@ from numba import njit
 
 from .errors import ConfigError, DepthEstimateError, SingularJacobianError, TorqueLimitError
 from .regions import cartesian_potential, external_potential, smoothstep5, task_potential, task_ratio, weight
-from .adaptation import _jacobian_basis, _project_depth, _project_jacobian
+from .adaptation import _jacobian_basis, _project_depth, _project_jacobian, _rate_factor, alpha_beta_update
 from .regressors import depth_features, gram2, jacobian_estimate, kinematic_regressor, tip_velocity_basis
 
 # layout of the packed parameter vector P
@@ -84,7 +84,9 @@ _DZ_E0, _DZ_ALL = 46, 47  # the dead zone: c σ_n (0: none), 1 if it gates (29)�
 _OBS_PREDICT, _OBS_K = 48, 49  # x̂ between frames: 1 predict, 0 hold; the observer gain K
 _HOLD, _LAT_N, _TAUF, _TUP, _LAT_VEL = 50, 51, 52, 53, 54  # t_h (s; spec 9.1), latency steps d/dt (9.2),
 # torque-limit factor (0: off), the re-entry ramp time of the vision weight (s), β of the latency prediction
-_NP = 55  # after _NP: the matrices and vectors listed in RegionalController._pack
+_RATE_K = 55  # adaptation.rate_limit: the bound r̄ (1/s) on θ̂_k's relative rate (rfc.adaptation._rate_factor; 0: none)
+_OBS_B = 56  # β of the α–β observer (controller.observer_velocity_gain; 0: the position-only observer)
+_NP = 57  # after _NP: the matrices and vectors listed in RegionalController._pack
 
 REFERENCES = ("clock", "paper")
 BETWEEN_FRAMES = ("predict", "hold")
@@ -111,10 +113,11 @@ _S_CONF, _S_VIS, _S_LOST = range(26, 29)  # "post" too (spec 9.1): confidence c 
 _S_THKF, _S_THZF, _S_QRDD, _S_QRDP, _S_TAUA, _S_DTHK, _S_DTHZ, _S_XV, _S_ROT, _S_VA, _S_VB = range(29, 40)
 _S_DFADE, _S_PSTEPS, _S_HAVEPREV, _S_DETPREV, _S_HAVEDET, _S_HAVEOBS = range(40, 46)
 _S_CRATE, _S_VISU, _S_VISDOT, _S_VISACT, _S_RING, _S_RINGI, _S_XCORR = range(46, 53)  # spec 9.1, 9.2
-_S_QD, _S_J6, _S_M, _S_WORK = range(53, 57)  # copies of this step's q̇, flange Jacobian, [x̂, ẋ]; work array
-_P_LK, _P_LZ, _P_LD, _P_KS, _P_THK0F, _P_PLK, _P_PLZ, _P_PTHK0, _P_PTHZ0, _P_TAUMAX = range(57, 67)
-_I_IDXK, _I_IDXZ, _I_IDXD = 67, 68, 69
-_NI = 70
+_S_BHAT, _S_TFR = 53, 54  # the α–β observer: b̂ (the prediction's velocity error), time since the last fresh frame
+_S_QD, _S_J6, _S_M, _S_WORK = range(55, 59)  # copies of this step's q̇, flange Jacobian, [x̂, ẋ]; work array
+_P_LK, _P_LZ, _P_LD, _P_KS, _P_THK0F, _P_PLK, _P_PLZ, _P_PTHK0, _P_PTHZ0, _P_TAUMAX = range(59, 69)
+_I_IDXK, _I_IDXZ, _I_IDXD = 69, 70, 71
+_NI = 72
 
 
 @njit(cache=True)
@@ -448,19 +451,28 @@ def observe(P, I, S, m, fresh, x):
         xc[1] = c1 + b * nl * (P[_DT] * m[3] - o1)
     m0 = m[0] + xc[0]
     m1 = m[1] + xc[1]
+    bh = S[I[_S_BHAT]:I[_S_BHAT] + 2]
     if P[_OBS_PREDICT] != 0.0 and S[I[_S_HAVEOBS]] != 0.0:
         o = I[_S_DIAG] + D_XHATD
         d0, d1 = S[o], S[o + 1]
         if np.isfinite(d0) and np.isfinite(d1):
-            xo[0] += P[_DT] * d0
-            xo[1] += P[_DT] * d1
+            xo[0] += P[_DT] * (d0 + bh[0])
+            xo[1] += P[_DT] * (d1 + bh[1])
+        S[I[_S_TFR]] += P[_DT]
         if fresh:
             K = P[_OBS_K]
-            xo[0] = K * m0 + (1.0 - K) * xo[0]
-            xo[1] = K * m1 + (1.0 - K) * xo[1]
+            r0 = m0 - xo[0]
+            r1 = m1 - xo[1]
+            xo[0] += K * r0
+            xo[1] += K * r1
+            alpha_beta_update(bh, r0, r1, P[_OBS_B], S[I[_S_TFR]])
+            S[I[_S_TFR]] = 0.0
     else:
         xo[0] = m0
         xo[1] = m1
+        bh[0] = 0.0
+        bh[1] = 0.0
+        S[I[_S_TFR]] = 0.0
     S[I[_S_HAVEOBS]] = 1.0
     x[0] = xo[0]
     x[1] = xo[1]
@@ -531,12 +543,14 @@ def control_step_pre(P, I, S, t, qd, J6, H, m, seen, main):
             # a loss (spec 9.1): predict x̂ with the observer, hold v for t_h, then fade it over t_h
             S[I[_S_LOST]] += dt
             xo = S[I[_S_XHAT]:I[_S_XHAT] + 2]
-            xo[0] += dt * d0
-            xo[1] += dt * d1
+            bh = S[I[_S_BHAT]:I[_S_BHAT] + 2]  # the α–β observer's velocity correction (0 without one)
+            S[I[_S_TFR]] += dt
+            xo[0] += dt * (d0 + bh[0])
+            xo[1] += dt * (d1 + bh[1])
             x[0] = xo[0]
             x[1] = xo[1]
-            xdot[0] = d0
-            xdot[1] = d1
+            xdot[0] = d0 + bh[0]
+            xdot[1] = d1 + bh[1]
             act = 1.0
             if S[I[_S_LOST]] > th + 0.5 * dt:
                 du = -1.0 / th
@@ -675,6 +689,13 @@ def integrate_estimates(P, I, S, Yd, s, seen, W):
     dthk = S[I[_S_DTHK]:I[_S_DTHK] + nk]
     dthz = S[I[_S_DTHZ]:I[_S_DTHZ] + nz]
     zk = zeta if P[_DZ_ALL] != 0.0 else 1.0
+    idx_k = I[I[_I_IDXK]:I[_I_IDXK] + nk]
+    if P[_RATE_K] > 0.0:  # the rate bound of (30)–(31) (rfc.adaptation._rate_factor), θ̂_k(0) from the embedded one
+        th0 = W[nd:nd + nk]
+        thk0f = P[I[_P_THK0F]:I[_P_THK0F] + 36]
+        for c in range(nk):
+            th0[c] = thk0f[idx_k[c]]
+        zk *= _rate_factor(dthk, th0, P[_RATE_K])
     for c in range(nk):
         step = dt * dthk[c]
         theta_k[c] += zk * step
@@ -683,7 +704,6 @@ def integrate_estimates(P, I, S, Yd, s, seen, W):
         step = dt * dthz[c]
         theta_z[c] += zk * step
         mod_z[c] = (zk - 1.0) * step
-    idx_k = I[I[_I_IDXK]:I[_I_IDXK] + nk]
     idx_z = I[I[_I_IDXZ]:I[_I_IDXZ] + nz]
     if P[_PR_ON] != 0.0:
         proj_k[:] = theta_k
@@ -898,6 +918,12 @@ class RegionalController:
             frame is moved forward by Σ dt x̂˙ over the last d/dt steps. A nominal value, never the
             sensor's true latency.
         latency_velocity_weight: β ∈ [0, 1] of :func:`observe`'s latency prediction (0: spec 9.2 as written).
+        observer_velocity_gain: β ∈ [0, 1] of the α–β observer (α = ``observer_gain``): at a fresh frame the
+            prediction's velocity error b̂ (added to Ẑ⁻¹Ĵq̇ between frames and through a loss) moves by β r / Δt,
+            r the frame's residual, Δt the time since the last fresh frame (:func:`rfc.adaptation.alpha_beta_update`);
+            0: the position-only observer.
+        rate_limit: r̄ ≥ 0 (1/s): the steps of (30)–(31) are scaled by ρ = min(1, r̄ / max_i |θ̂˙_k,i| / s_i)
+            (:func:`rfc.adaptation._rate_factor`), so θ̂_k moves by at most r̄ dt s_i per step; 0: no bound.
         torque_limit_factor: F > 0: a step whose torque is not finite or exceeds F × ``effort``
             raises :class:`rfc.errors.TorqueLimitError` (nothing is integrated); 0: only a
             non-finite torque raises.
@@ -910,7 +936,8 @@ class RegionalController:
                  T_w: float = 2.0, fade_s: float = 0.0, projection=None, dead_zone=None,
                  between_frames: str = "predict", observer_gain: float = 1.0, hold_s: float = 0.0,
                  latency_s: float = 0.0, torque_limit_factor: float = 0.0, effort=None, reentry_s: float = 1.0,
-                 latency_velocity_weight: float = 1.0):
+                 latency_velocity_weight: float = 1.0, rate_limit: float = 0.0,
+                 observer_velocity_gain: float = 0.0):
         if qr_dd not in ("filtered", "exact"):
             raise ConfigError("sim.qr_dd", qr_dd, "'filtered' or 'exact'")
         if not dt > 0:
@@ -959,6 +986,12 @@ class RegionalController:
         if not (np.isfinite(latency_velocity_weight) and 0.0 <= latency_velocity_weight <= 1.0):
             raise ConfigError("controller.latency_velocity_weight", latency_velocity_weight, "a number in [0, 1]")
         self.latency_velocity_weight = float(latency_velocity_weight)
+        if not (np.isfinite(rate_limit) and rate_limit >= 0):
+            raise ConfigError("adaptation.rate_limit", rate_limit, "a finite number >= 0 (1/s; 0: no bound)")
+        self.rate_limit = float(rate_limit)
+        if not (np.isfinite(observer_velocity_gain) and 0.0 <= observer_velocity_gain <= 1.0):
+            raise ConfigError("controller.observer_velocity_gain", observer_velocity_gain, "a number in [0, 1]")
+        self.observer_velocity_gain = float(observer_velocity_gain)
         self.hold_s = float(hold_s)
         self.reentry_s = float(reentry_s)
         self.latency_s = float(latency_s)
@@ -997,6 +1030,8 @@ class RegionalController:
         P[_HOLD], P[_LAT_N], P[_TAUF] = self.hold_s, float(self.latency_steps), self.torque_limit_factor
         P[_TUP] = self.reentry_s
         P[_LAT_VEL] = self.latency_velocity_weight
+        P[_RATE_K] = self.rate_limit
+        P[_OBS_B] = self.observer_velocity_gain
         self._pack(P, n)
         self._zero4 = np.zeros(4)
         self._m4 = np.zeros(4)
@@ -1021,7 +1056,7 @@ class RegionalController:
                  _S_XV: 4, _S_ROT: 9, _S_VA: n, _S_VB: n,
                  _S_DFADE: 1, _S_PSTEPS: 1, _S_HAVEPREV: 1, _S_DETPREV: 1, _S_HAVEDET: 1, _S_HAVEOBS: 1,
                  _S_CRATE: 1, _S_VISU: 1, _S_VISDOT: 1, _S_VISACT: 1, _S_RING: 2 * max(1, self.latency_steps),
-                 _S_RINGI: 1, _S_XCORR: 2,
+                 _S_RINGI: 1, _S_XCORR: 2, _S_BHAT: 2, _S_TFR: 1,
                  _S_QD: n, _S_J6: 6 * n, _S_M: 4, _S_WORK: max(26 + 12 * n, n * nd + nd + 13 + 2 * nz)}
         self._slots = {}
         o = 0

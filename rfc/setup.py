@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .adaptation import DeadZone, GainScales, Projection, gain_scales
+from .adaptation import DeadZone, GainScales, Projection, benedict_bordner_beta, gain_scales
 from .camera import CameraSensor, PinholeCamera
 from .design import resolve, seek_positions
 from .controller import Gains, RegionalController, auto_hold_s, auto_latency_weight
@@ -234,6 +234,10 @@ def build(cfg: dict) -> Setup:
                      reentry_s=cfg["controller"]["reentry_s"], latency_velocity_weight=(auto_latency_weight(cfg["controller"]["latency_s"])
                                               if cfg["controller"]["latency_velocity_weight"] == "auto"
                                               else cfg["controller"]["latency_velocity_weight"]),
+                     rate_limit=ad["rate_limit"],
+                     observer_velocity_gain=(benedict_bordner_beta(cfg["controller"]["observer_gain"])
+                                             if cfg["controller"]["observer_velocity_gain"] == "auto"
+                                             else cfg["controller"]["observer_velocity_gain"]),
                      dead_zone=DeadZone(ad["noise_level"], ad["dead_zone"], ad["dead_zone_laws"]) if ad["noise_level"] > 0 else None)
     controller = RegionalController(known, kin, regions, box, traj, gains, theta_d0, theta_k0, theta_z0, base_d,
                                     **ctrl_args)
