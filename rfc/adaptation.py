@@ -97,11 +97,23 @@ FORMS = ("scaled", "raw")
 
 
 def benedict_bordner_beta(alpha: float) -> float:
-    """β = α²/(2 − α): the velocity gain of the α–β observer for the position gain α
-    (``controller.observer_velocity_gain = "auto"``; :func:`alpha_beta_update`)."""
+    """β = α²/(2 − α): the velocity gain of the α–β observer for the position gain α (Benedict–Bordner;
+    :func:`alpha_beta_update`)."""
     if not (math.isfinite(alpha) and 0.0 < alpha <= 1.0):
         raise ConfigError("controller.observer_gain", alpha, "a number in (0, 1]")
     return alpha * alpha / (2.0 - alpha)
+
+
+def auto_velocity_gain(alpha: float) -> float:
+    """``controller.observer_velocity_gain = "auto"``: :func:`benedict_bordner_beta` for α < 1, 0 for α = 1.
+
+    What β removes is the position-only observer's lag T (1 − α)/α |ẋ − Ẑ⁻¹Ĵq̇|, which is 0 at α = 1
+    (no declared noise: each frame is taken as it is, and the prediction's error between frames is at
+    most T |ẋ − Ẑ⁻¹Ĵq̇| either way). There the one-frame-old b̂ of the dead-beat α = β = 1 also carries
+    the change of the velocity error into the next frame: on the paper run at 30 Hz without noise it
+    made the mean |x̂ − x| over the first 3 s 0.57 of the held frame's (0.32 without it), though 0.08
+    (0.38) once tracking."""
+    return 0.0 if alpha >= 1.0 else benedict_bordner_beta(alpha)
 DEAD_ZONE_LAWS = ("dynamic", "all")
 
 

@@ -200,7 +200,8 @@ SCHEMA: dict[str, Any] = {
                                lambda v: v == "auto" or (math.isfinite(v) and 0.0 < v <= 1.0), auto=True),
         # beta of the alpha-beta observer (the prediction's velocity error, rfc.adaptation.alpha_beta_update); 0: off
         "observer_velocity_gain": Field("float_or_auto", "auto", "a number in [0, 1], or \"auto\": beta = K^2 / (2 - K) "
-                                        "(Benedict-Bordner) for K = controller.observer_gain; 0: a position-only observer",
+                                        "(Benedict-Bordner) for K = controller.observer_gain < 1, 0 for K = 1; 0: a "
+                                        "position-only observer",
                                         lambda v: v == "auto" or (math.isfinite(v) and 0.0 <= v <= 1.0), auto=True),
         # sqrt(q): the intensity of the random walk the prediction error of x_hat makes between frames
         "prediction_noise": _f(0.0058, 0.0, lo_open=True),

@@ -150,8 +150,8 @@ DOCS: dict[str, Doc] = {
     "controller.observer_velocity_gain": Doc("1", "β of the α–β observer: at each new frame the prediction's velocity "
                                                   "error b̂ (added to Ẑ⁻¹Ĵq̇ between frames and through a loss) moves by "
                                                   "β r / Δt (r the frame's residual, Δt the time since the last frame); "
-                                                  "\"auto\": β = K²/(2 − K) (Benedict–Bordner) for K = observer_gain, 1 "
-                                                  "(dead-beat) without declared noise; 0: a position-only observer "
+                                                  "\"auto\": β = K²/(2 − K) (Benedict–Bordner) for K = observer_gain < 1, "
+                                                  "0 for K = 1 (no lag to remove); 0: a position-only observer "
                                                   "(rfc.adaptation.alpha_beta_update)"),
     "controller.prediction_noise": Doc("V/√s", "√q: the intensity of the random walk the prediction error of x̂ "
                                               "makes between frames (ε̇ = w, E[w(t) w(s)] = q δ(t − s) per "

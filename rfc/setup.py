@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .adaptation import DeadZone, GainScales, Projection, benedict_bordner_beta, gain_scales
+from .adaptation import DeadZone, GainScales, Projection, auto_velocity_gain, gain_scales
 from .camera import CameraSensor, PinholeCamera
 from .design import resolve, seek_positions
 from .controller import Gains, RegionalController, auto_hold_s, auto_latency_weight
@@ -235,7 +235,7 @@ def build(cfg: dict) -> Setup:
                                               if cfg["controller"]["latency_velocity_weight"] == "auto"
                                               else cfg["controller"]["latency_velocity_weight"]),
                      rate_limit=ad["rate_limit"],
-                     observer_velocity_gain=(benedict_bordner_beta(cfg["controller"]["observer_gain"])
+                     observer_velocity_gain=(auto_velocity_gain(cfg["controller"]["observer_gain"])
                                              if cfg["controller"]["observer_velocity_gain"] == "auto"
                                              else cfg["controller"]["observer_velocity_gain"]),
                      dead_zone=DeadZone(ad["noise_level"], ad["dead_zone"], ad["dead_zone_laws"]) if ad["noise_level"] > 0 else None)

@@ -1,0 +1,146 @@
+"""The fault set's two law changes (issue #16): the bound on θ̂_k's relative rate in (30)–(31)
+(rfc.adaptation._rate_factor, ``adaptation.rate_limit``) and the α–β observer of x̂
+(rfc.adaptation.alpha_beta_update in rfc.controller.observe, ``controller.observer_velocity_gain``)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rfc import controller as ctl
+from rfc.adaptation import _rate_factor, alpha_beta_update, benedict_bordner_beta, nominal_magnitudes
+from rfc.errors import ConfigError
+from rfc.experiments import paper_config, simulate, with_changes
+from rfc.setup import build
+
+
+# ---------------------------------------------------------------------------- the rate bound
+def test_the_rate_factor_bounds_every_relative_rate_and_is_one_below_the_bound():
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        th0 = rng.normal(size=12) * rng.choice([1e-3, 1.0, 30.0], size=12)
+        dth = rng.normal(size=12) * 10.0 ** rng.uniform(-3, 3)
+        rbar = 10.0 ** rng.uniform(-1, 2)
+        rho = _rate_factor(dth, th0, rbar)
+        rel = np.abs(dth) / nominal_magnitudes(th0)  # an independent computation of |θ̂˙_i| / s_i
+        assert 0.0 < rho <= 1.0
+        assert np.max(rho * rel) <= rbar * (1 + 1e-12)
+        if rel.max() <= rbar:
+            assert rho == 1.0
+        else:  # the bound is reached, not undershot: the step is scaled no more than needed
+            assert np.max(rho * rel) == pytest.approx(rbar, rel=1e-12)
+    assert _rate_factor(np.full(3, 1e9), np.ones(3), 0.0) == 1.0  # 0: no bound
+
+
+def _theta_k_steps(rate_limit, duration=2.2):
+    """The Euler steps of θ̂_k (the log's change minus the projection's correction) over the paper run's
+    entry into the view (at 1.3 s), relative to the nominal magnitudes, per second."""
+    cfg = with_changes(paper_config(), {"adaptation": {"rate_limit": rate_limit}})
+    res, _ = simulate(cfg, duration=duration, quiet=True)
+    th = np.asarray(res.log["theta_k"])
+    proj = np.asarray(res.log["proj_k"])
+    dt = cfg["sim"]["dt"]
+    step = np.diff(th, axis=0) - proj[:-1]  # row i: θ̂ before step i, the projection of step i
+    return np.max(np.abs(step) / nominal_magnitudes(th[0]), axis=1) / dt
+
+
+def test_theta_k_steps_per_sample_are_bounded_at_entry():
+    free = _theta_k_steps(0.0)
+    assert free.max() > 3.0  # the paper run's entry moves θ̂_k at about 7 s_i per second (without the bound)
+    bounded = _theta_k_steps(2.0)
+    assert bounded.max() <= 2.0 * (1 + 1e-6)
+    assert bounded.max() > 1.9  # it binds at entry, and only scales the step (the run still adapts)
+
+
+def test_the_default_bound_leaves_the_paper_run_as_it_was():
+    """The paper run's largest relative rate (7.3/s) is below the default 30/s: the same θ̂_k."""
+    assert paper_config()["adaptation"]["rate_limit"] == 30.0
+    assert _theta_k_steps(30.0, duration=1.6).tolist() == _theta_k_steps(0.0, duration=1.6).tolist()
+
+
+# ---------------------------------------------------------------------------- the α–β observer
+def _observer_run(alpha, beta, v, T_steps, frames, dt):
+    """x̂ from rfc.controller.observe (the kernel) on x(t) = x0 + v t, a fresh frame every T_steps
+    control steps, the controller's own prediction Ẑ⁻¹Ĵq̇ held at 0 (so the prediction's velocity
+    error is v); returns x̂ − x just after each frame."""
+    c = build(paper_config()).controller
+    P, I, S = c._P.copy(), c._I, c._S.copy()
+    P[ctl._OBS_PREDICT], P[ctl._OBS_K], P[ctl._OBS_B], P[ctl._LAT_N], P[ctl._DT] = 1.0, alpha, beta, 0.0, dt
+    S[I[ctl._S_DIAG] + ctl.D_XHATD:I[ctl._S_DIAG] + ctl.D_XHATD + 2] = 0.0
+    S[I[ctl._S_HAVEOBS]] = 0.0
+    x0 = np.array([0.3, -0.2])
+    out = np.empty(2)
+    errs = []
+    for k in range(frames * T_steps + 1):
+        t = k * dt
+        fresh = k % T_steps == 0
+        m = np.array([*(x0 + v * ((k // T_steps) * T_steps * dt)), 0.0, 0.0])  # the held frame of the last frame time
+        ctl.observe(P, I, S, m, fresh, out)
+        if fresh:
+            errs.append(out - (x0 + v * t))
+    return np.array(errs)
+
+
+@pytest.mark.parametrize("alpha", [1.0, 0.5, 0.15])
+def test_the_alpha_beta_observer_error_follows_the_analytic_recursion_and_goes_to_zero(alpha):
+    dt, T_steps, v = 1e-3, 25, np.array([4.0, -1.5])  # a 40 Hz camera, a tip at 4 V/s the prediction misses
+    T = dt * T_steps
+    beta = benedict_bordner_beta(alpha)
+    errs = _observer_run(alpha, beta, v, T_steps, 400, dt)
+    # [e; T ε_b]⁺ = M [e; T ε_b], e = x̂ − x after a frame, ε_b = b̂ − v; the first frame is taken as it is
+    M = np.array([[1 - alpha, 1 - alpha], [-beta, 1 - beta]])
+    z = np.stack([np.zeros(2), -T * v])  # rows: e, T ε_b (per coordinate)
+    for j, e in enumerate(errs):
+        assert e == pytest.approx(z[0], abs=1e-9)
+        z = M @ z
+    assert np.abs(errs[-1]).max() < 1e-6  # no lag left on a constant velocity error
+    assert np.abs(np.linalg.eigvals(M)).max() < 1.0 or alpha == 1.0
+    if alpha == 1.0:  # dead-beat: exact from the third frame on
+        assert np.abs(errs[2:]).max() < 1e-9
+
+
+@pytest.mark.parametrize("alpha", [0.5, 0.15])
+def test_without_the_velocity_gain_the_observer_lags_by_T_v_1_minus_K_over_K(alpha):
+    dt, T_steps, v = 1e-3, 25, np.array([4.0, -1.5])
+    T = dt * T_steps
+    errs = _observer_run(alpha, 0.0, v, T_steps, 400, dt)
+    assert errs[-1] == pytest.approx(-T * v * (1 - alpha) / alpha, rel=1e-6)
+
+
+def test_benedict_bordner_gains_are_stable_for_every_position_gain():
+    for a in np.linspace(0.01, 1.0, 100):
+        b = benedict_bordner_beta(a)
+        assert b == pytest.approx(a * a / (2 - a))
+        rho = np.abs(np.linalg.eigvals([[1 - a, 1 - a], [-b, 1 - b]])).max()
+        assert rho < 1.0 or a == 1.0
+    with pytest.raises(ConfigError):
+        benedict_bordner_beta(0.0)
+
+
+def test_alpha_beta_update_moves_b_by_beta_r_over_dt():
+    b = np.array([0.1, -0.2])
+    alpha_beta_update(b, 0.02, -0.04, 0.5, 0.05)
+    assert b.tolist() == pytest.approx([0.1 + 0.5 * 0.02 / 0.05, -0.2 - 0.5 * 0.04 / 0.05])
+    alpha_beta_update(b, 1.0, 1.0, 0.0, 0.05)  # β = 0: the position-only observer
+    assert b.tolist() == pytest.approx([0.3, -0.6])
+
+
+def test_the_designed_velocity_gain_follows_the_designed_observer_gain():
+    cfg = with_changes(paper_config(), {"adaptation": {"noise_level": 0.01}, "camera": {"sensor": {"rate_hz": 30.0}}})
+    c = build(cfg).controller
+    assert 0.0 < c.observer_gain < 1.0
+    assert c.observer_velocity_gain == pytest.approx(c.observer_gain ** 2 / (2 - c.observer_gain))
+    assert build(paper_config()).controller.observer_velocity_gain == 0.0  # no declared noise: K = 1, no lag to remove
+    given = build(with_changes(paper_config(), {"controller": {"observer_velocity_gain": 0.0}})).controller
+    assert given.observer_velocity_gain == 0.0
+
+
+def test_the_new_keys_are_refused_out_of_range_with_key_value_and_range():
+    for changes, key, allowed in (({"adaptation": {"rate_limit": -1.0}}, "adaptation.rate_limit", ">= 0.0"),
+                                  ({"controller": {"observer_velocity_gain": 1.5}}, "controller.observer_velocity_gain",
+                                   "[0, 1]"),
+                                  ({"controller": {"observer_velocity_gain": "guess"}},
+                                   "controller.observer_velocity_gain", "auto")):
+        with pytest.raises(ConfigError) as e:
+            with_changes(paper_config(), changes)
+        assert e.value.key == key and allowed in str(e.value)
