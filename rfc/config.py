@@ -203,6 +203,8 @@ SCHEMA: dict[str, Any] = {
                                         "(Benedict-Bordner) for K = controller.observer_gain < 1, 0 for K = 1; 0: a "
                                         "position-only observer",
                                         lambda v: v == "auto" or (math.isfinite(v) and 0.0 <= v <= 1.0), auto=True),
+        # the time over which a new frame's correction of x_hat enters it (at most one frame period; 0: at once)
+        "spread_s": _f(0.01, 0.0),
         # sqrt(q): the intensity of the random walk the prediction error of x_hat makes between frames
         "prediction_noise": _f(0.0058, 0.0, lo_open=True),
         # e: a persistent error of the predicted image velocity, as a fraction of the trajectory's r|omega|

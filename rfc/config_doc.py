@@ -153,6 +153,9 @@ DOCS: dict[str, Doc] = {
                                                   "\"auto\": β = K²/(2 − K) (Benedict–Bordner) for K = observer_gain < 1, "
                                                   "0 for K = 1 (no lag to remove); 0: a position-only observer "
                                                   "(rfc.adaptation.alpha_beta_update)"),
+    "controller.spread_s": Doc("s", "the time over which a new frame's correction K r of x̂ is added, in equal parts per "
+                                    "control step (at most one frame period; 0, or observer_gain = 1: at once): x̂ and q̂˙_r move continuously "
+                                    "instead of stepping at each frame (rfc.controller.spread_steps)"),
     "controller.prediction_noise": Doc("V/√s", "√q: the intensity of the random walk the prediction error of x̂ "
                                               "makes between frames (ε̇ = w, E[w(t) w(s)] = q δ(t − s) per "
                                               "coordinate), the model behind observer_gain = \"auto\""),

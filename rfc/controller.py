@@ -54,6 +54,7 @@ which :mod:`rfc.monitor` balances against the change of V (the energy oracle).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -86,7 +87,8 @@ _HOLD, _LAT_N, _TAUF, _TUP, _LAT_VEL = 50, 51, 52, 53, 54  # t_h (s; spec 9.1), 
 # torque-limit factor (0: off), the re-entry ramp time of the vision weight (s), β of the latency prediction
 _RATE_K = 55  # adaptation.rate_limit: the bound r̄ (1/s) on θ̂_k's relative rate (rfc.adaptation._rate_factor; 0: none)
 _OBS_B = 56  # β of the α–β observer (controller.observer_velocity_gain; 0: the position-only observer)
-_NP = 57  # after _NP: the matrices and vectors listed in RegionalController._pack
+_OBS_NF = 57  # the control steps over which a frame's correction of x̂ is spread (1: at once; rfc.controller.observe)
+_NP = 58  # after _NP: the matrices and vectors listed in RegionalController._pack
 
 REFERENCES = ("clock", "paper")
 BETWEEN_FRAMES = ("predict", "hold")
@@ -114,10 +116,11 @@ _S_THKF, _S_THZF, _S_QRDD, _S_QRDP, _S_TAUA, _S_DTHK, _S_DTHZ, _S_XV, _S_ROT, _S
 _S_DFADE, _S_PSTEPS, _S_HAVEPREV, _S_DETPREV, _S_HAVEDET, _S_HAVEOBS = range(40, 46)
 _S_CRATE, _S_VISU, _S_VISDOT, _S_VISACT, _S_RING, _S_RINGI, _S_XCORR = range(46, 53)  # spec 9.1, 9.2
 _S_BHAT, _S_TFR = 53, 54  # the α–β observer: b̂ (the prediction's velocity error), time since the last fresh frame
-_S_QD, _S_J6, _S_M, _S_WORK = range(55, 59)  # copies of this step's q̇, flange Jacobian, [x̂, ẋ]; work array
-_P_LK, _P_LZ, _P_LD, _P_KS, _P_THK0F, _P_PLK, _P_PLZ, _P_PTHK0, _P_PTHZ0, _P_TAUMAX = range(59, 69)
-_I_IDXK, _I_IDXZ, _I_IDXD = 69, 70, 71
-_NI = 72
+_S_XINC, _S_XLEFT = 55, 56  # the frame's correction of x̂ spread over a frame period: per-step increment, steps left
+_S_QD, _S_J6, _S_M, _S_WORK = range(57, 61)  # copies of this step's q̇, flange Jacobian, [x̂, ẋ]; work array
+_P_LK, _P_LZ, _P_LD, _P_KS, _P_THK0F, _P_PLK, _P_PLZ, _P_PTHK0, _P_PTHZ0, _P_TAUMAX = range(61, 71)
+_I_IDXK, _I_IDXZ, _I_IDXD = 71, 72, 73
+_NI = 74
 
 
 @njit(cache=True)
@@ -418,6 +421,15 @@ def fade_pair(P, conf):
 
 
 @njit(cache=True)
+def spread_correction(xo, inc, S, k_left):
+    """One step of a frame's correction of x̂ (:func:`observe`): x̂ += inc while S[k_left] > 0 steps are left."""
+    if S[k_left] > 0.0:
+        xo[0] += inc[0]
+        xo[1] += inc[1]
+        S[k_left] -= 1.0
+
+
+@njit(cache=True)
 def observe(P, I, S, m, fresh, x):
     """x̂ into ``x`` (and S's x̂ record) from the camera's held sample ``m`` = [x_m, ẋ_m], the
     tip seen (docs/theory.md, "Noise"): ``"hold"`` (P[_OBS_PREDICT] = 0) x̂ = x_m;
@@ -459,20 +471,28 @@ def observe(P, I, S, m, fresh, x):
             xo[0] += P[_DT] * (d0 + bh[0])
             xo[1] += P[_DT] * (d1 + bh[1])
         S[I[_S_TFR]] += P[_DT]
+        inc = S[I[_S_XINC]:I[_S_XINC] + 2]
         if fresh:
             K = P[_OBS_K]
             r0 = m0 - xo[0]
             r1 = m1 - xo[1]
-            xo[0] += K * r0
-            xo[1] += K * r1
             alpha_beta_update(bh, r0, r1, P[_OBS_B], S[I[_S_TFR]])
             S[I[_S_TFR]] = 0.0
+            # the correction K r, plus what is left of the last frame's, spread over n_f steps (a frame period)
+            left = S[I[_S_XLEFT]]
+            nf = max(1.0, P[_OBS_NF])
+            inc[0] = (K * r0 + left * inc[0]) / nf
+            inc[1] = (K * r1 + left * inc[1]) / nf
+            S[I[_S_XLEFT]] = nf
+        spread_correction(xo, inc, S, I[_S_XLEFT])
     else:
         xo[0] = m0
         xo[1] = m1
         bh[0] = 0.0
         bh[1] = 0.0
         S[I[_S_TFR]] = 0.0
+        S[I[_S_XINC]:I[_S_XINC] + 2] = 0.0
+        S[I[_S_XLEFT]] = 0.0
     S[I[_S_HAVEOBS]] = 1.0
     x[0] = xo[0]
     x[1] = xo[1]
@@ -547,6 +567,7 @@ def control_step_pre(P, I, S, t, qd, J6, H, m, seen, main):
             S[I[_S_TFR]] += dt
             xo[0] += dt * (d0 + bh[0])
             xo[1] += dt * (d1 + bh[1])
+            spread_correction(xo, S[I[_S_XINC]:I[_S_XINC] + 2], S, I[_S_XLEFT])  # the last frame's, to its end
             x[0] = xo[0]
             x[1] = xo[1]
             xdot[0] = d0 + bh[0]
@@ -808,6 +829,22 @@ HOLD_MIN_S = 0.05
 HOLD_FRAMES = 3
 
 
+def spread_steps(spread_s: float, rate_hz: float, dt: float, observer_gain: float = 0.5) -> int:
+    """n_f of :class:`RegionalController` (``spread_steps``) for ``controller.spread_s``: the control steps over which a
+    frame's correction of x̂ enters it, round(min(spread_s, one frame period 1 / rate_hz) / dt), at least 1; 1 (at
+    once) for an observer gain K = 1 (no declared noise: x̂ is each frame as it is, as ``observer_gain`` says).
+
+    Why (issue #16, the fault set): a frame's correction K r added at once steps x̂, hence q̂˙_r(x̂) and ŝ, and
+    −K_s ŝ turns the step into a torque spike (1.35 × the effort limit on draw 12, 40 ms of lost frames then a
+    0.23 V correction with Ĵ near rank loss). Spread over 10 ms it was 1.01 ×; over the whole frame period (21 ms at
+    49 Hz) the added delay made that draw's loop oscillate (stalled at 0.054 V, 2.0 ×)."""
+    if not (math.isfinite(spread_s) and spread_s >= 0):
+        raise ConfigError("controller.spread_s", spread_s, "a finite number >= 0 (s)")
+    if observer_gain >= 1.0:
+        return 1
+    return max(1, int(round(min(float(spread_s), 1.0 / float(rate_hz)) / float(dt))))
+
+
 def auto_hold_s(rate_hz: float) -> float:
     """``controller.hold_s = "auto"``: t_h = max(:data:`HOLD_MIN_S`, :data:`HOLD_FRAMES` / rate) (s), from
     the declared camera rate alone. 50 ms bridges a burst of lost frames at any camera rate while the
@@ -922,6 +959,9 @@ class RegionalController:
             prediction's velocity error b̂ (added to Ẑ⁻¹Ĵq̇ between frames and through a loss) moves by β r / Δt,
             r the frame's residual, Δt the time since the last fresh frame (:func:`rfc.adaptation.alpha_beta_update`);
             0: the position-only observer.
+        spread_steps: n_f ≥ 1: a fresh frame's correction K r of x̂ is added in n_f equal parts over the next n_f
+            control steps (the setup: a frame period, round(1 / (rate dt))), so x̂ and q̂˙_r(x̂) move continuously
+            instead of stepping at each frame; the observer's recursion at the frames is the same. 1: at once.
         rate_limit: r̄ ≥ 0 (1/s): the steps of (30)–(31) are scaled by ρ = min(1, r̄ / max_i |θ̂˙_k,i| / s_i)
             (:func:`rfc.adaptation._rate_factor`), so θ̂_k moves by at most r̄ dt s_i per step; 0: no bound.
         torque_limit_factor: F > 0: a step whose torque is not finite or exceeds F × ``effort``
@@ -937,7 +977,7 @@ class RegionalController:
                  between_frames: str = "predict", observer_gain: float = 1.0, hold_s: float = 0.0,
                  latency_s: float = 0.0, torque_limit_factor: float = 0.0, effort=None, reentry_s: float = 1.0,
                  latency_velocity_weight: float = 1.0, rate_limit: float = 0.0,
-                 observer_velocity_gain: float = 0.0):
+                 observer_velocity_gain: float = 0.0, spread_steps: int = 1):
         if qr_dd not in ("filtered", "exact"):
             raise ConfigError("sim.qr_dd", qr_dd, "'filtered' or 'exact'")
         if not dt > 0:
@@ -992,6 +1032,9 @@ class RegionalController:
         if not (np.isfinite(observer_velocity_gain) and 0.0 <= observer_velocity_gain <= 1.0):
             raise ConfigError("controller.observer_velocity_gain", observer_velocity_gain, "a number in [0, 1]")
         self.observer_velocity_gain = float(observer_velocity_gain)
+        if not (int(spread_steps) == spread_steps and spread_steps >= 1):
+            raise ConfigError("controller.spread_steps", spread_steps, "an integer >= 1 (control steps)")
+        self.spread_steps = int(spread_steps)
         self.hold_s = float(hold_s)
         self.reentry_s = float(reentry_s)
         self.latency_s = float(latency_s)
@@ -1032,6 +1075,7 @@ class RegionalController:
         P[_LAT_VEL] = self.latency_velocity_weight
         P[_RATE_K] = self.rate_limit
         P[_OBS_B] = self.observer_velocity_gain
+        P[_OBS_NF] = float(self.spread_steps)
         self._pack(P, n)
         self._zero4 = np.zeros(4)
         self._m4 = np.zeros(4)
@@ -1056,7 +1100,7 @@ class RegionalController:
                  _S_XV: 4, _S_ROT: 9, _S_VA: n, _S_VB: n,
                  _S_DFADE: 1, _S_PSTEPS: 1, _S_HAVEPREV: 1, _S_DETPREV: 1, _S_HAVEDET: 1, _S_HAVEOBS: 1,
                  _S_CRATE: 1, _S_VISU: 1, _S_VISDOT: 1, _S_VISACT: 1, _S_RING: 2 * max(1, self.latency_steps),
-                 _S_RINGI: 1, _S_XCORR: 2, _S_BHAT: 2, _S_TFR: 1,
+                 _S_RINGI: 1, _S_XCORR: 2, _S_BHAT: 2, _S_TFR: 1, _S_XINC: 2, _S_XLEFT: 1,
                  _S_QD: n, _S_J6: 6 * n, _S_M: 4, _S_WORK: max(26 + 12 * n, n * nd + nd + 13 + 2 * nz)}
         self._slots = {}
         o = 0

@@ -17,7 +17,7 @@ import numpy as np
 from .adaptation import DeadZone, GainScales, Projection, auto_velocity_gain, gain_scales
 from .camera import CameraSensor, PinholeCamera
 from .design import resolve, seek_positions
-from .controller import Gains, RegionalController, auto_hold_s, auto_latency_weight
+from .controller import Gains, RegionalController, auto_hold_s, auto_latency_weight, spread_steps
 from .errors import ConfigError, FrameNotFoundError
 from .plants import make_plant
 from .regions import CartesianBox, ImageRegions
@@ -235,6 +235,8 @@ def build(cfg: dict) -> Setup:
                                               if cfg["controller"]["latency_velocity_weight"] == "auto"
                                               else cfg["controller"]["latency_velocity_weight"]),
                      rate_limit=ad["rate_limit"],
+                     spread_steps=spread_steps(cfg["controller"]["spread_s"], cfg["camera"]["sensor"]["rate_hz"], sim["dt"],
+                                               cfg["controller"]["observer_gain"]),
                      observer_velocity_gain=(auto_velocity_gain(cfg["controller"]["observer_gain"])
                                              if cfg["controller"]["observer_velocity_gain"] == "auto"
                                              else cfg["controller"]["observer_velocity_gain"]),
