@@ -59,13 +59,14 @@ def test_the_default_bound_leaves_the_paper_run_as_it_was():
 
 
 # ---------------------------------------------------------------------------- the α–β observer
-def _observer_run(alpha, beta, v, T_steps, frames, dt):
+def _observer_run(alpha, beta, v, T_steps, frames, dt, nf=1, every_step=False):
     """x̂ from rfc.controller.observe (the kernel) on x(t) = x0 + v t, a fresh frame every T_steps
     control steps, the controller's own prediction Ẑ⁻¹Ĵq̇ held at 0 (so the prediction's velocity
     error is v); returns x̂ − x just after each frame."""
     c = build(paper_config()).controller
     P, I, S = c._P.copy(), c._I, c._S.copy()
     P[ctl._OBS_PREDICT], P[ctl._OBS_K], P[ctl._OBS_B], P[ctl._LAT_N], P[ctl._DT] = 1.0, alpha, beta, 0.0, dt
+    P[ctl._OBS_NF] = nf
     S[I[ctl._S_DIAG] + ctl.D_XHATD:I[ctl._S_DIAG] + ctl.D_XHATD + 2] = 0.0
     S[I[ctl._S_HAVEOBS]] = 0.0
     x0 = np.array([0.3, -0.2])
@@ -76,7 +77,7 @@ def _observer_run(alpha, beta, v, T_steps, frames, dt):
         fresh = k % T_steps == 0
         m = np.array([*(x0 + v * ((k // T_steps) * T_steps * dt)), 0.0, 0.0])  # the held frame of the last frame time
         ctl.observe(P, I, S, m, fresh, out)
-        if fresh:
+        if fresh or every_step:
             errs.append(out - (x0 + v * t))
     return np.array(errs)
 
@@ -144,3 +145,31 @@ def test_the_new_keys_are_refused_out_of_range_with_key_value_and_range():
         with pytest.raises(ConfigError) as e:
             with_changes(paper_config(), changes)
         assert e.value.key == key and allowed in str(e.value)
+
+
+def test_a_spread_correction_moves_x_hat_continuously_and_leaves_the_frames_recursion_as_it_was():
+    dt, T_steps, v, alpha = 1e-3, 25, np.array([4.0, -1.5]), 0.4
+    beta = benedict_bordner_beta(alpha)
+    at_once = _observer_run(alpha, beta, v, T_steps, 40, dt, nf=1, every_step=True)
+    spread = _observer_run(alpha, beta, v, T_steps, 40, dt, nf=10, every_step=True)
+    # from the 10th step after each frame to the next frame, x̂ is the same: the whole correction has entered
+    k = np.arange(len(at_once))
+    done = (k % T_steps) >= 9
+    np.testing.assert_allclose(spread[done], at_once[done], atol=1e-12)
+    assert np.abs(spread[~done] - at_once[~done]).max() > 1e-3  # and before that it is on its way
+    # x̂'s largest step: a tenth of the largest correction K r (plus the prediction's dt b̂), not all of it
+    x_true = np.outer(k * dt, v)
+    jumps = np.abs(np.diff(spread + x_true, axis=0)).max()
+    jumps_once = np.abs(np.diff(at_once + x_true, axis=0)).max()
+    assert jumps < 0.2 * jumps_once
+
+
+def test_the_spread_is_at_most_a_frame_period_and_none_without_declared_noise():
+    assert ctl.spread_steps(0.01, 1000.0, 1e-3, 0.3) == 1
+    assert ctl.spread_steps(0.01, 200.0, 1e-3, 0.3) == 5
+    assert ctl.spread_steps(0.01, 30.0, 1e-3, 0.3) == 10
+    assert ctl.spread_steps(0.01, 30.0, 1e-3, 1.0) == 1
+    assert ctl.spread_steps(0.0, 30.0, 1e-3, 0.3) == 1
+    with pytest.raises(ConfigError) as e:
+        with_changes(paper_config(), {"controller": {"spread_s": -0.01}})
+    assert e.value.key == "controller.spread_s"
