@@ -105,15 +105,20 @@ def benedict_bordner_beta(alpha: float) -> float:
 
 
 def auto_velocity_gain(alpha: float) -> float:
-    """``controller.observer_velocity_gain = "auto"``: :func:`benedict_bordner_beta` for α < 1, 0 for α = 1.
+    """``controller.observer_velocity_gain = "auto"``: β = (1 − α) α²/(2 − α), Benedict–Bordner's gain
+    (:func:`benedict_bordner_beta`) weighted by the share 1 − α of a frame's residual that the position update
+    leaves: what b̂ is there to remove is the position-only observer's lag T (1 − α)/α |ẋ − Ẑ⁻¹Ĵq̇|, which
+    vanishes as α → 1 (no declared noise: each frame taken as it is), and so does this β, continuously.
 
-    What β removes is the position-only observer's lag T (1 − α)/α |ẋ − Ẑ⁻¹Ĵq̇|, which is 0 at α = 1
-    (no declared noise: each frame is taken as it is, and the prediction's error between frames is at
-    most T |ẋ − Ẑ⁻¹Ĵq̇| either way). There the one-frame-old b̂ of the dead-beat α = β = 1 also carries
-    the change of the velocity error into the next frame: on the paper run at 30 Hz without noise it
-    made the mean |x̂ − x| over the first 3 s 0.57 of the held frame's (0.32 without it), though 0.08
-    (0.38) once tracking."""
-    return 0.0 if alpha >= 1.0 else benedict_bordner_beta(alpha)
+    Measured (issue #16): at high α the full Benedict–Bordner β lets b̂ follow the loop's own frame-rate
+    motion. Fault-set draw 67 (37 Hz, α = 0.86): β = 0.66 stalled (0.042 V), β = 0 tracked (0.0039 V), this
+    β = 0.09 tracked (0.0031 V); draw 12 (49 Hz, α = 0.90): peak torque 1.01 → 0.67 of the effort limit;
+    draw 18 (40 Hz, α = 0.28): tracked with either, peak 0.84 → 1.12. On the paper run at 30 Hz without
+    noise (α = 1) the dead-beat α = β = 1 made the mean |x̂ − x| over the first 3 s 0.57 of the held
+    frame's (0.32 without b̂)."""
+    if not (math.isfinite(alpha) and 0.0 < alpha <= 1.0):
+        raise ConfigError("controller.observer_gain", alpha, "a number in (0, 1]")
+    return (1.0 - alpha) * benedict_bordner_beta(alpha)
 DEAD_ZONE_LAWS = ("dynamic", "all")
 
 

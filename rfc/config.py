@@ -199,8 +199,8 @@ SCHEMA: dict[str, Any] = {
                                "1 without declared noise)",
                                lambda v: v == "auto" or (math.isfinite(v) and 0.0 < v <= 1.0), auto=True),
         # beta of the alpha-beta observer (the prediction's velocity error, rfc.adaptation.alpha_beta_update); 0: off
-        "observer_velocity_gain": Field("float_or_auto", "auto", "a number in [0, 1], or \"auto\": beta = K^2 / (2 - K) "
-                                        "(Benedict-Bordner) for K = controller.observer_gain < 1, 0 for K = 1; 0: a "
+        "observer_velocity_gain": Field("float_or_auto", "auto", "a number in [0, 1], or \"auto\": beta = (1 - K) K^2 / (2 - K) "
+                                        "(Benedict-Bordner's, weighted by 1 - K) for K = controller.observer_gain; 0: a "
                                         "position-only observer",
                                         lambda v: v == "auto" or (math.isfinite(v) and 0.0 <= v <= 1.0), auto=True),
         # the time over which a new frame's correction of x_hat enters it (at most one frame period; 0: at once)

@@ -150,8 +150,8 @@ DOCS: dict[str, Doc] = {
     "controller.observer_velocity_gain": Doc("1", "β of the α–β observer: at each new frame the prediction's velocity "
                                                   "error b̂ (added to Ẑ⁻¹Ĵq̇ between frames and through a loss) moves by "
                                                   "β r / Δt (r the frame's residual, Δt the time since the last frame); "
-                                                  "\"auto\": β = K²/(2 − K) (Benedict–Bordner) for K = observer_gain < 1, "
-                                                  "0 for K = 1 (no lag to remove); 0: a position-only observer "
+                                                  "\"auto\": β = (1 − K) K²/(2 − K) (Benedict–Bordner's, weighted by the "
+                                                  "1 − K of the residual left; 0 at K = 1); 0: a position-only observer "
                                                   "(rfc.adaptation.alpha_beta_update)"),
     "controller.spread_s": Doc("s", "the time over which a new frame's correction K r of x̂ is added, in equal parts per "
                                     "control step (at most one frame period; 0, or observer_gain = 1: at once): x̂ and q̂˙_r move continuously "

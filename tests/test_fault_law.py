@@ -130,7 +130,8 @@ def test_the_designed_velocity_gain_follows_the_designed_observer_gain():
     cfg = with_changes(paper_config(), {"adaptation": {"noise_level": 0.01}, "camera": {"sensor": {"rate_hz": 30.0}}})
     c = build(cfg).controller
     assert 0.0 < c.observer_gain < 1.0
-    assert c.observer_velocity_gain == pytest.approx(c.observer_gain ** 2 / (2 - c.observer_gain))
+    K = c.observer_gain
+    assert c.observer_velocity_gain == pytest.approx((1 - K) * K ** 2 / (2 - K))
     assert build(paper_config()).controller.observer_velocity_gain == 0.0  # no declared noise: K = 1, no lag to remove
     given = build(with_changes(paper_config(), {"controller": {"observer_velocity_gain": 0.0}})).controller
     assert given.observer_velocity_gain == 0.0
