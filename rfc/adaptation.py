@@ -478,8 +478,8 @@ def alpha_beta_update(b, r0, r1, beta, elapsed):
     With a constant velocity error and frames every T the error e = x̂ − x, ε_b = b̂ − (ẋ − Ẑ⁻¹Ĵq̇)
     obeys [e; T ε_b]⁺ = [[1 − α, 1 − α], [−β, 1 − β]] [e; T ε_b], characteristic polynomial
     z² + (α + β − 2) z + (1 − α): stable for 0 < α ≤ 1, 0 < β < 4 − 2α, and both poles at 0 (dead-beat)
-    for α = β = 1. β = α²/(2 − α) (Benedict–Bordner, ``controller.observer_velocity_gain = "auto"``) is ≤ 1 <
-    4 − 2α, so stable for every α ∈ (0, 1], and dead-beat at α = 1 (a camera without declared noise)."""
+    for α = β = 1. Benedict–Bordner's β = α²/(2 − α) is ≤ 1 < 4 − 2α, so stable for every α ∈ (0, 1], and so is
+    the design's :func:`auto_velocity_gain` (1 − α) α²/(2 − α), smaller still."""
     if beta > 0.0 and elapsed > 0.0:
         k = beta / elapsed
         b[0] += k * r0
