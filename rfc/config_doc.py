@@ -172,6 +172,15 @@ DOCS: dict[str, Doc] = {
                                          "λ = q T / σ_n² (q = prediction_noise², T = 1 / camera.sensor.rate_hz, "
                                          "σ_n = adaptation.noise_level; 1 when σ_n = 0; rfc.design.observer_gain, "
                                          "docs/theory.md \"Noise\")"),
+    "controller.observer_velocity_gain": Doc("1", "β of the α–β observer: at each new frame the prediction's velocity "
+                                                  "error b̂ (added to Ẑ⁻¹Ĵq̇ between frames and through a loss) moves by "
+                                                  "β r / Δt (r the frame's residual, Δt the time since the last frame); "
+                                                  "\"auto\": β = (1 − K) K²/(2 − K) (Benedict–Bordner's, weighted by the "
+                                                  "1 − K of the residual left; 0 at K = 1); 0: a position-only observer "
+                                                  "(rfc.adaptation.alpha_beta_update)"),
+    "controller.spread_s": Doc("s", "the time over which a new frame's correction K r of x̂ is added, in equal parts per "
+                                    "control step (at most one frame period; 0, or observer_gain = 1: at once): x̂ and q̂˙_r move continuously "
+                                    "instead of stepping at each frame (rfc.controller.spread_steps)"),
     "controller.prediction_noise": Doc("V/√s or px/√s", "√q: the intensity of the random walk the prediction error of x̂ "
                                               "makes between frames (ε̇ = w, E[w(t) w(s)] = q δ(t − s) per "
                                               "coordinate), the model behind observer_gain = \"auto\"; left out, "
@@ -204,6 +213,10 @@ DOCS: dict[str, Doc] = {
     "adaptation.dead_zone": Doc("1", "c: nothing adapts below c σ_n of image error, full rate from 2 c σ_n"),
     "adaptation.dead_zone_laws": Doc("—", "which laws the dead zone scales: \"dynamic\" (29) only, or \"all\" of "
                                           "(29)–(31)"),
+    "adaptation.rate_limit": Doc("1/s", "r̄: the steps of (30)–(31) are scaled so that no base parameter of θ̂_k moves "
+                                      "faster than r̄ s_i per second (s_i its nominal magnitude; 0: no bound); "
+                                      "a tip entering the view fast moved θ̂_k at 450 s_i/s and Ĵ toward rank loss "
+                                      "(rfc.adaptation._rate_factor)"),
     # [trajectory]
     "trajectory.kind": Doc("—", "the trajectory's kind (rfc.trajectory): \"setpoint\" (x_d → x_c), \"circle\", "
                                 "\"lemniscate\" (a figure eight), \"lissajous\", \"waypoints\" (points with times), "

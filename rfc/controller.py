@@ -54,6 +54,7 @@ which :mod:`rfc.monitor` balances against the change of V (the energy oracle).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -77,6 +78,22 @@ _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 HOLD_MIN_S = 0.05
 #: ... and at least this many frame periods of the camera.
 HOLD_FRAMES = 3
+
+
+def spread_steps(spread_s: float, rate_hz: float, dt: float, observer_gain: float = 0.5) -> int:
+    """n_f of :class:`RegionalController` (``spread_steps``) for ``controller.spread_s``: the control steps over which a
+    frame's correction of x̂ enters it, round(min(spread_s, one frame period 1 / rate_hz) / dt), at least 1; 1 (at
+    once) for an observer gain K = 1 (no declared noise: x̂ is each frame as it is, as ``observer_gain`` says).
+
+    Why (issue #16, the fault set): a frame's correction K r added at once steps x̂, hence q̂˙_r(x̂) and ŝ, and
+    −K_s ŝ turns the step into a torque spike (1.35 × the effort limit on draw 12, 40 ms of lost frames then a
+    0.23 V correction with Ĵ near rank loss). Spread over 10 ms it was 1.01 ×; over the whole frame period (21 ms at
+    49 Hz) the added delay made that draw's loop oscillate (stalled at 0.054 V, 2.0 ×)."""
+    if not (math.isfinite(spread_s) and spread_s >= 0):
+        raise ConfigError("controller.spread_s", spread_s, "a finite number >= 0 (s)")
+    if observer_gain >= 1.0:
+        return 1
+    return max(1, int(round(min(float(spread_s), 1.0 / float(rate_hz)) / float(dt))))
 
 
 def auto_hold_s(rate_hz: float) -> float:
@@ -190,6 +207,15 @@ class RegionalController:
             frame is moved forward by Σ dt x̂˙ over the last d/dt steps. A nominal value, never the
             sensor's true latency.
         latency_velocity_weight: β ∈ [0, 1] of :func:`observe`'s latency prediction (0: spec 9.2 as written).
+        observer_velocity_gain: β ∈ [0, 1] of the α–β observer (α = ``observer_gain``): at a fresh frame the
+            prediction's velocity error b̂ (added to Ẑ⁻¹Ĵq̇ between frames and through a loss) moves by β r / Δt,
+            r the frame's residual, Δt the time since the last fresh frame (:func:`rfc.adaptation.alpha_beta_update`);
+            0: the position-only observer.
+        spread_steps: n_f ≥ 1: a fresh frame's correction K r of x̂ is added in n_f equal parts over the next n_f
+            control steps (the setup: a frame period, round(1 / (rate dt))), so x̂ and q̂˙_r(x̂) move continuously
+            instead of stepping at each frame; the observer's recursion at the frames is the same. 1: at once.
+        rate_limit: r̄ ≥ 0 (1/s): the steps of (30)–(31) are scaled by ρ = min(1, r̄ / max_i |θ̂˙_k,i| / s_i)
+            (:func:`rfc.adaptation._rate_factor`), so θ̂_k moves by at most r̄ dt s_i per step; 0: no bound.
         torque_limit_factor: F > 0: a step whose torque is not finite or exceeds F × ``effort``
             raises :class:`rfc.errors.TorqueLimitError` (nothing is integrated); 0: only a
             non-finite torque raises.
@@ -202,7 +228,8 @@ class RegionalController:
                  T_w: float = 2.0, fade_s: float = 0.0, projection=None, dead_zone=None,
                  between_frames: str = "predict", observer_gain: float = 1.0, hold_s: float = 0.0,
                  latency_s: float = 0.0, torque_limit_factor: float = 0.0, effort=None, reentry_s: float = 1.0,
-                 latency_velocity_weight: float = 1.0):
+                 latency_velocity_weight: float = 1.0, rate_limit: float = 0.0,
+                 observer_velocity_gain: float = 0.0, spread_steps: int = 1):
         if qr_dd not in ("filtered", "exact"):
             raise ConfigError("sim.qr_dd", qr_dd, "'filtered' or 'exact'")
         if not dt > 0:
@@ -251,6 +278,15 @@ class RegionalController:
         if not (np.isfinite(latency_velocity_weight) and 0.0 <= latency_velocity_weight <= 1.0):
             raise ConfigError("controller.latency_velocity_weight", latency_velocity_weight, "a number in [0, 1]")
         self.latency_velocity_weight = float(latency_velocity_weight)
+        if not (np.isfinite(rate_limit) and rate_limit >= 0):
+            raise ConfigError("adaptation.rate_limit", rate_limit, "a finite number >= 0 (1/s; 0: no bound)")
+        self.rate_limit = float(rate_limit)
+        if not (np.isfinite(observer_velocity_gain) and 0.0 <= observer_velocity_gain <= 1.0):
+            raise ConfigError("controller.observer_velocity_gain", observer_velocity_gain, "a number in [0, 1]")
+        self.observer_velocity_gain = float(observer_velocity_gain)
+        if not (int(spread_steps) == spread_steps and spread_steps >= 1):
+            raise ConfigError("controller.spread_steps", spread_steps, "an integer >= 1 (control steps)")
+        self.spread_steps = int(spread_steps)
         self.hold_s = float(hold_s)
         self.reentry_s = float(reentry_s)
         self.latency_s = float(latency_s)
@@ -305,6 +341,9 @@ class RegionalController:
         ppar(P, "torque_limit_factor", self.torque_limit_factor)
         ppar(P, "reentry_s", self.reentry_s)
         ppar(P, "latency_velocity_weight", self.latency_velocity_weight)
+        ppar(P, "rate_limit", self.rate_limit)
+        ppar(P, "obs_beta", self.observer_velocity_gain)
+        ppar(P, "obs_spread_steps", float(self.spread_steps))
         self._pack(P, n)
         self._zero4 = np.zeros(4)
         self._m4 = np.zeros(4)

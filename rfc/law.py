@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .adaptation import _jacobian_basis, _project_depth, _project_jacobian
+from .adaptation import _jacobian_basis, _project_depth, _project_jacobian, _rate_factor, alpha_beta_update
 from .layout import Layout, fixed_accessors, follow_sources, index_accessor, slot_accessor, slot_offset_accessor
 from .regions import cartesian_potential, external_potential, smoothstep5, task_potential, task_ratio, weight
 from .regressors import depth_features, gram2, jacobian_estimate, kinematic_regressor, tip_velocity_basis
@@ -69,6 +69,9 @@ PAR = Layout("P", [
     ("torque_limit_factor", 1, False, "1", "torque-limit factor (0: off)"),
     ("reentry_s", 1, False, "s", "the re-entry ramp time of the vision weight"),
     ("latency_velocity_weight", 1, False, "1", "β of the latency prediction"),
+    ("rate_limit", 1, False, "1/s", "adaptation.rate_limit: the bound r̄ on θ̂_k's relative rate (rfc.adaptation._rate_factor; 0: none)"),
+    ("obs_beta", 1, False, "1", "β of the α–β observer (controller.observer_velocity_gain; 0: the position-only observer)"),
+    ("obs_spread_steps", 1, False, "-", "the control steps over which a frame's correction of x̂ is spread (1: at once; observe)"),
 ])
 #: P's matrices and vectors, after the scalars (offsets in I)
 PMAT = Layout("P matrices", [
@@ -155,6 +158,10 @@ STATE = Layout("S", [
     ("ring", "2*max(1, lat)", False, "image", "the latency ring of dt x̂˙ over the last d/dt steps"),
     ("ring_i", 1, False, "-", "the ring's next entry"),
     ("x_corr", 2, False, "image", "the latency correction of the last fresh frame"),
+    ("b_hat", 2, False, "image/s", "the α–β observer's b̂, the prediction's velocity error"),
+    ("t_frame", 1, False, "s", "time since the last fresh frame"),
+    ("x_inc", 2, False, "image", "the frame's correction of x̂ spread over a frame period: the per-step increment"),
+    ("x_left", 1, False, "-", "steps left of the spread correction"),
     ("qd", "n", False, "rad/s", "this step's q̇"),
     ("J6", "6*n", False, "-", "this step's flange Jacobian (LOCAL_WORLD_ALIGNED)"),
     ("meas", 4, False, "image", "this step's [x̂, ẋ]"),
@@ -500,6 +507,15 @@ def fade_pair(P, conf):
 
 
 @njit(cache=True)
+def spread_correction(xo, inc, S, k_left):
+    """One step of a frame's correction of x̂ (:func:`observe`): x̂ += inc while S[k_left] > 0 steps are left."""
+    if S[k_left] > 0.0:
+        xo[0] += inc[0]
+        xo[1] += inc[1]
+        S[k_left] -= 1.0
+
+
+@njit(cache=True)
 def observe(P, I, S, m, fresh, x):
     """x̂ into ``x`` (and S's x̂ record) from the camera's held sample ``m`` = [x_m, ẋ_m], the
     tip seen (docs/theory.md, "Noise"): ``"hold"`` (par(P, "obs_predict") = 0) x̂ = x_m;
@@ -533,19 +549,36 @@ def observe(P, I, S, m, fresh, x):
         xc[1] = c1 + b * nl * (par(P, "dt") * m[3] - o1)
     m0 = m[0] + xc[0]
     m1 = m[1] + xc[1]
+    bh = seg(S, I, "b_hat")
     if par(P, "obs_predict") != 0.0 and S[soff(I, "have_obs")] != 0.0:
         xhd = dview(seg(S, I, "diag"), "xhat_dot")
         d0, d1 = xhd[0], xhd[1]
         if np.isfinite(d0) and np.isfinite(d1):
-            xo[0] += par(P, "dt") * d0
-            xo[1] += par(P, "dt") * d1
+            xo[0] += par(P, "dt") * (d0 + bh[0])
+            xo[1] += par(P, "dt") * (d1 + bh[1])
+        S[soff(I, "t_frame")] += par(P, "dt")
+        inc = seg(S, I, "x_inc")
         if fresh:
             K = par(P, "obs_gain")
-            xo[0] = K * m0 + (1.0 - K) * xo[0]
-            xo[1] = K * m1 + (1.0 - K) * xo[1]
+            r0 = m0 - xo[0]
+            r1 = m1 - xo[1]
+            alpha_beta_update(bh, r0, r1, par(P, "obs_beta"), S[soff(I, "t_frame")])
+            S[soff(I, "t_frame")] = 0.0
+            # the correction K r, plus what is left of the last frame's, spread over n_f steps (a frame period)
+            left = S[soff(I, "x_left")]
+            nf = max(1.0, par(P, "obs_spread_steps"))
+            inc[0] = (K * r0 + left * inc[0]) / nf
+            inc[1] = (K * r1 + left * inc[1]) / nf
+            S[soff(I, "x_left")] = nf
+        spread_correction(xo, inc, S, soff(I, "x_left"))
     else:
         xo[0] = m0
         xo[1] = m1
+        bh[0] = 0.0
+        bh[1] = 0.0
+        S[soff(I, "t_frame")] = 0.0
+        seg(S, I, "x_inc")[:] = 0.0
+        S[soff(I, "x_left")] = 0.0
     S[soff(I, "have_obs")] = 1.0
     x[0] = xo[0]
     x[1] = xo[1]
@@ -615,12 +648,15 @@ def control_step_pre(P, I, S, t, qd, J6, H, m, seen, main):
             # a loss (spec 9.1): predict x̂ with the observer, hold v for t_h, then fade it over t_h
             S[soff(I, "prediction_s")] += dt
             xo = seg(S, I, "x_hat")
-            xo[0] += dt * d0
-            xo[1] += dt * d1
+            bh = seg(S, I, "b_hat")  # the α–β observer's velocity correction (0 without one)
+            S[soff(I, "t_frame")] += dt
+            xo[0] += dt * (d0 + bh[0])
+            xo[1] += dt * (d1 + bh[1])
+            spread_correction(xo, seg(S, I, "x_inc"), S, soff(I, "x_left"))  # the last frame's, to its end
             x[0] = xo[0]
             x[1] = xo[1]
-            xdot[0] = d0
-            xdot[1] = d1
+            xdot[0] = d0 + bh[0]
+            xdot[1] = d1 + bh[1]
             act = 1.0
             if S[soff(I, "prediction_s")] > th + 0.5 * dt:
                 du = -1.0 / th
@@ -754,6 +790,13 @@ def integrate_estimates(P, I, S, Yd, s, seen, W):
     dthk = seg(S, I, "dthk")
     dthz = seg(S, I, "dthz")
     zk = zeta if par(P, "dz_all") != 0.0 else 1.0
+    idx_k = ivec(I, "idx_k")
+    if par(P, "rate_limit") > 0.0:  # the rate bound of (30)–(31) (rfc.adaptation._rate_factor), θ̂_k(0) from the embedded one
+        th0 = W[nd:nd + nk]
+        thk0f = mat(P, I, "thk0_full")
+        for c in range(nk):
+            th0[c] = thk0f[idx_k[c]]
+        zk *= _rate_factor(dthk, th0, par(P, "rate_limit"))
     for c in range(nk):
         step = dt * dthk[c]
         theta_k[c] += zk * step
@@ -762,7 +805,6 @@ def integrate_estimates(P, I, S, Yd, s, seen, W):
         step = dt * dthz[c]
         theta_z[c] += zk * step
         mod_z[c] = (zk - 1.0) * step
-    idx_k = ivec(I, "idx_k")
     idx_z = ivec(I, "idx_z")
     if par(P, "proj_on") != 0.0:
         proj_k[:] = theta_k

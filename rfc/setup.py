@@ -14,10 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .adaptation import DeadZone, GainScales, Projection, gain_scales
+from .adaptation import DeadZone, GainScales, Projection, auto_velocity_gain, gain_scales
 from .camera import CameraSensor, PinholeCamera, camera_from_config
 from .design import resolve, seek_positions
-from .controller import Gains, RegionalController, auto_hold_s, auto_latency_weight
+from .controller import Gains, RegionalController, auto_hold_s, auto_latency_weight, spread_steps
 from .errors import ConfigError, FrameNotFoundError
 from .plants import make_plant
 from .regions import CartesianBox, ImageRegions
@@ -235,6 +235,12 @@ def build(cfg: dict, trajectory=None) -> Setup:
                      reentry_s=cfg["controller"]["reentry_s"], latency_velocity_weight=(auto_latency_weight(cfg["controller"]["latency_s"])
                                               if cfg["controller"]["latency_velocity_weight"] == "auto"
                                               else cfg["controller"]["latency_velocity_weight"]),
+                     rate_limit=ad["rate_limit"],
+                     spread_steps=spread_steps(cfg["controller"]["spread_s"], cfg["camera"]["sensor"]["rate_hz"], sim["dt"],
+                                               cfg["controller"]["observer_gain"]),
+                     observer_velocity_gain=(auto_velocity_gain(cfg["controller"]["observer_gain"])
+                                             if cfg["controller"]["observer_velocity_gain"] == "auto"
+                                             else cfg["controller"]["observer_velocity_gain"]),
                      dead_zone=DeadZone(ad["noise_level"], ad["dead_zone"], ad["dead_zone_laws"]) if ad["noise_level"] > 0 else None)
     controller = RegionalController(known, kin, regions, box, traj, gains, theta_d0, theta_k0, theta_z0, base_d,
                                     **ctrl_args)
