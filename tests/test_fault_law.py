@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from rfc import controller as ctl
+from rfc import law
 from rfc.adaptation import _rate_factor, alpha_beta_update, benedict_bordner_beta, nominal_magnitudes
 from rfc.errors import ConfigError
 from rfc.experiments import paper_config, simulate, with_changes
@@ -64,11 +65,12 @@ def _observer_run(alpha, beta, v, T_steps, frames, dt, nf=1, every_step=False):
     control steps, the controller's own prediction Ẑ⁻¹Ĵq̇ held at 0 (so the prediction's velocity
     error is v); returns x̂ − x just after each frame."""
     c = build(paper_config()).controller
-    P, I, S = c._P.copy(), c._I, c._S.copy()
-    P[ctl._OBS_PREDICT], P[ctl._OBS_K], P[ctl._OBS_B], P[ctl._LAT_N], P[ctl._DT] = 1.0, alpha, beta, 0.0, dt
-    P[ctl._OBS_NF] = nf
-    S[I[ctl._S_DIAG] + ctl.D_XHATD:I[ctl._S_DIAG] + ctl.D_XHATD + 2] = 0.0
-    S[I[ctl._S_HAVEOBS]] = 0.0
+    P, I, S = (a.copy() for a in c.kernel_inputs()[:3])
+    for name, value in (("obs_predict", 1.0), ("obs_gain", alpha), ("obs_beta", beta), ("latency_steps", 0.0),
+                        ("dt", dt), ("obs_spread_steps", nf)):
+        law.ppar(P, name, value)
+    law.dview(law.seg(S, I, "diag"), "xhat_dot")[:] = 0.0
+    S[law.soff(I, "have_obs")] = 0.0
     x0 = np.array([0.3, -0.2])
     out = np.empty(2)
     errs = []

@@ -193,8 +193,11 @@ def reference():
 
 @pytest.mark.parametrize("case", ["paper", "faults"])
 def test_the_log_equals_mains_before_the_layout(reference, case):
-    """Bit for bit: the 4 s paper run and a 4 s run with noise, latency, dropout and an occluder (main at
-    325bdcb; after a change of behaviour, regenerate: python tests/data/make_layout_reference.py OUT)."""
+    """Bit for bit: the 4 s paper run and a 4 s run with noise, latency, dropout and an occluder, against
+    the logs of the integer-offset code before the layout (main at 325bdcb; since the merges of issue
+    #15's trajectories and #16's observer, the `faults` branch at d11c7ff, old-style code that carries
+    both behaviours: its logs equal the traj branch's on the paper case bit for bit). After a change of
+    behaviour, regenerate: python tests/data/make_layout_reference.py OUT."""
     spec = importlib_ref()
     cfg = with_changes(paper_config(), spec.CASES[case])
     log = simulate(build(cfg), duration=4.0).log
