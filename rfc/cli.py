@@ -52,7 +52,7 @@ from . import __version__
 from .errors import InfeasibleError, Interrupted, RfcError
 from .results import PRECONDITIONS
 
-KEY_FIGURES = ("start_outside_view", "entered_view_s", "rms_error_first_period_V", "rms_error_last_period_V",
+KEY_FIGURES = ("start_outside_view", "entered_view_s", "rms_error_first_period", "rms_error_last_period",
                "lyapunov_initial", "max_lyapunov_increase", "final_depth_estimate_m", "final_true_depth_m",
                "peak_torque_fraction", "peak_velocity_fraction", "preconditions", "sim_seconds", "wall_seconds")
 
@@ -118,9 +118,9 @@ def summary_text(summary: dict) -> str:
                         "; the weight w never reached 1 (the trajectory never got its full radius)")
                      + ("; it left the view again later" if summary.get("left_view_after_entry") else ""))
     unit = summary.get("unit") or "V"  # the nominal camera's image unit (rfc.results.summarize)
-    lines.append("image error: RMS over the first full period " + _num(summary.get("rms_error_first_period_V"),
-                 ".3g", unit) + ", over the last period " + _num(summary.get("rms_error_last_period_V"), ".3g", unit)
-                 + ", final |x - x_d| " + _num(summary.get("final_error_V"), ".3g", unit))
+    lines.append("image error: RMS over the first full period " + _num(summary.get("rms_error_first_period"),
+                 ".3g", unit) + ", over the last period " + _num(summary.get("rms_error_last_period"), ".3g", unit)
+                 + ", final |x - x_d| " + _num(summary.get("final_error"), ".3g", unit))
     tr = summary.get("trajectory")
     if tr:  # issue #15: the trajectory as the kernel ran it, and how well its table fits it
         span = (f"period {_num(tr.get('span_s'), '.4g', 's')}" if tr.get("periodic") else

@@ -105,7 +105,7 @@ def classify(result, summary: dict) -> tuple[str, float | None, str]:
                 ", still on its way or held back") if not seek else "") + seek)
     unit, scale = image_unit(result.setup)
     thr = tracked_rms(result.setup)
-    rms = summary.get("rms_error_last_period_V")
+    rms = summary.get("rms_error_last_period")
     if rms is not None and rms <= thr:
         return "tracked", summary.get("w_reached_1_s"), (
             f"RMS image error {rms:.3g} {unit} over the last period (≤ {thr:.3g} {unit}); tracking since w reached 1 at "

@@ -157,14 +157,15 @@ def summarize(result) -> dict:
         "entered_view_s": entered,
         "left_view_after_entry": left,
         "w_reached_1_s": t_full,
-        # the image unit of every *_V value below: the nominal camera's ("V" for the PSD, "px" for a pixel camera)
+        # the image unit of the image errors below (rms_error_*, final_error, max_error_*, tracked_rms): the
+        # nominal camera's ("V" for the PSD, "px" for a pixel camera); before 2026-12-19 those keys ended in _V
         "unit": s.camera_nominal.unit,
         "image_half_width": float(s.camera_nominal.half_width),
         "tracked_rms": float(tracked_rms(s)),
-        "rms_error_first_period_V": rms_first,
-        "rms_error_last_period_V": rms_last,
-        "final_error_V": float(err[-1]) if len(t) else None,
-        "max_error_last_period_V": float(err[t >= t[-1] - period].max()) if rms_last is not None else None,
+        "rms_error_first_period": rms_first,
+        "rms_error_last_period": rms_last,
+        "final_error": float(err[-1]) if len(t) else None,
+        "max_error_last_period": float(err[t >= t[-1] - period].max()) if rms_last is not None else None,
         "lyapunov_initial": float(V[0]) if len(V) else None,
         "lyapunov_final": float(V[-1]) if len(V) else None,
         "max_lyapunov_increase": float(dV.max()) if dV.size else 0.0,

@@ -408,7 +408,7 @@ def outcome_of(summary: dict) -> str:
         return str(summary["outcome"])
     if summary.get("diverged"):
         return "diverged"
-    rms = summary.get("rms_error_last_period_V")
+    rms = summary.get("rms_error_last_period")
     if rms is not None and rms <= summary.get("tracked_rms", TRACKED_RMS_V):  # in the summary's own unit
         return "tracked"
     if summary.get("entered_view_s") is None:

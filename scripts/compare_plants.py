@@ -21,7 +21,7 @@ from rfc.results import summarize
 from rfc.setup import build
 from rfc.simulation import simulate
 
-KEYS = ("outcome", "entered_view_s", "rms_error_last_period_V", "max_error_last_period_V")
+KEYS = ("outcome", "entered_view_s", "rms_error_last_period", "max_error_last_period")
 
 
 def main() -> None:
@@ -42,8 +42,8 @@ def main() -> None:
         s = summarize(result)
         out[kind] = {**{k: s.get(k) for k in KEYS}, "wall_s": round(wall, 2)}
     a, b = out["pinocchio"], out["mujoco"]
-    if a["rms_error_last_period_V"] and b["rms_error_last_period_V"]:
-        out["rms_rel_diff"] = abs(b["rms_error_last_period_V"] / a["rms_error_last_period_V"] - 1.0)
+    if a["rms_error_last_period"] and b["rms_error_last_period"]:
+        out["rms_rel_diff"] = abs(b["rms_error_last_period"] / a["rms_error_last_period"] - 1.0)
     if a["entered_view_s"] is not None and b["entered_view_s"] is not None:
         out["entry_diff_s"] = round(abs(b["entered_view_s"] - a["entered_view_s"]), 6)
     out["load_end"] = round(os.getloadavg()[0], 2)

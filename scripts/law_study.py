@@ -42,7 +42,7 @@ def kT_table() -> None:
                     ch.update(controller={"reference": "paper"}, cartesian={"fade_s": 0.0})
                 _, s = simulate(with_changes(paper_config(), ch))
                 print(f"| ω = {omega:+.1f} | {law} | {kT:g} | {f(s['entered_view_s'])} | "
-                      f"{f(s['rms_error_last_period_V'])} | {s['peak_torque_fraction']:.3g} | "
+                      f"{f(s['rms_error_last_period'])} | {s['peak_torque_fraction']:.3g} | "
                       f"{s['peak_velocity_fraction']:.3g} | {f(s['energy_residual'], '{:+.2%}')} | "
                       f"{s['error'][:90] or 'no'} |", flush=True)
 
@@ -62,7 +62,7 @@ def oracle_table() -> None:
             RegionalController._core = wrapped
             _, s = simulate(paper_config())
             print(f"| {name} | {f(s['energy_residual'], '{:+.2%}')} | {f(s['max_lyapunov_increase_relative'])} | "
-                  f"{f(s['rms_error_last_period_V'])} |", flush=True)
+                  f"{f(s['rms_error_last_period'])} |", flush=True)
     finally:
         RegionalController._core = core
 
@@ -75,7 +75,7 @@ def adaptation_table() -> None:
         for label, ch in (("on (default)", {}), ("off (L = 0)", {"gains": {"L_d": 0.0, "L_k": 0.0, "L_z": 0.0}})):
             _, s = simulate(with_changes(cfg, ch))
             m = s["theta_relative_change"]
-            print(f"| {name} | {label} | {f(s['rms_error_last_period_V'])} | {m['theta_d']:.2%} | "
+            print(f"| {name} | {label} | {f(s['rms_error_last_period'])} | {m['theta_d']:.2%} | "
                   f"{m['theta_k']:.2%} | {m['theta_z']:.2%} | {f(s['final_depth_estimate_m'])} | "
                   f"{f(s['final_true_depth_m'])} | {s['projected_steps']} |", flush=True)
 

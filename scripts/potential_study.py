@@ -59,7 +59,7 @@ def main() -> None:
             speed = np.linalg.norm(np.diff(r[:, :2], axis=0), axis=1) / np.diff(res.log["t"])
             rows.append((d, kind, alpha, s, float(speed.max()) if speed.size else 0.0))
             print(f"[potential_study] d = {d:.2f} m, {kind}: entered {s['entered_view_s']}, "
-                  f"RMS {s['rms_error_last_period_V']}", flush=True)
+                  f"RMS {s['rms_error_last_period']}", flush=True)
 
     def f(v, fmt="{:.3g}"):
         return "never" if v is None else fmt.format(v)
@@ -70,7 +70,7 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|---|")
     for d, kind, alpha, s, vmax in rows:
         print(f"| {d:.2f} | {kind} | {alpha:g} | {'yes' if s['start_outside_view'] else 'no'} | "
-              f"{f(s['entered_view_s'])} | {f(s['rms_error_last_period_V'])} | {s['peak_torque_fraction']:.3g} | "
+              f"{f(s['entered_view_s'])} | {f(s['rms_error_last_period'])} | {s['peak_torque_fraction']:.3g} | "
               f"{s['peak_velocity_fraction']:.3g} | {vmax:.3g} |" + (f" stopped: {s['error']}" if s["error"] else ""))
 
 

@@ -65,7 +65,7 @@ def report(adaptive, plain) -> dict:
     tracked = int((adaptive["outcome"] == "tracked").sum())
     both = adaptive.merge(plain, on="index", suffixes=("", "_L0"))
     both = both[(both["outcome"] == "tracked") & (both["outcome_L0"] == "tracked")]
-    ratio = (both["rms_error_last_period_V"] / both["rms_error_last_period_V_L0"]).to_numpy(float)
+    ratio = (both["rms_error_last_period"] / both["rms_error_last_period_L0"]).to_numpy(float)
     fails = adaptive[~adaptive["outcome"].isin(["tracked", "infeasible", "skipped"])]
     reach = skipped["outcome_reason"].astype(str).str.startswith("start out of reach")
     res = {"draws": n, "outcomes": out, "tracked": tracked, "tracked_share": tracked / n,
@@ -78,8 +78,8 @@ def report(adaptive, plain) -> dict:
            "tracked_without_adaptation": int((plain["outcome"] == "tracked").sum()),
            "tracked_in_both": int(len(both)),
            "median_rms_ratio_adaptive_over_L0": float(np.median(ratio)) if ratio.size else None,
-           "median_rms_adaptive_V": float(both["rms_error_last_period_V"].median()) if len(both) else None,
-           "median_rms_L0_V": float(both["rms_error_last_period_V_L0"].median()) if len(both) else None,
+           "median_rms_adaptive_V": float(both["rms_error_last_period"].median()) if len(both) else None,
+           "median_rms_L0_V": float(both["rms_error_last_period_L0"].median()) if len(both) else None,
            "failures": [{"index": int(r["index"]), "outcome": r["outcome"], "reason": r.get("outcome_reason"),
                          **{k: r.get(k) for k in AXES}} for _, r in fails.iterrows()],
            "infeasible_list": [{"index": int(r["index"]), "reason": r.get("error")} for _, r in infeasible.iterrows()]}

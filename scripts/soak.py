@@ -126,9 +126,9 @@ def main(argv=None) -> int:
         "nan_in": nan_keys,
         "entered_view_s": summary["entered_view_s"],
         "w_reached_1_s": summary["w_reached_1_s"],
-        "rms_error_last_period_V": summary["rms_error_last_period_V"],
-        "max_error_last_period_V": summary["max_error_last_period_V"],
-        "final_error_V": summary["final_error_V"],
+        "rms_error_last_period": summary["rms_error_last_period"],
+        "max_error_last_period": summary["max_error_last_period"],
+        "final_error": summary["final_error"],
         "left_view_after_entry": summary["left_view_after_entry"],
         "last_seen_s": float(log["t"][seen][-1]) if seen.any() else None,
         "seen_fraction_last_period": round(seen_last, 4),
@@ -151,8 +151,8 @@ def main(argv=None) -> int:
           f"{g(report['entered_view_s'], ' s')}; left it again: {report['left_view_after_entry']} (last seen at "
           f"{g(report['last_seen_s'], ' s')}); "
           f"seen during {100 * seen_last:.0f} % of the last period ({period:.1f} s)")
-    print(f"[soak] image error over the last period: RMS {g(report['rms_error_last_period_V'], ' V')}, "
-          f"max {g(report['max_error_last_period_V'], ' V')}; peak torque {g(report['peak_torque_fraction'])} x "
+    print(f"[soak] image error over the last period: RMS {g(report['rms_error_last_period'], ' V')}, "
+          f"max {g(report['max_error_last_period'], ' V')}; peak torque {g(report['peak_torque_fraction'])} x "
           f"the limit before saturation, {report['saturated_steps']} steps saturated")
     tc = report["theta_relative_change"]
     print(f"[soak] controller told: noise level {report['declared_noise_V']:g} V (dead zone below "

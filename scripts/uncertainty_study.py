@@ -15,8 +15,8 @@ from rfc.experiments import paper_config, simulate, with_changes
 
 HARD = {"tool": {"nominal_offset": [0.05, 0.0, 0.0]},
         "camera": {"nominal": {"focal_scale": 1.4, "height": 1.6, "target": [0.36, 0.34]}}}
-KEYS = [("entered view (s)", "entered_view_s"), ("RMS error, last period (V)", "rms_error_last_period_V"),
-        ("final \\|x − x_d\\| (V)", "final_error_V"), ("final depth estimate (m)", "final_depth_estimate_m"),
+KEYS = [("entered view (s)", "entered_view_s"), ("RMS error, last period (V)", "rms_error_last_period"),
+        ("final \\|x − x_d\\| (V)", "final_error"), ("final depth estimate (m)", "final_depth_estimate_m"),
         ("true depth (m)", "final_true_depth_m"), ("peak torque / limit", "peak_torque_fraction"),
         ("max V increase / V(0)", "max_lyapunov_increase_relative"), ("energy residual", "energy_residual")]
 

@@ -202,7 +202,7 @@ def test_the_summary_spells_out_a_false_precondition_and_the_outcome():
          "preconditions": {"P0": True, "P1": True, "P2": False, "P3": True, "P4": True, "P5": True},
          "precondition_false_s": {"P2": 0.17, "P3": 0.0, "P4": 0.0},
          "precondition_first_false_at_s": {"P2": 18.66, "P3": None, "P4": None},
-         "sim_seconds": 60.0, "rms_error_last_period_V": 0.0018}
+         "sim_seconds": 60.0, "rms_error_last_period": 0.0018}
     text = cli.summary_text(s)
     assert text.splitlines()[0] == "outcome: tracked: the tip followed the circle to 0.002 V"
     assert ("P2 (the reference region is reached only with the flange inside its box): false for 0.17 s "

@@ -34,7 +34,7 @@ def test_run_writes_a_complete_folder_and_never_overwrites(tmp_path, capsys):
             "lyapunov.png"} <= names
     assert [n for n in names if n.startswith(".")] == [".complete"], "only the completion marker is hidden"
     summary = json.loads((out / "summary.json").read_text())
-    for key in ("start_outside_view", "entered_view_s", "rms_error_first_period_V", "rms_error_last_period_V",
+    for key in ("start_outside_view", "entered_view_s", "rms_error_first_period", "rms_error_last_period",
                 "lyapunov_initial", "max_lyapunov_increase", "final_depth_estimate_m", "final_true_depth_m",
                 "preconditions", "peak_torque_fraction", "peak_velocity_fraction", "sim_seconds",
                 "wall_seconds", "steps"):

@@ -23,7 +23,7 @@ REVERSED = {"trajectory": {"omega": -0.4}}
 def tracked_within_limits(s, rms=0.005):
     assert not s["diverged"] and s["error"] == "", s["error"]
     assert s["sim_seconds"] >= 60.0 and s["no_nan"]
-    assert s["rms_error_last_period_V"] is not None and s["rms_error_last_period_V"] <= rms
+    assert s["rms_error_last_period"] is not None and s["rms_error_last_period"] <= rms
     assert s["peak_torque_fraction"] <= 1.0 and s["peak_velocity_fraction"] <= 1.0
 
 
@@ -60,8 +60,8 @@ def test_rolled_camera_tracks_with_adaptation(rolled):
 
 def test_rolled_camera_without_adaptation_is_ten_times_worse(rolled):
     (_, full), (_, none) = rolled
-    rms = none["rms_error_last_period_V"]
-    assert rms is None or rms >= 10.0 * full["rms_error_last_period_V"]
+    rms = none["rms_error_last_period"]
+    assert rms is None or rms >= 10.0 * full["rms_error_last_period"]
 
 
 # ------------------------------------------------------------------ the oracle and four wrong laws

@@ -58,7 +58,7 @@ def test_one_dropped_frame_at_20_s_tracks_as_without_it(paper_setup, baseline):
     assert res["error"] == ""
     assert (~res["seen"] & (res["t"] > 10.0)).sum() == 1  # one step without a measurement once tracking
     rms = rms_last_period(res, s.trajectory.period)
-    base = baseline[1]["rms_error_last_period_V"]
+    base = baseline[1]["rms_error_last_period"]
     assert rms <= 2.0 * base, (rms, base)
     k = int(np.flatnonzero(~res["seen"] & (res["t"] > 10.0))[0])
     assert res["t"][k] == pytest.approx(20.0)
@@ -79,7 +79,7 @@ def test_a_200_ms_occlusion_recovers_without_a_jump(paper_setup, baseline):
     assert np.all(np.diff(res["clock"]) >= 0.0)  # ϑ never goes back
     rms = rms_last_period(res, s.trajectory.period)
     assert rms <= TRACKED_RMS, rms
-    assert rms <= 2.0 * baseline[1]["rms_error_last_period_V"], rms
+    assert rms <= 2.0 * baseline[1]["rms_error_last_period"], rms
     _assert_continuous(res, s, _ref_qr_step(baseline), (19.5, 22.0))
 
 
@@ -105,7 +105,7 @@ def test_30_ms_latency_with_compensation_tracks_within_twice_the_no_latency_rms(
     res = run(s, 60.0, latency_s=0.03)
     assert res["error"] == ""
     rms = rms_last_period(res, s.trajectory.period)
-    assert rms <= 2.0 * baseline[1]["rms_error_last_period_V"], rms
+    assert rms <= 2.0 * baseline[1]["rms_error_last_period"], rms
 
 
 def test_latency_compensation_predicts_the_delayed_frame():
@@ -170,7 +170,7 @@ def test_any_radius_tracks(radius):
     assert s["peak_torque_fraction"] <= 1.0
     if radius == 0.0:
         assert np.all(res.log["x_d"] == np.asarray(res.setup.trajectory.centre))
-        assert s["rms_error_last_period_V"] <= 1e-6
+        assert s["rms_error_last_period"] <= 1e-6
 
 
 def test_the_gain_scales_do_not_grow_as_the_radius_shrinks():

@@ -129,7 +129,7 @@ def test_the_paper_run_with_0_01_V_of_declared_noise_tracks(rate_hz):
     except DivergenceError as exc:  # pragma: no cover - reported through the outcome below
         result = exc.result
     s = summarize(result)
-    assert s["outcome"] == "tracked", (s["outcome"], s.get("error"), s["rms_error_last_period_V"])
-    assert s["rms_error_last_period_V"] <= 0.01 and s["peak_torque_fraction"] <= 1.0
+    assert s["outcome"] == "tracked", (s["outcome"], s.get("error"), s["rms_error_last_period"])
+    assert s["rms_error_last_period"] <= 0.01 and s["peak_torque_fraction"] <= 1.0
     # the dynamic estimates do not drift (K = 1: θ̂_d moved 15 % in the first 10 s, 3600 % by 50.7 s)
     assert s["theta_relative_change"]["theta_d"] < 0.05

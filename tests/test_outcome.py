@@ -52,9 +52,9 @@ def test_too_short_gives_the_rms_so_far_and_a_longer_run_tracks():
     rms = float(np.sqrt(np.mean(err[t >= since - 1e-12] ** 2)))
     m = re.search(r"RMS image error so far ([0-9.e+-]+) V", s["outcome_reason"])
     assert m and float(m.group(1)) == pytest.approx(rms, rel=4e-3)  # printed to 3 digits
-    assert s["rms_error_last_period_V"] is None and s["outcome_time_s"] == pytest.approx(2.5, abs=1e-3)
+    assert s["rms_error_last_period"] is None and s["outcome_time_s"] == pytest.approx(2.5, abs=1e-3)
     _, s = simulate(with_changes(paper_config(), base), duration=7.0)
-    assert s["outcome"] == "tracked" and s["rms_error_last_period_V"] <= TRACKED_RMS
+    assert s["outcome"] == "tracked" and s["rms_error_last_period"] <= TRACKED_RMS
 
 
 def test_every_outcome_has_an_exit_code_and_a_sweep_colour():

@@ -66,5 +66,5 @@ def test_the_6_and_7_dof_examples_track_from_what_the_design_fills(name):
     assert {"cartesian.centre", "gains.K_s", "gains.alpha_r", "regions.a", "robot.plane_height"} <= set(rep.designed)
     res, s = simulate(cfg)
     assert s["outcome"] == "tracked", s["outcome_reason"]
-    assert s["rms_error_last_period_V"] <= 0.01 and not s["diverged"]
+    assert s["rms_error_last_period"] <= 0.01 and not s["diverged"]
     assert abs(s["energy_residual"]) < 0.02  # the energy oracle balances: the law is the proof's

@@ -21,7 +21,7 @@ def test_paper_acceptance(paper):
     assert s["start_outside_view"] is True
     assert s["start_distance_outside_fov_m"] >= 0.05
     assert s["entered_view_s"] is not None
-    assert s["rms_error_last_period_V"] <= 0.005  # issue #6 (issue #2 asked for 0.02)
+    assert s["rms_error_last_period"] <= 0.005  # issue #6 (issue #2 asked for 0.02)
     assert s["max_lyapunov_increase"] <= 1e-6 * s["lyapunov_initial"]
     assert abs(s["energy_residual"]) <= 0.01
     assert s["peak_torque_fraction"] <= 1.0 and s["peak_velocity_fraction"] <= 1.0

@@ -157,11 +157,11 @@ def test_the_summary_and_the_sentences_say_px(fast_runs):
     assert s_p["outcome"] == "tracked", s_p["outcome_reason"]
     assert " px over the last period (≤ 0.64 px)" in s_p["outcome_reason"] and " V" not in s_p["outcome_reason"]
     text = cli.summary_text(s_p)
-    assert "over the last period " + f"{s_p['rms_error_last_period_V']:.3g} px" in text
+    assert "over the last period " + f"{s_p['rms_error_last_period']:.3g} px" in text
     # the logged image error is in px: the summary's RMS is the log's
     t, err = res_p.log["t"], np.linalg.norm(res_p.log["x"] - res_p.log["x_d"], axis=1)
     last = t >= t[-1] - math.pi  # the period 2π / ω of the fast circle
-    assert s_p["rms_error_last_period_V"] == pytest.approx(float(np.sqrt(np.mean(err[last] ** 2))), rel=1e-3)
+    assert s_p["rms_error_last_period"] == pytest.approx(float(np.sqrt(np.mean(err[last] ** 2))), rel=1e-3)
 
 
 def test_a_short_pixel_run_tracks_like_the_psd_run(fast_runs):
@@ -170,8 +170,8 @@ def test_a_short_pixel_run_tracks_like_the_psd_run(fast_runs):
     s_v, _, s_p = fast_runs
     assert s_v["outcome"] == "tracked" and s_p["outcome"] == "tracked"
     assert s_p["entered_view_s"] is not None and s_p["entered_view_s"] < 1.0
-    rel_v = s_v["rms_error_last_period_V"] / 5.0
-    rel_p = s_p["rms_error_last_period_V"] / 320.0
+    rel_v = s_v["rms_error_last_period"] / 5.0
+    rel_p = s_p["rms_error_last_period"] / 320.0
     assert rel_p < 0.002 and 1.0 / 3.0 < rel_p / rel_v < 3.0, (rel_v, rel_p)
 
 
@@ -210,6 +210,6 @@ def test_the_depth_row_floor_follows_the_image_scale():
 def test_the_comparison_table_names_the_summaries_unit():
     from rfc.experiments import comparison_table
 
-    row = {"description": "one variant", "rms_error_last_period_V": 0.0571}
+    row = {"description": "one variant", "rms_error_last_period": 0.0571}
     assert "RMS error, last period (px) | 0.0571 |" in comparison_table({"a": {**row, "unit": "px"}})
     assert "RMS error, last period (V) | 0.0571 |" in comparison_table({"a": row})  # a summary before units: V

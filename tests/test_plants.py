@@ -215,7 +215,7 @@ def test_paper_run_on_mujoco_agrees_with_pinocchio(paper):
     mj = summarize(simulate(build(with_changes(paper_config(), {"sim": {"plant": "mujoco"}}))))
     assert ref["outcome"] == mj["outcome"] == "tracked"
     assert abs(mj["entered_view_s"] - ref["entered_view_s"]) <= 0.01
-    assert abs(mj["rms_error_last_period_V"] / ref["rms_error_last_period_V"] - 1) <= 0.02
+    assert abs(mj["rms_error_last_period"] / ref["rms_error_last_period"] - 1) <= 0.02
 
 
 def test_robustness_mujoco_is_the_robustness_set_on_mujoco():

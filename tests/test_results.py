@@ -124,7 +124,7 @@ def test_the_saved_log_is_small_and_reproduces_the_summary(tmp_path):
     assert float(t[np.flatnonzero(seen)[0]]) == summary["entered_view_s"]
     err = np.linalg.norm(log["x"].astype(float) - log["x_d"].astype(float), axis=1)
     last = t >= t[-1] - result.setup.trajectory.period - 1e-12
-    assert abs(float(np.sqrt(np.mean(err[last] ** 2))) - summary["rms_error_last_period_V"]) <= 1e-6
+    assert abs(float(np.sqrt(np.mean(err[last] ** 2))) - summary["rms_error_last_period"]) <= 1e-6
     # the full log on request is the log as it was
     full = saved_log(result.log, full=True)
     assert all(np.array_equal(full[k], result.log[k], equal_nan=True) for k in result.log)

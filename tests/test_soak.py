@@ -45,8 +45,8 @@ def test_soak_memory_stays_flat(soak):
 def test_soak_stays_in_view_with_a_30hz_camera(soak):
     """With the trajectory clock, the fade and the bounded pull the tip enters and never leaves."""
     _, r = soak
-    assert r["entered_view_s"] is not None and r["final_error_V"] is not None
-    assert not r["left_view_after_entry"] and r["final_error_V"] < 0.05, r
+    assert r["entered_view_s"] is not None and r["final_error"] is not None
+    assert not r["left_view_after_entry"] and r["final_error"] < 0.05, r
 
 
 def test_soak_tracks_with_a_30hz_camera(soak):
@@ -54,7 +54,7 @@ def test_soak_tracks_with_a_30hz_camera(soak):
     the dead zone on (29) from the declared 0.01 V (before them: 0.042 V at 60 s, diverged at 138 s)."""
     _, r = soak
     assert (r["declared_noise_V"], r["observer_gain"], r["between_frames"]) == (0.01, 0.1, "predict")
-    assert r["rms_error_last_period_V"] is not None and r["rms_error_last_period_V"] <= 0.01, r
+    assert r["rms_error_last_period"] is not None and r["rms_error_last_period"] <= 0.01, r
     assert r["outcome"] == "tracked" and r["saturated_steps"] == 0, r
     # the dead zone held the dynamic estimate: it moved less than 5 % of its nominal size
     assert r["theta_relative_change"]["theta_d"] < 0.05, r

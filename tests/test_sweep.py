@@ -225,11 +225,11 @@ def test_the_key_is_a_hash_of_the_resolved_config_and_the_version(monkeypatch):
 
 @pytest.mark.parametrize("summary, outcome", [
     ({"outcome": "custom"}, "custom"),
-    ({"diverged": True, "rms_error_last_period_V": 0.001, "entered_view_s": 1.0}, "diverged"),
-    ({"diverged": False, "rms_error_last_period_V": 0.01, "entered_view_s": 1.0}, "tracked"),
-    ({"diverged": False, "rms_error_last_period_V": 0.02, "entered_view_s": 1.0}, "not_tracked"),
-    ({"diverged": False, "rms_error_last_period_V": None, "entered_view_s": 3.0}, "not_tracked"),
-    ({"diverged": False, "rms_error_last_period_V": None, "entered_view_s": None}, "never_entered"),
+    ({"diverged": True, "rms_error_last_period": 0.001, "entered_view_s": 1.0}, "diverged"),
+    ({"diverged": False, "rms_error_last_period": 0.01, "entered_view_s": 1.0}, "tracked"),
+    ({"diverged": False, "rms_error_last_period": 0.02, "entered_view_s": 1.0}, "not_tracked"),
+    ({"diverged": False, "rms_error_last_period": None, "entered_view_s": 3.0}, "not_tracked"),
+    ({"diverged": False, "rms_error_last_period": None, "entered_view_s": None}, "never_entered"),
 ])
 def test_outcome_of_a_summary(summary, outcome):
     assert sweep.outcome_of(summary) == outcome

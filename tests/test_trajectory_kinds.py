@@ -298,4 +298,4 @@ def test_a_python_callable_tracks_through_the_api():
     assert tr["kind"] == "python: test_a_python_callable_tracks_through_the_api.<locals>.xv" and tr["open_ended"]
     assert np.abs(log["x_d"] - expect).max() <= tr["fit_error"] + 1e-12
     assert summary["outcome"] == "tracked", summary.get("outcome_reason")
-    assert summary["rms_error_last_period_V"] < 0.01
+    assert summary["rms_error_last_period"] < 0.01

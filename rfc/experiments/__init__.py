@@ -296,9 +296,9 @@ def comparison_table(rows: dict) -> str:
     summaries' image unit, ``summary["unit"]``: V for the PSD, px for a pixel camera)."""
     unit = next((r.get("unit") for r in rows.values() if r.get("unit")), "V")
     fields = [("start outside view", "start_outside_view"), ("entered view (s)", "entered_view_s"),
-              ("w reached 1 (s)", "w_reached_1_s"), (f"RMS error, first period ({unit})", "rms_error_first_period_V"),
-              (f"RMS error, last period ({unit})", "rms_error_last_period_V"),
-              (f"final \\|x - x_d\\| ({unit})", "final_error_V"),
+              ("w reached 1 (s)", "w_reached_1_s"), (f"RMS error, first period ({unit})", "rms_error_first_period"),
+              (f"RMS error, last period ({unit})", "rms_error_last_period"),
+              (f"final \\|x - x_d\\| ({unit})", "final_error"),
               ("energy residual", "energy_residual"),
               ("max V increase / V(0)", "max_lyapunov_increase_relative"),
               ("final depth estimate (m)", "final_depth_estimate_m"), ("true depth (m)", "final_true_depth_m"),
