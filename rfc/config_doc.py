@@ -265,6 +265,11 @@ DOCS: dict[str, Doc] = {
                           "\"mujoco\" (the same URDF and true tool compiled by MuJoCo; the optional extra "
                           "regional-feedback-control[mujoco]); docs/plants.md",
                      "\"mujoco\" without mujoco installed is refused naming sim.plant"),
+    "sim.loop": Doc("—", "which loop runs the steps: \"compiled\" (rfc.compiled: one numba kernel over the C ABI of "
+                         "rfc.native, the same log to round-off), \"python\" (today's loop, the reference) or \"auto\" "
+                         "(compiled when the native build loads and the run is eligible); an ineligible run (sim.plant "
+                         "= \"mujoco\", a user's plant, sim.qr_dd = \"exact\", a seek) runs in Python without a warning",
+                    "a missing native build runs in Python with one NativeUnavailable warning"),
     "plant.damping": Doc("N·m·s/rad", "the true plant's viscous joint damping τ_f = −b q̇, never told the controller",
                          "non-zero needs sim.plant = \"mujoco\""),
     "plant.friction": Doc("N·m", "the true plant's Coulomb joint friction (MuJoCo's frictionloss), never told the "

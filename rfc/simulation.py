@@ -289,6 +289,7 @@ class Result:
     wall_seconds: float
     error: str = ""
     descriptions: dict[str, str] = field(default_factory=dict)
+    loop: str = "python"  # which loop ran it: "compiled" (rfc.compiled) or "python" (sim.loop, choose_loop)
 
     @property
     def t(self) -> np.ndarray:
@@ -337,15 +338,56 @@ def simulate(setup, duration: float | None = None, progress: Callable[[float, fl
     for block in (rows_ctrl, rows_pre, rows):  # touch every page now: the whole log is resident before the
         if block is not None:                  # loop, so memory stays flat while it runs (np.empty's pages
             block.fill(0.0)                    # were mapped on first write: RSS grew 100 MB over the soak)
-    vmax = sim["max_joint_speed"]
-    control, advance = loop.control_fast, loop.advance
-    next_progress = 1.0
-    i = 0
-    error = ""
     wall0 = time.perf_counter()
-    k = 0
     rows_ctrl[0] = both  # the estimates at t_0 (with log_every = 1 each row's copy holds the next step's)
-    for k in range(steps + 1):
+    which = choose_loop(setup, loop)
+    if which == "compiled":
+        from . import compiled
+
+        k, i, error = compiled.run(setup, loop, steps, every, rows_ctrl, rows_pre, rows, progress, T)
+    else:
+        k, i, error, _ = _python_loop(loop, steps, every, rows_ctrl, rows_pre, rows, progress, T)
+    wall = time.perf_counter() - wall0
+    npre = pre.size
+    log = _unpack_log(setup, ctrl, loop, rows_ctrl[:i, :npre] if every == 1 else rows_pre[:i],
+                      rows_ctrl[1:i + 1, npre:], rows[:i])
+    result = Result(setup, log, k, wall, error, {key: d for key, (_, d) in spec.items()}, which)
+    if error:
+        raise DivergenceError(error + f"; the log up to t = {log['t'][-1] if i else 0.0:.4f} s is kept in .result",
+                              result)
+    return result
+
+
+def choose_loop(setup, loop) -> str:
+    """``sim.loop`` resolved for this run: "compiled" (:mod:`rfc.compiled`) when it is "auto" or "compiled",
+    the run is eligible (:func:`rfc.compiled.ineligible`: the Pinocchio plant, ``qr_dd = "filtered"``, no
+    seek, ...) and the native build loads (else :mod:`rfc.native`'s one warning); otherwise "python"
+    (today's loop, the reference; an ineligible run is not a failure and gives no warning)."""
+    kind = setup.cfg["sim"].get("loop", "python")
+    if kind == "python":
+        return "python"
+    from . import compiled
+
+    if compiled.ineligible(setup, loop):
+        return "python"
+    return "compiled" if compiled.available() else "python"
+
+
+def _python_loop(loop, steps, every, rows_ctrl, rows_pre, rows, progress, T, k0=0, i0=0, until=None):
+    """Steps k0..``steps`` of ``loop`` in Python (per step: :meth:`ClosedLoop.control_fast`, the two row copies,
+    :meth:`ClosedLoop.advance`), logging from row ``i0``; returns (k, i, error, done): the last step reached,
+    the rows logged, the error text, and False when ``until()`` became true before step k (not run; the
+    compiled loop takes over there: :func:`rfc.compiled.run`)."""
+    dt, vmax = loop.dt, loop.max_speed
+    pre, rec, both = loop.controller.pre_record, loop.record, loop.controller.records
+    control, advance = loop.control_fast, loop.advance
+    next_progress = float(int(k0 * dt)) + 1.0
+    i = i0
+    error = ""
+    k = k0
+    for k in range(k0, steps + 1):
+        if until is not None and until():
+            return k, i, error, False
         logging = k % every == 0
         if logging and every > 1:  # the estimates at t_k, before this step updates them
             rows_pre[i] = pre
@@ -371,15 +413,7 @@ def simulate(setup, duration: float | None = None, progress: Callable[[float, fl
         if progress is not None and t >= next_progress:
             progress(t, T)
             next_progress += 1.0
-    wall = time.perf_counter() - wall0
-    npre = pre.size
-    log = _unpack_log(setup, ctrl, loop, rows_ctrl[:i, :npre] if every == 1 else rows_pre[:i],
-                      rows_ctrl[1:i + 1, npre:], rows[:i])
-    result = Result(setup, log, k, wall, error, {key: d for key, (_, d) in spec.items()})
-    if error:
-        raise DivergenceError(error + f"; the log up to t = {log['t'][-1] if i else 0.0:.4f} s is kept in .result",
-                              result)
-    return result
+    return k, i, error, True
 
 
 def _unpack_log(setup, ctrl, loop, rows_pre, rows_post, rows) -> dict[str, np.ndarray]:

@@ -1,0 +1,283 @@
+"""The closed loop compiled end to end (issue #19): N steps of :func:`rfc.simulation.simulate` in one ``@njit`` call.
+
+One step of the compiled loop is what the Python loop's fused path does (rfc/simulation.py,
+:meth:`rfc.simulation.ClosedLoop.control_fast` and ``advance``), in the same order and with the same
+kernels, with Pinocchio called through the C ABI of :mod:`rfc.native` instead of its Python bindings:
+
+1. the plant's tip state (``rfc_tip_state`` on the plant's model: forwardKinematics,
+   updateFramePlacement, getFrameVelocity LWA) into the loop's record;
+2. the controller's flange Jacobian and pose (``rfc_frame_jacobian`` on the KNOWN model);
+3. the camera's :func:`rfc.sensor.sample_step`, then the law's :func:`rfc.law.control_step_pre`;
+4. the two torque regressors (``rfc_regressor``, known model) and :func:`rfc.law.control_step_post`;
+5. the torque clip (``sim.saturate``), the logging into the preallocated rows (the same rows the
+   Python loop logs), then ABA (``rfc_aba``, plant's model) and the plant's semi-implicit Euler
+   (:func:`rfc.plants._euler`, with the divergence check).
+
+The kernel returns to Python (:func:`run`) at the end of a chunk (about a simulated second, for
+``progress``) and at a step it cannot finish itself: the camera's next noise or dropout block (drawn
+in Python by :meth:`rfc.sensor.CameraSensor.after_sample`; the kernel resumes the same step with the
+sample's code), a failed precondition or a torque stop (Python's :meth:`~rfc.controller.RegionalController.finisher`
+raises the very error the Python loop raises), a divergence, a failed C call. Nothing is logged for a
+step that stopped, as in the Python loop.
+
+What it does not do runs on the Python loop (:func:`ineligible` says why; no warning, it is not a
+failure): a plant other than :class:`rfc.plants.PinocchioPlant` (MuJoCo, a user's plant), joints whose
+q is not a plain vector (nq != nv), ``sim.qr_dd = "exact"``, a replaced ``_core`` (the law mutations of
+tests/test_law.py). A seek (spec 8.5 e) runs in chunks: while it is active (its Python ``update`` moves
+the box) the steps run on the Python loop, and once it has ended (found or exhausted, for good) the
+compiled kernel takes the rest of the run over, from the same arrays. Without the native build the Python loop runs, with
+:mod:`rfc.native`'s one :class:`~rfc.native.NativeUnavailable` warning.
+
+The kernel closes over the ctypes functions of the loaded library (their addresses are constants
+of the machine code), so it is compiled once per process (``cache=False``); the law's and the
+sensor's kernels it calls keep their own caches.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import RfcError, TorqueLimitError
+from .law import control_step_post, control_step_pre
+from .plants import PinocchioPlant, _euler
+from .sensor import SAMPLE_NEW, SAMPLE_NO_V, sample_step, sget
+
+__all__ = ["LOOPS", "ineligible", "available", "run", "kernel", "RUN_CHUNK", "RUN_END", "RUN_SENSOR", "RUN_CTRL",
+           "RUN_TORQUE", "RUN_DIVERGED", "RUN_NATIVE"]
+
+#: the values of ``sim.loop``
+LOOPS = ("auto", "compiled", "python")
+
+# what the kernel returns in out[2] (out = [k, i, status, code, delivered])
+RUN_CHUNK = 0     # steps up to k_end - 1 done (k = k_end)
+RUN_END = 1       # the last step (k = steps) logged: the run is over
+RUN_SENSOR = 2    # sample_step returned code >= SAMPLE_NO_V at step k (nothing changed): Python's after_sample
+RUN_CTRL = 3      # control_step_pre returned a status (code) at step k: the finisher raises
+RUN_TORQUE = 4    # control_step_post refused the torque at step k: the finisher raises
+RUN_DIVERGED = 5  # the plant's step from k diverged (q, v hold the bad state)
+RUN_NATIVE = 6    # a C call failed at step k (code: its return code)
+
+_kernel = None
+
+
+def available() -> bool:
+    """True when the native library loads (else one NativeUnavailable warning, from :mod:`rfc.native`)."""
+    from . import native
+
+    return native.load() is not None
+
+
+def ineligible(setup, loop) -> str:
+    """Why the run of ``loop`` (:class:`rfc.simulation.ClosedLoop`) cannot use the compiled loop, or "" when it
+    can (the native build is checked separately, :func:`available`)."""
+    ctrl = loop.controller
+    if type(loop.plant) is not PinocchioPlant:
+        return f"the plant is {type(loop.plant).__name__}, not rfc.plants.PinocchioPlant"
+    if loop.plant.nq != loop.plant.nv or ctrl.robot.nq != ctrl.robot.nv:
+        return "nq != nv (joints integrated on their manifold)"
+    if ctrl.kernel_inputs() is None:
+        return "the controller's _core is replaced"
+    if ctrl.qr_dd_mode != "filtered":
+        return f"sim.qr_dd = {ctrl.qr_dd_mode!r}"
+    if not isinstance(loop.sensor.noise_block, np.ndarray):
+        return "the sensor is not rfc.sensor.CameraSensor"
+    return ""
+
+
+def kernel():
+    """The compiled loop (built at the first call of a process; needs the native library)."""
+    global _kernel
+    if _kernel is not None:
+        return _kernel
+    import numba
+
+    from . import native
+
+    fn = native.functions()
+    c_tip, c_aba, c_jac, c_reg = fn["tip_state"], fn["aba"], fn["frame_jacobian"], fn["regressor"]
+
+    @numba.njit(cache=False)
+    def loop_kernel(k, k_end, steps, every, i, first_code, dt, vmax, saturate, effort,
+                    hp, hk, tip, fid, rec, q, v, tau_buf, p, pv, m, zero4, why_buf, iseen,
+                    Cc, st, noise, P, I, S, both, pre, va, vb, qr_dd, tau_cmd, J6, H, Y1, Y2, acc,
+                    rows_ctrl, rows_pre, rows, out):
+        n = v.shape[0]
+        delivered = 0
+        status = RUN_CHUNK
+        code = 0
+        while k < k_end:
+            logging = k % every == 0
+            if logging and every > 1:  # the estimates at t_k, before this step updates them
+                rows_pre[i, :] = pre
+            t = k * dt
+            rec[0] = t
+            rc = c_tip(hp, q.ctypes, v.ctypes, tip, p.ctypes, pv.ctypes)
+            rc += c_jac(hk, q.ctypes, fid, J6.ctypes, H.ctypes)
+            if rc != 0:
+                status, code = RUN_NATIVE, rc
+                break
+            if first_code >= 0:  # the sample of this step was made by Python (after_sample)
+                seen = first_code
+                first_code = -1
+            else:
+                seen = sample_step(Cc, st, t, p, pv, True, noise, m)
+                if seen >= SAMPLE_NO_V:
+                    status, code = RUN_SENSOR, seen
+                    break
+            why_buf[0] = sget(st, "why")
+            why_buf[1] = sget(st, "taken")
+            pre_status = control_step_pre(P, I, S, t, v, J6, H, m if seen else zero4, seen, True)
+            if seen == SAMPLE_NEW:
+                delivered = 1
+            rec[iseen] = 1.0 if seen else 0.0
+            if pre_status != 0:
+                status, code = RUN_CTRL, pre_status
+                break
+            rc = c_reg(hk, q.ctypes, va.ctypes, qr_dd.ctypes, Y1.ctypes)
+            rc += c_reg(hk, q.ctypes, vb.ctypes, qr_dd.ctypes, Y2.ctypes)
+            if rc != 0:
+                status, code = RUN_NATIVE, rc
+                break
+            if control_step_post(P, I, S, Y1, Y2, seen) != 0:
+                status, code = RUN_TORQUE, seen
+                break
+            for c in range(n):
+                x = tau_cmd[c]
+                if saturate:  # np.clip(x, -effort, effort): NaN stays NaN
+                    if x < -effort[c]:
+                        x = -effort[c]
+                    elif x > effort[c]:
+                        x = effort[c]
+                tau_buf[c] = x
+            if logging:
+                rows_ctrl[i + 1, :] = both
+                rows[i, :] = rec
+                i += 1
+            if k == steps:
+                status = RUN_END
+                break
+            rc = c_aba(hp, q.ctypes, v.ctypes, tau_buf.ctypes, acc.ctypes)
+            if rc != 0:
+                status, code = RUN_NATIVE, rc
+                break
+            if not _euler(q, v, acc, dt, vmax):
+                status = RUN_DIVERGED
+                break
+            k += 1
+        out[0] = k
+        out[1] = i
+        out[2] = status
+        out[3] = code
+        out[4] = delivered
+
+    _kernel = loop_kernel
+    return _kernel
+
+
+class _Models:
+    """The C++ copies of the plant's and the known model (:class:`rfc.native.NativeModel`), kept per pair of
+    Python models (a sweep's runs rebuild their setups; a copy costs a serialization)."""
+
+    cache: dict = {}
+
+    @classmethod
+    def get(cls, plant_model, known_model):
+        from . import native
+
+        key = (id(plant_model), id(known_model))
+        hit = cls.cache.get(key)
+        if hit is not None and hit[0] is plant_model and hit[1] is known_model:
+            return hit[2], hit[3]
+        if len(cls.cache) > 8:
+            cls.cache.clear()
+        hp, hk = native.NativeModel(plant_model), native.NativeModel(known_model)
+        cls.cache[key] = (plant_model, known_model, hp, hk)
+        return hp, hk
+
+
+def run(setup, loop, steps: int, every: int, rows_ctrl, rows_pre, rows, progress=None, T: float = 0.0):
+    """Steps 0..``steps`` of ``loop`` (:class:`rfc.simulation.ClosedLoop`, just reset) by the compiled kernel,
+    logging into the rows of :func:`rfc.simulation.simulate` (``rows_ctrl[0]`` already holds the estimates at
+    t_0); returns (k, i, error) as the Python loop leaves them: the last step reached, the rows logged, and
+    the error text ("" when the run ended)."""
+    ctrl, sensor, plant = loop.controller, loop.sensor, loop.plant
+    sim = setup.cfg["sim"]
+    dt, vmax = float(loop.dt), float(sim["max_joint_speed"])
+    P, I, S, _, _, fid, _ = ctrl.kernel_inputs()
+    hp, hk = _Models.get(plant.model, ctrl.robot.model)
+    f = kernel()
+    n = ctrl.robot.nv
+    rec = loop.record
+    lay = loop.layout
+    q, v = loop.q, loop.v
+    a0, m0 = lay["tau"]
+    tau_buf = rec[a0:a0 + m0]
+    a0, m0 = lay["r_t"]
+    p = rec[a0:a0 + m0]
+    a0, m0 = lay["meas"]
+    m = rec[a0:a0 + m0]
+    iwhy = lay["sensor_why"][0]
+    why_buf = rec[iwhy:iwhy + 2]
+    iseen = lay["seen"][0]
+    pv, zero4, acc = np.zeros(3), np.zeros(4), np.zeros(n)
+    J6, H = np.zeros((6, n)), np.zeros((4, 4))
+    ncol = 10 * (hk.njoints - 1)
+    Y1, Y2 = np.zeros((n, ncol)), np.zeros((n, ncol))
+    Cc, st = sensor.kernel_arrays()
+    both, pre = ctrl.records, ctrl.pre_record
+    sl = {key: ctrl.state_field(key) for key in ("va", "vb", "qr_dd", "tau_cmd")}
+    if rows_pre is None:
+        rows_pre = np.zeros((0, pre.size))
+    effort = np.ascontiguousarray(loop.effort, dtype=float)
+    out = np.zeros(5, dtype=np.int64)
+    chunk = max(1, int(round(1.0 / dt)))
+    k, i, first = 0, 0, -1
+    next_progress = 1.0
+    finish = ctrl.finisher()
+    seek = getattr(ctrl, "seek", None)
+    while True:
+        if seek is not None and seek.active and first < 0:  # the seek's steps run in Python (the same loop)
+            from .simulation import _python_loop
+
+            k, i, error, done = _python_loop(loop, steps, every, rows_ctrl, rows_pre, rows, progress, T, k, i,
+                                             lambda: not seek.active)
+            if done:
+                return k, i, error
+            next_progress = float(int(k * dt)) + 1.0
+        k_end = min(steps + 1, k + chunk)
+        f(k, k_end, steps, every, i, first, dt, vmax, loop.saturate, effort,
+          hp.handle, hk.handle, plant.tip_id, fid, rec, q, v, tau_buf, p, pv, m, zero4, why_buf, iseen,
+          Cc, st, sensor.noise_block, P, I, S, both, pre, sl["va"], sl["vb"], sl["qr_dd"], sl["tau_cmd"], J6, H,
+          Y1, Y2, acc, rows_ctrl, rows_pre, rows, out)
+        k, i, status, code, delivered = (int(x) for x in out)
+        first = -1
+        if delivered:
+            sensor.delivered(m)
+        loop.k = k
+        t = k * dt
+        if status == RUN_CHUNK:
+            if progress is not None and (k - 1) * dt >= next_progress:
+                progress((k - 1) * dt, T)
+                next_progress += 1.0
+            continue
+        if status == RUN_END:
+            return k, i, ""
+        if status == RUN_DIVERGED:
+            bad = "NaN" if not np.all(np.isfinite(v)) else \
+                f"|q_dot| = {np.abs(v).max():.3g} rad/s > sim.max_joint_speed = {vmax}"
+            return k, i, f"diverged at t = {t + dt:.4f} s: {bad} (|tau| was {np.abs(tau_buf).max():.3g} N m)"
+        if status == RUN_NATIVE:
+            raise RuntimeError(f"rfc.native: a C call failed ({code}) at step {k}: "
+                               f"{hp._lib.rfc_last_error().decode()}")
+        try:
+            if status == RUN_SENSOR:  # the next noise/dropout block; then the kernel resumes this step
+                first = sensor.after_sample(code, t, p.copy(), pv, True, m)
+                continue
+            # RUN_CTRL / RUN_TORQUE: the finisher raises the error the Python loop raises at this step
+            finish(t, q, v, code if status == RUN_TORQUE else 0, code if status == RUN_CTRL else 0)
+            raise RuntimeError(f"the compiled loop stopped at step {k} (status {status}, code {code}) "
+                               "where the Python finisher does not: a bug")
+        except TorqueLimitError as exc:
+            return k, i, f"torque_limit at {exc}"
+        except RfcError as exc:
+            return k, i, f"controller stopped at t = {k * dt:.4f} s: {exc}"

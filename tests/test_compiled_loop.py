@@ -1,0 +1,126 @@
+"""rfc.compiled: the closed loop compiled end to end gives the Python loop's log to round-off.
+
+The Python loop (``sim.loop = "python"``, Pinocchio's Python API) is the reference. Each case runs the
+same config twice, once per loop, and compares every logged signal (NaN where the other has NaN), the
+number of steps, and the error text of a stopped run (the same step, the same outcome): the paper run
+(its seek runs on the Python loop, then the compiled kernel takes over), a faulty sensor (noise blocks
+and dropout blocks drawn in Python mid-run, latency), a noisy 30 Hz camera, the UR5, log_every > 1 with
+saturation, a divergence and a torque stop. Skipped, with the reason, only when the native library
+cannot be built (scripts/test.sh builds it first).
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+from rfc import compiled, config, native
+from rfc.errors import ConfigError, DivergenceError
+from rfc.experiments import PAPER_TOML, paper_config, with_changes
+from rfc.setup import build
+from rfc.simulation import ClosedLoop, simulate
+
+UR5_TOML = PAPER_TOML.with_name("ur5.toml")
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _native_or_skip():
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        lib = native.load()
+    if lib is None:
+        pytest.skip("the native library is unavailable: " + ("; ".join(str(x.message) for x in w) or "load() is None"))
+
+
+def _run(cfg, kind, duration):
+    cfg = with_changes(cfg, {"sim": {"loop": kind}})
+    s = build(cfg)
+    try:
+        return simulate(s, duration=duration)
+    except DivergenceError as exc:
+        return exc.result
+
+
+def _same_logs(cfg, duration, expect_error=False):
+    a = _run(cfg, "python", duration)
+    b = _run(cfg, "compiled", duration)
+    assert a.loop == "python" and b.loop == "compiled"
+    assert a.steps == b.steps and len(a) == len(b) and len(a) > 0
+    assert a.error == b.error
+    assert bool(a.error) == expect_error, a.error
+    assert list(a.log) == list(b.log)
+    for key in a.log:
+        x, y = a.log[key], b.log[key]
+        assert x.shape == y.shape, key
+        np.testing.assert_allclose(y, x, rtol=1e-12, atol=1e-13, equal_nan=True, err_msg=key)
+    return a, b
+
+
+def test_paper_run_same_log():
+    a, b = _same_logs(paper_config(), 4.0)
+    seek = b.setup.controller.seek
+    assert seek is not None and not seek.active, "the seek ended within the run: the kernel ran the rest"
+    assert np.any(a.log["seen"] == 1.0) and np.any(a.log["seen"] == 0.0)
+
+
+def test_faulty_sensor_same_log():
+    cfg = with_changes(paper_config(), {"camera": {"sensor": {"rate_hz": 250.0, "noise_std": 0.005, "dropout_p": 0.2,
+                                                              "dropout_burst_s": 0.02, "latency_s": 0.01}}})
+    a, _ = _same_logs(cfg, 12.0)
+    why = a.log["sensor_why"]
+    assert np.any(why == 2.0), "frames were dropped"
+    assert np.sum(a.log["seen"]) * 2 / 250.0 > 0  # seen at all
+    # more than one noise block (4096 normals) was used: refills happened inside the run
+    assert np.count_nonzero(np.diff(a.log["meas_age"][np.isfinite(a.log["meas_age"])]) < 0) > 2048
+
+
+def test_noisy_30hz_same_log():
+    cfg = with_changes(paper_config(), {"camera": {"sensor": {"rate_hz": 30.0, "noise_std": 0.005}}})
+    _same_logs(cfg, 6.0)
+
+
+def test_ur5_same_log():
+    _same_logs(config.load(UR5_TOML), 1.5)
+
+
+def test_log_every_and_saturation_same_log():
+    cfg = with_changes(paper_config(), {"gains": {"alpha_r": 300.0},
+                                        "sim": {"saturate": True, "torque_limit_factor": 0.0, "log_every": 7}})
+    a, _ = _same_logs(cfg, 0.5)
+    assert np.any(np.abs(a.log["tau_cmd"]) > a.setup.known.effort_limit)  # the clip acted
+
+
+# the stops below happen without the seek (cartesian.seek = false), so inside the compiled kernel
+
+
+def test_divergence_stops_at_the_same_step():
+    cfg = with_changes(paper_config(), {"gains": {"alpha_r": 30.0}, "cartesian": {"seek": False},
+                                        "sim": {"max_joint_speed": 20.0, "torque_limit_factor": 0.0}})
+    a, b = _same_logs(cfg, 5.0, expect_error=True)
+    assert b.error.startswith("diverged at t = ") and 10 < len(b) < 5000
+
+
+def test_torque_stop_at_the_same_step():
+    cfg = with_changes(paper_config(), {"gains": {"alpha_r": 30.0}, "cartesian": {"seek": False}})
+    a, b = _same_logs(cfg, 1.0, expect_error=True)
+    assert b.error.startswith("torque_limit at t = ") and "exceeds sim.torque_limit_factor" in b.error
+    assert 10 < len(b) < 1000
+
+
+def test_ineligible_runs_take_the_python_loop_without_a_warning():
+    cfg = with_changes(paper_config(), {"sim": {"loop": "compiled", "qr_dd": "exact"}})
+    s = build(cfg)
+    assert "qr_dd" in compiled.ineligible(s, ClosedLoop(s))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        r = simulate(s, duration=0.05)
+    assert r.loop == "python"
+    auto = simulate(build(with_changes(paper_config(), {"sim": {"loop": "auto"}})), duration=0.05)
+    assert auto.loop == "compiled"
+
+
+def test_bad_loop_value_names_the_key():
+    with pytest.raises(ConfigError, match="sim.loop"):
+        build(with_changes(paper_config(), {"sim": {"loop": "fast"}}))
