@@ -28,21 +28,28 @@ the box) the steps run on the Python loop, and once it has ended (found or exhau
 compiled kernel takes the rest of the run over, from the same arrays. Without the native build the Python loop runs, with
 :mod:`rfc.native`'s one :class:`~rfc.native.NativeUnavailable` warning.
 
-The kernel closes over the ctypes functions of the loaded library (their addresses are constants
-of the machine code), so it is compiled once per process (``cache=False``); the law's and the
-sensor's kernels it calls keep their own caches.
+The C functions are arguments of the kernel (numba first-class functions, :func:`c_functions`: their
+addresses are read at run time), so the kernel is cached on disk like the law's kernels (``cache=True``,
+following the files of the kernels it inlines: :func:`rfc.layout.follow_sources`); a closure over the
+ctypes functions would bake their addresses into the machine code and compile afresh in every process
+(6.6 s on this machine, more than a 60 s run costs).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+import ctypes
+
+from numba import njit, types
+from numba.experimental.function_type import WrapperAddressProtocol
+
 from .errors import RfcError, TorqueLimitError
 from .law import control_step_post, control_step_pre
 from .plants import PinocchioPlant, _euler
 from .sensor import SAMPLE_NEW, SAMPLE_NO_V, sample_step, sget
 
-__all__ = ["LOOPS", "ineligible", "available", "run", "kernel", "RUN_CHUNK", "RUN_END", "RUN_SENSOR", "RUN_CTRL",
+__all__ = ["LOOPS", "ineligible", "available", "run", "loop_kernel", "c_functions", "bench_run", "RUN_CHUNK", "RUN_END", "RUN_SENSOR", "RUN_CTRL",
            "RUN_TORQUE", "RUN_DIVERGED", "RUN_NATIVE"]
 
 #: the values of ``sim.loop``
@@ -57,7 +64,7 @@ RUN_TORQUE = 4    # control_step_post refused the torque at step k: the finisher
 RUN_DIVERGED = 5  # the plant's step from k diverged (q, v hold the bad state)
 RUN_NATIVE = 6    # a C call failed at step k (code: its return code)
 
-_kernel = None
+_fns = None
 
 
 def available() -> bool:
@@ -84,94 +91,122 @@ def ineligible(setup, loop) -> str:
     return ""
 
 
-def kernel():
-    """The compiled loop (built at the first call of a process; needs the native library)."""
-    global _kernel
-    if _kernel is not None:
-        return _kernel
-    import numba
+class _CFunction(WrapperAddressProtocol):
+    """A C function of the native library as a numba first-class function: its address is an argument
+    of the kernel at run time (not a constant of its machine code), so the kernel is cached on disk.
+    Pointers go as uint64 (``arr.ctypes.data``), handles and frame ids as int64."""
 
-    from . import native
+    def __init__(self, cfunc, sig):
+        self._cfunc, self._sig = cfunc, sig
 
-    fn = native.functions()
-    c_tip, c_aba, c_jac, c_reg = fn["tip_state"], fn["aba"], fn["frame_jacobian"], fn["regressor"]
+    def __wrapper_address__(self):
+        return ctypes.cast(self._cfunc, ctypes.c_void_p).value
 
-    @numba.njit(cache=False)
-    def loop_kernel(k, k_end, steps, every, i, first_code, dt, vmax, saturate, effort,
-                    hp, hk, tip, fid, rec, q, v, tau_buf, p, pv, m, zero4, why_buf, iseen,
-                    Cc, st, noise, P, I, S, both, pre, va, vb, qr_dd, tau_cmd, J6, H, Y1, Y2, acc,
-                    rows_ctrl, rows_pre, rows, out):
-        n = v.shape[0]
-        delivered = 0
-        status = RUN_CHUNK
-        code = 0
-        while k < k_end:
-            logging = k % every == 0
-            if logging and every > 1:  # the estimates at t_k, before this step updates them
-                rows_pre[i, :] = pre
-            t = k * dt
-            rec[0] = t
-            rc = c_tip(hp, q.ctypes, v.ctypes, tip, p.ctypes, pv.ctypes)
-            rc += c_jac(hk, q.ctypes, fid, J6.ctypes, H.ctypes)
-            if rc != 0:
-                status, code = RUN_NATIVE, rc
-                break
-            if first_code >= 0:  # the sample of this step was made by Python (after_sample)
-                seen = first_code
-                first_code = -1
-            else:
-                seen = sample_step(Cc, st, t, p, pv, True, noise, m)
-                if seen >= SAMPLE_NO_V:
-                    status, code = RUN_SENSOR, seen
-                    break
-            why_buf[0] = sget(st, "why")
-            why_buf[1] = sget(st, "taken")
-            pre_status = control_step_pre(P, I, S, t, v, J6, H, m if seen else zero4, seen, True)
-            if seen == SAMPLE_NEW:
-                delivered = 1
-            rec[iseen] = 1.0 if seen else 0.0
-            if pre_status != 0:
-                status, code = RUN_CTRL, pre_status
-                break
-            rc = c_reg(hk, q.ctypes, va.ctypes, qr_dd.ctypes, Y1.ctypes)
-            rc += c_reg(hk, q.ctypes, vb.ctypes, qr_dd.ctypes, Y2.ctypes)
-            if rc != 0:
-                status, code = RUN_NATIVE, rc
-                break
-            if control_step_post(P, I, S, Y1, Y2, seen) != 0:
-                status, code = RUN_TORQUE, seen
-                break
-            for c in range(n):
-                x = tau_cmd[c]
-                if saturate:  # np.clip(x, -effort, effort): NaN stays NaN
-                    if x < -effort[c]:
-                        x = -effort[c]
-                    elif x > effort[c]:
-                        x = effort[c]
-                tau_buf[c] = x
-            if logging:
-                rows_ctrl[i + 1, :] = both
-                rows[i, :] = rec
-                i += 1
-            if k == steps:
-                status = RUN_END
-                break
-            rc = c_aba(hp, q.ctypes, v.ctypes, tau_buf.ctypes, acc.ctypes)
-            if rc != 0:
-                status, code = RUN_NATIVE, rc
-                break
-            if not _euler(q, v, acc, dt, vmax):
-                status = RUN_DIVERGED
-                break
-            k += 1
-        out[0] = k
-        out[1] = i
-        out[2] = status
-        out[3] = code
-        out[4] = delivered
+    def signature(self):
+        return self._sig
 
-    _kernel = loop_kernel
-    return _kernel
+
+def c_functions() -> tuple:
+    """(tip_state, frame_jacobian, regressor, aba) of the native library as kernel arguments
+    (:class:`_CFunction`); needs the library (:func:`available`)."""
+    global _fns
+    if _fns is None:
+        from . import native
+
+        fn = native.functions()
+        i32, i64, ptr = types.int32, types.int64, types.uint64
+        _fns = (_CFunction(fn["tip_state"], i32(i64, ptr, ptr, i64, ptr, ptr)),
+                _CFunction(fn["frame_jacobian"], i32(i64, ptr, i64, ptr, ptr)),
+                _CFunction(fn["regressor"], i32(i64, ptr, ptr, ptr, ptr)),
+                _CFunction(fn["aba"], i32(i64, ptr, ptr, ptr, ptr)))
+    return _fns
+
+
+@njit(cache=True)
+def loop_kernel(c_tip, c_jac, c_reg, c_aba, k, k_end, steps, every, i, first_code, dt, vmax, saturate, effort,
+                hp, hk, tip, fid, rec, q, v, tau_buf, p, pv, m, zero4, why_buf, iseen,
+                Cc, st, noise, P, I, S, both, pre, va, vb, qr_dd, tau_cmd, J6, H, Y1, Y2, acc,
+                rows_ctrl, rows_pre, rows, out):
+    """Steps k..k_end-1 of the closed loop (module docstring); out = [k reached, rows logged, RUN_*, code,
+    1 when a new sample was delivered into m]. ``c_*``: :func:`c_functions`; ``hp``, ``hk``: the plant's and the
+    known model's native handles; the arrays are the loop's, the controller's and the sensor's own."""
+    n = v.shape[0]
+    delivered = 0
+    status = RUN_CHUNK
+    code = 0
+    while k < k_end:
+        logging = k % every == 0
+        if logging and every > 1:  # the estimates at t_k, before this step updates them
+            rows_pre[i, :] = pre
+        t = k * dt
+        rec[0] = t
+        rc = c_tip(hp, q.ctypes.data, v.ctypes.data, tip, p.ctypes.data, pv.ctypes.data)
+        rc += c_jac(hk, q.ctypes.data, fid, J6.ctypes.data, H.ctypes.data)
+        if rc != 0:
+            status, code = RUN_NATIVE, rc
+            break
+        if first_code >= 0:  # the sample of this step was made by Python (after_sample)
+            seen = first_code
+            first_code = -1
+        else:
+            seen = sample_step(Cc, st, t, p, pv, True, noise, m)
+            if seen >= SAMPLE_NO_V:
+                status, code = RUN_SENSOR, seen
+                break
+        why_buf[0] = sget(st, "why")
+        why_buf[1] = sget(st, "taken")
+        pre_status = control_step_pre(P, I, S, t, v, J6, H, m if seen else zero4, seen, True)
+        if seen == SAMPLE_NEW:
+            delivered = 1
+        rec[iseen] = 1.0 if seen else 0.0
+        if pre_status != 0:
+            status, code = RUN_CTRL, pre_status
+            break
+        rc = c_reg(hk, q.ctypes.data, va.ctypes.data, qr_dd.ctypes.data, Y1.ctypes.data)
+        rc += c_reg(hk, q.ctypes.data, vb.ctypes.data, qr_dd.ctypes.data, Y2.ctypes.data)
+        if rc != 0:
+            status, code = RUN_NATIVE, rc
+            break
+        if control_step_post(P, I, S, Y1, Y2, seen) != 0:
+            status, code = RUN_TORQUE, seen
+            break
+        for c in range(n):
+            x = tau_cmd[c]
+            if saturate:  # np.clip(x, -effort, effort): NaN stays NaN
+                if x < -effort[c]:
+                    x = -effort[c]
+                elif x > effort[c]:
+                    x = effort[c]
+            tau_buf[c] = x
+        if logging:
+            rows_ctrl[i + 1, :] = both
+            rows[i, :] = rec
+            i += 1
+        if k == steps:
+            status = RUN_END
+            break
+        rc = c_aba(hp, q.ctypes.data, v.ctypes.data, tau_buf.ctypes.data, acc.ctypes.data)
+        if rc != 0:
+            status, code = RUN_NATIVE, rc
+            break
+        if not _euler(q, v, acc, dt, vmax):
+            status = RUN_DIVERGED
+            break
+        k += 1
+    out[0] = k
+    out[1] = i
+    out[2] = status
+    out[3] = code
+    out[4] = delivered
+
+
+# the kernel inlines the law's, the sensor's and the plant's kernels and tables: its cache follows their files
+from . import adaptation as _adaptation, camera as _camera, law as _law, layout as _layout  # noqa: E402
+from . import plants as _plants, regions as _regions, regressors as _regressors, sensor as _sensor  # noqa: E402
+from .layout import follow_sources  # noqa: E402
+
+CACHE_FLUSHED = follow_sources((loop_kernel,), _law, _sensor, _layout, _adaptation, _regions, _regressors, _plants,
+                               _camera)
 
 
 class _Models:
@@ -195,17 +230,21 @@ class _Models:
         return hp, hk
 
 
-def run(setup, loop, steps: int, every: int, rows_ctrl, rows_pre, rows, progress=None, T: float = 0.0):
+def run(setup, loop, steps: int, every: int, rows_ctrl, rows_pre, rows, progress=None, T: float = 0.0,
+        chunk: int | None = None, between=None):
     """Steps 0..``steps`` of ``loop`` (:class:`rfc.simulation.ClosedLoop`, just reset) by the compiled kernel,
     logging into the rows of :func:`rfc.simulation.simulate` (``rows_ctrl[0]`` already holds the estimates at
     t_0); returns (k, i, error) as the Python loop leaves them: the last step reached, the rows logged, and
-    the error text ("" when the run ended)."""
+    the error text ("" when the run ended).
+
+    ``chunk``: steps per kernel call (default a simulated second); ``between(k0, k)``: called after each
+    kernel call that ran steps k0..k-1 to the end of its chunk (scripts/bench.py times the chunks)."""
     ctrl, sensor, plant = loop.controller, loop.sensor, loop.plant
     sim = setup.cfg["sim"]
     dt, vmax = float(loop.dt), float(sim["max_joint_speed"])
     P, I, S, _, _, fid, _ = ctrl.kernel_inputs()
     hp, hk = _Models.get(plant.model, ctrl.robot.model)
-    f = kernel()
+    fns = c_functions()
     n = ctrl.robot.nv
     rec = loop.record
     lay = loop.layout
@@ -230,7 +269,7 @@ def run(setup, loop, steps: int, every: int, rows_ctrl, rows_pre, rows, progress
         rows_pre = np.zeros((0, pre.size))
     effort = np.ascontiguousarray(loop.effort, dtype=float)
     out = np.zeros(5, dtype=np.int64)
-    chunk = max(1, int(round(1.0 / dt)))
+    chunk = max(1, int(round(1.0 / dt))) if chunk is None else max(1, int(chunk))
     k, i, first = 0, 0, -1
     next_progress = 1.0
     finish = ctrl.finisher()
@@ -245,7 +284,8 @@ def run(setup, loop, steps: int, every: int, rows_ctrl, rows_pre, rows, progress
                 return k, i, error
             next_progress = float(int(k * dt)) + 1.0
         k_end = min(steps + 1, k + chunk)
-        f(k, k_end, steps, every, i, first, dt, vmax, loop.saturate, effort,
+        k_start = k
+        loop_kernel(*fns, k, k_end, steps, every, i, first, dt, vmax, loop.saturate, effort,
           hp.handle, hk.handle, plant.tip_id, fid, rec, q, v, tau_buf, p, pv, m, zero4, why_buf, iseen,
           Cc, st, sensor.noise_block, P, I, S, both, pre, sl["va"], sl["vb"], sl["qr_dd"], sl["tau_cmd"], J6, H,
           Y1, Y2, acc, rows_ctrl, rows_pre, rows, out)
@@ -256,6 +296,8 @@ def run(setup, loop, steps: int, every: int, rows_ctrl, rows_pre, rows, progress
         loop.k = k
         t = k * dt
         if status == RUN_CHUNK:
+            if between is not None:
+                between(k_start, k)
             if progress is not None and (k - 1) * dt >= next_progress:
                 progress((k - 1) * dt, T)
                 next_progress += 1.0
@@ -281,3 +323,19 @@ def run(setup, loop, steps: int, every: int, rows_ctrl, rows_pre, rows, progress
             return k, i, f"torque_limit at {exc}"
         except RfcError as exc:
             return k, i, f"controller stopped at t = {k * dt:.4f} s: {exc}"
+
+
+def bench_run(setup, duration: float, chunk: int, between):
+    """:func:`run` of ``setup``'s loop for ``duration`` s, logging every step as :func:`rfc.simulation.simulate`
+    does (the rows only, no Result), with ``chunk`` and ``between`` (scripts/bench.py); returns (loop, k, error)."""
+    from .simulation import ClosedLoop
+
+    loop = ClosedLoop(setup)
+    ctrl = loop.controller
+    steps = int(round(duration / loop.dt))
+    both = ctrl.records
+    rows_ctrl = np.zeros((steps + 2, both.size))
+    rows = np.zeros((steps + 1, loop.record.size))
+    rows_ctrl[0] = both
+    k, _, error = run(setup, loop, steps, 1, rows_ctrl, None, rows, chunk=chunk, between=between)
+    return loop, k, error

@@ -14,8 +14,15 @@ Prints one JSON line:
                       floor_block, steady_clock inside C++, on the wheel's libpinocchio_default),
                       timed in the same blocks, right after each Python floor block (None when
                       rfc.native is unavailable)
-  ratio_cpp_scara, ratio_cpp_arm6  us_per_step_* / floor_cpp_us_* (today's Python-driven step
-                      over the C++ floor; issue 19's target for the compiled step is <= 3)
+  us_per_step_compiled_scara, us_per_step_compiled_arm6  the compiled loop's step (rfc.compiled,
+                      sim.loop = "compiled"; logging included): the kernel runs blocks of 500 steps, a
+                      block's wall time / 500, median over the blocks it ran (the seek's steps, on the
+                      Python loop, are not counted: compiled_blocks_*); floor_cpp_us_* is then the C++
+                      floor timed after each of those blocks at the state reached
+  ratio_cpp_scara, ratio_cpp_arm6  us_per_step_compiled_* / floor_cpp_us_* (issue 19's target <= 3);
+                      without rfc.native: today's Python step over its C++ floor
+  ratio_cpp_*_python_step, floor_cpp_us_*_python_step  today's Python-driven step over the C++ floor
+                      timed interleaved with it (the ratio_cpp_* of the bench lines before the compiled loop)
 plus the out-of-view and in-view medians of each, and floor_us_*_standalone: the floor
 timed once after the loop (20 000 calls at q0; how the floor was timed before 2026-12-16).
 Logging is not part of a step. And the whole-run and sweep figures (docs/performance.md):
@@ -25,6 +32,9 @@ Logging is not part of a step. And the whole-run and sweep figures (docs/perform
   floor_run_s         60 000 x the SCARA floor per step, timed in blocks of 10 000 before
                       and after each timed run: the Pinocchio floor of those 60 000 steps
   ratio_run           run_wall_s / floor_run_s (target <= 6)
+  run_wall_s_compiled, floor_cpp_run_s, ratio_cpp_run  the same 60 s run (simulate + summarize) with
+                      sim.loop = "compiled", over 60 000 x the SCARA C++ floor timed in blocks before
+                      and after it (issue 19's target <= 4)
   sweep_runs_per_min_2w  paper-size (60 s) runs per minute of a sweep on a 2-worker
                       LocalCluster (rfc.sweep.run_sweep; each cluster is started and
                       warmed before its clock starts)
@@ -156,6 +166,56 @@ def time_loop(cfg_path: Path, seconds: float, block: int = 500) -> dict:
             "setup": setup}
 
 
+def time_compiled(cfg_path: Path, seconds: float, block: int = 500) -> dict | None:
+    """The compiled loop (rfc.compiled, ``sim.loop = "compiled"``) over the first ``seconds`` of the run:
+    the kernel runs blocks of ``block`` steps (logging every step, as a run does) and after each block the
+    C++ floor is timed ``block`` times at the state reached, as :func:`time_loop` does for the Python step.
+    A block's step time is its wall time / its steps (the kernel has no Python between steps to time one
+    alone); the medians are over the blocks the kernel ran (the seek's steps run on the Python loop and
+    are not counted). None when rfc.native is unavailable."""
+    from rfc import compiled
+
+    if not compiled.available():
+        return None
+    cfg = config.load(cfg_path)
+    cfg["sim"]["loop"] = "compiled"
+    compiled.bench_run(build(cfg), 0.1, block, None)  # compile the kernel once (not timed)
+    setup = build(cfg)
+    cpp = _cpp_floor_calls(setup, _floor_calls(setup))
+    clock = time.perf_counter_ns
+    per_step, floor = [], []
+    out = np.empty(block)
+    box = {}
+
+    def between(k0, k):
+        t1 = clock()
+        if k - k0 == block and "t0" in box and box["k"] == k0:  # a whole block, run by the kernel alone
+            per_step.append((t1 - box["t0"]) / block / 1e3)
+            loop = box["loop"]
+            time_cpp_floor_block(cpp, loop.q.copy(), loop.v.copy(), loop._tau.copy(), block, out)
+            floor.append(float(np.median(out)) / 1e3)
+        box["k"] = k
+        box["t0"] = clock()
+
+    from rfc.simulation import ClosedLoop
+
+    orig_init = ClosedLoop.__init__
+
+    def init(self, *a, **kw):  # keep the loop bench_run makes, to read its state in between()
+        orig_init(self, *a, **kw)
+        box["loop"] = self
+
+    ClosedLoop.__init__ = init
+    try:
+        box["t0"], box["k"] = clock(), 0
+        _, k, error = compiled.bench_run(setup, seconds, block, between)
+    finally:
+        ClosedLoop.__init__ = orig_init
+    if not per_step:
+        return None
+    return {"median": float(np.median(per_step)), "floor_cpp": float(np.median(floor)), "blocks": len(per_step)}
+
+
 def time_floor(setup, reps: int = 20000) -> float:
     """The floor's calls ``reps`` times in a row at q0 and a random v, τ (the floor of the
     bench lines before 2026-12-16, timed once after the loop)."""
@@ -167,14 +227,16 @@ def time_floor(setup, reps: int = 20000) -> float:
     return float(np.median(out) / 1e3)
 
 
-def time_run(repeats: int, floor_reps: int = 10000) -> tuple[float, float]:
+def time_run(repeats: int, floor_reps: int = 10000, loop: str = "python") -> tuple[float, float]:
     """Median wall time (s) of simulate + summarize for the paper's 60 s run, and the median
     floor per step (µs) timed in blocks of ``floor_reps`` before and after each timed run (the
-    floor of the seconds the runs took)."""
+    floor of the seconds the runs took). ``loop``: ``sim.loop``; with "compiled" the floor is the C++
+    floor (rfc.native) and the first, untimed, run compiles the kernel."""
     from rfc.results import summarize
     from rfc.simulation import simulate
 
     cfg = config.load(PAPER_TOML)
+    cfg["sim"]["loop"] = loop
     summarize(simulate(build(cfg), duration=1.0))  # load numba's cache of every kernel once, as a sweep worker does
     times = []
     floors = []
@@ -183,14 +245,23 @@ def time_run(repeats: int, floor_reps: int = 10000) -> tuple[float, float]:
     for _ in range(repeats):
         setup = build(cfg)
         calls = _floor_calls(setup)
+        cpp = _cpp_floor_calls(setup, calls) if loop == "compiled" else None
+
+        def timed_floor():
+            if cpp is not None:
+                time_cpp_floor_block(cpp, setup.q0.copy(), v, tau, floor_reps, out)
+            else:
+                time_floor_block(calls, setup.q0.copy(), v, tau, floor_reps, out)
+            floors.append(out.copy())
+
         v, tau = rng.normal(size=setup.known.nv) * 0.1, rng.normal(size=setup.known.nv)
-        time_floor_block(calls, setup.q0.copy(), v, tau, floor_reps, out)
-        floors.append(out.copy())
+        timed_floor()
         t0 = time.perf_counter()
-        summarize(simulate(setup))
+        result = simulate(setup)
+        summarize(result)
         times.append(time.perf_counter() - t0)
-        time_floor_block(calls, setup.q0.copy(), v, tau, floor_reps, out)
-        floors.append(out.copy())
+        assert result.loop == loop, (result.loop, loop)
+        timed_floor()
     return float(np.median(times)), float(np.median(np.concatenate(floors)) / 1e3)
 
 
@@ -383,7 +454,12 @@ def main() -> None:
     load_start = os.getloadavg()[0]  # the machine may be shared: say how busy it was
     scara = time_loop(PAPER_TOML, seconds)
     arm6 = time_loop(here / "rfc" / "experiments" / "ur5.toml", seconds)
+    scara_c = time_compiled(PAPER_TOML, seconds)
+    arm6_c = time_compiled(here / "rfc" / "experiments" / "ur5.toml", seconds)
     run_wall, floor_run = time_run(1 if args.quick else 3)
+    from rfc import compiled
+
+    run_c = time_run(1 if args.quick else 3, loop="compiled") if compiled.available() else None
     sweep = sweep_scaling(sweep_runs)
     print(json.dumps({
         "us_per_step_scara": round(scara["median"], 2),
@@ -392,10 +468,20 @@ def main() -> None:
         "floor_us_arm6": round(arm6["floor"], 2),
         "ratio_scara": round(scara["median"] / scara["floor"], 2),
         "ratio_arm6": round(arm6["median"] / arm6["floor"], 2),
-        "floor_cpp_us_scara": _r(scara["floor_cpp"], 3),
-        "floor_cpp_us_arm6": _r(arm6["floor_cpp"], 3),
-        "ratio_cpp_scara": _r(scara["median"] / scara["floor_cpp"] if scara["floor_cpp"] else None, 2),
-        "ratio_cpp_arm6": _r(arm6["median"] / arm6["floor_cpp"] if arm6["floor_cpp"] else None, 2),
+        "floor_cpp_us_scara": _r(scara_c["floor_cpp"] if scara_c else scara["floor_cpp"], 3),
+        "floor_cpp_us_arm6": _r(arm6_c["floor_cpp"] if arm6_c else arm6["floor_cpp"], 3),
+        "us_per_step_compiled_scara": _r(scara_c["median"] if scara_c else None, 2),
+        "us_per_step_compiled_arm6": _r(arm6_c["median"] if arm6_c else None, 2),
+        "ratio_cpp_scara": _r(scara_c["median"] / scara_c["floor_cpp"] if scara_c else
+                              (scara["median"] / scara["floor_cpp"] if scara["floor_cpp"] else None), 2),
+        "ratio_cpp_arm6": _r(arm6_c["median"] / arm6_c["floor_cpp"] if arm6_c else
+                             (arm6["median"] / arm6["floor_cpp"] if arm6["floor_cpp"] else None), 2),
+        "compiled_blocks_scara": scara_c["blocks"] if scara_c else 0,
+        "compiled_blocks_arm6": arm6_c["blocks"] if arm6_c else 0,
+        "floor_cpp_us_scara_python_step": _r(scara["floor_cpp"], 3),
+        "floor_cpp_us_arm6_python_step": _r(arm6["floor_cpp"], 3),
+        "ratio_cpp_scara_python_step": _r(scara["median"] / scara["floor_cpp"] if scara["floor_cpp"] else None, 2),
+        "ratio_cpp_arm6_python_step": _r(arm6["median"] / arm6["floor_cpp"] if arm6["floor_cpp"] else None, 2),
         "us_per_step_scara_out_of_view": round(scara["out_of_view"], 2) if scara["out_of_view"] else None,
         "us_per_step_scara_in_view": round(scara["in_view"], 2) if scara["in_view"] else None,
         "us_per_step_arm6_in_view": round(arm6["in_view"], 2) if arm6["in_view"] else None,
@@ -404,6 +490,9 @@ def main() -> None:
         "run_wall_s": round(run_wall, 3),
         "floor_run_s": round(60000 * floor_run / 1e6, 3),
         "ratio_run": round(run_wall / (60000 * floor_run / 1e6), 2),
+        "run_wall_s_compiled": _r(run_c[0] if run_c else None, 3),
+        "floor_cpp_run_s": _r(60000 * run_c[1] / 1e6 if run_c else None, 3),
+        "ratio_cpp_run": _r(run_c[0] / (60000 * run_c[1] / 1e6) if run_c else None, 2),
         **sweep,
         "seconds_timed": seconds,
         "quick": bool(args.quick),
