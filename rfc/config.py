@@ -302,7 +302,7 @@ SCHEMA: dict[str, Any] = {
         "torque_limit_factor": _f(4.0, 0.0),
         "plant": _choice("pinocchio", "pinocchio", "mujoco"),
         # issue #19: the closed loop compiled end to end (rfc.compiled) or today's Python loop (the reference)
-        "loop": _choice("python", "auto", "compiled", "python"),
+        "loop": _choice("auto", "auto", "compiled", "python"),
     },
     "plant": {  # the true plant's unmodelled joint effects (rfc.plants; sim.plant = "mujoco"): never told the controller
         "damping": _per_joint("N m s/rad"),
