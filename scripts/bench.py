@@ -238,6 +238,8 @@ def time_run(repeats: int, floor_reps: int = 10000, loop: str = "python") -> tup
     cfg = config.load(PAPER_TOML)
     cfg["sim"]["loop"] = loop
     summarize(simulate(build(cfg), duration=1.0))  # load numba's cache of every kernel once, as a sweep worker does
+    if loop == "compiled":  # the paper's seek runs its first 2 s on the Python loop: load the compiled kernel too
+        summarize(simulate(build(dict(cfg, cartesian=dict(cfg["cartesian"], seek=False))), duration=0.1))
     times = []
     floors = []
     out = np.empty(floor_reps)

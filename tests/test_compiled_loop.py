@@ -11,6 +11,9 @@ cannot be built (scripts/test.sh builds it first).
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 import warnings
 
 import numpy as np
@@ -124,3 +127,16 @@ def test_ineligible_runs_take_the_python_loop_without_a_warning():
 def test_bad_loop_value_names_the_key():
     with pytest.raises(ConfigError, match="sim.loop"):
         build(with_changes(paper_config(), {"sim": {"loop": "fast"}}))
+
+
+def test_the_kernel_is_cached_on_disk():
+    """The C functions are arguments of the kernel, not constants: a second process loads it from numba's cache."""
+    code = ("from rfc.experiments import paper_config, with_changes; from rfc.setup import build; "
+            "from rfc.simulation import simulate; import rfc.compiled as c; "
+            "r = simulate(build(with_changes(paper_config(), {'cartesian': {'seek': False}})), duration=0.01); "
+            "print(r.loop, sum(c.loop_kernel.stats.cache_hits.values()), sum(c.loop_kernel.stats.cache_misses.values()))")
+    outs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=os.environ.copy(),
+                           timeout=600) for _ in range(2)]
+    assert outs[0].returncode == 0, outs[0].stderr
+    assert outs[1].returncode == 0, outs[1].stderr
+    assert outs[1].stdout.split() == ["compiled", "1", "0"], outs[1].stdout
