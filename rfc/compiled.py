@@ -25,8 +25,10 @@ failure): a plant other than :class:`rfc.plants.PinocchioPlant` (MuJoCo, a user'
 q is not a plain vector (nq != nv), ``sim.qr_dd = "exact"``, a replaced ``_core`` (the law mutations of
 tests/test_law.py). A seek (spec 8.5 e) runs in chunks: while it is active (its Python ``update`` moves
 the box) the steps run on the Python loop, and once it has ended (found or exhausted, for good) the
-compiled kernel takes the rest of the run over, from the same arrays. Without the native build the Python loop runs, with
-:mod:`rfc.native`'s one :class:`~rfc.native.NativeUnavailable` warning.
+compiled kernel takes the rest of the run over, from the same arrays. Without the native build the Python
+loop runs, with :mod:`rfc.native`'s one :class:`~rfc.native.NativeUnavailable` warning. The kernel computes
+on the C++ copies' own ``Data``: the Python ``pinocchio.Data`` of the plant and of the known arm (and so
+``RobotModel.flange_placement``) keep the state of the last step the Python loop ran, if any.
 
 The C functions are arguments of the kernel (numba first-class functions, :func:`c_functions`: their
 addresses are read at run time), so the kernel is cached on disk like the law's kernels (``cache=True``,
@@ -37,10 +39,9 @@ ctypes functions would bake their addresses into the machine code and compile af
 
 from __future__ import annotations
 
-import numpy as np
-
 import ctypes
 
+import numpy as np
 from numba import njit, types
 from numba.experimental.function_type import WrapperAddressProtocol
 
@@ -49,8 +50,8 @@ from .law import control_step_post, control_step_pre
 from .plants import PinocchioPlant, _euler
 from .sensor import SAMPLE_NEW, SAMPLE_NO_V, sample_step, sget
 
-__all__ = ["LOOPS", "ineligible", "available", "run", "loop_kernel", "c_functions", "bench_run", "RUN_CHUNK", "RUN_END", "RUN_SENSOR", "RUN_CTRL",
-           "RUN_TORQUE", "RUN_DIVERGED", "RUN_NATIVE"]
+__all__ = ["LOOPS", "ineligible", "available", "run", "loop_kernel", "c_functions", "bench_run", "RUN_CHUNK",
+           "RUN_END", "RUN_SENSOR", "RUN_CTRL", "RUN_TORQUE", "RUN_DIVERGED", "RUN_NATIVE"]
 
 #: the values of ``sim.loop``
 LOOPS = ("auto", "compiled", "python")
@@ -286,9 +287,9 @@ def run(setup, loop, steps: int, every: int, rows_ctrl, rows_pre, rows, progress
         k_end = min(steps + 1, k + chunk)
         k_start = k
         loop_kernel(*fns, k, k_end, steps, every, i, first, dt, vmax, loop.saturate, effort,
-          hp.handle, hk.handle, plant.tip_id, fid, rec, q, v, tau_buf, p, pv, m, zero4, why_buf, iseen,
-          Cc, st, sensor.noise_block, P, I, S, both, pre, sl["va"], sl["vb"], sl["qr_dd"], sl["tau_cmd"], J6, H,
-          Y1, Y2, acc, rows_ctrl, rows_pre, rows, out)
+                    hp.handle, hk.handle, plant.tip_id, fid, rec, q, v, tau_buf, p, pv, m, zero4, why_buf, iseen,
+                    Cc, st, sensor.noise_block, P, I, S, both, pre, sl["va"], sl["vb"], sl["qr_dd"], sl["tau_cmd"],
+                    J6, H, Y1, Y2, acc, rows_ctrl, rows_pre, rows, out)
         k, i, status, code, delivered = (int(x) for x in out)
         first = -1
         if delivered:

@@ -140,3 +140,20 @@ def test_the_kernel_is_cached_on_disk():
     assert outs[0].returncode == 0, outs[0].stderr
     assert outs[1].returncode == 0, outs[1].stderr
     assert outs[1].stdout.split() == ["compiled", "1", "0"], outs[1].stdout
+
+
+def test_without_the_native_build_the_python_loop_runs_with_one_warning(monkeypatch):
+    from rfc.native import _build as nbuild
+
+    monkeypatch.setattr(native, "_tried", False)  # as in a fresh process where the library is not built
+    monkeypatch.setattr(native, "_lib", None)
+    monkeypatch.setattr(native, "cached_library", lambda: None)
+    monkeypatch.setattr(native, "build_library", lambda: nbuild.warn_once("no C++ compiler (test)"))
+    monkeypatch.setattr(nbuild, "_warned", False)
+    cfg = with_changes(paper_config(), {"cartesian": {"seek": False}})
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        runs = [simulate(build(cfg), duration=0.05) for _ in range(2)]
+    assert [r.loop for r in runs] == ["python", "python"]
+    unavailable = [x for x in w if issubclass(x.category, native.NativeUnavailable)]
+    assert len(unavailable) == 1 and "no C++ compiler (test)" in str(unavailable[0].message)
