@@ -227,12 +227,17 @@ def test_cold_kernels_reads_numbas_own_cache(tmp_path):
                          capture_output=True, text=True, env=env, timeout=300)
     assert out.returncode == 0, out.stderr
     assert "rfc.plants._euler" in out.stdout and "rfc.simulation._sense_and_pre" in out.stdout
+    from rfc import native
+
+    if native.cached_library() is not None:  # the compiled loop (issue #19) is the first kernel of such a run
+        assert "rfc.compiled.loop_kernel" in out.stdout
     # a MuJoCo run never calls the Pinocchio plant's Euler step: it must not stay "cold" for ever
     # (a MuJoCo sweep printed the compile notice before every run)
     code = "from rfc.experiments import cold_kernels; print(cold_kernels('mujoco'))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
     assert out.returncode == 0, out.stderr
     assert "rfc.plants._euler" not in out.stdout and "rfc.simulation._sense_and_pre" in out.stdout
+    assert "rfc.compiled.loop_kernel" not in out.stdout  # MuJoCo runs on the Python loop
 
 
 @pytest.mark.parametrize("extra, key, value", [

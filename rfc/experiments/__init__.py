@@ -89,11 +89,13 @@ COMPILE_NOTICE = ("[rfc] compiling the control kernels, first run only (numba ca
 #: takes in the controller's, the regions' and the camera's (numba compiles what they call with them)
 #: the kernels every run calls first: the loop's fused camera + controller kernel and the Pinocchio
 #: plant's Euler step (rfc.plants since the plant is an object, issue #15); their callees compile with them
-KERNELS = ("rfc.simulation._sense_and_pre", "rfc.plants._euler")
+KERNELS = ("rfc.simulation._sense_and_pre", "rfc.plants._euler", "rfc.compiled.loop_kernel")
 
 #: the kernels of :data:`KERNELS` that only one plant calls (``sim.plant``): the MuJoCo plant never
 #: calls the Pinocchio plant's Euler step, so a sweep on it must not announce a compile every run
-PLANT_KERNELS = {"rfc.plants._euler": "pinocchio"}
+PLANT_KERNELS = {"rfc.plants._euler": "pinocchio", "rfc.compiled.loop_kernel": "pinocchio"}
+#: kernels a run calls only when the native build exists (``sim.loop = "auto"``: the compiled loop, issue #19)
+NATIVE_KERNELS = frozenset({"rfc.compiled.loop_kernel"})
 
 
 def cold_kernels(plant: str | None = None) -> list[str]:
@@ -117,6 +119,11 @@ def cold_kernels(plant: str | None = None) -> list[str]:
     for name in KERNELS:
         if plant is not None and PLANT_KERNELS.get(name, plant) != plant:
             continue  # a kernel this run's plant never calls
+        if name in NATIVE_KERNELS:
+            from .. import native
+
+            if native.cached_library() is None:
+                continue  # no native build: the run takes the Python loop, which never calls it
         mname, attr = name.rsplit(".", 1)
         obj = getattr(importlib.import_module(mname), attr)
         if not isinstance(obj, CPUDispatcher) or obj.signatures:  # compiled or loaded in this process already
