@@ -10,6 +10,7 @@ docs/performance.md). The old version is a copy of an earlier rfc package rename
     cp -r /tmp/before/rfc /tmp/ab/rfc_before && cp -r /tmp/before/urdf /tmp/ab/
     PYTHONPATH=/tmp/ab:$PWD .venv/bin/python scripts/bench_layout_ab.py paper.toml 10
     PYTHONPATH=/tmp/ab:$PWD .venv/bin/python scripts/bench_layout_ab.py ur5.toml 10
+    # a later version whose law acts differently on that config: --behaviour-changed (prints max |Δq|)
 """
 import json, os, sys, time
 import numpy as np
@@ -47,6 +48,11 @@ for b in range(0, steps, block):
             advance(control()[2])
             T[key].append(clock() - t0)
 old, new = np.array(T["old"]) / 1e3, np.array(T["new"]) / 1e3
-assert np.array_equal(loops["old"].q, loops["new"].q), "the two loops left the same state"
+if "--behaviour-changed" in sys.argv:  # a version whose law differs on this config (e.g. the rate bound of
+    # issue #16 acting on the UR5): time both anyway and report how far their states drifted apart
+    state_diff = float(np.max(np.abs(loops["old"].q - loops["new"].q)))
+else:
+    assert np.array_equal(loops["old"].q, loops["new"].q), "the two loops left the same state"
+    state_diff = 0.0
 print(json.dumps({"robot": name, "old_us": round(float(np.median(old)), 3), "new_us": round(float(np.median(new)), 3),
-                  "ratio": round(float(np.median(new) / np.median(old)), 4), "load": round(os.getloadavg()[0], 2)}))
+                  "ratio": round(float(np.median(new) / np.median(old)), 4), "load": round(os.getloadavg()[0], 2), "max_abs_dq": state_diff}))
