@@ -662,7 +662,11 @@ def compile_trajectory(obj, run_s: float | None = None, centre=None) -> Compiled
     else:
         sp = CubicSpline(s, X, bc_type="not-a-knot")
     V = _sample(fd, s, "dx_v", builtin) if fd is not None else sp(s, 1)
-    if fd is not None:  # the object's ẋ_v must be the derivative of its x_v (else the table is not the path)
+    # a user's object must be consistent with itself (its ẋ_v the derivative of its x_v, its ẍ_v of its ẋ_v):
+    # else the table is not its path. rfc's own kinds are by construction (tests/test_trajectory_kinds.py
+    # checks them against their formulas); a spline check of them refused a legitimate CSV, a rounded
+    # square whose third derivative jumps at the corners (the spline through ẋ_v overshoots there)
+    if fd is not None and not builtin:
         Vsp = sp(s, 1)
         gap = np.abs(V - Vsp).max(axis=1)
         tol = 0.01 * max(float(np.abs(Vsp).max()), float(np.abs(V).max())) + 1e-9
@@ -671,7 +675,9 @@ def compile_trajectory(obj, run_s: float | None = None, centre=None) -> Compiled
             raise ConfigError("trajectory", _name(obj), f"a trajectory whose dx_v(s) is the derivative of its x_v(s); "
                               f"at s = {s[k]:.6g} dx_v = {V[k].tolist()}, while x_v changes at {Vsp[k].tolist()} "
                               "(per s)")
-    if fdd is not None:
+    if fdd is not None and builtin:
+        A = _sample(fdd, s, "ddx_v", builtin)
+    elif fdd is not None:
         A = _sample(fdd, s, "ddx_v", builtin)
         Vs = V.copy()
         if periodic:

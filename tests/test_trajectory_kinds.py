@@ -299,3 +299,33 @@ def test_a_python_callable_tracks_through_the_api():
     assert np.abs(log["x_d"] - expect).max() <= tr["fit_error"] + 1e-12
     assert summary["outcome"] == "tracked", summary.get("outcome_reason")
     assert summary["rms_error_last_period"] < 0.01
+
+
+def test_a_table_with_corners_compiles_and_passes_through_its_rows():
+    """A newcomer's CSV, a rounded square (straight sides, quarter-circle corners, a row every 0.25 s),
+    was refused by rfc's check of its own spline ("ddx_v is not the derivative of dx_v"): the third
+    derivative jumps where a side meets a corner, and the spline through ẋ_v overshoots there. rfc's own
+    kinds are consistent by construction; the table now compiles and passes through every row."""
+    from rfc.trajectory import TableTrajectory, compile_trajectory, table_eval
+
+    side, r, speed = 0.6, 0.15, 0.1  # V, V, V/s: a square of side 0.6 V with corners of radius 0.15 V
+    pts = []
+    half = side / 2 - r
+    for k, (cx, cy) in enumerate([(half, half), (-half, half), (-half, -half), (half, -half)]):
+        a0 = k * np.pi / 2
+        for a in np.linspace(a0, a0 + np.pi / 2, 5)[:-1]:  # the corner's arc
+            pts.append((cx + r * np.cos(a), cy + r * np.sin(a)))
+        nx, ny = [(-half, half), (-half, -half), (half, -half), (half, half)][k]
+        e = np.array((nx + r * np.cos(a0 + np.pi / 2), ny + r * np.sin(a0 + np.pi / 2)))
+        b = np.array((cx + r * np.cos(a0 + np.pi / 2), cy + r * np.sin(a0 + np.pi / 2)))
+        for u in np.linspace(0, 1, 7)[:-1]:  # the straight side to the next corner
+            pts.append(tuple(b + u * (e - b)))
+    pts.append(pts[0])
+    xy = np.array(pts) + np.array([3.12, 1.57])
+    t = np.arange(len(xy)) * 0.25
+    tr = compile_trajectory(TableTrajectory(t, xy, centre=(3.12, 1.57), periodic=True))
+    out = np.empty(4)
+    for ti, p in zip(t[:-1], xy[:-1]):
+        table_eval(tr.table, 0, float(ti), out)
+        assert out[:2] + np.array([3.12, 1.57]) == pytest.approx(p, abs=1e-9 + 2 * tr.fit_error)
+    assert tr.fit_error < 1e-6
