@@ -262,6 +262,28 @@ def plant_vector(cfg: dict, key: str, n: int) -> np.ndarray:
     return np.full(n, float(v))
 
 
+def plant_values(cfg: dict, n: int) -> dict:
+    """The ``[plant]`` keys damping, friction, armature as n numbers each, checked against ``sim.plant``
+    for an arm of n joints: the one validation that :func:`make_plant` (``rfc run``) and
+    :func:`rfc.preflight.check` (``rfc check``) share.
+
+    Raises ConfigError naming ``plant.<key>`` for a list of another length than n, and for a
+    non-zero damping, friction, armature or ``limits = true`` with ``sim.plant = "pinocchio"``
+    (its ABA plant has none of them; nothing is silently ignored)."""
+    pc = cfg["plant"]
+    values = {key: plant_vector(cfg, key, n) for key in ("damping", "friction", "armature")}
+    if cfg["sim"]["plant"] == "pinocchio":
+        for key, val in values.items():
+            if np.any(val != 0.0):
+                raise ConfigError(f"plant.{key}", pc[key], "0 with sim.plant = \"pinocchio\" (its ABA plant has no "
+                                  "joint friction or armature); set sim.plant = \"mujoco\" for an unmodelled "
+                                  "friction or armature")
+        if pc["limits"]:
+            raise ConfigError("plant.limits", True, "false with sim.plant = \"pinocchio\" (its ABA plant has no "
+                              "joint limits); set sim.plant = \"mujoco\" for joint limits")
+    return values
+
+
 def mujoco_available() -> bool:
     """True when ``import mujoco`` works (the optional extra is installed)."""
     try:
@@ -280,17 +302,8 @@ def make_plant(cfg: dict, robot):
     armature or limits; nothing is silently ignored)."""
     kind = cfg["sim"]["plant"]
     pc = cfg["plant"]
-    n = robot.nv
-    values = {key: plant_vector(cfg, key, n) for key in ("damping", "friction", "armature")}
+    values = plant_values(cfg, robot.nv)
     if kind == "pinocchio":
-        for key, val in values.items():
-            if np.any(val != 0.0):
-                raise ConfigError(f"plant.{key}", pc[key], "0 with sim.plant = \"pinocchio\" (its ABA plant has no "
-                                  "joint friction or armature); set sim.plant = \"mujoco\" for an unmodelled "
-                                  "friction or armature")
-        if pc["limits"]:
-            raise ConfigError("plant.limits", True, "false with sim.plant = \"pinocchio\" (its ABA plant has no "
-                              "joint limits); set sim.plant = \"mujoco\" for joint limits")
         return PinocchioPlant(robot, saturate=cfg["sim"]["saturate"])
     if kind == "mujoco":
         if not mujoco_available():

@@ -209,8 +209,9 @@ def _plant(cfg, known) -> None:
     """The simulated plant ``sim.plant`` can be built (what :func:`rfc.plants.make_plant` refuses at build,
     refused here before anything is designed or simulated: ``rfc check`` and ``rfc run`` agree)."""
     from .errors import ConfigError
-    from .plants import mujoco_available
+    from .plants import mujoco_available, plant_values
 
+    plant_values(cfg, known.nv)  # the [plant] keys against sim.plant: the same validation as make_plant
     if cfg["sim"]["plant"] != "mujoco":
         return
     if not mujoco_available():
