@@ -306,9 +306,9 @@ def run(setup, loop, steps: int, every: int, rows_ctrl, rows_pre, rows, progress
         if status == RUN_END:
             return k, i, ""
         if status == RUN_DIVERGED:
-            bad = "NaN" if not np.all(np.isfinite(v)) else \
-                f"|q_dot| = {np.abs(v).max():.3g} rad/s > sim.max_joint_speed = {vmax}"
-            return k, i, f"diverged at t = {t + dt:.4f} s: {bad} (|tau| was {np.abs(tau_buf).max():.3g} N m)"
+            from .simulation import divergence_text  # the Python loop's text, word for word
+
+            return k, i, divergence_text(q, v, tau_buf, t + dt, vmax)
         if status == RUN_NATIVE:
             raise RuntimeError(f"rfc.native: a C call failed ({code}) at step {k}: "
                                f"{hp._lib.rfc_last_error().decode()}")

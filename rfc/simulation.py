@@ -359,6 +359,20 @@ def simulate(setup, duration: float | None = None, progress: Callable[[float, fl
     return result
 
 
+def divergence_text(q, v, tau, t, vmax) -> str:
+    """The text of a divergence at time t (the plant's step ended in q, v): which entries of the state are
+    not finite (NaN or inf: a plant's step that broke), else the fastest joint against ``sim.max_joint_speed``.
+    The one text of both loops (this module's and :func:`rfc.compiled.run`)."""
+    q, v = np.asarray(q, float), np.asarray(v, float)
+    parts = [f"{name}[{j}] = {float(x[j])}" for name, x in (("q", q), ("q_dot", v))
+             for j in np.flatnonzero(~np.isfinite(x))]
+    if parts:
+        bad = "the state is not finite: " + ", ".join(parts) + " (the plant's step returned NaN or inf)"
+    else:
+        bad = f"|q_dot| = {np.abs(v).max():.3g} rad/s > sim.max_joint_speed = {vmax}"
+    return f"diverged at t = {t:.4f} s: {bad} (|tau| was {np.abs(np.asarray(tau, float)).max():.3g} N m)"
+
+
 def choose_loop(setup, loop) -> str:
     """``sim.loop`` resolved for this run: "compiled" (:mod:`rfc.compiled`) when it is "auto" or "compiled",
     the run is eligible (:func:`rfc.compiled.ineligible`: the Pinocchio plant, ``qr_dd = "filtered"``, no
@@ -407,9 +421,7 @@ def _python_loop(loop, steps, every, rows_ctrl, rows_pre, rows, progress, T, k0=
         if k == steps:
             break
         if not advance(tau):
-            v = loop.v
-            bad = "NaN" if not np.all(np.isfinite(v)) else f"|q_dot| = {np.abs(v).max():.3g} rad/s > sim.max_joint_speed = {vmax}"
-            error = f"diverged at t = {t + dt:.4f} s: {bad} (|tau| was {np.abs(tau).max():.3g} N m)"
+            error = divergence_text(loop.q, loop.v, tau, t + dt, vmax)
             break
         if progress is not None and t >= next_progress:
             progress(t, T)
