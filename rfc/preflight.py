@@ -97,14 +97,15 @@ class Report:
             raise InfeasibleError([(f.check, f.message, f.fix) for f in bad])
 
 
-def _trajectory(rep, traj) -> None:
-    """The kernel's table of the trajectory (rfc.trajectory): its fit error, extent, speed and span."""
+def _trajectory(rep, traj, unit="V") -> None:
+    """The kernel's table of the trajectory (rfc.trajectory): its fit error, extent, speed and span, in the
+    nominal camera's image unit ``unit`` (V or px)."""
     span = (f"period {traj.span:.4g} s" if traj.periodic else f"open-ended (neither a period nor a duration): over "
             f"the run's {traj.span:.4g} s" if traj.open_ended else f"duration {traj.span:.4g} s, then its end held")
     rep.add("trajectory", "ok", f"{traj.kind}: {span}, last period {traj.period:.4g} s; extent max|x_v| "
-            f"{traj.extent:.4g}, peak speed max|x_v'| {traj.peak_speed:.4g}/s; the kernel's table "
-            f"({traj.n_segments} quintic segments) fits it to {traj.fit_error:.2e} (its derivative to "
-            f"{traj.fit_error_rate:.2e}/s)")
+            f"{traj.extent:.4g} {unit}, peak speed max|x_v'| {traj.peak_speed:.4g} {unit}/s; the kernel's table "
+            f"({traj.n_segments} quintic segments) fits it to {traj.fit_error:.2e} {unit} (its derivative to "
+            f"{traj.fit_error_rate:.2e} {unit}/s)")
 
 
 def _fmt(v, d=3):
@@ -126,7 +127,6 @@ def check(cfg: dict, trajectory=None) -> Report:
     rcfg, designed = design.resolve(cfg, known, make_camera, traj)
     rep = Report(rcfg, designed)
     rep.trajectory = traj
-    _trajectory(rep, traj)
     nom = design._nominal_view(rcfg)
     rc, cc, rg, g, tr, st = (nom["robot"], nom["cartesian"], nom["regions"], nom["gains"], nom["trajectory"],
                              nom["start"])
@@ -134,6 +134,7 @@ def check(cfg: dict, trajectory=None) -> Report:
     h = rc["plane_height"]
     plane_point, plane_normal = np.array([0.0, 0.0, h]), np.array([0.0, 0.0, 1.0])
     cam_nom = make_camera(nom["camera"]["nominal"], h, "camera.nominal")
+    _trajectory(rep, traj, cam_nom.unit)
     mask = [float(b) for b in cc["constrain"]]
     p_nom = np.asarray(nom["tool"]["nominal_offset"], float)
     sensor = cam_nom.sensor
@@ -144,7 +145,8 @@ def check(cfg: dict, trajectory=None) -> Report:
     _bounds(rep, cfg, designed, unc)
     _sensor_checks(rep, regions, traj, sensor, cam_nom.unit)
     _p5(rep, rg, g, known.nv)
-    _latency_declared(rep, cfg)
+    _latency_declared(rep, cfg, cam_nom)
+    _faults(rep, cfg, sensor, cam_nom.unit, traj)
     q_ref = design.reference_q(known, st)
     q_c = design.flange_configuration(known, box.centre, q_ref, mask)
     q0 = known.q_from_angles(st["q"], "start.q")  # one angle per joint -> Pinocchio's q
@@ -482,7 +484,7 @@ def _seek(rep, known, q0, q_c, box, tools, cameras, cameras_t, regions, seek_on,
     rep.add("seek", "warning", msg + ("" if seek_on else ", and it is off (cartesian.seek = false)"))
 
 
-def _latency_declared(rep, cfg) -> None:
+def _latency_declared(rep, cfg, cam_nom=None) -> None:
     """A camera latency that the controller is not told of: a warning naming both keys.
 
     With ``controller.latency_s`` = 0 the controller takes each frame as the image of now, so a
@@ -498,7 +500,72 @@ def _latency_declared(rep, cfg) -> None:
         rep.add("latency", "ok", f"the controller is told of a latency (controller.latency_s = {declared:g} s; "
                 f"camera.sensor.latency_s = {d:g} s)")
         return
+    # docs/reliability.md's numbers were measured on the PSD (5 V half-width): scaled by the nominal camera's
+    # image_scale they keep their size relative to the sensor, in its own unit
+    scale, unit = (cam_nom.image_scale, cam_nom.unit) if cam_nom is not None else (1.0, "V")
     rep.add("latency", "warning", f"camera.sensor.latency_s = {d:g} s but controller.latency_s = 0: the "
             "controller takes each frame as the image of now and does not compensate the latency (spec 9.2; "
-            "docs/reliability.md: 0.026 V instead of 6.6e-4 V at 30 ms)",
+            f"docs/reliability.md, on the PSD: a tracking RMS of {0.026 * scale:.2g} {unit} instead of "
+            f"{6.6e-4 * scale:.2g} {unit} at 30 ms, scaled to this camera's half-width of "
+            f"{5.0 * scale:g} {unit})",
             "declare the camera's latency as you know it: controller.latency_s = the delay of its frames (s)")
+
+
+#: the longest camera latency docs/reliability.md measured (s): beyond it no run has been looked at
+LATENCY_MEASURED_S = 0.1
+
+
+def occluded_spans(occluders, bounds, t0: float, t1: float) -> list[tuple[float, float]]:
+    """The time spans within [t0, t1] during which the union of ``occluders`` (rows [x0, y0, x1, y1] or
+    [x0, y0, x1, y1, t_from, t_to], camera.sensor.occluders) covers the whole sensor ``bounds``
+    (u_min, u_max, v_min, v_max): there no position of the tip can be measured. Exact: the sensor is
+    cut at every rectangle's edges and the centre of each cell must lie in an active rectangle."""
+    rects = [tuple(map(float, r)) if len(r) == 6 else tuple(map(float, r)) + (-np.inf, np.inf) for r in occluders]
+    u0, u1, v0, v1 = map(float, bounds)
+    us = np.unique(np.clip([u0, u1] + [c for r in rects for c in (r[0], r[2])], u0, u1))
+    vs = np.unique(np.clip([v0, v1] + [c for r in rects for c in (r[1], r[3])], v0, v1))
+    cu, cv = 0.5 * (us[1:] + us[:-1]), 0.5 * (vs[1:] + vs[:-1])
+    times = np.unique(np.clip([t0, t1] + [c for r in rects for c in (r[4], r[5])], t0, t1))
+    spans: list[tuple[float, float]] = []
+    for a, b in zip(times[:-1], times[1:]):
+        t = 0.5 * (a + b)
+        active = [r for r in rects if r[4] <= t < r[5]]
+        covered = all(any(r[0] <= x <= r[2] and r[1] <= y <= r[3] for r in active) for x in cu for y in cv)
+        if covered:
+            if spans and spans[-1][1] == a:
+                spans[-1] = (spans[-1][0], float(b))
+            else:
+                spans.append((float(a), float(b)))
+    return spans
+
+
+def _faults(rep, cfg, sensor, unit, traj) -> None:
+    """Faults of ``[camera.sensor]`` that leave nothing (or too little) to measure: occluders covering the
+    whole (nominal) sensor, a latency beyond the run or beyond what was measured (docs/reliability.md)."""
+    s = cfg["camera"]["sensor"]
+    T = float(cfg["sim"]["duration"])
+    spans = occluded_spans(s["occluders"], sensor, 0.0, T)
+    covered = sum(b - a for a, b in spans)
+    if spans and covered >= T:
+        rep.add("occluders", "infeasible", f"camera.sensor.occluders = {s['occluders']} cover the whole sensor "
+                f"{list(sensor)} {unit} for the whole run (0 to {T:g} s): the tip can never be measured",
+                "shrink the occluders, or give them times [x0, y0, x1, y1, t_from, t_to] (s)")
+    elif spans:
+        where = ", ".join(f"{a:g}..{b:g} s" for a, b in spans)
+        rep.add("occluders", "warning", f"camera.sensor.occluders cover the whole sensor {list(sensor)} {unit} for "
+                f"{covered:g} s of the {T:g} s run ({where}): no measurement at all there, the controller runs on "
+                "its prediction and then its Cartesian pull (spec 9.3)",
+                "shrink the occluders or shorten their times if this loss is not what you mean to test")
+    d = float(s["latency_s"])
+    if d >= T:
+        rep.add("latency", "infeasible", f"camera.sensor.latency_s = {d:g} s is not shorter than the run "
+                f"(sim.duration = {T:g} s): no frame is ever delivered",
+                "set camera.sensor.latency_s to your camera's delay (s), well below sim.duration")
+    elif d > LATENCY_MEASURED_S:
+        moved = traj.peak_speed * d
+        rep.add("latency", "warning", f"camera.sensor.latency_s = {d:g} s is beyond the {LATENCY_MEASURED_S:g} s "
+                f"measured (docs/reliability.md): every frame is {d:g} s old when it arrives, the first one at "
+                f"t = {d:g} s, and x_d moves up to {moved:.3g} {unit} in that time (peak speed "
+                f"{traj.peak_speed:.3g} {unit}/s)",
+                "check the value (seconds, not milliseconds?), and declare it: controller.latency_s")
+
