@@ -70,8 +70,63 @@ def _where(setup, x) -> str:
     return "in view but outside the external region, where the image potentials are flat"
 
 
+def measurement_losses(result) -> list[tuple[float, float, str]]:
+    """The losses of the measurement longer than the controller's hold time ``hold_s`` after the tip was
+    first seen, from the logged ``sensor_why``: (start s, length s, why) each, why the most frequent
+    reason of the stretch (:data:`rfc.sensor.WHY_NAMES`: out of view, dropped, occluded, ...)."""
+    from .sensor import WHY_NAMES
+
+    log = result.log
+    if "sensor_why" not in log or not len(log["t"]):
+        return []
+    t = np.asarray(log["t"], float)
+    why = np.asarray(log["sensor_why"], float)
+    seen = np.flatnonzero(np.asarray(log["seen"]) > 0)
+    if not seen.size:
+        return []
+    dt = float(result.setup.cfg["sim"]["dt"]) * int(result.setup.cfg["sim"]["log_every"])
+    hold = float(result.setup.controller.hold_s)
+    lost = why != 0.0
+    lost[:seen[0]] = False  # before the first measurement the tip was not yet found: not a loss
+    edges = np.diff(np.concatenate([[0], lost.astype(int), [0]]))
+    out = []
+    for a, b in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)):
+        length = (b - a) * dt
+        if length > hold + 1e-12:
+            codes, counts = np.unique(why[a:b].astype(int), return_counts=True)
+            c = int(codes[np.argmax(counts)])
+            out.append((float(t[a]), float(length), WHY_NAMES[c] if 0 <= c < len(WHY_NAMES) else f"why {c}"))
+    return out
+
+
+def _losses_text(result) -> str:
+    """The clause of the sentence on the losses of :func:`measurement_losses` ("" when there are none)."""
+    losses = measurement_losses(result)
+    if not losses:
+        return ""
+    t_end = float(result.log["t"][-1])
+    start, length, why = max(losses, key=lambda x: x[1])
+    dt = float(result.setup.cfg["sim"]["dt"]) * int(result.setup.cfg["sim"]["log_every"])
+    until = "until the end" if start + length >= t_end + dt - 1e-9 else "then measured again"
+    hold = f"the hold time hold_s = {result.setup.controller.hold_s:.3g} s"
+    what = f"{length:.3g} s from t = {start:.3g} s ({why}; {until})"
+    if len(losses) > 1:
+        return f"; the measurement was lost {len(losses)} times for longer than {hold}, the longest {what}"
+    return f"; the measurement was lost for {what}, longer than {hold}"
+
+
 def classify(result, summary: dict) -> tuple[str, float | None, str]:
-    """(outcome, time in s or None, one sentence) for a finished or stopped run."""
+    """(outcome, time in s or None, one sentence) for a finished or stopped run; when the tip was seen and
+    the run was not stopped, the sentence also names the losses of the measurement longer than the hold
+    time (:func:`measurement_losses`)."""
+    outcome, when, reason = _classify(result, summary)
+    if outcome in ("tracked", "left_view", "too_short", "stalled"):
+        reason += _losses_text(result)
+    return outcome, when, reason
+
+
+def _classify(result, summary: dict) -> tuple[str, float | None, str]:
+    """(outcome, time in s or None, one sentence) of :func:`classify`, without the losses."""
     log = result.log
     t = log["t"]
     err = result.error or ""
