@@ -144,3 +144,20 @@ def test_an_occluded_or_dropped_last_frame_is_not_the_tip_leaving_the_view():
     _, s2 = simulate(with_changes(paper_config(), {"start": {"q": IN_VIEW, "qd": [-1.5, 0.0]},
                                                    "gains": {"alpha_r": 0.0}}), duration=3.0)
     assert s2["outcome"] == "left_view" and s2["left_view_after_entry"] is True  # the tip really left
+
+
+def test_a_loss_longer_than_the_hold_time_is_in_the_outcome_sentence():
+    """The newcomer's 2 s occlusion was not in the sentence (only "the longest 0.099 s" of prediction)."""
+    from rfc.outcome import measurement_losses
+
+    cover = [-100.0, -100.0, 100.0, 100.0, 2.0, 4.0]  # the whole image from 2 s to 4 s
+    res, s = simulate(with_changes(paper_config(), {"start": {"q": IN_VIEW}, "camera": {"sensor": {"occluders": [cover]}}}),
+                      duration=6.0)
+    losses = measurement_losses(res)
+    assert len(losses) == 1
+    start, length, why = losses[0]
+    assert start == pytest.approx(2.0, abs=2e-3) and length == pytest.approx(2.0, abs=2e-3) and why == "occluded"
+    assert "the measurement was lost for 2 s from t = 2 s (occluded; then measured again)" in s["outcome_reason"]
+    assert "hold_s" in s["outcome_reason"]
+    _, s0 = simulate(with_changes(paper_config(), {"start": {"q": IN_VIEW}}), duration=6.0)
+    assert "measurement was lost" not in s0["outcome_reason"]

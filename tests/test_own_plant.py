@@ -109,3 +109,47 @@ def test_a_plant_without_the_protocol_is_refused(setup):
     wrong.nv = 3
     with pytest.raises(ValueError, match="nv = 3"):
         simulate(setup, duration=0.01, plant=wrong)
+
+
+class NaNPlant(ViscousPlant):
+    """A user's plant whose step breaks: q[0] becomes NaN at its 50th step (q_dot stays finite)."""
+
+    def step(self, q, v, tau, dt):
+        q1, v1 = super().step(q, v, tau, dt)
+        if self.steps >= 50:
+            q1 = q1.copy()
+            q1[0] = np.nan
+        return q1, v1
+
+
+def test_a_plant_returning_nan_is_named_as_a_state_that_is_not_finite(setup):
+    """The newcomer read "|q_dot| = 0 rad/s > sim.max_joint_speed = 100.0" for a NaN in q."""
+    from rfc.errors import DivergenceError
+
+    with pytest.raises(DivergenceError) as e:
+        simulate(setup, duration=1.0, plant=NaNPlant(setup.plant, b=0.0))
+    msg = str(e.value)
+    dt = setup.cfg["sim"]["dt"]
+    assert "the state is not finite: q[0] = nan" in msg, msg
+    assert f"diverged at t = {50 * dt:.4f} s" in msg, msg  # the 50th step ends at 50 dt
+    assert "max_joint_speed" not in msg and "q_dot[" not in msg
+
+
+def test_the_docs_example_runs(tmp_path, monkeypatch):
+    """docs/plants.md "Your own plant from Python", run as written (in a scratch folder)."""
+    import re
+    from pathlib import Path
+
+    from rfc.outcome import OUTCOMES
+
+    text = (Path(__file__).parents[1] / "docs" / "plants.md").read_text()
+    code = re.search(r"## Your own plant from Python.*?```python\n(.*?)```", text, re.S).group(1)
+    monkeypatch.chdir(tmp_path)
+    scope: dict = {}
+    exec(compile(code, "docs/plants.md", "exec"), scope)
+    assert scope["summary"]["outcome"] in OUTCOMES
+    assert scope["result"].setup is scope["setup"]
+    assert {"paths.png", "image.png", "error.png"} <= {p.name for p in (tmp_path / "runs" / "my_plant").iterdir()}
+    # the plant's tip is the true tool tip, setup.plant's "flange" (not the nominal arm's flange)
+    plant = scope["setup"].plant
+    assert plant.model.frames[plant.flange_id].name == "tool_tip"

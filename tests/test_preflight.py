@@ -159,3 +159,87 @@ def test_rfc_check_all_counts_the_starts_a_sweep_skips(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "run 0: skipped by the sweep: start out of reach (start.side_deg = 45.0" in out
     assert "0 of 2 runs infeasible, 1 skipped (start out of reach)" in out
+
+
+# ---------------------------------------------------------------- the newcomer's findings (issues #15/#16)
+
+
+@pytest.mark.parametrize("plant, key, words", [
+    ({"damping": 0.05}, "plant.damping", "0 with sim.plant = \"pinocchio\""),
+    ({"friction": 0.03}, "plant.friction", "0 with sim.plant = \"pinocchio\""),
+    ({"friction": [0.1, 0.1, 0.1]}, "plant.friction", "2 numbers >= 0 (one per joint)"),
+])
+def test_rfc_check_refuses_the_plant_keys_that_rfc_run_refuses(plant, key, words):
+    """mine/bad_fric_pin.toml, mine/bad_fric_list.toml: check passed what build (rfc run) refused."""
+    from rfc.errors import ConfigError
+    from rfc.setup import build
+
+    cfg = with_changes(paper_config(), {"plant": plant, "sim": {"plant": "pinocchio"}})
+    with pytest.raises(ConfigError) as by_check:
+        preflight.check(cfg)
+    with pytest.raises(ConfigError) as by_run:
+        build(cfg)
+    assert by_check.value.key == key and words in str(by_check.value)
+    assert str(by_check.value) == str(by_run.value)  # the same validation, the same words
+
+
+def _pixel_cfg(changes=None):
+    from rfc.config import load
+    from rfc.experiments import shipped
+
+    cfg = load(shipped("pixel_camera"))
+    return with_changes(cfg, changes) if changes else cfg
+
+
+def test_a_pixel_camera_gets_its_unit_in_the_trajectory_line_and_the_latency_warning():
+    cfg = _pixel_cfg({"camera": {"sensor": {"latency_s": 0.03}}})
+    width = cfg["camera"]["nominal"]["intrinsics"]["width"]
+    scale = 0.5 * width / 5.0  # image_scale: the half-width against the PSD's 5 V
+    rep = preflight.check(cfg)
+    traj = next(f for f in rep.findings if f.check == "trajectory")
+    assert f"{rep.trajectory.extent:.4g} px" in traj.message and " px/s" in traj.message, traj.message
+    lat = next(f for f in rep.findings if f.check == "latency" and f.level == "warning")
+    assert f"{0.026 * scale:.2g} px instead of {6.6e-4 * scale:.2g} px" in lat.message, lat.message
+    assert " V" not in lat.message
+
+
+def test_the_psd_latency_warning_keeps_the_measured_volts():
+    rep = preflight.check(with_changes(paper_config(), {"camera": {"sensor": {"latency_s": 0.03}}}))
+    lat = next(f for f in rep.findings if f.check == "latency" and f.level == "warning")
+    assert "0.026 V instead of 0.00066 V" in lat.message
+
+
+def test_occluded_spans_cut_the_sensor_exactly():
+    b = (-5.0, 5.0, -5.0, 5.0)
+    halves = [[-5.0, -5.0, 0.0, 5.0], [0.0, -5.0, 5.0, 5.0]]  # two halves: the whole sensor
+    assert preflight.occluded_spans(halves, b, 0.0, 10.0) == [(0.0, 10.0)]
+    gap = [[-5.0, -5.0, -0.1, 5.0], [0.1, -5.0, 5.0, 5.0]]  # a strip 0.2 V wide stays free
+    assert preflight.occluded_spans(gap, b, 0.0, 10.0) == []
+    timed = [[-6.0, -6.0, 6.0, 6.0, 2.0, 3.0], [-6.0, -6.0, 6.0, 6.0, 3.0, 4.5], [-6, -6, 6, 6, 8.0, 20.0]]
+    assert preflight.occluded_spans(timed, b, 0.0, 10.0) == [(2.0, 4.5), (8.0, 10.0)]
+
+
+def test_an_occluder_over_the_whole_sensor_for_the_whole_run_is_infeasible():
+    """mine/bad_occl_all.toml: nothing can ever be measured."""
+    cfg = with_changes(paper_config(), {"camera": {"sensor": {"occluders": [[-5.0, -5.0, 5.0, 5.0]]}}})
+    bad = {f.check: f for f in preflight.check(cfg).infeasible}
+    assert "occluders" in bad and "camera.sensor.occluders" in bad["occluders"].message
+    assert "can never be measured" in bad["occluders"].message
+    cfg2 = with_changes(paper_config(), {"camera": {"sensor": {"occluders": [[-5.0, -5.0, 5.0, 5.0, 20.0, 22.0]]}}})
+    rep = preflight.check(cfg2)
+    warn = [f for f in rep.findings if f.check == "occluders"]
+    assert [f.level for f in warn] == ["warning"] and "for 2 s" in warn[0].message and "20..22 s" in warn[0].message
+    cfg3 = with_changes(paper_config(), {"camera": {"sensor": {"occluders": [[-5.0, -5.0, 4.9, 5.0]]}}})
+    assert not [f for f in preflight.check(cfg3).findings if f.check == "occluders"]  # a strip stays visible
+
+
+def test_a_latency_beyond_what_was_measured_warns_and_beyond_the_run_is_infeasible():
+    """mine/bad_latency_big.toml: camera.sensor.latency_s = 2 passed silently."""
+    rep = preflight.check(with_changes(paper_config(), {"camera": {"sensor": {"latency_s": 2.0}}}))
+    big = [f for f in rep.findings if f.check == "latency" and "beyond" in f.message]
+    assert len(big) == 1 and big[0].level == "warning" and "camera.sensor.latency_s = 2 s" in big[0].message
+    rep2 = preflight.check(with_changes(paper_config(), {"camera": {"sensor": {"latency_s": 0.05}}}))
+    assert not [f for f in rep2.findings if f.check == "latency" and "beyond" in f.message]
+    cfg = with_changes(paper_config(), {"sim": {"duration": 3.0}, "camera": {"sensor": {"latency_s": 3.0}}})
+    bad = {f.check: f for f in preflight.check(cfg).infeasible}
+    assert "latency" in bad and "no frame is ever delivered" in bad["latency"].message
