@@ -31,8 +31,17 @@ seek       warning     the hypotheses whose tip is outside the reference region 
                        flange settled where it arrives from the start: these need the
                        seek (spec 8.5 e)
 latency    warning     camera.sensor.latency_s > 0 is declared to the controller
-                       (controller.latency_s > 0); undeclared it is not compensated
+                       (controller.latency_s > 0); undeclared it is not compensated;
+           warning     camera.sensor.latency_s ≤ 0.1 s, the largest measured
+                       (docs/reliability.md)
+           infeasible  camera.sensor.latency_s < sim.duration (else no frame arrives)
+occluders  infeasible  camera.sensor.occluders do not cover the whole sensor for the
+                       whole run (a warning, with the spans, when they do for a part)
 ========== =========== ==============================================================
+
+Before anything is designed, ``[plant]`` is checked against ``sim.plant`` by the same
+function :func:`rfc.plants.make_plant` uses (:func:`rfc.plants.plant_values`): the same
+ConfigError from ``rfc check`` as from ``rfc run``.
 
 An infeasible check stops ``rfc run`` and every sweep run before simulating, with
 :class:`rfc.errors.InfeasibleError` naming the numbers and one change that fixes it;
