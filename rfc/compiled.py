@@ -284,7 +284,9 @@ def run(setup, loop, steps: int, every: int, rows_ctrl, rows_pre, rows, progress
             if done:
                 return k, i, error
             next_progress = float(int(k * dt)) + 1.0
-        k_end = min(steps + 1, k + chunk)
+        # chunks end on whole simulated seconds, as the Python loop's progress calls do (after a seek's
+        # hand-back at 2.15 s the next chunk ends at 3 s, not 3.15 s)
+        k_end = min(steps + 1, max(k + 1, ((k - 1) // chunk + 1) * chunk + 1))
         k_start = k
         loop_kernel(*fns, k, k_end, steps, every, i, first, dt, vmax, loop.saturate, effort,
                     hp.handle, hk.handle, plant.tip_id, fid, rec, q, v, tau_buf, p, pv, m, zero4, why_buf, iseen,
