@@ -229,6 +229,7 @@ class RegionalController:
                  between_frames: str = "predict", observer_gain: float = 1.0, hold_s: float = 0.0,
                  latency_s: float = 0.0, torque_limit_factor: float = 0.0, effort=None, reentry_s: float = 1.0,
                  latency_velocity_weight: float = 1.0, rate_limit: float = 0.0,
+                 rate_conditioning: bool = False,
                  observer_velocity_gain: float = 0.0, spread_steps: int = 1):
         if qr_dd not in ("filtered", "exact"):
             raise ConfigError("sim.qr_dd", qr_dd, "'filtered' or 'exact'")
@@ -281,6 +282,7 @@ class RegionalController:
         if not (np.isfinite(rate_limit) and rate_limit >= 0):
             raise ConfigError("adaptation.rate_limit", rate_limit, "a finite number >= 0 (1/s; 0: no bound)")
         self.rate_limit = float(rate_limit)
+        self.rate_conditioning = bool(rate_conditioning)
         if not (np.isfinite(observer_velocity_gain) and 0.0 <= observer_velocity_gain <= 1.0):
             raise ConfigError("controller.observer_velocity_gain", observer_velocity_gain, "a number in [0, 1]")
         self.observer_velocity_gain = float(observer_velocity_gain)
@@ -342,6 +344,7 @@ class RegionalController:
         ppar(P, "reentry_s", self.reentry_s)
         ppar(P, "latency_velocity_weight", self.latency_velocity_weight)
         ppar(P, "rate_limit", self.rate_limit)
+        ppar(P, "rate_conditioning", 1.0 if self.rate_conditioning else 0.0)
         ppar(P, "obs_beta", self.observer_velocity_gain)
         ppar(P, "obs_spread_steps", float(self.spread_steps))
         self._pack(P, n)

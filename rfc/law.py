@@ -70,6 +70,7 @@ PAR = Layout("P", [
     ("reentry_s", 1, False, "s", "the re-entry ramp time of the vision weight"),
     ("latency_velocity_weight", 1, False, "1", "β of the latency prediction"),
     ("rate_limit", 1, False, "1/s", "adaptation.rate_limit: the bound r̄ on θ̂_k's relative rate (rfc.adaptation._rate_factor; 0: none)"),
+    ("rate_conditioning", 1, False, "1", "adaptation.rate_conditioning: 1 scales r̄ by σ_min/σ_max of Ĵ (bounds Ĵ⁺'s relative rate), 0 not"),
     ("obs_beta", 1, False, "1", "β of the α–β observer (controller.observer_velocity_gain; 0: the position-only observer)"),
     ("obs_spread_steps", 1, False, "-", "the control steps over which a frame's correction of x̂ is spread (1: at once; observe)"),
 ])
@@ -796,7 +797,14 @@ def integrate_estimates(P, I, S, Yd, s, seen, W):
         thk0f = mat(P, I, "thk0_full")
         for c in range(nk):
             th0[c] = thk0f[idx_k[c]]
-        zk *= _rate_factor(dthk, th0, par(P, "rate_limit"))
+        rl = par(P, "rate_limit")
+        if par(P, "rate_conditioning") != 0.0:
+            # r̄ σ_min/σ_max(Ĵ): the relative rate of Ĵ⁺ = Ĵᵀ(ĴĴᵀ)⁻¹ is ‖Ĵ⁺‖‖Ĵ˙‖ ≈ (σ_max/σ_min) × that of θ̂_k,
+            # so this bounds Ĵ⁺'s (and q̂˙_r's Ĵ⁺ Ẑ ẋ_f's) relative rate by r̄ however ill-conditioned Ĵ is
+            c2 = dget(seg(S, I, "diag"), "cond_J")  # σ_min²/σ_max² of this step's Ĵ
+            if np.isfinite(c2) and c2 < 1.0:
+                rl *= np.sqrt(max(c2, 1e-12))  # > 0: a rate limit of 0 means none
+        zk *= _rate_factor(dthk, th0, rl)
     for c in range(nk):
         step = dt * dthk[c]
         theta_k[c] += zk * step
