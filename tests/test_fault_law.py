@@ -33,16 +33,21 @@ def test_the_rate_factor_bounds_every_relative_rate_and_is_one_below_the_bound()
     assert _rate_factor(np.full(3, 1e9), np.ones(3), 0.0) == 1.0  # 0: no bound
 
 
-def _theta_k_steps(rate_limit, duration=2.2):
+def _theta_k_steps(rate_limit, duration=2.2, conditioning=False, with_cond=False):
     """The Euler steps of θ̂_k (the log's change minus the projection's correction) over the paper run's
-    entry into the view (at 1.3 s), relative to the nominal magnitudes, per second."""
-    cfg = with_changes(paper_config(), {"adaptation": {"rate_limit": rate_limit}})
+    entry into the view (at 1.3 s), relative to the nominal magnitudes, per second (the plain bound r̄:
+    ``adaptation.rate_conditioning`` off unless ``conditioning``); ``with_cond``: also σ_min²/σ_max² of Ĵ
+    at each step (the log's cond_J)."""
+    cfg = with_changes(paper_config(), {"adaptation": {"rate_limit": rate_limit, "rate_conditioning": conditioning}})
     res, _ = simulate(cfg, duration=duration, quiet=True)
     th = np.asarray(res.log["theta_k"])
     proj = np.asarray(res.log["proj_k"])
     dt = cfg["sim"]["dt"]
     step = np.diff(th, axis=0) - proj[:-1]  # row i: θ̂ before step i, the projection of step i
-    return np.max(np.abs(step) / nominal_magnitudes(th[0]), axis=1) / dt
+    rel = np.max(np.abs(step) / nominal_magnitudes(th[0]), axis=1) / dt
+    if with_cond:
+        return rel, np.asarray(res.log["cond_J"])[:-1]
+    return rel
 
 
 def test_theta_k_steps_per_sample_are_bounded_at_entry():
@@ -54,9 +59,41 @@ def test_theta_k_steps_per_sample_are_bounded_at_entry():
 
 
 def test_the_default_bound_leaves_the_paper_run_as_it_was():
-    """The paper run's largest relative rate (7.3/s) is below the default 30/s: the same θ̂_k."""
+    """The paper run's largest relative rate (7.3/s) is below the default 30/s: the same θ̂_k (the plain bound;
+    the conditioned one below binds there)."""
     assert paper_config()["adaptation"]["rate_limit"] == 30.0
     assert _theta_k_steps(30.0, duration=1.6).tolist() == _theta_k_steps(0.0, duration=1.6).tolist()
+
+
+# ---------------------------------------------------------------------------- the conditioned rate bound
+def test_the_conditioned_bound_scales_r_bar_by_sigma_min_over_sigma_max_of_J_hat_and_binds():
+    """``adaptation.rate_conditioning`` (the default): every in-view step of θ̂_k has a relative rate
+    ≤ r̄ √(σ_min²/σ_max²) of that step's Ĵ (the log's cond_J, an independent record), and it binds (the
+    step is scaled to the bound, not below it), so Ĵ⁺'s relative rate ‖Ĵ⁺‖‖Ĵ˙‖ is what r̄ bounds."""
+    assert paper_config()["adaptation"]["rate_conditioning"] is True
+    rbar = 30.0
+    rel, cond = _theta_k_steps(rbar, conditioning=True, with_cond=True)
+    seen = np.isfinite(cond) & (rel > 0)
+    bound = rbar * np.sqrt(cond[seen])
+    assert bound.max() < rbar  # Ĵ is not perfectly conditioned: the scaled bound is the tighter one
+    assert np.all(rel[seen] <= bound * (1 + 1e-6))
+    assert np.max(rel[seen] / bound) > 0.99  # it binds at the entry (the plain 30/s does not: 7.3/s)
+    free = _theta_k_steps(rbar, conditioning=False)
+    assert free.tolist() != rel.tolist()  # and it changed the run's θ̂_k
+
+
+def test_the_conditioned_bound_keeps_the_fault_draw_176_below_the_effort_limit():
+    """Draw 176 of the fault set (elbow down at 134°, 85 Hz, 12.5 ms latency, 23 % lost frames): with the plain
+    bound θ̂_k ran at 30 s_i/s while Ĵ fell to σ_min²/σ_max² = 0.005 at 1.35 s, and q̂˙_r = Ĵ⁺(…) with it:
+    the commanded torque reached 1.17 × the effort limit. With the conditioned bound it stays below it."""
+    from rfc.sweep import load_spec, plan
+
+    cfg = plan(load_spec("rfc/experiments/faults.toml"))[176].config
+    assert cfg["adaptation"]["rate_conditioning"] is True
+    _, on = simulate(cfg, duration=2.0, quiet=True)
+    _, off = simulate(with_changes(cfg, {"adaptation": {"rate_conditioning": False}}), duration=2.0, quiet=True)
+    assert off["peak_torque_fraction"] > 1.0
+    assert on["peak_torque_fraction"] <= 1.0
 
 
 # ---------------------------------------------------------------------------- the α–β observer
@@ -141,6 +178,8 @@ def test_the_designed_velocity_gain_follows_the_designed_observer_gain():
 
 def test_the_new_keys_are_refused_out_of_range_with_key_value_and_range():
     for changes, key, allowed in (({"adaptation": {"rate_limit": -1.0}}, "adaptation.rate_limit", ">= 0.0"),
+                                  ({"adaptation": {"rate_conditioning": "yes"}}, "adaptation.rate_conditioning",
+                                   "true or false"),
                                   ({"controller": {"observer_velocity_gain": 1.5}}, "controller.observer_velocity_gain",
                                    "[0, 1]"),
                                   ({"controller": {"observer_velocity_gain": "guess"}},

@@ -5,9 +5,12 @@ from rfc.experiments import paper_config, with_changes
 from rfc.setup import build
 from rfc.simulation import simulate
 
+# adaptation.rate_conditioning (added after the reference, default true) is off: the layout's logs are compared
+# with the old code's, which had only the plain rate bound (tests/test_fault_law.py tests the conditioned one)
+_PLAIN = {"rate_conditioning": False}
 CASES = {
-    "paper": {"sim": {"log_every": 25}},
-    "faults": {"sim": {"log_every": 25, "seed": 3},
+    "paper": {"sim": {"log_every": 25}, "adaptation": _PLAIN},
+    "faults": {"sim": {"log_every": 25, "seed": 3}, "adaptation": _PLAIN,
                "camera": {"sensor": {"noise_std": 0.001, "latency_s": 0.01, "dropout_p": 0.2, "dropout_burst_s": 0.02,
                                      "occluders": [[-0.5, -0.5, 0.5, 0.5, 2.0, 2.5]], "velocity": "filtered"}},
                "controller": {"latency_s": 0.01, "hold_s": "auto"}},
