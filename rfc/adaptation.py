@@ -91,7 +91,7 @@ from numba import njit
 
 from .errors import ConfigError
 from .regions import smoothstep5
-from .regressors import depth_features, gram2, kinematic_regressor, tip_velocity_basis
+from .regressors import depth_features, gram2, jacobian_estimate, kinematic_regressor, tip_velocity_basis
 
 FORMS = ("scaled", "raw")
 
@@ -498,6 +498,29 @@ def _rate_factor(dtheta, theta0, rate_limit):
     if worst <= rate_limit:
         return 1.0
     return rate_limit / worst
+
+
+@njit(cache=True)
+def conditioning(J):
+    """σ_min²/σ_max² of a 2×n matrix (Ĵ): det(ĴĴᵀ)/λ_max(ĴĴᵀ)², as the law's ``cond_J``; 0 for a zero Ĵ."""
+    g00, g01, g11 = gram2(J)
+    det = g00 * g11 - g01 * g01
+    disc = np.sqrt(max(0.0, 0.25 * (g00 - g11) ** 2 + g01 * g01))
+    lmax = 0.5 * (g00 + g11) + disc
+    return (det / lmax) / lmax if lmax > 0.0 else 0.0
+
+
+@njit(cache=True)
+def _step_conditioning(x, R, Jr, Jw, thk_full, idx_k, dthk, h):
+    """σ_min²/σ_max² of Ĵ(θ̂_k + h θ̂˙_k) at image point x (θ̂˙_k = ``dthk`` in base coordinates, θ̂_k embedded
+    in ``thk_full``): whether the step h θ̂˙_k moves Ĵ toward rank loss (the conditioned rate bound of
+    rfc.law.integrate_estimates, ``adaptation.rate_conditioning``)."""
+    th = thk_full.copy()
+    for c in range(idx_k.shape[0]):
+        th[idx_k[c]] += h * dthk[c]
+    J = np.empty((2, Jr.shape[1]))
+    jacobian_estimate(x, R, Jr, Jw, th, J)
+    return conditioning(J)
 
 
 @njit(cache=True)

@@ -21,7 +21,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .adaptation import _jacobian_basis, _project_depth, _project_jacobian, _rate_factor, alpha_beta_update
+from .adaptation import (_jacobian_basis, _project_depth, _project_jacobian, _rate_factor, _step_conditioning,
+                         alpha_beta_update)
 from .layout import Layout, fixed_accessors, follow_sources, index_accessor, slot_accessor, slot_offset_accessor
 from .regions import cartesian_potential, external_potential, smoothstep5, task_potential, task_ratio, weight
 from .regressors import depth_features, gram2, jacobian_estimate, kinematic_regressor, tip_velocity_basis
@@ -799,11 +800,16 @@ def integrate_estimates(P, I, S, Yd, s, seen, W):
             th0[c] = thk0f[idx_k[c]]
         rl = par(P, "rate_limit")
         if par(P, "rate_conditioning") != 0.0:
-            # r̄ σ_min/σ_max(Ĵ): the relative rate of Ĵ⁺ = Ĵᵀ(ĴĴᵀ)⁻¹ is ‖Ĵ⁺‖‖Ĵ˙‖ ≈ (σ_max/σ_min) × that of θ̂_k,
-            # so this bounds Ĵ⁺'s (and q̂˙_r's Ĵ⁺ Ẑ ẋ_f's) relative rate by r̄ however ill-conditioned Ĵ is
+            # r̄ σ_min/σ_max(Ĵ) for a step that lowers Ĵ's conditioning: the relative rate of Ĵ⁺ = Ĵᵀ(ĴĴᵀ)⁻¹ is
+            # ‖Ĵ⁺‖‖Ĵ˙‖ ≈ (σ_max/σ_min) × that of θ̂_k, so this bounds Ĵ⁺'s relative rate by r̄ on the way to rank
+            # loss; a step away from it keeps r̄ (slowing it would hold Ĵ near rank loss: fault draws 12, 191)
             c2 = dget(seg(S, I, "diag"), "cond_J")  # σ_min²/σ_max² of this step's Ĵ
             if np.isfinite(c2) and c2 < 1.0:
-                rl *= np.sqrt(max(c2, 1e-12))  # > 0: a rate limit of 0 means none
+                J6 = seg(S, I, "J6").reshape((6, n))
+                c2n = _step_conditioning(seg(S, I, "meas")[:2], seg(S, I, "rot").reshape((3, 3)), J6[:3], J6[3:],
+                                         seg(S, I, "thk_full"), idx_k, dthk, dt * zk)
+                if c2n < c2:
+                    rl *= np.sqrt(max(c2, 1e-12))  # > 0: a rate limit of 0 means none
         zk *= _rate_factor(dthk, th0, rl)
     for c in range(nk):
         step = dt * dthk[c]
