@@ -66,20 +66,80 @@ def test_the_default_bound_leaves_the_paper_run_as_it_was():
 
 
 # ---------------------------------------------------------------------------- the conditioned rate bound
-def test_the_conditioned_bound_scales_r_bar_by_sigma_min_over_sigma_max_of_J_hat_and_binds():
-    """``adaptation.rate_conditioning`` (the default): every in-view step of θ̂_k has a relative rate
-    ≤ r̄ √(σ_min²/σ_max²) of that step's Ĵ (the log's cond_J, an independent record), and it binds (the
-    step is scaled to the bound, not below it), so Ĵ⁺'s relative rate ‖Ĵ⁺‖‖Ĵ˙‖ is what r̄ bounds."""
+def _cond2(J):
+    sv = np.linalg.svd(J, compute_uv=False)
+    return (sv[-1] / sv[0]) ** 2
+
+
+def test_step_conditioning_is_the_conditioning_of_j_hat_after_the_step():
+    """rfc.adaptation._step_conditioning against numpy: σ_min²/σ_max² (SVD) of Ĵ(θ̂_k + h θ̂˙_k) built from
+    the projection's basis ∂Ĵ/∂θ_i (Projection.jacobian_basis, an independent path to Ĵ)."""
+    from rfc.adaptation import _step_conditioning, conditioning
+
+    b = build(paper_config())
+    c = b.controller
+    pr = c.projection
+    kin = pr.kin
+    rng = np.random.default_rng(5)
+    q = np.array([-0.95, 1.85])  # about the paper run's configurations (elbow up)
+    for _ in range(20):
+        qq = q + rng.normal(scale=0.3, size=q.size)
+        J6, H = c.robot.flange_jacobian(qq)
+        R = np.ascontiguousarray(H[:3, :3])
+        x = rng.normal(scale=1.0, size=2)
+        A = pr.jacobian_basis(x, R, J6[:3], J6[3:])
+        th = pr.theta_k0 * (1 + 0.3 * rng.normal(size=pr.theta_k0.size))
+        d = rng.normal(size=th.size) * np.abs(pr.theta_k0)
+        h = 10.0 ** rng.uniform(-3, -1)
+        full = _embed(c, th)
+        got = _step_conditioning(x, R, np.ascontiguousarray(J6[:3]), np.ascontiguousarray(J6[3:]), full,
+                                 np.asarray(kin.idx_k), d, h)
+        want = _cond2(np.tensordot(th + h * d, A, axes=1))
+        assert got == pytest.approx(want, rel=1e-9, abs=1e-15)
+        assert conditioning(np.tensordot(th, A, axes=1)) == pytest.approx(_cond2(np.tensordot(th, A, axes=1)), rel=1e-9)
+
+
+def _embed(c, th):
+    """θ̂_k in base coordinates embedded in the full vector the kernel reads (zeros elsewhere)."""
+    full = np.zeros(law.mat(c.kernel_inputs()[0], c.kernel_inputs()[1], "thk0_full").size)
+    full[np.asarray(c.projection.kin.idx_k)] = th
+    return full
+
+
+def test_the_conditioned_bound_slows_only_the_steps_toward_rank_loss_and_binds():
+    """``adaptation.rate_conditioning`` (the default): an in-view step of θ̂_k whose relative rate exceeds
+    r̄ √(σ_min²/σ_max²) of that step's Ĵ (the log's cond_J) is one that raises Ĵ's conditioning (checked
+    independently: Ĵ before and after the logged step from Projection.jacobian_basis at the logged x̂ and q);
+    the steps that lower it are held to the bound, and it binds there (scaled to it, not below), so
+    Ĵ⁺'s relative rate ‖Ĵ⁺‖‖Ĵ˙‖ is what r̄ bounds on the way to rank loss."""
     assert paper_config()["adaptation"]["rate_conditioning"] is True
     rbar = 30.0
-    rel, cond = _theta_k_steps(rbar, conditioning=True, with_cond=True)
+    cfg = with_changes(paper_config(), {"adaptation": {"rate_limit": rbar}})
+    res, _ = simulate(cfg, duration=2.2, quiet=True)
+    log = res.log
+    th = np.asarray(log["theta_k"])
+    step = np.diff(th, axis=0) - np.asarray(log["proj_k"])[:-1]
+    rel = np.max(np.abs(step) / nominal_magnitudes(th[0]), axis=1) / cfg["sim"]["dt"]
+    cond = np.asarray(log["cond_J"])[:-1]
     seen = np.isfinite(cond) & (rel > 0)
-    bound = rbar * np.sqrt(cond[seen])
-    assert bound.max() < rbar  # Ĵ is not perfectly conditioned: the scaled bound is the tighter one
-    assert np.all(rel[seen] <= bound * (1 + 1e-6))
-    assert np.max(rel[seen] / bound) > 0.99  # it binds at the entry (the plain 30/s does not: 7.3/s)
-    free = _theta_k_steps(rbar, conditioning=False)
-    assert free.tolist() != rel.tolist()  # and it changed the run's θ̂_k
+    bound = rbar * np.sqrt(np.where(seen, cond, 1.0))
+    over = np.flatnonzero(seen & (rel > bound * (1 + 1e-6)))
+    b = build(cfg)
+    pr = b.controller.projection
+    lowering = []
+    for i in np.flatnonzero(seen):
+        J6, H = b.controller.robot.flange_jacobian(np.asarray(log["q"][i]))
+        A = pr.jacobian_basis(np.asarray(log["x_hat"][i]), np.ascontiguousarray(H[:3, :3]), J6[:3], J6[3:])
+        before = _cond2(np.tensordot(th[i], A, axes=1))
+        assert before == pytest.approx(cond[i], rel=1e-6)  # the log's x̂, q and θ̂_k are those of the step
+        after = _cond2(np.tensordot(th[i] + step[i], A, axes=1))
+        if i in over:
+            assert after >= before  # above the scaled bound only on the way out of rank loss
+        elif after < before:
+            lowering.append(rel[i] / bound[i])
+    assert len(lowering) > 100 and len(over) > 0  # both kinds of step occur at the paper run's entry (1383, 40)
+    assert max(lowering) > 0.99  # it binds at the paper run's entry (the plain 30/s does not: 7.3/s there)
+    assert max(lowering) <= 1 + 1e-6
 
 
 def test_the_conditioned_bound_keeps_the_fault_draw_176_below_the_effort_limit():
