@@ -261,7 +261,7 @@ SCHEMA: dict[str, Any] = {
         "dead_zone_laws": _choice("dynamic", "dynamic", "all"),
         # the bound on the relative rate |dtheta_k,i/dt| / s_i of (30)-(31) (1/s; 0: none; rfc.adaptation._rate_factor)
         "rate_limit": _f(30.0, 0.0),
-        # true: the bound is r̄ σ_min/σ_max of Ĵ, so Ĵ⁺'s relative rate is what r̄ bounds (docs/theory.md)
+        # true: a step toward rank loss of Ĵ is bounded by r̄ σ_min/σ_max(Ĵ), so r̄ bounds Ĵ⁺'s relative rate (docs/theory.md)
         "rate_conditioning": Field("bool", True, "true or false"),
     },
     # the union of the keys of every kind (rfc.trajectory.KIND_KEYS says which kind uses which; a key that

@@ -217,10 +217,10 @@ DOCS: dict[str, Doc] = {
                                       "faster than r̄ s_i per second (s_i its nominal magnitude; 0: no bound); "
                                       "a tip entering the view fast moved θ̂_k at 450 s_i/s and Ĵ toward rank loss "
                                       "(rfc.adaptation._rate_factor)"),
-    "adaptation.rate_conditioning": Doc("—", "true: the bound is r̄ σ_min/σ_max of this step's Ĵ instead of r̄, so r̄ "
-                                             "bounds the relative rate of Ĵ⁺ (≈ σ_max/σ_min × θ̂_k's): θ̂_k slows as Ĵ "
-                                             "loses rank (the fault set's torque peaks of 1.2–2.5 × the limit; "
-                                             "docs/theory.md)"),
+    "adaptation.rate_conditioning": Doc("—", "true: a step of θ̂_k that lowers Ĵ's conditioning is bounded by "
+                                             "r̄ σ_min/σ_max(Ĵ) instead of r̄, so r̄ bounds the relative rate of Ĵ⁺ "
+                                             "(≈ σ_max/σ_min × θ̂_k's) on the way to rank loss (the fault set's "
+                                             "torque peaks of 1.2–2.5 × the limit; docs/theory.md)"),
     # [trajectory]
     "trajectory.kind": Doc("—", "the trajectory's kind (rfc.trajectory): \"setpoint\" (x_d → x_c), \"circle\", "
                                 "\"lemniscate\" (a figure eight), \"lissajous\", \"waypoints\" (points with times), "

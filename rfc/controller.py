@@ -216,6 +216,9 @@ class RegionalController:
             instead of stepping at each frame; the observer's recursion at the frames is the same. 1: at once.
         rate_limit: r̄ ≥ 0 (1/s): the steps of (30)–(31) are scaled by ρ = min(1, r̄ / max_i |θ̂˙_k,i| / s_i)
             (:func:`rfc.adaptation._rate_factor`), so θ̂_k moves by at most r̄ dt s_i per step; 0: no bound.
+        rate_conditioning: if true, a step that lowers Ĵ's σ_min²/σ_max² (:func:`rfc.adaptation._step_conditioning`)
+            is bounded by r̄ σ_min/σ_max(Ĵ) instead of r̄, so r̄ bounds Ĵ⁺'s relative rate on the way to rank loss
+            (docs/theory.md, "A bound on θ̂_k's rate"); the config's default is true, this class's false.
         torque_limit_factor: F > 0: a step whose torque is not finite or exceeds F × ``effort``
             raises :class:`rfc.errors.TorqueLimitError` (nothing is integrated); 0: only a
             non-finite torque raises.
