@@ -293,10 +293,11 @@ class Projection:
         L_k, L_z: the adaptation gains (a zero matrix switches that projection off).
         depth_floor: ρ_Z, Z_min(q) = ρ_Z Ẑ(q, θ̂_z(0)) (0 < ρ_Z < 1).
         jacobian_margin: ε > 0, the smallest λ_min(sym(Ĵ Ĵ₀⁺)) allowed.
+        jacobian_ceiling: E > ε, the largest λ_max(sym(Ĵ Ĵ₀⁺)) allowed (0: no ceiling).
     """
 
     def __init__(self, kin, theta_k0, theta_z0, L_k, L_z, depth_floor: float = 0.5,
-                 jacobian_margin: float = 0.1, iterations: int = 6):
+                 jacobian_margin: float = 0.1, iterations: int = 6, jacobian_ceiling: float = 0.0):
         self.kin = kin
         self.theta_k0 = np.asarray(theta_k0, float)
         self.theta_z0 = np.asarray(theta_z0, float)
@@ -304,6 +305,10 @@ class Projection:
         self.on_k, self.on_z = bool(L_k.any()), bool(L_z.any())
         self.depth_floor = float(depth_floor)
         self.eps = float(jacobian_margin)
+        self.ceiling = float(jacobian_ceiling)
+        if self.ceiling != 0.0 and not self.ceiling > self.eps:
+            raise ConfigError("adaptation.jacobian_ceiling", jacobian_ceiling,
+                              f"0 (none) or a number > adaptation.jacobian_margin = {self.eps}")
         self.iterations = int(iterations)
         self._phi = np.empty(13)
         self._work = np.empty(13 + 2 * kin.n_z)
@@ -324,11 +329,11 @@ class Projection:
         return A
 
     def jacobian(self, theta_k: np.ndarray, x, R, Jr, Jw) -> bool:
-        """Project θ̂_k (in place) onto λ_min(sym(Ĵ Ĵ₀⁺)) ≥ ε; True if it moved (one compiled kernel)."""
+        """Project θ̂_k (in place) onto ε ≤ λ(sym(Ĵ Ĵ₀⁺)) ≤ E; True if it moved (one compiled kernel)."""
         if not self.on_k:
             return False
         A = self.jacobian_basis(x, R, Jr, Jw)
-        return bool(_project_jacobian(theta_k, self.theta_k0, A, self.L_k, self.eps, self.iterations))
+        return bool(_project_jacobian(theta_k, self.theta_k0, A, self.L_k, self.eps, self.iterations, self.ceiling))
 
     def margin(self, theta_k: np.ndarray, x, R, Jr, Jw) -> float:
         """λ_min(sym(Ĵ(θ_k) Ĵ₀⁺)) at image point x (for tests and reports)."""
@@ -404,11 +409,13 @@ def _min_eig_sym2(a, b, d):
 
 
 @njit(cache=True)
-def _project_jacobian(theta, theta0, A, L, eps, iterations):
+def _project_jacobian(theta, theta0, A, L, eps, iterations, ceiling=0.0):
     """The Jacobian projection of :class:`Projection` on θ (in place); returns True if θ moved.
 
     B_i = sym(A_i Ĵ₀⁺), M(θ) = Σ θ_i B_i; while λ_min(M) < ε, project θ in the L⁻¹
-    metric onto the supporting half-space λ(θ) + ∇λᵀ(θ' − θ) ≥ ε, ∇λ_i = vᵀ B_i v.
+    metric onto the supporting half-space λ(θ) + ∇λᵀ(θ' − θ) ≥ ε, ∇λ_i = vᵀ B_i v; then, with a
+    ceiling E > 0, while λ_max(M) > E, onto λ_max(θ) + ∇λ_maxᵀ(θ' − θ) ≤ E (λ_max is convex, so that
+    half-space contains {λ_max ≤ E}: the set ε ≤ λ(M) ≤ E is convex and the step non-expansive).
     """
     nk, _, n = A.shape
     J0 = np.zeros((2, n))
@@ -451,7 +458,25 @@ def _project_jacobian(theta, theta0, A, L, eps, iterations):
             d += theta[i] * B[i, 2]
         lam, v0, v1 = _min_eig_sym2(a, b, d)
         if lam >= eps - 1e-12:
-            break
+            if not ceiling > 0.0:
+                break
+            top = a + d - lam  # λ_max(M)
+            if top <= ceiling + 1e-12:
+                break
+            _, v0, v1 = _min_eig_sym2(-a, -b, -d)  # the eigenvector of λ_max(M)
+            for i in range(nk):
+                grad[i] = v0 * v0 * B[i, 0] + 2.0 * v0 * v1 * B[i, 1] + v1 * v1 * B[i, 2]
+            Lg = L @ grad
+            den = 0.0
+            for i in range(nk):
+                den += grad[i] * Lg[i]
+            if not den > 0.0:
+                break
+            step = (top - ceiling) / den
+            for i in range(nk):
+                theta[i] -= Lg[i] * step
+            moved = True
+            continue
         for i in range(nk):
             grad[i] = v0 * v0 * B[i, 0] + 2.0 * v0 * v1 * B[i, 1] + v1 * v1 * B[i, 2]
         Lg = L @ grad

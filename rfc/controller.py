@@ -524,6 +524,7 @@ class RegionalController:
         ppar(P, "proj_k_on", float(pr.on_k))
         ppar(P, "proj_z_on", float(pr.on_z))
         ppar(P, "proj_eps", pr.eps)
+        ppar(P, "proj_ceiling", pr.ceiling)
         ppar(P, "proj_floor", pr.depth_floor)
         ppar(P, "proj_iterations", pr.iterations)
         for key, m in (("proj_L_k", pr.L_k), ("proj_L_z", pr.L_z), ("proj_theta_k0", pr.theta_k0),

@@ -59,6 +59,7 @@ PAR = Layout("P", [
     ("proj_k_on", 1, False, "-", "1: project θ̂_k"),
     ("proj_z_on", 1, False, "-", "1: project θ̂_z"),
     ("proj_eps", 1, False, "1", "the projection's margin ε"),
+    ("proj_ceiling", 1, False, "1", "the projection's ceiling E on λ_max(sym(Ĵ Ĵ₀⁺)) (0: none)"),
     ("proj_floor", 1, False, "m", "the depth floor Z_min"),
     ("proj_iterations", 1, False, "-", "iterations of the Jacobian projection"),
     ("dz_threshold", 1, False, "image", "the dead zone's threshold c σ_n (0: none)"),
@@ -830,12 +831,13 @@ def integrate_estimates(P, I, S, Yd, s, seen, W):
             moved = _project_depth(theta_z, r, R, idx_z, mat(P, I, "proj_theta_z0"),
                                    mat(P, I, "proj_L_z").reshape((nz, nz)), par(P, "proj_floor"), W[nd:])
         eps = par(P, "proj_eps")
-        if par(P, "proj_k_on") != 0.0 and not dget(seg(S, I, "diag"), "lambda_min") > 2.0 * eps:
+        ceil = par(P, "proj_ceiling")
+        if par(P, "proj_k_on") != 0.0 and (ceil > 0.0 or not dget(seg(S, I, "diag"), "lambda_min") > 2.0 * eps):
             A = np.empty((nk, 2, n))
             J = seg(S, I, "J6").reshape((6, n))
             _jacobian_basis(seg(S, I, "meas")[:2], R, J[:3], J[3:], idx_k, np.empty((3, 4)), np.empty((2, nk)), A)
             if _project_jacobian(theta_k, mat(P, I, "proj_theta_k0"), A, mat(P, I, "proj_L_k").reshape((nk, nk)),
-                                 eps, int(par(P, "proj_iterations"))):
+                                 eps, int(par(P, "proj_iterations")), ceil):
                 moved = True
         for c in range(nk):
             proj_k[c] = theta_k[c] - proj_k[c]

@@ -246,7 +246,8 @@ def build(cfg: dict, trajectory=None) -> Setup:
                                     **ctrl_args)
     if ad["projection"]:
         controller.projection = Projection(kin, theta_k0, theta_z0, controller.L_k, controller.L_z,
-                                           depth_floor=ad["depth_floor"], jacobian_margin=ad["jacobian_margin"])
+                                           depth_floor=ad["depth_floor"], jacobian_margin=ad["jacobian_margin"],
+                                           jacobian_ceiling=ad["jacobian_ceiling"])
     if cc["seek"]:  # spec 8.5 e: the tour of flange positions the declared bounds allow
         guide = PlaneGuide(cam_nom, traj.centre, np.array([0.0, 0.0, h]), np.array([0.0, 0.0, 1.0]))
         controller.seek = Seek(seek_positions(cfg, known, make_camera), box.centre, box.half, box.mask,

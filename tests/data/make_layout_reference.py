@@ -5,9 +5,9 @@ from rfc.experiments import paper_config, with_changes
 from rfc.setup import build
 from rfc.simulation import simulate
 
-# adaptation.rate_conditioning (added after the reference, default true) is off: the layout's logs are compared
-# with the old code's, which had only the plain rate bound (tests/test_fault_law.py tests the conditioned one)
-_PLAIN = {"rate_conditioning": False}
+# adaptation.rate_conditioning and jacobian_ceiling (added after the reference, on by default) are off: the layout's
+# logs are compared with the old code's, which had neither (tests/test_fault_law.py tests them)
+_PLAIN = {"rate_conditioning": False, "jacobian_ceiling": 0.0}
 CASES = {
     "paper": {"sim": {"log_every": 25}, "adaptation": _PLAIN},
     "faults": {"sim": {"log_every": 25, "seed": 3}, "adaptation": _PLAIN,
