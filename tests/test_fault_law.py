@@ -275,3 +275,94 @@ def test_the_spread_is_at_most_a_frame_period_and_none_without_declared_noise():
     with pytest.raises(ConfigError) as e:
         with_changes(paper_config(), {"controller": {"spread_s": -0.01}})
     assert e.value.key == "controller.spread_s"
+
+
+# ---------------------------------------------------------------------------- the projection's ceiling
+def _in_view(s, rng):
+    while True:
+        q = s.q0 + rng.uniform(-0.6, 0.6, size=2) + np.array([0.6, -0.2])
+        x = s.camera.measure(s.plant.kinematics(q)[0])
+        if x is not None and s.regions.f_E(x) < 0:
+            return q, np.asarray(x[:2], float)
+
+
+def _sym_eigs(pr, theta, x, R, Jr, Jw):
+    """λ_min, λ_max of sym(Ĵ(θ) Ĵ₀⁺) by numpy (independent of the kernel's 2×2 closed form)."""
+    A = pr.jacobian_basis(x, R, Jr, Jw)
+    J0 = np.tensordot(pr.theta_k0, A, axes=1)
+    M = np.tensordot(theta, A, axes=1) @ np.linalg.pinv(J0)
+    return np.linalg.eigvalsh(0.5 * (M + M.T))
+
+
+def test_the_ceiling_keeps_lambda_max_below_E_and_never_moves_away_from_an_admissible_theta():
+    from rfc.adaptation import Projection
+
+    s = build(paper_config())
+    c = s.controller
+    pr0 = c.projection
+    assert pr0.ceiling == paper_config()["adaptation"]["jacobian_ceiling"] == 2.0
+    pr = Projection(pr0.kin, pr0.theta_k0, pr0.theta_z0, pr0.L_k, pr0.L_z, jacobian_margin=pr0.eps,
+                    iterations=60, jacobian_ceiling=pr0.ceiling)
+    L = pr.L_k
+    Li = np.linalg.inv(L)
+    rng = np.random.default_rng(11)
+    moved = 0
+    for _ in range(30):
+        q, x = _in_view(s, rng)
+        _, R, Jr, Jw = s.known.kinematics(q)
+        theta = pr.theta_k0 * rng.uniform(2.5, 4.0) + rng.normal(scale=0.5, size=pr.theta_k0.size)  # too large
+        before = theta.copy()
+        if _sym_eigs(pr, theta, x, R, Jr, Jw)[1] <= pr.ceiling:
+            continue
+        assert pr.jacobian(theta, x, R, Jr, Jw)
+        moved += 1
+        lo, hi = _sym_eigs(pr, theta, x, R, Jr, Jw)
+        assert hi <= pr.ceiling * (1 + 1e-6) and lo >= pr.eps - 1e-6
+        for _ in range(20):  # any θ* in ε ≤ λ ≤ E is no farther away (L⁻¹ metric) after the projection
+            star = pr.theta_k0 * rng.uniform(0.3, 1.9) + rng.normal(scale=0.3, size=theta.size)
+            lo_s, hi_s = _sym_eigs(pr, star, x, R, Jr, Jw)
+            if not (lo_s >= pr.eps and hi_s <= pr.ceiling):
+                continue
+            d1, d0 = theta - star, before - star
+            assert d1 @ Li @ d1 <= d0 @ Li @ d0 * (1 + 1e-12)
+    assert moved >= 10
+
+
+def test_the_paper_truth_is_below_the_ceiling():
+    """The declared assumption, on the paper's truth: λ_max(sym(J Ĵ₀⁺)) ≤ E at in-view states (as ε's)."""
+    s = build(paper_config())
+    pr = s.controller.projection
+    rng = np.random.default_rng(2)
+    for _ in range(30):
+        q, x = _in_view(s, rng)
+        _, R, Jr, Jw = s.known.kinematics(q)
+        lo, hi = _sym_eigs(pr, s.truth.theta_k, x, R, Jr, Jw)
+        assert pr.eps <= lo and hi <= pr.ceiling
+
+
+def test_the_ceiling_is_refused_at_or_below_the_margin():
+    from rfc.adaptation import Projection
+
+    pr0 = build(paper_config()).controller.projection
+    for bad in (0.1, 0.05):
+        with pytest.raises(ConfigError) as e:
+            Projection(pr0.kin, pr0.theta_k0, pr0.theta_z0, pr0.L_k, pr0.L_z, jacobian_margin=0.1,
+                       jacobian_ceiling=bad)
+        assert e.value.key == "adaptation.jacobian_ceiling" and "> adaptation.jacobian_margin" in str(e.value)
+    with pytest.raises(ConfigError) as e:
+        with_changes(paper_config(), {"adaptation": {"jacobian_ceiling": -1.0}})
+    assert e.value.key == "adaptation.jacobian_ceiling"
+
+
+def test_the_ceiling_keeps_the_fault_draw_191_below_the_effort_limit():
+    """Draw 191 of the fault set (elbow down, 158 Hz, 49 ms latency): with only the margin ε the estimate's
+    Ĵ Ĵ₀⁺ grew to singular values 2.5 and 0.2 (the truth's: 0.93–0.99) and the image term pulled the tip at
+    27 V/s at 6.2 s: 2.59 × the effort limit. With the ceiling E = 2 it stays below the limit."""
+    from rfc.sweep import load_spec, plan
+
+    cfg = plan(load_spec("rfc/experiments/faults.toml"))[191].config
+    assert cfg["adaptation"]["jacobian_ceiling"] == 2.0
+    _, on = simulate(cfg, duration=7.0, quiet=True)
+    _, off = simulate(with_changes(cfg, {"adaptation": {"jacobian_ceiling": 0.0}}), duration=7.0, quiet=True)
+    assert off["peak_torque_fraction"] > 1.0
+    assert on["peak_torque_fraction"] <= 1.0
