@@ -252,8 +252,9 @@ SCHEMA: dict[str, Any] = {
         "projection": Field("bool", True, "true or false"),
         "depth_floor": _f(0.5, 0.0, 1.0, lo_open=True, hi_open=True),
         "jacobian_margin": _f(0.1, 0.0, 1.0, lo_open=True, hi_open=True),
-        # E: the projection also keeps lambda_max(sym(J_hat J_hat_0^+)) <= E (0: no ceiling; a declared bound)
-        "jacobian_ceiling": _f(2.0, 0.0),
+        # E: the projection also keeps lambda_max(sym(J_hat J_hat_0^+)) <= E (0: no ceiling; a declared bound,
+        # declared by the robustness and fault sets: 2)
+        "jacobian_ceiling": _f(0.0, 0.0),
         # the dead zone (rfc.adaptation.DeadZone): the declared image noise level sigma_n
         # (image units per coordinate, nominal knowledge: the sensor's datasheet; 0 = off)
         # and the multiple c of it below which nothing adapts (full rate from 2 c sigma_n)

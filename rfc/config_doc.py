@@ -210,7 +210,8 @@ DOCS: dict[str, Doc] = {
     "adaptation.jacobian_margin": Doc("1", "ε: the projection keeps λ_min(sym(Ĵ Ĵ₀⁺)) ≥ ε"),
     "adaptation.jacobian_ceiling": Doc("1", "E: the projection also keeps λ_max(sym(Ĵ Ĵ₀⁺)) ≤ E (0: no ceiling; "
                                             "> jacobian_margin): a declared bound, the true image Jacobian at most "
-                                            "E × the nominal one along any direction (docs/theory.md)"),
+                                            "E × the nominal one along any direction (the robustness and fault sets "
+                                            "declare 2; docs/theory.md)"),
     "adaptation.noise_level": Doc(_IMG, "σ_n: the declared image noise per coordinate (the sensor's datasheet); "
                                        "0 switches the dead zone off"),
     "adaptation.dead_zone": Doc("1", "c: nothing adapts below c σ_n of image error, full rate from 2 c σ_n"),

@@ -300,9 +300,9 @@ def test_the_ceiling_keeps_lambda_max_below_E_and_never_moves_away_from_an_admis
     s = build(paper_config())
     c = s.controller
     pr0 = c.projection
-    assert pr0.ceiling == paper_config()["adaptation"]["jacobian_ceiling"] == 2.0
+    assert pr0.ceiling == paper_config()["adaptation"]["jacobian_ceiling"] == 0.0  # off unless declared
     pr = Projection(pr0.kin, pr0.theta_k0, pr0.theta_z0, pr0.L_k, pr0.L_z, jacobian_margin=pr0.eps,
-                    iterations=60, jacobian_ceiling=pr0.ceiling)
+                    iterations=60, jacobian_ceiling=2.0)  # as the robustness and fault sets declare it
     L = pr.L_k
     Li = np.linalg.inv(L)
     rng = np.random.default_rng(11)
@@ -330,8 +330,9 @@ def test_the_ceiling_keeps_lambda_max_below_E_and_never_moves_away_from_an_admis
 
 def test_the_paper_truth_is_below_the_ceiling():
     """The declared assumption, on the paper's truth: λ_max(sym(J Ĵ₀⁺)) ≤ E at in-view states (as ε's)."""
-    s = build(paper_config())
+    s = build(with_changes(paper_config(), {"adaptation": {"jacobian_ceiling": 2.0}}))
     pr = s.controller.projection
+    assert pr.ceiling == 2.0
     rng = np.random.default_rng(2)
     for _ in range(30):
         q, x = _in_view(s, rng)
@@ -361,7 +362,7 @@ def test_the_ceiling_keeps_the_fault_draw_191_below_the_effort_limit():
     from rfc.sweep import load_spec, plan
 
     cfg = plan(load_spec("rfc/experiments/faults.toml"))[191].config
-    assert cfg["adaptation"]["jacobian_ceiling"] == 2.0
+    assert cfg["adaptation"]["jacobian_ceiling"] == 2.0  # declared by faults.toml
     _, on = simulate(cfg, duration=7.0, quiet=True)
     _, off = simulate(with_changes(cfg, {"adaptation": {"jacobian_ceiling": 0.0}}), duration=7.0, quiet=True)
     assert off["peak_torque_fraction"] > 1.0
