@@ -264,8 +264,9 @@ SCHEMA: dict[str, Any] = {
         "dead_zone_laws": _choice("dynamic", "dynamic", "all"),
         # the bound on the relative rate |dtheta_k,i/dt| / s_i of (30)-(31) (1/s; 0: none; rfc.adaptation._rate_factor)
         "rate_limit": _f(30.0, 0.0),
-        # true: a step toward rank loss of Ĵ is bounded by r̄ σ_min/σ_max(Ĵ), so r̄ bounds Ĵ⁺'s relative rate (docs/theory.md)
-        "rate_conditioning": Field("bool", True, "true or false"),
+        # true: a step toward rank loss of Ĵ is bounded by r̄ σ_min/σ_max(Ĵ), so r̄ bounds Ĵ⁺'s relative rate
+        # (docs/theory.md; off by default: the shipped runs as they were; the robustness and fault sets turn it on)
+        "rate_conditioning": Field("bool", False, "true or false"),
     },
     # the union of the keys of every kind (rfc.trajectory.KIND_KEYS says which kind uses which; a key that
     # the kind does not use, or a missing one it needs, is refused by validate())

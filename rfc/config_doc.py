@@ -224,7 +224,8 @@ DOCS: dict[str, Doc] = {
     "adaptation.rate_conditioning": Doc("—", "true: a step of θ̂_k that lowers Ĵ's conditioning is bounded by "
                                              "r̄ σ_min/σ_max(Ĵ) instead of r̄, so r̄ bounds the relative rate of Ĵ⁺ "
                                              "(≈ σ_max/σ_min × θ̂_k's) on the way to rank loss (the fault set's "
-                                             "torque peaks of 1.2–2.5 × the limit; docs/theory.md)"),
+                                             "torque peaks of 1.2–2.5 × the limit; the robustness and fault sets "
+                                             "turn it on; docs/theory.md)"),
     # [trajectory]
     "trajectory.kind": Doc("—", "the trajectory's kind (rfc.trajectory): \"setpoint\" (x_d → x_c), \"circle\", "
                                 "\"lemniscate\" (a figure eight), \"lissajous\", \"waypoints\" (points with times), "

@@ -107,14 +107,14 @@ def _embed(c, th):
 
 
 def test_the_conditioned_bound_slows_only_the_steps_toward_rank_loss_and_binds():
-    """``adaptation.rate_conditioning`` (the default): an in-view step of θ̂_k whose relative rate exceeds
+    """``adaptation.rate_conditioning``: an in-view step of θ̂_k whose relative rate exceeds
     r̄ √(σ_min²/σ_max²) of that step's Ĵ (the log's cond_J) is one that raises Ĵ's conditioning (checked
     independently: Ĵ before and after the logged step from Projection.jacobian_basis at the logged x̂ and q);
     the steps that lower it are held to the bound, and it binds there (scaled to it, not below), so
     Ĵ⁺'s relative rate ‖Ĵ⁺‖‖Ĵ˙‖ is what r̄ bounds on the way to rank loss."""
-    assert paper_config()["adaptation"]["rate_conditioning"] is True
+    assert paper_config()["adaptation"]["rate_conditioning"] is False  # off unless declared (the sweep files)
     rbar = 30.0
-    cfg = with_changes(paper_config(), {"adaptation": {"rate_limit": rbar}})
+    cfg = with_changes(paper_config(), {"adaptation": {"rate_limit": rbar, "rate_conditioning": True}})
     res, _ = simulate(cfg, duration=2.2, quiet=True)
     log = res.log
     th = np.asarray(log["theta_k"])
@@ -149,7 +149,7 @@ def test_the_conditioned_bound_keeps_the_fault_draw_176_below_the_effort_limit()
     from rfc.sweep import load_spec, plan
 
     cfg = plan(load_spec("rfc/experiments/faults.toml"))[176].config
-    assert cfg["adaptation"]["rate_conditioning"] is True
+    assert cfg["adaptation"]["rate_conditioning"] is True  # declared by faults.toml
     _, on = simulate(cfg, duration=2.0, quiet=True)
     _, off = simulate(with_changes(cfg, {"adaptation": {"rate_conditioning": False}}), duration=2.0, quiet=True)
     assert off["peak_torque_fraction"] > 1.0
