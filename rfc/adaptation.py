@@ -91,7 +91,7 @@ from numba import njit
 
 from .errors import ConfigError
 from .regions import smoothstep5
-from .regressors import depth_features, gram2, kinematic_regressor, tip_velocity_basis
+from .regressors import depth_features, gram2, jacobian_estimate, kinematic_regressor, tip_velocity_basis
 
 FORMS = ("scaled", "raw")
 
@@ -293,10 +293,11 @@ class Projection:
         L_k, L_z: the adaptation gains (a zero matrix switches that projection off).
         depth_floor: ρ_Z, Z_min(q) = ρ_Z Ẑ(q, θ̂_z(0)) (0 < ρ_Z < 1).
         jacobian_margin: ε > 0, the smallest λ_min(sym(Ĵ Ĵ₀⁺)) allowed.
+        jacobian_ceiling: E > ε, the largest λ_max(sym(Ĵ Ĵ₀⁺)) allowed (0: no ceiling).
     """
 
     def __init__(self, kin, theta_k0, theta_z0, L_k, L_z, depth_floor: float = 0.5,
-                 jacobian_margin: float = 0.1, iterations: int = 6):
+                 jacobian_margin: float = 0.1, iterations: int = 6, jacobian_ceiling: float = 0.0):
         self.kin = kin
         self.theta_k0 = np.asarray(theta_k0, float)
         self.theta_z0 = np.asarray(theta_z0, float)
@@ -304,6 +305,10 @@ class Projection:
         self.on_k, self.on_z = bool(L_k.any()), bool(L_z.any())
         self.depth_floor = float(depth_floor)
         self.eps = float(jacobian_margin)
+        self.ceiling = float(jacobian_ceiling)
+        if self.ceiling != 0.0 and not self.ceiling > self.eps:
+            raise ConfigError("adaptation.jacobian_ceiling", jacobian_ceiling,
+                              f"0 (none) or a number > adaptation.jacobian_margin = {self.eps}")
         self.iterations = int(iterations)
         self._phi = np.empty(13)
         self._work = np.empty(13 + 2 * kin.n_z)
@@ -324,11 +329,11 @@ class Projection:
         return A
 
     def jacobian(self, theta_k: np.ndarray, x, R, Jr, Jw) -> bool:
-        """Project θ̂_k (in place) onto λ_min(sym(Ĵ Ĵ₀⁺)) ≥ ε; True if it moved (one compiled kernel)."""
+        """Project θ̂_k (in place) onto ε ≤ λ(sym(Ĵ Ĵ₀⁺)) ≤ E; True if it moved (one compiled kernel)."""
         if not self.on_k:
             return False
         A = self.jacobian_basis(x, R, Jr, Jw)
-        return bool(_project_jacobian(theta_k, self.theta_k0, A, self.L_k, self.eps, self.iterations))
+        return bool(_project_jacobian(theta_k, self.theta_k0, A, self.L_k, self.eps, self.iterations, self.ceiling))
 
     def margin(self, theta_k: np.ndarray, x, R, Jr, Jw) -> float:
         """λ_min(sym(Ĵ(θ_k) Ĵ₀⁺)) at image point x (for tests and reports)."""
@@ -404,11 +409,13 @@ def _min_eig_sym2(a, b, d):
 
 
 @njit(cache=True)
-def _project_jacobian(theta, theta0, A, L, eps, iterations):
+def _project_jacobian(theta, theta0, A, L, eps, iterations, ceiling=0.0):
     """The Jacobian projection of :class:`Projection` on θ (in place); returns True if θ moved.
 
     B_i = sym(A_i Ĵ₀⁺), M(θ) = Σ θ_i B_i; while λ_min(M) < ε, project θ in the L⁻¹
-    metric onto the supporting half-space λ(θ) + ∇λᵀ(θ' − θ) ≥ ε, ∇λ_i = vᵀ B_i v.
+    metric onto the supporting half-space λ(θ) + ∇λᵀ(θ' − θ) ≥ ε, ∇λ_i = vᵀ B_i v; then, with a
+    ceiling E > 0, while λ_max(M) > E, onto λ_max(θ) + ∇λ_maxᵀ(θ' − θ) ≤ E (λ_max is convex, so that
+    half-space contains {λ_max ≤ E}: the set ε ≤ λ(M) ≤ E is convex and the step non-expansive).
     """
     nk, _, n = A.shape
     J0 = np.zeros((2, n))
@@ -451,7 +458,25 @@ def _project_jacobian(theta, theta0, A, L, eps, iterations):
             d += theta[i] * B[i, 2]
         lam, v0, v1 = _min_eig_sym2(a, b, d)
         if lam >= eps - 1e-12:
-            break
+            if not ceiling > 0.0:
+                break
+            top = a + d - lam  # λ_max(M)
+            if top <= ceiling + 1e-12:
+                break
+            _, v0, v1 = _min_eig_sym2(-a, -b, -d)  # the eigenvector of λ_max(M)
+            for i in range(nk):
+                grad[i] = v0 * v0 * B[i, 0] + 2.0 * v0 * v1 * B[i, 1] + v1 * v1 * B[i, 2]
+            Lg = L @ grad
+            den = 0.0
+            for i in range(nk):
+                den += grad[i] * Lg[i]
+            if not den > 0.0:
+                break
+            step = (top - ceiling) / den
+            for i in range(nk):
+                theta[i] -= Lg[i] * step
+            moved = True
+            continue
         for i in range(nk):
             grad[i] = v0 * v0 * B[i, 0] + 2.0 * v0 * v1 * B[i, 1] + v1 * v1 * B[i, 2]
         Lg = L @ grad
@@ -498,6 +523,29 @@ def _rate_factor(dtheta, theta0, rate_limit):
     if worst <= rate_limit:
         return 1.0
     return rate_limit / worst
+
+
+@njit(cache=True)
+def conditioning(J):
+    """σ_min²/σ_max² of a 2×n matrix (Ĵ): det(ĴĴᵀ)/λ_max(ĴĴᵀ)², as the law's ``cond_J``; 0 for a zero Ĵ."""
+    g00, g01, g11 = gram2(J)
+    det = g00 * g11 - g01 * g01
+    disc = np.sqrt(max(0.0, 0.25 * (g00 - g11) ** 2 + g01 * g01))
+    lmax = 0.5 * (g00 + g11) + disc
+    return (det / lmax) / lmax if lmax > 0.0 else 0.0
+
+
+@njit(cache=True)
+def _step_conditioning(x, R, Jr, Jw, thk_full, idx_k, dthk, h):
+    """σ_min²/σ_max² of Ĵ(θ̂_k + h θ̂˙_k) at image point x (θ̂˙_k = ``dthk`` in base coordinates, θ̂_k embedded
+    in ``thk_full``): whether the step h θ̂˙_k moves Ĵ toward rank loss (the conditioned rate bound of
+    rfc.law.integrate_estimates, ``adaptation.rate_conditioning``)."""
+    th = thk_full.copy()
+    for c in range(idx_k.shape[0]):
+        th[idx_k[c]] += h * dthk[c]
+    J = np.empty((2, Jr.shape[1]))
+    jacobian_estimate(x, R, Jr, Jw, th, J)
+    return conditioning(J)
 
 
 @njit(cache=True)

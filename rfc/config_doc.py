@@ -208,6 +208,10 @@ DOCS: dict[str, Doc] = {
                                       "after each update"),
     "adaptation.depth_floor": Doc("1", "ρ_Z: the projection keeps Ẑ ≥ ρ_Z × the nominal depth"),
     "adaptation.jacobian_margin": Doc("1", "ε: the projection keeps λ_min(sym(Ĵ Ĵ₀⁺)) ≥ ε"),
+    "adaptation.jacobian_ceiling": Doc("1", "E: the projection also keeps λ_max(sym(Ĵ Ĵ₀⁺)) ≤ E (0: no ceiling; "
+                                            "> jacobian_margin): a declared bound, the true image Jacobian at most "
+                                            "E × the nominal one along any direction (the robustness and fault sets "
+                                            "declare 2; docs/theory.md)"),
     "adaptation.noise_level": Doc(_IMG, "σ_n: the declared image noise per coordinate (the sensor's datasheet); "
                                        "0 switches the dead zone off"),
     "adaptation.dead_zone": Doc("1", "c: nothing adapts below c σ_n of image error, full rate from 2 c σ_n"),
@@ -217,6 +221,11 @@ DOCS: dict[str, Doc] = {
                                       "faster than r̄ s_i per second (s_i its nominal magnitude; 0: no bound); "
                                       "a tip entering the view fast moved θ̂_k at 450 s_i/s and Ĵ toward rank loss "
                                       "(rfc.adaptation._rate_factor)"),
+    "adaptation.rate_conditioning": Doc("—", "true: a step of θ̂_k that lowers Ĵ's conditioning is bounded by "
+                                             "r̄ σ_min/σ_max(Ĵ) instead of r̄, so r̄ bounds the relative rate of Ĵ⁺ "
+                                             "(≈ σ_max/σ_min × θ̂_k's) on the way to rank loss (the fault set's "
+                                             "torque peaks of 1.2–2.5 × the limit; the robustness and fault sets "
+                                             "turn it on; docs/theory.md)"),
     # [trajectory]
     "trajectory.kind": Doc("—", "the trajectory's kind (rfc.trajectory): \"setpoint\" (x_d → x_c), \"circle\", "
                                 "\"lemniscate\" (a figure eight), \"lissajous\", \"waypoints\" (points with times), "

@@ -216,6 +216,9 @@ class RegionalController:
             instead of stepping at each frame; the observer's recursion at the frames is the same. 1: at once.
         rate_limit: r̄ ≥ 0 (1/s): the steps of (30)–(31) are scaled by ρ = min(1, r̄ / max_i |θ̂˙_k,i| / s_i)
             (:func:`rfc.adaptation._rate_factor`), so θ̂_k moves by at most r̄ dt s_i per step; 0: no bound.
+        rate_conditioning: if true, a step that lowers Ĵ's σ_min²/σ_max² (:func:`rfc.adaptation._step_conditioning`)
+            is bounded by r̄ σ_min/σ_max(Ĵ) instead of r̄, so r̄ bounds Ĵ⁺'s relative rate on the way to rank loss
+            (docs/theory.md, "A bound on θ̂_k's rate"); the config's default is true, this class's false.
         torque_limit_factor: F > 0: a step whose torque is not finite or exceeds F × ``effort``
             raises :class:`rfc.errors.TorqueLimitError` (nothing is integrated); 0: only a
             non-finite torque raises.
@@ -229,6 +232,7 @@ class RegionalController:
                  between_frames: str = "predict", observer_gain: float = 1.0, hold_s: float = 0.0,
                  latency_s: float = 0.0, torque_limit_factor: float = 0.0, effort=None, reentry_s: float = 1.0,
                  latency_velocity_weight: float = 1.0, rate_limit: float = 0.0,
+                 rate_conditioning: bool = False,
                  observer_velocity_gain: float = 0.0, spread_steps: int = 1):
         if qr_dd not in ("filtered", "exact"):
             raise ConfigError("sim.qr_dd", qr_dd, "'filtered' or 'exact'")
@@ -281,6 +285,7 @@ class RegionalController:
         if not (np.isfinite(rate_limit) and rate_limit >= 0):
             raise ConfigError("adaptation.rate_limit", rate_limit, "a finite number >= 0 (1/s; 0: no bound)")
         self.rate_limit = float(rate_limit)
+        self.rate_conditioning = bool(rate_conditioning)
         if not (np.isfinite(observer_velocity_gain) and 0.0 <= observer_velocity_gain <= 1.0):
             raise ConfigError("controller.observer_velocity_gain", observer_velocity_gain, "a number in [0, 1]")
         self.observer_velocity_gain = float(observer_velocity_gain)
@@ -342,6 +347,7 @@ class RegionalController:
         ppar(P, "reentry_s", self.reentry_s)
         ppar(P, "latency_velocity_weight", self.latency_velocity_weight)
         ppar(P, "rate_limit", self.rate_limit)
+        ppar(P, "rate_conditioning", 1.0 if self.rate_conditioning else 0.0)
         ppar(P, "obs_beta", self.observer_velocity_gain)
         ppar(P, "obs_spread_steps", float(self.spread_steps))
         self._pack(P, n)
@@ -518,6 +524,7 @@ class RegionalController:
         ppar(P, "proj_k_on", float(pr.on_k))
         ppar(P, "proj_z_on", float(pr.on_z))
         ppar(P, "proj_eps", pr.eps)
+        ppar(P, "proj_ceiling", pr.ceiling)
         ppar(P, "proj_floor", pr.depth_floor)
         ppar(P, "proj_iterations", pr.iterations)
         for key, m in (("proj_L_k", pr.L_k), ("proj_L_z", pr.L_z), ("proj_theta_k0", pr.theta_k0),

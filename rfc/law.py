@@ -21,7 +21,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .adaptation import _jacobian_basis, _project_depth, _project_jacobian, _rate_factor, alpha_beta_update
+from .adaptation import (_jacobian_basis, _project_depth, _project_jacobian, _rate_factor, _step_conditioning,
+                         alpha_beta_update)
 from .layout import Layout, fixed_accessors, follow_sources, index_accessor, slot_accessor, slot_offset_accessor
 from .regions import cartesian_potential, external_potential, smoothstep5, task_potential, task_ratio, weight
 from .regressors import depth_features, gram2, jacobian_estimate, kinematic_regressor, tip_velocity_basis
@@ -58,6 +59,7 @@ PAR = Layout("P", [
     ("proj_k_on", 1, False, "-", "1: project θ̂_k"),
     ("proj_z_on", 1, False, "-", "1: project θ̂_z"),
     ("proj_eps", 1, False, "1", "the projection's margin ε"),
+    ("proj_ceiling", 1, False, "1", "the projection's ceiling E on λ_max(sym(Ĵ Ĵ₀⁺)) (0: none)"),
     ("proj_floor", 1, False, "m", "the depth floor Z_min"),
     ("proj_iterations", 1, False, "-", "iterations of the Jacobian projection"),
     ("dz_threshold", 1, False, "image", "the dead zone's threshold c σ_n (0: none)"),
@@ -70,6 +72,7 @@ PAR = Layout("P", [
     ("reentry_s", 1, False, "s", "the re-entry ramp time of the vision weight"),
     ("latency_velocity_weight", 1, False, "1", "β of the latency prediction"),
     ("rate_limit", 1, False, "1/s", "adaptation.rate_limit: the bound r̄ on θ̂_k's relative rate (rfc.adaptation._rate_factor; 0: none)"),
+    ("rate_conditioning", 1, False, "1", "adaptation.rate_conditioning: 1 scales r̄ by σ_min/σ_max of Ĵ (bounds Ĵ⁺'s relative rate), 0 not"),
     ("obs_beta", 1, False, "1", "β of the α–β observer (controller.observer_velocity_gain; 0: the position-only observer)"),
     ("obs_spread_steps", 1, False, "-", "the control steps over which a frame's correction of x̂ is spread (1: at once; observe)"),
 ])
@@ -796,7 +799,19 @@ def integrate_estimates(P, I, S, Yd, s, seen, W):
         thk0f = mat(P, I, "thk0_full")
         for c in range(nk):
             th0[c] = thk0f[idx_k[c]]
-        zk *= _rate_factor(dthk, th0, par(P, "rate_limit"))
+        rl = par(P, "rate_limit")
+        if par(P, "rate_conditioning") != 0.0:
+            # r̄ σ_min/σ_max(Ĵ) for a step that lowers Ĵ's conditioning: the relative rate of Ĵ⁺ = Ĵᵀ(ĴĴᵀ)⁻¹ is
+            # ‖Ĵ⁺‖‖Ĵ˙‖ ≈ (σ_max/σ_min) × that of θ̂_k, so this bounds Ĵ⁺'s relative rate by r̄ on the way to rank
+            # loss; a step away from it keeps r̄ (slowing it would hold Ĵ near rank loss: fault draws 12, 191)
+            c2 = dget(seg(S, I, "diag"), "cond_J")  # σ_min²/σ_max² of this step's Ĵ
+            if np.isfinite(c2) and c2 < 1.0:
+                J6 = seg(S, I, "J6").reshape((6, n))
+                c2n = _step_conditioning(seg(S, I, "meas")[:2], seg(S, I, "rot").reshape((3, 3)), J6[:3], J6[3:],
+                                         seg(S, I, "thk_full"), idx_k, dthk, dt * zk)
+                if c2n < c2:
+                    rl *= np.sqrt(max(c2, 1e-12))  # > 0: a rate limit of 0 means none
+        zk *= _rate_factor(dthk, th0, rl)
     for c in range(nk):
         step = dt * dthk[c]
         theta_k[c] += zk * step
@@ -816,12 +831,13 @@ def integrate_estimates(P, I, S, Yd, s, seen, W):
             moved = _project_depth(theta_z, r, R, idx_z, mat(P, I, "proj_theta_z0"),
                                    mat(P, I, "proj_L_z").reshape((nz, nz)), par(P, "proj_floor"), W[nd:])
         eps = par(P, "proj_eps")
-        if par(P, "proj_k_on") != 0.0 and not dget(seg(S, I, "diag"), "lambda_min") > 2.0 * eps:
+        ceil = par(P, "proj_ceiling")
+        if par(P, "proj_k_on") != 0.0 and (ceil > 0.0 or not dget(seg(S, I, "diag"), "lambda_min") > 2.0 * eps):
             A = np.empty((nk, 2, n))
             J = seg(S, I, "J6").reshape((6, n))
             _jacobian_basis(seg(S, I, "meas")[:2], R, J[:3], J[3:], idx_k, np.empty((3, 4)), np.empty((2, nk)), A)
             if _project_jacobian(theta_k, mat(P, I, "proj_theta_k0"), A, mat(P, I, "proj_L_k").reshape((nk, nk)),
-                                 eps, int(par(P, "proj_iterations"))):
+                                 eps, int(par(P, "proj_iterations")), ceil):
                 moved = True
         for c in range(nk):
             proj_k[c] = theta_k[c] - proj_k[c]

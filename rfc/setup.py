@@ -235,7 +235,7 @@ def build(cfg: dict, trajectory=None) -> Setup:
                      reentry_s=cfg["controller"]["reentry_s"], latency_velocity_weight=(auto_latency_weight(cfg["controller"]["latency_s"])
                                               if cfg["controller"]["latency_velocity_weight"] == "auto"
                                               else cfg["controller"]["latency_velocity_weight"]),
-                     rate_limit=ad["rate_limit"],
+                     rate_limit=ad["rate_limit"], rate_conditioning=ad["rate_conditioning"],
                      spread_steps=spread_steps(cfg["controller"]["spread_s"], cfg["camera"]["sensor"]["rate_hz"], sim["dt"],
                                                cfg["controller"]["observer_gain"]),
                      observer_velocity_gain=(auto_velocity_gain(cfg["controller"]["observer_gain"])
@@ -246,7 +246,8 @@ def build(cfg: dict, trajectory=None) -> Setup:
                                     **ctrl_args)
     if ad["projection"]:
         controller.projection = Projection(kin, theta_k0, theta_z0, controller.L_k, controller.L_z,
-                                           depth_floor=ad["depth_floor"], jacobian_margin=ad["jacobian_margin"])
+                                           depth_floor=ad["depth_floor"], jacobian_margin=ad["jacobian_margin"],
+                                           jacobian_ceiling=ad["jacobian_ceiling"])
     if cc["seek"]:  # spec 8.5 e: the tour of flange positions the declared bounds allow
         guide = PlaneGuide(cam_nom, traj.centre, np.array([0.0, 0.0, h]), np.array([0.0, 0.0, 1.0]))
         controller.seek = Seek(seek_positions(cfg, known, make_camera), box.centre, box.half, box.mask,

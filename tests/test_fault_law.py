@@ -33,16 +33,21 @@ def test_the_rate_factor_bounds_every_relative_rate_and_is_one_below_the_bound()
     assert _rate_factor(np.full(3, 1e9), np.ones(3), 0.0) == 1.0  # 0: no bound
 
 
-def _theta_k_steps(rate_limit, duration=2.2):
+def _theta_k_steps(rate_limit, duration=2.2, conditioning=False, with_cond=False):
     """The Euler steps of θ̂_k (the log's change minus the projection's correction) over the paper run's
-    entry into the view (at 1.3 s), relative to the nominal magnitudes, per second."""
-    cfg = with_changes(paper_config(), {"adaptation": {"rate_limit": rate_limit}})
+    entry into the view (at 1.3 s), relative to the nominal magnitudes, per second (the plain bound r̄:
+    ``adaptation.rate_conditioning`` off unless ``conditioning``); ``with_cond``: also σ_min²/σ_max² of Ĵ
+    at each step (the log's cond_J)."""
+    cfg = with_changes(paper_config(), {"adaptation": {"rate_limit": rate_limit, "rate_conditioning": conditioning}})
     res, _ = simulate(cfg, duration=duration, quiet=True)
     th = np.asarray(res.log["theta_k"])
     proj = np.asarray(res.log["proj_k"])
     dt = cfg["sim"]["dt"]
     step = np.diff(th, axis=0) - proj[:-1]  # row i: θ̂ before step i, the projection of step i
-    return np.max(np.abs(step) / nominal_magnitudes(th[0]), axis=1) / dt
+    rel = np.max(np.abs(step) / nominal_magnitudes(th[0]), axis=1) / dt
+    if with_cond:
+        return rel, np.asarray(res.log["cond_J"])[:-1]
+    return rel
 
 
 def test_theta_k_steps_per_sample_are_bounded_at_entry():
@@ -54,9 +59,101 @@ def test_theta_k_steps_per_sample_are_bounded_at_entry():
 
 
 def test_the_default_bound_leaves_the_paper_run_as_it_was():
-    """The paper run's largest relative rate (7.3/s) is below the default 30/s: the same θ̂_k."""
+    """The paper run's largest relative rate (7.3/s) is below the default 30/s: the same θ̂_k (the plain bound;
+    the conditioned one below binds there)."""
     assert paper_config()["adaptation"]["rate_limit"] == 30.0
     assert _theta_k_steps(30.0, duration=1.6).tolist() == _theta_k_steps(0.0, duration=1.6).tolist()
+
+
+# ---------------------------------------------------------------------------- the conditioned rate bound
+def _cond2(J):
+    sv = np.linalg.svd(J, compute_uv=False)
+    return (sv[-1] / sv[0]) ** 2
+
+
+def test_step_conditioning_is_the_conditioning_of_j_hat_after_the_step():
+    """rfc.adaptation._step_conditioning against numpy: σ_min²/σ_max² (SVD) of Ĵ(θ̂_k + h θ̂˙_k) built from
+    the projection's basis ∂Ĵ/∂θ_i (Projection.jacobian_basis, an independent path to Ĵ)."""
+    from rfc.adaptation import _step_conditioning, conditioning
+
+    b = build(paper_config())
+    c = b.controller
+    pr = c.projection
+    kin = pr.kin
+    rng = np.random.default_rng(5)
+    q = np.array([-0.95, 1.85])  # about the paper run's configurations (elbow up)
+    for _ in range(20):
+        qq = q + rng.normal(scale=0.3, size=q.size)
+        J6, H = c.robot.flange_jacobian(qq)
+        R = np.ascontiguousarray(H[:3, :3])
+        x = rng.normal(scale=1.0, size=2)
+        A = pr.jacobian_basis(x, R, J6[:3], J6[3:])
+        th = pr.theta_k0 * (1 + 0.3 * rng.normal(size=pr.theta_k0.size))
+        d = rng.normal(size=th.size) * np.abs(pr.theta_k0)
+        h = 10.0 ** rng.uniform(-3, -1)
+        full = _embed(c, th)
+        got = _step_conditioning(x, R, np.ascontiguousarray(J6[:3]), np.ascontiguousarray(J6[3:]), full,
+                                 np.asarray(kin.idx_k), d, h)
+        want = _cond2(np.tensordot(th + h * d, A, axes=1))
+        assert got == pytest.approx(want, rel=1e-9, abs=1e-15)
+        assert conditioning(np.tensordot(th, A, axes=1)) == pytest.approx(_cond2(np.tensordot(th, A, axes=1)), rel=1e-9)
+
+
+def _embed(c, th):
+    """θ̂_k in base coordinates embedded in the full vector the kernel reads (zeros elsewhere)."""
+    full = np.zeros(law.mat(c.kernel_inputs()[0], c.kernel_inputs()[1], "thk0_full").size)
+    full[np.asarray(c.projection.kin.idx_k)] = th
+    return full
+
+
+def test_the_conditioned_bound_slows_only_the_steps_toward_rank_loss_and_binds():
+    """``adaptation.rate_conditioning``: an in-view step of θ̂_k whose relative rate exceeds
+    r̄ √(σ_min²/σ_max²) of that step's Ĵ (the log's cond_J) is one that raises Ĵ's conditioning (checked
+    independently: Ĵ before and after the logged step from Projection.jacobian_basis at the logged x̂ and q);
+    the steps that lower it are held to the bound, and it binds there (scaled to it, not below), so
+    Ĵ⁺'s relative rate ‖Ĵ⁺‖‖Ĵ˙‖ is what r̄ bounds on the way to rank loss."""
+    assert paper_config()["adaptation"]["rate_conditioning"] is False  # off unless declared (the sweep files)
+    rbar = 30.0
+    cfg = with_changes(paper_config(), {"adaptation": {"rate_limit": rbar, "rate_conditioning": True}})
+    res, _ = simulate(cfg, duration=2.2, quiet=True)
+    log = res.log
+    th = np.asarray(log["theta_k"])
+    step = np.diff(th, axis=0) - np.asarray(log["proj_k"])[:-1]
+    rel = np.max(np.abs(step) / nominal_magnitudes(th[0]), axis=1) / cfg["sim"]["dt"]
+    cond = np.asarray(log["cond_J"])[:-1]
+    seen = np.isfinite(cond) & (rel > 0)
+    bound = rbar * np.sqrt(np.where(seen, cond, 1.0))
+    over = np.flatnonzero(seen & (rel > bound * (1 + 1e-6)))
+    b = build(cfg)
+    pr = b.controller.projection
+    lowering = []
+    for i in np.flatnonzero(seen):
+        J6, H = b.controller.robot.flange_jacobian(np.asarray(log["q"][i]))
+        A = pr.jacobian_basis(np.asarray(log["x_hat"][i]), np.ascontiguousarray(H[:3, :3]), J6[:3], J6[3:])
+        before = _cond2(np.tensordot(th[i], A, axes=1))
+        assert before == pytest.approx(cond[i], rel=1e-6)  # the log's x̂, q and θ̂_k are those of the step
+        after = _cond2(np.tensordot(th[i] + step[i], A, axes=1))
+        if i in over:
+            assert after >= before  # above the scaled bound only on the way out of rank loss
+        elif after < before:
+            lowering.append(rel[i] / bound[i])
+    assert len(lowering) > 100 and len(over) > 0  # both kinds of step occur at the paper run's entry (1383, 40)
+    assert max(lowering) > 0.99  # it binds at the paper run's entry (the plain 30/s does not: 7.3/s there)
+    assert max(lowering) <= 1 + 1e-6
+
+
+def test_the_conditioned_bound_keeps_the_fault_draw_176_below_the_effort_limit():
+    """Draw 176 of the fault set (elbow down at 134°, 85 Hz, 12.5 ms latency, 23 % lost frames): with the plain
+    bound θ̂_k ran at 30 s_i/s while Ĵ fell to σ_min²/σ_max² = 0.005 at 1.35 s, and q̂˙_r = Ĵ⁺(…) with it:
+    the commanded torque reached 1.17 × the effort limit. With the conditioned bound it stays below it."""
+    from rfc.sweep import load_spec, plan
+
+    cfg = plan(load_spec("rfc/experiments/faults.toml"))[176].config
+    assert cfg["adaptation"]["rate_conditioning"] is True  # declared by faults.toml
+    _, on = simulate(cfg, duration=2.0, quiet=True)
+    _, off = simulate(with_changes(cfg, {"adaptation": {"rate_conditioning": False}}), duration=2.0, quiet=True)
+    assert off["peak_torque_fraction"] > 1.0
+    assert on["peak_torque_fraction"] <= 1.0
 
 
 # ---------------------------------------------------------------------------- the α–β observer
@@ -141,6 +238,8 @@ def test_the_designed_velocity_gain_follows_the_designed_observer_gain():
 
 def test_the_new_keys_are_refused_out_of_range_with_key_value_and_range():
     for changes, key, allowed in (({"adaptation": {"rate_limit": -1.0}}, "adaptation.rate_limit", ">= 0.0"),
+                                  ({"adaptation": {"rate_conditioning": "yes"}}, "adaptation.rate_conditioning",
+                                   "true or false"),
                                   ({"controller": {"observer_velocity_gain": 1.5}}, "controller.observer_velocity_gain",
                                    "[0, 1]"),
                                   ({"controller": {"observer_velocity_gain": "guess"}},
@@ -176,3 +275,95 @@ def test_the_spread_is_at_most_a_frame_period_and_none_without_declared_noise():
     with pytest.raises(ConfigError) as e:
         with_changes(paper_config(), {"controller": {"spread_s": -0.01}})
     assert e.value.key == "controller.spread_s"
+
+
+# ---------------------------------------------------------------------------- the projection's ceiling
+def _in_view(s, rng):
+    while True:
+        q = s.q0 + rng.uniform(-0.6, 0.6, size=2) + np.array([0.6, -0.2])
+        x = s.camera.measure(s.plant.kinematics(q)[0])
+        if x is not None and s.regions.f_E(x) < 0:
+            return q, np.asarray(x[:2], float)
+
+
+def _sym_eigs(pr, theta, x, R, Jr, Jw):
+    """λ_min, λ_max of sym(Ĵ(θ) Ĵ₀⁺) by numpy (independent of the kernel's 2×2 closed form)."""
+    A = pr.jacobian_basis(x, R, Jr, Jw)
+    J0 = np.tensordot(pr.theta_k0, A, axes=1)
+    M = np.tensordot(theta, A, axes=1) @ np.linalg.pinv(J0)
+    return np.linalg.eigvalsh(0.5 * (M + M.T))
+
+
+def test_the_ceiling_keeps_lambda_max_below_E_and_never_moves_away_from_an_admissible_theta():
+    from rfc.adaptation import Projection
+
+    s = build(paper_config())
+    c = s.controller
+    pr0 = c.projection
+    assert pr0.ceiling == paper_config()["adaptation"]["jacobian_ceiling"] == 0.0  # off unless declared
+    pr = Projection(pr0.kin, pr0.theta_k0, pr0.theta_z0, pr0.L_k, pr0.L_z, jacobian_margin=pr0.eps,
+                    iterations=60, jacobian_ceiling=2.0)  # as the robustness and fault sets declare it
+    L = pr.L_k
+    Li = np.linalg.inv(L)
+    rng = np.random.default_rng(11)
+    moved = 0
+    for _ in range(30):
+        q, x = _in_view(s, rng)
+        _, R, Jr, Jw = s.known.kinematics(q)
+        theta = pr.theta_k0 * rng.uniform(2.5, 4.0) + rng.normal(scale=0.5, size=pr.theta_k0.size)  # too large
+        before = theta.copy()
+        if _sym_eigs(pr, theta, x, R, Jr, Jw)[1] <= pr.ceiling:
+            continue
+        assert pr.jacobian(theta, x, R, Jr, Jw)
+        moved += 1
+        lo, hi = _sym_eigs(pr, theta, x, R, Jr, Jw)
+        assert hi <= pr.ceiling * (1 + 1e-6) and lo >= pr.eps - 1e-6
+        for _ in range(20):  # any θ* in ε ≤ λ ≤ E is no farther away (L⁻¹ metric) after the projection
+            star = pr.theta_k0 * rng.uniform(0.3, 1.9) + rng.normal(scale=0.3, size=theta.size)
+            lo_s, hi_s = _sym_eigs(pr, star, x, R, Jr, Jw)
+            if not (lo_s >= pr.eps and hi_s <= pr.ceiling):
+                continue
+            d1, d0 = theta - star, before - star
+            assert d1 @ Li @ d1 <= d0 @ Li @ d0 * (1 + 1e-12)
+    assert moved >= 10
+
+
+def test_the_paper_truth_is_below_the_ceiling():
+    """The declared assumption, on the paper's truth: λ_max(sym(J Ĵ₀⁺)) ≤ E at in-view states (as ε's)."""
+    s = build(with_changes(paper_config(), {"adaptation": {"jacobian_ceiling": 2.0}}))
+    pr = s.controller.projection
+    assert pr.ceiling == 2.0
+    rng = np.random.default_rng(2)
+    for _ in range(30):
+        q, x = _in_view(s, rng)
+        _, R, Jr, Jw = s.known.kinematics(q)
+        lo, hi = _sym_eigs(pr, s.truth.theta_k, x, R, Jr, Jw)
+        assert pr.eps <= lo and hi <= pr.ceiling
+
+
+def test_the_ceiling_is_refused_at_or_below_the_margin():
+    from rfc.adaptation import Projection
+
+    pr0 = build(paper_config()).controller.projection
+    for bad in (0.1, 0.05):
+        with pytest.raises(ConfigError) as e:
+            Projection(pr0.kin, pr0.theta_k0, pr0.theta_z0, pr0.L_k, pr0.L_z, jacobian_margin=0.1,
+                       jacobian_ceiling=bad)
+        assert e.value.key == "adaptation.jacobian_ceiling" and "> adaptation.jacobian_margin" in str(e.value)
+    with pytest.raises(ConfigError) as e:
+        with_changes(paper_config(), {"adaptation": {"jacobian_ceiling": -1.0}})
+    assert e.value.key == "adaptation.jacobian_ceiling"
+
+
+def test_the_ceiling_keeps_the_fault_draw_191_below_the_effort_limit():
+    """Draw 191 of the fault set (elbow down, 158 Hz, 49 ms latency): with only the margin ε the estimate's
+    Ĵ Ĵ₀⁺ grew to singular values 2.5 and 0.2 (the truth's: 0.93–0.99) and the image term pulled the tip at
+    27 V/s at 6.2 s: 2.59 × the effort limit. With the ceiling E = 2 it stays below the limit."""
+    from rfc.sweep import load_spec, plan
+
+    cfg = plan(load_spec("rfc/experiments/faults.toml"))[191].config
+    assert cfg["adaptation"]["jacobian_ceiling"] == 2.0  # declared by faults.toml
+    _, on = simulate(cfg, duration=7.0, quiet=True)
+    _, off = simulate(with_changes(cfg, {"adaptation": {"jacobian_ceiling": 0.0}}), duration=7.0, quiet=True)
+    assert off["peak_torque_fraction"] > 1.0
+    assert on["peak_torque_fraction"] <= 1.0
