@@ -464,32 +464,34 @@ def _project_jacobian(theta, theta0, A, L, eps, iterations, ceiling=0.0):
             if top <= ceiling + 1e-12:
                 break
             _, v0, v1 = _min_eig_sym2(-a, -b, -d)  # the eigenvector of λ_max(M)
-            for i in range(nk):
-                grad[i] = v0 * v0 * B[i, 0] + 2.0 * v0 * v1 * B[i, 1] + v1 * v1 * B[i, 2]
-            Lg = L @ grad
-            den = 0.0
-            for i in range(nk):
-                den += grad[i] * Lg[i]
-            if not den > 0.0:
+            if not _eigen_step(theta, B, L, grad, v0, v1, top - ceiling, -1.0):
                 break
-            step = (top - ceiling) / den
-            for i in range(nk):
-                theta[i] -= Lg[i] * step
             moved = True
             continue
-        for i in range(nk):
-            grad[i] = v0 * v0 * B[i, 0] + 2.0 * v0 * v1 * B[i, 1] + v1 * v1 * B[i, 2]
-        Lg = L @ grad
-        den = 0.0
-        for i in range(nk):
-            den += grad[i] * Lg[i]
-        if not den > 0.0:
+        if not _eigen_step(theta, B, L, grad, v0, v1, eps - lam, 1.0):
             break
-        step = (eps - lam) / den
-        for i in range(nk):
-            theta[i] += Lg[i] * step
         moved = True
     return moved
+
+
+@njit(cache=True)
+def _eigen_step(theta, B, L, grad, v0, v1, gap, sign):
+    """One step of :func:`_project_jacobian` (in place): θ += sign · L ∇λ · gap / (∇λᵀ L ∇λ), ∇λ_i = vᵀ B_i v
+    for the unit eigenvector v = (v0, v1) of M(θ); sign +1 raises λ_min to ε, −1 lowers λ_max to E by
+    ``gap``. False (θ unchanged) when ∇λᵀ L ∇λ is not positive."""
+    nk = theta.shape[0]
+    for i in range(nk):
+        grad[i] = v0 * v0 * B[i, 0] + 2.0 * v0 * v1 * B[i, 1] + v1 * v1 * B[i, 2]
+    Lg = L @ grad
+    den = 0.0
+    for i in range(nk):
+        den += grad[i] * Lg[i]
+    if not den > 0.0:
+        return False
+    step = gap / den
+    for i in range(nk):
+        theta[i] += sign * Lg[i] * step
+    return True
 
 
 @njit(cache=True)
