@@ -102,6 +102,19 @@ class _Analytic:
         return np.asarray(self.centre) + w[..., None] * xv
 
 
+def _check_rate(omega, phase) -> None:
+    """``trajectory.omega`` finite and non-zero (rad/s), ``trajectory.phase`` finite (rad), else ConfigError."""
+    if not (math.isfinite(omega) and omega != 0):
+        raise ConfigError("trajectory.omega", omega, "a finite non-zero number (rad/s)")
+    if not math.isfinite(phase):
+        raise ConfigError("trajectory.phase", phase, "a finite number (rad)")
+
+
+def _angular_period(omega: float) -> float:
+    """2π/|ω| (s): the period of the kinds that run at ``trajectory.omega``."""
+    return 2.0 * math.pi / abs(omega)
+
+
 def _centre(c, key="trajectory.centre"):
     a = _finite_vec(c, 2, key, "x_c, image units")
     return (float(a[0]), float(a[1]))
@@ -146,15 +159,12 @@ class CircleTrajectory(_Analytic):
         object.__setattr__(self, "centre", _centre(self.centre))
         if not (math.isfinite(self.radius) and self.radius >= 0):
             raise ConfigError("trajectory.radius", self.radius, "a finite number >= 0 (image units; 0: a set-point)")
-        if not (math.isfinite(self.omega) and self.omega != 0):
-            raise ConfigError("trajectory.omega", self.omega, "a finite non-zero number (rad/s)")
-        if not math.isfinite(self.phase):
-            raise ConfigError("trajectory.phase", self.phase, "a finite number (rad)")
+        _check_rate(self.omega, self.phase)
 
     @property
     def period(self) -> float:
         """Period of the circle (s)."""
-        return 2.0 * math.pi / abs(self.omega)
+        return _angular_period(self.omega)
 
     @property
     def extent(self) -> float:
@@ -197,7 +207,7 @@ class LemniscateTrajectory(_Analytic):
 
     @property
     def period(self) -> float:
-        return 2.0 * math.pi / abs(self.omega)
+        return _angular_period(self.omega)
 
     def x_v(self, s):
         a = self.omega * np.asarray(s, float) + self.phase
@@ -242,14 +252,11 @@ class LissajousTrajectory(_Analytic):
             raise ConfigError("trajectory.frequencies", self.frequencies,
                               "2 integers in [1, 1000] (the multiples of omega of the two coordinates)")
         object.__setattr__(self, "frequencies", (int(f[0]), int(f[1])))
-        if not (math.isfinite(self.omega) and self.omega != 0):
-            raise ConfigError("trajectory.omega", self.omega, "a finite non-zero number (rad/s)")
-        if not math.isfinite(self.phase):
-            raise ConfigError("trajectory.phase", self.phase, "a finite number (rad)")
+        _check_rate(self.omega, self.phase)
 
     @property
     def period(self) -> float:
-        return 2.0 * math.pi / abs(self.omega)
+        return _angular_period(self.omega)
 
     def x_v(self, s):
         s = np.asarray(s, float)
