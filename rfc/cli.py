@@ -49,7 +49,7 @@ import time
 from pathlib import Path
 
 from . import __version__
-from .errors import InfeasibleError, Interrupted, RfcError
+from .errors import InfeasibleError, Interrupted, RfcError, interrupt_cause
 from .results import PRECONDITIONS
 
 KEY_FIGURES = ("start_outside_view", "entered_view_s", "rms_error_first_period", "rms_error_last_period",
@@ -538,6 +538,11 @@ def main(argv: list[str] | None = None) -> int:
                 return EXIT_BAD_INPUT
         except KeyboardInterrupt as exc:  # also SIGTERM, as Interrupted; and one that arrives while reporting
             rc = _interrupted(exc, args)
+        except Exception as exc:  # a signal that Python wrapped (RuntimeError from __set_name__ in an import)
+            intr = interrupt_cause(exc)
+            if intr is None:
+                raise
+            rc = _interrupted(intr, args)
     if argv is None:  # the command line: end now, without finalizing what the signal cut off
         _exit_now(rc)
     return rc

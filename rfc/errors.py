@@ -119,3 +119,21 @@ class Interrupted(KeyboardInterrupt):
         self.signum = signum
         self.removed: list[str] = []
         super().__init__(signum)
+
+
+def interrupt_cause(exc: BaseException | None) -> KeyboardInterrupt | None:
+    """The Ctrl-C / SIGTERM behind ``exc``, or None.
+
+    Python wraps an exception raised inside some hooks: a signal whose handler
+    raises :class:`Interrupted` while a class body runs ``__set_name__`` (e.g.
+    while matplotlib imports its axes lazily during a save) surfaces as
+    ``RuntimeError("Error calling __set_name__ ...")`` with the interrupt as its
+    ``__cause__``. Walks ``__cause__`` and ``__context__`` (cycle-safe).
+    """
+    seen: set[int] = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return exc
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return None

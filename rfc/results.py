@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .errors import IncompleteRunError, OutputError, RfcError
+from .errors import IncompleteRunError, OutputError, RfcError, interrupt_cause
 from .monitor import V_TERMS, energy_balance, lyapunov, preconditions, region_flags
 
 
@@ -520,13 +520,14 @@ class RunFolder:
     def __exit__(self, exc_type, exc, tb):
         if exc_type is not None:
             self._discard()
-            if isinstance(exc, KeyboardInterrupt):
-                removed = getattr(exc, "removed", None)
+            intr = interrupt_cause(exc)  # also one wrapped by Python (a RuntimeError from __set_name__)
+            if intr is not None:
+                removed = getattr(intr, "removed", None)
                 if isinstance(removed, list):
                     removed.extend(self.removed)
                 else:
                     try:
-                        exc.removed = list(self.removed)
+                        intr.removed = list(self.removed)
                     except AttributeError:  # pragma: no cover
                         pass
             if isinstance(exc, OSError):

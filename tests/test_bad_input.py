@@ -118,6 +118,33 @@ def test_an_interrupt_while_saving_leaves_no_folder(tmp_path, capsys, monkeypatc
     assert cli.main(["view", str(out), "--no-browser"]) == 2  # and there is nothing to open
 
 
+def test_an_interrupt_python_wrapped_in_a_class_body_is_still_an_interrupt(tmp_path, capsys, monkeypatch):
+    """CI 2026-12-19: SIGINT landed while matplotlib imported its axes during the save; Python wrapped
+    the handler's Interrupted in RuntimeError('Error calling __set_name__ ...'), exit 1 with a traceback."""
+    import rfc.plots
+
+    real = rfc.plots.save_figures
+
+    class Hook:
+        def __set_name__(self, owner, name):
+            raise Interrupted(signal.SIGINT)  # what the signal handler raises at that moment
+
+    def wrapped(result, folder, *a, **k):
+        real(result, folder, *a, **k)
+        type("Axes", (), {"get_xticklabels": Hook()})  # Python raises RuntimeError from the Interrupted
+
+    with pytest.raises(RuntimeError, match="__set_name__") as info:  # the premise: Python wraps it
+        type("Axes", (), {"h": Hook()})
+    assert isinstance(info.value.__cause__, Interrupted)
+    monkeypatch.setattr(rfc.plots, "save_figures", wrapped)
+    out = tmp_path / "r"
+    assert cli.main(["run", str(short_config(tmp_path)), "--out", str(out), "--quiet", "--no-scene"]) == 130
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and "interrupted by Ctrl-C" in err
+    assert "removed the partial run folder" in err and f"nothing was written under '{out}'" in err
+    assert not out.exists() and not partial_siblings(out)
+
+
 # --- row 4: Ctrl-C during rfc paper ---------------------------------------------------------
 def test_ctrl_c_during_paper_leaves_no_folder_and_does_not_block_the_name(tmp_path, capsys, monkeypatch):
     def interrupted(*a, **k):
