@@ -9,7 +9,8 @@
   x_v(duration) afterwards); neither: finite over the whole run;
 
 is a trajectory; so is a plain callable ``x_v(s) -> (2,)`` (its centre is then ``trajectory.centre``
-of the config). The config's kinds (``[trajectory] kind``) are the classes below:
+of the config). A trajectory of m feature points (issue #18) says so with ``width = 2m``: its
+``centre`` and ``x_v(s)`` then hold 2m numbers, point after point ([h₁, v₁, h₂, v₂, …]). The config's kinds (``[trajectory] kind``) are the classes below:
 :class:`SetpointTrajectory`, :class:`CircleTrajectory`, :class:`LemniscateTrajectory`,
 :class:`LissajousTrajectory`, :class:`WaypointTrajectory` and :class:`TableTrajectory`.
 
@@ -54,11 +55,16 @@ MIN_WINDOW_S = 5.0
 SEGMENT_S = 0.02
 MIN_SEGMENTS, MAX_SEGMENTS = 16, 200_000
 
-#: floats per segment of the table: 6 coefficients (in u = (s − s_k)/h ∈ [0, 1]) of each image coordinate
+#: coefficients per image coordinate of a segment (in u = (s − s_k)/h ∈ [0, 1]): a quintic
+COEFS = 6
+
+#: floats per segment of a one-point table (width 2): :data:`COEFS` of each image coordinate;
+#: a table of width w (m feature points, w = 2m) has COEFS * w floats per segment
 SEG_FLOATS = 12
 
-#: the header of a table in the controller's P: span, number of segments, segment length, periodic flag
-HEADER = 4
+#: the header of a table in the controller's P: span, number of segments, segment length, periodic
+#: flag, width w (the number of image coordinates: 2 per feature point)
+HEADER = 5
 
 
 def _key(name: str) -> str:
@@ -115,9 +121,18 @@ def _angular_period(omega: float) -> float:
     return 2.0 * math.pi / abs(omega)
 
 
-def _centre(c, key="trajectory.centre"):
-    a = _finite_vec(c, 2, key, "x_c, image units")
-    return (float(a[0]), float(a[1]))
+def _centre(c, key="trajectory.centre", w=2):
+    a = _finite_vec(c, w, key, "x_c, image units" if w == 2 else f"x_c of {w // 2} feature points, image units")
+    return tuple(float(x) for x in a)
+
+
+def _width(obj) -> int:
+    """The image coordinates of a trajectory: ``obj.width`` (2 per feature point; 2 when absent)."""
+    w = getattr(obj, "width", 2)
+    if not (isinstance(w, (int, np.integer)) and not isinstance(w, bool) and w >= 2 and w % 2 == 0):
+        raise ConfigError("trajectory.width", w, f"an even integer >= 2 (2 image coordinates per feature point) "
+                          f"for {_name(obj)}")
+    return int(w)
 
 
 @dataclass(frozen=True)
@@ -483,21 +498,21 @@ KEY_DOCS = {
 
 
 # ---------------------------------------------------------------------------- the compiled table
-def _call(f, s, what):
-    """f(s) as a (2,) float array, or ConfigError naming the trajectory and what went wrong."""
+def _call(f, s, what, w=2):
+    """f(s) as a (w,) float array, or ConfigError naming the trajectory and what went wrong."""
     try:
         v = f(s)
     except Exception as exc:  # noqa: BLE001 - a user's callable: named, never swallowed
-        raise ConfigError("trajectory", _name(f), f"a trajectory whose {what}(s) returns 2 finite numbers; "
+        raise ConfigError("trajectory", _name(f), f"a trajectory whose {what}(s) returns {w} finite numbers; "
                           f"{what}({s:.6g}) raised {type(exc).__name__}: {exc}") from exc
     try:
         a = np.asarray(v, float)
     except (TypeError, ValueError):
         a = None
-    if a is None or a.shape not in ((2,), (2, 1), (1, 2)):
-        raise ConfigError("trajectory", _name(f), f"a trajectory whose {what}(s) returns 2 numbers; "
+    if a is None or a.size != w or a.ndim > 2 or (a.ndim == 2 and 1 not in a.shape):
+        raise ConfigError("trajectory", _name(f), f"a trajectory whose {what}(s) returns {w} numbers; "
                           f"{what}({s:.6g}) returned {v!r}")
-    a = a.reshape(2)
+    a = a.reshape(w)
     if not np.all(np.isfinite(a)):
         raise ConfigError("trajectory", _name(f), f"a trajectory whose {what}(s) returns finite numbers; "
                           f"{what}({s:.6g}) returned {a.tolist()}")
@@ -508,12 +523,12 @@ def _name(obj) -> str:
     return getattr(obj, "__qualname__", None) or type(obj).__name__
 
 
-def _sample(f, s, what, builtin):
-    """f at every s: (len(s), 2). Built-in (vectorised) kinds at once, anything else one call each."""
+def _sample(f, s, what, builtin, w=2):
+    """f at every s: (len(s), w). Built-in (vectorised) kinds at once, anything else one call each."""
     if builtin:
         a = np.asarray(f(s), float)
-        return a.reshape(2, -1).T
-    return np.array([_call(f, float(x), what) for x in s]).reshape(-1, 2)
+        return a.reshape(w, -1).T
+    return np.array([_call(f, float(x), what, w) for x in s]).reshape(-1, w)
 
 
 @dataclass
@@ -527,16 +542,16 @@ class CompiledTrajectory:
 
     source: object
     kind: str
-    centre: tuple[float, float]
+    centre: tuple[float, ...]  # x_c: 2 image coordinates per feature point (the table's width)
     periodic: bool
     span: float
     duration: float | None
     table: np.ndarray  # HEADER + n * SEG_FLOATS floats
     fit_error: float  # max |x_v(table) − x_v(object)| over the dense check grid (image units)
     fit_error_rate: float  # the same of ẋ_v (image units/s); of the spline's if the object gives no dx_v
-    extent: float  # max |x_v| (image units)
-    extent_hv: tuple[float, float]  # max |x_v,h|, max |x_v,v|
-    peak_speed: float  # max |ẋ_v| (image units/s)
+    extent: float  # max |x_v| of any feature point (image units)
+    extent_hv: tuple[float, float]  # max |x_v,h|, max |x_v,v| over the feature points
+    peak_speed: float  # max |ẋ_v| of any feature point (image units/s)
     size_key: str = "trajectory"
     open_ended: bool = False  # neither a period nor a duration: the table spans the run
 
@@ -562,22 +577,33 @@ class CompiledTrajectory:
     def n_segments(self) -> int:
         return int(self.table[1])
 
+    @property
+    def width(self) -> int:
+        """The image coordinates of the table: 2 per feature point."""
+        return int(self.table[4])
+
+    @property
+    def points(self) -> int:
+        """The feature points m (width / 2)."""
+        return self.width // 2
+
     def evaluate(self, t: float, out: np.ndarray) -> None:
-        """[x_v, ẋ_v] of the table at time t (s) into ``out`` (4,) — exactly what the kernel uses."""
+        """[x_v, ẋ_v] of the table at time t (s) into ``out`` (2w,) — exactly what the kernel uses."""
         table_eval(self.table, 0, float(t), out)
 
     def x_v(self, s) -> np.ndarray:
-        """x_v of the table at s (scalar or array): (2,) or (2, len(s))."""
+        """x_v of the table at s (scalar or array): (w,) or (w, len(s))."""
         s = np.asarray(s, float)
-        out = np.empty(4)
-        vals = np.empty(s.shape + (2,))
+        w = self.width
+        out = np.empty(2 * w)
+        vals = np.empty(s.shape + (w,))
         for i, x in np.ndenumerate(s):
             table_eval(self.table, 0, float(x), out)
-            vals[i] = out[:2]
+            vals[i] = out[:w]
         return np.moveaxis(vals, -1, 0)
 
     def sample(self, t, w=1.0) -> np.ndarray:
-        """x_d = x_c + w x_v(t) of the table at times t (s): (len(t), 2)."""
+        """x_d = x_c + w x_v(t) of the table at times t (s): (len(t), width)."""
         t = np.asarray(t, float)
         w = np.broadcast_to(np.asarray(w, float), t.shape)
         return np.asarray(self.centre) + w[..., None] * np.moveaxis(self.x_v(t), 0, -1)
@@ -616,7 +642,8 @@ def compile_trajectory(obj, run_s: float | None = None, centre=None) -> Compiled
     if c is None:
         raise ConfigError("trajectory.centre", None, f"x_c (2 image coordinates) for the trajectory {_name(obj)}, "
                           "which has no centre")
-    c = _centre(c, "trajectory.centre")
+    wd = _width(obj)
+    c = _centre(c, "trajectory.centre", wd)
     period = getattr(obj, "period", None)
     duration = getattr(obj, "duration", None)
     open_ended = period is None and duration is None
@@ -636,19 +663,20 @@ def compile_trajectory(obj, run_s: float | None = None, centre=None) -> Compiled
         periodic, span = False, float(duration)
     kind = getattr(obj, "kind", None) if builtin else f"python: {_name(obj)}"
     if span == 0.0:  # at rest: one constant segment (a set-point)
-        p0 = _sample(fx, np.array([0.0]), "x_v", builtin)[0]
+        p0 = _sample(fx, np.array([0.0]), "x_v", builtin, wd)[0]
         n, h = 1, 1.0
-        coef = np.zeros((1, 2, 6))
+        coef = np.zeros((1, wd, COEFS))
         coef[0, :, 0] = p0
-        table = np.concatenate([[0.0, 1.0, h, 0.0], coef.reshape(-1)])
-        ext = float(np.linalg.norm(p0))
+        table = np.concatenate([[0.0, 1.0, h, 0.0, float(wd)], coef.reshape(-1)])
+        P0 = np.abs(p0.reshape(-1, 2))
+        ext = float(np.linalg.norm(P0, axis=1).max())
         return CompiledTrajectory(obj, kind, c, False, 0.0, 0.0, table, 0.0, 0.0, ext,
-                                  (abs(float(p0[0])), abs(float(p0[1]))), 0.0,
+                                  (float(P0[:, 0].max()), float(P0[:, 1].max())), 0.0,
                                   getattr(obj, "size_key", "trajectory"))
     n = int(min(MAX_SEGMENTS, max(MIN_SEGMENTS, math.ceil(span / SEGMENT_S))))
     h = span / n
     s = np.linspace(0.0, span, n + 1)
-    X = _sample(fx, s, "x_v", builtin)
+    X = _sample(fx, s, "x_v", builtin, wd)
     fd = getattr(obj, "dx_v", None) if fx is not obj else None
     fdd = getattr(obj, "ddx_v", None) if fx is not obj else None
     if fd is not None and not callable(fd):
@@ -668,7 +696,7 @@ def compile_trajectory(obj, run_s: float | None = None, centre=None) -> Compiled
         sp = CubicSpline(s, Xs, bc_type="periodic")
     else:
         sp = CubicSpline(s, X, bc_type="not-a-knot")
-    V = _sample(fd, s, "dx_v", builtin) if fd is not None else sp(s, 1)
+    V = _sample(fd, s, "dx_v", builtin, wd) if fd is not None else sp(s, 1)
     # a user's object must be consistent with itself (its ẋ_v the derivative of its x_v, its ẍ_v of its ẋ_v):
     # else the table is not its path. rfc's own kinds are by construction (tests/test_trajectory_kinds.py
     # checks them against their formulas); a spline check of them refused a legitimate CSV, a rounded
@@ -683,9 +711,9 @@ def compile_trajectory(obj, run_s: float | None = None, centre=None) -> Compiled
                               f"at s = {s[k]:.6g} dx_v = {V[k].tolist()}, while x_v changes at {Vsp[k].tolist()} "
                               "(per s)")
     if fdd is not None and builtin:
-        A = _sample(fdd, s, "ddx_v", builtin)
+        A = _sample(fdd, s, "ddx_v", builtin, wd)
     elif fdd is not None:
-        A = _sample(fdd, s, "ddx_v", builtin)
+        A = _sample(fdd, s, "ddx_v", builtin, wd)
         Vs = V.copy()
         if periodic:
             Vs[-1] = Vs[0]
@@ -706,26 +734,26 @@ def compile_trajectory(obj, run_s: float | None = None, centre=None) -> Compiled
         A = sp(s, 2)
     if periodic:
         V[-1], A[-1] = V[0], A[0]
-    coef = hermite5(X[:-1], V[:-1], A[:-1], X[1:], V[1:], A[1:], h)  # (6, n, 2)
-    coef = np.transpose(coef, (1, 2, 0))  # (n, 2, 6)
-    table = np.concatenate([[span, float(n), h, 1.0 if periodic else 0.0], coef.reshape(-1)])
+    coef = hermite5(X[:-1], V[:-1], A[:-1], X[1:], V[1:], A[1:], h)  # (6, n, w)
+    coef = np.transpose(coef, (1, 2, 0))  # (n, w, 6)
+    table = np.concatenate([[span, float(n), h, 1.0 if periodic else 0.0, float(wd)], coef.reshape(-1)])
     if not np.all(np.isfinite(table)):
         raise ConfigError("trajectory", _name(obj), "a trajectory whose table is finite (its derivatives overflow)")
     # the fit error on a dense check grid between the nodes (at most ~20000 points)
     per = max(1, min(7, 20000 // n))
     u = (np.arange(per) + 0.5) / per
     sc = (np.arange(n)[:, None] + u[None, :]).reshape(-1) * h
-    Xc = _sample(fx, sc, "x_v", builtin)
-    Vc = _sample(fd, sc, "dx_v", builtin) if fd is not None else sp(sc, 1)
-    out = np.empty(4)
-    T = np.empty((sc.size, 4))
+    Xc = _sample(fx, sc, "x_v", builtin, wd)
+    Vc = _sample(fd, sc, "dx_v", builtin, wd) if fd is not None else sp(sc, 1)
+    out = np.empty(2 * wd)
+    T = np.empty((sc.size, 2 * wd))
     for i, x in enumerate(sc):
         table_eval(table, 0, float(x), out)
         T[i] = out
-    fit = float(np.abs(T[:, :2] - Xc).max())
-    fit_rate = float(np.abs(T[:, 2:] - Vc).max())
-    allX = np.vstack([X, Xc])
-    allV = np.vstack([V, T[:, 2:]])
+    fit = float(np.abs(T[:, :wd] - Xc).max())
+    fit_rate = float(np.abs(T[:, wd:] - Vc).max())
+    allX = np.vstack([X, Xc]).reshape(-1, 2)  # one row per feature point and sample
+    allV = np.vstack([V, T[:, wd:]]).reshape(-1, 2)
     ext_hv = np.abs(allX).max(axis=0)
     extent = _declared(obj, "extent", float(np.linalg.norm(allX, axis=1).max()))
     peak = _declared(obj, "peak_speed", float(np.linalg.norm(allV, axis=1).max()))
@@ -749,13 +777,15 @@ def _declared(obj, name: str, sampled: float) -> float:
 
 @njit(cache=True)
 def table_eval(T, o, s, out):
-    """x_v and dx_v/ds at s of the table at T[o:] (:func:`compile_trajectory`) into ``out`` (4,).
+    """x_v and dx_v/ds at s of the table at T[o:] (:func:`compile_trajectory`) into ``out`` (2w,):
+    out[:w] = x_v, out[w:] = dx_v/ds, w = the table's width (2 per feature point).
 
     A periodic table wraps s into [0, span); a finite one holds its end points outside [0, span]
     (x_v there, dx_v/ds = 0)."""
     span = T[o]
     n = int(T[o + 1])
     h = T[o + 2]
+    w = int(T[o + 4])
     rate = 1.0
     if T[o + 3] != 0.0:
         s = s - span * np.floor(s / span)
@@ -771,13 +801,13 @@ def table_eval(T, o, s, out):
     if k < 0:
         k = 0
     u = s / h - k
-    b = o + HEADER + SEG_FLOATS * k
-    for j in range(2):
-        c = b + 6 * j
+    b = o + HEADER + COEFS * w * k
+    for j in range(w):
+        c = b + COEFS * j
         p = ((((T[c + 5] * u + T[c + 4]) * u + T[c + 3]) * u + T[c + 2]) * u + T[c + 1]) * u + T[c]
         dp = (((5.0 * T[c + 5] * u + 4.0 * T[c + 4]) * u + 3.0 * T[c + 3]) * u + 2.0 * T[c + 2]) * u + T[c + 1]
         out[j] = p
-        out[2 + j] = rate * dp / h
+        out[w + j] = rate * dp / h
 
 
 def check_keys(tr: dict) -> None:

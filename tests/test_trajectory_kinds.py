@@ -329,3 +329,57 @@ def test_a_table_with_corners_compiles_and_passes_through_its_rows():
         table_eval(tr.table, 0, float(ti), out)
         assert out[:2] + np.array([3.12, 1.57]) == pytest.approx(p, abs=1e-9 + 2 * tr.fit_error)
     assert tr.fit_error < 1e-6
+
+
+class _ThreePoints:
+    """Three feature points: a rotating triangle about x_c (width 6), its derivative given."""
+
+    width = 6
+    period = 2.0
+    centre = (0.1, -0.2, 0.5, -0.2, 0.1, 0.3)
+    r = np.array([[0.0, 0.0], [0.4, 0.0], [0.0, 0.5]])
+
+    def _rot(self, s):
+        a = 2.0 * math.pi * s / self.period
+        return np.array([[math.cos(a) - 1.0, -math.sin(a)], [math.sin(a), math.cos(a) - 1.0]]), a
+
+    def x_v(self, s):
+        R, _ = self._rot(s)
+        return (self.r @ R.T).reshape(-1)  # each point's displacement from its place at s = 0
+
+    def dx_v(self, s):
+        _, a = self._rot(s)
+        w = 2.0 * math.pi / self.period
+        dR = w * np.array([[-math.sin(a), -math.cos(a)], [math.cos(a), -math.sin(a)]])
+        return (self.r @ dR.T).reshape(-1)
+
+
+def test_a_table_of_several_feature_points_is_each_points_path():
+    """Issue #18's tables: width 2m, one quintic per coordinate; the kernel's evaluation against the formula."""
+    from rfc.trajectory import compile_trajectory, table_eval
+
+    obj = _ThreePoints()
+    ct = compile_trajectory(obj)
+    assert ct.width == 6 and ct.points == 3 and len(ct.centre) == 6
+    out = np.empty(12)
+    for s in np.linspace(0.0, 5.0, 37):  # past the period: it wraps
+        table_eval(ct.table, 0, float(s), out)
+        np.testing.assert_allclose(out[:6], obj.x_v(s), atol=1e-7)
+        np.testing.assert_allclose(out[6:], obj.dx_v(s), atol=1e-5)
+    assert ct.fit_error < 1e-7 and ct.fit_error_rate < 1e-5
+    # extent: the largest displacement of any one point (2 sin(π/2)·|r| at half a period), not of the stack
+    assert ct.extent == pytest.approx(2 * 0.5, rel=1e-3)
+    xd = ct.sample([0.0, 0.5])
+    assert xd.shape == (2, 6)
+    np.testing.assert_allclose(xd[1], np.asarray(obj.centre) + obj.x_v(0.5), atol=1e-7)
+    # a point count the object does not deliver is refused by name
+    bad = _ThreePoints()
+    bad.width = 4
+    with pytest.raises(ConfigError, match=r"trajectory.centre.*4 finite numbers \(x_c of 2 feature points"):
+        compile_trajectory(bad)
+    bad.centre = obj.centre[:4]
+    with pytest.raises(ConfigError, match="returns 4 numbers"):
+        compile_trajectory(bad)
+    bad.width = 3
+    with pytest.raises(ConfigError, match="trajectory.width"):
+        compile_trajectory(bad)
