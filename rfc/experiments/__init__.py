@@ -81,7 +81,7 @@ def as_config(cfg) -> dict:
 
 
 #: what :func:`simulate` prints (stderr) before its first kernel call when numba's cache is cold
-COMPILE_NOTICE = ("[rfc] compiling the control kernels, first run only (numba caches them; about 30 s, "
+COMPILE_NOTICE = ("[rfc] compiling the control kernels, first run only (numba caches them; 30-90 s by the machine's load, "
                   "then runs start at once)")
 
 
