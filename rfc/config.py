@@ -271,7 +271,8 @@ SCHEMA: dict[str, Any] = {
     # the union of the keys of every kind (rfc.trajectory.KIND_KEYS says which kind uses which; a key that
     # the kind does not use, or a missing one it needs, is refused by validate())
     "trajectory": {
-        "kind": _choice("circle", "setpoint", "circle", "lemniscate", "lissajous", "waypoints", "table"),
+        "kind": _choice("circle", "setpoint", "circle", "lemniscate", "lissajous", "waypoints", "table", "pattern",
+                        "markers"),
         "centre": Field("floats", None, "2 finite numbers (image units)", lambda v: all(map(math.isfinite, v)),
                         length=2),
         "radius": _opt(0.0),  # 0: a set-point (x_v = 0), issue #16
@@ -289,6 +290,21 @@ SCHEMA: dict[str, Any] = {
         "file": Field("str", None, "a CSV file of rows t, x_h, x_v (path relative to the config file)",
                       lambda v: v != ""),
         "periodic": Field("bool", None, "true or false"),
+        # kind = "pattern" (issue #18): the nominal pattern's image moved by a similarity transform
+        "path": Field("str", None, "one of 'setpoint', 'circle', 'lemniscate', 'lissajous', 'waypoints', 'table'",
+                      choices=("setpoint", "circle", "lemniscate", "lissajous", "waypoints", "table")),
+        "pivot": Field("str", None, "one of 'first', 'centroid'", choices=("first", "centroid")),
+        "rotation_deg": _opt(0.0, 180.0, "deg"),
+        "rotation_omega": Field("float", None, "a finite non-zero number (rad/s)", lambda v: math.isfinite(v) and v != 0),
+        "rotation_phase": _opt(-1e3, 1e3, "rad"),
+        "spin_deg_s": Field("float", None, "a finite non-zero number in [-3600, 3600] (deg/s)",
+                            lambda v: math.isfinite(v) and v != 0 and abs(v) <= 3600),
+        "scale_amplitude": _opt(0.0, 0.9),
+        "scale_omega": Field("float", None, "a finite non-zero number (rad/s)", lambda v: math.isfinite(v) and v != 0),
+        "scale_phase": _opt(-1e3, 1e3, "rad"),
+        # kind = "markers" (issue #18): one trajectory table of a one-point kind per marker
+        "markers": Field("tables", None, "a non-empty list of tables, one trajectory of a one-point kind per marker "
+                         "(each checked as a [trajectory] table)", lambda v: len(v) >= 1),
     },
     "gains": {
         "k_p": _f(1.0, 0.0, lo_open=True),
@@ -382,6 +398,8 @@ def _type_ok(kind, v) -> bool:
         return isinstance(v, list) and all(isinstance(x, bool) for x in v)
     if kind == "table":
         return isinstance(v, dict)
+    if kind == "tables":
+        return isinstance(v, list) and all(isinstance(x, dict) for x in v)
     if kind == "rects":
         return isinstance(v, list) and all(_type_ok("floats", r) for r in v)
     if kind == "matrix":
@@ -397,7 +415,7 @@ _TYPE_NAMES = {"float": "a number", "int": "a (64-bit) integer", "bool": "true o
                "float_or_auto": "a number or \"auto\"", "float_or_floats": "a number or a list of numbers",
                "matrix_or_auto": "a number, a list, a matrix or \"auto\"",
                "strs": "a list of strings", "rects": "a list of lists of numbers",
-               "bools": "a list of booleans", "table": "a table",
+               "bools": "a list of booleans", "table": "a table", "tables": "a list of tables",
                "matrix": "a number, a list of numbers or a list of lists"}
 
 

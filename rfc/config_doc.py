@@ -229,7 +229,9 @@ DOCS: dict[str, Doc] = {
     # [trajectory]
     "trajectory.kind": Doc("—", "the trajectory's kind (rfc.trajectory): \"setpoint\" (x_d → x_c), \"circle\", "
                                 "\"lemniscate\" (a figure eight), \"lissajous\", \"waypoints\" (points with times), "
-                                "\"table\" (a CSV)", "each kind uses its own keys only (rfc.trajectory.KIND_KEYS)"),
+                                "\"table\" (a CSV); for m markers (issue #18, docs/experiments/markers.md): \"pattern\" "
+                                "(the nominal pattern's image moved by a similarity transform), \"markers\" (one "
+                                "trajectory per marker)", "each kind uses its own keys only (rfc.trajectory.KIND_KEYS)"),
     "trajectory.centre": Doc(_IMG, "x_c: the image point the trajectory is about (circle, lemniscate, lissajous: "
                                   "their centre; setpoint: the point held; waypoints, table: default their first point)",
                              "required by setpoint, circle, lemniscate, lissajous"),
@@ -252,6 +254,29 @@ DOCS: dict[str, Doc] = {
                            "required by table"),
     "trajectory.periodic": Doc("—", "table: true wraps it (its last row repeats the first; period = the last t); "
                                     "false (default) clamps it at rest at both ends and holds the last row"),
+    "trajectory.path": Doc("—", "pattern: the kind of the translation of the pattern's pivot (setpoint, circle, "
+                                "lemniscate, lissajous, waypoints, table; default \"setpoint\"), with that kind's keys "
+                                "(centre, radius, omega, …) in the same table"),
+    "trajectory.pivot": Doc("—", "pattern: the point that follows the path and about which the pattern turns and "
+                                 "scales: \"first\" (default; marker 1, the tip) or \"centroid\" (the markers' mean)"),
+    "trajectory.rotation_deg": Doc("deg", "pattern: the amplitude A_θ of the rotation about the optical axis, "
+                                          "θ = A_θ sin(ω_θ t + φ_θ) + Ω t (from +u toward +v; default 0)"),
+    "trajectory.rotation_omega": Doc("rad/s", "pattern: ω_θ, the rate of the rotation's oscillation (default the "
+                                              "path's omega)", "given with rotation_deg > 0; required then if the path "
+                                              "has no omega"),
+    "trajectory.rotation_phase": Doc("rad", "pattern: φ_θ, the rotation's phase (default 0)",
+                                     "given with rotation_deg > 0"),
+    "trajectory.spin_deg_s": Doc("deg/s", "pattern: Ω, a constant rotation rate added to the oscillation "
+                                          "(period 360/|Ω|)"),
+    "trajectory.scale_amplitude": Doc("1", "pattern: A_σ, the scale σ = 1 + A_σ sin(ω_σ t + φ_σ) about the pivot "
+                                           "(default 0)"),
+    "trajectory.scale_omega": Doc("rad/s", "pattern: ω_σ, the scale's rate (default the path's omega)",
+                                  "given with scale_amplitude > 0; required then if the path has no omega"),
+    "trajectory.scale_phase": Doc("rad", "pattern: φ_σ, the scale's phase (default 0)",
+                                  "given with scale_amplitude > 0"),
+    "trajectory.markers": Doc("—", "markers: one table per marker ([[trajectory.markers]], marker 1 first), each a "
+                                   "one-point kind with its keys (kind, centre, radius, omega, …), checked as a "
+                                   "[trajectory] table and named trajectory.markers[i] in errors"),
     # [gains]
     "gains.k_p": Doc("N m s/rad", "k_p: the gain on the feedback u = α_x Ĵᵀ Ẑ⁻¹ Δε_x + ᾱ_r J_rᵀ Δε_r (a joint "
                                   "velocity) in τ (28)"),
@@ -354,7 +379,7 @@ def stale(schema: dict | None = None, docs: dict | None = None) -> list[str]:
 # --------------------------------------------------------------------------- Markdown
 
 _TYPES = {"float": "number", "int": "integer", "bool": "boolean", "str": "string", "floats": "list of numbers",
-          "floats_or_auto": "list of numbers or \"auto\"", "bools": "list of booleans", "table": "table",
+          "floats_or_auto": "list of numbers or \"auto\"", "bools": "list of booleans", "table": "table", "tables": "list of tables",
           "matrix": "number, list or matrix", "float_or_floats": "number or list of numbers"}
 
 

@@ -46,7 +46,7 @@ from numba import njit
 from .errors import ConfigError
 
 #: the kinds of ``[trajectory] kind``
-KINDS = ("setpoint", "circle", "lemniscate", "lissajous", "waypoints", "table")
+KINDS = ("setpoint", "circle", "lemniscate", "lissajous", "waypoints", "table", "pattern", "markers")
 
 #: the shortest "last period" (s) of a trajectory that is not periodic (a set-point's, a short path's)
 MIN_WINDOW_S = 5.0
@@ -96,15 +96,17 @@ class _Analytic:
     """Shared: vectorised x_v, dx_v, ddx_v give :meth:`evaluate` and :meth:`sample`."""
 
     def evaluate(self, t: float, out: np.ndarray) -> None:
-        """Write [x_v,h, x_v,v, ẋ_v,h, ẋ_v,v] at time t (s) into ``out`` (4,)."""
-        out[0:2] = self.x_v(t)
-        out[2:4] = self.dx_v(t)
+        """Write [x_v, ẋ_v] at time t (s) into ``out`` (2 width: [x_v,h, x_v,v, ẋ_v,h, ẋ_v,v] for one point)."""
+        n = getattr(self, "width", 2)
+        out[0:n] = np.asarray(self.x_v(t), float).reshape(n)
+        out[n:2 * n] = np.asarray(self.dx_v(t), float).reshape(n)
 
     def sample(self, t, w=1.0) -> np.ndarray:
-        """x_d at times t (s) for weights w: (len(t), 2)."""
+        """x_d at times t (s) for weights w: (len(t), width) (width 2 for one point)."""
+        n = getattr(self, "width", 2)
         t = np.asarray(t, float)
         w = np.broadcast_to(np.asarray(w, float), t.shape)
-        xv = np.asarray(self.x_v(t), float).reshape(2, -1).T.reshape(t.shape + (2,))
+        xv = np.asarray(self.x_v(t), float).reshape(n, -1).T.reshape(t.shape + (n,))
         return np.asarray(self.centre) + w[..., None] * xv
 
 
@@ -448,14 +450,336 @@ class TableTrajectory(_Analytic):
         return d if self.periodic else d * ((s >= 0.0) & (s <= self.duration))
 
 
+# ---------------------------------------------------------------------------- m feature points (issue #18)
+#: the kinds of one point (the translation ``path`` of a pattern, a marker's own trajectory)
+ONE_POINT_KINDS = ("setpoint", "circle", "lemniscate", "lissajous", "waypoints", "table")
+
+#: the combined period of periodic parts (a path, a rotation, a scale) is their least common multiple
+#: when their ratios are fractions a/b with b <= PERIOD_DENOMINATOR (to 1e-9 relative) and it is at most
+#: PERIOD_MULTIPLE times the longest part's; else the trajectory is open-ended (its table spans the run)
+PERIOD_DENOMINATOR = 64
+PERIOD_MULTIPLE = 64
+
+
+def combined_span(parts) -> tuple[float | None, float | None]:
+    """(period, duration) of a trajectory made of ``parts``: (period or None, duration or None) each.
+
+    A part at rest (duration 0) changes nothing. Periodic parts only: the least common multiple of their
+    periods when it exists (:data:`PERIOD_DENOMINATOR`, :data:`PERIOD_MULTIPLE`), else open-ended
+    (None, None). Finite parts only: finite, the longest duration. Periodic and finite (> 0) parts
+    together, or an open-ended part: open-ended."""
+    from fractions import Fraction
+
+    periods, durations = [], []
+    for period, duration in parts:
+        if period is not None:
+            periods.append(float(period))
+        elif duration is not None:
+            if duration > 0:
+                durations.append(float(duration))
+        else:
+            return None, None
+    if periods and durations:
+        return None, None
+    if not periods:
+        return None, max(durations, default=0.0)
+    lcm = periods[0]
+    for p in periods[1:]:
+        r = Fraction(lcm / p).limit_denominator(PERIOD_DENOMINATOR)
+        if abs(float(r) - lcm / p) > 1e-9 * (lcm / p):
+            return None, None
+        lcm = lcm * r.denominator
+    if lcm > PERIOD_MULTIPLE * max(periods) * (1 + 1e-12):
+        return None, None
+    return lcm, None
+
+
+def _builtin(obj) -> bool:
+    """rfc's own kinds, vectorised (a subclass, which may override x_v with scalar code, is not)."""
+    if type(obj) in (SetpointTrajectory, CircleTrajectory, LemniscateTrajectory, LissajousTrajectory,
+                     WaypointTrajectory, TableTrajectory):
+        return True
+    return type(obj) in (PatternTrajectory, MarkersTrajectory) and obj._vectorised
+
+
+def _part(obj, key: str):
+    """A one-point part (a pattern's path, one marker's trajectory): an object of the protocol with a
+    centre of 2 numbers, x_v(s) (and optionally dx_v, ddx_v); else ConfigError naming ``key``."""
+    if isinstance(obj, CompiledTrajectory) or not callable(getattr(obj, "x_v", None)):
+        raise ConfigError(key, _name(obj), "a trajectory object of one point (centre, x_v(s); rfc.trajectory's kinds "
+                          "or your own class)")
+    w = getattr(obj, "width", 2)
+    if w != 2:
+        raise ConfigError(key, _name(obj), f"a trajectory of one point (width 2), not of width {w}")
+    if getattr(obj, "centre", None) is None:
+        raise ConfigError(key + ".centre", None, f"x_c (2 image coordinates) of {_name(obj)}")
+    centre = _centre(obj.centre, key + ".centre")
+    period, duration = getattr(obj, "period", None), getattr(obj, "duration", None)
+    if period is not None and not (isinstance(period, (int, float, np.floating)) and math.isfinite(period)
+                                   and period > 0):
+        raise ConfigError(key + ".period", period, f"a finite number > 0 (s) for {_name(obj)}, or None")
+    if period is None and duration is not None and not (isinstance(duration, (int, float, np.floating))
+                                                        and math.isfinite(duration) and duration >= 0):
+        raise ConfigError(key + ".duration", duration, f"a finite number >= 0 (s) for {_name(obj)}, or None")
+    return centre, (None if period is None else float(period), None if period is not None or duration is None
+                    else float(duration))
+
+
+def _part_eval(obj, name: str, s: np.ndarray, vectorised: bool):
+    """The part's ``name`` (x_v, dx_v, ddx_v) at s: (2,) + s.shape."""
+    f = getattr(obj, name)
+    if vectorised:
+        return np.asarray(f(s), float).reshape((2,) + s.shape)
+    flat = np.array([_call(f, float(x), name) for x in s.reshape(-1)]).reshape(s.shape + (2,))
+    return np.moveaxis(flat, -1, 0)
+
+
+def _derivs(obj, builtin: bool) -> tuple[bool, bool]:
+    """Whether the part gives dx_v and ddx_v (callables)."""
+    d = callable(getattr(obj, "dx_v", None))
+    return d, d and callable(getattr(obj, "ddx_v", None))
+
+
+def _pattern_points(pattern, key: str = "trajectory.pattern") -> np.ndarray:
+    try:
+        P = np.asarray(pattern, float)
+    except (TypeError, ValueError):
+        P = None
+    if P is None or P.ndim != 2 or P.shape[1] != 2 or P.shape[0] < 1 or not np.all(np.isfinite(P)):
+        raise ConfigError(key, pattern if P is None else np.asarray(pattern).tolist(),
+                          "the nominal pattern's image at rest: m >= 1 image points [x_h, x_v] (finite, image "
+                          "units), marker 1 first")
+    return P
+
+
+def _rate(v, key: str, what: str) -> float:
+    if not (isinstance(v, (int, float, np.floating)) and not isinstance(v, bool) and math.isfinite(v) and v != 0):
+        raise ConfigError(key, v, f"a finite non-zero number ({what})")
+    return float(v)
+
+
+def _in(v, key: str, lo: float, hi: float, what: str) -> float:
+    if not (isinstance(v, (int, float, np.floating)) and not isinstance(v, bool) and math.isfinite(v)
+            and lo <= v <= hi):
+        raise ConfigError(key, v, f"a number in [{lo:g}, {hi:g}] ({what})")
+    return float(v)
+
+
+class PatternTrajectory(_Analytic):
+    """The nominal pattern's image moved by a similarity transform (``kind = "pattern"``, issue #18).
+
+    ``pattern`` (m, 2): the markers' image at rest (marker 1 first), which the setup computes from the
+    nominal model. Its pivot (``pivot = "first"``: marker 1, the tip; ``"centroid"``: the points'
+    mean) follows the one-point trajectory ``path`` (any kind: x_c + x_v(t) of a circle, lemniscate, …),
+    and the pattern turns about the pivot by θ(t) and is scaled about it by σ(t):
+
+        x_i(t) = x_c + x_v,path(t) + σ(t) R(θ(t)) (p_i − p_pivot),
+        θ(t) = A_θ sin(ω_θ t + φ_θ) + Ω t,     σ(t) = 1 + A_σ sin(ω_σ t + φ_σ),
+
+    R(θ) turning from +u toward +v (the image angle atan2(Δv, Δu) of marker 1 → 2 grows by θ), A_θ =
+    ``rotation_deg`` (deg), ω_θ = ``rotation_omega`` (rad/s; default the path's ``omega``), φ_θ =
+    ``rotation_phase`` (rad), Ω = ``spin_deg_s`` (deg/s, a constant rate), A_σ = ``scale_amplitude``
+    (in [0, 0.9]), ω_σ = ``scale_omega`` (default the path's ``omega``), φ_σ = ``scale_phase``.
+    x_c of the stack is the pattern at rest moved to the path's centre, x_c,i = x_c + p_i − p_pivot;
+    x_v,i(t) = x_i(t) − x_c,i, so with the weight w, x_d = x_c + w x_v fades the motion in from the
+    pattern at rest. Width 2m; periodic with the least common multiple of the parts' periods when it
+    exists (:func:`combined_span`), else open-ended.
+    """
+
+    kind = "pattern"
+    size_key = "trajectory.pattern"
+
+    def __init__(self, pattern, path, rotation_deg: float = 0.0, rotation_omega: float | None = None,
+                 rotation_phase: float = 0.0, spin_deg_s: float = 0.0, scale_amplitude: float = 0.0,
+                 scale_omega: float | None = None, scale_phase: float = 0.0, pivot: str = "first"):
+        P = _pattern_points(pattern)
+        c, span = _part(path, "trajectory.path")
+        if pivot not in ("first", "centroid"):
+            raise ConfigError("trajectory.pivot", pivot, "'first' (marker 1, the tip) or 'centroid'")
+        self.pattern, self.path, self.pivot = P, path, pivot
+        self.points_count = P.shape[0]
+        self.width = 2 * P.shape[0]
+        anchor = P[0] if pivot == "first" else P.mean(axis=0)
+        self.offsets = P - anchor  # d_i = p_i − p_pivot (m, 2)
+        self.path_centre = c
+        self.centre = tuple(float(x) for x in (np.asarray(c) + self.offsets).reshape(-1))
+        path_omega = getattr(path, "omega", None)
+        self.rotation_deg = _in(rotation_deg, "trajectory.rotation_deg", 0.0, 180.0, "deg, the rotation's amplitude")
+        self.rotation_phase = _in(rotation_phase, "trajectory.rotation_phase", -1e3, 1e3, "rad")
+        self.scale_amplitude = _in(scale_amplitude, "trajectory.scale_amplitude", 0.0, 0.9,
+                                   "the scale's relative amplitude: σ = 1 ± it")
+        self.scale_phase = _in(scale_phase, "trajectory.scale_phase", -1e3, 1e3, "rad")
+        self.spin_deg_s = 0.0 if spin_deg_s == 0 else _rate(spin_deg_s, "trajectory.spin_deg_s",
+                                                             "deg/s, the constant rotation rate")
+        if abs(self.spin_deg_s) > 3600.0:
+            raise ConfigError("trajectory.spin_deg_s", spin_deg_s, "a non-zero number in [-3600, 3600] (deg/s)")
+        parts = [span]
+        self.rotation_omega = None
+        if self.rotation_deg > 0:
+            if rotation_omega is None and path_omega is None:
+                raise ConfigError("trajectory.rotation_omega", None, "a finite non-zero rate (rad/s) of the rotation "
+                                  f"of amplitude rotation_deg = {self.rotation_deg:g}; required: the path has no omega")
+            self.rotation_omega = _rate(path_omega if rotation_omega is None else rotation_omega,
+                                        "trajectory.rotation_omega", "rad/s")
+            parts.append((_angular_period(self.rotation_omega), None))
+        self.scale_omega = None
+        if self.scale_amplitude > 0:
+            if scale_omega is None and path_omega is None:
+                raise ConfigError("trajectory.scale_omega", None, "a finite non-zero rate (rad/s) of the scale of "
+                                  f"amplitude scale_amplitude = {self.scale_amplitude:g}; required: the path has no "
+                                  "omega")
+            self.scale_omega = _rate(path_omega if scale_omega is None else scale_omega, "trajectory.scale_omega",
+                                     "rad/s")
+            parts.append((_angular_period(self.scale_omega), None))
+        if self.spin_deg_s != 0 and self.points_count > 1:
+            parts.append((360.0 / abs(self.spin_deg_s), None))
+        self.period, self.duration = combined_span(parts)
+        self._vectorised = _builtin(path)
+        has_d, has_dd = _derivs(path, self._vectorised)
+        if not has_d:
+            self.dx_v = None
+        if not has_dd:
+            self.ddx_v = None
+
+    @property
+    def points(self) -> int:
+        """The feature points m."""
+        return self.points_count
+
+    def theta(self, s):
+        """θ(s) (rad), θ'(s), θ''(s)."""
+        s = np.asarray(s, float)
+        th = np.radians(self.spin_deg_s) * s
+        dth = np.full(s.shape, np.radians(self.spin_deg_s))
+        ddth = np.zeros(s.shape)
+        if self.rotation_omega is not None:
+            A, w = np.radians(self.rotation_deg), self.rotation_omega
+            a = w * s + self.rotation_phase
+            th = th + A * np.sin(a)
+            dth = dth + A * w * np.cos(a)
+            ddth = ddth - A * w * w * np.sin(a)
+        return th, dth, ddth
+
+    def sigma(self, s):
+        """σ(s), σ'(s), σ''(s)."""
+        s = np.asarray(s, float)
+        if self.scale_omega is None:
+            return np.ones(s.shape), np.zeros(s.shape), np.zeros(s.shape)
+        A, w = self.scale_amplitude, self.scale_omega
+        a = w * s + self.scale_phase
+        return 1.0 + A * np.sin(a), A * w * np.cos(a), -A * w * w * np.sin(a)
+
+    def _rot(self, s):
+        """R(θ) d_i and J R(θ) d_i (J: +90°): (m, 2) + s.shape each."""
+        th = self.theta(s)[0]
+        c, sn = np.cos(th), np.sin(th)
+        d = self.offsets[(...,) + (None,) * th.ndim]  # (m, 2, ...)
+        Rd = np.stack([c * d[:, 0] - sn * d[:, 1], sn * d[:, 0] + c * d[:, 1]], axis=1)
+        JRd = np.stack([-Rd[:, 1], Rd[:, 0]], axis=1)
+        return Rd, JRd
+
+    def _stack(self, path_part, per_point):
+        """(2,) + shape of the path and (m, 2) + shape of each point into (2m,) + shape."""
+        return (path_part[None] + per_point).reshape((self.width,) + per_point.shape[2:])
+
+    def x_v(self, s):
+        s = np.asarray(s, float)
+        T = _part_eval(self.path, "x_v", s, self._vectorised)
+        Rd, _ = self._rot(s)
+        sg = self.sigma(s)[0]
+        d = self.offsets[(...,) + (None,) * s.ndim]
+        return self._stack(T, sg * Rd - d)
+
+    def dx_v(self, s):
+        s = np.asarray(s, float)
+        T = _part_eval(self.path, "dx_v", s, self._vectorised)
+        Rd, JRd = self._rot(s)
+        sg, dsg, _ = self.sigma(s)
+        dth = self.theta(s)[1]
+        return self._stack(T, dsg * Rd + sg * dth * JRd)
+
+    def ddx_v(self, s):
+        s = np.asarray(s, float)
+        T = _part_eval(self.path, "ddx_v", s, self._vectorised)
+        Rd, JRd = self._rot(s)
+        sg, dsg, ddsg = self.sigma(s)
+        _, dth, ddth = self.theta(s)
+        return self._stack(T, ddsg * Rd + (2.0 * dsg * dth + sg * ddth) * JRd - sg * dth * dth * Rd)
+
+
+class MarkersTrajectory(_Analytic):
+    """One one-point trajectory per marker, stacked (``kind = "markers"``, issue #18): marker i follows
+    ``parts[i]`` (any kind, or your own object), x_c = their centres point after point, x_v likewise.
+    Periodic with the least common multiple of the parts' periods when it exists, finite (the longest
+    duration) when every part is finite, else open-ended (:func:`combined_span`)."""
+
+    kind = "markers"
+    size_key = "trajectory.markers"
+
+    def __init__(self, parts):
+        parts = list(parts) if isinstance(parts, (list, tuple)) else None
+        if not parts:
+            raise ConfigError("trajectory.markers", parts, "a list of m >= 1 one-point trajectories, one per marker "
+                              "(marker 1 first)")
+        spans, centres = [], []
+        for i, p in enumerate(parts):
+            c, span = _part(p, f"trajectory.markers[{i}]")
+            centres.append(c)
+            spans.append(span)
+        self.parts = parts
+        self.points_count = len(parts)
+        self.width = 2 * len(parts)
+        self.centre = tuple(float(x) for c in centres for x in c)
+        self.period, self.duration = combined_span(spans)
+        self._vectorised = all(_builtin(p) for p in parts)
+        self._each = [_builtin(p) for p in parts]
+        d = [_derivs(p, b) for p, b in zip(parts, self._each)]
+        if not all(a for a, _ in d):
+            self.dx_v = None
+        if not all(b for _, b in d):
+            self.ddx_v = None
+
+    @property
+    def points(self) -> int:
+        return self.points_count
+
+    def _eval(self, name, s):
+        s = np.asarray(s, float)
+        return np.concatenate([_part_eval(p, name, s, b) for p, b in zip(self.parts, self._each)], axis=0)
+
+    def x_v(self, s):
+        return self._eval("x_v", s)
+
+    def dx_v(self, s):
+        return self._eval("dx_v", s)
+
+    def ddx_v(self, s):
+        return self._eval("ddx_v", s)
+
+
 # ---------------------------------------------------------------------------- from the config
-def from_config(tr: dict, source: str = ""):
+def from_config(tr: dict, source: str = "", pattern=None):
     """The trajectory object of a validated ``[trajectory]`` table; ``source`` is the config file
     (a table's ``file`` is taken relative to its folder). Keys that the kind does not use, or
-    missing ones it needs, are :class:`ConfigError` naming them."""
+    missing ones it needs, are :class:`ConfigError` naming them.
+
+    ``pattern``: the nominal pattern's image at rest, (m, 2) image points (marker 1 first), which
+    ``kind = "pattern"`` moves; the setup computes it from the nominal model and passes it in."""
     check_keys(tr)
     kind = tr.get("kind", "circle")
     g = lambda k, d=None: d if tr.get(k) is None else tr[k]  # noqa: E731
+    if kind == "pattern":
+        if pattern is None:
+            raise ConfigError("trajectory.kind", "pattern", "a kind whose pattern is known: kind = 'pattern' moves the "
+                              "nominal pattern's image (the image of tool.nominal_markers at rest), which the setup "
+                              "passes in (rfc.trajectory.from_config(..., pattern=)); from Python, PatternTrajectory")
+        path = {k: tr[k] for k in ("kind", *_all_keys(g("path", "setpoint"))) if k in tr}
+        path["kind"] = g("path", "setpoint")
+        return PatternTrajectory(pattern, from_config(path, source), g("rotation_deg", 0.0), g("rotation_omega"),
+                                 g("rotation_phase", 0.0), g("spin_deg_s", 0.0), g("scale_amplitude", 0.0),
+                                 g("scale_omega"), g("scale_phase", 0.0), g("pivot", "first"))
+    if kind == "markers":
+        return MarkersTrajectory([from_config(sub, source) for sub in tr["markers"]])
     if kind == "setpoint":
         return SetpointTrajectory(tuple(tr["centre"]))
     if kind == "circle":
@@ -481,6 +805,10 @@ KIND_KEYS = {
     "lissajous": {"required": ["centre", "amplitude", "frequencies", "omega"], "optional": ["phase"]},
     "waypoints": {"required": ["points", "times"], "optional": ["centre"]},
     "table": {"required": ["file"], "optional": ["centre", "periodic"]},
+    # the pattern's own keys; besides them it takes the keys of its path's kind (check_keys)
+    "pattern": {"required": [], "optional": ["path", "pivot", "rotation_deg", "rotation_omega", "rotation_phase",
+                                             "spin_deg_s", "scale_amplitude", "scale_omega", "scale_phase"]},
+    "markers": {"required": ["markers"], "optional": []},
 }
 
 KEY_DOCS = {
@@ -494,7 +822,23 @@ KEY_DOCS = {
     "times": "s, one per point, from 0, increasing",
     "file": "a CSV of t, x_h, x_v beside the config",
     "periodic": "true or false",
+    "path": "the kind of the pattern's translation",
+    "pivot": "'first' or 'centroid'",
+    "rotation_deg": "deg in [0, 180]",
+    "rotation_omega": "rad/s, non-zero",
+    "rotation_phase": "rad",
+    "spin_deg_s": "deg/s, non-zero",
+    "scale_amplitude": "in [0, 0.9]",
+    "scale_omega": "rad/s, non-zero",
+    "scale_phase": "rad",
+    "markers": "a list of one-point trajectory tables, one per marker",
 }
+
+
+def _all_keys(kind: str) -> list[str]:
+    """The keys a kind uses: its own, and for a pattern those of its path's kind too."""
+    uses = KIND_KEYS[kind]
+    return uses["required"] + uses["optional"]
 
 
 # ---------------------------------------------------------------------------- the compiled table
@@ -626,8 +970,7 @@ def compile_trajectory(obj, run_s: float | None = None, centre=None) -> Compiled
     if isinstance(obj, CompiledTrajectory):
         return obj
     # rfc's own kinds are vectorised; a subclass (which may override x_v with scalar code) is called point by point
-    builtin = type(obj) in (SetpointTrajectory, CircleTrajectory, LemniscateTrajectory, LissajousTrajectory,
-                            WaypointTrajectory, TableTrajectory)
+    builtin = _builtin(obj)
     fx = getattr(obj, "x_v", None)
     if fx is None:
         if not callable(obj):
@@ -810,30 +1153,80 @@ def table_eval(T, o, s, out):
         out[w + j] = rate * dp / h
 
 
-def check_keys(tr: dict) -> None:
+def check_keys(tr: dict, prefix: str = "trajectory") -> None:
     """The keys of a ``[trajectory]`` table fit its kind: each key it needs is given, none it does not use
-    (ConfigError naming the key, the value and the kind's keys). Called by :func:`rfc.config.validate`."""
+    (ConfigError naming the key, the value and the kind's keys). Called by :func:`rfc.config.validate`.
+
+    ``kind = "pattern"`` takes its own keys and those of its ``path``'s kind; ``kind = "markers"``
+    checks each of its tables (``trajectory.markers[i]``, a one-point kind) against the schema's
+    ``[trajectory]`` keys and replaces it by the checked table (unset keys left out)."""
+    key = lambda k: f"{prefix}.{k}"  # noqa: E731
     kind = tr.get("kind", "circle")
-    if kind not in KINDS:
-        raise ConfigError("trajectory.kind", kind, "one of " + ", ".join(map(repr, KINDS)))
+    kinds = KINDS if prefix == "trajectory" else ONE_POINT_KINDS
+    if kind not in kinds:
+        raise ConfigError(key("kind"), kind, "one of " + ", ".join(map(repr, kinds))
+                          + ("" if prefix == "trajectory" else " (a marker's trajectory is of one point)"))
     uses = KIND_KEYS[kind]
-    keys = uses["required"] + uses["optional"]
+    required = list(uses["required"])
+    keys = required + uses["optional"]
+    if kind == "pattern":
+        path = tr.get("path") or "setpoint"
+        if path not in ONE_POINT_KINDS:
+            raise ConfigError(key("path"), path, "one of " + ", ".join(map(repr, ONE_POINT_KINDS))
+                              + " (the kind of the pattern's translation)")
+        required += KIND_KEYS[path]["required"]
+        keys += KIND_KEYS[path]["required"] + KIND_KEYS[path]["optional"]
     for k, v in tr.items():
         if k != "kind" and v is not None and k not in keys:
-            raise ConfigError(_key(k), v, f"a key of kind '{kind}' ({', '.join(keys)}); '{k}' is not used by it")
-    for k in uses["required"]:
+            what = f"kind '{kind}'" + (f" with path '{tr.get('path') or 'setpoint'}'" if kind == "pattern" else "")
+            raise ConfigError(key(k), v, f"a key of {what} ({', '.join(keys)}); '{k}' is not used by it")
+    for k in required:
         if tr.get(k) is None:
-            raise ConfigError(_key(k), None, f"a value ({KEY_DOCS[k]}); it is required by kind '{kind}'")
+            raise ConfigError(key(k), None, f"a value ({KEY_DOCS[k]}); it is required by kind '{kind}'"
+                              + (f" with path '{tr.get('path') or 'setpoint'}'" if kind == "pattern" else ""))
     if kind == "waypoints" and len(tr["points"]) != len(tr["times"]):
-        raise ConfigError("trajectory.times", tr["times"], f"one time per point ({len(tr['points'])} points)")
+        raise ConfigError(key("times"), tr["times"], f"one time per point ({len(tr['points'])} points)")
+    if kind == "pattern":
+        has_omega = tr.get("omega") is not None
+        for what, amp in (("rotation", "rotation_deg"), ("scale", "scale_amplitude")):
+            on = (tr.get(amp) or 0.0) > 0
+            for k in (f"{what}_omega", f"{what}_phase"):
+                if tr.get(k) is not None and not on:
+                    raise ConfigError(key(k), tr[k], f"given with {prefix}.{amp} > 0 (the {what}'s amplitude); "
+                                      f"without it the {what} does not move")
+            if on and tr.get(f"{what}_omega") is None and not has_omega:
+                raise ConfigError(key(f"{what}_omega"), None, f"a finite non-zero rate (rad/s) of the {what} of "
+                                  f"amplitude {amp} = {tr[amp]:g}; required: the path has no omega to default to")
+    if kind == "markers":
+        subs = tr["markers"]
+        if not isinstance(subs, list) or not subs:
+            raise ConfigError(key("markers"), subs, "a non-empty list of tables, one trajectory per marker")
+        from .config import SCHEMA, _validate
+
+        schema = {k: v for k, v in SCHEMA["trajectory"].items() if k in ONE_POINT_SCHEMA_KEYS}
+        checked = []
+        for i, sub in enumerate(subs):
+            where = f"{prefix}.markers[{i}]"
+            if not isinstance(sub, dict):
+                raise ConfigError(where, sub, "a table: one marker's trajectory (kind and its keys)")
+            out = {k: v for k, v in _validate(schema, sub, where + ".").items() if v is not None}
+            check_keys(out, where)
+            checked.append(out)
+        tr["markers"] = checked
 
 
-def for_config(cfg: dict, trajectory=None) -> CompiledTrajectory:
+#: the [trajectory] keys of the one-point kinds (a marker's table of kind = "markers" takes these only)
+ONE_POINT_SCHEMA_KEYS = ("kind", "centre", "radius", "omega", "phase", "amplitude", "frequencies", "points", "times",
+                         "file", "periodic")
+
+
+def for_config(cfg: dict, trajectory=None, pattern=None) -> CompiledTrajectory:
     """The compiled trajectory of a validated config: its ``[trajectory]`` table, or ``trajectory``
     (any object of the protocol, a plain callable x_v(s) or a :class:`CompiledTrajectory`) given
     from Python instead (then the config's ``trajectory.centre`` is x_c of an object without one).
-    A trajectory with neither a period nor a duration spans the run (``sim.duration``)."""
+    A trajectory with neither a period nor a duration spans the run (``sim.duration``).
+    ``pattern``: the nominal pattern's image at rest, (m, 2), for ``kind = "pattern"`` (:func:`from_config`)."""
     run_s = float(cfg["sim"]["duration"])
     if trajectory is None:
-        return compile_trajectory(from_config(cfg["trajectory"], cfg.get("_source", "")), run_s)
+        return compile_trajectory(from_config(cfg["trajectory"], cfg.get("_source", ""), pattern), run_s)
     return compile_trajectory(trajectory, run_s, centre=cfg["trajectory"].get("centre"))
