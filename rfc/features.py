@@ -1,0 +1,112 @@
+"""Per-feature figures of merit of a run with m feature points (issue #18): functions of the log's arrays.
+
+The log holds ``x``, ``x_d`` of shape (N, 2m), point after point ([h₁, v₁, h₂, v₂, …], image units);
+for m = 1 they are today's (N, 2). These helpers compute what the summary reports per feature:
+
+* :func:`feature_errors` – |x_i − x_d,i| of every feature at every step, (N, m);
+* :func:`orientation` – the image angle (rad) of marker 1 → 2, atan2(Δv, Δu), (N,);
+* :func:`orientation_error_deg` – that angle of x against x_d's, wrapped into [−180°, 180°), (N,);
+* :func:`last_period_window` – the samples of "the last period" (the window of ``rms_error_last_period``
+  in :func:`rfc.results.summarize`: the trajectory's :attr:`~rfc.trajectory.CompiledTrajectory.period`
+  at the end of the run, once w has reached 1 with the feature(s) seen before it), or None;
+* :func:`feature_summary` – the summary's keys ``rms_error_last_period_per_feature`` (a list of m RMS
+  values, image units) and, for m >= 2, ``orientation_error_deg_last_period`` (``{"rms": …, "max": …}``,
+  deg), so that :mod:`rfc.outcome` / :mod:`rfc.results` need only a call.
+
+Samples where a value is not finite (a marker behind the camera) are left out of an RMS or a maximum;
+a window without any finite sample gives None.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["feature_errors", "orientation", "orientation_error_deg", "last_period_window", "feature_summary",
+           "rms_per_feature", "orientation_error_stats"]
+
+
+def _points(x) -> np.ndarray:
+    """(N, 2m) -> (N, m, 2); a width that is not even is refused."""
+    x = np.asarray(x, float)
+    if x.ndim == 1:
+        x = x[None]
+    if x.ndim != 2 or x.shape[1] % 2 or x.shape[1] == 0:
+        raise ValueError(f"image coordinates of shape (N, 2m) expected, got {np.shape(x)}")
+    return x.reshape(len(x), -1, 2)
+
+
+def feature_errors(x, x_d) -> np.ndarray:
+    """|x_i − x_d,i| (image units) of every feature i at every step: (N, m)."""
+    a, b = _points(x), _points(x_d)
+    if a.shape != b.shape:
+        raise ValueError(f"x {np.shape(x)} and x_d {np.shape(x_d)} differ in shape")
+    return np.linalg.norm(a - b, axis=2)
+
+
+def orientation(x) -> np.ndarray:
+    """The image angle (rad) of marker 1 → marker 2, atan2(v₂ − v₁, u₂ − u₁), at every step: (N,)."""
+    p = _points(x)
+    if p.shape[1] < 2:
+        raise ValueError("the orientation of marker 1 -> 2 needs m >= 2 feature points")
+    d = p[:, 1] - p[:, 0]
+    return np.arctan2(d[:, 1], d[:, 0])
+
+
+def orientation_error_deg(x, x_d) -> np.ndarray:
+    """The angle of marker 1 → 2 in x against the one in x_d (deg, wrapped into [−180, 180)): (N,)."""
+    e = np.degrees(orientation(x) - orientation(x_d))
+    return (e + 180.0) % 360.0 - 180.0
+
+
+def last_period_window(t, seen, w, period: float) -> np.ndarray | None:
+    """The indices of "the last period": t ∈ [t_N − period, t_N], if w reached 1 (with ``seen``) at or
+    before its start, else None. ``seen`` (N,) or (N, m) (then: every marker seen) — the same rule as
+    ``rms_error_last_period`` of :func:`rfc.results.summarize`."""
+    t = np.asarray(t, float)
+    if t.size == 0:
+        return None
+    s = np.asarray(seen) > 0
+    if s.ndim == 2:
+        s = s.all(axis=1)
+    full = np.flatnonzero(s & (np.asarray(w, float) >= 1.0 - 1e-12))
+    if not full.size or t[-1] - period < t[full[0]]:
+        return None
+    return np.flatnonzero((t >= t[-1] - period - 1e-12) & (t <= t[-1] + 1e-12))
+
+
+def _rms(v: np.ndarray) -> float | None:
+    v = v[np.isfinite(v)]
+    return float(np.sqrt(np.mean(v ** 2))) if v.size else None
+
+
+def rms_per_feature(x, x_d, idx) -> list:
+    """The RMS of |x_i − x_d,i| over the samples ``idx``, one per feature (None where none is finite)."""
+    e = feature_errors(x, x_d)[idx]
+    return [_rms(e[:, i]) for i in range(e.shape[1])]
+
+
+def orientation_error_stats(x, x_d, idx) -> dict | None:
+    """{"rms", "max"} of the orientation error of marker 1 → 2 (deg) over the samples ``idx``."""
+    e = orientation_error_deg(x, x_d)[idx]
+    e = e[np.isfinite(e)]
+    if not e.size:
+        return None
+    return {"rms": float(np.sqrt(np.mean(e ** 2))), "max": float(np.abs(e).max())}
+
+
+def feature_summary(t, x, x_d, seen, w, period: float) -> dict:
+    """The summary's per-feature keys from the log's arrays (module docstring).
+
+    ``rms_error_last_period_per_feature``: a list of m RMS values (image units), or None when the run
+    never tracked a whole last period; ``orientation_error_deg_last_period``: for m >= 2,
+    {"rms": …, "max": …} in deg (None likewise); absent for m = 1."""
+    if not (isinstance(period, (int, float, np.floating)) and math.isfinite(period) and period > 0):
+        raise ValueError(f"period: a finite number > 0 (s), got {period!r}")
+    m = _points(x).shape[1]
+    idx = last_period_window(t, seen, w, float(period))
+    out = {"rms_error_last_period_per_feature": None if idx is None else rms_per_feature(x, x_d, idx)}
+    if m >= 2:
+        out["orientation_error_deg_last_period"] = None if idx is None else orientation_error_stats(x, x_d, idx)
+    return out
