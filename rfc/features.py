@@ -110,3 +110,65 @@ def feature_summary(t, x, x_d, seen, w, period: float) -> dict:
     if m >= 2:
         out["orientation_error_deg_last_period"] = None if idx is None else orientation_error_stats(x, x_d, idx)
     return out
+
+
+# --------------------------------------------------------------------------- a synthetic run of m markers
+
+
+class _SetupWith:
+    """A run's setup with another trajectory (everything else is the original's)."""
+
+    def __init__(self, setup, trajectory):
+        self.__dict__["_setup"] = setup
+        self.__dict__["trajectory"] = trajectory
+
+    def __getattr__(self, name):
+        return getattr(self.__dict__["_setup"], name)
+
+
+def synthetic_run(run, trajectory, turn_deg: float = 4.0, settle_s: float = 3.0,
+                  world_offsets=((0.0, 0.0, 0.0), (0.03, 0.0, 0.0), (0.0, 0.04, 0.0))):
+    """A run of m markers made from a one-point run (for the figures' tests and docs/experiments/markers.md,
+    before the stacked law runs): not a simulation.
+
+    ``trajectory``: a compiled trajectory of width 2m whose marker 1 follows the run's own one-point
+    trajectory (e.g. ``kind = "pattern"`` about its path with ``pivot = "first"``). x_d of the markers
+    is x_c + w x_v(τ_v) at the run's phase (τ_v = max(0, ϑ − T_c) of the logged clock ϑ; t for the
+    paper's law) and logged weight w, so marker 1's is the
+    logged x_d to the tables' fit error. Marker i's true image is the tip's, x₁(t), plus x_d,i − x_d,1
+    turned about the tip by an orientation error δ(t) = ``turn_deg`` e^(−t/``settle_s``); a marker is
+    seen when its image is on the sensor and the tip is seen. ``r_markers`` (N, 3m): the true tip plus
+    the fixed ``world_offsets`` (m). Returns an object with ``.setup`` (the run's, with ``trajectory``)
+    and ``.log``."""
+    from types import SimpleNamespace
+
+    log = dict(run.log)
+    t = np.asarray(log["t"], float)
+    m = int(trajectory.width) // 2
+    cfg = run.setup.cfg
+    if cfg["controller"]["reference"] == "clock" and "clock" in log:  # τ_v = max(0, ϑ − T_c) (rfc.controller)
+        tau = np.maximum(0.0, np.asarray(log["clock"], float) - float(cfg["cartesian"]["fade_s"]))
+    else:  # the paper's law: x_v(t)
+        tau = t
+    w = np.asarray(log["w"], float)
+    xd = np.asarray(trajectory.centre)[None] + w[:, None] * np.moveaxis(trajectory.x_v(tau), 0, -1)
+    tip = np.asarray(log["x"], float)[:, :2]
+    rel = (xd.reshape(len(t), m, 2) - xd[:, None, :2])
+    d = np.radians(turn_deg) * np.exp(-(t - t[0]) / settle_s)
+    c, s = np.cos(d)[:, None], np.sin(d)[:, None]
+    x = tip[:, None] + np.stack([c * rel[..., 0] - s * rel[..., 1], s * rel[..., 0] + c * rel[..., 1]], axis=-1)
+    u0, u1, v0, v1 = run.setup.camera.sensor
+    seen_tip = np.asarray(log["seen"]) > 0
+    seen_m = ((x[..., 0] >= u0) & (x[..., 0] <= u1) & (x[..., 1] >= v0) & (x[..., 1] <= v1)) & seen_tip[:, None]
+    seen_m[:, 0] = seen_tip
+    x = x.reshape(len(t), 2 * m)
+    log["x"] = x
+    log["x_d"] = xd
+    log["x_meas"] = np.where(np.repeat(seen_m, 2, axis=1), x, np.nan)
+    log["seen_markers"] = seen_m.astype(float)
+    off = np.asarray(world_offsets, float)
+    if len(off) < m:
+        raise ValueError(f"world_offsets: {m} offsets (m) needed, {len(off)} given")
+    log["r_markers"] = (np.asarray(log["r_t"], float)[:, None] + off[None, :m]).reshape(len(t), 3 * m)
+    return SimpleNamespace(setup=_SetupWith(run.setup, trajectory), log=log, summary=getattr(run, "summary", None),
+                           error=getattr(run, "error", ""))

@@ -11,6 +11,9 @@ computed with :func:`rfc.monitor.lyapunov`.
 * :func:`plot_error`    – image error |x − x_d| (the image unit) and the weight w against time (s).
 * :func:`plot_depth`    – depth estimate Ẑ vs true depth Z (m); tool length |p̂| (mm).
 * :func:`plot_lyapunov` – V of eq. (34), its six terms and the increments ΔV.
+* :func:`plot_orientation` – for m >= 2 markers (issue #18): the image angle of marker 1 → 2 and x_d's, and
+  their difference (deg); saved as orientation.png. With m > 1, plot_image and plot_error draw every marker
+  (x, x_d of shape (N, 2m); ``seen_markers`` (N, m)); with m = 1 every figure is as before.
 * :func:`camera_gif`    – animated image plane (Pillow, palette GIF).
 * :func:`save_figures`  – all of the above into a folder, each file written atomically.
 * :func:`plot_comparison` – the image errors of several runs of one config, overlaid.
@@ -47,6 +50,7 @@ __all__ = [
     "plot_error",
     "plot_depth",
     "plot_lyapunov",
+    "plot_orientation",
     "camera_gif",
     "camera_frame",
     "save_figures",
@@ -95,7 +99,23 @@ class _Run:
         self.t = np.asarray(log.get("t", np.zeros(0)), float)
         self.n = len(self.t)
         self.T = float(self.t[-1]) if self.n else 0.0
-        self.seen = np.asarray(log["seen"]) > 0 if self.n else np.zeros(0, bool)
+        # m feature points (issue #18): x, x_d of shape (N, 2m); ``seen_markers`` (N, m) says which marker was
+        # measured (absent: every marker as ``seen``); ``seen`` (N,) is the tip's (marker 1's when it is absent)
+        x = np.asarray(log["x"]) if self.n and "x" in log else None
+        self.m = (x.shape[1] // 2 if x is not None and x.ndim == 2
+                  else int(getattr(self.setup.trajectory, "width", 2) or 2) // 2)
+        if self.n and "seen_markers" in log:
+            self.seen_m = np.asarray(log["seen_markers"]).reshape(self.n, -1) > 0
+        else:
+            self.seen_m = None
+        if self.n and "seen" in log:
+            self.seen = np.asarray(log["seen"]).reshape(self.n, -1)[:, 0] > 0
+        elif self.seen_m is not None:
+            self.seen = self.seen_m[:, 0].copy()
+        else:
+            self.seen = np.zeros(self.n, bool)
+        if self.seen_m is None:
+            self.seen_m = np.repeat(self.seen[:, None], self.m, axis=1)
         self.mode = np.nan_to_num(np.asarray(log["mode"], float), nan=0.0).astype(int) if self.n else np.zeros(0, int)
         idx = np.flatnonzero(self.seen)
         self.entered = float(self.t[idx[0]]) if idx.size else None
@@ -484,8 +504,10 @@ def _draw_image_static(ax, s, final_xd=None, lw: float = 1.0, legend: list | Non
     ax.plot(ext[:, 0], ext[:, 1], color=style.EXTERNAL, lw=lw)
     ax.plot(ref[:, 0], ref[:, 1], color=style.REFERENCE, lw=lw)
     circ = _desired_circle(s)
-    ax.plot(circ[:, 0], circ[:, 1], color=style.DESIRED, lw=lw, ls="--", zorder=5)
-    ax.plot(*s.trajectory.centre, marker="+", color=style.DESIRED, ms=7, mew=1.0, ls="none", zorder=5)
+    for i in range(circ.shape[1] // 2):  # every feature point's desired path (one for m = 1)
+        ax.plot(circ[:, 2 * i], circ[:, 2 * i + 1], color=style.DESIRED, lw=lw, ls="--", zorder=5)
+    c = np.asarray(s.trajectory.centre, float)
+    ax.plot(c[0::2], c[1::2], marker="+", color=style.DESIRED, ms=7, mew=1.0, ls="none", zorder=5)
     if legend is not None:
         legend += [Line2D([], [], color=style.FOV, lw=lw * 1.2, label=f"sensor bounds ({_num(u0)} … {_num(u1)} {_unit(s)})"),
                    Line2D([], [], color=style.EXTERNAL, lw=lw, label=f"external region (10), $n_E$ = {reg.n_E}"),
@@ -493,8 +515,13 @@ def _draw_image_static(ax, s, final_xd=None, lw: float = 1.0, legend: list | Non
                           label=f"reference region (11), $\\kappa_E$ = {reg.kappa:g}"),
                    Line2D([], [], color=style.DESIRED, lw=lw, ls="--", label=f"desired {_kind(s)}, centre $x_c$ (+)")]
     if final_xd is not None and np.all(np.isfinite(final_xd)):
-        tb = task_boundary_points(final_xd, reg.xb_plus, reg.xb_minus)
-        ax.plot(tb[:, 0], tb[:, 1], color=style.TASK, lw=lw)
+        fx = np.asarray(final_xd, float).reshape(-1, 2)
+        per = np.size(reg.xb_plus) == 2  # one task box of 2 half-widths, about each feature's x_d
+        for i in range(len(fx) if per else 1):
+            xb = (reg.xb_plus, reg.xb_minus) if per else (np.asarray(reg.xb_plus).reshape(-1, 2)[i],
+                                                       np.asarray(reg.xb_minus).reshape(-1, 2)[i])
+            tb = task_boundary_points(fx[i], *xb)
+            ax.plot(tb[:, 0], tb[:, 1], color=style.TASK, lw=lw)
         if legend is not None:
             legend.append(Line2D([], [], color=style.TASK, lw=lw, label="task region (13) about the final $x_d$"))
 
@@ -516,6 +543,8 @@ def plot_image(run) -> Figure:
     clipped a little beyond the sensor (that part of the path may lie far off it).
     """
     r = _Run(run)
+    if r.m > 1:
+        return _plot_image_markers(r)
     s = r.setup
     fig = _figure(7.4, 5.0)
     ax = fig.add_subplot()
@@ -610,6 +639,8 @@ def plot_error(run) -> Figure:
     seen (issue #17, item 6). The legend is beside the axes, never on the data.
     """
     r = _Run(run)
+    if r.m > 1:
+        return _plot_error_markers(r)
     span = _zoom_span(r)
     fig = _figure(8.8 if span else 7.6, 4.8)
     if span:
@@ -677,6 +708,199 @@ def plot_error(run) -> Figure:
     if r.note:
         fig.text(0.01, 0.005, r.note, fontsize=7, color=_NOTE_COLOUR, ha="left", va="bottom")
         fig.get_layout_engine().set(rect=(0, 0.04, 1, 0.96))
+    return fig
+
+
+# --------------------------------------------------------------------------- m feature points (issue #18)
+
+
+def _points_of(run) -> int:
+    """The feature points m of a run: the log's x is (N, 2m); an empty log: the trajectory's width / 2."""
+    x = run.log.get("x") if hasattr(run.log, "get") else None
+    if x is not None and np.ndim(x) == 2 and len(x):
+        return int(np.shape(x)[1]) // 2
+    return int(getattr(run.setup.trajectory, "width", 2) or 2) // 2
+
+
+def _marker_colour(i: int) -> str:
+    return style.MARKERS[i % len(style.MARKERS)]
+
+
+def _marker_label(i: int) -> str:
+    return f"marker {i + 1}" + (" (tip)" if i == 0 else "")
+
+
+def _last_window(r: _Run):
+    """Indices of the last period (rfc.features.last_period_window) and the period (s), or (None, period)."""
+    from .features import last_period_window
+
+    period = float(r.setup.trajectory.period)
+    idx = last_period_window(r.t, r.seen_m, r.log["w"], period) if r.n else None
+    return idx, period
+
+
+def _plot_image_markers(r: _Run) -> Figure:
+    """plot_image for m > 1: every marker's image path (solid where that marker is seen, grey dotted
+    where not), the desired path of each (dashed), the pattern's outline at the end (true and desired)."""
+    s = r.setup
+    fig = _figure(7.6, 5.0)
+    ax = fig.add_subplot()
+    legend: list = []
+    final_xd = np.asarray(r.log["x_d"][-1], float) if r.n else None
+    _draw_image_static(ax, s, final_xd, legend=legend)
+    _image_axes(ax, s)
+    legend[3].set_label(f"desired {_kind(s)} of each marker, centres $x_c$ (+)")  # after sensor, external, reference
+    if r.n:
+        x = np.asarray(r.log["x"], float)
+        xm = np.asarray(r.log["x_meas"], float) if "x_meas" in r.log else x
+        xm = np.where(np.isfinite(xm), xm, x)
+        any_unseen = False
+        for i in range(r.m):
+            seen = r.seen_m[:, i]
+            xi, mi = x[:, 2 * i:2 * i + 2], xm[:, 2 * i:2 * i + 2]
+            if (~seen).any():
+                any_unseen = True
+                xu = np.where(~seen[:, None], xi, np.nan)
+                ax.plot(xu[:, 0], xu[:, 1], color=_UNSEEN, lw=0.9, ls=":", zorder=2)
+            ms = np.where(seen[:, None], mi, np.nan)
+            ax.plot(ms[:, 0], ms[:, 1], color=_marker_colour(i), lw=1.4, zorder=4)
+            legend.append(Line2D([], [], color=_marker_colour(i), lw=1.4, label=_marker_label(i) + ", measured"))
+        if any_unseen:
+            legend.append(Line2D([], [], color=_UNSEEN, lw=0.9, ls=":", label="true image while not seen"))
+        end = x[-1].reshape(-1, 2)
+        if np.all(np.isfinite(end)):
+            loop = np.vstack([end, end[:1]])
+            ax.plot(loop[:, 0], loop[:, 1], color="k", lw=0.9, zorder=6)
+            ax.plot(end[:, 0], end[:, 1], marker="o", ms=4, color="k", ls="none", zorder=6)
+            legend.append(Line2D([], [], color="k", lw=0.9, marker="o", ms=4,
+                                 label=f"the pattern at the end ({r.T:.3g} s)"))
+        if np.all(np.isfinite(final_xd)):
+            fd = final_xd.reshape(-1, 2)
+            loop = np.vstack([fd, fd[:1]])
+            ax.plot(loop[:, 0], loop[:, 1], color=style.DESIRED, lw=0.9, ls=":", zorder=7)
+            ax.plot(fd[:, 0], fd[:, 1], marker="x", ms=6, mew=1.3, color=style.DESIRED, ls="none", zorder=7)
+            legend.append(Line2D([], [], marker="x", ms=6, mew=1.3, color=style.DESIRED, ls=":", lw=0.9,
+                                 label=f"$x_d$ at the end ({r.T:.3g} s)"))
+        if not r.seen_m.any():
+            ax.text(0.5, 0.97, f"the camera never saw a marker (0–{r.T:.3g} s)", transform=ax.transAxes,
+                    ha="center", va="top", fontsize=8.5, color=_NOTE_COLOUR, bbox=dict(fc="white", ec="none", alpha=0.8))
+    else:
+        _empty(ax, "no logged samples")
+    ax.grid(True, lw=0.3, alpha=0.5)
+    ax.set_title(f"Image plane of the (true) camera: {r.m} markers", fontsize=10)
+    ax.legend(handles=legend, fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
+    _add_note(fig, r)
+    return fig
+
+
+def _plot_error_markers(r: _Run) -> Figure:
+    """plot_error for m > 1: |x_i − x_d,i| of every marker (log scale; dotted where that marker is not
+    seen) and the weight w against time; the title gives each marker's RMS over the last period."""
+    fig = _figure(7.8, 4.8)
+    ax, axw = fig.subplots(2, 1, sharex=True, height_ratios=[2.2, 1])
+    title = f"Image error of each of the {r.m} markers (true image, also where not seen)"
+    if r.n:
+        from .features import feature_errors, rms_per_feature
+
+        e = feature_errors(r.log["x"], r.log["x_d"])
+        pos = e[np.isfinite(e) & (e > 0)]
+        floor = pos.min() if pos.size else 1e-12
+        _shade_unseen(ax, r)
+        _shade_unseen(axw, r, label=False)
+        for i in range(r.m):
+            ei = np.maximum(e[:, i], floor)
+            seen = r.seen_m[:, i]
+            ax.plot(r.t, np.where(seen, ei, np.nan), color=_marker_colour(i), lw=1.2, label=_marker_label(i))
+            if (~seen).any():
+                ax.plot(r.t, np.where(~seen, ei, np.nan), color=_marker_colour(i), lw=0.9, ls=":")
+        _time_markers(ax, r)
+        _time_markers(axw, r, label=False)
+        axw.plot(r.t, r.log["w"], color="k", lw=1.1)
+        ax.set_xlim(r.t[0], max(r.T, r.t[0] + 1e-3))
+        if pos.size:
+            ax.set_yscale("log")
+            ax.set_ylim(pos.min() / 1.5, pos.max() * 1.5)
+        idx, period = _last_window(r)
+        if idx is not None:
+            rms = rms_per_feature(r.log["x"], r.log["x_d"], idx)
+            title += (f"\nRMS over the last period ({period:.3g} s), {r.unit}: "
+                      + ", ".join(f"{i + 1}: " + ("—" if v is None else f"{v:.3g}") for i, v in enumerate(rms)))
+        h, _ = ax.get_legend_handles_labels()
+        if any((~r.seen_m[:, i]).any() for i in range(r.m)):
+            h.append(Line2D([], [], color="#555555", lw=0.9, ls=":", label="that marker not seen"))
+        ax.legend(handles=h, fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
+    else:
+        _empty(ax, "no logged samples")
+    ax.set_ylabel(r"$|x_i - x_{d,i}|$" + f" ({r.unit})")
+    axw.set_ylabel("weight $w$")
+    axw.set_ylim(-0.05, 1.08)
+    axw.set_xlabel("time (s)")
+    for a in (ax, axw):
+        a.grid(True, lw=0.3, alpha=0.5)
+    fig.suptitle(title, fontsize=10)
+    if r.note:
+        fig.text(0.01, 0.005, r.note, fontsize=7, color=_NOTE_COLOUR, ha="left", va="bottom")
+        fig.get_layout_engine().set(rect=(0, 0.04, 1, 0.96))
+    return fig
+
+
+def plot_orientation(run) -> Figure:
+    """For m >= 2 markers: the image angle of marker 1 → 2, atan2(Δv, Δu) (deg, unwrapped), of the true
+    image and of x_d against time, and their difference (deg; RMS and max over the last period in the
+    title, :mod:`rfc.features`). Grey spans: the tip not in view; dotted: marker 1 or 2 not seen."""
+    from .features import orientation, orientation_error_deg, orientation_error_stats
+
+    r = _Run(run)
+    fig = _figure(7.8, 4.8)
+    ax, axe = fig.subplots(2, 1, sharex=True, height_ratios=[1.6, 1])
+    title = "Orientation in the image of marker 1 → 2"
+    if r.m < 2:
+        _empty(ax, "one feature point: no orientation")
+    elif r.n:
+        x, xd = np.asarray(r.log["x"], float), np.asarray(r.log["x_d"], float)
+        a, ad = orientation(x), orientation(xd)
+        ok, okd = np.isfinite(a), np.isfinite(ad)
+        a_deg = np.full(r.n, np.nan)
+        ad_deg = np.full(r.n, np.nan)
+        a_deg[ok] = np.degrees(np.unwrap(a[ok]))
+        ad_deg[okd] = np.degrees(np.unwrap(ad[okd]))
+        e = orientation_error_deg(x, xd)
+        both = r.seen_m[:, 0] & r.seen_m[:, 1]
+        _shade_unseen(ax, r)
+        _shade_unseen(axe, r, label=False)
+        ax.plot(r.t, ad_deg, color=style.DESIRED, lw=1.1, ls="--", label="desired (of $x_d$)")
+        ax.plot(r.t, np.where(both, a_deg, np.nan), color=_marker_colour(0), lw=1.3, label="true image, measured")
+        if (~both).any():
+            ax.plot(r.t, np.where(~both, a_deg, np.nan), color=_marker_colour(0), lw=0.9, ls=":",
+                    label="true image, marker 1 or 2 not seen")
+        axe.plot(r.t, np.where(both, e, np.nan), color="k", lw=1.1)
+        if (~both).any():
+            axe.plot(r.t, np.where(~both, e, np.nan), color="k", lw=0.8, ls=":")
+        axe.axhline(0.0, color="#888888", lw=0.6)
+        _time_markers(ax, r)
+        _time_markers(axe, r, label=False)
+        ax.set_xlim(r.t[0], max(r.T, r.t[0] + 1e-3))
+        idx, period = _last_window(r)
+        if idx is not None:
+            st = orientation_error_stats(x, xd, idx)
+            if st is not None:
+                title += f"\nerror over the last period ({period:.3g} s): RMS {st['rms']:.3g}°, max {st['max']:.3g}°"
+                fin = e[idx][np.isfinite(e[idx])]
+                lim = max(3.0 * float(np.abs(fin).max()) if fin.size else 1.0, 1e-3)
+                axe.set_ylim(-lim, lim)
+                axe.axvspan(r.t[idx[0]], r.t[idx[-1]], color="#000000", alpha=0.04, lw=0)
+                axe.text(0.99, 0.95, "shaded: the last period; the scale is 3 × its largest error",
+                         transform=axe.transAxes, ha="right", va="top", fontsize=6.5, color="#555555")
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
+    else:
+        _empty(ax, "no logged samples")
+    ax.set_ylabel("angle of 1 → 2 (deg)")
+    axe.set_ylabel("error (deg)")
+    axe.set_xlabel("time (s)")
+    for a_ in (ax, axe):
+        a_.grid(True, lw=0.3, alpha=0.5)
+    fig.suptitle(title, fontsize=10)
+    _add_note(fig, r)
     return fig
 
 
@@ -871,6 +1095,13 @@ class _CameraView:
                                   zorder=6)
         (self.tip_mark,) = ax.plot([], [], marker="o", ms=4.5, mfc="k", mec="white", mew=0.6, ls="none", zorder=7)
         (self.ghost,) = ax.plot([], [], marker="o", ms=4.5, mfc="none", mec=_UNSEEN, mew=1.0, ls="none", zorder=7)
+        # m > 1 (issue #18): the other markers and the pattern's outline (true, and desired)
+        (self.others,) = ax.plot([], [], marker="s", ms=4.0, mfc=style.MARKERS[0], mec="white", mew=0.5, ls="none",
+                                 zorder=7)
+        (self.others_ghost,) = ax.plot([], [], marker="s", ms=4.0, mfc="none", mec=_UNSEEN, mew=1.0, ls="none",
+                                       zorder=7)
+        (self.outline,) = ax.plot([], [], color="k", lw=0.7, zorder=6)
+        (self.outline_d,) = ax.plot([], [], color=style.DESIRED, lw=0.7, ls=":", zorder=5)
         # time stamp and status sit in the margin between the axes' edge and the sensor bounds
         self.stamp = ax.text(0.015, 0.985, "", transform=ax.transAxes, ha="left", va="top", fontsize=7.5,
                              family="monospace", zorder=8)
@@ -894,7 +1125,8 @@ class _CameraView:
         self.fig.canvas.draw()
         self.fig.set_layout_engine("none")
         self.view = _image_view(s, self.margin)
-        self.dynamic = (self.trail, self.xd_mark, self.tip_mark, self.ghost, self.stamp, self.status)
+        self.dynamic = (self.trail, self.xd_mark, self.tip_mark, self.ghost, self.stamp, self.status, self.others,
+                        self.others_ghost, self.outline, self.outline_d)
         self.blit = blit
         if blit:  # draw the static layers once; frames redraw only the moving artists over them
             for a in self.dynamic:
@@ -926,7 +1158,7 @@ class _CameraView:
             sel = np.r_[sel, k]
         seen = r.seen[sel]
         segs, cols = [], []
-        pts = self.xm[sel]
+        pts = self.xm[sel, :2]  # the tip's (marker 1's) trail
         for a, b, code in _mode_runs(r.mode[sel], seen):
             stop = b + 1 if b < len(sel) and seen[b] else b
             if stop - a >= 2:
@@ -935,16 +1167,28 @@ class _CameraView:
         self.trail.set_segments(segs)
         self.trail.set_colors(cols if cols else [(0, 0, 0, 0)])
         xd = self.xd[k]
-        self.xd_mark.set_data([xd[0]], [xd[1]])
+        self.xd_mark.set_data(xd[0::2], xd[1::2])  # every feature's x_d (one for m = 1)
+        if r.m > 1:  # the other markers: dots where seen, rings where not; the pattern's outline
+            (ul, uh), (vl, vh) = self.view
+            sm = r.seen_m[k]
+            pts = self.xm[k].reshape(-1, 2)
+            tru = self.x[k].reshape(-1, 2)
+            self.others.set_data(pts[1:][sm[1:], 0], pts[1:][sm[1:], 1])
+            self.others_ghost.set_data(np.clip(tru[1:][~sm[1:], 0], ul, uh), np.clip(tru[1:][~sm[1:], 1], vl, vh))
+            loop = np.vstack([np.where(sm[:, None], pts, tru), np.where(sm[:1, None], pts[:1], tru[:1])])
+            self.outline.set_data(np.clip(loop[:, 0], ul, uh), np.clip(loop[:, 1], vl, vh))
+            dl = np.vstack([xd.reshape(-1, 2), xd[:2]])
+            self.outline_d.set_data(dl[:, 0], dl[:, 1])
         if r.seen[k]:
             self.tip_mark.set_data([self.xm[k, 0]], [self.xm[k, 1]])
             self.ghost.set_data([], [])
             label = style.MODES.get(int(r.mode[k]), (f"mode {r.mode[k]}",))[0]
-            self.status.set_text(f"seen: {label}")
+            self.status.set_text(f"seen: {label}" + (f"; {int(r.seen_m[k].sum())} of {r.m} markers" if r.m > 1
+                                                     else ""))
         else:
             self.tip_mark.set_data([], [])
             (ul, uh), (vl, vh) = self.view
-            u, v = self.x[k]
+            u, v = self.x[k, :2]
             inside = ul <= u <= uh and vl <= v <= vh
             # an image beyond the view is shown at the view's edge, on the way to it
             self.ghost.set_data([np.clip(u, ul, uh)], [np.clip(v, vl, vh)])
@@ -1051,6 +1295,8 @@ def save_figures(run, folder, failures: dict | None = None) -> list[Path]:
     folder.mkdir(parents=True, exist_ok=True)
     out = []
     jobs = [(name, lambda p, f=func: _save_fig(globals()[f](run), p)) for name, func in FIGURES.items()]
+    if _points_of(run) >= 2:  # m feature points (issue #18): the orientation of marker 1 -> 2 too
+        jobs.insert(3, ("orientation.png", lambda p: _save_fig(plot_orientation(run), p)))
     jobs.append(("camera_view.png", lambda p: _save_fig(camera_frame(run), p)))
     jobs.append(("camera_view.gif", lambda p: camera_gif(run, p)))
     for name, job in jobs:

@@ -25,6 +25,8 @@ REFERENCE = "#e377c2"  # reference region (11)
 TASK = "#bcbd22"  # task region (13)
 BOX = "#17becf"  # Cartesian box (19)
 CAMERA = "#444444"
+#: the feature points (markers) of a tool with m > 1 (issue #18): marker i has MARKERS[i % len(MARKERS)]
+MARKERS = ("#08519c", "#006d2c", "#b8860b", "#54278f", "#7f2704", "#0a7c8c", "#4d4d4d")
 
 
 def hex_to_rgb(h: str) -> tuple[float, float, float]:
