@@ -126,8 +126,7 @@ class _SetupWith:
         return getattr(self.__dict__["_setup"], name)
 
 
-def synthetic_run(run, trajectory, turn_deg: float = 4.0, settle_s: float = 3.0,
-                  world_offsets=((0.0, 0.0, 0.0), (0.03, 0.0, 0.0), (0.0, 0.04, 0.0))):
+def synthetic_run(run, trajectory, turn_deg: float = 4.0, settle_s: float = 3.0, world_offsets=None):
     """A run of m markers made from a one-point run (for the figures' tests and docs/experiments/markers.md,
     before the stacked law runs): not a simulation.
 
@@ -137,8 +136,9 @@ def synthetic_run(run, trajectory, turn_deg: float = 4.0, settle_s: float = 3.0,
     paper's law) and logged weight w, so marker 1's is the
     logged x_d to the tables' fit error. Marker i's true image is the tip's, x₁(t), plus x_d,i − x_d,1
     turned about the tip by an orientation error δ(t) = ``turn_deg`` e^(−t/``settle_s``); a marker is
-    seen when its image is on the sensor and the tip is seen. ``r_markers`` (N, 3m): the true tip plus
-    the fixed ``world_offsets`` (m). Returns an object with ``.setup`` (the run's, with ``trajectory``)
+    seen when its image is on the sensor and the tip is seen. ``r_markers`` (N, 3m): marker 1 the true
+    tip, the others their true images carried back onto the motion plane through the true camera
+    (or, with ``world_offsets`` (m × 3, m), the tip plus those fixed offsets). Returns an object with ``.setup`` (the run's, with ``trajectory``)
     and ``.log``."""
     from types import SimpleNamespace
 
@@ -166,9 +166,23 @@ def synthetic_run(run, trajectory, turn_deg: float = 4.0, settle_s: float = 3.0,
     log["x_d"] = xd
     log["x_meas"] = np.where(np.repeat(seen_m, 2, axis=1), x, np.nan)
     log["seen_markers"] = seen_m.astype(float)
-    off = np.asarray(world_offsets, float)
-    if len(off) < m:
-        raise ValueError(f"world_offsets: {m} offsets (m) needed, {len(off)} given")
-    log["r_markers"] = (np.asarray(log["r_t"], float)[:, None] + off[None, :m]).reshape(len(t), 3 * m)
+    r_t = np.asarray(log["r_t"], float)
+    if world_offsets is not None:
+        off = np.asarray(world_offsets, float)
+        if off.ndim != 2 or off.shape[1] != 3 or len(off) < m:
+            raise ValueError(f"world_offsets: {m} offsets of 3 numbers (m) needed, got shape {off.shape}")
+        rm = r_t[:, None] + off[None, :m]
+    else:
+        from .errors import ConfigError
+
+        cam, p0, nrm = run.setup.camera, run.setup.plane_point, run.setup.plane_normal
+        rm = np.repeat(r_t[:, None], m, axis=1)
+        for k in range(len(t)):
+            for i in range(1, m):
+                try:
+                    rm[k, i] = cam.backproject_to_plane(x[k, 2 * i:2 * i + 2], p0, nrm)
+                except ConfigError:  # a ray that misses the plane
+                    rm[k, i] = np.nan
+    log["r_markers"] = rm.reshape(len(t), 3 * m)
     return SimpleNamespace(setup=_SetupWith(run.setup, trajectory), log=log, summary=getattr(run, "summary", None),
                            error=getattr(run, "error", ""))

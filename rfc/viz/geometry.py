@@ -250,3 +250,27 @@ def _default_eye(centre, points: np.ndarray, nrm: np.ndarray, base: np.ndarray,
         mid = 0.5 * (lo + hi)
         lo, hi = (lo, mid) if fits(mid) else (mid, hi)
     return c + hi * d
+
+
+def _ray_pose(start, end) -> tuple[np.ndarray, np.ndarray, float]:
+    """(rotation, midpoint, length) placing a unit cylinder along its local y axis (meshcat's Cylinder,
+    centred at its origin) from ``start`` to ``end``, scaled along y by the length (issue #18: a marker's
+    ray to the camera). A zero-length or non-finite ray gives (I, start, 0)."""
+    a, b = np.asarray(start, float), np.asarray(end, float)
+    d = b - a
+    L = float(np.linalg.norm(d)) if np.all(np.isfinite(d)) else 0.0
+    if L <= 1e-12:
+        return np.eye(3), a.copy(), 0.0
+    y = d / L
+    ref = np.array([1.0, 0.0, 0.0]) if abs(y[0]) < 0.9 else np.array([0.0, 0.0, 1.0])
+    x = _unit(np.cross(y, ref))
+    z = np.cross(x, y)
+    return np.column_stack([x, y, z]), 0.5 * (a + b), L
+
+
+def _ray_transform(start, end) -> np.ndarray:
+    """The 4×4 transform of :func:`_ray_pose` with the scale along the local y axis."""
+    R, p, L = _ray_pose(start, end)
+    T = _pose(R, p)
+    T[:3, 1] *= max(L, 1e-9)
+    return T

@@ -26,6 +26,10 @@ viewer's control panel (Scene → ...) switches it off:
     by which feedback acts (``tip``; colours of :data:`rfc.style.MODES`), two
     animated markers, the tip and x_d(t) carried back onto the plane
     (``markers/tip``, a ball, and ``markers/x_d``, a ring), and a legend (``legend``).
+    With m > 1 feature points on the tool (issue #18: the log's ``r_markers`` (N, 3m) and x_d of
+    (N, 2m)): every marker's desired path (``desired``, ``desired/marker<i>``), its path
+    (``features/path<i>``), a ball at it (``features/marker<i>``, colours of :data:`rfc.style.MARKERS`)
+    and its ray to the true camera's centre (``features/ray<i>``), all animated.
 
 :func:`build_scene` draws them into a ``meshcat.Visualizer`` (e.g. from
 :func:`rfc.viz.server.meshcat_visualizer`); its legend is a 3D panel
@@ -51,7 +55,8 @@ from .. import style
 from ..errors import ConfigError
 from ..regions import superellipse_points, task_boundary_points
 from .geometry import (_backproject, _closed, _default_eye, _mg, _plane_geometry, _polygon_fill, _pose,
-                       _quat_xyzw, _ribbon, _ribbon_object, _unit, _visual_model)  # noqa: F401 (_ribbon: re-export)
+                       _quat_xyzw, _ray_pose, _ray_transform, _ribbon, _ribbon_object, _unit,
+                       _visual_model)  # noqa: F401 (_ribbon: re-export)
 from .server import ViewerError, _meshcat, meshcat_visualizer  # noqa: F401 (re-exports)
 
 __all__ = [
@@ -135,13 +140,15 @@ def _frame_times(t: np.ndarray, fps: float) -> tuple[np.ndarray, np.ndarray]:
     return ft, idx
 
 
-def _legend_entries(mode: np.ndarray) -> list[tuple[str, str]]:
+def _legend_entries(mode: np.ndarray, markers: int = 1) -> list[tuple[str, str]]:
     present = set(np.unique(mode.astype(int)).tolist()) if len(mode) else set()
     entries = []
     for code in (1, 3, 2, 0):
         if code in style.MODES and (code != 0 or code in present):
             label, colour = style.MODES[code]
             entries.append((f"tip: {label}", colour))
+    entries += [(f"marker {i + 1}" + (" (tip)" if i == 0 else "") + " and its ray to the camera",
+                 style.MARKERS[i % len(style.MARKERS)]) for i in range(markers if markers > 1 else 0)]
     entries += [
         ("desired image trajectory (on the plane)", style.DESIRED),
         ("flange path", style.FLANGE),
@@ -228,10 +235,11 @@ def build_scene(vis, run, *, fps: float = DEFAULT_FPS, path_step_s: float = DEFA
     if len(keep) and "r_t" in log:
         pts.append(np.asarray(log["r_t"], float)[keep])
     centre, radius, eye = _set_view(cv, np.vstack(pts), robot[1])
-    info.legend = _legend_entries(mode)
+    info.legend = _legend_entries(mode, _marker_count(log))
     cv.put("paths/legend", *_legend_3d(info, centre, radius, eye, cv.nrm))
+    feats = _draw_features(cv, s.camera, log, keep)
     if animate and len(t) > 1:
-        _animate(cv, robot, s.camera, log, q, xd_log, fps)
+        _animate(cv, robot, s.camera, log, q, xd_log, fps, feats)
     info.seconds = time.perf_counter() - t_start
     return info
 
@@ -288,9 +296,14 @@ def _draw_regions(cv: _Canvas, s, log: dict, foot: np.ndarray) -> np.ndarray:
     cv.put("regions/external", _ribbon_object(cv.on_plane(ext, _H_REGION), _W_REGION, nrm, style.EXTERNAL))
     ref = cv.back(cam, superellipse_points(reg.x_E, reg.kappa * np.asarray(reg.a), reg.n_E))
     cv.put("regions/reference", _ribbon_object(cv.on_plane(ref, _H_REGION), _W_REGION, nrm, style.REFERENCE))
-    xc = np.asarray(s.trajectory.centre, float)
-    task = cv.back(cam, task_boundary_points(xc, reg.xb_plus, reg.xb_minus))
-    cv.put("regions/task", _ribbon_object(cv.on_plane(task, _H_REGION), _W_REGION, nrm, style.TASK))
+    xc = np.asarray(s.trajectory.centre, float).reshape(-1, 2)  # one x_c per feature point
+    per = np.size(reg.xb_plus) == 2
+    for i in range(len(xc) if per else 1):
+        xb = (reg.xb_plus, reg.xb_minus) if per else (np.asarray(reg.xb_plus).reshape(-1, 2)[i],
+                                                   np.asarray(reg.xb_minus).reshape(-1, 2)[i])
+        task = cv.back(cam, task_boundary_points(xc[i], *xb))
+        cv.put("regions/task" + (f"/marker{i + 1}" if i else ""),
+               _ribbon_object(cv.on_plane(task, _H_REGION), _W_REGION, nrm, style.TASK))
     box = s.box
     r_all = np.asarray(log["r"], float) if "r" in log else np.zeros((0, 3))
     lo = np.nanmin(np.vstack([foot, r_all]), axis=0) - 0.05
@@ -318,8 +331,11 @@ def _draw_paths(cv: _Canvas, s, log: dict, mode: np.ndarray, path_step_s: float,
     t = np.asarray(log["t"], float)
     traj = s.trajectory
     tt = np.linspace(0.0, traj.period, 361)
-    desired = cv.back(cam, traj.sample(tt, 1.0))
-    cv.put("paths/desired", _ribbon_object(cv.on_plane(desired, _H_DESIRED), _W_DESIRED, nrm, style.DESIRED))
+    path = traj.sample(tt, 1.0)
+    for i in range(path.shape[1] // 2):  # every feature point's (one for m = 1)
+        desired = cv.back(cam, path[:, 2 * i:2 * i + 2])
+        cv.put("paths/desired" + (f"/marker{i + 1}" if i else ""),
+               _ribbon_object(cv.on_plane(desired, _H_DESIRED), _W_DESIRED, nrm, style.DESIRED))
     keep = _path_indices(t, mode, path_step_s)
     if "r" in log and len(keep) > 1:
         r = np.asarray(log["r"], float)[keep]
@@ -342,11 +358,43 @@ def _draw_paths(cv: _Canvas, s, log: dict, mode: np.ndarray, path_step_s: float,
     r_t_last = np.asarray(log["r_t"][-1], float) if "r_t" in log and len(t) else c
     cv.vis["paths/markers/tip"].set_transform(_pose(np.eye(3), r_t_last + _H_TIP * nrm))
     xc = np.asarray(traj.centre, float)
-    xd_log = np.asarray(log["x_d"], float) if "x_d" in log else np.tile(xc, (len(t), 1))
+    xd_log = np.asarray(log["x_d"], float)[:, :2] if "x_d" in log else np.tile(xc[:2], (len(t), 1))  # the tip's
     xd_last = cv.back(cam, xd_log[-1:])[0] if len(t) else foot.mean(axis=0)
     if np.all(np.isfinite(xd_last)):
         cv.vis["paths/markers/x_d"].set_transform(_pose(np.eye(3), xd_last + _H_DESIRED * nrm))
     return keep, xd_log
+
+
+def _marker_count(log: dict) -> int:
+    """m of the log's ``r_markers`` (N, 3m); 1 without it."""
+    r = log.get("r_markers") if hasattr(log, "get") else None
+    return int(np.shape(r)[1]) // 3 if r is not None and np.ndim(r) == 2 and np.shape(r)[1] >= 3 else 1
+
+
+_R_MARKER = 0.006  # m: a marker's ball
+_R_RAY = 0.0012  # m: a ray's radius
+
+
+def _draw_features(cv: _Canvas, cam, log: dict, keep: np.ndarray) -> np.ndarray | None:
+    """``paths/features/``: for m > 1 markers (``r_markers`` (N, 3m) in the log), each marker's path, a
+    ball at its last place and its ray to the camera's centre; returns the markers' positions (N, m, 3),
+    or None for m = 1 (nothing drawn: the scene is as before)."""
+    m = _marker_count(log)
+    if m < 2 or not len(log["t"]):
+        return None
+    mg = _mg()
+    R = np.asarray(log["r_markers"], float).reshape(len(log["t"]), m, 3)
+    c = np.asarray(cam.position, float)
+    for i in range(m):
+        col = style.MARKERS[i % len(style.MARKERS)]
+        mat = mg.MeshBasicMaterial(color=style.hex_to_int(col))
+        if len(keep) > 1:
+            cv.put(f"paths/features/path{i + 1}", _ribbon_object(R[keep, i], 0.0012, cv.nrm, col))
+        cv.put(f"paths/features/marker{i + 1}/ball", mg.Mesh(mg.Sphere(_R_MARKER), mat))
+        cv.vis[f"paths/features/marker{i + 1}"].set_transform(_pose(np.eye(3), R[-1, i]))
+        cv.put(f"paths/features/ray{i + 1}/line", mg.Mesh(mg.Cylinder(1.0, radius=_R_RAY), mat))
+        cv.vis[f"paths/features/ray{i + 1}"].set_transform(_ray_transform(R[-1, i], c))
+    return R
 
 
 def _set_view(cv: _Canvas, pts: np.ndarray, model) -> tuple[np.ndarray, float, np.ndarray]:
@@ -372,7 +420,8 @@ def _set_view(cv: _Canvas, pts: np.ndarray, model) -> tuple[np.ndarray, float, n
     return centre, radius, eye
 
 
-def _animate(cv: _Canvas, robot, cam, log: dict, q: np.ndarray, xd_log: np.ndarray, fps: float) -> None:
+def _animate(cv: _Canvas, robot, cam, log: dict, q: np.ndarray, xd_log: np.ndarray, fps: float,
+             feats: np.ndarray | None = None) -> None:
     """The animation: each moving visual's placement, the tip and x_d markers, at ``fps`` frames per second."""
     import pinocchio as pin
 
@@ -405,6 +454,21 @@ def _animate(cv: _Canvas, robot, cam, log: dict, q: np.ndarray, xd_log: np.ndarr
         _position_clip(anim, vis["paths/markers/tip"].path, frames, tip_f, fps)
     xd_f = cv.back(cam, xd_log[idx]) + _H_DESIRED * nrm
     _position_clip(anim, vis["paths/markers/x_d"].path, frames, xd_f, fps)
+    if feats is not None:  # m > 1: each marker's ball and its ray (position, turn and length) to the camera
+        c = np.asarray(cam.position, float)
+        for i in range(feats.shape[1]):
+            _position_clip(anim, vis[f"paths/features/marker{i + 1}"].path, frames, feats[idx, i], fps)
+            poses = [_ray_pose(p, c) for p in feats[idx, i]]
+            ok = [k for k, (_, _, L) in enumerate(poses) if L > 0]
+            if not ok:
+                continue
+            clip = ma.AnimationClip(fps=fps)
+            fr = [frames[k] for k in ok]
+            clip.tracks["position"] = ma.AnimationTrack("position", "vector3", fr, [poses[k][1].tolist() for k in ok])
+            clip.tracks["quaternion"] = ma.AnimationTrack("quaternion", "quaternion", fr,
+                                                          [_quat_xyzw(poses[k][0]) for k in ok])
+            clip.tracks["scale"] = ma.AnimationTrack("scale", "vector3", fr, [[1.0, poses[k][2], 1.0] for k in ok])
+            anim.clips[vis[f"paths/features/ray{i + 1}"].path] = clip
     vis.set_animation(anim, play=True, repetitions=1)
 
 
