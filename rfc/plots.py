@@ -846,8 +846,8 @@ def _plot_error_markers(r: _Run) -> Figure:
 
 def plot_orientation(run) -> Figure:
     """For m >= 2 markers: the image angle of marker 1 → 2, atan2(Δv, Δu) (deg, unwrapped), of the true
-    image and of x_d against time, and their difference (deg; RMS and max over the last period in the
-    title, :mod:`rfc.features`). Grey spans: the tip not in view; dotted: marker 1 or 2 not seen."""
+    image and of x_d against time, and the size of their difference (deg, log scale; RMS and max over the
+    last period in the title, :mod:`rfc.features`). Grey spans: the tip not in view; dotted: marker 1 or 2 not seen."""
     from .features import orientation, orientation_error_deg, orientation_error_stats
 
     r = _Run(run)
@@ -864,7 +864,9 @@ def plot_orientation(run) -> Figure:
         ad_deg = np.full(r.n, np.nan)
         a_deg[ok] = np.degrees(np.unwrap(a[ok]))
         ad_deg[okd] = np.degrees(np.unwrap(ad[okd]))
-        e = orientation_error_deg(x, xd)
+        e = np.abs(orientation_error_deg(x, xd))
+        fin = e[np.isfinite(e) & (e > 0)]
+        e_plot = np.maximum(e, fin.min() if fin.size else 1e-12)
         both = r.seen_m[:, 0] & r.seen_m[:, 1]
         _shade_unseen(ax, r)
         _shade_unseen(axe, r, label=False)
@@ -873,10 +875,12 @@ def plot_orientation(run) -> Figure:
         if (~both).any():
             ax.plot(r.t, np.where(~both, a_deg, np.nan), color=_marker_colour(0), lw=0.9, ls=":",
                     label="true image, marker 1 or 2 not seen")
-        axe.plot(r.t, np.where(both, e, np.nan), color="k", lw=1.1)
+        axe.plot(r.t, np.where(both, e_plot, np.nan), color="k", lw=1.1)
         if (~both).any():
-            axe.plot(r.t, np.where(~both, e, np.nan), color="k", lw=0.8, ls=":")
-        axe.axhline(0.0, color="#888888", lw=0.6)
+            axe.plot(r.t, np.where(~both, e_plot, np.nan), color="k", lw=0.8, ls=":")
+        if fin.size:
+            axe.set_yscale("log")
+            axe.set_ylim(fin.min() / 1.5, fin.max() * 1.5)
         _time_markers(ax, r)
         _time_markers(axe, r, label=False)
         ax.set_xlim(r.t[0], max(r.T, r.t[0] + 1e-3))
@@ -885,17 +889,14 @@ def plot_orientation(run) -> Figure:
             st = orientation_error_stats(x, xd, idx)
             if st is not None:
                 title += f"\nerror over the last period ({period:.3g} s): RMS {st['rms']:.3g}°, max {st['max']:.3g}°"
-                fin = e[idx][np.isfinite(e[idx])]
-                lim = max(3.0 * float(np.abs(fin).max()) if fin.size else 1.0, 1e-3)
-                axe.set_ylim(-lim, lim)
                 axe.axvspan(r.t[idx[0]], r.t[idx[-1]], color="#000000", alpha=0.04, lw=0)
-                axe.text(0.99, 0.95, "shaded: the last period; the scale is 3 × its largest error",
-                         transform=axe.transAxes, ha="right", va="top", fontsize=6.5, color="#555555")
+                axe.text(0.99, 0.95, "shaded: the last period", transform=axe.transAxes, ha="right", va="top",
+                         fontsize=6.5, color="#555555")
         ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     else:
         _empty(ax, "no logged samples")
     ax.set_ylabel("angle of 1 → 2 (deg)")
-    axe.set_ylabel("error (deg)")
+    axe.set_ylabel("|error| (deg)")
     axe.set_xlabel("time (s)")
     for a_ in (ax, axe):
         a_.grid(True, lw=0.3, alpha=0.5)

@@ -953,9 +953,12 @@ class CompiledTrajectory:
         return np.asarray(self.centre) + w[..., None] * np.moveaxis(self.x_v(t), 0, -1)
 
     def summary(self) -> dict:
-        return {"kind": self.kind, "periodic": self.periodic, "open_ended": self.open_ended, "span_s": self.span, "duration_s": self.duration,
-                "last_period_s": self.period, "segments": self.n_segments, "extent": self.extent,
-                "peak_speed": self.peak_speed, "fit_error": self.fit_error, "fit_error_rate": self.fit_error_rate}
+        out = {"kind": self.kind, "periodic": self.periodic, "open_ended": self.open_ended, "span_s": self.span, "duration_s": self.duration,
+               "last_period_s": self.period, "segments": self.n_segments, "extent": self.extent,
+               "peak_speed": self.peak_speed, "fit_error": self.fit_error, "fit_error_rate": self.fit_error_rate}
+        if self.points > 1:  # m feature points (issue #18); a one-point summary is as before
+            out["points"] = self.points
+        return out
 
 
 def compile_trajectory(obj, run_s: float | None = None, centre=None) -> CompiledTrajectory:
