@@ -317,3 +317,18 @@ def test_bad_marker_tables_are_refused_by_name(subs, key, words):
     with pytest.raises(ConfigError) as e:
         with_changes(paper_config(), {"trajectory": {"kind": "markers", "markers": subs, **NO_CIRCLE}})
     assert e.value.key == key and words in str(e.value), str(e.value)
+
+
+def test_a_markers_config_round_trips_through_the_effective_config_and_the_summary_names_m():
+    """The run folder's config.toml (rfc.results.config_text) of kind = "markers" loads back to the same tables."""
+    from rfc import config
+    from rfc.results import config_text
+
+    subs = [{"kind": "circle", "centre": [3.12, 1.57], "radius": 0.3, "omega": 0.4},
+            {"kind": "waypoints", "points": [[3.4, 1.6], [3.5, 1.7]], "times": [0.0, 3.0]}]
+    cfg = with_changes(paper_config(), {"trajectory": {"kind": "markers", "markers": subs, **NO_CIRCLE}})
+    back = config.loads(config_text(cfg))
+    assert back["trajectory"]["markers"] == cfg["trajectory"]["markers"]
+    ct = compile_trajectory(from_config(back["trajectory"]), run_s=10.0)
+    assert ct.open_ended and ct.summary()["points"] == 2  # periodic and finite parts: open-ended
+    assert "points" not in compile_trajectory(CircleTrajectory(XC, 0.3, 0.4)).summary()  # m = 1 as before
