@@ -383,12 +383,21 @@ def plot_paths(run) -> Figure:
     box = s.box
     c, h, mk = np.asarray(box.centre, float), np.asarray(box.half, float), box.mask > 0
     circ = []
-    for x in _desired_circle(s, 120):
-        try:
-            circ.append(s.camera.backproject_to_plane(x, s.plane_point, s.plane_normal)[:2])
-        except Exception:  # noqa: BLE001 - a ray that misses the plane
-            pass
+    path = _desired_circle(s, 120)
+    for i in range(path.shape[1] // 2):  # every feature point's desired path (m > 1: split by a NaN row)
+        if i:
+            circ.append(np.full(2, np.nan))
+        for x in path[:, 2 * i:2 * i + 2]:
+            try:
+                circ.append(s.camera.backproject_to_plane(x, s.plane_point, s.plane_normal)[:2])
+            except Exception:  # noqa: BLE001 - a ray that misses the plane
+                pass
     circ = np.array(circ).reshape(-1, 2)
+    # m > 1 markers (issue #18): the markers other than the tip, from the log's r_markers (N, 3m)
+    feats = []
+    if r.n and r.m > 1 and "r_markers" in r.log:
+        rm = np.asarray(r.log["r_markers"], float).reshape(r.n, -1, 3)
+        feats = [flat(rm[:, i]) for i in range(1, rm.shape[1])]
     robots = []
     if r.n:
         tip = flat(tip3)
@@ -410,7 +419,7 @@ def plot_paths(run) -> Figure:
             box_outline = np.array([[c[0] - h[0], c[1] - h[1]], [c[0] + h[0], c[1] - h[1]],
                                     [c[0] + h[0], c[1] + h[1]], [c[0] - h[0], c[1] + h[1]]])
     boxpts = box_outline if box_outline is not None else np.zeros((0, 2))
-    zoom_pts = [boxpts, circ, tip, fl]
+    zoom_pts = [boxpts, circ, tip, fl, *feats]
     over = _bounds([*(p for p, _, _ in robots), fp if fp is not None else np.zeros((0, 2))] + zoom_pts)
     if over is None:
         over = (np.array([-0.5, -0.5]), np.array([0.5, 0.5]))
@@ -455,6 +464,10 @@ def plot_paths(run) -> Figure:
             a.add_collection(lc)
         handles.append(Line2D([], [], color=style.FLANGE, lw=1.0, label="flange path"))
         handles += _mode_handles(codes)
+        for i, fp_i in enumerate(feats, start=1):
+            for a in both:
+                a.plot(fp_i[:, 0], fp_i[:, 1], color=_marker_colour(i), lw=1.1, zorder=3.5)
+            handles.append(Line2D([], [], color=_marker_colour(i), lw=1.1, label=_marker_label(i) + " path"))
         for pts, col, lab in robots:
             for a in both:
                 a.plot(pts[:, 0], pts[:, 1], "-o", color=col, lw=1.0, ms=3.0, mfc="white", mew=0.8, zorder=2.5)

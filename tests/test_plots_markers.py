@@ -135,3 +135,23 @@ def test_a_marker_out_of_view_is_drawn_dotted_and_a_never_seen_run_says_so(runs)
     fig = plots.plot_image(SimpleNamespace(setup=syn.setup, log=log))
     assert "never saw a marker" in "\n".join(t.get_text() for t in fig.axes[0].texts)
     plots.plot_orientation(SimpleNamespace(setup=syn.setup, log=log))  # no window: no statistics, no crash
+
+
+def test_paths_figure_draws_every_markers_desired_path_and_the_markers(runs):
+    """m > 1: each marker's desired path carried onto the plane (three pieces), and markers 2, 3 from r_markers."""
+    _, _, syn = runs
+    fig = plots.plot_paths(syn)
+    ax = fig.axes[0]
+    desired = [ln for ln in ax.get_lines() if to_rgba(ln.get_color()) == to_rgba(style.DESIRED)]
+    assert len(desired) == 1
+    xy = np.c_[desired[0].get_xdata(), desired[0].get_ydata()]
+    assert np.isnan(xy[:, 0]).sum() == 2  # three paths, split by NaN rows
+    s = syn.setup
+    tr = s.trajectory
+    x3 = tr.sample(np.linspace(0.0, tr.span, 120), 1.0)[:, 4:6]
+    on_plane = np.array([s.camera.backproject_to_plane(x, s.plane_point, s.plane_normal)[:2] for x in x3])
+    np.testing.assert_allclose(xy[-120:], on_plane)
+    R = syn.log["r_markers"].reshape(len(syn.log["t"]), 3, 3)
+    for i in (1, 2):
+        (ln,) = [ln for ln in ax.get_lines() if to_rgba(ln.get_color()) == to_rgba(style.MARKERS[i])]
+        np.testing.assert_allclose(np.c_[ln.get_xdata(), ln.get_ydata()], R[:, i, :2])
