@@ -1219,8 +1219,7 @@ def check_keys(tr: dict, prefix: str = "trajectory") -> None:
 
 
 #: the [trajectory] keys of the one-point kinds (a marker's table of kind = "markers" takes these only)
-ONE_POINT_SCHEMA_KEYS = ("kind", "centre", "radius", "omega", "phase", "amplitude", "frequencies", "points", "times",
-                         "file", "periodic")
+ONE_POINT_SCHEMA_KEYS = ("kind", *dict.fromkeys(k for kind in ONE_POINT_KINDS for k in _all_keys(kind)))
 
 
 def for_config(cfg: dict, trajectory=None, pattern=None) -> CompiledTrajectory:

@@ -332,3 +332,19 @@ def test_a_markers_config_round_trips_through_the_effective_config_and_the_summa
     ct = compile_trajectory(from_config(back["trajectory"]), run_s=10.0)
     assert ct.open_ended and ct.summary()["points"] == 2  # periodic and finite parts: open-ended
     assert "points" not in compile_trajectory(CircleTrajectory(XC, 0.3, 0.4)).summary()  # m = 1 as before
+
+
+def test_a_one_marker_pattern_runs_through_todays_law_as_its_path():
+    """From Python, a pattern of one point (its rotation moves nothing) is the paper's circle: the same run."""
+    from rfc.experiments import simulate
+
+    cfg = paper_config()
+    tr = cfg["trajectory"]
+    circle = CircleTrajectory(tuple(tr["centre"]), tr["radius"], tr["omega"], tr["phase"] or 0.0)
+    pat = PatternTrajectory([tr["centre"]], circle, rotation_deg=30.0, scale_amplitude=0.2)
+    a, sa = simulate(cfg, trajectory=pat, duration=7.0, quiet=True)
+    b, sb = simulate(cfg, duration=7.0, quiet=True)
+    assert sa["trajectory"]["kind"] == "pattern" and sb["trajectory"]["kind"] == "circle"
+    assert sa["w_reached_1_s"] == sb["w_reached_1_s"] is not None
+    np.testing.assert_allclose(a.log["x_d"], b.log["x_d"], atol=1e-12)
+    np.testing.assert_allclose(a.log["x"], b.log["x"], atol=1e-9)
