@@ -4,14 +4,19 @@ One step of the compiled loop is what the Python loop's fused path does (rfc/sim
 :meth:`rfc.simulation.ClosedLoop.control_fast` and ``advance``), in the same order and with the same
 kernels, with Pinocchio called through the C ABI of :mod:`rfc.native` instead of its Python bindings:
 
-1. the plant's tip state (``rfc_tip_state`` on the plant's model: forwardKinematics,
-   updateFramePlacement, getFrameVelocity LWA) into the loop's record;
-2. the controller's flange Jacobian and pose (``rfc_frame_jacobian`` on the KNOWN model);
-3. the camera's :func:`rfc.sensor.sample_step`, then the law's :func:`rfc.law.control_step_pre`;
-4. the two torque regressors (``rfc_regressor``, known model) and :func:`rfc.law.control_step_post`;
-5. the torque clip (``sim.saturate``), the logging into the preallocated rows (the same rows the
-   Python loop logs), then ABA (``rfc_aba``, plant's model) and the plant's semi-implicit Euler
-   (:func:`rfc.plants._euler`, with the divergence check).
+1. the plant's tip state (forwardKinematics, updateFramePlacement, getFrameVelocity LWA, on the plant's
+   model) into the loop's record, and the controller's flange Jacobian and pose (computeFrameJacobian on
+   the KNOWN model): one C call, ``rfc_sense``;
+2. the camera's :func:`rfc.sensor.sample_step`, then the law's :func:`rfc.law.control_step_pre`;
+3. the two torque regressors (known model; one C call, ``rfc_regressors``) and :func:`rfc.law.control_step_post`;
+4. the torque clip (``sim.saturate``), the logging into the preallocated rows (the same rows the
+   Python loop logs), then ABA (plant's model), the plant's semi-implicit Euler (the arithmetic of
+   :func:`rfc.plants._euler`, with its divergence check) and the next step's item 1: one C call,
+   ``rfc_advance_sense``.
+
+So a step crosses into C++ twice (three times on the first step of a kernel call), not five times; the
+Pinocchio calls and their order are those of the Python loop, on the wheel's own instantiations, so the
+log is the same bit for bit (tests/test_compiled_loop.py).
 
 The kernel returns to Python (:func:`run`) at the end of a chunk (about a simulated second, for
 ``progress``) and at a step it cannot finish itself: the camera's next noise or dropout block (drawn
@@ -27,8 +32,9 @@ tests/test_law.py). A seek (spec 8.5 e) runs in chunks: while it is active (its 
 the box) the steps run on the Python loop, and once it has ended (found or exhausted, for good) the
 compiled kernel takes the rest of the run over, from the same arrays. Without the native build the Python
 loop runs, with :mod:`rfc.native`'s one :class:`~rfc.native.NativeUnavailable` warning. The kernel computes
-on the C++ copies' own ``Data``: the Python ``pinocchio.Data`` of the plant and of the known arm (and so
-``RobotModel.flange_placement``) keep the state of the last step the Python loop ran, if any.
+on the C++ copies' own ``Data``; when it stops, :func:`refresh_python_data` makes the same Pinocchio calls on
+the Python ``pinocchio.Data`` of the plant and of the known arm at the final step, so that they (and
+``RobotModel.flange_placement``) hold what the Python loop leaves in them.
 
 The C functions are arguments of the kernel (numba first-class functions, :func:`c_functions`: their
 addresses are read at run time), so the kernel is cached on disk like the law's kernels (``cache=True``,
@@ -47,10 +53,11 @@ from numba.experimental.function_type import WrapperAddressProtocol
 
 from .errors import RfcError, TorqueLimitError
 from .law import control_step_post, control_step_pre
-from .plants import PinocchioPlant, _euler
+from .plants import PinocchioPlant
 from .sensor import SAMPLE_NEW, SAMPLE_NO_V, sample_step, sget
 
-__all__ = ["LOOPS", "ineligible", "available", "run", "loop_kernel", "c_functions", "bench_run", "RUN_CHUNK",
+__all__ = ["LOOPS", "ineligible", "available", "run", "loop_kernel", "c_functions", "bench_run",
+           "refresh_python_data", "RUN_CHUNK",
            "RUN_END", "RUN_SENSOR", "RUN_CTRL", "RUN_TORQUE", "RUN_DIVERGED", "RUN_NATIVE"]
 
 #: the values of ``sim.loop``
@@ -108,44 +115,47 @@ class _CFunction(WrapperAddressProtocol):
 
 
 def c_functions() -> tuple:
-    """(tip_state, frame_jacobian, regressor, aba) of the native library as kernel arguments
-    (:class:`_CFunction`); needs the library (:func:`available`)."""
+    """(sense, regressors, advance_sense) of the native library as kernel arguments (:class:`_CFunction`):
+    the step's three crossings (module docstring); needs the library (:func:`available`)."""
     global _fns
     if _fns is None:
         from . import native
 
         fn = native.functions()
-        i32, i64, ptr = types.int32, types.int64, types.uint64
-        _fns = (_CFunction(fn["tip_state"], i32(i64, ptr, ptr, i64, ptr, ptr)),
-                _CFunction(fn["frame_jacobian"], i32(i64, ptr, i64, ptr, ptr)),
-                _CFunction(fn["regressor"], i32(i64, ptr, ptr, ptr, ptr)),
-                _CFunction(fn["aba"], i32(i64, ptr, ptr, ptr, ptr)))
+        i32, i64, ptr, f64 = types.int32, types.int64, types.uint64, types.float64
+        _fns = (_CFunction(fn["sense"], i32(i64, i64, ptr, ptr, i64, i64, ptr, ptr, ptr, ptr)),
+                _CFunction(fn["regressors"], i32(i64, ptr, ptr, ptr, ptr, ptr, ptr)),
+                _CFunction(fn["advance_sense"], i32(i64, i64, ptr, ptr, ptr, f64, f64, ptr, i64, i64, ptr, ptr, ptr,
+                                                    ptr)))
     return _fns
 
 
 @njit(cache=True)
-def loop_kernel(c_tip, c_jac, c_reg, c_aba, k, k_end, steps, every, i, first_code, dt, vmax, saturate, effort,
+def loop_kernel(c_sense, c_regs, c_advance, k, k_end, steps, every, i, first_code, dt, vmax, saturate, effort,
                 hp, hk, tip, fid, rec, q, v, tau_buf, p, pv, m, zero4, why_buf, iseen,
-                Cc, st, noise, P, I, S, both, pre, va, vb, qr_dd, tau_cmd, J6, H, Y1, Y2, acc,
+                Cc, st, noise, P, I, S, both, pre, va, vb, qr_dd, tau_cmd, J6, H, Y1, Y2, acc, prev,
                 rows_ctrl, rows_pre, rows, out):
     """Steps k..k_end-1 of the closed loop (module docstring); out = [k reached, rows logged, RUN_*, code,
     1 when a new sample was delivered into m]. ``c_*``: :func:`c_functions`; ``hp``, ``hk``: the plant's and the
-    known model's native handles; the arrays are the loop's, the controller's and the sensor's own."""
+    known model's native handles; the arrays are the loop's, the controller's and the sensor's own; ``prev``
+    (3 n + 1) receives (q, q̇, τ) before each plant step and 1.0 in its last entry (the last plant step, for
+    :func:`refresh_python_data`)."""
     n = v.shape[0]
     delivered = 0
     status = RUN_CHUNK
     code = 0
+    # step k's tip state, flange Jacobian and pose; each later step's come with the plant's step before it
+    rc = c_sense(hp, hk, q.ctypes.data, v.ctypes.data, tip, fid, p.ctypes.data, pv.ctypes.data, J6.ctypes.data,
+                 H.ctypes.data)
+    if rc != 0:
+        status, code = RUN_NATIVE, rc
+        k_end = k
     while k < k_end:
         logging = k % every == 0
         if logging and every > 1:  # the estimates at t_k, before this step updates them
             rows_pre[i, :] = pre
         t = k * dt
         rec[0] = t
-        rc = c_tip(hp, q.ctypes.data, v.ctypes.data, tip, p.ctypes.data, pv.ctypes.data)
-        rc += c_jac(hk, q.ctypes.data, fid, J6.ctypes.data, H.ctypes.data)
-        if rc != 0:
-            status, code = RUN_NATIVE, rc
-            break
         if first_code >= 0:  # the sample of this step was made by Python (after_sample)
             seen = first_code
             first_code = -1
@@ -163,8 +173,8 @@ def loop_kernel(c_tip, c_jac, c_reg, c_aba, k, k_end, steps, every, i, first_cod
         if pre_status != 0:
             status, code = RUN_CTRL, pre_status
             break
-        rc = c_reg(hk, q.ctypes.data, va.ctypes.data, qr_dd.ctypes.data, Y1.ctypes.data)
-        rc += c_reg(hk, q.ctypes.data, vb.ctypes.data, qr_dd.ctypes.data, Y2.ctypes.data)
+        rc = c_regs(hk, q.ctypes.data, va.ctypes.data, vb.ctypes.data, qr_dd.ctypes.data, Y1.ctypes.data,
+                    Y2.ctypes.data)
         if rc != 0:
             status, code = RUN_NATIVE, rc
             break
@@ -186,12 +196,20 @@ def loop_kernel(c_tip, c_jac, c_reg, c_aba, k, k_end, steps, every, i, first_cod
         if k == steps:
             status = RUN_END
             break
-        rc = c_aba(hp, q.ctypes.data, v.ctypes.data, tau_buf.ctypes.data, acc.ctypes.data)
+        for c in range(n):
+            prev[c] = q[c]
+            prev[n + c] = v[c]
+            prev[2 * n + c] = tau_buf[c]
+        prev[3 * n] = 1.0
+        # ABA, the plant's semi-implicit Euler (rfc.plants._euler's arithmetic) with its divergence check, and
+        # the next step's sense
+        rc = c_advance(hp, hk, q.ctypes.data, v.ctypes.data, tau_buf.ctypes.data, dt, vmax, acc.ctypes.data, tip,
+                       fid, p.ctypes.data, pv.ctypes.data, J6.ctypes.data, H.ctypes.data)
+        if rc == 1:
+            status = RUN_DIVERGED
+            break
         if rc != 0:
             status, code = RUN_NATIVE, rc
-            break
-        if not _euler(q, v, acc, dt, vmax):
-            status = RUN_DIVERGED
             break
         k += 1
     out[0] = k
@@ -259,7 +277,7 @@ def run(setup, loop, steps: int, every: int, rows_ctrl, rows_pre, rows, progress
     iwhy = lay["sensor_why"][0]
     why_buf = rec[iwhy:iwhy + 2]
     iseen = lay["seen"][0]
-    pv, zero4, acc = np.zeros(3), np.zeros(4), np.zeros(n)
+    pv, zero4, acc, prev = np.zeros(3), np.zeros(4), np.zeros(n), np.zeros(3 * n + 1)
     J6, H = np.zeros((6, n)), np.zeros((4, 4))
     ncol = 10 * (hk.njoints - 1)
     Y1, Y2 = np.zeros((n, ncol)), np.zeros((n, ncol))
@@ -291,7 +309,7 @@ def run(setup, loop, steps: int, every: int, rows_ctrl, rows_pre, rows, progress
         loop_kernel(*fns, k, k_end, steps, every, i, first, dt, vmax, loop.saturate, effort,
                     hp.handle, hk.handle, plant.tip_id, fid, rec, q, v, tau_buf, p, pv, m, zero4, why_buf, iseen,
                     Cc, st, sensor.noise_block, P, I, S, both, pre, sl["va"], sl["vb"], sl["qr_dd"], sl["tau_cmd"],
-                    J6, H, Y1, Y2, acc, rows_ctrl, rows_pre, rows, out)
+                    J6, H, Y1, Y2, acc, prev, rows_ctrl, rows_pre, rows, out)
         k, i, status, code, delivered = (int(x) for x in out)
         first = -1
         if delivered:
@@ -306,10 +324,12 @@ def run(setup, loop, steps: int, every: int, rows_ctrl, rows_pre, rows, progress
                 next_progress += 1.0
             continue
         if status == RUN_END:
+            refresh_python_data(loop, q, v, prev, regressors=True)
             return k, i, ""
         if status == RUN_DIVERGED:
             from .simulation import divergence_text  # the Python loop's text, word for word
 
+            refresh_python_data(loop, q, v, prev, regressors=True, diverged=True)
             return k, i, divergence_text(q, v, tau_buf, t + dt, vmax)
         if status == RUN_NATIVE:
             raise RuntimeError(f"rfc.native: a C call failed ({code}) at step {k}: "
@@ -318,7 +338,9 @@ def run(setup, loop, steps: int, every: int, rows_ctrl, rows_pre, rows, progress
             if status == RUN_SENSOR:  # the next noise/dropout block; then the kernel resumes this step
                 first = sensor.after_sample(code, t, p.copy(), pv, True, m)
                 continue
-            # RUN_CTRL / RUN_TORQUE: the finisher raises the error the Python loop raises at this step
+            # RUN_CTRL / RUN_TORQUE: the finisher raises the error the Python loop raises at this step (and, for
+            # RUN_TORQUE, calls the two regressors on the known arm's Python Data first, as the Python loop does)
+            refresh_python_data(loop, q, v, prev, regressors=False)
             finish(t, q, v, code if status == RUN_TORQUE else 0, code if status == RUN_CTRL else 0)
             raise RuntimeError(f"the compiled loop stopped at step {k} (status {status}, code {code}) "
                                "where the Python finisher does not: a bug")
@@ -326,6 +348,38 @@ def run(setup, loop, steps: int, every: int, rows_ctrl, rows_pre, rows, progress
             return k, i, f"torque_limit at {exc}"
         except RfcError as exc:
             return k, i, f"controller stopped at t = {k * dt:.4f} s: {exc}"
+
+
+def refresh_python_data(loop, q, v, prev, regressors: bool, diverged: bool = False) -> None:
+    """The Python ``pinocchio.Data`` of the plant and of the known arm as the Python loop leaves them at the
+    step the compiled kernel stopped at (the kernel computes on the C++ copies' own Data, so without this a
+    user's ``setup.known.flange_placement``, ``robot.data`` or ``plant.data`` would hold the state of the
+    last step the Python loop ran, or none). The same Pinocchio calls through the Python API, in the Python
+    loop's order: the plant's last ABA (``prev`` = [q, q̇, τ, 1] of the kernel's last plant step, none when
+    its last entry is 0), the plant's tip state at (q, q̇) (forwardKinematics, updateFramePlacement), the
+    known arm's flange Jacobian at q and, with ``regressors``, its two torque regressors. ``diverged``: the
+    step from ``prev`` diverged (q, q̇ are the bad state): the tip state, Jacobian, regressors and ABA of that
+    step, at its start. About 10 µs."""
+    import pinocchio as pin
+
+    plant, ctrl = loop.plant, loop.controller
+    robot = ctrl.robot
+    n = robot.nv
+    pq, pv, ptau = prev[:n], prev[n:2 * n], prev[2 * n:3 * n]
+    last_aba = prev[3 * n] != 0.0
+    if diverged:
+        q, v = pq, pv
+    elif last_aba:
+        pin.aba(plant.model, plant.data, pq, pv, ptau)
+    plant.tip_state(q, v)
+    robot.flange_jacobian(q)
+    if regressors:
+        reg = pin.computeJointTorqueRegressor
+        qr_dd = ctrl.state_field("qr_dd")
+        reg(robot.model, robot.data, q, ctrl.state_field("va"), qr_dd)
+        reg(robot.model, robot.data, q, ctrl.state_field("vb"), qr_dd)
+    if diverged:
+        pin.aba(plant.model, plant.data, pq, pv, ptau)
 
 
 def bench_run(setup, duration: float, chunk: int, between):
@@ -337,8 +391,10 @@ def bench_run(setup, duration: float, chunk: int, between):
     ctrl = loop.controller
     steps = int(round(duration / loop.dt))
     both = ctrl.records
-    rows_ctrl = np.zeros((steps + 2, both.size))
-    rows = np.zeros((steps + 1, loop.record.size))
+    rows_ctrl = np.empty((steps + 2, both.size))
+    rows = np.empty((steps + 1, loop.record.size))
+    for block in (rows_ctrl, rows):  # touch every page before the loop, as simulate does (else the first write
+        block.fill(0.0)              # of each page, a page fault, is timed as part of a step: ~0.3 µs a step)
     rows_ctrl[0] = both
     k, _, error = run(setup, loop, steps, 1, rows_ctrl, None, rows, chunk=chunk, between=between)
     return loop, k, error

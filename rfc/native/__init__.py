@@ -46,6 +46,12 @@ _SIGNATURES = {  # name: (restype, argtypes)
     "rfc_regressor": (C.c_int, [_H, _D, _D, _D, _D]),
     "rfc_floor_block": (C.c_int, [_H, _H, _I64, _I64, _D, _D, _D, _D, _I64, _D, _D]),
 }
+# the compiled loop's fused calls (rfc/compiled.py: fewer crossings a step)
+_SIGNATURES.update({
+    "rfc_sense": (C.c_int, [_H, _H, _D, _D, _I64, _I64, _D, _D, _D, _D]),
+    "rfc_regressors": (C.c_int, [_H, _D, _D, _D, _D, _D, _D]),
+    "rfc_advance_sense": (C.c_int, [_H, _H, _D, _D, _D, C.c_double, C.c_double, _D, _I64, _I64, _D, _D, _D, _D]),
+})
 
 _lib: C.CDLL | None = None
 _tried = False

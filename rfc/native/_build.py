@@ -2,7 +2,7 @@
 
     python -m rfc.native.build [--compiler g++] [--force]   # rfc/native/build.py: this module's main()
 
-One g++ command (no cmake): C++17, -O2 -DNDEBUG, Pinocchio's compile definitions (those of
+One g++ command (no cmake): C++17, -O3 -DNDEBUG, Pinocchio's compile definitions (those of
 its cmake config, cmeel.prefix/lib/cmake/pinocchio/pinocchioTargets.cmake:
 ``BOOST_MPL_LIMIT_LIST_SIZE=30`` ... and ``PINOCCHIO_ENABLE_TEMPLATE_INSTANTIATION``, so the
 algorithms link to the wheel's own instantiations), Eigen's headers from ``cmeel-eigen``, an
@@ -40,7 +40,7 @@ DEFINES = (  # pinocchioTargets.cmake: pinocchio_headers and pinocchio_default's
     "PINOCCHIO_ENABLE_TEMPLATE_INSTANTIATION",
     "NDEBUG",
 )
-OPT = ("-std=c++17", "-O2", "-fPIC", "-shared", "-w")
+OPT = ("-std=c++17", "-O3", "-fPIC", "-shared", "-w")
 
 
 class NativeUnavailable(RuntimeWarning):

@@ -7,6 +7,7 @@
 // (rfc_last_error gives the message of the last one). The caller (rfc/native/__init__.py)
 // checks the buffers' sizes; the C side trusts them.
 #include <chrono>
+#include <cmath>
 #include <cstdint>
 #include <cstring>
 #include <exception>
@@ -196,6 +197,76 @@ int rfc_regressor(intptr_t h, const double *q, const double *v, const double *a,
   Y_out = R;
   return 0;
   RFC_CATCH
+}
+
+// ---- the compiled loop's fused calls (rfc/compiled.py's loop_kernel): fewer crossings a step ----
+
+// The Pinocchio calls of a step before the law, in one crossing: rfc_tip_state on the plant (hp) and
+// rfc_frame_jacobian on the known model (hk), with the same calls in the same order.
+int rfc_sense(intptr_t hp, intptr_t hk, const double *q, const double *v, int64_t tip, int64_t fid, double *pos,
+              double *vel, double *J, double *oMf) {
+  Handle *P = H(hp), *K = H(hk);
+  if (!frame_ok(P, tip) || !frame_ok(K, fid)) return -2;
+  RFC_TRY
+  tip_state_impl(P, q, v, tip, pos, vel);
+  const int nv = K->model.nv;
+  K->q = CVecMap(q, K->model.nq);
+  pinocchio::computeFrameJacobian(K->model, K->data, K->q, fid, LWA, K->J);
+  RowMatMap J_out(J, 6, nv);
+  J_out = K->J;
+  Eigen::Map<Eigen::Matrix<double, 4, 4, Eigen::RowMajor>> H_out(oMf);
+  H_out = K->data.oMf[static_cast<size_t>(fid)].toHomogeneousMatrix();
+  return 0;
+  RFC_CATCH
+}
+
+// The law's two regressors in one crossing: Y1 = computeJointTorqueRegressor(q, va, a), then
+// Y2 = computeJointTorqueRegressor(q, vb, a) (row-major nv x 10 (njoints - 1), as rfc_regressor).
+int rfc_regressors(intptr_t hk, const double *q, const double *va, const double *vb, const double *a, double *Y1,
+                   double *Y2) {
+  Handle *p = H(hk);
+  RFC_TRY
+  const int nq = p->model.nq, nv = p->model.nv;
+  p->q = CVecMap(q, nq);
+  p->a = CVecMap(a, nv);
+  p->v = CVecMap(va, nv);
+  const auto &R = pinocchio::computeJointTorqueRegressor(p->model, p->data, p->q, p->v, p->a);
+  RowMatMap(Y1, R.rows(), R.cols()) = R;
+  p->v = CVecMap(vb, nv);
+  pinocchio::computeJointTorqueRegressor(p->model, p->data, p->q, p->v, p->a);
+  RowMatMap(Y2, R.rows(), R.cols()) = R;
+  return 0;
+  RFC_CATCH
+}
+
+// The plant's step and the next step's sense in one crossing: ddq = aba(q, v, tau) (rfc_aba), then
+// rfc/plants.py's _euler in place (v <- v + dt ddq, q <- q + dt v, the same operations in the same order:
+// no FMA contraction in ISO C++ without -march), and, when the state is finite and every |v| <= vmax,
+// rfc_sense at the new (q, v). Returns 0, 1 when the step diverged (q, v hold the bad state; no sense),
+// or a negative code.
+int rfc_advance_sense(intptr_t hp, intptr_t hk, double *q, double *v, const double *tau, double dt, double vmax,
+                      double *ddq, int64_t tip, int64_t fid, double *pos, double *vel, double *J, double *oMf) {
+  Handle *P = H(hp);
+  {
+    RFC_TRY
+    const int nq = P->model.nq, nv = P->model.nv;
+    Eigen::Map<Vec> out(ddq, nv);
+    const CRef rq(CVecMap(q, nq)), rv(CVecMap(v, nv)), rt(CVecMap(tau, nv));
+    out = pinocchio::aba(P->model, P->data, rq, rv, rt, pinocchio::Convention::LOCAL);
+    RFC_CATCH
+  }
+  const int nq = P->model.nq, nv = P->model.nv;
+  bool ok = true;
+  for (int i = 0; i < nv; ++i) {
+    v[i] = v[i] + dt * ddq[i];
+    if (!(std::abs(v[i]) <= vmax)) ok = false;
+  }
+  for (int i = 0; i < nq; ++i) {
+    q[i] = q[i] + dt * v[i];
+    if (!std::isfinite(q[i])) ok = false;
+  }
+  if (!ok) return 1;
+  return rfc_sense(hp, hk, q, v, tip, fid, pos, vel, J, oMf);
 }
 
 // The floor of one step timed inside C++ (scripts/bench.py's time_floor_block): reps timed
