@@ -1,20 +1,28 @@
 #!/usr/bin/env python3
 """The compiled SCARA step by parts (docs/performance.md, "The compiled step by parts").
 
-A copy of :func:`rfc.compiled.loop_kernel`'s step with a cycle counter (``llvm.readcyclecounter``,
-the TSC: about 10 ns a read) between its parts, run over the first ``--seconds`` of the paper run
-(the seek's first 2.15 s on the Python loop, as a run does, then this kernel), on the same arrays as
-:func:`rfc.compiled.run`. The TSC is calibrated against ``time.perf_counter_ns`` over the whole run,
-and the cost of one read is measured and subtracted from each part. Prints one JSON line: per part
-the median over steps (µs) and the mean, split in view / out of view, the sum of the medians, the
-whole step (the kernel's wall time / steps, no counters), and the C++ floor timed after it.
+A copy of the compiled loop's step (rfc.compiled.loop_kernel) with a cycle counter (``llvm.readcyclecounter``,
+the TSC: about 12 ns a read) between its parts, run over the first ``--seconds`` of the paper run (the
+seek's first 2.15 s on the Python loop, as a run does, then the copy), on the arrays rfc.compiled.run
+passes. The parts' copy makes the five separate C calls (tip state, flange Jacobian, two regressors, ABA)
+and the numba Euler, so that each is timed on its own. The TSC is calibrated against
+``time.perf_counter_ns`` over the parts' run, and the cost of one read is subtracted from each part.
 
-    .venv/bin/python scripts/compiled_parts.py [--seconds 10] [--config rfc/experiments/ur5.toml]
+Then an A/B, alternated ``--rounds`` times over the same steps: ``fused`` (rfc.compiled.loop_kernel's step:
+three fused C calls, two a step) and ``five`` (the kernel before them: five C calls a step, Euler in numba),
+each as a copy with one counter read at the start of each step; the figure is the median step (start to
+start), robust to a shared machine's preemptions (a block's wall time is not). The three kernels (the real
+one and the two copies) are first checked to log the same rows.
+
+Prints one JSON line: per part the median over steps (µs), mean, p90, p99, the sum of the medians, the A/B's
+medians and rounds, and the C++ floor (rfc.native.floor_block, 20 000 calls at q0) timed after them.
+
+    .venv/bin/python scripts/compiled_parts.py [--seconds 10] [--rounds 5] [--config rfc/experiments/ur5.toml]
 
 The parts: ``native_pre`` (the C calls before the law: tip state, flange Jacobian and pose),
 ``sensor`` (sample_step and the two sget), ``law_pre`` (control_step_pre), ``native_reg`` (the two
 regressors), ``law_post`` (control_step_post), ``clip_log`` (the torque clip and the two row copies),
-``native_aba`` (ABA), ``euler``.
+``native_aba`` (ABA), ``euler``. PARTS_DUMP=file.npy saves the per-step matrix (µs, steps x parts).
 """
 
 from __future__ import annotations
@@ -37,6 +45,20 @@ from rfc.law import control_step_post, control_step_pre
 from rfc.plants import _euler
 from rfc.sensor import SAMPLE_NO_V, sample_step, sget
 from rfc.setup import build
+
+def five_calls() -> tuple:
+    """The five separate C calls of the compiled loop before it fused them (tip_state, frame_jacobian,
+    regressor, aba), as kernel arguments: the parts' copy times each on its own."""
+    from rfc import native
+    from rfc.compiled import _CFunction
+
+    fn = native.functions()
+    i32, i64, ptr = types.int32, types.int64, types.uint64
+    return (_CFunction(fn["tip_state"], i32(i64, ptr, ptr, i64, ptr, ptr)),
+            _CFunction(fn["frame_jacobian"], i32(i64, ptr, i64, ptr, ptr)),
+            _CFunction(fn["regressor"], i32(i64, ptr, ptr, ptr, ptr)),
+            _CFunction(fn["aba"], i32(i64, ptr, ptr, ptr, ptr)))
+
 
 PARTS = ("native_pre", "sensor", "law_pre", "native_reg", "law_post", "clip_log", "native_aba", "euler")
 
@@ -138,10 +160,131 @@ def parts_kernel(c_tip, c_jac, c_reg, c_aba, k, k_end, steps, every, i, dt, vmax
     out[2] = status
 
 
+@njit
+def five_call_kernel(c_tip, c_jac, c_reg, c_aba, k, k_end, steps, every, i, dt, vmax, saturate, effort,
+                     hp, hk, tip, fid, rec, q, v, tau_buf, p, pv, m, zero4, why_buf, iseen,
+                     Cc, st, noise, P, I, S, both, pre, va, vb, qr_dd, tau_cmd, J6, H, Y1, Y2, acc,
+                     rows_ctrl, rows_pre, rows, ticks, out):
+    """rfc.compiled.loop_kernel as it was before the fused calls (five C calls a step, Euler in numba):
+    the A side of the A/B; ticks[k]: the counter at the start of step k."""
+    n = v.shape[0]
+    status = RUN_CHUNK
+    while k < k_end:
+        ticks[k] = rdtsc()
+        logging = k % every == 0
+        t = k * dt
+        rec[0] = t
+        rc = c_tip(hp, q.ctypes.data, v.ctypes.data, tip, p.ctypes.data, pv.ctypes.data)
+        rc += c_jac(hk, q.ctypes.data, fid, J6.ctypes.data, H.ctypes.data)
+        seen = sample_step(Cc, st, t, p, pv, True, noise, m)
+        if seen >= SAMPLE_NO_V:
+            status = 9
+            break
+        why_buf[0] = sget(st, "why")
+        why_buf[1] = sget(st, "taken")
+        pre_status = control_step_pre(P, I, S, t, v, J6, H, m if seen else zero4, seen, True)
+        rec[iseen] = 1.0 if seen else 0.0
+        if pre_status != 0:
+            status = 9
+            break
+        rc += c_reg(hk, q.ctypes.data, va.ctypes.data, qr_dd.ctypes.data, Y1.ctypes.data)
+        rc += c_reg(hk, q.ctypes.data, vb.ctypes.data, qr_dd.ctypes.data, Y2.ctypes.data)
+        if control_step_post(P, I, S, Y1, Y2, seen) != 0:
+            status = 9
+            break
+        for c in range(n):
+            x = tau_cmd[c]
+            if saturate:
+                if x < -effort[c]:
+                    x = -effort[c]
+                elif x > effort[c]:
+                    x = effort[c]
+            tau_buf[c] = x
+        if logging:
+            rows_ctrl[i + 1, :] = both
+            rows[i, :] = rec
+            i += 1
+        if k == steps:
+            status = RUN_END
+            break
+        rc += c_aba(hp, q.ctypes.data, v.ctypes.data, tau_buf.ctypes.data, acc.ctypes.data)
+        if rc != 0 or not _euler(q, v, acc, dt, vmax):
+            status = 9
+            break
+        k += 1
+    out[0] = k
+    out[1] = i
+    out[2] = status
+
+
+@njit
+def fused_kernel(c_sense, c_regs, c_advance, k, k_end, steps, every, i, dt, vmax, saturate, effort,
+                 hp, hk, tip, fid, rec, q, v, tau_buf, p, pv, m, zero4, why_buf, iseen,
+                 Cc, st, noise, P, I, S, both, pre, va, vb, qr_dd, tau_cmd, J6, H, Y1, Y2, acc, prev,
+                 rows_ctrl, rows_pre, rows, ticks, out):
+    """rfc.compiled.loop_kernel's step (the fused calls), with the counter at the start of each step into
+    ticks[k]: the B side of the A/B."""
+    n = v.shape[0]
+    status = RUN_CHUNK
+    rc = c_sense(hp, hk, q.ctypes.data, v.ctypes.data, tip, fid, p.ctypes.data, pv.ctypes.data, J6.ctypes.data,
+                 H.ctypes.data)
+    while k < k_end:
+        ticks[k] = rdtsc()
+        logging = k % every == 0
+        t = k * dt
+        rec[0] = t
+        seen = sample_step(Cc, st, t, p, pv, True, noise, m)
+        if seen >= SAMPLE_NO_V:
+            status = 9
+            break
+        why_buf[0] = sget(st, "why")
+        why_buf[1] = sget(st, "taken")
+        pre_status = control_step_pre(P, I, S, t, v, J6, H, m if seen else zero4, seen, True)
+        rec[iseen] = 1.0 if seen else 0.0
+        if pre_status != 0:
+            status = 9
+            break
+        rc += c_regs(hk, q.ctypes.data, va.ctypes.data, vb.ctypes.data, qr_dd.ctypes.data, Y1.ctypes.data,
+                     Y2.ctypes.data)
+        if control_step_post(P, I, S, Y1, Y2, seen) != 0:
+            status = 9
+            break
+        for c in range(n):
+            x = tau_cmd[c]
+            if saturate:
+                if x < -effort[c]:
+                    x = -effort[c]
+                elif x > effort[c]:
+                    x = effort[c]
+            tau_buf[c] = x
+        if logging:
+            rows_ctrl[i + 1, :] = both
+            rows[i, :] = rec
+            i += 1
+        if k == steps:
+            status = RUN_END
+            break
+        for c in range(n):
+            prev[c] = q[c]
+            prev[n + c] = v[c]
+            prev[2 * n + c] = tau_buf[c]
+        prev[3 * n] = 1.0
+        rc += c_advance(hp, hk, q.ctypes.data, v.ctypes.data, tau_buf.ctypes.data, dt, vmax, acc.ctypes.data, tip,
+                        fid, p.ctypes.data, pv.ctypes.data, J6.ctypes.data, H.ctypes.data)
+        if rc != 0:
+            status = 9
+            break
+        k += 1
+    out[0] = k
+    out[1] = i
+    out[2] = status
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--config", type=Path, default=PAPER_TOML)
+    ap.add_argument("--rounds", type=int, default=5, help="A/B rounds of the fused and the five-call kernel")
     args = ap.parse_args()
     from rfc.compiled import _Models, c_functions
     from rfc.simulation import ClosedLoop, _python_loop
@@ -149,6 +292,7 @@ def main() -> None:
     cfg = config.load(args.config)
     cfg["sim"]["loop"] = "compiled"
     fns = c_functions()
+    five = five_calls()
 
     def prepare():
         setup = build(cfg)
@@ -157,6 +301,8 @@ def main() -> None:
         steps = int(round(args.seconds / loop.dt))
         rows_ctrl = np.zeros((steps + 2, ctrl.records.size))
         rows = np.zeros((steps + 1, loop.record.size))
+        rows_ctrl.fill(0.0)  # touch the pages before the loop, as simulate does
+        rows.fill(0.0)
         rows_ctrl[0] = ctrl.records
         k, i = 0, 0
         seek = getattr(ctrl, "seek", None)
@@ -192,35 +338,50 @@ def main() -> None:
         T = np.zeros((steps + 1, len(PARTS)), dtype=np.int64)
         seen = np.zeros(steps + 1, dtype=np.int64)
         out = np.zeros(3, dtype=np.int64)
-        parts_kernel(*fns, k0, steps, steps, 1, i0, a["dt"], a["vmax"], a["saturate"], a["effort"], a["hp"],
+        parts_kernel(*five, k0, steps, steps, 1, i0, a["dt"], a["vmax"], a["saturate"], a["effort"], a["hp"],
                      a["hk"], a["tip"], a["fid"], a["rec"], a["q"], a["v"], a["tau_buf"], a["p"], a["pv"], a["m"],
                      a["zero4"], a["why_buf"], a["iseen"], a["Cc"], a["st"], a["noise"], a["P"], a["I"], a["S"],
                      a["both"], a["pre"], a["va"], a["vb"], a["qr_dd"], a["tau_cmd"], a["J6"], a["H"], a["Y1"],
                      a["Y2"], a["acc"], a["rows_ctrl"], a["rows_pre"], a["rows"], T, seen, out)
         return k0, int(out[0]), T, seen, int(out[2])
 
-    def run_whole():
-        """The real kernel over the same steps (no counters): wall time / steps."""
+    def run_whole(which):
+        """A whole kernel over the same steps (no counters): wall time / steps. ``which``: "fused" (today's
+        rfc.compiled.loop_kernel) or "five" (the kernel before the fused calls)."""
         loop, steps, k0, i0, a, keep = prepare()
         out = np.zeros(5, dtype=np.int64)
-        t0 = time.perf_counter_ns()
-        compiled.loop_kernel(*fns, k0, steps, steps, 1, i0, -1, a["dt"], a["vmax"], a["saturate"], a["effort"],
-                             a["hp"], a["hk"], a["tip"], a["fid"], a["rec"], a["q"], a["v"], a["tau_buf"], a["p"],
-                             a["pv"], a["m"], a["zero4"], a["why_buf"], a["iseen"], a["Cc"], a["st"], a["noise"],
-                             a["P"], a["I"], a["S"], a["both"], a["pre"], a["va"], a["vb"], a["qr_dd"], a["tau_cmd"],
-                             a["J6"], a["H"], a["Y1"], a["Y2"], a["acc"], a["rows_ctrl"], a["rows_pre"], a["rows"],
-                             out)
-        wall = time.perf_counter_ns() - t0
-        return wall / max(1, int(out[0]) - k0) / 1e3, int(out[0]) - k0, int(out[2])
+        common = (a["dt"], a["vmax"], a["saturate"], a["effort"], a["hp"], a["hk"], a["tip"], a["fid"], a["rec"],
+                  a["q"], a["v"], a["tau_buf"], a["p"], a["pv"], a["m"], a["zero4"], a["why_buf"], a["iseen"], a["Cc"],
+                  a["st"], a["noise"], a["P"], a["I"], a["S"], a["both"], a["pre"], a["va"], a["vb"], a["qr_dd"],
+                  a["tau_cmd"], a["J6"], a["H"], a["Y1"], a["Y2"], a["acc"])
+        tail = (a["rows_ctrl"], a["rows_pre"], a["rows"], out)
+        prev = np.zeros(3 * a["v"].size + 1)
+        ticks = np.zeros(steps + 1, dtype=np.int64)
+        if which == "real":  # rfc.compiled.loop_kernel itself: its rows (the copies' must be the same)
+            compiled.loop_kernel(*fns, k0, steps, steps, 1, i0, -1, *common, prev, *tail)
+        elif which == "fused":
+            fused_kernel(*fns, k0, steps, steps, 1, i0, *common, prev, a["rows_ctrl"], a["rows_pre"], a["rows"],
+                         ticks, out)
+        else:
+            five_call_kernel(*five, k0, steps, steps, 1, i0, *common, a["rows_ctrl"], a["rows_pre"], a["rows"],
+                             ticks, out)
+        assert out[2] == RUN_CHUNK and out[0] == steps, out
+        # the median step (counter ticks from one step's start to the next's): robust to preemptions
+        return float(np.median(np.diff(ticks[k0:steps]))), steps - k0, int(out[2]), a["rows"][:int(out[1])].copy()
 
     run_parts()  # compile
-    run_whole()
+    ra, rb, rc = run_whole("real")[3], run_whole("fused")[3], run_whole("five")[3]
+    assert np.array_equal(ra, rb) and np.array_equal(ra, rc), "the three kernels log the same rows"
     cost = tsc_cost(100000)
     t0n, c0 = time.perf_counter_ns(), int(rdtsc_py())
     k0, k1, T, seen, status = run_parts()
     t1n, c1 = time.perf_counter_ns(), int(rdtsc_py())
     ns_per_tick = (t1n - t0n) / (c1 - c0)
-    whole, nsteps, wstatus = run_whole()
+    ab = {"fused": [], "five": []}
+    for _ in range(args.rounds):  # A/B, alternated: the same seconds of the machine for both
+        for which in ("five", "fused"):
+            ab[which].append(run_whole(which)[0] * ns_per_tick / 1e3)
+    whole = float(np.median(ab["fused"]))
     us = (T[k0:k1].astype(float) - cost) * ns_per_tick / 1e3
     sv = seen[k0:k1] > 0
     res = {"config": args.config.name, "steps": int(k1 - k0), "status": status, "tsc_read_ns": round(cost * ns_per_tick, 1)}
@@ -236,8 +397,9 @@ def main() -> None:
     res["sum_of_means"] = round(float(us.mean(axis=0).sum()), 3)
     if os.environ.get("PARTS_DUMP"):
         np.save(os.environ["PARTS_DUMP"], us)
-    res["whole_step_us"] = round(whole, 3)
-    res["whole_status"] = wstatus
+    res["whole_step_us_fused"] = round(whole, 3)
+    res["whole_step_us_five_calls"] = round(float(np.median(ab["five"])), 3)
+    res["ab_rounds"] = {w: [round(x, 3) for x in xs] for w, xs in ab.items()}
     from rfc import native
 
     setup = build(cfg)
