@@ -49,6 +49,7 @@ import ctypes
 
 import numpy as np
 from numba import njit, types
+from numba.extending import typeof_impl
 from numba.experimental.function_type import WrapperAddressProtocol
 
 from .errors import RfcError, TorqueLimitError
@@ -102,16 +103,26 @@ def ineligible(setup, loop) -> str:
 class _CFunction(WrapperAddressProtocol):
     """A C function of the native library as a numba first-class function: its address is an argument
     of the kernel at run time (not a constant of its machine code), so the kernel is cached on disk.
-    Pointers go as uint64 (``arr.ctypes.data``), handles and frame ids as int64."""
+    Pointers go as uint64 (``arr.ctypes.data``), handles and frame ids as int64. The numba type and the
+    address are made once (:func:`_typeof_cfunction`): numba's own typeof of such an argument builds a new
+    ``FunctionType`` from the signature at every call, about 10 µs an argument (docs/quirks.md)."""
 
     def __init__(self, cfunc, sig):
         self._cfunc, self._sig = cfunc, sig
+        self._addr = ctypes.cast(cfunc, ctypes.c_void_p).value
+        self._ftype = types.FunctionType(sig)
 
     def __wrapper_address__(self):
-        return ctypes.cast(self._cfunc, ctypes.c_void_p).value
+        return self._addr
 
     def signature(self):
         return self._sig
+
+
+@typeof_impl.register(_CFunction)
+def _typeof_cfunction(val, c):
+    """The kernel argument's numba type, made once per function (numba's typeof for the protocol makes it anew)."""
+    return val._ftype
 
 
 def c_functions() -> tuple:

@@ -112,3 +112,18 @@ def test_advance_sense_reports_a_divergence_and_bad_frames(arm):
     bad = hk.nframes
     assert lib.rfc_sense(hp.handle, hk.handle, _p(q), _p(v), tip, bad, _p(pos), _p(vel), _p(J), _p(H)) == -2
     assert lib.rfc_sense(hp.handle, hk.handle, _p(q), _p(v), -1, fl, _p(pos), _p(vel), _p(J), _p(H)) == -2
+
+
+def test_the_kernel_arguments_are_typed_once(arm):
+    """rfc.compiled's C-function arguments carry their numba type and address, made once: numba's typeof of
+    the protocol would build a new FunctionType at every kernel call (about 10 µs an argument)."""
+    import numba
+
+    from rfc import compiled
+
+    lib = arm[0]
+    fns = compiled.c_functions()
+    for f, name in zip(fns, ("rfc_sense", "rfc_regressors", "rfc_advance_sense")):
+        assert numba.typeof(f) is numba.typeof(f) is f._ftype
+        assert f._ftype.check_signature(f.signature())
+        assert f.__wrapper_address__() == C.cast(getattr(lib, name), C.c_void_p).value
