@@ -8,7 +8,9 @@ kernels, with Pinocchio called through the C ABI of :mod:`rfc.native` instead of
    model) into the loop's record, and the controller's flange Jacobian and pose (computeFrameJacobian on
    the KNOWN model): one C call, ``rfc_sense``;
 2. the camera's :func:`rfc.sensor.sample_step`, then the law's :func:`rfc.law.control_step_pre`;
-3. the two torque regressors (known model; one C call, ``rfc_regressors``) and :func:`rfc.law.control_step_post`;
+3. the two torque regressors (known model; one C call, ``rfc_regressors``, which leaves them in the C++
+   ``Data``: the kernel's Y1, Y2 are Fortran-order views of those buffers, :func:`rfc.native.regressor_buffers`,
+   so they are not copied) and :func:`rfc.law.control_step_post`;
 4. the torque clip (``sim.saturate``), the logging into the preallocated rows (the same rows the
    Python loop logs), then ABA (plant's model), the plant's semi-implicit Euler (the arithmetic of
    :func:`rfc.plants._euler`, with its divergence check) and the next step's item 1: one C call,
@@ -74,6 +76,7 @@ RUN_DIVERGED = 5  # the plant's step from k diverged (q, v hold the bad state)
 RUN_NATIVE = 6    # a C call failed at step k (code: its return code)
 
 _fns = None
+_NULL = np.uint64(0)  # a NULL pointer argument (the C signatures take pointers as uint64)
 
 
 def available() -> bool:
@@ -184,8 +187,8 @@ def loop_kernel(c_sense, c_regs, c_advance, k, k_end, steps, every, i, first_cod
         if pre_status != 0:
             status, code = RUN_CTRL, pre_status
             break
-        rc = c_regs(hk, q.ctypes.data, va.ctypes.data, vb.ctypes.data, qr_dd.ctypes.data, Y1.ctypes.data,
-                    Y2.ctypes.data)
+        # into Y1, Y2 (the C++ Data's buffers)
+        rc = c_regs(hk, q.ctypes.data, va.ctypes.data, vb.ctypes.data, qr_dd.ctypes.data, _NULL, _NULL)
         if rc != 0:
             status, code = RUN_NATIVE, rc
             break
@@ -290,8 +293,9 @@ def run(setup, loop, steps: int, every: int, rows_ctrl, rows_pre, rows, progress
     iseen = lay["seen"][0]
     pv, zero4, acc, prev = np.zeros(3), np.zeros(4), np.zeros(n), np.zeros(3 * n + 1)
     J6, H = np.zeros((6, n)), np.zeros((4, 4))
-    ncol = 10 * (hk.njoints - 1)
-    Y1, Y2 = np.zeros((n, ncol)), np.zeros((n, ncol))
+    from . import native
+
+    Y1, Y2 = native.regressor_buffers(hk)  # where rfc_regressors leaves them: views of the C++ Data, no copy
     Cc, st = sensor.kernel_arrays()
     both, pre = ctrl.records, ctrl.pre_record
     sl = {key: ctrl.state_field(key) for key in ("va", "vb", "qr_dd", "tau_cmd")}

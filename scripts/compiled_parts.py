@@ -9,7 +9,7 @@ and the numba Euler, so that each is timed on its own. The TSC is calibrated aga
 ``time.perf_counter_ns`` over the parts' run, and the cost of one read is subtracted from each part.
 
 Then an A/B, alternated ``--rounds`` times over the same steps: ``fused`` (rfc.compiled.loop_kernel's step:
-three fused C calls, two a step) and ``five`` (the kernel before them: five C calls a step, Euler in numba),
+three fused C calls, two a step, the regressors read in place) and ``five`` (the kernel before them: five C calls a step, Euler in numba),
 each as a copy with one counter read at the start of each step; the figure is the median step (start to
 start), robust to a shared machine's preemptions (a block's wall time is not). The three kernels (the real
 one and the two copies) are first checked to log the same rows.
@@ -39,7 +39,7 @@ from numba import njit, types
 from numba.core.extending import intrinsic
 
 from rfc import compiled, config
-from rfc.compiled import RUN_CHUNK, RUN_END
+from rfc.compiled import _NULL, RUN_CHUNK, RUN_END
 from rfc.experiments import PAPER_TOML
 from rfc.law import control_step_post, control_step_pre
 from rfc.plants import _euler
@@ -244,8 +244,7 @@ def fused_kernel(c_sense, c_regs, c_advance, k, k_end, steps, every, i, dt, vmax
         if pre_status != 0:
             status = 9
             break
-        rc += c_regs(hk, q.ctypes.data, va.ctypes.data, vb.ctypes.data, qr_dd.ctypes.data, Y1.ctypes.data,
-                     Y2.ctypes.data)
+        rc += c_regs(hk, q.ctypes.data, va.ctypes.data, vb.ctypes.data, qr_dd.ctypes.data, _NULL, _NULL)
         if control_step_post(P, I, S, Y1, Y2, seen) != 0:
             status = 9
             break
@@ -331,6 +330,9 @@ def main() -> None:
             vb=sl["vb"], qr_dd=sl["qr_dd"], tau_cmd=sl["tau_cmd"], J6=np.zeros((6, n)), H=np.zeros((4, 4)),
             Y1=np.zeros((n, ncol)), Y2=np.zeros((n, ncol)), acc=np.zeros(n), rows_ctrl=rows_ctrl,
             rows_pre=np.zeros((0, ctrl.pre_record.size)), rows=rows)
+        from rfc import native
+
+        arrays["Y1F"], arrays["Y2F"] = native.regressor_buffers(hk)
         return loop, steps, k, i, arrays, (hp, hk)
 
     def run_parts():
@@ -357,10 +359,11 @@ def main() -> None:
         tail = (a["rows_ctrl"], a["rows_pre"], a["rows"], out)
         prev = np.zeros(3 * a["v"].size + 1)
         ticks = np.zeros(steps + 1, dtype=np.int64)
+        fcommon = common[:-3] + (a["Y1F"], a["Y2F"], a["acc"])  # the fused kernel reads the C++ buffers
         if which == "real":  # rfc.compiled.loop_kernel itself: its rows (the copies' must be the same)
-            compiled.loop_kernel(*fns, k0, steps, steps, 1, i0, -1, *common, prev, *tail)
+            compiled.loop_kernel(*fns, k0, steps, steps, 1, i0, -1, *fcommon, prev, *tail)
         elif which == "fused":
-            fused_kernel(*fns, k0, steps, steps, 1, i0, *common, prev, a["rows_ctrl"], a["rows_pre"], a["rows"],
+            fused_kernel(*fns, k0, steps, steps, 1, i0, *fcommon, prev, a["rows_ctrl"], a["rows_pre"], a["rows"],
                          ticks, out)
         else:
             five_call_kernel(*five, k0, steps, steps, 1, i0, *common, a["rows_ctrl"], a["rows_pre"], a["rows"],

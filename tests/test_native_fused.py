@@ -1,6 +1,7 @@
 """rfc.native's fused calls of the compiled loop (rfc_sense, rfc_regressors, rfc_advance_sense) equal the
 Pinocchio Python API's calls they fuse, exactly (the same instantiations of libpinocchio_default, the same
-order), for the paper's SCARA and the UR5 at 50 random states; rfc_advance_sense's Euler step is
+order), for the paper's SCARA and the UR5 at 50 random states, rfc_regressors also where it leaves them in
+place (rfc.native.regressor_buffers); rfc_advance_sense's Euler step is
 rfc.plants._euler's, bit for bit, and a step over sim.max_joint_speed or to a non-finite state returns 1
 without sensing; a bad frame id is refused (-2). Skipped only without the native build."""
 
@@ -71,6 +72,12 @@ def test_sense_and_regressors_equal_python(arm):
         np.testing.assert_array_equal(Y1, pin.computeJointTorqueRegressor(km, kd, q, v, a))
         np.testing.assert_array_equal(Y2, pin.computeJointTorqueRegressor(km, kd, q, vb, a))
         assert not np.array_equal(Y1, Y2)  # two velocities, two regressors
+        # with NULL outputs both stay in the handle: the compiled loop reads them there (Fortran-order views)
+        B1, B2 = native.regressor_buffers(hk)
+        assert B1.shape == B2.shape == Y1.shape and B1.flags.f_contiguous and not B1.flags.c_contiguous or n == 1
+        assert lib.rfc_regressors(hk.handle, _p(q), _p(vb), _p(v), _p(a), None, None) == 0  # swapped
+        np.testing.assert_array_equal(B1, Y2)
+        np.testing.assert_array_equal(B2, Y1)
 
 
 def test_advance_sense_is_aba_euler_then_sense(arm):

@@ -50,6 +50,7 @@ _SIGNATURES = {  # name: (restype, argtypes)
 _SIGNATURES.update({
     "rfc_sense": (C.c_int, [_H, _H, _D, _D, _I64, _I64, _D, _D, _D, _D]),
     "rfc_regressors": (C.c_int, [_H, _D, _D, _D, _D, _D, _D]),
+    "rfc_regressor_buffers": (C.c_int, [_H, C.POINTER(_D), C.POINTER(_D), C.POINTER(_I64)]),
     "rfc_advance_sense": (C.c_int, [_H, _H, _D, _D, _D, C.c_double, C.c_double, _D, _I64, _I64, _D, _D, _D, _D]),
 })
 
@@ -256,3 +257,18 @@ def njit_tip_and_aba():
 
     _njit_cache["tip_aba"] = tip_and_aba
     return tip_and_aba
+
+
+def regressor_buffers(model: NativeModel) -> tuple[np.ndarray, np.ndarray]:
+    """The two regressors ``rfc_regressors`` leaves in ``model``'s handle when called with NULL outputs (the
+    compiled loop): numpy views (nv x 10 (njoints - 1), Fortran order) of the C++ ``Data`` buffers, no copy.
+    Valid while ``model`` lives; each ``rfc_regressors`` call rewrites them."""
+    p1, p2, size = _D(), _D(), np.zeros(2, dtype=np.int64)
+    model._check(model._lib.rfc_regressor_buffers(model.handle, C.byref(p1), C.byref(p2),
+                                                  size.ctypes.data_as(C.POINTER(_I64))))
+    rows, cols = (int(x) for x in size)
+    out = []
+    for ptr in (p1, p2):
+        flat = np.ctypeslib.as_array(ptr, shape=(rows * cols,))
+        out.append(flat.reshape((cols, rows)).T)  # column-major (rows, cols): a Fortran-order view
+    return out[0], out[1]

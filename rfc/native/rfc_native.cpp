@@ -44,9 +44,10 @@ using Matrix6x = pinocchio::Data::Matrix6x;
 struct Handle {
   Model model;
   Data data;
+  Data data2;          // rfc_regressors' second regressor (so both stay readable in place, column-major)
   Matrix6x J;          // computeFrameJacobian's output (column-major)
   Vec q, v, a;         // the inputs, copied (the argument type of the wheel's instantiations)
-  explicit Handle(const Model &m) : model(m), data(m), J(6, m.nv), q(m.nq), v(m.nv), a(m.nv) {
+  explicit Handle(const Model &m) : model(m), data(m), data2(m), J(6, m.nv), q(m.nq), v(m.nv), a(m.nv) {
     J.setZero();
   }
 };
@@ -220,8 +221,11 @@ int rfc_sense(intptr_t hp, intptr_t hk, const double *q, const double *v, int64_
   RFC_CATCH
 }
 
-// The law's two regressors in one crossing: Y1 = computeJointTorqueRegressor(q, va, a), then
-// Y2 = computeJointTorqueRegressor(q, vb, a) (row-major nv x 10 (njoints - 1), as rfc_regressor).
+// The law's two regressors in one crossing: computeJointTorqueRegressor(q, va, a) on the handle's Data and
+// computeJointTorqueRegressor(q, vb, a) on its second Data (each algorithm rewrites its Data's regressor in
+// place: the results do not depend on which Data). With Y1 and Y2 not NULL both are copied out, row-major
+// nv x 10 (njoints - 1) as rfc_regressor; with NULL they stay in the handle, column-major, at the addresses
+// rfc_regressor_buffers gives (the compiled loop reads them there: no copy).
 int rfc_regressors(intptr_t hk, const double *q, const double *va, const double *vb, const double *a, double *Y1,
                    double *Y2) {
   Handle *p = H(hk);
@@ -230,13 +234,24 @@ int rfc_regressors(intptr_t hk, const double *q, const double *va, const double 
   p->q = CVecMap(q, nq);
   p->a = CVecMap(a, nv);
   p->v = CVecMap(va, nv);
-  const auto &R = pinocchio::computeJointTorqueRegressor(p->model, p->data, p->q, p->v, p->a);
-  RowMatMap(Y1, R.rows(), R.cols()) = R;
+  const auto &R1 = pinocchio::computeJointTorqueRegressor(p->model, p->data, p->q, p->v, p->a);
   p->v = CVecMap(vb, nv);
-  pinocchio::computeJointTorqueRegressor(p->model, p->data, p->q, p->v, p->a);
-  RowMatMap(Y2, R.rows(), R.cols()) = R;
+  const auto &R2 = pinocchio::computeJointTorqueRegressor(p->model, p->data2, p->q, p->v, p->a);
+  if (Y1) RowMatMap(Y1, R1.rows(), R1.cols()) = R1;
+  if (Y2) RowMatMap(Y2, R2.rows(), R2.cols()) = R2;
   return 0;
   RFC_CATCH
+}
+
+// The addresses of rfc_regressors' two regressors in the handle (column-major, nv x 10 (njoints - 1),
+// valid as long as the handle); their size into size[0..1] (rows, cols).
+int rfc_regressor_buffers(intptr_t hk, double **Y1, double **Y2, int64_t *size) {
+  Handle *p = H(hk);
+  *Y1 = p->data.jointTorqueRegressor.data();
+  *Y2 = p->data2.jointTorqueRegressor.data();
+  size[0] = p->data.jointTorqueRegressor.rows();
+  size[1] = p->data.jointTorqueRegressor.cols();
+  return 0;
 }
 
 // The plant's step and the next step's sense in one crossing: ddq = aba(q, v, tau) (rfc_aba), then
