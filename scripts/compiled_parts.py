@@ -9,7 +9,8 @@ and the numba Euler, so that each is timed on its own. The TSC is calibrated aga
 ``time.perf_counter_ns`` over the parts' run, and the cost of one read is subtracted from each part.
 
 Then an A/B, alternated ``--rounds`` times over the same steps: ``fused`` (rfc.compiled.loop_kernel's step:
-three fused C calls, two a step, the regressors read in place) and ``five`` (the kernel before them: five C calls a step, Euler in numba),
+three fused C calls, two a step, the regressors read in place) and ``five`` (the kernel before them: five C
+calls a step, Euler in numba),
 each as a copy with one counter read at the start of each step; the figure is the median step (start to
 start), robust to a shared machine's preemptions (a block's wall time is not). The three kernels (the real
 one and the two copies) are first checked to log the same rows.
@@ -387,12 +388,16 @@ def main() -> None:
     whole = float(np.median(ab["fused"]))
     us = (T[k0:k1].astype(float) - cost) * ns_per_tick / 1e3
     sv = seen[k0:k1] > 0
-    res = {"config": args.config.name, "steps": int(k1 - k0), "status": status, "tsc_read_ns": round(cost * ns_per_tick, 1)}
+    res = {"config": args.config.name, "steps": int(k1 - k0), "status": status,
+           "tsc_read_ns": round(cost * ns_per_tick, 1)}
     for j, name in enumerate(PARTS):
         res[name] = round(float(np.median(us[:, j])), 3)
     res["sum_of_medians"] = round(float(np.median(us, axis=0).sum()), 3)
-    res["mean_in_view"] = {nm: round(float(us[sv, j].mean()), 3) for j, nm in enumerate(PARTS)} if sv.any() else None
-    res["mean_out_of_view"] = {nm: round(float(us[~sv, j].mean()), 3) for j, nm in enumerate(PARTS)} if (~sv).any() else None
+    def means(rows):
+        return {nm: round(float(us[rows, j].mean()), 3) for j, nm in enumerate(PARTS)} if rows.any() else None
+
+    res["mean_in_view"] = means(sv)
+    res["mean_out_of_view"] = means(~sv)
     res["steps_in_view"] = int(sv.sum())
     res["mean"] = {nm: round(float(us[:, j].mean()), 3) for j, nm in enumerate(PARTS)}
     res["p90"] = {nm: round(float(np.percentile(us[:, j], 90)), 3) for j, nm in enumerate(PARTS)}

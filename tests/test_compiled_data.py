@@ -12,6 +12,7 @@ from __future__ import annotations
 import warnings
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from rfc import native
@@ -67,15 +68,17 @@ def _same_data(cfg, duration, error=""):
     # the check can fail: the run moved the arm, so the Data of an untouched setup differs
     assert not np.array_equal(sa["known.oMf[flange]"], fresh["known.oMf[flange]"])
     assert not np.array_equal(sa["plant.oMf[tip]"], fresh["plant.oMf[tip]"])
-    return a, b
+    return b, rb
 
 
 def test_data_after_a_run_to_its_end():
-    _, b = _same_data(with_changes(paper_config(), {"cartesian": {"seek": False}}), 0.3)
-    q = b.controller.robot  # the known arm's flange placement is that of the last logged q
-    H = q.flange_jacobian(np.array(simulate(build(with_changes(paper_config(), {"cartesian": {"seek": False}})),
-                                            duration=0.3).log["q"][-1]))[1]
-    np.testing.assert_array_equal(b.known.flange_placement.homogeneous, H)
+    b, rb = _same_data(with_changes(paper_config(), {"cartesian": {"seek": False}}), 0.3)
+    # the known arm's flange placement is that of the last logged q (an independent Data)
+    robot = b.known
+    data = robot.model.createData()
+    pin.computeFrameJacobian(robot.model, data, rb.log["q"][-1], robot.flange_id,
+                             pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+    np.testing.assert_array_equal(robot.flange_placement.homogeneous, data.oMf[robot.flange_id].homogeneous)
 
 
 def test_data_after_the_seek_then_the_kernel():
