@@ -161,6 +161,10 @@ SCHEMA: dict[str, Any] = {
         "true_angle_deg": _opt(-180.0, 180.0, "deg, the grasp angle about the flange z; used with true_length"),
         "true_mass": _f(0.0, 0.0),
         "nominal_offset": _vec(3),
+        "true_markers": Field("rects", [], "a list of m marker offsets [x, y, z] (m, flange frame; issue #18), marker 1 "
+                              "the tip (equal to tool.true_offset); [] = one marker, the tip"),
+        "nominal_markers": Field("rects", [], "the nominal guesses of tool.true_markers: m offsets [x, y, z] (m, flange "
+                                 "frame), marker 1 equal to tool.nominal_offset; [] = one marker, the tip"),
     },
     "dynamics": {
         "nominal_scale": _f(1.0, 0.0, lo_open=True),
@@ -271,7 +275,7 @@ SCHEMA: dict[str, Any] = {
     # the union of the keys of every kind (rfc.trajectory.KIND_KEYS says which kind uses which; a key that
     # the kind does not use, or a missing one it needs, is refused by validate())
     "trajectory": {
-        "kind": _choice("circle", "setpoint", "circle", "lemniscate", "lissajous", "waypoints", "table"),
+        "kind": _choice("circle", "setpoint", "circle", "lemniscate", "lissajous", "waypoints", "table", "points"),
         "centre": Field("floats", None, "2 finite numbers (image units)", lambda v: all(map(math.isfinite, v)),
                         length=2),
         "radius": _opt(0.0),  # 0: a set-point (x_v = 0), issue #16
@@ -501,6 +505,7 @@ def validate(data: dict) -> dict:
         ang = math.radians(tool["true_angle_deg"] or 0.0)
         tool["true_offset"] = [tool["true_length"] * math.cos(ang), tool["true_length"] * math.sin(ang),
                                tool["true_offset"][2]]
+    check_markers(tool)
     for which in ("true", "nominal"):
         cam = cfg["camera"][which]
         if cam["tilt_azimuth_deg"] is not None:
@@ -553,6 +558,28 @@ def validate(data: dict) -> dict:
     if steps_problem:
         raise ConfigError("sim.duration", cfg["sim"]["duration"], steps_problem)
     return cfg
+
+
+def check_markers(tool: dict) -> int:
+    """The marker keys of ``[tool]`` (issue #18): both lists empty (m = 1, the tip), or both of the same
+    m >= 1 rows of 3 finite numbers (m), marker 1 equal to the tip offset (tool.true_offset /
+    tool.nominal_offset). Returns m; ConfigError naming the key otherwise."""
+    tm, nm = tool.get("true_markers") or [], tool.get("nominal_markers") or []
+    if not tm and not nm:
+        return 1
+    for key, v, tip in (("tool.true_markers", tm, "tool.true_offset"), ("tool.nominal_markers", nm, "tool.nominal_offset")):
+        if not v:
+            other = "tool.nominal_markers" if key == "tool.true_markers" else "tool.true_markers"
+            raise ConfigError(key, v, f"a list of {len(tm) or len(nm)} marker offsets [x, y, z] (m), as {other} has")
+        for i, row in enumerate(v):
+            if len(row) != 3 or not all(math.isfinite(x) and abs(x) <= MAX_LENGTH_M for x in row):
+                raise ConfigError(key, v, f"rows of 3 finite numbers (m, at most {MAX_LENGTH_M:g} in size); "
+                                  f"row {i + 1} is {row}")
+        if any(abs(a - b) > 1e-12 for a, b in zip(v[0], tool[tip.split(".")[1]])):
+            raise ConfigError(key, v, f"marker 1 the tool tip: its first row equal to {tip} = {tool[tip.split('.')[1]]}")
+    if len(tm) != len(nm):
+        raise ConfigError("tool.nominal_markers", nm, f"as many markers as tool.true_markers ({len(tm)}), got {len(nm)}")
+    return len(tm)
 
 
 #: ``controller.prediction_noise``'s default for the PSD (V/√s); × :func:`image_scale` for another camera.

@@ -115,9 +115,7 @@ def lyapunov(result) -> tuple[np.ndarray, np.ndarray]:
     if n_log:
         f64 = lambda key: np.ascontiguousarray(log[key], dtype=float)  # noqa: E731
         kinetic_energies(mass_matrices(s.plant, f64("q")), f64("s_hat"), terms[:, 0])
-        PO, PC = np.empty(n_log), np.empty(n_log)
-        _potentials(f64("x"), f64("x_d"), f64("r"), box_centres(result), reg.x_E, reg.a, reg.n_E, reg.kappa,
-                    reg.k_xE, reg.xb_plus, reg.xb_minus, reg.k_T, reg.N, box.half, box.mask, box.N, box.Ps, PO, PC)
+        PO, PC = feature_potentials(result, f64("x"), f64("x_d"), f64("r"))
         terms[:, 1] = g.k_p * g.alpha_x * PO * (log["vision"] if "vision" in log else 1.0)
         terms[:, 2] = g.k_p * g.alpha_r * PC * (log["fade"] if "fade" in log else 1.0)
     for col, key, L, th in ((3, "theta_d", ctrl.L_d, truth.theta_d), (4, "theta_k", ctrl.L_k, truth.theta_k),
@@ -128,6 +126,27 @@ def lyapunov(result) -> tuple[np.ndarray, np.ndarray]:
         Linv = np.linalg.inv(L)
         terms[:, col] = 0.5 * np.einsum("ij,ij->i", d @ Linv, d)
     return terms.sum(axis=1), terms
+
+
+def feature_potentials(result, x: np.ndarray, x_d: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(P_O, P_C/(k_p α_r)) per logged step: P_O = Σ_a (P_T + P_E)(x_a, x_d,a), the sum over the m feature points of
+    eq. (21) (x, x_d of width 2m, point after point; m = 1: the one point), at the true image positions."""
+    s = result.setup
+    reg: ImageRegions = s.regions
+    box: CartesianBox = s.box
+    n_log = len(x)
+    PO, PC = np.zeros(n_log), np.empty(n_log)
+    po = np.empty(n_log)
+    for a in range(x.shape[1] // 2):
+        xa = x if x.shape[1] == 2 else np.ascontiguousarray(x[:, 2 * a:2 * a + 2])
+        xda = x_d if x_d.shape[1] == 2 else np.ascontiguousarray(x_d[:, 2 * a:2 * a + 2])
+        _potentials(xa, xda, r, box_centres(result), reg.x_E, reg.a, reg.n_E, reg.kappa, reg.k_xE, reg.xb_plus,
+                    reg.xb_minus, reg.k_T, reg.N, box.half, box.mask, box.N, box.Ps, po, PC)
+        if a == 0:
+            PO[:] = po
+        else:
+            PO += po
+    return PO, PC
 
 
 def box_potential(box: CartesianBox, r, centre=None) -> float:
@@ -250,6 +269,14 @@ def uncovered_steps(result) -> np.ndarray:
         return np.zeros(n, bool)
     x = log["x"]
     u0, u1, v0, v1 = result.setup.camera.sensor
+    if x.shape[1] > 2:  # m markers: a step is uncovered when a marker not measured is on the sensor
+        used = log["seen_used"] > 0
+        unc = np.zeros(n, bool)
+        for a in range(x.shape[1] // 2):
+            xa = x[:, 2 * a:2 * a + 2]
+            on = (xa[:, 0] >= u0) & (xa[:, 0] <= u1) & (xa[:, 1] >= v0) & (xa[:, 1] <= v1) & (log["Z"][:, a] > 0)
+            unc |= ~used[:, a] & on
+        return unc | (log["prediction_s"] > 0)
     on_sensor = (x[:, 0] >= u0) & (x[:, 0] <= u1) & (x[:, 1] >= v0) & (x[:, 1] <= v1) & (log["Z"] > 0)
     return ~seen & ((log["prediction_s"] > 0) | on_sensor)
 

@@ -618,6 +618,60 @@ class CameraSensor:
         return code
 
 
+#: the spawn key of marker i's noise stream (i >= 1; marker 1 keeps the sensor's own stream, so m = 1 is unchanged)
+_MARKER_STREAM = 7
+
+
+class MarkerSensor:
+    """The camera watching m markers (issue #18): one :class:`CameraSensor` per marker on the same frame clock.
+
+    Each marker is measured on its own true image (in view, occluded, ...), with its own seen flag; the dropout
+    schedule is the same for every marker (one seed: a dropped frame drops all markers); marker 1's noise is
+    the single-point sensor's stream, marker i's an independent stream (spawn key (7, i)). The latency ring
+    and the velocity filter run per marker, exactly as for one point.
+    """
+
+    def __init__(self, camera: PinholeCamera, m: int, **kwargs):
+        if not (isinstance(m, (int, np.integer)) and m >= 1):
+            raise ConfigError("markers", m, "an integer >= 1")
+        self.m = int(m)
+        self.camera = camera
+        self.sensors = [CameraSensor(camera, **kwargs) for _ in range(self.m)]
+        self.rate_hz = self.sensors[0].rate_hz
+        self._bufs = np.zeros((self.m, 4))
+        self.why = np.zeros(self.m)
+        self.taken = np.zeros(self.m)
+        self.reset()
+
+    @property
+    def faulty(self) -> bool:
+        return self.sensors[0].faulty
+
+    def reset(self) -> None:
+        for i, s in enumerate(self.sensors):
+            s.reset()
+            if i:
+                s._rng = np.random.default_rng(np.random.SeedSequence(s.seed, spawn_key=(_MARKER_STREAM, i)))
+        self._bufs[:] = 0.0
+
+    def sample_markers(self, t: float, P: np.ndarray, V: np.ndarray, out: np.ndarray, seen: np.ndarray) -> int:
+        """Sample every marker at ``t`` (true positions P (m, 3) in m and velocities V (m, 3) in m/s): the held
+        measurements into ``out`` = [x₁, …, x_m, ẋ₁, …, ẋ_m] (4m,; a marker's entries keep its last sample),
+        its flags into ``seen`` (m,: 2 a new frame, 1 the held one, 0 none), why not into :attr:`why`.
+        Returns the largest flag."""
+        m = self.m
+        best = 0
+        for i, s in enumerate(self.sensors):
+            c = s.sample_into(t, P[i], V[i], self._bufs[i])
+            seen[i] = c
+            self.why[i] = s.why
+            self.taken[i] = s.taken
+            best = max(best, c)
+            out[2 * i:2 * i + 2] = self._bufs[i, :2]
+            out[2 * m + 2 * i:2 * m + 2 * i + 2] = self._bufs[i, 2:]
+        return best
+
+
 # sample_step's cache follows rfc.layout's accessors and the camera module it came from (docs/quirks.md)
 from . import camera as _camera, layout as _layout  # noqa: E402
 

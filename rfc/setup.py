@@ -155,6 +155,7 @@ class Setup:
     gain_scales: GainScales | None = None  # the scaled form's normalisations (nominal knowledge only)
     preflight: dict | None = None  # the pre-flight's summary (rfc.preflight), when it ran
     physics: object | None = None  # the plant the loop integrates (rfc.plants; sim.plant and [plant]), truth only
+    markers: int = 1  # m, the feature points on the tool (tool.true_markers; issue #18)
 
 
 def build(cfg: dict, trajectory=None) -> Setup:
@@ -166,6 +167,9 @@ def build(cfg: dict, trajectory=None) -> Setup:
     """
     known = known_arm(cfg)
     traj = for_config(cfg, trajectory)
+    m = len(cfg["tool"]["true_markers"]) or 1
+    if m > 1:
+        return _build_markers(cfg, known, traj, m)
     cfg, _ = resolve(cfg, known, make_camera, traj)  # every "auto", from nominal knowledge only (cfg["_design"])
     rc = cfg["robot"]
     tc = cfg["tool"]
@@ -256,3 +260,106 @@ def build(cfg: dict, trajectory=None) -> Setup:
     truth = Truth(base_d.reduce_parameters(plant.dynamic_parameters()), th_k, th_z, np.array(tc["true_offset"]))
     return Setup(cfg, known, plant, cam, cam_nom, sensor, kin, regions, box, traj, gains, controller, truth,
                  q0, qd0, np.array([0.0, 0.0, h]), np.array([0.0, 0.0, 1.0]), scales, physics=physics)
+
+
+def _design_proxy(traj: CompiledTrajectory) -> CompiledTrajectory:
+    """A one-point stand-in of an m-point trajectory for the design (rfc.design reads centre, extent, peak speed):
+    the centroid of the markers' centres, the extent grown by the pattern's radius about it (so the regions
+    designed about it hold every marker's path)."""
+    import dataclasses
+
+    from .trajectory import PointsTrajectory, compile_trajectory
+
+    c = np.asarray(traj.centre, float).reshape(-1, 2)
+    mid = c.mean(axis=0)
+    spread = float(np.max(np.linalg.norm(c - mid, axis=1)))
+    one = compile_trajectory(PointsTrajectory((tuple(mid),)))
+    hv = np.max(np.abs(c - mid), axis=0)
+    return dataclasses.replace(one, kind=f"{traj.kind} (design proxy of {len(c)} points)",
+                               extent=float(traj.extent) + spread,
+                               extent_hv=(float(traj.extent_hv[0] + hv[0]), float(traj.extent_hv[1] + hv[1])),
+                               peak_speed=float(traj.peak_speed), periodic=traj.periodic, span=traj.span,
+                               duration=traj.duration, size_key=traj.size_key)
+
+
+def _build_markers(cfg: dict, known: RobotModel, traj: CompiledTrajectory, m: int) -> Setup:
+    """:func:`build` for m > 1 markers (issue #18; rfc.markers): the design (every "auto") for the pattern's
+    centroid (:func:`_design_proxy`), the true plant with the true tip (marker 1), a :class:`rfc.sensor.MarkerSensor`,
+    the stacked regressors and :class:`rfc.markers.MarkerController`. What the stacked law does not support is a
+    ConfigError (rfc.markers.unsupported)."""
+    from .markers import MarkerController, MarkerProjection, MarkerRegressors, marker_gain_scales, unsupported
+    from .sensor import MarkerSensor
+
+    unsupported(cfg)
+    if traj.width != 2 * m:
+        raise ConfigError("trajectory", f"{traj.kind} of width {traj.width}", f"a trajectory of {m} feature points "
+                          f"(2m = {2 * m} image coordinates: kind = \"points\" or a Python object of width {2 * m}), as "
+                          f"tool.true_markers has {m} markers")
+    cfg, _ = resolve(cfg, known, make_camera, _design_proxy(traj))
+    tc = cfg["tool"]
+    plant_xml = attach_tool(known.urdf_xml, np.array(tc["true_offset"]), parent=known.model.frames[known.flange_id].name,
+                            mass=tc["true_mass"])
+    plant = RobotModel.from_urdf(plant_xml, "tool_tip", package_dirs=known.package_dirs or None,
+                                 lock_joints=known.locked_joints)
+    physics = make_plant(cfg, plant)
+    n = known.nv
+    sc = cfg["start"]
+    q0 = start_q(known, sc["q"])
+    qd0 = np.array(sc["qd"] or [0.0] * n, float)
+    if qd0.shape != (n,):
+        raise ConfigError("start.qd", sc["qd"], f"{n} joint velocities (rad/s), or []")
+    h = cfg["robot"]["plane_height"]
+    cam = make_camera(cfg["camera"]["true"], h, "camera.true")
+    cam_nom = make_camera(cfg["camera"]["nominal"], h, "camera.nominal")
+    s = cfg["camera"]["sensor"]
+    try:
+        sensor = MarkerSensor(cam, m, rate_hz=s["rate_hz"], noise_std=s["noise_std"], seed=cfg["sim"]["seed"],
+                              velocity=s["velocity"], velocity_filter_s=s["velocity_filter_s"],
+                              latency_s=s["latency_s"], dropout_p=s["dropout_p"],
+                              dropout_burst_s=s["dropout_burst_s"], occluders=s["occluders"])
+    except ConfigError as exc:
+        raise ConfigError(f"camera.sensor.{exc.key}", exc.value, exc.allowed) from None
+    g = cfg["gains"]
+    rg = cfg["regions"]
+    regions = ImageRegions(rg["x_E"], rg["a"], rg["n_E"], rg["kappa"], rg["xb_plus"], rg["xb_minus"],
+                           N=rg["N"], k_xE=g["k_xE"], k_T=g["k_T"], delta=rg["delta"])
+    c = np.asarray(traj.centre, float).reshape(-1, 2)
+    for a, xa in enumerate(c):  # every marker's set-point inside the reference region κ a (w > 0 there)
+        f = float(np.sum(np.abs((xa - regions.x_E) / (regions.kappa * regions.a)) ** regions.n_E) - 1.0)
+        if not f < 0.0:
+            raise ConfigError("trajectory", f"marker {a + 1} at {xa.tolist()}", "every marker's x_c inside the "
+                              f"reference region (x_E = {regions.x_E.tolist()}, kappa a = "
+                              f"{(regions.kappa * regions.a).tolist()}): move the pattern or widen regions.a")
+    cc = cfg["cartesian"]
+    box = CartesianBox(cc["centre"], cc["half_width"], [float(b) for b in cc["constrain"]], N=rg["N"],
+                       potential_kind=cc["potential"], saturation=cc["saturation_m"])
+    seed = cfg["sim"]["seed"]
+    kin = MarkerRegressors(known, m, image_range=(min(cam_nom.sensor), max(cam_nom.sensor)), seed=seed)
+    base_d = known.base_dynamics(seed=seed)
+    theta_d0 = base_d.reduce_parameters(known.dynamic_parameters() * cfg["dynamics"]["nominal_scale"])
+    nominal = np.array(tc["nominal_markers"], float)
+    theta_k0, theta_z0 = kin.parameters(cam_nom.projection_matrix, nominal)
+    ad = cfg["adaptation"]
+    L = {key: g[key] for key in ("L_d", "L_k", "L_z")}
+    scales = None
+    if ad["form"] == "scaled":
+        for key in L:
+            if not isinstance(L[key], (int, float)) or L[key] < 0:
+                raise ConfigError(f"gains.{key}", L[key], "with adaptation.form = 'scaled', one rate gamma >= 0 (1/s)")
+        scales = marker_gain_scales(known, kin, base_d, theta_d0, theta_k0, theta_z0, cam_nom.projection_matrix,
+                                    nominal, regions, traj, g["k_p"], g["alpha_x"], seed=seed,
+                                    image_scale=cam_nom.image_scale)
+        L = {"L_d": L["L_d"] * scales.N_d, "L_k": L["L_k"] * scales.N_k, "L_z": L["L_z"] * scales.N_z}
+    gains = Gains(k_p=g["k_p"], alpha_x=g["alpha_x"], alpha_r=g["alpha_r"], K_s=g["K_s"], **L)
+    sim = cfg["sim"]
+    controller = MarkerController(known, kin, regions, box, traj, gains, theta_d0, theta_k0, theta_z0, base_d,
+                                  dt=sim["dt"], qr_dd_filter_s=sim["qr_dd_filter_s"], jacobian_tol=sim["jacobian_tol"],
+                                  T_w=cfg["controller"]["T_w"], fade_s=cc["fade_s"],
+                                  torque_limit_factor=sim["torque_limit_factor"])
+    if ad["projection"]:
+        controller.projection = MarkerProjection(theta_k0, theta_z0, controller.L_k, controller.L_z,
+                                                 depth_floor=ad["depth_floor"], jacobian_margin=ad["jacobian_margin"])
+    th_k, th_z = kin.parameters(cam.projection_matrix, np.array(tc["true_markers"], float))
+    truth = Truth(base_d.reduce_parameters(plant.dynamic_parameters()), th_k, th_z, np.array(tc["true_offset"]))
+    return Setup(cfg, known, plant, cam, cam_nom, sensor, kin, regions, box, traj, gains, controller, truth,
+                 q0, qd0, np.array([0.0, 0.0, h]), np.array([0.0, 0.0, 1.0]), scales, physics=physics, markers=m)

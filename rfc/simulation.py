@@ -261,6 +261,135 @@ class ClosedLoop:
         return self.advance(self.control_fast()[2])
 
 
+#: the loop's record for m > 1 markers (issue #18; :class:`MarkerLoop`): as :data:`LOOP`, with the held
+#: measurements of every marker and their flags
+LOOP_M = Layout("markers loop record", [
+    ("t", 1, "t", "s", "time (s)"),
+    ("q", "nq", "q", "rad", "joint positions (rad)"),
+    ("qd", "n", "qd", "rad/s", "joint velocities (rad/s)"),
+    ("tau", "n", "tau", "N m", "applied joint torques (N m)"),
+    ("r_t", 3, "r_t", "m", "true tool-tip position, marker 1 (m)"),
+    ("seen", 1, "seen", "-", "1 when the controller had a measurement of at least one marker"),
+    ("meas", "4*m", "x_meas", "image", "the held measurements [x₁ … x_m, ẋ₁ … ẋ_m] (stale when not seen)"),
+    ("sensor_why", "m", "sensor_why", "-", "per marker, why not (rfc.camera.WHY_NAMES)"),
+    ("meas_t", "m", "meas_age", "s", "per marker, the time its held measurement's image was taken (s)"),
+    ("seen_flags", "m", "seen_used", "-", "per marker: 1 when the controller had its measurement"),
+    ("r_markers", "3*m", "r_markers", "m", "true marker positions, point after point (m)"),
+])
+
+
+class MarkerLoop:
+    """:class:`ClosedLoop` for m > 1 markers (issue #18): the camera samples every true marker (from the true
+    robot's flange pose and the true offsets), :class:`rfc.markers.MarkerController` computes τ, the plant
+    advances. The Python loop only (``sim.loop = "compiled"`` is refused by :func:`rfc.markers.unsupported`)."""
+
+    def __init__(self, setup, plant=None):
+        self.setup = setup
+        self.dt = setup.cfg["sim"]["dt"]
+        self.max_speed = setup.cfg["sim"]["max_joint_speed"]
+        self.controller = setup.controller
+        self.sensor = setup.sensor
+        self.m = setup.sensor.m
+        nq, n = setup.plant.nq, setup.plant.nv
+        if plant is None:
+            plant = getattr(setup, "physics", None) or PinocchioPlant(setup.plant, saturate=setup.cfg["sim"]["saturate"])
+        check_plant(plant, nq, n)
+        self.plant = plant
+        self.saturate = bool(setup.cfg["sim"]["saturate"])
+        self.effort = setup.plant.effort_limit.copy()
+        dims = {"nq": nq, "n": n, "m": self.m}
+        self.layout = LOOP_M.slots(dims)
+        self.record = np.zeros(LOOP_M.total(dims))
+        self._view = {key: self.record[a:a + m] for key, (a, m) in self.layout.items()}
+        self._q, self._v = self._view["q"], self._view["qd"]
+        tm = np.asarray(setup.cfg["tool"]["true_markers"], float)
+        self._rel = tm - tm[0]  # the true markers about the true tip, flange frame (the plant's "flange" is the tip)
+        self._flags = np.zeros(self.m, dtype=np.int64)
+        self.reset()
+
+    q = property(lambda self: self._q)
+    v = property(lambda self: self._v)
+
+    def reset(self) -> None:
+        self.controller.reset()
+        self.sensor.reset()
+        self.record[:] = 0.0
+        self._q[:] = self.setup.q0
+        self._v[:] = self.setup.qd0
+        self.plant.reset(self._q, self._v)
+        self._tip_state, self._plant_advance = bind_plant(self.plant, self._q, self._v, self.dt, self.max_speed)
+        self.k = 0
+
+    def marker_states(self, q, v) -> tuple[np.ndarray, np.ndarray]:
+        """True marker positions P (m, 3) and velocities V (m, 3) at (q, q̇) (the truth: the plant's robot)."""
+        J6, H = self.setup.plant.flange_jacobian(q)
+        R, p = H[:3, :3], H[:3, 3]
+        d = self._rel @ R.T
+        pv = J6[:3] @ v
+        w = J6[3:] @ v
+        return p + d, pv + np.cross(w, d)
+
+    def control_fast(self):
+        t = self.k * self.dt
+        rv = self._view
+        rv["t"][0] = t
+        P, V = self.marker_states(self._q, self._v)
+        rv["r_t"][:] = P[0]
+        rv["r_markers"][:] = P.reshape(-1)
+        flags = self._flags
+        best = self.sensor.sample_markers(t, P, V, rv["meas"], flags)
+        rv["sensor_why"][:] = self.sensor.why
+        rv["meas_t"][:] = self.sensor.taken
+        rv["seen"][0] = 1.0 if best else 0.0
+        rv["seen_flags"][:] = flags > 0
+        tau_cmd = self.controller.step_markers(t, self._q, self._v, rv["meas"], flags > 0)
+        tau = rv["tau"]
+        if self.saturate:
+            np.clip(tau_cmd, -self.effort, self.effort, out=tau)
+        else:
+            tau[:] = tau_cmd
+        return t, tau_cmd, tau
+
+    def advance(self, tau) -> bool:
+        ok = self._plant_advance(tau)
+        self.k += 1
+        return ok
+
+    def step(self) -> bool:
+        return self.advance(self.control_fast()[2])
+
+
+def _unpack_markers(setup, ctrl, loop, rows_pre, rows_post, rows) -> dict[str, np.ndarray]:
+    """The log of a run with m > 1 markers (rfc/markers.py; the names of docs/architecture.md, "m feature points")."""
+    m = loop.m
+    log = {}
+    for key, (a, size) in loop.layout.items():
+        block = rows[:, a] if LOOP_M.row(key).size == 1 else rows[:, a:a + size]
+        log[key] = np.ascontiguousarray(block)
+    meas = log.pop("meas")
+    flags = log.pop("seen_flags") > 0
+    rep = np.repeat(flags, 2, axis=1)
+    log["x_meas"] = np.where(rep, meas[:, :2 * m], np.nan)
+    log["xd_meas"] = np.where(rep, meas[:, 2 * m:], np.nan)
+    log["meas_age"] = np.where(flags, log["t"][:, None] - log.pop("meas_t"), np.nan)
+    for key, (which, a, size) in ctrl.record_layout().items():
+        block = rows_pre if which == "pre" else rows_post
+        log[key] = np.ascontiguousarray(block[:, a] if ctrl.state_layout.row(key).size == 1 else block[:, a:a + size])
+    pts = log["r_markers"].reshape(-1, 3)
+    x, Z = setup.camera.project_each(pts)
+    N = len(log["t"])
+    log["x"] = np.asarray(x).reshape(N, 2 * m)
+    log["Z"] = np.asarray(Z).reshape(N, m)
+    reg = setup.regions
+    inside = np.zeros((N, m), bool)
+    for a in range(m):
+        xa = log["x"][:, 2 * a:2 * a + 2]
+        fE = np.sum(np.abs((xa - reg.x_E) / reg.a) ** reg.n_E, axis=1) - 1.0
+        inside[:, a] = fE < 0.0
+    log["seen_markers"] = (flags & inside).astype(float)  # measured and inside the external region
+    return log
+
+
 def _signals(n: int, nd: int, nk: int, nz: int, nq: int | None = None) -> dict[str, tuple]:
     """The logged signals: name -> (shape after the step axis, description), from the tables: the loop's
     :data:`LOOP`, the controller's :data:`rfc.law.STATE` (rows logged "pre"/"post") and its
@@ -326,6 +455,8 @@ def simulate(setup, duration: float | None = None, progress: Callable[[float, fl
     T = sim["duration"] if duration is None else float(duration)
     steps = int(round(T / dt))
     every = sim["log_every"]
+    if getattr(setup, "markers", 1) > 1:
+        return _simulate_markers(setup, T, steps, every, progress, plant)
     loop = ClosedLoop(setup, plant=plant)
     ctrl = loop.controller
     known = setup.known
@@ -353,6 +484,34 @@ def simulate(setup, duration: float | None = None, progress: Callable[[float, fl
     log = _unpack_log(setup, ctrl, loop, rows_ctrl[:i, :npre] if every == 1 else rows_pre[:i],
                       rows_ctrl[1:i + 1, npre:], rows[:i])
     result = Result(setup, log, k, wall, error, {key: d for key, (_, d) in spec.items()}, which)
+    if error:
+        raise DivergenceError(error + f"; the log up to t = {log['t'][-1] if i else 0.0:.4f} s is kept in .result",
+                              result)
+    return result
+
+
+def _simulate_markers(setup, T, steps, every, progress, plant) -> Result:
+    """:func:`simulate` for m > 1 markers: :class:`MarkerLoop` in the Python loop."""
+    loop = MarkerLoop(setup, plant=plant)
+    ctrl = loop.controller
+    n_log = steps // every + 1
+    pre, rec, both = ctrl.pre_record, loop.record, ctrl.records
+    rows_ctrl = np.zeros((n_log + 1, both.size))
+    rows_pre = np.zeros((n_log, pre.size)) if every > 1 else None
+    rows = np.zeros((n_log, rec.size))
+    wall0 = time.perf_counter()
+    rows_ctrl[0] = both
+    k, i, error, _ = _python_loop(loop, steps, every, rows_ctrl, rows_pre, rows, progress, T)
+    wall = time.perf_counter() - wall0
+    npre = pre.size
+    log = _unpack_markers(setup, ctrl, loop, rows_ctrl[:i, :npre] if every == 1 else rows_pre[:i],
+                          rows_ctrl[1:i + 1, npre:], rows[:i])
+    desc = {r.name: r.meaning for r in ctrl.state_layout.rows if r.logged}
+    desc.update({r.logged: r.meaning for r in LOOP_M.rows})
+    desc.update({"x": "true image positions of the markers, point after point (image units)",
+                 "Z": "true depth of each marker (m)",
+                 "seen_markers": "per marker: 1 when measured and inside the external region"})
+    result = Result(setup, log, k, wall, error, desc, "python")
     if error:
         raise DivergenceError(error + f"; the log up to t = {log['t'][-1] if i else 0.0:.4f} s is kept in .result",
                               result)

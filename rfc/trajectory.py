@@ -46,7 +46,7 @@ from numba import njit
 from .errors import ConfigError
 
 #: the kinds of ``[trajectory] kind``
-KINDS = ("setpoint", "circle", "lemniscate", "lissajous", "waypoints", "table")
+KINDS = ("setpoint", "circle", "lemniscate", "lissajous", "waypoints", "table", "points")
 
 #: the shortest "last period" (s) of a trajectory that is not periodic (a set-point's, a short path's)
 MIN_WINDOW_S = 5.0
@@ -151,6 +151,39 @@ class SetpointTrajectory(_Analytic):
     def x_v(self, s):
         s = np.asarray(s, float)
         return np.zeros((2,) + s.shape)
+
+    dx_v = ddx_v = x_v
+
+
+@dataclass(frozen=True)
+class PointsTrajectory:
+    """A set-point of m feature points (``kind = "points"``, issue #18): x_c = the points [h₁, v₁, h₂, v₂, …]
+    (``points``: m image points [x_h, x_v]), x_v ≡ 0; width 2m, finite, of duration 0."""
+
+    points: tuple
+    kind = "points"
+    period = None
+    duration = 0.0
+    size_key = "trajectory.points"
+
+    def __post_init__(self):
+        pts = np.asarray(self.points, float)
+        if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 1 or not np.all(np.isfinite(pts)):
+            raise ConfigError("trajectory.points", np.asarray(self.points).tolist(),
+                              "a list of m image points [x_h, x_v] (finite, image units)")
+        object.__setattr__(self, "points", tuple(tuple(float(x) for x in p) for p in pts))
+
+    @property
+    def width(self) -> int:
+        return 2 * len(self.points)
+
+    @property
+    def centre(self) -> tuple:
+        return tuple(x for p in self.points for x in p)
+
+    def x_v(self, s):
+        s = np.asarray(s, float)
+        return np.zeros((self.width,) + s.shape)
 
     dx_v = ddx_v = x_v
 
@@ -465,6 +498,8 @@ def from_config(tr: dict, source: str = ""):
     if kind == "lissajous":
         return LissajousTrajectory(tuple(tr["centre"]), tuple(tr["amplitude"]), tuple(tr["frequencies"]), tr["omega"],
                                    g("phase", 0.0))
+    if kind == "points":
+        return PointsTrajectory(tuple(map(tuple, tr["points"])))
     if kind == "waypoints":
         return WaypointTrajectory(tr["points"], tr["times"], g("centre"))
     p = Path(tr["file"]).expanduser()
@@ -481,6 +516,7 @@ KIND_KEYS = {
     "lissajous": {"required": ["centre", "amplitude", "frequencies", "omega"], "optional": ["phase"]},
     "waypoints": {"required": ["points", "times"], "optional": ["centre"]},
     "table": {"required": ["file"], "optional": ["centre", "periodic"]},
+    "points": {"required": ["points"], "optional": []},
 }
 
 KEY_DOCS = {
@@ -627,7 +663,7 @@ def compile_trajectory(obj, run_s: float | None = None, centre=None) -> Compiled
         return obj
     # rfc's own kinds are vectorised; a subclass (which may override x_v with scalar code) is called point by point
     builtin = type(obj) in (SetpointTrajectory, CircleTrajectory, LemniscateTrajectory, LissajousTrajectory,
-                            WaypointTrajectory, TableTrajectory)
+                            WaypointTrajectory, TableTrajectory, PointsTrajectory)
     fx = getattr(obj, "x_v", None)
     if fx is None:
         if not callable(obj):

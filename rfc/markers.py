@@ -1,0 +1,695 @@
+"""The paper's stacked law for m feature points (issue #18): regressors and controller for m > 1 markers.
+
+The tool carries m markers at unknown offsets p_a in the flange frame F (``tool.true_markers``, marker 1
+the tip). Each marker's image x_a = (Π̄ (r + R_F p_a) + π)/Z_a, Z_a = π₃ᵀ(r + R_F p_a) + π₃₄, so with the
+per-feature E(x) = [[1, 0, −x_h], [0, 1, −x_v]] and G(q, q̇) of :mod:`rfc.regressors` (ṙ_a = G p̄_a):
+
+* x, x_d ∈ R^2m point after point; Ẑ = diag(ẑ_a I₂); Ĵ ∈ R^{2m×n}, its rows 2a, 2a + 1 Ĵ_a = E(x_a) Σ_k Θ̂_a,k Γ_k.
+* θ_k (full, :data:`n_k_full` = 9 + 27 m entries): the camera's Π̄_ij shared by every marker (the p̄_0 = 1
+  column, 9 entries), then per marker a the 27 products Π̄_ij p_a,k; Y_k (2m × n_k) stacks each marker's
+  rows, so Y_k θ_k = Ẑ ẋ = J q̇ (eq. 7 stacked).
+* θ_z (full, 4 + 9 m): π₃ⱼ, π₃₄ shared, then per marker π₃ⱼ p_a,k; Z_a = φ_aᵀ θ_z, φ_a = [r, 1, R_F entries of
+  marker a], Y_z rows 2a, 2a+1 = ẋ_a φ_aᵀ (eq. 6 stacked).
+* Both reduced to base parameters on the stacked regressor (:class:`rfc.base_params.BaseReduction`): what
+  the image cannot tell apart (e.g. the common scale of Π̄ and π₃, a marker's offset along a joint axis that
+  never turns) is dropped, the shared camera entries are estimated once for all markers.
+
+The law (clock reference, spec 8.1), per step, with S_a the task ratios of (24) per feature:
+
+    q̂˙_r = Ĵ⁺ Ẑ ẋ_a − α_x Ĵᵀ Ẑ⁻¹ Δε_x − ᾱ_r J_rᵀ Δε_r,   Ĵ⁺ = Ĵᵀ (Ĵ Ĵᵀ)⁻¹,  ẋ_a = S g dx_d/dϑ   (2m ≤ n)
+    τ = −k_p (α_x Ĵᵀ Ẑ⁻¹ Δε_x + ᾱ_r J_rᵀ Δε_r) − K_s ŝ + Y_d θ̂_d
+    θ̂˙_d = −L_d Y_dᵀ ŝ,  θ̂˙_k = k_p α_x L_k Y_kᵀ Ẑ⁻¹ Δε_x,  θ̂˙_z = −k_p α_x L_z Y_zᵀ Ẑ⁻¹ Δε_x
+
+Δε_x stacks each feature's ∂(P_T + P_E)/∂x_a (eq. 16–18 per feature, summed potentials of eq. 21). A marker
+the camera does not measure contributes nothing: its rows of Δε_x are zero (so are its rows' terms in u and
+in the update laws). The clock rate is g = Π_a g_a(x_a), g_a = σ(−f_Er(x_a)/δ) (0 unless every marker is in
+the reference region), so the feed-forward Ĵ⁺ Ẑ ẋ_a is used only while all markers are seen and it vanishes
+smoothly as one of them nears the edge: the law is continuous as markers enter and leave one by one
+(docs/theory.md, "m feature points").
+
+Out of scope for m > 1 (refused by :func:`unsupported`, ConfigError naming the key): the paper's reference
+law, the observer's prediction between frames and through losses (x̂ is the held measurement), declared
+latency, the dead zone, the rate bound, the seek, the exact q̂¨_r and the Jacobian ceiling. The controller
+is plain numpy (the Python loop; ``sim.loop = "compiled"`` is refused).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from .base_params import BaseReduction
+from .errors import ConfigError, DepthEstimateError, SingularJacobianError, TorqueLimitError
+from .layout import Layout
+from .regions import cartesian_potential, external_potential, smoothstep5, task_potential, task_ratio, weight
+from .regressors import tip_velocity_basis
+from .trajectory import CompiledTrajectory, compile_trajectory, table_eval
+
+_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+_INV_2SQRT2 = 0.5 / np.sqrt(2.0)
+
+
+def n_k_full(m: int) -> int:
+    """Entries of the full stacked θ_k: 9 shared camera entries + 27 per marker."""
+    return 9 + 27 * m
+
+
+def n_z_full(m: int) -> int:
+    """Entries of the full stacked θ_z: 4 shared depth entries + 9 per marker."""
+    return 4 + 9 * m
+
+
+def theta_k_stacked(Pi: np.ndarray, markers: np.ndarray) -> np.ndarray:
+    """Full θ_k for a projection Π (3×4) and marker offsets (m, 3): [Π̄_ij], then per marker Π̄_ij p_a,k."""
+    Pb = np.asarray(Pi, float)[:, :3]
+    P = np.asarray(markers, float).reshape(-1, 3)
+    return np.concatenate([Pb.reshape(-1)] + [np.einsum("ij,k->ijk", Pb, p).reshape(-1) for p in P])
+
+
+def theta_z_stacked(Pi: np.ndarray, markers: np.ndarray) -> np.ndarray:
+    """Full θ_z: [π₃₁, π₃₂, π₃₃, π₃₄], then per marker π₃ⱼ p_a,k (j row-major)."""
+    Pi = np.asarray(Pi, float)
+    P = np.asarray(markers, float).reshape(-1, 3)
+    return np.concatenate([Pi[2, :3], [Pi[2, 3]]] + [np.outer(Pi[2, :3], p).reshape(-1) for p in P])
+
+
+def gamma_basis(R, Jr, Jw) -> np.ndarray:
+    """Γ (4, 3, n): Γ₀ = J_r, Γ_k = −[R_F e_k]× J_ω, so ṙ_a = Σ_k Γ_k q̇ p̄_a,k."""
+    n = Jr.shape[1]
+    out = np.empty((4, 3, n))
+    out[0] = Jr
+    for k in range(3):
+        e = R[:, k]
+        out[k + 1] = -np.cross(e[:, None], Jw, axis=0)
+    return out
+
+
+def _E(x) -> np.ndarray:
+    return np.array([[1.0, 0.0, -x[0]], [0.0, 1.0, -x[1]]])
+
+
+class MarkerRegressors:
+    """Y_k, Y_z, Ĵ, Ẑ of the stacked parameterization (module docstring), with the base reduction.
+
+    Args:
+        robot: the known model (:class:`rfc.robot.RobotModel`).
+        m: markers (>= 1).
+        image_range: image coordinates sampled to find the base columns (image units).
+        samples, seed: the random (q, q̇, x) samples stacked for the reduction.
+    """
+
+    def __init__(self, robot, m: int, image_range=(-5.0, 5.0), samples: int = 200, seed: int = 0):
+        self.robot, self.m = robot, int(m)
+        rng = np.random.default_rng(seed)
+        n = robot.nv
+        G = np.empty((3, 4))
+        rows_k, rows_z = [], []
+        for _ in range(samples):
+            q = robot.random_state(rng)[0]
+            qd = rng.normal(size=n)
+            x = rng.uniform(*image_range, size=2 * self.m)
+            r, R, Jr, Jw = robot.kinematics(q)
+            tip_velocity_basis(R, Jr, Jw, qd, G)
+            rows_k.append(self.Y_k_full(x, G))
+            rows_z.append(self.phi_full(r, R))
+        self.base_k = BaseReduction.from_samples(np.vstack(rows_k))
+        self.base_z = BaseReduction.from_samples(np.vstack(rows_z))
+        self.idx_k = self.base_k.independent.astype(np.int64)
+        self.idx_z = self.base_z.independent.astype(np.int64)
+
+    @property
+    def n_k(self) -> int:
+        return self.base_k.n_base
+
+    @property
+    def n_z(self) -> int:
+        return self.base_z.n_base
+
+    def Y_k_full(self, x, G) -> np.ndarray:
+        """The full stacked Y_k (2m × (9 + 27m)) at image points x (2m,) and G (3×4)."""
+        m = self.m
+        Y = np.zeros((2 * m, n_k_full(m)))
+        for a in range(m):
+            E = _E(x[2 * a:2 * a + 2])
+            blk = np.einsum("ri,jk->rijk", E, G)  # (2, 3, 3, 4): E[r, i] G[j, k]
+            Y[2 * a:2 * a + 2, :9] = blk[..., 0].reshape(2, 9)
+            Y[2 * a:2 * a + 2, 9 + 27 * a:9 + 27 * (a + 1)] = blk[..., 1:].reshape(2, 27)
+        return Y
+
+    def phi_full(self, r, R) -> np.ndarray:
+        """The full φ_a of every marker (m × (4 + 9m)): Z_a = φ_a θ_z."""
+        m = self.m
+        out = np.zeros((m, n_z_full(m)))
+        out[:, :3] = r
+        out[:, 3] = 1.0
+        for a in range(m):
+            out[a, 4 + 9 * a:4 + 9 * (a + 1)] = R.reshape(-1)
+        return out
+
+    def parameters(self, Pi, markers) -> tuple[np.ndarray, np.ndarray]:
+        """(θ_k, θ_z) in base coordinates for a camera Π (3×4) and marker offsets (m, 3)."""
+        return (self.base_k.reduce_parameters(theta_k_stacked(Pi, markers)),
+                self.base_z.reduce_parameters(theta_z_stacked(Pi, markers)))
+
+    def embed_k(self, theta_k_base) -> np.ndarray:
+        full = np.zeros(n_k_full(self.m))
+        full[self.idx_k] = theta_k_base
+        return full
+
+    def embed_z(self, theta_z_base) -> np.ndarray:
+        full = np.zeros(n_z_full(self.m))
+        full[self.idx_z] = theta_z_base
+        return full
+
+    def jacobian_rows(self, thk_full, x, Gam, a) -> np.ndarray:
+        """Ĵ_a (2 × n), marker a's rows of Ĵ: E(x_a) Σ_k Θ̂_a,k Γ_k."""
+        Th = np.empty((3, 3, 4))
+        Th[:, :, 0] = thk_full[:9].reshape(3, 3)
+        Th[:, :, 1:] = thk_full[9 + 27 * a:9 + 27 * (a + 1)].reshape(3, 3, 3)
+        M = np.einsum("ijk,kjc->ic", Th, Gam)
+        return _E(x[2 * a:2 * a + 2]) @ M
+
+    def jacobian_basis_rows(self, x, Gam, a) -> np.ndarray:
+        """∂Ĵ_a/∂θ_base (n_k, 2, n): marker a's rows of Ĵ are Σ_i θ_i A[i]."""
+        n = Gam.shape[2]
+        E = _E(x[2 * a:2 * a + 2])
+        full = np.zeros((n_k_full(self.m), 2, n))
+        blk = np.einsum("ri,kjc->ijkrc", E, Gam)  # (3, 3, 4, 2, n)
+        full[:9] = blk[:, :, 0].reshape(9, 2, n)
+        full[9 + 27 * a:9 + 27 * (a + 1)] = blk[:, :, 1:].reshape(27, 2, n)
+        return full[self.idx_k]
+
+    # --- plain evaluation from q (tests, the pre-flight)
+    def J_hat(self, x, q, theta_k_base) -> np.ndarray:
+        """The stacked Ĵ (2m × n) at image points x (2m,)."""
+        r, R, Jr, Jw = self.robot.kinematics(np.asarray(q, float))
+        Gam = gamma_basis(R, Jr, Jw)
+        th = self.embed_k(theta_k_base)
+        return np.vstack([self.jacobian_rows(th, np.asarray(x, float), Gam, a) for a in range(self.m)])
+
+    def Z_hat(self, q, theta_z_base) -> np.ndarray:
+        """Ẑ_a (m,) (m)."""
+        r, R, _, _ = self.robot.kinematics(np.asarray(q, float))
+        return self.phi_full(r, R)[:, self.idx_z] @ np.asarray(theta_z_base, float)
+
+    def Y_k(self, x, q, qd) -> np.ndarray:
+        """Y_k (2m × n_k) in base columns."""
+        r, R, Jr, Jw = self.robot.kinematics(np.asarray(q, float))
+        G = np.empty((3, 4))
+        tip_velocity_basis(R, Jr, Jw, np.asarray(qd, float), G)
+        return self.Y_k_full(np.asarray(x, float), G)[:, self.idx_k]
+
+
+#: the marker controller's state record: sizes in the dims m (markers), n, nd, nk, nz; "pre" logged before a
+#: step, "post" after it (the log's names, shapes (N, size)); the rest is the controller's own
+STATE_M = Layout("markers S", [
+    ("theta_d", "nd", "pre", "1", "dynamic parameter estimate (base coordinates)"),
+    ("theta_k", "nk", "pre", "1", "stacked kinematic parameter estimate (base coordinates)"),
+    ("theta_z", "nz", "pre", "1", "stacked depth parameter estimate (base coordinates)"),
+    ("clock", 1, "pre", "s", "the trajectory clock ϑ"),
+    ("w", 1, "post", "1", "the trajectory weight w"),
+    ("x_d", "2*m", "post", "image", "desired image positions x_c + w x_v, point after point"),
+    ("Z_hat", "m", "post", "m", "estimated depth of each marker, NaN when not seen"),
+    ("mode", 1, "post", "-", "bit 1: Cartesian term acts, bit 2: image term acts"),
+    ("cond_J", 1, "post", "1", "σ_min²/σ_max² of the seen rows of Ĵ, NaN when none seen"),
+    ("det_B", 1, "post", "1", "1 (the clock law: B = I)"),
+    ("r", 3, "post", "m", "flange position"),
+    ("clock_rate", 1, "post", "1", "dϑ/dt = g = Π_a g_a(x_a) (0 unless every marker is seen)"),
+    ("fade", 1, "post", "1", "fade factor 1 − σ(c/T_c)"),
+    ("dissipation", 1, "post", "1/s", "D of (37) with the fade term"),
+    ("proj_k", "nk", "post", "1", "the projection's correction of θ̂_k at the step"),
+    ("proj_z", "nz", "post", "1", "the projection's correction of θ̂_z at the step"),
+    ("s_hat", "n", "post", "rad/s", "ŝ = q̇ − q̂˙_r"),
+    ("qr_d", "n", "post", "rad/s", "reference velocity q̂˙_r"),
+    ("tau_cmd", "n", "post", "N m", "commanded torques before saturation"),
+    ("adapt_factor", 1, "post", "1", "1 (no dead zone for m > 1)"),
+    ("mod_d", "nd", "post", "1", "0 (no dead zone)"),
+    ("mod_k", "nk", "post", "1", "0 (no dead zone)"),
+    ("mod_z", "nz", "post", "1", "0 (no dead zone)"),
+    ("x_hat", "2*m", "post", "image", "the image positions the controller used, NaN for a marker not seen"),
+    ("box_centre", 3, "post", "m", "centre of the Cartesian box"),
+    ("confidence", 1, "post", "s", "vision confidence c (spec 9.1)"),
+    ("vision", 1, "post", "1", "1 (no fading hold for m > 1)"),
+    ("prediction_s", 1, "post", "s", "0 (no prediction for m > 1)"),
+    ("seen_used", "m", "post", "-", "1 for each marker the controller had a measurement of"),
+    ("dex", "2*m", False, "image", "Δε_x stacked"),
+    ("qr_d_prev", "n", False, "rad/s", "q̂˙_r of the previous step"),
+    ("qr_dd", "n", False, "rad/s²", "filtered q̂¨_r"),
+])
+
+
+def unsupported(cfg: dict) -> None:
+    """ConfigError for what the m > 1 law does not support yet (module docstring), naming the key and the fix."""
+    c, ad, sim, cc = cfg["controller"], cfg["adaptation"], cfg["sim"], cfg["cartesian"]
+    m = len(cfg["tool"]["true_markers"])
+    fix = f"(with {m} markers, tool.true_markers: the stacked law of rfc.markers supports only this; docs/theory.md)"
+    checks = [
+        ("controller.reference", c["reference"], c["reference"] == "clock", "'clock'"),
+        ("controller.latency_s", c["latency_s"], c["latency_s"] == 0, "0"),
+        ("controller.hold_s", c["hold_s"], c["hold_s"] in (0, 0.0), "0 (no hold through losses; \"auto\" is a "
+         "hold)"),
+        ("adaptation.noise_level", ad["noise_level"], ad["noise_level"] == 0, "0 (no dead zone)"),
+        ("adaptation.rate_limit", ad["rate_limit"], ad["rate_limit"] == 0, "0 (no rate bound)"),
+        ("adaptation.jacobian_ceiling", ad["jacobian_ceiling"], ad["jacobian_ceiling"] == 0, "0"),
+        ("cartesian.seek", cc["seek"], not cc["seek"], "false"),
+        ("sim.qr_dd", sim["qr_dd"], sim["qr_dd"] == "filtered", "'filtered'"),
+        ("sim.loop", sim.get("loop", "python"), sim.get("loop", "python") != "compiled",
+         "'python' or 'auto' (the compiled loop is for one feature point)"),
+    ]
+    for key, value, ok, allowed in checks:
+        if not ok:
+            raise ConfigError(key, value, f"{allowed} {fix}")
+
+
+class MarkerController:
+    """The stacked adaptive regional controller for m > 1 markers (module docstring).
+
+    The same interface as :class:`rfc.controller.RegionalController` where the simulation needs it:
+    :meth:`step_markers`, :meth:`reset`, :attr:`pre_record`, :attr:`post_record`, :attr:`records`,
+    :meth:`record_layout`, the gains L_d, L_k, L_z, K_s and θ̂ views.
+    """
+
+    def __init__(self, robot, kin: MarkerRegressors, regions, box, trajectory, gains, theta_d0, theta_k0,
+                 theta_z0, base_d, dt=1e-3, qr_dd_filter_s=0.02, jacobian_tol=1e-8, T_w=2.0, fade_s=0.0,
+                 projection=None, torque_limit_factor=0.0, effort=None):
+        from .controller import _spd
+
+        self.robot, self.kin, self.regions, self.box, self.gains = robot, kin, regions, box, gains
+        self.m = kin.m
+        n = robot.nv
+        self.n = n
+        if 2 * self.m > n:
+            raise ConfigError("tool.true_markers", f"{self.m} markers", f"at most n/2 = {n // 2} markers on this "
+                              f"{n}-joint arm (2m <= n: Ĵ⁺ = Ĵᵀ(ĴĴᵀ)⁻¹ needs 2m <= n; the null-space form for "
+                              "2m > n is not implemented): remove markers")
+        if not isinstance(trajectory, CompiledTrajectory):
+            trajectory = compile_trajectory(trajectory)
+        if trajectory.width != 2 * self.m:
+            raise ConfigError("trajectory", f"width {trajectory.width}", f"a trajectory of 2m = {2 * self.m} image "
+                              f"coordinates ({self.m} markers, tool.true_markers)")
+        self.trajectory = trajectory
+        self.x_c = np.asarray(trajectory.centre, float)
+        self.dt, self.qr_dd_filter_s, self.jacobian_tol = float(dt), float(qr_dd_filter_s), float(jacobian_tol)
+        self.T_w, self.T_c = float(T_w), float(fade_s)
+        self.base_d, self.idx_d = base_d, base_d.independent
+        self.K_s = _spd("gains.K_s", gains.K_s, n)
+        self.L_d = _spd("gains.L_d", gains.L_d, base_d.n_base, allow_zero=True)
+        self.L_k = _spd("gains.L_k", gains.L_k, kin.n_k, allow_zero=True)
+        self.L_z = _spd("gains.L_z", gains.L_z, kin.n_z, allow_zero=True)
+        self.theta_d0 = np.asarray(theta_d0, float).copy()
+        self.theta_k0 = np.asarray(theta_k0, float).copy()
+        self.theta_z0 = np.asarray(theta_z0, float).copy()
+        self.projection = projection  # a MarkerProjection or None
+        self.torque_limit_factor = float(torque_limit_factor)
+        self.effort = np.array(robot.effort_limit if effort is None else effort, float).reshape(-1)
+        self.seek = None
+        self.dims = {"m": self.m, "n": n, "nd": base_d.n_base, "nk": kin.n_k, "nz": kin.n_z}
+        self._slots = STATE_M.slots(self.dims)
+        self._S = np.zeros(STATE_M.total(self.dims))
+        self._v = {k: self._S[o:o + s] for k, (o, s) in self._slots.items()}
+        names = STATE_M.names
+        pre = [k for k in names if STATE_M.row(k).logged == "pre"]
+        post = [k for k in names if STATE_M.row(k).logged == "post"]
+        self._pre = (self._slots[pre[0]][0], sum(self._slots[pre[-1]]))
+        self._post = (self._slots[post[0]][0], sum(self._slots[post[-1]]))
+        self._xv = np.empty(4 * self.m)
+        self.reset()
+
+    state_layout = STATE_M
+
+    # --- records (the simulation's log)
+    @property
+    def pre_record(self):
+        return self._S[self._pre[0]:self._pre[1]]
+
+    @property
+    def post_record(self):
+        return self._S[self._post[0]:self._post[1]]
+
+    @property
+    def records(self):
+        return self._S[self._pre[0]:self._post[1]]
+
+    def record_layout(self) -> dict:
+        out = {}
+        for row in STATE_M.rows:
+            if row.logged in ("pre", "post"):
+                o, s = self._slots[row.name]
+                base = self._pre[0] if row.logged == "pre" else self._post[0]
+                out[row.name] = (row.logged, o - base, s)
+        return out
+
+    def _get(name):  # noqa: N805
+        def get(self):
+            v = self._v[name]
+            return v[0] if STATE_M.row(name).size == 1 else v
+
+        def put(self, value):
+            self._v[name][:] = value
+
+        return property(get, put)
+
+    theta_d = _get("theta_d")
+    theta_k = _get("theta_k")
+    theta_z = _get("theta_z")
+    clock = _get("clock")
+    qr_d = _get("qr_d")
+    tau = _get("tau_cmd")
+    status = 0
+
+    def reset(self) -> None:
+        self._S[:] = 0.0
+        self._v["theta_d"][:] = self.theta_d0
+        self._v["theta_k"][:] = self.theta_k0
+        self._v["theta_z"][:] = self.theta_z0
+        self._v["box_centre"][:] = self.box.centre
+        self._v["vision"][0] = 1.0
+        self._v["adapt_factor"][0] = 1.0
+        self._v["det_B"][0] = 1.0
+        self._have_prev = False
+        self._thk_full = self.kin.embed_k(self.theta_k0)
+
+    def fade_pair(self, c: float) -> tuple[float, float]:
+        if self.T_c <= 0.0:
+            return 1.0, 0.0
+        s, ds = smoothstep5(c / self.T_c)
+        return 1.0 - s, -ds / self.T_c
+
+    def trajectory_input(self, theta: float, conf: float) -> float:
+        """The clock's [x_d − x_c, dx_d/dϑ] (4m,) into self._xv (as rfc.law.trajectory_input, 2m wide); returns w."""
+        out = self._xv
+        tc = conf - self.T_c
+        if tc <= 0.0:
+            out[:] = 0.0
+            return 0.0
+        table_eval(self.trajectory.table, 0, max(0.0, theta - self.T_c), out)
+        w2 = 2 * self.m
+        w, dw = smoothstep5(tc / self.T_w)
+        dw /= self.T_w
+        xv = out[:w2].copy()
+        out[:w2] = w * xv
+        out[w2:] = dw * xv + w * out[w2:]
+        return w
+
+    # --- the step
+    def step_markers(self, t, q, qd, meas, seen) -> np.ndarray:
+        """One control step: τ (n,) from q, q̇, the held measurements ``meas`` = [x (2m), ẋ (2m)] and the per-marker
+        flags ``seen`` (m,) (True: that marker is measured). Updates θ̂ and the clock. Raises the precondition
+        errors of :mod:`rfc.errors` as :class:`rfc.controller.RegionalController` does."""
+        m, n, v = self.m, self.n, self._v
+        g = self.gains
+        kp, ax = g.k_p, g.alpha_x
+        reg, box = self.regions, self.box
+        J6, H = self.robot.flange_jacobian(q)
+        Jr, Jw = J6[:3], J6[3:]
+        r, R = H[:3, 3].copy(), H[:3, :3].copy()
+        v["r"][:] = r
+        theta, conf = v["clock"][0], v["confidence"][0]
+        fade, dfade = self.fade_pair(conf)
+        ar = g.alpha_r * fade
+        dEr = np.empty(3)
+        PC = cartesian_potential(r, box.centre, box.half, box.mask, box.N, box.Ps, dEr)
+        JrT_dEr = Jr.T @ dEr
+        mode = 1.0 if (ar != 0.0 and np.any(dEr != 0.0)) else 0.0
+        seen = np.asarray(seen, bool)
+        v["seen_used"][:] = seen
+        w = self.trajectory_input(theta, conf)
+        w2 = 2 * m
+        xd = self.x_c + self._xv[:w2]
+        dxd = self._xv[w2:]
+        v["w"][0] = w
+        v["x_d"][:] = xd
+        x = meas[:w2]
+        xdot = meas[w2:]
+        xh = v["x_hat"]
+        xh[:] = np.nan
+        Zh = v["Z_hat"]
+        Zh[:] = np.nan
+        dex = v["dex"]
+        dex[:] = 0.0
+        u = ar * JrT_dEr
+        qr = -ar * JrT_dEr
+        dthk = np.zeros(self.kin.n_k)
+        dthz = np.zeros(self.kin.n_z)
+        rate = 0.0
+        v["cond_J"][0] = np.nan
+        if seen.any():
+            thz = v["theta_z"]
+            thk_full = self._thk_full
+            Gam = gamma_basis(R, Jr, Jw)
+            phi = self.kin.phi_full(r, R)[:, self.kin.idx_z]
+            G = np.empty((3, 4))
+            tip_velocity_basis(R, Jr, Jw, qd, G)
+            Yk = self.kin.Y_k_full(np.where(np.repeat(seen, 2), x, 0.0), G)[:, self.kin.idx_k]
+            rows = np.flatnonzero(np.repeat(seen, 2))
+            J = np.zeros((w2, n))
+            S = np.ones(w2)
+            gprod = 1.0
+            cw = np.empty(2)
+            gT = np.empty(2)
+            gE = np.empty(2)
+            for a in np.flatnonzero(seen):
+                sl = slice(2 * a, 2 * a + 2)
+                xa = x[sl].copy()
+                xh[sl] = xa
+                Za = float(phi[a] @ thz)
+                Zh[a] = Za
+                if not Za > 0.0:
+                    self.status = 2
+                    raise DepthEstimateError(f"t = {t:.4f} s: the estimated depth of marker {a + 1} Z_hat = {Za:.4g} m "
+                                             "is not positive; precondition P4 fails. Check the nominal camera and "
+                                             "markers or lower L_z.")
+                J[sl] = self.kin.jacobian_rows(thk_full, x, Gam, a)
+                gprod *= weight(xa, reg.x_E, reg.a, reg.n_E, reg.kappa, reg.delta, cw)
+                task_potential(xa, xd[sl].copy(), reg.xb_plus, reg.xb_minus, reg.k_T, reg.N, gT)
+                external_potential(xa, reg.x_E, reg.a, reg.n_E, reg.kappa, reg.k_xE, reg.N, gE)
+                dex[sl] = gT + gE
+                Sa = np.empty(2)
+                task_ratio(xa, xd[sl].copy(), reg.xb_plus, reg.xb_minus, Sa)
+                S[sl] = Sa
+            all_seen = bool(seen.all())
+            Js = J[rows]
+            sv = np.linalg.svd(Js, compute_uv=False)
+            cond = float((sv[-1] / sv[0]) ** 2) if sv[0] > 0 else 0.0
+            v["cond_J"][0] = cond
+            if not cond > self.jacobian_tol:
+                self.status = 1
+                raise SingularJacobianError(
+                    f"t = {t:.4f} s: the estimated image Jacobian of the {len(rows) // 2} seen markers is near-singular "
+                    f"(sigma_min^2/sigma_max^2 = {cond:.3g} <= jacobian_tol = {self.jacobian_tol:.3g}); precondition "
+                    "P4 fails. Spread the markers (not on one line through the tip) or keep the arm off its "
+                    "singularities.")
+            Zrow = np.repeat(np.where(seen, Zh, 1.0), 2)
+            e = dex / Zrow  # Ẑ⁻¹ Δε_x (0 on the unseen rows)
+            JT_e = J.T @ e
+            u = ax * JT_e + ar * JrT_dEr
+            qr = -ax * JT_e - ar * JrT_dEr
+            if np.any(dex != 0.0):
+                mode += 2.0
+            if all_seen:
+                rate = gprod
+                if rate > 0.0:
+                    xa_dot = S * rate * dxd  # ẋ_a = S g dx_d/dϑ
+                    qr = qr + J.T @ np.linalg.solve(J @ J.T, Zrow * xa_dot)
+            ke = kp * ax * e
+            dthk = self.L_k @ (Yk.T @ ke)
+            yz = np.zeros(self.kin.n_z)  # Y_zᵀ v = Σ_a φ_a (ẋ_aᵀ v_a)
+            for a in np.flatnonzero(seen):
+                sl = slice(2 * a, 2 * a + 2)
+                yz += phi[a] * float(xdot[sl] @ ke[sl])
+            dthz = -(self.L_z @ yz)
+        v["mode"][0] = mode
+        v["qr_d"][:] = qr
+        # the rates (spec 9.1 for m points): the clock and c run with g while every marker is seen, c falls at
+        # rate 1 while none is, both hold while some are
+        if seen.all():
+            crate = rate if conf < self.T_c + self.T_w else 0.0
+        elif not seen.any():
+            crate = -1.0 if conf > 0.0 else 0.0
+        else:
+            crate = 0.0
+        v["clock_rate"][0] = rate
+        v["fade"][0] = fade
+        # filtered q̂¨_r
+        qr_dd = v["qr_dd"]
+        if not self._have_prev:
+            v["qr_d_prev"][:] = qr
+            self._have_prev = True
+        else:
+            k = self.dt / (self.qr_dd_filter_s + self.dt)
+            qr_dd += k * ((qr - v["qr_d_prev"]) / self.dt - qr_dd)
+            v["qr_d_prev"][:] = qr
+        # dynamics: Y_d = 2 R(q, (q̇ + q̂˙_r)/(2√2)) − R(q, (q̇ − q̂˙_r)/2) on the base columns
+        model, data = self.robot.model, self.robot.data
+        va = (qd + qr) * _INV_2SQRT2
+        vb = (qd - qr) * 0.5
+        R1 = pin.computeJointTorqueRegressor(model, data, q, va, qr_dd)
+        R2 = pin.computeJointTorqueRegressor(model, data, q, vb, qr_dd)
+        Yd = (2.0 * R1 - R2)[:, self.idx_d]
+        s = qd - qr
+        v["s_hat"][:] = s
+        tau = -kp * u - self.K_s @ s + Yd @ v["theta_d"]
+        v["tau_cmd"][:] = tau
+        lim = self.torque_limit_factor
+        if not np.all(np.isfinite(tau)) or (lim > 0 and np.any(np.abs(tau) > lim * self.effort)):
+            self.status = 4
+            i = int(np.argmax(np.abs(tau) / self.effort))
+            raise TorqueLimitError(f"t = {t:.4f} s: the commanded torque exceeds sim.torque_limit_factor = {lim:g} x "
+                                   f"the effort limit at joint {i + 1} (|tau| = {abs(tau[i]):.4g} N m); the step is "
+                                   "refused (nothing integrated)", t)
+        D = float(s @ self.K_s @ s) + kp * float(u @ u) - kp * g.alpha_r * dfade * crate * PC
+        v["dissipation"][0] = D
+        dt = self.dt
+        v["theta_d"][:] -= dt * (self.L_d @ (Yd.T @ s))
+        v["proj_k"][:] = 0.0
+        v["proj_z"][:] = 0.0
+        if seen.any():
+            v["theta_k"][:] += dt * dthk
+            v["theta_z"][:] += dt * dthz
+            pr = self.projection
+            if pr is not None:
+                before_k, before_z = v["theta_k"].copy(), v["theta_z"].copy()
+                pr.depth(v["theta_z"], self.kin.phi_full(r, R)[:, self.kin.idx_z])
+                if seen.all():
+                    pr.jacobian(v["theta_k"], self.kin, np.where(np.repeat(seen, 2), x, 0.0), gamma_basis(R, Jr, Jw))
+                v["proj_k"][:] = v["theta_k"] - before_k
+                v["proj_z"][:] = v["theta_z"] - before_z
+            self._thk_full = self.kin.embed_k(v["theta_k"])
+        v["clock"][0] = max(0.0, theta + dt * rate)
+        cap = self.T_c + self.T_w
+        v["confidence"][0] = min(cap, max(0.0, conf + dt * crate))
+        return v["tau_cmd"]
+
+
+class MarkerProjection:
+    """The projection of spec 8.2 generalised to m markers (metric L⁻¹, each step non-expansive towards the truth):
+
+    * depth: each Ẑ_a = φ_aᵀ θ̂_z ≥ ρ_Z φ_aᵀ θ̂_z(0) (cyclic projection onto the m half-spaces);
+    * Jacobian: λ_min(sym(Ĵ Ĵ₀⁺)) ≥ ε for the stacked Ĵ (2m × n, all markers seen), Ĵ₀ the nominal: the smallest
+      singular value of Ĵ relative to the nominal is kept away from zero (supporting half-space steps, as for m = 1).
+    """
+
+    def __init__(self, theta_k0, theta_z0, L_k, L_z, depth_floor=0.5, jacobian_margin=0.1, iterations=6):
+        self.theta_k0 = np.asarray(theta_k0, float)
+        self.theta_z0 = np.asarray(theta_z0, float)
+        self.L_k, self.L_z = L_k, L_z
+        self.on_k, self.on_z = bool(L_k.any()), bool(L_z.any())
+        self.depth_floor, self.eps, self.iterations = float(depth_floor), float(jacobian_margin), int(iterations)
+
+    def depth(self, theta_z, phi) -> bool:
+        """θ̂_z (in place) onto φ_aᵀθ ≥ ρ_Z φ_aᵀθ₀ for every row φ_a of ``phi`` (base columns)."""
+        if not self.on_z:
+            return False
+        moved = False
+        for _ in range(self.iterations):
+            done = True
+            for f in phi:
+                gap = self.depth_floor * float(f @ self.theta_z0) - float(f @ theta_z)
+                if gap > 1e-15:
+                    Lf = self.L_z @ f
+                    theta_z += Lf * (gap / float(f @ Lf))
+                    moved, done = True, False
+            if done:
+                break
+        return moved
+
+    def margin(self, theta_k, kin, x, Gam) -> float:
+        A = np.concatenate([kin.jacobian_basis_rows(x, Gam, a) for a in range(kin.m)], axis=1)
+        J0 = np.tensordot(self.theta_k0, A, axes=1)
+        J = np.tensordot(np.asarray(theta_k, float), A, axes=1)
+        M = J @ np.linalg.pinv(J0)
+        return float(np.linalg.eigvalsh(0.5 * (M + M.T))[0])
+
+    def jacobian(self, theta_k, kin, x, Gam) -> bool:
+        """θ̂_k (in place) onto λ_min(sym(Ĵ Ĵ₀⁺)) ≥ ε; True if it moved."""
+        if not self.on_k:
+            return False
+        A = np.concatenate([kin.jacobian_basis_rows(x, Gam, a) for a in range(kin.m)], axis=1)  # (nk, 2m, n)
+        J0 = np.tensordot(self.theta_k0, A, axes=1)
+        try:
+            P = J0.T @ np.linalg.inv(J0 @ J0.T)
+        except np.linalg.LinAlgError:
+            return False
+        B = np.einsum("irc,cs->irs", A, P)
+        B = 0.5 * (B + np.transpose(B, (0, 2, 1)))
+        moved = False
+        for _ in range(self.iterations):
+            M = np.tensordot(theta_k, B, axes=1)
+            lam, vec = np.linalg.eigh(M)
+            if lam[0] >= self.eps - 1e-12:
+                break
+            vv = vec[:, 0]
+            grad = np.einsum("irs,r,s->i", B, vv, vv)
+            Lg = self.L_k @ grad
+            den = float(grad @ Lg)
+            if not den > 0.0:
+                break
+            theta_k += Lg * ((self.eps - lam[0]) / den)
+            moved = True
+        return moved
+
+
+def marker_gain_scales(known, kin: MarkerRegressors, base_d, theta_d0, theta_k0, theta_z0, Pi_nominal,
+                       nominal_markers, regions, trajectory, k_p, alpha_x, seed=0, samples=64, image_scale=1.0):
+    """N_d, N_k, N_z of the scaled form (rfc.adaptation.gain_scales) for the stacked θ_k, θ_z: N_d and the reference
+    error e_kz from the single-point computation of marker 1 (the tip), then s_i² / (y_rms e_kz) per stacked
+    parameter, y_rms the regressor's column RMS at the nominal image speed (nominal knowledge only)."""
+    from .adaptation import GainScales, gain_scales, kinematic_magnitudes, nominal_magnitudes
+    from .regressors import KinematicRegressors
+    from .trajectory import PointsTrajectory
+
+    tip = KinematicRegressors(known, image_range=(-5.0, 5.0), samples=60, seed=seed)
+    P = np.asarray(nominal_markers, float)
+    k1, z1 = tip.parameters(Pi_nominal, P[0])
+    c = np.asarray(trajectory.centre, float)
+    proxy = compile_trajectory(PointsTrajectory(((c[0::2].mean(), c[1::2].mean()),)))
+    object.__setattr__(proxy, "peak_speed", float(trajectory.peak_speed))
+    one = gain_scales(known, tip, base_d, theta_d0, k1, z1, Pi_nominal, P[0], regions, proxy, k_p, alpha_x,
+                      seed=seed, samples=samples, image_scale=image_scale)
+    v_ref = one.report["image_speed"]
+    e_kz = one.report["e_ref_kz"]
+    rng = np.random.default_rng(seed)
+    n = known.nv
+    Pi = np.asarray(Pi_nominal, float)
+    thk0_full = kin.embed_k(theta_k0)
+    G = np.empty((3, 4))
+    yk, yz = [], []
+    tries = 0
+    while len(yk) < samples and tries < 20 * samples:
+        tries += 1
+        q = known.random_state(rng)[0]
+        r, R, Jr, Jw = known.kinematics(q)
+        pts = r + P @ R.T
+        hh = np.c_[pts, np.ones(len(P))] @ Pi.T
+        if not np.all(hh[:, 2] > 0):
+            continue
+        Z = hh[:, 2]
+        x = np.clip(hh[:, :2] / Z[:, None], regions.x_E - regions.a, regions.x_E + regions.a).reshape(-1)
+        qd = rng.normal(size=n)
+        tip_velocity_basis(R, Jr, Jw, qd, G)
+        Yf = kin.Y_k_full(x, G)
+        xdot = (Yf @ thk0_full) / np.repeat(Z, 2)
+        sp = float(np.linalg.norm(xdot)) / np.sqrt(kin.m)
+        if not sp > 1e-12:
+            continue
+        qd *= v_ref / sp
+        xdot *= v_ref / sp
+        tip_velocity_basis(R, Jr, Jw, qd, G)
+        yk.append(kin.Y_k_full(x, G)[:, kin.idx_k])
+        phi = kin.phi_full(r, R)[:, kin.idx_z]
+        yz.append(np.vstack([np.outer(xdot[2 * a:2 * a + 2], phi[a]) for a in range(kin.m)]))
+    if not yk:
+        raise ValueError("no joint configuration puts every nominal marker in front of the nominal camera")
+    # the depth row π₃ of Π (unit-free) in the stacked θ_k: shared entries 6..8, per marker 9 + 27a + 18..26
+    full = np.arange(n_k_full(kin.m))
+    depth_row = (((full >= 6) & (full < 9)) | ((full >= 9) & (((full - 9) % 27) >= 18)))[kin.idx_k]
+    s_k = kinematic_magnitudes(theta_k0, depth_row, image_scale)
+    s_z = nominal_magnitudes(theta_z0)
+
+    def col_rms(Ys, sc):
+        Y = np.stack(Ys)
+        return float(np.sqrt(np.mean(np.sum(Y ** 2, axis=1) * sc[None, :] ** 2)))
+
+    y_k, y_z = col_rms(yk, s_k), col_rms(yz, s_z)
+    report = dict(one.report, y_rms_k=y_k, y_rms_z=y_z, samples_markers=len(yk))
+    return GainScales(one.N_d, np.diag(s_k ** 2 / (y_k * e_kz)), np.diag(s_z ** 2 / (y_z * e_kz)), report)
