@@ -106,6 +106,12 @@ DOCS: dict[str, Doc] = {
     "tool.true_angle_deg": Doc("deg", "the true grasp angle about the flange z, with true_length (0 when absent)"),
     "tool.nominal_offset": Doc("m", "the controller's guess of the tool tip in the flange frame: θ̂_k(0)",
                                "a vector of finite length"),
+    "tool.true_markers": Doc("m", "issue #18: the m true marker offsets in the flange frame (only the simulator "
+                                  "knows them), marker 1 the tip (= true_offset); m > 1 runs the stacked law of "
+                                  "rfc.markers (docs/theory.md, \"m feature points\"); [] = one point, the tip",
+                             "both lists of the same m, rows of 3 finite numbers"),
+    "tool.nominal_markers": Doc("m", "the controller's guesses of tool.true_markers (θ̂_k(0), θ̂_z(0) of the stacked "
+                                     "law), marker 1 = nominal_offset", "as many rows as tool.true_markers"),
     # [dynamics]
     "dynamics.nominal_scale": Doc("1", "θ̂_d(0) is this factor times the URDF's inertial parameters"),
     # [camera.*]
@@ -229,7 +235,7 @@ DOCS: dict[str, Doc] = {
     # [trajectory]
     "trajectory.kind": Doc("—", "the trajectory's kind (rfc.trajectory): \"setpoint\" (x_d → x_c), \"circle\", "
                                 "\"lemniscate\" (a figure eight), \"lissajous\", \"waypoints\" (points with times), "
-                                "\"table\" (a CSV)", "each kind uses its own keys only (rfc.trajectory.KIND_KEYS)"),
+                                "\"table\" (a CSV), \"points\" (a set-point of m feature points, issue #18)", "each kind uses its own keys only (rfc.trajectory.KIND_KEYS)"),
     "trajectory.centre": Doc(_IMG, "x_c: the image point the trajectory is about (circle, lemniscate, lissajous: "
                                   "their centre; setpoint: the point held; waypoints, table: default their first point)",
                              "required by setpoint, circle, lemniscate, lissajous"),
@@ -244,7 +250,8 @@ DOCS: dict[str, Doc] = {
     "trajectory.frequencies": Doc("1", "lissajous: [n_h, n_v], the integer multiples of ω of the two coordinates",
                                   "required by lissajous"),
     "trajectory.points": Doc(_IMG, "waypoints: the image points [x_h, x_v] passed at trajectory.times (C², at "
-                                  "rest at the first and the last)", "required by waypoints, one per time"),
+                                  "rest at the first and the last); points: the set-point of each marker, marker 1 "
+                                  "first", "required by waypoints (one per time) and points (one per marker)"),
     "trajectory.times": Doc("s", "waypoints: the time of each point (from 0); after the last the last point is "
                                  "held", "required by waypoints"),
     "trajectory.file": Doc("—", "table: a CSV of t (s, from 0, increasing), x_h, x_v (V), one row each (a header "

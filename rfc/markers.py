@@ -22,10 +22,11 @@ The law (clock reference, spec 8.1), per step, with S_a the task ratios of (24) 
 
 Δε_x stacks each feature's ∂(P_T + P_E)/∂x_a (eq. 16–18 per feature, summed potentials of eq. 21). A marker
 the camera does not measure contributes nothing: its rows of Δε_x are zero (so are its rows' terms in u and
-in the update laws). The clock rate is g = Π_a g_a(x_a), g_a = σ(−f_Er(x_a)/δ) (0 unless every marker is in
-the reference region), so the feed-forward Ĵ⁺ Ẑ ẋ_a is used only while all markers are seen and it vanishes
-smoothly as one of them nears the edge: the law is continuous as markers enter and leave one by one
-(docs/theory.md, "m feature points").
+in the update laws). The clock and the confidence run at marker 1's (the tip's) rate g_1 = σ(−f_Er(x_1)/δ), as for
+one point, so the fade and the seek follow the tip; the feed-forward uses the seen rows, Ĵ_s⁺ Ẑ_s ẋ_a,s (what the
+proof needs, Δε_x being 0 on the others). The feedback terms are continuous as markers enter and leave one by one
+(Δε_x,a is 0 outside the external region); the feed-forward is 0 before the trajectory starts and for a set-point,
+and otherwise changes with the set of seen rows (docs/theory.md, "m feature points").
 
 Out of scope for m > 1 (refused by :func:`unsupported`, ConfigError naming the key): the paper's reference
 law, the observer's prediction between frames and through losses (x̂ is the held measurement), declared
@@ -214,7 +215,7 @@ STATE_M = Layout("markers S", [
     ("cond_J", 1, "post", "1", "σ_min²/σ_max² of the seen rows of Ĵ, NaN when none seen"),
     ("det_B", 1, "post", "1", "1 (the clock law: B = I)"),
     ("r", 3, "post", "m", "flange position"),
-    ("clock_rate", 1, "post", "1", "dϑ/dt = g = Π_a g_a(x_a) (0 unless every marker is seen)"),
+    ("clock_rate", 1, "post", "1", "dϑ/dt = g_1(x_1), marker 1's weight (0 while it is not seen)"),
     ("fade", 1, "post", "1", "fade factor 1 − σ(c/T_c)"),
     ("dissipation", 1, "post", "1/s", "D of (37) with the fade term"),
     ("proj_k", "nk", "post", "1", "the projection's correction of θ̂_k at the step"),
@@ -391,6 +392,14 @@ class MarkerController:
         out[w2:] = dw * xv + w * out[w2:]
         return w
 
+    def feature_error(self, a: int, xa: np.ndarray, xda: np.ndarray) -> np.ndarray:
+        """Δε_x of feature a: ∂(P_T + P_E)/∂x at its image x_a and desired x_d,a (eq. 16–18; tests mutate it)."""
+        reg = self.regions
+        gT, gE = np.empty(2), np.empty(2)
+        task_potential(xa, xda, reg.xb_plus, reg.xb_minus, reg.k_T, reg.N, gT)
+        external_potential(xa, reg.x_E, reg.a, reg.n_E, reg.kappa, reg.k_xE, reg.N, gE)
+        return gT + gE
+
     # --- the step
     def step_markers(self, t, q, qd, meas, seen) -> np.ndarray:
         """One control step: τ (n,) from q, q̇, the held measurements ``meas`` = [x (2m), ẋ (2m)] and the per-marker
@@ -444,10 +453,8 @@ class MarkerController:
             rows = np.flatnonzero(np.repeat(seen, 2))
             J = np.zeros((w2, n))
             S = np.ones(w2)
-            gprod = 1.0
+            g1 = 0.0
             cw = np.empty(2)
-            gT = np.empty(2)
-            gE = np.empty(2)
             for a in np.flatnonzero(seen):
                 sl = slice(2 * a, 2 * a + 2)
                 xa = x[sl].copy()
@@ -460,19 +467,24 @@ class MarkerController:
                                              "is not positive; precondition P4 fails. Check the nominal camera and "
                                              "markers or lower L_z.")
                 J[sl] = self.kin.jacobian_rows(thk_full, x, Gam, a)
-                gprod *= weight(xa, reg.x_E, reg.a, reg.n_E, reg.kappa, reg.delta, cw)
-                task_potential(xa, xd[sl].copy(), reg.xb_plus, reg.xb_minus, reg.k_T, reg.N, gT)
-                external_potential(xa, reg.x_E, reg.a, reg.n_E, reg.kappa, reg.k_xE, reg.N, gE)
-                dex[sl] = gT + gE
+                ga = weight(xa, reg.x_E, reg.a, reg.n_E, reg.kappa, reg.delta, cw)
+                if a == 0:
+                    g1 = ga
+                dex[sl] = self.feature_error(a, xa, xd[sl].copy())
                 Sa = np.empty(2)
                 task_ratio(xa, xd[sl].copy(), reg.xb_plus, reg.xb_minus, Sa)
                 S[sl] = Sa
-            all_seen = bool(seen.all())
             Js = J[rows]
             sv = np.linalg.svd(Js, compute_uv=False)
             cond = float((sv[-1] / sv[0]) ** 2) if sv[0] > 0 else 0.0
             v["cond_J"][0] = cond
-            if not cond > self.jacobian_tol:
+            # the clock's rate: marker 1's (the tip's) weight g_1, as for one point (the fade and the ramp follow the tip)
+            rate = g1 if seen[0] else 0.0
+            # P4 where the law needs it: Ĵ_s⁺ = Ĵ_sᵀ(Ĵ_sĴ_sᵀ)⁻¹ of the seen rows enters only through the feed-forward
+            # (rate > 0 and a moving x_d); the feedback Ĵᵀ Ẑ⁻¹ Δε_x needs no inverse (the nominal 3-point Ĵ is
+            # singular at some poses on the way in: ur5_markers at t = 1.6 s, σ_min²/σ_max² = 2e-9)
+            feed = rate > 0.0 and np.any(dxd[rows] != 0.0)
+            if feed and not cond > self.jacobian_tol:
                 self.status = 1
                 raise SingularJacobianError(
                     f"t = {t:.4f} s: the estimated image Jacobian of the {len(rows) // 2} seen markers is near-singular "
@@ -486,11 +498,9 @@ class MarkerController:
             qr = -ax * JT_e - ar * JrT_dEr
             if np.any(dex != 0.0):
                 mode += 2.0
-            if all_seen:
-                rate = gprod
-                if rate > 0.0:
-                    xa_dot = S * rate * dxd  # ẋ_a = S g dx_d/dϑ
-                    qr = qr + J.T @ np.linalg.solve(J @ J.T, Zrow * xa_dot)
+            if feed:  # ẋ_a = S g dx_d/dϑ on the seen rows; Ĵ_s q̂˙_r = Ẑ_s ẋ_a,s is what the proof needs (Δε_x is 0 elsewhere)
+                xa_dot = (S * rate * dxd)[rows]
+                qr = qr + Js.T @ np.linalg.solve(Js @ Js.T, Zrow[rows] * xa_dot)
             ke = kp * ax * e
             dthk = self.L_k @ (Yk.T @ ke)
             yz = np.zeros(self.kin.n_z)  # Y_zᵀ v = Σ_a φ_a (ẋ_aᵀ v_a)
@@ -500,14 +510,12 @@ class MarkerController:
             dthz = -(self.L_z @ yz)
         v["mode"][0] = mode
         v["qr_d"][:] = qr
-        # the rates (spec 9.1 for m points): the clock and c run with g while every marker is seen, c falls at
-        # rate 1 while none is, both hold while some are
-        if seen.all():
+        # the rates (spec 9.1 for m points, the tip's as for one point): ϑ̇ = ċ = g_1(x_1) while marker 1 is seen;
+        # without it ϑ̇ = 0 and c falls at rate 1 (the Cartesian pull returns), whatever the other markers do
+        if seen[0]:
             crate = rate if conf < self.T_c + self.T_w else 0.0
-        elif not seen.any():
-            crate = -1.0 if conf > 0.0 else 0.0
         else:
-            crate = 0.0
+            crate = -1.0 if conf > 0.0 else 0.0
         v["clock_rate"][0] = rate
         v["fade"][0] = fade
         # filtered q̂¨_r
@@ -550,8 +558,7 @@ class MarkerController:
             if pr is not None:
                 before_k, before_z = v["theta_k"].copy(), v["theta_z"].copy()
                 pr.depth(v["theta_z"], self.kin.phi_full(r, R)[:, self.kin.idx_z])
-                if seen.all():
-                    pr.jacobian(v["theta_k"], self.kin, np.where(np.repeat(seen, 2), x, 0.0), gamma_basis(R, Jr, Jw))
+                pr.jacobian(v["theta_k"], self.kin, np.where(np.repeat(seen, 2), x, 0.0), gamma_basis(R, Jr, Jw), seen)
                 v["proj_k"][:] = v["theta_k"] - before_k
                 v["proj_z"][:] = v["theta_z"] - before_z
             self._thk_full = self.kin.embed_k(v["theta_k"])
@@ -561,20 +568,27 @@ class MarkerController:
         return v["tau_cmd"]
 
 
+#: the stacked Jacobian projection's margin, as a fraction of adaptation.jacobian_margin (the per-feature one's)
+STACKED_MARGIN = 0.2
+
+
 class MarkerProjection:
     """The projection of spec 8.2 generalised to m markers (metric L⁻¹, each step non-expansive towards the truth):
 
     * depth: each Ẑ_a = φ_aᵀ θ̂_z ≥ ρ_Z φ_aᵀ θ̂_z(0) (cyclic projection onto the m half-spaces);
-    * Jacobian: λ_min(sym(Ĵ Ĵ₀⁺)) ≥ ε for the stacked Ĵ (2m × n, all markers seen), Ĵ₀ the nominal: the smallest
-      singular value of Ĵ relative to the nominal is kept away from zero (supporting half-space steps, as for m = 1).
+    * Jacobian: λ_min(sym(Ĵ_a Ĵ₀,a⁺)) ≥ ε for each seen feature's rows Ĵ_a (2 × n), Ĵ₀,a the nominal's: each feature's
+      Jacobian is kept from rank loss relative to the nominal, as the single point's (:meth:`jacobian` says why not
+      the stacked one); the stacked Ĵ's conditioning is the pre-condition P4 checked at each step.
     """
 
-    def __init__(self, theta_k0, theta_z0, L_k, L_z, depth_floor=0.5, jacobian_margin=0.1, iterations=6):
+    def __init__(self, theta_k0, theta_z0, L_k, L_z, depth_floor=0.5, jacobian_margin=0.1, iterations=6,
+                 stacked_margin=None):
         self.theta_k0 = np.asarray(theta_k0, float)
         self.theta_z0 = np.asarray(theta_z0, float)
         self.L_k, self.L_z = L_k, L_z
         self.on_k, self.on_z = bool(L_k.any()), bool(L_z.any())
         self.depth_floor, self.eps, self.iterations = float(depth_floor), float(jacobian_margin), int(iterations)
+        self.stacked_margin = STACKED_MARGIN * self.eps if stacked_margin is None else float(stacked_margin)
 
     def depth(self, theta_z, phi) -> bool:
         """θ̂_z (in place) onto φ_aᵀθ ≥ ρ_Z φ_aᵀθ₀ for every row φ_a of ``phi`` (base columns)."""
@@ -593,16 +607,49 @@ class MarkerProjection:
                 break
         return moved
 
-    def margin(self, theta_k, kin, x, Gam) -> float:
-        A = np.concatenate([kin.jacobian_basis_rows(x, Gam, a) for a in range(kin.m)], axis=1)
-        J0 = np.tensordot(self.theta_k0, A, axes=1)
-        J = np.tensordot(np.asarray(theta_k, float), A, axes=1)
-        M = J @ np.linalg.pinv(J0)
-        return float(np.linalg.eigvalsh(0.5 * (M + M.T))[0])
+    def margin(self, theta_k, kin, x, Gam, a=None) -> float:
+        """λ_min(sym(Ĵ_a Ĵ₀,a⁺)) of feature a's rows (the smallest over the features for a = None)."""
+        feats = range(kin.m) if a is None else (a,)
+        out = np.inf
+        for b in feats:
+            A = kin.jacobian_basis_rows(x, Gam, b)
+            J0 = np.tensordot(self.theta_k0, A, axes=1)
+            J = np.tensordot(np.asarray(theta_k, float), A, axes=1)
+            M = J @ np.linalg.pinv(J0)
+            out = min(out, float(np.linalg.eigvalsh(0.5 * (M + M.T))[0]))
+        return out
 
-    def jacobian(self, theta_k, kin, x, Gam) -> bool:
-        """θ̂_k (in place) onto λ_min(sym(Ĵ Ĵ₀⁺)) ≥ ε; True if it moved."""
+    def jacobian(self, theta_k, kin, x, Gam, seen=None) -> bool:
+        """θ̂_k (in place) onto λ_min(sym(Ĵ_a Ĵ₀,a⁺)) ≥ ε for every seen feature a (Ĵ_a its 2 × n rows, Ĵ₀,a the nominal's):
+        the single point's convex set (rfc.adaptation._project_jacobian) per feature, projected onto in turn (the
+        intersection of convex sets that each hold the truth when the single-point one does). True if it moved.
+
+        Why per feature and not the stacked λ_min(sym(Ĵ Ĵ₀⁺)): with 3 markers on a 6-joint arm Ĵ is square and
+        ill-conditioned (σ_min²/σ_max² ≈ 1e-5 on ur5_markers), so the nominal's error in its weak direction puts the
+        true Ĵ outside the stacked set; projecting onto it moved θ̂_k by O(10) a step and ŝ chattered (the oracle's
+        residual rose to 7.5 % in 5 s)."""
         if not self.on_k:
+            return False
+        from .adaptation import _project_jacobian
+
+        moved = False
+        for a in range(kin.m):
+            if seen is not None and not seen[a]:
+                continue
+            A = np.ascontiguousarray(kin.jacobian_basis_rows(x, Gam, a))
+            if _project_jacobian(theta_k, self.theta_k0, A, self.L_k, self.eps, self.iterations, 0.0):
+                moved = True
+        if seen is None or np.all(seen):
+            moved |= self.stacked(theta_k, kin, x, Gam)
+        return moved
+
+    def stacked(self, theta_k, kin, x, Gam) -> bool:
+        """θ̂_k (in place) onto λ_min(sym(Ĵ Ĵ₀⁺)) ≥ ε_s for the stacked Ĵ (all markers seen), ε_s = ``stacked_margin``
+        (0: off): keeps the stacked Ĵ from rank loss relative to the nominal (per-feature sets do not: on ur5_markers
+        the stacked Ĵ's σ_min fell from 0.8 to 1e-3 of the nominal's scale with them alone, and the law stalled).
+        A convex set; it holds the truth when the nominal's error is small in Ĵ's weak directions."""
+        eps = self.stacked_margin
+        if not eps > 0.0:
             return False
         A = np.concatenate([kin.jacobian_basis_rows(x, Gam, a) for a in range(kin.m)], axis=1)  # (nk, 2m, n)
         J0 = np.tensordot(self.theta_k0, A, axes=1)
@@ -614,9 +661,8 @@ class MarkerProjection:
         B = 0.5 * (B + np.transpose(B, (0, 2, 1)))
         moved = False
         for _ in range(self.iterations):
-            M = np.tensordot(theta_k, B, axes=1)
-            lam, vec = np.linalg.eigh(M)
-            if lam[0] >= self.eps - 1e-12:
+            lam, vec = np.linalg.eigh(np.tensordot(theta_k, B, axes=1))
+            if lam[0] >= eps - 1e-12:
                 break
             vv = vec[:, 0]
             grad = np.einsum("irs,r,s->i", B, vv, vv)
@@ -624,10 +670,9 @@ class MarkerProjection:
             den = float(grad @ Lg)
             if not den > 0.0:
                 break
-            theta_k += Lg * ((self.eps - lam[0]) / den)
+            theta_k += Lg * ((eps - lam[0]) / den)
             moved = True
         return moved
-
 
 def marker_gain_scales(known, kin: MarkerRegressors, base_d, theta_d0, theta_k0, theta_z0, Pi_nominal,
                        nominal_markers, regions, trajectory, k_p, alpha_x, seed=0, samples=64, image_scale=1.0):

@@ -258,6 +258,26 @@ def energy_balance(result, V: np.ndarray | None = None) -> dict:
             "uncovered_energy": float(rho[unc].sum()), "uncovered_steps": int(unc.sum())}
 
 
+def image_step_residual(result, percentile: float = 90.0, eb: dict | None = None) -> float | None:
+    """The ``percentile`` of |ρ_k| / (Δt D_k) over the covered steps where the image term acts (``mode`` bit 2):
+    the oracle step by step where the image law is at work. A wrong law of the image terms (for m points: a wrong
+    stacking of Ĵ, a feature dropped from Δε_x) leaves a residual of the order of the dissipation at most such steps,
+    where the run's total ``energy_residual`` may be dominated by the reaching phase (issue #18's mutation tests).
+    None when no step qualifies."""
+    log = result.log
+    if eb is None:
+        eb = energy_balance(result)
+    rho = eb["rho"]
+    if not rho.size:
+        return None
+    vis = (np.asarray(log["mode"][:-1]).astype(int) & 2) > 0
+    dtD = np.diff(log["t"]) * log["dissipation"][:-1]
+    ok = vis & ~uncovered_steps(result)[:-1] & (dtD > 0)
+    if not ok.any():
+        return None
+    return float(np.percentile(np.abs(rho[ok]) / dtD[ok], percentile))
+
+
 def uncovered_steps(result) -> np.ndarray:
     """Per logged step: True where the proof does not cover the controller's step (spec 9.1): it had no
     measurement and either acted on its prediction x̂ (``prediction_s`` > 0) or the true tip was on the

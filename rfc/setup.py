@@ -264,18 +264,19 @@ def build(cfg: dict, trajectory=None) -> Setup:
 
 def _design_proxy(traj: CompiledTrajectory) -> CompiledTrajectory:
     """A one-point stand-in of an m-point trajectory for the design (rfc.design reads centre, extent, peak speed):
-    the centroid of the markers' centres, the extent grown by the pattern's radius about it (so the regions
-    designed about it hold every marker's path)."""
+    marker 1's (the tip's) centre, the extent grown by the pattern's reach from it, so that the regions designed
+    about it hold every marker's path and the box and the start are designed for the tip as for one point (the box
+    then brings marker 1 to its x_c and, at the design's orientation, the pattern near its own)."""
     import dataclasses
 
     from .trajectory import PointsTrajectory, compile_trajectory
 
     c = np.asarray(traj.centre, float).reshape(-1, 2)
-    mid = c.mean(axis=0)
-    spread = float(np.max(np.linalg.norm(c - mid, axis=1)))
-    one = compile_trajectory(PointsTrajectory((tuple(mid),)))
-    hv = np.max(np.abs(c - mid), axis=0)
-    return dataclasses.replace(one, kind=f"{traj.kind} (design proxy of {len(c)} points)",
+    tip = c[0]
+    spread = float(np.max(np.linalg.norm(c - tip, axis=1)))
+    one = compile_trajectory(PointsTrajectory((tuple(tip),)))
+    hv = np.max(np.abs(c - tip), axis=0)
+    return dataclasses.replace(one, kind=f"{traj.kind} (design proxy of {len(c)} points: marker 1)",
                                extent=float(traj.extent) + spread,
                                extent_hv=(float(traj.extent_hv[0] + hv[0]), float(traj.extent_hv[1] + hv[1])),
                                peak_speed=float(traj.peak_speed), periodic=traj.periodic, span=traj.span,
@@ -291,6 +292,10 @@ def _build_markers(cfg: dict, known: RobotModel, traj: CompiledTrajectory, m: in
     from .sensor import MarkerSensor
 
     unsupported(cfg)
+    if 2 * m > known.nv:  # before the design: Ĵ⁺ = Ĵᵀ(ĴĴᵀ)⁻¹ needs 2m <= n (no null-space form yet)
+        raise ConfigError("tool.true_markers", f"{m} markers", f"at most n/2 = {known.nv // 2} markers on this "
+                          f"{known.nv}-joint arm (2m <= n: the stacked law's Ĵ⁺ = Ĵᵀ(ĴĴᵀ)⁻¹; the null-space form for "
+                          "2m > n is not implemented): remove markers")
     if traj.width != 2 * m:
         raise ConfigError("trajectory", f"{traj.kind} of width {traj.width}", f"a trajectory of {m} feature points "
                           f"(2m = {2 * m} image coordinates: kind = \"points\" or a Python object of width {2 * m}), as "
