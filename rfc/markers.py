@@ -317,6 +317,11 @@ class MarkerController:
         self.reset()
 
     state_layout = STATE_M
+    # what the one-point summaries read (rfc.results): no hold, no declared latency, no observer for m > 1
+    hold_s = 0.0
+    latency_s = 0.0
+    reference = "clock"
+    observer_gain = 1.0
 
     # --- records (the simulation's log)
     @property
@@ -738,3 +743,47 @@ def marker_gain_scales(known, kin: MarkerRegressors, base_d, theta_d0, theta_k0,
     y_k, y_z = col_rms(yk, s_k), col_rms(yz, s_z)
     report = dict(one.report, y_rms_k=y_k, y_rms_z=y_z, samples_markers=len(yk))
     return GainScales(one.N_d, np.diag(s_k ** 2 / (y_k * e_kz)), np.diag(s_z ** 2 / (y_z * e_kz)), report)
+
+
+def tip_view(result):
+    """A copy of an m-marker :class:`rfc.simulation.Result` whose log holds marker 1's (the tip's) columns under the
+    one-point names (x, x_d, x_meas, xd_meas, x_hat: the first 2 columns; Z, Z_hat, sensor_why, meas_age: the first;
+    seen: marker 1 measured), so the one-point summary, pre-conditions and outcome read the tip as for m = 1; the
+    stacked signals stay under their own names (x_markers, x_d_markers)."""
+    import dataclasses
+
+    log = dict(result.log)
+    for key in ("x", "x_d", "x_meas", "xd_meas", "x_hat"):
+        if key in log and log[key].ndim == 2 and log[key].shape[1] > 2:
+            log[key + "_markers"] = log[key]
+            log[key] = np.ascontiguousarray(log[key][:, :2])
+    for key in ("Z", "Z_hat", "sensor_why", "meas_age"):
+        if key in log and log[key].ndim == 2:
+            log[key + "_markers"] = log[key]
+            log[key] = np.ascontiguousarray(log[key][:, 0])
+    if "seen_used" in log:
+        log["seen"] = np.ascontiguousarray(log["seen_used"][:, 0])
+    return dataclasses.replace(result, log=log)
+
+
+def feature_summary(result, period: float) -> dict:
+    """The summary keys of issue #18 for an m-marker log: ``rms_error_last_period_per_feature`` (m, image units: the
+    RMS of |x_a − x_d,a| over the last ``period`` s) and, for m >= 2, ``orientation_error_deg_last_period``
+    ({"rms", "max"}: the image angle of marker 1 → 2 against the desired one, deg)."""
+    log = result.log
+    t = log["t"]
+    x, xd = log["x"], log["x_d"]
+    m = x.shape[1] // 2
+    if not len(t):
+        return {"rms_error_last_period_per_feature": [None] * m}
+    last = t >= t[-1] - period
+    e = x - xd
+    rms = [float(np.sqrt(np.mean(np.sum(e[last, 2 * a:2 * a + 2] ** 2, axis=1)))) for a in range(m)]
+    out = {"rms_error_last_period_per_feature": rms}
+    if m >= 2:
+        def ang(X):
+            return np.arctan2(X[:, 3] - X[:, 1], X[:, 2] - X[:, 0])
+
+        d = np.degrees(np.angle(np.exp(1j * (ang(x[last]) - ang(xd[last])))))
+        out["orientation_error_deg_last_period"] = {"rms": float(np.sqrt(np.mean(d ** 2))), "max": float(np.abs(d).max())}
+    return out

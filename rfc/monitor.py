@@ -318,7 +318,7 @@ def desired_positions(trajectory, n: int = 90) -> np.ndarray:
 
 def static_region_preconditions(reg, trajectory, n: int = 90) -> tuple[bool, bool]:
     """(P0, P1) over every x_d = x_c + w x_v(t) the trajectory can ask for (w ∈ [0, 1], one period)."""
-    xds = desired_positions(trajectory, n)
+    xds = desired_positions(trajectory, n).reshape(-1, 2)  # m feature points: every marker's x_d (issue #18)
     # P0: f_E (10) < 0 on every task boundary (13); vectorised over x_d and the boundary points
     tb = task_boundary_points(xds, reg.xb_plus, reg.xb_minus, 64)  # (k, 64, 2)
     fE = np.sum(((tb - reg.x_E) / reg.a) ** reg.n_E, axis=-1) - 1.0

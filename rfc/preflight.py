@@ -133,9 +133,29 @@ def check(cfg: dict, trajectory=None) -> Report:
     known = known_arm(cfg)
     _plant(cfg, known)
     traj = for_config(cfg, trajectory)
+    full = traj
+    m = len(cfg["tool"]["true_markers"]) or 1
+    if m > 1:  # issue #18: the checks below are marker 1's (the tip's), the design's proxy (rfc.setup._design_proxy)
+        from .markers import unsupported
+        from .setup import _design_proxy
+
+        unsupported(cfg)
+        if 2 * m > known.nv:
+            raise ConfigError("tool.true_markers", f"{m} markers", f"at most n/2 = {known.nv // 2} markers on this "
+                              f"{known.nv}-joint arm (2m <= n; the null-space form is not implemented)")
+        if traj.width != 2 * m:
+            raise ConfigError("trajectory", f"{traj.kind} of width {traj.width}", f"a trajectory of {m} feature points "
+                              f"(2m = {2 * m} image coordinates), as tool.true_markers has {m} markers")
+        traj = _design_proxy(traj)
     rcfg, designed = design.resolve(cfg, known, make_camera, traj)
     rep = Report(rcfg, designed)
-    rep.trajectory = traj
+    rep.trajectory = full
+    if m > 1:
+        rep.add("markers", "warning", f"{m} markers (the stacked law, rfc/markers.py): the checks below are marker 1's "
+                "(the tip's), with the regions grown by the pattern's reach; a marker counts as seen when measured and "
+                "acts only inside the external region, so V̇ = −D holds with any subset seen while each unseen marker's "
+                "true image is outside the external region; not covered: a marker lost (occluded, dropped) inside it "
+                "(docs/theory.md, \"m feature points\")", "")
     nom = design._nominal_view(rcfg)
     rc, cc, rg, g, tr, st = (nom["robot"], nom["cartesian"], nom["regions"], nom["gains"], nom["trajectory"],
                              nom["start"])

@@ -131,6 +131,14 @@ def summarize(result) -> dict:
     result.log["V"] = V
     result.log["V_terms"] = terms
     eb = energy_balance(result, V)
+    markers = getattr(s, "markers", 1)
+    if markers > 1:  # issue #18: the one-point keys below are marker 1's (the tip's); the per-feature ones are added
+        from .markers import feature_summary, tip_view
+
+        per_feature = feature_summary(result, s.trajectory.period)
+        result = tip_view(result)
+        log = result.log
+        seen = log["seen"] > 0
     err = np.linalg.norm(log["x"] - log["x_d"], axis=1)
     period = s.trajectory.period
     full = np.flatnonzero(seen & (log["w"] >= 1.0 - 1e-12))
@@ -191,7 +199,7 @@ def summarize(result) -> dict:
         "lyapunov_terms_final": dict(zip(V_TERMS, map(float, terms[-1]))) if len(V) else {},
         "final_depth_estimate_m": float(log["Z_hat"][seen][-1]) if seen.any() else None,
         "final_true_depth_m": float(log["Z"][-1]) if len(t) else None,
-        "initial_depth_estimate_m": float(s.kin.Z_hat(s.q0, c.theta_z0)),
+        "initial_depth_estimate_m": float(np.atleast_1d(s.kin.Z_hat(s.q0, c.theta_z0))[0]),  # marker 1 for m > 1
         "true_tool_length_m": float(np.linalg.norm(s.truth.tool_offset)),
         "nominal_tool_length_m": float(np.linalg.norm(cfg["tool"]["nominal_offset"])),
         "preconditions": preconditions(result),
@@ -218,6 +226,9 @@ def summarize(result) -> dict:
         "git_revision": git_revision(),
         "paper": cfg.get("paper", {}),
     }
+    if markers > 1:
+        summary["markers"] = markers
+        summary.update(per_feature)
     from .outcome import classify
 
     outcome, when, reason = classify(result, summary)
