@@ -129,6 +129,15 @@ def test_markers_run_balances_energy(short_setup):
     assert log["seen_markers"].shape == (len(log["t"]), 3) and log["r_markers"].shape == (len(log["t"]), 9)
     assert log["seen_used"].any(axis=0).all()  # every marker entered the view
     assert not log["seen_used"][0].any()  # from outside the view
+    from rfc.results import summarize
+
+    summary = summarize(res)  # a named outcome, the tip's one-point keys, the per-feature ones
+    assert summary["markers"] == 3 and summary["outcome"] in ("tracked", "too_short", "stalled", "never_entered")
+    per = summary["rms_error_last_period_per_feature"]
+    e = res.log["x"] - res.log["x_d"]
+    last = res.log["t"] >= res.log["t"][-1] - s.trajectory.period
+    assert per[2] == pytest.approx(np.sqrt(np.mean(np.sum(e[last, 4:6] ** 2, axis=1))))
+    assert summary["orientation_error_deg_last_period"]["max"] >= summary["orientation_error_deg_last_period"]["rms"]
     assert abs(eb["energy_residual"]) < 0.02, eb["energy_residual"]
     assert eb["image_step_residual"] < 0.1, eb["image_step_residual"]  # 0.036 measured
 
