@@ -46,7 +46,7 @@ from numba import njit
 from .errors import ConfigError
 
 #: the kinds of ``[trajectory] kind``
-KINDS = ("setpoint", "circle", "lemniscate", "lissajous", "waypoints", "table", "pattern", "markers")
+KINDS = ("setpoint", "circle", "lemniscate", "lissajous", "waypoints", "table", "pattern", "markers", "points")
 
 #: the shortest "last period" (s) of a trajectory that is not periodic (a set-point's, a short path's)
 MIN_WINDOW_S = 5.0
@@ -153,6 +153,39 @@ class SetpointTrajectory(_Analytic):
     def x_v(self, s):
         s = np.asarray(s, float)
         return np.zeros((2,) + s.shape)
+
+    dx_v = ddx_v = x_v
+
+
+@dataclass(frozen=True)
+class PointsTrajectory:
+    """A set-point of m feature points (``kind = "points"``, issue #18): x_c = the points [h₁, v₁, h₂, v₂, …]
+    (``points``: m image points [x_h, x_v]), x_v ≡ 0; width 2m, finite, of duration 0."""
+
+    points: tuple
+    kind = "points"
+    period = None
+    duration = 0.0
+    size_key = "trajectory.points"
+
+    def __post_init__(self):
+        pts = np.asarray(self.points, float)
+        if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 1 or not np.all(np.isfinite(pts)):
+            raise ConfigError("trajectory.points", np.asarray(self.points).tolist(),
+                              "a list of m image points [x_h, x_v] (finite, image units)")
+        object.__setattr__(self, "points", tuple(tuple(float(x) for x in p) for p in pts))
+
+    @property
+    def width(self) -> int:
+        return 2 * len(self.points)
+
+    @property
+    def centre(self) -> tuple:
+        return tuple(x for p in self.points for x in p)
+
+    def x_v(self, s):
+        s = np.asarray(s, float)
+        return np.zeros((self.width,) + s.shape)
 
     dx_v = ddx_v = x_v
 
@@ -497,7 +530,7 @@ def combined_span(parts) -> tuple[float | None, float | None]:
 def _builtin(obj) -> bool:
     """rfc's own kinds, vectorised (a subclass, which may override x_v with scalar code, is not)."""
     if type(obj) in (SetpointTrajectory, CircleTrajectory, LemniscateTrajectory, LissajousTrajectory,
-                     WaypointTrajectory, TableTrajectory):
+                     WaypointTrajectory, TableTrajectory, PointsTrajectory):
         return True
     return type(obj) in (PatternTrajectory, MarkersTrajectory) and obj._vectorised
 
@@ -789,6 +822,8 @@ def from_config(tr: dict, source: str = "", pattern=None):
     if kind == "lissajous":
         return LissajousTrajectory(tuple(tr["centre"]), tuple(tr["amplitude"]), tuple(tr["frequencies"]), tr["omega"],
                                    g("phase", 0.0))
+    if kind == "points":
+        return PointsTrajectory(tuple(map(tuple, tr["points"])))
     if kind == "waypoints":
         return WaypointTrajectory(tr["points"], tr["times"], g("centre"))
     p = Path(tr["file"]).expanduser()
@@ -809,6 +844,7 @@ KIND_KEYS = {
     "pattern": {"required": [], "optional": ["path", "pivot", "rotation_deg", "rotation_omega", "rotation_phase",
                                              "spin_deg_s", "scale_amplitude", "scale_omega", "scale_phase"]},
     "markers": {"required": ["markers"], "optional": []},
+    "points": {"required": ["points"], "optional": []},
 }
 
 KEY_DOCS = {
