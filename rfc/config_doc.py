@@ -237,7 +237,7 @@ DOCS: dict[str, Doc] = {
                                 "\"lemniscate\" (a figure eight), \"lissajous\", \"waypoints\" (points with times), "
                                 "\"table\" (a CSV); for m markers (issue #18, docs/experiments/markers.md): \"pattern\" "
                                 "(the nominal pattern's image moved by a similarity transform), \"markers\" (one "
-                                "trajectory per marker)", "each kind uses its own keys only (rfc.trajectory.KIND_KEYS)"),
+                                "trajectory per marker), \"points\" (a set-point of m points)", "each kind uses its own keys only (rfc.trajectory.KIND_KEYS)"),
     "trajectory.centre": Doc(_IMG, "x_c: the image point the trajectory is about (circle, lemniscate, lissajous: "
                                   "their centre; setpoint: the point held; waypoints, table: default their first point)",
                              "required by setpoint, circle, lemniscate, lissajous"),
