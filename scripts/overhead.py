@@ -1,0 +1,193 @@
+#!/usr/bin/env python3
+"""Where a sweep run's time goes outside the closed loop, stage by stage (issue #19, item 3).
+
+Runs draws of a sweep (default: the robustness set, rfc/experiments/robustness.toml) one after the
+other in this process, as a sweep worker runs them (:func:`rfc.sweep._execute`), but with each stage
+timed on its own:
+
+  skip_check     rfc.sweep.start_skip_reason: the start's design (design.resolve) and the true-view check
+  config         rfc.experiments.as_config and the cold-kernel check (numba's cache index)
+  preflight      rfc.preflight.check: design.resolve again, then every static check (P0-P5, euler, seek, ...)
+  setup          rfc.setup.build: the known arm's URDF, design.resolve again, attach the true tool, the
+                 plant's URDF, the base parameters, the controller, the seek's tour
+  simulate       rfc.simulation.simulate (the loop: compiled when rfc.native loads)
+  summary        rfc.results.summarize (the monitor's mass matrices and energies, the outcome)
+  row            the sweep's table row (outcome_of, _flatten of the summary)
+  part_write     one Parquet part of 16 such rows (rfc.sweep._write_part), divided by 16
+
+and inside those, the inclusive time of named functions (``parts``: a function called from two stages
+is counted once per call, in each). The first draw of the process also loads numba's cache of every
+kernel and the native library (``first_run_s``, not in the medians: a worker pays it once).
+
+    python scripts/overhead.py [--draws 6] [--sweep rfc/experiments/robustness.toml] [--json]
+
+Prints a table of median seconds per stage (and its share of the median run) and one JSON line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import importlib
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parents[1]
+
+#: (module, attribute): functions whose inclusive time is reported as ``parts``
+PARTS = (
+    ("rfc.setup", "known_arm"),
+    ("rfc.design", "resolve"),
+    ("rfc.design", "seek_positions"),
+    ("rfc.preflight", "_p2"),
+    ("rfc.preflight", "_p3"),
+    ("rfc.preflight", "_p4"),
+    ("rfc.preflight", "_seek"),
+    ("rfc.preflight", "_euler"),
+    ("rfc.trajectory", "for_config"),
+    ("rfc.robot.RobotModel", "from_urdf"),
+    ("rfc.tool", "attach_tool"),
+    ("rfc.monitor", "lyapunov"),
+    ("rfc.monitor", "mass_matrices"),
+    ("rfc.monitor", "energy_balance"),
+    ("rfc.monitor", "preconditions"),
+    ("rfc.results", "precondition_false_s"),
+    ("rfc.simulation", "_unpack_log"),
+)
+
+
+def _wrap(acc: dict, name: str, f):
+    @functools.wraps(f)
+    def timed(*a, **kw):
+        t0 = time.perf_counter()
+        try:
+            return f(*a, **kw)
+        finally:
+            acc[name] = acc.get(name, 0.0) + time.perf_counter() - t0
+    timed.__wrapped_by_overhead__ = True
+    return timed
+
+
+def instrument(acc: dict) -> None:
+    """Wrap :data:`PARTS` in their modules and in the modules that imported them by name."""
+    import sys
+
+    for modname, attr in PARTS:
+        if modname.endswith(".RobotModel"):
+            from rfc.robot import RobotModel
+
+            f = RobotModel.__dict__[attr].__func__
+            setattr(RobotModel, attr, classmethod(_wrap(acc, f"robot.{attr}", f)))
+            continue
+        mod = importlib.import_module(modname)
+        f = getattr(mod, attr)
+        w = _wrap(acc, f"{modname.split('.')[-1]}.{attr}", f)
+        for m in list(sys.modules.values()):  # `from .x import f` bound it elsewhere too
+            if m is not None and getattr(m, "__name__", "").startswith("rfc") and getattr(m, attr, None) is f:
+                setattr(m, attr, w)
+
+
+def one_run(cfg: dict, values: dict, tmp: Path, acc: dict) -> dict:
+    """One draw, as rfc.sweep._execute runs it, with each stage timed: {stage: seconds}."""
+    from rfc.errors import DivergenceError, InfeasibleError
+    from rfc.experiments import as_config, cold_kernels
+    from rfc.preflight import check
+    from rfc.results import summarize
+    from rfc.setup import build
+    from rfc.simulation import simulate
+    from rfc.sweep import _flatten, _values_row, _write_part, outcome_of, run_key, start_skip_reason
+
+    acc.clear()
+    st = {}
+    clock = time.perf_counter
+    t0 = clock()
+    skip, _ = start_skip_reason(cfg)
+    t1 = clock()
+    st["skip_check"] = t1 - t0
+    if skip is not None:
+        return {"stages": st, "parts": dict(acc), "outcome": "skipped"}
+    c = as_config(cfg)
+    cold_kernels(c["sim"]["plant"])
+    t2 = clock()
+    st["config"] = t2 - t1
+    try:
+        report = check(c)
+        report.raise_if_infeasible()
+    except InfeasibleError:
+        st["preflight"] = clock() - t2
+        return {"stages": st, "parts": dict(acc), "outcome": "infeasible"}
+    t3 = clock()
+    st["preflight"] = t3 - t2
+    setup = build(report.cfg, report.trajectory)
+    setup.preflight = report.summary()
+    t4 = clock()
+    st["setup"] = t4 - t3
+    try:
+        result = simulate(setup)
+    except DivergenceError as exc:
+        result = exc.result
+    t5 = clock()
+    st["simulate"] = t5 - t4
+    summary = summarize(result)
+    t6 = clock()
+    st["summary"] = t6 - t5
+    row = {"key": run_key(cfg), **_values_row(values), "status": "ok", "outcome": outcome_of(summary)}
+    row.update(_flatten({k: v for k, v in summary.items() if k not in ("paper", "error")}))
+    t7 = clock()
+    st["row"] = t7 - t6
+    _write_part(tmp, int(t7 * 1e6) % 1000000, [dict(row, key=f"{row['key']}{i}") for i in range(16)])
+    st["part_write"] = (clock() - t7) / 16
+    return {"stages": st, "parts": dict(acc), "outcome": row["outcome"], "loop": result.loop}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sweep", default=str(HERE / "rfc" / "experiments" / "robustness.toml"))
+    ap.add_argument("--draws", type=int, default=6, help="timed draws after the first (default 6)")
+    ap.add_argument("--json", action="store_true", help="only the JSON line")
+    args = ap.parse_args()
+    from rfc.sweep import load_spec, plan
+
+    load0 = os.getloadavg()[0]
+    runs = plan(load_spec(args.sweep))
+    acc: dict = {}
+    instrument(acc)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        first = one_run(runs[0].config, runs[0].values, Path(tmp), acc)
+        first_s = time.perf_counter() - t0
+        for r in runs[1:1 + args.draws]:
+            t = time.perf_counter()
+            out = one_run(r.config, r.values, Path(tmp), acc)
+            out["total"] = time.perf_counter() - t
+            rows.append(out)
+    done = [r for r in rows if r["outcome"] not in ("skipped", "infeasible")]
+    stages = list(done[0]["stages"]) if done else []
+    med = {s: float(np.median([r["stages"][s] for r in done])) for s in stages}
+    parts = sorted({p for r in done for p in r["parts"]})
+    pmed = {p: float(np.median([r["parts"].get(p, 0.0) for r in done])) for p in parts}
+    total = float(np.median([r["total"] for r in done])) if done else None
+    line = {"stages_s": {k: round(v, 4) for k, v in med.items()}, "parts_s": {k: round(v, 4) for k, v in pmed.items()},
+            "run_s": round(total, 4) if total else None, "first_run_s": round(first_s, 3),
+            "first_outcome": first["outcome"], "draws_timed": len(done),
+            "outcomes": [r["outcome"] for r in rows], "loop": done[0].get("loop") if done else None,
+            "loadavg_1m_start": round(load0, 2), "loadavg_1m_end": round(os.getloadavg()[0], 2)}
+    if not args.json and done:
+        print(f"{'stage':<28}{'median s':>10}{'share':>8}")
+        for s, v in med.items():
+            print(f"{s:<28}{v:>10.4f}{v / total:>8.1%}")
+        print(f"{'whole run (median)':<28}{total:>10.4f}")
+        print("parts (inclusive, summed over the stages that call them):")
+        for p, v in pmed.items():
+            print(f"  {p:<26}{v:>10.4f}")
+    print(json.dumps(line))
+
+
+if __name__ == "__main__":
+    main()
