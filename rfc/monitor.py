@@ -270,7 +270,25 @@ def desired_positions(trajectory, n: int = 90) -> np.ndarray:
 
 
 def static_region_preconditions(reg, trajectory, n: int = 90) -> tuple[bool, bool]:
-    """(P0, P1) over every x_d = x_c + w x_v(t) the trajectory can ask for (w ∈ [0, 1], one period)."""
+    """(P0, P1) over every x_d = x_c + w x_v(t) the trajectory can ask for (w ∈ [0, 1], one period).
+
+    The same for every run of a sweep that keeps the regions and the trajectory: kept per process
+    (rfc.cache) under a key of everything it reads, the regions' six numbers and, for a compiled
+    trajectory (rfc.trajectory.CompiledTrajectory), its table, centre, span, period and periodicity."""
+    from . import cache
+    from .trajectory import CompiledTrajectory
+
+    compute = lambda: _static_region_preconditions(reg, trajectory, n)  # noqa: E731
+    if type(trajectory) is not CompiledTrajectory:
+        return compute()
+    key = (np.asarray(reg.x_E, float), np.asarray(reg.a, float), float(reg.n_E), float(reg.kappa),
+           np.asarray(reg.xb_plus, float), np.asarray(reg.xb_minus, float), np.asarray(trajectory.table),
+           tuple(map(float, trajectory.centre)), getattr(trajectory, "span", None), trajectory.period,
+           bool(getattr(trajectory, "periodic", True)), int(n))
+    return cache.memo("static_region_preconditions", key, compute, copy=None)
+
+
+def _static_region_preconditions(reg, trajectory, n: int = 90) -> tuple[bool, bool]:
     xds = desired_positions(trajectory, n)
     # P0: f_E (10) < 0 on every task boundary (13); vectorised over x_d and the boundary points
     tb = task_boundary_points(xds, reg.xb_plus, reg.xb_minus, 64)  # (k, 64, 2)

@@ -92,14 +92,68 @@ def known_arm(cfg: dict) -> RobotModel:
     try:
         if rc["urdf"]:
             path = resolve_urdf(rc["urdf"], cfg.get("_source", ""))
-            return RobotModel.from_urdf(path, rc["flange"] or "flange", lock_joints=rc["lock_joints"])
-        return RobotModel.from_example_robot_data(rc["example_robot_data"], rc["flange"] or None,
-                                                  lock_joints=rc["lock_joints"] or None)
+            load = lambda: RobotModel.from_urdf(path, rc["flange"] or "flange", lock_joints=rc["lock_joints"])  # noqa: E731
+            source = ("urdf", str(Path(path).resolve()), Path(path).read_bytes())
+        else:
+            load = lambda: RobotModel.from_example_robot_data(rc["example_robot_data"], rc["flange"] or None,  # noqa: E731
+                                                              lock_joints=rc["lock_joints"] or None)
+            source = ("example_robot_data", rc["example_robot_data"], _example_robot_bytes(rc["example_robot_data"]))
+        return _cached_arm(load, source, rc)
     except FrameNotFoundError as exc:  # name the config key (issue #17): the flange, or a joint to lock
         key = "robot.lock_joints" if str(exc).startswith("joint to lock") else "robot.flange"
         value = rc["lock_joints"] if key == "robot.lock_joints" else (rc["flange"] or exc.name)
         raise ConfigError(key, value, f"{'joints' if key == 'robot.lock_joints' else 'a frame'} of the model "
                           f"('{exc.name}' is not one); it has: " + ", ".join(exc.available)) from None
+
+
+def _example_robot_bytes(name: str) -> bytes | None:
+    """The URDF text of an example-robot-data robot (part of the cache key of :func:`known_arm`), or None
+    for an unknown name (the load then raises its ConfigError)."""
+    from .robot import EXAMPLE_ROBOTS, example_robot_data_dir
+
+    if name not in EXAMPLE_ROBOTS:
+        return None
+    p = example_robot_data_dir() / EXAMPLE_ROBOTS[name][0]
+    return p.read_bytes() if p.is_file() else None
+
+
+def _fresh_arm(arm: RobotModel) -> RobotModel:
+    """A new RobotModel on a copy of ``arm``'s Pinocchio model (its own Data and caches), with the arm's
+    geometry (:func:`rfc.design.arm_geometry`, a function of the model alone) carried over."""
+    import pinocchio as pin
+
+    if not arm.__dict__.pop("_rfc_just_loaded", False) and arm.missing_meshes and not arm.source.startswith("<"):
+        import warnings  # the load's own warning (rfc.robot.RobotModel.from_urdf), again for every run of it
+
+        warnings.warn(f"{len(arm.missing_meshes)} mesh file(s) of URDF '{arm.source}' are not found (e.g. "
+                      f"{arm.missing_meshes[0]}; package_dirs = {arm.package_dirs}, and ROS_PACKAGE_PATH): the 3-D "
+                      "scene is drawn without them", stacklevel=3)
+    out = RobotModel(pin.Model(arm.model), arm.flange, source=arm.source, urdf_xml=arm.urdf_xml,
+                     package_dirs=arm.package_dirs or None, locked_joints=arm.locked_joints,
+                     missing_meshes=arm.missing_meshes)
+    geo = getattr(arm, "_rfc_arm_geometry", None)
+    if geo is not None:
+        out._rfc_arm_geometry = dict(geo)
+    return out
+
+
+def _cached_arm(load, source: tuple, rc: dict) -> RobotModel:
+    """The known arm, parsed once per process for one URDF text, flange and locked joints (rfc.cache):
+    every run gets a fresh copy of the parsed model. The key holds the URDF file's bytes (a changed
+    file is parsed again) and ROS_PACKAGE_PATH (where its meshes are looked for)."""
+    import os
+
+    from . import cache
+    from .design import arm_geometry
+
+    def compute():
+        arm = load()
+        arm_geometry(arm)  # kept on the arm: the same for every run of it
+        arm._rfc_just_loaded = True  # from_urdf warned of its missing meshes itself
+        return arm
+
+    key = (source, rc["flange"], list(rc["lock_joints"] or []), os.environ.get("ROS_PACKAGE_PATH", ""))
+    return cache.memo("known_arm", key, compute, copy=_fresh_arm)
 
 
 def start_q(known: RobotModel, values, key: str = "start.q") -> np.ndarray:

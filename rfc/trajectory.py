@@ -805,5 +805,12 @@ def for_config(cfg: dict, trajectory=None) -> CompiledTrajectory:
     A trajectory with neither a period nor a duration spans the run (``sim.duration``)."""
     run_s = float(cfg["sim"]["duration"])
     if trajectory is None:
-        return compile_trajectory(from_config(cfg["trajectory"], cfg.get("_source", "")), run_s)
+        tr, src = cfg["trajectory"], cfg.get("_source", "")
+        make = lambda: compile_trajectory(from_config(tr, src), run_s)  # noqa: E731
+        if tr.get("kind") == "table":  # read from a file: not cached (its text is not in the key)
+            return make()
+        from . import cache
+
+        # the same [trajectory] table and run length: the same compiled table (rfc.cache; a copy each call)
+        return cache.memo("trajectory", (tr, src, run_s), make)
     return compile_trajectory(trajectory, run_s, centre=cfg["trajectory"].get("centre"))
