@@ -49,11 +49,28 @@ from .regions import (CartesianBox, ImageRegions, cartesian_potential, external_
 V_TERMS = ("kinetic", "P_O", "P_C", "theta_d", "theta_k", "theta_z")
 
 
-def mass_matrices(robot, q: np.ndarray) -> np.ndarray:
+def mass_matrices(robot, q: np.ndarray, native: bool | None = None) -> np.ndarray:
     """M(q) (n, nv, nv) of ``robot`` (:class:`rfc.robot.RobotModel`) at each row of ``q``, by
     Pinocchio's CRBA (a fresh Data). Only the upper triangle is meaningful (what the C++
     CRBA fills; :func:`kinetic_energies` reads only that): :meth:`RobotModel.mass_matrix`
-    without its per-call symmetrisation."""
+    without its per-call symmetrisation.
+
+    ``native``: True computes them in one C call over every row (rfc.native's ``crba_batch`` on a C++
+    copy of the model: the same CRBA of the wheel's library, without a Python call per row); False
+    with one ``pinocchio.crba`` call per row (the reference path); None (default): natively when this
+    process has loaded rfc.native already (the compiled loop did), never building or loading it here."""
+    if native is None:
+        from . import native as _native
+
+        native = _native.loaded() is not None
+    if native and len(q):
+        from .native import NativeModel
+
+        return NativeModel(robot.model).crba_batch(q)
+    return _mass_matrices_python(robot, q)
+
+
+def _mass_matrices_python(robot, q: np.ndarray) -> np.ndarray:
     crba, model, data = pin.crba, robot.model, robot.model.createData()
     out = np.empty((len(q), robot.nv, robot.nv))
     for i, qi in enumerate(q):

@@ -45,6 +45,7 @@ _SIGNATURES = {  # name: (restype, argtypes)
     "rfc_frame_jacobian": (C.c_int, [_H, _D, _I64, _D, _D]),
     "rfc_regressor": (C.c_int, [_H, _D, _D, _D, _D]),
     "rfc_floor_block": (C.c_int, [_H, _H, _I64, _I64, _D, _D, _D, _D, _I64, _D, _D]),
+    "rfc_crba_batch": (C.c_int, [_H, _D, _I64, _D]),
 }
 
 _lib: C.CDLL | None = None
@@ -87,6 +88,13 @@ def load(build_if_missing: bool = True) -> C.CDLL | None:
             _lib = None
     _tried = True
     return _lib
+
+
+def loaded() -> C.CDLL | None:
+    """The library if this process has loaded it already (by :func:`load`), else None: never builds,
+    loads or warns (for callers that only take the native path when it is there anyway, such as the
+    monitor's mass matrices after a compiled loop)."""
+    return _lib if _tried else None
 
 
 def available() -> bool:
@@ -207,6 +215,17 @@ class NativeModel:
         Y = np.empty((self.nv, 10 * (self.njoints - 1)))
         self._check(self._lib.rfc_regressor(self.handle, _ptr(q), _ptr(v), _ptr(a), _ptr(Y)))
         return Y
+
+    def crba_batch(self, q) -> np.ndarray:
+        """crba(q_i) for every row of ``q`` (n, nq), in one C call: (n, nv, nv), only the upper
+        triangle meaningful (as ``pinocchio.crba``'s; rfc.monitor.mass_matrices is the Python path)."""
+        q = np.ascontiguousarray(q, dtype=float)
+        if q.ndim != 2 or q.shape[1] != self.nq:
+            raise ValueError(f"q must have shape (n, {self.nq}), got {q.shape}")
+        M = np.empty((len(q), self.nv, self.nv))
+        if len(q):
+            self._check(self._lib.rfc_crba_batch(self.handle, _ptr(q), len(q), _ptr(M)))
+        return M
 
 
 def floor_block(plant: NativeModel, known: NativeModel, tip: int, flange: int, q, v, tau, a,

@@ -236,3 +236,29 @@ int rfc_floor_block(intptr_t hp, intptr_t hk, int64_t tip, int64_t flange, const
 }
 
 }  // extern "C"
+
+// ---------------------------------------------------------------------------------------------
+// The monitor's mass matrices in one call (issue #19, the summary's cost; added by overhead19).
+#include <pinocchio/algorithm/crba.hpp>
+
+extern "C" {
+
+// M[n x nv x nv] (row-major, one matrix after the other) = crba(q_i) for each of the n rows of
+// q[n x nq] (row-major), on the handle's own Data, LOCAL convention (the Python binding's
+// default). Only the upper triangle is meaningful, as from pinocchio.crba: the C++ CRBA fills
+// that alone (rfc.monitor.kinetic_energies reads only it).
+int rfc_crba_batch(intptr_t h, const double *q, int64_t n, double *M) {
+  Handle *p = H(h);
+  RFC_TRY
+  const int nq = p->model.nq, nv = p->model.nv;
+  for (int64_t i = 0; i < n; ++i) {
+    const CRef rq(CVecMap(q + i * nq, nq));
+    const auto &Mi = pinocchio::crba(p->model, p->data, rq, pinocchio::Convention::LOCAL);
+    RowMatMap out(M + i * nv * nv, nv, nv);
+    out = Mi;
+  }
+  return 0;
+  RFC_CATCH
+}
+
+}  // extern "C"
