@@ -353,11 +353,30 @@ def _region_flags(x, seen, r, rc, xE, a, a_ref, nE, half, mask, in_ref, in_box, 
 
 def region_flags(result) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per logged step: (tip seen inside the reference region f_Er ≤ 0, flange inside its box,
-    tip seen inside the external region f_E < 0): the tests of P2 and P3, in one compiled loop."""
+    tip seen inside the external region f_E < 0): the tests of P2 and P3, in one compiled loop.
+
+    Kept on ``result`` for the summary's second caller (:func:`preconditions`, then
+    rfc.results.precondition_false_s), under the identity of the logged arrays it reads: a log
+    replaced or given new signal arrays is computed again."""
+    s = result.setup
+    log = result.log
+    n = len(log["t"])
+    key = (log["x"], log["r"], log["seen"], log.get("box_centre"), s.regions, s.box)  # held, compared by identity
+    kept = getattr(result, "_rfc_region_flags", None)
+    if kept is not None and len(kept[1][0]) == n and all(a is b for a, b in zip(kept[0], key)):
+        return tuple(f.copy() for f in kept[1])
+    flags = _region_flags_of(result, n)
+    try:
+        result._rfc_region_flags = (key, tuple(f.copy() for f in flags))
+    except AttributeError:  # a result type without a __dict__: not kept
+        pass
+    return flags
+
+
+def _region_flags_of(result, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     s = result.setup
     log = result.log
     reg, box = s.regions, s.box
-    n = len(log["t"])
     flags = np.zeros((3, n), dtype=np.bool_)
     if n:
         _region_flags(np.ascontiguousarray(log["x"], dtype=float), log["seen"] > 0,

@@ -190,3 +190,22 @@ def test_known_arm_warns_of_missing_meshes_on_every_load(tmp_path):
             arm = known_arm(cfg)
         assert arm.missing_meshes
     assert cache.stats()["known_arm"] == {"hits": 1, "misses": 1}
+
+
+def test_region_flags_kept_for_the_summary_and_recomputed_for_a_new_log():
+    from rfc.monitor import _region_flags_of, region_flags
+    from rfc.setup import build
+    from rfc.simulation import simulate
+
+    result = simulate(build(paper_config()), duration=6.0)
+    n = len(result.log["t"])
+    first = region_flags(result)
+    assert first[0].any() and first[2].any()  # the tip was seen inside both regions
+    assert all(np.array_equal(a, b) for a, b in zip(first, _region_flags_of(result, n)))
+    first[0][:] = ~first[0]  # the caller's copy: the kept flags do not change
+    assert all(np.array_equal(a, b) for a, b in zip(region_flags(result), _region_flags_of(result, n)))
+    x = result.log["x"].copy()
+    x[:] = 100.0  # far outside every region: a new signal array is computed again
+    result.log["x"] = x
+    in_ref, _, in_ext = region_flags(result)
+    assert not in_ref.any() and not in_ext.any() and _region_flags_of(result, n)[0].sum() == 0
