@@ -208,6 +208,7 @@ def summarize(result) -> dict:
         "error": result.error,
         "sim_seconds": float(t[-1]) if len(t) else 0.0,
         "wall_seconds": float(result.wall_seconds),
+        "loop": getattr(result, "loop", "python"),  # which loop ran it: "compiled" (rfc.compiled) or "python"
         "steps": int(result.steps),
         "dt": cfg["sim"]["dt"],
         "base_parameters": {"dynamic": int(len(c.theta_d)), "kinematic": int(len(c.theta_k)),

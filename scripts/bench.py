@@ -35,18 +35,25 @@ Logging is not part of a step. And the whole-run and sweep figures (docs/perform
   run_wall_s_compiled, floor_cpp_run_s, ratio_cpp_run  the same 60 s run (simulate + summarize) with
                       sim.loop = "compiled", over 60 000 x the SCARA C++ floor timed in blocks before
                       and after it (issue 19's target <= 4)
-  sweep_runs_per_min_2w  paper-size (60 s) runs per minute of a sweep on a 2-worker
-                      LocalCluster (rfc.sweep.run_sweep; each cluster is started and
-                      warmed before its clock starts)
-  sweep_runs_per_min_1w  the same on 1 worker: one sweep of 40 runs on 2 workers (sweep_runs)
-                      between two of 10 on 1 (sweep_runs_1w = 20), so that both see the same
-                      drift of a shared machine
+  sweep_runs_per_min_2w  robustness-set draws (rfc/experiments/robustness.toml: the paper's SCARA and
+                      task, the truth and the start drawn; 60 s runs, whole: design, pre-flight, run,
+                      summary, table row) per minute of a sweep on a 2-worker LocalCluster
+                      (rfc.sweep.run_sweep; each cluster is started and warmed before its clock starts)
+  sweep_runs_per_min_1w  the same on 1 worker: one sweep of 40 draws on 2 workers (sweep_runs) between
+                      two of 10 on 1 (sweep_runs_1w = 20; the 2-worker sweep's first 10 draws), so that
+                      both see the same drift of a shared machine
   scaling_2w          sweep_runs_per_min_2w / (2 x sweep_runs_per_min_1w) (target >= 0.85)
+  ratio_cpp_sweep_run  the median sweep run's own wall time on 2 workers (run_wall_s column: what the
+                      worker spent on the run, design to table row; skipped draws, which stop before the
+                      run, left out) over 60 000 x floor_cpp_us_scara_sweep, the SCARA's C++ floor timed in
+                      the driver before and after each sweep (issue 19's target <= 6);
+                      ratio_cpp_sweep_run_1w the same on 1 worker; sweep_run_s_ran_* those medians (s)
+  sweep_skipped, sweep_loops  skipped draws of the 2-worker sweep; which loops ran the runs
   sweep_busy_1w, sweep_busy_2w  sum of the runs' own wall times (run_wall_s column) /
                       (workers x the sweeps' wall time): 1 means no time lost in the
                       engine; a run's own time grows when the cores are shared
-  sweep_run_s_1w, sweep_run_s_2w  median of a run's own wall time on 1 and on 2 workers
-                      (scaling_2w ~ busy_2w / busy_1w x run_s_1w / run_s_2w)
+  sweep_run_s_1w, sweep_run_s_2w  median of a run's own wall time on 1 and on 2 workers, skipped
+                      draws included (scaling_2w ~ busy_2w / busy_1w x run_s_1w / run_s_2w)
   loadavg_1m_start/end  the 1-minute load average before and after (other processes
                       on a shared machine lower every figure, scaling_2w most)
 
@@ -54,8 +61,9 @@ Logging is not part of a step. And the whole-run and sweep figures (docs/perform
     .venv/bin/python scripts/bench.py --monitor   # old vs new mass_matrix in the monitor
     .venv/bin/python scripts/bench.py --stages    # each call of the SCARA's step timed on its own
 
---quick: 10 s of steps per robot, one timed run, 8 sweep runs on 2 workers (2 + 2 on 1)
+--quick: 10 s of steps per robot, one timed run, 8 sweep draws on 2 workers (2 + 2 on 1)
 instead of 40 (10 + 10).
+    .venv/bin/python scripts/bench.py --sweep-only [--quick]   # only the sweep figures
 """
 
 from __future__ import annotations
@@ -267,24 +275,46 @@ def time_run(repeats: int, floor_reps: int = 10000, loop: str = "python") -> tup
     return float(np.median(times)), float(np.median(np.concatenate(floors)) / 1e3)
 
 
+ROBUSTNESS_TOML = PAPER_TOML.with_name("robustness.toml")
+
+
+def robustness_spec(draws: int, seed: int, name: str):
+    """The robustness set (rfc/experiments/robustness.toml: the paper's SCARA and task, the truth and the
+    start drawn) with ``draws`` draws from ``seed``: draw d is the same for every ``draws`` >= d + 1."""
+    import re
+
+    from rfc.sweep import loads_spec
+
+    text = ROBUSTNESS_TOML.read_text()
+    text = re.sub(r"(?m)^draws = \d+", f"draws = {int(draws)}", text)
+    text = re.sub(r"(?m)^seed = \d+", f"seed = {int(seed)}", text)
+    return loads_spec(text, folder=ROBUSTNESS_TOML.parent, name=name)
+
+
 def _warm_worker() -> None:
-    """On a worker: import rfc and run 0.1 s once (numba's cache, Pinocchio's first calls)."""
-    from rfc.experiments import paper_config, simulate, with_changes
+    """On a worker, before the clock: import rfc and run robustness draws for 5 s each (past the seek's
+    first 2 s, so the compiled loop's kernel loads too) until one is not skipped: numba's cache,
+    rfc.native, Pinocchio's first calls. Its draws (seed 999) are none of the timed sweeps'."""
+    from rfc.experiments import with_changes
+    from rfc.sweep import plan, run_one
 
-    simulate(with_changes(paper_config(), {"sim": {"duration": 0.1}}))
+    for run in plan(robustness_spec(8, 999, "warm")):
+        cfg = with_changes(run.config, {"sim": {"duration": 5.0}})
+        cfg["_source"] = run.config.get("_source", "")
+        if run_one(cfg)["outcome"] != "skipped":
+            return
 
 
-def sweep_throughput(runs: int, workers: int, seed: int) -> tuple[float, list[float]]:
-    """One sweep of ``runs`` paper-size draws (sim.seed drawn: the same dynamics each time,
-    distinct keys) on a LocalCluster of ``workers`` processes, started and warmed before the
-    clock starts (the sweep itself is timed: plan, tasks, parts, table): its wall time (s)
-    and the runs' own wall times."""
+def sweep_throughput(runs: int, workers: int, seed: int) -> tuple[float, list[dict]]:
+    """One sweep of ``runs`` robustness draws (:func:`robustness_spec`: the whole sweep run, design,
+    pre-flight, run, summary, table row) on a LocalCluster of ``workers`` processes, started and warmed
+    before the clock starts (the sweep itself is timed: plan, tasks, parts, table): its wall time (s) and,
+    per run, its own wall time (``run_wall_s``, what the worker spent on it), outcome and loop."""
     from distributed import Client
 
-    from rfc.sweep import loads_spec, local_cluster, plan, read_table, run_sweep
+    from rfc.sweep import local_cluster, plan, read_table, run_sweep
 
-    spec = loads_spec(f'base = "paper"\nseed = {seed}\ndraws = {runs}\n[distributions]\n'
-                      '"sim.seed" = {randint = [0, 1000000000]}\n', name=f"bench{workers}w")
+    spec = robustness_spec(runs, seed, f"bench{workers}w")
     assert len(plan(spec)) == runs
     cluster = local_cluster(workers)  # as `rfc sweep --workers N` starts it
     try:
@@ -295,39 +325,71 @@ def sweep_throughput(runs: int, workers: int, seed: int) -> tuple[float, list[fl
             c = run_sweep(spec, Path(tmp) / "sweep", scheduler=cluster.scheduler_address, keep_logs="none",
                           progress=False, figures=False)
             wall = time.perf_counter() - t0
-            run_s = [float(x) for x in read_table(Path(tmp) / "sweep")["run_wall_s"]]
+            table = read_table(Path(tmp) / "sweep")
+            rows = [{"run_wall_s": float(w), "outcome": str(o), "loop": (str(lp) if lp == lp else None)}
+                    for w, o, lp in zip(table["run_wall_s"], table["outcome"],
+                                        table["loop"] if "loop" in table else [None] * len(table))]
     finally:
         cluster.close()
     assert c["computed"] == runs and c["failed"] == 0, c
-    return wall, run_s
+    return wall, rows
 
 
-def sweep_scaling(runs_2w: int) -> dict:
-    """One sweep of ``runs_2w`` runs on 2 workers between two sweeps of a quarter as many on 1
-    (1w, 2w, 1w: both sides see the same drift of a shared machine, and the 2-worker sweep is
-    one sweep, as `rfc sweep --workers 2` runs it): runs per minute on each, scaling_2w, busy
-    fractions, median run times."""
+def sweep_scaling(runs_2w: int, floor_reps: int = 10000) -> dict:
+    """One sweep of ``runs_2w`` robustness draws on 2 workers between two sweeps of a quarter as many on
+    1 (1w, 2w, 1w: both sides see the same drift of a shared machine, and the 2-worker sweep is one sweep,
+    as `rfc sweep --workers 2` runs it; the 1-worker sweeps run the 2-worker sweep's first draws): runs
+    per minute on each, scaling_2w, busy fractions, median run times; and the SCARA's C++ floor timed in
+    this process before and after each sweep (while the workers wait), for ratio_cpp_sweep_run: the
+    median whole sweep run on 2 workers (skipped draws left out: they stop before the run) over
+    60 000 x that floor."""
     import pandas  # noqa: F401 - the driver's first sweep would import these inside its clock
     import pyarrow.parquet  # noqa: F401
+
+    setup = build(config.load(PAPER_TOML))
+    cpp = _cpp_floor_calls(setup, _floor_calls(setup))
+    rng = np.random.default_rng(0)
+    v, tau = rng.normal(size=setup.known.nv) * 0.1, rng.normal(size=setup.known.nv)
+    out, floors = np.empty(floor_reps), []
+
+    def timed_floor():
+        if cpp is not None:
+            time_cpp_floor_block(cpp, setup.q0.copy(), v, tau, floor_reps, out)
+            floors.append(out.copy())
 
     quarter = max(1, runs_2w // 4)
     order = ((1, quarter), (2, runs_2w), (1, quarter))
     wall = {1: 0.0, 2: 0.0}
-    run_s: dict[int, list[float]] = {1: [], 2: []}
-    for i, (workers, n) in enumerate(order):
-        w, r = sweep_throughput(n, workers, seed=10 * i + workers)
+    rows: dict[int, list[dict]] = {1: [], 2: []}
+    for workers, n in order:
+        timed_floor()
+        w, r = sweep_throughput(n, workers, seed=7)
         wall[workers] += w
-        run_s[workers] += r
+        rows[workers] += r
+    timed_floor()
+    run_s = {w: [r["run_wall_s"] for r in rows[w]] for w in (1, 2)}
+    ran = {w: [r["run_wall_s"] for r in rows[w] if r["outcome"] != "skipped"] for w in (1, 2)}
     per_min = {w: len(run_s[w]) / wall[w] * 60.0 for w in (1, 2)}
+    floor_us = float(np.median(np.concatenate(floors)) / 1e3) if floors else None
+    med = {w: float(np.median(ran[w])) if ran[w] else None for w in (1, 2)}
+    ratio = (lambda w: med[w] / (60000 * floor_us / 1e6) if floor_us and med[w] else None)
+    loops = sorted({str(r["loop"]) for w in (1, 2) for r in rows[w] if r["outcome"] != "skipped"})
     return {"sweep_runs_per_min_2w": round(per_min[2], 2),
             "sweep_runs_per_min_1w": round(per_min[1], 2),
             "scaling_2w": round(per_min[2] / (2 * per_min[1]), 3),
+            "ratio_cpp_sweep_run": _r(ratio(2), 2),
+            "ratio_cpp_sweep_run_1w": _r(ratio(1), 2),
+            "floor_cpp_us_scara_sweep": _r(floor_us, 3),
+            "sweep_run_s_ran_2w": _r(med[2], 3),
+            "sweep_run_s_ran_1w": _r(med[1], 3),
             "sweep_busy_1w": round(sum(run_s[1]) / wall[1], 3),
             "sweep_busy_2w": round(sum(run_s[2]) / (2 * wall[2]), 3),
             "sweep_run_s_1w": round(float(np.median(run_s[1])), 3),
             "sweep_run_s_2w": round(float(np.median(run_s[2])), 3),
             "sweep_runs_1w": len(run_s[1]),
-            "sweep_runs": len(run_s[2])}
+            "sweep_runs": len(run_s[2]),
+            "sweep_skipped": sum(r["outcome"] == "skipped" for r in rows[2]),
+            "sweep_loops": loops}
 
 
 def stages(cfg_path: Path, seconds: float) -> dict:
@@ -439,6 +501,8 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="fewer runs: 10 s of steps, 1 timed run, 8 + 4 sweep runs")
     ap.add_argument("--stages", action="store_true",
                     help="only where a step's time goes: each call of the SCARA's step timed on its own")
+    ap.add_argument("--sweep-only", action="store_true",
+                    help="only the sweep figures (runs per minute, scaling_2w, ratio_cpp_sweep_run)")
     ap.add_argument("--monitor", action="store_true",
                     help="only the Lyapunov monitor with the old and the new mass_matrix (docs/performance.md)")
     args = ap.parse_args()
@@ -452,6 +516,11 @@ def main() -> None:
         return
     seconds = args.seconds if args.seconds is not None else (10.0 if args.quick else 30.0)
     sweep_runs = 8 if args.quick else 40
+    if args.sweep_only:
+        load = os.getloadavg()[0]
+        print(json.dumps({**sweep_scaling(sweep_runs), "quick": bool(args.quick), "loadavg_1m_start": round(load, 2),
+                          "loadavg_1m_end": round(os.getloadavg()[0], 2), "cores": os.cpu_count()}))
+        return
     here = Path(__file__).resolve().parents[1]
     load_start = os.getloadavg()[0]  # the machine may be shared: say how busy it was
     scara = time_loop(PAPER_TOML, seconds)
