@@ -143,7 +143,7 @@ def lyapunov(result) -> tuple[np.ndarray, np.ndarray]:
             continue
         d = th[None, :] - log[key]
         Linv = np.linalg.inv(L)
-        terms[:, col] = 0.5 * np.einsum("ij,ij->i", d @ Linv, d)
+        terms[:, col] = 0.5 * _quadratic_rows(d, Linv)
     return terms.sum(axis=1), terms
 
 
@@ -188,7 +188,7 @@ def parameter_energies(result, theta_k: np.ndarray, theta_z: np.ndarray) -> np.n
     for L, th, est in ((ctrl.L_k, truth.theta_k, theta_k), (ctrl.L_z, truth.theta_z, theta_z)):
         if L.any():
             d = th[None, :] - est
-            out += 0.5 * np.einsum("ij,ij->i", d @ np.linalg.inv(L), d)
+            out += 0.5 * _quadratic_rows(d, np.linalg.inv(L))
     return out
 
 
@@ -272,9 +272,39 @@ def uncovered_steps(result) -> np.ndarray:
 
 
 def _quadratic_rows(d: np.ndarray, A: np.ndarray) -> np.ndarray:
-    """dᵢᵀ A dᵢ for each row dᵢ of ``d`` (a matmul, then row dots: the three-operand einsum
-    "ij,jk,ik->i" loops in C without BLAS and took 0.08 s of the paper run's summary)."""
+    """dᵢᵀ A dᵢ for each row dᵢ of ``d``, in one compiled loop (:func:`_quadratic_rows_kernel`; a
+    diagonal A, as the scaled form's L⁻¹ is, costs one product per entry). The matmul-then-row-dots
+    of before (:func:`_quadratic_rows_numpy`, the reference: tests/test_monitor_native.py) took
+    20 ms for one law over a 60 s run at load 5, seven times per summary; the three-operand einsum
+    "ij,jk,ik->i" before it looped in C without BLAS and took 0.08 s."""
+    d = np.ascontiguousarray(d, dtype=float)
+    A = np.ascontiguousarray(A, dtype=float)
+    out = np.empty(len(d))
+    if len(d):
+        diagonal = not np.any(A - np.diag(np.diagonal(A)))
+        _quadratic_rows_kernel(d, A, diagonal, out)
+    return out
+
+
+def _quadratic_rows_numpy(d: np.ndarray, A: np.ndarray) -> np.ndarray:
     return np.einsum("ij,ij->i", d @ A, d)
+
+
+@njit(cache=True)
+def _quadratic_rows_kernel(d, A, diagonal, out):
+    n = d.shape[1]
+    for i in range(d.shape[0]):
+        s = 0.0
+        if diagonal:
+            for a in range(n):
+                s += A[a, a] * d[i, a] * d[i, a]
+        else:
+            for a in range(n):
+                row = 0.0
+                for b in range(n):
+                    row += A[a, b] * d[i, b]
+                s += d[i, a] * row
+        out[i] = s
 
 
 def desired_positions(trajectory, n: int = 90) -> np.ndarray:

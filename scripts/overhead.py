@@ -20,8 +20,12 @@ is counted once per call, in each). The first draw of the process also loads num
 kernel and the native library (``first_run_s``, not in the medians: a worker pays it once).
 
     python scripts/overhead.py [--draws 6] [--sweep rfc/experiments/robustness.toml] [--json]
+    python scripts/overhead.py --ab [--draws 6]   # each draw twice: without and with issue 19's savings
 
 Prints a table of median seconds per stage (and its share of the median run) and one JSON line.
+``--ab`` runs every draw twice in this process, in alternating order, "before" (``RFC_CACHE=0``: nothing
+kept between runs; the monitor's mass matrices by one ``pinocchio.crba`` per row; the region flags
+computed by each of their two callers) and "after" (the defaults), and prints both columns.
 """
 
 from __future__ import annotations
@@ -145,11 +149,77 @@ def one_run(cfg: dict, values: dict, tmp: Path, acc: dict) -> dict:
     return {"stages": st, "parts": dict(acc), "outcome": row["outcome"], "loop": result.loop}
 
 
+class _Before:
+    """The "before" side of --ab: no cache, the Python CRBA per row, the region flags computed twice."""
+
+    def __enter__(self):
+        from rfc import monitor, results
+
+        self.saved = (os.environ.get("RFC_CACHE"), monitor.mass_matrices, monitor.region_flags, results.region_flags)
+        os.environ["RFC_CACHE"] = "0"
+        mm = monitor.mass_matrices
+        monitor.mass_matrices = lambda robot, q: mm(robot, q, native=False)
+        fresh = lambda r: monitor._region_flags_of(r, len(r.log["t"]))  # noqa: E731
+        monitor.region_flags = results.region_flags = fresh
+        return self
+
+    def __exit__(self, *exc):
+        from rfc import monitor, results
+
+        env, monitor.mass_matrices, monitor.region_flags, results.region_flags = self.saved
+        if env is None:
+            os.environ.pop("RFC_CACHE", None)
+        else:
+            os.environ["RFC_CACHE"] = env
+        return False
+
+
+def _medians(rows):
+    done = [r for r in rows if r["outcome"] not in ("skipped", "infeasible")]
+    stages = list(done[0]["stages"]) if done else []
+    med = {s: float(np.median([r["stages"][s] for r in done])) for s in stages}
+    parts = sorted({p for r in done for p in r["parts"]})
+    pmed = {p: float(np.median([r["parts"].get(p, 0.0) for r in done])) for p in parts}
+    total = float(np.median([r["total"] for r in done])) if done else None
+    return done, med, pmed, total
+
+
+def ab(runs, draws: int, acc: dict) -> None:
+    import contextlib
+
+    load0 = os.getloadavg()[0]
+    out = {"before": [], "after": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        one_run(runs[0].config, runs[0].values, Path(tmp), acc)  # load every kernel (both sides use them)
+        with _Before():
+            one_run(runs[0].config, runs[0].values, Path(tmp), acc)
+        for i, r in enumerate(runs[1:1 + draws]):
+            for side in (("before", "after") if i % 2 == 0 else ("after", "before")):
+                with (_Before() if side == "before" else contextlib.nullcontext()):
+                    t = time.perf_counter()
+                    row = one_run(r.config, r.values, Path(tmp), acc)
+                    row["total"] = time.perf_counter() - t
+                out[side].append(row)
+    res = {side: _medians(rows) for side, rows in out.items()}
+    b, a = res["before"], res["after"]
+    print(f"{'stage':<28}{'before s':>10}{'after s':>10}")
+    for s in b[1]:
+        print(f"{s:<28}{b[1][s]:>10.4f}{a[1].get(s, float('nan')):>10.4f}")
+    print(f"{'whole run (median)':<28}{b[3]:>10.4f}{a[3]:>10.4f}")
+    for p in b[2]:
+        print(f"  {p:<26}{b[2][p]:>10.4f}{a[2].get(p, float('nan')):>10.4f}")
+    print(json.dumps({side: {"stages_s": {k: round(v, 4) for k, v in m.items()}, "run_s": round(t, 4),
+                             "parts_s": {k: round(v, 4) for k, v in pm.items()}}
+                      for side, (_, m, pm, t) in res.items()} | {
+        "draws_timed": len(a[0]), "loadavg_1m_start": round(load0, 2), "loadavg_1m_end": round(os.getloadavg()[0], 2)}))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sweep", default=str(HERE / "rfc" / "experiments" / "robustness.toml"))
     ap.add_argument("--draws", type=int, default=6, help="timed draws after the first (default 6)")
     ap.add_argument("--json", action="store_true", help="only the JSON line")
+    ap.add_argument("--ab", action="store_true", help="each draw without and with the cache and the native summary")
     args = ap.parse_args()
     from rfc.sweep import load_spec, plan
 
@@ -157,6 +227,9 @@ def main() -> None:
     runs = plan(load_spec(args.sweep))
     acc: dict = {}
     instrument(acc)
+    if args.ab:
+        ab(runs, args.draws, acc)
+        return
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()

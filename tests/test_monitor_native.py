@@ -78,3 +78,19 @@ def test_lyapunov_is_the_same_on_both_paths(monkeypatch):
     V_py, T_py = lyapunov(result)
     assert seen, "the Python path did not run"
     assert np.allclose(V_nat, V_py, rtol=RTOL, atol=0.0) and np.allclose(T_nat, T_py, rtol=RTOL, atol=0.0)
+
+
+@pytest.mark.parametrize("diagonal", [True, False])
+def test_quadratic_rows_kernel_equals_numpy(diagonal):
+    from rfc.monitor import _quadratic_rows, _quadratic_rows_numpy
+
+    rng = np.random.default_rng(5)
+    d = rng.normal(size=(5000, 12)) * rng.lognormal(size=(5000, 1))
+    B = rng.normal(size=(12, 12))
+    A = np.diag(rng.uniform(0.1, 3.0, 12)) if diagonal else B @ B.T + np.eye(12)
+    got, ref = _quadratic_rows(d, A), _quadratic_rows_numpy(d, A)
+    assert np.allclose(got, ref, rtol=1e-12, atol=0.0)
+    direct = np.array([x @ A @ x for x in d[:50]])  # an independent evaluation
+    assert np.allclose(got[:50], direct, rtol=1e-12, atol=0.0)
+    assert _quadratic_rows(np.zeros((0, 12)), A).shape == (0,)
+    assert np.array_equal(_quadratic_rows(d[:, :3][:, ::-1], A[:3, :3]), _quadratic_rows(d[:, 2::-1].copy(), A[:3, :3]))
