@@ -767,7 +767,36 @@ def _nominal_view(cfg: dict) -> dict:
 
 
 def resolve(cfg: dict, known, make_camera, trajectory=None) -> tuple[dict, dict]:
-    """(config with every "auto" filled, {dotted key: designed value}), from nominal knowledge only.
+    """(config with every "auto" filled, {dotted key: designed value}), from nominal knowledge only
+    (:func:`_resolve`).
+
+    The designed values are kept per process (rfc.cache) under a key of everything the design reads:
+    the nominal view (:data:`NOMINAL_KEYS`), the trajectory's table and the run's length
+    (``sim.duration``, the config's folder), the known arm's whole Pinocchio model (its serialization)
+    and flange. A sweep's skip check and pre-flight resolve the same config one after the other; a
+    draw that changes only the truth resolves to the same design. Not kept: a Python ``trajectory`` or
+    another ``make_camera`` than rfc.setup's; a design that raises is raised again every time."""
+    from . import cache
+
+    if trajectory is not None or getattr(make_camera, "__module__", None) != "rfc.setup" \
+            or getattr(make_camera, "__qualname__", None) != "make_camera":
+        return _resolve(cfg, known, make_camera, trajectory)
+    key = (_nominal_view(cfg), cfg["trajectory"], float(cfg["sim"]["duration"]), cfg.get("_source", ""),
+           known.model.saveToString(), known.flange, known.flange_id, list(known.locked_joints))
+    designed = cache.memo("design", key, lambda: _resolve(cfg, known, make_camera)[1])
+    out = copy.deepcopy(cfg)
+    for k, v in designed.items():
+        node = out
+        parts = k.split(".")
+        for part in parts[:-1]:
+            node = node[part]
+        node[parts[-1]] = copy.deepcopy(v)
+    out["_design"] = {**cfg.get("_design", {}), **designed}
+    return out, designed
+
+
+def _resolve(cfg: dict, known, make_camera, trajectory=None) -> tuple[dict, dict]:
+    """:func:`resolve` itself: (config with every "auto" filled, {dotted key: designed value}).
 
     ``known`` is the known arm, ``make_camera(table, plane_height, key)`` builds a camera
     from a ``[camera.*]`` table. Only :data:`NOMINAL_KEYS` are read: the design works on

@@ -209,3 +209,54 @@ def test_region_flags_kept_for_the_summary_and_recomputed_for_a_new_log():
     result.log["x"] = x
     in_ref, _, in_ext = region_flags(result)
     assert not in_ref.any() and not in_ext.any() and _region_flags_of(result, n)[0].sum() == 0
+
+
+def _robustness_draws(n):
+    from rfc.experiments import shipped
+    from rfc.sweep import load_spec, plan
+
+    return [r.config for r in plan(load_spec(shipped("robustness")))[:n]]
+
+
+def test_design_cached_equals_designed(monkeypatch):
+    from rfc import design
+    from rfc.setup import make_camera
+
+    cfg = _robustness_draws(1)[0]
+    known = known_arm(cfg)
+    out1, d1 = design.resolve(cfg, known, make_camera)
+    out2, d2 = design.resolve(cfg, known_arm(cfg), make_camera)
+    assert cache.stats()["design"] == {"hits": 1, "misses": 1}
+    monkeypatch.setenv("RFC_CACHE", "0")
+    ref_out, ref_d = design.resolve(cfg, known, make_camera)
+    assert cache.fingerprint(d2) == cache.fingerprint(ref_d) and cache.fingerprint(out2) == cache.fingerprint(ref_out)
+    assert "start.q" in ref_d and "cartesian.centre" in ref_d  # the draw's start and the box were designed
+    d2["start.q"][0] += 1.0  # a caller's change does not reach the next run
+    monkeypatch.delenv("RFC_CACHE")
+    assert design.resolve(cfg, known, make_camera)[1]["start.q"] == ref_d["start.q"]
+
+
+def test_design_key_holds_the_nominal_view_and_the_model():
+    from rfc import design
+    from rfc.setup import make_camera
+
+    cfg = _robustness_draws(1)[0]
+    known = known_arm(cfg)
+    _, d0 = design.resolve(cfg, known, make_camera)
+    # the truth is not an input of the design: another true tool is the same design, from the cache
+    truth = with_changes(cfg, {"tool": {"true_mass": cfg["tool"]["true_mass"] + 0.05}})
+    truth["_source"] = cfg["_source"]
+    assert design.resolve(truth, known, make_camera)[1] == d0 and cache.stats()["design"]["hits"] == 1
+    # a nominal value is: the nominal camera 2 cm higher moves the designed box centre and start
+    nom = with_changes(cfg, {"camera": {"nominal": {"height": cfg["camera"]["nominal"]["height"] + 0.02}}})
+    nom["_source"] = cfg["_source"]
+    _, d1 = design.resolve(nom, known, make_camera)
+    assert cache.stats()["design"]["misses"] == 2 and d1["start.q"] != d0["start.q"]
+    # so is the known model itself: a heavier nominal link changes the designed damping K_s
+    auto = with_changes(cfg, {"gains": {"K_s": "auto"}})
+    auto["_source"] = cfg["_source"]
+    _, d2 = design.resolve(auto, known, make_camera)
+    heavy = known_arm(cfg)
+    heavy.model.inertias[2].mass *= 2.0
+    _, d3 = design.resolve(auto, heavy, make_camera)
+    assert cache.stats()["design"]["misses"] == 4 and not np.array_equal(d3["gains.K_s"], d2["gains.K_s"])

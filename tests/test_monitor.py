@@ -63,6 +63,9 @@ def test_V_equals_the_per_step_implementation(short_run):
 def test_V_reads_only_the_upper_triangle_of_crba(short_run, monkeypatch):
     """Pinocchio's C++ CRBA fills the upper triangle; a binding that leaves the lower one
     empty (or stale) must not change V."""
+    from rfc import native
+
+    monkeypatch.setattr(native, "loaded", lambda: None)  # the Python path (pinocchio.crba per row), not rfc.native's
     V, _ = lyapunov(short_run)
     real = pin.crba
     monkeypatch.setattr(pin, "crba", lambda model, data, q: np.triu(real(model, data, q)) + np.tril(
