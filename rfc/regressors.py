@@ -167,7 +167,24 @@ class KinematicRegressors:
     """
 
     def __init__(self, robot, image_range: tuple[float, float] = (-5.0, 5.0), samples: int = 200, seed: int = 0):
+        from . import cache
+
         self.robot = robot
+        # the reductions depend on the known model, its flange, the image range, the samples and the seed only:
+        # kept per process for a sweep's runs (rfc.cache), under a key of all of those
+        key = (robot.model.saveToString(), int(robot.flange_id), [float(x) for x in image_range], int(samples),
+               int(seed))
+        self.base_k, self.base_z = cache.memo("kinematic_base", key,
+                                              lambda: self._reductions(robot, image_range, samples, seed))
+        self.idx_k = self.base_k.independent.astype(np.int64)
+        self.idx_z = self.base_z.independent.astype(np.int64)
+        self._G = np.empty((3, 4))
+        self._phi = np.empty(N_Z)
+
+    @staticmethod
+    def _reductions(robot, image_range, samples: int, seed: int):
+        """(base_k, base_z): the base-column reductions of Y_k and φ stacked over ``samples`` seeded
+        random (q, q̇, x)."""
         rng = np.random.default_rng(seed)
         n = robot.nv
         G = np.empty((3, 4))
@@ -185,12 +202,7 @@ class KinematicRegressors:
             Yk_rows.append(Yk.copy())
             depth_features(r, R, phi)
             phi_rows.append(phi.copy())
-        self.base_k = BaseReduction.from_samples(np.vstack(Yk_rows))
-        self.base_z = BaseReduction.from_samples(np.vstack(phi_rows))
-        self.idx_k = self.base_k.independent.astype(np.int64)
-        self.idx_z = self.base_z.independent.astype(np.int64)
-        self._G = np.empty((3, 4))
-        self._phi = np.empty(N_Z)
+        return BaseReduction.from_samples(np.vstack(Yk_rows)), BaseReduction.from_samples(np.vstack(phi_rows))
 
     @property
     def n_k(self) -> int:

@@ -915,9 +915,16 @@ class RobotModel:
             raise ConfigError(
                 "samples", samples, f"an integer with samples * nv >= {n_full} (nv = {self.nv})"
             )
-        rng = np.random.default_rng(seed)
-        Y = np.vstack([self.regressor(*self.random_state(rng)) for _ in range(samples)])
-        red = BaseReduction.from_samples(Y)
+        from . import cache
+
+        def compute():
+            rng = np.random.default_rng(seed)
+            Y = np.vstack([self.regressor(*self.random_state(rng)) for _ in range(samples)])
+            return BaseReduction.from_samples(Y)
+
+        # also kept per process for another RobotModel of the same model (a sweep's runs), under its
+        # serialization (rfc.cache): the regressor and the random states depend on the model alone
+        red = cache.memo("base_dynamics", (self.model.saveToString(),) + key, compute)
         self._base_cache[key] = red
         return red
 

@@ -260,3 +260,31 @@ def test_design_key_holds_the_nominal_view_and_the_model():
     heavy.model.inertias[2].mass *= 2.0
     _, d3 = design.resolve(auto, heavy, make_camera)
     assert cache.stats()["design"]["misses"] == 4 and not np.array_equal(d3["gains.K_s"], d2["gains.K_s"])
+
+
+def test_base_reductions_cached_equal_computed(monkeypatch):
+    from rfc.regressors import KinematicRegressors
+
+    cfg = paper_config()
+    a = KinematicRegressors(known_arm(cfg), image_range=(-5.0, 5.0), seed=0)
+    b = KinematicRegressors(known_arm(cfg), image_range=(-5.0, 5.0), seed=0)
+    d1 = known_arm(cfg).base_dynamics(seed=0)
+    d2 = known_arm(cfg).base_dynamics(seed=0)
+    assert cache.stats()["kinematic_base"] == {"hits": 1, "misses": 1}
+    assert cache.stats()["base_dynamics"] == {"hits": 1, "misses": 1}
+    monkeypatch.setenv("RFC_CACHE", "0")
+    ref = KinematicRegressors(known_arm(cfg), image_range=(-5.0, 5.0), seed=0)
+    dref = known_arm(cfg).base_dynamics(seed=0)
+    for x, y in ((b.base_k, ref.base_k), (b.base_z, ref.base_z), (d2, dref)):
+        assert cache.fingerprint(x) == cache.fingerprint(y)  # every attribute, bit for bit
+    assert b.base_k is not a.base_k and d2 is not d1
+    monkeypatch.delenv("RFC_CACHE")
+    # the image range, the seed and the model are in the key: each is a fresh reduction
+    KinematicRegressors(known_arm(cfg), image_range=(-4.0, 4.0), seed=0)
+    KinematicRegressors(known_arm(cfg), image_range=(-5.0, 5.0), seed=1)
+    other = known_arm(cfg)
+    other.model.lowerPositionLimit[0] += 0.1  # another sampled range of q
+    KinematicRegressors(other, image_range=(-5.0, 5.0), seed=0)
+    other.base_dynamics(seed=0)
+    assert cache.stats()["kinematic_base"]["misses"] == 1 + 3 + 1  # (the RFC_CACHE=0 one counts too)
+    assert cache.stats()["base_dynamics"]["misses"] == 1 + 1 + 1
