@@ -31,7 +31,6 @@ computed by each of their two callers) and "after" (the defaults), and prints bo
 from __future__ import annotations
 
 import argparse
-import functools
 import importlib
 import json
 import os
@@ -62,18 +61,19 @@ PARTS = (
     ("rfc.monitor", "preconditions"),
     ("rfc.results", "precondition_false_s"),
     ("rfc.simulation", "_unpack_log"),
+    ("rfc.simulation", "_python_loop"),  # the seek's steps (the Python loop), inside simulate
+    ("rfc.compiled", "loop_kernel"),  # the compiled kernel's calls, inside simulate
 )
 
 
 def _wrap(acc: dict, name: str, f):
-    @functools.wraps(f)
     def timed(*a, **kw):
         t0 = time.perf_counter()
         try:
             return f(*a, **kw)
         finally:
             acc[name] = acc.get(name, 0.0) + time.perf_counter() - t0
-    timed.__wrapped_by_overhead__ = True
+    timed.__name__ = getattr(f, "__name__", name)
     return timed
 
 
@@ -202,12 +202,19 @@ def ab(runs, draws: int, acc: dict) -> None:
                 out[side].append(row)
     res = {side: _medians(rows) for side, rows in out.items()}
     b, a = res["before"], res["after"]
-    print(f"{'stage':<28}{'before s':>10}{'after s':>10}")
+    pairs = [(x, y) for x, y in zip(out["before"], out["after"]) if x["outcome"] not in ("skipped", "infeasible")]
+
+    def saved(get):  # the median over the draws of (before - after) of the same draw
+        return float(np.median([get(x) - get(y) for x, y in pairs])) if pairs else float("nan")
+
+    print(f"{'stage':<28}{'before s':>10}{'after s':>10}{'saved s':>10}   (medians; saved: of the paired differences)")
     for s in b[1]:
-        print(f"{s:<28}{b[1][s]:>10.4f}{a[1].get(s, float('nan')):>10.4f}")
-    print(f"{'whole run (median)':<28}{b[3]:>10.4f}{a[3]:>10.4f}")
+        print(f"{s:<28}{b[1][s]:>10.4f}{a[1].get(s, float('nan')):>10.4f}"
+              f"{saved(lambda r: r['stages'][s]):>10.4f}")
+    print(f"{'whole run':<28}{b[3]:>10.4f}{a[3]:>10.4f}{saved(lambda r: r['total']):>10.4f}")
     for p in b[2]:
-        print(f"  {p:<26}{b[2][p]:>10.4f}{a[2].get(p, float('nan')):>10.4f}")
+        print(f"  {p:<26}{b[2][p]:>10.4f}{a[2].get(p, float('nan')):>10.4f}"
+              f"{saved(lambda r: r['parts'].get(p, 0.0)):>10.4f}")
     print(json.dumps({side: {"stages_s": {k: round(v, 4) for k, v in m.items()}, "run_s": round(t, 4),
                              "parts_s": {k: round(v, 4) for k, v in pm.items()}}
                       for side, (_, m, pm, t) in res.items()} | {
