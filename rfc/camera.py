@@ -456,7 +456,22 @@ class PinholeCamera:
         back-projections of (u_min, v_min), (u_max, v_min), (u_max, v_max),
         (u_min, v_max) in that order (a convex quadrilateral). Raises ConfigError if
         a corner ray misses the plane in front of the camera (unbounded footprint).
+
+        Kept on the camera (immutable) per plane, exactly as given (its float64 bytes): the pre-flight
+        asks each hypothesis camera for the distance of many tips (a fresh copy is returned each time).
         """
+        key = (np.asarray(plane_point, float).tobytes(), np.asarray(plane_normal, float).tobytes())
+        kept = self.__dict__.get("_footprints")
+        if kept is not None and key in kept:
+            return kept[key].copy()
+        out = self._footprint(plane_point, plane_normal)
+        if kept is None or len(kept) >= 8:
+            kept = {}
+            object.__setattr__(self, "_footprints", kept)
+        kept[key] = out.copy()
+        return out
+
+    def _footprint(self, plane_point, plane_normal) -> np.ndarray:
         u_min, u_max, v_min, v_max = self.sensor
         corners = ((u_min, v_min), (u_max, v_min), (u_max, v_max), (u_min, v_max))
         try:

@@ -288,3 +288,23 @@ def test_base_reductions_cached_equal_computed(monkeypatch):
     other.base_dynamics(seed=0)
     assert cache.stats()["kinematic_base"]["misses"] == 1 + 3 + 1  # (the RFC_CACHE=0 one counts too)
     assert cache.stats()["base_dynamics"]["misses"] == 1 + 1 + 1
+
+
+def test_camera_footprint_kept_per_plane():
+    from rfc.setup import build
+
+    cam = build(paper_config()).camera_nominal
+    p0, n = np.array([0.0, 0.0, 0.4]), np.array([0.0, 0.0, 1.0])
+    first = cam.footprint(p0, n)
+    assert np.array_equal(first, cam._footprint(p0, n))
+    first[:] = 0.0  # the caller's copy
+    assert np.array_equal(cam.footprint(p0, n), cam._footprint(p0, n))
+    higher = cam.footprint(np.array([0.0, 0.0, 0.5]), n)  # another plane: computed for it
+    assert np.array_equal(higher, cam._footprint(np.array([0.0, 0.0, 0.5]), n))
+    assert not np.allclose(higher[:, :2], cam.footprint(p0, n)[:, :2])
+    tip = np.array([0.1, 0.2, 0.4])
+    import dataclasses
+
+    fresh = dataclasses.replace(cam)  # the same camera, nothing kept yet
+    assert "_footprints" not in fresh.__dict__
+    assert cam.distance_outside_footprint(tip, p0, n) == fresh.distance_outside_footprint(tip, p0, n)
