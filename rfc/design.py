@@ -772,18 +772,24 @@ def resolve(cfg: dict, known, make_camera, trajectory=None) -> tuple[dict, dict]
 
     The designed values are kept per process (rfc.cache) under a key of everything the design reads:
     the nominal view (:data:`NOMINAL_KEYS`), the trajectory's table and the run's length
-    (``sim.duration``, the config's folder), the known arm's whole Pinocchio model (its serialization)
-    and flange. A sweep's skip check and pre-flight resolve the same config one after the other; a
-    draw that changes only the truth resolves to the same design. Not kept: a Python ``trajectory`` or
-    another ``make_camera`` than rfc.setup's; a design that raises is raised again every time."""
+    (``sim.duration``, the config's folder) or the numbers of a compiled ``trajectory`` given, the known
+    arm's whole Pinocchio model (its serialization) and flange. A sweep's skip check and pre-flight
+    resolve the same config one after the other; a draw that changes only the truth resolves to the same
+    design. Not kept: a trajectory given as another object than a compiled table, or another
+    ``make_camera`` than rfc.setup's; a design that raises is raised again every time."""
     from . import cache
+    from .trajectory import CompiledTrajectory
 
-    if trajectory is not None or getattr(make_camera, "__module__", None) != "rfc.setup" \
-            or getattr(make_camera, "__qualname__", None) != "make_camera":
+    if getattr(make_camera, "__module__", None) != "rfc.setup" or getattr(make_camera, "__qualname__", None) \
+            != "make_camera" or (trajectory is not None and type(trajectory) is not CompiledTrajectory):
         return _resolve(cfg, known, make_camera, trajectory)
-    key = (_nominal_view(cfg), cfg["trajectory"], float(cfg["sim"]["duration"]), cfg.get("_source", ""),
+    traj = None if trajectory is None else (  # a compiled table (the pre-flight's and build's): its numbers
+        trajectory.kind, trajectory.table, list(trajectory.centre), trajectory.periodic, trajectory.span,
+        trajectory.duration, trajectory.extent, list(trajectory.extent_hv), trajectory.peak_speed,
+        trajectory.size_key, trajectory.open_ended)
+    key = (_nominal_view(cfg), cfg["trajectory"], float(cfg["sim"]["duration"]), cfg.get("_source", ""), traj,
            known.model.saveToString(), known.flange, known.flange_id, list(known.locked_joints))
-    designed = cache.memo("design", key, lambda: _resolve(cfg, known, make_camera)[1])
+    designed = cache.memo("design", key, lambda: _resolve(cfg, known, make_camera, trajectory)[1])
     out = copy.deepcopy(cfg)
     for k, v in designed.items():
         node = out

@@ -308,3 +308,19 @@ def test_camera_footprint_kept_per_plane():
     fresh = dataclasses.replace(cam)  # the same camera, nothing kept yet
     assert "_footprints" not in fresh.__dict__
     assert cam.distance_outside_footprint(tip, p0, n) == fresh.distance_outside_footprint(tip, p0, n)
+
+
+def test_design_with_a_compiled_trajectory_is_kept_and_keyed_by_it():
+    from rfc import design
+    from rfc.setup import make_camera
+
+    cfg = _robustness_draws(1)[0]
+    known = known_arm(cfg)
+    traj = for_config(cfg)
+    _, d0 = design.resolve(cfg, known, make_camera, traj)
+    _, d1 = design.resolve(cfg, known, make_camera, for_config(cfg))
+    assert d1 == d0 and cache.stats()["design"] == {"hits": 1, "misses": 1}
+    c = cfg["trajectory"]["centre"]
+    moved = for_config(with_changes(cfg, {"trajectory": {"centre": [c[0] - 0.1, c[1]]}}))
+    _, d2 = design.resolve(cfg, known, make_camera, moved)  # the table's centre is x_c, the regions' centre
+    assert cache.stats()["design"]["misses"] == 2 and d2["regions.x_E"] != d0["regions.x_E"]
