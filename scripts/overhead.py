@@ -24,8 +24,10 @@ kernel and the native library (``first_run_s``, not in the medians: a worker pay
 
 Prints a table of median seconds per stage (and its share of the median run) and one JSON line.
 ``--ab`` runs every draw twice in this process, in alternating order, "before" (``RFC_CACHE=0``: nothing
-kept between runs; the monitor's mass matrices by one ``pinocchio.crba`` per row; the region flags
-computed by each of their two callers) and "after" (the defaults), and prints both columns.
+kept between runs; the monitor's mass matrices by one ``pinocchio.crba`` per row, its row quadratics by
+matmul + einsum; the region flags computed by each of their two callers; the camera's footprint computed
+at every call) and "after" (the defaults), and prints both columns and the median of the paired
+differences.
 """
 
 from __future__ import annotations
@@ -154,19 +156,25 @@ class _Before:
 
     def __enter__(self):
         from rfc import monitor, results
+        from rfc.camera import PinholeCamera
 
-        self.saved = (os.environ.get("RFC_CACHE"), monitor.mass_matrices, monitor.region_flags, results.region_flags)
+        self.saved = (os.environ.get("RFC_CACHE"), monitor.mass_matrices, monitor.region_flags, results.region_flags,
+                      monitor._quadratic_rows, PinholeCamera.footprint)
         os.environ["RFC_CACHE"] = "0"
         mm = monitor.mass_matrices
         monitor.mass_matrices = lambda robot, q: mm(robot, q, native=False)
         fresh = lambda r: monitor._region_flags_of(r, len(r.log["t"]))  # noqa: E731
         monitor.region_flags = results.region_flags = fresh
+        monitor._quadratic_rows = monitor._quadratic_rows_numpy
+        PinholeCamera.footprint = PinholeCamera._footprint
         return self
 
     def __exit__(self, *exc):
         from rfc import monitor, results
+        from rfc.camera import PinholeCamera
 
-        env, monitor.mass_matrices, monitor.region_flags, results.region_flags = self.saved
+        (env, monitor.mass_matrices, monitor.region_flags, results.region_flags, monitor._quadratic_rows,
+         PinholeCamera.footprint) = self.saved
         if env is None:
             os.environ.pop("RFC_CACHE", None)
         else:
