@@ -122,7 +122,7 @@ def _fresh_arm(arm: RobotModel) -> RobotModel:
     geometry (:func:`rfc.design.arm_geometry`, a function of the model alone) carried over."""
     import pinocchio as pin
 
-    if not arm.__dict__.pop("_rfc_just_loaded", False) and arm.missing_meshes and not arm.source.startswith("<"):
+    if not arm.__dict__.pop("_rfc_just_loaded", False) and arm.missing_meshes and getattr(arm, "_rfc_warns", False):
         import warnings  # the load's own warning (rfc.robot.RobotModel.from_urdf), again for every run of it
 
         warnings.warn(f"{len(arm.missing_meshes)} mesh file(s) of URDF '{arm.source}' are not found (e.g. "
@@ -150,6 +150,7 @@ def _cached_arm(load, source: tuple, rc: dict) -> RobotModel:
         arm = load()
         arm_geometry(arm)  # kept on the arm: the same for every run of it
         arm._rfc_just_loaded = True  # from_urdf warned of its missing meshes itself
+        arm._rfc_warns = source[0] == "urdf"  # as from_urdf does on every load (from_example_robot_data does not)
         return arm
 
     key = (source, rc["flange"], list(rc["lock_joints"] or []), os.environ.get("ROS_PACKAGE_PATH", ""))
