@@ -148,7 +148,10 @@ def _cached_arm(load, source: tuple, rc: dict) -> RobotModel:
 
     def compute():
         arm = load()
-        arm_geometry(arm)  # kept on the arm: the same for every run of it
+        try:
+            arm_geometry(arm)  # kept on the arm: the same for every run of it
+        except Exception:  # noqa: BLE001 - the design computes (and reports) it itself when it needs it
+            pass
         arm._rfc_just_loaded = True  # from_urdf warned of its missing meshes itself
         arm._rfc_warns = source[0] == "urdf"  # as from_urdf does on every load (from_example_robot_data does not)
         return arm
