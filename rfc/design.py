@@ -265,6 +265,13 @@ def solve_tip(known, offset, target, q0, mask=(1.0, 1.0, 0.0), iterations: int =
     p = np.asarray(offset, float)
     rows = np.flatnonzero(np.asarray(mask, float) > 0)
     target = np.asarray(target, float)
+    damp = 1e-9 * np.eye(len(rows))
+    # [R_F p]× J_ω on the masked rows only, numpy.cross's formula (row 0: a1 J_ω,2 − a2 J_ω,1; row 1:
+    # a2 J_ω,0 − a0 J_ω,2; row 2: a0 J_ω,1 − a1 J_ω,0) as two gathers: the same products and differences,
+    # element by element, as the three-row array of before (bit for bit, tests/test_design.py), in a third
+    # of the time; ‖e‖ as √(e·e), which is numpy.linalg.norm's own formula for a vector
+    first, second = np.array([2, 0, 1])[rows], np.array([1, 2, 0])[rows]
+    c_first, c_second = np.array([1, 2, 0])[rows], np.array([2, 0, 1])[rows]
     best = (None, np.inf)
     for nudge in (0.0, 0.3, -0.3):
         q = np.array(q0, float) + nudge
@@ -274,14 +281,13 @@ def solve_tip(known, offset, target, q0, mask=(1.0, 1.0, 0.0), iterations: int =
             r, R, Jr, Jw = known.kinematics(q)
             Rp = R @ p
             e = (target - (r + Rp))[rows]
-            err = float(np.linalg.norm(e))
+            err = math.sqrt(float(e.dot(e)))
             if err < 1e-10:
                 break
-            a0, a1, a2 = Rp  # [R_F p]× J_ω column by column, numpy.cross's own formula (bit for bit), 4x faster
-            J = (Jr - np.array([a1 * Jw[2] - a2 * Jw[1], a2 * Jw[0] - a0 * Jw[2], a0 * Jw[1] - a1 * Jw[0]]))[rows]
             # ṙ_t = (J_r − [R_F p]× J_ω) q̇ (eq. 3)
-            dq = J.T @ np.linalg.solve(J @ J.T + 1e-9 * np.eye(len(rows)), e)
-            step = np.linalg.norm(dq)
+            J = Jr[rows] - (Rp[c_first][:, None] * Jw[first] - Rp[c_second][:, None] * Jw[second])
+            dq = J.T @ np.linalg.solve(J @ J.T + damp, e)
+            step = math.sqrt(float(dq.dot(dq)))
             if step > 0.5:
                 dq *= 0.5 / step
             q = q + dq if known.nq == known.nv else pin.integrate(known.model, q, dq)
