@@ -13,7 +13,6 @@ import pytest
 from rfc import cache
 from rfc.experiments import paper_config, with_changes
 from rfc.monitor import _static_region_preconditions, static_region_preconditions
-from rfc.regions import ImageRegions
 from rfc.setup import known_arm
 from rfc.trajectory import for_config
 
@@ -76,7 +75,7 @@ def test_known_arm_cached_equals_parsed(monkeypatch):
     ref = known_arm(cfg)  # parsed from the URDF, no cache
     assert a2 is not a1 and a2.model is not a1.model  # a fresh copy each time
     assert a2.model == ref.model and a2.flange_id == ref.flange_id and a2.urdf_xml == ref.urdf_xml
-    rng = np.random.default_rng(0)
+    pin.seed(0)
     for _ in range(5):
         q = pin.randomConfiguration(ref.model)
         assert np.array_equal(_mass(a2, q), _mass(ref, q))
@@ -88,7 +87,6 @@ def test_known_arm_cached_equals_parsed(monkeypatch):
     # a change made to one copy does not reach the next run's
     a1.model.inertias[1].mass = 123.0
     assert known_arm(cfg).model.inertias[1].mass == ref.model.inertias[1].mass
-    del rng
 
 
 def test_known_arm_changed_urdf_is_parsed_again(tmp_path):
