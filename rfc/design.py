@@ -265,6 +265,13 @@ def solve_tip(known, offset, target, q0, mask=(1.0, 1.0, 0.0), iterations: int =
     p = np.asarray(offset, float)
     rows = np.flatnonzero(np.asarray(mask, float) > 0)
     target = np.asarray(target, float)
+    damp = 1e-9 * np.eye(len(rows))
+    # [R_F p]× J_ω on the masked rows only, numpy.cross's formula (row 0: a1 J_ω,2 − a2 J_ω,1; row 1:
+    # a2 J_ω,0 − a0 J_ω,2; row 2: a0 J_ω,1 − a1 J_ω,0) as two gathers: the same products and differences,
+    # element by element, as the three-row array of before (bit for bit, tests/test_design.py), in a third
+    # of the time; ‖e‖ as √(e·e), which is numpy.linalg.norm's own formula for a vector
+    first, second = np.array([2, 0, 1])[rows], np.array([1, 2, 0])[rows]
+    c_first, c_second = np.array([1, 2, 0])[rows], np.array([2, 0, 1])[rows]
     best = (None, np.inf)
     for nudge in (0.0, 0.3, -0.3):
         q = np.array(q0, float) + nudge
@@ -274,14 +281,13 @@ def solve_tip(known, offset, target, q0, mask=(1.0, 1.0, 0.0), iterations: int =
             r, R, Jr, Jw = known.kinematics(q)
             Rp = R @ p
             e = (target - (r + Rp))[rows]
-            err = float(np.linalg.norm(e))
+            err = math.sqrt(float(e.dot(e)))
             if err < 1e-10:
                 break
-            a0, a1, a2 = Rp  # [R_F p]× J_ω column by column, numpy.cross's own formula (bit for bit), 4x faster
-            J = (Jr - np.array([a1 * Jw[2] - a2 * Jw[1], a2 * Jw[0] - a0 * Jw[2], a0 * Jw[1] - a1 * Jw[0]]))[rows]
             # ṙ_t = (J_r − [R_F p]× J_ω) q̇ (eq. 3)
-            dq = J.T @ np.linalg.solve(J @ J.T + 1e-9 * np.eye(len(rows)), e)
-            step = np.linalg.norm(dq)
+            J = Jr[rows] - (Rp[c_first][:, None] * Jw[first] - Rp[c_second][:, None] * Jw[second])
+            dq = J.T @ np.linalg.solve(J @ J.T + damp, e)
+            step = math.sqrt(float(dq.dot(dq)))
             if step > 0.5:
                 dq *= 0.5 / step
             q = q + dq if known.nq == known.nv else pin.integrate(known.model, q, dq)
@@ -767,7 +773,42 @@ def _nominal_view(cfg: dict) -> dict:
 
 
 def resolve(cfg: dict, known, make_camera, trajectory=None) -> tuple[dict, dict]:
-    """(config with every "auto" filled, {dotted key: designed value}), from nominal knowledge only.
+    """(config with every "auto" filled, {dotted key: designed value}), from nominal knowledge only
+    (:func:`_resolve`).
+
+    The designed values are kept per process (rfc.cache) under a key of everything the design reads:
+    the nominal view (:data:`NOMINAL_KEYS`), the trajectory's table and the run's length
+    (``sim.duration``, the config's folder) or the numbers of a compiled ``trajectory`` given, the known
+    arm's whole Pinocchio model (its serialization) and flange. A sweep's skip check and pre-flight
+    resolve the same config one after the other; a draw that changes only the truth resolves to the same
+    design. Not kept: a trajectory given as another object than a compiled table, or another
+    ``make_camera`` than rfc.setup's; a design that raises is raised again every time."""
+    from . import cache
+    from .trajectory import CompiledTrajectory
+
+    if getattr(make_camera, "__module__", None) != "rfc.setup" or getattr(make_camera, "__qualname__", None) \
+            != "make_camera" or (trajectory is not None and type(trajectory) is not CompiledTrajectory):
+        return _resolve(cfg, known, make_camera, trajectory)
+    traj = None if trajectory is None else (  # a compiled table (the pre-flight's and build's): its numbers
+        trajectory.kind, trajectory.table, list(trajectory.centre), trajectory.periodic, trajectory.span,
+        trajectory.duration, trajectory.extent, list(trajectory.extent_hv), trajectory.peak_speed,
+        trajectory.size_key, trajectory.open_ended)
+    key = (_nominal_view(cfg), cfg["trajectory"], float(cfg["sim"]["duration"]), cfg.get("_source", ""), traj,
+           known.model.saveToString(), known.flange, known.flange_id, list(known.locked_joints))
+    designed = cache.memo("design", key, lambda: _resolve(cfg, known, make_camera, trajectory)[1])
+    out = copy.deepcopy(cfg)
+    for k, v in designed.items():
+        node = out
+        parts = k.split(".")
+        for part in parts[:-1]:
+            node = node[part]
+        node[parts[-1]] = copy.deepcopy(v)
+    out["_design"] = {**cfg.get("_design", {}), **designed}
+    return out, designed
+
+
+def _resolve(cfg: dict, known, make_camera, trajectory=None) -> tuple[dict, dict]:
+    """:func:`resolve` itself: (config with every "auto" filled, {dotted key: designed value}).
 
     ``known`` is the known arm, ``make_camera(table, plane_height, key)`` builds a camera
     from a ``[camera.*]`` table. Only :data:`NOMINAL_KEYS` are read: the design works on

@@ -49,11 +49,28 @@ from .regions import (CartesianBox, ImageRegions, cartesian_potential, external_
 V_TERMS = ("kinetic", "P_O", "P_C", "theta_d", "theta_k", "theta_z")
 
 
-def mass_matrices(robot, q: np.ndarray) -> np.ndarray:
+def mass_matrices(robot, q: np.ndarray, native: bool | None = None) -> np.ndarray:
     """M(q) (n, nv, nv) of ``robot`` (:class:`rfc.robot.RobotModel`) at each row of ``q``, by
     Pinocchio's CRBA (a fresh Data). Only the upper triangle is meaningful (what the C++
     CRBA fills; :func:`kinetic_energies` reads only that): :meth:`RobotModel.mass_matrix`
-    without its per-call symmetrisation."""
+    without its per-call symmetrisation.
+
+    ``native``: True computes them in one C call over every row (rfc.native's ``crba_batch`` on a C++
+    copy of the model: the same CRBA of the wheel's library, without a Python call per row); False
+    with one ``pinocchio.crba`` call per row (the reference path); None (default): natively when this
+    process has loaded rfc.native already (the compiled loop did), never building or loading it here."""
+    if native is None:
+        from . import native as _native
+
+        native = _native.loaded() is not None
+    if native and len(q):
+        from .native import NativeModel
+
+        return NativeModel(robot.model).crba_batch(q)
+    return _mass_matrices_python(robot, q)
+
+
+def _mass_matrices_python(robot, q: np.ndarray) -> np.ndarray:
     crba, model, data = pin.crba, robot.model, robot.model.createData()
     out = np.empty((len(q), robot.nv, robot.nv))
     for i, qi in enumerate(q):
@@ -124,7 +141,7 @@ def lyapunov(result) -> tuple[np.ndarray, np.ndarray]:
             continue
         d = th[None, :] - log[key]
         Linv = np.linalg.inv(L)
-        terms[:, col] = 0.5 * np.einsum("ij,ij->i", d @ Linv, d)
+        terms[:, col] = 0.5 * _quadratic_rows(d, Linv)
     return terms.sum(axis=1), terms
 
 
@@ -190,7 +207,7 @@ def parameter_energies(result, theta_k: np.ndarray, theta_z: np.ndarray) -> np.n
     for L, th, est in ((ctrl.L_k, truth.theta_k, theta_k), (ctrl.L_z, truth.theta_z, theta_z)):
         if L.any():
             d = th[None, :] - est
-            out += 0.5 * np.einsum("ij,ij->i", d @ np.linalg.inv(L), d)
+            out += 0.5 * _quadratic_rows(d, np.linalg.inv(L))
     return out
 
 
@@ -302,9 +319,39 @@ def uncovered_steps(result) -> np.ndarray:
 
 
 def _quadratic_rows(d: np.ndarray, A: np.ndarray) -> np.ndarray:
-    """dᵢᵀ A dᵢ for each row dᵢ of ``d`` (a matmul, then row dots: the three-operand einsum
-    "ij,jk,ik->i" loops in C without BLAS and took 0.08 s of the paper run's summary)."""
+    """dᵢᵀ A dᵢ for each row dᵢ of ``d``, in one compiled loop (:func:`_quadratic_rows_kernel`; a
+    diagonal A, as the scaled form's L⁻¹ is, costs one product per entry). The matmul-then-row-dots
+    of before (:func:`_quadratic_rows_numpy`, the reference: tests/test_monitor_native.py) took
+    20 ms for one law over a 60 s run at load 5, seven times per summary; the three-operand einsum
+    "ij,jk,ik->i" before it looped in C without BLAS and took 0.08 s."""
+    d = np.ascontiguousarray(d, dtype=float)
+    A = np.ascontiguousarray(A, dtype=float)
+    out = np.empty(len(d))
+    if len(d):
+        diagonal = not np.any(A - np.diag(np.diagonal(A)))
+        _quadratic_rows_kernel(d, A, diagonal, out)
+    return out
+
+
+def _quadratic_rows_numpy(d: np.ndarray, A: np.ndarray) -> np.ndarray:
     return np.einsum("ij,ij->i", d @ A, d)
+
+
+@njit(cache=True)
+def _quadratic_rows_kernel(d, A, diagonal, out):
+    n = d.shape[1]
+    for i in range(d.shape[0]):
+        s = 0.0
+        if diagonal:
+            for a in range(n):
+                s += A[a, a] * d[i, a] * d[i, a]
+        else:
+            for a in range(n):
+                row = 0.0
+                for b in range(n):
+                    row += A[a, b] * d[i, b]
+                s += d[i, a] * row
+        out[i] = s
 
 
 def desired_positions(trajectory, n: int = 90) -> np.ndarray:
@@ -317,7 +364,25 @@ def desired_positions(trajectory, n: int = 90) -> np.ndarray:
 
 
 def static_region_preconditions(reg, trajectory, n: int = 90) -> tuple[bool, bool]:
-    """(P0, P1) over every x_d = x_c + w x_v(t) the trajectory can ask for (w ∈ [0, 1], one period)."""
+    """(P0, P1) over every x_d = x_c + w x_v(t) the trajectory can ask for (w ∈ [0, 1], one period).
+
+    The same for every run of a sweep that keeps the regions and the trajectory: kept per process
+    (rfc.cache) under a key of everything it reads, the regions' six numbers and, for a compiled
+    trajectory (rfc.trajectory.CompiledTrajectory), its table, centre, span, period and periodicity."""
+    from . import cache
+    from .trajectory import CompiledTrajectory
+
+    compute = lambda: _static_region_preconditions(reg, trajectory, n)  # noqa: E731
+    if type(trajectory) is not CompiledTrajectory:
+        return compute()
+    key = (np.asarray(reg.x_E, float), np.asarray(reg.a, float), float(reg.n_E), float(reg.kappa),
+           np.asarray(reg.xb_plus, float), np.asarray(reg.xb_minus, float), np.asarray(trajectory.table),
+           tuple(map(float, trajectory.centre)), getattr(trajectory, "span", None), trajectory.period,
+           bool(getattr(trajectory, "periodic", True)), int(n))
+    return cache.memo("static_region_preconditions", key, compute, copy=None)
+
+
+def _static_region_preconditions(reg, trajectory, n: int = 90) -> tuple[bool, bool]:
     xds = desired_positions(trajectory, n).reshape(-1, 2)  # m feature points: every marker's x_d (issue #18)
     # P0: f_E (10) < 0 on every task boundary (13); vectorised over x_d and the boundary points
     tb = task_boundary_points(xds, reg.xb_plus, reg.xb_minus, 64)  # (k, 64, 2)
@@ -365,11 +430,30 @@ def _region_flags(x, seen, r, rc, xE, a, a_ref, nE, half, mask, in_ref, in_box, 
 
 def region_flags(result) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per logged step: (tip seen inside the reference region f_Er ≤ 0, flange inside its box,
-    tip seen inside the external region f_E < 0): the tests of P2 and P3, in one compiled loop."""
+    tip seen inside the external region f_E < 0): the tests of P2 and P3, in one compiled loop.
+
+    Kept on ``result`` for the summary's second caller (:func:`preconditions`, then
+    rfc.results.precondition_false_s), under the identity of the logged arrays it reads: a log
+    replaced or given new signal arrays is computed again."""
+    s = result.setup
+    log = result.log
+    n = len(log["t"])
+    key = (log["x"], log["r"], log["seen"], log.get("box_centre"), s.regions, s.box)  # held, compared by identity
+    kept = getattr(result, "_rfc_region_flags", None)
+    if kept is not None and len(kept[1][0]) == n and all(a is b for a, b in zip(kept[0], key)):
+        return tuple(f.copy() for f in kept[1])
+    flags = _region_flags_of(result, n)
+    try:
+        result._rfc_region_flags = (key, tuple(f.copy() for f in flags))
+    except AttributeError:  # a result type without a __dict__: not kept
+        pass
+    return flags
+
+
+def _region_flags_of(result, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     s = result.setup
     log = result.log
     reg, box = s.regions, s.box
-    n = len(log["t"])
     flags = np.zeros((3, n), dtype=np.bool_)
     if n:
         _region_flags(np.ascontiguousarray(log["x"], dtype=float), log["seen"] > 0,

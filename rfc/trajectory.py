@@ -1266,5 +1266,13 @@ def for_config(cfg: dict, trajectory=None, pattern=None) -> CompiledTrajectory:
     ``pattern``: the nominal pattern's image at rest, (m, 2), for ``kind = "pattern"`` (:func:`from_config`)."""
     run_s = float(cfg["sim"]["duration"])
     if trajectory is None:
-        return compile_trajectory(from_config(cfg["trajectory"], cfg.get("_source", ""), pattern), run_s)
+        tr, src = cfg["trajectory"], cfg.get("_source", "")
+        make = lambda: compile_trajectory(from_config(tr, src, pattern), run_s)  # noqa: E731
+        if tr.get("kind") == "table":  # read from a file: not cached (its text is not in the key)
+            return make()
+        from . import cache
+
+        # the same [trajectory] table and run length: the same compiled table (rfc.cache; a copy each call)
+        pat = None if pattern is None else np.asarray(pattern, float)
+        return cache.memo("trajectory", (tr, src, run_s, pat), make)
     return compile_trajectory(trajectory, run_s, centre=cfg["trajectory"].get("centre"))
