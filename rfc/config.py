@@ -252,9 +252,12 @@ SCHEMA: dict[str, Any] = {
         "projection": Field("bool", True, "true or false"),
         "depth_floor": _f(0.5, 0.0, 1.0, lo_open=True, hi_open=True),
         "jacobian_margin": _f(0.1, 0.0, 1.0, lo_open=True, hi_open=True),
-        # E: the projection also keeps lambda_max(sym(J_hat J_hat_0^+)) <= E (0: no ceiling; a declared bound,
-        # declared by the robustness and fault sets: 2)
-        "jacobian_ceiling": _f(0.0, 0.0),
+        # E: the projection also keeps lambda_max(sym(J_hat J_hat_0^+)) <= E (0: no ceiling); "auto": from the
+        # [uncertainty] bounds (rfc.design.jacobian_ceiling: 1.5 x the hypotheses' largest lambda_max; issue #16)
+        "jacobian_ceiling": Field("float_or_auto", "auto", "a finite number >= 0 (0: no ceiling; else > "
+                                  "adaptation.jacobian_margin), or \"auto\": 1.5 x the largest lambda_max(sym(J J0^+)) "
+                                  "over the hypotheses of the [uncertainty] bounds (rfc.design.jacobian_ceiling)",
+                                  lambda v: v == "auto" or (math.isfinite(v) and v >= 0), auto=True),
         # the dead zone (rfc.adaptation.DeadZone): the declared image noise level sigma_n
         # (image units per coordinate, nominal knowledge: the sensor's datasheet; 0 = off)
         # and the multiple c of it below which nothing adapts (full rate from 2 c sigma_n)
@@ -265,8 +268,8 @@ SCHEMA: dict[str, Any] = {
         # the bound on the relative rate |dtheta_k,i/dt| / s_i of (30)-(31) (1/s; 0: none; rfc.adaptation._rate_factor)
         "rate_limit": _f(30.0, 0.0),
         # true: a step toward rank loss of Ĵ is bounded by r̄ σ_min/σ_max(Ĵ), so r̄ bounds Ĵ⁺'s relative rate
-        # (docs/theory.md; off by default: the shipped runs as they were; the robustness and fault sets turn it on)
-        "rate_conditioning": Field("bool", False, "true or false"),
+        # (docs/theory.md; on by default since issue #16)
+        "rate_conditioning": Field("bool", True, "true or false"),
     },
     # the union of the keys of every kind (rfc.trajectory.KIND_KEYS says which kind uses which; a key that
     # the kind does not use, or a missing one it needs, is refused by validate())

@@ -209,9 +209,12 @@ DOCS: dict[str, Doc] = {
     "adaptation.depth_floor": Doc("1", "ρ_Z: the projection keeps Ẑ ≥ ρ_Z × the nominal depth"),
     "adaptation.jacobian_margin": Doc("1", "ε: the projection keeps λ_min(sym(Ĵ Ĵ₀⁺)) ≥ ε"),
     "adaptation.jacobian_ceiling": Doc("1", "E: the projection also keeps λ_max(sym(Ĵ Ĵ₀⁺)) ≤ E (0: no ceiling; "
-                                            "> jacobian_margin): a declared bound, the true image Jacobian at most "
-                                            "E × the nominal one along any direction (the robustness and fault sets "
-                                            "declare 2; docs/theory.md)"),
+                                            "> jacobian_margin): the true image Jacobian at most E × the nominal one "
+                                            "along any direction. \"auto\" (default): 1.5 × the largest "
+                                            "λ_max(sym(J Ĵ₀⁺)) over the [uncertainty] bounds' hypotheses at the box's "
+                                            "in-view states (the default bounds without a table), 0 when the nominal "
+                                            "tool reaches along a tilting flange z that no bound covers; rfc check "
+                                            "says which (rfc.design.jacobian_ceiling, docs/theory.md)"),
     "adaptation.noise_level": Doc(_IMG, "σ_n: the declared image noise per coordinate (the sensor's datasheet); "
                                        "0 switches the dead zone off"),
     "adaptation.dead_zone": Doc("1", "c: nothing adapts below c σ_n of image error, full rate from 2 c σ_n"),
@@ -224,8 +227,8 @@ DOCS: dict[str, Doc] = {
     "adaptation.rate_conditioning": Doc("—", "true: a step of θ̂_k that lowers Ĵ's conditioning is bounded by "
                                              "r̄ σ_min/σ_max(Ĵ) instead of r̄, so r̄ bounds the relative rate of Ĵ⁺ "
                                              "(≈ σ_max/σ_min × θ̂_k's) on the way to rank loss (the fault set's "
-                                             "torque peaks of 1.2–2.5 × the limit; the robustness and fault sets "
-                                             "turn it on; docs/theory.md)"),
+                                             "torque peaks of 1.2–2.5 × the limit; on by default since issue #16; "
+                                             "docs/theory.md)"),
     # [trajectory]
     "trajectory.kind": Doc("—", "the trajectory's kind (rfc.trajectory): \"setpoint\" (x_d → x_c), \"circle\", "
                                 "\"lemniscate\" (a figure eight), \"lissajous\", \"waypoints\" (points with times), "

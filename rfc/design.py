@@ -65,7 +65,7 @@ from .errors import ConfigError
 #: The config keys the design may read (everything else, above all tool.true_* and camera.true.*, it never sees).
 NOMINAL_KEYS = ("robot", "tool.nominal_offset", "dynamics", "camera.nominal", "regions",
                 "cartesian", "controller", "trajectory", "gains", "start", "sim.dt", "sim.jacobian_tol", "uncertainty",
-                "adaptation.noise_level", "camera.sensor.rate_hz")
+                "adaptation.noise_level", "adaptation.jacobian_ceiling", "camera.sensor.rate_hz")
 
 #: Fraction of the room between x_E and the sensor edge given to the external region's half-axes.
 REGION_ROOM = 0.96
@@ -704,6 +704,78 @@ def seek_centres(known, cameras, tools, x_c, plane_point, plane_normal, first_ce
     return tour[1:]
 
 
+# ---------------------------------------------------------------------------- the Jacobian ceiling
+#: ``adaptation.jacobian_ceiling = "auto"``: E = CEILING_MARGIN × the largest λ_max(sym(J Ĵ₀⁺)) over the hypotheses.
+CEILING_MARGIN = 1.5
+
+
+def image_jacobian(known, q, x, Pi, offset) -> np.ndarray:
+    """The depth-scaled image Jacobian J (2 × n) of a tool tip: Z ẋ = J q̇ for the camera Π (3×4) and the tool
+    offset p (m, flange frame) at the image point x, J = (Π₁₂ − x π₃)|₃ₓ₃ (J_r − [R_F p]× J_ω) (eq. 3, 7:
+    what the law's Ĵ(θ_k) is for θ_k = θ_k(Π, p); computed here from Π and p directly)."""
+    r, R, Jr, Jw = known.kinematics(q)
+    Pi = np.asarray(Pi, float)
+    Jt = Jr - _skew(R @ np.asarray(offset, float)) @ Jw
+    E = Pi[:2, :3] - np.outer(np.asarray(x, float)[:2], Pi[2, :3])
+    return E @ Jt
+
+
+def _tool_z_moves_tip(known, configurations, offset) -> bool:
+    """Whether the tool offset's part along the flange z (which no ``[uncertainty]`` key bounds) moves the tip
+    at any of the configurations: ‖[R_F e_z]× J_ω‖ > 0 (never on a planar arm, whose ω stays along the flange z)."""
+    p = np.asarray(offset, float)
+    if abs(p[2]) <= 1e-9:
+        return False
+    for q in configurations:
+        _, R, _, Jw = known.kinematics(q)
+        if np.linalg.norm(_skew(R[:, 2]) @ Jw) > 1e-9 * max(1.0, float(np.linalg.norm(Jw))):
+            return True
+    return False
+
+
+def jacobian_ceiling(known, cameras, tools, camera_nominal, nominal_offset, configurations, regions,
+                     margin: float = CEILING_MARGIN) -> tuple[float, dict]:
+    """``adaptation.jacobian_ceiling = "auto"`` (issue #16): (E, how it was found), from nominal knowledge only.
+
+    For every camera × tool hypothesis of the bounds (:func:`camera_hypotheses`, :func:`tool_hypotheses`) and
+    every configuration (the box's grid, :func:`box_configurations`) at which that camera sees that tool's tip
+    inside the external region, M = J Ĵ₀⁺ with J the hypothesis's :func:`image_jacobian` and Ĵ₀ the nominal
+    one at the same image point (what the projection compares, :class:`rfc.adaptation.Projection`); E is
+    ``margin`` × the largest λ_max(sym M), at least ``margin`` (the nominal itself has λ = 1).
+
+    E = 0 (no ceiling) when the nominal tool has a part along the flange z that moves the tip
+    (:func:`_tool_z_moves_tip`): no ``[uncertainty]`` key bounds that length, so no bound of J can be derived
+    from the declared ones (e.g. the SO-101's tool, 0.07 m nominal, 0.10 m true). ``how``: {"E", "lambda_max",
+    "states", "hypotheses", "margin", "why"}.
+    """
+    p0 = np.asarray(nominal_offset, float)
+    n_h = len(cameras) * len(tools)
+    if _tool_z_moves_tip(known, configurations, p0):
+        return 0.0, {"E": 0.0, "lambda_max": None, "states": 0, "hypotheses": n_h, "margin": margin,
+                     "why": "the nominal tool reaches along the flange's z axis, a length no [uncertainty] key bounds, "
+                            "and the arm turns that axis: no upper bound of the image Jacobian follows from the bounds"}
+    Pi0 = camera_nominal.projection_matrix
+    top, states = 1.0, 0
+    for q in configurations:
+        r, R = known.kinematics(q)[:2]
+        for p in tools:
+            tip = r + R @ np.asarray(p, float)
+            for cam in cameras:
+                x = cam.measure(tip)
+                if x is None or not regions.f_E(np.asarray(x[:2], float)) < 0:
+                    continue
+                J0 = image_jacobian(known, q, x[:2], Pi0, p0)
+                if np.linalg.matrix_rank(J0) < 2:
+                    continue
+                M = image_jacobian(known, q, x[:2], cam.projection_matrix, p) @ np.linalg.pinv(J0)
+                top = max(top, float(np.linalg.eigvalsh(0.5 * (M + M.T))[-1]))
+                states += 1
+    E = margin * top
+    return E, {"E": E, "lambda_max": top, "states": states, "hypotheses": n_h, "margin": margin,
+               "why": f"{margin:g} × {top:.3g}, the largest λ_max(sym(J Ĵ₀⁺)) of the {n_h} hypotheses of the bounds "
+                      f"at {states} in-view states of the box's grid"}
+
+
 # ---------------------------------------------------------------------------- the observer (noise)
 def observer_gain(noise_level: float, rate_hz: float, prediction_noise: float, prediction_bias: float = 0.0) -> float:
     """The steady-state Kalman gain K of the observer x̂ (docs/theory.md, "Noise": "An observer gain
@@ -829,6 +901,18 @@ def resolve(cfg: dict, known, make_camera, trajectory=None) -> tuple[dict, dict]
     if g["alpha_r"] == "auto":
         designed["gains.alpha_r"] = g["alpha_r"] = reach_alpha_r(known, box, q_centre, cc["reach_speed"],
                                                                  known.q_from_angles(st["q"], "start.q"))
+    notes: dict = {}
+    if nom["adaptation"]["jacobian_ceiling"] == "auto":  # from the bounds' hypotheses (issue #16)
+        from .regions import ImageRegions
+
+        regions = ImageRegions(rg["x_E"], rg["a"], rg["n_E"], rg["kappa"], rg["xb_plus"], rg["xb_minus"], N=rg["N"],
+                               k_xE=g["k_xE"], k_T=g["k_T"], delta=rg["delta"])
+        unc = nom["uncertainty"]
+        cameras = [make_camera(c, h, "camera.nominal") for c in camera_hypotheses(nom["camera"]["nominal"], unc)]
+        E, how = jacobian_ceiling(known, cameras, tool_hypotheses(p_nom, unc), cam_nom, p_nom,
+                                  box_configurations(known, box.centre, box.half, mask, q_centre), regions)
+        designed["adaptation.jacobian_ceiling"] = nom["adaptation"]["jacobian_ceiling"] = round(E, 6)
+        notes["adaptation.jacobian_ceiling"] = how["why"]
     ctl = nom["controller"]
     if ctl["observer_gain"] == "auto":
         speed = traj.peak_speed  # the trajectory's peak image speed max|ẋ_v| (a circle's r|ω|)
@@ -843,6 +927,7 @@ def resolve(cfg: dict, known, make_camera, trajectory=None) -> tuple[dict, dict]
             node = node[k]
         node[parts[-1]] = v
     out["_design"] = {**cfg.get("_design", {}), **designed}  # what was designed, also in an earlier pass
+    out["_design_notes"] = {**cfg.get("_design_notes", {}), **notes}  # how (a sentence per key, for rfc check)
     return out, designed
 
 

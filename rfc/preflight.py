@@ -152,6 +152,7 @@ def check(cfg: dict, trajectory=None) -> Report:
     box = CartesianBox(cc["centre"], cc["half_width"], mask, N=rg["N"], potential_kind=cc["potential"],
                        saturation=cc["saturation_m"])
     _bounds(rep, cfg, designed, unc)
+    _ceiling(rep, cfg, rcfg)
     _sensor_checks(rep, regions, traj, sensor, cam_nom.unit)
     _p5(rep, rg, g, known.nv)
     _latency_declared(rep, cfg, cam_nom)
@@ -276,6 +277,30 @@ def _bounds(rep, cfg, designed, unc):
             + "; ".join(_bound_text(k, unc[k]) for k in defaulted)
             + ". The design, the pre-flight and the seek use them",
             "declare the [uncertainty] table (a bound [low, high] per unknown, [] for one known exactly)")
+
+
+def _ceiling(rep, cfg, rcfg) -> None:
+    """The Jacobian projection's ceiling E (``adaptation.jacobian_ceiling``): its value and where it came from
+    (issue #16: "auto" from the bounds' hypotheses, :func:`rfc.design.jacobian_ceiling`, or the config's number)."""
+    ad = rcfg["adaptation"]
+    E = ad["jacobian_ceiling"]
+    if not ad["projection"]:
+        rep.add("ceiling", "ok", "adaptation.projection = false: no Jacobian projection, so no ceiling")
+        return
+    if cfg["adaptation"]["jacobian_ceiling"] == "auto":
+        why = rcfg.get("_design_notes", {}).get("adaptation.jacobian_ceiling", "designed from the bounds")
+        if E > 0:
+            rep.add("ceiling", "ok", f"adaptation.jacobian_ceiling = {E:.4g} (auto: {why}): the projection keeps "
+                    f"{ad['jacobian_margin']:g} <= λ(sym(Ĵ Ĵ₀⁺)) <= {E:.4g}")
+        else:
+            rep.add("ceiling", "ok", f"adaptation.jacobian_ceiling = 0, no ceiling (auto: {why}); the projection keeps "
+                    f"λ_min(sym(Ĵ Ĵ₀⁺)) >= {ad['jacobian_margin']:g} only",
+                    "give adaptation.jacobian_ceiling a number (> adaptation.jacobian_margin) if the true image "
+                    "Jacobian is known to be at most that multiple of the nominal")
+        return
+    rep.add("ceiling", "ok", f"adaptation.jacobian_ceiling = {E:g} (given in the config" +
+            ("; 0: no ceiling)" if E == 0 else f"): the projection keeps {ad['jacobian_margin']:g} <= "
+             f"λ(sym(Ĵ Ĵ₀⁺)) <= {E:g}"))
 
 
 def _sensor_checks(rep, regions, traj, sensor, unit="V"):

@@ -46,7 +46,8 @@ def test_the_design_never_reads_the_truth():
     cfg = _all_auto()
     _, designed = _resolve(cfg)
     assert set(designed) == {"robot.plane_height", "regions.x_E", "regions.a", "regions.xb_plus", "regions.xb_minus",
-                             "cartesian.centre", "gains.K_s", "gains.alpha_r", "start.q", "controller.observer_gain"}
+                             "cartesian.centre", "gains.K_s", "gains.alpha_r", "start.q", "controller.observer_gain",
+                             "adaptation.jacobian_ceiling"}
     other = copy.deepcopy(cfg)
     other["tool"].update(true_offset=[0.14, -0.05, 0.01], true_mass=0.2)
     other["camera"]["true"].update(target=[0.1, 0.6], height=0.7, tilt_deg=25.0, tilt_axis=[0.0, 1.0, 0.0],
@@ -342,3 +343,119 @@ def test_an_elbow_that_cannot_reach_says_the_other_does():
     with pytest.raises(ConfigError, match="start.elbow"):
         design.start_configuration(known, cam, cfg["tool"]["nominal_offset"], pp, pn, 0.1, 0.0, [0.0, 1.0],
                                    elbow="sideways")
+
+
+# ---------------------------------------------------------------------------- the Jacobian ceiling from the bounds
+def _hypotheses(rcfg):
+    nom = design._nominal_view(rcfg)
+    h, unc = nom["robot"]["plane_height"], nom["uncertainty"]
+    cams = [make_camera(c, h, "camera.nominal") for c in design.camera_hypotheses(nom["camera"]["nominal"], unc)]
+    return cams, design.tool_hypotheses(nom["tool"]["nominal_offset"], unc), make_camera(nom["camera"]["nominal"], h,
+                                                                                         "camera.nominal")
+
+
+def test_the_image_jacobian_of_the_ceiling_is_the_law_s_j_hat():
+    """design.image_jacobian (Π and p directly) equals the law's Ĵ(θ_k(Π, p)) from the kinematic regressor
+    (Projection.jacobian_basis): the ceiling compares what the projection compares."""
+    from rfc.setup import build
+
+    s = build(paper_config())
+    pr, kin = s.controller.projection, s.kin
+    cams, tools, _ = _hypotheses(s.cfg)
+    rng = np.random.default_rng(3)
+    for cam, p in [(cams[i], tools[j]) for i, j in zip(rng.integers(0, len(cams), 6), rng.integers(0, len(tools), 6))]:
+        q = s.known.random_state(rng)[0]
+        x = rng.uniform(-4.0, 4.0, 2)
+        _, R, Jr, Jw = s.known.kinematics(q)
+        A = pr.jacobian_basis(x, R, Jr, Jw)
+        th_k, _ = kin.parameters(cam.projection_matrix, p)
+        np.testing.assert_allclose(design.image_jacobian(s.known, q, x, cam.projection_matrix, p),
+                                   np.tensordot(th_k, A, axes=1), rtol=1e-9, atol=1e-12)
+
+
+def test_the_auto_ceiling_is_the_margin_times_the_hypotheses_top_and_never_reads_the_truth():
+    """E = "auto" (the default): 1.5 × the largest λ_max(sym(J Ĵ₀⁺)) of the bounds' hypotheses on the box's
+    grid, recomputed here with numpy's eigvalsh over the same states, and the same whatever the truth."""
+    from rfc.setup import build
+
+    cfg = _all_auto()
+    assert cfg["adaptation"]["jacobian_ceiling"] == "auto"
+    rcfg, designed = _resolve(cfg)
+    E = designed["adaptation.jacobian_ceiling"]
+    known = known_arm(cfg)
+    cams, tools, cam0 = _hypotheses(rcfg)
+    nom = design._nominal_view(rcfg)
+    rg, g, cc = nom["regions"], nom["gains"], nom["cartesian"]
+    regions = ImageRegions(rg["x_E"], rg["a"], rg["n_E"], rg["kappa"], rg["xb_plus"], rg["xb_minus"], N=rg["N"],
+                           k_xE=g["k_xE"], k_T=g["k_T"], delta=rg["delta"])
+    mask = [float(b) for b in cc["constrain"]]
+    q_c = design.flange_configuration(known, np.asarray(cc["centre"]), design.reference_q(known, nom["start"]), mask)
+    top = 0.0
+    for q in design.box_configurations(known, cc["centre"], cc["half_width"], mask, q_c):
+        for p in tools:
+            tip = design.tip_position(known, q, p)
+            for cam in cams:
+                x = cam.measure(tip)
+                if x is None or regions.f_E(np.asarray(x[:2])) >= 0:
+                    continue
+                J0 = design.image_jacobian(known, q, x[:2], cam0.projection_matrix, nom["tool"]["nominal_offset"])
+                M = design.image_jacobian(known, q, x[:2], cam.projection_matrix, p) @ np.linalg.pinv(J0)
+                top = max(top, np.linalg.eigvalsh(0.5 * (M + M.T)).max())
+    assert top > 1.0  # the bounds admit Jacobians larger than the nominal one
+    assert E == pytest.approx(design.CEILING_MARGIN * top, rel=1e-5)
+    assert "_design_notes" in rcfg and "1.5 ×" in rcfg["_design_notes"]["adaptation.jacobian_ceiling"]
+    # the truth changes, E does not; the projection receives it
+    other = copy.deepcopy(cfg)
+    other["tool"].update(true_offset=[0.14, -0.05, 0.0], true_mass=0.2)
+    other["camera"]["true"].update(height=0.7, tilt_deg=25.0, focal_scale=0.6, roll_deg=45.0, target=[0.1, 0.6])
+    assert _resolve(other)[1]["adaptation.jacobian_ceiling"] == E
+    assert build(other).controller.projection.ceiling == build(cfg).controller.projection.ceiling == E
+    # wider declared bounds give a larger ceiling (it does read them)
+    wide = copy.deepcopy(cfg)
+    wide["uncertainty"]["camera_focal_scale"] = [0.5, 2.0]
+    assert _resolve(wide)[1]["adaptation.jacobian_ceiling"] > E
+
+
+def test_a_number_overrides_the_auto_ceiling_and_zero_turns_it_off():
+    from rfc.experiments import with_changes
+    from rfc.setup import build
+
+    for E in (2.0, 0.0):
+        cfg = with_changes(_all_auto(), {"adaptation": {"jacobian_ceiling": E}})
+        rcfg, designed = _resolve(cfg)
+        assert "adaptation.jacobian_ceiling" not in designed and rcfg["adaptation"]["jacobian_ceiling"] == E
+        assert build(cfg).controller.projection.ceiling == E
+
+
+def test_no_auto_ceiling_when_the_tool_reaches_along_the_unbounded_flange_z():
+    """The SO-101's nominal tool is (0, 0, 0.07) m: no [uncertainty] key bounds its length along the flange z,
+    and the arm tilts that axis, so no upper bound of J follows: E = 0, and rfc check says why. On the planar
+    SCARA a tool part along z does not move the tip (ω stays along the flange z): E is still derived."""
+    from rfc.experiments import shipped, with_changes
+    from rfc import preflight
+
+    so = config.load(shipped("so101"))
+    rcfg, designed = design.resolve(so, known_arm(so), make_camera)
+    assert designed["adaptation.jacobian_ceiling"] == 0.0
+    assert "flange's z axis" in rcfg["_design_notes"]["adaptation.jacobian_ceiling"]
+    text = preflight.check(so).text()
+    assert "ceiling: adaptation.jacobian_ceiling = 0, no ceiling (auto: the nominal tool reaches along" in text
+    scara = with_changes(paper_config(), {"tool": {"nominal_offset": [0.07, 0.0, 0.03]}})
+    E = design.resolve(scara, known_arm(scara), make_camera)[1]["adaptation.jacobian_ceiling"]
+    E0 = design.resolve(paper_config(), known_arm(paper_config()), make_camera)[1]["adaptation.jacobian_ceiling"]
+    assert E == pytest.approx(E0, rel=1e-9) and E > 1.5
+
+
+def test_rfc_check_says_the_ceiling_and_where_it_came_from():
+    from rfc.experiments import with_changes
+    from rfc import preflight
+
+    auto = preflight.check(paper_config())
+    E = auto.cfg["adaptation"]["jacobian_ceiling"]
+    line = [f.message for f in auto.findings if f.check == "ceiling"]
+    assert len(line) == 1 and line[0].startswith(f"adaptation.jacobian_ceiling = {E:.4g} (auto: 1.5 × ")
+    assert "hypotheses of the [uncertainty] bounds" in line[0]
+    given = preflight.check(with_changes(paper_config(), {"adaptation": {"jacobian_ceiling": 2.5}}))
+    line = [f.message for f in given.findings if f.check == "ceiling"]
+    assert line == ["adaptation.jacobian_ceiling = 2.5 (given in the config): the projection keeps 0.1 <= "
+                    "λ(sym(Ĵ Ĵ₀⁺)) <= 2.5"]

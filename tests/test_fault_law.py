@@ -112,7 +112,7 @@ def test_the_conditioned_bound_slows_only_the_steps_toward_rank_loss_and_binds()
     independently: Ĵ before and after the logged step from Projection.jacobian_basis at the logged x̂ and q);
     the steps that lower it are held to the bound, and it binds there (scaled to it, not below), so
     Ĵ⁺'s relative rate ‖Ĵ⁺‖‖Ĵ˙‖ is what r̄ bounds on the way to rank loss."""
-    assert paper_config()["adaptation"]["rate_conditioning"] is False  # off unless declared (the sweep files)
+    assert paper_config()["adaptation"]["rate_conditioning"] is True  # the default since issue #16
     rbar = 30.0
     cfg = with_changes(paper_config(), {"adaptation": {"rate_limit": rbar, "rate_conditioning": True}})
     res, _ = simulate(cfg, duration=2.2, quiet=True)
@@ -149,7 +149,8 @@ def test_the_conditioned_bound_keeps_the_fault_draw_176_below_the_effort_limit()
     from rfc.sweep import load_spec, plan
 
     cfg = plan(load_spec("rfc/experiments/faults.toml"))[176].config
-    assert cfg["adaptation"]["rate_conditioning"] is True  # declared by faults.toml
+    assert cfg["adaptation"]["rate_conditioning"] is True  # the default (faults.toml no longer declares it)
+    assert "adaptation.rate_conditioning" not in load_spec("rfc/experiments/faults.toml").overrides
     _, on = simulate(cfg, duration=2.0, quiet=True)
     _, off = simulate(with_changes(cfg, {"adaptation": {"rate_conditioning": False}}), duration=2.0, quiet=True)
     assert off["peak_torque_fraction"] > 1.0
@@ -300,7 +301,8 @@ def test_the_ceiling_keeps_lambda_max_below_E_and_never_moves_away_from_an_admis
     s = build(paper_config())
     c = s.controller
     pr0 = c.projection
-    assert pr0.ceiling == paper_config()["adaptation"]["jacobian_ceiling"] == 0.0  # off unless declared
+    assert paper_config()["adaptation"]["jacobian_ceiling"] == "auto"  # the default: from the bounds (issue #16)
+    assert pr0.ceiling == s.cfg["adaptation"]["jacobian_ceiling"] > pr0.eps
     pr = Projection(pr0.kin, pr0.theta_k0, pr0.theta_z0, pr0.L_k, pr0.L_z, jacobian_margin=pr0.eps,
                     iterations=60, jacobian_ceiling=2.0)  # as the robustness and fault sets declare it
     L = pr.L_k
@@ -329,16 +331,19 @@ def test_the_ceiling_keeps_lambda_max_below_E_and_never_moves_away_from_an_admis
 
 
 def test_the_paper_truth_is_below_the_ceiling():
-    """The declared assumption, on the paper's truth: λ_max(sym(J Ĵ₀⁺)) ≤ E at in-view states (as ε's)."""
-    s = build(with_changes(paper_config(), {"adaptation": {"jacobian_ceiling": 2.0}}))
-    pr = s.controller.projection
-    assert pr.ceiling == 2.0
-    rng = np.random.default_rng(2)
-    for _ in range(30):
-        q, x = _in_view(s, rng)
-        _, R, Jr, Jw = s.known.kinematics(q)
-        lo, hi = _sym_eigs(pr, s.truth.theta_k, x, R, Jr, Jw)
-        assert pr.eps <= lo and hi <= pr.ceiling
+    """The assumption, on the paper's truth: λ_max(sym(J Ĵ₀⁺)) ≤ E at in-view states (as ε's), for E = "auto"
+    (from the paper's default bounds, which the truth's camera height 1.1 m lies just outside: 1.105–1.495 m)
+    and for the declared E = 2."""
+    for E in ("auto", 2.0):
+        s = build(with_changes(paper_config(), {"adaptation": {"jacobian_ceiling": E}}))
+        pr = s.controller.projection
+        assert pr.ceiling == (s.cfg["_design"]["adaptation.jacobian_ceiling"] if E == "auto" else 2.0) > 1.0
+        rng = np.random.default_rng(2)
+        for _ in range(30):
+            q, x = _in_view(s, rng)
+            _, R, Jr, Jw = s.known.kinematics(q)
+            lo, hi = _sym_eigs(pr, s.truth.theta_k, x, R, Jr, Jw)
+            assert pr.eps <= lo and hi <= pr.ceiling
 
 
 def test_the_ceiling_is_refused_at_or_below_the_margin():
@@ -358,12 +363,14 @@ def test_the_ceiling_is_refused_at_or_below_the_margin():
 def test_the_ceiling_keeps_the_fault_draw_191_below_the_effort_limit():
     """Draw 191 of the fault set (elbow down, 158 Hz, 49 ms latency): with only the margin ε the estimate's
     Ĵ Ĵ₀⁺ grew to singular values 2.5 and 0.2 (the truth's: 0.93–0.99) and the image term pulled the tip at
-    27 V/s at 6.2 s: 2.59 × the effort limit. With the ceiling E = 2 it stays below the limit."""
+    27 V/s at 6.2 s: 2.59 × the effort limit. With the ceiling E = 2 it stayed below the limit (0.90), and so it
+    does with the default E = "auto" from faults.toml's declared bounds (1.88: 0.41 ×)."""
     from rfc.sweep import load_spec, plan
 
     cfg = plan(load_spec("rfc/experiments/faults.toml"))[191].config
-    assert cfg["adaptation"]["jacobian_ceiling"] == 2.0  # declared by faults.toml
-    _, on = simulate(cfg, duration=7.0, quiet=True)
+    assert cfg["adaptation"]["jacobian_ceiling"] == "auto"  # the default: faults.toml declares the bounds only
+    res, on = simulate(cfg, duration=7.0, quiet=True)
+    assert 1.5 <= res.setup.controller.projection.ceiling < 2.5  # from the bounds: 1.5 × the hypotheses' top
     _, off = simulate(with_changes(cfg, {"adaptation": {"jacobian_ceiling": 0.0}}), duration=7.0, quiet=True)
     assert off["peak_torque_fraction"] > 1.0
     assert on["peak_torque_fraction"] <= 1.0
