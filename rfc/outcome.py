@@ -4,7 +4,9 @@ Every run ends with one of
 
 * ``tracked``: RMS image error ≤ 0.01 V (:data:`TRACKED_RMS`) over the last period of
   the trajectory; for another camera the same fraction of its sensor's half-width, 0.2 %
-  (:func:`tracked_rms`: 0.64 px for a 640 px wide image);
+  (:func:`tracked_rms`: 0.64 px for a 640 px wide image). A finite trajectory (waypoints, a
+  table, a set-point) has no period: "the last period" is then its window, its duration (at
+  least 5 s), and the sentences say so (:func:`_window_words`);
 * ``diverged``: the simulator stopped it (NaN or a joint speed above the bound);
 * ``stopped``: the controller stopped it (a guard: det B of the paper's law, a
   near-singular Ĵ or a non-positive Ẑ);
@@ -125,6 +127,35 @@ def classify(result, summary: dict) -> tuple[str, float | None, str]:
     return outcome, when, reason
 
 
+def _window_words(result) -> tuple[str, str, str]:
+    """(the judged window as a noun phrase, "over ..." for the RMS, a clause on the trajectory's end) of the
+    run's trajectory (:attr:`rfc.trajectory.CompiledTrajectory.period`, the window of "the last period"):
+    a periodic one is judged over its last period; a finite one (waypoints, a table, a set-point: it holds
+    its end point after its duration) over its last D s, D its duration (at least
+    :data:`rfc.trajectory.MIN_WINDOW_S`), which is no period; an open-ended one over its last
+    MIN_WINDOW_S s. The clause says when a finite trajectory's motion ended on the run's clock ("" when it
+    has not, or for the others)."""
+    traj = result.setup.trajectory
+    W = float(traj.period)
+    if getattr(traj, "periodic", True):
+        return f"one whole period ({W:.3g} s)", "over the last period", ""
+    if getattr(traj, "open_ended", False):
+        return (f"one whole window ({W:.3g} s: an open-ended trajectory is judged over its last {W:.3g} s)",
+                f"over the last {W:.3g} s (an open-ended trajectory's window)", "")
+    D = float(getattr(traj, "duration", None) or 0.0)
+    what = (f"the trajectory's duration {D:.3g} s" if D >= W - 1e-9 else
+            f"at least {W:.3g} s: the trajectory's duration is {D:.3g} s")
+    log = result.log
+    end = ""
+    if "clock" in log and len(log["t"]) and D > 0:
+        done = np.flatnonzero(np.asarray(log["clock"], float) >= D - 1e-9)
+        if done.size:
+            end = (f"; the trajectory's motion ended at t = {float(log['t'][done[0]]):.3g} s (its clock reached its "
+                   f"duration, {D:.3g} s), and its end point is held after it")
+    return (f"one whole window ({W:.3g} s, {what}: a finite trajectory is judged over it, not over a period)",
+            f"over the last {W:.3g} s ({what}; a finite trajectory has no period)", end)
+
+
 def _classify(result, summary: dict) -> tuple[str, float | None, str]:
     """(outcome, time in s or None, one sentence) of :func:`classify`, without the losses."""
     log = result.log
@@ -161,10 +192,11 @@ def _classify(result, summary: dict) -> tuple[str, float | None, str]:
     unit, scale = image_unit(result.setup)
     thr = tracked_rms(result.setup)
     rms = summary.get("rms_error_last_period")
+    window, over, ended = _window_words(result)
     if rms is not None and rms <= thr:
         return "tracked", summary.get("w_reached_1_s"), (
-            f"RMS image error {rms:.3g} {unit} over the last period (≤ {thr:.3g} {unit}); tracking since w reached 1 at "
-            f"{summary.get('w_reached_1_s'):.3g} s")
+            f"RMS image error {rms:.3g} {unit} {over} (≤ {thr:.3g} {unit}); tracking since w reached 1 at "
+            f"{summary.get('w_reached_1_s'):.3g} s" + ended)
     # out of view at the end: the sensor's why-not code says "out of view" (a dropped, occluded or
     # still-delayed last frame is not the tip leaving the view)
     out_at_end = (log["sensor_why"][-1] == 1.0) if "sensor_why" in log else not seen[-1]
@@ -172,7 +204,7 @@ def _classify(result, summary: dict) -> tuple[str, float | None, str]:
         last = float(t[np.flatnonzero(seen)[-1]])
         return "left_view", last, (
             f"the tip was last seen at {last:.3g} s and is out of view at the end ({t_end:.3g} s)"
-            + ("" if rms is None else f"; RMS error over the last period {rms:.3g} {unit}"))
+            + ("" if rms is None else f"; RMS error {over} {rms:.3g} {unit}"))
     x = log["x"][-1]
     xd = log["x_d"][-1]
     mode = int(log["mode"][-1])
@@ -191,20 +223,30 @@ def _classify(result, summary: dict) -> tuple[str, float | None, str]:
         start = (f"w reached 1 at {w1:.3g} s" if w1 is not None else
                  f"the tip entered the view at {since_t:.3g} s and x_d had not yet reached its full size (w < 1)")
         return "too_short", t_end, (
-            f"the run ended at {t_end:.3g} s, before one whole period ({period:.3g} s) of tracking ({start}); "
-            f"RMS image error so far {so_far:.3g} {unit} over the {t_end - since_t:.3g} s since; {where}; {terms}")
+            f"the run ended at {t_end:.3g} s, before {window} of tracking ({start}); "
+            f"RMS image error so far {so_far:.3g} {unit} over the {t_end - since_t:.3g} s since{ended}; {where}; {terms}")
     if w1 is None:
         terms = {0: "no feedback term acts (the tip sits where every potential is flat)",
                  1: "only the Cartesian term acts", 2: "only the image term acts",
                  3: "the Cartesian and the image terms act"}[mode]
         short = (f" The weight w never reached 1 in the {t_end - since_t:.3g} s since the tip entered the view "
-                 f"(period {period:.3g} s).")
+                 f"({window.replace('one whole ', '', 1)}).")
     else:
         terms = {0: "no feedback term acts (the tip sits where every potential is flat)",
                  1: "only the Cartesian term acts",
                  2: "only the image term acts, and it holds the tip off its target",
                  3: "the Cartesian and the image pulls balance"}[mode]
-        short = f" RMS error over the last period {rms:.3g} {unit} > {thr:.3g} {unit}."
+        short = f" RMS error {over} {rms:.3g} {unit} > {thr:.3g} {unit}" + (ended + "." if ended else ".")
+        err = np.linalg.norm(log["x"] - log["x_d"], axis=1)
+        if np.isfinite(err[-1]) and err[-1] <= thr and mode in (2, 3):
+            # on its target at the end: the window's RMS counts how it got there (not a tip held off its target)
+            bad = np.flatnonzero(~(err <= thr))
+            t_bad = float(t[bad[-1]]) if bad.size else float(t[0])
+            terms = ("only the image term acts" if mode == 2 else "the Cartesian and the image terms act") + (
+                f", and the tip is on its target at the end (within {thr:.3g} {unit} of x_d since t = {t_bad:.3g} s)")
+            later = t_bad - (t_end - period)
+            short += (f" The window still holds the {later:.3g} s before that: a run {later:.3g} s longer judges "
+                      "the tip on its target alone." if later > 0 else "")
     # since when it has been where it is (within 0.05 V, × the image scale, of its final image position)
     far = np.flatnonzero(np.linalg.norm(log["x"] - x, axis=1) > SETTLED_V * scale)
     since = float(t[far[-1] + 1]) if far.size and far[-1] + 1 < len(t) else float(t[0])

@@ -161,3 +161,43 @@ def test_a_loss_longer_than_the_hold_time_is_in_the_outcome_sentence():
     assert "hold_s" in s["outcome_reason"]
     _, s0 = simulate(with_changes(paper_config(), {"start": {"q": IN_VIEW}}), duration=6.0)
     assert "measurement was lost" not in s0["outcome_reason"]
+
+
+# ---------------------------------------------------------------------------- finite trajectories (issue #16 leftover)
+def _shipped(name):
+    from rfc import config
+    from rfc.experiments import shipped
+
+    return config.load(shipped(name))
+
+
+def test_a_finite_trajectory_is_judged_over_its_duration_and_the_sentence_says_so():
+    """waypoints.toml (duration 40 s, then its end held) has no period: a 45 s run is too short for its 40 s
+    window after w = 1 at 6.6 s, a 50 s run tracks over it, and neither sentence speaks of a period."""
+    _, s = simulate(_shipped("waypoints"), duration=45.0, quiet=True)
+    assert s["outcome"] == "too_short", s["outcome_reason"]
+    assert "before one whole window (40 s, the trajectory's duration 40 s: a finite trajectory is judged over it" \
+        in s["outcome_reason"]
+    assert "period (" not in s["outcome_reason"]
+    ended = re.search(r"the trajectory's motion ended at t = ([0-9.]+) s", s["outcome_reason"])
+    assert ended and 40.0 < float(ended.group(1)) < 45.0  # its clock started at the entry, after t = 0
+    _, s = simulate(_shipped("waypoints"), duration=50.0, quiet=True)
+    assert s["outcome"] == "tracked", s["outcome_reason"]
+    assert s["outcome_reason"].startswith(f"RMS image error {s['rms_error_last_period']:.3g} V over the last 40 s "
+                                          "(the trajectory's duration 40 s; a finite trajectory has no period)")
+    assert "last period" not in s["outcome_reason"]
+
+
+def test_a_stalled_run_whose_tip_is_on_target_at_the_end_says_so_and_how_much_longer_to_run():
+    """The set-point (window 5 s) at 12 s: the RMS over the last 5 s still counts the approach, so it is
+    "stalled", but the tip is 0.0004 V from x_d at the end; the sentence says so (not "holds the tip off its
+    target") and how much longer a run must be to judge it on target alone, which a run that long confirms."""
+    _, s = simulate(_shipped("setpoint"), duration=12.0, quiet=True)
+    why = s["outcome_reason"]
+    assert s["outcome"] == "stalled" and s["final_error"] <= TRACKED_RMS, why
+    assert "and the tip is on its target at the end (within 0.01 V of x_d since t = " in why
+    assert "holds the tip off its target" not in why
+    later = float(re.search(r"a run ([0-9.]+) s longer judges the tip on its target alone", why).group(1))
+    assert 0.0 < later < 5.0
+    _, s2 = simulate(_shipped("setpoint"), duration=12.0 + later + 0.05, quiet=True)
+    assert s2["outcome"] == "tracked", s2["outcome_reason"]

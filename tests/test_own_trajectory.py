@@ -64,8 +64,12 @@ def test_own_trajectory_runs_on_the_clock():
 
 def test_own_trajectory_runs_with_the_papers_law():
     rose = Rose((3.12, 1.57), 0.4, 0.2)
+    # the paper's law as this test was written for it: no projection and (since issue #16 made it the default)
+    # no conditioned rate bound. Without the projection Ĵ passes through rank loss here (σ_min²/σ_max² down to
+    # 1.5e-7); the conditioned bound slows θ̂_k on the way there and so holds Ĵ near it (8e-6), and the torque
+    # reaches 5.2 x the effort limit at 1.69 s (torque_limit; docs/theory.md). This test is about the trajectory.
     cfg = with_changes(paper_config(), {"controller": {"reference": "paper"}, "cartesian": {"fade_s": 0.0},
-                                        "adaptation": {"projection": False}})
+                                        "adaptation": {"projection": False, "rate_conditioning": False}})
     setup = build(cfg, trajectory=rose)
     result = simulate(setup, duration=6.0)
     log = result.log
