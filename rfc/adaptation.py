@@ -495,9 +495,13 @@ def _eigen_step(theta, B, L, grad, v0, v1, gap, sign):
 
 
 @njit(cache=True)
-def _rate_factor(dtheta, theta0, rate_limit):
+def _rate_factor(dtheta, theta0, rate_limit, idx_k, image_scale):
     """ρ = min(1, r̄ / max_i |θ̂˙_i| / s_i) ∈ (0, 1]: the factor that bounds the relative rate of an estimate
-    (``adaptation.rate_limit`` = r̄, 1/s; s_i = :func:`nominal_magnitudes` of θ̂(0)); 1 when r̄ ≤ 0.
+    (``adaptation.rate_limit`` = r̄, 1/s; s_i = :func:`kinematic_magnitudes` of θ̂_k(0): the scaled form's own
+    s_i, whose floor for the entries of Π's unit-free depth row π₃ (``idx_k`` ≥ 24, the full θ_k indices of
+    the base columns) is divided by the nominal camera's ``image_scale``: for a pixel camera the floor of
+    the image rows' px-sized entries would otherwise be 64 × too large for them and leave their rate
+    unbounded; for the PSD, ``image_scale`` = 1, the same as :func:`nominal_magnitudes`); 1 when r̄ ≤ 0.
 
     Why (issue #16, the fault set's torque_limit runs): (30) moves θ̂_k at k_p α_x L_k Y_kᵀ Ẑ⁻¹ Δε_x, and Y_k
     grows with the image speed: a tip that enters the view at 10 V/s (35 × the scaled form's reference speed)
@@ -516,7 +520,10 @@ def _rate_factor(dtheta, theta0, rate_limit):
             top = a
     worst = 0.0
     for i in range(n):
-        s = max(abs(theta0[i]), 0.05 * top)
+        floor = 0.05 * top
+        if image_scale != 1.0 and idx_k[i] >= 24:
+            floor = floor / image_scale
+        s = max(abs(theta0[i]), floor)
         if s == 0.0:
             s = 1.0
         r = abs(dtheta[i]) / s

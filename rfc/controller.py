@@ -219,6 +219,8 @@ class RegionalController:
         rate_conditioning: if true, a step that lowers Ĵ's σ_min²/σ_max² (:func:`rfc.adaptation._step_conditioning`)
             is bounded by r̄ σ_min/σ_max(Ĵ) instead of r̄, so r̄ bounds Ĵ⁺'s relative rate on the way to rank loss
             (docs/theory.md, "A bound on θ̂_k's rate"); the config's default is true, this class's false.
+        image_scale: the nominal camera's :attr:`rfc.camera.PinholeCamera.image_scale` (1 for the PSD): the rate
+            bound's magnitudes s_i of θ̂_k are the scaled form's (:func:`rfc.adaptation.kinematic_magnitudes`).
         torque_limit_factor: F > 0: a step whose torque is not finite or exceeds F × ``effort``
             raises :class:`rfc.errors.TorqueLimitError` (nothing is integrated); 0: only a
             non-finite torque raises.
@@ -233,7 +235,7 @@ class RegionalController:
                  latency_s: float = 0.0, torque_limit_factor: float = 0.0, effort=None, reentry_s: float = 1.0,
                  latency_velocity_weight: float = 1.0, rate_limit: float = 0.0,
                  rate_conditioning: bool = False,
-                 observer_velocity_gain: float = 0.0, spread_steps: int = 1):
+                 observer_velocity_gain: float = 0.0, spread_steps: int = 1, image_scale: float = 1.0):
         if qr_dd not in ("filtered", "exact"):
             raise ConfigError("sim.qr_dd", qr_dd, "'filtered' or 'exact'")
         if not dt > 0:
@@ -286,6 +288,9 @@ class RegionalController:
             raise ConfigError("adaptation.rate_limit", rate_limit, "a finite number >= 0 (1/s; 0: no bound)")
         self.rate_limit = float(rate_limit)
         self.rate_conditioning = bool(rate_conditioning)
+        if not (np.isfinite(image_scale) and image_scale > 0):
+            raise ConfigError("camera.nominal", image_scale, "a camera whose image scale is a finite number > 0")
+        self.image_scale = float(image_scale)
         if not (np.isfinite(observer_velocity_gain) and 0.0 <= observer_velocity_gain <= 1.0):
             raise ConfigError("controller.observer_velocity_gain", observer_velocity_gain, "a number in [0, 1]")
         self.observer_velocity_gain = float(observer_velocity_gain)
@@ -348,6 +353,7 @@ class RegionalController:
         ppar(P, "latency_velocity_weight", self.latency_velocity_weight)
         ppar(P, "rate_limit", self.rate_limit)
         ppar(P, "rate_conditioning", 1.0 if self.rate_conditioning else 0.0)
+        ppar(P, "image_scale", self.image_scale)
         ppar(P, "obs_beta", self.observer_velocity_gain)
         ppar(P, "obs_spread_steps", float(self.spread_steps))
         self._pack(P, n)

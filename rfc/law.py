@@ -73,6 +73,7 @@ PAR = Layout("P", [
     ("latency_velocity_weight", 1, False, "1", "β of the latency prediction"),
     ("rate_limit", 1, False, "1/s", "adaptation.rate_limit: the bound r̄ on θ̂_k's relative rate (rfc.adaptation._rate_factor; 0: none)"),
     ("rate_conditioning", 1, False, "1", "adaptation.rate_conditioning: 1 scales r̄ by σ_min/σ_max of Ĵ (bounds Ĵ⁺'s relative rate), 0 not"),
+    ("image_scale", 1, False, "1", "the nominal camera's image scale (1 for the PSD): the rate bound's floor of π₃'s entries (rfc.adaptation._rate_factor)"),
     ("obs_beta", 1, False, "1", "β of the α–β observer (controller.observer_velocity_gain; 0: the position-only observer)"),
     ("obs_spread_steps", 1, False, "-", "the control steps over which a frame's correction of x̂ is spread (1: at once; observe)"),
 ])
@@ -811,7 +812,7 @@ def integrate_estimates(P, I, S, Yd, s, seen, W):
                                          seg(S, I, "thk_full"), idx_k, dthk, dt * zk)
                 if c2n < c2:
                     rl *= np.sqrt(max(c2, 1e-12))  # > 0: a rate limit of 0 means none
-        zk *= _rate_factor(dthk, th0, rl)
+        zk *= _rate_factor(dthk, th0, rl, idx_k, par(P, "image_scale"))
     for c in range(nk):
         step = dt * dthk[c]
         theta_k[c] += zk * step

@@ -236,6 +236,7 @@ def build(cfg: dict, trajectory=None) -> Setup:
                                               if cfg["controller"]["latency_velocity_weight"] == "auto"
                                               else cfg["controller"]["latency_velocity_weight"]),
                      rate_limit=ad["rate_limit"], rate_conditioning=ad["rate_conditioning"],
+                     image_scale=cam_nom.image_scale,
                      spread_steps=spread_steps(cfg["controller"]["spread_s"], cfg["camera"]["sensor"]["rate_hz"], sim["dt"],
                                                cfg["controller"]["observer_gain"]),
                      observer_velocity_gain=(auto_velocity_gain(cfg["controller"]["observer_gain"])

@@ -22,7 +22,7 @@ def test_the_rate_factor_bounds_every_relative_rate_and_is_one_below_the_bound()
         th0 = rng.normal(size=12) * rng.choice([1e-3, 1.0, 30.0], size=12)
         dth = rng.normal(size=12) * 10.0 ** rng.uniform(-3, 3)
         rbar = 10.0 ** rng.uniform(-1, 2)
-        rho = _rate_factor(dth, th0, rbar)
+        rho = _rate_factor(dth, th0, rbar, np.arange(0, 36, 3), 1.0)  # the PSD: image scale 1
         rel = np.abs(dth) / nominal_magnitudes(th0)  # an independent computation of |θ̂˙_i| / s_i
         assert 0.0 < rho <= 1.0
         assert np.max(rho * rel) <= rbar * (1 + 1e-12)
@@ -30,7 +30,38 @@ def test_the_rate_factor_bounds_every_relative_rate_and_is_one_below_the_bound()
             assert rho == 1.0
         else:  # the bound is reached, not undershot: the step is scaled no more than needed
             assert np.max(rho * rel) == pytest.approx(rbar, rel=1e-12)
-    assert _rate_factor(np.full(3, 1e9), np.ones(3), 0.0) == 1.0  # 0: no bound
+    assert _rate_factor(np.full(3, 1e9), np.ones(3), 0.0, np.arange(3), 1.0) == 1.0  # 0: no bound
+
+
+def test_the_rate_factor_uses_the_scaled_form_s_i_for_a_pixel_camera():
+    """For a pinhole camera the floor of the depth row π₃'s entries (full θ_k index ≥ 24) is divided by the image
+    scale, as in the scaled form's kinematic_magnitudes: checked against that function on the pixel camera's own
+    θ̂_k(0), and the controller hands the kernel the nominal camera's image scale."""
+    from rfc import config
+    from rfc.adaptation import kinematic_magnitudes
+    from rfc.experiments import shipped
+
+    s = build(config.load(shipped("pixel_camera")))
+    c = s.controller
+    scale = s.camera_nominal.image_scale
+    assert scale > 10 and c.image_scale == scale
+    assert law.par(c.kernel_inputs()[0], "image_scale") == scale
+    th0, idx = c.theta_k0, np.asarray(s.kin.idx_k, np.int64)
+    s_k = kinematic_magnitudes(th0, idx >= 24, scale)
+    floored = (idx >= 24) & (np.abs(th0) < 0.05 * np.abs(th0).max())
+    assert floored.any()  # a depth-row entry below the image rows' floor: where the two floors differ
+    rng = np.random.default_rng(5)
+    for _ in range(100):
+        dth = rng.normal(size=th0.size) * s_k * 10.0 ** rng.uniform(-1, 3)
+        rho = _rate_factor(dth, th0, 30.0, idx, scale)
+        rel = np.abs(dth) / s_k
+        assert np.max(rho * rel) <= 30.0 * (1 + 1e-12)
+        assert rho == (1.0 if rel.max() <= 30.0 else pytest.approx(30.0 / rel.max(), rel=1e-12))
+    i = int(np.flatnonzero(floored)[0])
+    dth = np.zeros(th0.size)
+    dth[i] = 100.0 * s_k[i]  # 100 of its own magnitudes per second: bound to 30 with the scale, not without
+    assert _rate_factor(dth, th0, 30.0, idx, scale) == pytest.approx(0.3, rel=1e-12)
+    assert _rate_factor(dth, th0, 30.0, idx, 1.0) == 1.0
 
 
 def _theta_k_steps(rate_limit, duration=2.2, conditioning=False, with_cond=False):
