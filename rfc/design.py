@@ -867,7 +867,11 @@ def resolve(cfg: dict, known, make_camera, trajectory=None) -> tuple[dict, dict]
         trajectory.size_key, trajectory.open_ended)
     key = (_nominal_view(cfg), cfg["trajectory"], float(cfg["sim"]["duration"]), cfg.get("_source", ""), traj,
            known.model.saveToString(), known.flange, known.flange_id, list(known.locked_joints))
-    designed = cache.memo("design", key, lambda: _resolve(cfg, known, make_camera, trajectory)[1])
+    def compute():
+        rcfg, designed = _resolve(cfg, known, make_camera, trajectory)
+        return designed, rcfg.get("_design_notes", {})
+
+    designed, notes = cache.memo("design", key, compute)
     out = copy.deepcopy(cfg)
     for k, v in designed.items():
         node = out
@@ -876,6 +880,8 @@ def resolve(cfg: dict, known, make_camera, trajectory=None) -> tuple[dict, dict]
             node = node[part]
         node[parts[-1]] = copy.deepcopy(v)
     out["_design"] = {**cfg.get("_design", {}), **designed}
+    if notes:
+        out["_design_notes"] = {**cfg.get("_design_notes", {}), **notes}  # rfc check's sentences (_resolve)
     return out, designed
 
 
