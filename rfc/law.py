@@ -24,7 +24,7 @@ from numba import njit
 from .adaptation import (_jacobian_basis, _project_depth, _project_jacobian, _rate_factor, _step_conditioning,
                          alpha_beta_update)
 from .layout import Layout, fixed_accessors, follow_sources, index_accessor, slot_accessor, slot_offset_accessor
-from .regions import cartesian_potential, external_potential, smoothstep5, task_potential, task_ratio, weight
+from .regions import cartesian_axis, external_potential_s, smoothstep5, task_potential_s, task_ratio_s, weight_s
 from .regressors import depth_features, gram2, jacobian_estimate, kinematic_regressor, tip_velocity_basis
 from .trajectory import table_eval
 
@@ -191,6 +191,11 @@ I_PMAT = I_STATE + len(STATE) + 1
 I_IDX = I_PMAT + len(PMAT) + 1
 N_I = I_IDX + len(IDX) + 1  # then the index vectors
 NP = PAR.end  # after NP: the matrices of PMAT
+# P's vector entries that control_core reads one by one (compile-time constants): the region kernels take
+# scalars, not views of P, because numba increfs and decrefs each array a compiled call receives, an atomic
+# operation each way, and those were most of the law's cost (docs/performance.md, "The law's kernels")
+_P_BOX_C, _P_BOX_H, _P_BOX_M, _P_BOX_PS = (PAR.offset[k] for k in ("box_centre", "box_half", "box_mask", "box_Ps"))
+_P_XE, _P_A, _P_XBP, _P_XBM = (PAR.offset[k] for k in ("x_E", "a", "xb_plus", "xb_minus"))
 N_DIAG = DIAG.end
 
 par, ppar, parv = fixed_accessors(PAR, "par")
@@ -242,7 +247,14 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
     wo = 0  # the work array W (at least 26 + 12 n): no allocation on this path
     dEr = W[wo:wo + 3]
     wo += 3
-    PC = cartesian_potential(r, parv(P, "box_centre"), parv(P, "box_half"), parv(P, "box_mask"), N, parv(P, "box_Ps"), dEr)
+    PC = 0.0  # rfc.regions.cartesian_potential, on P's entries
+    for j in range(3):
+        dEr[j] = 0.0
+        if P[_P_BOX_M + j] != 0.0:
+            on, pj, gj = cartesian_axis(r[j] - P[_P_BOX_C + j], P[_P_BOX_H + j], N, P[_P_BOX_PS + j])
+            if on:
+                PC += pj
+                dEr[j] = gj
     dput(diag, "P_C", PC)
     JrT_dEr = W[wo:wo + n]
     wo += n
@@ -355,38 +367,38 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
     dput(diag, "xhat_dot", xh0)
     dview(diag, "xhat_dot")[1] = xh1
     # weight, clock rate and desired trajectory (23)
-    cw = W[wo:wo + 2]
-    wo += 2
-    g = weight(x, parv(P, "x_E"), parv(P, "a"), nE, par(P, "kappa"), par(P, "delta"), cw)
+    wo += 2  # (W's entries of c = ∂w/∂x, x_d, ∇P_T, ∇P_E, S before they became scalars)
+    x0 = x[0]
+    x1 = x[1]
+    g, cw0, cw1 = weight_s(x0, x1, P[_P_XE], P[_P_XE + 1], P[_P_A], P[_P_A + 1], nE, par(P, "kappa"), par(P, "delta"))
     dput(diag, "g", g)
-    xd = W[wo:wo + 2]
     wo += 2
     if clock:
-        xd[0] = par(P, "x_c") + xv[0]
-        xd[1] = parv(P, "x_c")[1] + xv[1]
+        xd0 = par(P, "x_c") + xv[0]
+        xd1 = parv(P, "x_c")[1] + xv[1]
     else:
-        xd[0] = par(P, "x_c") + g * xv[0]
-        xd[1] = parv(P, "x_c")[1] + g * xv[1]
+        xd0 = par(P, "x_c") + g * xv[0]
+        xd1 = parv(P, "x_c")[1] + g * xv[1]
         dput(diag, "w", g)
-    dput(diag, "x_d", xd[0])
-    dview(diag, "x_d")[1] = xd[1]
+    dput(diag, "x_d", xd0)
+    dview(diag, "x_d")[1] = xd1
     # image region error Δε_x (16)–(18)
-    gT = W[wo:wo + 2]
-    gE = W[wo + 2:wo + 4]
     wo += 4
-    dview(diag, "P_O")[0] = (task_potential(x, xd, parv(P, "xb_plus"), parv(P, "xb_minus"), par(P, "k_T"), N, gT)
-                  + external_potential(x, parv(P, "x_E"), parv(P, "a"), nE, par(P, "kappa"), par(P, "k_xE"), N, gE))
-    de0 = gT[0] + gE[0]
-    de1 = gT[1] + gE[1]
+    PT, gT0, gT1 = task_potential_s(x0, x1, xd0, xd1, P[_P_XBP], P[_P_XBP + 1], P[_P_XBM], P[_P_XBM + 1],
+                                    par(P, "k_T"), N)
+    PE, gE0, gE1 = external_potential_s(x0, x1, P[_P_XE], P[_P_XE + 1], P[_P_A], P[_P_A + 1], nE, par(P, "kappa"),
+                                        par(P, "k_xE"), N)
+    dview(diag, "P_O")[0] = PT + PE
+    de0 = gT0 + gE0
+    de1 = gT1 + gE1
     dput(diag, "dex", de0)
     dview(diag, "dex")[1] = de1
     if de0 != 0.0 or de1 != 0.0:
         mode += MODE_VISION
     dput(diag, "mode", mode)
     # (24): S; clock: ẋ_a = S g dx_d/dϑ, B = I. Paper: ẋ_f = w S ẋ_v, A = S x_v cᵀ = a cᵀ
-    S = W[wo:wo + 2]
     wo += 2
-    task_ratio(x, xd, parv(P, "xb_plus"), parv(P, "xb_minus"), S)
+    S0, S1 = task_ratio_s(x0, x1, xd0, xd1, P[_P_XBP], P[_P_XBP + 1], P[_P_XBM], P[_P_XBM + 1])
     beta = W[wo:wo + n]
     gam = W[wo + n:wo + 2 * n]
     wo += 2 * n
@@ -394,19 +406,19 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
     gam[:] = 0.0
     if clock:
         gv = g * vis  # the clock's rate ϑ̇ = v g(x) (spec 9.1)
-        xf0 = S[0] * gv * xv[2]
-        xf1 = S[1] * gv * xv[3]
+        xf0 = S0 * gv * xv[2]
+        xf1 = S1 * gv * xv[3]
         one_m = 1.0
     else:
-        xf0 = g * S[0] * xv[2]
-        xf1 = g * S[1] * xv[3]
-        a0 = S[0] * xv[0]
-        a1 = S[1] * xv[1]
+        xf0 = g * S0 * xv[2]
+        xf1 = g * S1 * xv[3]
+        a0 = S0 * xv[0]
+        a1 = S1 * xv[1]
         # B = I − β γᵀ, β = Ĵ⁺ a, γ = Ĵᵀ c  (Ẑ cancels for m = 1)
         gb = 0.0
         for c in range(n):
             beta[c] = Jp[c, 0] * a0 + Jp[c, 1] * a1
-            gam[c] = J[0, c] * cw[0] + J[1, c] * cw[1]
+            gam[c] = J[0, c] * cw0 + J[1, c] * cw1
             gb += gam[c] * beta[c]
         one_m = 1.0 - gb
     dput(diag, "det_B", one_m)

@@ -54,21 +54,39 @@ def _superellipse_axis(xc, centre, semi, n):
 
 
 @njit(cache=True)
-def external_potential(x, xE, a, nE, kappa, kxE, N, grad):
-    """P_E of eq. (12); writes ∂P_E/∂x of eq. (17) into ``grad``; returns P_E."""
-    t0, gf0 = _superellipse_axis(x[0], xE[0], a[0], nE)
-    t1, gf1 = _superellipse_axis(x[1], xE[1], a[1], nE)
+def external_potential_s(x0, x1, xE0, xE1, a0, a1, nE, kappa, kxE, N):
+    """:func:`external_potential` on scalars: (P_E, ∂P_E/∂x₀, ∂P_E/∂x₁). No array argument: numba increfs and
+    decrefs each array a compiled function receives (an atomic operation each way), which dominated the
+    law's kernels (docs/performance.md, "The law's kernels")."""
+    t0, gf0 = _superellipse_axis(x0, xE0, a0, nE)
+    t1, gf1 = _superellipse_axis(x1, xE1, a1, nE)
     fE = -1.0 + t0 + t1  # superellipse(x, xE, a, nE), without its gradient array
     m = min(0.0, fE)
     u = min(0.0, m ** N - (kappa ** nE - 1.0) ** N)
     if u == 0.0 or m == 0.0:
-        grad[0] = 0.0
-        grad[1] = 0.0
+        g0 = 0.0
+        g1 = 0.0
     else:
         s = kxE * u ** (N - 1) * m ** (N - 1)
-        grad[0] = s * gf0
-        grad[1] = s * gf1
-    return kxE / (N * N) * u ** N
+        g0 = s * gf0
+        g1 = s * gf1
+    return kxE / (N * N) * u ** N, g0, g1
+
+
+@njit(cache=True)
+def external_potential(x, xE, a, nE, kappa, kxE, N, grad):
+    """P_E of eq. (12); writes ∂P_E/∂x of eq. (17) into ``grad``; returns P_E."""
+    P, grad[0], grad[1] = external_potential_s(x[0], x[1], xE[0], xE[1], a[0], a[1], nE, kappa, kxE, N)
+    return P
+
+
+@njit(cache=True)
+def task_ratio_s(x0, x1, xd0, xd1, xp0, xp1, xm0, xm1):
+    """:func:`task_ratio` on scalars (x, x_d, x_b⁺, x_b⁻ by component): (S₀, S₁)."""
+    xb = xp0 if x0 >= xd0 else xm0
+    S0 = (xb - x0) / (xb - xd0)
+    xb = xp1 if x1 >= xd1 else xm1
+    return S0, (xb - x1) / (xb - xd1)
 
 
 @njit(cache=True)
@@ -78,35 +96,40 @@ def task_ratio(x, xd, xb_plus, xb_minus, S):
     Writes the ratios S_c = (x_b,c − x_c)/(x_b,c − x_d,c) of eq. (24) into ``S`` and
     returns nothing; the boundary picked is x_b⁺ where x_c ≥ x_d,c, else x_b⁻.
     """
-    for c in range(2):
-        xb = xb_plus[c] if x[c] >= xd[c] else xb_minus[c]
-        S[c] = (xb - x[c]) / (xb - xd[c])
+    S[0], S[1] = task_ratio_s(x[0], x[1], xd[0], xd[1], xb_plus[0], xb_plus[1], xb_minus[0], xb_minus[1])
+
+
+@njit(cache=True)
+def task_potential_s(x0, x1, xd0, xd1, xp0, xp1, xm0, xm1, kT, N):
+    """:func:`task_potential` on scalars: (P_T, ∂P_T/∂x₀, ∂P_T/∂x₁)."""
+    fT = -1.0
+    xb = xp0 if x0 >= xd0 else xm0
+    den = (xb - xd0) ** 2
+    e = x0 - xd0
+    fT += e * e / den
+    g0 = 2.0 * e / den
+    xb = xp1 if x1 >= xd1 else xm1
+    den = (xb - xd1) ** 2
+    e = x1 - xd1
+    fT += e * e / den
+    g1 = 2.0 * e / den
+    m = min(0.0, fT)
+    if m == 0.0:
+        r0 = 0.0
+        r1 = 0.0
+    else:
+        s = -kT * m ** (N - 1)
+        r0 = s * g0
+        r1 = s * g1
+    return kT / N * (1.0 - m ** N), r0, r1
 
 
 @njit(cache=True)
 def task_potential(x, xd, xb_plus, xb_minus, kT, N, grad):
     """P_T of eq. (14); writes ∂P_T/∂x of eq. (18) into ``grad``; returns P_T."""
-    fT = -1.0
-    g0 = 0.0
-    g1 = 0.0
-    for c in range(2):
-        xb = xb_plus[c] if x[c] >= xd[c] else xb_minus[c]
-        den = (xb - xd[c]) ** 2
-        e = x[c] - xd[c]
-        fT += e * e / den
-        if c == 0:
-            g0 = 2.0 * e / den
-        else:
-            g1 = 2.0 * e / den
-    m = min(0.0, fT)
-    if m == 0.0:
-        grad[0] = 0.0
-        grad[1] = 0.0
-    else:
-        s = -kT * m ** (N - 1)
-        grad[0] = s * g0
-        grad[1] = s * g1
-    return kT / N * (1.0 - m ** N)
+    P, grad[0], grad[1] = task_potential_s(x[0], x[1], xd[0], xd[1], xb_plus[0], xb_plus[1], xb_minus[0],
+                                           xb_minus[1], kT, N)
+    return P
 
 
 @njit(cache=True)
@@ -137,14 +160,19 @@ def smoothstep5(u):
 
 
 @njit(cache=True)
-def weight(x, xE, a, nE, kappa, delta, grad):
-    """w = σ(−f_Er(x)/δ) of (23); writes c = ∂w/∂x into ``grad``; returns w."""
-    t0, gf0 = _superellipse_axis(x[0], xE[0], kappa * a[0], nE)
-    t1, gf1 = _superellipse_axis(x[1], xE[1], kappa * a[1], nE)
+def weight_s(x0, x1, xE0, xE1, a0, a1, nE, kappa, delta):
+    """:func:`weight` on scalars: (w, ∂w/∂x₀, ∂w/∂x₁)."""
+    t0, gf0 = _superellipse_axis(x0, xE0, kappa * a0, nE)
+    t1, gf1 = _superellipse_axis(x1, xE1, kappa * a1, nE)
     fEr = -1.0 + t0 + t1  # superellipse(x, xE, κ a, nE) without arrays
     w, dw = smoothstep5(-fEr / delta)
-    grad[0] = -dw / delta * gf0
-    grad[1] = -dw / delta * gf1
+    return w, -dw / delta * gf0, -dw / delta * gf1
+
+
+@njit(cache=True)
+def weight(x, xE, a, nE, kappa, delta, grad):
+    """w = σ(−f_Er(x)/δ) of (23); writes c = ∂w/∂x into ``grad``; returns w."""
+    w, grad[0], grad[1] = weight_s(x[0], x[1], xE[0], xE[1], a[0], a[1], nE, kappa, delta)
     return w
 
 
@@ -168,22 +196,29 @@ def cartesian_potential(r, rc, half, mask, N, Ps, grad):
     for j in range(3):
         grad[j] = 0.0
         if mask[j] != 0.0:
-            e = r[j] - rc[j]
-            f = e * e / (half[j] * half[j]) - 1.0
-            if f > 0.0:
-                fN1 = f ** (N - 1)
-                Pj = fN1 * f / N
-                gj = fN1 * 2.0 * e / (half[j] * half[j])
-                if Ps[j] > 0.0:
-                    ratio = 1.0 + Pj / Ps[j]
-                    b = ratio ** (1.0 / (2.0 * N))
-                    # b − 1 by expm1/log1p: near the box Pj/Ps ~ 1e-8 and 1 + Pj/Ps keeps only half its digits
-                    P += 2.0 * N * Ps[j] * np.expm1(np.log1p(Pj / Ps[j]) / (2.0 * N))
-                    grad[j] = gj * b / ratio
-                else:
-                    P += Pj
-                    grad[j] = gj
+            on, pj, gj = cartesian_axis(r[j] - rc[j], half[j], N, Ps[j])
+            if on:
+                P += pj
+                grad[j] = gj
     return P
+
+
+@njit(cache=True)
+def cartesian_axis(e, h, N, Ps):
+    """One constrained coordinate of :func:`cartesian_potential` on scalars, e = r_j − r_c,j, h its half-width:
+    (f_C,j > 0, ψ_j, ∂ψ_j/∂r_j) ((False, 0, 0) inside the box, where ψ_j adds nothing)."""
+    f = e * e / (h * h) - 1.0
+    if f > 0.0:
+        fN1 = f ** (N - 1)
+        Pj = fN1 * f / N
+        gj = fN1 * 2.0 * e / (h * h)
+        if Ps > 0.0:
+            ratio = 1.0 + Pj / Ps
+            b = ratio ** (1.0 / (2.0 * N))
+            # b − 1 by expm1/log1p: near the box Pj/Ps ~ 1e-8 and 1 + Pj/Ps keeps only half its digits
+            return True, 2.0 * N * Ps * np.expm1(np.log1p(Pj / Ps) / (2.0 * N)), gj * b / ratio
+        return True, Pj, gj
+    return False, 0.0, 0.0
 
 
 # ---------------------------------------------------------------- boundary curves (for plots, checks, scene)
