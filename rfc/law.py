@@ -223,7 +223,7 @@ STATUS_OK, STATUS_SINGULAR_J, STATUS_DEPTH, STATUS_SINGULAR_B, STATUS_TORQUE = 0
 _INV_2SQRT2 = 0.5 / np.sqrt(2.0)  # as rfc.robot's regressor
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, idx_k, idx_z,
                  Lk, Lz, ar, qr_d, tau_a, dthk, dthz, diag, W, vis=1.0):
     """Everything of eq. (22)–(31) except the Y_d terms; returns a status code.
