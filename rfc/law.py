@@ -26,7 +26,19 @@ from .adaptation import (_jacobian_basis, _project_depth, _project_jacobian, _ra
 from .layout import Layout, fixed_accessors, follow_sources, index_accessor, slot_accessor, slot_offset_accessor
 from .regions import cartesian_axis, external_potential_s, smoothstep5, task_potential_s, task_ratio_s, weight_s
 from .regressors import depth_features, gram2, jacobian_estimate, kinematic_regressor, tip_velocity_basis
-from .trajectory import table_eval
+from .trajectory import table_eval as _table_eval
+
+
+def _inlined(kernel):
+    """``kernel`` (another file's ``@njit`` function) inlined where the law's kernels call it (numba's
+    ``inline="always"``, on the same Python source): numba increfs and decrefs each array argument of a
+    compiled call, an atomic operation each way, and those were most of the law's cost
+    (docs/performance.md, "The law's kernels"). Same operations in the same order."""
+    return njit(inline="always")(kernel.py_func)
+
+
+depth_features_i, gram2_i, jacobian_estimate_i, kinematic_regressor_i, tip_velocity_basis_i, table_eval = (
+    _inlined(k) for k in (depth_features, gram2, jacobian_estimate, kinematic_regressor, tip_velocity_basis, _table_eval))
 
 #: P's scalars (the step kernels' parameters), at fixed offsets from 0
 PAR = Layout("P", [
@@ -302,10 +314,10 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
     # estimates Ĵ, Ẑ (22)
     J = W[wo:wo + 2 * n].reshape((2, n))
     wo += 2 * n
-    jacobian_estimate(x, R, Jr, Jw, thk, J)
+    jacobian_estimate_i(x, R, Jr, Jw, thk, J)
     phi = W[wo:wo + 13]
     wo += 13
-    depth_features(r, R, phi)
+    depth_features_i(r, R, phi)
     Zh = 0.0
     for c in range(13):
         Zh += phi[c] * thz[c]
@@ -313,7 +325,7 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
     if not Zh > 0.0:
         return STATUS_DEPTH
     # Ĵ⁺ = Ĵᵀ (Ĵ Ĵᵀ)⁻¹ and its conditioning
-    g00, g01, g11 = gram2(J)
+    g00, g01, g11 = gram2_i(J)
     det = g00 * g11 - g01 * g01
     tr = g00 + g11
     # ratio of the squared singular values of Ĵ, σ_min²/σ_max²
@@ -334,8 +346,8 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
     # margin of the projection: λ_min of sym(Ĵ Ĵ₀⁺), Ĵ₀ the nominal estimate
     J0 = W[wo:wo + 2 * n].reshape((2, n))
     wo += 2 * n
-    jacobian_estimate(x, R, Jr, Jw, thk0, J0)
-    h00, h01, h11 = gram2(J0)
+    jacobian_estimate_i(x, R, Jr, Jw, thk0, J0)
+    h00, h01, h11 = gram2_i(J0)
     hdet = h00 * h11 - h01 * h01
     if hdet > 0.0:
         # M = Ĵ Ĵ₀ᵀ (Ĵ₀ Ĵ₀ᵀ)⁻¹
@@ -451,10 +463,10 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
         tau_a[c] = -kp * (u[c] - gam[c] * bu)
     # adaptation (30)–(31)
     G = np.empty((3, 4))
-    tip_velocity_basis(R, Jr, Jw, qd, G)
+    tip_velocity_basis_i(R, Jr, Jw, qd, G)
     nk = idx_k.shape[0]
     Yk = np.empty((2, nk))
-    kinematic_regressor(x, G, idx_k, Yk)
+    kinematic_regressor_i(x, G, idx_k, Yk)
     e0 = kp * ax * de0 / Zh
     e1 = kp * ax * de1 / Zh
     ytk = np.empty(nk)
@@ -475,7 +487,7 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
     return STATUS_OK
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def trajectory_input(P, t, theta, conf, out):
     """The trajectory input of :func:`control_core` into ``out`` (4,); returns the weight w.
 
@@ -510,7 +522,7 @@ def trajectory_input(P, t, theta, conf, out):
     return w
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def fade_pair(P, conf):
     """(1 − σ(c/T_c), d/dc of it) at the vision confidence c (spec 9.1; c = ϑ while the tip has been
     seen throughout); (1, 0) without a fade."""
@@ -521,7 +533,7 @@ def fade_pair(P, conf):
     return 1.0 - sg, -dsg / Tc
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def spread_correction(xo, inc, S, k_left):
     """One step of a frame's correction of x̂ (:func:`observe`): x̂ += inc while S[k_left] > 0 steps are left."""
     if S[k_left] > 0.0:
@@ -530,7 +542,7 @@ def spread_correction(xo, inc, S, k_left):
         S[k_left] -= 1.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def observe(P, I, S, m, fresh, x):
     """x̂ into ``x`` (and S's x̂ record) from the camera's held sample ``m`` = [x_m, ẋ_m], the
     tip seen (docs/theory.md, "Noise"): ``"hold"`` (par(P, "obs_predict") = 0) x̂ = x_m;
@@ -762,7 +774,7 @@ def control_step_pre(P, I, S, t, qd, J6, H, m, seen, main):
     return STATUS_OK
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def integrate_estimates(P, I, S, Yd, s, seen, W):
     """The explicit-Euler update of θ̂ over the control period: (29) for θ̂_d and, in view,
     (30)–(31) for θ̂_k, θ̂_z (their rates from :func:`control_core`), scaled by the dead zone's ζ
