@@ -180,7 +180,7 @@ STATE = Layout("S", [
     ("qd", "n", False, "rad/s", "this step's q̇"),
     ("J6", "6*n", False, "-", "this step's flange Jacobian (LOCAL_WORLD_ALIGNED)"),
     ("meas", 4, False, "image", "this step's [x̂, ẋ]"),
-    ("work", "max(26 + 12*n, n*nd + nd + 13 + 2*nz)", False, "-", "work array of the kernels"),
+    ("work", "max(38 + 12*n + 3*nk, n*nd + nd + 13 + 2*nz)", False, "-", "work array of the kernels"),
 ])
 #: the sizes at the head of I
 DIMS = Layout("I sizes", [
@@ -245,8 +245,7 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
     θ̂_k(0) embedded (the nominal Ĵ₀ for the projection's margin). ``vis``: the vision weight v ∈ [0, 1]
     of spec 9.1 (1 while the measurement is steady): α_x and the clock's rate in ẋ_a are scaled by it.
 
-    ``W``: a work array of at least 26 + 12 n entries (the kernel allocates only for the
-    adaptation's Y_k). Writes q̂˙_r into ``qr_d``, τ_a = −Bᵀ k_p u (without −K_s ŝ and Y_d θ̂_d) into
+    ``W``: a work array of at least 38 + 12 n + 3 n_k entries (the kernel allocates nothing). Writes q̂˙_r into ``qr_d``, τ_a = −Bᵀ k_p u (without −K_s ŝ and Y_d θ̂_d) into
     ``tau_a``, θ̂˙_k, θ̂˙_z (base coordinates) into ``dthk``, ``dthz`` and the
     diagnostics (w, x_d, Ẑ, feedback mode, conditioning of Ĵ, Δε_x, Δε_r, x̂˙, det B,
     the clock rate g(x), P_C, ‖u‖², λ_min(sym(Ĵ Ĵ₀⁺))) into ``diag``.
@@ -256,7 +255,7 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
     ax = par(P, "alpha_x") * vis  # spec 9.1: the image terms fade with the vision weight v
     clock = par(P, "reference") == 0.0
     # Cartesian term, eq. (19)–(21)
-    wo = 0  # the work array W (at least 26 + 12 n): no allocation on this path
+    wo = 0  # the work array W (at least 38 + 12 n + 3 n_k): no allocation
     dEr = W[wo:wo + 3]
     wo += 3
     PC = 0.0  # rfc.regions.cartesian_potential, on P's entries
@@ -462,14 +461,17 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
     for c in range(n):
         tau_a[c] = -kp * (u[c] - gam[c] * bu)
     # adaptation (30)–(31)
-    G = np.empty((3, 4))
+    G = W[wo:wo + 12].reshape((3, 4))  # in W: an np.empty cost 20-40 ns a step
+    wo += 12
     tip_velocity_basis_i(R, Jr, Jw, qd, G)
     nk = idx_k.shape[0]
-    Yk = np.empty((2, nk))
+    Yk = W[wo:wo + 2 * nk].reshape((2, nk))
+    wo += 2 * nk
     kinematic_regressor_i(x, G, idx_k, Yk)
     e0 = kp * ax * de0 / Zh
     e1 = kp * ax * de1 / Zh
-    ytk = np.empty(nk)
+    ytk = W[wo:wo + nk]
+    wo += nk
     for c in range(nk):
         ytk[c] = Yk[0, c] * e0 + Yk[1, c] * e1
     for c in range(nk):
@@ -721,7 +723,7 @@ def control_step_pre(P, I, S, t, qd, J6, H, m, seen, main):
                           seg(S, I, "thk_full"), seg(S, I, "thz_full"),
                           mat(P, I, "thk0_full"), idx_k, idx_z, Lk, Lz, par(P, "alpha_r") * fade, qr_d,
                           seg(S, I, "tau_a"), seg(S, I, "dthk"),
-                          seg(S, I, "dthz"), diag, seg(S, I, "work")[:26 + 12 * n], vis)
+                          seg(S, I, "dthz"), diag, seg(S, I, "work")[:38 + 12 * n + 3 * nk], vis)
     if clock_law:
         dput(diag, "w", w)
     if not main:
