@@ -344,7 +344,7 @@ class Projection:
         return float(np.linalg.eigvalsh(0.5 * (M + M.T))[0])
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # inlined: no incref/decref of its arrays a step (rfc.law._inlined)
 def _project_depth(theta_z, r, R, idx_z, theta_z0, L_z, depth_floor, W):
     """The depth projection of :meth:`Projection.depth` on θ_z (in place; one compiled
     kernel, also called by the controller's step kernel); returns True if θ_z moved.
@@ -494,7 +494,7 @@ def _eigen_step(theta, B, L, grad, v0, v1, gap, sign):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # inlined: no incref/decref of its arrays a step (rfc.law._inlined)
 def _rate_factor(dtheta, theta0, rate_limit):
     """ρ = min(1, r̄ / max_i |θ̂˙_i| / s_i) ∈ (0, 1]: the factor that bounds the relative rate of an estimate
     (``adaptation.rate_limit`` = r̄, 1/s; s_i = :func:`nominal_magnitudes` of θ̂(0)); 1 when r̄ ≤ 0.

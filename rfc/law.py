@@ -906,6 +906,7 @@ def control_step_post(P, I, S, Y1, Y2, seen):
     tau_a = seg(S, I, "tau_a")
     tau = seg(S, I, "tau_cmd")
     sKs = 0.0
+    eff = moff(I, "effort")
     for c in range(n):
         ks = 0.0
         for j in range(n):
@@ -914,7 +915,8 @@ def control_step_post(P, I, S, Y1, Y2, seen):
         for j in range(nd):
             yt += Yd[c, j] * theta_d[j]
         tau[c] = tau_a[c] - ks + yt
-        if not (abs(tau[c]) <= par(P, "torque_limit_factor") * mat(P, I, "effort")[c]) and (par(P, "torque_limit_factor") > 0.0 or not np.isfinite(tau[c])):
+        # the effort limit read in P (a view of it made in the loop cost an incref/decref each time)
+        if not (abs(tau[c]) <= par(P, "torque_limit_factor") * P[eff + c]) and (par(P, "torque_limit_factor") > 0.0 or not np.isfinite(tau[c])):
             return STATUS_TORQUE
         sK = 0.0
         for j in range(n):
