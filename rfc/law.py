@@ -38,7 +38,8 @@ def _inlined(kernel):
 
 
 depth_features_i, gram2_i, jacobian_estimate_i, kinematic_regressor_i, tip_velocity_basis_i, table_eval = (
-    _inlined(k) for k in (depth_features, gram2, jacobian_estimate, kinematic_regressor, tip_velocity_basis, _table_eval))
+    _inlined(k)
+    for k in (depth_features, gram2, jacobian_estimate, kinematic_regressor, tip_velocity_basis, _table_eval))
 
 #: P's scalars (the step kernels' parameters), at fixed offsets from 0
 PAR = Layout("P", [
