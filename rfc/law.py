@@ -24,9 +24,22 @@ from numba import njit
 from .adaptation import (_jacobian_basis, _project_depth, _project_jacobian, _rate_factor, _step_conditioning,
                          alpha_beta_update)
 from .layout import Layout, fixed_accessors, follow_sources, index_accessor, slot_accessor, slot_offset_accessor
-from .regions import cartesian_potential, external_potential, smoothstep5, task_potential, task_ratio, weight
+from .regions import cartesian_axis, external_potential_s, smoothstep5, task_potential_s, task_ratio_s, weight_s
 from .regressors import depth_features, gram2, jacobian_estimate, kinematic_regressor, tip_velocity_basis
-from .trajectory import table_eval
+from .trajectory import table_eval as _table_eval
+
+
+def _inlined(kernel):
+    """``kernel`` (another file's ``@njit`` function) inlined where the law's kernels call it (numba's
+    ``inline="always"``, on the same Python source): numba increfs and decrefs each array argument of a
+    compiled call, an atomic operation each way, and those were most of the law's cost
+    (docs/performance.md, "The law's kernels"). Same operations in the same order."""
+    return njit(inline="always")(kernel.py_func)
+
+
+depth_features_i, gram2_i, jacobian_estimate_i, kinematic_regressor_i, tip_velocity_basis_i, table_eval = (
+    _inlined(k)
+    for k in (depth_features, gram2, jacobian_estimate, kinematic_regressor, tip_velocity_basis, _table_eval))
 
 #: P's scalars (the step kernels' parameters), at fixed offsets from 0
 PAR = Layout("P", [
@@ -169,7 +182,7 @@ STATE = Layout("S", [
     ("qd", "n", False, "rad/s", "this step's q̇"),
     ("J6", "6*n", False, "-", "this step's flange Jacobian (LOCAL_WORLD_ALIGNED)"),
     ("meas", 4, False, "image", "this step's [x̂, ẋ]"),
-    ("work", "max(26 + 12*n, n*nd + nd + 13 + 2*nz)", False, "-", "work array of the kernels"),
+    ("work", "max(38 + 12*n + 3*nk, n*nd + nd + 13 + 2*nz)", False, "-", "work array of the kernels"),
 ])
 #: the sizes at the head of I
 DIMS = Layout("I sizes", [
@@ -192,6 +205,11 @@ I_PMAT = I_STATE + len(STATE) + 1
 I_IDX = I_PMAT + len(PMAT) + 1
 N_I = I_IDX + len(IDX) + 1  # then the index vectors
 NP = PAR.end  # after NP: the matrices of PMAT
+# P's vector entries that control_core reads one by one (compile-time constants): the region kernels take
+# scalars, not views of P, because numba increfs and decrefs each array a compiled call receives, an atomic
+# operation each way, and those were most of the law's cost (docs/performance.md, "The law's kernels")
+_P_BOX_C, _P_BOX_H, _P_BOX_M, _P_BOX_PS = (PAR.offset[k] for k in ("box_centre", "box_half", "box_mask", "box_Ps"))
+_P_XE, _P_A, _P_XBP, _P_XBM = (PAR.offset[k] for k in ("x_E", "a", "xb_plus", "xb_minus"))
 N_DIAG = DIAG.end
 
 par, ppar, parv = fixed_accessors(PAR, "par")
@@ -219,7 +237,7 @@ STATUS_OK, STATUS_SINGULAR_J, STATUS_DEPTH, STATUS_SINGULAR_B, STATUS_TORQUE = 0
 _INV_2SQRT2 = 0.5 / np.sqrt(2.0)  # as rfc.robot's regressor
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, idx_k, idx_z,
                  Lk, Lz, ar, qr_d, tau_a, dthk, dthz, diag, W, vis=1.0):
     """Everything of eq. (22)–(31) except the Y_d terms; returns a status code.
@@ -229,8 +247,7 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
     θ̂_k(0) embedded (the nominal Ĵ₀ for the projection's margin). ``vis``: the vision weight v ∈ [0, 1]
     of spec 9.1 (1 while the measurement is steady): α_x and the clock's rate in ẋ_a are scaled by it.
 
-    ``W``: a work array of at least 26 + 12 n entries (the kernel allocates only for the
-    adaptation's Y_k). Writes q̂˙_r into ``qr_d``, τ_a = −Bᵀ k_p u (without −K_s ŝ and Y_d θ̂_d) into
+    ``W``: a work array of at least 38 + 12 n + 3 n_k entries (the kernel allocates nothing). Writes q̂˙_r into ``qr_d``, τ_a = −Bᵀ k_p u (without −K_s ŝ and Y_d θ̂_d) into
     ``tau_a``, θ̂˙_k, θ̂˙_z (base coordinates) into ``dthk``, ``dthz`` and the
     diagnostics (w, x_d, Ẑ, feedback mode, conditioning of Ĵ, Δε_x, Δε_r, x̂˙, det B,
     the clock rate g(x), P_C, ‖u‖², λ_min(sym(Ĵ Ĵ₀⁺))) into ``diag``.
@@ -240,10 +257,17 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
     ax = par(P, "alpha_x") * vis  # spec 9.1: the image terms fade with the vision weight v
     clock = par(P, "reference") == 0.0
     # Cartesian term, eq. (19)–(21)
-    wo = 0  # the work array W (at least 26 + 12 n): no allocation on this path
+    wo = 0  # the work array W (at least 38 + 12 n + 3 n_k): no allocation
     dEr = W[wo:wo + 3]
     wo += 3
-    PC = cartesian_potential(r, parv(P, "box_centre"), parv(P, "box_half"), parv(P, "box_mask"), N, parv(P, "box_Ps"), dEr)
+    PC = 0.0  # rfc.regions.cartesian_potential, on P's entries
+    for j in range(3):
+        dEr[j] = 0.0
+        if P[_P_BOX_M + j] != 0.0:
+            on, pj, gj = cartesian_axis(r[j] - P[_P_BOX_C + j], P[_P_BOX_H + j], N, P[_P_BOX_PS + j])
+            if on:
+                PC += pj
+                dEr[j] = gj
     dput(diag, "P_C", PC)
     JrT_dEr = W[wo:wo + n]
     wo += n
@@ -291,10 +315,10 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
     # estimates Ĵ, Ẑ (22)
     J = W[wo:wo + 2 * n].reshape((2, n))
     wo += 2 * n
-    jacobian_estimate(x, R, Jr, Jw, thk, J)
+    jacobian_estimate_i(x, R, Jr, Jw, thk, J)
     phi = W[wo:wo + 13]
     wo += 13
-    depth_features(r, R, phi)
+    depth_features_i(r, R, phi)
     Zh = 0.0
     for c in range(13):
         Zh += phi[c] * thz[c]
@@ -302,7 +326,7 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
     if not Zh > 0.0:
         return STATUS_DEPTH
     # Ĵ⁺ = Ĵᵀ (Ĵ Ĵᵀ)⁻¹ and its conditioning
-    g00, g01, g11 = gram2(J)
+    g00, g01, g11 = gram2_i(J)
     det = g00 * g11 - g01 * g01
     tr = g00 + g11
     # ratio of the squared singular values of Ĵ, σ_min²/σ_max²
@@ -323,8 +347,8 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
     # margin of the projection: λ_min of sym(Ĵ Ĵ₀⁺), Ĵ₀ the nominal estimate
     J0 = W[wo:wo + 2 * n].reshape((2, n))
     wo += 2 * n
-    jacobian_estimate(x, R, Jr, Jw, thk0, J0)
-    h00, h01, h11 = gram2(J0)
+    jacobian_estimate_i(x, R, Jr, Jw, thk0, J0)
+    h00, h01, h11 = gram2_i(J0)
     hdet = h00 * h11 - h01 * h01
     if hdet > 0.0:
         # M = Ĵ Ĵ₀ᵀ (Ĵ₀ Ĵ₀ᵀ)⁻¹
@@ -356,38 +380,38 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
     dput(diag, "xhat_dot", xh0)
     dview(diag, "xhat_dot")[1] = xh1
     # weight, clock rate and desired trajectory (23)
-    cw = W[wo:wo + 2]
-    wo += 2
-    g = weight(x, parv(P, "x_E"), parv(P, "a"), nE, par(P, "kappa"), par(P, "delta"), cw)
+    wo += 2  # (W's entries of c = ∂w/∂x, x_d, ∇P_T, ∇P_E, S before they became scalars)
+    x0 = x[0]
+    x1 = x[1]
+    g, cw0, cw1 = weight_s(x0, x1, P[_P_XE], P[_P_XE + 1], P[_P_A], P[_P_A + 1], nE, par(P, "kappa"), par(P, "delta"))
     dput(diag, "g", g)
-    xd = W[wo:wo + 2]
     wo += 2
     if clock:
-        xd[0] = par(P, "x_c") + xv[0]
-        xd[1] = parv(P, "x_c")[1] + xv[1]
+        xd0 = par(P, "x_c") + xv[0]
+        xd1 = parv(P, "x_c")[1] + xv[1]
     else:
-        xd[0] = par(P, "x_c") + g * xv[0]
-        xd[1] = parv(P, "x_c")[1] + g * xv[1]
+        xd0 = par(P, "x_c") + g * xv[0]
+        xd1 = parv(P, "x_c")[1] + g * xv[1]
         dput(diag, "w", g)
-    dput(diag, "x_d", xd[0])
-    dview(diag, "x_d")[1] = xd[1]
+    dput(diag, "x_d", xd0)
+    dview(diag, "x_d")[1] = xd1
     # image region error Δε_x (16)–(18)
-    gT = W[wo:wo + 2]
-    gE = W[wo + 2:wo + 4]
     wo += 4
-    dview(diag, "P_O")[0] = (task_potential(x, xd, parv(P, "xb_plus"), parv(P, "xb_minus"), par(P, "k_T"), N, gT)
-                  + external_potential(x, parv(P, "x_E"), parv(P, "a"), nE, par(P, "kappa"), par(P, "k_xE"), N, gE))
-    de0 = gT[0] + gE[0]
-    de1 = gT[1] + gE[1]
+    PT, gT0, gT1 = task_potential_s(x0, x1, xd0, xd1, P[_P_XBP], P[_P_XBP + 1], P[_P_XBM], P[_P_XBM + 1],
+                                    par(P, "k_T"), N)
+    PE, gE0, gE1 = external_potential_s(x0, x1, P[_P_XE], P[_P_XE + 1], P[_P_A], P[_P_A + 1], nE, par(P, "kappa"),
+                                        par(P, "k_xE"), N)
+    dview(diag, "P_O")[0] = PT + PE
+    de0 = gT0 + gE0
+    de1 = gT1 + gE1
     dput(diag, "dex", de0)
     dview(diag, "dex")[1] = de1
     if de0 != 0.0 or de1 != 0.0:
         mode += MODE_VISION
     dput(diag, "mode", mode)
     # (24): S; clock: ẋ_a = S g dx_d/dϑ, B = I. Paper: ẋ_f = w S ẋ_v, A = S x_v cᵀ = a cᵀ
-    S = W[wo:wo + 2]
     wo += 2
-    task_ratio(x, xd, parv(P, "xb_plus"), parv(P, "xb_minus"), S)
+    S0, S1 = task_ratio_s(x0, x1, xd0, xd1, P[_P_XBP], P[_P_XBP + 1], P[_P_XBM], P[_P_XBM + 1])
     beta = W[wo:wo + n]
     gam = W[wo + n:wo + 2 * n]
     wo += 2 * n
@@ -395,19 +419,19 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
     gam[:] = 0.0
     if clock:
         gv = g * vis  # the clock's rate ϑ̇ = v g(x) (spec 9.1)
-        xf0 = S[0] * gv * xv[2]
-        xf1 = S[1] * gv * xv[3]
+        xf0 = S0 * gv * xv[2]
+        xf1 = S1 * gv * xv[3]
         one_m = 1.0
     else:
-        xf0 = g * S[0] * xv[2]
-        xf1 = g * S[1] * xv[3]
-        a0 = S[0] * xv[0]
-        a1 = S[1] * xv[1]
+        xf0 = g * S0 * xv[2]
+        xf1 = g * S1 * xv[3]
+        a0 = S0 * xv[0]
+        a1 = S1 * xv[1]
         # B = I − β γᵀ, β = Ĵ⁺ a, γ = Ĵᵀ c  (Ẑ cancels for m = 1)
         gb = 0.0
         for c in range(n):
             beta[c] = Jp[c, 0] * a0 + Jp[c, 1] * a1
-            gam[c] = J[0, c] * cw[0] + J[1, c] * cw[1]
+            gam[c] = J[0, c] * cw0 + J[1, c] * cw1
             gb += gam[c] * beta[c]
         one_m = 1.0 - gb
     dput(diag, "det_B", one_m)
@@ -439,14 +463,17 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
     for c in range(n):
         tau_a[c] = -kp * (u[c] - gam[c] * bu)
     # adaptation (30)–(31)
-    G = np.empty((3, 4))
-    tip_velocity_basis(R, Jr, Jw, qd, G)
+    G = W[wo:wo + 12].reshape((3, 4))  # in W: an np.empty cost 20-40 ns a step
+    wo += 12
+    tip_velocity_basis_i(R, Jr, Jw, qd, G)
     nk = idx_k.shape[0]
-    Yk = np.empty((2, nk))
-    kinematic_regressor(x, G, idx_k, Yk)
+    Yk = W[wo:wo + 2 * nk].reshape((2, nk))
+    wo += 2 * nk
+    kinematic_regressor_i(x, G, idx_k, Yk)
     e0 = kp * ax * de0 / Zh
     e1 = kp * ax * de1 / Zh
-    ytk = np.empty(nk)
+    ytk = W[wo:wo + nk]
+    wo += nk
     for c in range(nk):
         ytk[c] = Yk[0, c] * e0 + Yk[1, c] * e1
     for c in range(nk):
@@ -464,7 +491,7 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
     return STATUS_OK
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def trajectory_input(P, t, theta, conf, out):
     """The trajectory input of :func:`control_core` into ``out`` (4,); returns the weight w.
 
@@ -499,7 +526,7 @@ def trajectory_input(P, t, theta, conf, out):
     return w
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def fade_pair(P, conf):
     """(1 − σ(c/T_c), d/dc of it) at the vision confidence c (spec 9.1; c = ϑ while the tip has been
     seen throughout); (1, 0) without a fade."""
@@ -510,7 +537,7 @@ def fade_pair(P, conf):
     return 1.0 - sg, -dsg / Tc
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def spread_correction(xo, inc, S, k_left):
     """One step of a frame's correction of x̂ (:func:`observe`): x̂ += inc while S[k_left] > 0 steps are left."""
     if S[k_left] > 0.0:
@@ -519,7 +546,7 @@ def spread_correction(xo, inc, S, k_left):
         S[k_left] -= 1.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def observe(P, I, S, m, fresh, x):
     """x̂ into ``x`` (and S's x̂ record) from the camera's held sample ``m`` = [x_m, ẋ_m], the
     tip seen (docs/theory.md, "Noise"): ``"hold"`` (par(P, "obs_predict") = 0) x̂ = x_m;
@@ -698,7 +725,7 @@ def control_step_pre(P, I, S, t, qd, J6, H, m, seen, main):
                           seg(S, I, "thk_full"), seg(S, I, "thz_full"),
                           mat(P, I, "thk0_full"), idx_k, idx_z, Lk, Lz, par(P, "alpha_r") * fade, qr_d,
                           seg(S, I, "tau_a"), seg(S, I, "dthk"),
-                          seg(S, I, "dthz"), diag, seg(S, I, "work")[:26 + 12 * n], vis)
+                          seg(S, I, "dthz"), diag, seg(S, I, "work")[:38 + 12 * n + 3 * nk], vis)
     if clock_law:
         dput(diag, "w", w)
     if not main:
@@ -751,7 +778,7 @@ def control_step_pre(P, I, S, t, qd, J6, H, m, seen, main):
     return STATUS_OK
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def integrate_estimates(P, I, S, Yd, s, seen, W):
     """The explicit-Euler update of θ̂ over the control period: (29) for θ̂_d and, in view,
     (30)–(31) for θ̂_k, θ̂_z (their rates from :func:`control_core`), scaled by the dead zone's ζ
@@ -881,6 +908,7 @@ def control_step_post(P, I, S, Y1, Y2, seen):
     tau_a = seg(S, I, "tau_a")
     tau = seg(S, I, "tau_cmd")
     sKs = 0.0
+    eff = moff(I, "effort")
     for c in range(n):
         ks = 0.0
         for j in range(n):
@@ -889,7 +917,8 @@ def control_step_post(P, I, S, Y1, Y2, seen):
         for j in range(nd):
             yt += Yd[c, j] * theta_d[j]
         tau[c] = tau_a[c] - ks + yt
-        if not (abs(tau[c]) <= par(P, "torque_limit_factor") * mat(P, I, "effort")[c]) and (par(P, "torque_limit_factor") > 0.0 or not np.isfinite(tau[c])):
+        # the effort limit read in P (a view of it made in the loop cost an incref/decref each time)
+        if not (abs(tau[c]) <= par(P, "torque_limit_factor") * P[eff + c]) and (par(P, "torque_limit_factor") > 0.0 or not np.isfinite(tau[c])):
             return STATUS_TORQUE
         sK = 0.0
         for j in range(n):
