@@ -4,7 +4,11 @@ Every run ends with one of
 
 * ``tracked``: RMS image error ≤ 0.01 V (:data:`TRACKED_RMS`) over the last period of
   the trajectory; for another camera the same fraction of its sensor's half-width, 0.2 %
-  (:func:`tracked_rms`: 0.64 px for a 640 px wide image). A finite trajectory (waypoints, a
+  (:func:`tracked_rms`: 0.64 px for a 640 px wide image); and also at most
+  :data:`TRACKED_FRACTION` = 0.25 × the trajectory's extent max|x_v| (a circle's radius), so that
+  "tracked" means the tip follows the trajectory: a 0.01 V circle tracked to 0.0088 V is not tracked
+  (issue #16, item 5). The relative bound binds only for extents below 0.04 V (0.01 / 0.25); a
+  set-point (extent 0) keeps the absolute bound alone. A finite trajectory (waypoints, a
   table, a set-point) has no period: "the last period" is then its window, its duration (at
   least 5 s), and the sentences say so (:func:`_window_words`);
 * ``diverged``: the simulator stopped it (NaN or a joint speed above the bound);
@@ -19,7 +23,7 @@ Every run ends with one of
   the tip entered the view): the run cannot be judged yet; the sentence gives the RMS
   image error so far and what acts (issue #17, item 5);
 * ``stalled``: the tip is in view at the end, at least one whole period was tracked,
-  and the RMS error over the last period is above :data:`TRACKED_RMS`, or w never
+  and the RMS error over the last period is above :func:`tracked_rms`, or w never
   reached 1 in more than a period in view: the run stopped moving onto the trajectory
   (the sentence says where the tip is, which terms act, and since when it sits there).
 
@@ -46,6 +50,8 @@ OUTCOMES = (
     "torque_limit",
 )
 TRACKED_RMS = 0.01  # V: "tracked" means an RMS image error at most this over the last period (PSD)
+#: ... and at most this fraction of the trajectory's extent max|x_v| (a circle's radius; 0: a set-point, no bound)
+TRACKED_FRACTION = 0.25
 #: The stalled tip's "where it sits": within this of its final image position (V; × the image scale)
 SETTLED_V = 0.05
 
@@ -57,10 +63,36 @@ def image_unit(setup) -> tuple[str, float]:
     return str(getattr(cam, "unit", "V")), float(getattr(cam, "image_scale", 1.0))
 
 
+def trajectory_extent(setup) -> float:
+    """The trajectory's extent max|x_v| (image units; a circle's radius, 0 for a set-point or none known)."""
+    ext = getattr(getattr(setup, "trajectory", None), "extent", 0.0)
+    try:
+        ext = float(ext)
+    except (TypeError, ValueError):
+        return 0.0
+    return ext if np.isfinite(ext) and ext > 0.0 else 0.0
+
+
 def tracked_rms(setup) -> float:
     """The RMS image error (image units) at most which a run is "tracked": :data:`TRACKED_RMS` × the nominal
-    camera's image scale (0.01 V for the PSD, exactly; 0.2 % of the half-width for any camera)."""
-    return TRACKED_RMS * image_unit(setup)[1]
+    camera's image scale (0.01 V for the PSD, exactly; 0.2 % of the half-width for any camera), and at most
+    :data:`TRACKED_FRACTION` × the trajectory's extent when it has one (:func:`trajectory_extent`: a
+    trajectory smaller than 0.04 V is judged against its own size; a set-point by the absolute bound)."""
+    thr = TRACKED_RMS * image_unit(setup)[1]
+    ext = trajectory_extent(setup)
+    return min(thr, TRACKED_FRACTION * ext) if ext > 0.0 else thr
+
+
+def _size_words(setup, rms: float, unit: str) -> str:
+    """The sentence of a run not tracked because its RMS is above :data:`TRACKED_FRACTION` × the extent
+    while below the absolute bound ("" when the absolute bound is the one exceeded)."""
+    ext = trajectory_extent(setup)
+    if not ext > 0.0 or not rms > TRACKED_FRACTION * ext:
+        return ""
+    kind = str(getattr(setup.trajectory, "kind", ""))
+    shape, size = ("circle", "radius") if kind == "circle" else ("trajectory", "extent max|x_v|")
+    return (f" The tip does not follow the {shape}: RMS {rms / ext:.3g} × its {size} {ext:.3g} {unit}, above the "
+            f"{TRACKED_FRACTION:g} × {size} a run must reach to be tracked (rfc.outcome.TRACKED_FRACTION).")
 
 
 def _where(setup, x) -> str:
@@ -236,7 +268,8 @@ def _classify(result, summary: dict) -> tuple[str, float | None, str]:
                  1: "only the Cartesian term acts",
                  2: "only the image term acts, and it holds the tip off its target",
                  3: "the Cartesian and the image pulls balance"}[mode]
-        short = f" RMS error {over} {rms:.3g} {unit} > {thr:.3g} {unit}" + (ended + "." if ended else ".")
+        short = (f" RMS error {over} {rms:.3g} {unit} > {thr:.3g} {unit}" + (ended + "." if ended else ".")
+                 + _size_words(result.setup, rms, unit))
         err = np.linalg.norm(log["x"] - log["x_d"], axis=1)
         if np.isfinite(err[-1]) and err[-1] <= thr and mode in (2, 3):
             # on its target at the end: the window's RMS counts how it got there (not a tip held off its target)

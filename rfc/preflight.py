@@ -117,6 +117,44 @@ def _trajectory(rep, traj, unit="V") -> None:
             f"{traj.fit_error_rate:.2e} {unit}/s)")
 
 
+def min_adaptive_extent(image_scale: float = 1.0) -> float:
+    """The smallest extent max|x_v| (image units) of a moving trajectory the pre-flight accepts with the kinematic
+    law on (gains.L_k > 0): TRACKED_RMS / TRACKED_FRACTION = 0.04 V × the image scale, the extent below which
+    "tracked" asks for less than the absolute 0.01 V (rfc.outcome). Below it the law (30) on the paper's SCARA
+    makes the tip wander by 0.0075-0.0088 V RMS (radius 0.005-0.02 V, docs/reliability.md), more than
+    TRACKED_FRACTION × the radius: no design here shows such a circle tracked."""
+    from .outcome import TRACKED_FRACTION, TRACKED_RMS
+
+    return TRACKED_RMS / TRACKED_FRACTION * float(image_scale)
+
+
+def trajectory_size(rep, traj, gains, cam) -> None:
+    """Issue #16 item 5: a moving trajectory smaller than :func:`min_adaptive_extent` with the kinematic law on
+    is refused (infeasible), with the reason and the fixes; a set-point (extent 0) and any size with
+    gains.L_k = 0 pass."""
+    ext = float(getattr(traj, "extent", 0.0) or 0.0)
+    L_k = np.asarray(gains["L_k"], float)
+    unit, scale = str(getattr(cam, "unit", "V")), float(getattr(cam, "image_scale", 1.0))
+    e_min = min_adaptive_extent(scale)
+    if not ext > 0.0:
+        rep.add("size", "ok", "a set-point (extent 0): judged by the absolute RMS bound")
+        return
+    if ext >= e_min or not np.any(L_k > 0.0):
+        rep.add("size", "ok", f"extent max|x_v| {ext:.3g} {unit}" + (
+            f" >= {e_min:.3g} {unit}" if ext >= e_min else ", with the kinematic law off (gains.L_k = 0)"))
+        return
+    from .outcome import TRACKED_FRACTION
+
+    size = "trajectory.radius" if traj.kind == "circle" else getattr(traj, "size_key", "trajectory")
+    rep.add("size", "infeasible", f"{size}: the trajectory's extent max|x_v| = {ext:.3g} {unit} is below "
+            f"{e_min:.3g} {unit}: with the kinematic law on (gains.L_k > 0) its estimates wander on so small a "
+            f"motion and move the tip by about 0.008 V RMS (measured on the paper's SCARA at radius 0.005-0.02 V), "
+            f"more than the {TRACKED_FRACTION:g} × extent a run must reach to be tracked, so the tip would not "
+            "follow it",
+            f"a radius of at least {e_min:.3g} {unit}, a set-point (radius 0), or gains.L_k = 0 (no kinematic "
+            "adaptation: radius 0.01 V then tracks to 3.5e-5 V)")
+
+
 def _fmt(v, d=3):
     return np.round(np.asarray(v, float), d).tolist()
 
@@ -177,6 +215,7 @@ def check(cfg: dict, trajectory=None) -> Report:
     _p5(rep, rg, g, known.nv)
     _latency_declared(rep, cfg, cam_nom)
     _faults(rep, cfg, sensor, cam_nom.unit, traj)
+    trajectory_size(rep, traj, g, cam_nom)
     q_ref = design.reference_q(known, st)
     q_c = design.flange_configuration(known, box.centre, q_ref, mask)
     q0 = known.q_from_angles(st["q"], "start.q")  # one angle per joint -> Pinocchio's q

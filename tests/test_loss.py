@@ -164,9 +164,20 @@ def test_hold_time_comes_from_the_declared_camera_rate_only():
 @pytest.mark.parametrize("radius", [0.0, 0.001, 0.05])
 def test_any_radius_tracks(radius):
     """Spec 9.3: 0.001 and 0.05 diverged after a clean pre-flight (the scaled adaptation gains grew as
-    1/radius); a set-point (radius 0) was refused by the config."""
-    res, s = simulate(with_changes(paper_config(), {"trajectory": {"radius": radius}}), duration=40.0)
+    1/radius); a set-point (radius 0) was refused by the config. Issue #16 item 5: each either tracks
+    ("tracked" now also asks RMS <= 0.25 x the radius) or is refused before simulating (0.001: below
+    rfc.preflight.min_adaptive_extent with the kinematic law on)."""
+    from rfc.errors import InfeasibleError
+
+    cfg = with_changes(paper_config(), {"trajectory": {"radius": radius}})
+    if 0.0 < radius < 0.04:
+        with pytest.raises(InfeasibleError, match="trajectory.radius"):
+            simulate(cfg, duration=40.0)
+        return
+    res, s = simulate(cfg, duration=40.0)
     assert s["outcome"] == "tracked", (s["outcome"], s["outcome_reason"])
+    if radius > 0.0:
+        assert s["rms_error_last_period"] <= 0.25 * radius
     assert s["peak_torque_fraction"] <= 1.0
     if radius == 0.0:
         assert np.all(res.log["x_d"] == np.asarray(res.setup.trajectory.centre))
