@@ -37,6 +37,9 @@ latency    warning     camera.sensor.latency_s > 0 is declared to the controller
            infeasible  camera.sensor.latency_s < sim.duration (else no frame arrives)
 occluders  infeasible  camera.sensor.occluders do not cover the whole sensor for the
                        whole run (a warning, with the spans, when they do for a part)
+size       infeasible  a moving trajectory's extent max|x_v| ≥ :func:`min_adaptive_extent`
+                       (0.04 V) while gains.L_k > 0: smaller, the kinematic law's slow
+                       transient wanders more than 0.25 × its extent (issue #16 item 5)
 ========== =========== ==============================================================
 
 Before anything is designed, ``[plant]`` is checked against ``sim.plant`` by the same
@@ -151,8 +154,8 @@ def trajectory_size(rep, traj, gains, cam) -> None:
             f"motion and move the tip by about 0.008 V RMS (measured on the paper's SCARA at radius 0.005-0.02 V), "
             f"more than the {TRACKED_FRACTION:g} × extent a run must reach to be tracked, so the tip would not "
             "follow it",
-            f"a radius of at least {e_min:.3g} {unit}, a set-point (radius 0), or gains.L_k = 0 (no kinematic "
-            "adaptation: radius 0.01 V then tracks to 3.5e-5 V)")
+            f"{size} for an extent of at least {e_min:.3g} {unit}, a set-point (extent 0), or gains.L_k = 0 (no "
+            "kinematic adaptation: a circle of radius 0.01 V then tracks to 3.5e-5 V)")
 
 
 def _fmt(v, d=3):

@@ -46,7 +46,7 @@ def test_a_tiny_circle_with_the_kinematic_law_is_refused_with_the_reason_and_the
     (f,) = _size(rep)
     assert f.level == "infeasible" and f in rep.infeasible
     assert "trajectory.radius" in f.message and f"{radius:.3g} V" in f.message and "0.04 V" in f.message
-    assert "gains.L_k = 0" in f.fix and "set-point" in f.fix and "at least 0.04 V" in f.fix
+    assert "gains.L_k = 0" in f.fix and "set-point" in f.fix and "trajectory.radius for an extent of at least 0.04 V" in f.fix
     with pytest.raises(InfeasibleError, match="size: trajectory.radius"):
         rep.raise_if_infeasible()
 
@@ -81,3 +81,18 @@ def test_a_tiny_circle_run_past_the_pre_flight_is_not_tracked_and_says_why():
     assert "the tip does not follow the circle" in s["outcome_reason"].lower()
     assert "× its radius 0.01 V" in s["outcome_reason"]
     assert np.isfinite(s["rms_error_last_period"])
+
+
+def test_the_size_check_reads_any_kind_of_trajectory_and_names_its_key():
+    from rfc.experiments import as_config, shipped
+
+    cfg = as_config(shipped("lissajous"))
+    from rfc.trajectory import for_config
+
+    small = with_changes(cfg, {"trajectory": {"amplitude": [0.012, 0.01]}})
+    ext = for_config(small).extent
+    assert 0.012 <= ext <= np.hypot(0.012, 0.01)
+    (f,) = _size(check(small))
+    assert f.level == "infeasible" and "trajectory.amplitude" in f.message and f"{ext:.3g} V" in f.message
+    (f,) = _size(check(cfg))
+    assert f.level == "ok"
