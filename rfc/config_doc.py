@@ -495,7 +495,8 @@ own unit: V for `kind = "psd"`, px for `kind = "pinhole"`, whose sensor is
 image-space constants were set on the PSD's ±5 V; with another camera each is multiplied
 by the *image scale*, the nominal camera's half-width / 5 V (1 for the PSD, so nothing
 changes there; 64 for a 640 px wide image): the outcome "tracked" (RMS ≤ 0.01 V, i.e.
-0.2 % of the half-width: 0.64 px), the stalled tip's 0.05 V, the default of
+0.2 % of the half-width: 0.64 px, and for a moving trajectory also ≤ 0.25 × its extent,
+rfc.outcome.tracked_rms), the stalled tip's 0.05 V, the default of
 `controller.prediction_noise` (0.0058 V/√s), and in the scaled adaptation form the floor of
 the magnitudes of θ_k's depth-row entries (`rfc.adaptation.kinematic_magnitudes`: Π's depth row
 is unit-free, its floor was a fraction of an image-row entry). The others were already relative (the

@@ -400,8 +400,9 @@ def outcome_of(summary: dict) -> str:
     """tracked | not_tracked | never_entered | diverged, from a run's summary.
 
     ``summary["outcome"]`` when the summary has one; else diverged if it diverged,
-    tracked if the RMS image error over the last period is <= 0.01 V (its ``tracked_rms`` in its
-    image unit, when the summary has one), never_entered if
+    tracked if the RMS image error over the last period is <= its ``tracked_rms`` (rfc.outcome.tracked_rms:
+    min(0.01 V x the image scale, 0.25 x the trajectory's extent); 0.01 V for an old summary without it),
+    never_entered if
     the tip never entered the view, not_tracked otherwise.
     """
     if summary.get("outcome"):
