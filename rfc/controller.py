@@ -60,7 +60,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from .errors import ConfigError, DepthEstimateError, SingularJacobianError, TorqueLimitError
+from .errors import ConfigError, DepthEstimateError, MeasurementError, SingularJacobianError, TorqueLimitError
 from .law import (  # noqa: F401 - the law's kernels and layouts, re-exported under their old home
     BETWEEN_FRAMES, D_BMARGIN, D_COND, D_DER, D_DEX, D_G, D_LMIN, D_MODE, D_PC, D_PO, D_U2, D_W, D_XD, D_XHATD,
     D_ZHAT, DIAG, DIMS, I_IDX, I_PMAT, I_STATE, IDX, MODE_CARTESIAN, MODE_VISION, N_DIAG, N_I, NP, PAR, PMAT,
@@ -642,6 +642,7 @@ class RegionalController:
         precondition P4 fails.
         """
         if measurement is not None:
+            self.check_measurement(t, measurement)  # before anything changes (issue #16, F1)
             m = self._m4
             m[:2] = measurement.x
             m[2:] = measurement.x_dot
@@ -650,6 +651,41 @@ class RegionalController:
             return self.step_measured(t, q, qd, m, 2 if fresh else 1)
         self._last_meas = None
         return self.step_measured(t, q, qd, self._zero4, 0)
+
+    #: the sensor's bounds (u_min, u_max, v_min, v_max), image units, that :meth:`step` checks a
+    #: measurement against (:func:`rfc.setup.build` sets the nominal camera's); None: finiteness only
+    image_bounds = None
+    #: how far outside :attr:`image_bounds` a measured position may lie, as a fraction of the sensor's
+    #: width (noise at the edge), before :meth:`step` refuses it
+    IMAGE_MARGIN = 0.05
+
+    def check_measurement(self, t: float, measurement) -> None:
+        """Refuse a measurement that no sensor can deliver, before any state changes: x or ẋ not finite,
+        or x outside :attr:`image_bounds` by more than :attr:`IMAGE_MARGIN` of the width. Raises
+        :class:`rfc.errors.MeasurementError` naming the value, the time and the allowed range; the
+        controller is untouched, so the caller may go on (e.g. with ``None``, a lost frame)."""
+        x = np.asarray(measurement.x, float).reshape(-1)
+        xd = np.asarray(measurement.x_dot, float).reshape(-1)
+        b = self.image_bounds
+        if b is not None:
+            u0, u1, v0, v1 = (float(a) for a in b)
+            mu, mv = self.IMAGE_MARGIN * (u1 - u0), self.IMAGE_MARGIN * (v1 - v0)
+            allowed = (f"finite, inside the sensor [{u0:g}, {u1:g}] x [{v0:g}, {v1:g}] "
+                       f"(+/- {mu:g}, {mv:g} for noise at the edge)")
+        else:
+            allowed = "finite"
+        bad = None
+        if x.shape != (2,) or not np.all(np.isfinite(x)):
+            bad = ("measurement.x", x)
+        elif xd.shape != (2,) or not np.all(np.isfinite(xd)):
+            bad, allowed = ("measurement.x_dot", xd), "2 finite numbers (image units per second)"
+        elif b is not None and not (u0 - mu <= x[0] <= u1 + mu and v0 - mv <= x[1] <= v1 + mv):
+            bad = ("measurement.x", x)
+        if bad is not None:
+            raise MeasurementError(
+                f"t = {float(t):.4f} s: {bad[0]} = {np.array2string(bad[1], precision=6)} is not a measurement "
+                f"the sensor can give (allowed: {allowed}); the step is refused before any state changed. "
+                "Pass None for this step (a lost frame) and go on: see docs/reliability.md.", bad[0], bad[1], t)
 
     def step_measured(self, t: float, q: np.ndarray, qd: np.ndarray, m: np.ndarray, seen: int) -> np.ndarray:
         """:meth:`step` with the camera's held sample as one array ``m`` = [x, ẋ] (4,; ignored when

@@ -60,6 +60,16 @@ class TorqueLimitError(RfcError, ArithmeticError):
         super().__init__(message)
 
 
+class MeasurementError(RfcError, ValueError):
+    """A measurement handed to :meth:`rfc.controller.RegionalController.step` that no sensor can give
+    (not finite, or outside the sensor's bounds): refused before any state changes (issue #16).
+    ``key``: which field ("measurement.x" or "measurement.x_dot"); ``value``; ``t`` (s)."""
+
+    def __init__(self, message: str, key: str = "", value: Any = None, t: float | None = None):
+        self.key, self.value, self.t = key, value, t
+        super().__init__(message)
+
+
 class DivergenceError(RfcError, RuntimeError):
     """The closed loop produced NaN or an exploding state.
 

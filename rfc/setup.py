@@ -307,6 +307,7 @@ def build(cfg: dict, trajectory=None) -> Setup:
                      dead_zone=DeadZone(ad["noise_level"], ad["dead_zone"], ad["dead_zone_laws"]) if ad["noise_level"] > 0 else None)
     controller = RegionalController(known, kin, regions, box, traj, gains, theta_d0, theta_k0, theta_z0, base_d,
                                     **ctrl_args)
+    controller.image_bounds = tuple(cam_nom.sensor)  # what step() accepts as a measurement (issue #16)
     if ad["projection"]:
         controller.projection = Projection(kin, theta_k0, theta_z0, controller.L_k, controller.L_z,
                                            depth_floor=ad["depth_floor"], jacobian_margin=ad["jacobian_margin"],

@@ -22,12 +22,14 @@ from rfc.errors import RfcError
 from rfc.simulation import Plant
 
 
-def run(setup, duration: float, drops=(), latency_s: float = 0.0, api: str = "stepper") -> dict:
+def run(setup, duration: float, drops=(), latency_s: float = 0.0, api: str = "stepper", bad=None) -> dict:
     """Run ``setup`` for ``duration`` s; ``drops``: (t0, t1) windows (s) in which the controller is
     given no measurement; ``latency_s``: delivery delay of each frame (whole control periods).
     Returns arrays t, x (true image position), x_d, qr_d, tau, seen (what the controller was given),
     vision, clock, confidence, x_hat, and ``error`` ('' or the message of the :class:`rfc.errors.RfcError`
-    that stopped it, the arrays up to the step before)."""
+    that stopped it, the arrays up to the step before). ``bad``: {step index: x} frames handed to
+    :meth:`~rfc.controller.RegionalController.step` with the position replaced by x; an RfcError from
+    such a frame is kept in ``refused`` (k, message) and the step is taken again with None (a lost frame)."""
     c = setup.controller
     c.reset()
     sensor = setup.sensor
@@ -49,6 +51,7 @@ def run(setup, duration: float, drops=(), latency_s: float = 0.0, api: str = "st
            "tau": np.zeros((n, c.n)), "seen": np.zeros(n, bool), "vision": np.zeros(n), "clock": np.zeros(n),
            "confidence": np.zeros(n), "x_hat": np.zeros((n, 2))}
     error = ""
+    refused = []
     k_end = n
     for k in range(n):
         t = k * dt
@@ -72,6 +75,13 @@ def run(setup, duration: float, drops=(), latency_s: float = 0.0, api: str = "st
                 meas = Measurement(delivered[:2].copy(), delivered[2:].copy(), item[1])
         else:
             meas = None
+        if bad is not None and k in bad and fresh:
+            try:
+                c.step(t, q, v, Measurement(np.asarray(bad[k], float), delivered[2:].copy(), item[1]))
+                raise AssertionError(f"step {k}: the bad measurement {bad[k]} was accepted")
+            except RfcError as exc:
+                refused.append((k, exc))
+            fresh = 0
         try:
             if step is not None:
                 tau = step(t, q, v, delivered if fresh else zero4, fresh)
@@ -101,6 +111,7 @@ def run(setup, duration: float, drops=(), latency_s: float = 0.0, api: str = "st
     res = {key: val[:k_end] for key, val in out.items()}
     res["x"] = setup.camera.project_each(res["p"])[0]
     res["error"] = error
+    res["refused"] = refused
     return res
 
 
