@@ -90,7 +90,8 @@ class InfeasibleError(RfcError, ValueError):
 
     def __init__(self, findings):
         self.findings = list(findings)
-        parts = [f"{c}: {m}" + (f" Fix: {f}" if f else "") for c, m, f in self.findings]
+        parts = [f"{c}: {m}" + ("" if not f else f" Fix: {f}" if m.rstrip()[-1:] in ".!?" else f". Fix: {f}")
+                 for c, m, f in self.findings]
         super().__init__("the pre-flight found the design infeasible, nothing was simulated: " + " | ".join(parts))
 
 

@@ -156,6 +156,20 @@ def _window_words(result) -> tuple[str, str, str]:
             f"over the last {W:.3g} s ({what}; a finite trajectory has no period)", end)
 
 
+def _bounds_words(setup) -> tuple[str, str]:
+    """(which bounds the seek's tour came from, where the truth then lies) for the never_entered sentence:
+    the declared [uncertainty] bounds, or the default ones (rfc.design.DEFAULT_BOUNDS) for the keys left out."""
+    designed = (getattr(setup, "cfg", None) or {}).get("_design", {}) or {}
+    n_def = sum(1 for k in designed if str(k).startswith("uncertainty."))
+    if not n_def:
+        return "the declared bounds", "the [uncertainty] bounds"
+    from .design import DEFAULT_BOUNDS
+
+    return (("the default bounds (no [uncertainty] table)" if n_def >= len(DEFAULT_BOUNDS) else
+             f"the bounds ({n_def} of them defaults, the rest declared)"),
+            "those bounds (declare wider ones in [uncertainty])")
+
+
 def _classify(result, summary: dict) -> tuple[str, float | None, str]:
     """(outcome, time in s or None, one sentence) of :func:`classify`, without the losses."""
     log = result.log
@@ -176,9 +190,10 @@ def _classify(result, summary: dict) -> tuple[str, float | None, str]:
         in_box = r is not None and box.contains(r)
         sk = summary.get("seek") or {}
         if sk.get("state") == "exhausted":
-            seek = (f"; the seek visited all {sk['positions']} flange positions the declared bounds allow "
+            which, fix = _bounds_words(result.setup)
+            seek = (f"; the seek visited all {sk['positions']} flange positions {which} allow "
                     f"({sk['path_m']:.3g} m of box travel, exhausted at {sk['exhausted_s']:.3g} s), so the truth "
-                    "lies outside the [uncertainty] bounds or the start is too far")
+                    f"lies outside {fix} or the start is too far")
         elif sk.get("state") in ("settling", "moving") and sk.get("positions"):  # a tour of 0 positions is no seek
             seek = (f"; the seek was still under way at the end ({sk['visited']} of {sk['positions']} positions "
                     "visited): a longer run may find the tip")

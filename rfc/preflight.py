@@ -97,7 +97,7 @@ class Report:
         mark = {"ok": "ok  ", "warning": "warn", "infeasible": "FAIL"}
         lines = []
         for f in self.findings:
-            lines.append(f"  [{mark[f.level]}] {f.check}: {f.message}" + (f" Fix: {f.fix}" if f.fix else ""))
+            lines.append(f"  [{mark[f.level]}] {f.check}: {sentence(f.message)}" + (f" Fix: {f.fix}" if f.fix else ""))
         return "\n".join(lines)
 
     def raise_if_infeasible(self) -> None:
@@ -569,6 +569,18 @@ def _latency_declared(rep, cfg, cam_nom=None) -> None:
 LATENCY_MEASURED_S = 0.1
 
 
+def sentence(text: str) -> str:
+    """``text`` ending with a full stop (before "Fix:", issue #16)."""
+    text = text.rstrip()
+    return text if not text or text[-1] in ".!?" else text + "."
+
+
+def sensor_rect(sensor) -> list[float]:
+    """The sensor's bounds (u_min, u_max, v_min, v_max) in the occluders' order [x0, y0, x1, y1]."""
+    u0, u1, v0, v1 = (float(a) for a in sensor)
+    return [u0, v0, u1, v1]
+
+
 def occluded_spans(occluders, bounds, t0: float, t1: float) -> list[tuple[float, float]]:
     """The time spans within [t0, t1] during which the union of ``occluders`` (rows [x0, y0, x1, y1] or
     [x0, y0, x1, y1, t_from, t_to], camera.sensor.occluders) covers the whole sensor ``bounds``
@@ -602,11 +614,11 @@ def _faults(rep, cfg, sensor, unit, traj) -> None:
     covered = sum(b - a for a, b in spans)
     if spans and covered >= T:
         rep.add("occluders", "infeasible", f"camera.sensor.occluders = {s['occluders']} cover the whole sensor "
-                f"{list(sensor)} {unit} for the whole run (0 to {T:g} s): the tip can never be measured",
+                f"[x0, y0, x1, y1] = {_fmt(sensor_rect(sensor))} {unit} for the whole run (0 to {T:g} s): the tip can never be measured",
                 "shrink the occluders, or give them times [x0, y0, x1, y1, t_from, t_to] (s)")
     elif spans:
         where = ", ".join(f"{a:g}..{b:g} s" for a, b in spans)
-        rep.add("occluders", "warning", f"camera.sensor.occluders cover the whole sensor {list(sensor)} {unit} for "
+        rep.add("occluders", "warning", f"camera.sensor.occluders cover the whole sensor [x0, y0, x1, y1] = {_fmt(sensor_rect(sensor))} {unit} for "
                 f"{covered:g} s of the {T:g} s run ({where}): no measurement at all there, the controller runs on "
                 "its prediction and then its Cartesian pull (spec 9.3)",
                 "shrink the occluders or shorten their times if this loss is not what you mean to test")

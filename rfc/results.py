@@ -114,6 +114,14 @@ def joint_speed_warning(over: list[dict]) -> str:
     return "; ".join(parts) + "; the simulated plant allows it, a real arm's drive would not"
 
 
+def prediction_words(summary: dict) -> str:
+    """The outcome sentence's clause on the steps run on the predicted x̂ (``predicted_s`` > 0)."""
+    n = summary["prediction_stretches"]
+    return (f"; the controller acted {summary['predicted_s']:.3g} s on its predicted x_hat without a measurement "
+            f"({n} stretch{'' if n == 1 else 'es'}, the longest {summary['longest_prediction_s']:.3g} s "
+            f"<= 2 hold_s = {summary['prediction_bound_s']:.3g} s), which the proof does not cover")
+
+
 def summarize(result) -> dict:
     """The summary of a run (keys as issue #2 names them), with V computed from the truth.
 
@@ -236,9 +244,7 @@ def summarize(result) -> dict:
     summary["outcome"] = outcome
     summary["outcome_time_s"] = when
     if summary["predicted_s"] > 0:
-        reason += (f"; the controller acted {summary['predicted_s']:.3g} s on its predicted x_hat without a measurement "
-                   f"({summary['prediction_stretches']} stretches, the longest {summary['longest_prediction_s']:.3g} s "
-                   f"<= 2 hold_s = {summary['prediction_bound_s']:.3g} s), which the proof does not cover")
+        reason += prediction_words(summary)
     if summary["joints_over_velocity_limit"]:
         reason += "; warning: " + joint_speed_warning(summary["joints_over_velocity_limit"])
     summary["outcome_reason"] = reason

@@ -65,22 +65,27 @@ def success_map(table, spec, path: Path) -> Path:
     except Exception:  # noqa: BLE001 - the map is still useful without the base geometry
         pass
     has_xy = {"start_tip_x_m", "start_tip_y_m"} <= set(table.columns)
+    n_drawn = 0
     for outcome, (colour, marker, label) in OUTCOME_STYLE.items():
-        sel = table[table["outcome"] == outcome] if has_xy else table.iloc[0:0]
-        sel = sel[np.isfinite(sel["start_tip_x_m"].astype(float))] if len(sel) else sel
-        if not len(sel):
+        every = table[table["outcome"] == outcome]
+        sel = every if has_xy else table.iloc[0:0]
+        sel = sel[np.isfinite(sel["start_tip_x_m"].astype(float)) & np.isfinite(sel["start_tip_y_m"].astype(float))] \
+            if len(sel) else sel
+        if not len(every):
             continue
-        ax.scatter(sel["start_tip_x_m"], sel["start_tip_y_m"], c=colour, marker=marker, s=28,
-                   lw=1.2 if marker == "x" else 0.4, ec=None if marker == "x" else "white",
-                   label=f"{label}: {len(sel)}", zorder=3)
-    n_failed = int((table["outcome"] == "failed").sum())
+        n_drawn += len(sel)
+        hidden = len(every) - len(sel)  # e.g. skipped draws: no start was realised, so no position to draw
+        text = f"{label}: {len(every)}" + (f" ({hidden} without a start position, not drawn)" if hidden else "")
+        ax.scatter(sel["start_tip_x_m"] if len(sel) else [], sel["start_tip_y_m"] if len(sel) else [], c=colour,
+                   marker=marker, s=28, lw=1.2 if marker == "x" else 0.4, ec=None if marker == "x" else "white",
+                   label=text, zorder=3)
     ax.set_xlabel("tool-tip start x (m)")
     ax.set_ylabel("tool-tip start y (m)")
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(True, lw=0.3, alpha=0.5)
-    title = f"{spec.name}: outcome by start position ({len(table)} runs)"
-    if n_failed:
-        title += f"\n{n_failed} failed runs have no start position and are not drawn"
+    title = f"{spec.name}: outcome by start position ({n_drawn} of {len(table)} draws drawn)"
+    if n_drawn < len(table):
+        title += f"\n{len(table) - n_drawn} draws have no start position and are not drawn (counted in the legend)"
     ax.set_title(title, fontsize=10)
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0), frameon=False)  # beside the map
     fig.tight_layout()
