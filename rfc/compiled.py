@@ -148,12 +148,12 @@ def c_functions() -> tuple:
 def loop_kernel(c_sense, c_regs, c_advance, k, k_end, steps, every, i, first_code, dt, vmax, saturate, effort,
                 hp, hk, tip, fid, rec, q, v, tau_buf, p, pv, m, zero4, why_buf, iseen,
                 Cc, st, noise, P, I, S, both, pre, va, vb, qr_dd, tau_cmd, J6, H, Y1, Y2, acc, prev,
-                rows_ctrl, rows_pre, rows, out):
+                rows_ctrl, rows_pre, rows, out, peak):
     """Steps k..k_end-1 of the closed loop (module docstring); out = [k reached, rows logged, RUN_*, code,
     1 when a new sample was delivered into m]. ``c_*``: :func:`c_functions`; ``hp``, ``hk``: the plant's and the
     known model's native handles; the arrays are the loop's, the controller's and the sensor's own; ``prev``
     (3 n + 1) receives (q, q̇, τ) before each plant step and 1.0 in its last entry (the last plant step, for
-    :func:`refresh_python_data`)."""
+    :func:`refresh_python_data`); ``peak`` (n): the record's running max |τ commanded|, updated every step."""
     n = v.shape[0]
     delivered = 0
     status = RUN_CHUNK
@@ -197,6 +197,8 @@ def loop_kernel(c_sense, c_regs, c_advance, k, k_end, steps, every, i, first_cod
             break
         for c in range(n):
             x = tau_cmd[c]
+            if abs(x) > peak[c]:  # every step, as the Python loop's np.maximum (τ is finite here: the guard)
+                peak[c] = abs(x)
             if saturate:  # np.clip(x, -effort, effort): NaN stays NaN
                 if x < -effort[c]:
                     x = -effort[c]
@@ -291,6 +293,8 @@ def run(setup, loop, steps: int, every: int, rows_ctrl, rows_pre, rows, progress
     iwhy = lay["sensor_why"][0]
     why_buf = rec[iwhy:iwhy + 2]
     iseen = lay["seen"][0]
+    a0, m0 = lay["tau_peak"]
+    peak = rec[a0:a0 + m0]
     pv, zero4, acc, prev = np.zeros(3), np.zeros(4), np.zeros(n), np.zeros(3 * n + 1)
     J6, H = np.zeros((6, n)), np.zeros((4, 4))
     from . import native
@@ -324,7 +328,7 @@ def run(setup, loop, steps: int, every: int, rows_ctrl, rows_pre, rows, progress
         loop_kernel(*fns, k, k_end, steps, every, i, first, dt, vmax, loop.saturate, effort,
                     hp.handle, hk.handle, plant.tip_id, fid, rec, q, v, tau_buf, p, pv, m, zero4, why_buf, iseen,
                     Cc, st, sensor.noise_block, P, I, S, both, pre, sl["va"], sl["vb"], sl["qr_dd"], sl["tau_cmd"],
-                    J6, H, Y1, Y2, acc, prev, rows_ctrl, rows_pre, rows, out)
+                    J6, H, Y1, Y2, acc, prev, rows_ctrl, rows_pre, rows, out, peak)
         k, i, status, code, delivered = (int(x) for x in out)
         first = -1
         if delivered:

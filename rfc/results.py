@@ -114,6 +114,28 @@ def joint_speed_warning(over: list[dict]) -> str:
     return "; ".join(parts) + "; the simulated plant allows it, a real arm's drive would not"
 
 
+def torque_warning(frac, names, effort, saturate: bool) -> str:
+    """One sentence for the joints whose commanded torque exceeded 100 % of the URDF's effort limit at some
+    step (``frac``: peak_torque_fraction_per_joint, from every step), or "" (issue #16)."""
+    parts = [f"joint {i + 1}" + (f" ('{names[i]}')" if i < len(names) and names[i] else "")
+             + f" was commanded {100 * f:.1f} % of its URDF effort limit ({f * effort[i]:.4g} of {effort[i]:.4g} N m)"
+             for i, f in enumerate(frac) if f is not None and f > 1.0]
+    if not parts:
+        return ""
+    return "; ".join(parts) + ("; the simulation clipped it to the limit (sim.saturate)" if saturate else
+                               "; the simulated plant applied it, a real arm's drive would clip or refuse it")
+
+
+def _peak_tau(result) -> np.ndarray:
+    """max |τ commanded| per joint over every step (:attr:`rfc.simulation.Result.tau_peak`, the loop's running
+    max; with the logged rows as well, and only them for a result without it, e.g. the markers loop's)."""
+    peak = np.max(np.abs(result.log["tau_cmd"]), axis=0)
+    extra = getattr(result, "tau_peak", None)
+    if extra is not None and len(extra) == len(peak):
+        peak = np.maximum(peak, extra)
+    return peak
+
+
 def prediction_words(summary: dict) -> str:
     """The outcome sentence's clause on the steps run on the predicted x̂ (``predicted_s`` > 0)."""
     n = summary["prediction_stretches"]
@@ -211,8 +233,8 @@ def summarize(result) -> dict:
         "true_tool_length_m": float(np.linalg.norm(s.truth.tool_offset)),
         "nominal_tool_length_m": float(np.linalg.norm(cfg["tool"]["nominal_offset"])),
         "preconditions": preconditions(result),
-        "peak_torque_fraction": float(np.max(np.abs(log["tau_cmd"]) / eff)) if len(t) else None,
-        "peak_torque_fraction_per_joint": (np.max(np.abs(log["tau_cmd"]), axis=0) / eff).tolist() if len(t) else [],
+        "peak_torque_fraction": float(np.max(_peak_tau(result) / eff)) if len(t) else None,
+        "peak_torque_fraction_per_joint": (_peak_tau(result) / eff).tolist() if len(t) else [],
         **joint_speed_summary(t, log["qd"], vel, getattr(known, "joint_names", [])),
         "saturation": bool(cfg["sim"]["saturate"]),
         "saturated_steps": int(np.sum(np.any(np.abs(log["tau_cmd"]) > eff, axis=1))) if cfg["sim"]["saturate"] else 0,
@@ -247,6 +269,10 @@ def summarize(result) -> dict:
         reason += prediction_words(summary)
     if summary["joints_over_velocity_limit"]:
         reason += "; warning: " + joint_speed_warning(summary["joints_over_velocity_limit"])
+    over_tau = torque_warning(summary.get("peak_torque_fraction_per_joint") or [], getattr(known, "joint_names", []),
+                              known.effort_limit, bool(cfg["sim"]["saturate"]))
+    if over_tau:
+        reason += "; warning: " + over_tau
     summary["outcome_reason"] = reason
     false_s, first_s = precondition_false_s(result)
     summary["precondition_false_s"] = false_s

@@ -47,6 +47,8 @@ LOOP = Layout("loop record", [
     ("sensor_why", 1, "sensor_why", "-", "why not (rfc.camera.WHY_NAMES): 0 measured, 1 out of view, 2 frame dropped, "
                                          "3 occluded, 4 no frame arrived yet (latency)"),
     ("meas_t", 1, "meas_age", "s", "the time the held measurement's image was taken (s)"),
+    ("tau_peak", "n", "", "N m", "max |τ commanded| per joint over every step so far, not only the logged ones "
+                                 "(N m; not logged: Result.tau_peak, the summary's peak_torque_fraction)"),
 ])
 #: the signals of the log that no single row of LOOP, STATE or DIAG holds as it is: name -> (size, meaning)
 DERIVED = {
@@ -173,6 +175,8 @@ class ClosedLoop:
         sensor = self.sensor
         Cc, st = sensor.kernel_arrays()
         saturate, effort, neg_effort = self.saturate, self.effort, -self.effort
+        a_pk, n_pk = self.layout["tau_peak"]
+        peak, absv = rec[a_pk:a_pk + n_pk], np.empty(n_pk)
         fused = self.controller.kernel_inputs()
 
         if fused is None:
@@ -193,6 +197,7 @@ class ClosedLoop:
                 else:
                     rec[iseen] = 0.0
                     tau_cmd = step(t, q, v, zero4, 0)
+                np.maximum(peak, np.abs(tau_cmd, out=absv), out=peak)  # every step (issue #16)
                 if saturate:
                     np.clip(tau_cmd, neg_effort, effort, out=tau_buf)
                 else:
@@ -225,6 +230,7 @@ class ClosedLoop:
                 else:
                     rec[iseen] = 0.0
                 tau_cmd = finish(t, q, v, seen, status)
+                np.maximum(peak, np.abs(tau_cmd, out=absv), out=peak)  # every step (issue #16)
                 if saturate:
                     np.clip(tau_cmd, neg_effort, effort, out=tau_buf)
                 else:
@@ -420,6 +426,9 @@ class Result:
     error: str = ""
     descriptions: dict[str, str] = field(default_factory=dict)
     loop: str = "python"  # which loop ran it: "compiled" (rfc.compiled) or "python" (sim.loop, choose_loop)
+    #: max |τ commanded| per joint over every step the loop took (N m), not only the logged ones (issue #16);
+    #: None when not known (a log read back, the markers loop): the summary then uses the logged rows
+    tau_peak: np.ndarray | None = None
 
     @property
     def t(self) -> np.ndarray:
@@ -484,6 +493,8 @@ def simulate(setup, duration: float | None = None, progress: Callable[[float, fl
     log = _unpack_log(setup, ctrl, loop, rows_ctrl[:i, :npre] if every == 1 else rows_pre[:i],
                       rows_ctrl[1:i + 1, npre:], rows[:i])
     result = Result(setup, log, k, wall, error, {key: d for key, (_, d) in spec.items()}, which)
+    a_pk, n_pk = loop.layout["tau_peak"]
+    result.tau_peak = rec[a_pk:a_pk + n_pk].copy()
     if error:
         raise DivergenceError(error + f"; the log up to t = {log['t'][-1] if i else 0.0:.4f} s is kept in .result",
                               result)
