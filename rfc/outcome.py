@@ -124,7 +124,46 @@ def classify(result, summary: dict) -> tuple[str, float | None, str]:
     outcome, when, reason = _classify(result, summary)
     if outcome in ("tracked", "left_view", "too_short", "stalled"):
         reason += _losses_text(result)
+    if outcome != "tracked":
+        first = occluded_text(result)
+        if first:  # the cause first, then the symptoms (issue #16)
+            reason = first + "; " + reason
     return outcome, when, reason
+
+
+def occluded_text(result) -> str:
+    """When the tip spent most of the last period (the judged window) occluded: a clause naming how long and
+    which of ``camera.sensor.occluders`` held it (the one holding the logged true image most often), else ""."""
+    log = result.log
+    if "sensor_why" not in log or not len(log["t"]):
+        return ""
+    from .sensor import WHY_NAMES
+
+    t = np.asarray(log["t"], float)
+    W = float(result.setup.trajectory.period)
+    last = t >= t[-1] - W - 1e-12
+    occ = np.asarray(log["sensor_why"], float)[last] == float(WHY_NAMES.index("occluded"))
+    frac = float(np.mean(occ)) if occ.size else 0.0
+    if frac <= 0.5:
+        return ""
+    rects = result.setup.cfg["camera"]["sensor"].get("occluders") or []
+    which = ""
+    if rects and "x" in log:
+        x = np.asarray(log["x"], float)[last][occ][:, :2]
+        tl = t[last][occ]
+        counts = []
+        for r in rects:
+            r = [float(a) for a in r]
+            on = (x[:, 0] >= r[0]) & (x[:, 0] <= r[2]) & (x[:, 1] >= r[1]) & (x[:, 1] <= r[3])
+            if len(r) == 6:
+                on &= (tl >= r[4]) & (tl < r[5])
+            counts.append(int(on.sum()))
+        if max(counts) > 0:
+            i = int(np.argmax(counts))
+            which = f" by camera.sensor.occluders[{i}] = {[float(a) for a in rects[i]]}"
+    return (f"the tip was occluded{which} for {100 * frac:.0f} % of the last {W:.3g} s: an occluder on the desired "
+            "path x_d parks the tip where it is not measured (rfc check warns of it; move the occluder or the "
+            "trajectory)")
 
 
 def _window_words(result) -> tuple[str, str, str]:

@@ -569,6 +569,42 @@ def _latency_declared(rep, cfg, cam_nom=None) -> None:
 LATENCY_MEASURED_S = 0.1
 
 
+def path_occlusion(occluders, traj, T: float, samples: int = 720) -> list[tuple[int, float]]:
+    """(index, fraction of one period of x_d inside it) for each of ``occluders`` that the desired path x_d
+    of ``traj`` (:meth:`rfc.trajectory.CompiledTrajectory.sample`, every feature point; at w = 1, sampled over
+    one period, or the window of a finite trajectory) crosses while the occluder is there (its times within
+    the run [0, T]); only those with a fraction > 0."""
+    if traj is None or not occluders:
+        return []
+    W = float(traj.period)
+    ts = np.linspace(0.0, W, samples, endpoint=False)
+    xd = np.asarray(traj.sample(ts), float)  # (samples, 2 m)
+    pts = xd.reshape(len(ts), -1, 2)
+    out = []
+    for i, r in enumerate(occluders):
+        r = [float(a) for a in r]
+        if len(r) == 6 and (r[5] <= 0.0 or r[4] >= T):
+            continue  # not there during the run
+        inside = np.any((pts[..., 0] >= r[0]) & (pts[..., 0] <= r[2]) & (pts[..., 1] >= r[1]) & (pts[..., 1] <= r[3]),
+                        axis=1)
+        f = float(np.mean(inside))
+        if f > 0.0:
+            out.append((i, f))
+    return out
+
+
+def _occluders_on_path(rep, occluders, traj, T, unit) -> None:
+    for i, f in path_occlusion(occluders, traj, T):
+        r = [float(a) for a in occluders[i]]
+        when = f" while it is there ({r[4]:g} to {r[5]:g} s)" if len(r) == 6 else ""
+        rep.add("occluders", "warning",
+                f"camera.sensor.occluders[{i}] = {r} {unit} lies on the desired path x_d: {100 * f:.0f} % of a period "
+                f"({float(traj.period):.3g} s) of x_d is inside it{when}; the tip is not measured there, and a tip "
+                "held back by the occlusion can park in it (a stalled run)",
+                "move the occluder, or the trajectory (trajectory.centre, trajectory.radius) off it, if this "
+                "occlusion is not what you mean to test")
+
+
 def sentence(text: str) -> str:
     """``text`` ending with a full stop (before "Fix:", issue #16)."""
     text = text.rstrip()
@@ -622,6 +658,7 @@ def _faults(rep, cfg, sensor, unit, traj) -> None:
                 f"{covered:g} s of the {T:g} s run ({where}): no measurement at all there, the controller runs on "
                 "its prediction and then its Cartesian pull (spec 9.3)",
                 "shrink the occluders or shorten their times if this loss is not what you mean to test")
+    _occluders_on_path(rep, s["occluders"], traj, T, unit)
     d = float(s["latency_s"])
     if d >= T:
         rep.add("latency", "infeasible", f"camera.sensor.latency_s = {d:g} s is not shorter than the run "
