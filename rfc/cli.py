@@ -144,7 +144,9 @@ def summary_text(summary: dict) -> str:
                  f"limit, peak joint speed {_num(None if vq is None else 100 * vq, '.0f', '%')} of its velocity "
                  f"limit{sat}")
     if "energy_residual" in summary:
-        lines.append(f"energy residual: {_num(summary.get('energy_residual'))}")
+        note = summary.get("energy_residual_note")
+        lines.append(f"energy residual: {note}" if summary.get("energy_residual") is None and note else
+                     f"energy residual: {_num(summary.get('energy_residual'))}")
     lines.append(f"time: {_num(summary.get('sim_seconds'), '.2f', 's')} simulated in "
                  f"{_num(summary.get('wall_seconds'), '.1f', 's')} of wall time ({summary.get('steps', 'n/a')} steps)")
     for name, why in (summary.get("output_failures") or {}).items():

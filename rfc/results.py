@@ -114,6 +114,22 @@ def joint_speed_warning(over: list[dict]) -> str:
     return "; ".join(parts) + "; the simulated plant allows it, a real arm's drive would not"
 
 
+def energy_residual_note(eb: dict) -> str | None:
+    """Why ``energy_residual`` is n/a (None), for the summary and the terminal (docs/theory.md, "A lost
+    measurement"); None when it has a value."""
+    if eb.get("energy_residual") is not None:
+        return None
+    rho = eb.get("rho")
+    n = 0 if rho is None else len(rho)
+    if n == 0:
+        return "n/a: fewer than two logged steps, or no dissipation logged"
+    unc = int(eb.get("uncovered_steps", 0))
+    return (f"n/a: the residual is relative to the dissipation Σ Δt D over the covered steps, and it sums to "
+            f"{eb.get('dissipated', 0.0):.3g} <= 0 over the {n - unc} covered of {n} steps ({unc} uncovered: the tip "
+            "on the sensor but not measured, whose energy is reported apart as uncovered_energy); through losses "
+            "D holds terms of either sign (the clock's fade, the v-dot term of spec 9.1), see docs/theory.md")
+
+
 def torque_warning(frac, names, effort, saturate: bool) -> str:
     """One sentence for the joints whose commanded torque exceeded 100 % of the URDF's effort limit at some
     step (``frac``: peak_torque_fraction_per_joint, from every step), or "" (issue #16)."""
@@ -210,6 +226,7 @@ def summarize(result) -> dict:
         "max_lyapunov_increase_relative": float(dV.max() / V[0]) if dV.size and V[0] > 0 else None,
         "energy_residual": eb["energy_residual"],
         "energy_residual_max_step": eb["energy_residual_max_step"],
+        "energy_residual_note": energy_residual_note(eb),
         "energy_dissipated": eb["dissipated"],
         "projection_energy": eb["projection_energy"],
         "euler_energy": eb["euler_energy"],
