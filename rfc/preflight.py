@@ -37,6 +37,12 @@ latency    warning     camera.sensor.latency_s > 0 is declared to the controller
            infeasible  camera.sensor.latency_s < sim.duration (else no frame arrives)
 occluders  infeasible  camera.sensor.occluders do not cover the whole sensor for the
                        whole run (a warning, with the spans, when they do for a part)
+           warning     no occluder lies on the desired path x_d (which one, the fraction
+                       of a period inside it; a tip held there stalls)
+torque     infeasible  the first step's commanded torque (the controller, built from the
+                       nominal knowledge, at the start without a measurement) is within
+                       sim.torque_limit_factor x the effort limit (else the run stops at
+                       t = 0 with an empty log)
 ========== =========== ==============================================================
 
 Before anything is designed, ``[plant]`` is checked against ``sim.plant`` by the same
@@ -234,7 +240,46 @@ def check(cfg: dict, trajectory=None) -> Report:
     _p2(rep, known, tools, cameras, regions, box, plane_point, plane_normal, q_c, mask)
     _seek(rep, known, q0, q_c, box, tools, cameras, cameras_t, regions, cc["seek"], mask)
     _name_the_table(rep, unc, designed)
+    _first_torque(rep)
     return rep
+
+
+def _first_torque(rep) -> None:
+    """The first step's commanded torque, predicted by the controller itself (built from the nominal knowledge
+    only; the truth the setup also holds is not used) at the start (q0, q̇0) without a measurement, against
+    ``sim.torque_limit_factor`` x the URDF's effort limit: above it the run would stop at t = 0 with an empty
+    log (issue #16). Skipped with m > 1 markers, or when the setup cannot be built (other findings say why)."""
+    cfg = rep.cfg
+    factor = float(cfg["sim"]["torque_limit_factor"])
+    if factor <= 0 or rep.infeasible or len(cfg["tool"].get("true_markers") or []) > 1:
+        return
+    import copy
+
+    from .errors import RfcError
+    from .setup import build
+
+    c = copy.deepcopy(cfg)
+    c["sim"]["torque_limit_factor"] = 0.0  # the guard off: the torque itself, not the refusal
+    try:
+        s = build(c, rep.trajectory)
+        ctrl = s.controller
+        ctrl.reset()
+        tau = np.array(ctrl.step(0.0, s.q0.copy(), s.qd0.copy(), None), float)
+    except (RfcError, ValueError, RuntimeError):
+        return
+    eff = np.asarray(s.known.effort_limit, float)
+    frac = np.abs(tau) / eff
+    i = int(np.argmax(frac))
+    need = float(frac[i])
+    msg = (f"the first step's commanded torque (the controller at the start, without a measurement) is "
+           f"{_fmt(tau)} N m: joint {i + 1} at {need:.3g} x its URDF effort limit {eff[i]:.4g} N m, against "
+           f"sim.torque_limit_factor = {factor:g}")
+    if need > factor:
+        rep.add("torque", "infeasible", msg + ": the run would stop at t = 0 with an empty log",
+                f"raise sim.torque_limit_factor above {need:.3g} (the first step's; later steps may need more: the "
+                "default is 4, 0 turns the guard off), or lower gains.K_s or start nearer the view")
+    else:
+        rep.add("torque", "ok", msg)
 
 
 def _plant(cfg, known) -> None:
