@@ -123,12 +123,21 @@ def classify(result, summary: dict) -> tuple[str, float | None, str]:
     time (:func:`measurement_losses`)."""
     outcome, when, reason = _classify(result, summary)
     if outcome in ("tracked", "left_view", "too_short", "stalled"):
-        reason += _losses_text(result)
+        reason = join_clause(reason, _losses_text(result))
     if outcome != "tracked":
         first = occluded_text(result)
         if first:  # the cause first, then the symptoms (issue #16)
             reason = first + "; " + reason
     return outcome, when, reason
+
+
+def join_clause(reason: str, clause: str) -> str:
+    """``reason`` followed by ``clause`` ("; ..."), without a full stop before the semicolon (".;", issue #16)."""
+    if not clause:
+        return reason
+    if clause.startswith(";") and reason.endswith("."):
+        reason = reason[:-1]
+    return reason + clause
 
 
 def occluded_text(result) -> str:
@@ -283,8 +292,8 @@ def _classify(result, summary: dict) -> tuple[str, float | None, str]:
         terms = {0: "no feedback term acts (the tip sits where every potential is flat)",
                  1: "only the Cartesian term acts", 2: "only the image term acts",
                  3: "the Cartesian and the image terms act"}[mode]
-        short = (f" The weight w never reached 1 in the {t_end - since_t:.3g} s since the tip entered the view "
-                 f"({window.replace('one whole ', '', 1)}).")
+        short = (f" The weight w never reached 1 in the {t_end - since_t:.3g} s since the tip entered the view: "
+                 f"{window.replace('one whole ', 'no whole ', 1)} of tracking to judge.")
     else:
         terms = {0: "no feedback term acts (the tip sits where every potential is flat)",
                  1: "only the Cartesian term acts",

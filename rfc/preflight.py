@@ -39,7 +39,7 @@ occluders  infeasible  camera.sensor.occluders do not cover the whole sensor for
                        whole run (a warning, with the spans, when they do for a part)
            warning     no occluder lies on the desired path x_d (which one, the fraction
                        of a period inside it; a tip held there stalls)
-torque     infeasible  the first step's commanded torque (the controller, built from the
+torque     warning     the first step's commanded torque (the controller, built from the
                        nominal knowledge, at the start without a measurement) is within
                        sim.torque_limit_factor x the effort limit (else the run stops at
                        t = 0 with an empty log)
@@ -247,8 +247,9 @@ def check(cfg: dict, trajectory=None) -> Report:
 def _first_torque(rep) -> None:
     """The first step's commanded torque, predicted by the controller itself (built from the nominal knowledge
     only; the truth the setup also holds is not used) at the start (q0, q̇0) without a measurement, against
-    ``sim.torque_limit_factor`` x the URDF's effort limit: above it the run would stop at t = 0 with an empty
-    log (issue #16). Skipped with m > 1 markers, or when the setup cannot be built (other findings say why)."""
+    ``sim.torque_limit_factor`` x the URDF's effort limit: above it the run will stop at t = 0 with an empty
+    log (issue #16). A warning, not a refusal: the run's own guard then ends it as ``torque_limit``, which a
+    user may mean to test (tests/test_outcome.py makes that outcome so). Skipped with m > 1 markers, or when the setup cannot be built (other findings say why)."""
     cfg = rep.cfg
     factor = float(cfg["sim"]["torque_limit_factor"])
     if factor <= 0 or rep.infeasible or len(cfg["tool"].get("true_markers") or []) > 1:
@@ -275,7 +276,7 @@ def _first_torque(rep) -> None:
            f"{_fmt(tau)} N m: joint {i + 1} at {need:.3g} x its URDF effort limit {eff[i]:.4g} N m, against "
            f"sim.torque_limit_factor = {factor:g}")
     if need > factor:
-        rep.add("torque", "infeasible", msg + ": the run would stop at t = 0 with an empty log",
+        rep.add("torque", "warning", msg + ": the run will stop at t = 0 (outcome torque_limit) with an empty log",
                 f"raise sim.torque_limit_factor above {need:.3g} (the first step's; later steps may need more: the "
                 "default is 4, 0 turns the guard off), or lower gains.K_s or start nearer the view")
     else:

@@ -282,14 +282,16 @@ def summarize(result) -> dict:
     outcome, when, reason = classify(result, summary)
     summary["outcome"] = outcome
     summary["outcome_time_s"] = when
+    from .outcome import join_clause
+
     if summary["predicted_s"] > 0:
-        reason += prediction_words(summary)
+        reason = join_clause(reason, prediction_words(summary))
     if summary["joints_over_velocity_limit"]:
-        reason += "; warning: " + joint_speed_warning(summary["joints_over_velocity_limit"])
+        reason = join_clause(reason, "; warning: " + joint_speed_warning(summary["joints_over_velocity_limit"]))
     over_tau = torque_warning(summary.get("peak_torque_fraction_per_joint") or [], getattr(known, "joint_names", []),
                               known.effort_limit, bool(cfg["sim"]["saturate"]))
     if over_tau:
-        reason += "; warning: " + over_tau
+        reason = join_clause(reason, "; warning: " + over_tau)
     summary["outcome_reason"] = reason
     false_s, first_s = precondition_false_s(result)
     summary["precondition_false_s"] = false_s

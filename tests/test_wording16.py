@@ -93,3 +93,11 @@ def test_the_success_map_counts_the_skipped_draws(tmp_path, monkeypatch):
     assert "15 runs" not in seen["title"]
     assert any(t.startswith("skipped") and ": 9 (9 without a start position, not drawn)" in t for t in seen["legend"]), seen
     assert any(": 5" in t and t.startswith("tracked") for t in seen["legend"]), seen
+
+
+def test_no_full_stop_before_a_semicolon_clause():
+    from rfc.outcome import join_clause
+
+    assert join_clause("the tip sits still.", "; the measurement was lost") == "the tip sits still; the measurement was lost"
+    assert join_clause("tracked", "; warning: x") == "tracked; warning: x"
+    assert join_clause("done.", "") == "done."
