@@ -37,7 +37,7 @@ latency    warning     camera.sensor.latency_s > 0 is declared to the controller
            infeasible  camera.sensor.latency_s < sim.duration (else no frame arrives)
 occluders  infeasible  camera.sensor.occluders do not cover the whole sensor for the
                        whole run (a warning, with the spans, when they do for a part)
-           warning     no occluder lies on the desired path x_d (which one, the fraction
+occl_path  warning     no occluder lies on the desired path x_d (which one, the fraction
                        of a period inside it; a tip held there stalls)
 torque     warning     the first step's commanded torque (the controller, built from the
                        nominal knowledge, at the start without a measurement) is within
@@ -643,7 +643,7 @@ def _occluders_on_path(rep, occluders, traj, T, unit) -> None:
     for i, f in path_occlusion(occluders, traj, T):
         r = [float(a) for a in occluders[i]]
         when = f" while it is there ({r[4]:g} to {r[5]:g} s)" if len(r) == 6 else ""
-        rep.add("occluders", "warning",
+        rep.add("occl_path", "warning",
                 f"camera.sensor.occluders[{i}] = {r} {unit} lies on the desired path x_d: {100 * f:.0f} % of a period "
                 f"({float(traj.period):.3g} s) of x_d is inside it{when}; the tip is not measured there, and a tip "
                 "held back by the occlusion can park in it (a stalled run)",

@@ -16,7 +16,7 @@ from rfc.outcome import occluded_text
 
 def _occluder_findings(occluders):
     rep = preflight.check(with_changes(paper_config(), {"camera": {"sensor": {"occluders": occluders}}}))
-    return [f for f in rep.findings if f.check == "occluders" and "desired path" in f.message]
+    return [f for f in rep.findings if f.check == "occl_path"]
 
 
 def test_a_pillar_across_the_circle_is_warned_with_its_fraction_of_the_period():
