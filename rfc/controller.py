@@ -639,7 +639,9 @@ class RegionalController:
 
         Returns the torque array (owned by the controller; copy it to keep it).
         Raises :class:`SingularJacobianError` / :class:`DepthEstimateError` when
-        precondition P4 fails.
+        precondition P4 fails, and :class:`rfc.errors.MeasurementError` (before any state
+        changes: the same step may be taken again with ``None``) for a measurement no sensor
+        can give (:meth:`check_measurement`).
         """
         if measurement is not None:
             self.check_measurement(t, measurement)  # before anything changes (issue #16, F1)
