@@ -60,6 +60,16 @@ class TorqueLimitError(RfcError, ArithmeticError):
         super().__init__(message)
 
 
+class MeasurementError(RfcError, ValueError):
+    """A measurement handed to :meth:`rfc.controller.RegionalController.step` that no sensor can give
+    (not finite, or outside the sensor's bounds): refused before any state changes (issue #16).
+    ``key``: which field ("measurement.x" or "measurement.x_dot"); ``value``; ``t`` (s)."""
+
+    def __init__(self, message: str, key: str = "", value: Any = None, t: float | None = None):
+        self.key, self.value, self.t = key, value, t
+        super().__init__(message)
+
+
 class DivergenceError(RfcError, RuntimeError):
     """The closed loop produced NaN or an exploding state.
 
@@ -80,7 +90,8 @@ class InfeasibleError(RfcError, ValueError):
 
     def __init__(self, findings):
         self.findings = list(findings)
-        parts = [f"{c}: {m}" + (f" Fix: {f}" if f else "") for c, m, f in self.findings]
+        parts = [f"{c}: {m}" + ("" if not f else f" Fix: {f}" if m.rstrip()[-1:] in ".!?" else f". Fix: {f}")
+                 for c, m, f in self.findings]
         super().__init__("the pre-flight found the design infeasible, nothing was simulated: " + " | ".join(parts))
 
 

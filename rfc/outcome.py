@@ -155,8 +155,56 @@ def classify(result, summary: dict) -> tuple[str, float | None, str]:
     time (:func:`measurement_losses`)."""
     outcome, when, reason = _classify(result, summary)
     if outcome in ("tracked", "left_view", "too_short", "stalled"):
-        reason += _losses_text(result)
+        reason = join_clause(reason, _losses_text(result))
+    if outcome != "tracked":
+        first = occluded_text(result)
+        if first:  # the cause first, then the symptoms (issue #16)
+            reason = first + "; " + reason
     return outcome, when, reason
+
+
+def join_clause(reason: str, clause: str) -> str:
+    """``reason`` followed by ``clause`` ("; ..."), without a full stop before the semicolon (".;", issue #16)."""
+    if not clause:
+        return reason
+    if clause.startswith(";") and reason.endswith("."):
+        reason = reason[:-1]
+    return reason + clause
+
+
+def occluded_text(result) -> str:
+    """When the tip spent most of the last period (the judged window) occluded: a clause naming how long and
+    which of ``camera.sensor.occluders`` held it (the one holding the logged true image most often), else ""."""
+    log = result.log
+    if "sensor_why" not in log or not len(log["t"]):
+        return ""
+    from .sensor import WHY_NAMES
+
+    t = np.asarray(log["t"], float)
+    W = float(result.setup.trajectory.period)
+    last = t >= t[-1] - W - 1e-12
+    occ = np.asarray(log["sensor_why"], float)[last] == float(WHY_NAMES.index("occluded"))
+    frac = float(np.mean(occ)) if occ.size else 0.0
+    if frac <= 0.5:
+        return ""
+    rects = result.setup.cfg["camera"]["sensor"].get("occluders") or []
+    which = ""
+    if rects and "x" in log:
+        x = np.asarray(log["x"], float)[last][occ][:, :2]
+        tl = t[last][occ]
+        counts = []
+        for r in rects:
+            r = [float(a) for a in r]
+            on = (x[:, 0] >= r[0]) & (x[:, 0] <= r[2]) & (x[:, 1] >= r[1]) & (x[:, 1] <= r[3])
+            if len(r) == 6:
+                on &= (tl >= r[4]) & (tl < r[5])
+            counts.append(int(on.sum()))
+        if max(counts) > 0:
+            i = int(np.argmax(counts))
+            which = f" by camera.sensor.occluders[{i}] = {[float(a) for a in rects[i]]}"
+    return (f"the tip was occluded{which} for {100 * frac:.0f} % of the last {W:.3g} s: an occluder on the desired "
+            "path x_d parks the tip where it is not measured (rfc check warns of it; move the occluder or the "
+            "trajectory)")
 
 
 def _window_words(result) -> tuple[str, str, str]:
@@ -188,6 +236,20 @@ def _window_words(result) -> tuple[str, str, str]:
             f"over the last {W:.3g} s ({what}; a finite trajectory has no period)", end)
 
 
+def _bounds_words(setup) -> tuple[str, str]:
+    """(which bounds the seek's tour came from, where the truth then lies) for the never_entered sentence:
+    the declared [uncertainty] bounds, or the default ones (rfc.design.DEFAULT_BOUNDS) for the keys left out."""
+    designed = (getattr(setup, "cfg", None) or {}).get("_design", {}) or {}
+    n_def = sum(1 for k in designed if str(k).startswith("uncertainty."))
+    if not n_def:
+        return "the declared bounds", "the [uncertainty] bounds"
+    from .design import DEFAULT_BOUNDS
+
+    return (("the default bounds (no [uncertainty] table)" if n_def >= len(DEFAULT_BOUNDS) else
+             f"the bounds ({n_def} of them defaults, the rest declared)"),
+            "those bounds (declare wider ones in [uncertainty])")
+
+
 def _classify(result, summary: dict) -> tuple[str, float | None, str]:
     """(outcome, time in s or None, one sentence) of :func:`classify`, without the losses."""
     log = result.log
@@ -208,9 +270,10 @@ def _classify(result, summary: dict) -> tuple[str, float | None, str]:
         in_box = r is not None and box.contains(r)
         sk = summary.get("seek") or {}
         if sk.get("state") == "exhausted":
-            seek = (f"; the seek visited all {sk['positions']} flange positions the declared bounds allow "
+            which, fix = _bounds_words(result.setup)
+            seek = (f"; the seek visited all {sk['positions']} flange positions {which} allow "
                     f"({sk['path_m']:.3g} m of box travel, exhausted at {sk['exhausted_s']:.3g} s), so the truth "
-                    "lies outside the [uncertainty] bounds or the start is too far")
+                    f"lies outside {fix} or the start is too far")
         elif sk.get("state") in ("settling", "moving") and sk.get("positions"):  # a tour of 0 positions is no seek
             seek = (f"; the seek was still under way at the end ({sk['visited']} of {sk['positions']} positions "
                     "visited): a longer run may find the tip")
@@ -261,8 +324,8 @@ def _classify(result, summary: dict) -> tuple[str, float | None, str]:
         terms = {0: "no feedback term acts (the tip sits where every potential is flat)",
                  1: "only the Cartesian term acts", 2: "only the image term acts",
                  3: "the Cartesian and the image terms act"}[mode]
-        short = (f" The weight w never reached 1 in the {t_end - since_t:.3g} s since the tip entered the view "
-                 f"({window.replace('one whole ', '', 1)}).")
+        short = (f" The weight w never reached 1 in the {t_end - since_t:.3g} s since the tip entered the view: "
+                 f"{window.replace('one whole ', 'no whole ', 1)} of tracking to judge.")
     else:
         terms = {0: "no feedback term acts (the tip sits where every potential is flat)",
                  1: "only the Cartesian term acts",

@@ -40,6 +40,12 @@ occluders  infeasible  camera.sensor.occluders do not cover the whole sensor for
 size       infeasible  a moving trajectory's extent max|x_v| ≥ :func:`min_adaptive_extent`
                        (0.04 V) while gains.L_k > 0: smaller, the kinematic law's slow
                        transient wanders more than 0.25 × its extent (issue #16 item 5)
+occl_path  warning     no occluder lies on the desired path x_d (which one, the fraction
+                       of a period inside it; a tip held there stalls)
+torque     warning     the first step's commanded torque (the controller, built from the
+                       nominal knowledge, at the start without a measurement) is within
+                       sim.torque_limit_factor x the effort limit (else the run stops at
+                       t = 0 with an empty log)
 ========== =========== ==============================================================
 
 Before anything is designed, ``[plant]`` is checked against ``sim.plant`` by the same
@@ -100,7 +106,7 @@ class Report:
         mark = {"ok": "ok  ", "warning": "warn", "infeasible": "FAIL"}
         lines = []
         for f in self.findings:
-            lines.append(f"  [{mark[f.level]}] {f.check}: {f.message}" + (f" Fix: {f.fix}" if f.fix else ""))
+            lines.append(f"  [{mark[f.level]}] {f.check}: {sentence(f.message)}" + (f" Fix: {f.fix}" if f.fix else ""))
         return "\n".join(lines)
 
     def raise_if_infeasible(self) -> None:
@@ -276,7 +282,47 @@ def check(cfg: dict, trajectory=None) -> Report:
     _p2(rep, known, tools, cameras, regions, box, plane_point, plane_normal, q_c, mask)
     _seek(rep, known, q0, q_c, box, tools, cameras, cameras_t, regions, cc["seek"], mask)
     _name_the_table(rep, unc, designed)
+    _first_torque(rep)
     return rep
+
+
+def _first_torque(rep) -> None:
+    """The first step's commanded torque, predicted by the controller itself (built from the nominal knowledge
+    only; the truth the setup also holds is not used) at the start (q0, q̇0) without a measurement, against
+    ``sim.torque_limit_factor`` x the URDF's effort limit: above it the run will stop at t = 0 with an empty
+    log (issue #16). A warning, not a refusal: the run's own guard then ends it as ``torque_limit``, which a
+    user may mean to test (tests/test_outcome.py makes that outcome so). Skipped with m > 1 markers, or when the setup cannot be built (other findings say why)."""
+    cfg = rep.cfg
+    factor = float(cfg["sim"]["torque_limit_factor"])
+    if factor <= 0 or rep.infeasible or len(cfg["tool"].get("true_markers") or []) > 1:
+        return
+    import copy
+
+    from .errors import RfcError
+    from .setup import build
+
+    c = copy.deepcopy(cfg)
+    c["sim"]["torque_limit_factor"] = 0.0  # the guard off: the torque itself, not the refusal
+    try:
+        s = build(c, rep.trajectory)
+        ctrl = s.controller
+        ctrl.reset()
+        tau = np.array(ctrl.step(0.0, s.q0.copy(), s.qd0.copy(), None), float)
+    except (RfcError, ValueError, RuntimeError):
+        return
+    eff = np.asarray(s.known.effort_limit, float)
+    frac = np.abs(tau) / eff
+    i = int(np.argmax(frac))
+    need = float(frac[i])
+    msg = (f"the first step's commanded torque (the controller at the start, without a measurement) is "
+           f"{_fmt(tau)} N m: joint {i + 1} at {need:.3g} x its URDF effort limit {eff[i]:.4g} N m, against "
+           f"sim.torque_limit_factor = {factor:g}")
+    if need > factor:
+        rep.add("torque", "warning", msg + ": the run will stop at t = 0 (outcome torque_limit) with an empty log",
+                f"raise sim.torque_limit_factor above {need:.3g} (the first step's; later steps may need more: the "
+                "default is 4, 0 turns the guard off), or lower gains.K_s or start nearer the view")
+    else:
+        rep.add("torque", "ok", msg)
 
 
 def _plant(cfg, known) -> None:
@@ -611,6 +657,54 @@ def _latency_declared(rep, cfg, cam_nom=None) -> None:
 LATENCY_MEASURED_S = 0.1
 
 
+def path_occlusion(occluders, traj, T: float, samples: int = 720) -> list[tuple[int, float]]:
+    """(index, fraction of one period of x_d inside it) for each of ``occluders`` that the desired path x_d
+    of ``traj`` (:meth:`rfc.trajectory.CompiledTrajectory.sample`, every feature point; at w = 1, sampled over
+    one period, or the window of a finite trajectory) crosses while the occluder is there (its times within
+    the run [0, T]); only those with a fraction > 0."""
+    if traj is None or not occluders:
+        return []
+    W = float(traj.period)
+    ts = np.linspace(0.0, W, samples, endpoint=False)
+    xd = np.asarray(traj.sample(ts), float)  # (samples, 2 m)
+    pts = xd.reshape(len(ts), -1, 2)
+    out = []
+    for i, r in enumerate(occluders):
+        r = [float(a) for a in r]
+        if len(r) == 6 and (r[5] <= 0.0 or r[4] >= T):
+            continue  # not there during the run
+        inside = np.any((pts[..., 0] >= r[0]) & (pts[..., 0] <= r[2]) & (pts[..., 1] >= r[1]) & (pts[..., 1] <= r[3]),
+                        axis=1)
+        f = float(np.mean(inside))
+        if f > 0.0:
+            out.append((i, f))
+    return out
+
+
+def _occluders_on_path(rep, occluders, traj, T, unit) -> None:
+    for i, f in path_occlusion(occluders, traj, T):
+        r = [float(a) for a in occluders[i]]
+        when = f" while it is there ({r[4]:g} to {r[5]:g} s)" if len(r) == 6 else ""
+        rep.add("occl_path", "warning",
+                f"camera.sensor.occluders[{i}] = {r} {unit} lies on the desired path x_d: {100 * f:.0f} % of a period "
+                f"({float(traj.period):.3g} s) of x_d is inside it{when}; the tip is not measured there, and a tip "
+                "held back by the occlusion can park in it (a stalled run)",
+                "move the occluder, or the trajectory (trajectory.centre, trajectory.radius) off it, if this "
+                "occlusion is not what you mean to test")
+
+
+def sentence(text: str) -> str:
+    """``text`` ending with a full stop (before "Fix:", issue #16)."""
+    text = text.rstrip()
+    return text if not text or text[-1] in ".!?" else text + "."
+
+
+def sensor_rect(sensor) -> list[float]:
+    """The sensor's bounds (u_min, u_max, v_min, v_max) in the occluders' order [x0, y0, x1, y1]."""
+    u0, u1, v0, v1 = (float(a) for a in sensor)
+    return [u0, v0, u1, v1]
+
+
 def occluded_spans(occluders, bounds, t0: float, t1: float) -> list[tuple[float, float]]:
     """The time spans within [t0, t1] during which the union of ``occluders`` (rows [x0, y0, x1, y1] or
     [x0, y0, x1, y1, t_from, t_to], camera.sensor.occluders) covers the whole sensor ``bounds``
@@ -644,14 +738,15 @@ def _faults(rep, cfg, sensor, unit, traj) -> None:
     covered = sum(b - a for a, b in spans)
     if spans and covered >= T:
         rep.add("occluders", "infeasible", f"camera.sensor.occluders = {s['occluders']} cover the whole sensor "
-                f"{list(sensor)} {unit} for the whole run (0 to {T:g} s): the tip can never be measured",
+                f"[x0, y0, x1, y1] = {_fmt(sensor_rect(sensor))} {unit} for the whole run (0 to {T:g} s): the tip can never be measured",
                 "shrink the occluders, or give them times [x0, y0, x1, y1, t_from, t_to] (s)")
     elif spans:
         where = ", ".join(f"{a:g}..{b:g} s" for a, b in spans)
-        rep.add("occluders", "warning", f"camera.sensor.occluders cover the whole sensor {list(sensor)} {unit} for "
+        rep.add("occluders", "warning", f"camera.sensor.occluders cover the whole sensor [x0, y0, x1, y1] = {_fmt(sensor_rect(sensor))} {unit} for "
                 f"{covered:g} s of the {T:g} s run ({where}): no measurement at all there, the controller runs on "
                 "its prediction and then its Cartesian pull (spec 9.3)",
                 "shrink the occluders or shorten their times if this loss is not what you mean to test")
+    _occluders_on_path(rep, s["occluders"], traj, T, unit)
     d = float(s["latency_s"])
     if d >= T:
         rep.add("latency", "infeasible", f"camera.sensor.latency_s = {d:g} s is not shorter than the run "
