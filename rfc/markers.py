@@ -765,25 +765,3 @@ def tip_view(result):
         log["seen"] = np.ascontiguousarray(log["seen_used"][:, 0])
     return dataclasses.replace(result, log=log)
 
-
-def feature_summary(result, period: float) -> dict:
-    """The summary keys of issue #18 for an m-marker log: ``rms_error_last_period_per_feature`` (m, image units: the
-    RMS of |x_a − x_d,a| over the last ``period`` s) and, for m >= 2, ``orientation_error_deg_last_period``
-    ({"rms", "max"}: the image angle of marker 1 → 2 against the desired one, deg)."""
-    log = result.log
-    t = log["t"]
-    x, xd = log["x"], log["x_d"]
-    m = x.shape[1] // 2
-    if not len(t):
-        return {"rms_error_last_period_per_feature": [None] * m}
-    last = t >= t[-1] - period
-    e = x - xd
-    rms = [float(np.sqrt(np.mean(np.sum(e[last, 2 * a:2 * a + 2] ** 2, axis=1)))) for a in range(m)]
-    out = {"rms_error_last_period_per_feature": rms}
-    if m >= 2:
-        def ang(X):
-            return np.arctan2(X[:, 3] - X[:, 1], X[:, 2] - X[:, 0])
-
-        d = np.degrees(np.angle(np.exp(1j * (ang(x[last]) - ang(xd[last])))))
-        out["orientation_error_deg_last_period"] = {"rms": float(np.sqrt(np.mean(d ** 2))), "max": float(np.abs(d).max())}
-    return out

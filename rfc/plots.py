@@ -951,6 +951,8 @@ def _tool_lengths(r: _Run, samples: int = 100) -> tuple[np.ndarray, np.ndarray]:
 def plot_depth(run) -> Figure:
     """Depth estimate Ẑ vs the true depth Z (m), and the tool length |p̂| (mm) vs true and nominal."""
     r = _Run(run)
+    if r.m > 1:
+        return _plot_depth_markers(r)
     s = r.setup
     fig = _figure(8.6, 5.0)
     axz, axp = fig.subplots(2, 1, sharex=True)
@@ -996,6 +998,53 @@ def plot_depth(run) -> Figure:
         lo, hi = min(lo, float(np.nanmin(L))), max(hi, float(np.nanmax(L)))
     axp.set_ylim(1e3 * (lo - 0.15 * (hi - lo + 1e-3)), 1e3 * (hi + 0.15 * (hi - lo + 1e-3)))
     for a in (axz, axp):
+        a.grid(True, lw=0.3, alpha=0.5)
+        if a.get_legend_handles_labels()[0]:
+            a.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
+    _add_note(fig, r)
+    return fig
+
+
+def _plot_depth_markers(r: _Run) -> Figure:
+    """plot_depth for m > 1: each marker's true depth Z_a and estimate Ẑ_a (m; the log's Z, Z_hat of shape
+    (N, m)), and the relative error (Ẑ_a − Z_a)/Z_a while that marker is seen (there is no single tool length
+    to fit: each marker has its own offset in the stacked θ_k, θ_z)."""
+    s = r.setup
+    fig = _figure(8.6, 5.0)
+    axz, axe = fig.subplots(2, 1, sharex=True)
+    if r.n:
+        Z = np.asarray(r.log["Z"], float).reshape(r.n, -1)
+        Zh = np.asarray(r.log["Z_hat"], float).reshape(r.n, -1)
+        _shade_unseen(axz, r)
+        _shade_unseen(axe, r, label=False)
+        z0 = np.atleast_1d(s.kin.Z_hat(s.q0, s.controller.theta_z0))
+        text = []
+        for i in range(r.m):
+            c = _marker_colour(i)
+            axz.plot(r.t, Z[:, i], color=c, lw=0.9, ls="--", label=f"true $Z$ of {_marker_label(i)}")
+            if np.isfinite(Zh[:, i]).any():
+                axz.plot(r.t, Zh[:, i], color=c, lw=2.0, alpha=0.8, label=rf"estimate $\hat Z$ of marker {i + 1}")
+                rel = (Zh[:, i] - Z[:, i]) / Z[:, i]
+                axe.plot(r.t, 1e2 * rel, color=c, lw=1.4, label=_marker_label(i))
+                fin = Zh[np.isfinite(Zh[:, i]), i]
+                text.append(f"{i + 1}: {fin[0]:.3f} → {fin[-1]:.3f} m (true {Z[-1, i]:.3f}; "
+                            f"$\\hat Z(0)$ {z0[i]:.3f})")
+        if not text:
+            axz.text(0.5, 0.5, r"never seen: $\hat Z$ was never used or adapted", transform=axz.transAxes,
+                     ha="center", va="center", fontsize=8.5, color=_NOTE_COLOUR)
+        else:
+            axz.text(1.02, 0.0, "\n".join(text), transform=axz.transAxes, ha="left", va="bottom", fontsize=6.5)
+        axe.axhline(0.0, color="k", lw=0.8)
+        _time_markers(axz, r)
+        _time_markers(axe, r, label=False)
+        axz.set_xlim(r.t[0], max(r.T, r.t[0] + 1e-3))
+    else:
+        _empty(axz, "no logged samples")
+    axz.set_ylabel("depth (m)")
+    axz.set_title(f"Depth estimates of the {r.m} markers", fontsize=10)
+    axe.set_ylabel(r"$(\hat Z - Z)/Z$ (%)")
+    axe.set_xlabel("time (s)")
+    for a in (axz, axe):
         a.grid(True, lw=0.3, alpha=0.5)
         if a.get_legend_handles_labels()[0]:
             a.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)

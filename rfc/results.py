@@ -133,12 +133,14 @@ def summarize(result) -> dict:
     eb = energy_balance(result, V)
     markers = getattr(s, "markers", 1)
     if markers > 1:  # issue #18: the one-point keys below are marker 1's (the tip's); the per-feature ones are added
-        from .markers import feature_summary, tip_view
+        from .features import feature_summary
+        from .markers import tip_view
 
-        per_feature = feature_summary(result, s.trajectory.period)
         result = tip_view(result)
         log = result.log
         seen = log["seen"] > 0
+        # the same window as rms_error_last_period (the tip seen with w = 1 before the last period starts)
+        per_feature = feature_summary(t, log["x_markers"], log["x_d_markers"], seen, log["w"], s.trajectory.period)
     err = np.linalg.norm(log["x"] - log["x_d"], axis=1)
     period = s.trajectory.period
     full = np.flatnonzero(seen & (log["w"] >= 1.0 - 1e-12))
