@@ -16,17 +16,18 @@ per-feature E(x) = [[1, 0, −x_h], [0, 1, −x_v]] and G(q, q̇) of :mod:`rfc.r
 
 The law (clock reference, spec 8.1), per step, with S_a the task ratios of (24) per feature:
 
-    q̂˙_r = Ĵ⁺ Ẑ ẋ_a − α_x Ĵᵀ Ẑ⁻¹ Δε_x − ᾱ_r J_rᵀ Δε_r,   Ĵ⁺ = Ĵᵀ (Ĵ Ĵᵀ)⁻¹,  ẋ_a = S g dx_d/dϑ   (2m ≤ n)
+    q̂˙_r = Ĵ^⊕ Ẑ ẋ_a − α_x Ĵᵀ Ẑ⁻¹ Δε_x − ᾱ_r J_rᵀ Δε_r,   Ĵ^⊕ → Ĵ⁺ = Ĵᵀ (Ĵ Ĵᵀ)⁻¹ deep inside,  ẋ_a = S g dx_d/dϑ   (2m ≤ n)
     τ = −k_p (α_x Ĵᵀ Ẑ⁻¹ Δε_x + ᾱ_r J_rᵀ Δε_r) − K_s ŝ + Y_d θ̂_d
     θ̂˙_d = −L_d Y_dᵀ ŝ,  θ̂˙_k = k_p α_x L_k Y_kᵀ Ẑ⁻¹ Δε_x,  θ̂˙_z = −k_p α_x L_z Y_zᵀ Ẑ⁻¹ Δε_x
 
 Δε_x stacks each feature's ∂(P_T + P_E)/∂x_a (eq. 16–18 per feature, summed potentials of eq. 21). A marker
 the camera does not measure contributes nothing: its rows of Δε_x are zero (so are its rows' terms in u and
 in the update laws). The clock and the confidence run at marker 1's (the tip's) rate g_1 = σ(−f_Er(x_1)/δ), as for
-one point, so the fade and the seek follow the tip; the feed-forward uses the seen rows, Ĵ_s⁺ Ẑ_s ẋ_a,s (what the
-proof needs, Δε_x being 0 on the others). The feedback terms are continuous as markers enter and leave one by one
-(Δε_x,a is 0 outside the external region); the feed-forward is 0 before the trajectory starts and for a set-point,
-and otherwise changes with the set of seen rows (docs/theory.md, "m feature points").
+one point, so the fade and the seek follow the tip; the feed-forward is the continuous inverse of the seen rows,
+Ĵ^⊕ Ẑ ẋ_a (:meth:`MarkerController.feed_forward`: each marker's rows activated by its region weight g_a; Ĵ_s⁺ Ẑ_s ẋ_a,s,
+what the proof needs, when every g_a is 0 or 1). The feedback terms are continuous as markers enter and leave one by
+one (Δε_x,a is 0 outside the external region), and so is the feed-forward (g_a is 0 before a marker leaves its
+reference region; docs/theory.md, "m feature points").
 
 Out of scope for m > 1 (refused by :func:`unsupported`, ConfigError naming the key): the paper's reference
 law, the observer's prediction between frames and through losses (x̂ is the held measurement), declared
@@ -405,6 +406,41 @@ class MarkerController:
         external_potential(xa, reg.x_E, reg.a, reg.n_E, reg.kappa, reg.k_xE, reg.N, gE)
         return gT + gE
 
+    def feed_forward(self, J, y, h, t=0.0) -> np.ndarray:
+        """The feed-forward Ĵ^⊕ y (n,) of the stacked law: the continuous inverse of Mansard, Remazeilles & Chaumette
+        (2009, "Continuity of varying-feature-set control laws", IEEE TAC 54(11)) with marker a's activation h_a:
+
+            Ĵ^⊕ y = Σ_{P ⊆ {a: h_a > 0}} (Π_{a∈P} h_a Π_{a∉P} (1 − h_a)) J_P⁺ y_P,   J_P⁺ = J_Pᵀ (J_P J_Pᵀ)⁻¹,
+
+        J_P, y_P the rows of the markers in P (J (2m × n), y (2m,)). With every h_a ∈ {0, 1} it is the pseudo-inverse
+        of the active rows, J_s⁺ y_s (so J_s q̂˙_r = Ẑ_s ẋ_a,s, what the proof needs); it is continuous in h, so
+        with h_a = g_a (the marker's region weight, 0 outside its reference region, C² in x_a) q̂˙_r has no step as a
+        marker enters or leaves. Raises SingularJacobianError (P4) for an active set with weight > 0 whose
+        σ_min²/σ_max² <= jacobian_tol."""
+        h = np.clip(np.asarray(h, float), 0.0, 1.0)
+        part = np.flatnonzero((h > 0.0) & (h < 1.0))
+        full = np.flatnonzero(h >= 1.0)
+        out = np.zeros(J.shape[1])
+        for bits in range(1 << len(part)):
+            inP = np.array([(bits >> k) & 1 for k in range(len(part))], bool)
+            wP = float(np.prod(np.where(inP, h[part], 1.0 - h[part]))) if len(part) else 1.0
+            P = np.sort(np.concatenate([full, part[inP]])).astype(int)
+            if not (wP > 0.0 and len(P)):
+                continue
+            rows = np.ravel(np.column_stack([2 * P, 2 * P + 1]))
+            JP = J[rows]
+            sv = np.linalg.svd(JP, compute_uv=False)
+            cond = float((sv[-1] / sv[0]) ** 2) if sv[0] > 0 else 0.0
+            if not cond > self.jacobian_tol:
+                self.status = 1
+                raise SingularJacobianError(
+                    f"t = {t:.4f} s: the estimated image Jacobian of markers {', '.join(str(a + 1) for a in P)} is "
+                    f"near-singular (sigma_min^2/sigma_max^2 = {cond:.3g} <= jacobian_tol = {self.jacobian_tol:.3g}); "
+                    "precondition P4 fails. Spread the markers (not on one line through the tip) or keep the arm off "
+                    "its singularities.")
+            out += wP * (JP.T @ np.linalg.solve(JP @ JP.T, y[rows]))
+        return out
+
     # --- the step
     def step_markers(self, t, q, qd, meas, seen) -> np.ndarray:
         """One control step: τ (n,) from q, q̇, the held measurements ``meas`` = [x (2m), ẋ (2m)] and the per-marker
@@ -459,6 +495,7 @@ class MarkerController:
             J = np.zeros((w2, n))
             S = np.ones(w2)
             g1 = 0.0
+            gw = np.zeros(m)
             cw = np.empty(2)
             for a in np.flatnonzero(seen):
                 sl = slice(2 * a, 2 * a + 2)
@@ -473,6 +510,7 @@ class MarkerController:
                                              "markers or lower L_z.")
                 J[sl] = self.kin.jacobian_rows(thk_full, x, Gam, a)
                 ga = weight(xa, reg.x_E, reg.a, reg.n_E, reg.kappa, reg.delta, cw)
+                gw[a] = ga
                 if a == 0:
                     g1 = ga
                 dex[sl] = self.feature_error(a, xa, xd[sl].copy())
@@ -485,17 +523,10 @@ class MarkerController:
             v["cond_J"][0] = cond
             # the clock's rate: marker 1's (the tip's) weight g_1, as for one point (the fade and the ramp follow the tip)
             rate = g1 if seen[0] else 0.0
-            # P4 where the law needs it: Ĵ_s⁺ = Ĵ_sᵀ(Ĵ_sĴ_sᵀ)⁻¹ of the seen rows enters only through the feed-forward
-            # (rate > 0 and a moving x_d); the feedback Ĵᵀ Ẑ⁻¹ Δε_x needs no inverse (the nominal 3-point Ĵ is
-            # singular at some poses on the way in: ur5_markers at t = 1.6 s, σ_min²/σ_max² = 2e-9)
+            # P4 where the law needs it: the pseudo-inverses J_P⁺ = J_Pᵀ(J_PJ_Pᵀ)⁻¹ of the active sets of seen markers enter
+            # only through the feed-forward (rate > 0 and a moving x_d); the feedback Ĵᵀ Ẑ⁻¹ Δε_x needs no inverse (the
+            # nominal 3-point Ĵ is singular at some poses on the way in: ur5_markers at t = 1.6 s, σ_min²/σ_max² = 2e-9)
             feed = rate > 0.0 and np.any(dxd[rows] != 0.0)
-            if feed and not cond > self.jacobian_tol:
-                self.status = 1
-                raise SingularJacobianError(
-                    f"t = {t:.4f} s: the estimated image Jacobian of the {len(rows) // 2} seen markers is near-singular "
-                    f"(sigma_min^2/sigma_max^2 = {cond:.3g} <= jacobian_tol = {self.jacobian_tol:.3g}); precondition "
-                    "P4 fails. Spread the markers (not on one line through the tip) or keep the arm off its "
-                    "singularities.")
             Zrow = np.repeat(np.where(seen, Zh, 1.0), 2)
             e = dex / Zrow  # Ẑ⁻¹ Δε_x (0 on the unseen rows)
             JT_e = J.T @ e
@@ -503,9 +534,8 @@ class MarkerController:
             qr = -ax * JT_e - ar * JrT_dEr
             if np.any(dex != 0.0):
                 mode += 2.0
-            if feed:  # ẋ_a = S g dx_d/dϑ on the seen rows; Ĵ_s q̂˙_r = Ẑ_s ẋ_a,s is what the proof needs (Δε_x is 0 elsewhere)
-                xa_dot = (S * rate * dxd)[rows]
-                qr = qr + Js.T @ np.linalg.solve(Js @ Js.T, Zrow[rows] * xa_dot)
+            if feed:  # ẋ_a = S g dx_d/dϑ; the continuous inverse of the seen rows weighted by each marker's g_a
+                qr = qr + self.feed_forward(J, Zrow * (S * rate * dxd), np.where(seen, gw, 0.0), t)
             ke = kp * ax * e
             dthk = self.L_k @ (Yk.T @ ke)
             yz = np.zeros(self.kin.n_z)  # Y_zᵀ v = Σ_a φ_a (ẋ_aᵀ v_a)
