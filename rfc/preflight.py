@@ -128,11 +128,12 @@ def check(cfg: dict, trajectory=None) -> Report:
     the report keeps the compiled one (``report.trajectory``) for :func:`rfc.setup.build`."""
     from .regions import CartesianBox, ImageRegions
     from .setup import known_arm, make_camera
-    from .trajectory import for_config
 
     known = known_arm(cfg)
     _plant(cfg, known)
-    traj = for_config(cfg, trajectory)
+    from .setup import trajectory_of
+
+    traj = trajectory_of(cfg, known, trajectory)  # kind = "pattern": with the nominal pattern's image
     full = traj
     m = len(cfg["tool"]["true_markers"]) or 1
     if m > 1:  # issue #18: the checks below are marker 1's (the tip's), the design's proxy (rfc.setup._design_proxy)

@@ -166,7 +166,7 @@ def build(cfg: dict, trajectory=None) -> Setup:
     ``setup.trajectory`` is the compiled table the controller runs.
     """
     known = known_arm(cfg)
-    traj = for_config(cfg, trajectory)
+    traj = trajectory_of(cfg, known, trajectory)
     m = len(cfg["tool"]["true_markers"]) or 1
     if m > 1:
         return _build_markers(cfg, known, traj, m)
@@ -260,6 +260,44 @@ def build(cfg: dict, trajectory=None) -> Setup:
     truth = Truth(base_d.reduce_parameters(plant.dynamic_parameters()), th_k, th_z, np.array(tc["true_offset"]))
     return Setup(cfg, known, plant, cam, cam_nom, sensor, kin, regions, box, traj, gains, controller, truth,
                  q0, qd0, np.array([0.0, 0.0, h]), np.array([0.0, 0.0, 1.0]), scales, physics=physics)
+
+
+def trajectory_of(cfg: dict, known: RobotModel, trajectory=None) -> CompiledTrajectory:
+    """The compiled trajectory of a config (:func:`rfc.trajectory.for_config`); for ``kind = "pattern"`` (issue #18)
+    with the nominal pattern's image at rest, :func:`nominal_pattern`, from nominal knowledge only."""
+    if trajectory is None and cfg["trajectory"].get("kind") == "pattern":
+        return for_config(cfg, None, pattern=nominal_pattern(cfg, known))
+    return for_config(cfg, trajectory)
+
+
+def nominal_pattern(cfg: dict, known: RobotModel) -> np.ndarray:
+    """The nominal pattern's image at rest (m, 2) that ``kind = "pattern"`` moves: the nominal markers
+    (``tool.nominal_markers``; the nominal tip for m = 1) through the nominal camera, with the flange at the
+    design's reference pose: the box centre that the design (:func:`rfc.design.resolve`, run for the pattern's
+    path alone, marker 1's) gives, reached from the reference posture ``start.q_ref``. Nominal knowledge only."""
+    from .design import flange_configuration, reference_q
+    from .trajectory import compile_trajectory, from_config
+
+    tc = cfg["tool"]
+    P = np.array(tc["nominal_markers"] or [tc["nominal_offset"]], float)
+    m = len(P)
+    dummy = np.c_[np.arange(m, dtype=float), np.zeros(m)]  # any m distinct points: only the path is read here
+    path = from_config(cfg["trajectory"], cfg.get("_source", ""), dummy).path
+    rcfg, _ = resolve(cfg, known, make_camera, compile_trajectory(path, float(cfg["sim"]["duration"])))
+    cc = rcfg["cartesian"]
+    mask = [float(b) for b in cc["constrain"]]
+    q_ref = reference_q(known, rcfg["start"])
+    q = flange_configuration(known, np.asarray(cc["centre"], float), q_ref, mask)
+    if q is None:
+        raise ConfigError("cartesian.centre", cc["centre"], "a flange position the arm reaches (the reference pose of "
+                          "the nominal pattern, trajectory.kind = 'pattern')")
+    r, R, _, _ = known.kinematics(q)
+    cam_nom = make_camera(rcfg["camera"]["nominal"], rcfg["robot"]["plane_height"], "camera.nominal")
+    x, Z = cam_nom.project_each(r + P @ R.T)
+    if not np.all(np.asarray(Z) > 0):
+        raise ConfigError("tool.nominal_markers", tc["nominal_markers"], "markers in front of the nominal camera at the "
+                          "design's reference pose (trajectory.kind = 'pattern')")
+    return np.asarray(x, float).reshape(m, 2)
 
 
 def _design_proxy(traj: CompiledTrajectory) -> CompiledTrajectory:

@@ -42,3 +42,29 @@ def test_rfc_run_of_markers_writes_every_figure_and_a_complete_folder(tmp_path, 
     for i in (1, 2, 3):
         for node in (f"features/path{i}", f"features/marker{i}/ball", f"features/ray{i}/line"):
             assert f"/meshcat/paths/{node}" in paths, node
+
+
+def test_kind_pattern_from_a_config_moves_the_nominal_pattern():
+    """kind = "pattern" in a config: the setup passes the nominal pattern's image (rfc.setup.nominal_pattern) to the
+    trajectory; x_c is that pattern with marker 1 at the path's centre, and the nominal arm reaches it (6 image
+    coordinates, 6 joints); x_d turns by the declared rotation about marker 1."""
+    from rfc.config import load
+    from rfc.features import orientation
+    from rfc.setup import build, known_arm, nominal_pattern
+    from test_markers_continuity import _pose
+
+    cfg = load(EXAMPLE.with_name("ur5_markers_moving.toml"))
+    tr = cfg["trajectory"]
+    assert tr["kind"] == "pattern" and tr["rotation_deg"] > 0
+    P = nominal_pattern(cfg, known_arm(cfg))
+    assert P.shape == (3, 2) and np.all(np.isfinite(P))
+    s = build(cfg)
+    c = np.asarray(s.trajectory.centre, float).reshape(3, 2)
+    np.testing.assert_allclose(c[0], tr["centre"], atol=1e-12)
+    np.testing.assert_allclose(c - c[0], P - P[0], atol=1e-12)  # the pattern's shape, pivot marker 1
+    _pose(s)  # the nominal arm puts the nominal markers' image at x_c (a residual < 1e-8, or it fails)
+    T = np.linspace(0.0, s.trajectory.period, 400)
+    xd = np.asarray(s.trajectory.centre)[None] + np.moveaxis(s.trajectory.x_v(T), 0, -1)
+    turn = np.degrees(np.unwrap(orientation(xd) - orientation(c.reshape(1, 6))[0]))
+    assert np.max(np.abs(turn)) == __import__("pytest").approx(tr["rotation_deg"], rel=1e-3)
+    np.testing.assert_allclose(np.linalg.norm(xd[:, :2] - c[0], axis=1), tr["radius"], rtol=1e-9)  # marker 1's circle
