@@ -951,7 +951,7 @@ def _tool_lengths(r: _Run, samples: int = 100) -> tuple[np.ndarray, np.ndarray]:
 def plot_depth(run) -> Figure:
     """Depth estimate Ẑ vs the true depth Z (m), and the tool length |p̂| (mm) vs true and nominal."""
     r = _Run(run)
-    if r.m > 1:
+    if r.m > 1 and r.n and np.ndim(r.log["Z"]) == 2 and np.shape(r.log["Z"])[1] == r.m:  # the stacked law's log
         return _plot_depth_markers(r)
     s = r.setup
     fig = _figure(8.6, 5.0)

@@ -182,7 +182,8 @@ def test_markers_refuse_what_they_do_not_support():
     cfg = load(EXAMPLE)
     cfg["tool"]["true_markers"] = cfg["tool"]["true_markers"] + [[0.02, 0.02, 0.0]]
     cfg["tool"]["nominal_markers"] = cfg["tool"]["nominal_markers"] + [[0.02, 0.02, 0.0]]
-    cfg["trajectory"]["points"] = cfg["trajectory"]["points"] + [[3.0, 1.5]]
+    if cfg["trajectory"]["kind"] == "points":  # kind = "pattern" takes the 4 nominal markers' image by itself
+        cfg["trajectory"]["points"] = cfg["trajectory"]["points"] + [[3.0, 1.5]]
     with pytest.raises(ConfigError, match="tool.true_markers.*2m <= n"):
         build(cfg)
 

@@ -22,7 +22,7 @@ def setup():
     from rfc.trajectory import CircleTrajectory, PatternTrajectory
 
     cfg = load(EXAMPLE)
-    P = np.asarray(cfg["trajectory"]["points"], float)
+    P = np.asarray(build(cfg).trajectory.centre, float).reshape(-1, 2)  # the example's pattern at rest
     path = CircleTrajectory(tuple(P[0]), 0.05, 1.0)
     return build(cfg, trajectory=PatternTrajectory(P, path, rotation_deg=5.0))
 
