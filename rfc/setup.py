@@ -286,7 +286,7 @@ def nominal_pattern(cfg: dict, known: RobotModel) -> np.ndarray:
     rcfg, _ = resolve(cfg, known, make_camera, compile_trajectory(path, float(cfg["sim"]["duration"])))
     cc = rcfg["cartesian"]
     mask = [float(b) for b in cc["constrain"]]
-    q_ref = reference_q(known, rcfg["start"])
+    q_ref = reference_q(known, dict(rcfg["start"], q=cfg["start"]["q"]))  # the design's q_ref, not the designed start
     q = flange_configuration(known, np.asarray(cc["centre"], float), q_ref, mask)
     if q is None:
         raise ConfigError("cartesian.centre", cc["centre"], "a flange position the arm reaches (the reference pose of "

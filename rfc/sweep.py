@@ -453,11 +453,13 @@ def start_skip_reason(cfg: dict) -> tuple[str | None, np.ndarray | None]:
     if cfg["start"]["q"] != "auto":
         return None, None
     from . import design
-    from .setup import known_arm, make_camera
+    from .setup import _design_proxy, known_arm, make_camera, trajectory_of
 
     known = known_arm(cfg)
+    # m > 1 markers (issue #18): the design's one-point proxy of the pattern, as rfc.setup.build designs it
+    proxy = _design_proxy(trajectory_of(cfg, known)) if len(cfg["tool"]["true_markers"]) > 1 else None
     try:
-        rcfg, _ = design.resolve(cfg, known, make_camera)
+        rcfg, _ = design.resolve(cfg, known, make_camera, proxy)
     except design.StartUnreachable as exc:
         return f"start out of reach: {exc.allowed}", None
     h = rcfg["robot"]["plane_height"]

@@ -35,20 +35,24 @@ def _images(setup, q):
 
 def _pose(setup):
     """The joint angles at which the nominal markers' nominal image is the pattern's x_c (Gauss-Newton from q0)."""
+    from rfc.design import flange_configuration, reference_q
+
     target = np.asarray(setup.trajectory.centre, float)
-    q = setup.q0.copy()
-    for _ in range(60):
+    start = dict(setup.cfg["start"], q="auto")  # from the design's reference posture, the flange at the box centre
+    q = flange_configuration(setup.known, setup.box.centre, reference_q(setup.known, start), [1.0, 1.0, 1.0])
+    for _ in range(100):  # damped Gauss-Newton
         e = _images(setup, q) - target
         if np.linalg.norm(e) < 1e-10:
             break
         J = np.column_stack([(_images(setup, q + 1e-7 * u) - _images(setup, q)) / 1e-7 for u in np.eye(len(q))])
-        q -= np.linalg.lstsq(J, e, rcond=None)[0]
+        step = np.linalg.solve(J.T @ J + 1e-6 * np.trace(J.T @ J) * np.eye(len(q)), J.T @ e)
+        q -= step / max(1.0, np.linalg.norm(step) / 0.2)
     assert np.linalg.norm(_images(setup, q) - target) < 1e-8
     return q
 
 
 def _sweep(setup, steps=600):
-    """q̂˙_r (steps, n) while marker 3 moves out through its reference region's rim and then out of the
+    """q̂˙_r (steps, n) while marker 3 moves from halfway to its x_c out through its reference region's rim and then out of the
     external region (no longer seen); markers 1, 2 stay at their x_c; the clock runs, so x_d moves."""
     c = setup.controller
     c.reset()
@@ -59,7 +63,7 @@ def _sweep(setup, steps=600):
     d = (xc[2] - reg.x_E) / np.linalg.norm(xc[2] - reg.x_E)
     # the distance along d from x_E to the external region's rim (superellipse of half-widths a, exponent n_E)
     s_out = float(np.sum(np.abs(d / reg.a) ** reg.n_E) ** (-1.0 / reg.n_E))
-    s0 = float(np.linalg.norm(xc[2] - reg.x_E))
+    s0 = 0.5 * float(np.linalg.norm(xc[2] - reg.x_E))  # from well inside its reference region (g_3 = 1)
     q, qd = _pose(setup), np.zeros(setup.known.nv)
     out, seen3, g3 = [], [], []
     cw = np.empty(2)

@@ -68,3 +68,20 @@ def test_kind_pattern_from_a_config_moves_the_nominal_pattern():
     turn = np.degrees(np.unwrap(orientation(xd) - orientation(c.reshape(1, 6))[0]))
     assert np.max(np.abs(turn)) == __import__("pytest").approx(tr["rotation_deg"], rel=1e-3)
     np.testing.assert_allclose(np.linalg.norm(xd[:, :2] - c[0], axis=1), tr["radius"], rtol=1e-9)  # marker 1's circle
+
+
+def test_the_sweep_classifies_a_markers_start_with_the_design_proxy():
+    """rfc.sweep.start_skip_reason designs an m-marker draw as rfc.setup.build does (the one-point proxy of the
+    pattern; the full 2m-wide pattern used to be refused by the design), and the pattern does not depend on the
+    drawn start (the design's q_ref, not the designed start)."""
+    from rfc.config import load
+    from rfc.setup import known_arm, nominal_pattern
+    from rfc.sweep import start_skip_reason
+
+    cfg = load(EXAMPLE)
+    why, tip = start_skip_reason(cfg)
+    assert why is None and np.all(np.isfinite(tip))  # the example's start: reachable, outside the true view
+    known = known_arm(cfg)
+    P = nominal_pattern(cfg, known)
+    cfg["start"]["side_deg"] = (cfg["start"]["side_deg"] or 0.0) + 123.0
+    np.testing.assert_array_equal(nominal_pattern(cfg, known), P)
