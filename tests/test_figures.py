@@ -161,7 +161,7 @@ def test_paths_are_drawn_as_the_camera_sees_them_when_the_tip_leaves_the_plane(e
         return
     assert "as the true camera sees it" in fig._suptitle.get_text()
     assert abs(n[2]) > 0.999, "the shipped motion planes are horizontal"
-    x = np.asarray(res.log["x"], float)
+    x = np.asarray(res.log["x"], float)[:, :2]  # the tip's image (marker 1 of m: x is (N, 2m))
     for drawn, k in ((first, 0), (last, -1)):
         img, _ = s.camera.project(np.array([drawn[0], drawn[1], s.plane_point[2]]))
         assert np.allclose(img, x[k], atol=1e-9), (img, x[k])  # on the tip's ray: the tip's own image
