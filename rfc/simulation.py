@@ -36,11 +36,14 @@ Plant = PinocchioPlant
 
 #: the loop's own record (:attr:`ClosedLoop.record`), one row a logged step; ``logged``: the log's name
 #: (``meas`` is cut into x_meas, xd_meas; ``meas_t`` becomes meas_age)
-LOOP = Layout("loop record", [
+#: the plant's rows, shared by :data:`LOOP` and :data:`LOOP_M`
+_PLANT_ROWS = [
     ("t", 1, "t", "s", "time (s)"),
     ("q", "nq", "q", "rad", "joint positions (rad)"),
     ("qd", "n", "qd", "rad/s", "joint velocities (rad/s)"),
     ("tau", "n", "tau", "N m", "applied joint torques (N m)"),
+]
+LOOP = Layout("loop record", _PLANT_ROWS + [
     ("r_t", 3, "r_t", "m", "true tool-tip position (m)"),
     ("seen", 1, "seen", "-", "1 when the controller had a measurement of the tip"),
     ("meas", 4, "x_meas", "image", "the held measurement [x, ẋ] (stale when not seen)"),
@@ -269,11 +272,7 @@ class ClosedLoop:
 
 #: the loop's record for m > 1 markers (issue #18; :class:`MarkerLoop`): as :data:`LOOP`, with the held
 #: measurements of every marker and their flags
-LOOP_M = Layout("markers loop record", [
-    ("t", 1, "t", "s", "time (s)"),
-    ("q", "nq", "q", "rad", "joint positions (rad)"),
-    ("qd", "n", "qd", "rad/s", "joint velocities (rad/s)"),
-    ("tau", "n", "tau", "N m", "applied joint torques (N m)"),
+LOOP_M = Layout("markers loop record", _PLANT_ROWS + [
     ("r_t", 3, "r_t", "m", "true tool-tip position, marker 1 (m)"),
     ("seen", 1, "seen", "-", "1 when the controller had a measurement of at least one marker"),
     ("meas", "4*m", "x_meas", "image", "the held measurements [x₁ … x_m, ẋ₁ … ẋ_m] (stale when not seen)"),

@@ -168,19 +168,24 @@ int rfc_aba(intptr_t h, const double *q, const double *v, const double *tau, dou
 
 // J[6 x nv] (row-major) = computeFrameJacobian(q, fid, LOCAL_WORLD_ALIGNED); and, when oMf is not
 // NULL, the frame's pose as a 4x4 homogeneous matrix (row-major) that the same call updated.
-int rfc_frame_jacobian(intptr_t h, const double *q, int64_t fid, double *J, double *oMf) {
-  Handle *p = H(h);
-  if (!frame_ok(p, fid)) return -2;
-  RFC_TRY
-  const int nv = p->model.nv;
+// computeFrameJacobian(q, fid, LWA) into J (6 x nv, row-major) and, unless oMf is NULL, the frame's
+// placement (4 x 4, row-major); shared by rfc_frame_jacobian and rfc_sense (frame id checked by the caller).
+static void frame_jacobian_impl(Handle *p, const double *q, int64_t fid, double *J, double *oMf) {
   p->q = CVecMap(q, p->model.nq);
   pinocchio::computeFrameJacobian(p->model, p->data, p->q, fid, LWA, p->J);
-  RowMatMap J_out(J, 6, nv);
+  RowMatMap J_out(J, 6, p->model.nv);
   J_out = p->J;
   if (oMf) {
     Eigen::Map<Eigen::Matrix<double, 4, 4, Eigen::RowMajor>> H_out(oMf);
     H_out = p->data.oMf[static_cast<size_t>(fid)].toHomogeneousMatrix();
   }
+}
+
+int rfc_frame_jacobian(intptr_t h, const double *q, int64_t fid, double *J, double *oMf) {
+  Handle *p = H(h);
+  if (!frame_ok(p, fid)) return -2;
+  RFC_TRY
+  frame_jacobian_impl(p, q, fid, J, oMf);
   return 0;
   RFC_CATCH
 }
@@ -210,13 +215,7 @@ int rfc_sense(intptr_t hp, intptr_t hk, const double *q, const double *v, int64_
   if (!frame_ok(P, tip) || !frame_ok(K, fid)) return -2;
   RFC_TRY
   tip_state_impl(P, q, v, tip, pos, vel);
-  const int nv = K->model.nv;
-  K->q = CVecMap(q, K->model.nq);
-  pinocchio::computeFrameJacobian(K->model, K->data, K->q, fid, LWA, K->J);
-  RowMatMap J_out(J, 6, nv);
-  J_out = K->J;
-  Eigen::Map<Eigen::Matrix<double, 4, 4, Eigen::RowMajor>> H_out(oMf);
-  H_out = K->data.oMf[static_cast<size_t>(fid)].toHomogeneousMatrix();
+  frame_jacobian_impl(K, q, fid, J, oMf);
   return 0;
   RFC_CATCH
 }
