@@ -352,7 +352,7 @@ def run(setup, loop, steps: int, every: int, rows_ctrl, rows_pre, rows, progress
             return k, i, divergence_text(q, v, tau_buf, t + dt, vmax)
         if status == RUN_NATIVE:
             raise RuntimeError(f"rfc.native: a C call failed ({code}) at step {k}: "
-                               f"{hp._lib.rfc_last_error().decode()}")
+                               f"{native.last_error()}")
         try:
             if status == RUN_SENSOR:  # the next noise/dropout block; then the kernel resumes this step
                 first = sensor.after_sample(code, t, p.copy(), pv, True, m)

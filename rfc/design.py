@@ -112,7 +112,7 @@ def arm_geometry(known) -> dict:
     axis is vertical (a SCARA); ``reach``: the largest distance of the flange from the
     shoulder over 400 seeded samples of the joint limits.
     """
-    cached = getattr(known, "_rfc_arm_geometry", None)
+    cached = getattr(known, "derived", {}).get("arm_geometry")
     if cached is not None:
         return dict(cached)
     m, d = known.model, known.model.createData()
@@ -138,7 +138,8 @@ def arm_geometry(known) -> dict:
         r = known.kinematics(known.q_from_angles(rng.uniform(lo, hi)))[0]
         reach = max(reach, float(np.linalg.norm(r - shoulder)))
     out = {"base_xy": first[:2], "mount_z": 0.0, "shoulder_z": float(shoulder[2]), "reach": reach}
-    known._rfc_arm_geometry = out  # the arm's own geometry: the same for every call
+    if isinstance(getattr(known, "derived", None), dict):
+        known.derived["arm_geometry"] = out  # the arm's own geometry: the same for every call
     return dict(out)
 
 

@@ -439,14 +439,13 @@ def region_flags(result) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     log = result.log
     n = len(log["t"])
     key = (log["x"], log["r"], log["seen"], log.get("box_centre"), s.regions, s.box)  # held, compared by identity
-    kept = getattr(result, "_rfc_region_flags", None)
+    derived = getattr(result, "derived", None)
+    kept = derived.get("region_flags") if isinstance(derived, dict) else None
     if kept is not None and len(kept[1][0]) == n and all(a is b for a, b in zip(kept[0], key)):
         return tuple(f.copy() for f in kept[1])
     flags = _region_flags_of(result, n)
-    try:
-        result._rfc_region_flags = (key, tuple(f.copy() for f in flags))
-    except AttributeError:  # a result type without a __dict__: not kept
-        pass
+    if isinstance(derived, dict):  # a result type without it: not kept
+        derived["region_flags"] = (key, tuple(f.copy() for f in flags))
     return flags
 
 

@@ -520,6 +520,9 @@ class RobotModel:
         self.missing_meshes = tuple(missing_meshes)
         self._angle_layout()
         self._base_cache: dict[tuple[int, int], BaseReduction] = {}
+        #: values computed from this model alone, kept for its next callers (e.g. ``"arm_geometry"``,
+        #: :func:`rfc.design.arm_geometry`); a fresh copy of the arm carries them over (rfc.setup)
+        self.derived: dict[str, object] = {}
         self._bind_workspace()
 
     def _bind_workspace(self) -> None:

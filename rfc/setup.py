@@ -117,12 +117,24 @@ def _example_robot_bytes(name: str) -> bytes | None:
     return p.read_bytes() if p.is_file() else None
 
 
-def _fresh_arm(arm: RobotModel) -> RobotModel:
-    """A new RobotModel on a copy of ``arm``'s Pinocchio model (its own Data and caches), with the arm's
-    geometry (:func:`rfc.design.arm_geometry`, a function of the model alone) carried over."""
+class _LoadedArm:
+    """What :func:`_cached_arm` keeps: the parsed arm, and whether its load warns of missing meshes (as
+    ``RobotModel.from_urdf`` does on every load; from_example_robot_data does not)."""
+
+    def __init__(self, arm: RobotModel, warns: bool):
+        self.arm, self.warns, self.just_loaded = arm, warns, True
+
+
+def _fresh_arm(kept: _LoadedArm) -> RobotModel:
+    """A new RobotModel on a copy of the kept arm's Pinocchio model (its own Data and caches), with the arm's
+    derived values (:attr:`rfc.robot.RobotModel.derived`, e.g. :func:`rfc.design.arm_geometry`, functions of
+    the model alone) carried over."""
     import pinocchio as pin
 
-    if not arm.__dict__.pop("_rfc_just_loaded", False) and arm.missing_meshes and getattr(arm, "_rfc_warns", False):
+    arm = kept.arm
+    if kept.just_loaded:  # from_urdf warned of its missing meshes itself
+        kept.just_loaded = False
+    elif arm.missing_meshes and kept.warns:
         import warnings  # the load's own warning (rfc.robot.RobotModel.from_urdf), again for every run of it
 
         warnings.warn(f"{len(arm.missing_meshes)} mesh file(s) of URDF '{arm.source}' are not found (e.g. "
@@ -131,9 +143,7 @@ def _fresh_arm(arm: RobotModel) -> RobotModel:
     out = RobotModel(pin.Model(arm.model), arm.flange, source=arm.source, urdf_xml=arm.urdf_xml,
                      package_dirs=arm.package_dirs or None, locked_joints=arm.locked_joints,
                      missing_meshes=arm.missing_meshes)
-    geo = getattr(arm, "_rfc_arm_geometry", None)
-    if geo is not None:
-        out._rfc_arm_geometry = dict(geo)
+    out.derived.update({k: dict(v) if isinstance(v, dict) else v for k, v in arm.derived.items()})
     return out
 
 
@@ -152,12 +162,11 @@ def _cached_arm(load, source: tuple, rc: dict) -> RobotModel:
             arm_geometry(arm)  # kept on the arm: the same for every run of it
         except Exception:  # noqa: BLE001 - the design computes (and reports) it itself when it needs it
             pass
-        arm._rfc_just_loaded = True  # from_urdf warned of its missing meshes itself
-        arm._rfc_warns = source[0] == "urdf"  # as from_urdf does on every load (from_example_robot_data does not)
-        return arm
+        return _LoadedArm(arm, warns=source[0] == "urdf")
 
     key = (source, rc["flange"], list(rc["lock_joints"] or []), os.environ.get("ROS_PACKAGE_PATH", ""))
-    return cache.memo("known_arm", key, compute, copy=_fresh_arm)
+    out = cache.memo("known_arm", key, compute, copy=_fresh_arm)
+    return out.arm if isinstance(out, _LoadedArm) else out  # RFC_CACHE=0: the arm just loaded, no copy
 
 
 def start_q(known: RobotModel, values, key: str = "start.q") -> np.ndarray:

@@ -428,6 +428,9 @@ class Result:
     #: max |τ commanded| per joint over every step the loop took (N m), not only the logged ones (issue #16);
     #: None when not known (a log read back, the markers loop): the summary then uses the logged rows
     tau_peak: np.ndarray | None = None
+    #: values the summary computes from this log, kept for its other callers (e.g. ``"region_flags"``,
+    #: :func:`rfc.monitor.region_flags`); not part of the result's data
+    derived: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def t(self) -> np.ndarray:

@@ -104,6 +104,11 @@ def loaded() -> C.CDLL | None:
     return _lib if _tried else None
 
 
+def last_error() -> str:
+    """The text of the native library's last failed call (``rfc_last_error``), or "" when it is not loaded."""
+    return _lib.rfc_last_error().decode() if _lib is not None else ""
+
+
 def available() -> bool:
     """True when the native library is built (or buildable now) and loads."""
     return load() is not None

@@ -21,6 +21,7 @@ import sys
 import tempfile
 import time
 import warnings
+import weakref
 from typing import Iterator
 
 from ..errors import RfcError
@@ -30,6 +31,8 @@ __all__ = ["ViewerError", "meshcat_visualizer"]
 _SERVER_START_TIMEOUT_S = 30.0
 _REPLY_TIMEOUT_MS = 60_000
 _PR_SET_PDEATHSIG = 1
+#: the temporary file that holds each started server's stderr, closed by _stop_process
+_STDERR: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 class ViewerError(RfcError, RuntimeError):
@@ -105,7 +108,7 @@ def _start_server(timeout_s: float = _SERVER_START_TIMEOUT_S) -> tuple[subproces
         _stop_process(proc)
         err.close()
         raise
-    proc._rfc_stderr = err  # closed by _stop_process
+    _STDERR[proc] = err  # closed by _stop_process
     return proc, urls["zmq_url"], urls["web_url"]
 
 
@@ -122,7 +125,7 @@ def _stop_process(proc: subprocess.Popen | None, timeout_s: float = 5.0) -> None
             proc.wait()
         except ProcessLookupError:  # pragma: no cover - already gone
             pass
-    for f in (proc.stdout, proc.stderr, getattr(proc, "_rfc_stderr", None)):
+    for f in (proc.stdout, proc.stderr, _STDERR.pop(proc, None)):
         if f is not None:
             with contextlib.suppress(OSError):
                 f.close()
