@@ -234,7 +234,9 @@ def bind_plant(plant, q: np.ndarray, v: np.ndarray, dt: float, max_speed: float)
 def protocol_closures(plant, q: np.ndarray, v: np.ndarray, dt: float, max_speed: float) -> tuple[Callable, Callable]:
     """Closures over the plant protocol's own methods: ``tip_state()`` = ``plant.tip_state(q, v)``;
     ``advance(tau)`` copies ``plant.step(q, v, tau, dt)`` into q, v, then the divergence check
-    (False once q or q̇ is not finite or some |q̇| > ``max_speed``)."""
+    (False once q or q̇ is not finite or some |q̇| > ``max_speed``). The plant gets its own copy of τ: the
+    loop's τ is one buffer overwritten every step, so a plant that keeps the array it is given (a delay
+    line, a log) would otherwise see every kept τ change to the latest."""
     tip_of, step = plant.tip_state, plant.step
 
     def tip_state():
@@ -242,7 +244,7 @@ def protocol_closures(plant, q: np.ndarray, v: np.ndarray, dt: float, max_speed:
         return np.asarray(p, dtype=float), np.asarray(pv, dtype=float)
 
     def advance(tau):
-        qn, vn = step(q, v, tau, dt)
+        qn, vn = step(q, v, tau.copy(), dt)
         if qn is not q:
             q[:] = qn
         if vn is not v:

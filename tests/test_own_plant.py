@@ -153,3 +153,29 @@ def test_the_docs_example_runs(tmp_path, monkeypatch):
     # the plant's tip is the true tool tip, setup.plant's "flange" (not the nominal arm's flange)
     plant = scope["setup"].plant
     assert plant.model.frames[plant.flange_id].name == "tool_tip"
+
+
+class DelayPlant(ViscousPlant):
+    """τ applied ``delay`` steps late: keeps the arrays it is given (a user's delay line, newcomer #15's F1)."""
+
+    def __init__(self, robot, delay: int):
+        super().__init__(robot, b=0.0)
+        self.kept = []
+        self.delay = delay
+
+    def step(self, q, v, tau, dt):
+        self.kept.append(tau)
+        applied = self.kept[-1 - self.delay] if len(self.kept) > self.delay else np.zeros_like(tau)
+        return super().step(q, v, applied, dt)
+
+
+def test_a_plant_keeps_the_torques_it_was_given(setup):
+    """The loop's τ buffer is reused every step; the plant gets its own copy, so a kept τ is the one of its step:
+    each kept array equals the logged τ of its step, and the delayed run differs from the undelayed one."""
+    plant = DelayPlant(setup.plant, delay=5)
+    result = simulate(setup, duration=0.5, plant=plant)
+    kept = np.array(plant.kept)
+    assert len({id(a) for a in plant.kept}) == len(plant.kept)  # a new array every step
+    np.testing.assert_array_equal(kept[:len(result.log["tau"])], result.log["tau"][:len(kept)])
+    undelayed = simulate(setup, duration=0.5, plant=DelayPlant(setup.plant, delay=0)).log
+    assert np.abs(undelayed["q"][-1] - result.log["q"][-1]).max() > 1e-6
