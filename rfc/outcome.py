@@ -50,6 +50,10 @@ OUTCOMES = (
     "torque_limit",
 )
 TRACKED_RMS = 0.01  # V: "tracked" means an RMS image error at most this over the last period (PSD)
+#: a stalled run on a moving trajectory whose tip is within the bound at the end is said to be "on its target" (with
+#: how much longer a run must be to judge it so) only when it has been within it for at least this fraction of
+#: the window; a shorter stretch is an error that swings with the path (newcomer #15's F2: 1.7 s of a 31 s window)
+ON_TARGET_FRACTION = 0.5
 #: ... and at most this fraction of the trajectory's extent max|x_v| (a circle's radius; 0: a set-point, no bound)
 TRACKED_FRACTION = 0.25
 #: The stalled tip's "where it sits": within this of its final image position (V; × the image scale)
@@ -338,11 +342,20 @@ def _classify(result, summary: dict) -> tuple[str, float | None, str]:
             # on its target at the end: the window's RMS counts how it got there (not a tip held off its target)
             bad = np.flatnonzero(~(err <= thr))
             t_bad = float(t[bad[-1]]) if bad.size else float(t[0])
-            terms = ("only the image term acts" if mode == 2 else "the Cartesian and the image terms act") + (
-                f", and the tip is on its target at the end (within {thr:.3g} {unit} of x_d since t = {t_bad:.3g} s)")
+            acts = "only the image term acts" if mode == 2 else "the Cartesian and the image terms act"
             later = t_bad - (t_end - period)
-            short += (f" The window still holds the {later:.3g} s before that: a run {later:.3g} s longer judges "
-                      "the tip on its target alone." if later > 0 else "")
+            if trajectory_extent(result.setup) > 0.0 and t_end - t_bad < ON_TARGET_FRACTION * period:
+                # a moving x_d, and on target for only a short part of the window: an error that swings with the
+                # path (a tip that follows less precisely than the bound), not one that settles; no promise
+                win = (t >= t_end - period - 1e-12) & np.isfinite(err)
+                terms = (acts + f"; over the window the tip's error swings between {err[win].min():.3g} and "
+                         f"{err[win].max():.3g} {unit} (within {thr:.3g} {unit} only for the last "
+                         f"{t_end - t_bad:.3g} s of it): the tip follows x_d less precisely than the bound")
+            else:
+                terms = acts + (f", and the tip is on its target at the end (within {thr:.3g} {unit} of x_d since "
+                                f"t = {t_bad:.3g} s)")
+                short += (f" The window still holds the {later:.3g} s before that: a run {later:.3g} s longer "
+                          "judges the tip on its target alone." if later > 0 else "")
     # since when it has been where it is (within 0.05 V, × the image scale, of its final image position)
     far = np.flatnonzero(np.linalg.norm(log["x"] - x, axis=1) > SETTLED_V * scale)
     since = float(t[far[-1] + 1]) if far.size and far[-1] + 1 < len(t) else float(t[0])

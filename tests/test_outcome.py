@@ -4,10 +4,12 @@ exit codes, and a sweep of six runs whose table names each run's outcome and rea
 from __future__ import annotations
 
 import re
+from pathlib import Path
 
+import numpy as np
 import pytest
 
-from rfc import cli, sweep
+from rfc import cli, config, sweep
 from rfc.experiments import paper_config, simulate, with_changes
 from rfc.outcome import OUTCOMES, TRACKED_RMS
 
@@ -201,3 +203,24 @@ def test_a_stalled_run_whose_tip_is_on_target_at_the_end_says_so_and_how_much_lo
     assert 0.0 < later < 5.0
     _, s2 = simulate(_shipped("setpoint"), duration=12.0 + later + 0.05, quiet=True)
     assert s2["outcome"] == "tracked", s2["outcome_reason"]
+
+
+def test_a_moving_tip_briefly_on_target_is_not_promised_a_longer_run():
+    """Newcomer #15 (F2): unmodelled friction on the MuJoCo plant; the tip follows the circle with an error that
+    swings between ~1e-4 and ~0.02 V. At the end it is within 0.01 V for under 2 s of the 15.7 s window: the
+    sentence gives the swing, not "a run N s longer judges the tip on its target alone" (which a 56 s run
+    disproved: stalled again, with the same promise)."""
+    pytest.importorskip("mujoco")
+    from rfc.outcome import ON_TARGET_FRACTION
+
+    result, s = simulate(config.load(Path(__file__).parent / "data" / "ur5_mujoco_friction.toml"), quiet=True)
+    why = s["outcome_reason"]
+    assert s["outcome"] == "stalled", why
+    assert "longer judges" not in why and "on its target at the end" not in why
+    m = re.search(r"swings between ([0-9.e-]+) and ([0-9.e-]+) V \(within 0.01 V only for the last ([0-9.]+) s", why)
+    assert m, why
+    lo, hi, last = map(float, m.groups())
+    t, err = result.log["t"], np.linalg.norm(result.log["x"] - result.log["x_d"], axis=1)
+    win = t >= t[-1] - result.setup.trajectory.period - 1e-12
+    assert lo == pytest.approx(err[win].min(), rel=1e-2) and hi == pytest.approx(err[win].max(), rel=1e-2)
+    assert lo < 0.01 < hi and last < ON_TARGET_FRACTION * result.setup.trajectory.period
