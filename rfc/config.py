@@ -652,7 +652,7 @@ def check_cameras(cfg: dict) -> None:
                                   f"0 < {k} < {key}.intrinsics.{side} = {intr[side]:g} px")
         if intr["skew"] is not None and abs(intr["skew"]) > max(intr["fx"], intr["fy"]):
             raise ConfigError(f"{key}.intrinsics.skew", intr["skew"], f"a finite number of at most "
-                              f"max(fx, fy) = {max(intr['fx'], intr['fy']):g} px in size (0 for square pixels)")
+                              f"max(fx, fy) = {max(intr['fx'], intr['fy']):g} px in size (0: perpendicular pixel axes)")
     if cams["true"]["kind"] != cams["nominal"]["kind"]:
         raise ConfigError("camera.true.kind", cams["true"]["kind"], f"the kind of camera.nominal.kind = "
                           f"{cams['nominal']['kind']!r}: the true and the nominal camera share one image unit")

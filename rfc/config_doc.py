@@ -68,7 +68,7 @@ _INTRINSICS = {
     "cx": Doc("px", "u₀: the principal point's u (K[0, 2]): where the optical axis's target images",
               "required with kind = \"pinhole\"; 0 < cx < width"),
     "cy": Doc("px", "v₀: the principal point's v (K[1, 2])", "required with kind = \"pinhole\"; 0 < cy < height"),
-    "skew": Doc("px", "s = K[0, 1] (absent: 0, square pixels)", "at most max(fx, fy) in size"),
+    "skew": Doc("px", "s = K[0, 1] (absent: 0, perpendicular pixel axes; square pixels are fx = fy)", "at most max(fx, fy) in size"),
     "width": Doc("px", "the image width: the sensor is 0 ≤ u ≤ width; its half is the image scale's reference "
                        "(docs/config.md, \"Image units\")",
                  "required with kind = \"pinhole\"; at most 1e6; the same for the true and the nominal camera"),
@@ -259,8 +259,10 @@ DOCS: dict[str, Doc] = {
                                   "first", "required by waypoints (one per time) and points (one per marker)"),
     "trajectory.times": Doc("s", "waypoints: the time of each point (from 0); after the last the last point is "
                                  "held", "required by waypoints"),
-    "trajectory.file": Doc("—", "table: a CSV of t (s, from 0, increasing), x_h, x_v (V), one row each (a header "
-                                "row is skipped), relative to the config file; interpolated by a C² cubic spline",
+    "trajectory.file": Doc("—", "table: a CSV of t (s, from 0, increasing), x_h, x_v (image units: V or px), one row "
+                                "each; a first row of names is read as the columns' names (t, x_h, x_v in any "
+                                "order; a header that does not name all three is refused); relative to the config "
+                                "file; interpolated by a C² cubic spline",
                            "required by table"),
     "trajectory.periodic": Doc("—", "table: true wraps it (its last row repeats the first; period = the last t); "
                                     "false (default) clamps it at rest at both ends and holds the last row"),

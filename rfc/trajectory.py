@@ -371,7 +371,7 @@ class WaypointTrajectory(_Analytic):
             T = None
         if T is None or T.size != P.shape[0] or not np.all(np.isfinite(T)) or T[0] != 0.0 or np.any(np.diff(T) <= 0):
             raise ConfigError("trajectory.times", times, f"{P.shape[0]} finite times (s), one per point, the first 0, "
-                              "strictly increasing")
+                              "strictly increasing" + _order_note(T, "times[{k}] = {b:g} after times[{j}] = {a:g}"))
         self.centre = _centre(P[0] if centre is None else centre)
         self.points, self.times = P, T
         self.duration = float(T[-1])
@@ -407,6 +407,37 @@ class WaypointTrajectory(_Analytic):
         return self._eval(s)[2] * inside
 
 
+def _order_note(t, fmt: str) -> str:
+    """Where ``t`` first fails to increase, for an error message ("" when it does not)."""
+    if t is None or t.size < 2:
+        return ""
+    bad = np.flatnonzero(~(np.diff(t) > 0))
+    if not bad.size:
+        return ""
+    j = int(bad[0])
+    return " (" + fmt.format(j=j, k=j + 1, n=j + 2, a=t[j], b=t[j + 1]) + ")"
+
+
+#: the names a CSV header may give each column of a ``kind = "table"`` file (case and spaces ignored)
+CSV_COLUMNS = {"t": ("t", "time", "t_s"), "x_h": ("x_h", "xh", "u"), "x_v": ("x_v", "xv", "v")}
+
+
+def _csv_header(row: list[str], where: str) -> list[int]:
+    """The column order of a CSV header that names t, x_h and x_v (in any order, :data:`CSV_COLUMNS`): the
+    indices of t, x_h, x_v. Anything else is refused: a header is never skipped unread."""
+    names = [c.strip().lower() for c in row]
+    idx = {}
+    for col, aliases in CSV_COLUMNS.items():
+        hits = [i for i, n in enumerate(names) if n in aliases]
+        if len(hits) == 1:
+            idx[col] = hits[0]
+    if len(names) != 3 or len(idx) != 3:
+        raise ConfigError("trajectory.file", where, f"a header row naming the 3 columns t, x_h, x_v (in any order; "
+                          f"also {', '.join(a for al in CSV_COLUMNS.values() for a in al[1:])}), or no header "
+                          f"(got {row})")
+    return [idx["t"], idx["x_h"], idx["x_v"]]
+
+
 class TableTrajectory(_Analytic):
     """A CSV of t, x_h, x_v (``kind = "table"``; absolute image points, t strictly increasing from
     0), interpolated by a C² cubic spline: ``periodic = true`` wraps it (the last row must repeat the
@@ -426,7 +457,8 @@ class TableTrajectory(_Analytic):
         if t.size < 2 or xy.shape != (t.size, 2) or not (np.all(np.isfinite(t)) and np.all(np.isfinite(xy))):
             raise ConfigError(key, where, "a table of at least 2 rows of 3 finite numbers t, x_h, x_v")
         if t[0] != 0.0 or np.any(np.diff(t) <= 0):
-            raise ConfigError(key, where, "times t (first column) starting at 0 and strictly increasing")
+            raise ConfigError(key, where, "times t (first column) starting at 0 and strictly increasing"
+                              + _order_note(t, "data row {n}: t = {b:g} after t = {a:g}"))
         if periodic and not np.allclose(xy[0], xy[-1], rtol=0, atol=1e-9 * max(1.0, np.abs(xy).max())):
             raise ConfigError("trajectory.periodic", True, f"false, or a table whose last row repeats the first "
                               f"({xy[-1].tolist()} != {xy[0].tolist()} in {where})")
@@ -444,25 +476,28 @@ class TableTrajectory(_Analytic):
 
     @classmethod
     def from_csv(cls, path, centre=None, periodic: bool = False):
-        """Read ``t, x_h, x_v`` rows (a header row of names is skipped; ``#`` starts a comment)."""
+        """Read ``t, x_h, x_v`` rows (``#`` starts a comment). A first row of names is read as the columns'
+        names (:data:`CSV_COLUMNS`, in any order: ``t,x_v,x_h`` swaps them back); a header that does not name
+        all three is refused."""
         path = Path(path)
         try:
             text = path.read_text()
         except OSError as exc:
             raise ConfigError("trajectory.file", str(path), f"a readable CSV file of t, x_h, x_v ({exc.strerror})") from None
-        rows = []
+        rows, order = [], [0, 1, 2]
         for i, row in enumerate(csv.reader(line for line in text.splitlines()
                                            if line.strip() and not line.lstrip().startswith("#"))):
             try:
                 vals = [float(x) for x in row]
             except ValueError:
                 if i == 0 and not rows:
-                    continue  # a header
+                    order = _csv_header(row, str(path))  # a header: the columns by their names
+                    continue
                 raise ConfigError("trajectory.file", str(path), f"rows of 3 numbers t, x_h, x_v (row {i + 1}: {row})") from None
             if len(vals) != 3:
                 raise ConfigError("trajectory.file", str(path), f"rows of 3 numbers t, x_h, x_v (row {i + 1}: {row})")
             rows.append(vals)
-        a = np.array(rows, float).reshape(-1, 3)
+        a = np.array(rows, float).reshape(-1, 3)[:, order]
         return cls(a[:, 0], a[:, 1:], centre, periodic, str(path))
 
     def _s(self, s):

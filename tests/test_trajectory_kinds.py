@@ -383,3 +383,40 @@ def test_a_table_of_several_feature_points_is_each_points_path():
     bad.width = 3
     with pytest.raises(ConfigError, match="trajectory.width"):
         compile_trajectory(bad)
+
+
+def test_a_csv_header_names_the_columns_in_any_order_or_is_refused(tmp_path):
+    """Newcomer #15 (F5): a header was skipped unread, so ``t,x_v,x_h`` silently swapped the two image columns.
+    Now a header is read by name (t, x_h, x_v in any order), and one that does not name all three is refused."""
+    from rfc.trajectory import TableTrajectory
+
+    rows = [(0.0, 3.0, 1.0), (1.0, 3.2, 1.1), (2.0, 3.1, 1.4), (3.0, 2.9, 1.2)]
+    plain = tmp_path / "plain.csv"
+    plain.write_text("\n".join(f"{t},{h},{v}" for t, h, v in rows))
+    swapped = tmp_path / "swapped.csv"
+    swapped.write_text("t, x_v, x_h\n" + "\n".join(f"{t},{v},{h}" for t, h, v in rows))
+    named = tmp_path / "named.csv"
+    named.write_text("Time,U,V\n" + "\n".join(f"{t},{h},{v}" for t, h, v in rows))
+    ref = TableTrajectory.from_csv(plain)
+    s = np.linspace(0.0, 3.0, 31)
+    for f in (swapped, named):
+        tr = TableTrajectory.from_csv(f)
+        np.testing.assert_array_equal(tr.xy, ref.xy)
+        np.testing.assert_array_equal(tr.x_v(s), ref.x_v(s))
+    for header in ("time,foo,bar", "t,x_h,x_h", "t,x_h", "t,x_h,x_v,z"):
+        bad = tmp_path / "bad.csv"
+        bad.write_text(header + "\n" + "\n".join(f"{t},{h},{v}" for t, h, v in rows))
+        with pytest.raises(ConfigError, match=r"trajectory\.file.*a header row naming the 3 columns t, x_h, x_v"):
+            TableTrajectory.from_csv(bad)
+
+
+def test_times_out_of_order_name_where(tmp_path):
+    """Newcomer #15 (F6): the out-of-order errors say which row or index."""
+    from rfc.trajectory import TableTrajectory, WaypointTrajectory
+
+    f = tmp_path / "t.csv"
+    f.write_text("0,3,1\n1,3.1,1\n0.5,3.2,1\n2,3,1\n")
+    with pytest.raises(ConfigError, match=r"data row 3: t = 0\.5 after t = 1\)"):
+        TableTrajectory.from_csv(f)
+    with pytest.raises(ConfigError, match=r"times\[2\] = 1 after times\[1\] = 2\)"):
+        WaypointTrajectory([[3, 1], [3.1, 1], [3.2, 1.1]], [0, 2, 1])
