@@ -329,8 +329,12 @@ DOCS: dict[str, Doc] = {
                                               "[low, high]"),
     "uncertainty.camera_roll_deg": Doc("deg", "the true camera's roll lies in [low, high]"),
     "uncertainty.camera_focal_scale": Doc("1", "the true camera's focal scale lies in [low, high]"),
-    "uncertainty.camera_target_x_m": Doc("m", "the x of the true optical axis's target lies in [low, high]"),
-    "uncertainty.camera_target_y_m": Doc("m", "the y of the true optical axis's target lies in [low, high]"),
+    "uncertainty.camera_target_x_m": Doc("m", "the x of the true optical axis's target lies in [low, high]; a pixel "
+                                              "camera's uncertain principal point is declared here too (there is "
+                                              "no key for it): Δc_x px moves the view on the plane by about "
+                                              "Δc_x / f_x × the camera's height"),
+    "uncertainty.camera_target_y_m": Doc("m", "the y of the true optical axis's target lies in [low, high]; likewise "
+                                              "Δc_y / f_y × the height for the principal point's c_y"),
     # [sim]
     "sim.duration": Doc("s", "the simulated time", ">= sim.dt, and at most 1e9 steps of sim.dt"),
     "sim.dt": Doc("s", "the integration and control step"),

@@ -1,6 +1,6 @@
 """A run's numbers (``summary.json``) and its folder, written atomically.
 
-A run folder holds the config it ran (``config.toml``), the log (``log.npz``),
+A run folder holds the config it ran (``config.toml``), the log (``log.npz``, with ``descriptions.json``),
 ``summary.json``, the figures and the completion marker ``.complete`` (the names and
 sizes of every file, written last). It is assembled in a hidden temporary folder
 ``.NAME.tmp-PID-XXXX`` beside the target and renamed into place at the end, so a
@@ -176,6 +176,12 @@ def summarize(result) -> dict:
     V, terms = lyapunov(result)
     result.log["V"] = V
     result.log["V_terms"] = terms
+    if isinstance(getattr(result, "descriptions", None), dict):
+        from .monitor import V_TERMS
+
+        result.descriptions["V"] = "the Lyapunov function V of eq. (34), from the truth (J)"
+        result.descriptions["V_terms"] = ("V's six terms, columns " + ", ".join(V_TERMS)
+                                          + ": ½ sᵀMs, the image and Cartesian potentials, the three estimates' (J)")
     eb = energy_balance(result, V)
     markers = getattr(s, "markers", 1)
     if markers > 1:  # issue #18: the one-point keys below are marker 1's (the tip's); the per-feature ones are added
@@ -689,7 +695,10 @@ def write_run(folder: Path, result, summary: dict, full_log: bool = False) -> No
     """config.toml, log.npz (:func:`saved_log`) and summary.json of one run into ``folder`` (already temporary)."""
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "config.toml").write_text(config_text(result.setup.cfg))
-    np.savez_compressed(folder / "log.npz", **saved_log(result.log, full=full_log))
+    saved = saved_log(result.log, full=full_log)
+    np.savez_compressed(folder / "log.npz", **saved)
+    desc = getattr(result, "descriptions", None) or {}
+    write_json(folder / "descriptions.json", {k: desc[k] for k in saved if k in desc})
     write_json(folder / "summary.json", summary)
 
 
@@ -718,7 +727,8 @@ def note_output_failures(folder: Path | None, summary: dict, failures: dict) -> 
 
 
 class LoadedRun:
-    """A run folder read back: ``setup`` (rebuilt from its config.toml), ``log``, ``summary``."""
+    """A run folder read back: ``setup`` (rebuilt from its config.toml), ``log``, ``summary``, and
+    ``descriptions`` (what each signal of ``log`` is, with its unit: descriptions.json; {} for older folders)."""
 
     def __init__(self, folder: str | Path):
         from .config import load
@@ -730,4 +740,6 @@ class LoadedRun:
         self.setup = build(self.cfg)
         with np.load(self.folder / "log.npz") as z:
             self.log = {k: z[k] for k in z.files}
+        d = self.folder / "descriptions.json"  # what each logged signal is, with its unit (absent before 2026-12-20)
+        self.descriptions = json.loads(d.read_text()) if d.is_file() else {}
         self.summary = json.loads((self.folder / "summary.json").read_text())

@@ -440,6 +440,16 @@ class Result:
         return len(self.log["t"])
 
 
+def in_unit(descriptions: dict[str, str], setup) -> dict[str, str]:
+    """The log's descriptions with "image units" replaced by this run's image unit (the nominal camera's: "V" for
+    the PSD, "px" for a pixel camera), so ``result.descriptions["x"]`` says "(V)" or "(px)"."""
+    cam = getattr(setup, "camera_nominal", None)
+    unit = getattr(cam, "unit", None)
+    if not isinstance(unit, str):
+        return dict(descriptions)
+    return {k: d.replace("image units", unit) for k, d in descriptions.items()}
+
+
 def simulate(setup, duration: float | None = None, progress: Callable[[float, float], None] | None = None,
              plant=None) -> Result:
     """Run the closed loop of ``setup`` (:func:`rfc.setup.build`) and return its :class:`Result`.
@@ -494,7 +504,7 @@ def simulate(setup, duration: float | None = None, progress: Callable[[float, fl
     npre = pre.size
     log = _unpack_log(setup, ctrl, loop, rows_ctrl[:i, :npre] if every == 1 else rows_pre[:i],
                       rows_ctrl[1:i + 1, npre:], rows[:i])
-    result = Result(setup, log, k, wall, error, {key: d for key, (_, d) in spec.items()}, which)
+    result = Result(setup, log, k, wall, error, in_unit({key: d for key, (_, d) in spec.items()}, setup), which)
     a_pk, n_pk = loop.layout["tau_peak"]
     result.tau_peak = rec[a_pk:a_pk + n_pk].copy()
     if error:
@@ -524,7 +534,7 @@ def _simulate_markers(setup, T, steps, every, progress, plant) -> Result:
     desc.update({"x": "true image positions of the markers, point after point (image units)",
                  "Z": "true depth of each marker (m)",
                  "seen_markers": "per marker: 1 when measured and inside the external region"})
-    result = Result(setup, log, k, wall, error, desc, "python")
+    result = Result(setup, log, k, wall, error, in_unit(desc, setup), "python")
     if error:
         raise DivergenceError(error + f"; the log up to t = {log['t'][-1] if i else 0.0:.4f} s is kept in .result",
                               result)

@@ -253,3 +253,29 @@ def test_a_frame_or_joint_the_model_lacks_names_its_config_key(tmp_path, capsys,
     err = capsys.readouterr().err
     assert f"config key '{key}' = " in err and f"'{value}' is not one" in err and "it has: " in err
     assert "joint2" in err  # one of the SCARA's names, listed
+
+
+@pytest.mark.parametrize("camera", ["psd", "pixel"])
+def test_a_run_folder_says_what_each_logged_signal_is_in_its_unit(tmp_path, camera):
+    """Newcomer #15 (F3): descriptions.json beside log.npz names every saved signal (V and V_terms too) with the
+    camera's unit ("(V)" for the PSD, "(px)" for a pixel camera; no "image units"); LoadedRun reads it back."""
+    from rfc.results import LoadedRun
+
+    if camera == "psd":
+        cfg = short_config(tmp_path)
+        unit = "V"
+    else:
+        src = (PAPER_TOML.parent / "pixel_camera.toml").read_text()
+        cfg = tmp_path / "pixel.toml"
+        cfg.write_text(src.replace('urdf = "scara_tool.urdf"', f'urdf = "{ROOT / "urdf" / "scara_tool.urdf"}"'))
+        unit = "px"
+    out = tmp_path / "run"
+    cli.main(["run", str(cfg), "--out", str(out), "--quiet", "--no-scene", "--duration", "1"])
+    desc = json.loads((out / "descriptions.json").read_text())
+    with np.load(out / "log.npz") as z:
+        assert set(desc) == set(z.files), set(z.files) ^ set(desc)
+    assert desc["x"].endswith(f"({unit})") and f"({unit}/s)" in desc["xd_meas"], (desc["x"], desc["xd_meas"])
+    assert not [k for k, d in desc.items() if "image units" in d]
+    assert "Lyapunov" in desc["V"] and "P_O" in desc["V_terms"]
+    run = LoadedRun(out)
+    assert run.descriptions == desc and run.summary["unit"] == unit
