@@ -522,7 +522,7 @@ def _draw_image_static(ax, s, final_xd=None, lw: float = 1.0, legend: list | Non
     c = np.asarray(s.trajectory.centre, float)
     ax.plot(c[0::2], c[1::2], marker="+", color=style.DESIRED, ms=7, mew=1.0, ls="none", zorder=5)
     if legend is not None:
-        legend += [Line2D([], [], color=style.FOV, lw=lw * 1.2, label=f"sensor bounds ({_num(u0)} … {_num(u1)} {_unit(s)})"),
+        legend += [Line2D([], [], color=style.FOV, lw=lw * 1.2, label=f"sensor bounds ({_num(u0)} … {_num(u1)} × {_num(v0)} … {_num(v1)} {_unit(s)})"),
                    Line2D([], [], color=style.EXTERNAL, lw=lw, label=f"external region (10), $n_E$ = {reg.n_E}"),
                    Line2D([], [], color=style.REFERENCE, lw=lw,
                           label=f"reference region (11), $\\kappa_E$ = {reg.kappa:g}"),
