@@ -59,6 +59,7 @@ import math
 
 import numpy as np
 import pinocchio as pin
+from numba import njit
 
 from .errors import ConfigError
 
@@ -297,6 +298,178 @@ def solve_tip(known, offset, target, q0, mask=(1.0, 1.0, 0.0), iterations: int =
         if err < 1e-6:
             break
     return best
+
+
+# ------------------------------------------------------------- solve_tip compiled (the pre-flight's P2)
+@njit(cache=True)
+def _gn_one(c_fj, h, fid, p, target, q0, rows, lower, upper, iterations, J, H, best_q):
+    """:func:`solve_tip` in numba, with the flange kinematics by ``rfc_frame_jacobian`` (the native C ABI):
+    the same iteration, nudges, damping, step bound and clip; the 2×2 (3×3) damped normal equations by
+    Gaussian elimination with partial pivoting (LAPACK's dgesv in :func:`solve_tip`), so q and the error
+    agree with it to round-off, not bit for bit (tests/test_solve_tip.py). Writes the best q into
+    ``best_q``; returns its error (inf when none was finite), or -1.0 when a C call failed."""
+    n = q0.shape[0]
+    k = rows.shape[0]
+    best_err = np.inf
+    q = np.empty(n)
+    Rp = np.empty(3)
+    e = np.empty(k)
+    Jm = np.empty((k, n))
+    A = np.empty((k, k))
+    y = np.empty(k)
+    dq = np.empty(n)
+    first = np.array([2, 0, 1])
+    second = np.array([1, 2, 0])
+    c_first = np.array([1, 2, 0])
+    c_second = np.array([2, 0, 1])
+    for nudge in (0.0, 0.3, -0.3):
+        for c in range(n):
+            x = q0[c] + nudge
+            q[c] = min(max(x, lower[c]), upper[c])
+        err = np.inf
+        for _ in range(iterations):
+            if c_fj(h, q.ctypes.data, fid, J.ctypes.data, H.ctypes.data) != 0:
+                return -1.0
+            for a in range(3):
+                Rp[a] = H[a, 0] * p[0] + H[a, 1] * p[1] + H[a, 2] * p[2]
+            s = 0.0
+            for a in range(k):
+                ra = rows[a]
+                e[a] = target[ra] - (H[ra, 3] + Rp[ra])
+                s += e[a] * e[a]
+            err = np.sqrt(s)
+            if err < 1e-10:
+                break
+            for a in range(k):
+                ra = rows[a]
+                for c in range(n):
+                    Jm[a, c] = J[ra, c] - (Rp[c_first[ra]] * J[3 + first[ra], c] - Rp[c_second[ra]] * J[3 + second[ra], c])
+            for a in range(k):
+                for b in range(k):
+                    s = 0.0
+                    for c in range(n):
+                        s += Jm[a, c] * Jm[b, c]
+                    A[a, b] = s + (1e-9 if a == b else 0.0)
+                y[a] = e[a]
+            for col in range(k):  # elimination with partial pivoting
+                piv = col
+                for a in range(col + 1, k):
+                    if abs(A[a, col]) > abs(A[piv, col]):
+                        piv = a
+                if piv != col:
+                    for b in range(k):
+                        A[col, b], A[piv, b] = A[piv, b], A[col, b]
+                    y[col], y[piv] = y[piv], y[col]
+                for a in range(col + 1, k):
+                    f = A[a, col] / A[col, col]
+                    for b in range(col, k):
+                        A[a, b] -= f * A[col, b]
+                    y[a] -= f * y[col]
+            for a in range(k - 1, -1, -1):
+                s = y[a]
+                for b in range(a + 1, k):
+                    s -= A[a, b] * y[b]
+                y[a] = s / A[a, a]
+            s = 0.0
+            for c in range(n):
+                x = 0.0
+                for a in range(k):
+                    x += Jm[a, c] * y[a]
+                dq[c] = x
+                s += x * x
+            step = np.sqrt(s)
+            if step > 0.5:
+                for c in range(n):
+                    dq[c] *= 0.5 / step
+            for c in range(n):
+                q[c] = min(max(q[c] + dq[c], lower[c]), upper[c])
+        if err < best_err:
+            best_err = err
+            best_q[:] = q
+        if err < 1e-6:
+            break
+    return best_err
+
+
+@njit(cache=True)
+def _gn_chains(c_fj, h, fid, tools, targets, q_c, rows, lower, upper, iterations, errs, flanges):
+    """For every target (row of ``targets``), :func:`_gn_one` for each tool in turn, warm-started from the
+    last solution below 1e-6 (from ``q_c`` at first), as the pre-flight's P2 chains them: ``errs[t, j]``
+    the error, ``flanges[t, j]`` the flange position at the solution (when its error is below 1e-6).
+    Returns 0, or -1 when a C call failed."""
+    n = q_c.shape[0]
+    J = np.empty((6, n))
+    H = np.empty((4, 4))
+    q_prev = np.empty(n)
+    q = np.empty(n)
+    for t in range(targets.shape[0]):
+        q_prev[:] = q_c
+        for j in range(tools.shape[0]):
+            err = _gn_one(c_fj, h, fid, tools[j], targets[t], q_prev, rows, lower, upper, iterations, J, H, q)
+            if err < 0.0:
+                return -1
+            errs[t, j] = err
+            if err > 1e-6:
+                continue
+            q_prev[:] = q
+            if c_fj(h, q.ctypes.data, fid, J.ctypes.data, H.ctypes.data) != 0:
+                return -1
+            for a in range(3):
+                flanges[t, j, a] = H[a, 3]
+    return 0
+
+
+_FJ = None
+
+
+def solve_tip_chains(known, tools, targets, q_c, mask, iterations: int = 40):
+    """(errs (T, m), flanges (T, m, 3)) of the pre-flight's P2 solves by the compiled solver (:func:`_gn_chains`),
+    or None when it does not apply (nq != nv, or the native library not built in this machine's cache:
+    then :func:`solve_tip` is the path; no build and no warning here)."""
+    global _FJ
+    if known.nq != known.nv:
+        return None
+    from . import native
+
+    if native.loaded() is None and native.library_path() is None:
+        return None
+    if native.load(build_if_missing=False) is None:
+        return None
+    from .compiled import _CFunction
+    from numba import types
+
+    if _FJ is None:
+        i32, i64, ptr = types.int32, types.int64, types.uint64
+        _FJ = _CFunction(native.functions()["frame_jacobian"], i32(i64, ptr, i64, ptr, ptr))
+    hk = _native_known(known)
+    tools = np.ascontiguousarray(tools, dtype=float).reshape(-1, 3)
+    targets = np.ascontiguousarray(targets, dtype=float).reshape(-1, 3)
+    rows = np.flatnonzero(np.asarray(mask, float) > 0).astype(np.int64)
+    errs = np.full((len(targets), len(tools)), np.inf)
+    flanges = np.full((len(targets), len(tools), 3), np.nan)
+    rc = _gn_chains(_FJ, hk.handle, int(known.flange_id), tools, targets, np.ascontiguousarray(q_c, dtype=float),
+                    rows, np.ascontiguousarray(known.lower, dtype=float), np.ascontiguousarray(known.upper, dtype=float),
+                    int(iterations), errs, flanges)
+    if rc != 0:
+        raise RuntimeError(f"rfc.native: rfc_frame_jacobian failed: {hk._lib.rfc_last_error().decode()}")
+    return errs, flanges
+
+
+_NATIVE_KNOWN: dict = {}
+
+
+def _native_known(known):
+    """The known model's C++ copy (:class:`rfc.native.NativeModel`), kept by the model's serialized text (a
+    sweep's runs build a fresh known arm of the same model)."""
+    from . import native
+
+    text = known.model.saveToString()
+    hit = _NATIVE_KNOWN.get(text)
+    if hit is None:
+        if len(_NATIVE_KNOWN) > 4:
+            _NATIVE_KNOWN.clear()
+        hit = _NATIVE_KNOWN[text] = native.NativeModel(known.model)
+    return hit
 
 
 def tip_position(known, q, offset) -> np.ndarray:

@@ -569,14 +569,33 @@ def _p3(rep, known, configs, tools, cameras, regions):
            "hypotheses")
 
 
-def _p2(rep, known, tools, cameras, regions, box, plane_point, plane_normal, q_c, mask):
+#: P2's solves by the compiled solver when it applies (scripts/overhead.py --ab --before run19 turns it off)
+P2_COMPILED = True
+
+
+def _p2(rep, known, tools, cameras, regions, box, plane_point, plane_normal, q_c, mask, compiled=None):
+    """P2: every (region point × tool × camera) hypothesis puts the flange in its box. The solves are one
+    compiled call (:func:`rfc.design.solve_tip_chains`, the native C ABI, when the library is built) unless
+    ``compiled`` (default :data:`P2_COMPILED`) is False, else :func:`rfc.design.solve_tip` one by one: the
+    same chains, q and the flange to round-off (2.2e-16 m measured), the same verdicts
+    (tests/test_overhead_p2.py). 135 targets × 9 tools on the robustness set: 0.2–0.5 s → 2 ms."""
     from .regions import superellipse_points
 
     xs = np.vstack([superellipse_points(regions.x_E, regions.kappa * regions.a, regions.n_E, 8), regions.x_E[None]])
+    targets = np.array([cam.backproject_to_plane(x, plane_point, plane_normal) for cam in cameras for x in xs])
     total = bad = 0
-    for cam in cameras:
-        for x in xs:
-            target = cam.backproject_to_plane(x, plane_point, plane_normal)
+    compiled = P2_COMPILED if compiled is None else compiled
+    fast = design.solve_tip_chains(known, tools, targets, q_c, mask, iterations=40) if compiled else None
+    if fast is not None:
+        errs, flanges = fast
+        for t in range(len(targets)):
+            for j in range(len(tools)):
+                if errs[t, j] > 1e-6:
+                    continue
+                total += 1
+                bad += not box.contains(flanges[t, j])
+    else:
+        for target in targets:
             q_prev = q_c
             for p in tools:  # adjacent hypotheses: warm-started from the last solution
                 q, err = design.solve_tip(known, p, target, q_prev, mask, iterations=40)

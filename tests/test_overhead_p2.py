@@ -1,0 +1,97 @@
+"""The pre-flight's P2 by the compiled solver (issue #19, brief run19 item 2) gives the same verdicts as
+:func:`rfc.design.solve_tip` one solve at a time.
+
+:func:`rfc.design.solve_tip_chains` runs the same Gauss-Newton chains in numba, with the flange kinematics
+through the native C ABI (``rfc_frame_jacobian``, the wheel's own computeFrameJacobian) and the 2x2 / 3x3
+normal equations by elimination with partial pivoting instead of LAPACK: so q agrees to round-off, not bit
+for bit. Stated tolerance: the flange position at each solution within 1e-9 m of the Python solver's (2.2e-16
+measured on the robustness set), the same hypotheses solved (error below 1e-6 on both or on neither), the
+same box verdict for each, and the same P2 finding, word for word, on robustness draws.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rfc import design, native, preflight
+from rfc.robot import RobotModel
+
+pytestmark = pytest.mark.skipif(not native.available(), reason="rfc.native is not built")
+
+
+def _compare(known, tools, targets, q_c, mask):
+    """Both solvers on the same chains: the number of hypotheses solved."""
+    got = design.solve_tip_chains(known, tools, targets, q_c, mask, iterations=40)
+    assert got is not None
+    errs, flanges = got
+    solved = 0
+    for t, target in enumerate(targets):
+        q_prev = q_c
+        for j, p in enumerate(tools):
+            q, err = design.solve_tip(known, p, target, q_prev, mask, iterations=40)
+            assert (err > 1e-6) == (errs[t, j] > 1e-6), (t, j, err, errs[t, j])
+            if err > 1e-6:
+                continue
+            q_prev = q
+            solved += 1
+            np.testing.assert_allclose(flanges[t, j], known.kinematics(q)[0], rtol=0, atol=1e-9)
+    return solved
+
+
+@pytest.mark.parametrize("name", ["scara", "ur5"])
+def test_chains_agree_with_solve_tip(name):
+    from tests.conftest import SCARA_URDF
+
+    if name == "scara":
+        known, masks = RobotModel.from_urdf(SCARA_URDF, "flange"), [(1.0, 1.0, 0.0)]
+    else:
+        known, masks = RobotModel.from_example_robot_data("ur5"), [(1.0, 1.0, 1.0), (1.0, 1.0, 0.0)]
+    rng = np.random.default_rng(7)
+    lo, hi = np.maximum(known.lower, -3.0), np.minimum(known.upper, 3.0)
+    for mask in masks:
+        q_c = rng.uniform(lo, hi)
+        r0 = known.kinematics(q_c)[0]
+        # reachable targets near the start's flange and a few far away (unreachable: error above 1e-6)
+        targets = np.vstack([r0 + rng.normal(0.0, 0.05, (6, 3)), r0 + np.array([[5.0, 0.0, 0.0], [0.0, -4.0, 1.0]])])
+        tools = rng.normal(0.0, 0.03, (4, 3))
+        solved = _compare(known, tools, targets, q_c, mask)
+        assert solved >= 4 * 4  # most reachable chains are solved (the check is not vacuous)
+
+
+def test_chains_refuse_what_they_do_not_do():
+    known = RobotModel.from_example_robot_data("kinova")  # continuous joints: nq != nv, solve_tip's path
+    assert design.solve_tip_chains(known, np.zeros((1, 3)), np.zeros((1, 3)), np.zeros(known.nq), (1.0, 1.0, 1.0)) \
+        is None
+
+
+def test_p2_same_finding_on_robustness_draws(monkeypatch):
+    """The P2 finding of the pre-flight, compiled and not, on the first robustness draws that are not skipped."""
+    from rfc.experiments import as_config
+    from rfc.sweep import load_spec, plan, start_skip_reason
+
+    seen = []
+    orig = preflight._p2
+
+    def both(rep, *args, compiled=None):
+        reps = []
+        for c in (True, False):
+            r = preflight.Report(cfg={}, designed={})
+            orig(r, *args, compiled=c)
+            reps.append([(f.check, f.level, f.message) for f in r.findings])
+        seen.append(reps)
+        return orig(rep, *args, compiled=True)
+
+    monkeypatch.setattr(preflight, "_p2", both)
+    runs = plan(load_spec("rfc/experiments/robustness.toml"))
+    checked = 0
+    for r in runs[:8]:
+        if start_skip_reason(r.config)[0] is not None:
+            continue
+        preflight.check(as_config(r.config))
+        checked += 1
+        if checked == 3:
+            break
+    assert checked == 3 and len(seen) == 3
+    for compiled, python in seen:
+        assert compiled == python and len(compiled) == 1 and compiled[0][0] == "P2"
