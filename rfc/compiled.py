@@ -57,11 +57,13 @@ from numba.experimental.function_type import WrapperAddressProtocol
 from .errors import RfcError, TorqueLimitError
 from .law import control_step_post, control_step_pre
 from .plants import PinocchioPlant
+from .seek import SEEK_PYTHON, SK_CENTRE, SK_SIZE, pack_params, pack_state, seek_update, unpack_state
 from .sensor import SAMPLE_NEW, SAMPLE_NO_V, sample_step, sget
 
 __all__ = ["LOOPS", "ineligible", "available", "run", "loop_kernel", "c_functions", "bench_run",
            "refresh_python_data", "RUN_CHUNK",
-           "RUN_END", "RUN_SENSOR", "RUN_CTRL", "RUN_TORQUE", "RUN_DIVERGED", "RUN_NATIVE"]
+           "RUN_END", "RUN_SENSOR", "RUN_CTRL", "RUN_TORQUE", "RUN_DIVERGED", "RUN_NATIVE", "RUN_SEEK",
+           "SEEK_COMPILED"]
 
 #: the values of ``sim.loop``
 LOOPS = ("auto", "compiled", "python")
@@ -74,6 +76,12 @@ RUN_CTRL = 3      # control_step_pre returned a status (code) at step k: the fin
 RUN_TORQUE = 4    # control_step_post refused the torque at step k: the finisher raises
 RUN_DIVERGED = 5  # the plant's step from k diverged (q, v hold the bad state)
 RUN_NATIVE = 6    # a C call failed at step k (code: its return code)
+RUN_SEEK = 7      # the seek's update at step k takes the guided shift (Python's Seek.update; code: the sample's
+#                   code): the kernel resumes the step after it (resume_seek = 1)
+
+#: the seek's steps in the kernel (rfc.seek.seek_update); False: on the Python loop while the seek is active, as
+#: before (the reference of tests/test_compiled_loop.py, and scripts/overhead.py --ab --before run19)
+SEEK_COMPILED = True
 
 _fns = None
 _NULL = np.uint64(0)  # a NULL pointer argument (the C signatures take pointers as uint64)
@@ -148,12 +156,19 @@ def c_functions() -> tuple:
 def loop_kernel(c_sense, c_regs, c_advance, k, k_end, steps, every, i, first_code, dt, vmax, saturate, effort,
                 hp, hk, tip, fid, rec, q, v, tau_buf, p, pv, m, zero4, why_buf, iseen,
                 Cc, st, noise, P, I, S, both, pre, va, vb, qr_dd, tau_cmd, J6, H, Y1, Y2, acc, prev,
-                rows_ctrl, rows_pre, rows, out, peak):
+                rows_ctrl, rows_pre, rows, out, peak,
+                sk_on, resume_seek, sk_st, sk_work, sk_par, sk_centres, sk_mask, sk_xE, sk_semi, n_E, box_off, r_v, x_v,
+                sk_grad):
     """Steps k..k_end-1 of the closed loop (module docstring); out = [k reached, rows logged, RUN_*, code,
     1 when a new sample was delivered into m]. ``c_*``: :func:`c_functions`; ``hp``, ``hk``: the plant's and the
     known model's native handles; the arrays are the loop's, the controller's and the sensor's own; ``prev``
     (3 n + 1) receives (q, q̇, τ) before each plant step and 1.0 in its last entry (the last plant step, for
-    :func:`refresh_python_data`); ``peak`` (n): the record's running max |τ commanded|, updated every step."""
+    :func:`refresh_python_data`); ``peak`` (n): the record's running max |τ commanded|, updated every step.
+    ``sk_*``: the seek (``sk_on``: 1 when there is one), its packed state, parameters and tour
+    (:func:`rfc.seek.pack_params`), updated between the two law kernels as the controller's finisher does,
+    the box centre written into P at ``box_off``; ``resume_seek`` = 1: step k's sample, pre kernel and seek
+    update are done (Python ran the seek's guided shift, RUN_SEEK), the step goes on from the regressors with
+    the sample's code ``first_code``."""
     n = v.shape[0]
     delivered = 0
     status = RUN_CHUNK
@@ -166,27 +181,41 @@ def loop_kernel(c_sense, c_regs, c_advance, k, k_end, steps, every, i, first_cod
         k_end = k
     while k < k_end:
         logging = k % every == 0
-        if logging and every > 1:  # the estimates at t_k, before this step updates them
-            rows_pre[i, :] = pre
         t = k * dt
-        rec[0] = t
-        if first_code >= 0:  # the sample of this step was made by Python (after_sample)
+        if resume_seek:  # the sample, the pre kernel and the seek's update of step k were done
             seen = first_code
             first_code = -1
+            resume_seek = 0
         else:
-            seen = sample_step(Cc, st, t, p, pv, True, noise, m)
-            if seen >= SAMPLE_NO_V:
-                status, code = RUN_SENSOR, seen
+            if logging and every > 1:  # the estimates at t_k, before this step updates them
+                rows_pre[i, :] = pre
+            rec[0] = t
+            if first_code >= 0:  # the sample of this step was made by Python (after_sample)
+                seen = first_code
+                first_code = -1
+            else:
+                seen = sample_step(Cc, st, t, p, pv, True, noise, m)
+                if seen >= SAMPLE_NO_V:
+                    status, code = RUN_SENSOR, seen
+                    break
+            why_buf[0] = sget(st, "why")
+            why_buf[1] = sget(st, "taken")
+            pre_status = control_step_pre(P, I, S, t, v, J6, H, m if seen else zero4, seen, True)
+            if seen == SAMPLE_NEW:
+                delivered = 1
+            rec[iseen] = 1.0 if seen else 0.0
+            if pre_status != 0:  # (the finisher runs the seek's update of this step, then raises)
+                status, code = RUN_CTRL, pre_status
                 break
-        why_buf[0] = sget(st, "why")
-        why_buf[1] = sget(st, "taken")
-        pre_status = control_step_pre(P, I, S, t, v, J6, H, m if seen else zero4, seen, True)
-        if seen == SAMPLE_NEW:
-            delivered = 1
-        rec[iseen] = 1.0 if seen else 0.0
-        if pre_status != 0:
-            status, code = RUN_CTRL, pre_status
-            break
+            if sk_on and sk_st[0] < 2.0:  # the seek is active: its update, as the controller's finisher does
+                moved = seek_update(sk_st, sk_work, sk_par, sk_centres, sk_mask, sk_xE, sk_semi, n_E, t, r_v, x_v,
+                                    seen != 0, sk_grad)
+                if moved == SEEK_PYTHON:
+                    status, code = RUN_SEEK, seen
+                    break
+                if moved == 1:  # set_box_centre: from the next step on
+                    for c in range(3):
+                        P[box_off + c] = sk_st[SK_CENTRE + c]
         # into Y1, Y2 (the C++ Data's buffers)
         rc = c_regs(hk, q.ctypes.data, va.ctypes.data, vb.ctypes.data, qr_dd.ctypes.data, _NULL, _NULL)
         if rc != 0:
@@ -238,10 +267,11 @@ def loop_kernel(c_sense, c_regs, c_advance, k, k_end, steps, every, i, first_cod
 # the kernel inlines the law's, the sensor's and the plant's kernels and tables: its cache follows their files
 from . import adaptation as _adaptation, camera as _camera, law as _law, layout as _layout  # noqa: E402
 from . import plants as _plants, regions as _regions, regressors as _regressors, sensor as _sensor  # noqa: E402
+from . import seek as _seek  # noqa: E402
 from .layout import follow_sources  # noqa: E402
 
 CACHE_FLUSHED = follow_sources((loop_kernel,), _law, _sensor, _layout, _adaptation, _regions, _regressors, _plants,
-                               _camera)
+                               _camera, _seek)
 
 
 class _Models:
@@ -312,8 +342,10 @@ def run(setup, loop, steps: int, every: int, rows_ctrl, rows_pre, rows, progress
     next_progress = 1.0
     finish = ctrl.finisher()
     seek = getattr(ctrl, "seek", None)
+    sk = _seek_arrays(ctrl, seek) if (seek is not None and SEEK_COMPILED) else _NO_SEEK
+    resume = 0
     while True:
-        if seek is not None and seek.active and first < 0:  # the seek's steps run in Python (the same loop)
+        if seek is not None and not SEEK_COMPILED and seek.active and first < 0:  # (the seek on the Python loop)
             from .simulation import _python_loop
 
             k, i, error, done = _python_loop(loop, steps, every, rows_ctrl, rows_pre, rows, progress, T, k, i,
@@ -325,12 +357,18 @@ def run(setup, loop, steps: int, every: int, rows_ctrl, rows_pre, rows, progress
         # hand-back at 2.15 s the next chunk ends at 3 s, not 3.15 s)
         k_end = min(steps + 1, max(k + 1, ((k - 1) // chunk + 1) * chunk + 1))
         k_start = k
+        if sk[0]:
+            pack_state(seek, sk[2])
         loop_kernel(*fns, k, k_end, steps, every, i, first, dt, vmax, loop.saturate, effort,
                     hp.handle, hk.handle, plant.tip_id, fid, rec, q, v, tau_buf, p, pv, m, zero4, why_buf, iseen,
                     Cc, st, sensor.noise_block, P, I, S, both, pre, sl["va"], sl["vb"], sl["qr_dd"], sl["tau_cmd"],
-                    J6, H, Y1, Y2, acc, prev, rows_ctrl, rows_pre, rows, out, peak)
+                    J6, H, Y1, Y2, acc, prev, rows_ctrl, rows_pre, rows, out, peak, sk[0], resume, *sk[2:])
         k, i, status, code, delivered = (int(x) for x in out)
-        first = -1
+        first, resume = -1, 0
+        if sk[0]:  # the kernel's seek state back into the Seek (its summary, the finisher, a Python step)
+            unpack_state(seek, sk[2])
+            if not np.array_equal(ctrl.box.centre, seek.centre):  # the kernel moved it in P: the box object too
+                ctrl.set_box_centre(seek.centre)
         if delivered:
             sensor.delivered(m)
         loop.k = k
@@ -353,6 +391,11 @@ def run(setup, loop, steps: int, every: int, rows_ctrl, rows_pre, rows, progress
         if status == RUN_NATIVE:
             raise RuntimeError(f"rfc.native: a C call failed ({code}) at step {k}: "
                                f"{hp._lib.rfc_last_error().decode()}")
+        if status == RUN_SEEK:  # the guided shift: Seek.update in Python, then the kernel resumes step k after it
+            if seek.update(t, ctrl._r_v, ctrl._x_v if code else None):
+                ctrl.set_box_centre(seek.centre)
+            first, resume = code, 1
+            continue
         try:
             if status == RUN_SENSOR:  # the next noise/dropout block; then the kernel resumes this step
                 first = sensor.after_sample(code, t, p.copy(), pv, True, m)
@@ -367,6 +410,24 @@ def run(setup, loop, steps: int, every: int, rows_ctrl, rows_pre, rows, progress
             return k, i, f"torque_limit at {exc}"
         except RfcError as exc:
             return k, i, f"controller stopped at t = {k * dt:.4f} s: {exc}"
+
+
+_NO_SEEK = (0, 0, np.zeros(SK_SIZE), np.zeros(SK_SIZE), np.zeros(9), np.zeros((1, 3)), np.zeros(3), np.zeros(2),
+            np.ones(2), 4, 0, np.zeros(3), np.zeros(2), np.zeros(2))
+
+
+def _seek_arrays(ctrl, seek) -> tuple:
+    """The kernel's seek arguments: (1, resume placeholder, state, work, params, centres, mask, x_E, κ a, n_E,
+    the box centre's offset in P, the controller's r and x̂ views, scratch)."""
+    from .law import parv
+
+    par, centres, mask, x_E, semi = pack_params(seek)
+    P = ctrl._P
+    box_off = (parv(P, "box_centre").ctypes.data - P.ctypes.data) // P.itemsize
+    if len(centres) == 0:
+        centres = np.zeros((0, 3))
+    return (1, 0, np.zeros(SK_SIZE), np.zeros(SK_SIZE), par, centres, mask, x_E, semi, seek.regions.n_E, int(box_off),
+            ctrl._r_v, ctrl._x_v, np.zeros(2))
 
 
 def refresh_python_data(loop, q, v, prev, regressors: bool, diverged: bool = False) -> None:

@@ -41,6 +41,9 @@ whether the camera sees the tip: nominal knowledge and measurements.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
+
+from .regions import superellipse
 
 SEEK_STATES = ("settling", "moving", "found", "exhausted")
 
@@ -174,3 +177,160 @@ class PlaneGuide:
     def __call__(self, x) -> np.ndarray:
         return self.target - self.camera.backproject_to_plane(np.asarray(x, float), self.plane_point,
                                                               self.plane_normal)
+
+
+# ----------------------------------------------------------------------------- the seek compiled (issue #19)
+# :meth:`Seek.update` as a numba function on the seek's state packed into one float64 array, so that the
+# compiled loop (rfc/compiled.py) runs the seek's steps too. The same arithmetic in the same order (the
+# norms as numpy.linalg.norm's √(Σ xᵢ²), left to right: the same bits, tests/test_compiled_loop.py); the one
+# branch it does not take is the guided shift (it calls the nominal camera's back-projection in Python): there
+# it leaves the state as it was and returns SEEK_PYTHON, and the caller runs :meth:`Seek.update` for that step.
+
+SEEK_PYTHON = -1  # seek_update: this step's update needs Python (the guide); nothing was changed
+
+# the packed state (pack_state / unpack_state)
+SK_STATE, SK_NEXT, SK_SETTLED, SK_TICK, SK_INSIDE, SK_HAS_PREV = 0, 1, 2, 3, 4, 5
+SK_RPREV, SK_PATH, SK_FOUND, SK_EXHAUSTED, SK_VISITED, SK_GUIDED, SK_HAS_TARGET = 6, 9, 10, 11, 12, 13, 14
+SK_TARGET, SK_CENTRE, SK_SIZE = 15, 18, 21
+# the parameters (pack_params): speed, settle_speed, settle_s, dt, every, max_guided, has_guide, delta
+SP_SPEED, SP_SETTLE_SPEED, SP_SETTLE_S, SP_DT, SP_EVERY, SP_MAX_GUIDED, SP_GUIDE, SP_DELTA, SP_SIZE = range(9)
+
+
+def pack_params(seek: Seek) -> tuple:
+    """(params, centres (K, 3), mask (3,) 0/1, x_E (2,), semi (2,) = κ a) of ``seek`` for :func:`seek_update`."""
+    rg = seek.regions
+    par = np.array([seek.speed, seek.settle_speed, seek.settle_s, seek.dt, seek.every, seek.max_guided,
+                    1.0 if seek.guide is not None else 0.0, rg.delta], dtype=float)
+    centres = np.array(seek.centres, dtype=float).reshape(-1, 3)
+    return (par, centres, seek.mask.astype(float), np.asarray(rg.x_E, float).copy(),
+            np.asarray(rg.kappa * rg.a, float).copy())
+
+
+def pack_state(seek: Seek, st: np.ndarray) -> None:
+    """The state of ``seek`` into ``st`` (SK_SIZE,)."""
+    st[SK_STATE] = SEEK_STATES.index(seek.state)
+    st[SK_NEXT] = seek.next
+    st[SK_SETTLED] = seek.settled_for
+    st[SK_TICK] = seek.tick
+    st[SK_INSIDE] = seek.inside_for
+    st[SK_HAS_PREV] = 0.0 if seek.r_prev is None else 1.0
+    st[SK_RPREV:SK_RPREV + 3] = 0.0 if seek.r_prev is None else seek.r_prev
+    st[SK_PATH] = seek.path_m
+    st[SK_FOUND] = np.nan if seek.found_s is None else seek.found_s
+    st[SK_EXHAUSTED] = np.nan if seek.exhausted_s is None else seek.exhausted_s
+    st[SK_VISITED] = seek.visited
+    st[SK_GUIDED] = seek.guided
+    st[SK_HAS_TARGET] = 0.0 if seek.target is None else 1.0
+    st[SK_TARGET:SK_TARGET + 3] = 0.0 if seek.target is None else seek.target
+    st[SK_CENTRE:SK_CENTRE + 3] = seek.centre
+
+
+def unpack_state(seek: Seek, st: np.ndarray) -> None:
+    """``st`` back into ``seek`` (the inverse of :func:`pack_state`)."""
+    seek.state = SEEK_STATES[int(st[SK_STATE])]
+    seek.next = int(st[SK_NEXT])
+    seek.settled_for = float(st[SK_SETTLED])
+    seek.tick = int(st[SK_TICK])
+    seek.inside_for = float(st[SK_INSIDE])
+    seek.r_prev = st[SK_RPREV:SK_RPREV + 3].copy() if st[SK_HAS_PREV] else None
+    seek.path_m = float(st[SK_PATH])
+    seek.found_s = None if np.isnan(st[SK_FOUND]) else float(st[SK_FOUND])
+    seek.exhausted_s = None if np.isnan(st[SK_EXHAUSTED]) else float(st[SK_EXHAUSTED])
+    seek.visited = int(st[SK_VISITED])
+    seek.guided = int(st[SK_GUIDED])
+    seek.target = st[SK_TARGET:SK_TARGET + 3].copy() if st[SK_HAS_TARGET] else None
+    seek.centre = st[SK_CENTRE:SK_CENTRE + 3].copy()
+
+
+@njit(cache=True)
+def seek_update(st, work, par, centres, mask, x_E, semi, n_E, t, r, x, seen, grad):
+    """:meth:`Seek.update` on the packed state ``st`` (``work``: SK_SIZE scratch; ``grad``: 2 scratch): 1 when
+    the box centre moved (``st[SK_CENTRE:]``), 0 when not, SEEK_PYTHON when the step takes the guided shift
+    (``st`` unchanged: the caller runs :meth:`Seek.update`). ``seen``: the tip is seen (x is x̂). ``n_E``: the
+    regions' exponent as they hold it (an int: ``d ** (n - 1)`` is then numba's integer power, as in
+    :meth:`rfc.regions.ImageRegions.f_Er`)."""
+    s = st[SK_STATE]
+    if s != 0.0 and s != 1.0:  # not active
+        return 0
+    for c in range(SK_SIZE):
+        work[c] = st[c]
+    if s == 0.0:
+        work[SK_TICK] += 1.0
+        if work[SK_TICK] < par[SP_EVERY]:
+            st[SK_TICK] = work[SK_TICK]
+            return 0
+        work[SK_TICK] = 0.0
+        h = par[SP_EVERY] * par[SP_DT]
+    else:
+        h = par[SP_DT]
+    inside = seen and superellipse(x, x_E, semi, n_E, grad) <= -0.5 * par[SP_DELTA]
+    work[SK_INSIDE] = work[SK_INSIDE] + h if inside else 0.0
+    if work[SK_INSIDE] >= par[SP_SETTLE_S] - 1e-9:
+        work[SK_STATE] = 2.0
+        work[SK_FOUND] = t
+        st[:] = work
+        return 0
+    had_prev = work[SK_HAS_PREV] != 0.0
+    d0 = r[0] - work[SK_RPREV]
+    d1 = r[1] - work[SK_RPREV + 1]
+    d2 = r[2] - work[SK_RPREV + 2]
+    work[SK_HAS_PREV] = 1.0
+    for c in range(3):
+        work[SK_RPREV + c] = r[c]
+    if inside and s == 1.0:
+        work[SK_STATE] = 0.0
+        work[SK_SETTLED] = 0.0
+        st[:] = work
+        return 0
+    if s == 0.0:
+        speed = 0.0
+        if had_prev:
+            acc = 0.0
+            if mask[0] > 0.0:
+                acc += d0 * d0
+            if mask[1] > 0.0:
+                acc += d1 * d1
+            if mask[2] > 0.0:
+                acc += d2 * d2
+            speed = np.sqrt(acc) / h
+        work[SK_SETTLED] = work[SK_SETTLED] + h if speed < par[SP_SETTLE_SPEED] else 0.0
+        if work[SK_SETTLED] < par[SP_SETTLE_S] - 1e-9 or inside:
+            st[:] = work
+            return 0
+        if seen and par[SP_GUIDE] != 0.0 and work[SK_GUIDED] < par[SP_MAX_GUIDED]:
+            return SEEK_PYTHON  # the guided shift: Python's update, from the state as it was
+        elif work[SK_HAS_TARGET] != 0.0:
+            pass
+        elif work[SK_NEXT] < centres.shape[0]:
+            j = int(work[SK_NEXT])
+            for c in range(3):
+                work[SK_TARGET + c] = centres[j, c]
+            work[SK_HAS_TARGET] = 1.0
+            work[SK_NEXT] += 1.0
+        else:
+            work[SK_STATE] = 3.0
+            work[SK_EXHAUSTED] = t
+            st[:] = work
+            return 0
+        work[SK_STATE] = 1.0
+    e0 = work[SK_TARGET] - work[SK_CENTRE]
+    e1 = work[SK_TARGET + 1] - work[SK_CENTRE + 1]
+    e2 = work[SK_TARGET + 2] - work[SK_CENTRE + 2]
+    dist = np.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+    step = par[SP_SPEED] * par[SP_DT]
+    if dist <= step:
+        for c in range(3):
+            work[SK_CENTRE + c] = work[SK_TARGET + c]
+        work[SK_HAS_TARGET] = 0.0
+        work[SK_PATH] += dist
+        work[SK_VISITED] += 1.0
+        work[SK_STATE] = 0.0
+        work[SK_SETTLED] = 0.0
+    else:
+        f = step / dist
+        work[SK_CENTRE] = work[SK_CENTRE] + e0 * f
+        work[SK_CENTRE + 1] = work[SK_CENTRE + 1] + e1 * f
+        work[SK_CENTRE + 2] = work[SK_CENTRE + 2] + e2 * f
+        work[SK_PATH] += step
+    st[:] = work
+    return 1

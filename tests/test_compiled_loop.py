@@ -3,7 +3,8 @@
 The Python loop (``sim.loop = "python"``, Pinocchio's Python API) is the reference. Each case runs the
 same config twice, once per loop, and compares every logged signal (NaN where the other has NaN), the
 number of steps, and the error text of a stopped run (the same step, the same outcome): the paper run
-(its seek runs on the Python loop, then the compiled kernel takes over), a faulty sensor (noise blocks
+(its seek in the kernel, rfc.seek.seek_update), robustness draws whose seek moves the box to positions of
+its tour and takes a guided shift (Python's Seek.update for that step, then the kernel), a faulty sensor (noise blocks
 and dropout blocks drawn in Python mid-run, latency), a noisy 30 Hz camera, the UR5, log_every > 1 with
 saturation, a divergence and a torque stop. Skipped, with the reason, only when the native library
 cannot be built (scripts/test.sh builds it first).
@@ -66,6 +67,43 @@ def test_paper_run_same_log():
     seek = b.setup.controller.seek
     assert seek is not None and not seek.active, "the seek ended within the run: the kernel ran the rest"
     assert np.any(a.log["seen"] == 1.0) and np.any(a.log["seen"] == 0.0)
+
+
+def _robustness_draw(index):
+    from rfc.experiments import as_config
+    from rfc.sweep import load_spec, plan
+
+    return as_config(plan(load_spec(PAPER_TOML.with_name("robustness.toml")))[index].config)
+
+
+@pytest.mark.parametrize("index, visited, guided", [(4, 3, 1), (2, 0, 1)])
+def test_seek_in_the_kernel_same_log(monkeypatch, index, visited, guided):
+    """The seek's steps run in the kernel (never on the Python loop), its tour and guided shift included: the
+    same log bit for bit as the Python loop's (the seek's arithmetic is Seek.update's) and the same seek."""
+    from rfc import simulation
+
+    cfg = _robustness_draw(index)
+    a = _run(cfg, "python", 10.0)
+    monkeypatch.setattr(simulation, "_python_loop", lambda *a, **k: pytest.fail("the Python loop ran a step"))
+    b = _run(cfg, "compiled", 10.0)
+    assert a.loop == "python" and b.loop == "compiled" and a.steps == b.steps and a.error == b.error == ""
+    sa, sb = a.setup.controller.seek.summary(), b.setup.controller.seek.summary()
+    assert sa == sb and sa["state"] == "found" and (sa["visited"], sa["guided"]) == (visited, guided), sa
+    assert np.array_equal(a.setup.controller.box.centre, b.setup.controller.box.centre)
+    assert list(a.log) == list(b.log)
+    for key in a.log:
+        np.testing.assert_array_equal(b.log[key], a.log[key], err_msg=key)  # NaN where NaN: the same bits
+    assert np.ptp(a.log["box_centre"][:, 0]) > 0.01  # the box moved
+
+
+def test_seek_on_the_python_loop_still_the_same(monkeypatch):
+    """compiled.SEEK_COMPILED = False (the seek's steps on the Python loop, then the kernel) is the same log."""
+    cfg = _robustness_draw(4)
+    a = _run(cfg, "compiled", 10.0)
+    monkeypatch.setattr(compiled, "SEEK_COMPILED", False)
+    b = _run(cfg, "compiled", 10.0)
+    for key in a.log:
+        np.testing.assert_array_equal(b.log[key], a.log[key], err_msg=key)
 
 
 def test_faulty_sensor_same_log():
