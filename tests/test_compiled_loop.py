@@ -195,3 +195,69 @@ def test_without_the_native_build_the_python_loop_runs_with_one_warning(monkeypa
     assert [r.loop for r in runs] == ["python", "python"]
     unavailable = [x for x in w if issubclass(x.category, native.NativeUnavailable)]
     assert len(unavailable) == 1 and "no C++ compiler (test)" in str(unavailable[0].message)
+
+
+def test_seek_update_is_seek_update_step_by_step():
+    """rfc.seek.seek_update against Seek.update on the same random walk of the flange and the measurement
+    (seen, unseen, inside the reference region or not), through settling, moving, the guided shift (Python's
+    update when the kernel hands it back), a pass through the region and the end of the tour: the same state,
+    the same bits, after every step."""
+    from rfc import seek as sk_mod
+    from rfc.setup import build
+
+    s = build(with_changes(paper_config(), {"cartesian": {"seek_speed": 0.5}}))
+    ref = s.controller.seek
+    rg = ref.regions
+    rng = np.random.default_rng(3)
+    ends, guided, seen_states = [], 0, set()
+    for trial in range(4):
+        ref.reset()
+        ref.settle_s = 0.02 if trial < 3 else 0.01
+        twin = type(ref).__new__(type(ref))
+        twin.__dict__.update(ref.__dict__)
+        twin.max_guided = 2 * trial  # trial 0: no guided shift, the tour to its end (exhausted)
+        ref.max_guided = twin.max_guided
+        twin.reset()
+        par, centres, mask, x_E, semi = sk_mod.pack_params(twin)
+        st, work, grad = np.zeros(sk_mod.SK_SIZE), np.zeros(sk_mod.SK_SIZE), np.zeros(2)
+        sk_mod.pack_state(twin, st)
+        r = ref.start.copy()
+        states, python_steps = set(), 0
+        for k in range(20000):
+            t = k * ref.dt
+            r = r + rng.normal(0.0, 2e-5 if rng.random() < 0.99 else 1e-3, 3)
+            mode = rng.random()
+            p_none, p_far = ((0.5, 0.5), (0.5, 0.4), (0.3, 0.3), (0.2, 0.1))[trial]  # the rest: inside
+            if mode < p_none:
+                x = None
+            elif mode < p_none + p_far:  # seen, outside the reference region: a settled box is guided
+                x = rg.x_E + 1.2 * rg.a
+            else:
+                x = rg.x_E + rng.normal(0.0, 0.02, 2)
+            moved_ref = ref.update(t, r, x)
+            got = sk_mod.seek_update(st, work, par, centres, mask, x_E, semi, rg.n_E, t, r,
+                                     np.zeros(2) if x is None else x, x is not None, grad)
+            if got == sk_mod.SEEK_PYTHON:
+                python_steps += 1
+                sk_mod.unpack_state(twin, st)
+                got = int(twin.update(t, r, x))
+                sk_mod.pack_state(twin, st)
+            assert got == int(moved_ref), k
+            sk_mod.unpack_state(twin, st)
+            for key in ("state", "next", "settled_for", "tick", "inside_for", "path_m", "found_s", "exhausted_s",
+                        "visited", "guided"):
+                assert getattr(twin, key) == getattr(ref, key), (trial, k, key)
+            for key in ("r_prev", "target", "centre"):
+                a, b = getattr(twin, key), getattr(ref, key)
+                assert (a is None) == (b is None) and (a is None or np.array_equal(a, b)), (trial, k, key)
+            states.add(ref.state)
+            if not ref.active:
+                break
+        assert python_steps == ref.guided
+        assert not ref.active, (trial, ref.summary())
+        ends.append(ref.state)
+        seen_states.update(states)
+        guided += ref.guided
+        if trial == 0:
+            assert ref.state == "exhausted" and ref.visited == len(ref.centres)
+    assert "found" in ends and guided > 0 and "moving" in seen_states, (ends, guided, seen_states)
