@@ -490,7 +490,7 @@ def simulate(setup, duration: float | None = None, progress: Callable[[float, fl
     wall = time.perf_counter() - wall0
     npre = pre.size
     log = _unpack_log(setup, ctrl, loop, rows_ctrl[:i, :npre] if every == 1 else rows_pre[:i],
-                      rows_ctrl[1:i + 1, npre:], rows[:i])
+                      rows_ctrl[1:i + 1, npre:], rows[:i], blocks=(rows_ctrl, rows_pre, rows))
     result = Result(setup, log, k, wall, error, {key: d for key, (_, d) in spec.items()}, which)
     a_pk, n_pk = loop.layout["tau_peak"]
     result.tau_peak = rec[a_pk:a_pk + n_pk].copy()
@@ -598,8 +598,85 @@ def _python_loop(loop, steps, every, rows_ctrl, rows_pre, rows, progress, T, k0=
     return k, i, error, True
 
 
-def _unpack_log(setup, ctrl, loop, rows_pre, rows_post, rows) -> dict[str, np.ndarray]:
-    """The signals of :func:`_signals` (each its own float64 array) from the logged rows."""
+@njit(cache=True)
+def _scatter_rows(block, r0, n, cols, dst, out):
+    """out[dst[c, 0] + r dst[c, 1]] = block[r0 + r, cols[c]] for r < n: the columns of a block of logged rows into
+    their signals' places in one flat buffer, row after row (one pass over the rows, not one a column)."""
+    for r in range(n):
+        row = r0 + r
+        for c in range(cols.shape[0]):
+            out[dst[c, 0] + r * dst[c, 1]] = block[row, cols[c]]
+
+
+def _unpack_log(setup, ctrl, loop, rows_pre, rows_post, rows, blocks=None) -> dict[str, np.ndarray]:
+    """The signals of :func:`_signals` from the logged rows: one pass of :func:`_scatter_rows` per block of rows
+    into one flat buffer, each signal a C-contiguous view of its own part of it (n,) or (n, m) (the values of
+    :func:`_unpack_log_numpy`, bit for bit: copies and the same subtraction). ``blocks``: (rows_ctrl, rows_pre,
+    rows) whole, of which the three row arguments are views (rows_ctrl[:i, :npre] or rows_pre[:i],
+    rows_ctrl[1:i + 1, npre:], rows[:i]); without it, :func:`_unpack_log_numpy`. The rows' columns that are
+    not signals (``tau_peak``) are not copied."""
+    if blocks is None:
+        return _unpack_log_numpy(setup, ctrl, loop, rows_pre, rows_post, rows)
+    n = len(rows)
+    npre = ctrl.pre_record.size
+    ctrl_rows, pre_rows, loop_rows = blocks
+    every1 = pre_rows is None
+    plan = []  # (key, block 0 loop / 1 pre / 2 post, first column, width, scalar)
+    for key, (a, m) in loop.layout.items():
+        if key == "meas":
+            plan.append(("x_meas", 0, a, 2, False))
+            plan.append(("xd_meas", 0, a + 2, 2, False))
+        elif key == "meas_t":
+            plan.append(("meas_age", 0, a, 1, True))  # meas_t here, then t - meas_t in place
+        else:
+            plan.append((key, 0, a, m, LOOP.row(key).size == 1))
+    for key, (which, a, m) in ctrl.record_layout().items():
+        b = 1 if which == "pre" else 2
+        if key == "diag":
+            for r in DIAG.rows:
+                if r.logged:
+                    plan.append((r.name, b, a + DIAG.offset[r.name], r.size, r.size == 1))
+        else:
+            plan.append((key, b, a, m, STATE.row(key).size == 1))
+    plan = [p for p in plan if p[0] in LOG_ORDER]
+    total = sum(p[3] for p in plan) * n
+    out = np.empty(total)
+    log, off = {}, 0
+    cols = ([], [], [])
+    dst = ([], [], [])
+    for key, b, a, m, scalar in plan:
+        log[key] = out[off:off + n * m] if scalar else out[off:off + n * m].reshape(n, m)
+        for j in range(m):
+            cols[b].append(a + j)
+            dst[b].append((off + j, m))
+        off += n * m
+    if n:
+        for b in range(3):
+            if not cols[b]:
+                continue
+            c = np.array(cols[b], dtype=np.int64)
+            d = np.array(dst[b], dtype=np.int64).reshape(-1, 2)
+            if b == 0:
+                _scatter_rows(loop_rows, 0, n, c, d, out)
+            elif b == 2:
+                _scatter_rows(ctrl_rows, 1, n, c + npre, d, out)
+            elif every1:  # pre of logged step i: row i of rows_ctrl (its first npre columns)
+                _scatter_rows(ctrl_rows, 0, n, c, d, out)
+            else:
+                _scatter_rows(pre_rows, 0, n, c, d, out)
+    unseen = log["seen"] == 0.0
+    log["x_meas"][unseen] = np.nan
+    log["xd_meas"][unseen] = np.nan
+    np.subtract(log["t"], log["meas_age"], out=log["meas_age"])
+    log["meas_age"][unseen] = np.nan
+    log["x_hat"][unseen & (log["prediction_s"] == 0.0)] = np.nan  # kept where the controller predicted it
+    log["x"], log["Z"] = setup.camera.project_each(log["r_t"])
+    return {key: log[key] for key in LOG_ORDER}
+
+
+def _unpack_log_numpy(setup, ctrl, loop, rows_pre, rows_post, rows) -> dict[str, np.ndarray]:
+    """The signals of :func:`_signals` (each its own float64 array) from the logged rows, one strided copy a
+    signal: the reference of :func:`_unpack_log` (the same bits, tests/test_compiled_loop.py)."""
     log = {}
 
     def cut(block, a, m, shape):
