@@ -14,6 +14,8 @@ whose ``result`` keeps the log up to that step.
 
 from __future__ import annotations
 
+import os
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Callable
@@ -472,12 +474,61 @@ def simulate(setup, duration: float | None = None, progress: Callable[[float, fl
     n_log = steps // every + 1
     pre, post, rec = ctrl.pre_record, ctrl.post_record, loop.record
     both = ctrl.records  # [pre | post], one view
-    rows_ctrl = np.empty((n_log + 1, both.size))  # row i: post of logged step i; pre of the step after it
-    rows_pre = np.empty((n_log, pre.size)) if every > 1 else None
-    rows = np.empty((n_log, rec.size))
-    for block in (rows_ctrl, rows_pre, rows):  # touch every page now: the whole log is resident before the
-        if block is not None:                  # loop, so memory stays flat while it runs (np.empty's pages
-            block.fill(0.0)                    # were mapped on first write: RSS grew 100 MB over the soak)
+    # row i of rows_ctrl: post of logged step i; pre of the step after it. The rows are scratch (the signals are
+    # copied out of them, _unpack_log): this thread's buffer of the last run, resident already, when it is large
+    # enough (else a new one, every page touched before the loop, so memory stays flat while it runs: np.empty's
+    # pages were mapped on first write, RSS grew 100 MB over the soak)
+    shapes = ((n_log + 1, both.size), (n_log, pre.size) if every > 1 else None, (n_log, rec.size))
+    with _log_rows(shapes) as (rows_ctrl, rows_pre, rows):
+        return _simulate_rows(setup, loop, ctrl, spec, steps, every, T, progress, rows_ctrl, rows_pre, rows)
+
+
+class _log_rows:
+    """The log rows of :func:`simulate` (a tuple of arrays of ``shapes``, None for a None shape) as views of one
+    per-thread buffer kept between runs (a sweep worker's runs then write into pages that are resident: no
+    ``fill`` and no page faults a run); a nested or concurrent use of the same thread's buffer gets a fresh one.
+    ``RFC_LOG_ROWS_REUSE=0`` or :data:`REUSE_LOG_ROWS` = False: a fresh buffer every run (as before)."""
+
+    _local = threading.local()
+
+    def __init__(self, shapes):
+        self.shapes = shapes
+
+    def __enter__(self):
+        sizes = [0 if sh is None else sh[0] * sh[1] for sh in self.shapes]
+        total = sum(sizes)
+        loc = self._local
+        buf = getattr(loc, "buf", None)
+        reuse = REUSE_LOG_ROWS and os.environ.get("RFC_LOG_ROWS_REUSE", "1") != "0"
+        self.owned = reuse and not getattr(loc, "busy", False) and total <= KEEP_LOG_ROWS_MAX
+        if not self.owned or buf is None or buf.size < total:
+            buf = np.empty(total)
+            buf.fill(0.0)  # every page resident before the loop
+            if self.owned:
+                loc.buf = buf
+        if self.owned:
+            loc.busy = True
+        out, off = [], 0
+        for sh, size in zip(self.shapes, sizes):
+            out.append(None if sh is None else buf[off:off + size].reshape(sh))
+            off += size
+        return tuple(out)
+
+    def __exit__(self, *exc):
+        if self.owned:
+            self._local.busy = False
+        return False
+
+
+#: :func:`simulate` keeps its log rows between runs (:class:`_log_rows`), up to this many float64 (256 MB: a
+#: 60 s SCARA run's rows are 57 MB); a longer run's rows are its own
+REUSE_LOG_ROWS = True
+KEEP_LOG_ROWS_MAX = 32 * 1024 * 1024
+
+
+def _simulate_rows(setup, loop, ctrl, spec, steps, every, T, progress, rows_ctrl, rows_pre, rows) -> Result:
+    """:func:`simulate` on its log rows."""
+    pre, rec, both = ctrl.pre_record, loop.record, ctrl.records
     wall0 = time.perf_counter()
     rows_ctrl[0] = both  # the estimates at t_0 (with log_every = 1 each row's copy holds the next step's)
     which = choose_loop(setup, loop)

@@ -63,3 +63,22 @@ def test_unpack_of_a_stopped_run(monkeypatch):
     cfg = with_changes(paper_config(), {"gains": {"alpha_r": 30.0}, "cartesian": {"seek": False}})
     r = _check(monkeypatch, cfg, 1.0)
     assert r.error.startswith("torque_limit at t = ") and 0 < len(r) < 1000
+
+
+def test_log_rows_kept_between_runs_change_nothing(monkeypatch):
+    """simulate's log rows are one per-thread buffer kept between runs: the second run writes into the first's
+    buffer (the same memory), its log is the same bits as with a fresh buffer (RFC_LOG_ROWS_REUSE=0), and the
+    first run's log is untouched by it (the signals are copies, not views of the rows)."""
+    cfg = with_changes(paper_config(), {"camera": {"sensor": {"noise_std": 0.005}}})
+    first = simulation.simulate(build(cfg), duration=3.0)
+    kept = {k: v.copy() for k, v in first.log.items()}
+    buf = simulation._log_rows._local.buf
+    second = simulation.simulate(build(paper_config()), duration=2.5)  # (rows that fit in the first's buffer)
+    assert simulation._log_rows._local.buf is buf
+    for key in kept:
+        assert kept[key].tobytes() == first.log[key].tobytes(), key
+    monkeypatch.setenv("RFC_LOG_ROWS_REUSE", "0")
+    fresh = simulation.simulate(build(paper_config()), duration=2.5)
+    assert simulation._log_rows._local.buf is buf  # not replaced by a run that does not keep its rows
+    for key in fresh.log:
+        assert fresh.log[key].tobytes() == second.log[key].tobytes(), key
