@@ -649,6 +649,10 @@ def _python_loop(loop, steps, every, rows_ctrl, rows_pre, rows, progress, T, k0=
     return k, i, error, True
 
 
+#: :func:`_unpack_log` by :func:`_scatter_rows` (False: :func:`_unpack_log_numpy`, scripts/overhead.py --before run19)
+UNPACK_SCATTER = True
+
+
 @njit(cache=True)
 def _scatter_rows(block, r0, n, cols, dst, out):
     """out[dst[c, 0] + r dst[c, 1]] = block[r0 + r, cols[c]] for r < n: the columns of a block of logged rows into
@@ -666,7 +670,7 @@ def _unpack_log(setup, ctrl, loop, rows_pre, rows_post, rows, blocks=None) -> di
     rows) whole, of which the three row arguments are views (rows_ctrl[:i, :npre] or rows_pre[:i],
     rows_ctrl[1:i + 1, npre:], rows[:i]); without it, :func:`_unpack_log_numpy`. The rows' columns that are
     not signals (``tau_peak``) are not copied."""
-    if blocks is None:
+    if blocks is None or not UNPACK_SCATTER:
         return _unpack_log_numpy(setup, ctrl, loop, rows_pre, rows_post, rows)
     n = len(rows)
     npre = ctrl.pre_record.size

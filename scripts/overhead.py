@@ -21,13 +21,17 @@ kernel and the native library (``first_run_s``, not in the medians: a worker pay
 
     python scripts/overhead.py [--draws 6] [--sweep rfc/experiments/robustness.toml] [--json]
     python scripts/overhead.py --ab [--draws 6]   # each draw twice: without and with issue 19's savings
+    python scripts/overhead.py --ab --before run19   # ... without and with the run19 branch's (below)
 
 Prints a table of median seconds per stage (and its share of the median run) and one JSON line.
 ``--ab`` runs every draw twice in this process, in alternating order, "before" (``RFC_CACHE=0``: nothing
 kept between runs; the monitor's mass matrices by one ``pinocchio.crba`` per row, its row quadratics by
 matmul + einsum; the region flags computed by each of their two callers; the camera's footprint computed
 at every call) and "after" (the defaults), and prints both columns and the median of the paired
-differences.
+differences. ``--before run19``: the before side is instead the seek's steps on the Python loop
+(``rfc.compiled.SEEK_COMPILED``), P2 by ``design.solve_tip`` one solve at a time (``rfc.preflight.P2_COMPILED``),
+the log rows allocated and filled every run (``rfc.simulation.REUSE_LOG_ROWS``) and cut one strided copy a
+signal (``rfc.simulation.UNPACK_SCATTER``).
 """
 
 from __future__ import annotations
@@ -50,6 +54,7 @@ PARTS = (
     ("rfc.design", "resolve"),
     ("rfc.design", "seek_positions"),
     ("rfc.preflight", "_p2"),
+    ("rfc.design", "solve_tip_chains"),  # P2 compiled, inside _p2
     ("rfc.preflight", "_p3"),
     ("rfc.preflight", "_p4"),
     ("rfc.preflight", "_seek"),
@@ -182,6 +187,27 @@ class _Before:
         return False
 
 
+class _BeforeRun19:
+    """The "before" side of ``--ab --before run19``: the seek's steps on the Python loop, P2 by solve_tip one by
+    one, the log rows fresh and filled every run, the log cut one strided copy a signal."""
+
+    FLAGS = (("rfc.compiled", "SEEK_COMPILED"), ("rfc.preflight", "P2_COMPILED"), ("rfc.simulation", "REUSE_LOG_ROWS"),
+             ("rfc.simulation", "UNPACK_SCATTER"))
+
+    def __enter__(self):
+        self.saved = []
+        for mod, name in self.FLAGS:
+            m = importlib.import_module(mod)
+            self.saved.append((m, name, getattr(m, name)))
+            setattr(m, name, False)
+        return self
+
+    def __exit__(self, *exc):
+        for m, name, v in self.saved:
+            setattr(m, name, v)
+        return False
+
+
 def _medians(rows):
     done = [r for r in rows if r["outcome"] not in ("skipped", "infeasible")]
     stages = list(done[0]["stages"]) if done else []
@@ -192,8 +218,10 @@ def _medians(rows):
     return done, med, pmed, total
 
 
-def ab(runs, draws: int, acc: dict) -> None:
+def ab(runs, draws: int, acc: dict, before=None) -> None:
     import contextlib
+
+    _Before = before or globals()["_Before"]  # noqa: N806 - the "before" side's context manager
 
     load0 = os.getloadavg()[0]
     out = {"before": [], "after": []}
@@ -234,7 +262,10 @@ def main() -> None:
     ap.add_argument("--sweep", default=str(HERE / "rfc" / "experiments" / "robustness.toml"))
     ap.add_argument("--draws", type=int, default=6, help="timed draws after the first (default 6)")
     ap.add_argument("--json", action="store_true", help="only the JSON line")
-    ap.add_argument("--ab", action="store_true", help="each draw without and with the cache and the native summary")
+    ap.add_argument("--ab", action="store_true", help="each draw twice: before and after (--before)")
+    ap.add_argument("--before", choices=("cache", "run19"), default="cache",
+                    help="what --ab's before side turns off: cache (issue 19 items 3-4: the cache, the native summary) "
+                         "or run19 (the seek in the kernel, P2 compiled, the log rows kept and scattered)")
     args = ap.parse_args()
     from rfc.sweep import load_spec, plan
 
@@ -243,7 +274,7 @@ def main() -> None:
     acc: dict = {}
     instrument(acc)
     if args.ab:
-        ab(runs, args.draws, acc)
+        ab(runs, args.draws, acc, before=_BeforeRun19 if args.before == "run19" else None)
         return
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
