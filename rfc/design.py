@@ -955,6 +955,28 @@ def jacobian_ceiling(known, cameras, tools, camera_nominal, nominal_offset, conf
                       f"at {states} in-view states of the box's grid"}
 
 
+def _jacobian_ceiling_kept(known, cameras, tools, camera_nominal, nominal_offset, configurations, regions):
+    """:func:`jacobian_ceiling`, kept per process (rfc.cache) under a key of everything it reads: the known arm's
+    model (its serialization) and flange, the hypothesis cameras and the nominal one (their attributes), the
+    tools, the nominal offset, the configurations (their bits) and the regions. A sweep's skip check and its
+    pre-flight resolve the same draw under two design keys (the pre-flight's holds the compiled table) and so
+    computed the same ceiling twice (0.12-0.45 s each, the largest part of a robustness run outside the loop,
+    scripts/overhead.py); now the second is the first's value, the same bits (tests/test_overhead_p2.py)."""
+    from . import cache
+
+    def cam(c):  # what a camera's projection and measure read (not what it keeps for later: its footprints)
+        return {k: v for k, v in vars(c).items() if k != "_footprints"}
+
+    def reg(r):  # the regions' numbers (not the scratch its functions write their gradients into)
+        return {k: v for k, v in vars(r).items() if k != "_scratch"}
+
+    key = (known.model.saveToString(), known.flange, known.flange_id, [cam(c) for c in cameras],
+           [np.asarray(p, float) for p in tools], cam(camera_nominal), np.asarray(nominal_offset, float),
+           [np.asarray(q, float) for q in configurations], reg(regions), CEILING_MARGIN)
+    return cache.memo("jacobian_ceiling", key, lambda: jacobian_ceiling(
+        known, cameras, tools, camera_nominal, nominal_offset, configurations, regions))
+
+
 # ---------------------------------------------------------------------------- the observer (noise)
 def observer_gain(noise_level: float, rate_hz: float, prediction_noise: float, prediction_bias: float = 0.0) -> float:
     """The steady-state Kalman gain K of the observer x̂ (docs/theory.md, "Noise": "An observer gain
@@ -1129,8 +1151,8 @@ def _resolve(cfg: dict, known, make_camera, trajectory=None) -> tuple[dict, dict
                                k_xE=g["k_xE"], k_T=g["k_T"], delta=rg["delta"])
         unc = nom["uncertainty"]
         cameras = [make_camera(c, h, "camera.nominal") for c in camera_hypotheses(nom["camera"]["nominal"], unc)]
-        E, how = jacobian_ceiling(known, cameras, tool_hypotheses(p_nom, unc), cam_nom, p_nom,
-                                  box_configurations(known, box.centre, box.half, mask, q_centre), regions)
+        E, how = _jacobian_ceiling_kept(known, cameras, tool_hypotheses(p_nom, unc), cam_nom, p_nom,
+                                        box_configurations(known, box.centre, box.half, mask, q_centre), regions)
         designed["adaptation.jacobian_ceiling"] = nom["adaptation"]["jacobian_ceiling"] = round(E, 6)
         notes["adaptation.jacobian_ceiling"] = how["why"]
     ctl = nom["controller"]

@@ -95,3 +95,43 @@ def test_p2_same_finding_on_robustness_draws(monkeypatch):
     assert checked == 3 and len(seen) == 3
     for compiled, python in seen:
         assert compiled == python and len(compiled) == 1 and compiled[0][0] == "P2"
+
+
+def test_jacobian_ceiling_kept_same_bits_and_once_a_draw(monkeypatch):
+    """design.jacobian_ceiling is kept (rfc.cache) under a key of all its inputs: the skip check and the
+    pre-flight of one robustness draw compute it once, and give the value of an uncached computation bit for
+    bit; a configuration changed in its last bit is a fresh computation."""
+    from rfc import cache
+    from rfc.experiments import as_config
+    from rfc.sweep import load_spec, plan, start_skip_reason
+
+    calls = []
+    orig = design.jacobian_ceiling
+
+    def counted(*a, **k):
+        calls.append(a)
+        return orig(*a, **k)
+
+    monkeypatch.setattr(design, "jacobian_ceiling", counted)
+    runs = plan(load_spec("rfc/experiments/robustness.toml"))
+    cfg = next(r.config for r in runs[:8] if start_skip_reason(r.config)[0] is None)
+    cache.clear()
+    calls.clear()
+    start_skip_reason(cfg)
+    rep = preflight.check(as_config(cfg))
+    assert len(calls) == 1
+    kept = rep.cfg["_design"]["adaptation.jacobian_ceiling"]
+    known, cameras, tools, cam_nom, p_nom, configs, regions = calls[0]
+    E, how = orig(known, cameras, tools, cam_nom, p_nom, configs, regions)
+    assert kept == round(E, 6) and how["states"] > 0
+    E1, how1 = design._jacobian_ceiling_kept(*calls[0])
+    assert (E1, how1) == (E, how) and len(calls) == 1  # from the cache, the same bits
+    bumped = [q.copy() for q in configs]
+    bumped[0][0] = np.nextafter(bumped[0][0], np.inf)
+    design._jacobian_ceiling_kept(known, cameras, tools, cam_nom, p_nom, bumped, regions)
+    assert len(calls) == 2  # a changed input: computed again
+    monkeypatch.setenv("RFC_CACHE", "0")
+    calls.clear()
+    start_skip_reason(cfg)
+    rep0 = preflight.check(as_config(cfg))
+    assert len(calls) == 2 and rep0.cfg["_design"]["adaptation.jacobian_ceiling"] == kept
