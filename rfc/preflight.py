@@ -588,12 +588,12 @@ def _p2(rep, known, tools, cameras, regions, box, plane_point, plane_normal, q_c
     fast = design.solve_tip_chains(known, tools, targets, q_c, mask, iterations=40) if compiled else None
     if fast is not None:
         errs, flanges = fast
-        for t in range(len(targets)):
-            for j in range(len(tools)):
-                if errs[t, j] > 1e-6:
-                    continue
-                total += 1
-                bad += not box.contains(flanges[t, j])
+        solved = ~(errs > 1e-6)
+        # box.contains of each solved flange, all at once: the same comparisons |r - centre| < half, element by
+        # element, on the constrained coordinates
+        inside = np.all((np.abs(flanges - box.centre) < box.half)[..., np.asarray(box.mask) > 0], axis=-1)
+        total = int(np.count_nonzero(solved))
+        bad = int(np.count_nonzero(solved & ~inside))
     else:
         for target in targets:
             q_prev = q_c
