@@ -31,7 +31,8 @@ at every call) and "after" (the defaults), and prints both columns and the media
 differences. ``--before run19``: the before side is instead the seek's steps on the Python loop
 (``rfc.compiled.SEEK_COMPILED``), P2 by ``design.solve_tip`` one solve at a time (``rfc.preflight.P2_COMPILED``),
 the log rows allocated and filled every run (``rfc.simulation.REUSE_LOG_ROWS``) and cut one strided copy a
-signal (``rfc.simulation.UNPACK_SCATTER``).
+signal (``rfc.simulation.UNPACK_SCATTER``), the Jacobian ceiling computed by every resolve that misses (the
+skip check's and the pre-flight's: ``design.jacobian_ceiling`` for ``design._jacobian_ceiling_kept``).
 """
 
 from __future__ import annotations
@@ -53,6 +54,7 @@ PARTS = (
     ("rfc.setup", "known_arm"),
     ("rfc.design", "resolve"),
     ("rfc.design", "seek_positions"),
+    ("rfc.design", "jacobian_ceiling"),
     ("rfc.preflight", "_p2"),
     ("rfc.design", "solve_tip_chains"),  # P2 compiled, inside _p2
     ("rfc.preflight", "_p3"),
@@ -195,15 +197,20 @@ class _BeforeRun19:
              ("rfc.simulation", "UNPACK_SCATTER"))
 
     def __enter__(self):
+        from rfc import design
+
         self.saved = []
         for mod, name in self.FLAGS:
             m = importlib.import_module(mod)
             self.saved.append((m, name, getattr(m, name)))
             setattr(m, name, False)
+        # the Jacobian ceiling computed by each resolve that misses (the skip check's and the pre-flight's)
+        self.saved.append((design, "_jacobian_ceiling_kept", design._jacobian_ceiling_kept))
+        design._jacobian_ceiling_kept = design.jacobian_ceiling
         return self
 
     def __exit__(self, *exc):
-        for m, name, v in self.saved:
+        for m, name, v in reversed(self.saved):
             setattr(m, name, v)
         return False
 
