@@ -238,6 +238,11 @@ def ab(runs, draws: int, acc: dict, before=None) -> None:
             one_run(runs[0].config, runs[0].values, Path(tmp), acc)
         for i, r in enumerate(runs[1:1 + draws]):
             for side in (("before", "after") if i % 2 == 0 else ("after", "before")):
+                if before is not None:  # each side resolves the draw afresh, as a worker's new draw does (its
+                    from rfc import cache  # start is drawn: a new design); the other caches stay (a worker's)
+
+                    for name in ("design", "jacobian_ceiling"):
+                        cache._store.pop(name, None)
                 with (_Before() if side == "before" else contextlib.nullcontext()):
                     t = time.perf_counter()
                     row = one_run(r.config, r.values, Path(tmp), acc)
