@@ -22,6 +22,7 @@ kernel and the native library (``first_run_s``, not in the medians: a worker pay
     python scripts/overhead.py [--draws 6] [--sweep rfc/experiments/robustness.toml] [--json]
     python scripts/overhead.py --ab [--draws 6]   # each draw twice: without and with issue 19's savings
     python scripts/overhead.py --ab --before run19   # ... without and with the run19 branch's (below)
+    python scripts/overhead.py --run-ab 3            # the bench's 60 s paper run, before (run19) and after
 
 Prints a table of median seconds per stage (and its share of the median run) and one JSON line.
 ``--ab`` runs every draw twice in this process, in alternating order, "before" (``RFC_CACHE=0``: nothing
@@ -269,6 +270,29 @@ def ab(runs, draws: int, acc: dict, before=None) -> None:
         "draws_timed": len(a[0]), "loadavg_1m_start": round(load0, 2), "loadavg_1m_end": round(os.getloadavg()[0], 2)}))
 
 
+def run_ab(pairs: int) -> None:
+    """The bench's 60 s paper run (scripts/bench.py ``time_run``: simulate + summarize on the compiled loop, over
+    60 000 x the SCARA C++ floor timed before and after it) ``pairs`` times on each side of ``--before run19``,
+    in alternating order: one JSON line with both sides' runs, floors and ratios (``ratio_cpp_run``)."""
+    import contextlib
+    import sys
+
+    sys.path.insert(0, str(HERE / "scripts"))
+    import bench
+
+    load0 = os.getloadavg()[0]
+    out = {"before": [], "after": []}
+    for i in range(pairs):
+        for side in (("before", "after") if i % 2 == 0 else ("after", "before")):
+            with (_BeforeRun19() if side == "before" else contextlib.nullcontext()):
+                wall, floor_us = bench.time_run(1, loop="compiled")
+            out[side].append({"run_s": round(wall, 4), "floor_cpp_us": round(floor_us, 4),
+                              "ratio_cpp_run": round(wall / (0.06 * floor_us), 2)})
+    med = {side: {k: float(np.median([r[k] for r in rows])) for k in rows[0]} for side, rows in out.items()}
+    print(json.dumps({"paper_run": out, "median": med, "loadavg_1m_start": round(load0, 2),
+                      "loadavg_1m_end": round(os.getloadavg()[0], 2)}))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sweep", default=str(HERE / "rfc" / "experiments" / "robustness.toml"))
@@ -278,7 +302,12 @@ def main() -> None:
     ap.add_argument("--before", choices=("cache", "run19"), default="cache",
                     help="what --ab's before side turns off: cache (issue 19 items 3-4: the cache, the native summary) "
                          "or run19 (the seek in the kernel, P2 compiled, the log rows kept and scattered)")
+    ap.add_argument("--run-ab", type=int, default=0, metavar="PAIRS",
+                    help="only the bench's 60 s paper run, PAIRS times before (--before run19) and after")
     args = ap.parse_args()
+    if args.run_ab:
+        run_ab(args.run_ab)
+        return
     from rfc.sweep import load_spec, plan
 
     load0 = os.getloadavg()[0]
