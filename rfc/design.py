@@ -892,9 +892,18 @@ def image_jacobian(known, q, x, Pi, offset) -> np.ndarray:
     """The depth-scaled image Jacobian J (2 × n) of a tool tip: Z ẋ = J q̇ for the camera Π (3×4) and the tool
     offset p (m, flange frame) at the image point x, J = (Π₁₂ − x π₃)|₃ₓ₃ (J_r − [R_F p]× J_ω) (eq. 3, 7:
     what the law's Ĵ(θ_k) is for θ_k = θ_k(Π, p); computed here from Π and p directly)."""
-    r, R, Jr, Jw = known.kinematics(q)
+    _, R, Jr, Jw = known.kinematics(q)
+    return _image_jacobian_of(_tip_jacobian(R, Jr, Jw, offset), x, Pi)
+
+
+def _tip_jacobian(R, Jr, Jw, offset) -> np.ndarray:
+    """J_r − [R_F p]× J_ω (3 × n): the tip's Jacobian of :func:`image_jacobian`, from the flange kinematics."""
+    return Jr - _skew(R @ np.asarray(offset, float)) @ Jw
+
+
+def _image_jacobian_of(Jt, x, Pi) -> np.ndarray:
+    """(Π₁₂ − x π₃)|₃ₓ₃ J_t: :func:`image_jacobian` from the tip's Jacobian J_t (:func:`_tip_jacobian`)."""
     Pi = np.asarray(Pi, float)
-    Jt = Jr - _skew(R @ np.asarray(offset, float)) @ Jw
     E = Pi[:2, :3] - np.outer(np.asarray(x, float)[:2], Pi[2, :3])
     return E @ Jt
 
@@ -936,17 +945,23 @@ def jacobian_ceiling(known, cameras, tools, camera_nominal, nominal_offset, conf
     Pi0 = camera_nominal.projection_matrix
     top, states = 1.0, 0
     for q in configurations:
-        r, R = known.kinematics(q)[:2]
+        r, R, Jr, Jw = known.kinematics(q)
+        Jt0 = None  # the nominal tool's and each tool's tip Jacobian at q, made once (image_jacobian's arithmetic)
         for p in tools:
             tip = r + R @ np.asarray(p, float)
+            Jt = None
             for cam in cameras:
                 x = cam.measure(tip)
                 if x is None or not regions.f_E(np.asarray(x[:2], float)) < 0:
                     continue
-                J0 = image_jacobian(known, q, x[:2], Pi0, p0)
+                if Jt0 is None:
+                    Jt0 = _tip_jacobian(R, Jr, Jw, p0)
+                J0 = _image_jacobian_of(Jt0, x[:2], Pi0)
                 if np.linalg.matrix_rank(J0) < 2:
                     continue
-                M = image_jacobian(known, q, x[:2], cam.projection_matrix, p) @ np.linalg.pinv(J0)
+                if Jt is None:
+                    Jt = _tip_jacobian(R, Jr, Jw, p)
+                M = _image_jacobian_of(Jt, x[:2], cam.projection_matrix) @ np.linalg.pinv(J0)
                 top = max(top, float(np.linalg.eigvalsh(0.5 * (M + M.T))[-1]))
                 states += 1
     E = margin * top

@@ -135,3 +135,51 @@ def test_jacobian_ceiling_kept_same_bits_and_once_a_draw(monkeypatch):
     start_skip_reason(cfg)
     rep0 = preflight.check(as_config(cfg))
     assert len(calls) == 2 and rep0.cfg["_design"]["adaptation.jacobian_ceiling"] == kept
+
+
+def _ceiling_before(known, cameras, tools, camera_nominal, nominal_offset, configurations, regions, margin=1.5):
+    """design.jacobian_ceiling's loop as it was before the tip Jacobians were made once per (q, tool)."""
+    p0 = np.asarray(nominal_offset, float)
+    Pi0 = camera_nominal.projection_matrix
+    top, states = 1.0, 0
+    for q in configurations:
+        r, R = known.kinematics(q)[:2]
+        for p in tools:
+            tip = r + R @ np.asarray(p, float)
+            for cam in cameras:
+                x = cam.measure(tip)
+                if x is None or not regions.f_E(np.asarray(x[:2], float)) < 0:
+                    continue
+                J0 = design.image_jacobian(known, q, x[:2], Pi0, p0)
+                if np.linalg.matrix_rank(J0) < 2:
+                    continue
+                M = design.image_jacobian(known, q, x[:2], cam.projection_matrix, p) @ np.linalg.pinv(J0)
+                top = max(top, float(np.linalg.eigvalsh(0.5 * (M + M.T))[-1]))
+                states += 1
+    return margin * top, states
+
+
+def test_jacobian_ceiling_same_bits_as_before(monkeypatch):
+    """The ceiling with each tip Jacobian made once per (q, tool) is the loop of before, bit for bit, on two
+    robustness draws (E and the number of states)."""
+    from rfc.experiments import as_config
+    from rfc.sweep import load_spec, plan, start_skip_reason
+
+    calls = []
+    orig = design.jacobian_ceiling
+
+    def counted(*a, **k):
+        calls.append(a)
+        return orig(*a, **k)
+
+    monkeypatch.setattr(design, "jacobian_ceiling", counted)
+    monkeypatch.setenv("RFC_CACHE", "0")
+    runs = plan(load_spec("rfc/experiments/robustness.toml"))
+    for r in runs[:3]:
+        calls.clear()
+        start_skip_reason(r.config)
+        assert calls
+        E, how = orig(*calls[0])
+        E0, states0 = _ceiling_before(*calls[0])
+        assert E == E0 and how["states"] == states0 > 0
+        assert E > 1.5  # a hypothesis above the nominal's λ = 1: the maximum is not the floor
