@@ -59,6 +59,7 @@ import math
 
 import numpy as np
 import pinocchio as pin
+from numba import njit
 
 from .errors import ConfigError
 
@@ -298,6 +299,178 @@ def solve_tip(known, offset, target, q0, mask=(1.0, 1.0, 0.0), iterations: int =
         if err < 1e-6:
             break
     return best
+
+
+# ------------------------------------------------------------- solve_tip compiled (the pre-flight's P2)
+@njit(cache=True)
+def _gn_one(c_fj, h, fid, p, target, q0, rows, lower, upper, iterations, J, H, best_q):
+    """:func:`solve_tip` in numba, with the flange kinematics by ``rfc_frame_jacobian`` (the native C ABI):
+    the same iteration, nudges, damping, step bound and clip; the 2×2 (3×3) damped normal equations by
+    Gaussian elimination with partial pivoting (LAPACK's dgesv in :func:`solve_tip`), so q and the error
+    agree with it to round-off, not bit for bit (tests/test_solve_tip.py). Writes the best q into
+    ``best_q``; returns its error (inf when none was finite), or -1.0 when a C call failed."""
+    n = q0.shape[0]
+    k = rows.shape[0]
+    best_err = np.inf
+    q = np.empty(n)
+    Rp = np.empty(3)
+    e = np.empty(k)
+    Jm = np.empty((k, n))
+    A = np.empty((k, k))
+    y = np.empty(k)
+    dq = np.empty(n)
+    first = np.array([2, 0, 1])
+    second = np.array([1, 2, 0])
+    c_first = np.array([1, 2, 0])
+    c_second = np.array([2, 0, 1])
+    for nudge in (0.0, 0.3, -0.3):
+        for c in range(n):
+            x = q0[c] + nudge
+            q[c] = min(max(x, lower[c]), upper[c])
+        err = np.inf
+        for _ in range(iterations):
+            if c_fj(h, q.ctypes.data, fid, J.ctypes.data, H.ctypes.data) != 0:
+                return -1.0
+            for a in range(3):
+                Rp[a] = H[a, 0] * p[0] + H[a, 1] * p[1] + H[a, 2] * p[2]
+            s = 0.0
+            for a in range(k):
+                ra = rows[a]
+                e[a] = target[ra] - (H[ra, 3] + Rp[ra])
+                s += e[a] * e[a]
+            err = np.sqrt(s)
+            if err < 1e-10:
+                break
+            for a in range(k):
+                ra = rows[a]
+                for c in range(n):
+                    Jm[a, c] = J[ra, c] - (Rp[c_first[ra]] * J[3 + first[ra], c] - Rp[c_second[ra]] * J[3 + second[ra], c])
+            for a in range(k):
+                for b in range(k):
+                    s = 0.0
+                    for c in range(n):
+                        s += Jm[a, c] * Jm[b, c]
+                    A[a, b] = s + (1e-9 if a == b else 0.0)
+                y[a] = e[a]
+            for col in range(k):  # elimination with partial pivoting
+                piv = col
+                for a in range(col + 1, k):
+                    if abs(A[a, col]) > abs(A[piv, col]):
+                        piv = a
+                if piv != col:
+                    for b in range(k):
+                        A[col, b], A[piv, b] = A[piv, b], A[col, b]
+                    y[col], y[piv] = y[piv], y[col]
+                for a in range(col + 1, k):
+                    f = A[a, col] / A[col, col]
+                    for b in range(col, k):
+                        A[a, b] -= f * A[col, b]
+                    y[a] -= f * y[col]
+            for a in range(k - 1, -1, -1):
+                s = y[a]
+                for b in range(a + 1, k):
+                    s -= A[a, b] * y[b]
+                y[a] = s / A[a, a]
+            s = 0.0
+            for c in range(n):
+                x = 0.0
+                for a in range(k):
+                    x += Jm[a, c] * y[a]
+                dq[c] = x
+                s += x * x
+            step = np.sqrt(s)
+            if step > 0.5:
+                for c in range(n):
+                    dq[c] *= 0.5 / step
+            for c in range(n):
+                q[c] = min(max(q[c] + dq[c], lower[c]), upper[c])
+        if err < best_err:
+            best_err = err
+            best_q[:] = q
+        if err < 1e-6:
+            break
+    return best_err
+
+
+@njit(cache=True)
+def _gn_chains(c_fj, h, fid, tools, targets, q_c, rows, lower, upper, iterations, errs, flanges):
+    """For every target (row of ``targets``), :func:`_gn_one` for each tool in turn, warm-started from the
+    last solution below 1e-6 (from ``q_c`` at first), as the pre-flight's P2 chains them: ``errs[t, j]``
+    the error, ``flanges[t, j]`` the flange position at the solution (when its error is below 1e-6).
+    Returns 0, or -1 when a C call failed."""
+    n = q_c.shape[0]
+    J = np.empty((6, n))
+    H = np.empty((4, 4))
+    q_prev = np.empty(n)
+    q = np.empty(n)
+    for t in range(targets.shape[0]):
+        q_prev[:] = q_c
+        for j in range(tools.shape[0]):
+            err = _gn_one(c_fj, h, fid, tools[j], targets[t], q_prev, rows, lower, upper, iterations, J, H, q)
+            if err < 0.0:
+                return -1
+            errs[t, j] = err
+            if err > 1e-6:
+                continue
+            q_prev[:] = q
+            if c_fj(h, q.ctypes.data, fid, J.ctypes.data, H.ctypes.data) != 0:
+                return -1
+            for a in range(3):
+                flanges[t, j, a] = H[a, 3]
+    return 0
+
+
+_FJ = None
+
+
+def solve_tip_chains(known, tools, targets, q_c, mask, iterations: int = 40):
+    """(errs (T, m), flanges (T, m, 3)) of the pre-flight's P2 solves by the compiled solver (:func:`_gn_chains`),
+    or None when it does not apply (nq != nv, or the native library not built in this machine's cache:
+    then :func:`solve_tip` is the path; no build and no warning here)."""
+    global _FJ
+    if known.nq != known.nv:
+        return None
+    from . import native
+
+    if native.loaded() is None and native.library_path() is None:
+        return None
+    if native.load(build_if_missing=False) is None:
+        return None
+    from .compiled import _CFunction
+    from numba import types
+
+    if _FJ is None:
+        i32, i64, ptr = types.int32, types.int64, types.uint64
+        _FJ = _CFunction(native.functions()["frame_jacobian"], i32(i64, ptr, i64, ptr, ptr))
+    hk = _native_known(known)
+    tools = np.ascontiguousarray(tools, dtype=float).reshape(-1, 3)
+    targets = np.ascontiguousarray(targets, dtype=float).reshape(-1, 3)
+    rows = np.flatnonzero(np.asarray(mask, float) > 0).astype(np.int64)
+    errs = np.full((len(targets), len(tools)), np.inf)
+    flanges = np.full((len(targets), len(tools), 3), np.nan)
+    rc = _gn_chains(_FJ, hk.handle, int(known.flange_id), tools, targets, np.ascontiguousarray(q_c, dtype=float),
+                    rows, np.ascontiguousarray(known.lower, dtype=float), np.ascontiguousarray(known.upper, dtype=float),
+                    int(iterations), errs, flanges)
+    if rc != 0:
+        raise RuntimeError(f"rfc.native: rfc_frame_jacobian failed: {native.last_error()}")
+    return errs, flanges
+
+
+_NATIVE_KNOWN: dict = {}
+
+
+def _native_known(known):
+    """The known model's C++ copy (:class:`rfc.native.NativeModel`), kept by the model's serialized text (a
+    sweep's runs build a fresh known arm of the same model)."""
+    from . import native
+
+    text = known.model.saveToString()
+    hit = _NATIVE_KNOWN.get(text)
+    if hit is None:
+        if len(_NATIVE_KNOWN) > 4:
+            _NATIVE_KNOWN.clear()
+        hit = _NATIVE_KNOWN[text] = native.NativeModel(known.model)
+    return hit
 
 
 def tip_position(known, q, offset) -> np.ndarray:
@@ -720,9 +893,18 @@ def image_jacobian(known, q, x, Pi, offset) -> np.ndarray:
     """The depth-scaled image Jacobian J (2 × n) of a tool tip: Z ẋ = J q̇ for the camera Π (3×4) and the tool
     offset p (m, flange frame) at the image point x, J = (Π₁₂ − x π₃)|₃ₓ₃ (J_r − [R_F p]× J_ω) (eq. 3, 7:
     what the law's Ĵ(θ_k) is for θ_k = θ_k(Π, p); computed here from Π and p directly)."""
-    r, R, Jr, Jw = known.kinematics(q)
+    _, R, Jr, Jw = known.kinematics(q)
+    return _image_jacobian_of(_tip_jacobian(R, Jr, Jw, offset), x, Pi)
+
+
+def _tip_jacobian(R, Jr, Jw, offset) -> np.ndarray:
+    """J_r − [R_F p]× J_ω (3 × n): the tip's Jacobian of :func:`image_jacobian`, from the flange kinematics."""
+    return Jr - _skew(R @ np.asarray(offset, float)) @ Jw
+
+
+def _image_jacobian_of(Jt, x, Pi) -> np.ndarray:
+    """(Π₁₂ − x π₃)|₃ₓ₃ J_t: :func:`image_jacobian` from the tip's Jacobian J_t (:func:`_tip_jacobian`)."""
     Pi = np.asarray(Pi, float)
-    Jt = Jr - _skew(R @ np.asarray(offset, float)) @ Jw
     E = Pi[:2, :3] - np.outer(np.asarray(x, float)[:2], Pi[2, :3])
     return E @ Jt
 
@@ -764,23 +946,51 @@ def jacobian_ceiling(known, cameras, tools, camera_nominal, nominal_offset, conf
     Pi0 = camera_nominal.projection_matrix
     top, states = 1.0, 0
     for q in configurations:
-        r, R = known.kinematics(q)[:2]
+        r, R, Jr, Jw = known.kinematics(q)
+        Jt0 = None  # the nominal tool's and each tool's tip Jacobian at q, made once (image_jacobian's arithmetic)
         for p in tools:
             tip = r + R @ np.asarray(p, float)
+            Jt = None
             for cam in cameras:
                 x = cam.measure(tip)
                 if x is None or not regions.f_E(np.asarray(x[:2], float)) < 0:
                     continue
-                J0 = image_jacobian(known, q, x[:2], Pi0, p0)
+                if Jt0 is None:
+                    Jt0 = _tip_jacobian(R, Jr, Jw, p0)
+                J0 = _image_jacobian_of(Jt0, x[:2], Pi0)
                 if np.linalg.matrix_rank(J0) < 2:
                     continue
-                M = image_jacobian(known, q, x[:2], cam.projection_matrix, p) @ np.linalg.pinv(J0)
+                if Jt is None:
+                    Jt = _tip_jacobian(R, Jr, Jw, p)
+                M = _image_jacobian_of(Jt, x[:2], cam.projection_matrix) @ np.linalg.pinv(J0)
                 top = max(top, float(np.linalg.eigvalsh(0.5 * (M + M.T))[-1]))
                 states += 1
     E = margin * top
     return E, {"E": E, "lambda_max": top, "states": states, "hypotheses": n_h, "margin": margin,
                "why": f"{margin:g} × {top:.3g}, the largest λ_max(sym(J Ĵ₀⁺)) of the {n_h} hypotheses of the bounds "
                       f"at {states} in-view states of the box's grid"}
+
+
+def _jacobian_ceiling_kept(known, cameras, tools, camera_nominal, nominal_offset, configurations, regions):
+    """:func:`jacobian_ceiling`, kept per process (rfc.cache) under a key of everything it reads: the known arm's
+    model (its serialization) and flange, the hypothesis cameras and the nominal one (their attributes), the
+    tools, the nominal offset, the configurations (their bits) and the regions. A sweep's skip check and its
+    pre-flight resolve the same draw under two design keys (the pre-flight's holds the compiled table) and so
+    computed the same ceiling twice (0.12-0.45 s each, the largest part of a robustness run outside the loop,
+    scripts/overhead.py); now the second is the first's value, the same bits (tests/test_overhead_p2.py)."""
+    from . import cache
+
+    def cam(c):  # what a camera's projection and measure read (not what it keeps for later: its footprints)
+        return {k: v for k, v in vars(c).items() if k != "_footprints"}
+
+    def reg(r):  # the regions' numbers (not the scratch its functions write their gradients into)
+        return {k: v for k, v in vars(r).items() if k != "_scratch"}
+
+    key = (known.model.saveToString(), known.flange, known.flange_id, [cam(c) for c in cameras],
+           [np.asarray(p, float) for p in tools], cam(camera_nominal), np.asarray(nominal_offset, float),
+           [np.asarray(q, float) for q in configurations], reg(regions), CEILING_MARGIN)
+    return cache.memo("jacobian_ceiling", key, lambda: jacobian_ceiling(
+        known, cameras, tools, camera_nominal, nominal_offset, configurations, regions))
 
 
 # ---------------------------------------------------------------------------- the observer (noise)
@@ -957,8 +1167,8 @@ def _resolve(cfg: dict, known, make_camera, trajectory=None) -> tuple[dict, dict
                                k_xE=g["k_xE"], k_T=g["k_T"], delta=rg["delta"])
         unc = nom["uncertainty"]
         cameras = [make_camera(c, h, "camera.nominal") for c in camera_hypotheses(nom["camera"]["nominal"], unc)]
-        E, how = jacobian_ceiling(known, cameras, tool_hypotheses(p_nom, unc), cam_nom, p_nom,
-                                  box_configurations(known, box.centre, box.half, mask, q_centre), regions)
+        E, how = _jacobian_ceiling_kept(known, cameras, tool_hypotheses(p_nom, unc), cam_nom, p_nom,
+                                        box_configurations(known, box.centre, box.half, mask, q_centre), regions)
         designed["adaptation.jacobian_ceiling"] = nom["adaptation"]["jacobian_ceiling"] = round(E, 6)
         notes["adaptation.jacobian_ceiling"] = how["why"]
     ctl = nom["controller"]

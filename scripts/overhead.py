@@ -21,13 +21,19 @@ kernel and the native library (``first_run_s``, not in the medians: a worker pay
 
     python scripts/overhead.py [--draws 6] [--sweep rfc/experiments/robustness.toml] [--json]
     python scripts/overhead.py --ab [--draws 6]   # each draw twice: without and with issue 19's savings
+    python scripts/overhead.py --ab --before run19   # ... without and with the run19 branch's (below)
+    python scripts/overhead.py --run-ab 3            # the bench's 60 s paper run, before (run19) and after
 
 Prints a table of median seconds per stage (and its share of the median run) and one JSON line.
 ``--ab`` runs every draw twice in this process, in alternating order, "before" (``RFC_CACHE=0``: nothing
 kept between runs; the monitor's mass matrices by one ``pinocchio.crba`` per row, its row quadratics by
 matmul + einsum; the region flags computed by each of their two callers; the camera's footprint computed
 at every call) and "after" (the defaults), and prints both columns and the median of the paired
-differences.
+differences. ``--before run19``: the before side is instead the seek's steps on the Python loop
+(``rfc.compiled.SEEK_COMPILED``), P2 by ``design.solve_tip`` one solve at a time (``rfc.preflight.P2_COMPILED``),
+the log rows allocated and filled every run (``rfc.simulation.REUSE_LOG_ROWS``) and cut one strided copy a
+signal (``rfc.simulation.UNPACK_SCATTER``), the Jacobian ceiling computed by every resolve that misses (the
+skip check's and the pre-flight's: ``design.jacobian_ceiling`` for ``design._jacobian_ceiling_kept``).
 """
 
 from __future__ import annotations
@@ -49,7 +55,9 @@ PARTS = (
     ("rfc.setup", "known_arm"),
     ("rfc.design", "resolve"),
     ("rfc.design", "seek_positions"),
+    ("rfc.design", "jacobian_ceiling"),
     ("rfc.preflight", "_p2"),
+    ("rfc.design", "solve_tip_chains"),  # P2 compiled, inside _p2
     ("rfc.preflight", "_p3"),
     ("rfc.preflight", "_p4"),
     ("rfc.preflight", "_seek"),
@@ -182,6 +190,32 @@ class _Before:
         return False
 
 
+class _BeforeRun19:
+    """The "before" side of ``--ab --before run19``: the seek's steps on the Python loop, P2 by solve_tip one by
+    one, the log rows fresh and filled every run, the log cut one strided copy a signal."""
+
+    FLAGS = (("rfc.compiled", "SEEK_COMPILED"), ("rfc.preflight", "P2_COMPILED"), ("rfc.simulation", "REUSE_LOG_ROWS"),
+             ("rfc.simulation", "UNPACK_SCATTER"))
+
+    def __enter__(self):
+        from rfc import design
+
+        self.saved = []
+        for mod, name in self.FLAGS:
+            m = importlib.import_module(mod)
+            self.saved.append((m, name, getattr(m, name)))
+            setattr(m, name, False)
+        # the Jacobian ceiling computed by each resolve that misses (the skip check's and the pre-flight's)
+        self.saved.append((design, "_jacobian_ceiling_kept", design._jacobian_ceiling_kept))
+        design._jacobian_ceiling_kept = design.jacobian_ceiling
+        return self
+
+    def __exit__(self, *exc):
+        for m, name, v in reversed(self.saved):
+            setattr(m, name, v)
+        return False
+
+
 def _medians(rows):
     done = [r for r in rows if r["outcome"] not in ("skipped", "infeasible")]
     stages = list(done[0]["stages"]) if done else []
@@ -192,8 +226,10 @@ def _medians(rows):
     return done, med, pmed, total
 
 
-def ab(runs, draws: int, acc: dict) -> None:
+def ab(runs, draws: int, acc: dict, before=None) -> None:
     import contextlib
+
+    _Before = before or globals()["_Before"]  # noqa: N806 - the "before" side's context manager
 
     load0 = os.getloadavg()[0]
     out = {"before": [], "after": []}
@@ -203,6 +239,11 @@ def ab(runs, draws: int, acc: dict) -> None:
             one_run(runs[0].config, runs[0].values, Path(tmp), acc)
         for i, r in enumerate(runs[1:1 + draws]):
             for side in (("before", "after") if i % 2 == 0 else ("after", "before")):
+                if before is not None:  # each side resolves the draw afresh, as a worker's new draw does (its
+                    from rfc import cache  # start is drawn: a new design); the other caches stay (a worker's)
+
+                    for name in ("design", "jacobian_ceiling"):
+                        cache._store.pop(name, None)
                 with (_Before() if side == "before" else contextlib.nullcontext()):
                     t = time.perf_counter()
                     row = one_run(r.config, r.values, Path(tmp), acc)
@@ -229,13 +270,44 @@ def ab(runs, draws: int, acc: dict) -> None:
         "draws_timed": len(a[0]), "loadavg_1m_start": round(load0, 2), "loadavg_1m_end": round(os.getloadavg()[0], 2)}))
 
 
+def run_ab(pairs: int) -> None:
+    """The bench's 60 s paper run (scripts/bench.py ``time_run``: simulate + summarize on the compiled loop, over
+    60 000 x the SCARA C++ floor timed before and after it) ``pairs`` times on each side of ``--before run19``,
+    in alternating order: one JSON line with both sides' runs, floors and ratios (``ratio_cpp_run``)."""
+    import contextlib
+    import sys
+
+    sys.path.insert(0, str(HERE / "scripts"))
+    import bench
+
+    load0 = os.getloadavg()[0]
+    out = {"before": [], "after": []}
+    for i in range(pairs):
+        for side in (("before", "after") if i % 2 == 0 else ("after", "before")):
+            with (_BeforeRun19() if side == "before" else contextlib.nullcontext()):
+                wall, floor_us = bench.time_run(1, loop="compiled")
+            out[side].append({"run_s": round(wall, 4), "floor_cpp_us": round(floor_us, 4),
+                              "ratio_cpp_run": round(wall / (0.06 * floor_us), 2)})
+    med = {side: {k: float(np.median([r[k] for r in rows])) for k in rows[0]} for side, rows in out.items()}
+    print(json.dumps({"paper_run": out, "median": med, "loadavg_1m_start": round(load0, 2),
+                      "loadavg_1m_end": round(os.getloadavg()[0], 2)}))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sweep", default=str(HERE / "rfc" / "experiments" / "robustness.toml"))
     ap.add_argument("--draws", type=int, default=6, help="timed draws after the first (default 6)")
     ap.add_argument("--json", action="store_true", help="only the JSON line")
-    ap.add_argument("--ab", action="store_true", help="each draw without and with the cache and the native summary")
+    ap.add_argument("--ab", action="store_true", help="each draw twice: before and after (--before)")
+    ap.add_argument("--before", choices=("cache", "run19"), default="cache",
+                    help="what --ab's before side turns off: cache (issue 19 items 3-4: the cache, the native summary) "
+                         "or run19 (the seek in the kernel, P2 compiled, the log rows kept and scattered)")
+    ap.add_argument("--run-ab", type=int, default=0, metavar="PAIRS",
+                    help="only the bench's 60 s paper run, PAIRS times before (--before run19) and after")
     args = ap.parse_args()
+    if args.run_ab:
+        run_ab(args.run_ab)
+        return
     from rfc.sweep import load_spec, plan
 
     load0 = os.getloadavg()[0]
@@ -243,7 +315,7 @@ def main() -> None:
     acc: dict = {}
     instrument(acc)
     if args.ab:
-        ab(runs, args.draws, acc)
+        ab(runs, args.draws, acc, before=_BeforeRun19 if args.before == "run19" else None)
         return
     rows = []
     with tempfile.TemporaryDirectory() as tmp:

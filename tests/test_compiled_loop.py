@@ -3,7 +3,8 @@
 The Python loop (``sim.loop = "python"``, Pinocchio's Python API) is the reference. Each case runs the
 same config twice, once per loop, and compares every logged signal (NaN where the other has NaN), the
 number of steps, and the error text of a stopped run (the same step, the same outcome): the paper run
-(its seek runs on the Python loop, then the compiled kernel takes over), a faulty sensor (noise blocks
+(its seek in the kernel, rfc.seek.seek_update), robustness draws whose seek moves the box to positions of
+its tour and takes a guided shift (Python's Seek.update for that step, then the kernel), a faulty sensor (noise blocks
 and dropout blocks drawn in Python mid-run, latency), a noisy 30 Hz camera, the UR5, log_every > 1 with
 saturation, a divergence and a torque stop. Skipped, with the reason, only when the native library
 cannot be built (scripts/test.sh builds it first).
@@ -66,6 +67,43 @@ def test_paper_run_same_log():
     seek = b.setup.controller.seek
     assert seek is not None and not seek.active, "the seek ended within the run: the kernel ran the rest"
     assert np.any(a.log["seen"] == 1.0) and np.any(a.log["seen"] == 0.0)
+
+
+def _robustness_draw(index):
+    from rfc.experiments import as_config
+    from rfc.sweep import load_spec, plan
+
+    return as_config(plan(load_spec(PAPER_TOML.with_name("robustness.toml")))[index].config)
+
+
+@pytest.mark.parametrize("index, visited, guided", [(4, 3, 1), (2, 0, 1)])
+def test_seek_in_the_kernel_same_log(monkeypatch, index, visited, guided):
+    """The seek's steps run in the kernel (never on the Python loop), its tour and guided shift included: the
+    same log bit for bit as the Python loop's (the seek's arithmetic is Seek.update's) and the same seek."""
+    from rfc import simulation
+
+    cfg = _robustness_draw(index)
+    a = _run(cfg, "python", 10.0)
+    monkeypatch.setattr(simulation, "_python_loop", lambda *a, **k: pytest.fail("the Python loop ran a step"))
+    b = _run(cfg, "compiled", 10.0)
+    assert a.loop == "python" and b.loop == "compiled" and a.steps == b.steps and a.error == b.error == ""
+    sa, sb = a.setup.controller.seek.summary(), b.setup.controller.seek.summary()
+    assert sa == sb and sa["state"] == "found" and (sa["visited"], sa["guided"]) == (visited, guided), sa
+    assert np.array_equal(a.setup.controller.box.centre, b.setup.controller.box.centre)
+    assert list(a.log) == list(b.log)
+    for key in a.log:
+        np.testing.assert_array_equal(b.log[key], a.log[key], err_msg=key)  # NaN where NaN: the same bits
+    assert np.ptp(a.log["box_centre"][:, 0]) > 0.01  # the box moved
+
+
+def test_seek_on_the_python_loop_still_the_same(monkeypatch):
+    """compiled.SEEK_COMPILED = False (the seek's steps on the Python loop, then the kernel) is the same log."""
+    cfg = _robustness_draw(4)
+    a = _run(cfg, "compiled", 10.0)
+    monkeypatch.setattr(compiled, "SEEK_COMPILED", False)
+    b = _run(cfg, "compiled", 10.0)
+    for key in a.log:
+        np.testing.assert_array_equal(b.log[key], a.log[key], err_msg=key)
 
 
 def test_faulty_sensor_same_log():
@@ -157,3 +195,69 @@ def test_without_the_native_build_the_python_loop_runs_with_one_warning(monkeypa
     assert [r.loop for r in runs] == ["python", "python"]
     unavailable = [x for x in w if issubclass(x.category, native.NativeUnavailable)]
     assert len(unavailable) == 1 and "no C++ compiler (test)" in str(unavailable[0].message)
+
+
+def test_seek_update_is_seek_update_step_by_step():
+    """rfc.seek.seek_update against Seek.update on the same random walk of the flange and the measurement
+    (seen, unseen, inside the reference region or not), through settling, moving, the guided shift (Python's
+    update when the kernel hands it back), a pass through the region and the end of the tour: the same state,
+    the same bits, after every step."""
+    from rfc import seek as sk_mod
+    from rfc.setup import build
+
+    s = build(with_changes(paper_config(), {"cartesian": {"seek_speed": 0.5}}))
+    ref = s.controller.seek
+    rg = ref.regions
+    rng = np.random.default_rng(3)
+    ends, guided, seen_states = [], 0, set()
+    for trial in range(4):
+        ref.reset()
+        ref.settle_s = 0.02 if trial < 3 else 0.01
+        twin = type(ref).__new__(type(ref))
+        twin.__dict__.update(ref.__dict__)
+        twin.max_guided = 2 * trial  # trial 0: no guided shift, the tour to its end (exhausted)
+        ref.max_guided = twin.max_guided
+        twin.reset()
+        par, centres, mask, x_E, semi = sk_mod.pack_params(twin)
+        st, work, grad = np.zeros(sk_mod.SK_SIZE), np.zeros(sk_mod.SK_SIZE), np.zeros(2)
+        sk_mod.pack_state(twin, st)
+        r = ref.start.copy()
+        states, python_steps = set(), 0
+        for k in range(20000):
+            t = k * ref.dt
+            r = r + rng.normal(0.0, 2e-5 if rng.random() < 0.99 else 1e-3, 3)
+            mode = rng.random()
+            p_none, p_far = ((0.5, 0.5), (0.5, 0.4), (0.3, 0.3), (0.2, 0.1))[trial]  # the rest: inside
+            if mode < p_none:
+                x = None
+            elif mode < p_none + p_far:  # seen, outside the reference region: a settled box is guided
+                x = rg.x_E + 1.2 * rg.a
+            else:
+                x = rg.x_E + rng.normal(0.0, 0.02, 2)
+            moved_ref = ref.update(t, r, x)
+            got = sk_mod.seek_update(st, work, par, centres, mask, x_E, semi, rg.n_E, t, r,
+                                     np.zeros(2) if x is None else x, x is not None, grad)
+            if got == sk_mod.SEEK_PYTHON:
+                python_steps += 1
+                sk_mod.unpack_state(twin, st)
+                got = int(twin.update(t, r, x))
+                sk_mod.pack_state(twin, st)
+            assert got == int(moved_ref), k
+            sk_mod.unpack_state(twin, st)
+            for key in ("state", "next", "settled_for", "tick", "inside_for", "path_m", "found_s", "exhausted_s",
+                        "visited", "guided"):
+                assert getattr(twin, key) == getattr(ref, key), (trial, k, key)
+            for key in ("r_prev", "target", "centre"):
+                a, b = getattr(twin, key), getattr(ref, key)
+                assert (a is None) == (b is None) and (a is None or np.array_equal(a, b)), (trial, k, key)
+            states.add(ref.state)
+            if not ref.active:
+                break
+        assert python_steps == ref.guided
+        assert not ref.active, (trial, ref.summary())
+        ends.append(ref.state)
+        seen_states.update(states)
+        guided += ref.guided
+        if trial == 0:
+            assert ref.state == "exhausted" and ref.visited == len(ref.centres)
+    assert "found" in ends and guided > 0 and "moving" in seen_states, (ends, guided, seen_states)
