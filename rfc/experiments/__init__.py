@@ -89,13 +89,14 @@ COMPILE_NOTICE = ("[rfc] compiling the control kernels, first run only (numba ca
 #: takes in the controller's, the regions' and the camera's (numba compiles what they call with them)
 #: the kernels every run calls first: the loop's fused camera + controller kernel and the Pinocchio
 #: plant's Euler step (rfc.plants since the plant is an object, issue #15); their callees compile with them
-KERNELS = ("rfc.simulation._sense_and_pre", "rfc.plants._euler", "rfc.compiled.loop_kernel")
+KERNELS = ("rfc.simulation._sense_and_pre", "rfc.plants._euler", "rfc.compiled.loop_kernel",
+           "rfc.simulation._scatter_rows", "rfc.design._gn_chains")
 
 #: the kernels of :data:`KERNELS` that only one plant calls (``sim.plant``): the MuJoCo plant never
 #: calls the Pinocchio plant's Euler step, so a sweep on it must not announce a compile every run
 PLANT_KERNELS = {"rfc.plants._euler": "pinocchio", "rfc.compiled.loop_kernel": "pinocchio"}
 #: kernels a run calls only when the native build exists (``sim.loop = "auto"``: the compiled loop, issue #19)
-NATIVE_KERNELS = frozenset({"rfc.compiled.loop_kernel"})
+NATIVE_KERNELS = frozenset({"rfc.compiled.loop_kernel", "rfc.design._gn_chains"})  # _gn_chains: the pre-flight's P2
 
 
 def cold_kernels(plant: str | None = None) -> list[str]:
