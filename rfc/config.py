@@ -250,6 +250,12 @@ SCHEMA: dict[str, Any] = {
         "latency_velocity_weight": Field("float_or_auto", "auto", "a number in [0, 1], or \"auto\": "
                                          "min(1, (0.03 s / controller.latency_s)^2)",
                                          lambda v: v == "auto" or (math.isfinite(v) and 0.0 <= v <= 1.0), auto=True),
+        # issue #18 item 4, m > 1 markers: k_null of the null-space posture term q_r_dot += N psi, psi = -k_null grad H
+        # (rfc.redundancy; 0: off), the margin mu (fraction of each joint's URDF range where H starts) and the band
+        # delta_N (of f_E, outside the external region) over which a measured marker's rows leave the projector
+        "null_space_gain": _f(0.0, 0.0),
+        "null_space_margin": _f(0.25, 0.0, 0.5, lo_open=True),
+        "null_space_band": _f(0.5, 0.0, lo_open=True),
     },
     "adaptation": {
         "form": _choice("scaled", "scaled", "raw"),

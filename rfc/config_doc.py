@@ -207,6 +207,15 @@ DOCS: dict[str, Doc] = {
                                                    "β d (ẋ_m − Ẑ⁻¹Ĵq̇ at the frame's time); 0: spec 9.2 as written "
                                                    "(docs/reliability.md: 0, 0.5 and 1 at 10–100 ms); \"auto\" = "
                                                    "min(1, (0.03 s / d)²), from the declared d"),
+    "controller.null_space_gain": Doc("rad/s", "k_null of the null-space posture term q̂˙_r += N^⊕ψ, ψ = −k_null ∇H(q) "
+                                      "(rfc.redundancy, docs/theory.md \"Redundancy\"): moves the arm along its "
+                                      "self-motion away from its URDF joint limits without entering V̇ = −D; 0: off",
+                                      "m > 1 markers only (the stacked law); with one point any value but 0 is refused"),
+    "controller.null_space_margin": Doc("1", "μ: the posture cost H acts within μ × range of each joint's limits "
+                                        "(0.5: the centring cost (q − mid)², everywhere)"),
+    "controller.null_space_band": Doc("1", "δ_N: a measured marker's rows leave the projector N^⊕ over f_E in [0, δ_N] "
+                                      "outside the external region (f_E of eq. 10), so N^⊕ is continuous as markers "
+                                      "enter and leave"),
     # [adaptation]
     "adaptation.form": Doc("—", "\"scaled\": gains.L_* are rates γ normalised by nominal magnitudes; "
                                 "\"raw\": they are the paper's matrices L"),

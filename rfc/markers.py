@@ -44,6 +44,7 @@ from .base_params import BaseReduction
 from .errors import ConfigError, DepthEstimateError, SingularJacobianError, TorqueLimitError
 from .layout import Layout
 from .regions import cartesian_potential, external_potential, smoothstep5, task_potential, task_ratio, weight
+from .redundancy import add_null_space, null_space_params
 from .regressors import tip_velocity_basis
 from .trajectory import CompiledTrajectory, compile_trajectory, table_eval
 
@@ -274,7 +275,8 @@ class MarkerController:
 
     def __init__(self, robot, kin: MarkerRegressors, regions, box, trajectory, gains, theta_d0, theta_k0,
                  theta_z0, base_d, dt=1e-3, qr_dd_filter_s=0.02, jacobian_tol=1e-8, T_w=2.0, fade_s=0.0,
-                 projection=None, torque_limit_factor=0.0, effort=None):
+                 projection=None, torque_limit_factor=0.0, effort=None, null_space_gain=0.0, null_space_margin=0.25,
+                 null_space_band=0.5):
         from .controller import _spd
 
         self.robot, self.kin, self.regions, self.box, self.gains = robot, kin, regions, box, gains
@@ -283,8 +285,8 @@ class MarkerController:
         self.n = n
         if 2 * self.m > n:
             raise ConfigError("tool.true_markers", f"{self.m} markers", f"at most n/2 = {n // 2} markers on this "
-                              f"{n}-joint arm (2m <= n: Ĵ⁺ = Ĵᵀ(ĴĴᵀ)⁻¹ needs 2m <= n; the null-space form for "
-                              "2m > n is not implemented): remove markers")
+                              f"{n}-joint arm (2m <= n: Ĵ⁺ = Ĵᵀ(ĴĴᵀ)⁻¹ needs 2m <= n; with 2m > n Ĵ has more rows "
+                              "than joints and the least-squares form is not implemented): remove markers")
         if not isinstance(trajectory, CompiledTrajectory):
             trajectory = compile_trajectory(trajectory)
         if trajectory.width != 2 * self.m:
@@ -306,6 +308,7 @@ class MarkerController:
         self.torque_limit_factor = float(torque_limit_factor)
         self.effort = np.array(robot.effort_limit if effort is None else effort, float).reshape(-1)
         self.seek = None
+        self.set_null_space(null_space_gain, null_space_margin, null_space_band)
         self.dims = {"m": self.m, "n": n, "nd": base_d.n_base, "nk": kin.n_k, "nz": kin.n_z}
         self._slots = STATE_M.slots(self.dims)
         self._S = np.zeros(STATE_M.total(self.dims))
@@ -319,6 +322,22 @@ class MarkerController:
         self.reset()
 
     state_layout = STATE_M
+
+    def set_null_space(self, gain: float, margin: float = 0.25, band: float = 0.5) -> None:
+        """The posture term of :mod:`rfc.redundancy` (k_null = ``gain`` rad/s, 0: off; μ = ``margin``; δ_N = ``band``):
+        the known arm's URDF limits per joint (±inf for a continuous joint: no cost) and the packed constants."""
+        robot = self.robot
+        qi = np.zeros(self.n, np.int64)
+        for j in range(1, robot.model.njoints):
+            jm = robot.model.joints[j]
+            for k in range(jm.nv):
+                qi[jm.idx_v + k] = jm.idx_q + k
+        lo = np.asarray(getattr(robot, "angle_lower", np.full(self.n, -np.inf)), float).copy()
+        hi = np.asarray(getattr(robot, "angle_upper", np.full(self.n, np.inf)), float).copy()
+        prm = null_space_params(float(gain), float(margin), float(band), self.T_c, self.T_w, self.regions, self.box)
+        self.null_space = (qi, lo, hi, prm)
+        self.null_space_gain = float(gain)
+        self.posture_cost = 0.0
     # what the one-point summaries read (rfc.results): no hold, no declared latency, no observer for m > 1
     hold_s = 0.0
     latency_s = 0.0
@@ -484,6 +503,7 @@ class MarkerController:
         dthz = np.zeros(self.kin.n_z)
         rate = 0.0
         v["cond_J"][0] = np.nan
+        J = np.zeros((w2, n))
         if seen.any():
             thz = v["theta_z"]
             thk_full = self._thk_full
@@ -493,7 +513,6 @@ class MarkerController:
             tip_velocity_basis(R, Jr, Jw, qd, G)
             Yk = self.kin.Y_k_full(np.where(np.repeat(seen, 2), x, 0.0), G)[:, self.kin.idx_k]
             rows = np.flatnonzero(np.repeat(seen, 2))
-            J = np.zeros((w2, n))
             S = np.ones(w2)
             g1 = 0.0
             gw = np.zeros(m)
@@ -545,6 +564,7 @@ class MarkerController:
                 yz += phi[a] * float(xdot[sl] @ ke[sl])
             dthz = -(self.L_z @ yz)
         v["mode"][0] = mode
+        self.posture_cost = add_null_space(qr, q, J, x, seen, Jr, r, conf, *self.null_space)  # 2m < n (rfc.redundancy)
         v["qr_d"][:] = qr
         # the rates (spec 9.1 for m points, the tip's as for one point): ϑ̇ = ċ = g_1(x_1) while marker 1 is seen;
         # without it ϑ̇ = 0 and c falls at rate 1 (the Cartesian pull returns), whatever the other markers do

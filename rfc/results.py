@@ -106,6 +106,48 @@ def joint_speed_summary(t, qd, velocity_limit, joint_names=()) -> dict:
             "peak_velocity_fraction_per_joint": frac, "joints_over_velocity_limit": over}
 
 
+def joint_limit_margin_summary(angles, lower, upper, joint_names=()) -> dict:
+    """The distance of each joint to its nearest URDF position limit over the run, as a fraction of its range.
+
+    ``angles`` (N, nv): one value per joint (:meth:`rfc.robot.RobotModel.angles_from_q`); ``lower``, ``upper`` (nv,)
+    the known arm's limits (``angle_lower``, ``angle_upper``). Per joint i with finite limits and range
+    R_i = upper_i − lower_i > 0: min over the run of min(q_i − lower_i, upper_i − q_i) / R_i (0.5 at mid-range, 0 at a
+    limit, negative beyond it); None for a joint without limits (continuous). ``joint_limit_margin_min`` is the
+    smallest of them (None when no joint has limits), ``joint_limit_margin_joint`` its 1-based joint and
+    ``joint_limit_margin_name`` its URDF name. Issue #18 asks the Panda with 3 markers for
+    >= 0.1 on every joint.
+    """
+    a = np.asarray(angles, float)
+    lo, hi = np.asarray(lower, float), np.asarray(upper, float)
+    names = list(joint_names)
+    limited = np.isfinite(lo) & np.isfinite(hi) & (hi > lo)
+    if a.ndim != 2 or len(a) == 0:
+        return {"joint_limit_margin_min": None, "joint_limit_margin_per_joint": [], "joint_limit_margin_joint": None,
+                "joint_limit_margin_name": None}
+    per = []
+    for i in range(a.shape[1]):
+        if not limited[i]:
+            per.append(None)
+            continue
+        d = np.minimum(a[:, i] - lo[i], hi[i] - a[:, i]) / (hi[i] - lo[i])
+        per.append(float(np.min(d)))
+    known = [(f, i) for i, f in enumerate(per) if f is not None]
+    if not known:
+        return {"joint_limit_margin_min": None, "joint_limit_margin_per_joint": per, "joint_limit_margin_joint": None,
+                "joint_limit_margin_name": None}
+    f, i = min(known)
+    return {"joint_limit_margin_min": f, "joint_limit_margin_per_joint": per, "joint_limit_margin_joint": i + 1,
+            "joint_limit_margin_name": names[i] if i < len(names) else ""}
+
+
+def _angles(known, q) -> np.ndarray:
+    """The log's q (N, nq) as one value per joint (N, nv)."""
+    q = np.asarray(q, float)
+    if q.ndim != 2 or len(q) == 0 or q.shape[1] == known.nv:
+        return q
+    return np.array([known.angles_from_q(row) for row in q])
+
+
 def joint_speed_warning(over: list[dict]) -> str:
     """One sentence for the joints above their URDF velocity limit (entries of :func:`joint_speed_summary`)."""
     parts = [f"joint {o['joint']}" + (f" ('{o['name']}')" if o.get("name") else "")
@@ -255,6 +297,8 @@ def summarize(result) -> dict:
         "peak_torque_fraction": float(np.max(_peak_tau(result) / eff)) if len(t) else None,
         "peak_torque_fraction_per_joint": (_peak_tau(result) / eff).tolist() if len(t) else [],
         **joint_speed_summary(t, log["qd"], vel, getattr(known, "joint_names", [])),
+        **joint_limit_margin_summary(_angles(known, log["q"]), known.angle_lower, known.angle_upper,
+                                     getattr(known, "joint_names", [])),
         "saturation": bool(cfg["sim"]["saturate"]),
         "saturated_steps": int(np.sum(np.any(np.abs(log["tau_cmd"]) > eff, axis=1))) if cfg["sim"]["saturate"] else 0,
         "time_in_mode_s": {name: float(np.sum(mode == m) * cfg["sim"]["dt"] * cfg["sim"]["log_every"])

@@ -228,6 +228,9 @@ def build(cfg: dict, trajectory=None) -> Setup:
     m = len(cfg["tool"]["true_markers"]) or 1
     if m > 1:
         return _build_markers(cfg, known, traj, m)
+    if cfg["controller"]["null_space_gain"] != 0:  # issue #18 item 4: the posture term is the stacked law's only
+        raise ConfigError("controller.null_space_gain", cfg["controller"]["null_space_gain"], "0 with one feature point "
+                          "(the null-space posture term is implemented for m > 1 markers, tool.true_markers; rfc.redundancy)")
     cfg, _ = resolve(cfg, known, make_camera, traj)  # every "auto", from nominal knowledge only (cfg["_design"])
     rc = cfg["robot"]
     tc = cfg["tool"]
@@ -390,10 +393,10 @@ def _build_markers(cfg: dict, known: RobotModel, traj: CompiledTrajectory, m: in
     from .sensor import MarkerSensor
 
     unsupported(cfg)
-    if 2 * m > known.nv:  # before the design: Ĵ⁺ = Ĵᵀ(ĴĴᵀ)⁻¹ needs 2m <= n (no null-space form yet)
+    if 2 * m > known.nv:  # before the design: Ĵ⁺ = Ĵᵀ(ĴĴᵀ)⁻¹ needs 2m <= n (2m < n: rfc.redundancy's posture term)
         raise ConfigError("tool.true_markers", f"{m} markers", f"at most n/2 = {known.nv // 2} markers on this "
-                          f"{known.nv}-joint arm (2m <= n: the stacked law's Ĵ⁺ = Ĵᵀ(ĴĴᵀ)⁻¹; the null-space form for "
-                          "2m > n is not implemented): remove markers")
+                          f"{known.nv}-joint arm (2m <= n: the stacked law's Ĵ⁺ = Ĵᵀ(ĴĴᵀ)⁻¹; with 2m > n Ĵ has more rows "
+                          "than joints and the least-squares form is not implemented): remove markers")
     if traj.width != 2 * m:
         raise ConfigError("trajectory", f"{traj.kind} of width {traj.width}", f"a trajectory of {m} feature points "
                           f"(2m = {2 * m} image coordinates: kind = \"points\" or a Python object of width {2 * m}), as "
@@ -458,7 +461,10 @@ def _build_markers(cfg: dict, known: RobotModel, traj: CompiledTrajectory, m: in
     controller = MarkerController(known, kin, regions, box, traj, gains, theta_d0, theta_k0, theta_z0, base_d,
                                   dt=sim["dt"], qr_dd_filter_s=sim["qr_dd_filter_s"], jacobian_tol=sim["jacobian_tol"],
                                   T_w=cfg["controller"]["T_w"], fade_s=cc["fade_s"],
-                                  torque_limit_factor=sim["torque_limit_factor"])
+                                  torque_limit_factor=sim["torque_limit_factor"],
+                                  null_space_gain=cfg["controller"]["null_space_gain"],
+                                  null_space_margin=cfg["controller"]["null_space_margin"],
+                                  null_space_band=cfg["controller"]["null_space_band"])
     if ad["projection"]:
         controller.projection = MarkerProjection(theta_k0, theta_z0, controller.L_k, controller.L_z,
                                                  depth_floor=ad["depth_floor"], jacobian_margin=ad["jacobian_margin"])
