@@ -249,6 +249,8 @@ def test_short_panda_run_near_a_limit_keeps_a_larger_margin_with_the_term_on():
     for k in (0.0, 1.0):
         cfg = config.load(PANDA)
         cfg["controller"]["null_space_gain"] = k
+        cfg["controller"]["null_space_margin"] = 0.25  # pinned: the numbers below were measured with these
+        cfg["gains"]["alpha_x"] = 1.0
         cfg["start"]["q"] = [0.0, -0.457, 0.0, -2.201, 0.0, 1.051, 2.6]
         s = build(cfg)
         res = simulate(s, duration=3.0)
