@@ -42,7 +42,7 @@ import pinocchio as pin
 
 from .base_params import BaseReduction
 from .errors import ConfigError, DepthEstimateError, SingularJacobianError, TorqueLimitError
-from .layout import Layout
+from . import law_m as _law_m
 from .regions import cartesian_potential, external_potential, smoothstep5, task_potential, task_ratio, weight
 from .regressors import tip_velocity_basis
 from .trajectory import CompiledTrajectory, compile_trajectory, table_eval
@@ -202,42 +202,8 @@ class MarkerRegressors:
         return self.Y_k_full(np.asarray(x, float), G)[:, self.idx_k]
 
 
-#: the marker controller's state record: sizes in the dims m (markers), n, nd, nk, nz; "pre" logged before a
-#: step, "post" after it (the log's names, shapes (N, size)); the rest is the controller's own
-STATE_M = Layout("markers S", [
-    ("theta_d", "nd", "pre", "1", "dynamic parameter estimate (base coordinates)"),
-    ("theta_k", "nk", "pre", "1", "stacked kinematic parameter estimate (base coordinates)"),
-    ("theta_z", "nz", "pre", "1", "stacked depth parameter estimate (base coordinates)"),
-    ("clock", 1, "pre", "s", "the trajectory clock ϑ"),
-    ("w", 1, "post", "1", "the trajectory weight w"),
-    ("x_d", "2*m", "post", "image", "desired image positions x_c + w x_v, point after point"),
-    ("Z_hat", "m", "post", "m", "estimated depth of each marker, NaN when not seen"),
-    ("mode", 1, "post", "-", "bit 1: Cartesian term acts, bit 2: image term acts"),
-    ("cond_J", 1, "post", "1", "σ_min²/σ_max² of the seen rows of Ĵ, NaN when none seen"),
-    ("det_B", 1, "post", "1", "1 (the clock law: B = I)"),
-    ("r", 3, "post", "m", "flange position"),
-    ("clock_rate", 1, "post", "1", "dϑ/dt = g_1(x_1), marker 1's weight (0 while it is not seen)"),
-    ("fade", 1, "post", "1", "fade factor 1 − σ(c/T_c)"),
-    ("dissipation", 1, "post", "1/s", "D of (37) with the fade term"),
-    ("proj_k", "nk", "post", "1", "the projection's correction of θ̂_k at the step"),
-    ("proj_z", "nz", "post", "1", "the projection's correction of θ̂_z at the step"),
-    ("s_hat", "n", "post", "rad/s", "ŝ = q̇ − q̂˙_r"),
-    ("qr_d", "n", "post", "rad/s", "reference velocity q̂˙_r"),
-    ("tau_cmd", "n", "post", "N m", "commanded torques before saturation"),
-    ("adapt_factor", 1, "post", "1", "1 (no dead zone for m > 1)"),
-    ("mod_d", "nd", "post", "1", "0 (no dead zone)"),
-    ("mod_k", "nk", "post", "1", "0 (no dead zone)"),
-    ("mod_z", "nz", "post", "1", "0 (no dead zone)"),
-    ("x_hat", "2*m", "post", "image", "the image positions the controller used, NaN for a marker not seen"),
-    ("box_centre", 3, "post", "m", "centre of the Cartesian box"),
-    ("confidence", 1, "post", "s", "vision confidence c (spec 9.1)"),
-    ("vision", 1, "post", "1", "1 (no fading hold for m > 1)"),
-    ("prediction_s", 1, "post", "s", "0 (no prediction for m > 1)"),
-    ("seen_used", "m", "post", "-", "1 for each marker the controller had a measurement of"),
-    ("dex", "2*m", False, "image", "Δε_x stacked"),
-    ("qr_d_prev", "n", False, "rad/s", "q̂˙_r of the previous step"),
-    ("qr_dd", "n", False, "rad/s²", "filtered q̂¨_r"),
-])
+#: the marker controller's state record (its table lives in rfc.law_m, the kernels' own file: numba's cache keys on it)
+STATE_M = _law_m.STATE_M
 
 
 def unsupported(cfg: dict) -> None:
@@ -274,7 +240,7 @@ class MarkerController:
 
     def __init__(self, robot, kin: MarkerRegressors, regions, box, trajectory, gains, theta_d0, theta_k0,
                  theta_z0, base_d, dt=1e-3, qr_dd_filter_s=0.02, jacobian_tol=1e-8, T_w=2.0, fade_s=0.0,
-                 projection=None, torque_limit_factor=0.0, effort=None):
+                 projection=None, torque_limit_factor=0.0, effort=None, reference=False):
         from .controller import _spd
 
         self.robot, self.kin, self.regions, self.box, self.gains = robot, kin, regions, box, gains
@@ -302,11 +268,12 @@ class MarkerController:
         self.theta_d0 = np.asarray(theta_d0, float).copy()
         self.theta_k0 = np.asarray(theta_k0, float).copy()
         self.theta_z0 = np.asarray(theta_z0, float).copy()
-        self.projection = projection  # a MarkerProjection or None
+        self._projection = projection  # a MarkerProjection or None
+        self.reference = bool(reference)  # True: every step on the numpy reference path (step_markers_reference)
         self.torque_limit_factor = float(torque_limit_factor)
         self.effort = np.array(robot.effort_limit if effort is None else effort, float).reshape(-1)
         self.seek = None
-        self.dims = {"m": self.m, "n": n, "nd": base_d.n_base, "nk": kin.n_k, "nz": kin.n_z}
+        self.dims = {"m": self.m, "n": n, "nd": base_d.n_base, "nk": kin.n_k, "nz": kin.n_z, "nkf": n_k_full(self.m)}
         self._slots = STATE_M.slots(self.dims)
         self._S = np.zeros(STATE_M.total(self.dims))
         self._v = {k: self._S[o:o + s] for k, (o, s) in self._slots.items()}
@@ -316,6 +283,7 @@ class MarkerController:
         self._pre = (self._slots[pre[0]][0], sum(self._slots[pre[-1]]))
         self._post = (self._slots[post[0]][0], sum(self._slots[post[-1]]))
         self._xv = np.empty(4 * self.m)
+        self._kernel = None  # (P, I, the step closure) of the compiled law, packed by reset() and a new projection
         self.reset()
 
     state_layout = STATE_M
@@ -365,6 +333,33 @@ class MarkerController:
     tau = _get("tau_cmd")
     status = 0
 
+    @property
+    def projection(self):
+        """The projection (a :class:`MarkerProjection` or None); setting it packs the compiled law afresh."""
+        return self._projection
+
+    @projection.setter
+    def projection(self, pr) -> None:
+        self._projection = pr
+        self._kernel = None
+
+    @property
+    def _thk_full(self):
+        """θ̂_k embedded in the full stacked coordinates (a view of the state; assigning copies into it)."""
+        return self._v["thk_full"]
+
+    @_thk_full.setter
+    def _thk_full(self, value) -> None:
+        self._v["thk_full"][:] = value
+
+    @property
+    def _have_prev(self) -> bool:
+        return bool(self._v["have_prev"][0])
+
+    @_have_prev.setter
+    def _have_prev(self, value) -> None:
+        self._v["have_prev"][0] = 1.0 if value else 0.0
+
     def reset(self) -> None:
         self._S[:] = 0.0
         self._v["theta_d"][:] = self.theta_d0
@@ -376,6 +371,7 @@ class MarkerController:
         self._v["det_B"][0] = 1.0
         self._have_prev = False
         self._thk_full = self.kin.embed_k(self.theta_k0)
+        self._kernel = None  # packed again at the next step (the gains, box or projection may have been replaced)
 
     def fade_pair(self, c: float) -> tuple[float, float]:
         if self.T_c <= 0.0:
@@ -443,10 +439,92 @@ class MarkerController:
         return out
 
     # --- the step
+    def uses_kernel(self) -> bool:
+        """True when :meth:`step_markers` runs the compiled law (:mod:`rfc.law_m`): not ``reference``, and the law's
+        Python parts (:meth:`feature_error`, :meth:`feed_forward`, :meth:`MarkerRegressors.jacobian_rows`, the
+        projection's methods) are this module's own (tests mutate them on the class: those steps take the
+        reference path, which calls them)."""
+        if self.reference or type(self.kin) is not MarkerRegressors:
+            return False
+        cls = type(self)
+        if (cls.feature_error is not _ORIGINAL["feature_error"] or cls.feed_forward is not _ORIGINAL["feed_forward"]
+                or cls.step_markers_reference is not _ORIGINAL["step_markers_reference"]
+                or MarkerRegressors.jacobian_rows is not _ORIGINAL["jacobian_rows"]):
+            return False
+        pr = self._projection
+        if pr is not None and (type(pr) is not MarkerProjection or any(
+                getattr(MarkerProjection, k) is not _ORIGINAL["projection." + k] for k in ("depth", "jacobian",
+                                                                                           "stacked"))):
+            return False
+        return True
+
     def step_markers(self, t, q, qd, meas, seen) -> np.ndarray:
         """One control step: τ (n,) from q, q̇, the held measurements ``meas`` = [x (2m), ẋ (2m)] and the per-marker
-        flags ``seen`` (m,) (True: that marker is measured). Updates θ̂ and the clock. Raises the precondition
-        errors of :mod:`rfc.errors` as :class:`rfc.controller.RegionalController` does."""
+        flags ``seen`` (m,) (non-zero: that marker is measured). Updates θ̂ and the clock. Raises the precondition
+        errors of :mod:`rfc.errors` as :class:`rfc.controller.RegionalController` does.
+
+        The compiled law (:mod:`rfc.law_m`) when :meth:`uses_kernel`, else :meth:`step_markers_reference`; both give
+        the same log to round-off (tests/test_law_m.py)."""
+        k = self._kernel
+        if k is None:
+            if not self.uses_kernel():
+                return self.step_markers_reference(t, q, qd, meas, seen)
+            k = self._kernel = self._build_kernel()
+        return k[2](t, q, qd, meas, seen)
+
+    def _build_kernel(self):
+        """(P, I, step): the compiled law's arrays and a closure ``step(t, q, q̇, meas, seen) -> τ`` over them and the
+        Pinocchio objects: the flange Jacobian and pose, :func:`rfc.law_m.markers_pre`, the two regressors,
+        :func:`rfc.law_m.markers_post`; a status other than 0 raised by :meth:`_raise` (the reference's errors)."""
+        P, I, dims = _law_m.pack(self)
+        if STATE_M.slots(dims) != self._slots:  # the state's layout is the kernels'
+            raise AssertionError("rfc.law_m.pack: the dims disagree with the controller's state")
+        S, v = self._S, self._v
+        robot = self.robot
+        model, data, fid, oMf = robot.model, robot.data, robot.flange_id, robot.flange_placement
+        cfj, reg, lwa = pin.computeFrameJacobian, pin.computeJointTorqueRegressor, _LWA
+        pre, post = _law_m.markers_pre, _law_m.markers_post
+        va, vb, qr_dd, tau = v["va"], v["vb"], v["qr_dd"], v["tau_cmd"]
+        fail = self._raise
+
+        def step(t, q, qd, meas, seen):
+            J6 = cfj(model, data, q, fid, lwa)
+            status = pre(P, I, S, t, qd, J6, oMf.homogeneous, meas, seen)
+            if status:
+                fail(status, t)
+            if post(P, I, S, reg(model, data, q, va, qr_dd), reg(model, data, q, vb, qr_dd), seen):
+                fail(_law_m.STATUS_TORQUE, t)
+            return tau
+
+        return P, I, step
+
+    def _raise(self, status, t):
+        """The reference's error for a status of the compiled law (its marker, set and value in err_a, err_v)."""
+        v = self._v
+        self.status = int(status)
+        a, val = int(v["err_a"][0]), float(v["err_v"][0])
+        if status == _law_m.STATUS_DEPTH:
+            raise DepthEstimateError(f"t = {t:.4f} s: the estimated depth of marker {a + 1} Z_hat = {val:.4g} m "
+                                     "is not positive; precondition P4 fails. Check the nominal camera and "
+                                     "markers or lower L_z.")
+        if status == _law_m.STATUS_SINGULAR_J:
+            P = [b for b in range(self.m) if (a >> b) & 1]
+            raise SingularJacobianError(
+                f"t = {t:.4f} s: the estimated image Jacobian of markers {', '.join(str(b + 1) for b in P)} is "
+                f"near-singular (sigma_min^2/sigma_max^2 = {val:.3g} <= jacobian_tol = {self.jacobian_tol:.3g}); "
+                "precondition P4 fails. Spread the markers (not on one line through the tip) or keep the arm off "
+                "its singularities.")
+        if status == _law_m.STATUS_TORQUE:
+            tau, lim = v["tau_cmd"], self.torque_limit_factor
+            i = int(np.argmax(np.abs(tau) / self.effort))
+            raise TorqueLimitError(f"t = {t:.4f} s: the commanded torque exceeds sim.torque_limit_factor = {lim:g} x "
+                                   f"the effort limit at joint {i + 1} (|tau| = {abs(tau[i]):.4g} N m); the step is "
+                                   "refused (nothing integrated)", t)
+        raise RuntimeError(f"rfc.law_m: unknown status {status} at t = {t:.4f} s")
+
+    def step_markers_reference(self, t, q, qd, meas, seen) -> np.ndarray:
+        """:meth:`step_markers` in plain numpy: the reference of the compiled law (:mod:`rfc.law_m`), the same
+        operations in the same order; the path of ``reference=True`` and of the law's mutations in the tests."""
         m, n, v = self.m, self.n, self._v
         g = self.gains
         kp, ax = g.k_p, g.alpha_x
@@ -796,3 +874,10 @@ def tip_view(result):
         log["seen"] = np.ascontiguousarray(log["seen_used"][:, 0])
     return dataclasses.replace(result, log=log)
 
+
+
+#: the law's Python parts as defined here (MarkerController.uses_kernel: a replaced one takes the reference path)
+_ORIGINAL = {"feature_error": MarkerController.feature_error, "feed_forward": MarkerController.feed_forward,
+             "step_markers_reference": MarkerController.step_markers_reference,
+             "jacobian_rows": MarkerRegressors.jacobian_rows,
+             **{"projection." + k: getattr(MarkerProjection, k) for k in ("depth", "jacobian", "stacked")}}
