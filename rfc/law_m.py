@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .adaptation import _project_jacobian
+from .adaptation import _min_eig_sym2
 from .layout import Layout, fixed_accessors, follow_sources, index_accessor, slot_accessor, slot_offset_accessor
 from .regions import (cartesian_axis, external_potential_s, smoothstep5, task_potential_s, task_ratio_s,
                       weight_s)
@@ -65,6 +65,11 @@ PAR_M = Layout("markers P", [
     ("proj_eps", 1, False, "1", "ε of the per-feature Jacobian projection"),
     ("stacked_margin", 1, False, "1", "ε_s of the stacked Jacobian projection (0: off)"),
     ("proj_iterations", 1, False, "-", "the projections' iterations"),
+    ("L_k_diag", 1, False, "-", "1 when L_k is diagonal (its products skip the zeros: the same sums)"),
+    ("L_z_diag", 1, False, "-", "1 when L_z is diagonal"),
+    ("L_d_diag", 1, False, "-", "1 when L_d is diagonal"),
+    ("proj_L_k_diag", 1, False, "-", "1 when the projection's L_k is diagonal"),
+    ("proj_L_z_diag", 1, False, "-", "1 when the projection's L_z is diagonal"),
 ])
 #: the matrices and vectors after P's scalars (offsets in I)
 PMAT_M = Layout("markers P matrices", [
@@ -143,11 +148,9 @@ STATE_M = Layout("markers S", [
     ("ff", "n", False, "rad/s", "the feed-forward Ĵ^⊕ Ẑ ẋ_a"),
     ("dthk", "nk", False, "1/s", "θ̂˙_k of the step"),
     ("dthz", "nz", False, "1/s", "θ̂˙_z of the step"),
-    ("A", "nk*2*n", False, "-", "∂Ĵ_a/∂θ_k of one feature (nk, 2, n)"),
-    ("Ast", "nk*2*m*n", False, "-", "∂Ĵ/∂θ_k of the stacked Ĵ (nk, 2m, n)"),
-    ("Bst", "nk*4*m*m", False, "-", "sym(A_i Ĵ₀⁺) of the stacked projection (nk, 2m, 2m)"),
+    ("J0", "2*m*n", False, "-", "the nominal Ĵ₀ (2m × n) at the step (the projections')"),
     ("Yd", "n*nd", False, "-", "Y_d (n × nd)"),
-    ("work", "2*nk + nd + nz + 4*m + 8", False, "-", "work of the kernels"),
+    ("work", "5*nk + 2*nd + nz + 4*m + 8", False, "-", "work of the kernels"),
 ])
 #: the sizes at the head of I
 DIMS_M = Layout("markers I sizes", [
@@ -185,6 +188,26 @@ STATUS_OK, STATUS_SINGULAR_J, STATUS_DEPTH, STATUS_TORQUE = 0, 1, 2, 4
 _INV_2SQRT2 = 0.5 / np.sqrt(2.0)
 
 
+def _is_diag(L) -> float:
+    L = np.asarray(L, float)
+    return float(not np.any(L - np.diag(np.diag(L))))
+
+
+@njit(cache=True, inline="always")
+def _matvec(L, y, out, diag):
+    """out = L y (L square); for a diagonal L (``diag``) only its diagonal: the sums without their zero terms."""
+    k = y.shape[0]
+    if diag:
+        for i in range(k):
+            out[i] = L[i, i] * y[i]
+    else:
+        for i in range(k):
+            acc = 0.0
+            for c in range(k):
+                acc += L[i, c] * y[c]
+            out[i] = acc
+
+
 def pack(ctrl):
     """(P, I) of a :class:`rfc.markers.MarkerController` (its gains, regions, box, trajectory, projection) and the
     dims for :data:`STATE_M` (``ctrl._S`` is laid out by :meth:`Layout.slots` of the same dims, so the two agree)."""
@@ -204,6 +227,8 @@ def pack(ctrl):
         "proj_on": float(on), "proj_k_on": float(on and pr.on_k), "proj_z_on": float(on and pr.on_z),
         "depth_floor": pr.depth_floor if on else 0.0, "proj_eps": pr.eps if on else 0.0,
         "stacked_margin": pr.stacked_margin if on else 0.0, "proj_iterations": pr.iterations if on else 0,
+        "L_k_diag": _is_diag(ctrl.L_k), "L_z_diag": _is_diag(ctrl.L_z), "L_d_diag": _is_diag(ctrl.L_d),
+        "proj_L_k_diag": _is_diag(pr.L_k) if on else 1.0, "proj_L_z_diag": _is_diag(pr.L_z) if on else 1.0,
     })
     PMAT_M.pack(P, {
         "K_s": ctrl.K_s, "L_d": ctrl.L_d, "L_k": ctrl.L_k, "L_z": ctrl.L_z, "x_c": ctrl.x_c, "effort": ctrl.effort,
@@ -266,26 +291,6 @@ def _decode_k(i):
     return (i - 9) // 27, rem // 9, (rem % 9) // 3, rem % 3 + 1
 
 
-@njit(cache=True, inline="always")
-def _basis_rows(x0, x1, Gam, a, idx_k, A):
-    """∂Ĵ_a/∂θ_base (nk, 2, n) of marker a at its image (x0, x1) into ``A``
-    (:meth:`rfc.markers.MarkerRegressors.jacobian_basis_rows`)."""
-    n = Gam.shape[2]
-    for c in range(idx_k.shape[0]):
-        b, ir, j, k = _decode_k(idx_k[c])
-        if b >= 0 and b != a:
-            for r in range(2):
-                for cc in range(n):
-                    A[c, r, cc] = 0.0
-            continue
-        e0 = 1.0 if ir == 0 else (0.0 if ir == 1 else -x0)
-        e1 = 0.0 if ir == 0 else (1.0 if ir == 1 else -x1)
-        for cc in range(n):
-            gv = Gam[k, j, cc]
-            A[c, 0, cc] = e0 * gv
-            A[c, 1, cc] = e1 * gv
-
-
 @njit(cache=True)
 def _inv_small(M, out):
     """out = M⁻¹ by Gauss-Jordan elimination with partial pivoting; False when a pivot is 0 (numpy's
@@ -327,16 +332,49 @@ def _inv_small(M, out):
 
 @njit(cache=True)
 def _cond_rows(J, rows, nr):
-    """σ_min²/σ_max² of the rows ``rows[:nr]`` of J (0 when σ_max = 0), by the SVD as the reference."""
+    """σ_min²/σ_max² of the rows ``rows[:nr]`` of J (0 when σ_max = 0): the singular values by one-sided Jacobi
+    (Hestenes) rotations of the rows, which give them to high relative accuracy, as the reference's SVD does, without
+    LAPACK's allocations and U, V."""
     n = J.shape[1]
-    Js = np.empty((nr, n))
+    A = np.empty((nr, n))
     for i in range(nr):
         for c in range(n):
-            Js[i, c] = J[rows[i], c]
-    sv = np.linalg.svd(Js)[1]
-    s0 = sv[0]
-    s1 = sv[sv.shape[0] - 1]
-    return (s1 / s0) ** 2 if s0 > 0 else 0.0
+            A[i, c] = J[rows[i], c]
+    for _ in range(60):
+        rotated = False
+        for p in range(nr - 1):
+            for q in range(p + 1, nr):
+                al = 0.0
+                be = 0.0
+                ga = 0.0
+                for c in range(n):
+                    al += A[p, c] * A[p, c]
+                    be += A[q, c] * A[q, c]
+                    ga += A[p, c] * A[q, c]
+                if ga == 0.0 or abs(ga) <= 1e-15 * np.sqrt(al * be):
+                    continue
+                rotated = True
+                zeta = (be - al) / (2.0 * ga)
+                t = (1.0 if zeta >= 0.0 else -1.0) / (abs(zeta) + np.sqrt(1.0 + zeta * zeta))
+                cs = 1.0 / np.sqrt(1.0 + t * t)
+                sn = cs * t
+                for c in range(n):
+                    ap = A[p, c]
+                    aq = A[q, c]
+                    A[p, c] = cs * ap - sn * aq
+                    A[q, c] = sn * ap + cs * aq
+        if not rotated:
+            break
+    smax = 0.0
+    smin = np.inf
+    for i in range(nr):
+        acc = 0.0
+        for c in range(n):
+            acc += A[i, c] * A[i, c]
+        sv = np.sqrt(acc)
+        smax = max(smax, sv)
+        smin = min(smin, sv)
+    return (smin / smax) ** 2 if smax > 0 else 0.0
 
 
 @njit(cache=True)
@@ -672,12 +710,7 @@ def markers_pre(P, I, S, t, qd, J6, H, meas, seen):  # noqa: E741
                 e1 = 0.0 if ir == 0 else (1.0 if ir == 1 else -xs[2 * a + 1])
                 acc += (e0 * gjk) * (kp * ax * e[2 * a]) + (e1 * gjk) * (kp * ax * e[2 * a + 1])
             yk[c] = acc
-        Lk = mat(P, I, "L_k").reshape((nk, nk))
-        for i in range(nk):
-            acc = 0.0
-            for c in range(nk):
-                acc += Lk[i, c] * yk[c]
-            dthk[i] = acc
+        _matvec(mat(P, I, "L_k").reshape((nk, nk)), yk, dthk, par(P, "L_k_diag") != 0.0)
         # θ̂˙_z = −L_z Y_zᵀ k_p α_x Ẑ⁻¹ Δε_x, Y_zᵀ v = Σ_a φ_a (ẋ_aᵀ v_a)
         yz = seg(S, I, "work")[nk:nk + nz]
         yz[:] = 0.0
@@ -686,12 +719,9 @@ def markers_pre(P, I, S, t, qd, J6, H, meas, seen):  # noqa: E741
                 s_a = xdot[2 * a] * (kp * ax * e[2 * a]) + xdot[2 * a + 1] * (kp * ax * e[2 * a + 1])
                 for c in range(nz):
                     yz[c] += phi[a, c] * s_a
-        Lz = mat(P, I, "L_z").reshape((nz, nz))
+        _matvec(mat(P, I, "L_z").reshape((nz, nz)), yz, dthz, par(P, "L_z_diag") != 0.0)
         for i in range(nz):
-            acc = 0.0
-            for c in range(nz):
-                acc += Lz[i, c] * yz[c]
-            dthz[i] = -acc
+            dthz[i] = -dthz[i]
     S[soff(I, "mode")] = mode
     # (issue #18, item 4: a null-space posture term for 2m < n adds to q̂˙_r here, before the filtered q̂¨_r)
     # the rates (spec 9.1 for m points, the tip's as for one point)
@@ -727,7 +757,7 @@ def markers_pre(P, I, S, t, qd, J6, H, meas, seen):  # noqa: E741
 
 
 @njit(cache=True)
-def _project_depth_m(thz, phi, thz0, Lz, floor, iterations, work):
+def _project_depth_m(thz, phi, thz0, Lz, floor, iterations, work, diag):
     """:meth:`rfc.markers.MarkerProjection.depth` (in place): θ̂_z onto φ_aᵀθ ≥ ρ_Z φ_aᵀθ₀ for every row of φ."""
     m, nz = phi.shape
     Lf = work[:nz]
@@ -742,13 +772,10 @@ def _project_depth_m(thz, phi, thz0, Lz, floor, iterations, work):
                 f1 += phi[a, c] * thz[c]
             gap = floor * f0 - f1
             if gap > 1e-15:
+                _matvec(Lz, phi[a], Lf, diag)
                 den = 0.0
                 for i in range(nz):
-                    acc = 0.0
-                    for c in range(nz):
-                        acc += Lz[i, c] * phi[a, c]
-                    Lf[i] = acc
-                    den += phi[a, i] * acc
+                    den += phi[a, i] * Lf[i]
                 for i in range(nz):
                     thz[i] += Lf[i] * (gap / den)
                 moved = True
@@ -758,80 +785,215 @@ def _project_depth_m(thz, phi, thz0, Lz, floor, iterations, work):
     return moved
 
 
-@njit(cache=True)
-def _project_stacked(thk, thk0, Ast, Bst, Lk, eps, iterations, work):
-    """:meth:`rfc.markers.MarkerProjection.stacked` (in place): θ̂_k onto λ_min(sym(Ĵ Ĵ₀⁺)) ≥ ε_s, Ast the stacked
-    basis (nk, 2m, n). True if it moved."""
-    nk, w2, n = Ast.shape
-    J0 = np.zeros((w2, n))
+@njit(cache=True, inline="always")
+def _e_entry(r, ir, x0, x1):
+    """E(x)[r, ir] of rfc.markers._E: [[1, 0, −x₀], [0, 1, −x₁]]."""
+    if ir == 2:
+        return -x0 if r == 0 else -x1
+    return 1.0 if ir == r else 0.0
+
+
+@njit(cache=True, inline="always")
+def _lagrange_step(theta, grad, Lk, diag, Lg, gap):
+    """θ += L ∇λ · gap / (∇λᵀ L ∇λ) (in place; rfc.adaptation._eigen_step with sign +1); False when ∇λᵀ L ∇λ is not
+    positive (θ unchanged)."""
+    nk = theta.shape[0]
+    _matvec(Lk, grad, Lg, diag)
+    den = 0.0
     for i in range(nk):
-        ti = thk0[i]
-        for r in range(w2):
-            for c in range(n):
-                J0[r, c] += ti * Ast[i, r, c]
-    G0 = np.empty((w2, w2))
-    for r in range(w2):
-        for s in range(w2):
-            acc = 0.0
-            for c in range(n):
-                acc += J0[r, c] * J0[s, c]
-            G0[r, s] = acc
-    Gi = np.empty((w2, w2))
-    if not _inv_small(G0, Gi):
+        den += grad[i] * Lg[i]
+    if not den > 0.0:
         return False
-    Pp = np.empty((n, w2))  # Ĵ₀⁺ = Ĵ₀ᵀ (Ĵ₀ Ĵ₀ᵀ)⁻¹
-    for c in range(n):
-        for s in range(w2):
-            acc = 0.0
-            for r in range(w2):
-                acc += J0[r, c] * Gi[r, s]
-            Pp[c, s] = acc
+    step = gap / den
     for i in range(nk):
-        for r in range(w2):
-            for s in range(w2):
-                acc = 0.0
-                for c in range(n):
-                    acc += Ast[i, r, c] * Pp[c, s]
-                Bst[i, r, s] = acc
-        for r in range(w2):
-            for s in range(r + 1, w2):
-                v = 0.5 * (Bst[i, r, s] + Bst[i, s, r])
-                Bst[i, r, s] = v
-                Bst[i, s, r] = v
+        theta[i] += Lg[i] * step
+    return True
+
+
+@njit(cache=True)
+def _chol_above(M, level):
+    """True when M − level I (symmetric) is positive definite (its Cholesky factorisation succeeds): λ_min(M) > level
+    without an eigen-decomposition."""
+    k = M.shape[0]
+    L = np.empty((k, k))
+    for i in range(k):
+        for j in range(i + 1):
+            acc = M[i, j] - (level if i == j else 0.0)
+            for p in range(j):
+                acc -= L[i, p] * L[j, p]
+            if i == j:
+                if not acc > 0.0:
+                    return False
+                L[i, i] = np.sqrt(acc)
+            else:
+                L[i, j] = acc / L[j, j]
+    return True
+
+
+@njit(cache=True)
+def _project_jacobians(thk, thk0, xs, Gam, idx_k, Lk, diag, eps, eps_s, iterations, seen, J0, work):
+    """The Jacobian projections of :meth:`rfc.markers.MarkerProjection.jacobian` on θ̂_k (in place): for every seen
+    marker a in turn the single point's set λ_min(sym(Ĵ_a Ĵ₀,a⁺)) ≥ ε (rfc.adaptation._project_jacobian on the basis
+    ∂Ĵ_a/∂θ_k), then, with every marker seen and ε_s > 0, the stacked set λ_min(sym(Ĵ Ĵ₀⁺)) ≥ ε_s
+    (:meth:`rfc.markers.MarkerProjection.stacked`). The same steps, on the basis's structure: column i of θ_k (marker
+    b, or every marker for the shared camera entries) has ∂Ĵ_a[r, :]/∂θ_i = E(x_a)[r, i_r] Γ_k[j, :], so
+    sym(∂Ĵ/∂θ_i Ĵ₀⁺) is E[r, i_r] (Γ_k[j, :] Ĵ₀⁺) on marker a's rows, formed without the (nk, 2m, n) basis.
+    ``J0`` (2m × n): out, the nominal Ĵ₀ at xs. True if θ̂_k moved."""
+    nk = thk.shape[0]
+    w2, n = J0.shape
+    m = w2 // 2
+    for r in range(w2):
+        for c in range(n):
+            J0[r, c] = 0.0
+    for i in range(nk):
+        b, ir, j, k = _decode_k(idx_k[i])
+        t0 = thk0[i]
+        for a in range(m):
+            if b >= 0 and b != a:
+                continue
+            e0 = _e_entry(0, ir, xs[2 * a], xs[2 * a + 1])
+            e1 = _e_entry(1, ir, xs[2 * a], xs[2 * a + 1])
+            for c in range(n):
+                gv = Gam[k, j, c]
+                J0[2 * a, c] += t0 * (e0 * gv)
+                J0[2 * a + 1, c] += t0 * (e1 * gv)
     grad = work[:nk]
     Lg = work[nk:2 * nk]
-    M = np.empty((w2, w2))
+    B = work[2 * nk:5 * nk].reshape((nk, 3))
+    GP = np.empty((4, 3, w2))
     moved = False
+    all_seen = True
+    for a in range(m):
+        if not seen[a]:
+            all_seen = False
+            continue
+        r0 = 2 * a
+        g00 = 0.0
+        g01 = 0.0
+        g11 = 0.0
+        for c in range(n):
+            g00 += J0[r0, c] * J0[r0, c]
+            g01 += J0[r0, c] * J0[r0 + 1, c]
+            g11 += J0[r0 + 1, c] * J0[r0 + 1, c]
+        det = g00 * g11 - g01 * g01
+        if not det > 0.0:
+            continue
+        # Γ_k[j, :] Ĵ₀,a⁺, Ĵ₀,a⁺ = Ĵ₀,aᵀ (Ĵ₀,a Ĵ₀,aᵀ)⁻¹ (n × 2)
+        for k in range(4):
+            for j in range(3):
+                s0 = 0.0
+                s1 = 0.0
+                for c in range(n):
+                    p0 = (J0[r0, c] * g11 - J0[r0 + 1, c] * g01) / det
+                    p1 = (-J0[r0, c] * g01 + J0[r0 + 1, c] * g00) / det
+                    s0 += Gam[k, j, c] * p0
+                    s1 += Gam[k, j, c] * p1
+                GP[k, j, 0] = s0
+                GP[k, j, 1] = s1
+        x0 = xs[r0]
+        x1 = xs[r0 + 1]
+        for i in range(nk):
+            b, ir, j, k = _decode_k(idx_k[i])
+            if b >= 0 and b != a:
+                B[i, 0] = 0.0
+                B[i, 1] = 0.0
+                B[i, 2] = 0.0
+                continue
+            e0 = _e_entry(0, ir, x0, x1)
+            e1 = _e_entry(1, ir, x0, x1)
+            B[i, 0] = e0 * GP[k, j, 0]
+            B[i, 1] = 0.5 * (e0 * GP[k, j, 1] + e1 * GP[k, j, 0])
+            B[i, 2] = e1 * GP[k, j, 1]
+        for _ in range(iterations):
+            sa = 0.0
+            sb = 0.0
+            sd = 0.0
+            for i in range(nk):
+                sa += thk[i] * B[i, 0]
+                sb += thk[i] * B[i, 1]
+                sd += thk[i] * B[i, 2]
+            lam, v0, v1 = _min_eig_sym2(sa, sb, sd)
+            if lam >= eps - 1e-12:
+                break
+            for i in range(nk):
+                grad[i] = v0 * v0 * B[i, 0] + 2.0 * v0 * v1 * B[i, 1] + v1 * v1 * B[i, 2]
+            if not _lagrange_step(thk, grad, Lk, diag, Lg, eps - lam):
+                break
+            moved = True
+    if not (all_seen and eps_s > 0.0):
+        return moved
+    # the stacked set: Ĵ₀⁺ = Ĵ₀ᵀ (Ĵ₀ Ĵ₀ᵀ)⁻¹ (n × 2m)
+    G0 = np.empty((w2, w2))
+    for r in range(w2):
+        for q in range(w2):
+            acc = 0.0
+            for c in range(n):
+                acc += J0[r, c] * J0[q, c]
+            G0[r, q] = acc
+    Gi = np.empty((w2, w2))
+    if not _inv_small(G0, Gi):
+        return moved
+    Pp = np.empty((n, w2))
+    for c in range(n):
+        for q in range(w2):
+            acc = 0.0
+            for r in range(w2):
+                acc += J0[r, c] * Gi[r, q]
+            Pp[c, q] = acc
+    for k in range(4):
+        for j in range(3):
+            for q in range(w2):
+                acc = 0.0
+                for c in range(n):
+                    acc += Gam[k, j, c] * Pp[c, q]
+                GP[k, j, q] = acc
+    M = np.empty((w2, w2))
+    gv = np.empty((4, 3))
     for _ in range(iterations):
+        # M(θ) = Σ_i θ_i sym(B_i), B_i = E[r, i_r] (Γ_k[j, :] Ĵ₀⁺) on the rows of the markers column i acts on
         for r in range(w2):
-            for s in range(w2):
-                M[r, s] = 0.0
+            for q in range(w2):
+                M[r, q] = 0.0
         for i in range(nk):
+            b, ir, j, k = _decode_k(idx_k[i])
             ti = thk[i]
-            for r in range(w2):
-                for s in range(w2):
-                    M[r, s] += ti * Bst[i, r, s]
+            for a in range(m):
+                if b >= 0 and b != a:
+                    continue
+                for r in range(2):
+                    e = _e_entry(r, ir, xs[2 * a], xs[2 * a + 1])
+                    if e == 0.0:
+                        continue
+                    te = ti * e
+                    for q in range(w2):
+                        M[2 * a + r, q] += te * GP[k, j, q]
+        for r in range(w2):
+            for q in range(r + 1, w2):
+                v = 0.5 * (M[r, q] + M[q, r])
+                M[r, q] = v
+                M[q, r] = v
+        if _chol_above(M, eps_s - 1e-12):  # λ_min ≥ ε_s (the reference's test, without the eigenvectors)
+            break
         lam, vec = np.linalg.eigh(M)
-        if lam[0] >= eps - 1e-12:
+        if lam[0] >= eps_s - 1e-12:
             break
-        for i in range(nk):
+        for k in range(4):
+            for j in range(3):
+                acc = 0.0
+                for q in range(w2):
+                    acc += GP[k, j, q] * vec[q, 0]
+                gv[k, j] = acc
+        for i in range(nk):  # ∇λ_i = vᵀ B_i v
+            b, ir, j, k = _decode_k(idx_k[i])
             acc = 0.0
-            for r in range(w2):
-                vr = vec[r, 0]
-                for s in range(w2):
-                    acc += Bst[i, r, s] * vr * vec[s, 0]
+            for a in range(m):
+                if b >= 0 and b != a:
+                    continue
+                acc += (vec[2 * a, 0] * _e_entry(0, ir, xs[2 * a], xs[2 * a + 1])
+                        + vec[2 * a + 1, 0] * _e_entry(1, ir, xs[2 * a], xs[2 * a + 1])) * gv[k, j]
             grad[i] = acc
-        den = 0.0
-        for i in range(nk):
-            acc = 0.0
-            for c in range(nk):
-                acc += Lk[i, c] * grad[c]
-            Lg[i] = acc
-            den += grad[i] * acc
-        if not den > 0.0:
+        if not _lagrange_step(thk, grad, Lk, diag, Lg, eps_s - lam[0]):
             break
-        for i in range(nk):
-            thk[i] += Lg[i] * ((eps - lam[0]) / den)
         moved = True
     return moved
 
@@ -896,11 +1058,10 @@ def markers_post(P, I, S, R1, R2, seen):  # noqa: E741
         for i in range(n):
             acc += Yd[i, j] * s[i]
         ys[j] = acc
+    ld = wk[nd:2 * nd]
+    _matvec(Ld, ys, ld, par(P, "L_d_diag") != 0.0)
     for i in range(nd):
-        acc = 0.0
-        for j in range(nd):
-            acc += Ld[i, j] * ys[j]
-        thd[i] -= dt * acc
+        thd[i] -= dt * ld[i]
     proj_k = seg(S, I, "proj_k")
     proj_z = seg(S, I, "proj_z")
     proj_k[:] = 0.0
@@ -923,32 +1084,13 @@ def markers_post(P, I, S, R1, R2, seen):  # noqa: E741
             phi = seg(S, I, "phi").reshape((m, nz))
             if par(P, "proj_z_on") != 0.0:
                 _project_depth_m(thz, phi, mat(P, I, "proj_theta_z0"), mat(P, I, "proj_L_z").reshape((nz, nz)),
-                                 par(P, "depth_floor"), iters, wk)
+                                 par(P, "depth_floor"), iters, wk, par(P, "proj_L_z_diag") != 0.0)
             if par(P, "proj_k_on") != 0.0:
-                idx_k = ivec(I, "idx_k")
-                xs = seg(S, I, "xs")
-                Gam = seg(S, I, "Gam").reshape((4, 3, n))
-                A = seg(S, I, "A").reshape((nk, 2, n))
-                thk0 = mat(P, I, "proj_theta_k0")
-                Lk = mat(P, I, "proj_L_k").reshape((nk, nk))
-                eps = par(P, "proj_eps")
-                all_seen = True
-                for a in range(m):
-                    if not seen[a]:
-                        all_seen = False
-                        continue
-                    _basis_rows(xs[2 * a], xs[2 * a + 1], Gam, a, idx_k, A)
-                    _project_jacobian(thk, thk0, A, Lk, eps, iters, 0.0)
-                if all_seen and par(P, "stacked_margin") > 0.0:
-                    Ast = seg(S, I, "Ast").reshape((nk, w2, n))
-                    for a in range(m):
-                        _basis_rows(xs[2 * a], xs[2 * a + 1], Gam, a, idx_k, A)
-                        for i in range(nk):
-                            for r in range(2):
-                                for c in range(n):
-                                    Ast[i, 2 * a + r, c] = A[i, r, c]
-                    _project_stacked(thk, thk0, Ast, seg(S, I, "Bst").reshape((nk, w2, w2)), Lk,
-                                     par(P, "stacked_margin"), iters, wk)
+                _project_jacobians(thk, mat(P, I, "proj_theta_k0"), seg(S, I, "xs"),
+                                   seg(S, I, "Gam").reshape((4, 3, n)), ivec(I, "idx_k"),
+                                   mat(P, I, "proj_L_k").reshape((nk, nk)), par(P, "proj_L_k_diag") != 0.0,
+                                   par(P, "proj_eps"), par(P, "stacked_margin"), iters, seen,
+                                   seg(S, I, "J0").reshape((w2, n)), wk)
             for c in range(nk):
                 proj_k[c] = thk[c] - proj_k[c]
             for c in range(nz):
@@ -966,11 +1108,44 @@ def markers_post(P, I, S, R1, R2, seen):  # noqa: E741
     return STATUS_OK
 
 
+@njit(cache=True)
+def marker_states(J6, H, rel, v, P, V):
+    """True marker positions P (m, 3) and velocities V (m, 3) from the true flange's Jacobian J6 (6 × n,
+    LOCAL_WORLD_ALIGNED) and pose H at q̇ = v, the markers at ``rel`` (m, 3) in the flange frame about its origin
+    (:meth:`rfc.simulation.MarkerLoop.marker_states`): p + R d, ṗ + ω × R d."""
+    n = v.shape[0]
+    m = rel.shape[0]
+    pv0 = 0.0
+    pv1 = 0.0
+    pv2 = 0.0
+    w0 = 0.0
+    w1 = 0.0
+    w2 = 0.0
+    for c in range(n):
+        vc = v[c]
+        pv0 += J6[0, c] * vc
+        pv1 += J6[1, c] * vc
+        pv2 += J6[2, c] * vc
+        w0 += J6[3, c] * vc
+        w1 += J6[4, c] * vc
+        w2 += J6[5, c] * vc
+    for a in range(m):
+        d0 = rel[a, 0] * H[0, 0] + rel[a, 1] * H[0, 1] + rel[a, 2] * H[0, 2]
+        d1 = rel[a, 0] * H[1, 0] + rel[a, 1] * H[1, 1] + rel[a, 2] * H[1, 2]
+        d2 = rel[a, 0] * H[2, 0] + rel[a, 1] * H[2, 1] + rel[a, 2] * H[2, 2]
+        P[a, 0] = H[0, 3] + d0
+        P[a, 1] = H[1, 3] + d1
+        P[a, 2] = H[2, 3] + d2
+        V[a, 0] = pv0 + (w1 * d2 - w2 * d1)
+        V[a, 1] = pv1 + (w2 * d0 - w0 * d2)
+        V[a, 2] = pv2 + (w0 * d1 - w1 * d0)
+
+
 # numba keys each cached kernel on its own file: these kernels also inline the kernels of these files (and this
 # file's tables through rfc.layout), so their cache follows them (docs/quirks.md)
 from . import adaptation as _adaptation, layout as _layout, regions as _regions, regressors as _regressors  # noqa: E402
 from . import trajectory as _trajectory  # noqa: E402
 
-CACHE_FLUSHED = follow_sources((markers_pre, markers_post, feed_forward_kernel, _cond_rows, _inv_small,
-                                _project_depth_m, _project_stacked), _adaptation, _layout, _regions, _regressors,
+CACHE_FLUSHED = follow_sources((markers_pre, markers_post, marker_states, feed_forward_kernel, _cond_rows, _inv_small,
+                                _project_depth_m, _project_jacobians, _chol_above), _adaptation, _layout, _regions, _regressors,
                                 _trajectory)

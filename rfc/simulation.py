@@ -23,6 +23,7 @@ import pinocchio as pin
 from numba import njit
 
 from .law import DIAG, STATE, control_step_pre
+from .law_m import marker_states as _marker_states
 from .layout import Layout
 from .sensor import SAMPLE_NEW, SAMPLE_NO_V, sample_step, sget
 from .errors import DivergenceError, RfcError, TorqueLimitError
@@ -286,7 +287,9 @@ LOOP_M = Layout("markers loop record", _PLANT_ROWS + [
 class MarkerLoop:
     """:class:`ClosedLoop` for m > 1 markers (issue #18): the camera samples every true marker (from the true
     robot's flange pose and the true offsets), :class:`rfc.markers.MarkerController` computes τ, the plant
-    advances. The Python loop only (``sim.loop = "compiled"`` is refused by :func:`rfc.markers.unsupported`)."""
+    advances. The Python loop only (``sim.loop = "compiled"`` is refused by :func:`rfc.markers.unsupported`).
+    :attr:`tau_peak`: max |τ commanded| per joint over every step since :meth:`reset` (as :class:`ClosedLoop`'s
+    record, issue #16), not only the logged ones."""
 
     def __init__(self, setup, plant=None):
         self.setup = setup
@@ -308,8 +311,11 @@ class MarkerLoop:
         self._view = {key: self.record[a:a + m] for key, (a, m) in self.layout.items()}
         self._q, self._v = self._view["q"], self._view["qd"]
         tm = np.asarray(setup.cfg["tool"]["true_markers"], float)
-        self._rel = tm - tm[0]  # the true markers about the true tip, flange frame (the plant's "flange" is the tip)
-        self._flags = np.zeros(self.m, dtype=np.int64)
+        self._rel = np.ascontiguousarray(tm - tm[0])  # the true markers about the true tip, flange frame (the plant's
+        self._flags = np.zeros(self.m, dtype=np.int64)  # "flange" is the tip)
+        self._P, self._V = np.empty((self.m, 3)), np.empty((self.m, 3))
+        self.tau_peak = np.zeros(n)
+        self._absv = np.empty(n)
         self.reset()
 
     q = property(lambda self: self._q)
@@ -323,16 +329,15 @@ class MarkerLoop:
         self._v[:] = self.setup.qd0
         self.plant.reset(self._q, self._v)
         self._tip_state, self._plant_advance = bind_plant(self.plant, self._q, self._v, self.dt, self.max_speed)
+        self.tau_peak[:] = 0.0
         self.k = 0
 
     def marker_states(self, q, v) -> tuple[np.ndarray, np.ndarray]:
-        """True marker positions P (m, 3) and velocities V (m, 3) at (q, q̇) (the truth: the plant's robot)."""
+        """True marker positions P (m, 3) and velocities V (m, 3) at (q, q̇) (the truth: the plant's robot; one
+        kernel, :func:`rfc.law_m.marker_states`, into the loop's own two arrays)."""
         J6, H = self.setup.plant.flange_jacobian(q)
-        R, p = H[:3, :3], H[:3, 3]
-        d = self._rel @ R.T
-        pv = J6[:3] @ v
-        w = J6[3:] @ v
-        return p + d, pv + np.cross(w, d)
+        _marker_states(J6, H, self._rel, v, self._P, self._V)
+        return self._P, self._V
 
     def control_fast(self):
         t = self.k * self.dt
@@ -347,7 +352,8 @@ class MarkerLoop:
         rv["meas_t"][:] = self.sensor.taken
         rv["seen"][0] = 1.0 if best else 0.0
         rv["seen_flags"][:] = flags > 0
-        tau_cmd = self.controller.step_markers(t, self._q, self._v, rv["meas"], flags > 0)
+        tau_cmd = self.controller.step_markers(t, self._q, self._v, rv["meas"], flags)
+        np.maximum(self.tau_peak, np.abs(tau_cmd, out=self._absv), out=self.tau_peak)  # every step (issue #16)
         tau = rv["tau"]
         if self.saturate:
             np.clip(tau_cmd, -self.effort, self.effort, out=tau)
@@ -522,6 +528,7 @@ def _simulate_markers(setup, T, steps, every, progress, plant) -> Result:
                  "Z": "true depth of each marker (m)",
                  "seen_markers": "per marker: 1 when measured and inside the external region"})
     result = Result(setup, log, k, wall, error, desc, "python")
+    result.tau_peak = loop.tau_peak.copy()
     if error:
         raise DivergenceError(error + f"; the log up to t = {log['t'][-1] if i else 0.0:.4f} s is kept in .result",
                               result)
