@@ -861,6 +861,7 @@ def _project_jacobians(thk, thk0, xs, Gam, idx_k, Lk, diag, eps, eps_s, iteratio
     Lg = work[nk:2 * nk]
     B = work[2 * nk:5 * nk].reshape((nk, 3))
     GP = np.empty((4, 3, w2))
+    Pa = np.empty((n, 2))
     moved = False
     all_seen = True
     for a in range(m):
@@ -879,15 +880,16 @@ def _project_jacobians(thk, thk0, xs, Gam, idx_k, Lk, diag, eps, eps_s, iteratio
         if not det > 0.0:
             continue
         # Γ_k[j, :] Ĵ₀,a⁺, Ĵ₀,a⁺ = Ĵ₀,aᵀ (Ĵ₀,a Ĵ₀,aᵀ)⁻¹ (n × 2)
+        for c in range(n):
+            Pa[c, 0] = (J0[r0, c] * g11 - J0[r0 + 1, c] * g01) / det
+            Pa[c, 1] = (-J0[r0, c] * g01 + J0[r0 + 1, c] * g00) / det
         for k in range(4):
             for j in range(3):
                 s0 = 0.0
                 s1 = 0.0
                 for c in range(n):
-                    p0 = (J0[r0, c] * g11 - J0[r0 + 1, c] * g01) / det
-                    p1 = (-J0[r0, c] * g01 + J0[r0 + 1, c] * g00) / det
-                    s0 += Gam[k, j, c] * p0
-                    s1 += Gam[k, j, c] * p1
+                    s0 += Gam[k, j, c] * Pa[c, 0]
+                    s1 += Gam[k, j, c] * Pa[c, 1]
                 GP[k, j, 0] = s0
                 GP[k, j, 1] = s1
         x0 = xs[r0]

@@ -313,7 +313,9 @@ class MarkerLoop:
         tm = np.asarray(setup.cfg["tool"]["true_markers"], float)
         self._rel = np.ascontiguousarray(tm - tm[0])  # the true markers about the true tip, flange frame (the plant's
         self._flags = np.zeros(self.m, dtype=np.int64)  # "flange" is the tip)
-        self._P, self._V = np.empty((self.m, 3)), np.empty((self.m, 3))
+        self._P = self._view["r_markers"].reshape(self.m, 3)  # the markers' states go straight into the record
+        self._V = np.empty((self.m, 3))
+        self._neg_effort = -self.effort
         self.tau_peak = np.zeros(n)
         self._absv = np.empty(n)
         self.reset()
@@ -334,7 +336,8 @@ class MarkerLoop:
 
     def marker_states(self, q, v) -> tuple[np.ndarray, np.ndarray]:
         """True marker positions P (m, 3) and velocities V (m, 3) at (q, q̇) (the truth: the plant's robot; one
-        kernel, :func:`rfc.law_m.marker_states`, into the loop's own two arrays)."""
+        kernel, :func:`rfc.law_m.marker_states`, into the loop's own two arrays, P a view of the record's
+        r_markers: both are overwritten at the next call)."""
         J6, H = self.setup.plant.flange_jacobian(q)
         _marker_states(J6, H, self._rel, v, self._P, self._V)
         return self._P, self._V
@@ -343,20 +346,19 @@ class MarkerLoop:
         t = self.k * self.dt
         rv = self._view
         rv["t"][0] = t
-        P, V = self.marker_states(self._q, self._v)
+        P, V = self.marker_states(self._q, self._v)  # P: a view of the record's r_markers
         rv["r_t"][:] = P[0]
-        rv["r_markers"][:] = P.reshape(-1)
-        flags = self._flags
-        best = self.sensor.sample_markers(t, P, V, rv["meas"], flags)
-        rv["sensor_why"][:] = self.sensor.why
-        rv["meas_t"][:] = self.sensor.taken
+        flags, sensor, meas = self._flags, self.sensor, rv["meas"]
+        best = sensor.sample_markers(t, P, V, meas, flags)
+        rv["sensor_why"][:] = sensor.why
+        rv["meas_t"][:] = sensor.taken
         rv["seen"][0] = 1.0 if best else 0.0
-        rv["seen_flags"][:] = flags > 0
-        tau_cmd = self.controller.step_markers(t, self._q, self._v, rv["meas"], flags)
+        np.greater(flags, 0, out=rv["seen_flags"], casting="unsafe")
+        tau_cmd = self.controller.step_markers(t, self._q, self._v, meas, flags)
         np.maximum(self.tau_peak, np.abs(tau_cmd, out=self._absv), out=self.tau_peak)  # every step (issue #16)
         tau = rv["tau"]
         if self.saturate:
-            np.clip(tau_cmd, -self.effort, self.effort, out=tau)
+            np.clip(tau_cmd, self._neg_effort, self.effort, out=tau)
         else:
             tau[:] = tau_cmd
         return t, tau_cmd, tau
@@ -432,7 +434,7 @@ class Result:
     descriptions: dict[str, str] = field(default_factory=dict)
     loop: str = "python"  # which loop ran it: "compiled" (rfc.compiled) or "python" (sim.loop, choose_loop)
     #: max |τ commanded| per joint over every step the loop took (N m), not only the logged ones (issue #16);
-    #: None when not known (a log read back, the markers loop): the summary then uses the logged rows
+    #: None when not known (a log read back): the summary then uses the logged rows
     tau_peak: np.ndarray | None = None
 
     @property

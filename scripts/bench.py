@@ -14,6 +14,12 @@ Prints one JSON line:
                       floor_block, steady_clock inside C++, on the wheel's libpinocchio_default),
                       timed in the same blocks, right after each Python floor block (None when
                       rfc.native is unavailable)
+  step_us_markers_arm6, floor_us_markers_arm6, ratio_markers_arm6  the UR5 3-marker step of
+                      rfc/experiments/ur5_markers.toml (rfc.simulation.MarkerLoop: the markers' states, each
+                      marker's camera, the compiled stacked law rfc.law_m, the plant; from outside the view) over
+                      the Python floor of its own Pinocchio calls (the true flange's Jacobian, ABA, the
+                      controller's flange Jacobian, two regressors), timed interleaved as the ratios above
+                      (issue 18's target <= 4); _in_view, _out_of_view: the medians over those steps
   us_per_step_compiled_scara, us_per_step_compiled_arm6  the compiled loop's step (rfc.compiled,
                       sim.loop = "compiled"; logging included): the kernel runs blocks of 500 steps, a
                       block's wall time / 500, median over the blocks it ran (the seek's steps, on the
@@ -60,6 +66,7 @@ Logging is not part of a step. And the whole-run and sweep figures (docs/perform
     .venv/bin/python scripts/bench.py [--seconds 30] [--quick]
     .venv/bin/python scripts/bench.py --monitor   # old vs new mass_matrix in the monitor
     .venv/bin/python scripts/bench.py --stages    # each call of the SCARA's step timed on its own
+    .venv/bin/python scripts/bench.py --markers-only [--seconds 10]   # only the 3-marker UR5 step
 
 --quick: 10 s of steps per robot, one timed run, 8 sweep draws on 2 workers (2 + 2 on 1)
 instead of 40 (10 + 10).
@@ -172,6 +179,57 @@ def time_loop(cfg_path: Path, seconds: float, block: int = 500) -> dict:
             "out_of_view": float(np.median(us[~seen])) if (~seen).any() else None,
             "in_view": float(np.median(us[seen])) if seen.any() else None,
             "setup": setup}
+
+
+def time_markers_floor_block(objs: tuple, q, v, tau, reps: int, out: np.ndarray) -> None:
+    """``reps`` timed repetitions into ``out`` (ns) of the Pinocchio calls one step of the markers loop makes at
+    (q, v, τ) (rfc.simulation.MarkerLoop): the true flange's Jacobian and pose (the markers' states), the plant's
+    ABA, the controller's flange Jacobian and its two regressors."""
+    pm, pd, km, kd, pfl, fl, a = objs
+    aba, cfj, reg = pin.aba, pin.computeFrameJacobian, pin.computeJointTorqueRegressor
+    clock = time.perf_counter_ns
+    for k in range(reps):
+        t0 = clock()
+        cfj(pm, pd, q, pfl, LWA)
+        aba(pm, pd, q, v, tau)
+        cfj(km, kd, q, fl, LWA)
+        reg(km, kd, q, v, a)
+        reg(km, kd, q, v, a)
+        out[k] = clock() - t0
+
+
+def time_markers(cfg_path: Path, seconds: float, block: int = 500) -> dict:
+    """The m-marker step (rfc.simulation.MarkerLoop: the markers' states, the camera of each marker, the compiled
+    stacked law rfc.law_m, the plant) over the first ``seconds`` of ``cfg_path``, and the Python floor of its own
+    Pinocchio calls (:func:`time_markers_floor_block`), timed in blocks of ``block`` after every ``block`` steps at
+    the state reached, as :func:`time_loop` does for one point."""
+    from rfc.simulation import MarkerLoop
+
+    setup = build(config.load(cfg_path))
+    loop = MarkerLoop(setup)
+    for _ in range(50):  # compile (or load the cache) and warm up
+        loop.step()
+    loop.reset()
+    pm, km = setup.plant.model, setup.known.model
+    calls = (pm, pm.createData(), km, km.createData(), setup.plant.flange_id, setup.known.flange_id,
+             np.random.default_rng(0).normal(size=setup.known.nv))
+    steps = int(round(seconds / loop.dt))
+    times, floor, seen = np.empty(steps), np.empty(steps), np.zeros(steps, dtype=bool)
+    clock = time.perf_counter_ns
+    control, advance, rec, iseen = loop.control_fast, loop.advance, loop.record, loop.layout["seen"][0]
+    for b in range(0, steps, block):
+        e = min(b + block, steps)
+        for k in range(b, e):  # what rfc.simulation.simulate runs per step, less the logging
+            t0 = clock()
+            advance(control()[2])
+            times[k] = clock() - t0
+            seen[k] = rec[iseen] > 0
+        time_markers_floor_block(calls, loop.q.copy(), loop.v.copy(), loop._view["tau"].copy(), e - b, floor[b:e])
+    us = times / 1e3
+    return {"median": float(np.median(us)), "floor": float(np.median(floor) / 1e3),
+            "in_view": float(np.median(us[seen])) if seen.any() else None,
+            "out_of_view": float(np.median(us[~seen])) if (~seen).any() else None,
+            "kernel": setup.controller.uses_kernel()}
 
 
 def time_compiled(cfg_path: Path, seconds: float, block: int = 500) -> dict | None:
@@ -491,6 +549,13 @@ def monitor_before_after(repeats: int = 3) -> dict:
     return {f"{k}_{n}": round(float(np.median(v)), 3) for n, d in out.items() for k, v in d.items()}
 
 
+def _markers_keys(mk: dict) -> dict:
+    return {"step_us_markers_arm6": round(mk["median"], 2), "floor_us_markers_arm6": round(mk["floor"], 2),
+            "ratio_markers_arm6": round(mk["median"] / mk["floor"], 2),
+            "step_us_markers_arm6_in_view": _r(mk["in_view"], 2),
+            "step_us_markers_arm6_out_of_view": _r(mk["out_of_view"], 2)}
+
+
 def _r(x: float | None, n: int) -> float | None:
     return None if x is None else round(x, n)
 
@@ -503,6 +568,8 @@ def main() -> None:
                     help="only where a step's time goes: each call of the SCARA's step timed on its own")
     ap.add_argument("--sweep-only", action="store_true",
                     help="only the sweep figures (runs per minute, scaling_2w, ratio_cpp_sweep_run)")
+    ap.add_argument("--markers-only", action="store_true",
+                    help="only the 3-marker UR5 step (ratio_markers_arm6, rfc/experiments/ur5_markers.toml)")
     ap.add_argument("--monitor", action="store_true",
                     help="only the Lyapunov monitor with the old and the new mass_matrix (docs/performance.md)")
     args = ap.parse_args()
@@ -516,15 +583,23 @@ def main() -> None:
         return
     seconds = args.seconds if args.seconds is not None else (10.0 if args.quick else 30.0)
     sweep_runs = 8 if args.quick else 40
+    here = Path(__file__).resolve().parents[1]
+    markers_toml = here / "rfc" / "experiments" / "ur5_markers.toml"
+    if args.markers_only:
+        load = os.getloadavg()[0]
+        mk = time_markers(markers_toml, seconds)
+        print(json.dumps({**_markers_keys(mk), "seconds_timed": seconds, "loadavg_1m_start": round(load, 2),
+                          "loadavg_1m_end": round(os.getloadavg()[0], 2), "cores": os.cpu_count()}))
+        return
     if args.sweep_only:
         load = os.getloadavg()[0]
         print(json.dumps({**sweep_scaling(sweep_runs), "quick": bool(args.quick), "loadavg_1m_start": round(load, 2),
                           "loadavg_1m_end": round(os.getloadavg()[0], 2), "cores": os.cpu_count()}))
         return
-    here = Path(__file__).resolve().parents[1]
     load_start = os.getloadavg()[0]  # the machine may be shared: say how busy it was
     scara = time_loop(PAPER_TOML, seconds)
     arm6 = time_loop(here / "rfc" / "experiments" / "ur5.toml", seconds)
+    markers = time_markers(markers_toml, seconds)
     scara_c = time_compiled(PAPER_TOML, seconds)
     arm6_c = time_compiled(here / "rfc" / "experiments" / "ur5.toml", seconds)
     run_wall, floor_run = time_run(1 if args.quick else 3)
@@ -539,6 +614,7 @@ def main() -> None:
         "floor_us_arm6": round(arm6["floor"], 2),
         "ratio_scara": round(scara["median"] / scara["floor"], 2),
         "ratio_arm6": round(arm6["median"] / arm6["floor"], 2),
+        **_markers_keys(markers),
         "floor_cpp_us_scara": _r(scara_c["floor_cpp"] if scara_c else scara["floor_cpp"], 3),
         "floor_cpp_us_arm6": _r(arm6_c["floor_cpp"] if arm6_c else arm6["floor_cpp"], 3),
         "us_per_step_compiled_scara": _r(scara_c["median"] if scara_c else None, 2),
