@@ -92,9 +92,31 @@ def _sense_and_pre(Cc, st, noise, t, p, v, m, zero4, p_buf, why_buf, P, I, S, qd
 # _sense_and_pre inlines the sensor's and the law's kernels and tables: its cache follows their files
 from . import adaptation as _adaptation, law as _law, layout as _layout, regions as _regions  # noqa: E402
 from . import regressors as _regressors, sensor as _sensor, trajectory as _trajectory  # noqa: E402
+@njit(cache=True)
+def _sample_markers(Cs, sts, noises, t, P, V, bufs, meas, flags, why, taken, i0):
+    """:meth:`rfc.sensor.MarkerSensor.sample_markers` from marker ``i0`` on, as one kernel over the markers' sensors
+    (``Cs``, ``sts``, ``noises``: each one's :meth:`~rfc.sensor.CameraSensor.kernel_arrays` and
+    :attr:`~rfc.sensor.CameraSensor.noise_block`): per marker :func:`rfc.sensor.sample_step` into ``bufs[i]``,
+    its flag, why and frame time, its [x, ẋ] into ``meas``. Returns (i, code): the first marker whose code needs
+    Python (≥ SAMPLE_NO_V: :meth:`~rfc.sensor.CameraSensor.after_sample`), or (m, 0) when all are done."""
+    m = P.shape[0]
+    for i in range(i0, m):
+        code = sample_step(Cs[i], sts[i], t, P[i], V[i], True, noises[i], bufs[i])
+        if code >= SAMPLE_NO_V:
+            return i, code
+        flags[i] = code
+        why[i] = sget(sts[i], "why")
+        taken[i] = sget(sts[i], "taken")
+        meas[2 * i] = bufs[i, 0]
+        meas[2 * i + 1] = bufs[i, 1]
+        meas[2 * m + 2 * i] = bufs[i, 2]
+        meas[2 * m + 2 * i + 1] = bufs[i, 3]
+    return m, 0
+
+
 from .layout import follow_sources  # noqa: E402
 
-CACHE_FLUSHED = follow_sources((_sense_and_pre,), _law, _sensor, _layout, _adaptation, _regions, _regressors,
+CACHE_FLUSHED = follow_sources((_sense_and_pre, _sample_markers), _law, _sensor, _layout, _adaptation, _regions, _regressors,
                                _trajectory)
 
 
@@ -332,7 +354,41 @@ class MarkerLoop:
         self.plant.reset(self._q, self._v)
         self._tip_state, self._plant_advance = bind_plant(self.plant, self._q, self._v, self.dt, self.max_speed)
         self.tau_peak[:] = 0.0
+        sensors = self.sensor.sensors
+        self._sense = (tuple(s.kernel_arrays()[0] for s in sensors), tuple(s.kernel_arrays()[1] for s in sensors),
+                       self.sensor._bufs, [self.sensor._bufs[i] for i in range(self.m)])
+        self._noises = tuple(s.noise_block for s in sensors)
         self.k = 0
+
+    def sample(self, t, P, V, meas, flags) -> int:
+        """:meth:`rfc.sensor.MarkerSensor.sample_markers` (the same samples, flags, why and frame times, into the
+        same arrays) with the markers' :func:`rfc.sensor.sample_step` in one kernel (:func:`_sample_markers`);
+        the rare codes that need Python (a new noise or dropout block) through the sensor's own
+        :meth:`~rfc.sensor.CameraSensor.after_sample`. Returns the largest flag."""
+        sensor, m = self.sensor, self.m
+        Cs, sts, bufs, rows = self._sense
+        why, taken = sensor.why, sensor.taken
+        i = 0
+        while True:
+            i, code = _sample_markers(Cs, sts, self._noises, t, P, V, bufs, meas, flags, why, taken, i)
+            if i >= m:
+                break
+            s = sensor.sensors[i]
+            code = s.after_sample(code, t, P[i], V[i], True, rows[i])
+            self._noises = tuple(c.noise_block for c in sensor.sensors)  # a new block may have been drawn
+            flags[i] = code
+            why[i], taken[i] = s.why, s.taken
+            meas[2 * i:2 * i + 2] = bufs[i, :2]
+            meas[2 * m + 2 * i:2 * m + 2 * i + 2] = bufs[i, 2:]
+            i += 1
+        best = 0
+        for i in range(m):
+            c = flags[i]
+            if c == SAMPLE_NEW:
+                sensor.sensors[i].delivered(rows[i])
+            if c > best:
+                best = c
+        return int(best)
 
     def marker_states(self, q, v) -> tuple[np.ndarray, np.ndarray]:
         """True marker positions P (m, 3) and velocities V (m, 3) at (q, q̇) (the truth: the plant's robot; one
@@ -349,7 +405,7 @@ class MarkerLoop:
         P, V = self.marker_states(self._q, self._v)  # P: a view of the record's r_markers
         rv["r_t"][:] = P[0]
         flags, sensor, meas = self._flags, self.sensor, rv["meas"]
-        best = sensor.sample_markers(t, P, V, meas, flags)
+        best = self.sample(t, P, V, meas, flags)
         rv["sensor_why"][:] = sensor.why
         rv["meas_t"][:] = sensor.taken
         rv["seen"][0] = 1.0 if best else 0.0

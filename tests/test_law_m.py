@@ -201,3 +201,39 @@ def test_marker_loop_keeps_tau_peak_over_every_step():
     np.testing.assert_array_equal(loop.tau_peak, peak)
     np.testing.assert_allclose(res.tau_peak, peak, rtol=1e-12)
     assert np.any(res.tau_peak > logged)  # some unlogged step had a larger torque than every logged one
+
+
+def test_marker_loops_sampler_is_the_marker_sensors():
+    """MarkerLoop.sample (one kernel over the markers' sensors) gives MarkerSensor.sample_markers' samples, flags,
+    why and frame times, through new noise and dropout blocks (a 1 kHz noisy camera that drops frames, 6 s: more
+    than one noise block of 4096 normals, 2048 frames, per marker) and markers in and out of view."""
+    from rfc.setup import build
+    from rfc.simulation import MarkerLoop
+
+    cfg = load(EXAMPLE)
+    cfg["camera"]["sensor"].update(rate_hz=1000.0, noise_std=0.002, dropout_p=0.2, dropout_burst_s=0.05)
+    loop = MarkerLoop(build(cfg))
+    other = build(cfg).sensor  # the same sensor, sampled the reference way
+    m = loop.m
+    rng = np.random.default_rng(5)
+    x_c = loop.setup.box.centre
+    a_meas, b_meas = np.zeros(4 * m), np.zeros(4 * m)
+    a_fl, b_fl = np.zeros(m, np.int64), np.zeros(m, np.int64)
+    kinds = set()
+    first_blocks = [s.noise_block for s in loop.sensor.sensors]
+    for k in range(6000):
+        t = k * loop.dt
+        P = x_c + 0.3 * np.sin(0.002 * k + np.arange(3 * m).reshape(m, 3)) + 0.01 * rng.normal(size=(m, 3))
+        V = rng.normal(size=(m, 3))
+        loop._P[:] = P
+        best = loop.sample(t, loop._P, V, a_meas, a_fl)
+        ref = other.sample_markers(t, P, V, b_meas, b_fl)
+        assert best == ref
+        np.testing.assert_array_equal(a_fl, b_fl)
+        np.testing.assert_array_equal(a_meas, b_meas)
+        np.testing.assert_array_equal(loop.sensor.why, other.why)
+        np.testing.assert_array_equal(loop.sensor.taken, other.taken)
+        kinds.update(int(w) for w in other.why)
+        kinds.update(int(f) + 10 for f in b_fl)
+    assert {0, 1, 2} <= kinds and {10, 12} <= kinds  # measured, out of view, dropped; none, new (1 kHz: no held)
+    assert all(s.noise_block is not b for s, b in zip(loop.sensor.sensors, first_blocks))  # new blocks were drawn
