@@ -169,6 +169,9 @@ IDX_M = Layout("markers I index vectors", [
     ("idx_k", "nk", False, "-", "the kinematic base columns"),
     ("idx_z", "nz", False, "-", "the depth base columns"),
     ("idx_d", "nd", False, "-", "the dynamic base columns"),
+    ("dec_k", "4*nk", False, "-", "per kinematic base column (marker b or −1 for the shared camera entries, i_r, j, k): "
+                                 "Y_k's entry E(x_b)[r, i_r] G[j, k] (rfc.law_m.decode_k)"),
+    ("dec_z", "2*nz", False, "-", "per depth base column (−2, j: r_j; −3, 0: 1; b, e: marker b's R_F entry e)"),
 ])
 I_STATE = DIMS_M.end
 I_PMAT = I_STATE + len(STATE_M) + 1
@@ -238,7 +241,7 @@ def pack(ctrl):
         "proj_L_z": pr.L_z if on else np.zeros((kin.n_z, kin.n_z)),
         "traj": table,
     }, dims, start=NP)
-    I = np.zeros(N_I + kin.n_k + kin.n_z + len(ctrl.idx_d), dtype=np.int64)  # noqa: E741
+    I = np.zeros(N_I + 5 * kin.n_k + 3 * kin.n_z + len(ctrl.idx_d), dtype=np.int64)  # noqa: E741
     DIMS_M.pack(I, {"m": m, "n": n, "nd": dims["nd"], "nk": kin.n_k, "nz": kin.n_z, "nkf": dims["nkf"],
                     "N": int(reg.N), "n_E": int(reg.n_E), "box_N": int(box.N)})
     for name, value in (("regions.N", reg.N), ("regions.n_E", reg.n_E), ("the box's N", box.N)):
@@ -247,8 +250,9 @@ def pack(ctrl):
     STATE_M.place(I, I_STATE, dims)
     PMAT_M.place(I, I_PMAT, dims, start=NP)
     IDX_M.place(I, I_IDX, dims, start=N_I)
-    IDX_M.pack(I, {"idx_k": kin.idx_k, "idx_z": kin.idx_z, "idx_d": np.asarray(ctrl.idx_d, np.int64)}, dims,
-               start=N_I)
+    dec_z = [(-2, i) if i < 3 else ((-3, 0) if i == 3 else ((i - 4) // 9, (i - 4) % 9)) for i in kin.idx_z]
+    IDX_M.pack(I, {"idx_k": kin.idx_k, "idx_z": kin.idx_z, "idx_d": np.asarray(ctrl.idx_d, np.int64),
+                   "dec_k": [decode_k(int(i)) for i in kin.idx_k], "dec_z": dec_z}, dims, start=N_I)
     return P, I, dims
 
 
@@ -281,8 +285,7 @@ def _trajectory_input(P, I, theta, conf, out, m):
     return w
 
 
-@njit(cache=True, inline="always")
-def _decode_k(i):
+def decode_k(i):
     """Full stacked θ_k column i -> (marker b, −1 for the shared camera entries; image row i_r; j; k) with
     Y_k's entry E[r, i_r] G[j, k] and Ĵ's basis E[r, i_r] Γ_k[j, :]."""
     if i < 9:
@@ -543,8 +546,8 @@ def markers_pre(P, I, S, t, qd, J6, H, meas, seen):  # noqa: E741
     if any_seen:
         thz = seg(S, I, "theta_z")
         thk = seg(S, I, "thk_full")
-        idx_k = ivec(I, "idx_k")
-        idx_z = ivec(I, "idx_z")
+        dec = ivec(I, "dec_k")
+        dz = ivec(I, "dec_z")
         # Γ (rfc.markers.gamma_basis): Γ₀ = J_r, Γ_k = −[R_F e_k]× J_ω
         Gam = seg(S, I, "Gam").reshape((4, 3, n))
         for c in range(n):
@@ -564,16 +567,16 @@ def markers_pre(P, I, S, t, qd, J6, H, meas, seen):  # noqa: E741
                 Gam[k + 1, 2, c] = -(e0 * w1 - e1 * w0)
         # φ_a in base columns (rfc.markers.MarkerRegressors.phi_full)
         phi = seg(S, I, "phi").reshape((m, nz))
+        Rf = seg(S, I, "rot")
         for a in range(m):
             for c in range(nz):
-                i = idx_z[c]
-                if i < 3:
-                    phi[a, c] = r[i]
-                elif i == 3:
+                kind = dz[2 * c]
+                if kind == -2:
+                    phi[a, c] = r[dz[2 * c + 1]]
+                elif kind == -3:
                     phi[a, c] = 1.0
-                elif (i - 4) // 9 == a:
-                    rem = (i - 4) % 9
-                    phi[a, c] = R[rem // 3, rem % 3]
+                elif kind == a:
+                    phi[a, c] = Rf[dz[2 * c + 1]]
                 else:
                     phi[a, c] = 0.0
         G = seg(S, I, "G").reshape((3, 4))
@@ -700,7 +703,7 @@ def markers_pre(P, I, S, t, qd, J6, H, meas, seen):  # noqa: E741
         # θ̂˙_k = L_k Y_kᵀ k_p α_x Ẑ⁻¹ Δε_x, Y_k (2m × nk) of rfc.markers.MarkerRegressors.Y_k_full at xs
         yk = seg(S, I, "work")[:nk]
         for c in range(nk):
-            b, ir, j, k = _decode_k(idx_k[c])
+            b, ir, j, k = dec[4 * c], dec[4 * c + 1], dec[4 * c + 2], dec[4 * c + 3]
             gjk = G[j, k]
             acc = 0.0
             for a in range(m):
@@ -831,7 +834,7 @@ def _chol_above(M, level):
 
 
 @njit(cache=True)
-def _project_jacobians(thk, thk0, xs, Gam, idx_k, Lk, diag, eps, eps_s, iterations, seen, J0, work):
+def _project_jacobians(thk, thk0, xs, Gam, dec, Lk, diag, eps, eps_s, iterations, seen, J0, work):
     """The Jacobian projections of :meth:`rfc.markers.MarkerProjection.jacobian` on θ̂_k (in place): for every seen
     marker a in turn the single point's set λ_min(sym(Ĵ_a Ĵ₀,a⁺)) ≥ ε (rfc.adaptation._project_jacobian on the basis
     ∂Ĵ_a/∂θ_k), then, with every marker seen and ε_s > 0, the stacked set λ_min(sym(Ĵ Ĵ₀⁺)) ≥ ε_s
@@ -846,7 +849,7 @@ def _project_jacobians(thk, thk0, xs, Gam, idx_k, Lk, diag, eps, eps_s, iteratio
         for c in range(n):
             J0[r, c] = 0.0
     for i in range(nk):
-        b, ir, j, k = _decode_k(idx_k[i])
+        b, ir, j, k = dec[4 * i], dec[4 * i + 1], dec[4 * i + 2], dec[4 * i + 3]
         t0 = thk0[i]
         for a in range(m):
             if b >= 0 and b != a:
@@ -895,7 +898,7 @@ def _project_jacobians(thk, thk0, xs, Gam, idx_k, Lk, diag, eps, eps_s, iteratio
         x0 = xs[r0]
         x1 = xs[r0 + 1]
         for i in range(nk):
-            b, ir, j, k = _decode_k(idx_k[i])
+            b, ir, j, k = dec[4 * i], dec[4 * i + 1], dec[4 * i + 2], dec[4 * i + 3]
             if b >= 0 and b != a:
                 B[i, 0] = 0.0
                 B[i, 1] = 0.0
@@ -957,7 +960,7 @@ def _project_jacobians(thk, thk0, xs, Gam, idx_k, Lk, diag, eps, eps_s, iteratio
             for q in range(w2):
                 M[r, q] = 0.0
         for i in range(nk):
-            b, ir, j, k = _decode_k(idx_k[i])
+            b, ir, j, k = dec[4 * i], dec[4 * i + 1], dec[4 * i + 2], dec[4 * i + 3]
             ti = thk[i]
             for a in range(m):
                 if b >= 0 and b != a:
@@ -986,7 +989,7 @@ def _project_jacobians(thk, thk0, xs, Gam, idx_k, Lk, diag, eps, eps_s, iteratio
                     acc += GP[k, j, q] * vec[q, 0]
                 gv[k, j] = acc
         for i in range(nk):  # ∇λ_i = vᵀ B_i v
-            b, ir, j, k = _decode_k(idx_k[i])
+            b, ir, j, k = dec[4 * i], dec[4 * i + 1], dec[4 * i + 2], dec[4 * i + 3]
             acc = 0.0
             for a in range(m):
                 if b >= 0 and b != a:
@@ -1089,7 +1092,7 @@ def markers_post(P, I, S, R1, R2, seen):  # noqa: E741
                                  par(P, "depth_floor"), iters, wk, par(P, "proj_L_z_diag") != 0.0)
             if par(P, "proj_k_on") != 0.0:
                 _project_jacobians(thk, mat(P, I, "proj_theta_k0"), seg(S, I, "xs"),
-                                   seg(S, I, "Gam").reshape((4, 3, n)), ivec(I, "idx_k"),
+                                   seg(S, I, "Gam").reshape((4, 3, n)), ivec(I, "dec_k"),
                                    mat(P, I, "proj_L_k").reshape((nk, nk)), par(P, "proj_L_k_diag") != 0.0,
                                    par(P, "proj_eps"), par(P, "stacked_margin"), iters, seen,
                                    seg(S, I, "J0").reshape((w2, n)), wk)
