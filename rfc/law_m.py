@@ -8,7 +8,7 @@
 :data:`IDX_M`). A step is
 
     J6, H = flange Jacobian and pose (Pinocchio, Python)
-    markers_pre(P, I, S, t, q̇, J6, H, meas, seen)      -> status (the law up to q̂˙_r, q̂¨_r, the regressor velocities)
+    markers_pre(P, I, S, t, q, q̇, J6, H, meas, seen)   -> status (the law up to q̂˙_r, q̂¨_r, the regressor velocities)
     R₁, R₂ = the two joint-torque regressors at va, vb (Pinocchio, Python)
     markers_post(P, I, S, R₁, R₂, seen)                  -> status (Y_d, τ, D, the updates, the projection, the clock)
 
@@ -451,8 +451,9 @@ def feed_forward_kernel(J, y, h, m, tol, out, err):
 
 
 @njit(cache=True)
-def markers_pre(P, I, S, t, qd, J6, H, meas, seen):  # noqa: E741
-    """The first half of a step of the stacked law, up to the regressor velocities (module docstring): writes r,
+def markers_pre(P, I, S, t, q, qd, J6, H, meas, seen):  # noqa: E741
+    """The first half of a step of the stacked law, up to the regressor velocities (module docstring; ``q`` is not
+    read by the law itself: it is there for the null-space posture term of 2m < n, see below): writes r,
     w, x_d, x̂, Ẑ, Δε_x, Ĵ, cond_J, mode, q̂˙_r, u, θ̂˙_k, θ̂˙_z, the rates, the filtered q̂¨_r, va and vb into S.
     ``seen`` (m): non-zero for a marker measured. Returns a status (err_a, err_v name the failed precondition)."""
     m = dim(I, "m")
@@ -726,7 +727,9 @@ def markers_pre(P, I, S, t, qd, J6, H, meas, seen):  # noqa: E741
         for i in range(nz):
             dthz[i] = -dthz[i]
     S[soff(I, "mode")] = mode
-    # (issue #18, item 4: a null-space posture term for 2m < n adds to q̂˙_r here, before the filtered q̂¨_r)
+    # issue #18, item 4: a null-space posture term for 2m < n adds to q̂˙_r (``qr``) here, after it is formed and
+    # before the filtered q̂¨_r, as in step_markers_reference; q, q̇ (``qd_s``), J_r, J_ω and, when some marker is seen
+    # (``any_seen``), the stacked Ĵ (seg "J", 0 on the unseen rows) are at hand
     # the rates (spec 9.1 for m points, the tip's as for one point)
     cap = par(P, "T_c") + par(P, "T_w")
     if seen[0]:

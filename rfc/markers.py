@@ -489,7 +489,7 @@ class MarkerController:
 
         def step(t, q, qd, meas, seen):
             J6 = cfj(model, data, q, fid, lwa)
-            status = pre(P, I, S, t, qd, J6, oMf.homogeneous, meas, seen)
+            status = pre(P, I, S, t, q, qd, J6, oMf.homogeneous, meas, seen)
             if status:
                 fail(status, t)
             if post(P, I, S, reg(model, data, q, va, qr_dd), reg(model, data, q, vb, qr_dd), seen):
@@ -622,6 +622,8 @@ class MarkerController:
                 sl = slice(2 * a, 2 * a + 2)
                 yz += phi[a] * float(xdot[sl] @ ke[sl])
             dthz = -(self.L_z @ yz)
+        # (issue #18 item 4: the null-space posture term of 2m < n adds to q̂˙_r here, before it is logged and the
+        # filtered q̂¨_r, and at the marked place of rfc.law_m.markers_pre: both paths, or the two logs disagree)
         v["mode"][0] = mode
         v["qr_d"][:] = qr
         # the rates (spec 9.1 for m points, the tip's as for one point): ϑ̇ = ċ = g_1(x_1) while marker 1 is seen;
