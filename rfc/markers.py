@@ -31,8 +31,10 @@ reference region; docs/theory.md, "m feature points").
 
 Out of scope for m > 1 (refused by :func:`unsupported`, ConfigError naming the key): the paper's reference
 law, the observer's prediction between frames and through losses (x̂ is the held measurement), declared
-latency, the dead zone, the rate bound, the seek, the exact q̂¨_r and the Jacobian ceiling. The controller
-is plain numpy (the Python loop; ``sim.loop = "compiled"`` is refused).
+latency, the dead zone, the rate bound, the seek, the exact q̂¨_r and the Jacobian ceiling. The controller's
+step is the compiled law of :mod:`rfc.law_m` (two kernels around the Pinocchio calls, in the Python loop
+:class:`rfc.simulation.MarkerLoop`; ``sim.loop = "compiled"`` is refused); :meth:`MarkerController.step_markers_reference`
+is the same law in plain numpy, the reference it is tested against (tests/test_law_m.py).
 """
 
 from __future__ import annotations
@@ -269,7 +271,7 @@ class MarkerController:
         self.theta_k0 = np.asarray(theta_k0, float).copy()
         self.theta_z0 = np.asarray(theta_z0, float).copy()
         self._projection = projection  # a MarkerProjection or None
-        self.reference = bool(reference)  # True: every step on the numpy reference path (step_markers_reference)
+        self._reference = bool(reference)
         self.torque_limit_factor = float(torque_limit_factor)
         self.effort = np.array(robot.effort_limit if effort is None else effort, float).reshape(-1)
         self.seek = None
@@ -332,6 +334,17 @@ class MarkerController:
     qr_d = _get("qr_d")
     tau = _get("tau_cmd")
     status = 0
+
+    @property
+    def reference(self) -> bool:
+        """True: every step on the numpy reference path (:meth:`step_markers_reference`); setting it takes effect
+        at the next step."""
+        return self._reference
+
+    @reference.setter
+    def reference(self, value) -> None:
+        self._reference = bool(value)
+        self._kernel = None
 
     @property
     def projection(self):

@@ -237,3 +237,19 @@ def test_marker_loops_sampler_is_the_marker_sensors():
         kinds.update(int(f) + 10 for f in b_fl)
     assert {0, 1, 2} <= kinds and {10, 12} <= kinds  # measured, out of view, dropped; none, new (1 kHz: no held)
     assert all(s.noise_block is not b for s, b in zip(loop.sensor.sensors, first_blocks))  # new blocks were drawn
+
+
+def test_switching_to_the_reference_takes_effect_at_the_next_step():
+    s = _controller()
+    c = s.controller
+    q, qd = s.q0.copy(), np.zeros(s.known.nv)
+    meas = np.concatenate([np.asarray(s.trajectory.centre, float), np.zeros(6)])
+    seen = np.ones(3, dtype=np.int64)
+    c.step_markers(0.0, q, qd, meas, seen)
+    assert c._kernel is not None  # the compiled law ran
+    c.reference = True
+    c.step_markers(0.001, q, qd, meas, seen)
+    assert c._kernel is None and not c.uses_kernel()  # the reference ran
+    c.reference = False
+    c.step_markers(0.002, q, qd, meas, seen)
+    assert c._kernel is not None
