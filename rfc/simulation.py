@@ -355,8 +355,9 @@ class MarkerLoop:
         self._tip_state, self._plant_advance = bind_plant(self.plant, self._q, self._v, self.dt, self.max_speed)
         self.tau_peak[:] = 0.0
         sensors = self.sensor.sensors
+        bufs = np.zeros((self.m, 4))  # each marker's held [x, ẋ] (its sensor is told it is there: delivered)
         self._sense = (tuple(s.kernel_arrays()[0] for s in sensors), tuple(s.kernel_arrays()[1] for s in sensors),
-                       self.sensor._bufs, [self.sensor._bufs[i] for i in range(self.m)])
+                       bufs, [bufs[i] for i in range(self.m)])
         self._noises = tuple(s.noise_block for s in sensors)
         self.k = 0
 
