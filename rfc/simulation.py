@@ -491,7 +491,7 @@ class Result:
     descriptions: dict[str, str] = field(default_factory=dict)
     loop: str = "python"  # which loop ran it: "compiled" (rfc.compiled) or "python" (sim.loop, choose_loop)
     #: max |τ commanded| per joint over every step the loop took (N m), not only the logged ones (issue #16);
-    #: None when not known (a log read back): the summary then uses the logged rows
+    #: None when not known (a log read back, the markers loop): the summary then uses the logged rows
     tau_peak: np.ndarray | None = None
 
     @property
