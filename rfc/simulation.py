@@ -93,13 +93,17 @@ def _sense_and_pre(Cc, st, noise, t, p, v, m, zero4, p_buf, why_buf, P, I, S, qd
 from . import adaptation as _adaptation, law as _law, layout as _layout, regions as _regions  # noqa: E402
 from . import regressors as _regressors, sensor as _sensor, trajectory as _trajectory  # noqa: E402
 @njit(cache=True)
-def _sample_markers(Cs, sts, noises, t, P, V, bufs, meas, flags, why, taken, i0):
+def _sample_markers(Cs, sts, noises, t, P, V, bufs, meas, flags, why, taken, i0, states, J6, H, rel, v):
     """:meth:`rfc.sensor.MarkerSensor.sample_markers` from marker ``i0`` on, as one kernel over the markers' sensors
     (``Cs``, ``sts``, ``noises``: each one's :meth:`~rfc.sensor.CameraSensor.kernel_arrays` and
     :attr:`~rfc.sensor.CameraSensor.noise_block`): per marker :func:`rfc.sensor.sample_step` into ``bufs[i]``,
     its flag, why and frame time, its [x, ẋ] into ``meas``. Returns (i, code): the first marker whose code needs
-    Python (≥ SAMPLE_NO_V: :meth:`~rfc.sensor.CameraSensor.after_sample`), or (m, 0) when all are done."""
+    Python (≥ SAMPLE_NO_V: :meth:`~rfc.sensor.CameraSensor.after_sample`), or (m, 0) when all are done. With
+    ``states`` and ``i0`` = 0 it first writes the true markers' states P, V (:func:`rfc.law_m.marker_states` of the true flange's
+    J6, H at q̇ = v, the markers at ``rel``)."""
     m = P.shape[0]
+    if states and i0 == 0:
+        _marker_states(J6, H, rel, v, P, V)
     for i in range(i0, m):
         code = sample_step(Cs[i], sts[i], t, P[i], V[i], True, noises[i], bufs[i])
         if code >= SAMPLE_NO_V:
@@ -359,19 +363,24 @@ class MarkerLoop:
         self._sense = (tuple(s.kernel_arrays()[0] for s in sensors), tuple(s.kernel_arrays()[1] for s in sensors),
                        bufs, [bufs[i] for i in range(self.m)])
         self._noises = tuple(s.noise_block for s in sensors)
+        self._flange = self.setup.plant.flange_jacobian  # the true flange's (J6, H): the markers' states
+        self._no_states = self._flange(self._q)  # arrays of J6's and H's kinds, for a call with P, V given
         self.k = 0
 
-    def sample(self, t, P, V, meas, flags) -> int:
+    def sample(self, t, P, V, meas, flags, states=None) -> int:
         """:meth:`rfc.sensor.MarkerSensor.sample_markers` (the same samples, flags, why and frame times, into the
         same arrays) with the markers' :func:`rfc.sensor.sample_step` in one kernel (:func:`_sample_markers`);
         the rare codes that need Python (a new noise or dropout block) through the sensor's own
-        :meth:`~rfc.sensor.CameraSensor.after_sample`. Returns the largest flag."""
+        :meth:`~rfc.sensor.CameraSensor.after_sample`. ``states`` = (J6, H) of the true flange: the same kernel
+        first writes the markers' states into P, V (:meth:`marker_states`). Returns the largest flag."""
         sensor, m = self.sensor, self.m
         Cs, sts, bufs, rows = self._sense
         why, taken = sensor.why, sensor.taken
+        J6, H = self._no_states if states is None else states
         i = 0
         while True:
-            i, code = _sample_markers(Cs, sts, self._noises, t, P, V, bufs, meas, flags, why, taken, i)
+            i, code = _sample_markers(Cs, sts, self._noises, t, P, V, bufs, meas, flags, why, taken, i,
+                                      states is not None, J6, H, self._rel, self._v)
             if i >= m:
                 break
             s = sensor.sensors[i]
@@ -403,10 +412,10 @@ class MarkerLoop:
         t = self.k * self.dt
         rv = self._view
         rv["t"][0] = t
-        P, V = self.marker_states(self._q, self._v)  # P: a view of the record's r_markers
-        rv["r_t"][:] = P[0]
+        P, V = self._P, self._V  # P: a view of the record's r_markers
         flags, sensor, meas = self._flags, self.sensor, rv["meas"]
-        best = self.sample(t, P, V, meas, flags)
+        best = self.sample(t, P, V, meas, flags, self._flange(self._q))  # the markers' states, then the camera
+        rv["r_t"][:] = P[0]
         rv["sensor_why"][:] = sensor.why
         rv["meas_t"][:] = sensor.taken
         rv["seen"][0] = 1.0 if best else 0.0
