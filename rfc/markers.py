@@ -289,6 +289,18 @@ class MarkerController:
         self.reset()
 
     state_layout = STATE_M
+
+    def __getstate__(self) -> dict:
+        """Pickled without the views of the state (they would come back as copies, no longer views of ``_S``) and
+        the compiled law's closure (rebuilt at the next step)."""
+        state = self.__dict__.copy()
+        state.pop("_v", None)
+        state["_kernel"] = None
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._v = {k: self._S[o:o + s] for k, (o, s) in self._slots.items()}
     # what the one-point summaries read (rfc.results): no hold, no declared latency, no observer for m > 1
     hold_s = 0.0
     latency_s = 0.0

@@ -253,3 +253,20 @@ def test_switching_to_the_reference_takes_effect_at_the_next_step():
     c.reference = False
     c.step_markers(0.002, q, qd, meas, seen)
     assert c._kernel is not None
+
+
+def test_a_pickled_controller_steps_as_the_original():
+    import pickle
+
+    s = _controller()
+    c = s.controller
+    q, qd = s.q0.copy(), np.zeros(s.known.nv)
+    meas = np.concatenate([np.asarray(s.trajectory.centre, float), np.zeros(6)])
+    seen = np.ones(3, dtype=np.int64)
+    c.step_markers(0.0, q, qd, meas, seen)
+    d = pickle.loads(pickle.dumps(c))
+    a = c.step_markers(0.001, q, qd, meas, seen).copy()
+    b = d.step_markers(0.001, q, qd, meas, seen).copy()
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(c.records, d.records)
+    assert np.shares_memory(d._v["theta_k"], d._S)  # the views are views of the unpickled state
