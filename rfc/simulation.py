@@ -25,6 +25,7 @@ import pinocchio as pin
 from numba import njit
 
 from .law import DIAG, STATE, control_step_pre
+from .law_m import marker_states as _marker_states
 from .layout import Layout
 from .sensor import SAMPLE_NEW, SAMPLE_NO_V, sample_step, sget
 from .errors import DivergenceError, RfcError, TorqueLimitError
@@ -93,9 +94,35 @@ def _sense_and_pre(Cc, st, noise, t, p, v, m, zero4, p_buf, why_buf, P, I, S, qd
 # _sense_and_pre inlines the sensor's and the law's kernels and tables: its cache follows their files
 from . import adaptation as _adaptation, law as _law, layout as _layout, regions as _regions  # noqa: E402
 from . import regressors as _regressors, sensor as _sensor, trajectory as _trajectory  # noqa: E402
+@njit(cache=True)
+def _sample_markers(Cs, sts, noises, t, P, V, bufs, meas, flags, why, taken, i0, states, J6, H, rel, v):
+    """:meth:`rfc.sensor.MarkerSensor.sample_markers` from marker ``i0`` on, as one kernel over the markers' sensors
+    (``Cs``, ``sts``, ``noises``: each one's :meth:`~rfc.sensor.CameraSensor.kernel_arrays` and
+    :attr:`~rfc.sensor.CameraSensor.noise_block`): per marker :func:`rfc.sensor.sample_step` into ``bufs[i]``,
+    its flag, why and frame time, its [x, ẋ] into ``meas``. Returns (i, code): the first marker whose code needs
+    Python (≥ SAMPLE_NO_V: :meth:`~rfc.sensor.CameraSensor.after_sample`), or (m, 0) when all are done. With
+    ``states`` and ``i0`` = 0 it first writes the true markers' states P, V (:func:`rfc.law_m.marker_states` of the true flange's
+    J6, H at q̇ = v, the markers at ``rel``)."""
+    m = P.shape[0]
+    if states and i0 == 0:
+        _marker_states(J6, H, rel, v, P, V)
+    for i in range(i0, m):
+        code = sample_step(Cs[i], sts[i], t, P[i], V[i], True, noises[i], bufs[i])
+        if code >= SAMPLE_NO_V:
+            return i, code
+        flags[i] = code
+        why[i] = sget(sts[i], "why")
+        taken[i] = sget(sts[i], "taken")
+        meas[2 * i] = bufs[i, 0]
+        meas[2 * i + 1] = bufs[i, 1]
+        meas[2 * m + 2 * i] = bufs[i, 2]
+        meas[2 * m + 2 * i + 1] = bufs[i, 3]
+    return m, 0
+
+
 from .layout import follow_sources  # noqa: E402
 
-CACHE_FLUSHED = follow_sources((_sense_and_pre,), _law, _sensor, _layout, _adaptation, _regions, _regressors,
+CACHE_FLUSHED = follow_sources((_sense_and_pre, _sample_markers), _law, _sensor, _layout, _adaptation, _regions, _regressors,
                                _trajectory)
 
 
@@ -288,7 +315,9 @@ LOOP_M = Layout("markers loop record", _PLANT_ROWS + [
 class MarkerLoop:
     """:class:`ClosedLoop` for m > 1 markers (issue #18): the camera samples every true marker (from the true
     robot's flange pose and the true offsets), :class:`rfc.markers.MarkerController` computes τ, the plant
-    advances. The Python loop only (``sim.loop = "compiled"`` is refused by :func:`rfc.markers.unsupported`)."""
+    advances. The Python loop only (``sim.loop = "compiled"`` is refused by :func:`rfc.markers.unsupported`).
+    :attr:`tau_peak`: max |τ commanded| per joint over every step since :meth:`reset` (as :class:`ClosedLoop`'s
+    record, issue #16), not only the logged ones."""
 
     def __init__(self, setup, plant=None):
         self.setup = setup
@@ -310,8 +339,13 @@ class MarkerLoop:
         self._view = {key: self.record[a:a + m] for key, (a, m) in self.layout.items()}
         self._q, self._v = self._view["q"], self._view["qd"]
         tm = np.asarray(setup.cfg["tool"]["true_markers"], float)
-        self._rel = tm - tm[0]  # the true markers about the true tip, flange frame (the plant's "flange" is the tip)
-        self._flags = np.zeros(self.m, dtype=np.int64)
+        self._rel = np.ascontiguousarray(tm - tm[0])  # the true markers about the true tip, flange frame (the plant's
+        self._flags = np.zeros(self.m, dtype=np.int64)  # "flange" is the tip)
+        self._P = self._view["r_markers"].reshape(self.m, 3)  # the markers' states go straight into the record
+        self._V = np.empty((self.m, 3))
+        self._neg_effort = -self.effort
+        self.tau_peak = np.zeros(n)
+        self._absv = np.empty(n)
         self.reset()
 
     q = property(lambda self: self._q)
@@ -325,34 +359,74 @@ class MarkerLoop:
         self._v[:] = self.setup.qd0
         self.plant.reset(self._q, self._v)
         self._tip_state, self._plant_advance = bind_plant(self.plant, self._q, self._v, self.dt, self.max_speed)
+        self.tau_peak[:] = 0.0
+        sensors = self.sensor.sensors
+        bufs = np.zeros((self.m, 4))  # each marker's held [x, ẋ] (its sensor is told it is there: delivered)
+        self._sense = (tuple(s.kernel_arrays()[0] for s in sensors), tuple(s.kernel_arrays()[1] for s in sensors),
+                       bufs, [bufs[i] for i in range(self.m)])
+        self._noises = tuple(s.noise_block for s in sensors)
+        self._flange = self.setup.plant.flange_jacobian  # the true flange's (J6, H): the markers' states
+        self._no_states = self._flange(self._q)  # arrays of J6's and H's kinds, for a call with P, V given
         self.k = 0
 
+    def sample(self, t, P, V, meas, flags, states=None) -> int:
+        """:meth:`rfc.sensor.MarkerSensor.sample_markers` (the same samples, flags, why and frame times, into the
+        same arrays) with the markers' :func:`rfc.sensor.sample_step` in one kernel (:func:`_sample_markers`);
+        the rare codes that need Python (a new noise or dropout block) through the sensor's own
+        :meth:`~rfc.sensor.CameraSensor.after_sample`. ``states`` = (J6, H) of the true flange: the same kernel
+        first writes the markers' states into P, V (:meth:`marker_states`). Returns the largest flag."""
+        sensor, m = self.sensor, self.m
+        Cs, sts, bufs, rows = self._sense
+        why, taken = sensor.why, sensor.taken
+        J6, H = self._no_states if states is None else states
+        i = 0
+        while True:
+            i, code = _sample_markers(Cs, sts, self._noises, t, P, V, bufs, meas, flags, why, taken, i,
+                                      states is not None, J6, H, self._rel, self._v)
+            if i >= m:
+                break
+            s = sensor.sensors[i]
+            code = s.after_sample(code, t, P[i], V[i], True, rows[i])
+            self._noises = tuple(c.noise_block for c in sensor.sensors)  # a new block may have been drawn
+            flags[i] = code
+            why[i], taken[i] = s.why, s.taken
+            meas[2 * i:2 * i + 2] = bufs[i, :2]
+            meas[2 * m + 2 * i:2 * m + 2 * i + 2] = bufs[i, 2:]
+            i += 1
+        best = 0
+        for i in range(m):
+            c = flags[i]
+            if c == SAMPLE_NEW:
+                sensor.sensors[i].delivered(rows[i])
+            if c > best:
+                best = c
+        return int(best)
+
     def marker_states(self, q, v) -> tuple[np.ndarray, np.ndarray]:
-        """True marker positions P (m, 3) and velocities V (m, 3) at (q, q̇) (the truth: the plant's robot)."""
+        """True marker positions P (m, 3) and velocities V (m, 3) at (q, q̇) (the truth: the plant's robot; one
+        kernel, :func:`rfc.law_m.marker_states`, into the loop's own two arrays, P a view of the record's
+        r_markers: both are overwritten at the next call)."""
         J6, H = self.setup.plant.flange_jacobian(q)
-        R, p = H[:3, :3], H[:3, 3]
-        d = self._rel @ R.T
-        pv = J6[:3] @ v
-        w = J6[3:] @ v
-        return p + d, pv + np.cross(w, d)
+        _marker_states(J6, H, self._rel, v, self._P, self._V)
+        return self._P, self._V
 
     def control_fast(self):
         t = self.k * self.dt
         rv = self._view
         rv["t"][0] = t
-        P, V = self.marker_states(self._q, self._v)
+        P, V = self._P, self._V  # P: a view of the record's r_markers
+        flags, sensor, meas = self._flags, self.sensor, rv["meas"]
+        best = self.sample(t, P, V, meas, flags, self._flange(self._q))  # the markers' states, then the camera
         rv["r_t"][:] = P[0]
-        rv["r_markers"][:] = P.reshape(-1)
-        flags = self._flags
-        best = self.sensor.sample_markers(t, P, V, rv["meas"], flags)
-        rv["sensor_why"][:] = self.sensor.why
-        rv["meas_t"][:] = self.sensor.taken
+        rv["sensor_why"][:] = sensor.why
+        rv["meas_t"][:] = sensor.taken
         rv["seen"][0] = 1.0 if best else 0.0
-        rv["seen_flags"][:] = flags > 0
-        tau_cmd = self.controller.step_markers(t, self._q, self._v, rv["meas"], flags > 0)
+        np.greater(flags, 0, out=rv["seen_flags"], casting="unsafe")
+        tau_cmd = self.controller.step_markers(t, self._q, self._v, meas, flags)
+        np.maximum(self.tau_peak, np.abs(tau_cmd, out=self._absv), out=self.tau_peak)  # every step (issue #16)
         tau = rv["tau"]
         if self.saturate:
-            np.clip(tau_cmd, -self.effort, self.effort, out=tau)
+            np.clip(tau_cmd, self._neg_effort, self.effort, out=tau)
         else:
             tau[:] = tau_cmd
         return t, tau_cmd, tau
@@ -427,8 +501,8 @@ class Result:
     error: str = ""
     descriptions: dict[str, str] = field(default_factory=dict)
     loop: str = "python"  # which loop ran it: "compiled" (rfc.compiled) or "python" (sim.loop, choose_loop)
-    #: max |τ commanded| per joint over every step the loop took (N m), not only the logged ones (issue #16);
-    #: None when not known (a log read back, the markers loop): the summary then uses the logged rows
+    #: max |τ commanded| per joint over every step the loop took (N m), not only the logged ones (issue #16; the
+    #: markers loop too); None when not known (a log read back): the summary then uses the logged rows
     tau_peak: np.ndarray | None = None
     #: values the summary computes from this log, kept for its other callers (e.g. ``"region_flags"``,
     #: :func:`rfc.monitor.region_flags`); not part of the result's data
@@ -586,6 +660,7 @@ def _simulate_markers(setup, T, steps, every, progress, plant) -> Result:
                  "Z": "true depth of each marker (m)",
                  "seen_markers": "per marker: 1 when measured and inside the external region"})
     result = Result(setup, log, k, wall, error, in_unit(desc, setup), "python")
+    result.tau_peak = loop.tau_peak.copy()
     if error:
         raise DivergenceError(error + f"; the log up to t = {log['t'][-1] if i else 0.0:.4f} s is kept in .result",
                               result)
