@@ -199,8 +199,10 @@ def check(cfg: dict, trajectory=None) -> Report:
     rep = Report(rcfg, designed)
     rep.trajectory = full
     if m > 1:
-        rep.add("markers", "warning", f"{m} markers (the stacked law, rfc/markers.py): the checks below are marker 1's "
-                "(the tip's), with the regions grown by the pattern's reach; a marker counts as seen when measured and "
+        rep.add("markers", "warning", f"{m} markers (the stacked law, rfc/markers.py): the checks below without a marker "
+                "are marker 1's (the tip's), with the regions grown by the pattern's reach (the design's stand-in); "
+                "each marker's own are the lines '(marker i)': path, P0, P1, view, start, P4, P3 (P2 and the seek are "
+                "the tip's: the clock, the fade and the box follow marker 1); a marker counts as seen when measured and "
                 "acts only inside the external region, so V̇ = −D holds with any subset seen while each unseen marker's "
                 "true image is outside the external region; not covered: a marker lost (occluded, dropped) inside it "
                 "(docs/theory.md, \"m feature points\")", "")
@@ -282,6 +284,9 @@ def check(cfg: dict, trajectory=None) -> Report:
     _p3(rep, known, configs[:-1], tools, cameras, regions)
     _p2(rep, known, tools, cameras, regions, box, plane_point, plane_normal, q_c, mask)
     _seek(rep, known, q0, q_c, box, tools, cameras, cameras_t, regions, cc["seek"], mask)
+    if m > 1:
+        per_marker(rep, known, np.asarray(rcfg["tool"]["nominal_markers"], float), full, regions, cam_nom, cameras,
+                   q_c, q0, configs[:-1], float(nom["sim"]["jacobian_tol"]))
     _name_the_table(rep, unc, designed)
     _first_torque(rep)
     return rep
@@ -533,6 +538,145 @@ def _p4(rep, nom, known, configs, cam_nom):
                 "move the box away from the arm's singular configurations")
     else:
         rep.add("P4", "ok", f"nominal depth ≥ {worst_z:.3g} m and σ²_min/σ²_max(Ĵ₀) ≥ {worst_c:.3g} over the box")
+
+
+def _marker_regions(regions, xds) -> tuple[float, bool, bool]:
+    """(max f_Er over the x_d of one marker, P0, P1) for the rows ``xds`` (k, 2): the reference region holds every
+    x_d (f_Er < 0), the task region of each lies inside the external region (P0) and holds the reference region (P1),
+    as :func:`rfc.monitor.static_region_preconditions` for one feature."""
+    from .regions import superellipse_points, task_boundary_points
+
+    f_ref = float(np.max(np.sum(np.abs((xds - regions.x_E) / (regions.kappa * regions.a)) ** regions.n_E, axis=-1) - 1.0))
+    tb = task_boundary_points(xds, regions.xb_plus, regions.xb_minus, 64)
+    p0 = bool(np.all(np.sum(((tb - regions.x_E) / regions.a) ** regions.n_E, axis=-1) - 1.0 < 0.0))
+    ref = superellipse_points(regions.x_E, regions.kappa * regions.a, regions.n_E, 128)[None]
+    xd = xds[:, None, :]
+    xb = np.where(ref >= xd, regions.xb_plus, regions.xb_minus)
+    p1 = bool(np.all(np.sum((ref - xd) ** 2 / (xb - xd) ** 2, axis=-1) - 1.0 <= 0.0))
+    return f_ref, p0, p1
+
+
+def _marker_jacobian(known, q, P, cam) -> tuple[np.ndarray, np.ndarray]:
+    """(the stacked nominal image Jacobian (2m × n), the depths (m,)) of the markers P (m, 3) at q: rows 2a, 2a + 1
+    are L(x_a) (J_r − [R p_a]× J_ω) of marker a (as :func:`_p4`'s for the tip)."""
+    r, R, Jr, Jw = known.kinematics(q)
+    rows, Z = [], []
+    for p in P:
+        L, z = cam.interaction_matrix(r + R @ p)
+        rows.append(L @ (Jr - np.cross(R @ p, Jw.T).T))
+        Z.append(z)
+    return np.vstack(rows), np.array(Z)
+
+
+def _cond(J) -> float:
+    sv = np.linalg.svd(J, compute_uv=False)
+    return float((sv[-1] / sv[0]) ** 2) if sv[0] > 0 else 0.0
+
+
+def per_marker(rep, known, P, traj, regions, cam_nom, cameras, q_c, q0, box_configs, jacobian_tol) -> None:
+    """Issue #18 item 5: every marker's own pre-conditions, lines "<check> (marker a)", from the nominal markers P
+    (m, 3) only (never the true ones):
+
+    * path: marker a's x_d (every w ∈ [0, 1], its span) inside the reference region κ a (infeasible if not);
+    * P0, P1: its task region inside the external region, and holding the reference region (infeasible);
+    * view: the nominal camera sees marker a with the flange at the box centre, the design's pose (infeasible);
+    * start: marker a starts outside the nominal view (a warning if inside: its reach into the view is not tested);
+    * P4: its nominal depth > 0 over the box, for the nominal camera and every camera hypothesis of the bounds, and
+      its rows Ĵ₀,a of full rank over the box (infeasible); then "P4 (markers)": the stacked Ĵ₀ (2m × n) of full
+      rank at the design's pose (infeasible: the pattern is not locally reachable there) and its smallest
+      σ²_min/σ²_max over the box (a warning below sim.jacobian_tol: the feed-forward's Ĵ⁺ of a moving pattern);
+    * P3: the flange in its box puts marker a inside the external region for every box point × camera hypothesis
+      (a warning, as the tip's P3)."""
+    m = len(P)
+    unit = cam_nom.unit
+    xds = desired_positions_of(traj).reshape(-1, m, 2)
+    r_c, R_c, _, _ = known.kinematics(q_c)
+    r_0, R_0, _, _ = known.kinematics(q0)
+    kin = [known.kinematics(q) for q in box_configs]
+    for a in range(m):
+        tag = f"(marker {a + 1})"
+        pa = P[a]
+        f_ref, p0, p1 = _marker_regions(regions, xds[:, a])
+        if f_ref < 0.0:
+            rep.add(f"path {tag}", "ok", f"its x_d lies inside the reference region (max f_Er = {f_ref:.3g})")
+        else:
+            worst = xds[:, a][int(np.argmax(np.sum(np.abs((xds[:, a] - regions.x_E) / (regions.kappa * regions.a))
+                                                   ** regions.n_E, axis=-1)))]
+            rep.add(f"path {tag}", "infeasible", f"its x_d leaves the reference region x_E ± κ a = "
+                    f"{_fmt(regions.x_E - regions.kappa * regions.a)}..{_fmt(regions.x_E + regions.kappa * regions.a)} "
+                    f"{unit} (at {_fmt(worst)} {unit}, f_Er = {f_ref:.3g})",
+                    "move or shrink the pattern (trajectory) so that every marker's path stays in the reference region, "
+                    "or widen regions.a")
+        for name, ok, what in (("P0", p0, "its task region lies inside the external region"),
+                               ("P1", p1, "the reference region lies inside its task region")):
+            rep.add(f"{name} {tag}", "ok" if ok else "infeasible", what + (" for every x_d" if ok else
+                    " fails for some of its x_d"), "" if ok else "set regions.xb_plus, regions.xb_minus (and a) to \"auto\"")
+        x_c, Z_c = cam_nom.project(r_c + R_c @ pa)
+        if cam_nom.measure(r_c + R_c @ pa) is not None:
+            rep.add(f"view {tag}", "ok", f"the nominal camera sees it with the flange at the box centre (at "
+                    f"{_fmt(x_c)} {unit})")
+        else:
+            where = "behind the nominal camera" if Z_c <= 0 else f"at {_fmt(x_c)} {unit}, off the sensor"
+            rep.add(f"view {tag}", "infeasible", f"the nominal camera does not see it with the flange at the box centre "
+                    f"(depth {Z_c:.3g} m, {where}; sensor {list(cam_nom.sensor)} {unit})",
+                    "check tool.nominal_markers (m, flange frame) and the camera")
+        if cam_nom.measure(r_0 + R_0 @ pa) is not None:
+            rep.add(f"start {tag}", "warning", "it starts inside the nominal view (at "
+                    f"{_fmt(cam_nom.project(r_0 + R_0 @ pa)[0])} {unit}): its reach into the view is not tested")
+        else:
+            rep.add(f"start {tag}", "ok", "it starts outside the nominal view")
+        worst_z, worst_c, bad3, total3 = np.inf, np.inf, 0, 0
+        for (r, R, Jr, Jw) in kin:
+            pt = r + R @ pa
+            L, z = cam_nom.interaction_matrix(pt)
+            worst_c = min(worst_c, _cond(L @ (Jr - np.cross(R @ pa, Jw.T).T)))
+            for cam in [cam_nom] + list(cameras):
+                x, zz = cam.project(pt)
+                worst_z = min(worst_z, zz)
+                if cam is not cam_nom:
+                    total3 += 1
+                    bad3 += not (zz > 0 and regions.f_E(x) < 0.0)
+        if worst_z <= 0:
+            rep.add(f"P4 {tag}", "infeasible", f"its depth reaches {worst_z:.3g} m ≤ 0 over the box (the nominal camera "
+                    "and the camera hypotheses of the bounds): it is behind the camera there",
+                    "check tool.nominal_markers and camera.nominal.height")
+        elif worst_c <= jacobian_tol:
+            rep.add(f"P4 {tag}", "infeasible", f"its nominal image Jacobian rows lose rank over the box "
+                    f"(σ²_min/σ²_max = {worst_c:.3g} ≤ sim.jacobian_tol = {jacobian_tol:g})",
+                    "move the box away from the arm's singular configurations")
+        else:
+            rep.add(f"P4 {tag}", "ok", f"depth ≥ {worst_z:.3g} m over the box and the bounds, σ²_min/σ²_max(Ĵ₀,{a + 1}) ≥ "
+                    f"{worst_c:.3g}")
+        _count(rep, f"P3 {tag}", bad3, f"the flange in its box puts it outside the external region for {bad3} of "
+               f"{total3} (box point × camera) hypotheses of the bounds: it is not measured or not pulled there",
+               f"the flange in its box puts it inside the external region for all {total3} hypotheses")
+    J_c, Z_c = _marker_jacobian(known, q_c, P, cam_nom)
+    c_design = _cond(J_c) if np.all(Z_c > 0) else 0.0
+    c_box = min([_cond(J) for J, Z in (_marker_jacobian(known, q, P, cam_nom) for q in box_configs) if np.all(Z > 0)],
+                default=0.0)
+    n = J_c.shape[1]
+    msg = (f"the stacked nominal Ĵ₀ ({2 * m} × {n}): σ²_min/σ²_max = {c_design:.3g} at the design's pose, ≥ "
+           f"{c_box:.3g} over the box")
+    if not np.all(Z_c > 0):
+        rep.add("P4 (markers)", "infeasible", f"the stacked nominal Ĵ₀ ({2 * m} × {n}) is not defined at the design's "
+                f"pose: marker(s) {', '.join(str(a + 1) for a in np.flatnonzero(Z_c <= 0))} behind the nominal camera",
+                "check tool.nominal_markers (m, flange frame) and the camera")
+    elif not c_design > jacobian_tol:
+        rep.add("P4 (markers)", "infeasible", msg + f": rank lost at the design's pose (≤ sim.jacobian_tol = "
+                f"{jacobian_tol:g}), so the pattern is not locally reachable there",
+                "spread the markers (not on one line through the tip), or move the box off the arm's singularities")
+    elif not c_box > jacobian_tol:
+        rep.add("P4 (markers)", "warning", msg + f": below sim.jacobian_tol = {jacobian_tol:g} somewhere in the box "
+                "(the feedback needs no inverse; a moving pattern's feed-forward stops the run there)")
+    else:
+        rep.add("P4 (markers)", "ok", msg)
+
+
+def desired_positions_of(traj, n: int = 90) -> np.ndarray:
+    """Every x_d of ``traj`` (rfc.monitor.desired_positions): (k, 2m)."""
+    from .monitor import desired_positions
+
+    return np.asarray(desired_positions(traj, n), float)
 
 
 def _images(cam, tips):
