@@ -64,7 +64,13 @@ DISTRIBUTIONS = {
     "normal": "normal = [mean, std] (std >= 0)",
     "randint": "randint = [low, high] (integers, low <= high, both included)",
     "intervals": "intervals = [[low, high], ...] (uniform over the union, each low <= high, finite)",
+    "about_nominal": ("about_nominal = { scale = [low, high], rotate_deg = [low, high], axis = \"flange_z\", "
+                      "pivot = \"tip\" } (tool.true_markers only: drawn as a whole from tool.nominal_markers)"),
 }
+#: list-valued keys an ``about_nominal`` draw can set, and the config key of the nominal each is drawn about
+ABOUT_NOMINAL_KEYS = {"tool.true_markers": "tool.nominal_markers"}
+ABOUT_NOMINAL_AXES = ("flange_x", "flange_y", "flange_z")
+ABOUT_NOMINAL_PIVOTS = ("tip",)
 #: outcome of a run; "failed" is a run that raised (status "failed")
 OUTCOMES = (*RUN_OUTCOMES, "not_tracked", "infeasible", "skipped", "failed")  # rfc.outcome's six; not_tracked for
 # summaries without one; skipped: a draw whose start cannot be realised (start_skip_reason), counted, never redrawn
@@ -191,12 +197,44 @@ def _check_links(links: dict, tables: dict) -> None:
             raise ConfigError(where, source, "another key than the one it sets")
 
 
+def _check_about_nominal(key: str, args: Any) -> None:
+    """``about_nominal = { scale, rotate_deg, axis, pivot }`` (:func:`about_nominal`): ConfigError naming
+    ``distributions.<key>[.<field>]``, the value and what is allowed."""
+    where = f"distributions.{key}.about_nominal"
+    if key not in ABOUT_NOMINAL_KEYS:
+        raise ConfigError(f"distributions.{key}", {"about_nominal": args}, "about_nominal only for a key drawn as a "
+                          "whole about its nominal: " + ", ".join(f"{k} (about {v})" for k, v in ABOUT_NOMINAL_KEYS.items()))
+    fields = ("scale", "rotate_deg", "axis", "pivot")
+    if not isinstance(args, dict) or not args or any(k not in fields for k in args):
+        raise ConfigError(where, args, "a table of " + ", ".join(fields) + " (scale = [low, high], 0 < low <= high; "
+                          "rotate_deg = [low, high] in [-180, 180]; axis one of " + ", ".join(ABOUT_NOMINAL_AXES)
+                          + "; pivot one of " + ", ".join(ABOUT_NOMINAL_PIVOTS) + ")")
+    num = lambda x: isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)  # noqa: E731
+    pair = lambda v: isinstance(v, list) and len(v) == 2 and all(map(num, v)) and v[0] <= v[1]  # noqa: E731
+    if "scale" in args and not (pair(args["scale"]) and args["scale"][0] > 0):
+        raise ConfigError(f"{where}.scale", args["scale"], "[low, high], 0 < low <= high: each coordinate of a "
+                          "marker's nominal offset from the tip is multiplied by U[low, high] (1 = nominal)")
+    if "rotate_deg" in args and not (pair(args["rotate_deg"]) and -180 <= args["rotate_deg"][0]
+                                     and args["rotate_deg"][1] <= 180):
+        raise ConfigError(f"{where}.rotate_deg", args["rotate_deg"], "[low, high] (deg), -180 <= low <= high <= 180: "
+                          "the pattern is turned by U[low, high] about the axis through the pivot")
+    if args.get("axis", "flange_z") not in ABOUT_NOMINAL_AXES:
+        raise ConfigError(f"{where}.axis", args["axis"], "one of " + ", ".join(ABOUT_NOMINAL_AXES)
+                          + " (the flange frame's axis the pattern turns about)")
+    if args.get("pivot", "tip") not in ABOUT_NOMINAL_PIVOTS:
+        raise ConfigError(f"{where}.pivot", args["pivot"], "one of " + ", ".join(ABOUT_NOMINAL_PIVOTS)
+                          + " (marker 1 is the tool tip, tool.true_offset: the pattern turns about it)")
+
+
 def _check_distribution(key: str, d: Any) -> None:
     where = f"distributions.{key}"
     allowed = "a table with one of: " + "; ".join(DISTRIBUTIONS.values())
     if not isinstance(d, dict) or len(d) != 1 or next(iter(d)) not in DISTRIBUTIONS:
         raise ConfigError(where, d, allowed)
     kind, args = next(iter(d.items()))
+    if kind == "about_nominal":
+        _check_about_nominal(key, args)
+        return
     num = lambda x: isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)  # noqa: E731
     if kind == "choice":
         ok = isinstance(args, list) and len(args) > 0
@@ -219,8 +257,49 @@ def _check_distribution(key: str, d: Any) -> None:
         raise ConfigError(where, d, DISTRIBUTIONS[kind])
 
 
-def _sample(d: dict, rng: np.random.Generator):
+@dataclass(frozen=True)
+class JointDraw:
+    """The random part of an ``about_nominal`` draw (:func:`about_nominal`), before the run's nominal is known:
+    per marker after the first, 3 scale factors (one per flange coordinate), and one angle (deg)."""
+
+    scale: tuple  # ((s_x, s_y, s_z), ...) for markers 2..m
+    rotate_deg: float
+    axis: str = "flange_z"
+
+
+def _rotation(axis: str, deg: float) -> np.ndarray:
+    """The rotation by ``deg`` about the flange frame's ``axis`` (flange_x | flange_y | flange_z)."""
+    k = ABOUT_NOMINAL_AXES.index(axis)
+    c, s = math.cos(math.radians(deg)), math.sin(math.radians(deg))
+    i, j = (k + 1) % 3, (k + 2) % 3
+    R = np.eye(3)
+    R[i, i], R[i, j], R[j, i], R[j, j] = c, -s, s, c
+    return R
+
+
+def about_nominal(nominal, tip, draw: JointDraw) -> list[list[float]]:
+    """The markers of an ``about_nominal`` draw: marker 1 the true tip ``tip`` (tool.true_offset, issue #18: marker 1
+    is the tip), marker i the tip plus R (s_i ⊙ (p̂_i − p̂_1)): the nominal offset of marker i from the nominal tip
+    (``nominal``, tool.nominal_markers), each coordinate scaled by its factor s_i, then turned by R (the draw's angle
+    about the flange axis through the tip). Uses only the nominal markers, the tip and the draw."""
+    P = np.asarray(nominal, float).reshape(-1, 3)
+    S = np.asarray(draw.scale, float).reshape(-1, 3)
+    if len(S) != len(P) - 1:
+        raise ConfigError("tool.nominal_markers", np.asarray(nominal).tolist(), f"{len(S) + 1} markers, as the "
+                          "about_nominal draw was made for (the base config's count, with the overrides)")
+    R = _rotation(draw.axis, draw.rotate_deg)
+    t = np.asarray(tip, float).reshape(3)
+    out = [t.tolist()] + [(t + R @ (s * (p - P[0]))).tolist() for s, p in zip(S, P[1:])]
+    return out
+
+
+def _sample(d: dict, rng: np.random.Generator, m: int = 1):
     kind, args = next(iter(d.items()))
+    if kind == "about_nominal":
+        lo, hi = args.get("scale", [1.0, 1.0])
+        scale = rng.uniform(lo, hi, size=(max(0, m - 1), 3))
+        rot = float(rng.uniform(*args.get("rotate_deg", [0.0, 0.0])))
+        return JointDraw(tuple(map(tuple, scale.tolist())), rot, args.get("axis", "flange_z"))
     if kind == "choice":
         return copy.deepcopy(args[int(rng.integers(len(args)))])
     if kind == "uniform":
@@ -347,11 +426,25 @@ def run_key(cfg: dict) -> str:
 
 
 def _config_for(spec: SweepSpec, values: dict, index: int) -> dict:
+    """The validated config of one run. An ``about_nominal`` draw (a :class:`JointDraw` in ``values``) is resolved
+    last, from the run's own nominal and tip (after the overrides and every other swept value), and ``values``
+    then holds the markers it gave, with ``KEY:rotate_deg`` and ``KEY:scale`` beside them (the table's columns)."""
     cfg = copy.deepcopy(spec.base)
+    joint = {}
     for t, items in (("overrides", spec.overrides), ("", values)):
         for key, value in items.items():
+            if isinstance(value, JointDraw):
+                joint[key] = value
+                continue
             path, idx = _schema_field(key, value, t or "axes")
             _set(cfg, path, idx, value, key)
+    for key, draw in joint.items():
+        nominal = _get(cfg, *_schema_field(ABOUT_NOMINAL_KEYS[key], None, "distributions"))
+        markers = about_nominal(nominal, cfg["tool"]["true_offset"], draw)
+        _set(cfg, *_schema_field(key, markers, "distributions"), markers, key)
+        values[key] = markers
+        values[f"{key}:rotate_deg"] = draw.rotate_deg
+        values[f"{key}:scale"] = [list(s) for s in draw.scale]
     for target, src in spec.links.items():  # [links]: declared = drawn, visibly (docs/sweeps.md)
         value = _get(cfg, *_schema_field(src, src, f"links.{target}"))
         _set(cfg, *_schema_field(target, src, "links"), value, target)
@@ -365,6 +458,17 @@ def _config_for(spec: SweepSpec, values: dict, index: int) -> dict:
     return out
 
 
+def _nominal_count(spec: SweepSpec, key: str) -> int:
+    """How many markers an ``about_nominal`` draw of ``key`` makes: the base config's nominal count, with the
+    overrides (so every draw uses the same random numbers at every grid point)."""
+    nkey = ABOUT_NOMINAL_KEYS[key]
+    nominal = spec.overrides.get(nkey, _get(spec.base, *_schema_field(nkey, None, "distributions")))
+    if not isinstance(nominal, list) or len(nominal) < 2:
+        raise ConfigError(f"distributions.{key}", spec.distributions[key], f"a base config with {nkey} of at least "
+                          f"2 markers to draw about (it has {nominal!r})")
+    return len(nominal)
+
+
 def plan(spec: SweepSpec) -> list[Run]:
     """Every run of the sweep, in order: each grid point of ``[axes]`` × each draw.
 
@@ -376,9 +480,10 @@ def plan(spec: SweepSpec) -> list[Run]:
     axes = list(spec.axes.items())
     grid = list(itertools.product(*[v for _, v in axes])) if axes else [()]
     draws = []
+    counts = {k: _nominal_count(spec, k) for k, dist in spec.distributions.items() if "about_nominal" in dist}
     for d in range(spec.draws):
         rng = np.random.default_rng([spec.seed, d])
-        draws.append({k: _sample(dist, rng) for k, dist in spec.distributions.items()})
+        draws.append({k: _sample(dist, rng, counts.get(k, 1)) for k, dist in spec.distributions.items()})
     runs: list[Run] = []
     keys: set[str] = set()
     index = 0
