@@ -48,6 +48,23 @@ torque     warning     the first step's commanded torque (the controller, built 
                        t = 0 with an empty log)
 ========== =========== ==============================================================
 
+With m > 1 markers (issue #18) the checks above are marker 1's on the design's one-point stand-in,
+and :func:`per_marker` adds each marker's own lines, "<check> (marker i)", from the nominal markers:
+
+========== =========== ==============================================================
+path       infeasible  marker i's x_d (every w, its span) inside the reference region
+P0, P1     infeasible  its task region inside the external region / holding the
+                       reference region, for every x_d of marker i
+view       infeasible  the nominal camera sees marker i with the flange at the box centre
+start      warning     marker i starts outside the nominal view
+P4         infeasible  its depth > 0 over the box for the nominal camera and every
+                       camera hypothesis, and its rows Ĵ₀,i of full rank over the box
+P3         warning     the flange in its box puts marker i inside the external region,
+                       for every box point × camera hypothesis
+P4         infeasible  "P4 (markers)": the stacked Ĵ₀ (2m × n) of full rank at the
+                       design's pose; a warning when it loses rank elsewhere in the box
+========== =========== ==============================================================
+
 Before anything is designed, ``[plant]`` is checked against ``sim.plant`` by the same
 function :func:`rfc.plants.make_plant` uses (:func:`rfc.plants.plant_values`): the same
 ConfigError from ``rfc check`` as from ``rfc run``.
