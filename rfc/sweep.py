@@ -112,8 +112,9 @@ class SweepSpec:
 
     @property
     def swept(self) -> list[str]:
-        """The swept config keys: axes first, then distributions (file order)."""
-        return list(self.axes) + list(self.distributions)
+        """The swept config keys: axes first, then distributions (file order); an ``about_nominal`` draw is swept as
+        its angle, ``KEY:rotate_deg`` (the table's number; the markers themselves are a list)."""
+        return list(self.axes) + [f"{k}:rotate_deg" if "about_nominal" in d else k for k, d in self.distributions.items()]
 
 
 def _schema_field(key: str, value: Any, where: str) -> tuple[list[str], int | None]:

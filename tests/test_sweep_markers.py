@@ -106,6 +106,8 @@ def test_the_shipped_markers_sweep_draws_its_tools_about_the_nominal():
     assert "choice" not in (EXP / "ur5_markers_robustness.toml").read_text()
     runs = sweep.plan(spec)
     assert len(runs) == 100 and len({r.key for r in runs}) == 100
+    # the figures plot success against the draw's angle (a number), not the list of markers
+    assert "tool.true_markers:rotate_deg" in spec.swept and "tool.true_markers" not in spec.swept
 
 
 @pytest.mark.parametrize("body, key, words", [
