@@ -93,6 +93,11 @@ from .errors import ConfigError
 from .regions import smoothstep5
 from .regressors import depth_features, gram2, jacobian_estimate, kinematic_regressor, tip_velocity_basis
 
+# the regressors' kernels inlined where the step's projection calls them (numba's inline="always" on the same
+# source, as rfc.law._inlined): no incref/decref of their array arguments at each call
+_gram2_i, _jacobian_estimate_i, _kinematic_regressor_i, _tip_velocity_basis_i = (
+    njit(inline="always")(k.py_func) for k in (gram2, jacobian_estimate, kinematic_regressor, tip_velocity_basis))
+
 FORMS = ("scaled", "raw")
 
 
@@ -378,14 +383,19 @@ def _project_depth(theta_z, r, R, idx_z, theta_z0, L_z, depth_floor, W):
 @njit(cache=True)
 def _jacobian_basis(x, R, Jr, Jw, idx_k, G, Yk, A):
     """A[i, :, c] = Y_k(x, q, e_c)[:, i]: the columns of ∂Ĵ/∂θ_i (Ĵ q̇ = Y_k θ_k for every q̇)."""
+    _jacobian_basis_w(x, R, Jr, Jw, idx_k, G, Yk, A, np.zeros(Jr.shape[1]))
+
+
+@njit(cache=True, inline="always")  # inlined in rfc.law's step: no allocation, no incref/decref of its arrays
+def _jacobian_basis_w(x, R, Jr, Jw, idx_k, G, Yk, A, e):
+    """:func:`_jacobian_basis` with its unit vector ``e`` (n) given: the step kernel's form (allocates nothing)."""
     n = Jr.shape[1]
-    e = np.zeros(n)
     for c in range(n):
         for d in range(n):
             e[d] = 0.0
         e[c] = 1.0
-        tip_velocity_basis(R, Jr, Jw, e, G)
-        kinematic_regressor(x, G, idx_k, Yk)
+        _tip_velocity_basis_i(R, Jr, Jw, e, G)
+        _kinematic_regressor_i(x, G, idx_k, Yk)
         for i in range(Yk.shape[1]):
             A[i, 0, c] = Yk[0, i]
             A[i, 1, c] = Yk[1, i]
@@ -408,6 +418,9 @@ def _min_eig_sym2(a, b, d):
     return lam, v0 / nv, v1 / nv
 
 
+_min_eig_sym2_i = njit(inline="always")(_min_eig_sym2.py_func)
+
+
 @njit(cache=True)
 def _project_jacobian(theta, theta0, A, L, eps, iterations, ceiling=0.0):
     """The Jacobian projection of :class:`Projection` on θ (in place); returns True if θ moved.
@@ -418,22 +431,30 @@ def _project_jacobian(theta, theta0, A, L, eps, iterations, ceiling=0.0):
     half-space contains {λ_max ≤ E}: the set ε ≤ λ(M) ≤ E is convex and the step non-expansive).
     """
     nk, _, n = A.shape
-    J0 = np.zeros((2, n))
+    return _project_jacobian_w(theta, theta0, A, L, eps, iterations, ceiling, np.zeros((2, n)), np.empty((n, 2)),
+                               np.empty((nk, 3)), np.empty(nk), np.empty(nk))
+
+
+@njit(cache=True, inline="always")  # inlined in rfc.law's step: no allocation, no incref/decref of its arrays
+def _project_jacobian_w(theta, theta0, A, L, eps, iterations, ceiling, J0, P, B, grad, Lg):
+    """:func:`_project_jacobian` with its work arrays given (the step kernel's form, allocates nothing):
+    ``J0`` (2, n) Ĵ₀, ``P`` (n, 2) Ĵ₀⁺, ``B`` (n_k, 3) the B_i, ``grad`` and ``Lg`` (n_k) ∇λ and L ∇λ.
+    The same operations in the same order (L ∇λ by the same BLAS gemv)."""
+    nk, _, n = A.shape
+    J0[:, :] = 0.0
     for i in range(nk):
         for r in range(2):
             for c in range(n):
                 J0[r, c] += theta0[i] * A[i, r, c]
-    g00, g01, g11 = gram2(J0)
+    g00, g01, g11 = _gram2_i(J0)
     det = g00 * g11 - g01 * g01
     if not det > 0.0:
         return False
     # Ĵ₀⁺ = Ĵ₀ᵀ (Ĵ₀ Ĵ₀ᵀ)⁻¹ (n × 2)
-    P = np.empty((n, 2))
     for c in range(n):
         P[c, 0] = (J0[0, c] * g11 - J0[1, c] * g01) / det
         P[c, 1] = (-J0[0, c] * g01 + J0[1, c] * g00) / det
-    B = np.empty((nk, 3))  # (00, 01, 11) of each symmetric 2×2 B_i
-    for i in range(nk):
+    for i in range(nk):  # (00, 01, 11) of each symmetric 2×2 B_i
         m00 = 0.0
         m01 = 0.0
         m10 = 0.0
@@ -447,7 +468,6 @@ def _project_jacobian(theta, theta0, A, L, eps, iterations, ceiling=0.0):
         B[i, 1] = 0.5 * (m01 + m10)
         B[i, 2] = m11
     moved = False
-    grad = np.empty(nk)
     for _ in range(iterations):
         a = 0.0
         b = 0.0
@@ -456,19 +476,19 @@ def _project_jacobian(theta, theta0, A, L, eps, iterations, ceiling=0.0):
             a += theta[i] * B[i, 0]
             b += theta[i] * B[i, 1]
             d += theta[i] * B[i, 2]
-        lam, v0, v1 = _min_eig_sym2(a, b, d)
+        lam, v0, v1 = _min_eig_sym2_i(a, b, d)
         if lam >= eps - 1e-12:
             if not ceiling > 0.0:
                 break
             top = a + d - lam  # λ_max(M)
             if top <= ceiling + 1e-12:
                 break
-            _, v0, v1 = _min_eig_sym2(-a, -b, -d)  # the eigenvector of λ_max(M)
-            if not _eigen_step(theta, B, L, grad, v0, v1, top - ceiling, -1.0):
+            _, v0, v1 = _min_eig_sym2_i(-a, -b, -d)  # the eigenvector of λ_max(M)
+            if not _eigen_step_w(theta, B, L, grad, Lg, v0, v1, top - ceiling, -1.0):
                 break
             moved = True
             continue
-        if not _eigen_step(theta, B, L, grad, v0, v1, eps - lam, 1.0):
+        if not _eigen_step_w(theta, B, L, grad, Lg, v0, v1, eps - lam, 1.0):
             break
         moved = True
     return moved
@@ -479,10 +499,17 @@ def _eigen_step(theta, B, L, grad, v0, v1, gap, sign):
     """One step of :func:`_project_jacobian` (in place): θ += sign · L ∇λ · gap / (∇λᵀ L ∇λ), ∇λ_i = vᵀ B_i v
     for the unit eigenvector v = (v0, v1) of M(θ); sign +1 raises λ_min to ε, −1 lowers λ_max to E by
     ``gap``. False (θ unchanged) when ∇λᵀ L ∇λ is not positive."""
+    return _eigen_step_w(theta, B, L, grad, np.empty(theta.shape[0]), v0, v1, gap, sign)
+
+
+@njit(cache=True, inline="always")
+def _eigen_step_w(theta, B, L, grad, Lg, v0, v1, gap, sign):
+    """:func:`_eigen_step` with L ∇λ into ``Lg`` (n_k): ``np.dot(L, grad, Lg)`` is the BLAS gemv of ``L @ grad``
+    (numba's ``L @ grad`` allocates its result and calls the same ``np.dot(L, grad, out)``)."""
     nk = theta.shape[0]
     for i in range(nk):
         grad[i] = v0 * v0 * B[i, 0] + 2.0 * v0 * v1 * B[i, 1] + v1 * v1 * B[i, 2]
-    Lg = L @ grad
+    np.dot(L, grad, Lg)
     den = 0.0
     for i in range(nk):
         den += grad[i] * Lg[i]
@@ -549,12 +576,22 @@ def _step_conditioning(x, R, Jr, Jw, thk_full, idx_k, dthk, h):
     """σ_min²/σ_max² of Ĵ(θ̂_k + h θ̂˙_k) at image point x (θ̂˙_k = ``dthk`` in base coordinates, θ̂_k embedded
     in ``thk_full``): whether the step h θ̂˙_k moves Ĵ toward rank loss (the conditioned rate bound of
     rfc.law.integrate_estimates, ``adaptation.rate_conditioning``)."""
-    th = thk_full.copy()
+    return _step_conditioning_w(x, R, Jr, Jw, thk_full, idx_k, dthk, h, np.empty(thk_full.shape[0]),
+                                np.empty((2, Jr.shape[1])))
+
+
+@njit(cache=True, inline="always")  # inlined in rfc.law's step: no allocation
+def _step_conditioning_w(x, R, Jr, Jw, thk_full, idx_k, dthk, h, th, J):
+    """:func:`_step_conditioning` with its work given: ``th`` (as ``thk_full``), ``J`` (2, n)."""
+    th[:] = thk_full
     for c in range(idx_k.shape[0]):
         th[idx_k[c]] += h * dthk[c]
-    J = np.empty((2, Jr.shape[1]))
-    jacobian_estimate(x, R, Jr, Jw, th, J)
-    return conditioning(J)
+    _jacobian_estimate_i(x, R, Jr, Jw, th, J)
+    g00, g01, g11 = _gram2_i(J)  # conditioning(J), inlined
+    det = g00 * g11 - g01 * g01
+    disc = np.sqrt(max(0.0, 0.25 * (g00 - g11) ** 2 + g01 * g01))
+    lmax = 0.5 * (g00 + g11) + disc
+    return (det / lmax) / lmax if lmax > 0.0 else 0.0
 
 
 @njit(cache=True)

@@ -19,9 +19,12 @@ The module docstring of :mod:`rfc.controller` states the law.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.core import cgutils
+from numba.extending import intrinsic
+from numba.np.arrayobj import make_array, populate_array
 
-from .adaptation import (_jacobian_basis, _project_depth, _project_jacobian, _rate_factor, _step_conditioning,
+from .adaptation import (_jacobian_basis_w, _project_depth, _project_jacobian_w, _rate_factor, _step_conditioning_w,
                          alpha_beta_update)
 from .layout import Layout, fixed_accessors, follow_sources, index_accessor, slot_accessor, slot_offset_accessor
 from .regions import cartesian_axis, external_potential_s, smoothstep5, task_potential_s, task_ratio_s, weight_s
@@ -35,6 +38,46 @@ def _inlined(kernel):
     compiled call, an atomic operation each way, and those were most of the law's cost
     (docs/performance.md, "The law's kernels"). Same operations in the same order."""
     return njit(inline="always")(kernel.py_func)
+
+
+@intrinsic
+def block(typingctx, a, lo, shape):
+    """``a[lo:lo + prod(shape)].reshape(shape)`` for a C-contiguous 1-D array ``a``, as a C-contiguous view (the
+    same buffer, its reference counted as numba's own views are), without numba's reshape: that calls the C
+    helper ``numba_attempt_nocopy_reshape`` at each reshape (18 in the law's step; docs/performance.md, "The
+    law's step without its overheads"). The caller guarantees the block lies inside ``a`` (no check, as
+    numba's indexing). ``shape``: an int or a tuple of ints."""
+    if not (isinstance(a, types.Array) and a.ndim == 1 and a.layout == "C" and isinstance(lo, types.Integer)):
+        return None
+    if isinstance(shape, types.Integer):
+        kinds = (shape,)
+    elif isinstance(shape, types.BaseTuple) and len(shape) > 0 and all(isinstance(t, types.Integer) for t in shape):
+        kinds = tuple(shape)
+    else:
+        return None
+    nd = len(kinds)
+    retty = a.copy(ndim=nd, layout="C")
+
+    def codegen(context, builder, sig, args):
+        ary = make_array(sig.args[0])(context, builder, value=args[0])
+        start = context.cast(builder, args[1], sig.args[1], types.intp)
+        if nd == 1 and isinstance(sig.args[2], types.Integer):
+            dims = [context.cast(builder, args[2], sig.args[2], types.intp)]
+        else:
+            dims = [context.cast(builder, builder.extract_value(args[2], i), kinds[i], types.intp) for i in range(nd)]
+        strides = []
+        acc = ary.itemsize
+        for d in reversed(dims):
+            strides.insert(0, acc)
+            acc = builder.mul(acc, d)
+        out = make_array(retty)(context, builder)
+        populate_array(out, data=cgutils.gep_inbounds(builder, ary.data, start), shape=dims, strides=strides,
+                       itemsize=ary.itemsize, meminfo=ary.meminfo, parent=ary.parent)
+        res = out._getvalue()
+        context.nrt.incref(builder, retty, res)  # a new reference to the buffer, as a view holds
+        return res
+
+    return retty(a, lo, shape), codegen
 
 
 depth_features_i, gram2_i, jacobian_estimate_i, kinematic_regressor_i, tip_velocity_basis_i, table_eval = (
@@ -182,7 +225,9 @@ STATE = Layout("S", [
     ("qd", "n", False, "rad/s", "this step's q̇"),
     ("J6", "6*n", False, "-", "this step's flange Jacobian (LOCAL_WORLD_ALIGNED)"),
     ("meas", 4, False, "image", "this step's [x̂, ẋ]"),
-    ("work", "max(38 + 12*n + 3*nk, n*nd + nd + 13 + 2*nz)", False, "-", "work array of the kernels"),
+    ("work", "max(38 + 12*n + 3*nk, n*nd + nd + max(nk, 13 + 2*nz) + 2*n*nk + 7*nk + 7*n + 48)", False, "-",
+     "work array of the kernels (control_core's; control_step_post's Y_d, then integrate_estimates' with the "
+     "projection's)"),
 ])
 #: the sizes at the head of I
 DIMS = Layout("I sizes", [
@@ -313,7 +358,7 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
         return STATUS_OK
 
     # estimates Ĵ, Ẑ (22)
-    J = W[wo:wo + 2 * n].reshape((2, n))
+    J = block(W, wo, (2, n))
     wo += 2 * n
     jacobian_estimate_i(x, R, Jr, Jw, thk, J)
     phi = W[wo:wo + 13]
@@ -339,13 +384,13 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
     i00 = g11 / det
     i01 = -g01 / det
     i11 = g00 / det
-    Jp = W[wo:wo + 2 * n].reshape((n, 2))
+    Jp = block(W, wo, (n, 2))
     wo += 2 * n
     for c in range(n):
         Jp[c, 0] = J[0, c] * i00 + J[1, c] * i01
         Jp[c, 1] = J[0, c] * i01 + J[1, c] * i11
     # margin of the projection: λ_min of sym(Ĵ Ĵ₀⁺), Ĵ₀ the nominal estimate
-    J0 = W[wo:wo + 2 * n].reshape((2, n))
+    J0 = block(W, wo, (2, n))
     wo += 2 * n
     jacobian_estimate_i(x, R, Jr, Jw, thk0, J0)
     h00, h01, h11 = gram2_i(J0)
@@ -463,11 +508,11 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
     for c in range(n):
         tau_a[c] = -kp * (u[c] - gam[c] * bu)
     # adaptation (30)–(31)
-    G = W[wo:wo + 12].reshape((3, 4))  # in W: an np.empty cost 20-40 ns a step
+    G = block(W, wo, (3, 4))  # in W: an np.empty cost 20-40 ns a step
     wo += 12
     tip_velocity_basis_i(R, Jr, Jw, qd, G)
     nk = idx_k.shape[0]
-    Yk = W[wo:wo + 2 * nk].reshape((2, nk))
+    Yk = block(W, wo, (2, nk))
     wo += 2 * nk
     kinematic_regressor_i(x, G, idx_k, Yk)
     e0 = kp * ax * de0 / Zh
@@ -644,7 +689,7 @@ def control_step_pre(P, I, S, t, qd, J6, H, m, seen, main):
     qd_s = seg(S, I, "qd")
     qd_s[:] = qd
     qd = qd_s
-    J = seg(S, I, "J6").reshape((6, n))
+    J = block(S, soff(I, "J6"), (6, n))
     J[:, :] = J6
     meas = seg(S, I, "meas")
     meas[:] = m
@@ -710,15 +755,15 @@ def control_step_pre(P, I, S, t, qd, J6, H, m, seen, main):
     w = trajectory_input(P, t, theta, conf, xv)
     fade, dfade = fade_pair(P, conf)
     r = seg(S, I, "r")
-    R = seg(S, I, "rot").reshape((3, 3))
+    R = block(S, soff(I, "rot"), (3, 3))
     for i in range(3):
         r[i] = H[i, 3]
         for j in range(3):
             R[i, j] = H[i, j]
     diag = seg(S, I, "diag")
     qr_d = seg(S, I, "qr_d")
-    Lk = mat(P, I, "L_k").reshape((nk, nk))
-    Lz = mat(P, I, "L_z").reshape((nz, nz))
+    Lk = block(P, moff(I, "L_k"), (nk, nk))
+    Lz = block(P, moff(I, "L_z"), (nz, nz))
     idx_k = ivec(I, "idx_k")
     idx_z = ivec(I, "idx_z")
     status = control_core(P, dim(I, "n_reg"), dim(I, "n_E"), xv, qd, r, R, J[:3], J[3:], act_seen, x, xdot,
@@ -783,15 +828,20 @@ def integrate_estimates(P, I, S, Yd, s, seen, W):
     """The explicit-Euler update of θ̂ over the control period: (29) for θ̂_d and, in view,
     (30)–(31) for θ̂_k, θ̂_z (their rates from :func:`control_core`), scaled by the dead zone's ζ
     ((29) only, or all three; the corrections into mod_d, mod_k, mod_z), each followed by the
-    projection of :mod:`rfc.adaptation` (its corrections into proj_k, proj_z). ``W``: work
-    (at least nd + 13 + 2 nz)."""
+    projection of :mod:`rfc.adaptation` (its corrections into proj_k, proj_z). ``W``: work, at least
+    nd + max(nk, 13 + 2 nz) + 2 n nk + 7 nk + 7 n + 48 entries: Yᵀŝ (nd), θ̂_k(0) or the depth projection's
+    (max(nk, 13 + 2 nz)), then the conditioned rate bound's θ̂ (36) and Ĵ (2 n), then the Jacobian projection's
+    A (nk × 2 × n), G (12), Y_k (2 nk), e (n), Ĵ₀ (2 n), Ĵ₀⁺ (2 n), B (3 nk), ∇λ and L ∇λ (nk each): the kernel
+    allocates nothing."""
     n = dim(I, "n")
     nd = dim(I, "nd")
     nk = dim(I, "nk")
     nz = dim(I, "nz")
+    pc = nd + max(nk, 13 + 2 * nz)  # the conditioned rate bound's work
+    pw = pc + 36 + 2 * n  # the Jacobian projection's
     dt = par(P, "dt")
     theta_d = seg(S, I, "theta_d")
-    Ld = mat(P, I, "L_d").reshape((nd, nd))
+    Ld = block(P, moff(I, "L_d"), (nd, nd))
     ys = W[:nd]
     ys[:] = 0.0
     for j in range(nd):
@@ -834,9 +884,10 @@ def integrate_estimates(P, I, S, Yd, s, seen, W):
             # loss; a step away from it keeps r̄ (slowing it would hold Ĵ near rank loss: fault draws 12, 191)
             c2 = dget(seg(S, I, "diag"), "cond_J")  # σ_min²/σ_max² of this step's Ĵ
             if np.isfinite(c2) and c2 < 1.0:
-                J6 = seg(S, I, "J6").reshape((6, n))
-                c2n = _step_conditioning(seg(S, I, "meas")[:2], seg(S, I, "rot").reshape((3, 3)), J6[:3], J6[3:],
-                                         seg(S, I, "thk_full"), idx_k, dthk, dt * zk)
+                J6 = block(S, soff(I, "J6"), (6, n))
+                c2n = _step_conditioning_w(seg(S, I, "meas")[:2], block(S, soff(I, "rot"), (3, 3)), J6[:3], J6[3:],
+                                           seg(S, I, "thk_full"), idx_k, dthk, dt * zk, W[pc:pc + 36],
+                                           block(W, pc + 36, (2, n)))
                 if c2n < c2:
                     rl *= np.sqrt(max(c2, 1e-12))  # > 0: a rate limit of 0 means none
         zk *= _rate_factor(dthk, th0, rl, idx_k, par(P, "image_scale"))
@@ -854,18 +905,24 @@ def integrate_estimates(P, I, S, Yd, s, seen, W):
         proj_z[:] = theta_z
         moved = False
         r = seg(S, I, "r")
-        R = seg(S, I, "rot").reshape((3, 3))
+        R = block(S, soff(I, "rot"), (3, 3))
         if par(P, "proj_z_on") != 0.0:
             moved = _project_depth(theta_z, r, R, idx_z, mat(P, I, "proj_theta_z0"),
-                                   mat(P, I, "proj_L_z").reshape((nz, nz)), par(P, "proj_floor"), W[nd:])
+                                   block(P, moff(I, "proj_L_z"), (nz, nz)), par(P, "proj_floor"), W[nd:])
         eps = par(P, "proj_eps")
         ceil = par(P, "proj_ceiling")
         if par(P, "proj_k_on") != 0.0 and (ceil > 0.0 or not dget(seg(S, I, "diag"), "lambda_min") > 2.0 * eps):
-            A = np.empty((nk, 2, n))
-            J = seg(S, I, "J6").reshape((6, n))
-            _jacobian_basis(seg(S, I, "meas")[:2], R, J[:3], J[3:], idx_k, np.empty((3, 4)), np.empty((2, nk)), A)
-            if _project_jacobian(theta_k, mat(P, I, "proj_theta_k0"), A, mat(P, I, "proj_L_k").reshape((nk, nk)),
-                                 eps, int(par(P, "proj_iterations")), ceil):
+            # the projection's work after the rest (W's layout: the docstring)
+            A = block(W, pw, (nk, 2, n))
+            o = pw + 2 * n * nk
+            J = block(S, soff(I, "J6"), (6, n))
+            _jacobian_basis_w(seg(S, I, "meas")[:2], R, J[:3], J[3:], idx_k, block(W, o, (3, 4)),
+                              block(W, o + 12, (2, nk)), A, W[o + 12 + 2 * nk:o + 12 + 2 * nk + n])
+            o += 12 + 2 * nk + n
+            if _project_jacobian_w(theta_k, mat(P, I, "proj_theta_k0"), A, block(P, moff(I, "proj_L_k"), (nk, nk)),
+                                   eps, int(par(P, "proj_iterations")), ceil, block(W, o, (2, n)),
+                                   block(W, o + 2 * n, (n, 2)), block(W, o + 4 * n, (nk, 3)),
+                                   W[o + 4 * n + 3 * nk:o + 4 * n + 4 * nk], W[o + 4 * n + 4 * nk:o + 4 * n + 5 * nk]):
                 moved = True
         for c in range(nk):
             proj_k[c] = theta_k[c] - proj_k[c]
@@ -894,7 +951,7 @@ def control_step_post(P, I, S, Y1, Y2, seen):
     nd = dim(I, "nd")
     idx_d = ivec(I, "idx_d")
     work = seg(S, I, "work")
-    Yd = work[:n * nd].reshape((n, nd))
+    Yd = block(work, 0, (n, nd))
     qd = seg(S, I, "qd")
     for i in range(n):
         for j in range(nd):
@@ -903,7 +960,7 @@ def control_step_post(P, I, S, Y1, Y2, seen):
     s = seg(S, I, "s_hat")
     for c in range(n):
         s[c] = qd[c] - qr_d[c]
-    Ks = mat(P, I, "K_s").reshape((n, n))
+    Ks = block(P, moff(I, "K_s"), (n, n))
     theta_d = seg(S, I, "theta_d")
     tau_a = seg(S, I, "tau_a")
     tau = seg(S, I, "tau_cmd")
@@ -933,7 +990,7 @@ def control_step_post(P, I, S, Y1, Y2, seen):
     if vd != 0.0:  # spec 9.1: V holds v k_p α_x P_O, so a changing v moves it by v̇ k_p α_x P_O(x̂)
         D -= kp * par(P, "alpha_x") * vd * dget(diag, "P_O")
     S[soff(I, "dissipation")] = D
-    integrate_estimates(P, I, S, Yd, s, seen, work[n * nd:n * nd + nd + 13 + 2 * dim(I, "nz")])
+    integrate_estimates(P, I, S, Yd, s, seen, work[n * nd:])
     ck = soff(I, "clock")
     S[ck] = max(0.0, S[ck] + par(P, "dt") * rate)
     cf = soff(I, "confidence")

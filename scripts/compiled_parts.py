@@ -362,7 +362,7 @@ def main() -> None:
         ticks = np.zeros(steps + 1, dtype=np.int64)
         fcommon = common[:-3] + (a["Y1F"], a["Y2F"], a["acc"])  # the fused kernel reads the C++ buffers
         if which == "real":  # rfc.compiled.loop_kernel itself: its rows (the copies' must be the same)
-            compiled.loop_kernel(*fns, k0, steps, steps, 1, i0, -1, *fcommon, prev, *tail)
+            compiled.loop_kernel(*fns, k0, steps, steps, 1, i0, -1, *fcommon, prev, *tail, np.zeros(a["v"].size))  # peak
         elif which == "fused":
             fused_kernel(*fns, k0, steps, steps, 1, i0, *fcommon, prev, a["rows_ctrl"], a["rows_pre"], a["rows"],
                          ticks, out)
