@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, types
 from numba.core import cgutils
-from numba.extending import intrinsic
+from numba.extending import intrinsic, overload
 from numba.np.arrayobj import make_array, populate_array
 
 from .adaptation import (_jacobian_basis_w, _project_depth, _project_jacobian_w, _rate_factor, _step_conditioning_w,
@@ -42,11 +42,13 @@ def _inlined(kernel):
 
 @intrinsic
 def block(typingctx, a, lo, shape):
-    """``a[lo:lo + prod(shape)].reshape(shape)`` for a C-contiguous 1-D array ``a``, as a C-contiguous view (the
-    same buffer, its reference counted as numba's own views are), without numba's reshape: that calls the C
-    helper ``numba_attempt_nocopy_reshape`` at each reshape (18 in the law's step; docs/performance.md, "The
-    law's step without its overheads"). The caller guarantees the block lies inside ``a`` (no check, as
-    numba's indexing). ``shape``: an int or a tuple of ints."""
+    """``a[lo:lo + prod(shape)].reshape(shape)`` for a C-contiguous 1-D array ``a``, as a C-contiguous *borrowed*
+    view: the same buffer, without a reference to it (no meminfo: numba's incref and decref of the view, an
+    atomic operation each, become a test for NULL), and without numba's reshape, which calls the C helper
+    ``numba_attempt_nocopy_reshape`` at each reshape (18 in the law's step; docs/performance.md, "The law's
+    step without its overheads"). Valid while ``a`` lives: inside a kernel on the kernel's own arguments (P, I,
+    S, W), never returned from a kernel nor stored. The caller guarantees the block lies inside ``a`` (no
+    check, as numba's indexing). ``shape``: an int or a tuple of ints."""
     if not (isinstance(a, types.Array) and a.ndim == 1 and a.layout == "C" and isinstance(lo, types.Integer)):
         return None
     if isinstance(shape, types.Integer):
@@ -71,11 +73,10 @@ def block(typingctx, a, lo, shape):
             strides.insert(0, acc)
             acc = builder.mul(acc, d)
         out = make_array(retty)(context, builder)
+        # borrowed: no meminfo (numba's incref/decref of it do nothing but test for NULL), no parent
         populate_array(out, data=cgutils.gep_inbounds(builder, ary.data, start), shape=dims, strides=strides,
-                       itemsize=ary.itemsize, meminfo=ary.meminfo, parent=ary.parent)
-        res = out._getvalue()
-        context.nrt.incref(builder, retty, res)  # a new reference to the buffer, as a view holds
-        return res
+                       itemsize=ary.itemsize, meminfo=None, parent=None)
+        return out._getvalue()
 
     return retty(a, lo, shape), codegen
 
@@ -260,10 +261,42 @@ N_DIAG = DIAG.end
 par, ppar, parv = fixed_accessors(PAR, "par")
 dget, dput, dview = fixed_accessors(DIAG, "d")
 dim, _dim_put, _dim_view = fixed_accessors(DIMS, "dim")
-seg = slot_accessor(STATE, I_STATE, "seg")
 soff = slot_offset_accessor(STATE, I_STATE, "soff")
-mat = slot_accessor(PMAT, I_PMAT, "mat")
 moff = slot_offset_accessor(PMAT, I_PMAT, "moff")
+
+
+def _borrowed_segments(layout, base, prefix, offset):
+    """rfc.layout.slot_accessor's ``seg(a, I, name)`` whose compiled form is a borrowed view (:func:`block`):
+    numba's reference counting of each view a kernel makes (an atomic increment and decrement) was a large part
+    of the law's cost. Used for P's matrices (``mat``); ``offset``: the matching slot_offset_accessor (moff)."""
+    py = slot_accessor(layout, base, prefix)  # the Python form (and its checks of the name)
+
+    def seg(a, I, name):  # noqa: E741
+        return py(a, I, name)
+
+    seg.__name__, seg.__doc__ = prefix, py.__doc__ + " (a borrowed view in a kernel: rfc.law.block)"
+
+    @overload(seg, inline="always", prefer_literal=True)
+    def _seg(a, I, name):  # noqa: E741
+        if not isinstance(name, types.StringLiteral) or name.literal_value not in layout.index:
+            return None
+        i = base + layout.index[name.literal_value]
+        j = i + 1
+
+        def impl(a, I, name):  # noqa: E741
+            return block(a, I[i], I[j] - I[i])
+
+        return impl
+
+    return seg
+
+
+# S's segments stay numba's own (counted) slices: with the borrowed form the `faults` case of
+# tests/test_layout.py left its reference log at the first steps after the tip entered the view (x̂ differed
+# from the second seen step; P's borrowed segments and the blocks gave the same logs bit for bit). Not
+# understood yet: docs/quirks.md
+seg = slot_accessor(STATE, I_STATE, "seg")
+mat = _borrowed_segments(PMAT, I_PMAT, "mat", moff)
 ivec = index_accessor(IDX, I_IDX, "ivec")
 
 # the diagnostics' offsets under their old names (rfc.simulation, tests, scripts read them)

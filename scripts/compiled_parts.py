@@ -87,78 +87,86 @@ def tsc_cost(n):
     return np.median(out.astype(np.float64))
 
 
-@njit
-def parts_kernel(c_tip, c_jac, c_reg, c_aba, k, k_end, steps, every, i, dt, vmax, saturate, effort,
-                 hp, hk, tip, fid, rec, q, v, tau_buf, p, pv, m, zero4, why_buf, iseen,
-                 Cc, st, noise, P, I, S, both, pre, va, vb, qr_dd, tau_cmd, J6, H, Y1, Y2, acc,
-                 rows_ctrl, rows_pre, rows, T, seen_out, out):
-    """rfc.compiled.loop_kernel's step, with the counter read between the parts into T[k, :]."""
-    n = v.shape[0]
-    status = RUN_CHUNK
-    while k < k_end:
-        t0 = rdtsc()
-        logging = k % every == 0
-        t = k * dt
-        rec[0] = t
-        rc = c_tip(hp, q.ctypes.data, v.ctypes.data, tip, p.ctypes.data, pv.ctypes.data)
-        rc += c_jac(hk, q.ctypes.data, fid, J6.ctypes.data, H.ctypes.data)
-        t1 = rdtsc()
-        seen = sample_step(Cc, st, t, p, pv, True, noise, m)
-        if seen >= SAMPLE_NO_V:
-            status = 9
-            break
-        why_buf[0] = sget(st, "why")
-        why_buf[1] = sget(st, "taken")
-        t2 = rdtsc()
-        pre_status = control_step_pre(P, I, S, t, v, J6, H, m if seen else zero4, seen, True)
-        rec[iseen] = 1.0 if seen else 0.0
-        if pre_status != 0:
-            status = 9
-            break
-        t3 = rdtsc()
-        rc += c_reg(hk, q.ctypes.data, va.ctypes.data, qr_dd.ctypes.data, Y1.ctypes.data)
-        rc += c_reg(hk, q.ctypes.data, vb.ctypes.data, qr_dd.ctypes.data, Y2.ctypes.data)
-        t4 = rdtsc()
-        if control_step_post(P, I, S, Y1, Y2, seen) != 0:
-            status = 9
-            break
-        t5 = rdtsc()
-        for c in range(n):
-            x = tau_cmd[c]
-            if saturate:
-                if x < -effort[c]:
-                    x = -effort[c]
-                elif x > effort[c]:
-                    x = effort[c]
-            tau_buf[c] = x
-        if logging:
-            rows_ctrl[i + 1, :] = both
-            rows[i, :] = rec
-            i += 1
-        if k == steps:
-            status = RUN_END
-            break
-        t6 = rdtsc()
-        rc += c_aba(hp, q.ctypes.data, v.ctypes.data, tau_buf.ctypes.data, acc.ctypes.data)
-        t7 = rdtsc()
-        ok = _euler(q, v, acc, dt, vmax)
-        t8 = rdtsc()
-        if rc != 0 or not ok:
-            status = 9
-            break
-        T[k, 0] = t1 - t0
-        T[k, 1] = t2 - t1
-        T[k, 2] = t3 - t2
-        T[k, 3] = t4 - t3
-        T[k, 4] = t5 - t4
-        T[k, 5] = t6 - t5
-        T[k, 6] = t7 - t6
-        T[k, 7] = t8 - t7
-        seen_out[k] = seen
-        k += 1
-    out[0] = k
-    out[1] = i
-    out[2] = status
+def make_parts_kernel(control_step_pre, control_step_post):
+    """:func:`parts_kernel` with the law's two kernels given (``--before``: an earlier law, the same steps)."""
+
+    @njit
+    def parts_kernel(c_tip, c_jac, c_reg, c_aba, k, k_end, steps, every, i, dt, vmax, saturate, effort,
+                     hp, hk, tip, fid, rec, q, v, tau_buf, p, pv, m, zero4, why_buf, iseen,
+                     Cc, st, noise, P, I, S, both, pre, va, vb, qr_dd, tau_cmd, J6, H, Y1, Y2, acc,
+                     rows_ctrl, rows_pre, rows, T, seen_out, out):
+        """rfc.compiled.loop_kernel's step, with the counter read between the parts into T[k, :]."""
+        n = v.shape[0]
+        status = RUN_CHUNK
+        while k < k_end:
+            t0 = rdtsc()
+            logging = k % every == 0
+            t = k * dt
+            rec[0] = t
+            rc = c_tip(hp, q.ctypes.data, v.ctypes.data, tip, p.ctypes.data, pv.ctypes.data)
+            rc += c_jac(hk, q.ctypes.data, fid, J6.ctypes.data, H.ctypes.data)
+            t1 = rdtsc()
+            seen = sample_step(Cc, st, t, p, pv, True, noise, m)
+            if seen >= SAMPLE_NO_V:
+                status = 9
+                break
+            why_buf[0] = sget(st, "why")
+            why_buf[1] = sget(st, "taken")
+            t2 = rdtsc()
+            pre_status = control_step_pre(P, I, S, t, v, J6, H, m if seen else zero4, seen, True)
+            rec[iseen] = 1.0 if seen else 0.0
+            if pre_status != 0:
+                status = 9
+                break
+            t3 = rdtsc()
+            rc += c_reg(hk, q.ctypes.data, va.ctypes.data, qr_dd.ctypes.data, Y1.ctypes.data)
+            rc += c_reg(hk, q.ctypes.data, vb.ctypes.data, qr_dd.ctypes.data, Y2.ctypes.data)
+            t4 = rdtsc()
+            if control_step_post(P, I, S, Y1, Y2, seen) != 0:
+                status = 9
+                break
+            t5 = rdtsc()
+            for c in range(n):
+                x = tau_cmd[c]
+                if saturate:
+                    if x < -effort[c]:
+                        x = -effort[c]
+                    elif x > effort[c]:
+                        x = effort[c]
+                tau_buf[c] = x
+            if logging:
+                rows_ctrl[i + 1, :] = both
+                rows[i, :] = rec
+                i += 1
+            if k == steps:
+                status = RUN_END
+                break
+            t6 = rdtsc()
+            rc += c_aba(hp, q.ctypes.data, v.ctypes.data, tau_buf.ctypes.data, acc.ctypes.data)
+            t7 = rdtsc()
+            ok = _euler(q, v, acc, dt, vmax)
+            t8 = rdtsc()
+            if rc != 0 or not ok:
+                status = 9
+                break
+            T[k, 0] = t1 - t0
+            T[k, 1] = t2 - t1
+            T[k, 2] = t3 - t2
+            T[k, 3] = t4 - t3
+            T[k, 4] = t5 - t4
+            T[k, 5] = t6 - t5
+            T[k, 6] = t7 - t6
+            T[k, 7] = t8 - t7
+            seen_out[k] = seen
+            k += 1
+        out[0] = k
+        out[1] = i
+        out[2] = status
+
+    return parts_kernel
+
+
+parts_kernel = make_parts_kernel(control_step_pre, control_step_post)
 
 
 @njit
@@ -285,6 +293,10 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--config", type=Path, default=PAPER_TOML)
     ap.add_argument("--rounds", type=int, default=5, help="A/B rounds of the fused and the five-call kernel")
+    ap.add_argument("--before", default=None,
+                    help="a module with an earlier law's control_step_pre/post (e.g. rfc_before.law, a copy of an "
+                         "earlier rfc on PYTHONPATH): instead of the five/fused A/B, --rounds alternated rounds of the "
+                         "parts with each law over the same steps (their rows asserted equal)")
     args = ap.parse_args()
     from rfc.compiled import _Models, c_functions
     from rfc.simulation import ClosedLoop, _python_loop
@@ -336,16 +348,19 @@ def main() -> None:
         arrays["Y1F"], arrays["Y2F"] = native.regressor_buffers(hk)
         return loop, steps, k, i, arrays, (hp, hk)
 
-    def run_parts():
+    def run_parts(kernel=None):
+        kernel = parts_kernel if kernel is None else kernel
         loop, steps, k0, i0, a, keep = prepare()
         T = np.zeros((steps + 1, len(PARTS)), dtype=np.int64)
         seen = np.zeros(steps + 1, dtype=np.int64)
         out = np.zeros(3, dtype=np.int64)
-        parts_kernel(*five, k0, steps, steps, 1, i0, a["dt"], a["vmax"], a["saturate"], a["effort"], a["hp"],
+        kernel(*five, k0, steps, steps, 1, i0, a["dt"], a["vmax"], a["saturate"], a["effort"], a["hp"],
                      a["hk"], a["tip"], a["fid"], a["rec"], a["q"], a["v"], a["tau_buf"], a["p"], a["pv"], a["m"],
                      a["zero4"], a["why_buf"], a["iseen"], a["Cc"], a["st"], a["noise"], a["P"], a["I"], a["S"],
                      a["both"], a["pre"], a["va"], a["vb"], a["qr_dd"], a["tau_cmd"], a["J6"], a["H"], a["Y1"],
                      a["Y2"], a["acc"], a["rows_ctrl"], a["rows_pre"], a["rows"], T, seen, out)
+        if kernel is not parts_kernel:
+            return k0, int(out[0]), T, seen, int(out[2]), a["rows"][:int(out[1])].copy()
         return k0, int(out[0]), T, seen, int(out[2])
 
     def run_whole(which):
@@ -373,6 +388,34 @@ def main() -> None:
         # the median step (counter ticks from one step's start to the next's): robust to preemptions
         return float(np.median(np.diff(ticks[k0:steps]))), steps - k0, int(out[2]), a["rows"][:int(out[1])].copy()
 
+    if args.before:
+        import importlib
+
+        old = importlib.import_module(args.before)
+        kernels = {"after": make_parts_kernel(control_step_pre, control_step_post),
+                   "before": make_parts_kernel(old.control_step_pre, old.control_step_post)}
+        cost = tsc_cost(100000)
+        t0n, c0 = time.perf_counter_ns(), int(rdtsc_py())
+        rows = {w: run_parts(kernels[w])[5] for w in kernels}  # compile both
+        t1n, c1 = time.perf_counter_ns(), int(rdtsc_py())
+        assert np.array_equal(rows["after"], rows["before"]), "the two laws log the same rows"
+        ns_per_tick = (t1n - t0n) / (c1 - c0)
+        res = {"config": args.config.name, "before": args.before, "tsc_read_ns": round(cost * ns_per_tick, 1),
+               "loadavg_start": round(os.getloadavg()[0], 2)}
+        got = {w: {nm: [] for nm in PARTS + ("step",)} for w in kernels}
+        for r in range(args.rounds):  # alternated, the order swapped each round
+            for w in (("before", "after") if r % 2 == 0 else ("after", "before")):
+                k0, k1, T, seen, status, _ = run_parts(kernels[w])
+                us = (T[k0:k1].astype(float) - cost) * ns_per_tick / 1e3
+                for j, nm in enumerate(PARTS):
+                    got[w][nm].append(round(float(np.median(us[:, j])), 3))
+                got[w]["step"].append(round(float(np.median(us.sum(axis=1) + len(PARTS) * cost * ns_per_tick / 1e3)),
+                                            3))
+        res["rounds"] = got
+        res["median"] = {w: {nm: round(float(np.median(v)), 3) for nm, v in got[w].items()} for w in got}
+        res["loadavg_end"] = round(os.getloadavg()[0], 2)
+        print(json.dumps(res))
+        return
     run_parts()  # compile
     ra, rb, rc = run_whole("real")[3], run_whole("fused")[3], run_whole("five")[3]
     assert np.array_equal(ra, rb) and np.array_equal(ra, rc), "the three kernels log the same rows"
