@@ -41,7 +41,9 @@ Logging is not part of a step. And the whole-run and sweep figures (docs/perform
                       (rfc.sweep.run_sweep; each cluster is started and warmed before its clock starts)
   sweep_runs_per_min_1w  the same on 1 worker: one sweep of 40 draws on 2 workers (sweep_runs) between
                       two of 10 on 1 (sweep_runs_1w = 20; the 2-worker sweep's first 10 draws), so that
-                      both see the same drift of a shared machine
+                      both see the same drift of a shared machine; all after an untimed warm-up sweep
+                      (2 draws, seed 998, 1 worker; its wall time is sweep_warmup_s), so that the first
+                      timed sweep does not pay the driver's first-sweep costs alone
   scaling_2w          sweep_runs_per_min_2w / (2 x sweep_runs_per_min_1w) (target >= 0.85)
   ratio_cpp_sweep_run  the median sweep run's own wall time on 2 workers (run_wall_s column: what the
                       worker spent on the run, design to table row; skipped draws, which stop before the
@@ -361,6 +363,13 @@ def sweep_scaling(runs_2w: int, floor_reps: int = 10000) -> dict:
     order = ((1, quarter), (2, runs_2w), (1, quarter))
     wall = {1: 0.0, 2: 0.0}
     rows: dict[int, list[dict]] = {1: [], 2: []}
+    # an untimed warm-up sweep first (2 draws of another seed, on 1 worker): what the driver process pays at its
+    # first sweep (the engine's imports and first tasks, the table's writer) would otherwise fall on the first
+    # timed sweep, the 1-worker one, and flatter scaling_2w; every timed sweep then starts on a warm driver, and
+    # each cluster's workers are warmed alike (_warm_worker) before its clock starts
+    t_warm = time.perf_counter()
+    sweep_throughput(2, 1, seed=998)
+    t_warm = time.perf_counter() - t_warm
     for workers, n in order:
         timed_floor()
         w, r = sweep_throughput(n, workers, seed=7)
@@ -374,7 +383,8 @@ def sweep_scaling(runs_2w: int, floor_reps: int = 10000) -> dict:
     med = {w: float(np.median(ran[w])) if ran[w] else None for w in (1, 2)}
     ratio = (lambda w: med[w] / (60000 * floor_us / 1e6) if floor_us and med[w] else None)
     loops = sorted({str(r["loop"]) for w in (1, 2) for r in rows[w] if r["outcome"] != "skipped"})
-    return {"sweep_runs_per_min_2w": round(per_min[2], 2),
+    return {"sweep_warmup_s": round(t_warm, 2),
+            "sweep_runs_per_min_2w": round(per_min[2], 2),
             "sweep_runs_per_min_1w": round(per_min[1], 2),
             "scaling_2w": round(per_min[2] / (2 * per_min[1]), 3),
             "ratio_cpp_sweep_run": _r(ratio(2), 2),
