@@ -205,12 +205,12 @@ def test_the_first_compile_is_announced_unless_quiet(monkeypatch, capsys):
     from rfc import experiments
     from rfc.experiments import COMPILE_NOTICE, paper_config, simulate
 
-    monkeypatch.setattr(experiments, "cold_kernels", lambda plant=None: ["rfc.simulation._euler"])
+    monkeypatch.setattr(experiments, "cold_kernels", lambda plant=None, loop=None: ["rfc.simulation._euler"])
     simulate(paper_config(), duration=0.01)
     assert COMPILE_NOTICE in capsys.readouterr().err
     simulate(paper_config(), duration=0.01, quiet=True)
     assert COMPILE_NOTICE not in capsys.readouterr().err
-    monkeypatch.setattr(experiments, "cold_kernels", lambda plant=None: [])
+    monkeypatch.setattr(experiments, "cold_kernels", lambda plant=None, loop=None: [])
     simulate(paper_config(), duration=0.01)
     assert COMPILE_NOTICE not in capsys.readouterr().err
 
@@ -221,7 +221,7 @@ def test_cold_kernels_reads_numbas_own_cache(tmp_path):
     from rfc.experiments import cold_kernels, paper_config, simulate
 
     simulate(paper_config(), duration=0.01)
-    assert cold_kernels() == []
+    assert cold_kernels("pinocchio", paper_config()["sim"]["loop"]) == []  # what simulate asks before its run
     env = {**__import__("os").environ, "NUMBA_CACHE_DIR": str(tmp_path / "empty"), "PYTHONPATH": str(ROOT)}
     out = subprocess.run([sys.executable, "-c", "from rfc.experiments import cold_kernels; print(cold_kernels())"],
                          capture_output=True, text=True, env=env, timeout=300)
@@ -231,6 +231,14 @@ def test_cold_kernels_reads_numbas_own_cache(tmp_path):
 
     if native.cached_library() is not None:  # the compiled loop (issue #19) is the first kernel of such a run
         assert "rfc.compiled.loop_kernel" in out.stdout
+        # ... and it never calls the Python loop's Euler step (the seek runs in the kernel): not announced for it,
+        # while a run on the Python loop still is
+        for loop, euler in (("auto", False), ("python", True)):
+            code = f"from rfc.experiments import cold_kernels; print(cold_kernels('pinocchio', {loop!r}))"
+            o = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+            assert o.returncode == 0, o.stderr
+            assert ("rfc.plants._euler" in o.stdout) is euler, (loop, o.stdout)
+            assert ("rfc.compiled.loop_kernel" in o.stdout) is not euler, (loop, o.stdout)
     # a MuJoCo run never calls the Pinocchio plant's Euler step: it must not stay "cold" for ever
     # (a MuJoCo sweep printed the compile notice before every run)
     code = "from rfc.experiments import cold_kernels; print(cold_kernels('mujoco'))"

@@ -97,9 +97,14 @@ KERNELS = ("rfc.simulation._sense_and_pre", "rfc.plants._euler", "rfc.compiled.l
 PLANT_KERNELS = {"rfc.plants._euler": "pinocchio", "rfc.compiled.loop_kernel": "pinocchio"}
 #: kernels a run calls only when the native build exists (``sim.loop = "auto"``: the compiled loop, issue #19)
 NATIVE_KERNELS = frozenset({"rfc.compiled.loop_kernel", "rfc.design._gn_chains"})  # _gn_chains: the pre-flight's P2
+#: kernels only the Python loop calls: a run on the compiled loop (the native build, the Pinocchio plant, ``sim.loop``
+#: not "python") never compiles them, since the seek's steps run in the compiled kernel too (issue #19)
+PYTHON_LOOP_KERNELS = frozenset({"rfc.plants._euler"})
+#: ... and the compiled loop's own kernel, which a run with ``sim.loop = "python"`` never calls
+COMPILED_LOOP_KERNELS = frozenset({"rfc.compiled.loop_kernel"})
 
 
-def cold_kernels(plant: str | None = None) -> list[str]:
+def cold_kernels(plant: str | None = None, loop: str | None = None) -> list[str]:
     """The names of the simulation's compiled kernels (numba, ``cache=True``) that the next run
     must compile first.
 
@@ -108,7 +113,10 @@ def cold_kernels(plant: str | None = None) -> list[str]:
     numba's loader, which also checks that the source is unchanged) holds no compiled
     version. Empty when they are cached. Issue #17, item 7: the first run is otherwise
     silent for about 30 s. ``plant`` (``sim.plant``): leave out the kernels only another plant
-    calls (:data:`PLANT_KERNELS`); ``None`` checks them all.
+    calls (:data:`PLANT_KERNELS`); ``None`` checks them all. ``loop`` (``sim.loop``): with "auto" or
+    "compiled", the Pinocchio plant and the native build, leave out the Python loop's own kernels
+    (:data:`PYTHON_LOOP_KERNELS`; a run the compiled loop cannot take, such as m > 1 markers, then compiles
+    the small Euler step unannounced); ``None`` checks them all.
     """
     import importlib
 
@@ -117,9 +125,19 @@ def cold_kernels(plant: str | None = None) -> list[str]:
     except ImportError:  # pragma: no cover - numba is a dependency
         return []
     cold = []
+    compiled_loop = None
     for name in KERNELS:
         if plant is not None and PLANT_KERNELS.get(name, plant) != plant:
             continue  # a kernel this run's plant never calls
+        if name in PYTHON_LOOP_KERNELS and loop in ("auto", "compiled") and plant == "pinocchio":
+            if compiled_loop is None:
+                from .. import native
+
+                compiled_loop = native.cached_library() is not None
+            if compiled_loop:
+                continue  # the compiled loop runs every step (the seek's too) and never calls it
+        if name in COMPILED_LOOP_KERNELS and loop == "python":
+            continue
         if name in NATIVE_KERNELS:
             from .. import native
 
@@ -164,7 +182,7 @@ def simulate(cfg, duration: float | None = None, progress: Callable | None = Non
     from ..simulation import simulate as _simulate
 
     cfg = as_config(cfg)
-    if not quiet and cold_kernels(cfg.get("sim", {}).get("plant", "pinocchio")):
+    if not quiet and cold_kernels(cfg.get("sim", {}).get("plant", "pinocchio"), cfg.get("sim", {}).get("loop", "auto")):
         import sys
 
         print(COMPILE_NOTICE, file=sys.stderr, flush=True)
