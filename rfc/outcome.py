@@ -10,7 +10,8 @@ Every run ends with one of
   (issue #16, item 5). The relative bound binds only for extents below 0.04 V (0.01 / 0.25); a
   set-point (extent 0) keeps the absolute bound alone. A finite trajectory (waypoints, a
   table, a set-point) has no period: "the last period" is then its window, its duration (at
-  least 5 s), and the sentences say so (:func:`_window_words`);
+  least 5 s), and the sentences say so (:func:`_window_words`). With m > 1 markers every marker's RMS
+  (``rms_error_last_period_per_feature``) must be within the bound, not only marker 1's (the tip's);
 * ``diverged``: the simulator stopped it (NaN or a joint speed above the bound);
 * ``stopped``: the controller stopped it (a guard: det B of the paper's law, a
   near-singular Ĵ or a non-positive Ẑ);
@@ -254,6 +255,17 @@ def _bounds_words(setup) -> tuple[str, str]:
             "those bounds (declare wider ones in [uncertainty])")
 
 
+def _worst_feature(summary: dict) -> tuple[int, float] | None:
+    """(index, RMS) of the marker with the largest RMS over the last period (``rms_error_last_period_per_feature``,
+    m > 1; a marker without a finite value counts as infinite), or None for one point."""
+    per = summary.get("rms_error_last_period_per_feature")
+    if not isinstance(per, (list, tuple)) or len(per) < 2:
+        return None
+    vals = [float(v) if v is not None and np.isfinite(v) else np.inf for v in per]
+    a = int(np.argmax(vals))
+    return a, vals[a]
+
+
 def _classify(result, summary: dict) -> tuple[str, float | None, str]:
     """(outcome, time in s or None, one sentence) of :func:`classify`, without the losses."""
     log = result.log
@@ -292,9 +304,11 @@ def _classify(result, summary: dict) -> tuple[str, float | None, str]:
     thr = tracked_rms(result.setup)
     rms = summary.get("rms_error_last_period")
     window, over, ended = _window_words(result)
-    if rms is not None and rms <= thr:
+    worst = _worst_feature(summary)  # m > 1 markers: every marker must track, not only marker 1 (the tip)
+    if rms is not None and rms <= thr and (worst is None or worst[1] <= thr):
+        every = "" if worst is None else f", every marker's ≤ {worst[1]:.3g} {unit} (the worst, marker {worst[0] + 1})"
         return "tracked", summary.get("w_reached_1_s"), (
-            f"RMS image error {rms:.3g} {unit} {over} (≤ {thr:.3g} {unit}); tracking since w reached 1 at "
+            f"RMS image error {rms:.3g} {unit} {over} (≤ {thr:.3g} {unit}){every}; tracking since w reached 1 at "
             f"{summary.get('w_reached_1_s'):.3g} s" + ended)
     # out of view at the end: the sensor's why-not code says "out of view" (a dropped, occluded or
     # still-delayed last frame is not the tip leaving the view)
@@ -335,10 +349,15 @@ def _classify(result, summary: dict) -> tuple[str, float | None, str]:
                  1: "only the Cartesian term acts",
                  2: "only the image term acts, and it holds the tip off its target",
                  3: "the Cartesian and the image pulls balance"}[mode]
-        short = (f" RMS error {over} {rms:.3g} {unit} > {thr:.3g} {unit}" + (ended + "." if ended else ".")
-                 + _size_words(result.setup, rms, unit))
+        marker_only = rms is not None and rms <= thr and worst is not None and worst[1] > thr
+        if marker_only:  # marker 1 tracks, another marker does not
+            short = (f" RMS error {over}: marker 1's {rms:.3g} {unit} ≤ {thr:.3g} {unit}, but marker {worst[0] + 1}'s "
+                     f"{worst[1]:.3g} {unit} > {thr:.3g} {unit}" + (ended + "." if ended else "."))
+        else:
+            short = (f" RMS error {over} {rms:.3g} {unit} > {thr:.3g} {unit}" + (ended + "." if ended else ".")
+                     + _size_words(result.setup, rms, unit))
         err = np.linalg.norm(log["x"] - log["x_d"], axis=1)
-        if np.isfinite(err[-1]) and err[-1] <= thr and mode in (2, 3):
+        if np.isfinite(err[-1]) and err[-1] <= thr and mode in (2, 3) and not marker_only:
             # on its target at the end: the window's RMS counts how it got there (not a tip held off its target)
             bad = np.flatnonzero(~(err <= thr))
             t_bad = float(t[bad[-1]]) if bad.size else float(t[0])

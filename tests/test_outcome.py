@@ -224,3 +224,25 @@ def test_a_moving_tip_briefly_on_target_is_not_promised_a_longer_run():
     win = t >= t[-1] - result.setup.trajectory.period - 1e-12
     assert lo == pytest.approx(err[win].min(), rel=1e-2) and hi == pytest.approx(err[win].max(), rel=1e-2)
     assert lo < 0.01 < hi and last < ON_TARGET_FRACTION * result.setup.trajectory.period
+
+
+def test_with_several_markers_every_marker_must_track():
+    """Issue #18: "tracked" with m > 1 markers needs every marker's RMS within the bound, not only marker 1's (the
+    markers sweep had runs called tracked with marker 3 at 1 % of the half-width). On a short ur5_markers run's
+    result, the same summary is tracked with every marker below the bound and not tracked with marker 3 above it,
+    and the sentence names marker 3."""
+    from rfc.markers import tip_view
+    from rfc.outcome import classify, tracked_rms
+
+    result, s = simulate(_shipped("ur5_markers"), duration=1.0, quiet=True)
+    result = tip_view(result)  # what rfc.results.summarize classifies for m > 1
+    thr = tracked_rms(result.setup)
+    base = dict(s, rms_error_last_period=0.1 * thr, w_reached_1_s=0.5)
+    ok, _, why = classify(result, dict(base, rms_error_last_period_per_feature=[0.1 * thr, 0.2 * thr, 0.9 * thr]))
+    assert ok == "tracked" and "the worst, marker 3" in why, why
+    bad, _, why = classify(result, dict(base, rms_error_last_period_per_feature=[0.1 * thr, 0.2 * thr, 2.0 * thr]))
+    assert bad != "tracked", why
+    if bad == "stalled":
+        assert f"marker 1's {0.1 * thr:.3g} V ≤ {thr:.3g} V, but marker 3's {2.0 * thr:.3g} V > {thr:.3g} V" in why, why
+    lost, _, why = classify(result, dict(base, rms_error_last_period_per_feature=[0.1 * thr, None, 0.1 * thr]))
+    assert lost != "tracked", why  # a marker without a value over the window is not tracked
