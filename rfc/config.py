@@ -307,6 +307,9 @@ SCHEMA: dict[str, Any] = {
         "path": Field("str", None, "one of 'setpoint', 'circle', 'lemniscate', 'lissajous', 'waypoints', 'table'",
                       choices=("setpoint", "circle", "lemniscate", "lissajous", "waypoints", "table")),
         "pivot": Field("str", None, "one of 'first', 'centroid'", choices=("first", "centroid")),
+        "pattern": Field("rects", None, "one image point [x_h, x_v] per marker (finite, image units): the nominal "
+                         "pattern's image at rest; absent: computed from nominal knowledge (rfc.setup.nominal_pattern)",
+                         lambda v: len(v) >= 1 and all(len(p) == 2 and all(map(math.isfinite, p)) for p in v)),
         "rotation_deg": _opt(0.0, 180.0, "deg"),
         "rotation_omega": Field("float", None, "a finite non-zero number (rad/s)", lambda v: math.isfinite(v) and v != 0),
         "rotation_phase": _opt(-1e3, 1e3, "rad"),

@@ -273,6 +273,10 @@ DOCS: dict[str, Doc] = {
                                 "order; a header that does not name all three is refused); relative to the config "
                                 "file; interpolated by a C² cubic spline",
                            "required by table"),
+    "trajectory.pattern": Doc(_IMG, "pattern: the nominal pattern's image at rest, one [x_h, x_v] per marker; absent: "
+                                      "computed from nominal knowledge (rfc.setup.nominal_pattern: the nominal markers "
+                                      "through the nominal camera at the design's pose for marker 1's path); a run "
+                                      "folder's config.toml holds the one its run used"),
     "trajectory.periodic": Doc("—", "table: true wraps it (its last row repeats the first; period = the last t); "
                                     "false (default) clamps it at rest at both ends and holds the last row"),
     "trajectory.path": Doc("—", "pattern: the kind of the translation of the pattern's pivot (setpoint, circle, "

@@ -233,6 +233,13 @@ def build(cfg: dict, trajectory=None) -> Setup:
     ``setup.trajectory`` is the compiled table the controller runs.
     """
     known = known_arm(cfg)
+    if trajectory is None and cfg["trajectory"].get("kind") == "pattern" and not cfg["trajectory"].get("pattern"):
+        # the nominal pattern this run moves, kept in the effective config with the other designed values (a run
+        # folder's config.toml): it is taken at the design of marker 1's path, which the resolved values (the box,
+        # the regions, the plane) would not give again
+        P = nominal_pattern(cfg, known).tolist()
+        cfg = dict(cfg, trajectory=dict(cfg["trajectory"], pattern=P),
+                   _design={**cfg.get("_design", {}), "trajectory.pattern": P})
     traj = trajectory_of(cfg, known, trajectory)
     m = len(cfg["tool"]["true_markers"]) or 1
     if m > 1:
@@ -338,7 +345,8 @@ def trajectory_of(cfg: dict, known: RobotModel, trajectory=None) -> CompiledTraj
     """The compiled trajectory of a config (:func:`rfc.trajectory.for_config`); for ``kind = "pattern"`` (issue #18)
     with the nominal pattern's image at rest, :func:`nominal_pattern`, from nominal knowledge only."""
     if trajectory is None and cfg["trajectory"].get("kind") == "pattern":
-        return for_config(cfg, None, pattern=nominal_pattern(cfg, known))
+        given = cfg["trajectory"].get("pattern")  # a run folder's config.toml holds the one its run used
+        return for_config(cfg, None, pattern=np.asarray(given, float) if given else nominal_pattern(cfg, known))
     return for_config(cfg, trajectory)
 
 
@@ -355,10 +363,14 @@ def nominal_pattern(cfg: dict, known: RobotModel) -> np.ndarray:
     m = len(P)
     dummy = np.c_[np.arange(m, dtype=float), np.zeros(m)]  # any m distinct points: only the path is read here
     path = from_config(cfg["trajectory"], cfg.get("_source", ""), dummy).path
-    rcfg, _ = resolve(cfg, known, make_camera, compile_trajectory(path, float(cfg["sim"]["duration"])))
+    # the design as for a start left "auto": an explicit start.q would seed the reference posture (rfc.design.reference_q)
+    free = dict(cfg, start=dict(cfg["start"], q="auto"))
+    rcfg, _ = resolve(free, known, make_camera, compile_trajectory(path, float(cfg["sim"]["duration"])))
     cc = rcfg["cartesian"]
     mask = [float(b) for b in cc["constrain"]]
-    q_ref = reference_q(known, dict(rcfg["start"], q=cfg["start"]["q"]))  # the design's q_ref, not the designed start
+    # the design's q_ref, never the start: a start given as start.q (a run folder's config.toml writes the designed one)
+    # would seed the IK with it, and another start gave another pattern (the folder's config did not rebuild its run)
+    q_ref = reference_q(known, dict(rcfg["start"], q="auto"))
     q = flange_configuration(known, np.asarray(cc["centre"], float), q_ref, mask)
     if q is None:
         raise ConfigError("cartesian.centre", cc["centre"], "a flange position the arm reaches (the reference pose of "
@@ -411,6 +423,7 @@ def _build_markers(cfg: dict, known: RobotModel, traj: CompiledTrajectory, m: in
                           f"(2m = {2 * m} image coordinates: kind = \"points\" or a Python object of width {2 * m}), as "
                           f"tool.true_markers has {m} markers")
     cfg, _ = resolve(cfg, known, make_camera, _design_proxy(traj))
+
     tc = cfg["tool"]
     plant_xml = attach_tool(known.urdf_xml, np.array(tc["true_offset"]), parent=known.model.frames[known.flange_id].name,
                             mass=tc["true_mass"])

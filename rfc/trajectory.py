@@ -876,7 +876,7 @@ KIND_KEYS = {
     "waypoints": {"required": ["points", "times"], "optional": ["centre"]},
     "table": {"required": ["file"], "optional": ["centre", "periodic"]},
     # the pattern's own keys; besides them it takes the keys of its path's kind (check_keys)
-    "pattern": {"required": [], "optional": ["path", "pivot", "rotation_deg", "rotation_omega", "rotation_phase",
+    "pattern": {"required": [], "optional": ["path", "pivot", "pattern", "rotation_deg", "rotation_omega", "rotation_phase",
                                              "spin_deg_s", "scale_amplitude", "scale_omega", "scale_phase"]},
     "markers": {"required": ["markers"], "optional": []},
     "points": {"required": ["points"], "optional": []},
@@ -890,6 +890,7 @@ KEY_DOCS = {
     "amplitude": "[A_h, A_v], image units >= 0",
     "frequencies": "[n_h, n_v], positive integers",
     "points": "a list of image points [x_h, x_v]",
+    "pattern": "the nominal pattern's image at rest, one [x_h, x_v] per marker (absent: computed)",
     "times": "s, one per point, from 0, increasing",
     "file": "a CSV of t, x_h, x_v beside the config",
     "periodic": "true or false",

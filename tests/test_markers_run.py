@@ -85,3 +85,30 @@ def test_the_sweep_classifies_a_markers_start_with_the_design_proxy():
     P = nominal_pattern(cfg, known)
     cfg["start"]["side_deg"] = (cfg["start"]["side_deg"] or 0.0) + 123.0
     np.testing.assert_array_equal(nominal_pattern(cfg, known), P)
+
+
+def test_the_nominal_pattern_does_not_depend_on_the_start_and_a_written_config_rebuilds(tmp_path):
+    """The pattern's image is taken at the design's reference pose, from start.q_ref, never from the start: with the
+    designed start written out as start.q (what a run folder's config.toml holds), or another start, the pattern is
+    the same, and the resolved config builds the same task again (a sweep draw's folder did not rebuild: marker 2's
+    x_c fell outside the reference region)."""
+    from rfc.config import load
+    from rfc.setup import build, known_arm, nominal_pattern
+
+    cfg = load(EXAMPLE)
+    s = build(cfg)
+    P = nominal_pattern(cfg, known_arm(cfg))
+    resolved = s.cfg
+    assert resolved["start"]["q"] != "auto"  # the designed start, explicit
+    np.testing.assert_array_equal(np.asarray(resolved["trajectory"]["pattern"]), P)  # kept with the designed values
+    assert "trajectory.pattern" in resolved["_design"]
+    other = load(EXAMPLE)
+    other["start"]["q"] = [float(a) + 0.4 for a in resolved["start"]["q"]]
+    np.testing.assert_array_equal(nominal_pattern(other, known_arm(other)), P)
+    from rfc.results import config_text
+
+    written = tmp_path / "config.toml"  # what a run folder holds
+    written.write_text(config_text(resolved))
+    again = build(load(written))
+    np.testing.assert_array_equal(np.asarray(again.trajectory.centre), np.asarray(s.trajectory.centre))
+    np.testing.assert_array_equal(again.box.centre, s.box.centre)
