@@ -22,6 +22,8 @@ ALLOWED = {
         "numba has no public API telling whether a kernel's on-disk cache exists (docs/quirks.md)",
     ("experiments/__init__.py", "obj._cache._cache_file"): "the same numba read",
     ("experiments/__init__.py", "obj._cache"): "the same numba read",
+    ("law.py", "out._getvalue"): "numba's struct proxy in rfc.law.block's intrinsic: numba's own way to return the "
+                                "array struct it built (make_array(...)(context, builder) then _getvalue())",
     ("native/__init__.py", "plant._check"): "rfc.native's own NativeModel",
     ("native/__init__.py", "model._check"): "rfc.native's own NativeModel",
     ("native/__init__.py", "plant._lib"): "rfc.native's own NativeModel",
