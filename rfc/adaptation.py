@@ -561,6 +561,30 @@ def _rate_factor(dtheta, theta0, rate_limit, idx_k, image_scale):
     return rate_limit / worst
 
 
+def rate_magnitudes(theta_k0, idx_k, image_scale: float = 1.0) -> np.ndarray:
+    """The s_i that :func:`_rate_factor` computes from θ̂_k(0) at each call, computed once (rfc.controller packs
+    them into P's ``rate_s`` for :func:`_rate_factor_s`): :func:`kinematic_magnitudes` with the depth row
+    ``idx_k`` ≥ 24, the same floating-point operations in the same order (so ρ is the same bit for bit)."""
+    return kinematic_magnitudes(np.asarray(theta_k0, float), np.asarray(idx_k) >= 24, image_scale)
+
+
+@njit(cache=True, inline="always")  # inlined in rfc.law's step
+def _rate_factor_s(dtheta, s, rate_limit):
+    """:func:`_rate_factor` with its magnitudes ``s`` given (:func:`rate_magnitudes`, computed once at packing
+    instead of at every seen step): ρ = min(1, r̄ / max_i |θ̂˙_i| / s_i); 1 when r̄ ≤ 0. The division by s_i is
+    kept (not a product with 1/s_i, which would round differently)."""
+    if not rate_limit > 0.0:
+        return 1.0
+    worst = 0.0
+    for i in range(s.shape[0]):
+        r = abs(dtheta[i]) / s[i]
+        if r > worst:
+            worst = r
+    if worst <= rate_limit:
+        return 1.0
+    return rate_limit / worst
+
+
 @njit(cache=True)
 def conditioning(J):
     """σ_min²/σ_max² of a 2×n matrix (Ĵ): det(ĴĴᵀ)/λ_max(ĴĴᵀ)², as the law's ``cond_J``; 0 for a zero Ĵ."""

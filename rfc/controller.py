@@ -60,6 +60,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
+from .adaptation import rate_magnitudes
 from .errors import ConfigError, DepthEstimateError, MeasurementError, SingularJacobianError, TorqueLimitError
 from .law import (  # noqa: F401 - the law's kernels and layouts, re-exported under their old home
     BETWEEN_FRAMES, D_BMARGIN, D_COND, D_DER, D_DEX, D_G, D_LMIN, D_MODE, D_PC, D_PO, D_U2, D_W, D_XD, D_XHATD,
@@ -393,7 +394,9 @@ class RegionalController:
         nk, nz = dims["nk"], dims["nz"]
         mats = {"L_k": self.L_k, "L_z": self.L_z, "L_d": self.L_d, "K_s": self.K_s, "thk0_full": self._thk0_full,
                 "proj_L_k": np.zeros((nk, nk)), "proj_L_z": np.zeros((nz, nz)), "proj_theta_k0": np.zeros(nk),
-                "proj_theta_z0": np.zeros(nz), "effort": self.effort, "traj": self.trajectory.table}
+                "proj_theta_z0": np.zeros(nz), "effort": self.effort, "traj": self.trajectory.table,
+                # the rate bound's s_i, once (rfc.adaptation._rate_factor_s): from θ̂_k(0) as the kernel read it
+                "rate_s": rate_magnitudes(self._thk0_full[np.asarray(self.kin.idx_k)], self.kin.idx_k, self.image_scale)}
         PMAT.place(I, I_PMAT, dims, start=NP)
         P = np.zeros(NP + PMAT.total(dims))
         P[:NP] = P0

@@ -24,7 +24,7 @@ from numba.core import cgutils
 from numba.extending import intrinsic, overload
 from numba.np.arrayobj import make_array, populate_array
 
-from .adaptation import (_jacobian_basis_w, _project_depth, _project_jacobian_w, _rate_factor, _step_conditioning_w,
+from .adaptation import (_jacobian_basis_w, _project_depth, _project_jacobian_w, _rate_factor_s, _step_conditioning_w,
                          alpha_beta_update)
 from .layout import Layout, fixed_accessors, follow_sources, index_accessor, slot_accessor, slot_offset_accessor
 from .regions import cartesian_axis, external_potential_s, smoothstep5, task_potential_s, task_ratio_s, weight_s
@@ -146,6 +146,7 @@ PMAT = Layout("P matrices", [
     ("proj_theta_k0", "nk", False, "1", "the projection's θ̂_k(0)"),
     ("proj_theta_z0", "nz", False, "1", "the projection's θ̂_z(0)"),
     ("effort", "n", False, "N m", "the known arm's effort limits"),
+    ("rate_s", "nk", False, "1", "the rate bound's magnitudes s_i of θ̂_k (rfc.adaptation.rate_magnitudes of θ̂_k(0), computed once)"),
     ("traj", "n_traj", False, "image", "the trajectory's compiled table (rfc.trajectory: a header, then quintic Hermite segments)"),
 ])
 #: the diagnostics vector (S's ``diag``), fixed offsets
@@ -905,11 +906,7 @@ def integrate_estimates(P, I, S, Yd, s, seen, W):
     dthz = seg(S, I, "dthz")
     zk = zeta if par(P, "dz_all") != 0.0 else 1.0
     idx_k = ivec(I, "idx_k")
-    if par(P, "rate_limit") > 0.0:  # the rate bound of (30)–(31) (rfc.adaptation._rate_factor), θ̂_k(0) from the embedded one
-        th0 = W[nd:nd + nk]
-        thk0f = mat(P, I, "thk0_full")
-        for c in range(nk):
-            th0[c] = thk0f[idx_k[c]]
+    if par(P, "rate_limit") > 0.0:  # the rate bound of (30)–(31) (rfc.adaptation._rate_factor_s), s_i packed once
         rl = par(P, "rate_limit")
         if par(P, "rate_conditioning") != 0.0:
             # r̄ σ_min/σ_max(Ĵ) for a step that lowers Ĵ's conditioning: the relative rate of Ĵ⁺ = Ĵᵀ(ĴĴᵀ)⁻¹ is
@@ -923,7 +920,7 @@ def integrate_estimates(P, I, S, Yd, s, seen, W):
                                            block(W, pc + 36, (2, n)))
                 if c2n < c2:
                     rl *= np.sqrt(max(c2, 1e-12))  # > 0: a rate limit of 0 means none
-        zk *= _rate_factor(dthk, th0, rl, idx_k, par(P, "image_scale"))
+        zk *= _rate_factor_s(dthk, mat(P, I, "rate_s"), rl)
     for c in range(nk):
         step = dt * dthk[c]
         theta_k[c] += zk * step
