@@ -731,8 +731,11 @@ class MarkerController:
         return v["tau_cmd"]
 
 
-#: the stacked Jacobian projection's margin, as a fraction of adaptation.jacobian_margin (the per-feature one's)
-STACKED_MARGIN = 0.2
+#: the stacked Jacobian projection's margin, as a fraction of adaptation.jacobian_margin (the per-feature one's).
+#: 2.0 (ε_s = 2 ε; 0.2 until issue #18's margin round): over the 100-draw ur5_markers_robustness sweep 6 of 98 draws
+#: track against 4 at 0.2 and 3 at 1.0, and ur5_markers and panda_markers stay tracked within issue #18's numbers
+#: (docs/experiments/markers.md, "The robustness sweep")
+STACKED_MARGIN = 2.0
 
 
 class MarkerProjection:
