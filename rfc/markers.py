@@ -732,10 +732,10 @@ class MarkerController:
 
 
 #: the stacked Jacobian projection's margin, as a fraction of adaptation.jacobian_margin (the per-feature one's).
-#: 2.0 (ε_s = 2 ε; 0.2 until issue #18's margin round): over the 100-draw ur5_markers_robustness sweep 6 of 98 draws
-#: track against 4 at 0.2 and 3 at 1.0, and ur5_markers and panda_markers stay tracked within issue #18's numbers
-#: (docs/experiments/markers.md, "The robustness sweep")
-STACKED_MARGIN = 2.0
+#: 0.2 (ε_s = 0.2 ε). 2.0 was measured over the whole 100-draw ur5_markers_robustness sweep (6 of 98 tracked against 4)
+#: but doubles the draws whose energy residual exceeds 5 % (18 against 9, the 90th percentile 9.4 % against 4.6 %) and
+#: the draws with a torque peak above the effort (5 against 1), so it is not the default (docs/experiments/markers.md)
+STACKED_MARGIN = 0.2
 
 
 class MarkerProjection:
