@@ -40,6 +40,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from .layout import Layout, fixed_accessors, follow_sources
 from .regions import smoothstep5
 
 #: β of h_box: the band (of f_C,j = (r_j − c_j)²/h_j² − 1) inside the box over which J_r's rows fade out
@@ -47,23 +48,31 @@ BOX_BAND = 0.5
 #: the relative singular-value threshold of A_P's rank in N_P = I − A_P⁺A_P
 RANK_TOL = 1e-12
 
-# the layout of ``prm`` (:func:`null_space_params`): k_null, μ, δ_N, T_c, T_w, x_E (2), a (2), n_E, box centre (3),
-# box half (3), box mask (3), β
-P_K, P_MU, P_BAND, P_TC, P_TW, P_XE, P_A, P_NE, P_BC, P_BH, P_BM, P_BETA = 0, 1, 2, 3, 4, 5, 7, 9, 10, 13, 16, 19
-N_PRM = 20
+#: the constants of :func:`add_null_space` (``prm``, packed once by :func:`null_space_params`)
+NULL_SPACE_PRM = Layout("null-space prm", [
+    ("k_null", 1, False, "rad/s", "k_null of ψ = −k_null ∇H (0: no term)"),
+    ("margin", 1, False, "1", "μ, the fraction of each joint's range where the push starts"),
+    ("band", 1, False, "1", "δ_N, the band of f_E over which a measured marker's rows fade out"),
+    ("T_c", 1, False, "s", "the fade's T_c (cartesian.fade_s)"),
+    ("T_w", 1, False, "s", "the width of h_c's fall after T_c"),
+    ("x_E", 2, False, "image", "the external region's centre"),
+    ("a", 2, False, "image", "the external region's half-axes"),
+    ("n_E", 1, False, "-", "the external region's (even) exponent"),
+    ("box_centre", 3, False, "m", "the Cartesian box's centre"),
+    ("box_half", 3, False, "m", "the box's half-widths"),
+    ("box_mask", 3, False, "-", "1 on a constrained axis"),
+    ("beta", 1, False, "1", "β of h_box (BOX_BAND)"),
+])
+nget, _nput, nview = fixed_accessors(NULL_SPACE_PRM, "n")
+N_PRM = NULL_SPACE_PRM.end
 
 
 def null_space_params(k_null, margin, band, T_c, T_w, regions, box) -> np.ndarray:
-    """The constants of :func:`add_null_space` as one float array (the layout P_* above)."""
+    """The constants of :func:`add_null_space` as one float array (the layout :data:`NULL_SPACE_PRM`)."""
     p = np.zeros(N_PRM)
-    p[P_K], p[P_MU], p[P_BAND], p[P_TC], p[P_TW] = k_null, margin, band, T_c, T_w
-    p[P_XE:P_XE + 2] = regions.x_E
-    p[P_A:P_A + 2] = regions.a
-    p[P_NE] = regions.n_E
-    p[P_BC:P_BC + 3] = box.centre
-    p[P_BH:P_BH + 3] = box.half
-    p[P_BM:P_BM + 3] = box.mask
-    p[P_BETA] = BOX_BAND
+    NULL_SPACE_PRM.pack(p, {"k_null": k_null, "margin": margin, "band": band, "T_c": T_c, "T_w": T_w,
+                            "x_E": regions.x_E, "a": regions.a, "n_E": regions.n_E, "box_centre": box.centre,
+                            "box_half": box.half, "box_mask": box.mask, "beta": BOX_BAND})
     return p
 
 
@@ -92,31 +101,33 @@ def joint_limit_gradient(q, qi, lo, hi, margin, grad) -> float:
 @njit(cache=True)
 def marker_activation(x0, x1, prm) -> float:
     """h_a of a measured marker at (x0, x1): 1 inside the external region, 0 beyond the band δ_N of f_E."""
-    ne = prm[P_NE]
-    d0 = abs(x0 - prm[P_XE]) / prm[P_A]  # n_E even (P5)
-    d1 = abs(x1 - prm[P_XE + 1]) / prm[P_A + 1]
+    ne = nget(prm, "n_E")
+    xE, a = nview(prm, "x_E"), nview(prm, "a")
+    d0 = abs(x0 - xE[0]) / a[0]  # n_E even (P5)
+    d1 = abs(x1 - xE[1]) / a[1]
     fE = d0 ** ne + d1 ** ne - 1.0
     if fE <= 0.0:
         return 1.0
-    s, _ = smoothstep5(fE / prm[P_BAND])
+    s, _ = smoothstep5(fE / nget(prm, "band"))
     return 1.0 - s
 
 
 @njit(cache=True)
 def cartesian_activation(r, conf, prm) -> float:
     """h_r = h_c(c) h_box(r) (module docstring): 1 wherever ᾱ_r Δε_r can be non-zero."""
-    Tc = prm[P_TC]
+    Tc = nget(prm, "T_c")
     hc = 1.0
     if Tc > 0.0 and conf > Tc:
-        s, _ = smoothstep5((conf - Tc) / prm[P_TW])
+        s, _ = smoothstep5((conf - Tc) / nget(prm, "T_w"))
         hc = 1.0 - s
     if hc == 0.0:
         return 0.0
-    beta = prm[P_BETA]
+    beta = nget(prm, "beta")
+    bc, bh, bm = nview(prm, "box_centre"), nview(prm, "box_half"), nview(prm, "box_mask")
     off = 1.0
     for j in range(3):
-        if prm[P_BM + j] != 0.0:
-            f = (r[j] - prm[P_BC + j]) ** 2 / prm[P_BH + j] ** 2 - 1.0
+        if bm[j] != 0.0:
+            f = (r[j] - bc[j]) ** 2 / bh[j] ** 2 - 1.0
             s, _ = smoothstep5((f + beta) / beta)
             off *= 1.0 - s
     return hc * (1.0 - off)
@@ -204,13 +215,13 @@ def add_null_space(qr, q, J, x, seen, Jr, r, conf, qi, lo, hi, prm) -> float:
     stacked Ĵ (rows of a marker not measured are not read), x (2m,) the measured images, seen (m,) 1/True for a
     measured marker, Jr (3 × n), r (3,) the flange, conf the confidence c, qi/lo/hi (n,) the joints' angle index and
     URDF limits, prm the constants of :func:`null_space_params`. k_null = 0: returns 0 and leaves qr untouched."""
-    k = prm[P_K]
+    k = nget(prm, "k_null")
     if k == 0.0:
         return 0.0
     n = qr.shape[0]
     m = seen.shape[0]
     grad = np.empty(n)
-    H = joint_limit_gradient(q, qi, lo, hi, prm[P_MU], grad)
+    H = joint_limit_gradient(q, qi, lo, hi, nget(prm, "margin"), grad)
     if H == 0.0:
         return 0.0
     h = np.zeros(m)
@@ -226,3 +237,8 @@ def add_null_space(qr, q, J, x, seen, Jr, r, conf, qi, lo, hi, prm) -> float:
             acc += N[i, j] * grad[j]
         qr[i] -= k * acc
     return H
+
+
+from . import layout as _layout, regions as _regions  # noqa: E402
+
+CACHE_FLUSHED = follow_sources((marker_activation, cartesian_activation, add_null_space), _layout, _regions)

@@ -310,3 +310,23 @@ def test_null_space_gain_with_one_point_is_refused_by_name():
     with pytest.raises(ConfigError) as e:
         build(cfg)
     assert e.value.key == "controller.null_space_gain" and "m > 1" in str(e.value)
+
+
+def test_null_space_params_unpack_by_name_to_their_inputs():
+    """The packed constants read back by name (rfc.redundancy.NULL_SPACE_PRM) are the values given: the table, not
+    integer offsets, is what null_space_params and the kernels share."""
+    from rfc.redundancy import BOX_BAND, NULL_SPACE_PRM, N_PRM, nget, nview, null_space_params
+    from rfc.regions import CartesianBox, ImageRegions
+
+    reg = ImageRegions([0.3, -0.3], [4.5, 4.2], 4, 0.6, [4.3, 3.7], [-3.7, -4.3], N=4, k_xE=1.0, k_T=1.0, delta=0.5)
+    box = CartesianBox([0.6, -0.1, 0.5], [0.06, 0.07, 0.08], [1.0, 0.0, 1.0], N=4)
+    p = null_space_params(1.5, 0.25, 0.1, 3.0, 2.0, reg, box)
+    assert p.shape == (N_PRM,) == (NULL_SPACE_PRM.end,)
+    v = NULL_SPACE_PRM.unpack(p)
+    want = {"k_null": 1.5, "margin": 0.25, "band": 0.1, "T_c": 3.0, "T_w": 2.0, "x_E": reg.x_E, "a": reg.a,
+            "n_E": reg.n_E, "box_centre": box.centre, "box_half": box.half, "box_mask": box.mask, "beta": BOX_BAND}
+    assert set(v) == set(want)
+    for k, w in want.items():
+        np.testing.assert_array_equal(v[k], np.ravel(w), err_msg=k)
+        np.testing.assert_array_equal(nview(p, k), np.ravel(w), err_msg=k)
+    assert nget(p, "k_null") == 1.5 and nget(p, "n_E") == reg.n_E
