@@ -148,7 +148,8 @@ def summary_text(summary: dict) -> str:
         lines.append(f"energy residual: {note}" if summary.get("energy_residual") is None and note else
                      f"energy residual: {_num(summary.get('energy_residual'))}")
     lines.append(f"time: {_num(summary.get('sim_seconds'), '.2f', 's')} simulated in "
-                 f"{_num(summary.get('wall_seconds'), '.1f', 's')} of wall time ({summary.get('steps', 'n/a')} steps)")
+                 f"{_num(summary.get('wall_seconds'), '.1f', 's')} of wall time ({summary.get('steps', 'n/a')} steps"
+                 + (f", the {summary['loop']} loop" if summary.get("loop") else "") + ")")
     for name, why in (summary.get("output_failures") or {}).items():
         lines.append(f"not written: {name} ({why}); the run, its log and summary are complete")
     pre = summary.get("preconditions") or {}
@@ -339,7 +340,11 @@ def cmd_check(args) -> int:
     else:
         todo = [(path.name, load(path))]
     from .design import StartUnreachable
+    from .experiments import CHECK_KERNELS, COMPILE_NOTICE, cold_kernels
 
+    sim0 = todo[0][1].get("sim", {}) if todo else {}
+    if cold_kernels(sim0.get("plant", "pinocchio"), sim0.get("loop", "auto"), kernels=CHECK_KERNELS):
+        print(COMPILE_NOTICE, file=sys.stderr, flush=True)  # the pre-flight compiles the law's kernels
     bad = skipped = 0
     for name, cfg in todo:
         try:

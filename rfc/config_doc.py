@@ -365,8 +365,11 @@ DOCS: dict[str, Doc] = {
                      "\"mujoco\" without mujoco installed is refused naming sim.plant"),
     "sim.loop": Doc("—", "which loop runs the steps: \"compiled\" (rfc.compiled: one numba kernel over the C ABI of "
                          "rfc.native, the same log to round-off), \"python\" (today's loop, the reference) or \"auto\" "
-                         "(compiled when the native build loads and the run is eligible); an ineligible run (sim.plant "
-                         "= \"mujoco\", a user's plant, sim.qr_dd = \"exact\", a seek) runs in Python without a warning",
+                         "(compiled when the native build loads and the run is eligible; the seek's steps run in the compiled "
+                         "kernel too); an ineligible run (sim.plant = \"mujoco\", a user's plant, sim.qr_dd = \"exact\", "
+                         "nq != nv such as the Kinova's continuous joints, a controller whose _core is replaced) runs in "
+                         "Python: silently with \"auto\", with one LoopFallback warning naming why with \"compiled\"; "
+                         "summary.json's loop and the CLI's time line say which loop ran",
                     "a missing native build runs in Python with one NativeUnavailable warning"),
     "plant.damping": Doc("N·m·s/rad", "the true plant's viscous joint damping τ_f = −b q̇, never told the controller",
                          "non-zero needs sim.plant = \"mujoco\""),

@@ -148,3 +148,9 @@ def interrupt_cause(exc: BaseException | None) -> KeyboardInterrupt | None:
         seen.add(id(exc))
         exc = exc.__cause__ or exc.__context__
     return None
+
+
+class LoopFallback(UserWarning):
+    """``sim.loop = "compiled"`` was asked for a run the compiled loop cannot take (:func:`rfc.compiled.ineligible`
+    says why): it runs on the Python loop, the reference, with the same results, slower. Once per reason a process;
+    ``"auto"`` falls back silently."""

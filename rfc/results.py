@@ -49,12 +49,13 @@ def _relative_change(theta: np.ndarray) -> float | None:
 
 @functools.lru_cache(maxsize=1)
 def git_revision() -> str:
-    """The short commit of the rfc checkout this process imported, ``-dirty`` with local changes
+    """The short commit of the rfc checkout this process imported, ``-dirty`` with changes to tracked files (as
+    ``git describe --dirty``: an untracked file, such as a user's own configs in the checkout, is not a change)
     (asked of git once per process: two subprocesses cost about 5–20 ms, a tenth of a sweep run's summary)."""
     try:
         out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=Path(__file__).parent,
                              capture_output=True, text=True, timeout=5)
-        dirty = subprocess.run(["git", "status", "--porcelain"], cwd=Path(__file__).parent,
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=Path(__file__).parent,
                                capture_output=True, text=True, timeout=5).stdout.strip()
         return out.stdout.strip() + ("-dirty" if dirty else "") if out.returncode == 0 else "unknown"
     except (OSError, subprocess.SubprocessError):

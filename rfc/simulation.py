@@ -685,15 +685,30 @@ def choose_loop(setup, loop) -> str:
     """``sim.loop`` resolved for this run: "compiled" (:mod:`rfc.compiled`) when it is "auto" or "compiled",
     the run is eligible (:func:`rfc.compiled.ineligible`: the Pinocchio plant, ``qr_dd = "filtered"``, no
     seek, ...) and the native build loads (else :mod:`rfc.native`'s one warning); otherwise "python"
-    (today's loop, the reference; an ineligible run is not a failure and gives no warning)."""
+    (today's loop, the reference; an ineligible run is not a failure: with "auto" it gives no warning, with
+    "compiled", asked for by name, one :class:`rfc.errors.LoopFallback` a process per reason)."""
     kind = setup.cfg["sim"].get("loop", "python")
     if kind == "python":
         return "python"
     from . import compiled
 
-    if compiled.ineligible(setup, loop):
+    why = compiled.ineligible(setup, loop)
+    if why:
+        if kind == "compiled" and why not in _FALLBACK_WARNED:
+            import warnings
+
+            from .errors import LoopFallback
+
+            _FALLBACK_WARNED.add(why)
+            warnings.warn_explicit(f"sim.loop = 'compiled': this run takes the Python loop ({why}); the same results, "
+                                   "slower (docs/performance.md, \"The closed loop compiled\")", LoopFallback,
+                                   filename="rfc.simulation", lineno=0, module="rfc.simulation")
         return "python"
     return "compiled" if compiled.available() else "python"
+
+
+#: the reasons :func:`choose_loop` has warned of in this process
+_FALLBACK_WARNED: set = set()
 
 
 def _python_loop(loop, steps, every, rows_ctrl, rows_pre, rows, progress, T, k0=0, i0=0, until=None):

@@ -4,7 +4,8 @@
   coloured by outcome, over the true camera's field-of-view footprint and the Cartesian
   box of the base config.
 * ``success_by_axis.png``: the success rate (the spec's ``success`` outcomes) against
-  each swept key, binned, with 95 % Wilson intervals and the number of runs per bin.
+  each swept key, binned, with 95 % Wilson intervals and the number of runs per bin, over the realised
+  draws (a skipped draw is no run: it is counted per bin, not as a failure).
 * ``success_by_side.png`` (when ``start.side_deg`` is swept): the success rate by the
   start's side of the view in 30° sectors, one polar panel per ``start.elbow``, with the
   runs and the skipped draws (issue #16) per sector.
@@ -102,6 +103,20 @@ def _numeric(values) -> np.ndarray | None:
     return arr
 
 
+def bin_rates(success, realised, groups):
+    """Per bin (centre, mask) of ``groups`` with a realised draw: its centre, the success rate over its realised
+    draws, the Wilson interval's distances below and above the rate, the realised count and the skipped count."""
+    xs, rate, lo, hi, ns, sk = [], [], [], [], [], []
+    for centre, m in groups:
+        k, cnt = int(success[m & realised].sum()), int((m & realised).sum())
+        if cnt == 0:
+            continue
+        a, b = _wilson(k, cnt)
+        xs.append(centre), rate.append(k / cnt), lo.append(k / cnt - a), hi.append(b - k / cnt), ns.append(cnt)
+        sk.append(int((m & ~realised).sum()))
+    return xs, rate, lo, hi, ns, sk
+
+
 def success_by_axis(table, spec, path: Path) -> Path:
     keys = [k for k in spec.swept if k in table.columns]
     n = max(1, len(keys))
@@ -109,6 +124,9 @@ def success_by_axis(table, spec, path: Path) -> Path:
     rows = math.ceil(n / cols)
     fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 2.9 * rows), dpi=150, squeeze=False)
     success = table["outcome"].isin(list(spec.success)).to_numpy()
+    # a skipped draw could not be realised (its start is out of reach, ...): it is not a run, so it is neither a
+    # success nor a failure of the law; each panel's rate is over the realised draws, its count of skipped beside
+    realised = (table["outcome"] != "skipped").to_numpy()
     label = " or ".join(spec.success)
     for ax, key in zip(axes.flat, keys):
         raw = table[key].tolist()
@@ -131,19 +149,13 @@ def success_by_axis(table, spec, path: Path) -> Path:
             groups = [(i, np.array([str(r) == str(d) for r in raw])) for i, d in enumerate(distinct)]
             ax.set_xticks(range(len(distinct)), [str(d) for d in distinct], rotation=30, fontsize=7)
             width = 0.6
-        xs, rate, lo, hi, ns = [], [], [], [], []
-        for centre, m in groups:
-            k, cnt = int(success[m].sum()), int(m.sum())
-            if cnt == 0:
-                continue
-            a, b = _wilson(k, cnt)
-            xs.append(centre), rate.append(k / cnt), lo.append(k / cnt - a), hi.append(b - k / cnt), ns.append(cnt)
+        xs, rate, lo, hi, ns, sk = bin_rates(success, realised, groups)
         if width is None:
             ax.errorbar(xs, rate, yerr=[lo, hi], fmt="o-", color="#1b9e77", ms=4, capsize=3, lw=1.0)
         else:
             ax.bar(xs, rate, width=width, color="#1b9e77", alpha=0.8, yerr=[lo, hi], capsize=3,
                    error_kw={"lw": 0.8})
-        for xi, ni in zip(xs, ns):  # along the top, clear of the bars and their intervals
+        for xi, ni in zip(xs, ns):  # along the top, clear of the bars and their intervals (skipped: the title's)
             ax.annotate(f"n={ni}", (xi, 1.0), xycoords=("data", "axes fraction"), textcoords="offset points",
                         xytext=(0, -9), ha="center", fontsize=6, color="#444444")
         ax.set_ylim(-0.02, 1.2)
@@ -156,8 +168,10 @@ def success_by_axis(table, spec, path: Path) -> Path:
         ax.axis("off")
     if not keys:
         axes.flat[0].text(0.5, 0.5, "nothing swept", ha="center", va="center")
-    fig.suptitle(f"{spec.name}: success rate per swept key (95 % Wilson intervals)", fontsize=10)
-    fig.tight_layout()
+    n_sk = int((~realised).sum())
+    fig.suptitle(f"{spec.name}: success rate per swept key over the {int(realised.sum())} realised draws"
+                 + (f" ({n_sk} skipped, left out)" if n_sk else "") + " (95 % Wilson intervals)", fontsize=10)
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.35 / (2.9 * rows)))  # room for the title above the top row
     fig.savefig(path)
     plt.close(fig)
     return path

@@ -215,6 +215,21 @@ def test_the_first_compile_is_announced_unless_quiet(monkeypatch, capsys):
     assert COMPILE_NOTICE not in capsys.readouterr().err
 
 
+def test_check_announces_the_compile_too(monkeypatch, capsys):
+    """Issue #19's newcomer, finding 3: a first `rfc check` compiled the law's kernels for 2 minutes in silence."""
+    from rfc import experiments
+    from rfc.experiments import CHECK_KERNELS, COMPILE_NOTICE, PAPER_TOML
+
+    asked = []
+    monkeypatch.setattr(experiments, "cold_kernels",
+                        lambda plant=None, loop=None, kernels=None: asked.append(kernels) or ["rfc.law.control_step_pre"])
+    assert cli.main(["check", str(PAPER_TOML)]) == 0
+    assert COMPILE_NOTICE in capsys.readouterr().err and asked == [CHECK_KERNELS]
+    monkeypatch.setattr(experiments, "cold_kernels", lambda plant=None, loop=None, kernels=None: [])
+    assert cli.main(["check", str(PAPER_TOML)]) == 0
+    assert COMPILE_NOTICE not in capsys.readouterr().err
+
+
 def test_cold_kernels_reads_numbas_own_cache(tmp_path):
     """In this process the kernels are compiled (none is cold); a process whose numba cache folder
     is empty finds the simulation's kernels cold (numba's index loader, nothing compiled)."""
@@ -227,6 +242,9 @@ def test_cold_kernels_reads_numbas_own_cache(tmp_path):
                          capture_output=True, text=True, env=env, timeout=300)
     assert out.returncode == 0, out.stderr
     assert "rfc.plants._euler" in out.stdout and "rfc.simulation._sense_and_pre" in out.stdout
+    code = "from rfc.experiments import CHECK_KERNELS, cold_kernels; print(cold_kernels(kernels=CHECK_KERNELS))"
+    o = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    assert o.returncode == 0 and "rfc.law.control_step_pre" in o.stdout, o.stdout + o.stderr  # what rfc check compiles
     from rfc import native
 
     if native.cached_library() is not None:  # the compiled loop (issue #19) is the first kernel of such a run

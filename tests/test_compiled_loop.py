@@ -150,14 +150,26 @@ def test_torque_stop_at_the_same_step():
     assert 10 < len(b) < 1000
 
 
-def test_ineligible_runs_take_the_python_loop_without_a_warning():
+def test_ineligible_runs_take_the_python_loop_warned_once_when_compiled_was_asked(monkeypatch):
+    """"auto" falls back in silence; "compiled" asked by name and not taken says so, once a process per reason
+    (issue #19's newcomer, finding 7: the Kinova's nq != nv ran Python without a word)."""
+    from rfc import simulation as sim_mod
+    from rfc.errors import LoopFallback
+
+    monkeypatch.setattr(sim_mod, "_FALLBACK_WARNED", set())
     cfg = with_changes(paper_config(), {"sim": {"loop": "compiled", "qr_dd": "exact"}})
     s = build(cfg)
     assert "qr_dd" in compiled.ineligible(s, ClosedLoop(s))
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        runs = [simulate(build(cfg), duration=0.05) for _ in range(2)]
+    assert [r.loop for r in runs] == ["python", "python"]
+    fell = [x for x in w if issubclass(x.category, LoopFallback)]
+    assert len(fell) == 1 and "sim.qr_dd = 'exact'" in str(fell[0].message), [str(x.message) for x in w]
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        r = simulate(s, duration=0.05)
-    assert r.loop == "python"
+        quiet = simulate(build(with_changes(cfg, {"sim": {"loop": "auto"}})), duration=0.05)
+    assert quiet.loop == "python"
     auto = simulate(build(with_changes(paper_config(), {"sim": {"loop": "auto"}})), duration=0.05)
     assert auto.loop == "compiled"
 

@@ -137,6 +137,41 @@ def test_bogus_compiler_warns_once_and_returns_none(monkeypatch, tmp_path):
     assert not [x for x in w if issubclass(x.category, nbuild.NativeUnavailable)]
 
 
+def test_without_a_compiler_a_library_built_before_for_this_source_serves(monkeypatch, tmp_path):
+    """Finding 6 of issue #19's newcomer: the cache key holds the compiler's version, so with no compiler a built
+    library was ignored. Now its source-key (source, pin version, wheel folder) is matched: the same source serves,
+    with no warning; another source's library does not, and the one warning says why."""
+    prefix = nbuild.pin_prefix()
+    monkeypatch.setattr(nbuild, "cache_root", lambda: tmp_path)
+    monkeypatch.setattr(nbuild, "_warned", False)
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / nbuild.LIB_NAME).write_bytes(b"x")
+    (other / nbuild.SOURCE_KEY_FILE).write_text("0123456789abcdef\n")
+    with pytest.warns(nbuild.NativeUnavailable, match="no library built before"):
+        assert nbuild.build(compiler="/nonexistent/g++") is None
+    assert nbuild.cached_library(compiler="/nonexistent/g++") is None
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / nbuild.LIB_NAME).write_bytes(b"x")
+    (mine / nbuild.SOURCE_KEY_FILE).write_text(nbuild.source_key(prefix) + "\n")
+    monkeypatch.setattr(nbuild, "_warned", False)
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        assert nbuild.build(compiler="/nonexistent/g++") == mine / nbuild.LIB_NAME
+        assert nbuild.cached_library(compiler="/nonexistent/g++") == mine / nbuild.LIB_NAME
+    assert not [x for x in w if issubclass(x.category, nbuild.NativeUnavailable)]
+
+
+def test_a_build_writes_its_source_key():
+    """What :func:`prebuilt` matches is written beside the library built (the venv's cache, built by the scripts)."""
+    path = nbuild.build()
+    if path is None:
+        pytest.skip("no compiler on this machine")
+    assert (path.parent / nbuild.SOURCE_KEY_FILE).read_text().strip() == nbuild.source_key(nbuild.pin_prefix())
+    assert nbuild.prebuilt(nbuild.pin_prefix()) == path
+
+
 def test_failing_compile_warns_and_returns_none(monkeypatch, tmp_path):
     fake = tmp_path / "fake-cxx"
     fake.write_text('#!/bin/sh\nif [ "$1" = "--version" ]; then echo "fake-cxx 1.0"; exit 0; fi\n'
@@ -177,10 +212,15 @@ def test_the_build_command_exits_0_with_one_warning_when_it_cannot_build(tmp_pat
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[1]
-    env = {**os.environ, "PYTHONPATH": str(root), "CXX": "/nonexistent/c++"}
+    env = {**os.environ, "PYTHONPATH": str(root), "CXX": "/nonexistent/c++", "RFC_NATIVE_CACHE": str(tmp_path / "c")}
     r = subprocess.run([sys.executable, "-m", "rfc.native.build"], capture_output=True, text=True, env=env,
                        cwd=tmp_path, timeout=300)
     assert r.returncode == 0, r.stderr
     assert r.stderr.count("NativeUnavailable") == 1, r.stderr
     assert "no working C++ compiler '/nonexistent/c++'" in r.stderr
+    r2 = subprocess.run([sys.executable, "-m", "rfc.native.build"], capture_output=True, text=True,
+                        env={**env, "RFC_NATIVE_CACHE": str(nbuild.build().parent.parent)}, cwd=tmp_path, timeout=300)
+    assert r2.returncode == 0 and "NativeUnavailable" not in r2.stderr, r2.stderr  # a library built before serves
+    assert "native library up to date" in r2.stdout, r2.stdout
     assert "rfc uses its Python path" in r.stdout + r.stderr
+    assert "build_library()" not in r.stderr and "warn_once" not in r.stderr, r.stderr  # the message, no rfc source line

@@ -27,3 +27,9 @@ def test_the_own_loop_example_of_the_docs_runs_and_tracks(capsys):
     assert np.all(np.isfinite(ns["q"])) and np.all(np.isfinite(ns["tau"]))
     assert c.clock > 1.0  # the clock ran: the tip was seen and the trajectory started
     assert ns["error"] < 0.01, ns["error"]  # tracked_rms of the PSD: tracking by 15 s
+    # the example's last error is the summary's final_error of the same 15 s run (issue #19's newcomer, finding 14:
+    # it compared the tip after the last step with that step's x_d)
+    from rfc.experiments import paper_config, simulate, with_changes
+
+    _, summary = simulate(with_changes(paper_config(), {"sim": {"duration": 15.0}}), quiet=True)
+    assert ns["error"] == summary["final_error"], (ns["error"], summary["final_error"])

@@ -425,6 +425,21 @@ def test_the_rate_figure_draws_bins_where_every_run_or_none_succeeded(tmp_path, 
     assert path.stat().st_size > 10_000
 
 
+def test_the_rate_per_bin_leaves_skipped_draws_out_and_counts_them():
+    """A skipped draw is no run: a bin of 3 tracked and 5 skipped draws is at rate 1, with 5 skipped beside it
+    (the figure once showed such a sweep at about 0.5 everywhere)."""
+    from rfc.sweep_plots import bin_rates
+
+    outcome = np.array(["tracked"] * 3 + ["skipped"] * 5 + ["stalled", "tracked", "skipped"])
+    success, realised = outcome == "tracked", outcome != "skipped"
+    groups = [(0.0, np.arange(11) < 8), (1.0, np.arange(11) >= 8), (2.0, np.zeros(11, bool))]
+    xs, rate, lo, hi, ns, sk = bin_rates(success, realised, groups)
+    assert xs == [0.0, 1.0] and rate == [1.0, 0.5] and ns == [3, 2] and sk == [5, 1]
+    assert all(v >= 0 for v in lo + hi)
+    only_skipped = [(0.0, outcome == "skipped")]
+    assert bin_rates(success, realised, only_skipped)[0] == []  # no realised draw: no bar
+
+
 # ---------------------------------------------------------------- starts that cannot be realised (issue #16)
 def _designed_start(**start):
     return with_changes(paper_config(), {"start": {"q": "auto", **start}, "sim": {"duration": 1.0}})

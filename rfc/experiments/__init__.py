@@ -81,8 +81,11 @@ def as_config(cfg) -> dict:
 
 
 #: what :func:`simulate` prints (stderr) before its first kernel call when numba's cache is cold
-COMPILE_NOTICE = ("[rfc] compiling the control kernels, first run only (numba caches them; 30-90 s by the machine's load, "
-                  "then runs start at once)")
+COMPILE_NOTICE = ("[rfc] compiling the control kernels, first run only (numba caches them; 1-4 min on 2 cores by the "
+                  "machine's load, then runs start at once)")
+#: the kernels ``rfc check`` (the pre-flight alone) compiles first: the law's, which the pre-flight's own steps call
+#: (with the regions', regressors' and trajectory's callees), and P2's Gauss-Newton chains
+CHECK_KERNELS = ("rfc.law.control_step_pre", "rfc.design._gn_chains")
 
 
 #: the modules whose kernels a run calls first: rfc.simulation's step kernels, whose compilation
@@ -104,7 +107,7 @@ PYTHON_LOOP_KERNELS = frozenset({"rfc.plants._euler"})
 COMPILED_LOOP_KERNELS = frozenset({"rfc.compiled.loop_kernel"})
 
 
-def cold_kernels(plant: str | None = None, loop: str | None = None) -> list[str]:
+def cold_kernels(plant: str | None = None, loop: str | None = None, kernels=None) -> list[str]:
     """The names of the simulation's compiled kernels (numba, ``cache=True``) that the next run
     must compile first.
 
@@ -116,7 +119,8 @@ def cold_kernels(plant: str | None = None, loop: str | None = None) -> list[str]
     calls (:data:`PLANT_KERNELS`); ``None`` checks them all. ``loop`` (``sim.loop``): with "auto" or
     "compiled", the Pinocchio plant and the native build, leave out the Python loop's own kernels
     (:data:`PYTHON_LOOP_KERNELS`; a run the compiled loop cannot take, such as m > 1 markers, then compiles
-    the small Euler step unannounced); ``None`` checks them all.
+    the small Euler step unannounced); ``None`` checks them all. ``kernels``: the names to check instead of
+    :data:`KERNELS` (``rfc check`` passes :data:`CHECK_KERNELS`).
     """
     import importlib
 
@@ -126,7 +130,7 @@ def cold_kernels(plant: str | None = None, loop: str | None = None) -> list[str]
         return []
     cold = []
     compiled_loop = None
-    for name in KERNELS:
+    for name in (KERNELS if kernels is None else kernels):
         if plant is not None and PLANT_KERNELS.get(name, plant) != plant:
             continue  # a kernel this run's plant never calls
         if name in PYTHON_LOOP_KERNELS and loop in ("auto", "compiled") and plant == "pinocchio":

@@ -13,7 +13,10 @@ the ABI only (a precaution).
 The library goes into a per-venv cache folder, ``<sys.prefix>/share/rfc-native/<key>/``
 (or ``~/.cache/rfc-native`` when the venv is read-only), never the git tree; ``<key>`` hashes
 the source, the flags, the compiler's version and the ``pin`` version, so a new wheel or a
-changed source builds again and an unchanged one is reused. A missing compiler, missing
+changed source builds again and an unchanged one is reused. Beside it, ``source-key`` records the
+source, the pin version and the wheel's folder without the compiler: a process with no compiler
+(``CXX`` unset and no ``g++`` on PATH, or a worker image without one) uses a library built
+before for the same source and wheel (:func:`prebuilt`). A missing compiler with no such library, missing
 headers or a failed compile give ONE :class:`NativeUnavailable` warning and ``None``: rfc
 then keeps its Python path. The build always exits 0.
 """
@@ -55,8 +58,11 @@ def warn_once(reason: str) -> None:
     global _warned
     if not _warned:
         _warned = True
-        warnings.warn(f"rfc.native: the C++ path over Pinocchio is unavailable ({reason}); "
-                      "rfc uses its Python path (the same results, slower)", NativeUnavailable, stacklevel=3)
+        # warn_explicit at "rfc.native": a file name with no source, so Python prints the message alone, not a
+        # line of rfc's own code (what warn's stacklevel would point at from inside the package)
+        warnings.warn_explicit(f"rfc.native: the C++ path over Pinocchio is unavailable ({reason}); "
+                               "rfc uses its Python path (the same results, slower)", NativeUnavailable,
+                               filename="rfc.native", lineno=0, module="rfc.native")
 
 
 def pin_prefix() -> Path | None:
@@ -90,7 +96,12 @@ def _libs() -> list[str]:
 
 
 def cache_root() -> Path:
-    """``<sys.prefix>/share/rfc-native`` when writable, else ``~/.cache/rfc-native``."""
+    """``$RFC_NATIVE_CACHE`` when set, else ``<sys.prefix>/share/rfc-native`` when writable, else
+    ``~/.cache/rfc-native``."""
+    own = os.environ.get("RFC_NATIVE_CACHE")
+    if own:
+        Path(own).mkdir(parents=True, exist_ok=True)
+        return Path(own)
     venv = Path(sys.prefix) / "share" / "rfc-native"
     try:
         venv.mkdir(parents=True, exist_ok=True)
@@ -119,6 +130,33 @@ def cache_key(cxx_version: str, flags: list[str]) -> str:
     return h.hexdigest()[:16]
 
 
+#: beside each built library: the key of what it was built from without the compiler (:func:`source_key`)
+SOURCE_KEY_FILE = "source-key"
+
+
+def source_key(prefix: Path) -> str:
+    """The source, the ``pin`` version and the wheel's folder a library was built for, without the compiler: what a
+    machine with no compiler matches to use a library built before (:func:`prebuilt`)."""
+    h = hashlib.sha256()
+    for part in (SOURCE.read_bytes(), pin_version().encode(), str(prefix.resolve()).encode()):
+        h.update(part)
+        h.update(b"\0")
+    return h.hexdigest()[:16]
+
+
+def prebuilt(prefix: Path) -> Path | None:
+    """A library of the cache built for this source, pin version and wheel by any compiler (its
+    :data:`SOURCE_KEY_FILE` says so), for a machine or a worker image without a compiler; the newest if several."""
+    want, found = source_key(prefix), []
+    for d in cache_root().iterdir():
+        try:
+            if (d / SOURCE_KEY_FILE).read_text().strip() == want and (d / LIB_NAME).is_file():
+                found.append(d / LIB_NAME)
+        except OSError:
+            continue
+    return max(found, key=lambda p: p.stat().st_mtime) if found else None
+
+
 def default_compiler() -> str:
     return os.environ.get("CXX") or "g++"
 
@@ -129,8 +167,10 @@ def cached_library(compiler: str | None = None) -> Path | None:
     prefix = pin_prefix()
     cxx = shutil.which(compiler or default_compiler())
     ver = _compiler_version(cxx) if cxx else None
-    if prefix is None or ver is None:
+    if prefix is None:
         return None
+    if ver is None:  # no compiler here: a library built before for this source and wheel still serves
+        return prebuilt(prefix)
     path = cache_root() / cache_key(ver, compiler_flags(prefix)) / LIB_NAME
     return path if path.is_file() else None
 
@@ -152,12 +192,18 @@ def build(compiler: str | None = None, force: bool = False, verbose: bool = Fals
     cxx = shutil.which(cxx_name)
     ver = _compiler_version(cxx) if cxx else None
     if ver is None:
-        warn_once(f"no working C++ compiler {cxx_name!r} (set CXX to another)")
+        pre = prebuilt(prefix)
+        if pre is not None:
+            return pre
+        warn_once(f"no working C++ compiler {cxx_name!r} (set CXX to another) and no library built before for "
+                  "this source and pin version")
         return None
     flags = compiler_flags(prefix)
     out_dir = cache_root() / cache_key(ver, flags)
     out = out_dir / LIB_NAME
     if out.is_file() and not force:
+        if not (out_dir / SOURCE_KEY_FILE).is_file():  # built before the key was kept
+            (out_dir / SOURCE_KEY_FILE).write_text(source_key(prefix) + "\n")
         return out
     out_dir.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(suffix=".so", dir=out_dir)  # concurrent builds: each its own file, then an atomic rename
@@ -177,6 +223,7 @@ def build(compiler: str | None = None, force: bool = False, verbose: bool = Fals
         warn_once(f"{cxx} exited with {r.returncode}: {tail}")
         return None
     os.replace(tmp, out)
+    (out_dir / SOURCE_KEY_FILE).write_text(source_key(prefix) + "\n")
     return out
 
 
