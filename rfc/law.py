@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, types
 from numba.core import cgutils
+from numba.core.ir_utils import alias_func_extensions
 from numba.extending import intrinsic, overload
 from numba.np.arrayobj import make_array, populate_array
 
@@ -80,6 +81,23 @@ def block(typingctx, a, lo, shape):
 
     return retty(a, lo, shape), codegen
 
+
+def _block_aliases(lhs, args, alias_map, arg_aliases):
+    """numba's alias analysis of :func:`block`: its result aliases its array ``a`` (as ``a[lo:hi]`` does).
+    Without it, numba's dead-code elimination (run after it inlines an ``inline="always"`` overload, such as
+    the layouts' accessors) takes ``block(S, ...)`` for a fresh array and drops a write ``v[i] = x`` with a
+    run-time index through it when ``v`` is not used after the write, even though ``S`` is read later: the
+    latency ring's write in :func:`control_step_pre` was lost that way when S's views were borrowed
+    (docs/quirks.md). The same bookkeeping as numba's own ``ir_utils._add_alias``."""
+    rhs = args[0].name
+    if rhs in arg_aliases:
+        arg_aliases.add(lhs)
+    else:
+        alias_map.setdefault(rhs, set()).add(lhs)
+        alias_map.setdefault(lhs, set()).add(rhs)
+
+
+alias_func_extensions[("block", __name__)] = _block_aliases
 
 depth_features_i, gram2_i, jacobian_estimate_i, kinematic_regressor_i, tip_velocity_basis_i, table_eval = (
     _inlined(k)
@@ -269,7 +287,8 @@ moff = slot_offset_accessor(PMAT, I_PMAT, "moff")
 def _borrowed_segments(layout, base, prefix, offset):
     """rfc.layout.slot_accessor's ``seg(a, I, name)`` whose compiled form is a borrowed view (:func:`block`):
     numba's reference counting of each view a kernel makes (an atomic increment and decrement) was a large part
-    of the law's cost. Used for P's matrices (``mat``); ``offset``: the matching slot_offset_accessor (moff)."""
+    of the law's cost. Used for S's segments (``seg``) and P's matrices (``mat``); ``offset``: the matching
+    slot_offset_accessor (soff, moff)."""
     py = slot_accessor(layout, base, prefix)  # the Python form (and its checks of the name)
 
     def seg(a, I, name):  # noqa: E741
@@ -292,11 +311,10 @@ def _borrowed_segments(layout, base, prefix, offset):
     return seg
 
 
-# S's segments stay numba's own (counted) slices: with the borrowed form the `faults` case of
-# tests/test_layout.py left its reference log at the first steps after the tip entered the view (x̂ differed
-# from the second seen step; P's borrowed segments and the blocks gave the same logs bit for bit). Not
-# understood yet: docs/quirks.md
-seg = slot_accessor(STATE, I_STATE, "seg")
+# S's segments are borrowed views too. They once changed the `faults` log: numba's dead-code elimination
+# dropped the latency ring's write `ring[2 ri] = ...` (a run-time index through a view it did not know aliased
+# S); :func:`_block_aliases` tells it (docs/quirks.md)
+seg = _borrowed_segments(STATE, I_STATE, "seg", soff)
 mat = _borrowed_segments(PMAT, I_PMAT, "mat", moff)
 ivec = index_accessor(IDX, I_IDX, "ivec")
 

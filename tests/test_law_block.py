@@ -13,7 +13,9 @@ from numba import njit
 
 from rfc.adaptation import (_eigen_step, _eigen_step_w, _jacobian_basis, _jacobian_basis_w, _project_jacobian,
                             _project_jacobian_w, _step_conditioning, _step_conditioning_w)
-from rfc.law import STATE, block, seg
+from numba.core import ir_utils
+
+from rfc.law import I_STATE, STATE, block, seg, soff
 
 
 @njit
@@ -61,6 +63,46 @@ def test_the_borrowed_segment_is_the_field_of_s():
     assert (size, second) == (m, o + 1.0)
     assert S[o] == 42.0
     assert seg(S, I, "theta_k").size == m  # the Python form: the same field
+
+
+def _ring_write(S, I, k, v):
+    """control_step_pre's latency-ring write: through S's segment, at a run-time index, the view not used after
+    it; S read back after it in the same kernel."""
+    ring = seg(S, I, "ring")
+    ring[k] = v
+    return S[soff(I, "ring") + k]
+
+
+def _ring_state():
+    sizes = {"n": 2, "nd": 4, "nk": 12, "nz": 5, "lat": 10}
+    slots = STATE.slots(sizes)
+    I = np.zeros(I_STATE + len(STATE) + 1, dtype=np.int64)
+    for k, name in enumerate(STATE.names):
+        I[I_STATE + k] = slots[name][0]
+    I[I_STATE + len(STATE)] = STATE.total(sizes)
+    return np.zeros(STATE.total(sizes)), I, slots["ring"]
+
+
+@pytest.mark.parametrize("k", [0, 5, 19])
+def test_a_write_through_a_borrowed_segment_at_a_run_time_index_lands_in_s(k):
+    S, I, (o, m) = _ring_state()
+    assert m == 20
+    assert njit(_ring_write)(S, I, k, 2.5) == 2.5  # read back in the kernel
+    assert S[o + k] == 2.5 and np.count_nonzero(S) == 1  # there, only there
+
+
+def test_without_the_alias_of_block_numba_drops_that_write():
+    """Why rfc.law registers block's alias (docs/quirks.md): without it numba's dead-code elimination, run after
+    it inlines an overload (seg is one), drops the write. If numba stops doing so, this fails, and the quirk's
+    entry can say so."""
+    key = ("block", "rfc.law")
+    saved = ir_utils.alias_func_extensions.pop(key)
+    try:
+        S, I, (o, m) = _ring_state()
+        got = njit(_ring_write)(S, I, 5, 2.5)
+    finally:
+        ir_utils.alias_func_extensions[key] = saved
+    assert got == 0.0 and not S.any()
 
 
 def _projection_inputs(seed, n, nk):
