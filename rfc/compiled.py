@@ -55,7 +55,7 @@ from numba.extending import typeof_impl
 from numba.experimental.function_type import WrapperAddressProtocol
 
 from .errors import RfcError, TorqueLimitError
-from .law import control_step_post, control_step_pre
+from .law import borrow, control_step_post, control_step_pre
 from .plants import PinocchioPlant
 from .seek import SEEK_PYTHON, SK_CENTRE, SK_SIZE, pack_params, pack_state, seek_update, unpack_state
 from .sensor import SAMPLE_NEW, SAMPLE_NO_V, sample_step, sget
@@ -170,6 +170,16 @@ def loop_kernel(c_sense, c_regs, c_advance, k, k_end, steps, every, i, first_cod
     update are done (Python ran the seek's guided shift, RUN_SEEK), the step goes on from the regressors with
     the sample's code ``first_code``."""
     n = v.shape[0]
+    # the arrays the step passes to the law's, the camera's and the seek's kernels, and the log's, borrowed
+    # (rfc.law.borrow: numba's incref/decref of each at each call become a test for NULL)
+    P, I, S, v, J6, H, m, zero4, Y1, Y2 = (borrow(P), borrow(I), borrow(S), borrow(v), borrow(J6), borrow(H),
+                                           borrow(m), borrow(zero4), borrow(Y1), borrow(Y2))
+    Cc, st, p, pv, noise = borrow(Cc), borrow(st), borrow(p), borrow(pv), borrow(noise)
+    rec, both, pre, rows_ctrl, rows_pre, rows = borrow(rec), borrow(both), borrow(pre), borrow(rows_ctrl), \
+        borrow(rows_pre), borrow(rows)
+    sk_st, sk_work, sk_par, sk_centres, sk_mask = borrow(sk_st), borrow(sk_work), borrow(sk_par), borrow(sk_centres), \
+        borrow(sk_mask)
+    sk_xE, sk_semi, r_v, x_v, sk_grad = borrow(sk_xE), borrow(sk_semi), borrow(r_v), borrow(x_v), borrow(sk_grad)
     delivered = 0
     status = RUN_CHUNK
     code = 0

@@ -82,6 +82,25 @@ def block(typingctx, a, lo, shape):
     return retty(a, lo, shape), codegen
 
 
+@intrinsic
+def borrow(typingctx, a):
+    """``a`` itself as a *borrowed* array (no meminfo, as :func:`block`'s views): numba increfs and decrefs each
+    array a compiled call receives, an atomic operation each way; rfc.compiled's loop kernel passes 17 arrays a
+    step to the law's and the camera's kernels, and passes them borrowed (docs/performance.md, "The borrowed
+    ring found"). Valid while ``a`` lives: on a kernel's own arguments, never returned nor stored."""
+    if not isinstance(a, types.Array):
+        return None
+
+    def codegen(context, builder, sig, args):
+        ary = make_array(sig.args[0])(context, builder, value=args[0])
+        out = make_array(sig.return_type)(context, builder)
+        populate_array(out, data=ary.data, shape=ary.shape, strides=ary.strides, itemsize=ary.itemsize,
+                       meminfo=None, parent=None)
+        return out._getvalue()
+
+    return a(a), codegen
+
+
 def _block_aliases(lhs, args, alias_map, arg_aliases):
     """numba's alias analysis of :func:`block`: its result aliases its array ``a`` (as ``a[lo:hi]`` does).
     Without it, numba's dead-code elimination (run after it inlines an ``inline="always"`` overload, such as
@@ -98,6 +117,7 @@ def _block_aliases(lhs, args, alias_map, arg_aliases):
 
 
 alias_func_extensions[("block", __name__)] = _block_aliases
+alias_func_extensions[("borrow", __name__)] = _block_aliases  # its result is its argument's buffer too
 
 depth_features_i, gram2_i, jacobian_estimate_i, kinematic_regressor_i, tip_velocity_basis_i, table_eval = (
     _inlined(k)

@@ -42,7 +42,7 @@ from numba.core.extending import intrinsic
 from rfc import compiled, config
 from rfc.compiled import _NULL, RUN_CHUNK, RUN_END
 from rfc.experiments import PAPER_TOML
-from rfc.law import control_step_post, control_step_pre
+from rfc.law import borrow, control_step_post, control_step_pre
 from rfc.plants import _euler
 from rfc.sensor import SAMPLE_NO_V, sample_step, sget
 from rfc.setup import build
@@ -87,8 +87,10 @@ def tsc_cost(n):
     return np.median(out.astype(np.float64))
 
 
-def make_parts_kernel(control_step_pre, control_step_post):
-    """:func:`parts_kernel` with the law's two kernels given (``--before``: an earlier law, the same steps)."""
+def make_parts_kernel(control_step_pre, control_step_post, borrowed=True):
+    """:func:`parts_kernel` with the law's two kernels given (``--before``: an earlier law, the same steps);
+    ``borrowed``: the arrays passed to the law's and the camera's kernels borrowed (rfc.law.borrow), as
+    rfc.compiled.loop_kernel does since step19d; False: counted, as before."""
 
     @njit
     def parts_kernel(c_tip, c_jac, c_reg, c_aba, k, k_end, steps, every, i, dt, vmax, saturate, effort,
@@ -97,6 +99,11 @@ def make_parts_kernel(control_step_pre, control_step_post):
                      rows_ctrl, rows_pre, rows, T, seen_out, out):
         """rfc.compiled.loop_kernel's step, with the counter read between the parts into T[k, :]."""
         n = v.shape[0]
+        if borrowed:
+            P, I, S, v, J6, H, m, zero4, Y1, Y2 = (borrow(P), borrow(I), borrow(S), borrow(v), borrow(J6), borrow(H),
+                                                   borrow(m), borrow(zero4), borrow(Y1), borrow(Y2))
+            Cc, st, p, pv, noise = borrow(Cc), borrow(st), borrow(p), borrow(pv), borrow(noise)
+            rec, both, rows_ctrl, rows = borrow(rec), borrow(both), borrow(rows_ctrl), borrow(rows)
         status = RUN_CHUNK
         while k < k_end:
             t0 = rdtsc()
@@ -297,6 +304,8 @@ def main() -> None:
                     help="a module with an earlier law's control_step_pre/post (e.g. rfc_before.law, a copy of an "
                          "earlier rfc on PYTHONPATH): instead of the five/fused A/B, --rounds alternated rounds of the "
                          "parts with each law over the same steps (their rows asserted equal)")
+    ap.add_argument("--counted", action="store_true",
+                    help="with --before: also this law with the arrays passed counted (not borrowed), 'after_counted'")
     args = ap.parse_args()
     from rfc.compiled import _Models, c_functions
     from rfc.simulation import ClosedLoop, _python_loop
@@ -393,18 +402,21 @@ def main() -> None:
 
         old = importlib.import_module(args.before)
         kernels = {"after": make_parts_kernel(control_step_pre, control_step_post),
-                   "before": make_parts_kernel(old.control_step_pre, old.control_step_post)}
+                   "before": make_parts_kernel(old.control_step_pre, old.control_step_post, borrowed=False)}
+        if args.counted:
+            kernels["after_counted"] = make_parts_kernel(control_step_pre, control_step_post, borrowed=False)
         cost = tsc_cost(100000)
         t0n, c0 = time.perf_counter_ns(), int(rdtsc_py())
         rows = {w: run_parts(kernels[w])[5] for w in kernels}  # compile both
         t1n, c1 = time.perf_counter_ns(), int(rdtsc_py())
-        assert np.array_equal(rows["after"], rows["before"]), "the two laws log the same rows"
+        assert all(np.array_equal(rows["after"], rows[w]) for w in rows), "the laws log the same rows"
         ns_per_tick = (t1n - t0n) / (c1 - c0)
         res = {"config": args.config.name, "before": args.before, "tsc_read_ns": round(cost * ns_per_tick, 1),
                "loadavg_start": round(os.getloadavg()[0], 2)}
         got = {w: {nm: [] for nm in PARTS + ("step",)} for w in kernels}
         for r in range(args.rounds):  # alternated, the order swapped each round
-            for w in (("before", "after") if r % 2 == 0 else ("after", "before")):
+            order = list(kernels)
+            for w in order[r % len(order):] + order[:r % len(order)]:  # each kernel first in turn
                 k0, k1, T, seen, status, _ = run_parts(kernels[w])
                 us = (T[k0:k1].astype(float) - cost) * ns_per_tick / 1e3
                 for j, nm in enumerate(PARTS):

@@ -15,7 +15,7 @@ from rfc.adaptation import (_eigen_step, _eigen_step_w, _jacobian_basis, _jacobi
                             _project_jacobian_w, _step_conditioning, _step_conditioning_w)
 from numba.core import ir_utils
 
-from rfc.law import I_STATE, STATE, block, seg, soff
+from rfc.law import I_STATE, STATE, block, borrow, seg, soff
 
 
 @njit
@@ -103,6 +103,27 @@ def test_without_the_alias_of_block_numba_drops_that_write():
     finally:
         ir_utils.alias_func_extensions[key] = saved
     assert got == 0.0 and not S.any()
+
+
+@njit
+def _borrowed(a, S, I, k, v):
+    """borrow(a): its shape, strides and first entry's address; a write through borrow(S) at a run-time index
+    (the view not used after it, an inlined overload in the kernel: the case of numba's dead-code elimination),
+    read back through S."""
+    b = borrow(a)
+    same = b.ctypes.data == a.ctypes.data and b.shape == a.shape and b.strides == a.strides
+    w = borrow(S)
+    w[k] = v
+    return same, S[soff(I, "ring") - soff(I, "ring") + k]
+
+
+@pytest.mark.parametrize("order", ["C", "F"])
+def test_borrow_is_the_array_itself_and_writes_through_it_land(order):
+    a = np.asfortranarray(np.arange(12.0).reshape(3, 4)) if order == "F" else np.arange(12.0).reshape(3, 4)
+    S, I, _ = _ring_state()
+    same, back = _borrowed(a, S, I, 7, -3.5)
+    assert same
+    assert back == -3.5 and S[7] == -3.5 and np.count_nonzero(S) == 1
 
 
 def _projection_inputs(seed, n, nk):
