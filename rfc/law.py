@@ -201,7 +201,8 @@ DIAG = Layout("diag", [
     ("g", 1, False, "1", "the clock rate g(x)"),
     ("P_C", 1, False, "1", "the Cartesian potential P_C(r)"),
     ("u2", 1, False, "1", "‖u‖², u = α_x Ĵᵀ Ẑ⁻¹ Δε_x + ᾱ_r J_rᵀ Δε_r"),
-    ("lambda_min", 1, False, "1", "λ_min(sym(Ĵ Ĵ₀⁺)), the projection's margin"),
+    ("lambda_min", 1, False, "1", "λ_min(sym(Ĵ Ĵ₀⁺)), the projection's margin (NaN when the θ̂_k projection "
+                                  "does not read it: off, or with a ceiling E > 0)"),
     ("P_O", 1, False, "1", "the image potential P_T + P_E at x̂"),
 ])
 #: the controller's state S: the "pre" record (logged before a step), the "post" record (after it),
@@ -461,12 +462,16 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
     for c in range(n):
         Jp[c, 0] = J[0, c] * i00 + J[1, c] * i01
         Jp[c, 1] = J[0, c] * i01 + J[1, c] * i11
-    # margin of the projection: λ_min of sym(Ĵ Ĵ₀⁺), Ĵ₀ the nominal estimate
+    # margin of the projection: λ_min of sym(Ĵ Ĵ₀⁺), Ĵ₀ the nominal estimate; only integrate_estimates reads it,
+    # and only for the θ̂_k projection without a ceiling E (with one, the projection runs at every seen step and
+    # computes its own): NaN when nothing reads it (a second Ĵ estimate a step saved)
     J0 = block(W, wo, (2, n))
     wo += 2 * n
-    jacobian_estimate_i(x, R, Jr, Jw, thk0, J0)
-    h00, h01, h11 = gram2_i(J0)
-    hdet = h00 * h11 - h01 * h01
+    h00 = h01 = h11 = hdet = 0.0
+    if par(P, "proj_on") != 0.0 and par(P, "proj_k_on") != 0.0 and not par(P, "proj_ceiling") > 0.0:
+        jacobian_estimate_i(x, R, Jr, Jw, thk0, J0)
+        h00, h01, h11 = gram2_i(J0)
+        hdet = h00 * h11 - h01 * h01
     if hdet > 0.0:
         # M = Ĵ Ĵ₀ᵀ (Ĵ₀ Ĵ₀ᵀ)⁻¹
         m00 = 0.0
