@@ -306,6 +306,8 @@ def main() -> None:
                          "parts with each law over the same steps (their rows asserted equal)")
     ap.add_argument("--counted", action="store_true",
                     help="with --before: also this law with the arrays passed counted (not borrowed), 'after_counted'")
+    ap.add_argument("--before-borrowed", action="store_true",
+                    help="with --before: the earlier law's arguments borrowed too (the A/B of the law alone)")
     args = ap.parse_args()
     from rfc.compiled import _Models, c_functions
     from rfc.simulation import ClosedLoop, _python_loop
@@ -402,7 +404,8 @@ def main() -> None:
 
         old = importlib.import_module(args.before)
         kernels = {"after": make_parts_kernel(control_step_pre, control_step_post),
-                   "before": make_parts_kernel(old.control_step_pre, old.control_step_post, borrowed=False)}
+                   "before": make_parts_kernel(old.control_step_pre, old.control_step_post,
+                                               borrowed=args.before_borrowed)}
         if args.counted:
             kernels["after_counted"] = make_parts_kernel(control_step_pre, control_step_post, borrowed=False)
         cost = tsc_cost(100000)
