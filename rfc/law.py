@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, types
 from numba.core import cgutils
+from numba.core.ir_utils import alias_func_extensions
 from numba.extending import intrinsic, overload
 from numba.np.arrayobj import make_array, populate_array
 
@@ -80,6 +81,43 @@ def block(typingctx, a, lo, shape):
 
     return retty(a, lo, shape), codegen
 
+
+@intrinsic
+def borrow(typingctx, a):
+    """``a`` itself as a *borrowed* array (no meminfo, as :func:`block`'s views): numba increfs and decrefs each
+    array a compiled call receives, an atomic operation each way; rfc.compiled's loop kernel passes 17 arrays a
+    step to the law's and the camera's kernels, and passes them borrowed (docs/performance.md, "The borrowed
+    ring found"). Valid while ``a`` lives: on a kernel's own arguments, never returned nor stored."""
+    if not isinstance(a, types.Array):
+        return None
+
+    def codegen(context, builder, sig, args):
+        ary = make_array(sig.args[0])(context, builder, value=args[0])
+        out = make_array(sig.return_type)(context, builder)
+        populate_array(out, data=ary.data, shape=ary.shape, strides=ary.strides, itemsize=ary.itemsize,
+                       meminfo=None, parent=None)
+        return out._getvalue()
+
+    return a(a), codegen
+
+
+def _block_aliases(lhs, args, alias_map, arg_aliases):
+    """numba's alias analysis of :func:`block`: its result aliases its array ``a`` (as ``a[lo:hi]`` does).
+    Without it, numba's dead-code elimination (run after it inlines an ``inline="always"`` overload, such as
+    the layouts' accessors) takes ``block(S, ...)`` for a fresh array and drops a write ``v[i] = x`` with a
+    run-time index through it when ``v`` is not used after the write, even though ``S`` is read later: the
+    latency ring's write in :func:`control_step_pre` was lost that way when S's views were borrowed
+    (docs/quirks.md). The same bookkeeping as numba's own ``ir_utils._add_alias``."""
+    rhs = args[0].name
+    if rhs in arg_aliases:
+        arg_aliases.add(lhs)
+    else:
+        alias_map.setdefault(rhs, set()).add(lhs)
+        alias_map.setdefault(lhs, set()).add(rhs)
+
+
+alias_func_extensions[("block", __name__)] = _block_aliases
+alias_func_extensions[("borrow", __name__)] = _block_aliases  # its result is its argument's buffer too
 
 depth_features_i, gram2_i, jacobian_estimate_i, kinematic_regressor_i, tip_velocity_basis_i, table_eval = (
     _inlined(k)
@@ -163,7 +201,8 @@ DIAG = Layout("diag", [
     ("g", 1, False, "1", "the clock rate g(x)"),
     ("P_C", 1, False, "1", "the Cartesian potential P_C(r)"),
     ("u2", 1, False, "1", "‖u‖², u = α_x Ĵᵀ Ẑ⁻¹ Δε_x + ᾱ_r J_rᵀ Δε_r"),
-    ("lambda_min", 1, False, "1", "λ_min(sym(Ĵ Ĵ₀⁺)), the projection's margin"),
+    ("lambda_min", 1, False, "1", "λ_min(sym(Ĵ Ĵ₀⁺)), the projection's margin (NaN when the θ̂_k projection "
+                                  "does not read it: off, or with a ceiling E > 0)"),
     ("P_O", 1, False, "1", "the image potential P_T + P_E at x̂"),
 ])
 #: the controller's state S: the "pre" record (logged before a step), the "post" record (after it),
@@ -269,7 +308,8 @@ moff = slot_offset_accessor(PMAT, I_PMAT, "moff")
 def _borrowed_segments(layout, base, prefix, offset):
     """rfc.layout.slot_accessor's ``seg(a, I, name)`` whose compiled form is a borrowed view (:func:`block`):
     numba's reference counting of each view a kernel makes (an atomic increment and decrement) was a large part
-    of the law's cost. Used for P's matrices (``mat``); ``offset``: the matching slot_offset_accessor (moff)."""
+    of the law's cost. Used for S's segments (``seg``) and P's matrices (``mat``); ``offset``: the matching
+    slot_offset_accessor (soff, moff)."""
     py = slot_accessor(layout, base, prefix)  # the Python form (and its checks of the name)
 
     def seg(a, I, name):  # noqa: E741
@@ -292,11 +332,10 @@ def _borrowed_segments(layout, base, prefix, offset):
     return seg
 
 
-# S's segments stay numba's own (counted) slices: with the borrowed form the `faults` case of
-# tests/test_layout.py left its reference log at the first steps after the tip entered the view (x̂ differed
-# from the second seen step; P's borrowed segments and the blocks gave the same logs bit for bit). Not
-# understood yet: docs/quirks.md
-seg = slot_accessor(STATE, I_STATE, "seg")
+# S's segments are borrowed views too. They once changed the `faults` log: numba's dead-code elimination
+# dropped the latency ring's write `ring[2 ri] = ...` (a run-time index through a view it did not know aliased
+# S); :func:`_block_aliases` tells it (docs/quirks.md)
+seg = _borrowed_segments(STATE, I_STATE, "seg", soff)
 mat = _borrowed_segments(PMAT, I_PMAT, "mat", moff)
 ivec = index_accessor(IDX, I_IDX, "ivec")
 
@@ -423,12 +462,16 @@ def control_core(P, N, nE, xv, qd, r, R, Jr, Jw, seen, x, xdot, thk, thz, thk0, 
     for c in range(n):
         Jp[c, 0] = J[0, c] * i00 + J[1, c] * i01
         Jp[c, 1] = J[0, c] * i01 + J[1, c] * i11
-    # margin of the projection: λ_min of sym(Ĵ Ĵ₀⁺), Ĵ₀ the nominal estimate
+    # margin of the projection: λ_min of sym(Ĵ Ĵ₀⁺), Ĵ₀ the nominal estimate; only integrate_estimates reads it,
+    # and only for the θ̂_k projection without a ceiling E (with one, the projection runs at every seen step and
+    # computes its own): NaN when nothing reads it (a second Ĵ estimate a step saved)
     J0 = block(W, wo, (2, n))
     wo += 2 * n
-    jacobian_estimate_i(x, R, Jr, Jw, thk0, J0)
-    h00, h01, h11 = gram2_i(J0)
-    hdet = h00 * h11 - h01 * h01
+    h00 = h01 = h11 = hdet = 0.0
+    if par(P, "proj_on") != 0.0 and par(P, "proj_k_on") != 0.0 and not par(P, "proj_ceiling") > 0.0:
+        jacobian_estimate_i(x, R, Jr, Jw, thk0, J0)
+        h00, h01, h11 = gram2_i(J0)
+        hdet = h00 * h11 - h01 * h01
     if hdet > 0.0:
         # M = Ĵ Ĵ₀ᵀ (Ĵ₀ Ĵ₀ᵀ)⁻¹
         m00 = 0.0
