@@ -8,7 +8,11 @@ from those alone is the same in every run, and :func:`memo` keeps it for the pro
   arm's geometry the design derives from it (:func:`rfc.design.arm_geometry`);
 * the compiled trajectory (:func:`rfc.trajectory.for_config`, every kind but a table read from a file);
 * the pre-flight's and the summary's static region checks P0 and P1
-  (:func:`rfc.monitor.static_region_preconditions`).
+  (:func:`rfc.monitor.static_region_preconditions`);
+* the seek's tour (:func:`rfc.design.seek_positions`: the pre-flight's first-torque build and the run's
+  build ask for it with the same resolved nominal view, once a draw), the nominal and hypothesis cameras
+  (:func:`rfc.setup.make_camera` for ``camera.nominal`` tables: immutable, with their footprints), the
+  scaled form's normalisations (:func:`rfc.setup._gain_scales_kept`: nominal knowledge and a seed only).
 
 A value is found again only by a key that holds *every* input it is computed from, as numbers: the
 inputs are encoded exactly (floats by their bits, arrays by dtype, shape and bytes, dicts by sorted
@@ -18,7 +22,8 @@ here (the plant with its true tool is built fresh for every run). Values are cop
 (:func:`memo`'s ``copy``) so that a caller that changes what it got cannot change the next run's.
 
 ``RFC_CACHE=0`` in the environment turns the cache off (every call computes), which is how the
-tests compare a cached run with an uncached one; :func:`stats` counts hits and misses per name.
+tests compare a cached run with an uncached one; :data:`DISABLED` turns off single names (what
+``scripts/overhead.py --ab --before sweep19d`` times); :func:`stats` counts hits and misses per name.
 """
 
 from __future__ import annotations
@@ -35,6 +40,9 @@ import numpy as np
 
 #: entries kept per name (least recently used dropped first); a sweep has one base config
 MAX_ENTRIES = 16
+
+#: names :func:`memo` computes afresh every time (neither read nor stored), beside ``RFC_CACHE=0`` for all
+DISABLED: set[str] = set()
 
 _store: dict[str, OrderedDict] = {}
 _stats: dict[str, dict[str, int]] = {}
@@ -103,7 +111,7 @@ def memo(name: str, key_parts: Any, compute: Callable[[], Any], copy: Callable[[
     (a deep copy by default; ``None`` for values nobody changes, such as a tuple of bools), both to a
     new value (so the stored one is never the caller's) and to a stored one."""
     st = _stats.setdefault(name, {"hits": 0, "misses": 0})
-    if not enabled():
+    if not enabled() or name in DISABLED:
         st["misses"] += 1
         return compute()
     key = fingerprint(key_parts)

@@ -1195,7 +1195,25 @@ def seek_positions(cfg: dict, known, make_camera) -> list[np.ndarray]:
     Hypotheses: :func:`camera_hypotheses` × :func:`tool_hypotheses` of the
     ``[uncertainty]`` bounds; positions closer than half the box's smallest half-width
     are merged.
+
+    Kept per process (rfc.cache, issue #19 brief sweep19d) under a key of everything it reads: the nominal
+    view (:data:`NOMINAL_KEYS`, the drawn start among them) and the known arm's whole model (its
+    serialization), flange and locked joints. A sweep run builds its setup twice with the same resolved
+    config (the pre-flight's first-torque check, :func:`rfc.preflight._first_torque`, then the run's), and
+    the tour was 135 Gauss-Newton solves each time; the second is now the first's, the same bits
+    (tests/test_overhead_cache.py). Not kept for another ``make_camera`` than rfc.setup's.
     """
+    from . import cache
+
+    if getattr(make_camera, "__module__", None) != "rfc.setup" or getattr(make_camera, "__qualname__", None) \
+            != "make_camera":
+        return _seek_positions(cfg, known, make_camera)
+    key = (_nominal_view(cfg), known.model.saveToString(), known.flange, known.flange_id, list(known.locked_joints))
+    return cache.memo("seek_positions", key, lambda: _seek_positions(cfg, known, make_camera))
+
+
+def _seek_positions(cfg: dict, known, make_camera) -> list[np.ndarray]:
+    """:func:`seek_positions` itself."""
     nom = _nominal_view(cfg)
     cc, h = nom["cartesian"], nom["robot"]["plane_height"]
     mask = [float(b) for b in cc["constrain"]]

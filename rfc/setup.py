@@ -186,8 +186,41 @@ def start_q(known: RobotModel, values, key: str = "start.q") -> np.ndarray:
 
 
 def make_camera(c: dict, plane_height: float, key: str) -> PinholeCamera:
-    """A camera from a ``[camera.true]`` / ``[camera.nominal]`` table (:func:`rfc.camera.camera_from_config`)."""
-    return camera_from_config(c, plane_height, key)
+    """A camera from a ``[camera.true]`` / ``[camera.nominal]`` table (:func:`rfc.camera.camera_from_config`).
+
+    ``camera.nominal`` cameras (the nominal one and the bounds' hypotheses the design, the pre-flight and the
+    seek's tour build: 80-90 a robustness draw, the same for every draw) are kept per process (rfc.cache) under
+    a key of the table, the plane height and the key; a :class:`PinholeCamera` is immutable, so the kept object
+    itself is returned, with the footprints it has kept (:meth:`PinholeCamera.footprint`). The true camera
+    (``camera.true``: the harness's) is built afresh every time."""
+    if key != "camera.nominal":
+        return camera_from_config(c, plane_height, key)
+    from . import cache
+
+    return cache.memo("camera", (c, float(plane_height), key), lambda: camera_from_config(c, plane_height, key),
+                      copy=None)
+
+
+def _gain_scales_kept(known, kin, base_d, theta_d0, theta_k0, theta_z0, Pi, p, regions, traj, k_p, alpha_x, seed,
+                      image_scale):
+    """:func:`rfc.adaptation.gain_scales`, kept per process (rfc.cache) under a key of everything it reads: the
+    known arm's model (its serialization), flange, joint limits and effort and velocity limits; the kinematic
+    and dynamic base columns; θ̂(0); the nominal Π and tool offset; the regions' numbers; the trajectory's
+    centre and peak speed; k_p, α_x, the seed and the image scale. The same for every draw of a sweep that
+    draws the truth and the start (64 seeded random states, regressors and CRBAs a build, two builds a
+    sweep run); the same bits (tests/test_overhead_cache.py)."""
+    from . import cache
+    from .adaptation import trajectory_speed
+
+    key = (known.model.saveToString(), known.flange_id, list(known.locked_joints), known.lower, known.upper,
+           np.asarray(known.velocity_limit, float), np.asarray(known.effort_limit, float), kin.idx_k, kin.idx_z,
+           base_d.independent, theta_d0, theta_k0, theta_z0, np.asarray(Pi, float), np.asarray(p, float),
+           regions.x_E, regions.a, regions.xb_plus, regions.xb_minus, float(regions.k_T),
+           np.asarray(traj.centre, float), trajectory_speed(traj), float(k_p), float(alpha_x), int(seed),
+           float(image_scale))
+    return cache.memo("gain_scales", key, lambda: gain_scales(
+        known, kin, base_d, theta_d0, theta_k0, theta_z0, Pi, p, regions, traj, k_p, alpha_x, seed=seed,
+        image_scale=image_scale))
 
 
 @dataclass
@@ -299,9 +332,9 @@ def build(cfg: dict, trajectory=None) -> Setup:
                 raise ConfigError(f"gains.{key}", L[key], "with adaptation.form = 'scaled', one rate gamma >= 0 "
                                   "(1/s: a typical parameter moves by about gamma of its nominal size per second); "
                                   "matrices need adaptation.form = 'raw'")
-        scales = gain_scales(known, kin, base_d, theta_d0, theta_k0, theta_z0, cam_nom.projection_matrix,
-                             np.array(tc["nominal_offset"]), regions, traj, g["k_p"], g["alpha_x"],
-                             seed=cfg["sim"]["seed"], image_scale=cam_nom.image_scale)
+        scales = _gain_scales_kept(known, kin, base_d, theta_d0, theta_k0, theta_z0, cam_nom.projection_matrix,
+                                   np.array(tc["nominal_offset"]), regions, traj, g["k_p"], g["alpha_x"],
+                                   cfg["sim"]["seed"], cam_nom.image_scale)
         L = {"L_d": L["L_d"] * scales.N_d, "L_k": L["L_k"] * scales.N_k, "L_z": L["L_z"] * scales.N_z}
     gains = Gains(k_p=g["k_p"], alpha_x=g["alpha_x"], alpha_r=g["alpha_r"], K_s=g["K_s"], **L)
     sim = cfg["sim"]

@@ -547,6 +547,11 @@ def _values_row(values: dict) -> dict:
     return {k: _cell(v) for k, v in values.items()}
 
 
+#: the skip check resolves a one-point draw with its compiled trajectory (the pre-flight's design key); False: with
+#: none (its own key, the design computed twice a draw: scripts/overhead.py --ab --before sweep19d)
+SKIP_SHARES_DESIGN = True
+
+
 def start_skip_reason(cfg: dict) -> tuple[str | None, np.ndarray | None]:
     """(why this draw's designed start cannot be realised, or None; the true tip at the start (m), or None).
 
@@ -563,8 +568,11 @@ def start_skip_reason(cfg: dict) -> tuple[str | None, np.ndarray | None]:
     from .setup import _design_proxy, known_arm, make_camera, trajectory_of
 
     known = known_arm(cfg)
-    # m > 1 markers (issue #18): the design's one-point proxy of the pattern, as rfc.setup.build designs it
-    proxy = _design_proxy(trajectory_of(cfg, known)) if len(cfg["tool"]["true_markers"]) > 1 else None
+    # m > 1 markers (issue #18): the design's one-point proxy of the pattern, as rfc.setup.build designs it; one
+    # point: the compiled trajectory, as the pre-flight resolves it, so that both find the same design under one
+    # key (rfc.cache; the pre-flight's resolve is then the skip check's, once a draw: issue #19, sweep19d)
+    traj = trajectory_of(cfg, known)
+    proxy = _design_proxy(traj) if len(cfg["tool"]["true_markers"]) > 1 else (traj if SKIP_SHARES_DESIGN else None)
     try:
         rcfg, _ = design.resolve(cfg, known, make_camera, proxy)
     except design.StartUnreachable as exc:

@@ -54,6 +54,11 @@ HERE = Path(__file__).resolve().parents[1]
 PARTS = (
     ("rfc.setup", "known_arm"),
     ("rfc.design", "resolve"),
+    ("rfc.design", "_resolve"),  # a design computed (resolve's misses)
+    ("rfc.design", "start_configuration"),
+    ("rfc.preflight", "_first_torque"),  # the pre-flight's own build of the setup (the first step's torque)
+    ("rfc.setup", "build"),
+    ("rfc.adaptation", "gain_scales"),
     ("rfc.design", "seek_positions"),
     ("rfc.design", "jacobian_ceiling"),
     ("rfc.preflight", "_p2"),

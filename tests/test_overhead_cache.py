@@ -1,0 +1,197 @@
+"""What is the same for every run of a sweep, kept once (issue #19 item 3, brief sweep19d): the skip check's
+design is the pre-flight's, the seek's tour is computed once a draw, the nominal and hypothesis cameras and the
+scaled form's normalisations once a process.
+
+Each kept value equals the value computed afresh bit for bit (the same float64 bytes), a changed input (its
+last bit) computes again, and a sweep row is the same with these caches on and off, every column but the
+timing ones.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from rfc import adaptation, cache, design, sweep
+from rfc.camera import camera_from_config
+from rfc.experiments import as_config, paper_config, shipped, with_changes
+from rfc.setup import build, known_arm, make_camera, trajectory_of
+
+NEW = ("seek_positions", "camera", "gain_scales")
+
+
+@pytest.fixture(autouse=True)
+def fresh_cache(monkeypatch):
+    monkeypatch.delenv("RFC_CACHE", raising=False)
+    cache.clear()
+    yield
+    cache.clear()
+
+
+@pytest.fixture(scope="module")
+def runs():
+    return sweep.plan(sweep.load_spec(shipped("robustness")))
+
+
+def _bits(x):
+    """An exact fingerprint of a value (floats by their bytes)."""
+    return cache.fingerprint(x)
+
+
+def _miss(name):
+    return cache.stats().get(name, {}).get("misses", 0)
+
+
+@pytest.mark.parametrize("index", [1, 8])  # draw 1 runs; draw 8's start is out of reach (skipped)
+def test_skip_check_and_preflight_share_one_design(runs, index, monkeypatch):
+    from rfc.preflight import check
+
+    cfg = runs[index].config
+    out = {}
+    for shared in (False, True):
+        cache.clear()
+        monkeypatch.setattr(sweep, "SKIP_SHARES_DESIGN", shared)
+        reason, tip = sweep.start_skip_reason(cfg)
+        rep = None if reason is not None else check(as_config(cfg))
+        out[shared] = (reason, None if tip is None else tip.tobytes(),
+                       None if rep is None else _bits([rep.designed, rep.cfg["_design"], rep.text()]), _miss("design"))
+    (r0, t0, d0, m0), (r1, t1, d1, m1) = out[False], out[True]
+    assert r0 == r1 and t0 == t1 and d0 == d1  # the same skip verdict, start tip and designed values, bit for bit
+    if index == 8:
+        assert r1 is not None and r1.startswith("start out of reach")
+        return
+    assert r1 is None
+    # shared: the skip check's design, then the first-torque build's resolve of the resolved config (3 before)
+    assert (m0, m1) == (3, 2)
+
+
+def test_skip_check_designs_as_without_a_trajectory(runs, monkeypatch):
+    """The compiled trajectory the skip check now hands to the design gives the design it found without one."""
+    monkeypatch.setenv("RFC_CACHE", "0")
+    for r in runs[:6]:
+        known = known_arm(r.config)
+        got = []
+        for traj in (None, trajectory_of(r.config, known)):
+            try:
+                got.append(_bits(design.resolve(r.config, known, make_camera, traj)))
+            except design.StartUnreachable as exc:
+                got.append(str(exc))
+        assert got[0] == got[1], r.index
+
+
+def _resolved(runs, index=1):
+    from rfc.preflight import check
+
+    return check(as_config(runs[index].config)).cfg
+
+
+def test_seek_tour_kept_equals_computed(runs):
+    cfg = _resolved(runs)
+    known = known_arm(cfg)
+    fresh = design._seek_positions(cfg, known, make_camera)
+    assert len(fresh) >= 2
+    cache.clear()
+    first = design.seek_positions(cfg, known, make_camera)
+    first[0][0] = 99.0  # a caller's change reaches neither the stored tour nor the next caller
+    second = design.seek_positions(cfg, known, make_camera)
+    assert cache.stats()["seek_positions"] == {"hits": 1, "misses": 1}
+    assert len(second) == len(fresh)
+    for a, b in zip(second, fresh):
+        assert a.tobytes() == b.tobytes()
+    # the drawn start's last bit: another key, computed, and that start's own tour
+    q = list(cfg["start"]["q"])
+    q[0] = math.nextafter(q[0], 10.0)
+    moved = dict(cfg, start=dict(cfg["start"], q=q))
+    got = design.seek_positions(moved, known, make_camera)
+    assert cache.stats()["seek_positions"]["misses"] == 2
+    assert _bits(got) == _bits(design._seek_positions(moved, known, make_camera))
+    # another camera maker is not rfc.setup's: not kept
+    design.seek_positions(cfg, known, lambda c, h, k: make_camera(c, h, k))
+    assert cache.stats()["seek_positions"] == {"hits": 1, "misses": 2}
+
+
+def _camera_bits(cam):
+    return _bits([cam.K, cam.R_cw, cam.t_cw, list(cam.sensor), cam.unit, cam.projection_matrix])
+
+
+def test_nominal_cameras_kept_and_keyed(runs):
+    cfg = as_config(runs[1].config)
+    table, h = cfg["camera"]["nominal"], 0.1
+    a = make_camera(table, h, "camera.nominal")
+    b = make_camera(table, h, "camera.nominal")
+    assert a is b and cache.stats()["camera"] == {"hits": 1, "misses": 0 + 1}
+    fresh = camera_from_config(table, h, "camera.nominal")
+    assert _camera_bits(a) == _camera_bits(fresh)
+    pp, n = np.array([0.0, 0.0, h]), np.array([0.0, 0.0, 1.0])
+    assert a.footprint(pp, n).tobytes() == fresh.footprint(pp, n).tobytes()
+    # a hypothesis's last bit (height) and the plane's: other cameras, computed afresh
+    t2 = dict(table, height=math.nextafter(float(table["height"]), 10.0))
+    c = make_camera(t2, h, "camera.nominal")
+    assert c is not a and _camera_bits(c) == _camera_bits(camera_from_config(t2, h, "camera.nominal"))
+    d = make_camera(table, math.nextafter(h, 1.0), "camera.nominal")
+    assert d is not a and cache.stats()["camera"]["misses"] == 3
+    # the true camera (the harness's) is never kept
+    t1 = make_camera(cfg["camera"]["true"], h, "camera.true")
+    t2 = make_camera(cfg["camera"]["true"], h, "camera.true")
+    assert t1 is not t2 and cache.stats()["camera"]["misses"] == 3
+
+
+def test_gain_scales_kept_equal_computed():
+    cfg = paper_config()
+    assert cfg["adaptation"]["form"] == "scaled"
+    s1 = build(cfg)
+    s2 = build(cfg)
+    assert cache.stats()["gain_scales"] == {"hits": 1, "misses": 1}
+    known, kin, cam, p = s1.known, s1.kin, s1.camera_nominal, np.array(cfg["tool"]["nominal_offset"], float)
+    base_d = known.base_dynamics(seed=cfg["sim"]["seed"])  # as rfc.setup.build makes its inputs
+    theta_d0 = base_d.reduce_parameters(known.dynamic_parameters() * cfg["dynamics"]["nominal_scale"])
+    theta_k0, theta_z0 = kin.parameters(cam.projection_matrix, p)
+    ref = adaptation.gain_scales(known, kin, base_d, theta_d0, theta_k0, theta_z0, cam.projection_matrix, p,
+                                 s1.regions, s1.trajectory, cfg["gains"]["k_p"], cfg["gains"]["alpha_x"],
+                                 seed=cfg["sim"]["seed"], image_scale=cam.image_scale)
+    for s in (s1, s2):
+        g = s.gain_scales
+        assert _bits([g.N_d, g.N_k, g.N_z, g.report]) == _bits([ref.N_d, ref.N_k, ref.N_z, ref.report])
+    assert s2.gain_scales is not s1.gain_scales and s2.gain_scales.N_d is not s1.gain_scales.N_d  # copies
+    assert _bits(vars(s1.gain_scales)) == _bits(vars(s2.gain_scales))
+    # uncached: the same bits
+    cache.DISABLED.add("gain_scales")
+    try:
+        s3 = build(cfg)
+    finally:
+        cache.DISABLED.discard("gain_scales")
+    assert _bits(vars(s3.gain_scales)) == _bits(vars(s1.gain_scales))
+    # a changed input (k_p's last bit): computed again
+    build(with_changes(cfg, {"gains": {"k_p": math.nextafter(float(cfg["gains"]["k_p"]), 10.0)}}))
+    assert cache.stats()["gain_scales"]["misses"] == 3  # the first, the DISABLED one, this one
+
+
+def test_a_sweep_row_is_the_same_with_the_new_caches_off(runs, monkeypatch):
+    """Two robustness draws (short runs), one after the other as a worker runs them: every column of the row
+    but the timing ones is the same with the skip check's own design, the seek's tour, the cameras and the
+    normalisations computed afresh."""
+    cfgs = []
+    for r in runs[1:3]:
+        c = with_changes(r.config, {"sim": {"duration": 3.0}})
+        c["_source"] = r.config.get("_source", "")
+        cfgs.append(c)
+    kept = [sweep.run_one(c) for c in cfgs]
+    assert cache.stats()["seek_positions"]["hits"] >= 1 and cache.stats()["camera"]["hits"] >= 50
+    assert cache.stats()["gain_scales"]["hits"] >= 1
+    cache.clear()
+    monkeypatch.setattr(sweep, "SKIP_SHARES_DESIGN", False)
+    monkeypatch.setattr(cache, "DISABLED", set(NEW))
+    plain = [sweep.run_one(c) for c in cfgs]
+    for a, b in zip(kept, plain):
+        assert a["status"] == b["status"] == "ok", (a.get("error"), b.get("error"))
+        assert a["outcome"] != "skipped"
+        diff = [k for k in set(a) | set(b) if k not in sweep.VOLATILE_COLUMNS and not _same(a.get(k), b.get(k))]
+        assert not diff, diff
+
+
+def _same(x, y):
+    if isinstance(x, float) and isinstance(y, float) and math.isnan(x) and math.isnan(y):
+        return True
+    return x == y
