@@ -231,6 +231,157 @@ def energy_balance(result, V: np.ndarray | None = None) -> dict:
                 "seek_energy": 0.0, "uncovered_energy": 0.0, "uncovered_steps": 0}
     dt = np.diff(log["t"])
     D = log["dissipation"][:-1]
+    if SUMMARY_BATCHED:
+        dE, dEm, dEu = _parameter_terms(result, n)
+    else:
+        dE, dEm, dEu = _parameter_terms_numpy(result, n)
+    dS = seek_energy(result)
+    rho = np.diff(V) + dt * D - dE - dEm - dEu - dS
+    unc = uncovered_steps(result)[:-1]
+    cov = ~unc
+    total = float(np.sum(dt[cov] * D[cov]))
+    mean = total / max(int(cov.sum()), 1)
+    rc = rho[cov]
+    return {"rho": rho, "energy_residual": float(rc.sum() / total) if total > 0 else None,
+            "energy_residual_max_step": float(np.abs(rc).max() / mean) if mean > 0 and rc.size else None,
+            "dissipated": total, "projection_energy": float(dE.sum()), "euler_energy": float(dEu.sum()),
+            "dead_zone_energy": float(dEm.sum()), "seek_energy": float(dS.sum()),
+            "uncovered_energy": float(rho[unc].sum()), "uncovered_steps": int(unc.sum())}
+
+
+#: the energy balance's parameter terms (ΔE_proj, ΔE_mod, ΔE_Euler) in one compiled pass over the log
+#: (:func:`_parameter_terms`); False: the numpy reference (:func:`_parameter_terms_numpy`), the same bits
+SUMMARY_BATCHED = True
+
+
+def _law_inputs(result, key, L, th, width):
+    """(L⁻¹, its diagonal flag, used, θ) of one law for :func:`_parameter_terms_kernel` (an unused law: zeros)."""
+    if not L.any():
+        return np.zeros((width, width)), False, False, np.zeros(width)
+    Linv = np.ascontiguousarray(np.linalg.inv(L), dtype=float)
+    return Linv, not np.any(Linv - np.diag(np.diagonal(Linv))), True, np.ascontiguousarray(th, dtype=float)
+
+
+def _parameter_terms(result, n: int):
+    """(ΔE_proj, ΔE_mod, ΔE_Euler) per logged step (n − 1 each) of :func:`energy_balance`, in one numba pass
+    (:func:`_parameter_terms_kernel`): the same operations on the same numbers in the same order as
+    :func:`_parameter_terms_numpy` (the differences, the projection's and dead zone's corrections, each row's
+    quadratic form as :func:`_quadratic_rows_kernel` sums it), without its 30-odd temporary (n, n_θ) arrays and
+    row selections: bit for bit (tests/test_overhead_cache.py)."""
+    log = result.log
+    ctrl, truth = result.setup.controller, result.setup.truth
+    f64 = lambda key: np.ascontiguousarray(log[key], dtype=float)  # noqa: E731
+    laws = []
+    for key, L, th, mk in (("theta_d", ctrl.L_d, truth.theta_d, "mod_d"), ("theta_k", ctrl.L_k, truth.theta_k, "mod_k"),
+                           ("theta_z", ctrl.L_z, truth.theta_z, "mod_z")):
+        est = f64(key)
+        Linv, diag, used, tv = _law_inputs(result, key, L, th, est.shape[1])
+        mod = f64(mk) if mk in log else np.zeros((0, est.shape[1]))
+        laws.append((est, mod, mk in log, Linv, diag, used, tv))
+    (Td, Md, hd, Ad, gd, ud, td), (Tk, Mk, hk, Ak, gk, uk, tk), (Tz, Mz, hz, Az, gz, uz, tz) = laws
+    dE, dEm, dEu = np.zeros(n - 1), np.zeros(n - 1), np.zeros(n - 1)
+    buf = np.empty(max(Td.shape[1], Tk.shape[1], Tz.shape[1], 1))
+    _parameter_terms_kernel(Td, Tk, Tz, f64("proj_k"), f64("proj_z"), Md, Mk, Mz, hd, hk, hz, Ad, Ak, Az, gd, gk, gz,
+                            ud, uk, uz, td, tk, tz, buf, dE, dEm, dEu)
+    return dE, dEm, dEu
+
+
+@njit(cache=True)
+def _quad_row(v, m, A, diagonal):
+    """vᵀ A v of the first m entries of v, summed as :func:`_quadratic_rows_kernel` sums a row."""
+    s = 0.0
+    if diagonal:
+        for a in range(m):
+            s += A[a, a] * v[a] * v[a]
+    else:
+        for a in range(m):
+            row = 0.0
+            for b in range(m):
+                row += A[a, b] * v[b]
+            s += v[a] * row
+    return s
+
+
+@njit(cache=True)
+def _fill_error(th, est, k, sub, ks, use_sub, buf):
+    """buf[:m] = th − (est[k] − sub[ks]) (or th − est[k] without ``sub``): the estimate's error at a row."""
+    m = est.shape[1]
+    for a in range(m):
+        if use_sub:
+            buf[a] = th[a] - (est[k, a] - sub[ks, a])
+        else:
+            buf[a] = th[a] - est[k, a]
+    return m
+
+
+@njit(cache=True)
+def _parameter_terms_kernel(Td, Tk, Tz, Pk, Pz, Md, Mk, Mz, hd, hk, hz, Ad, Ak, Az, gd, gk, gz, ud, uk, uz,
+                            td, tk, tz, buf, dE, dEm, dEu):
+    nr = dE.shape[0]
+    nk, nz = Tk.shape[1], Tz.shape[1]
+    # ΔE_proj at the rows the projection moved: E(θ̂_{k+1}) − E(θ̂_{k+1} − c_k), E the kinematic and depth energies
+    for k in range(nr):
+        moved = False
+        for a in range(nk):
+            if Pk[k, a] != 0.0:
+                moved = True
+        for a in range(nz):
+            if Pz[k, a] != 0.0:
+                moved = True
+        if not moved:
+            continue
+        e1 = 0.0
+        e2 = 0.0
+        if uk:
+            _fill_error(tk, Tk, k + 1, Pk, k, False, buf)
+            e1 = e1 + 0.5 * _quad_row(buf, nk, Ak, gk)
+        if uz:
+            _fill_error(tz, Tz, k + 1, Pz, k, False, buf)
+            e1 = e1 + 0.5 * _quad_row(buf, nz, Az, gz)
+        if uk:
+            _fill_error(tk, Tk, k + 1, Pk, k, True, buf)
+            e2 = e2 + 0.5 * _quad_row(buf, nk, Ak, gk)
+        if uz:
+            _fill_error(tz, Tz, k + 1, Pz, k, True, buf)
+            e2 = e2 + 0.5 * _quad_row(buf, nz, Az, gz)
+        dE[k] = e1 - e2
+    # ΔE_mod and ΔE_Euler, law by law (d, k, z), as the numpy reference accumulates them
+    for law in range(3):
+        if law == 0:
+            T, P, M, hm, A, g, u, th, hp = Td, Pk, Md, hd, Ad, gd, ud, td, False
+        elif law == 1:
+            T, P, M, hm, A, g, u, th, hp = Tk, Pk, Mk, hk, Ak, gk, uk, tk, True
+        else:
+            T, P, M, hm, A, g, u, th, hp = Tz, Pz, Mz, hz, Az, gz, uz, tz, True
+        if not u:
+            continue
+        m = T.shape[1]
+        for k in range(nr):
+            if hm:
+                nonzero = False
+                for a in range(m):
+                    if M[k, a] != 0.0:
+                        nonzero = True
+                if nonzero:  # a = θ − (θ̂_{k+1} − c_k), b = a + m_k: ½ (aᵀ L⁻¹ a − bᵀ L⁻¹ b)
+                    for a in range(m):
+                        buf[a] = th[a] - (T[k + 1, a] - (P[k, a] if hp else 0.0))
+                    qa = _quad_row(buf, m, A, g)
+                    for a in range(m):
+                        buf[a] = buf[a] + M[k, a]
+                    qb = _quad_row(buf, m, A, g)
+                    dEm[k] = dEm[k] + 0.5 * (qa - qb)
+            # δ = θ̂_{k+1} − θ̂_k − c_k (− m_k): ½ δᵀ L⁻¹ δ
+            for a in range(m):
+                v = (T[k + 1, a] - T[k, a]) - (P[k, a] if hp else 0.0)
+                if hm:
+                    v = v - M[k, a]
+                buf[a] = v
+            dEu[k] = dEu[k] + 0.5 * _quad_row(buf, m, A, g)
+
+
+def _parameter_terms_numpy(result, n: int):
+    """(ΔE_proj, ΔE_mod, ΔE_Euler) per logged step of :func:`energy_balance`: the numpy reference."""
+    log = result.log
     # the projection at step k moved θ̂_{k+1} by c_k: ΔE = E(θ̂_{k+1}) − E(θ̂_{k+1} − c_k)
     thk1, thz1 = log["theta_k"][1:], log["theta_z"][1:]
     ck, cz = log["proj_k"][:-1], log["proj_z"][:-1]
@@ -261,18 +412,7 @@ def energy_balance(result, V: np.ndarray | None = None) -> dict:
                 dEm[rows] += 0.5 * (_quadratic_rows(a, Linv) - _quadratic_rows(b, Linv))
             d = d - m
         dEu += 0.5 * _quadratic_rows(d, Linv)
-    dS = seek_energy(result)
-    rho = np.diff(V) + dt * D - dE - dEm - dEu - dS
-    unc = uncovered_steps(result)[:-1]
-    cov = ~unc
-    total = float(np.sum(dt[cov] * D[cov]))
-    mean = total / max(int(cov.sum()), 1)
-    rc = rho[cov]
-    return {"rho": rho, "energy_residual": float(rc.sum() / total) if total > 0 else None,
-            "energy_residual_max_step": float(np.abs(rc).max() / mean) if mean > 0 and rc.size else None,
-            "dissipated": total, "projection_energy": float(dE.sum()), "euler_energy": float(dEu.sum()),
-            "dead_zone_energy": float(dEm.sum()), "seek_energy": float(dS.sum()),
-            "uncovered_energy": float(rho[unc].sum()), "uncovered_steps": int(unc.sum())}
+    return dE, dEm, dEu
 
 
 def image_step_residual(result, percentile: float = 90.0, eb: dict | None = None) -> float | None:

@@ -46,10 +46,13 @@ Logging is not part of a step. And the whole-run and sweep figures (docs/perform
                       summary, table row) per minute of a sweep on a 2-worker LocalCluster
                       (rfc.sweep.run_sweep; each cluster is started and warmed before its clock starts)
   sweep_runs_per_min_1w  the same on 1 worker: one sweep of 40 draws on 2 workers (sweep_runs) between
-                      two of 10 on 1 (sweep_runs_1w = 20; the 2-worker sweep's first 10 draws), so that
-                      both see the same drift of a shared machine; all after an untimed warm-up sweep
-                      (2 draws, seed 998, 1 worker; its wall time is sweep_warmup_s), so that the first
-                      timed sweep does not pay the driver's first-sweep costs alone
+                      the two halves of the same 40 draws on 1 (sweep_runs_1w = 40: draws 0-19, then
+                      20-39 in the same folder, run_sweep's limit), so that both see the same drift of a
+                      shared machine, run the same draws, and pay the same fixed cost of a sweep (plan,
+                      folder, table) per run a worker runs: one sweep of 20 runs a worker on 2 workers,
+                      two of 20 on 1; all after an untimed warm-up sweep (2 draws, seed 998, 1 worker;
+                      its wall time is sweep_warmup_s), so that the first timed sweep does not pay the
+                      driver's first-sweep costs alone
   scaling_2w          sweep_runs_per_min_2w / (2 x sweep_runs_per_min_1w) (target >= 0.85)
   ratio_cpp_sweep_run  the median sweep run's own wall time on 2 workers (run_wall_s column: what the
                       worker spent on the run, design to table row; skipped draws, which stop before the
@@ -70,7 +73,7 @@ Logging is not part of a step. And the whole-run and sweep figures (docs/perform
     .venv/bin/python scripts/bench.py --stages    # each call of the SCARA's step timed on its own
     .venv/bin/python scripts/bench.py --markers-only [--seconds 10]   # only the 3-marker UR5 step
 
---quick: 10 s of steps per robot, one timed run, 8 sweep draws on 2 workers (2 + 2 on 1)
+--quick: 10 s of steps per robot, one timed run, 8 sweep draws on 2 workers (4 + 4 on 1)
 instead of 40 (10 + 10).
     .venv/bin/python scripts/bench.py --sweep-only [--quick]   # only the sweep figures
 """
@@ -365,40 +368,52 @@ def _warm_worker() -> None:
             return
 
 
-def sweep_throughput(runs: int, workers: int, seed: int) -> tuple[float, list[dict]]:
+def sweep_throughput(runs: int, workers: int, seed: int, out: Path | None = None,
+                     limit: int | None = None) -> tuple[float, list[dict]]:
     """One sweep of ``runs`` robustness draws (:func:`robustness_spec`: the whole sweep run, design,
     pre-flight, run, summary, table row) on a LocalCluster of ``workers`` processes, started and warmed
     before the clock starts (the sweep itself is timed: plan, tasks, parts, table): its wall time (s) and,
-    per run, its own wall time (``run_wall_s``, what the worker spent on it), outcome and loop."""
+    per run, its own wall time (``run_wall_s``, what the worker spent on it), outcome and loop.
+    ``out``: the sweep's folder (default: a fresh one), ``limit``: run only the first ``limit`` draws not
+    finished there (``rfc.sweep.run_sweep``'s; a second call on the same folder runs the next ones)."""
+    import contextlib
+
     from distributed import Client
 
     from rfc.sweep import local_cluster, plan, read_table, run_sweep
 
     spec = robustness_spec(runs, seed, f"bench{workers}w")
     assert len(plan(spec)) == runs
+    n = runs if limit is None else limit
     cluster = local_cluster(workers)  # as `rfc sweep --workers N` starts it
     try:
         with Client(cluster) as client:
             client.run(_warm_worker)
-        with tempfile.TemporaryDirectory() as tmp:
+        with (tempfile.TemporaryDirectory() if out is None else contextlib.nullcontext(None)) as tmp:
+            folder = Path(tmp) / "sweep" if out is None else out
+            before = set(read_table(folder)["key"]) if (folder / "parts").is_dir() else set()
             t0 = time.perf_counter()
-            c = run_sweep(spec, Path(tmp) / "sweep", scheduler=cluster.scheduler_address, keep_logs="none",
-                          progress=False, figures=False)
+            c = run_sweep(spec, folder, scheduler=cluster.scheduler_address, keep_logs="none",
+                          progress=False, figures=False, limit=limit)
             wall = time.perf_counter() - t0
-            table = read_table(Path(tmp) / "sweep")
+            table = read_table(folder)
+            table = table[~table["key"].isin(before)]  # this call's runs only
             rows = [{"run_wall_s": float(w), "outcome": str(o), "loop": (str(lp) if lp == lp else None)}
                     for w, o, lp in zip(table["run_wall_s"], table["outcome"],
                                         table["loop"] if "loop" in table else [None] * len(table))]
     finally:
         cluster.close()
-    assert c["computed"] == runs and c["failed"] == 0, c
+    assert c["computed"] == n == len(rows) and c["failed"] == 0, c
     return wall, rows
 
 
 def sweep_scaling(runs_2w: int, floor_reps: int = 10000) -> dict:
-    """One sweep of ``runs_2w`` robustness draws on 2 workers between two sweeps of a quarter as many on
+    """One sweep of ``runs_2w`` robustness draws on 2 workers between the two halves of the same draws on
     1 (1w, 2w, 1w: both sides see the same drift of a shared machine, and the 2-worker sweep is one sweep,
-    as `rfc sweep --workers 2` runs it; the 1-worker sweeps run the 2-worker sweep's first draws): runs
+    as `rfc sweep --workers 2` runs it; the 1-worker side runs the same draws, the first half in one sweep,
+    the second in another in the same folder, so that each side pays one sweep's fixed cost per runs_2w / 2
+    runs a worker, 2 on 1 worker and 1 on 2: until 2026-12-20 it ran two sweeps of a quarter, the first
+    quarter twice, and paid twice the fixed cost per run, which put scaling_2w above 1): runs
     per minute on each, scaling_2w, busy fractions, median run times; and the SCARA's C++ floor timed in
     this process before and after each sweep (while the workers wait), for ratio_cpp_sweep_run: the
     median whole sweep run on 2 workers (skipped draws left out: they stop before the run) over
@@ -417,8 +432,8 @@ def sweep_scaling(runs_2w: int, floor_reps: int = 10000) -> dict:
             time_cpp_floor_block(cpp, setup.q0.copy(), v, tau, floor_reps, out)
             floors.append(out.copy())
 
-    quarter = max(1, runs_2w // 4)
-    order = ((1, quarter), (2, runs_2w), (1, quarter))
+    half = max(1, runs_2w // 2)
+    order = ((1, half), (2, None), (1, runs_2w - half))  # (workers, limit): the 1-worker side's halves
     wall = {1: 0.0, 2: 0.0}
     rows: dict[int, list[dict]] = {1: [], 2: []}
     # an untimed warm-up sweep first (2 draws of another seed, on 1 worker): what the driver process pays at its
@@ -428,11 +443,13 @@ def sweep_scaling(runs_2w: int, floor_reps: int = 10000) -> dict:
     t_warm = time.perf_counter()
     sweep_throughput(2, 1, seed=998)
     t_warm = time.perf_counter() - t_warm
-    for workers, n in order:
-        timed_floor()
-        w, r = sweep_throughput(n, workers, seed=7)
-        wall[workers] += w
-        rows[workers] += r
+    with tempfile.TemporaryDirectory() as tmp1:
+        for workers, limit in order:
+            timed_floor()
+            w, r = sweep_throughput(runs_2w, workers, seed=7, out=Path(tmp1) / "sweep" if workers == 1 else None,
+                                    limit=limit)
+            wall[workers] += w
+            rows[workers] += r
     timed_floor()
     run_s = {w: [r["run_wall_s"] for r in rows[w]] for w in (1, 2)}
     ran = {w: [r["run_wall_s"] for r in rows[w] if r["outcome"] != "skipped"] for w in (1, 2)}
@@ -573,7 +590,7 @@ def _r(x: float | None, n: int) -> float | None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=None, help="simulated seconds timed per robot (30; 10 --quick)")
-    ap.add_argument("--quick", action="store_true", help="fewer runs: 10 s of steps, 1 timed run, 8 + 4 sweep runs")
+    ap.add_argument("--quick", action="store_true", help="fewer runs: 10 s of steps, 1 timed run, 8 + 8 sweep runs")
     ap.add_argument("--stages", action="store_true",
                     help="only where a step's time goes: each call of the SCARA's step timed on its own")
     ap.add_argument("--sweep-only", action="store_true",

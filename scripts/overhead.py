@@ -22,6 +22,7 @@ kernel and the native library (``first_run_s``, not in the medians: a worker pay
     python scripts/overhead.py [--draws 6] [--sweep rfc/experiments/robustness.toml] [--json]
     python scripts/overhead.py --ab [--draws 6]   # each draw twice: without and with issue 19's savings
     python scripts/overhead.py --ab --before run19   # ... without and with the run19 branch's (below)
+    python scripts/overhead.py --ab --before sweep19d   # ... without and with the sweep19d branch's (below)
     python scripts/overhead.py --run-ab 3            # the bench's 60 s paper run, before (run19) and after
 
 Prints a table of median seconds per stage (and its share of the median run) and one JSON line.
@@ -34,6 +35,8 @@ differences. ``--before run19``: the before side is instead the seek's steps on 
 the log rows allocated and filled every run (``rfc.simulation.REUSE_LOG_ROWS``) and cut one strided copy a
 signal (``rfc.simulation.UNPACK_SCATTER``), the Jacobian ceiling computed by every resolve that misses (the
 skip check's and the pre-flight's: ``design.jacobian_ceiling`` for ``design._jacobian_ceiling_kept``).
+``--before sweep19d``: the before side's skip check resolves under its own design key, and the seek's tour,
+the nominal cameras and the scaled form's normalisations are computed at every call (:class:`_BeforeSweep19d`).
 """
 
 from __future__ import annotations
@@ -221,6 +224,35 @@ class _BeforeRun19:
         return False
 
 
+class _BeforeSweep19d:
+    """The "before" side of ``--ab --before sweep19d``: the skip check resolves its draw under its own design key
+    (``rfc.sweep.SKIP_SHARES_DESIGN``), and the seek's tour, the nominal cameras and the scaled form's
+    normalisations are computed at every call (``rfc.cache.DISABLED``); the summary's parts as before
+    (``rfc.monitor.SUMMARY_BATCHED``, when present)."""
+
+    NAMES = ("seek_positions", "camera", "gain_scales")
+
+    def __enter__(self):
+        from rfc import cache, monitor, sweep
+
+        self.saved = (sweep.SKIP_SHARES_DESIGN, set(cache.DISABLED), getattr(monitor, "SUMMARY_BATCHED", None))
+        sweep.SKIP_SHARES_DESIGN = False
+        cache.DISABLED.update(self.NAMES)
+        if self.saved[2] is not None:
+            monitor.SUMMARY_BATCHED = False
+        return self
+
+    def __exit__(self, *exc):
+        from rfc import cache, monitor, sweep
+
+        sweep.SKIP_SHARES_DESIGN = self.saved[0]
+        cache.DISABLED.clear()
+        cache.DISABLED.update(self.saved[1])
+        if self.saved[2] is not None:
+            monitor.SUMMARY_BATCHED = self.saved[2]
+        return False
+
+
 def _medians(rows):
     done = [r for r in rows if r["outcome"] not in ("skipped", "infeasible")]
     stages = list(done[0]["stages"]) if done else []
@@ -247,7 +279,8 @@ def ab(runs, draws: int, acc: dict, before=None) -> None:
                 if before is not None:  # each side resolves the draw afresh, as a worker's new draw does (its
                     from rfc import cache  # start is drawn: a new design); the other caches stay (a worker's)
 
-                    for name in ("design", "jacobian_ceiling"):
+                    for name in (("design", "seek_positions") if before is _BeforeSweep19d
+                                 else ("design", "jacobian_ceiling")):  # sweep19d: the ceiling is the same every draw
                         cache._store.pop(name, None)
                 with (_Before() if side == "before" else contextlib.nullcontext()):
                     t = time.perf_counter()
@@ -304,9 +337,11 @@ def main() -> None:
     ap.add_argument("--draws", type=int, default=6, help="timed draws after the first (default 6)")
     ap.add_argument("--json", action="store_true", help="only the JSON line")
     ap.add_argument("--ab", action="store_true", help="each draw twice: before and after (--before)")
-    ap.add_argument("--before", choices=("cache", "run19"), default="cache",
-                    help="what --ab's before side turns off: cache (issue 19 items 3-4: the cache, the native summary) "
-                         "or run19 (the seek in the kernel, P2 compiled, the log rows kept and scattered)")
+    ap.add_argument("--before", choices=("cache", "run19", "sweep19d"), default="cache",
+                    help="what --ab's before side turns off: cache (issue 19 items 3-4: the cache, the native summary), "
+                         "run19 (the seek in the kernel, P2 compiled, the log rows kept and scattered) or sweep19d (the "
+                         "skip check's design shared with the pre-flight, the seek's tour, cameras and normalisations "
+                         "kept)")
     ap.add_argument("--run-ab", type=int, default=0, metavar="PAIRS",
                     help="only the bench's 60 s paper run, PAIRS times before (--before run19) and after")
     args = ap.parse_args()
@@ -320,7 +355,7 @@ def main() -> None:
     acc: dict = {}
     instrument(acc)
     if args.ab:
-        ab(runs, args.draws, acc, before=_BeforeRun19 if args.before == "run19" else None)
+        ab(runs, args.draws, acc, before={"run19": _BeforeRun19, "sweep19d": _BeforeSweep19d}.get(args.before))
         return
     rows = []
     with tempfile.TemporaryDirectory() as tmp:

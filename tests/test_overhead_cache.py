@@ -195,3 +195,77 @@ def _same(x, y):
     if isinstance(x, float) and isinstance(y, float) and math.isnan(x) and math.isnan(y):
         return True
     return x == y
+
+
+# ---------------------------------------------------------------------------- the summary's parameter terms
+def _short_result(cfg, seconds):
+    from rfc.preflight import check
+    from rfc.simulation import simulate
+
+    c = with_changes(cfg, {"sim": {"duration": float(seconds)}})
+    c["_source"] = cfg.get("_source", "")
+    rep = check(as_config(c) if "_design" not in c else c)
+    s = build(rep.cfg, rep.trajectory)
+    try:
+        return simulate(s)
+    except Exception as exc:  # noqa: BLE001 - a diverged run still has its log
+        return exc.result
+
+
+@pytest.mark.parametrize("which", ["paper", "noise", "robustness_seek", "ur5", "faults"])  # noise: 30 Hz, declared
+def test_energy_terms_compiled_equal_numpy(which, runs):
+    """ΔE_proj, ΔE_mod, ΔE_Euler of rfc.monitor.energy_balance by the compiled pass equal the numpy reference's
+    bytes (NaN included), on runs with the projection acting, the dead zone (noise: mod_* rows), the seek and
+    a 6-joint arm; and so does the whole energy balance."""
+    from rfc import monitor
+    from rfc.config import load
+
+    if which == "robustness_seek":
+        cfg, seconds = runs[4].config, 8.0
+    elif which == "noise":  # a noisy 30 Hz camera, its noise declared: the dead zone acts (mod_* rows)
+        cfg, seconds = with_changes(paper_config(), {"camera": {"sensor": {"rate_hz": 30.0, "noise_std": 0.005}},
+                                                     "adaptation": {"noise_level": 0.005}}), 6.0
+    elif which == "faults":  # a faulty camera's draw (dropouts, latency, noise)
+        cfg, seconds = sweep.plan(sweep.load_spec(shipped("faults")))[3].config, 6.0
+    else:
+        cfg, seconds = load(shipped(which)), 6.0
+    res = _short_result(cfg, seconds)
+    n = len(res.log["t"])
+    assert n > 1000
+    got = monitor._parameter_terms(res, n)
+    ref = monitor._parameter_terms_numpy(res, n)
+    for a, b in zip(got, ref):
+        assert a.dtype == b.dtype and a.shape == b.shape == (n - 1,)
+        assert a.tobytes() == b.tobytes()
+    assert np.any(got[2] != 0.0)  # the Euler term acts on every run (not vacuous)
+    if which == "noise":
+        assert np.any(got[1] != 0.0)  # the dead zone's term acts
+    V, _ = monitor.lyapunov(res)
+    e1 = monitor.energy_balance(res, V)
+    old = monitor.SUMMARY_BATCHED
+    monitor.SUMMARY_BATCHED = False
+    try:
+        e0 = monitor.energy_balance(res, V)
+    finally:
+        monitor.SUMMARY_BATCHED = old
+    assert e1["rho"].tobytes() == e0["rho"].tobytes()
+    assert _bits({k: v for k, v in e1.items() if k != "rho"}) == _bits({k: v for k, v in e0.items() if k != "rho"})
+
+
+def test_energy_terms_projection_rows_counted(runs):
+    """The compiled pass finds the rows the projection moved as the numpy reference does: a changed correction
+    in one row (a proj_k entry set) changes ΔE_proj at that row only."""
+    from rfc import monitor
+    from rfc.config import load
+
+    res = _short_result(load(shipped("paper")), 3.0)
+    n = len(res.log["t"])
+    before = monitor._parameter_terms(res, n)[0].copy()
+    k = n // 2
+    res.log["proj_k"] = np.array(res.log["proj_k"], copy=True)
+    res.log["proj_k"][k, 0] += 1e-3
+    after = monitor._parameter_terms(res, n)[0]
+    ref = monitor._parameter_terms_numpy(res, n)[0]
+    assert after.tobytes() == ref.tobytes()
+    changed = np.flatnonzero(after != before)
+    assert k in changed and set(changed) <= {k - 1, k}
