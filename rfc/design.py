@@ -635,6 +635,44 @@ def elbow_of(q) -> str:
     return "up" if float(np.asarray(q, float)[ELBOW_JOINT]) >= 0.0 else "down"
 
 
+class FootprintDistance:
+    """``cam.distance_outside_footprint(p, plane_point, plane_normal)`` for many points p of one camera and plane
+    (:meth:`rfc.camera.PinholeCamera.distance_outside_footprint`): the same operations on the same numbers, with
+    what depends on the camera and the plane alone (the unit normal, the footprint, its edges and their squared
+    lengths) made once instead of at every call, and each edge's cross product by components, as ``numpy.cross``
+    forms them (a₁b₂ − a₂b₁, a₂b₀ − a₀b₂, a₀b₁ − a₁b₀), instead of through its axis moves: the same bits
+    (tests/test_overhead_cache.py), about a sixth of the time. The pre-flight asks it for the 135 hypotheses'
+    start tips, the start's design for its 60 bisection steps (issue #19, brief sweep19d)."""
+
+    def __init__(self, cam, plane_point, plane_normal):
+        from .camera import _unit
+
+        self.n = _unit("plane_normal", plane_normal)
+        self.C = cam.footprint(plane_point, self.n)
+        self.edges = []
+        for i in range(4):
+            a, b = self.C[i], self.C[(i + 1) % 4]
+            e = b - a
+            self.edges.append((a, e, float(e[0]), float(e[1]), float(e[2]), float(e @ e)))
+
+    def __call__(self, p) -> float:
+        from .camera import _finite_array
+
+        n = self.n
+        pv = _finite_array("p", p, (3,))
+        q = pv - n * float(n @ (pv - self.C[0]))
+        dmin = math.inf
+        signs = []
+        for a, e, e0, e1, e2, ee in self.edges:
+            w = q - a
+            w0, w1, w2 = float(w[0]), float(w[1]), float(w[2])
+            signs.append(float(n @ np.array([e1 * w2 - e2 * w1, e2 * w0 - e0 * w2, e0 * w1 - e1 * w0])))
+            tt = min(1.0, max(0.0, float(e @ w) / ee))
+            dmin = min(dmin, float(np.linalg.norm(w - tt * e)))
+        inside = all(s >= 0.0 for s in signs) or all(s <= 0.0 for s in signs)
+        return -dmin if inside else dmin
+
+
 def start_target(camera_nominal, plane_point, plane_normal, outside_m: float, side_deg: float) -> np.ndarray:
     """The point on the plane ``outside_m`` outside the nominal footprint, towards ``side_deg`` from its centre.
 
@@ -646,9 +684,10 @@ def start_target(camera_nominal, plane_point, plane_normal, outside_m: float, si
     centre = C.mean(axis=0)
     u = np.array([math.cos(math.radians(side_deg)), math.sin(math.radians(side_deg)), 0.0])
     lo, hi = 0.0, 10.0
+    dist = FootprintDistance(camera_nominal, plane_point, plane_normal)  # distance_outside_footprint, the same bits
     for _ in range(60):
         mid = 0.5 * (lo + hi)
-        d = camera_nominal.distance_outside_footprint(centre + mid * u, plane_point, plane_normal)
+        d = dist(centre + mid * u)
         lo, hi = (mid, hi) if d < outside_m else (lo, mid)
     return centre + hi * u
 

@@ -289,7 +289,7 @@ def check(cfg: dict, trajectory=None) -> Report:
         seen_by = sum(cam.sees(tip) for cam in cameras for tip in tips0)
         n_h = len(cameras) * len(tools)
         # how far outside each hypothesis's own view its tip starts (negative: inside)
-        dists = [cam.distance_outside_footprint(tip, plane_point, plane_normal) for cam in cameras for tip in tips0]
+        dists = [d for cam in cameras for d in map(design.FootprintDistance(cam, plane_point, plane_normal), tips0)]
         spread = f"; over the hypotheses {min(dists):.3g} to {max(dists):.3g} m outside their views"
         if seen_by:
             rep.add("start", "warning", f"the start's nominal tip is {d0:.3g} m outside the nominal view, but "

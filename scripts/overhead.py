@@ -36,7 +36,8 @@ the log rows allocated and filled every run (``rfc.simulation.REUSE_LOG_ROWS``) 
 signal (``rfc.simulation.UNPACK_SCATTER``), the Jacobian ceiling computed by every resolve that misses (the
 skip check's and the pre-flight's: ``design.jacobian_ceiling`` for ``design._jacobian_ceiling_kept``).
 ``--before sweep19d``: the before side's skip check resolves under its own design key, and the seek's tour,
-the nominal cameras and the scaled form's normalisations are computed at every call (:class:`_BeforeSweep19d`).
+the nominal cameras and the scaled form's normalisations are computed at every call, the footprint distances
+by the camera's own method and the energy balance's parameter terms by numpy (:class:`_BeforeSweep19d`).
 """
 
 from __future__ import annotations
@@ -227,15 +228,25 @@ class _BeforeRun19:
 class _BeforeSweep19d:
     """The "before" side of ``--ab --before sweep19d``: the skip check resolves its draw under its own design key
     (``rfc.sweep.SKIP_SHARES_DESIGN``), and the seek's tour, the nominal cameras and the scaled form's
-    normalisations are computed at every call (``rfc.cache.DISABLED``); the summary's parts as before
-    (``rfc.monitor.SUMMARY_BATCHED``, when present)."""
+    normalisations are computed at every call (``rfc.cache.DISABLED``); the footprint distances by the camera's
+    own method (for ``rfc.design.FootprintDistance``); the energy balance's parameter terms by numpy
+    (``rfc.monitor.SUMMARY_BATCHED``)."""
 
     NAMES = ("seek_positions", "camera", "gain_scales")
 
-    def __enter__(self):
-        from rfc import cache, monitor, sweep
+    class _CamerasOwnDistance:  # rfc.design.FootprintDistance's before: the camera's method at every point
+        def __init__(self, cam, plane_point, plane_normal):
+            self.cam, self.pp, self.n = cam, plane_point, plane_normal
 
-        self.saved = (sweep.SKIP_SHARES_DESIGN, set(cache.DISABLED), getattr(monitor, "SUMMARY_BATCHED", None))
+        def __call__(self, p):
+            return self.cam.distance_outside_footprint(p, self.pp, self.n)
+
+    def __enter__(self):
+        from rfc import cache, design, monitor, sweep
+
+        self.saved = (sweep.SKIP_SHARES_DESIGN, set(cache.DISABLED), getattr(monitor, "SUMMARY_BATCHED", None),
+                      design.FootprintDistance)
+        design.FootprintDistance = self._CamerasOwnDistance
         sweep.SKIP_SHARES_DESIGN = False
         cache.DISABLED.update(self.NAMES)
         if self.saved[2] is not None:
@@ -243,8 +254,9 @@ class _BeforeSweep19d:
         return self
 
     def __exit__(self, *exc):
-        from rfc import cache, monitor, sweep
+        from rfc import cache, design, monitor, sweep
 
+        design.FootprintDistance = self.saved[3]
         sweep.SKIP_SHARES_DESIGN = self.saved[0]
         cache.DISABLED.clear()
         cache.DISABLED.update(self.saved[1])

@@ -269,3 +269,59 @@ def test_energy_terms_projection_rows_counted(runs):
     assert after.tobytes() == ref.tobytes()
     changed = np.flatnonzero(after != before)
     assert k in changed and set(changed) <= {k - 1, k}
+
+
+# ---------------------------------------------------------------------------- the footprint's distance
+def test_footprint_distance_equals_the_cameras(runs):
+    """rfc.design.FootprintDistance gives distance_outside_footprint's bits for every hypothesis camera of the
+    robustness bounds, at points inside, outside, on the edges' lines and at the corners, on the motion plane
+    and off it, and for a tilted plane normal."""
+    cfg = as_config(runs[1].config)
+    from rfc.preflight import check
+
+    rcfg = check(cfg).cfg
+    h = rcfg["robot"]["plane_height"]
+    unc = design._nominal_view(rcfg)["uncertainty"]
+    cams = [make_camera(c, h, "camera.nominal") for c in design.camera_hypotheses(rcfg["camera"]["nominal"], unc)]
+    rng = np.random.default_rng(3)
+    n_inside = n_outside = 0
+    for normal in (np.array([0.0, 0.0, 1.0]), np.array([0.02, -0.01, 1.0])):
+        pp = np.array([0.0, 0.0, h])
+        for cam in cams:
+            C = cam.footprint(pp, normal / np.linalg.norm(normal))
+            centre = C.mean(axis=0)
+            pts = list(centre + rng.normal(0.0, 0.4, (40, 3))) + list(C) + [0.5 * (C[0] + C[1]), centre]
+            dist = design.FootprintDistance(cam, pp, normal)
+            for p in pts:
+                want = cam.distance_outside_footprint(p, pp, normal)
+                got = dist(p)
+                assert np.float64(got).tobytes() == np.float64(want).tobytes(), (p, got, want)
+                n_inside += want < 0
+                n_outside += want > 0
+    assert n_inside > 50 and n_outside > 50  # both branches of the sign test ran
+    with pytest.raises(Exception, match="p"):
+        design.FootprintDistance(cams[0], pp, normal)([0.0, np.nan, 0.0])  # validated as the camera's
+
+
+@pytest.mark.parametrize("index", [1, 4])
+def test_preflight_and_start_design_same_with_the_cameras_own_distance(runs, index, monkeypatch):
+    """The pre-flight's findings (the start's spread over the hypotheses) and the designed start (its bisection)
+    are the same bits with FootprintDistance as with the camera's own distance_outside_footprint."""
+    from rfc.preflight import check
+
+    cfg = as_config(runs[index].config)
+    monkeypatch.setenv("RFC_CACHE", "0")
+    rep = check(cfg)
+    fast = _bits([rep.designed, rep.text(), rep.summary()])
+
+    class CamerasOwn:
+        def __init__(self, cam, pp, n):
+            self.cam, self.pp, self.n = cam, pp, n
+
+        def __call__(self, p):
+            return self.cam.distance_outside_footprint(p, self.pp, self.n)
+
+    monkeypatch.setattr(design, "FootprintDistance", CamerasOwn)
+    rep0 = check(cfg)
+    assert _bits([rep0.designed, rep0.text(), rep0.summary()]) == fast
+    assert "outside their views" in rep.text()  # the spread line is there (the start outside the view)
