@@ -139,10 +139,26 @@ def lyapunov(result) -> tuple[np.ndarray, np.ndarray]:
                             (5, "theta_z", ctrl.L_z, truth.theta_z)):
         if not L.any():
             continue
-        d = th[None, :] - log[key]
         Linv = np.linalg.inv(L)
+        if SUMMARY_BATCHED and n_log:  # ½ (θ − θ̂_i)ᵀ L⁻¹ (θ − θ̂_i) row by row, without the (n, n_θ) error array
+            A = np.ascontiguousarray(Linv, dtype=float)
+            _half_error_quadratics(np.ascontiguousarray(th, dtype=float), np.ascontiguousarray(log[key], dtype=float),
+                                   A, not np.any(A - np.diag(np.diagonal(A))), np.empty(len(th)), terms[:, col])
+            continue
+        d = th[None, :] - log[key]
         terms[:, col] = 0.5 * _quadratic_rows(d, Linv)
     return terms.sum(axis=1), terms
+
+
+@njit(cache=True)
+def _half_error_quadratics(th, est, A, diagonal, buf, out):
+    """out[i] = ½ (θ − θ̂_i)ᵀ A (θ − θ̂_i): :func:`lyapunov`'s ``0.5 * _quadratic_rows(θ − θ̂, A)`` row by row, the
+    same operations (the error, then the row's sum as :func:`_quadratic_rows_kernel` forms it): the same bits."""
+    m = th.shape[0]
+    for i in range(est.shape[0]):
+        for a in range(m):
+            buf[a] = th[a] - est[i, a]
+        out[i] = 0.5 * _quad_row(buf, m, A, diagonal)
 
 
 def feature_potentials(result, x: np.ndarray, x_d: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

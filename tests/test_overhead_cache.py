@@ -216,7 +216,7 @@ def _short_result(cfg, seconds):
 def test_energy_terms_compiled_equal_numpy(which, runs):
     """ΔE_proj, ΔE_mod, ΔE_Euler of rfc.monitor.energy_balance by the compiled pass equal the numpy reference's
     bytes (NaN included), on runs with the projection acting, the dead zone (noise: mod_* rows), the seek and
-    a 6-joint arm; and so does the whole energy balance."""
+    a 6-joint arm; and so do V's parameter terms (rfc.monitor.lyapunov) and the whole energy balance."""
     from rfc import monitor
     from rfc.config import load
 
@@ -240,14 +240,17 @@ def test_energy_terms_compiled_equal_numpy(which, runs):
     assert np.any(got[2] != 0.0)  # the Euler term acts on every run (not vacuous)
     if which == "noise":
         assert np.any(got[1] != 0.0)  # the dead zone's term acts
-    V, _ = monitor.lyapunov(res)
+    V, terms = monitor.lyapunov(res)
     e1 = monitor.energy_balance(res, V)
     old = monitor.SUMMARY_BATCHED
     monitor.SUMMARY_BATCHED = False
     try:
-        e0 = monitor.energy_balance(res, V)
+        V0, terms0 = monitor.lyapunov(res)
+        e0 = monitor.energy_balance(res, V0)
     finally:
         monitor.SUMMARY_BATCHED = old
+    assert terms.tobytes() == terms0.tobytes() and V.tobytes() == V0.tobytes()  # the parameter terms of V too
+    assert np.any(terms[:, 3:] != 0.0)
     assert e1["rho"].tobytes() == e0["rho"].tobytes()
     assert _bits({k: v for k, v in e1.items() if k != "rho"}) == _bits({k: v for k, v in e0.items() if k != "rho"})
 
