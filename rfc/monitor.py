@@ -302,7 +302,7 @@ def _parameter_terms(result, n: int):
     return dE, dEm, dEu
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # inlined: a compiled call per row increfs and decrefs each array argument
 def _quad_row(v, m, A, diagonal):
     """vᵀ A v of the first m entries of v, summed as :func:`_quadratic_rows_kernel` sums a row."""
     s = 0.0
@@ -318,7 +318,7 @@ def _quad_row(v, m, A, diagonal):
     return s
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _fill_error(th, est, k, sub, ks, use_sub, buf):
     """buf[:m] = th − (est[k] − sub[ks]) (or th − est[k] without ``sub``): the estimate's error at a row."""
     m = est.shape[1]

@@ -24,6 +24,7 @@ kernel and the native library (``first_run_s``, not in the medians: a worker pay
     python scripts/overhead.py --ab --before run19   # ... without and with the run19 branch's (below)
     python scripts/overhead.py --ab --before sweep19d   # ... without and with the sweep19d branch's (below)
     python scripts/overhead.py --run-ab 3            # the bench's 60 s paper run, before (run19) and after
+    python scripts/overhead.py --run-ab 3 --before sweep19d   # ... before and after the sweep19d branch's
 
 Prints a table of median seconds per stage (and its share of the median run) and one JSON line.
 ``--ab`` runs every draw twice in this process, in alternating order, "before" (``RFC_CACHE=0``: nothing
@@ -320,7 +321,7 @@ def ab(runs, draws: int, acc: dict, before=None) -> None:
         "draws_timed": len(a[0]), "loadavg_1m_start": round(load0, 2), "loadavg_1m_end": round(os.getloadavg()[0], 2)}))
 
 
-def run_ab(pairs: int) -> None:
+def run_ab(pairs: int, before=None) -> None:
     """The bench's 60 s paper run (scripts/bench.py ``time_run``: simulate + summarize on the compiled loop, over
     60 000 x the SCARA C++ floor timed before and after it) ``pairs`` times on each side of ``--before run19``,
     in alternating order: one JSON line with both sides' runs, floors and ratios (``ratio_cpp_run``)."""
@@ -334,7 +335,7 @@ def run_ab(pairs: int) -> None:
     out = {"before": [], "after": []}
     for i in range(pairs):
         for side in (("before", "after") if i % 2 == 0 else ("after", "before")):
-            with (_BeforeRun19() if side == "before" else contextlib.nullcontext()):
+            with ((before or _BeforeRun19)() if side == "before" else contextlib.nullcontext()):
                 wall, floor_us = bench.time_run(1, loop="compiled")
             out[side].append({"run_s": round(wall, 4), "floor_cpp_us": round(floor_us, 4),
                               "ratio_cpp_run": round(wall / (0.06 * floor_us), 2)})
@@ -355,10 +356,10 @@ def main() -> None:
                          "skip check's design shared with the pre-flight, the seek's tour, cameras and normalisations "
                          "kept)")
     ap.add_argument("--run-ab", type=int, default=0, metavar="PAIRS",
-                    help="only the bench's 60 s paper run, PAIRS times before (--before run19) and after")
+                    help="only the bench's 60 s paper run, PAIRS times before (run19, or --before sweep19d) and after")
     args = ap.parse_args()
     if args.run_ab:
-        run_ab(args.run_ab)
+        run_ab(args.run_ab, before=_BeforeSweep19d if args.before == "sweep19d" else None)
         return
     from rfc.sweep import load_spec, plan
 
