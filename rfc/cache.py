@@ -9,7 +9,8 @@ from those alone is the same in every run, and :func:`memo` keeps it for the pro
 * the compiled trajectory (:func:`rfc.trajectory.for_config`, every kind but a table read from a file);
 * the pre-flight's and the summary's static region checks P0 and P1
   (:func:`rfc.monitor.static_region_preconditions`);
-* the seek's tour (:func:`rfc.design.seek_positions`: the pre-flight's first-torque build and the run's
+* the box's grid of configurations (:func:`rfc.design.box_configurations`) and the seek's tour
+  (:func:`rfc.design.seek_positions`: the pre-flight's first-torque build and the run's
   build ask for it with the same resolved nominal view, once a draw), the nominal and hypothesis cameras
   (:func:`rfc.setup.make_camera` for ``camera.nominal`` tables: immutable, with their footprints), the
   scaled form's normalisations (:func:`rfc.setup._gain_scales_kept`: nominal knowledge and a seed only).

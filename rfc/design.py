@@ -534,7 +534,23 @@ def design_regions(sensor, x_c, radius, kappa, size_key: str = "trajectory.radiu
 
 # ---------------------------------------------------------------------------- gains
 def box_configurations(known, box_centre, half, mask, q0, n: int = 5) -> list[np.ndarray]:
-    """Configurations that put the flange on an n × n grid over the box's constrained coordinates."""
+    """Configurations that put the flange on an n × n grid over the box's constrained coordinates.
+
+    Kept per process (rfc.cache) under a key of everything it reads: the known arm's model (its serialization),
+    flange and locked joints, the box's centre and half-widths, the mask, q0 and n, as numbers. The design asks
+    for the grid at every draw (the Jacobian ceiling, and the K_s bound when "auto"), from the box's own centre
+    configuration, which a sweep that draws the truth and the start does not change: 25 Gauss-Newton solves a
+    draw before (50 with K_s "auto"; issue #19, brief sweep19d); the pre-flight's grid, from the drawn start, is
+    another key."""
+    from . import cache
+
+    key = (known.model.saveToString(), known.flange_id, list(known.locked_joints), np.asarray(box_centre, float),
+           np.asarray(half, float), np.asarray(mask, float), np.asarray(q0, float), int(n))
+    return cache.memo("box_configurations", key, lambda: _box_configurations(known, box_centre, half, mask, q0, n))
+
+
+def _box_configurations(known, box_centre, half, mask, q0, n: int = 5) -> list[np.ndarray]:
+    """:func:`box_configurations` itself."""
     rows = np.flatnonzero(np.asarray(mask, float) > 0)
     axes = [np.linspace(-1.0, 1.0, n) if j in rows else [0.0] for j in range(3)]
     out = []

@@ -228,12 +228,12 @@ class _BeforeRun19:
 
 class _BeforeSweep19d:
     """The "before" side of ``--ab --before sweep19d``: the skip check resolves its draw under its own design key
-    (``rfc.sweep.SKIP_SHARES_DESIGN``), and the seek's tour, the nominal cameras and the scaled form's
-    normalisations are computed at every call (``rfc.cache.DISABLED``); the footprint distances by the camera's
+    (``rfc.sweep.SKIP_SHARES_DESIGN``), and the seek's tour, the nominal cameras, the scaled form's
+    normalisations and the box's grid of configurations are computed at every call (``rfc.cache.DISABLED``); the footprint distances by the camera's
     own method (for ``rfc.design.FootprintDistance``); the energy balance's parameter terms by numpy
     (``rfc.monitor.SUMMARY_BATCHED``)."""
 
-    NAMES = ("seek_positions", "camera", "gain_scales")
+    NAMES = ("seek_positions", "camera", "gain_scales", "box_configurations")
 
     class _CamerasOwnDistance:  # rfc.design.FootprintDistance's before: the camera's method at every point
         def __init__(self, cam, plane_point, plane_normal):

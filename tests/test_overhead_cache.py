@@ -19,7 +19,7 @@ from rfc.camera import camera_from_config
 from rfc.experiments import as_config, paper_config, shipped, with_changes
 from rfc.setup import build, known_arm, make_camera, trajectory_of
 
-NEW = ("seek_positions", "camera", "gain_scales")
+NEW = ("seek_positions", "camera", "gain_scales", "box_configurations")
 
 
 @pytest.fixture(autouse=True)
@@ -328,3 +328,32 @@ def test_preflight_and_start_design_same_with_the_cameras_own_distance(runs, ind
     rep0 = check(cfg)
     assert _bits([rep0.designed, rep0.text(), rep0.summary()]) == fast
     assert "outside their views" in rep.text()  # the spread line is there (the start outside the view)
+
+
+def test_box_grid_kept_equals_computed(runs):
+    """The box's grid of configurations (rfc.design.box_configurations): kept = computed, bit for bit; the same
+    grid for two draws' designs (the box's centre configuration does not depend on the drawn start); a changed
+    q0 (its last bit) is another key."""
+    from rfc.sweep import start_skip_reason
+
+    start_skip_reason(runs[1].config)
+    assert cache.stats()["box_configurations"] == {"hits": 0, "misses": 1}  # the ceiling's grid (K_s is given)
+    start_skip_reason(runs[2].config)
+    assert cache.stats()["box_configurations"] == {"hits": 1, "misses": 1}  # the next draw: no new grid
+    cfg = as_config(runs[1].config)
+    known = known_arm(cfg)
+    rcfg, _ = design.resolve(cfg, known, make_camera)
+    box_c, half = np.asarray(rcfg["cartesian"]["centre"], float), np.asarray(rcfg["cartesian"]["half_width"], float)
+    mask = [float(b) for b in rcfg["cartesian"]["constrain"]]
+    q0 = known.q_from_angles(rcfg["start"]["q"], "start.q")
+    a = design.box_configurations(known, box_c, half, mask, q0)
+    a[0][0] = 99.0  # the caller's change does not reach the stored grid
+    b = design.box_configurations(known, box_c, half, mask, q0)
+    fresh = design._box_configurations(known, box_c, half, mask, q0)
+    assert len(b) == len(fresh) == 25 and all(x.tobytes() == y.tobytes() for x, y in zip(b, fresh))
+    q1 = q0.copy()
+    q1[1] = math.nextafter(q1[1], 10.0)
+    misses = cache.stats()["box_configurations"]["misses"]
+    c = design.box_configurations(known, box_c, half, mask, q1)
+    assert cache.stats()["box_configurations"]["misses"] == misses + 1
+    assert _bits(c) == _bits(design._box_configurations(known, box_c, half, mask, q1))
