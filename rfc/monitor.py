@@ -43,8 +43,9 @@ import numpy as np
 import pinocchio as pin
 from numba import njit
 
-from .regions import (CartesianBox, ImageRegions, cartesian_potential, external_potential, superellipse,
-                      superellipse_points, task_boundary_points, task_potential)
+from .regions import (CartesianBox, ImageRegions, _superellipse_axis, cartesian_axis, cartesian_potential,
+                      external_potential, external_potential_s, superellipse, superellipse_points, task_boundary_points,
+                      task_potential, task_potential_s)
 
 V_TERMS = ("kinetic", "P_O", "P_C", "theta_d", "theta_k", "theta_z")
 
@@ -94,7 +95,32 @@ def kinetic_energies(M, s, out):
 @njit(cache=True)
 def _potentials(x, xd, r, rc, xE, a, nE, kappa, kxE, xbp, xbm, kT, N, half, mask, NC, Ps, PO, PC):
     """P_T + P_E of (12), (14) at each (x, x_d) and P_C/(k_p α_r) of (20) at each r (box centre
-    rc[i], or rc[0] for a fixed box)."""
+    rc[i], or rc[0] for a fixed box).
+
+    On scalars: :func:`rfc.regions.task_potential_s` and :func:`rfc.regions.external_potential_s` (what
+    task_potential and external_potential return, without writing a gradient array) and, per constrained
+    coordinate, :func:`rfc.regions.cartesian_axis` summed as :func:`rfc.regions.cartesian_potential` sums it:
+    the same values without three compiled calls a row on array arguments (two row slices and the region
+    arrays, each increfed and decrefed); bit for bit with :func:`_potentials_arrays` (tests/test_overhead_cache.py)."""
+    fixed = rc.shape[0] == 1
+    for i in range(x.shape[0]):
+        x0, x1 = x[i, 0], x[i, 1]
+        PT, _, _ = task_potential_s(x0, x1, xd[i, 0], xd[i, 1], xbp[0], xbp[1], xbm[0], xbm[1], kT, N)
+        PE, _, _ = external_potential_s(x0, x1, xE[0], xE[1], a[0], a[1], nE, kappa, kxE, N)
+        PO[i] = PT + PE
+        ci = 0 if fixed else i
+        P = 0.0
+        for j in range(3):
+            if mask[j] != 0.0:
+                on, pj, _ = cartesian_axis(r[i, j] - rc[ci, j], half[j], NC, Ps[j])
+                if on:
+                    P += pj
+        PC[i] = P
+
+
+@njit(cache=True)
+def _potentials_arrays(x, xd, r, rc, xE, a, nE, kappa, kxE, xbp, xbm, kT, N, half, mask, NC, Ps, PO, PC):
+    """:func:`_potentials` as it was, by the region functions on the row's slices (the reference)."""
     g2 = np.empty(2)
     g3 = np.empty(3)
     fixed = rc.shape[0] == 1
@@ -567,6 +593,41 @@ def geometric_preconditions(setup) -> dict[str, bool]:
 
 @njit(cache=True)
 def _region_flags(x, seen, r, rc, xE, a, a_ref, nE, half, mask, in_ref, in_box, in_ext):
+    """The flags of :func:`region_flags` row by row, f_Er and f_E by their axes' terms on scalars
+    (:func:`rfc.regions._superellipse_axis`, the terms :func:`rfc.regions.superellipse` adds to −1 in the same
+    order): the same values without two compiled calls a row on array arguments (a row's slice and four arrays,
+    each increfed and decrefed) — a third of the time, the same flags (tests/test_overhead_cache.py against
+    :func:`_region_flags_arrays`)."""
+    fixed = rc.shape[0] == 1
+    for i in range(x.shape[0]):
+        if seen[i]:
+            x0, x1 = x[i, 0], x[i, 1]
+            t0, _ = _superellipse_axis(x0, xE[0], a_ref[0], nE)
+            t1, _ = _superellipse_axis(x1, xE[1], a_ref[1], nE)
+            f = -1.0
+            f += t0
+            f += t1
+            in_ref[i] = f <= 0.0
+            t0, _ = _superellipse_axis(x0, xE[0], a[0], nE)
+            t1, _ = _superellipse_axis(x1, xE[1], a[1], nE)
+            f = -1.0
+            f += t0
+            f += t1
+            in_ext[i] = f < 0.0
+        else:
+            in_ref[i] = False
+            in_ext[i] = False
+        ci = 0 if fixed else i
+        inside = True
+        for j in range(3):
+            if mask[j] > 0 and not abs(r[i, j] - rc[ci, j]) < half[j]:
+                inside = False
+        in_box[i] = inside
+
+
+@njit(cache=True)
+def _region_flags_arrays(x, seen, r, rc, xE, a, a_ref, nE, half, mask, in_ref, in_box, in_ext):
+    """:func:`_region_flags` as it was, by :func:`rfc.regions.superellipse` on the row's slice (the reference)."""
     g = np.empty(2)
     fixed = rc.shape[0] == 1
     for i in range(x.shape[0]):

@@ -252,6 +252,7 @@ def test_energy_terms_compiled_equal_numpy(which, runs):
     assert terms.tobytes() == terms0.tobytes() and V.tobytes() == V0.tobytes()  # the parameter terms of V too
     assert np.any(terms[:, 3:] != 0.0)
     assert e1["rho"].tobytes() == e0["rho"].tobytes()
+    _scalar_kernels_equal_array_kernels(res)
     assert _bits({k: v for k, v in e1.items() if k != "rho"}) == _bits({k: v for k, v in e0.items() if k != "rho"})
 
 
@@ -357,3 +358,28 @@ def test_box_grid_kept_equals_computed(runs):
     c = design.box_configurations(known, box_c, half, mask, q1)
     assert cache.stats()["box_configurations"]["misses"] == misses + 1
     assert _bits(c) == _bits(design._box_configurations(known, box_c, half, mask, q1))
+
+
+def _scalar_kernels_equal_array_kernels(res):
+    """The summary's region flags and potentials on scalars equal the kernels on array slices, bit for bit."""
+    from rfc import monitor
+
+    log, reg, box = res.log, res.setup.regions, res.setup.box
+    n = len(log["t"])
+    rc = monitor.box_centres(res)
+    x, r = np.ascontiguousarray(log["x"], dtype=float), np.ascontiguousarray(log["r"], dtype=float)
+    out = []
+    for kern in (monitor._region_flags, monitor._region_flags_arrays):
+        f = np.zeros((3, n), dtype=np.bool_)
+        kern(x, log["seen"] > 0, r, rc, reg.x_E, reg.a, reg.kappa * reg.a, reg.n_E, box.half, box.mask, f[0], f[1], f[2])
+        out.append(f)
+    assert np.array_equal(out[0], out[1]) and out[0].any() and not out[0].all()
+    xd = np.ascontiguousarray(log["x_d"], dtype=float)
+    pots = []
+    for kern in (monitor._potentials, monitor._potentials_arrays):
+        po, pc = np.empty(n), np.empty(n)
+        kern(x[:, :2].copy() if x.shape[1] > 2 else x, xd[:, :2].copy() if xd.shape[1] > 2 else xd, r, rc, reg.x_E,
+             reg.a, reg.n_E, reg.kappa, reg.k_xE, reg.xb_plus, reg.xb_minus, reg.k_T, reg.N, box.half, box.mask, box.N,
+             box.Ps, po, pc)
+        pots.append((po.tobytes(), pc.tobytes()))
+    assert pots[0] == pots[1]
