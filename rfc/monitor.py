@@ -235,10 +235,38 @@ def seek_energy(result) -> np.ndarray:
     g = s.controller.gains
     box = s.box
     fade = log["fade"] if "fade" in log else np.ones(n)
+    if SUMMARY_BATCHED:  # one compiled pass over the moved rows, the same operations (_seek_energy_rows)
+        _seek_energy_rows(moved.astype(np.int64), np.ascontiguousarray(log["r"], dtype=float),
+                          np.ascontiguousarray(c, dtype=float), np.ascontiguousarray(fade, dtype=float),
+                          g.k_p * g.alpha_r, box.half, box.mask, box.N, box.Ps, out)
+        return out
     for k in moved:
         r = log["r"][k + 1]
         out[k] = g.k_p * g.alpha_r * fade[k + 1] * (box_potential(box, r, c[k + 1]) - box_potential(box, r, c[k]))
     return out
+
+
+@njit(cache=True, inline="always")
+def _box_potential_s(r, k, c, kc, half, mask, NC, Ps):
+    """P̄_C at r[k] about the centre c[kc]: :func:`box_potential` (rfc.regions.cartesian_potential's sum of
+    cartesian_axis) on a row, without arrays made or passed."""
+    P = 0.0
+    for j in range(3):
+        if mask[j] != 0.0:
+            on, pj, _ = cartesian_axis(r[k, j] - c[kc, j], half[j], NC, Ps[j])
+            if on:
+                P += pj
+    return P
+
+
+@njit(cache=True)
+def _seek_energy_rows(moved, r, c, fade, kpar, half, mask, NC, Ps, out):
+    """out[k] = (k_p α_r) fade_{k+1} (P̄_C(r_{k+1}; c_{k+1}) − P̄_C(r_{k+1}; c_k)) at the moved rows k: the loop of
+    :func:`seek_energy`, the same products in the same order (bit for bit, tests/test_overhead_cache.py)."""
+    for i in range(moved.shape[0]):
+        k = moved[i]
+        out[k] = kpar * fade[k + 1] * (_box_potential_s(r, k + 1, c, k + 1, half, mask, NC, Ps)
+                                       - _box_potential_s(r, k + 1, c, k, half, mask, NC, Ps))
 
 
 def parameter_energies(result, theta_k: np.ndarray, theta_z: np.ndarray) -> np.ndarray:

@@ -253,6 +253,15 @@ def test_energy_terms_compiled_equal_numpy(which, runs):
     assert np.any(terms[:, 3:] != 0.0)
     assert e1["rho"].tobytes() == e0["rho"].tobytes()
     _scalar_kernels_equal_array_kernels(res)
+    monitor.SUMMARY_BATCHED = False
+    try:
+        s0 = monitor.seek_energy(res)
+    finally:
+        monitor.SUMMARY_BATCHED = old
+    s1 = monitor.seek_energy(res)
+    assert s1.tobytes() == s0.tobytes()
+    if which == "robustness_seek":
+        assert np.any(s1 != 0.0)  # the seek moved the box (not vacuous)
     assert _bits({k: v for k, v in e1.items() if k != "rho"}) == _bits({k: v for k, v in e0.items() if k != "rho"})
 
 
