@@ -385,19 +385,50 @@ def _fill_error(th, est, k, sub, ks, use_sub, buf):
 
 
 @njit(cache=True)
-def _parameter_terms_kernel(Td, Tk, Tz, Pk, Pz, Md, Mk, Mz, hd, hk, hz, Ad, Ak, Az, gd, gk, gz, ud, uk, uz,
-                            td, tk, tz, buf, dE, dEm, dEu):
-    nr = dE.shape[0]
-    nk, nz = Tk.shape[1], Tz.shape[1]
-    # ΔE_proj at the rows the projection moved: E(θ̂_{k+1}) − E(θ̂_{k+1} − c_k), E the kinematic and depth energies
+def _law_terms(T, P, hp, M, hm, A, g, th, buf, dEm, dEu):
+    """ΔE_mod and ΔE_Euler of one law, added into dEm and dEu at every row (as the numpy reference adds them)."""
+    nr = dEu.shape[0]
+    m = T.shape[1]
     for k in range(nr):
+        if hm:
+            nonzero = False
+            for a in range(m):
+                if M[k, a] != 0.0:
+                    nonzero = True
+                    break
+            if nonzero:  # a = θ − (θ̂_{k+1} − c_k), b = a + m_k: ½ (aᵀ L⁻¹ a − bᵀ L⁻¹ b)
+                for a in range(m):
+                    buf[a] = th[a] - (T[k + 1, a] - (P[k, a] if hp else 0.0))
+                qa = _quad_row(buf, m, A, g)
+                for a in range(m):
+                    buf[a] = buf[a] + M[k, a]
+                qb = _quad_row(buf, m, A, g)
+                dEm[k] = dEm[k] + 0.5 * (qa - qb)
+        # δ = θ̂_{k+1} − θ̂_k − c_k (− m_k): ½ δᵀ L⁻¹ δ
+        for a in range(m):
+            v = (T[k + 1, a] - T[k, a]) - (P[k, a] if hp else 0.0)
+            if hm:
+                v = v - M[k, a]
+            buf[a] = v
+        dEu[k] = dEu[k] + 0.5 * _quad_row(buf, m, A, g)
+
+
+@njit(cache=True)
+def _projection_terms(Tk, Tz, Pk, Pz, Ak, Az, gk, gz, uk, uz, tk, tz, buf, dE):
+    """ΔE_proj at the rows the projection moved: E(θ̂_{k+1}) − E(θ̂_{k+1} − c_k), E the kinematic and depth
+    energies (:func:`parameter_energies`'s sum, kinematic first)."""
+    nk, nz = Tk.shape[1], Tz.shape[1]
+    for k in range(dE.shape[0]):
         moved = False
         for a in range(nk):
             if Pk[k, a] != 0.0:
                 moved = True
-        for a in range(nz):
-            if Pz[k, a] != 0.0:
-                moved = True
+                break
+        if not moved:
+            for a in range(nz):
+                if Pz[k, a] != 0.0:
+                    moved = True
+                    break
         if not moved:
             continue
         e1 = 0.0
@@ -415,38 +446,16 @@ def _parameter_terms_kernel(Td, Tk, Tz, Pk, Pz, Md, Mk, Mz, hd, hk, hz, Ad, Ak, 
             _fill_error(tz, Tz, k + 1, Pz, k, True, buf)
             e2 = e2 + 0.5 * _quad_row(buf, nz, Az, gz)
         dE[k] = e1 - e2
-    # ΔE_mod and ΔE_Euler, law by law (d, k, z), as the numpy reference accumulates them
-    for law in range(3):
-        if law == 0:
-            T, P, M, hm, A, g, u, th, hp = Td, Pk, Md, hd, Ad, gd, ud, td, False
-        elif law == 1:
-            T, P, M, hm, A, g, u, th, hp = Tk, Pk, Mk, hk, Ak, gk, uk, tk, True
-        else:
-            T, P, M, hm, A, g, u, th, hp = Tz, Pz, Mz, hz, Az, gz, uz, tz, True
-        if not u:
-            continue
-        m = T.shape[1]
-        for k in range(nr):
-            if hm:
-                nonzero = False
-                for a in range(m):
-                    if M[k, a] != 0.0:
-                        nonzero = True
-                if nonzero:  # a = θ − (θ̂_{k+1} − c_k), b = a + m_k: ½ (aᵀ L⁻¹ a − bᵀ L⁻¹ b)
-                    for a in range(m):
-                        buf[a] = th[a] - (T[k + 1, a] - (P[k, a] if hp else 0.0))
-                    qa = _quad_row(buf, m, A, g)
-                    for a in range(m):
-                        buf[a] = buf[a] + M[k, a]
-                    qb = _quad_row(buf, m, A, g)
-                    dEm[k] = dEm[k] + 0.5 * (qa - qb)
-            # δ = θ̂_{k+1} − θ̂_k − c_k (− m_k): ½ δᵀ L⁻¹ δ
-            for a in range(m):
-                v = (T[k + 1, a] - T[k, a]) - (P[k, a] if hp else 0.0)
-                if hm:
-                    v = v - M[k, a]
-                buf[a] = v
-            dEu[k] = dEu[k] + 0.5 * _quad_row(buf, m, A, g)
+
+
+def _parameter_terms_kernel(Td, Tk, Tz, Pk, Pz, Md, Mk, Mz, hd, hk, hz, Ad, Ak, Az, gd, gk, gz, ud, uk, uz,
+                            td, tk, tz, buf, dE, dEm, dEu):
+    """The compiled passes of :func:`_parameter_terms`: ΔE_proj, then ΔE_mod and ΔE_Euler law by law (d, k, z)."""
+    _projection_terms(Tk, Tz, Pk, Pz, Ak, Az, gk, gz, uk, uz, tk, tz, buf, dE)
+    for T, P, hp, M, hm, A, g, u, th in ((Td, Pk, False, Md, hd, Ad, gd, ud, td), (Tk, Pk, True, Mk, hk, Ak, gk, uk, tk),
+                                         (Tz, Pz, True, Mz, hz, Az, gz, uz, tz)):
+        if u:
+            _law_terms(T, P, hp, M, hm, A, g, th, buf, dEm, dEu)
 
 
 def _parameter_terms_numpy(result, n: int):
