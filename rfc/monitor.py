@@ -199,7 +199,8 @@ def feature_potentials(result, x: np.ndarray, x_d: np.ndarray, r: np.ndarray) ->
     for a in range(x.shape[1] // 2):
         xa = x if x.shape[1] == 2 else np.ascontiguousarray(x[:, 2 * a:2 * a + 2])
         xda = x_d if x_d.shape[1] == 2 else np.ascontiguousarray(x_d[:, 2 * a:2 * a + 2])
-        _potentials(xa, xda, r, box_centres(result), reg.x_E, reg.a, reg.n_E, reg.kappa, reg.k_xE, reg.xb_plus,
+        (_potentials if SUMMARY_BATCHED else _potentials_arrays)(
+                    xa, xda, r, box_centres(result), reg.x_E, reg.a, reg.n_E, reg.kappa, reg.k_xE, reg.xb_plus,
                     reg.xb_minus, reg.k_T, reg.N, box.half, box.mask, box.N, box.Ps, po, PC)
         if a == 0:
             PO[:] = po
@@ -319,8 +320,10 @@ def energy_balance(result, V: np.ndarray | None = None) -> dict:
             "uncovered_energy": float(rho[unc].sum()), "uncovered_steps": int(unc.sum())}
 
 
-#: the energy balance's parameter terms (ΔE_proj, ΔE_mod, ΔE_Euler) in one compiled pass over the log
-#: (:func:`_parameter_terms`); False: the numpy reference (:func:`_parameter_terms_numpy`), the same bits
+#: the summary's compiled passes (issue #19, brief sweep19d): the energy balance's parameter terms (ΔE_proj, ΔE_mod,
+#: ΔE_Euler, :func:`_parameter_terms`), V's parameter terms, the seek's energy, the potentials and region flags on
+#: scalars (:func:`_potentials`, :func:`_region_flags`); False: the references of before (numpy, the Python loop,
+#: the kernels on array slices), the same bits (tests/test_overhead_cache.py)
 SUMMARY_BATCHED = True
 
 
@@ -709,7 +712,8 @@ def _region_flags_of(result, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray
     reg, box = s.regions, s.box
     flags = np.zeros((3, n), dtype=np.bool_)
     if n:
-        _region_flags(np.ascontiguousarray(log["x"], dtype=float), log["seen"] > 0,
+        (_region_flags if SUMMARY_BATCHED else _region_flags_arrays)(
+                      np.ascontiguousarray(log["x"], dtype=float), log["seen"] > 0,
                       np.ascontiguousarray(log["r"], dtype=float), box_centres(result), reg.x_E, reg.a,
                       reg.kappa * reg.a, reg.n_E, box.half, box.mask, flags[0], flags[1], flags[2])
     return flags[0], flags[1], flags[2]

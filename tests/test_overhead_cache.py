@@ -262,6 +262,15 @@ def test_energy_terms_compiled_equal_numpy(which, runs):
     assert s1.tobytes() == s0.tobytes()
     if which == "robustness_seek":
         assert np.any(s1 != 0.0)  # the seek moved the box (not vacuous)
+    from rfc.results import summarize
+
+    a = summarize(res)
+    monitor.SUMMARY_BATCHED = False
+    try:
+        b = summarize(res)
+    finally:
+        monitor.SUMMARY_BATCHED = old
+    assert _bits(a) == _bits(b)  # the whole summary, every number by its bits
     assert _bits({k: v for k, v in e1.items() if k != "rho"}) == _bits({k: v for k, v in e0.items() if k != "rho"})
 
 
