@@ -25,6 +25,7 @@ kernel and the native library (``first_run_s``, not in the medians: a worker pay
     python scripts/overhead.py --ab --before sweep19d   # ... without and with the sweep19d branch's (below)
     python scripts/overhead.py --run-ab 3            # the bench's 60 s paper run, before (run19) and after
     python scripts/overhead.py --run-ab 3 --before sweep19d   # ... before and after the sweep19d branch's
+    python scripts/overhead.py --summary-ab 9        # that run's summary alone, before and after (sweep19d)
 
 Prints a table of median seconds per stage (and its share of the median run) and one JSON line.
 ``--ab`` runs every draw twice in this process, in alternating order, "before" (``RFC_CACHE=0``: nothing
@@ -344,6 +345,44 @@ def run_ab(pairs: int, before=None) -> None:
                       "loadavg_1m_end": round(os.getloadavg()[0], 2)}))
 
 
+def summary_ab(rounds: int) -> None:
+    """The summary of the bench's 60 s paper run (compiled loop) ``rounds`` times on each side of
+    ``rfc.monitor.SUMMARY_BATCHED`` (False: main's numpy and array-slice kernels; True: this branch's compiled
+    passes), alternating, on the same result (its kept region flags dropped before each): one JSON line with
+    the medians (ms), the whole summary's and its parts', and whether both sides' summaries are the same bits."""
+    from rfc import cache, config, monitor
+    from rfc.results import summarize
+    from rfc.setup import build
+    from rfc.simulation import simulate
+
+    load0 = os.getloadavg()[0]
+    res = simulate(build(config.load(HERE / "rfc" / "experiments" / "paper.toml")))
+    parts = {"lyapunov": lambda: monitor.lyapunov(res), "energy_balance": lambda: monitor.energy_balance(res),
+             "region_flags": lambda: monitor._region_flags_of(res, len(res.log["t"]))}
+    out = {side: {k: [] for k in ("summarize", *parts)} for side in ("before", "after")}
+    fps = {}
+    for i in range(rounds):
+        for side in (("before", "after") if i % 2 == 0 else ("after", "before")):
+            monitor.SUMMARY_BATCHED = side == "after"
+            try:
+                res.derived.pop("region_flags", None)
+                t = time.perf_counter()
+                summ = summarize(res)
+                out[side]["summarize"].append(time.perf_counter() - t)
+                fps[side] = cache.fingerprint({k: v for k, v in summ.items() if k != "wall_seconds"})
+                for k, f in parts.items():
+                    res.derived.pop("region_flags", None)
+                    t = time.perf_counter()
+                    f()
+                    out[side][k].append(time.perf_counter() - t)
+            finally:
+                monitor.SUMMARY_BATCHED = True
+    med = {side: {k: round(float(np.median(v)) * 1e3, 2) for k, v in d.items()} for side, d in out.items()}
+    print(json.dumps({"summary_ms": med, "same_bits": fps["before"] == fps["after"], "rounds": rounds,
+                      "log_rows": len(res.log["t"]), "loadavg_1m_start": round(load0, 2),
+                      "loadavg_1m_end": round(os.getloadavg()[0], 2)}))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sweep", default=str(HERE / "rfc" / "experiments" / "robustness.toml"))
@@ -357,7 +396,12 @@ def main() -> None:
                          "kept)")
     ap.add_argument("--run-ab", type=int, default=0, metavar="PAIRS",
                     help="only the bench's 60 s paper run, PAIRS times before (run19, or --before sweep19d) and after")
+    ap.add_argument("--summary-ab", type=int, default=0, metavar="ROUNDS",
+                    help="only the 60 s paper run's summary, ROUNDS times before and after (rfc.monitor.SUMMARY_BATCHED)")
     args = ap.parse_args()
+    if args.summary_ab:
+        summary_ab(args.summary_ab)
+        return
     if args.run_ab:
         run_ab(args.run_ab, before=_BeforeSweep19d if args.before == "sweep19d" else None)
         return
