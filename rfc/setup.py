@@ -197,7 +197,11 @@ def make_camera(c: dict, plane_height: float, key: str) -> PinholeCamera:
         return camera_from_config(c, plane_height, key)
     from . import cache
 
-    return cache.memo("camera", (c, float(plane_height), key), lambda: camera_from_config(c, plane_height, key),
+    try:
+        table = cache.fingerprint(c)  # the table's exact encoding (hashed), the key's first part
+    except TypeError:  # a table holding something the key cannot encode exactly: built afresh, never kept
+        return camera_from_config(c, plane_height, key)
+    return cache.memo("camera", (table, float(plane_height), key), lambda: camera_from_config(c, plane_height, key),
                       copy=None)
 
 

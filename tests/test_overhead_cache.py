@@ -401,3 +401,16 @@ def _scalar_kernels_equal_array_kernels(res):
              box.Ps, po, pc)
         pots.append((po.tobytes(), pc.tobytes()))
     assert pots[0] == pots[1]
+
+
+def test_a_camera_table_the_key_cannot_encode_is_built_not_kept(runs):
+    """A nominal table holding an object the cache cannot fingerprint exactly: the camera is built as before
+    (camera_from_config reads only its numbers), never kept."""
+    cfg = as_config(runs[1].config)
+    table = dict(cfg["camera"]["nominal"], note=object())
+    with pytest.raises(TypeError):
+        cache.fingerprint(table)
+    a = make_camera(table, 0.1, "camera.nominal")
+    b = make_camera(table, 0.1, "camera.nominal")
+    assert a is not b and _camera_bits(a) == _camera_bits(make_camera(cfg["camera"]["nominal"], 0.1, "camera.nominal"))
+    assert cache.stats().get("camera", {}).get("hits", 0) == 0
