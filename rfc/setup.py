@@ -190,9 +190,11 @@ def make_camera(c: dict, plane_height: float, key: str) -> PinholeCamera:
 
     ``camera.nominal`` cameras (the nominal one and the bounds' hypotheses the design, the pre-flight and the
     seek's tour build: 80-90 a robustness draw, the same for every draw) are kept per process (rfc.cache) under
-    a key of the table, the plane height and the key; a :class:`PinholeCamera` is immutable, so the kept object
-    itself is returned, with the footprints it has kept (:meth:`PinholeCamera.footprint`). The true camera
-    (``camera.true``: the harness's) is built afresh every time."""
+    a key of the table, the plane height and the key; each call gets its own object (:func:`_camera_copy`: a
+    :class:`PinholeCamera` is immutable and its arrays read-only, so the copy shares them, with the footprints
+    kept so far), never the kept one itself: code that tells cameras apart by identity (the pre-flight's
+    per-marker P3 leaves out the nominal camera by ``is not``, and a hypothesis may equal it) sees what it saw
+    when every call built its own. The true camera (``camera.true``: the harness's) is built afresh every time."""
     if key != "camera.nominal":
         return camera_from_config(c, plane_height, key)
     from . import cache
@@ -202,7 +204,19 @@ def make_camera(c: dict, plane_height: float, key: str) -> PinholeCamera:
     except TypeError:  # a table holding something the key cannot encode exactly: built afresh, never kept
         return camera_from_config(c, plane_height, key)
     return cache.memo("camera", (table, float(plane_height), key), lambda: camera_from_config(c, plane_height, key),
-                      copy=None)
+                      copy=_camera_copy)
+
+
+def _camera_copy(cam: PinholeCamera) -> PinholeCamera:
+    """A new PinholeCamera object with ``cam``'s attributes (its read-only arrays shared) and its own copy of the
+    footprints ``cam`` has kept."""
+    import copy
+
+    out = copy.copy(cam)
+    kept = cam.__dict__.get("_footprints")
+    if kept is not None:
+        object.__setattr__(out, "_footprints", dict(kept))
+    return out
 
 
 def _gain_scales_kept(known, kin, base_d, theta_d0, theta_k0, theta_z0, Pi, p, regions, traj, k_p, alpha_x, seed,

@@ -121,17 +121,19 @@ def test_nominal_cameras_kept_and_keyed(runs):
     table, h = cfg["camera"]["nominal"], 0.1
     a = make_camera(table, h, "camera.nominal")
     b = make_camera(table, h, "camera.nominal")
-    assert a is b and cache.stats()["camera"] == {"hits": 1, "misses": 0 + 1}
+    assert cache.stats()["camera"] == {"hits": 1, "misses": 1}
+    assert a is not b  # each call its own object (the pre-flight tells cameras apart by identity)
     fresh = camera_from_config(table, h, "camera.nominal")
-    assert _camera_bits(a) == _camera_bits(fresh)
+    assert _camera_bits(a) == _camera_bits(fresh) == _camera_bits(b)
     pp, n = np.array([0.0, 0.0, h]), np.array([0.0, 0.0, 1.0])
     assert a.footprint(pp, n).tobytes() == fresh.footprint(pp, n).tobytes()
+    assert make_camera(table, h, "camera.nominal").footprint(pp, n).tobytes() == fresh.footprint(pp, n).tobytes()
     # a hypothesis's last bit (height) and the plane's: other cameras, computed afresh
     t2 = dict(table, height=math.nextafter(float(table["height"]), 10.0))
     c = make_camera(t2, h, "camera.nominal")
-    assert c is not a and _camera_bits(c) == _camera_bits(camera_from_config(t2, h, "camera.nominal"))
-    d = make_camera(table, math.nextafter(h, 1.0), "camera.nominal")
-    assert d is not a and cache.stats()["camera"]["misses"] == 3
+    assert _camera_bits(c) == _camera_bits(camera_from_config(t2, h, "camera.nominal")) != _camera_bits(a)
+    make_camera(table, math.nextafter(h, 1.0), "camera.nominal")
+    assert cache.stats()["camera"]["misses"] == 3
     # the true camera (the harness's) is never kept
     t1 = make_camera(cfg["camera"]["true"], h, "camera.true")
     t2 = make_camera(cfg["camera"]["true"], h, "camera.true")
@@ -414,3 +416,19 @@ def test_a_camera_table_the_key_cannot_encode_is_built_not_kept(runs):
     b = make_camera(table, 0.1, "camera.nominal")
     assert a is not b and _camera_bits(a) == _camera_bits(make_camera(cfg["camera"]["nominal"], 0.1, "camera.nominal"))
     assert cache.stats().get("camera", {}).get("hits", 0) == 0
+
+
+def test_markers_preflight_same_with_cameras_kept_and_not(monkeypatch):
+    """The UR5 three-marker pre-flight (its per-marker P3 tells the nominal camera from the hypotheses by identity,
+    and one hypothesis equals the nominal camera): the same report with the cameras kept as built afresh."""
+    from rfc.config import load
+    from rfc.preflight import check
+
+    cfg = load(shipped("ur5_markers"))
+    kept = check(cfg)
+    kept2 = check(cfg)  # every camera a kept one now
+    assert cache.stats()["camera"]["hits"] > 0
+    monkeypatch.setattr(cache, "DISABLED", {"camera"})
+    fresh = check(cfg)
+    assert kept.text() == kept2.text() == fresh.text()
+    assert "of 1875" in kept.text()
