@@ -254,6 +254,7 @@ def summarize(result) -> dict:
     mode = log["mode"].astype(int)
     finite = all(np.all(np.isfinite(log[k])) for k in ("q", "qd", "tau"))
     c = s.controller
+    peak_tau = _peak_tau(result) if len(t) else None  # once (two keys read it; a pass over every logged τ)
     summary = {
         "name": cfg["name"],
         "start_outside_view": bool(not seen[0]) if len(seen) else None,
@@ -300,8 +301,8 @@ def summarize(result) -> dict:
         "true_tool_length_m": float(np.linalg.norm(s.truth.tool_offset)),
         "nominal_tool_length_m": float(np.linalg.norm(cfg["tool"]["nominal_offset"])),
         "preconditions": preconditions(result),
-        "peak_torque_fraction": float(np.max(_peak_tau(result) / eff)) if len(t) else None,
-        "peak_torque_fraction_per_joint": (_peak_tau(result) / eff).tolist() if len(t) else [],
+        "peak_torque_fraction": float(np.max(peak_tau / eff)) if len(t) else None,
+        "peak_torque_fraction_per_joint": (peak_tau / eff).tolist() if len(t) else [],
         **joint_speed_summary(t, log["qd"], vel, getattr(known, "joint_names", [])),
         **joint_limit_margin_summary(_angles(known, log["q"]), known.angle_lower, known.angle_upper,
                                      getattr(known, "joint_names", [])),
