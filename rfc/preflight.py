@@ -79,9 +79,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from . import design
 from .errors import ConfigError, InfeasibleError
+from .regions import _superellipse_axis
 
 
 @dataclass
@@ -715,12 +717,41 @@ def _count(rep, check, bad, warning, ok):
         rep.add(check, "ok", ok)
 
 
+@njit(cache=True)
+def _outside_external(x, Z, xE, a, nE) -> int:
+    """How many rows (x_i, Z_i) are not (Z_i > 0 and f_E(x_i) < 0): ``regions.f_E`` (rfc.regions.superellipse) on
+    each row's scalars, its axes' terms added to −1 in superellipse's order (the same values, the same count)."""
+    bad = 0
+    for i in range(x.shape[0]):
+        if not Z[i] > 0:
+            bad += 1
+            continue
+        t0, _ = _superellipse_axis(x[i, 0], xE[0], a[0], nE)
+        t1, _ = _superellipse_axis(x[i, 1], xE[1], a[1], nE)
+        f = -1.0
+        f += t0
+        f += t1
+        if not f < 0.0:
+            bad += 1
+    return bad
+
+
+#: P3's count by :func:`_outside_external` (one compiled call per camera and box point); False: ``regions.f_E`` per
+#: hypothesis (issue #19, brief sweep19d: 3375 Python calls a robustness draw; the same count, tests)
+P3_COMPILED = True
+
+
 def _p3(rep, known, configs, tools, cameras, regions):
     total = bad = 0
     for q in configs:
         tips = _tips(known, q, tools)
         for cam in cameras:
             x, Z = _images(cam, tips)
+            if P3_COMPILED:
+                total += len(Z)
+                bad += int(_outside_external(np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(Z, dtype=float),
+                                             regions.x_E, regions.a, regions.n_E))
+                continue
             for xi, zi in zip(x, Z):
                 total += 1
                 bad += not (zi > 0 and regions.f_E(xi) < 0.0)

@@ -244,11 +244,12 @@ class _BeforeSweep19d:
             return self.cam.distance_outside_footprint(p, self.pp, self.n)
 
     def __enter__(self):
-        from rfc import cache, design, monitor, sweep
+        from rfc import cache, design, monitor, preflight, sweep
 
         self.saved = (sweep.SKIP_SHARES_DESIGN, set(cache.DISABLED), getattr(monitor, "SUMMARY_BATCHED", None),
-                      design.FootprintDistance)
+                      design.FootprintDistance, preflight.P3_COMPILED)
         design.FootprintDistance = self._CamerasOwnDistance
+        preflight.P3_COMPILED = False
         sweep.SKIP_SHARES_DESIGN = False
         cache.DISABLED.update(self.NAMES)
         if self.saved[2] is not None:
@@ -256,9 +257,10 @@ class _BeforeSweep19d:
         return self
 
     def __exit__(self, *exc):
-        from rfc import cache, design, monitor, sweep
+        from rfc import cache, design, monitor, preflight, sweep
 
         design.FootprintDistance = self.saved[3]
+        preflight.P3_COMPILED = self.saved[4]
         sweep.SKIP_SHARES_DESIGN = self.saved[0]
         cache.DISABLED.clear()
         cache.DISABLED.update(self.saved[1])

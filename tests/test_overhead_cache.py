@@ -432,3 +432,28 @@ def test_markers_preflight_same_with_cameras_kept_and_not(monkeypatch):
     fresh = check(cfg)
     assert kept.text() == kept2.text() == fresh.text()
     assert "of 1875" in kept.text()
+
+
+def test_p3_count_compiled_equals_f_E(runs, monkeypatch):
+    """P3's count by the compiled pass equals regions.f_E per hypothesis: on random image points around the
+    external region (inside, outside, behind the camera, NaN) and in the pre-flight's P3 line of robustness draws
+    and the UR5."""
+    from rfc import preflight
+    from rfc.config import load
+    from rfc.regions import ImageRegions
+
+    reg = ImageRegions([0.1, -0.2], [3.0, 2.5], 4, 0.7, [2.0, 1.5], [-1.8, -1.9], N=4, k_xE=1.0, k_T=1.0, delta=0.05)
+    rng = np.random.default_rng(5)
+    x = rng.normal(0.0, 3.0, (4000, 2))
+    x[7] = np.nan
+    Z = rng.normal(1.0, 0.8, 4000)
+    want = sum(not (z > 0 and reg.f_E(xi) < 0.0) for xi, z in zip(x, Z))
+    got = preflight._outside_external(x, Z, reg.x_E, reg.a, reg.n_E)
+    assert got == want and 0 < want < 4000
+    for cfg in (as_config(runs[1].config), as_config(runs[4].config), load(shipped("ur5"))):
+        texts = []
+        for compiled in (True, False):
+            monkeypatch.setattr(preflight, "P3_COMPILED", compiled)
+            rep = preflight.check(cfg)
+            texts.append([(f.check, f.level, f.message) for f in rep.findings if f.check == "P3"])
+        assert texts[0] == texts[1] and len(texts[0]) == 1
