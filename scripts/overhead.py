@@ -230,8 +230,10 @@ class _BeforeRun19:
 class _BeforeSweep19d:
     """The "before" side of ``--ab --before sweep19d``: the skip check resolves its draw under its own design key
     (``rfc.sweep.SKIP_SHARES_DESIGN``), and the seek's tour, the nominal cameras, the scaled form's
-    normalisations and the box's grid of configurations are computed at every call (``rfc.cache.DISABLED``); the footprint distances by the camera's
-    own method (for ``rfc.design.FootprintDistance``); the energy balance's parameter terms by numpy
+    normalisations and the box's grid of configurations are computed at every call (``rfc.cache.DISABLED``); the
+    footprint distances by the camera's own method (for ``rfc.design.FootprintDistance``); P3 by ``regions.f_E``
+    per hypothesis
+    (``rfc.preflight.P3_COMPILED``); the summary's parts by numpy and the array kernels
     (``rfc.monitor.SUMMARY_BATCHED``)."""
 
     NAMES = ("seek_positions", "camera", "gain_scales", "box_configurations")
