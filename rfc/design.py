@@ -534,7 +534,23 @@ def design_regions(sensor, x_c, radius, kappa, size_key: str = "trajectory.radiu
 
 # ---------------------------------------------------------------------------- gains
 def box_configurations(known, box_centre, half, mask, q0, n: int = 5) -> list[np.ndarray]:
-    """Configurations that put the flange on an n × n grid over the box's constrained coordinates."""
+    """Configurations that put the flange on an n × n grid over the box's constrained coordinates.
+
+    Kept per process (rfc.cache) under a key of everything it reads: the known arm's model (its serialization),
+    flange and locked joints, the box's centre and half-widths, the mask, q0 and n, as numbers. The design asks
+    for the grid at every draw (the Jacobian ceiling, and the K_s bound when "auto"), from the box's own centre
+    configuration, which a sweep that draws the truth and the start does not change: 25 Gauss-Newton solves a
+    draw before (50 with K_s "auto"; issue #19, brief sweep19d); the pre-flight's grid, from the drawn start, is
+    another key."""
+    from . import cache
+
+    key = (known.model.saveToString(), known.flange_id, list(known.locked_joints), np.asarray(box_centre, float),
+           np.asarray(half, float), np.asarray(mask, float), np.asarray(q0, float), int(n))
+    return cache.memo("box_configurations", key, lambda: _box_configurations(known, box_centre, half, mask, q0, n))
+
+
+def _box_configurations(known, box_centre, half, mask, q0, n: int = 5) -> list[np.ndarray]:
+    """:func:`box_configurations` itself."""
     rows = np.flatnonzero(np.asarray(mask, float) > 0)
     axes = [np.linspace(-1.0, 1.0, n) if j in rows else [0.0] for j in range(3)]
     out = []
@@ -635,6 +651,44 @@ def elbow_of(q) -> str:
     return "up" if float(np.asarray(q, float)[ELBOW_JOINT]) >= 0.0 else "down"
 
 
+class FootprintDistance:
+    """``cam.distance_outside_footprint(p, plane_point, plane_normal)`` for many points p of one camera and plane
+    (:meth:`rfc.camera.PinholeCamera.distance_outside_footprint`): the same operations on the same numbers, with
+    what depends on the camera and the plane alone (the unit normal, the footprint, its edges and their squared
+    lengths) made once instead of at every call, and each edge's cross product by components, as ``numpy.cross``
+    forms them (a₁b₂ − a₂b₁, a₂b₀ − a₀b₂, a₀b₁ − a₁b₀), instead of through its axis moves: the same bits
+    (tests/test_overhead_cache.py), about a sixth of the time. The pre-flight asks it for the 135 hypotheses'
+    start tips, the start's design for its 60 bisection steps (issue #19, brief sweep19d)."""
+
+    def __init__(self, cam, plane_point, plane_normal):
+        from .camera import _unit
+
+        self.n = _unit("plane_normal", plane_normal)
+        self.C = cam.footprint(plane_point, self.n)
+        self.edges = []
+        for i in range(4):
+            a, b = self.C[i], self.C[(i + 1) % 4]
+            e = b - a
+            self.edges.append((a, e, float(e[0]), float(e[1]), float(e[2]), float(e @ e)))
+
+    def __call__(self, p) -> float:
+        from .camera import _finite_array
+
+        n = self.n
+        pv = _finite_array("p", p, (3,))
+        q = pv - n * float(n @ (pv - self.C[0]))
+        dmin = math.inf
+        signs = []
+        for a, e, e0, e1, e2, ee in self.edges:
+            w = q - a
+            w0, w1, w2 = float(w[0]), float(w[1]), float(w[2])
+            signs.append(float(n @ np.array([e1 * w2 - e2 * w1, e2 * w0 - e0 * w2, e0 * w1 - e1 * w0])))
+            tt = min(1.0, max(0.0, float(e @ w) / ee))
+            dmin = min(dmin, float(np.linalg.norm(w - tt * e)))
+        inside = all(s >= 0.0 for s in signs) or all(s <= 0.0 for s in signs)
+        return -dmin if inside else dmin
+
+
 def start_target(camera_nominal, plane_point, plane_normal, outside_m: float, side_deg: float) -> np.ndarray:
     """The point on the plane ``outside_m`` outside the nominal footprint, towards ``side_deg`` from its centre.
 
@@ -646,9 +700,10 @@ def start_target(camera_nominal, plane_point, plane_normal, outside_m: float, si
     centre = C.mean(axis=0)
     u = np.array([math.cos(math.radians(side_deg)), math.sin(math.radians(side_deg)), 0.0])
     lo, hi = 0.0, 10.0
+    dist = FootprintDistance(camera_nominal, plane_point, plane_normal)  # distance_outside_footprint, the same bits
     for _ in range(60):
         mid = 0.5 * (lo + hi)
-        d = camera_nominal.distance_outside_footprint(centre + mid * u, plane_point, plane_normal)
+        d = dist(centre + mid * u)
         lo, hi = (mid, hi) if d < outside_m else (lo, mid)
     return centre + hi * u
 
@@ -1195,7 +1250,25 @@ def seek_positions(cfg: dict, known, make_camera) -> list[np.ndarray]:
     Hypotheses: :func:`camera_hypotheses` × :func:`tool_hypotheses` of the
     ``[uncertainty]`` bounds; positions closer than half the box's smallest half-width
     are merged.
+
+    Kept per process (rfc.cache, issue #19 brief sweep19d) under a key of everything it reads: the nominal
+    view (:data:`NOMINAL_KEYS`, the drawn start among them) and the known arm's whole model (its
+    serialization), flange and locked joints. A sweep run builds its setup twice with the same resolved
+    config (the pre-flight's first-torque check, :func:`rfc.preflight._first_torque`, then the run's), and
+    the tour was 135 Gauss-Newton solves each time; the second is now the first's, the same bits
+    (tests/test_overhead_cache.py). Not kept for another ``make_camera`` than rfc.setup's.
     """
+    from . import cache
+
+    if getattr(make_camera, "__module__", None) != "rfc.setup" or getattr(make_camera, "__qualname__", None) \
+            != "make_camera":
+        return _seek_positions(cfg, known, make_camera)
+    key = (_nominal_view(cfg), known.model.saveToString(), known.flange, known.flange_id, list(known.locked_joints))
+    return cache.memo("seek_positions", key, lambda: _seek_positions(cfg, known, make_camera))
+
+
+def _seek_positions(cfg: dict, known, make_camera) -> list[np.ndarray]:
+    """:func:`seek_positions` itself."""
     nom = _nominal_view(cfg)
     cc, h = nom["cartesian"], nom["robot"]["plane_height"]
     mask = [float(b) for b in cc["constrain"]]

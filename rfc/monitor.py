@@ -43,8 +43,9 @@ import numpy as np
 import pinocchio as pin
 from numba import njit
 
-from .regions import (CartesianBox, ImageRegions, cartesian_potential, external_potential, superellipse,
-                      superellipse_points, task_boundary_points, task_potential)
+from .regions import (CartesianBox, ImageRegions, _superellipse_axis, cartesian_axis, cartesian_potential,
+                      external_potential, external_potential_s, superellipse, superellipse_points, task_boundary_points,
+                      task_potential, task_potential_s)
 
 V_TERMS = ("kinetic", "P_O", "P_C", "theta_d", "theta_k", "theta_z")
 
@@ -94,7 +95,32 @@ def kinetic_energies(M, s, out):
 @njit(cache=True)
 def _potentials(x, xd, r, rc, xE, a, nE, kappa, kxE, xbp, xbm, kT, N, half, mask, NC, Ps, PO, PC):
     """P_T + P_E of (12), (14) at each (x, x_d) and P_C/(k_p α_r) of (20) at each r (box centre
-    rc[i], or rc[0] for a fixed box)."""
+    rc[i], or rc[0] for a fixed box).
+
+    On scalars: :func:`rfc.regions.task_potential_s` and :func:`rfc.regions.external_potential_s` (what
+    task_potential and external_potential return, without writing a gradient array) and, per constrained
+    coordinate, :func:`rfc.regions.cartesian_axis` summed as :func:`rfc.regions.cartesian_potential` sums it:
+    the same values without three compiled calls a row on array arguments (two row slices and the region
+    arrays, each increfed and decrefed); bit for bit with :func:`_potentials_arrays` (tests/test_overhead_cache.py)."""
+    fixed = rc.shape[0] == 1
+    for i in range(x.shape[0]):
+        x0, x1 = x[i, 0], x[i, 1]
+        PT, _, _ = task_potential_s(x0, x1, xd[i, 0], xd[i, 1], xbp[0], xbp[1], xbm[0], xbm[1], kT, N)
+        PE, _, _ = external_potential_s(x0, x1, xE[0], xE[1], a[0], a[1], nE, kappa, kxE, N)
+        PO[i] = PT + PE
+        ci = 0 if fixed else i
+        P = 0.0
+        for j in range(3):
+            if mask[j] != 0.0:
+                on, pj, _ = cartesian_axis(r[i, j] - rc[ci, j], half[j], NC, Ps[j])
+                if on:
+                    P += pj
+        PC[i] = P
+
+
+@njit(cache=True)
+def _potentials_arrays(x, xd, r, rc, xE, a, nE, kappa, kxE, xbp, xbm, kT, N, half, mask, NC, Ps, PO, PC):
+    """:func:`_potentials` as it was, by the region functions on the row's slices (the reference)."""
     g2 = np.empty(2)
     g3 = np.empty(3)
     fixed = rc.shape[0] == 1
@@ -139,10 +165,26 @@ def lyapunov(result) -> tuple[np.ndarray, np.ndarray]:
                             (5, "theta_z", ctrl.L_z, truth.theta_z)):
         if not L.any():
             continue
-        d = th[None, :] - log[key]
         Linv = np.linalg.inv(L)
+        if SUMMARY_BATCHED and n_log:  # ½ (θ − θ̂_i)ᵀ L⁻¹ (θ − θ̂_i) row by row, without the (n, n_θ) error array
+            A = np.ascontiguousarray(Linv, dtype=float)
+            _half_error_quadratics(np.ascontiguousarray(th, dtype=float), np.ascontiguousarray(log[key], dtype=float),
+                                   A, not np.any(A - np.diag(np.diagonal(A))), np.empty(len(th)), terms[:, col])
+            continue
+        d = th[None, :] - log[key]
         terms[:, col] = 0.5 * _quadratic_rows(d, Linv)
     return terms.sum(axis=1), terms
+
+
+@njit(cache=True)
+def _half_error_quadratics(th, est, A, diagonal, buf, out):
+    """out[i] = ½ (θ − θ̂_i)ᵀ A (θ − θ̂_i): :func:`lyapunov`'s ``0.5 * _quadratic_rows(θ − θ̂, A)`` row by row, the
+    same operations (the error, then the row's sum as :func:`_quadratic_rows_kernel` forms it): the same bits."""
+    m = th.shape[0]
+    for i in range(est.shape[0]):
+        for a in range(m):
+            buf[a] = th[a] - est[i, a]
+        out[i] = 0.5 * _quad_row(buf, m, A, diagonal)
 
 
 def feature_potentials(result, x: np.ndarray, x_d: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -157,7 +199,8 @@ def feature_potentials(result, x: np.ndarray, x_d: np.ndarray, r: np.ndarray) ->
     for a in range(x.shape[1] // 2):
         xa = x if x.shape[1] == 2 else np.ascontiguousarray(x[:, 2 * a:2 * a + 2])
         xda = x_d if x_d.shape[1] == 2 else np.ascontiguousarray(x_d[:, 2 * a:2 * a + 2])
-        _potentials(xa, xda, r, box_centres(result), reg.x_E, reg.a, reg.n_E, reg.kappa, reg.k_xE, reg.xb_plus,
+        (_potentials if SUMMARY_BATCHED else _potentials_arrays)(
+                    xa, xda, r, box_centres(result), reg.x_E, reg.a, reg.n_E, reg.kappa, reg.k_xE, reg.xb_plus,
                     reg.xb_minus, reg.k_T, reg.N, box.half, box.mask, box.N, box.Ps, po, PC)
         if a == 0:
             PO[:] = po
@@ -193,10 +236,38 @@ def seek_energy(result) -> np.ndarray:
     g = s.controller.gains
     box = s.box
     fade = log["fade"] if "fade" in log else np.ones(n)
+    if SUMMARY_BATCHED:  # one compiled pass over the moved rows, the same operations (_seek_energy_rows)
+        _seek_energy_rows(moved.astype(np.int64), np.ascontiguousarray(log["r"], dtype=float),
+                          np.ascontiguousarray(c, dtype=float), np.ascontiguousarray(fade, dtype=float),
+                          g.k_p * g.alpha_r, box.half, box.mask, box.N, box.Ps, out)
+        return out
     for k in moved:
         r = log["r"][k + 1]
         out[k] = g.k_p * g.alpha_r * fade[k + 1] * (box_potential(box, r, c[k + 1]) - box_potential(box, r, c[k]))
     return out
+
+
+@njit(cache=True, inline="always")
+def _box_potential_s(r, k, c, kc, half, mask, NC, Ps):
+    """P̄_C at r[k] about the centre c[kc]: :func:`box_potential` (rfc.regions.cartesian_potential's sum of
+    cartesian_axis) on a row, without arrays made or passed."""
+    P = 0.0
+    for j in range(3):
+        if mask[j] != 0.0:
+            on, pj, _ = cartesian_axis(r[k, j] - c[kc, j], half[j], NC, Ps[j])
+            if on:
+                P += pj
+    return P
+
+
+@njit(cache=True)
+def _seek_energy_rows(moved, r, c, fade, kpar, half, mask, NC, Ps, out):
+    """out[k] = (k_p α_r) fade_{k+1} (P̄_C(r_{k+1}; c_{k+1}) − P̄_C(r_{k+1}; c_k)) at the moved rows k: the loop of
+    :func:`seek_energy`, the same products in the same order (bit for bit, tests/test_overhead_cache.py)."""
+    for i in range(moved.shape[0]):
+        k = moved[i]
+        out[k] = kpar * fade[k + 1] * (_box_potential_s(r, k + 1, c, k + 1, half, mask, NC, Ps)
+                                       - _box_potential_s(r, k + 1, c, k, half, mask, NC, Ps))
 
 
 def parameter_energies(result, theta_k: np.ndarray, theta_z: np.ndarray) -> np.ndarray:
@@ -231,6 +302,168 @@ def energy_balance(result, V: np.ndarray | None = None) -> dict:
                 "seek_energy": 0.0, "uncovered_energy": 0.0, "uncovered_steps": 0}
     dt = np.diff(log["t"])
     D = log["dissipation"][:-1]
+    if SUMMARY_BATCHED:
+        dE, dEm, dEu = _parameter_terms(result, n)
+    else:
+        dE, dEm, dEu = _parameter_terms_numpy(result, n)
+    dS = seek_energy(result)
+    rho = np.diff(V) + dt * D - dE - dEm - dEu - dS
+    unc = uncovered_steps(result)[:-1]
+    cov = ~unc
+    total = float(np.sum(dt[cov] * D[cov]))
+    mean = total / max(int(cov.sum()), 1)
+    rc = rho[cov]
+    return {"rho": rho, "energy_residual": float(rc.sum() / total) if total > 0 else None,
+            "energy_residual_max_step": float(np.abs(rc).max() / mean) if mean > 0 and rc.size else None,
+            "dissipated": total, "projection_energy": float(dE.sum()), "euler_energy": float(dEu.sum()),
+            "dead_zone_energy": float(dEm.sum()), "seek_energy": float(dS.sum()),
+            "uncovered_energy": float(rho[unc].sum()), "uncovered_steps": int(unc.sum())}
+
+
+#: the summary's compiled passes (issue #19, brief sweep19d): the energy balance's parameter terms (ΔE_proj, ΔE_mod,
+#: ΔE_Euler, :func:`_parameter_terms`), V's parameter terms, the seek's energy, the potentials and region flags on
+#: scalars (:func:`_potentials`, :func:`_region_flags`); False: the references of before (numpy, the Python loop,
+#: the kernels on array slices), the same bits (tests/test_overhead_cache.py)
+SUMMARY_BATCHED = True
+
+
+def _law_inputs(result, key, L, th, width):
+    """(L⁻¹, its diagonal flag, used, θ) of one law for :func:`_parameter_terms_kernel` (an unused law: zeros)."""
+    if not L.any():
+        return np.zeros((width, width)), False, False, np.zeros(width)
+    Linv = np.ascontiguousarray(np.linalg.inv(L), dtype=float)
+    return Linv, not np.any(Linv - np.diag(np.diagonal(Linv))), True, np.ascontiguousarray(th, dtype=float)
+
+
+def _parameter_terms(result, n: int):
+    """(ΔE_proj, ΔE_mod, ΔE_Euler) per logged step (n − 1 each) of :func:`energy_balance`, in one numba pass
+    (:func:`_parameter_terms_kernel`): the same operations on the same numbers in the same order as
+    :func:`_parameter_terms_numpy` (the differences, the projection's and dead zone's corrections, each row's
+    quadratic form as :func:`_quadratic_rows_kernel` sums it), without its 30-odd temporary (n, n_θ) arrays and
+    row selections: bit for bit (tests/test_overhead_cache.py)."""
+    log = result.log
+    ctrl, truth = result.setup.controller, result.setup.truth
+    f64 = lambda key: np.ascontiguousarray(log[key], dtype=float)  # noqa: E731
+    laws = []
+    for key, L, th, mk in (("theta_d", ctrl.L_d, truth.theta_d, "mod_d"), ("theta_k", ctrl.L_k, truth.theta_k, "mod_k"),
+                           ("theta_z", ctrl.L_z, truth.theta_z, "mod_z")):
+        est = f64(key)
+        Linv, diag, used, tv = _law_inputs(result, key, L, th, est.shape[1])
+        mod = f64(mk) if mk in log else np.zeros((0, est.shape[1]))
+        laws.append((est, mod, mk in log, Linv, diag, used, tv))
+    (Td, Md, hd, Ad, gd, ud, td), (Tk, Mk, hk, Ak, gk, uk, tk), (Tz, Mz, hz, Az, gz, uz, tz) = laws
+    dE, dEm, dEu = np.zeros(n - 1), np.zeros(n - 1), np.zeros(n - 1)
+    buf = np.empty(max(Td.shape[1], Tk.shape[1], Tz.shape[1], 1))
+    _parameter_terms_kernel(Td, Tk, Tz, f64("proj_k"), f64("proj_z"), Md, Mk, Mz, hd, hk, hz, Ad, Ak, Az, gd, gk, gz,
+                            ud, uk, uz, td, tk, tz, buf, dE, dEm, dEu)
+    return dE, dEm, dEu
+
+
+@njit(cache=True, inline="always")  # inlined: a compiled call per row increfs and decrefs each array argument
+def _quad_row(v, m, A, diagonal):
+    """vᵀ A v of the first m entries of v, summed as :func:`_quadratic_rows_kernel` sums a row."""
+    s = 0.0
+    if diagonal:
+        for a in range(m):
+            s += A[a, a] * v[a] * v[a]
+    else:
+        for a in range(m):
+            row = 0.0
+            for b in range(m):
+                row += A[a, b] * v[b]
+            s += v[a] * row
+    return s
+
+
+@njit(cache=True, inline="always")
+def _fill_error(th, est, k, sub, ks, use_sub, buf):
+    """buf[:m] = th − (est[k] − sub[ks]) (or th − est[k] without ``sub``): the estimate's error at a row."""
+    m = est.shape[1]
+    for a in range(m):
+        if use_sub:
+            buf[a] = th[a] - (est[k, a] - sub[ks, a])
+        else:
+            buf[a] = th[a] - est[k, a]
+    return m
+
+
+@njit(cache=True)
+def _law_terms(T, P, hp, M, hm, A, g, th, buf, dEm, dEu):
+    """ΔE_mod and ΔE_Euler of one law, added into dEm and dEu at every row (as the numpy reference adds them)."""
+    nr = dEu.shape[0]
+    m = T.shape[1]
+    for k in range(nr):
+        if hm:
+            nonzero = False
+            for a in range(m):
+                if M[k, a] != 0.0:
+                    nonzero = True
+                    break
+            if nonzero:  # a = θ − (θ̂_{k+1} − c_k), b = a + m_k: ½ (aᵀ L⁻¹ a − bᵀ L⁻¹ b)
+                for a in range(m):
+                    buf[a] = th[a] - (T[k + 1, a] - (P[k, a] if hp else 0.0))
+                qa = _quad_row(buf, m, A, g)
+                for a in range(m):
+                    buf[a] = buf[a] + M[k, a]
+                qb = _quad_row(buf, m, A, g)
+                dEm[k] = dEm[k] + 0.5 * (qa - qb)
+        # δ = θ̂_{k+1} − θ̂_k − c_k (− m_k): ½ δᵀ L⁻¹ δ
+        for a in range(m):
+            v = (T[k + 1, a] - T[k, a]) - (P[k, a] if hp else 0.0)
+            if hm:
+                v = v - M[k, a]
+            buf[a] = v
+        dEu[k] = dEu[k] + 0.5 * _quad_row(buf, m, A, g)
+
+
+@njit(cache=True)
+def _projection_terms(Tk, Tz, Pk, Pz, Ak, Az, gk, gz, uk, uz, tk, tz, buf, dE):
+    """ΔE_proj at the rows the projection moved: E(θ̂_{k+1}) − E(θ̂_{k+1} − c_k), E the kinematic and depth
+    energies (:func:`parameter_energies`'s sum, kinematic first)."""
+    nk, nz = Tk.shape[1], Tz.shape[1]
+    for k in range(dE.shape[0]):
+        moved = False
+        for a in range(nk):
+            if Pk[k, a] != 0.0:
+                moved = True
+                break
+        if not moved:
+            for a in range(nz):
+                if Pz[k, a] != 0.0:
+                    moved = True
+                    break
+        if not moved:
+            continue
+        e1 = 0.0
+        e2 = 0.0
+        if uk:
+            _fill_error(tk, Tk, k + 1, Pk, k, False, buf)
+            e1 = e1 + 0.5 * _quad_row(buf, nk, Ak, gk)
+        if uz:
+            _fill_error(tz, Tz, k + 1, Pz, k, False, buf)
+            e1 = e1 + 0.5 * _quad_row(buf, nz, Az, gz)
+        if uk:
+            _fill_error(tk, Tk, k + 1, Pk, k, True, buf)
+            e2 = e2 + 0.5 * _quad_row(buf, nk, Ak, gk)
+        if uz:
+            _fill_error(tz, Tz, k + 1, Pz, k, True, buf)
+            e2 = e2 + 0.5 * _quad_row(buf, nz, Az, gz)
+        dE[k] = e1 - e2
+
+
+def _parameter_terms_kernel(Td, Tk, Tz, Pk, Pz, Md, Mk, Mz, hd, hk, hz, Ad, Ak, Az, gd, gk, gz, ud, uk, uz,
+                            td, tk, tz, buf, dE, dEm, dEu):
+    """The compiled passes of :func:`_parameter_terms`: ΔE_proj, then ΔE_mod and ΔE_Euler law by law (d, k, z)."""
+    _projection_terms(Tk, Tz, Pk, Pz, Ak, Az, gk, gz, uk, uz, tk, tz, buf, dE)
+    for T, P, hp, M, hm, A, g, u, th in ((Td, Pk, False, Md, hd, Ad, gd, ud, td), (Tk, Pk, True, Mk, hk, Ak, gk, uk, tk),
+                                         (Tz, Pz, True, Mz, hz, Az, gz, uz, tz)):
+        if u:
+            _law_terms(T, P, hp, M, hm, A, g, th, buf, dEm, dEu)
+
+
+def _parameter_terms_numpy(result, n: int):
+    """(ΔE_proj, ΔE_mod, ΔE_Euler) per logged step of :func:`energy_balance`: the numpy reference."""
+    log = result.log
     # the projection at step k moved θ̂_{k+1} by c_k: ΔE = E(θ̂_{k+1}) − E(θ̂_{k+1} − c_k)
     thk1, thz1 = log["theta_k"][1:], log["theta_z"][1:]
     ck, cz = log["proj_k"][:-1], log["proj_z"][:-1]
@@ -261,18 +494,7 @@ def energy_balance(result, V: np.ndarray | None = None) -> dict:
                 dEm[rows] += 0.5 * (_quadratic_rows(a, Linv) - _quadratic_rows(b, Linv))
             d = d - m
         dEu += 0.5 * _quadratic_rows(d, Linv)
-    dS = seek_energy(result)
-    rho = np.diff(V) + dt * D - dE - dEm - dEu - dS
-    unc = uncovered_steps(result)[:-1]
-    cov = ~unc
-    total = float(np.sum(dt[cov] * D[cov]))
-    mean = total / max(int(cov.sum()), 1)
-    rc = rho[cov]
-    return {"rho": rho, "energy_residual": float(rc.sum() / total) if total > 0 else None,
-            "energy_residual_max_step": float(np.abs(rc).max() / mean) if mean > 0 and rc.size else None,
-            "dissipated": total, "projection_energy": float(dE.sum()), "euler_energy": float(dEu.sum()),
-            "dead_zone_energy": float(dEm.sum()), "seek_energy": float(dS.sum()),
-            "uncovered_energy": float(rho[unc].sum()), "uncovered_steps": int(unc.sum())}
+    return dE, dEm, dEu
 
 
 def image_step_residual(result, percentile: float = 90.0, eb: dict | None = None) -> float | None:
@@ -411,6 +633,41 @@ def geometric_preconditions(setup) -> dict[str, bool]:
 
 @njit(cache=True)
 def _region_flags(x, seen, r, rc, xE, a, a_ref, nE, half, mask, in_ref, in_box, in_ext):
+    """The flags of :func:`region_flags` row by row, f_Er and f_E by their axes' terms on scalars
+    (:func:`rfc.regions._superellipse_axis`, the terms :func:`rfc.regions.superellipse` adds to −1 in the same
+    order): the same values without two compiled calls a row on array arguments (a row's slice and four arrays,
+    each increfed and decrefed) — a third of the time, the same flags (tests/test_overhead_cache.py against
+    :func:`_region_flags_arrays`)."""
+    fixed = rc.shape[0] == 1
+    for i in range(x.shape[0]):
+        if seen[i]:
+            x0, x1 = x[i, 0], x[i, 1]
+            t0, _ = _superellipse_axis(x0, xE[0], a_ref[0], nE)
+            t1, _ = _superellipse_axis(x1, xE[1], a_ref[1], nE)
+            f = -1.0
+            f += t0
+            f += t1
+            in_ref[i] = f <= 0.0
+            t0, _ = _superellipse_axis(x0, xE[0], a[0], nE)
+            t1, _ = _superellipse_axis(x1, xE[1], a[1], nE)
+            f = -1.0
+            f += t0
+            f += t1
+            in_ext[i] = f < 0.0
+        else:
+            in_ref[i] = False
+            in_ext[i] = False
+        ci = 0 if fixed else i
+        inside = True
+        for j in range(3):
+            if mask[j] > 0 and not abs(r[i, j] - rc[ci, j]) < half[j]:
+                inside = False
+        in_box[i] = inside
+
+
+@njit(cache=True)
+def _region_flags_arrays(x, seen, r, rc, xE, a, a_ref, nE, half, mask, in_ref, in_box, in_ext):
+    """:func:`_region_flags` as it was, by :func:`rfc.regions.superellipse` on the row's slice (the reference)."""
     g = np.empty(2)
     fixed = rc.shape[0] == 1
     for i in range(x.shape[0]):
@@ -455,7 +712,8 @@ def _region_flags_of(result, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray
     reg, box = s.regions, s.box
     flags = np.zeros((3, n), dtype=np.bool_)
     if n:
-        _region_flags(np.ascontiguousarray(log["x"], dtype=float), log["seen"] > 0,
+        (_region_flags if SUMMARY_BATCHED else _region_flags_arrays)(
+                      np.ascontiguousarray(log["x"], dtype=float), log["seen"] > 0,
                       np.ascontiguousarray(log["r"], dtype=float), box_centres(result), reg.x_E, reg.a,
                       reg.kappa * reg.a, reg.n_E, box.half, box.mask, flags[0], flags[1], flags[2])
     return flags[0], flags[1], flags[2]

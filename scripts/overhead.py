@@ -22,7 +22,10 @@ kernel and the native library (``first_run_s``, not in the medians: a worker pay
     python scripts/overhead.py [--draws 6] [--sweep rfc/experiments/robustness.toml] [--json]
     python scripts/overhead.py --ab [--draws 6]   # each draw twice: without and with issue 19's savings
     python scripts/overhead.py --ab --before run19   # ... without and with the run19 branch's (below)
+    python scripts/overhead.py --ab --before sweep19d   # ... without and with the sweep19d branch's (below)
     python scripts/overhead.py --run-ab 3            # the bench's 60 s paper run, before (run19) and after
+    python scripts/overhead.py --run-ab 3 --before sweep19d   # ... before and after the sweep19d branch's
+    python scripts/overhead.py --summary-ab 9        # that run's summary alone, before and after (sweep19d)
 
 Prints a table of median seconds per stage (and its share of the median run) and one JSON line.
 ``--ab`` runs every draw twice in this process, in alternating order, "before" (``RFC_CACHE=0``: nothing
@@ -34,6 +37,9 @@ differences. ``--before run19``: the before side is instead the seek's steps on 
 the log rows allocated and filled every run (``rfc.simulation.REUSE_LOG_ROWS``) and cut one strided copy a
 signal (``rfc.simulation.UNPACK_SCATTER``), the Jacobian ceiling computed by every resolve that misses (the
 skip check's and the pre-flight's: ``design.jacobian_ceiling`` for ``design._jacobian_ceiling_kept``).
+``--before sweep19d``: the before side's skip check resolves under its own design key, and the seek's tour,
+the nominal cameras and the scaled form's normalisations are computed at every call, the footprint distances
+by the camera's own method and the energy balance's parameter terms by numpy (:class:`_BeforeSweep19d`).
 """
 
 from __future__ import annotations
@@ -54,6 +60,11 @@ HERE = Path(__file__).resolve().parents[1]
 PARTS = (
     ("rfc.setup", "known_arm"),
     ("rfc.design", "resolve"),
+    ("rfc.design", "_resolve"),  # a design computed (resolve's misses)
+    ("rfc.design", "start_configuration"),
+    ("rfc.preflight", "_first_torque"),  # the pre-flight's own build of the setup (the first step's torque)
+    ("rfc.setup", "build"),
+    ("rfc.adaptation", "gain_scales"),
     ("rfc.design", "seek_positions"),
     ("rfc.design", "jacobian_ceiling"),
     ("rfc.preflight", "_p2"),
@@ -216,6 +227,50 @@ class _BeforeRun19:
         return False
 
 
+class _BeforeSweep19d:
+    """The "before" side of ``--ab --before sweep19d``: the skip check resolves its draw under its own design key
+    (``rfc.sweep.SKIP_SHARES_DESIGN``), and the seek's tour, the nominal cameras, the scaled form's
+    normalisations and the box's grid of configurations are computed at every call (``rfc.cache.DISABLED``); the
+    footprint distances by the camera's own method (for ``rfc.design.FootprintDistance``); P3 by ``regions.f_E``
+    per hypothesis
+    (``rfc.preflight.P3_COMPILED``); the summary's parts by numpy and the array kernels
+    (``rfc.monitor.SUMMARY_BATCHED``)."""
+
+    NAMES = ("seek_positions", "camera", "gain_scales", "box_configurations")
+
+    class _CamerasOwnDistance:  # rfc.design.FootprintDistance's before: the camera's method at every point
+        def __init__(self, cam, plane_point, plane_normal):
+            self.cam, self.pp, self.n = cam, plane_point, plane_normal
+
+        def __call__(self, p):
+            return self.cam.distance_outside_footprint(p, self.pp, self.n)
+
+    def __enter__(self):
+        from rfc import cache, design, monitor, preflight, sweep
+
+        self.saved = (sweep.SKIP_SHARES_DESIGN, set(cache.DISABLED), getattr(monitor, "SUMMARY_BATCHED", None),
+                      design.FootprintDistance, preflight.P3_COMPILED)
+        design.FootprintDistance = self._CamerasOwnDistance
+        preflight.P3_COMPILED = False
+        sweep.SKIP_SHARES_DESIGN = False
+        cache.DISABLED.update(self.NAMES)
+        if self.saved[2] is not None:
+            monitor.SUMMARY_BATCHED = False
+        return self
+
+    def __exit__(self, *exc):
+        from rfc import cache, design, monitor, preflight, sweep
+
+        design.FootprintDistance = self.saved[3]
+        preflight.P3_COMPILED = self.saved[4]
+        sweep.SKIP_SHARES_DESIGN = self.saved[0]
+        cache.DISABLED.clear()
+        cache.DISABLED.update(self.saved[1])
+        if self.saved[2] is not None:
+            monitor.SUMMARY_BATCHED = self.saved[2]
+        return False
+
+
 def _medians(rows):
     done = [r for r in rows if r["outcome"] not in ("skipped", "infeasible")]
     stages = list(done[0]["stages"]) if done else []
@@ -242,7 +297,8 @@ def ab(runs, draws: int, acc: dict, before=None) -> None:
                 if before is not None:  # each side resolves the draw afresh, as a worker's new draw does (its
                     from rfc import cache  # start is drawn: a new design); the other caches stay (a worker's)
 
-                    for name in ("design", "jacobian_ceiling"):
+                    for name in (("design", "seek_positions") if before is _BeforeSweep19d
+                                 else ("design", "jacobian_ceiling")):  # sweep19d: the ceiling is the same every draw
                         cache._store.pop(name, None)
                 with (_Before() if side == "before" else contextlib.nullcontext()):
                     t = time.perf_counter()
@@ -270,7 +326,7 @@ def ab(runs, draws: int, acc: dict, before=None) -> None:
         "draws_timed": len(a[0]), "loadavg_1m_start": round(load0, 2), "loadavg_1m_end": round(os.getloadavg()[0], 2)}))
 
 
-def run_ab(pairs: int) -> None:
+def run_ab(pairs: int, before=None) -> None:
     """The bench's 60 s paper run (scripts/bench.py ``time_run``: simulate + summarize on the compiled loop, over
     60 000 x the SCARA C++ floor timed before and after it) ``pairs`` times on each side of ``--before run19``,
     in alternating order: one JSON line with both sides' runs, floors and ratios (``ratio_cpp_run``)."""
@@ -284,12 +340,50 @@ def run_ab(pairs: int) -> None:
     out = {"before": [], "after": []}
     for i in range(pairs):
         for side in (("before", "after") if i % 2 == 0 else ("after", "before")):
-            with (_BeforeRun19() if side == "before" else contextlib.nullcontext()):
+            with ((before or _BeforeRun19)() if side == "before" else contextlib.nullcontext()):
                 wall, floor_us = bench.time_run(1, loop="compiled")
             out[side].append({"run_s": round(wall, 4), "floor_cpp_us": round(floor_us, 4),
                               "ratio_cpp_run": round(wall / (0.06 * floor_us), 2)})
     med = {side: {k: float(np.median([r[k] for r in rows])) for k in rows[0]} for side, rows in out.items()}
     print(json.dumps({"paper_run": out, "median": med, "loadavg_1m_start": round(load0, 2),
+                      "loadavg_1m_end": round(os.getloadavg()[0], 2)}))
+
+
+def summary_ab(rounds: int) -> None:
+    """The summary of the bench's 60 s paper run (compiled loop) ``rounds`` times on each side of
+    ``rfc.monitor.SUMMARY_BATCHED`` (False: main's numpy and array-slice kernels; True: this branch's compiled
+    passes), alternating, on the same result (its kept region flags dropped before each): one JSON line with
+    the medians (ms), the whole summary's and its parts', and whether both sides' summaries are the same bits."""
+    from rfc import cache, config, monitor
+    from rfc.results import summarize
+    from rfc.setup import build
+    from rfc.simulation import simulate
+
+    load0 = os.getloadavg()[0]
+    res = simulate(build(config.load(HERE / "rfc" / "experiments" / "paper.toml")))
+    parts = {"lyapunov": lambda: monitor.lyapunov(res), "energy_balance": lambda: monitor.energy_balance(res),
+             "region_flags": lambda: monitor._region_flags_of(res, len(res.log["t"]))}
+    out = {side: {k: [] for k in ("summarize", *parts)} for side in ("before", "after")}
+    fps = {}
+    for i in range(rounds):
+        for side in (("before", "after") if i % 2 == 0 else ("after", "before")):
+            monitor.SUMMARY_BATCHED = side == "after"
+            try:
+                res.derived.pop("region_flags", None)
+                t = time.perf_counter()
+                summ = summarize(res)
+                out[side]["summarize"].append(time.perf_counter() - t)
+                fps[side] = cache.fingerprint({k: v for k, v in summ.items() if k != "wall_seconds"})
+                for k, f in parts.items():
+                    res.derived.pop("region_flags", None)
+                    t = time.perf_counter()
+                    f()
+                    out[side][k].append(time.perf_counter() - t)
+            finally:
+                monitor.SUMMARY_BATCHED = True
+    med = {side: {k: round(float(np.median(v)) * 1e3, 2) for k, v in d.items()} for side, d in out.items()}
+    print(json.dumps({"summary_ms": med, "same_bits": fps["before"] == fps["after"], "rounds": rounds,
+                      "log_rows": len(res.log["t"]), "loadavg_1m_start": round(load0, 2),
                       "loadavg_1m_end": round(os.getloadavg()[0], 2)}))
 
 
@@ -299,14 +393,21 @@ def main() -> None:
     ap.add_argument("--draws", type=int, default=6, help="timed draws after the first (default 6)")
     ap.add_argument("--json", action="store_true", help="only the JSON line")
     ap.add_argument("--ab", action="store_true", help="each draw twice: before and after (--before)")
-    ap.add_argument("--before", choices=("cache", "run19"), default="cache",
-                    help="what --ab's before side turns off: cache (issue 19 items 3-4: the cache, the native summary) "
-                         "or run19 (the seek in the kernel, P2 compiled, the log rows kept and scattered)")
+    ap.add_argument("--before", choices=("cache", "run19", "sweep19d"), default="cache",
+                    help="what --ab's before side turns off: cache (issue 19 items 3-4: the cache, the native summary), "
+                         "run19 (the seek in the kernel, P2 compiled, the log rows kept and scattered) or sweep19d (the "
+                         "skip check's design shared with the pre-flight, the seek's tour, cameras and normalisations "
+                         "kept)")
     ap.add_argument("--run-ab", type=int, default=0, metavar="PAIRS",
-                    help="only the bench's 60 s paper run, PAIRS times before (--before run19) and after")
+                    help="only the bench's 60 s paper run, PAIRS times before (run19, or --before sweep19d) and after")
+    ap.add_argument("--summary-ab", type=int, default=0, metavar="ROUNDS",
+                    help="only the 60 s paper run's summary, ROUNDS times before and after (rfc.monitor.SUMMARY_BATCHED)")
     args = ap.parse_args()
+    if args.summary_ab:
+        summary_ab(args.summary_ab)
+        return
     if args.run_ab:
-        run_ab(args.run_ab)
+        run_ab(args.run_ab, before=_BeforeSweep19d if args.before == "sweep19d" else None)
         return
     from rfc.sweep import load_spec, plan
 
@@ -315,7 +416,7 @@ def main() -> None:
     acc: dict = {}
     instrument(acc)
     if args.ab:
-        ab(runs, args.draws, acc, before=_BeforeRun19 if args.before == "run19" else None)
+        ab(runs, args.draws, acc, before={"run19": _BeforeRun19, "sweep19d": _BeforeSweep19d}.get(args.before))
         return
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
