@@ -336,6 +336,11 @@ SCHEMA: dict[str, Any] = {
         "L_z": Field("matrix", 0.01, "a number >= 0, a list or an SPD matrix (0 turns the adaptation off)"),
         "k_xE": _f(1.0, 0.0, lo_open=True),
         "k_T": _f(1.0, 0.0, lo_open=True),
+        # issue #18: the weak-direction metric W of the stacked law's reference velocity (rfc.markers, m > 1 only;
+        # docs/theory.md "A weak-direction gain"): beta = weak_gain x, lambda = weak_damping x sigma_min^2 of the
+        # nominal Z0^-1 J0 at the design's pose; 0: off (W = I, the law as before, bit for bit)
+        "weak_gain": _f(0.0, 0.0, 1e6),
+        "weak_damping": _f(1.0, 0.0, 1e6, lo_open=True),
     },
     "start": {
         "q": Field("floats_or_auto", "auto", "joint positions (rad), one angle per joint (continuous ones too), or \"auto\": the nominal tool "
@@ -535,7 +540,9 @@ def validate(data: dict) -> dict:
         ang = math.radians(tool["true_angle_deg"] or 0.0)
         tool["true_offset"] = [tool["true_length"] * math.cos(ang), tool["true_length"] * math.sin(ang),
                                tool["true_offset"][2]]
-    check_markers(tool)
+    if check_markers(tool) == 1 and cfg["gains"]["weak_gain"] != 0:  # issue #18: the stacked law's only
+        raise ConfigError("gains.weak_gain", cfg["gains"]["weak_gain"], "0 with one feature point (the weak-direction "
+                          "metric W is implemented for m > 1 markers, tool.true_markers; rfc.markers)")
     for which in ("true", "nominal"):
         cam = cfg["camera"][which]
         if cam["tilt_azimuth_deg"] is not None:

@@ -65,6 +65,8 @@ PAR_M = Layout("markers P", [
     ("depth_floor", 1, False, "1", "ρ_Z of the depth projection"),
     ("proj_eps", 1, False, "1", "ε of the per-feature Jacobian projection"),
     ("stacked_margin", 1, False, "1", "ε_s of the stacked Jacobian projection (0: off)"),
+    ("weak_beta", 1, False, "(image/rad)²", "β of the weak-direction metric W (0: off, W = I)"),
+    ("weak_lambda", 1, False, "(image/rad)²", "λ of the weak-direction metric W"),
     ("proj_iterations", 1, False, "-", "the projections' iterations"),
     ("L_k_diag", 1, False, "-", "1 when L_k is diagonal (its products skip the zeros: the same sums)"),
     ("L_z_diag", 1, False, "-", "1 when L_z is diagonal"),
@@ -132,6 +134,7 @@ STATE_M = Layout("markers S", [
     ("err_a", 1, False, "-", "a failed precondition's marker (0-based) or bit set of markers"),
     ("err_v", 1, False, "1", "a failed precondition's value (Ẑ_a, σ_min²/σ_max²)"),
     ("u", "n", False, "1", "u = α_x Ĵᵀ Ẑ⁻¹ Δε_x + ᾱ_r J_rᵀ Δε_r"),
+    ("weak_D", 1, False, "1", "uᵀ(W − I)u = β |A⁻¹ J̃ u|² of the weak-direction metric (D's part)"),
     ("va", "n", False, "rad/s", "the first regressor velocity (q̇ + q̂˙_r)/(2√2)"),
     ("vb", "n", False, "rad/s", "the second regressor velocity (q̇ − q̂˙_r)/2"),
     ("qd", "n", False, "rad/s", "this step's q̇"),
@@ -231,6 +234,7 @@ def pack(ctrl):
         "proj_on": float(on), "proj_k_on": float(on and pr.on_k), "proj_z_on": float(on and pr.on_z),
         "depth_floor": pr.depth_floor if on else 0.0, "proj_eps": pr.eps if on else 0.0,
         "stacked_margin": pr.stacked_margin if on else 0.0, "proj_iterations": pr.iterations if on else 0,
+        "weak_beta": ctrl.weak_beta, "weak_lambda": ctrl.weak_lambda,
         "L_k_diag": _is_diag(ctrl.L_k), "L_z_diag": _is_diag(ctrl.L_z), "L_d_diag": _is_diag(ctrl.L_d),
         "proj_L_k_diag": _is_diag(pr.L_k) if on else 1.0, "proj_L_z_diag": _is_diag(pr.L_z) if on else 1.0,
     })
@@ -547,6 +551,7 @@ def markers_pre(P, I, S, t, q, qd, J6, H, meas, seen, ns_qi, ns_lo, ns_hi, ns_pr
     dthz[:] = 0.0
     rate = 0.0
     S[soff(I, "cond_J")] = np.nan
+    S[soff(I, "weak_D")] = 0.0
     if any_seen:
         thz = seg(S, I, "theta_z")
         thk = seg(S, I, "thk_full")
@@ -685,6 +690,38 @@ def markers_pre(P, I, S, t, q, qd, J6, H, meas, seen, ns_qi, ns_lo, ns_hi, ns_pr
             jd = Jr[0, c] * dEr0 + Jr[1, c] * dEr1 + Jr[2, c] * dEr2
             u[c] = ax * acc + ar * jd
             qr[c] = -ax * acc - ar * jd
+        beta = par(P, "weak_beta") * w  # faded in with x_d's ramp w (MarkerController.step_markers_reference)
+        if beta > 0.0:  # q̂˙_r −= (W − I) u = β w J̃ᵀ A⁻² J̃ u, A = J̃J̃ᵀ + λI (MarkerController.weak_metric)
+            Jt = np.empty((w2, n))
+            for a in range(m):
+                f = gw[a] / Zh[a] if seen[a] else 0.0
+                for j in range(2):
+                    for c in range(n):
+                        Jt[2 * a + j, c] = J[2 * a + j, c] * f
+            lam = par(P, "weak_lambda")
+            A = np.empty((w2, w2))
+            yv = np.empty(w2)
+            for i in range(w2):
+                acc = 0.0
+                for c in range(n):
+                    acc += Jt[i, c] * u[c]
+                yv[i] = acc
+                for j in range(w2):
+                    acc = 0.0
+                    for c in range(n):
+                        acc += Jt[i, c] * Jt[j, c]
+                    A[i, j] = acc + (lam if i == j else 0.0)
+            z = np.linalg.solve(A, yv)
+            z2 = np.linalg.solve(A, z)
+            zz = 0.0
+            for i in range(w2):
+                zz += z[i] * z[i]
+            S[soff(I, "weak_D")] = beta * zz
+            for c in range(n):
+                acc = 0.0
+                for i in range(w2):
+                    acc += Jt[i, c] * z2[i]
+                qr[c] = qr[c] - beta * acc
         if nonzero:
             mode += 2.0
         if feed:  # ẋ_a = S g dx_d/dϑ; the continuous inverse of the seen rows weighted by each marker's g_a
@@ -1058,7 +1095,7 @@ def markers_post(P, I, S, R1, R2, seen):  # noqa: E741
             acc += Ks[c, j] * s[j]
         sKs += s[c] * acc
         uu += u[c] * u[c]
-    D = sKs + kp * uu - kp * par(P, "alpha_r") * S[soff(I, "dfade")] * S[soff(I, "conf_rate")] * S[soff(I, "P_C")]
+    D = sKs + kp * (uu + S[soff(I, "weak_D")]) - kp * par(P, "alpha_r") * S[soff(I, "dfade")] * S[soff(I, "conf_rate")] * S[soff(I, "P_C")]
     S[soff(I, "dissipation")] = D
     dt = par(P, "dt")
     Ld = mat(P, I, "L_d").reshape((nd, nd))

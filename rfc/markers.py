@@ -278,6 +278,7 @@ class MarkerController:
         self.effort = np.array(robot.effort_limit if effort is None else effort, float).reshape(-1)
         self.seek = None
         self.set_null_space(null_space_gain, null_space_margin, null_space_band)
+        self.set_weak_gain(0.0, 1.0)
         self.dims = {"m": self.m, "n": n, "nd": base_d.n_base, "nk": kin.n_k, "nz": kin.n_z, "nkf": n_k_full(self.m)}
         self._slots = STATE_M.slots(self.dims)
         self._S = np.zeros(STATE_M.total(self.dims))
@@ -309,6 +310,34 @@ class MarkerController:
         self.null_space_gain = float(gain)
         self.posture_cost = 0.0
         self._kernel = None  # the compiled law's closure holds the constants: built again at the next step
+
+    def set_weak_gain(self, beta: float, lam: float = 1.0) -> None:
+        """The weak-direction metric W = I + β J̃ᵀ(J̃J̃ᵀ + λI)⁻²J̃ of the reference velocity (q̂˙_r = Ĵ^⊕Ẑẋ_a − W u;
+        J̃ the seen rows of Ẑ⁻¹Ĵ, marker a's weighted by its region weight g_a; β = 0: off, W = I). β, λ in the
+        units of (Ẑ⁻¹Ĵ)², from nominal knowledge (:func:`weak_gain_design`; docs/theory.md "A weak-direction gain")."""
+        beta, lam = float(beta), float(lam)
+        if not (np.isfinite(beta) and beta >= 0.0):
+            raise ConfigError("gains.weak_gain", beta, "β a finite number >= 0 (0: off)")
+        if not (np.isfinite(lam) and lam > 0.0):
+            raise ConfigError("gains.weak_damping", lam, "λ a finite number > 0")
+        self.weak_beta, self.weak_lambda = beta, lam
+        self._kernel = None  # packed again at the next step
+
+    def weak_metric(self, J, Zh, gw, seen):
+        """(J̃ (2m × n), the factor of A = J̃J̃ᵀ + λI) of the weak-direction metric at a step: marker a's rows of Ĵ times
+        g_a / Ẑ_a where seen, 0 elsewhere (so W = I with no marker in its reference region, continuous as they enter
+        and leave)."""
+        fac = np.repeat(np.where(seen, np.where(seen, gw, 0.0) / np.where(seen, Zh, 1.0), 0.0), 2)
+        Jt = J * fac[:, None]
+        return Jt, Jt @ Jt.T + self.weak_lambda * np.eye(J.shape[0])
+
+    def weak_term(self, J, Zh, gw, seen, u, beta) -> tuple[np.ndarray, float]:
+        """((W − I) u (n,), uᵀ(W − I)u) of the weak-direction metric at the step's β (= β w, the trajectory's ramp
+        weight): β J̃ᵀ A⁻² J̃ u and β |A⁻¹ J̃ u|² ≥ 0, the part of D = ŝᵀK_sŝ + k_p uᵀWu it adds (tests mutate it: the
+        oracle sees a D without it)."""
+        Jt, A = self.weak_metric(J, Zh, gw, seen)
+        z = np.linalg.solve(A, Jt @ u)
+        return beta * (Jt.T @ np.linalg.solve(A, z)), beta * float(z @ z)
 
     def __getstate__(self) -> dict:
         """Pickled without the views of the state (they would come back as copies, no longer views of ``_S``) and
@@ -493,6 +522,7 @@ class MarkerController:
             return False
         cls = type(self)
         if (cls.feature_error is not _ORIGINAL["feature_error"] or cls.feed_forward is not _ORIGINAL["feed_forward"]
+                or cls.weak_term is not _ORIGINAL["weak_term"] or cls.weak_metric is not _ORIGINAL["weak_metric"]
                 or cls.step_markers_reference is not _ORIGINAL["step_markers_reference"]
                 or MarkerRegressors.jacobian_rows is not _ORIGINAL["jacobian_rows"]):
             return False
@@ -609,6 +639,7 @@ class MarkerController:
         rate = 0.0
         v["cond_J"][0] = np.nan
         J = np.zeros((w2, n))
+        weak_D = 0.0
         if seen.any():
             thz = v["theta_z"]
             thk_full = self._thk_full
@@ -657,6 +688,11 @@ class MarkerController:
             JT_e = J.T @ e
             u = ax * JT_e + ar * JrT_dEr
             qr = -ax * JT_e - ar * JrT_dEr
+            # the weak-direction metric, faded in with x_d's ramp w (W = I through the entry and the fade):
+            # q̂˙_r −= (W − I) u = β w J̃ᵀ A⁻² J̃ u; uᵀ(W − I)u = β w |A⁻¹ J̃ u|² into D
+            if self.weak_beta * w > 0.0:
+                dW, weak_D = self.weak_term(J, Zh, gw, seen, u, self.weak_beta * w)
+                qr = qr - dW
             if np.any(dex != 0.0):
                 mode += 2.0
             if feed:  # ẋ_a = S g dx_d/dϑ; the continuous inverse of the seen rows weighted by each marker's g_a
@@ -708,7 +744,7 @@ class MarkerController:
             raise TorqueLimitError(f"t = {t:.4f} s: the commanded torque exceeds sim.torque_limit_factor = {lim:g} x "
                                    f"the effort limit at joint {i + 1} (|tau| = {abs(tau[i]):.4g} N m); the step is "
                                    "refused (nothing integrated)", t)
-        D = float(s @ self.K_s @ s) + kp * float(u @ u) - kp * g.alpha_r * dfade * crate * PC
+        D = float(s @ self.K_s @ s) + kp * (float(u @ u) + weak_D) - kp * g.alpha_r * dfade * crate * PC
         v["dissipation"][0] = D
         dt = self.dt
         v["theta_d"][:] -= dt * (self.L_d @ (Yd.T @ s))
@@ -840,6 +876,39 @@ class MarkerProjection:
             moved = True
         return moved
 
+def weak_gain_design(cfg: dict, known, kin: MarkerRegressors, cam_nom, theta_k0, theta_z0) -> dict:
+    """β and λ of the weak-direction metric (:meth:`MarkerController.set_weak_gain`) from nominal knowledge only: the
+    singular values of the nominal J̃₀ = Ẑ₀⁻¹Ĵ₀ (the stacked law's Ĵ at θ̂_k(0), θ̂_z(0)) at the design's pose (the
+    flange at the designed box centre, reached from the reference posture ``start.q_ref`` as for
+    :func:`rfc.setup.nominal_pattern`), the nominal markers at their nominal image there:
+    β = ``gains.weak_gain`` σ²_min, λ = ``gains.weak_damping`` σ²_min. ``cfg`` is the resolved config (its
+    "auto" designed). Returns {"beta", "lambda", "sigma2_min", "sigma2_max", "q"}; never reads the truth."""
+    from .design import flange_configuration, reference_q
+
+    g, cc = cfg["gains"], cfg["cartesian"]
+    mask = [float(b) for b in cc["constrain"]]
+    q_ref = reference_q(known, dict(cfg["start"], q="auto"))  # the design's, never the start (as nominal_pattern)
+    q = flange_configuration(known, np.asarray(cc["centre"], float), q_ref, mask)
+    if q is None:
+        raise ConfigError("cartesian.centre", cc["centre"], "a flange position the arm reaches (the design's pose of "
+                          "gains.weak_gain)")
+    r, R, _, _ = known.kinematics(q)
+    P = np.asarray(cfg["tool"]["nominal_markers"], float)
+    x, Z = cam_nom.project_each(r + P @ R.T)
+    if not np.all(np.asarray(Z) > 0):
+        raise ConfigError("tool.nominal_markers", cfg["tool"]["nominal_markers"], "markers in front of the nominal "
+                          "camera at the design's pose (gains.weak_gain)")
+    J0 = kin.J_hat(np.asarray(x, float).reshape(-1), q, theta_k0)
+    Z0 = kin.Z_hat(q, theta_z0)
+    sv = np.linalg.svd(J0 / np.repeat(Z0, 2)[:, None], compute_uv=False)
+    s2min, s2max = float(sv[-1] ** 2), float(sv[0] ** 2)
+    if not s2min > 0.0:
+        raise ConfigError("gains.weak_gain", g["weak_gain"], "0: the nominal stacked Ĵ₀ has lost rank at the design's "
+                          "pose (σ_min = 0), so the metric has no scale")
+    return {"beta": float(g["weak_gain"]) * s2min, "lambda": float(g["weak_damping"]) * s2min,
+            "sigma2_min": s2min, "sigma2_max": s2max, "q": q}
+
+
 def marker_gain_scales(known, kin: MarkerRegressors, base_d, theta_d0, theta_k0, theta_z0, Pi_nominal,
                        nominal_markers, regions, trajectory, k_p, alpha_x, seed=0, samples=64, image_scale=1.0):
     """N_d, N_k, N_z of the scaled form (rfc.adaptation.gain_scales) for the stacked θ_k, θ_z: N_d and the reference
@@ -931,5 +1000,6 @@ def tip_view(result):
 #: the law's Python parts as defined here (MarkerController.uses_kernel: a replaced one takes the reference path)
 _ORIGINAL = {"feature_error": MarkerController.feature_error, "feed_forward": MarkerController.feed_forward,
              "step_markers_reference": MarkerController.step_markers_reference,
+             "weak_term": MarkerController.weak_term, "weak_metric": MarkerController.weak_metric,
              "jacobian_rows": MarkerRegressors.jacobian_rows,
              **{"projection." + k: getattr(MarkerProjection, k) for k in ("depth", "jacobian", "stacked")}}

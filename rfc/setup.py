@@ -490,6 +490,11 @@ def _build_markers(cfg: dict, known: RobotModel, traj: CompiledTrajectory, m: in
     if ad["projection"]:
         controller.projection = MarkerProjection(theta_k0, theta_z0, controller.L_k, controller.L_z,
                                                  depth_floor=ad["depth_floor"], jacobian_margin=ad["jacobian_margin"])
+    if g["weak_gain"] != 0:  # issue #18: the weak-direction metric, from nominal knowledge (rfc.markers.weak_gain_design)
+        from .markers import weak_gain_design
+
+        wd = weak_gain_design(cfg, known, kin, cam_nom, theta_k0, theta_z0)
+        controller.set_weak_gain(wd["beta"], wd["lambda"])
     th_k, th_z = kin.parameters(cam.projection_matrix, np.array(tc["true_markers"], float))
     truth = Truth(base_d.reduce_parameters(plant.dynamic_parameters()), th_k, th_z, np.array(tc["true_offset"]))
     return Setup(cfg, known, plant, cam, cam_nom, sensor, kin, regions, box, traj, gains, controller, truth,
