@@ -20,6 +20,11 @@ The law (clock reference, spec 8.1), per step, with S_a the task ratios of (24) 
     τ = −k_p (α_x Ĵᵀ Ẑ⁻¹ Δε_x + ᾱ_r J_rᵀ Δε_r) − K_s ŝ + Y_d θ̂_d
     θ̂˙_d = −L_d Y_dᵀ ŝ,  θ̂˙_k = k_p α_x L_k Y_kᵀ Ẑ⁻¹ Δε_x,  θ̂˙_z = −k_p α_x L_z Y_zᵀ Ẑ⁻¹ Δε_x
 
+With ``gains.weak_gain`` ≠ 0 the feedback part of q̂˙_r is −W u instead of −u (u = α_x ĴᵀẐ⁻¹Δε_x + ᾱ_r J_rᵀΔε_r, τ
+unchanged): W = I + β w J̃ᵀ(J̃J̃ᵀ + λI)⁻²J̃, J̃ the seen rows of Ẑ⁻¹Ĵ weighted by g_a, w x_d's ramp, β and λ from the
+nominal Ĵ₀ at the design's pose (:func:`weak_gain_design`); D gains k_p uᵀ(W − I)u (docs/theory.md, "A weak-direction
+gain").
+
 Δε_x stacks each feature's ∂(P_T + P_E)/∂x_a (eq. 16–18 per feature, summed potentials of eq. 21). A marker
 the camera does not measure contributes nothing: its rows of Δε_x are zero (so are its rows' terms in u and
 in the update laws). The clock and the confidence run at marker 1's (the tip's) rate g_1 = σ(−f_Er(x_1)/δ), as for
