@@ -185,8 +185,8 @@ def test_the_oracle_balances_with_w_and_sees_a_d_without_it(runs, monkeypatch):
 
     res = runs["fast"]
     eb, step = _oracle(res)
-    assert abs(eb["energy_residual"]) < 0.02, eb["energy_residual"]
-    assert step < 0.1, step
+    assert abs(eb["energy_residual"]) < 0.02, eb["energy_residual"]  # 0.0066 measured
+    assert step < 0.1, step  # 0.024 measured
     log, ctrl = res.log, res.setup.controller
     V, _ = monitor.lyapunov(res)
     dtD = np.diff(log["t"]) * log["dissipation"][:-1]
@@ -197,9 +197,9 @@ def test_the_oracle_balances_with_w_and_sees_a_d_without_it(runs, monkeypatch):
         euler += 0.5 * np.einsum("ij,jk,ik->i", d, np.linalg.inv(L), d)
     w_on = log["w"][:-1] > 0.0
     tol = 0.05 * np.mean(dtD[w_on])  # the oracle's tolerance per step: 5 % of the mean dissipation per step
-    assert np.max(np.abs(eb["rho"][w_on])) < tol
+    assert np.max(np.abs(eb["rho"][w_on])) < tol  # 0.0027 of the mean measured
     rise = np.diff(V) - euler  # = −dt D + ΔE_proj + ρ ≤ ρ
-    assert np.max(rise[w_on]) < tol, (np.max(rise[w_on]), tol)
+    assert np.max(rise[w_on]) < tol, (np.max(rise[w_on]), tol)  # −0.35 of the mean measured: V falls at every step
 
     orig = MarkerController.weak_term
 
@@ -211,7 +211,7 @@ def test_the_oracle_balances_with_w_and_sees_a_d_without_it(runs, monkeypatch):
     s = build(_cfg(30.0, 1.0))
     assert not s.controller.uses_kernel()
     bad = simulate(s, SECONDS)
-    beb, _ = _oracle(bad)
+    beb, bstep = _oracle(bad)
     rho = beb["rho"][w_on]
-    assert np.max(np.abs(rho)) > 10 * np.max(np.abs(eb["rho"][w_on])), (np.max(np.abs(rho)),
-                                                                         np.max(np.abs(eb["rho"][w_on])))
+    assert np.max(np.abs(rho)) > tol, (np.max(np.abs(rho)), tol)  # 1.7 of the mean measured (640 × the law's)
+    assert bstep > 0.3, bstep  # 1.34 measured (the law's 0.024)
