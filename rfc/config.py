@@ -540,9 +540,7 @@ def validate(data: dict) -> dict:
         ang = math.radians(tool["true_angle_deg"] or 0.0)
         tool["true_offset"] = [tool["true_length"] * math.cos(ang), tool["true_length"] * math.sin(ang),
                                tool["true_offset"][2]]
-    if check_markers(tool) == 1 and cfg["gains"]["weak_gain"] != 0:  # issue #18: the stacked law's only
-        raise ConfigError("gains.weak_gain", cfg["gains"]["weak_gain"], "0 with one feature point (the weak-direction "
-                          "metric W is implemented for m > 1 markers, tool.true_markers; rfc.markers)")
+    check_markers(tool)
     for which in ("true", "nominal"):
         cam = cfg["camera"][which]
         if cam["tilt_azimuth_deg"] is not None:

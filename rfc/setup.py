@@ -247,6 +247,9 @@ def build(cfg: dict, trajectory=None) -> Setup:
     if cfg["controller"]["null_space_gain"] != 0:  # issue #18 item 4: the posture term is the stacked law's only
         raise ConfigError("controller.null_space_gain", cfg["controller"]["null_space_gain"], "0 with one feature point "
                           "(the null-space posture term is implemented for m > 1 markers, tool.true_markers; rfc.redundancy)")
+    if cfg["gains"]["weak_gain"] != 0:  # issue #18: the weak-direction metric is the stacked law's only (rfc.markers)
+        raise ConfigError("gains.weak_gain", cfg["gains"]["weak_gain"], "0 with one feature point (the weak-direction "
+                          "metric W is implemented for m > 1 markers, tool.true_markers; rfc.markers)")
     cfg, _ = resolve(cfg, known, make_camera, traj)  # every "auto", from nominal knowledge only (cfg["_design"])
     rc = cfg["robot"]
     tc = cfg["tool"]

@@ -45,14 +45,16 @@ def test_the_keys_are_range_checked():
         bad["gains"][key] = value
         with pytest.raises(ConfigError, match=f"gains.{key}"):
             validate(bad)
-    one = copy.deepcopy(raw)  # one feature point: the metric is the stacked law's only
-    del one["tool"]["true_markers"], one["tool"]["nominal_markers"]
+    from rfc.setup import build
+
+    one = copy.deepcopy(raw)  # one feature point: the metric is the stacked law's only (refused at the build, as
+    del one["tool"]["true_markers"], one["tool"]["nominal_markers"]  # controller.null_space_gain is)
     one["gains"]["weak_gain"] = 5.0
     with pytest.raises(ConfigError, match="gains.weak_gain.*one feature point"):
-        validate(one)
-    one["gains"]["weak_gain"] = 0.0
-    assert validate(one)["gains"]["weak_gain"] == 0.0
-    assert validate(copy.deepcopy(raw))["gains"]["weak_gain"] == 0.0  # off by default
+        build(validate(one))
+    bare = copy.deepcopy(raw)
+    del bare["gains"]["weak_gain"], bare["gains"]["weak_damping"]
+    assert validate(bare)["gains"]["weak_gain"] == 0.0  # off by default
 
 
 def test_the_metric_is_the_formula(design_setup):
