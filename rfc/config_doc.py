@@ -320,8 +320,8 @@ DOCS: dict[str, Doc] = {
     "gains.weak_gain": Doc("1", "b of the weak-direction metric W = I + β J̃ᵀ(J̃J̃ᵀ + λI)⁻²J̃ in the stacked law's "
                                 "q̂˙_r = Ĵ^⊕Ẑẋ_a − W u (τ keeps −k_p u; V̇ = −D with D's k_p uᵀWu; docs/theory.md \"A "
                                 "weak-direction gain\"): β = b σ²_min of the nominal Ẑ₀⁻¹Ĵ₀ at the design's pose, so the "
-                                "nominal weakest direction's image rate is α_x σ²_min (1 + b/(1 + l)²); faded in with x_d's ramp w "
-                                "(W = I through the entry and the fade); 0: off (W = I)",
+                                "nominal weakest direction's image rate is α_x σ²_min (1 + b/(1 + l)²); faded in with "
+                                "x_d's ramp w (W = I through the entry and the fade); 0: off (W = I)",
                            "m > 1 markers only (the stacked law); with one point any value but 0 is refused"),
     "gains.weak_damping": Doc("1", "l of the weak-direction metric: λ = l σ²_min of the nominal Ẑ₀⁻¹Ĵ₀ at the design's "
                                    "pose; W ≤ (1 + b/(4l)) I, and directions of Ĵ with σ² ≪ λ are not sped up"),

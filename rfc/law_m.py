@@ -1095,7 +1095,8 @@ def markers_post(P, I, S, R1, R2, seen):  # noqa: E741
             acc += Ks[c, j] * s[j]
         sKs += s[c] * acc
         uu += u[c] * u[c]
-    D = sKs + kp * (uu + S[soff(I, "weak_D")]) - kp * par(P, "alpha_r") * S[soff(I, "dfade")] * S[soff(I, "conf_rate")] * S[soff(I, "P_C")]
+    D = (sKs + kp * (uu + S[soff(I, "weak_D")])  # uᵀWu = |u|² + uᵀ(W − I)u (the weak-direction metric; 0: off)
+         - kp * par(P, "alpha_r") * S[soff(I, "dfade")] * S[soff(I, "conf_rate")] * S[soff(I, "P_C")])
     S[soff(I, "dissipation")] = D
     dt = par(P, "dt")
     Ld = mat(P, I, "L_d").reshape((nd, nd))

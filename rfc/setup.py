@@ -493,7 +493,7 @@ def _build_markers(cfg: dict, known: RobotModel, traj: CompiledTrajectory, m: in
     if ad["projection"]:
         controller.projection = MarkerProjection(theta_k0, theta_z0, controller.L_k, controller.L_z,
                                                  depth_floor=ad["depth_floor"], jacobian_margin=ad["jacobian_margin"])
-    if g["weak_gain"] != 0:  # issue #18: the weak-direction metric, from nominal knowledge (rfc.markers.weak_gain_design)
+    if g["weak_gain"] != 0:  # issue #18: the weak-direction metric, nominal knowledge only (rfc.markers.weak_gain_design)
         from .markers import weak_gain_design
 
         wd = weak_gain_design(cfg, known, kin, cam_nom, theta_k0, theta_z0)
