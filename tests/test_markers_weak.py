@@ -53,7 +53,8 @@ def test_the_keys_are_range_checked():
     with pytest.raises(ConfigError, match="gains.weak_gain.*one feature point"):
         build(validate(one))
     bare = copy.deepcopy(raw)
-    del bare["gains"]["weak_gain"], bare["gains"]["weak_damping"]
+    bare["gains"].pop("weak_gain", None)
+    bare["gains"].pop("weak_damping", None)
     assert validate(bare)["gains"]["weak_gain"] == 0.0  # off by default
 
 
