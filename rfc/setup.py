@@ -298,6 +298,9 @@ def build(cfg: dict, trajectory=None) -> Setup:
     if cfg["controller"]["null_space_gain"] != 0:  # issue #18 item 4: the posture term is the stacked law's only
         raise ConfigError("controller.null_space_gain", cfg["controller"]["null_space_gain"], "0 with one feature point "
                           "(the null-space posture term is implemented for m > 1 markers, tool.true_markers; rfc.redundancy)")
+    if cfg["gains"]["weak_gain"] != 0:  # issue #18: the weak-direction metric is the stacked law's only (rfc.markers)
+        raise ConfigError("gains.weak_gain", cfg["gains"]["weak_gain"], "0 with one feature point (the weak-direction "
+                          "metric W is implemented for m > 1 markers, tool.true_markers; rfc.markers)")
     cfg, _ = resolve(cfg, known, make_camera, traj)  # every "auto", from nominal knowledge only (cfg["_design"])
     rc = cfg["robot"]
     tc = cfg["tool"]
@@ -541,6 +544,11 @@ def _build_markers(cfg: dict, known: RobotModel, traj: CompiledTrajectory, m: in
     if ad["projection"]:
         controller.projection = MarkerProjection(theta_k0, theta_z0, controller.L_k, controller.L_z,
                                                  depth_floor=ad["depth_floor"], jacobian_margin=ad["jacobian_margin"])
+    if g["weak_gain"] != 0:  # issue #18: the weak-direction metric, nominal knowledge only (rfc.markers.weak_gain_design)
+        from .markers import weak_gain_design
+
+        wd = weak_gain_design(cfg, known, kin, cam_nom, theta_k0, theta_z0)
+        controller.set_weak_gain(wd["beta"], wd["lambda"])
     th_k, th_z = kin.parameters(cam.projection_matrix, np.array(tc["true_markers"], float))
     truth = Truth(base_d.reduce_parameters(plant.dynamic_parameters()), th_k, th_z, np.array(tc["true_offset"]))
     return Setup(cfg, known, plant, cam, cam_nom, sensor, kin, regions, box, traj, gains, controller, truth,
