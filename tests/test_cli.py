@@ -256,6 +256,7 @@ def test_cold_kernels_reads_numbas_own_cache(tmp_path):
             o = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
             assert o.returncode == 0, o.stderr
             assert ("rfc.plants._euler" in o.stdout) is euler, (loop, o.stdout)
+            assert ("rfc.simulation._sense_and_pre" in o.stdout) is euler, (loop, o.stdout)
             assert ("rfc.compiled.loop_kernel" in o.stdout) is not euler, (loop, o.stdout)
     # a MuJoCo run never calls the Pinocchio plant's Euler step: it must not stay "cold" for ever
     # (a MuJoCo sweep printed the compile notice before every run)

@@ -101,8 +101,10 @@ PLANT_KERNELS = {"rfc.plants._euler": "pinocchio", "rfc.compiled.loop_kernel": "
 #: kernels a run calls only when the native build exists (``sim.loop = "auto"``: the compiled loop, issue #19)
 NATIVE_KERNELS = frozenset({"rfc.compiled.loop_kernel", "rfc.design._gn_chains"})  # _gn_chains: the pre-flight's P2
 #: kernels only the Python loop calls: a run on the compiled loop (the native build, the Pinocchio plant, ``sim.loop``
-#: not "python") never compiles them, since the seek's steps run in the compiled kernel too (issue #19)
-PYTHON_LOOP_KERNELS = frozenset({"rfc.plants._euler"})
+#: not "python") never compiles them, since the seek's steps run in the compiled kernel too (issue #19), and since
+#: sweep19d's caches no pre-flight check steps the Python loop either (so a fresh install that only ever runs compiled
+#: would otherwise announce the fused Python kernel before every run)
+PYTHON_LOOP_KERNELS = frozenset({"rfc.plants._euler", "rfc.simulation._sense_and_pre"})
 #: ... and the compiled loop's own kernel, which a run with ``sim.loop = "python"`` never calls
 COMPILED_LOOP_KERNELS = frozenset({"rfc.compiled.loop_kernel"})
 

@@ -24,6 +24,7 @@ then keeps its Python path. The build always exits 0.
 from __future__ import annotations
 
 import argparse
+import functools
 import hashlib
 import os
 import shutil
@@ -114,7 +115,10 @@ def cache_root() -> Path:
     return home
 
 
+@functools.lru_cache(maxsize=8)
 def _compiler_version(cxx: str) -> str | None:
+    """The first line of ``cxx --version`` (None if it does not run), asked once per compiler path a process: each
+    run's ``cold_kernels`` and the loop's ``available`` ask it (4-7 ms a run of a sweep, sweep19d)."""
     try:
         r = subprocess.run([cxx, "--version"], capture_output=True, text=True, timeout=60)
     except (OSError, subprocess.SubprocessError):
