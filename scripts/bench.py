@@ -22,8 +22,8 @@ Prints one JSON line:
                       (issue 18's target <= 4); _in_view, _out_of_view: the medians over those steps
   us_per_step_compiled_scara, us_per_step_compiled_arm6  the compiled loop's step (rfc.compiled,
                       sim.loop = "compiled"; logging included): the kernel runs blocks of 500 steps, a
-                      block's wall time / 500, median over the blocks it ran (the seek's steps, on the
-                      Python loop, are not counted: compiled_blocks_*); floor_cpp_us_* is then the C++
+                      block's wall time / 500, median over the whole blocks it ran (the seek's steps
+                      included; a block cut by a guided shift is not counted: compiled_blocks_*); floor_cpp_us_* is then the C++
                       floor timed after each of those blocks at the state reached
   ratio_cpp_scara, ratio_cpp_arm6  us_per_step_compiled_* / floor_cpp_us_* (issue 19's target <= 3);
                       without rfc.native: today's Python step over its C++ floor
