@@ -706,7 +706,7 @@ class RegionalController:
             drv = self._driver = (type(self)._core, self.stepper())
         return drv[1](t, q, qd, m, seen)
 
-    def stepper(self):
+    def stepper(self, check_measurements: bool = False):
         """The one driver of a control step, as a closure ``step(t, q, q̇, m, seen) -> τ`` over the
         controller's arrays and Pinocchio objects: the flange Jacobian and pose, :func:`control_step_pre`
         (with :func:`observe`), then :meth:`finisher` (the seek's update while it is active, the error
@@ -715,7 +715,15 @@ class RegionalController:
         sequence with the camera's kernel fused into the pre kernel (:meth:`kernel_inputs`) and this
         same :meth:`finisher`. Valid while this controller and its robot are not copied. A ``_core``
         replaced on the class (the law mutations of tests/test_law.py) is called instead of the kernel.
+
+        ``check_measurements``: for a user's own loop (docs/architecture.md), each new frame (``seen = 2``) is
+        checked as :meth:`step` checks a :class:`rfc.camera.Measurement` (:meth:`check_measurement`: finite, on
+        the sensor within :attr:`IMAGE_MARGIN`) before any state changes, and a bad one raises
+        :class:`rfc.errors.MeasurementError`; a few float comparisons a new frame. False (the simulation's own
+        loops, whose camera cannot give such a frame): no check.
         """
+        if check_measurements:
+            return self._checked(self.stepper())
         P, I, S = self._P, self._I, self._S
         robot = self.robot
         model, data, fid, oMf = robot.model, robot.data, robot.flange_id, robot.flange_placement
@@ -730,6 +738,33 @@ class RegionalController:
             return finish(t, q, qd, seen, status)
 
         return step
+
+    def _checked(self, step):
+        """``step`` behind :meth:`check_measurement` for new frames (:meth:`stepper`'s ``check_measurements``)."""
+        b = self.image_bounds
+        if b is not None:
+            u0, u1, v0, v1 = (float(a) for a in b)
+            mu, mv = self.IMAGE_MARGIN * (u1 - u0), self.IMAGE_MARGIN * (v1 - v0)
+            lo_u, hi_u, lo_v, hi_v = u0 - mu, u1 + mu, v0 - mv, v1 + mv
+        else:
+            lo_u = lo_v = -math.inf
+            hi_u = hi_v = math.inf
+        isfinite = math.isfinite
+
+        class _Frame:  # what check_measurement reads of a Measurement
+            __slots__ = ("x", "x_dot")
+
+        def checked(t, q, qd, m, seen):
+            if seen == 2:
+                x0, x1, d0, d1 = float(m[0]), float(m[1]), float(m[2]), float(m[3])
+                if not (isfinite(x0) and isfinite(x1) and isfinite(d0) and isfinite(d1)
+                        and lo_u <= x0 <= hi_u and lo_v <= x1 <= hi_v):
+                    f = _Frame()
+                    f.x, f.x_dot = np.array([x0, x1]), np.array([d0, d1])
+                    self.check_measurement(t, f)  # raises, naming the value, the time and the range
+            return step(t, q, qd, m, seen)
+
+        return checked
 
     def kernel_inputs(self) -> tuple | None:
         """(P, I, S, model, data, flange id, flange placement): what a caller needs to run

@@ -69,3 +69,49 @@ def test_a_nan_frame_at_20_s_is_refused_and_the_run_tracks_as_with_one_dropped_f
     rms = rms_last_period(res, s.trajectory.period)
     assert rms <= 2.0 * base, (rms, base)
     assert res["clock"][k20 + 1] > res["clock"][k20 - 1]
+
+
+@pytest.mark.parametrize("m, key", [([np.nan, 0.0, 0.0, 0.0], "measurement.x"), ([1e6, -1e6, 0.0, 0.0], "measurement.x"),
+                                    ([5.0, 6.0, 0.0, 0.0], "measurement.x"), ([0.1, np.inf, 0.0, 0.0], "measurement.x"),
+                                    ([0.0, 0.0, np.nan, 0.0], "measurement.x_dot")])
+def test_the_checked_stepper_refuses_what_step_refuses_before_any_state_changes(paper_setup, m, key):
+    """Issue #19's newcomer (finding 14): the compiled stepper of a user's own loop took a NaN frame and failed
+    later with a misleading SingularJacobianError; stepper(check_measurements=True) refuses it as step does."""
+    s = paper_setup
+    c = s.controller
+    c.reset()
+    q, v = s.q0.copy(), s.qd0.copy()
+    step = c.stepper(check_measurements=True)
+    before = _state(c)
+    with pytest.raises(MeasurementError) as e:
+        step(0.0, q, v, np.array(m), 2)
+    assert e.value.key == key and "t = 0.0000 s" in str(e.value)
+    after = _state(c)
+    for k in before:
+        np.testing.assert_array_equal(before[k], after[k], err_msg=k)
+    assert np.all(np.isfinite(step(0.0, q, v, np.zeros(4), 0)))  # it goes on
+    # the edge's noise margin is accepted, as by step
+    step(0.0, q, v, np.array([5.02, -5.01, 0.0, 0.0]), 2)
+
+
+def test_the_checked_stepper_gives_the_unchecked_torques_bit_for_bit():
+    """The check only reads m: on a run's real frames both closures give the same τ at every step."""
+    from rfc.simulation import Plant
+
+    out = []
+    for check in (False, True):
+        s = build(paper_config())
+        c, sensor, plant = s.controller, s.sensor, Plant(s.plant)
+        c.reset()
+        sensor.reset()
+        step, m = c.stepper(check_measurements=check), np.zeros(4)
+        q, v, taus = s.q0.copy(), s.qd0.copy(), []
+        for k in range(3000):
+            t = k * c.dt
+            p, pv = plant.tip_state(q, v)
+            code = sensor.sample_into(t, p, pv, m)
+            tau = step(t, q, v, m, code).copy()
+            taus.append(tau)
+            q, v = plant.step(q, v, tau, c.dt)
+        out.append(np.array(taus))
+    assert np.array_equal(out[0], out[1])
