@@ -280,6 +280,9 @@ SCHEMA: dict[str, Any] = {
         # true: a step toward rank loss of Ĵ is bounded by r̄ σ_min/σ_max(Ĵ), so r̄ bounds Ĵ⁺'s relative rate
         # (docs/theory.md; on by default since issue #16)
         "rate_conditioning": Field("bool", True, "true or false"),
+        # issue #18: the mirror guard delta of the stacked law (m >= 3; rfc.markers.mirror_factor): theta_k's and
+        # theta_z's rates times smoothstep((A/A_d)/delta) of the signed areas of markers 1, 2, 3; 0: off (bit for bit)
+        "mirror_guard": _f(0.0, 0.0, 1.0),
     },
     # the union of the keys of every kind (rfc.trajectory.KIND_KEYS says which kind uses which; a key that
     # the kind does not use, or a missing one it needs, is refused by validate())

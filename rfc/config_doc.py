@@ -239,6 +239,11 @@ DOCS: dict[str, Doc] = {
                                       "faster than r̄ s_i per second (s_i its nominal magnitude; 0: no bound); "
                                       "a tip entering the view fast moved θ̂_k at 450 s_i/s and Ĵ toward rank loss "
                                       "(rfc.adaptation._rate_factor)"),
+    "adaptation.mirror_guard": Doc("1", "δ of the mirror guard (m ≥ 3 markers only; 0: off): θ̂˙_k and θ̂˙_z are "
+                                        "scaled by ρ = smoothstep((A/A_d)/δ) ∈ [0, 1], A and A_d the signed areas of "
+                                        "the seen and the desired image triangle of markers 1 → 2 → 3 (ρ = 1 unless all "
+                                        "three are seen), so Ĵ does not adapt while the pattern is seen mirrored "
+                                        "(rfc.markers.mirror_factor; logged as adapt_factor; docs/theory.md)"),
     "adaptation.rate_conditioning": Doc("—", "true: a step of θ̂_k that lowers Ĵ's conditioning is bounded by "
                                              "r̄ σ_min/σ_max(Ĵ) instead of r̄, so r̄ bounds the relative rate of Ĵ⁺ "
                                              "(≈ σ_max/σ_min × θ̂_k's) on the way to rank loss (the fault set's "

@@ -67,6 +67,7 @@ PAR_M = Layout("markers P", [
     ("stacked_margin", 1, False, "1", "ε_s of the stacked Jacobian projection (0: off)"),
     ("weak_beta", 1, False, "(image/rad)²", "β of the weak-direction metric W (0: off, W = I)"),
     ("weak_lambda", 1, False, "(image/rad)²", "λ of the weak-direction metric W"),
+    ("mirror_delta", 1, False, "1", "δ of the mirror guard of θ̂˙_k, θ̂˙_z (0: off; rfc.markers.mirror_factor)"),
     ("proj_iterations", 1, False, "-", "the projections' iterations"),
     ("L_k_diag", 1, False, "-", "1 when L_k is diagonal (its products skip the zeros: the same sums)"),
     ("L_z_diag", 1, False, "-", "1 when L_z is diagonal"),
@@ -110,10 +111,10 @@ STATE_M = Layout("markers S", [
     ("s_hat", "n", "post", "rad/s", "ŝ = q̇ − q̂˙_r"),
     ("qr_d", "n", "post", "rad/s", "reference velocity q̂˙_r"),
     ("tau_cmd", "n", "post", "N m", "commanded torques before saturation"),
-    ("adapt_factor", 1, "post", "1", "1 (no dead zone for m > 1)"),
+    ("adapt_factor", 1, "post", "1", "ρ of the mirror guard (adaptation.mirror_guard; 1: off or not all of markers 1-3 seen)"),
     ("mod_d", "nd", "post", "1", "0 (no dead zone)"),
-    ("mod_k", "nk", "post", "1", "0 (no dead zone)"),
-    ("mod_z", "nz", "post", "1", "0 (no dead zone)"),
+    ("mod_k", "nk", "post", "1", "the mirror guard's correction (ρ − 1) dt θ̂˙_k of the step (0: off or ρ = 1)"),
+    ("mod_z", "nz", "post", "1", "the mirror guard's correction (ρ − 1) dt θ̂˙_z of the step (0: off or ρ = 1)"),
     ("x_hat", "2*m", "post", "image", "the image positions the controller used, NaN for a marker not seen"),
     ("box_centre", 3, "post", "m", "centre of the Cartesian box"),
     ("confidence", 1, "post", "s", "vision confidence c (spec 9.1)"),
@@ -234,7 +235,7 @@ def pack(ctrl):
         "proj_on": float(on), "proj_k_on": float(on and pr.on_k), "proj_z_on": float(on and pr.on_z),
         "depth_floor": pr.depth_floor if on else 0.0, "proj_eps": pr.eps if on else 0.0,
         "stacked_margin": pr.stacked_margin if on else 0.0, "proj_iterations": pr.iterations if on else 0,
-        "weak_beta": ctrl.weak_beta, "weak_lambda": ctrl.weak_lambda,
+        "weak_beta": ctrl.weak_beta, "weak_lambda": ctrl.weak_lambda, "mirror_delta": ctrl.mirror_delta,
         "L_k_diag": _is_diag(ctrl.L_k), "L_z_diag": _is_diag(ctrl.L_z), "L_d_diag": _is_diag(ctrl.L_d),
         "proj_L_k_diag": _is_diag(pr.L_k) if on else 1.0, "proj_L_z_diag": _is_diag(pr.L_z) if on else 1.0,
     })
@@ -456,6 +457,28 @@ def feed_forward_kernel(J, y, h, m, tol, out, err):
 
 
 @njit(cache=True)
+def _signed_area(x):
+    """rfc.markers.signed_area: markers 1 -> 2 -> 3, > 0 counter-clockwise."""
+    return 0.5 * ((x[2] - x[0]) * (x[5] - x[1]) - (x[4] - x[0]) * (x[3] - x[1]))
+
+
+@njit(cache=True)
+def _mirror_factor(x, xd, seen, delta):
+    """rfc.markers.mirror_factor: ρ = smoothstep((A/A_d)/δ) (cubic, clipped), 1 unless markers 1, 2, 3 are seen."""
+    if not delta > 0.0 or seen.shape[0] < 3 or not (seen[0] and seen[1] and seen[2]):
+        return 1.0
+    Ad = _signed_area(xd)
+    if Ad == 0.0:
+        return 1.0
+    s = (_signed_area(x) / Ad) / delta
+    if s >= 1.0:
+        return 1.0
+    if s <= 0.0:
+        return 0.0
+    return s * s * (3.0 - 2.0 * s)
+
+
+@njit(cache=True)
 def markers_pre(P, I, S, t, q, qd, J6, H, meas, seen, ns_qi, ns_lo, ns_hi, ns_prm):  # noqa: E741
     """The first half of a step of the stacked law, up to the regressor velocities (module docstring; ``q`` is not
     read by the law itself: it is there for the null-space posture term of 2m < n, see below): writes r,
@@ -552,6 +575,10 @@ def markers_pre(P, I, S, t, q, qd, J6, H, meas, seen, ns_qi, ns_lo, ns_hi, ns_pr
     rate = 0.0
     S[soff(I, "cond_J")] = np.nan
     S[soff(I, "weak_D")] = 0.0
+    S[soff(I, "adapt_factor")] = 1.0  # the mirror guard's ρ (MarkerController.step_markers_reference)
+    if par(P, "mirror_delta") > 0.0:
+        seg(S, I, "mod_k")[:] = 0.0
+        seg(S, I, "mod_z")[:] = 0.0
     if any_seen:
         thz = seg(S, I, "theta_z")
         thk = seg(S, I, "thk_full")
@@ -766,6 +793,19 @@ def markers_pre(P, I, S, t, q, qd, J6, H, meas, seen, ns_qi, ns_lo, ns_hi, ns_pr
         _matvec(mat(P, I, "L_z").reshape((nz, nz)), yz, dthz, par(P, "L_z_diag") != 0.0)
         for i in range(nz):
             dthz[i] = -dthz[i]
+        delta = par(P, "mirror_delta")
+        if delta > 0.0:  # issue #18: the mirror guard (rfc.markers.mirror_factor), the same arithmetic
+            rho = _mirror_factor(x, xd, seen, delta)
+            S[soff(I, "adapt_factor")] = rho
+            dtc = par(P, "dt")
+            mk = seg(S, I, "mod_k")  # the Euler step's correction, booked by the oracle as the dead zone's
+            mz = seg(S, I, "mod_z")
+            for c in range(nk):
+                mk[c] = (rho - 1.0) * (dtc * dthk[c])
+                dthk[c] = rho * dthk[c]
+            for c in range(nz):
+                mz[c] = (rho - 1.0) * (dtc * dthz[c])
+                dthz[c] = rho * dthz[c]
     S[soff(I, "mode")] = mode
     # issue #18, item 4: the null-space posture term for 2m < n (rfc.redundancy) adds to q̂˙_r here, after it is formed
     # and before the filtered q̂¨_r, as in step_markers_reference (the rows of Ĵ of a marker not seen are not read)

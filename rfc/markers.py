@@ -94,6 +94,31 @@ def gamma_basis(R, Jr, Jw) -> np.ndarray:
     return out
 
 
+def signed_area(x) -> float:
+    """The signed area of the image triangle of markers 1 -> 2 -> 3 (x stacked point after point, image units²;
+    > 0 counter-clockwise). Its sign against the desired pattern's tells a mirrored view (issue #18)."""
+    x = np.asarray(x, float)
+    return 0.5 * float((x[2] - x[0]) * (x[5] - x[1]) - (x[4] - x[0]) * (x[3] - x[1]))
+
+
+def mirror_factor(x, xd, seen, delta: float) -> float:
+    """ρ of the mirror guard (issue #18, ``adaptation.mirror_guard`` = δ): smoothstep((A/A_d)/δ), the cubic
+    3s² − 2s³ clipped to [0, 1], with A, A_d the signed areas (:func:`signed_area`) of the seen pattern x and the
+    desired x_d; 1 when the guard is off (δ = 0), when one of markers 1, 2, 3 is not seen, or when A_d = 0.
+    So ρ = 1 while A/A_d >= δ, 0 while the view is mirrored (A/A_d <= 0), continuous in x."""
+    if not delta > 0.0 or len(seen) < 3 or not (seen[0] and seen[1] and seen[2]):
+        return 1.0
+    Ad = signed_area(xd)
+    if Ad == 0.0:
+        return 1.0
+    s = (signed_area(x) / Ad) / delta
+    if s >= 1.0:
+        return 1.0
+    if s <= 0.0:
+        return 0.0
+    return s * s * (3.0 - 2.0 * s)
+
+
 def _E(x) -> np.ndarray:
     return np.array([[1.0, 0.0, -x[0]], [0.0, 1.0, -x[1]]])
 
@@ -284,6 +309,7 @@ class MarkerController:
         self.seek = None
         self.set_null_space(null_space_gain, null_space_margin, null_space_band)
         self.set_weak_gain(0.0, 1.0)
+        self.set_mirror_guard(0.0)
         self.dims = {"m": self.m, "n": n, "nd": base_d.n_base, "nk": kin.n_k, "nz": kin.n_z, "nkf": n_k_full(self.m)}
         self._slots = STATE_M.slots(self.dims)
         self._S = np.zeros(STATE_M.total(self.dims))
@@ -326,6 +352,18 @@ class MarkerController:
         if not (np.isfinite(lam) and lam > 0.0):
             raise ConfigError("gains.weak_damping", lam, "λ a finite number > 0")
         self.weak_beta, self.weak_lambda = beta, lam
+        self._kernel = None  # packed again at the next step
+
+    def set_mirror_guard(self, delta: float) -> None:
+        """The mirror guard of θ̂˙_k and θ̂˙_z (issue #18, ``adaptation.mirror_guard`` = δ; 0: off): both are scaled by
+        ρ = :func:`mirror_factor` of the seen and the desired pattern's signed areas (markers 1, 2, 3); m >= 3 only."""
+        delta = float(delta)
+        if not (np.isfinite(delta) and 0.0 <= delta <= 1.0):
+            raise ConfigError("adaptation.mirror_guard", delta, "δ a number in [0, 1] (0: off)")
+        if delta > 0.0 and self.m < 3:
+            raise ConfigError("adaptation.mirror_guard", delta, f"0 with m = {self.m} < 3 markers (the guard reads "
+                              "the signed area of markers 1, 2, 3)")
+        self.mirror_delta = delta
         self._kernel = None  # packed again at the next step
 
     def weak_metric(self, J, Zh, gw, seen):
@@ -645,6 +683,10 @@ class MarkerController:
         v["cond_J"][0] = np.nan
         J = np.zeros((w2, n))
         weak_D = 0.0
+        v["adapt_factor"][0] = 1.0  # the mirror guard's ρ (1: off, or not all of markers 1, 2, 3 seen)
+        if self.mirror_delta > 0.0:
+            v["mod_k"][:] = 0.0
+            v["mod_z"][:] = 0.0
         if seen.any():
             thz = v["theta_z"]
             thk_full = self._thk_full
@@ -709,6 +751,14 @@ class MarkerController:
                 sl = slice(2 * a, 2 * a + 2)
                 yz += phi[a] * float(xdot[sl] @ ke[sl])
             dthz = -(self.L_z @ yz)
+            if self.mirror_delta > 0.0:  # issue #18: the mirror guard (adaptation.mirror_guard), ρ in adapt_factor
+                rho = mirror_factor(x, xd, seen, self.mirror_delta)
+                v["adapt_factor"][0] = rho
+                # the correction of the Euler step, booked by the energy oracle as the dead zone's (ΔE_mod)
+                v["mod_k"][:] = (rho - 1.0) * (self.dt * dthk)
+                v["mod_z"][:] = (rho - 1.0) * (self.dt * dthz)
+                dthk = rho * dthk
+                dthz = rho * dthz
         # (issue #18 item 4: the null-space posture term of 2m < n adds to q̂˙_r here, before it is logged and the
         # filtered q̂¨_r, and at the marked place of rfc.law_m.markers_pre: both paths, or the two logs disagree)
         v["mode"][0] = mode

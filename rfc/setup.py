@@ -298,6 +298,9 @@ def build(cfg: dict, trajectory=None) -> Setup:
     if cfg["controller"]["null_space_gain"] != 0:  # issue #18 item 4: the posture term is the stacked law's only
         raise ConfigError("controller.null_space_gain", cfg["controller"]["null_space_gain"], "0 with one feature point "
                           "(the null-space posture term is implemented for m > 1 markers, tool.true_markers; rfc.redundancy)")
+    if cfg["adaptation"]["mirror_guard"] != 0:  # issue #18: the mirror guard reads markers 1, 2, 3 (rfc.markers)
+        raise ConfigError("adaptation.mirror_guard", cfg["adaptation"]["mirror_guard"], "0 with one feature point (the "
+                          "mirror guard needs m >= 3 markers, tool.true_markers; rfc.markers.mirror_factor)")
     if cfg["gains"]["weak_gain"] != 0:  # issue #18: the weak-direction metric is the stacked law's only (rfc.markers)
         raise ConfigError("gains.weak_gain", cfg["gains"]["weak_gain"], "0 with one feature point (the weak-direction "
                           "metric W is implemented for m > 1 markers, tool.true_markers; rfc.markers)")
@@ -544,6 +547,7 @@ def _build_markers(cfg: dict, known: RobotModel, traj: CompiledTrajectory, m: in
     if ad["projection"]:
         controller.projection = MarkerProjection(theta_k0, theta_z0, controller.L_k, controller.L_z,
                                                  depth_floor=ad["depth_floor"], jacobian_margin=ad["jacobian_margin"])
+    controller.set_mirror_guard(ad["mirror_guard"])  # issue #18 (0: off; refused for m < 3)
     if g["weak_gain"] != 0:  # issue #18: the weak-direction metric, nominal knowledge only (rfc.markers.weak_gain_design)
         from .markers import weak_gain_design
 
