@@ -108,14 +108,7 @@ def _potentials(x, xd, r, rc, xE, a, nE, kappa, kxE, xbp, xbm, kT, N, half, mask
         PT, _, _ = task_potential_s(x0, x1, xd[i, 0], xd[i, 1], xbp[0], xbp[1], xbm[0], xbm[1], kT, N)
         PE, _, _ = external_potential_s(x0, x1, xE[0], xE[1], a[0], a[1], nE, kappa, kxE, N)
         PO[i] = PT + PE
-        ci = 0 if fixed else i
-        P = 0.0
-        for j in range(3):
-            if mask[j] != 0.0:
-                on, pj, _ = cartesian_axis(r[i, j] - rc[ci, j], half[j], NC, Ps[j])
-                if on:
-                    P += pj
-        PC[i] = P
+        PC[i] = _box_potential_s(r, i, rc, 0 if fixed else i, half, mask, NC, Ps)
 
 
 @njit(cache=True)
