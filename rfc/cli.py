@@ -340,10 +340,12 @@ def cmd_check(args) -> int:
     else:
         todo = [(path.name, load(path))]
     from .design import StartUnreachable
-    from .experiments import CHECK_KERNELS, COMPILE_NOTICE, cold_kernels
+    from .experiments import CHECK_KERNELS, CHECK_MARKER_KERNELS, COMPILE_NOTICE, cold_kernels, marker_count
 
-    sim0 = todo[0][1].get("sim", {}) if todo else {}
-    if cold_kernels(sim0.get("plant", "pinocchio"), sim0.get("loop", "auto"), kernels=CHECK_KERNELS):
+    cfg0 = todo[0][1] if todo else {}
+    sim0, m0 = cfg0.get("sim", {}), marker_count(cfg0)
+    if cold_kernels(sim0.get("plant", "pinocchio"), sim0.get("loop", "auto"),
+                    kernels=CHECK_MARKER_KERNELS if m0 > 1 else CHECK_KERNELS, markers=m0):
         print(COMPILE_NOTICE, file=sys.stderr, flush=True)  # the pre-flight compiles the law's kernels
     bad = skipped = 0
     for name, cfg in todo:

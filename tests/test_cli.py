@@ -205,12 +205,12 @@ def test_the_first_compile_is_announced_unless_quiet(monkeypatch, capsys):
     from rfc import experiments
     from rfc.experiments import COMPILE_NOTICE, paper_config, simulate
 
-    monkeypatch.setattr(experiments, "cold_kernels", lambda plant=None, loop=None: ["rfc.simulation._euler"])
+    monkeypatch.setattr(experiments, "cold_kernels", lambda plant=None, loop=None, markers=1: ["rfc.simulation._euler"])
     simulate(paper_config(), duration=0.01)
     assert COMPILE_NOTICE in capsys.readouterr().err
     simulate(paper_config(), duration=0.01, quiet=True)
     assert COMPILE_NOTICE not in capsys.readouterr().err
-    monkeypatch.setattr(experiments, "cold_kernels", lambda plant=None, loop=None: [])
+    monkeypatch.setattr(experiments, "cold_kernels", lambda plant=None, loop=None, markers=1: [])
     simulate(paper_config(), duration=0.01)
     assert COMPILE_NOTICE not in capsys.readouterr().err
 
@@ -222,10 +222,11 @@ def test_check_announces_the_compile_too(monkeypatch, capsys):
 
     asked = []
     monkeypatch.setattr(experiments, "cold_kernels",
-                        lambda plant=None, loop=None, kernels=None: asked.append(kernels) or ["rfc.law.control_step_pre"])
+                        lambda plant=None, loop=None, kernels=None, markers=1: asked.append(kernels)
+                        or ["rfc.law.control_step_pre"])
     assert cli.main(["check", str(PAPER_TOML)]) == 0
     assert COMPILE_NOTICE in capsys.readouterr().err and asked == [CHECK_KERNELS]
-    monkeypatch.setattr(experiments, "cold_kernels", lambda plant=None, loop=None, kernels=None: [])
+    monkeypatch.setattr(experiments, "cold_kernels", lambda plant=None, loop=None, kernels=None, markers=1: [])
     assert cli.main(["check", str(PAPER_TOML)]) == 0
     assert COMPILE_NOTICE not in capsys.readouterr().err
 
@@ -265,6 +266,60 @@ def test_cold_kernels_reads_numbas_own_cache(tmp_path):
     assert out.returncode == 0, out.stderr
     assert "rfc.plants._euler" not in out.stdout and "rfc.simulation._sense_and_pre" in out.stdout
     assert "rfc.compiled.loop_kernel" not in out.stdout  # MuJoCo runs on the Python loop
+
+
+MARKERS_TOML = ROOT / "rfc" / "experiments" / "ur5_markers.toml"
+
+
+def test_a_markers_run_checks_the_kernels_it_calls(monkeypatch, capsys):
+    """m > 1 (tool.true_markers): simulate and rfc check ask cold_kernels about the markers' kernels (m = 3),
+    m = 1 keeps the loop's; what each asks is the marker count of its config."""
+    from rfc import experiments
+    from rfc.experiments import CHECK_KERNELS, CHECK_MARKER_KERNELS, marker_count, paper_config, simulate
+    from rfc.config import load
+
+    assert marker_count(load(MARKERS_TOML)) == 3 and marker_count(paper_config()) == 1
+    asked = []
+    monkeypatch.setattr(experiments, "cold_kernels",
+                        lambda plant=None, loop=None, kernels=None, markers=1: asked.append((kernels, markers)) or [])
+    simulate(MARKERS_TOML, duration=0.01)
+    simulate(paper_config(), duration=0.01)
+    assert asked == [(None, 3), (None, 1)]
+    asked.clear()
+    assert cli.main(["check", str(MARKERS_TOML)]) == 0
+    assert cli.main(["check", str(PAPER_TOML)]) == 0
+    assert asked == [(CHECK_MARKER_KERNELS, 3), (CHECK_KERNELS, 1)]
+    capsys.readouterr()
+
+
+def test_a_markers_run_announces_the_compile_once(tmp_path):
+    """A markers sweep printed the compile notice before every run: cold_kernels checked the m = 1 loop's kernels
+    (rfc.compiled.loop_kernel, rfc.simulation._sense_and_pre, ...), which a markers run never calls. In an empty
+    NUMBA_CACHE_DIR the first markers run announces the compile, a second process's does not, while the m = 1
+    loop's kernels are still cold there (so the old selection would have announced it again)."""
+    from rfc.experiments import COMPILE_NOTICE, MARKER_KERNELS
+
+    env = {**__import__("os").environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache"), "PYTHONPATH": str(ROOT)}
+    ask = ("from rfc.experiments import cold_kernels; print(cold_kernels('pinocchio', 'auto', markers=3)); "
+           "print(cold_kernels('pinocchio', 'auto'))")
+    o = subprocess.run([sys.executable, "-c", ask], capture_output=True, text=True, env=env, timeout=300)
+    assert o.returncode == 0, o.stderr
+    cold_m, cold_1 = o.stdout.splitlines()
+    for name in MARKER_KERNELS:  # all cold before the first run (_gn_chains only with the native build)
+        assert (name in cold_m) or name == "rfc.design._gn_chains", (name, cold_m)
+    assert "rfc.simulation._sense_and_pre" not in cold_m and "rfc.compiled.loop_kernel" not in cold_m
+    run = f"from rfc.experiments import simulate; simulate({str(MARKERS_TOML)!r}, duration=0.01)"
+    first = subprocess.run([sys.executable, "-c", run], capture_output=True, text=True, env=env, timeout=900)
+    assert first.returncode == 0, first.stderr
+    assert COMPILE_NOTICE in first.stderr
+    second = subprocess.run([sys.executable, "-c", run], capture_output=True, text=True, env=env, timeout=300)
+    assert second.returncode == 0, second.stderr
+    assert COMPILE_NOTICE not in second.stderr
+    o = subprocess.run([sys.executable, "-c", ask], capture_output=True, text=True, env=env, timeout=300)
+    assert o.returncode == 0, o.stderr
+    cold_m, cold_1 = o.stdout.splitlines()
+    assert cold_m == "[]"
+    assert "rfc.simulation._scatter_rows" in cold_1  # an m = 1 run's kernel, never called by a markers run
 
 
 @pytest.mark.parametrize("extra, key, value", [

@@ -107,9 +107,23 @@ NATIVE_KERNELS = frozenset({"rfc.compiled.loop_kernel", "rfc.design._gn_chains"}
 PYTHON_LOOP_KERNELS = frozenset({"rfc.plants._euler", "rfc.simulation._sense_and_pre"})
 #: ... and the compiled loop's own kernel, which a run with ``sim.loop = "python"`` never calls
 COMPILED_LOOP_KERNELS = frozenset({"rfc.compiled.loop_kernel"})
+#: the kernels a run with m > 1 markers (``tool.true_markers``) calls first instead of :data:`KERNELS`: the stacked law
+#: (rfc/law_m.py, through rfc/markers.py) runs on the Python loop with the markers' sampling kernel, the law's two
+#: halves and the Pinocchio plant's Euler step, never the m = 1 loop's fused or compiled kernels (a markers sweep
+#: announced a compile before every run); their callees (law_m's feed-forward, projections, mirror factor, the
+#: markers' states, the sensor's step) compile with them. Found by one markers run in an empty NUMBA_CACHE_DIR.
+MARKER_KERNELS = ("rfc.simulation._sample_markers", "rfc.law_m.markers_pre", "rfc.law_m.markers_post",
+                  "rfc.plants._euler", "rfc.design._gn_chains")
+#: what ``rfc check`` compiles first for m > 1 markers: P2's Gauss-Newton chains (its pre-flight steps no law)
+CHECK_MARKER_KERNELS = ("rfc.design._gn_chains",)
 
 
-def cold_kernels(plant: str | None = None, loop: str | None = None, kernels=None) -> list[str]:
+def marker_count(cfg) -> int:
+    """m, the run's number of markers (``tool.true_markers``, 1 without them; as :func:`rfc.setup.build` counts)."""
+    return len((cfg.get("tool") or {}).get("true_markers") or []) or 1
+
+
+def cold_kernels(plant: str | None = None, loop: str | None = None, kernels=None, markers: int = 1) -> list[str]:
     """The names of the simulation's compiled kernels (numba, ``cache=True``) that the next run
     must compile first.
 
@@ -122,7 +136,8 @@ def cold_kernels(plant: str | None = None, loop: str | None = None, kernels=None
     "compiled", the Pinocchio plant and the native build, leave out the Python loop's own kernels
     (:data:`PYTHON_LOOP_KERNELS`; a run the compiled loop cannot take, such as m > 1 markers, then compiles
     the small Euler step unannounced); ``None`` checks them all. ``kernels``: the names to check instead of
-    :data:`KERNELS` (``rfc check`` passes :data:`CHECK_KERNELS`).
+    :data:`KERNELS` (``rfc check`` passes :data:`CHECK_KERNELS`). ``markers`` (m, :func:`marker_count`): with m > 1
+    the default names are :data:`MARKER_KERNELS` (such a run takes the Python loop whatever ``loop`` says).
     """
     import importlib
 
@@ -132,10 +147,12 @@ def cold_kernels(plant: str | None = None, loop: str | None = None, kernels=None
         return []
     cold = []
     compiled_loop = None
-    for name in (KERNELS if kernels is None else kernels):
+    if kernels is None:
+        kernels = MARKER_KERNELS if markers > 1 else KERNELS
+    for name in kernels:
         if plant is not None and PLANT_KERNELS.get(name, plant) != plant:
             continue  # a kernel this run's plant never calls
-        if name in PYTHON_LOOP_KERNELS and loop in ("auto", "compiled") and plant == "pinocchio":
+        if name in PYTHON_LOOP_KERNELS and loop in ("auto", "compiled") and plant == "pinocchio" and markers <= 1:
             if compiled_loop is None:
                 from .. import native
 
@@ -188,7 +205,8 @@ def simulate(cfg, duration: float | None = None, progress: Callable | None = Non
     from ..simulation import simulate as _simulate
 
     cfg = as_config(cfg)
-    if not quiet and cold_kernels(cfg.get("sim", {}).get("plant", "pinocchio"), cfg.get("sim", {}).get("loop", "auto")):
+    if not quiet and cold_kernels(cfg.get("sim", {}).get("plant", "pinocchio"), cfg.get("sim", {}).get("loop", "auto"),
+                                  markers=marker_count(cfg)):
         import sys
 
         print(COMPILE_NOTICE, file=sys.stderr, flush=True)
