@@ -348,6 +348,7 @@ def cmd_check(args) -> int:
                     kernels=CHECK_MARKER_KERNELS if m0 > 1 else CHECK_KERNELS, markers=m0):
         print(COMPILE_NOTICE, file=sys.stderr, flush=True)  # the pre-flight compiles the law's kernels
     bad = skipped = 0
+    loop_said = False
     for name, cfg in todo:
         try:
             rep = check(cfg)
@@ -360,6 +361,11 @@ def cmd_check(args) -> int:
             continue
         state = "INFEASIBLE" if rep.infeasible else ("feasible, with warnings" if rep.warnings else "feasible")
         print(f"[rfc] pre-flight of {name}: {state}")
+        if not loop_said and not rep.infeasible:  # the first feasible run: would it take the Python loop with a warning?
+            loop_said = True
+            said = _loop_fallback(rep)
+            if said:
+                print(f"[rfc] {said[0]}: {said[1]}", file=sys.stderr, flush=True)
         if rep.designed and not args.quiet:
             print("  designed from nominal knowledge: " + "; ".join(f"{k} = {_short(v)}" for k, v in
                                                                      sorted(rep.designed.items())))
@@ -370,6 +376,16 @@ def cmd_check(args) -> int:
         print(f"[rfc] {bad} of {len(todo)} runs infeasible" + (f", {skipped} skipped (start out of reach)"
                                                              if skipped else ""))
     return EXIT_INFEASIBLE if bad else EXIT_OK
+
+
+def _loop_fallback(rep):
+    """(class name, text) of the warning a run of the pre-flight's config would give on taking the Python loop
+    (:func:`rfc.simulation.loop_fallback_warning`: no compiler for the native build, or ``sim.loop = "compiled"``
+    and an ineligible run), or None; the setup is built only when the answer needs it."""
+    from .setup import build
+    from .simulation import loop_fallback_warning
+
+    return loop_fallback_warning(rep.cfg, lambda: build(rep.cfg, rep.trajectory))
 
 
 def _short(v):

@@ -700,8 +700,7 @@ def choose_loop(setup, loop) -> str:
             from .errors import LoopFallback
 
             _FALLBACK_WARNED.add(why)
-            warnings.warn_explicit(f"sim.loop = 'compiled': this run takes the Python loop ({why}); the same results, "
-                                   "slower (docs/performance.md, \"The closed loop compiled\")", LoopFallback,
+            warnings.warn_explicit(fallback_text(why), LoopFallback,
                                    filename="rfc.simulation", lineno=0, module="rfc.simulation")
         return "python"
     return "compiled" if compiled.available() else "python"
@@ -709,6 +708,40 @@ def choose_loop(setup, loop) -> str:
 
 #: the reasons :func:`choose_loop` has warned of in this process
 _FALLBACK_WARNED: set = set()
+
+
+def fallback_text(why: str) -> str:
+    """The text of :func:`choose_loop`'s :class:`rfc.errors.LoopFallback` warning (``rfc check`` prints the same)."""
+    return (f"sim.loop = 'compiled': this run takes the Python loop ({why}); the same results, "
+            "slower (docs/performance.md, \"The closed loop compiled\")")
+
+
+def loop_fallback_warning(cfg, setup) -> tuple[str, str] | None:
+    """(the warning's class name, its text) of what a run of ``cfg`` would warn on taking the Python loop, or
+    None: what :func:`choose_loop` and :func:`rfc.compiled.available` would say, found without building or loading
+    the native library (``rfc check``). ``setup``: the run's :func:`rfc.setup.build`, or a callable that makes it,
+    called only when the answer needs it. ``sim.loop = "python"`` and m > 1 markers take the Python loop in silence
+    (as the run); an ineligible run (:func:`rfc.compiled.ineligible`) says so with "compiled" only (LoopFallback's
+    text); an eligible one whose native build cannot be made (:func:`rfc.native._build.unbuildable_reason`: no
+    compiler and no library built before, ...) gives NativeUnavailable's. A compile that would fail is known only
+    by trying it: None."""
+    from . import native
+    from .native._build import unavailable_text, unbuildable_reason
+
+    kind = cfg["sim"].get("loop", "python")
+    if kind == "python" or len(cfg["tool"].get("true_markers") or []) > 1:
+        return None
+    why_native = None if native.loaded() is not None or native.cached_library() is not None else unbuildable_reason()
+    if why_native is None and kind != "compiled":
+        return None  # the compiled loop, or an ineligible run in silence: no need to build the loop
+    from . import compiled
+
+    if callable(setup):
+        setup = setup()
+    why = compiled.ineligible(setup, ClosedLoop(setup))
+    if why:
+        return ("LoopFallback", fallback_text(why)) if kind == "compiled" else None
+    return ("NativeUnavailable", unavailable_text(why_native)) if why_native is not None else None
 
 
 def _python_loop(loop, steps, every, rows_ctrl, rows_pre, rows, progress, T, k0=0, i0=0, until=None):

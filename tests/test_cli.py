@@ -322,6 +322,50 @@ def test_a_markers_run_announces_the_compile_once(tmp_path):
     assert "rfc.simulation._scatter_rows" in cold_1  # an m = 1 run's kernel, never called by a markers run
 
 
+def test_check_says_when_runs_would_take_the_python_loop(monkeypatch, tmp_path, capsys):
+    """rfc check without a C++ compiler (and no library built before) said nothing, while rfc run warns
+    (NativeUnavailable); now it prints the run's warning text in one line, and with sim.loop = "compiled" and an
+    ineligible run LoopFallback's. With the native build there, or sim.loop = "python", no such line."""
+    import warnings
+
+    from rfc import native
+    from rfc import simulation as sim_mod
+    from rfc.experiments import paper_config, simulate
+    from rfc.native import _build as nbuild
+
+    cfg = short_config(tmp_path, duration=0.05)
+    lines = lambda err: [x for x in err.splitlines() if "Python loop" in x or "Python path" in x]  # noqa: E731
+    monkeypatch.setattr(native, "_tried", False)  # as in a fresh process with no library loaded
+    monkeypatch.setattr(native, "_lib", None)
+    if native.cached_library() is not None:  # the build is there: the compiled loop runs, nothing to say
+        assert cli.main(["check", str(cfg)]) == 0
+        assert lines(capsys.readouterr().err) == []
+    monkeypatch.setattr(native, "_tried", False)  # (the pre-flight's P2 loaded the library there)
+    monkeypatch.setattr(native, "_lib", None)
+    monkeypatch.setattr(nbuild, "cache_root", lambda: tmp_path / "no-cache")  # no library built before ...
+    (tmp_path / "no-cache").mkdir()
+    monkeypatch.setenv("CXX", "/nonexistent/g++")  # ... and no compiler
+    assert cli.main(["check", str(cfg)]) == 0
+    said = lines(capsys.readouterr().err)
+    assert len(said) == 1 and said[0].startswith("[rfc] NativeUnavailable: "), said
+    assert "no working C++ compiler '/nonexistent/g++'" in said[0]
+    monkeypatch.setattr(nbuild, "_warned", False)
+    with warnings.catch_warnings(record=True) as w:  # the run's own warning: the same text
+        warnings.simplefilter("always")
+        simulate(paper_config(), duration=0.01, quiet=True)
+    run_said = [str(x.message) for x in w if issubclass(x.category, native.NativeUnavailable)]
+    assert run_said == [said[0][len("[rfc] NativeUnavailable: "):]], (run_said, said)
+    python = short_config(tmp_path, duration=0.05).read_text().replace('qr_dd = "filtered"', 'loop = "python"\nqr_dd = "filtered"')
+    (tmp_path / "python.toml").write_text(python)
+    assert cli.main(["check", str(tmp_path / "python.toml")]) == 0
+    assert lines(capsys.readouterr().err) == []  # it never asks for the native build
+    exact = short_config(tmp_path, duration=0.05).read_text().replace('qr_dd = "filtered"', 'loop = "compiled"\nqr_dd = "exact"')
+    (tmp_path / "exact.toml").write_text(exact)
+    assert cli.main(["check", str(tmp_path / "exact.toml")]) == 0
+    said = lines(capsys.readouterr().err)
+    assert said == ["[rfc] LoopFallback: " + sim_mod.fallback_text("sim.qr_dd = 'exact'")], said
+
+
 @pytest.mark.parametrize("extra, key, value", [
     ('flange = "flang"', "robot.flange", "flang"),
     ('lock_joints = ["joint9"]', "robot.lock_joints", "joint9"),

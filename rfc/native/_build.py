@@ -54,6 +54,12 @@ class NativeUnavailable(RuntimeWarning):
 _warned = False
 
 
+def unavailable_text(reason: str) -> str:
+    """The text of the :class:`NativeUnavailable` warning for ``reason`` (``rfc check`` prints the same line)."""
+    return (f"rfc.native: the C++ path over Pinocchio is unavailable ({reason}); "
+            "rfc uses its Python path (the same results, slower)")
+
+
 def warn_once(reason: str) -> None:
     """The one warning a process gets when the native path is unavailable (and why)."""
     global _warned
@@ -61,8 +67,7 @@ def warn_once(reason: str) -> None:
         _warned = True
         # warn_explicit at "rfc.native": a file name with no source, so Python prints the message alone, not a
         # line of rfc's own code (what warn's stacklevel would point at from inside the package)
-        warnings.warn_explicit(f"rfc.native: the C++ path over Pinocchio is unavailable ({reason}); "
-                               "rfc uses its Python path (the same results, slower)", NativeUnavailable,
+        warnings.warn_explicit(unavailable_text(reason), NativeUnavailable,
                                filename="rfc.native", lineno=0, module="rfc.native")
 
 
@@ -179,29 +184,40 @@ def cached_library(compiler: str | None = None) -> Path | None:
     return path if path.is_file() else None
 
 
-def build(compiler: str | None = None, force: bool = False, verbose: bool = False) -> Path | None:
-    """The library's path, built if it is not in the cache (or ``force``); None with one
-    :class:`NativeUnavailable` warning when the compiler, the headers or the compile fail."""
+def unbuildable_reason(compiler: str | None = None) -> str | None:
+    """Why :func:`build` would fail before it compiles anything (no pin prefix, missing headers, no working
+    compiler and no library built before: the reason of its one warning), or None (a compile that fails can
+    only be known by trying it). Builds nothing and warns nothing: what ``rfc check`` asks."""
     prefix = pin_prefix()
     if prefix is None:
-        warn_once("the pin wheel's cmeel.prefix was not found")
-        return None
+        return "the pin wheel's cmeel.prefix was not found"
     missing = [str(p) for p in (prefix / "include" / "pinocchio" / "multibody.hpp",
                                 prefix / "include" / "eigen3" / "Eigen" / "Core",
                                 prefix / "lib" / "libpinocchio_default.so") if not p.exists()]
     if missing:
-        warn_once(f"missing {', '.join(missing)}; Eigen's headers come from the cmeel-eigen package")
+        return f"missing {', '.join(missing)}; Eigen's headers come from the cmeel-eigen package"
+    cxx_name = compiler or default_compiler()
+    cxx = shutil.which(cxx_name)
+    if (_compiler_version(cxx) if cxx else None) is None and prebuilt(prefix) is None:
+        return (f"no working C++ compiler {cxx_name!r} (set CXX to another) and no library built before for "
+                "this source and pin version")
+    return None
+
+
+def build(compiler: str | None = None, force: bool = False, verbose: bool = False) -> Path | None:
+    """The library's path, built if it is not in the cache (or ``force``); None with one
+    :class:`NativeUnavailable` warning when the compiler, the headers or the compile fail
+    (the first three: :func:`unbuildable_reason`)."""
+    why = unbuildable_reason(compiler)
+    if why is not None:
+        warn_once(why)
         return None
+    prefix = pin_prefix()
     cxx_name = compiler or default_compiler()
     cxx = shutil.which(cxx_name)
     ver = _compiler_version(cxx) if cxx else None
     if ver is None:
-        pre = prebuilt(prefix)
-        if pre is not None:
-            return pre
-        warn_once(f"no working C++ compiler {cxx_name!r} (set CXX to another) and no library built before for "
-                  "this source and pin version")
-        return None
+        return prebuilt(prefix)
     flags = compiler_flags(prefix)
     out_dir = cache_root() / cache_key(ver, flags)
     out = out_dir / LIB_NAME
