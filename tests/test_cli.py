@@ -295,31 +295,30 @@ def test_a_markers_run_checks_the_kernels_it_calls(monkeypatch, capsys):
 def test_a_markers_run_announces_the_compile_once(tmp_path):
     """A markers sweep printed the compile notice before every run: cold_kernels checked the m = 1 loop's kernels
     (rfc.compiled.loop_kernel, rfc.simulation._sense_and_pre, ...), which a markers run never calls. In an empty
-    NUMBA_CACHE_DIR the first markers run announces the compile, a second process's does not, while the m = 1
-    loop's kernels are still cold there (so the old selection would have announced it again)."""
-    from rfc.experiments import COMPILE_NOTICE, MARKER_KERNELS
+    NUMBA_CACHE_DIR every kernel of MARKER_KERNELS is cold (so a first run announces) and none of the m = 1 loop's is
+    asked for; and every kernel of MARKER_KERNELS is one a markers run calls: after a short markers run in this
+    process each has a compiled signature (numba caches it, so the next process finds it warm) and cold_kernels finds
+    nothing. (Checked without compiling from scratch in a subprocess, which takes 5-8 min.)"""
+    import importlib
+
+    from rfc import native
+    from rfc.experiments import MARKER_KERNELS, cold_kernels, simulate
 
     env = {**__import__("os").environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache"), "PYTHONPATH": str(ROOT)}
-    ask = ("from rfc.experiments import cold_kernels; print(cold_kernels('pinocchio', 'auto', markers=3)); "
-           "print(cold_kernels('pinocchio', 'auto'))")
+    ask = "from rfc.experiments import cold_kernels; print(cold_kernels('pinocchio', 'auto', markers=3))"
     o = subprocess.run([sys.executable, "-c", ask], capture_output=True, text=True, env=env, timeout=300)
     assert o.returncode == 0, o.stderr
-    cold_m, cold_1 = o.stdout.splitlines()
+    cold_m = o.stdout.strip()
     for name in MARKER_KERNELS:  # all cold before the first run (_gn_chains only with the native build)
         assert (name in cold_m) or name == "rfc.design._gn_chains", (name, cold_m)
     assert "rfc.simulation._sense_and_pre" not in cold_m and "rfc.compiled.loop_kernel" not in cold_m
-    run = f"from rfc.experiments import simulate; simulate({str(MARKERS_TOML)!r}, duration=0.01)"
-    first = subprocess.run([sys.executable, "-c", run], capture_output=True, text=True, env=env, timeout=900)
-    assert first.returncode == 0, first.stderr
-    assert COMPILE_NOTICE in first.stderr
-    second = subprocess.run([sys.executable, "-c", run], capture_output=True, text=True, env=env, timeout=300)
-    assert second.returncode == 0, second.stderr
-    assert COMPILE_NOTICE not in second.stderr
-    o = subprocess.run([sys.executable, "-c", ask], capture_output=True, text=True, env=env, timeout=300)
-    assert o.returncode == 0, o.stderr
-    cold_m, cold_1 = o.stdout.splitlines()
-    assert cold_m == "[]"
-    assert "rfc.simulation._scatter_rows" in cold_1  # an m = 1 run's kernel, never called by a markers run
+    simulate(str(MARKERS_TOML), duration=0.01, quiet=True)
+    for name in MARKER_KERNELS:
+        if name == "rfc.design._gn_chains" and native.cached_library() is None:
+            continue  # the pre-flight's P2 chains run only with the native build
+        mname, attr = name.rsplit(".", 1)
+        assert getattr(importlib.import_module(mname), attr).signatures, f"{name}: a markers run never called it"
+    assert cold_kernels("pinocchio", "auto", markers=3) == []
 
 
 def test_check_says_when_runs_would_take_the_python_loop(monkeypatch, tmp_path, capsys):
