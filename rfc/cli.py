@@ -340,12 +340,15 @@ def cmd_check(args) -> int:
     else:
         todo = [(path.name, load(path))]
     from .design import StartUnreachable
-    from .experiments import CHECK_KERNELS, COMPILE_NOTICE, cold_kernels
+    from .experiments import CHECK_KERNELS, CHECK_MARKER_KERNELS, COMPILE_NOTICE, cold_kernels, marker_count
 
-    sim0 = todo[0][1].get("sim", {}) if todo else {}
-    if cold_kernels(sim0.get("plant", "pinocchio"), sim0.get("loop", "auto"), kernels=CHECK_KERNELS):
+    cfg0 = todo[0][1] if todo else {}
+    sim0, m0 = cfg0.get("sim", {}), marker_count(cfg0)
+    if cold_kernels(sim0.get("plant", "pinocchio"), sim0.get("loop", "auto"),
+                    kernels=CHECK_MARKER_KERNELS if m0 > 1 else CHECK_KERNELS, markers=m0):
         print(COMPILE_NOTICE, file=sys.stderr, flush=True)  # the pre-flight compiles the law's kernels
     bad = skipped = 0
+    loop_said = False
     for name, cfg in todo:
         try:
             rep = check(cfg)
@@ -358,6 +361,11 @@ def cmd_check(args) -> int:
             continue
         state = "INFEASIBLE" if rep.infeasible else ("feasible, with warnings" if rep.warnings else "feasible")
         print(f"[rfc] pre-flight of {name}: {state}")
+        if not loop_said and not rep.infeasible:  # the first feasible run: would it take the Python loop with a warning?
+            loop_said = True
+            said = _loop_fallback(rep)
+            if said:
+                print(f"[rfc] {said[0]}: {said[1]}", file=sys.stderr, flush=True)
         if rep.designed and not args.quiet:
             print("  designed from nominal knowledge: " + "; ".join(f"{k} = {_short(v)}" for k, v in
                                                                      sorted(rep.designed.items())))
@@ -368,6 +376,16 @@ def cmd_check(args) -> int:
         print(f"[rfc] {bad} of {len(todo)} runs infeasible" + (f", {skipped} skipped (start out of reach)"
                                                              if skipped else ""))
     return EXIT_INFEASIBLE if bad else EXIT_OK
+
+
+def _loop_fallback(rep):
+    """(class name, text) of the warning a run of the pre-flight's config would give on taking the Python loop
+    (:func:`rfc.simulation.loop_fallback_warning`: no compiler for the native build, or ``sim.loop = "compiled"``
+    and an ineligible run), or None; the setup is built only when the answer needs it."""
+    from .setup import build
+    from .simulation import loop_fallback_warning
+
+    return loop_fallback_warning(rep.cfg, lambda: build(rep.cfg, rep.trajectory))
 
 
 def _short(v):

@@ -205,12 +205,12 @@ def test_the_first_compile_is_announced_unless_quiet(monkeypatch, capsys):
     from rfc import experiments
     from rfc.experiments import COMPILE_NOTICE, paper_config, simulate
 
-    monkeypatch.setattr(experiments, "cold_kernels", lambda plant=None, loop=None: ["rfc.simulation._euler"])
+    monkeypatch.setattr(experiments, "cold_kernels", lambda plant=None, loop=None, markers=1: ["rfc.simulation._euler"])
     simulate(paper_config(), duration=0.01)
     assert COMPILE_NOTICE in capsys.readouterr().err
     simulate(paper_config(), duration=0.01, quiet=True)
     assert COMPILE_NOTICE not in capsys.readouterr().err
-    monkeypatch.setattr(experiments, "cold_kernels", lambda plant=None, loop=None: [])
+    monkeypatch.setattr(experiments, "cold_kernels", lambda plant=None, loop=None, markers=1: [])
     simulate(paper_config(), duration=0.01)
     assert COMPILE_NOTICE not in capsys.readouterr().err
 
@@ -222,10 +222,11 @@ def test_check_announces_the_compile_too(monkeypatch, capsys):
 
     asked = []
     monkeypatch.setattr(experiments, "cold_kernels",
-                        lambda plant=None, loop=None, kernels=None: asked.append(kernels) or ["rfc.law.control_step_pre"])
+                        lambda plant=None, loop=None, kernels=None, markers=1: asked.append(kernels)
+                        or ["rfc.law.control_step_pre"])
     assert cli.main(["check", str(PAPER_TOML)]) == 0
     assert COMPILE_NOTICE in capsys.readouterr().err and asked == [CHECK_KERNELS]
-    monkeypatch.setattr(experiments, "cold_kernels", lambda plant=None, loop=None, kernels=None: [])
+    monkeypatch.setattr(experiments, "cold_kernels", lambda plant=None, loop=None, kernels=None, markers=1: [])
     assert cli.main(["check", str(PAPER_TOML)]) == 0
     assert COMPILE_NOTICE not in capsys.readouterr().err
 
@@ -265,6 +266,103 @@ def test_cold_kernels_reads_numbas_own_cache(tmp_path):
     assert out.returncode == 0, out.stderr
     assert "rfc.plants._euler" not in out.stdout and "rfc.simulation._sense_and_pre" in out.stdout
     assert "rfc.compiled.loop_kernel" not in out.stdout  # MuJoCo runs on the Python loop
+
+
+MARKERS_TOML = ROOT / "rfc" / "experiments" / "ur5_markers.toml"
+
+
+def test_a_markers_run_checks_the_kernels_it_calls(monkeypatch, capsys):
+    """m > 1 (tool.true_markers): simulate and rfc check ask cold_kernels about the markers' kernels (m = 3),
+    m = 1 keeps the loop's; what each asks is the marker count of its config."""
+    from rfc import experiments
+    from rfc.experiments import CHECK_KERNELS, CHECK_MARKER_KERNELS, marker_count, paper_config, simulate
+    from rfc.config import load
+
+    assert marker_count(load(MARKERS_TOML)) == 3 and marker_count(paper_config()) == 1
+    asked = []
+    monkeypatch.setattr(experiments, "cold_kernels",
+                        lambda plant=None, loop=None, kernels=None, markers=1: asked.append((kernels, markers)) or [])
+    simulate(MARKERS_TOML, duration=0.01)
+    simulate(paper_config(), duration=0.01)
+    assert asked == [(None, 3), (None, 1)]
+    asked.clear()
+    assert cli.main(["check", str(MARKERS_TOML)]) == 0
+    assert cli.main(["check", str(PAPER_TOML)]) == 0
+    assert asked == [(CHECK_MARKER_KERNELS, 3), (CHECK_KERNELS, 1)]
+    capsys.readouterr()
+
+
+def test_a_markers_run_announces_the_compile_once(tmp_path):
+    """A markers sweep printed the compile notice before every run: cold_kernels checked the m = 1 loop's kernels
+    (rfc.compiled.loop_kernel, rfc.simulation._sense_and_pre, ...), which a markers run never calls. In an empty
+    NUMBA_CACHE_DIR every kernel of MARKER_KERNELS is cold (so a first run announces) and none of the m = 1 loop's is
+    asked for; and every kernel of MARKER_KERNELS is one a markers run calls: after a short markers run in this
+    process each has a compiled signature (numba caches it, so the next process finds it warm) and cold_kernels finds
+    nothing. (Checked without compiling from scratch in a subprocess, which takes 5-8 min.)"""
+    import importlib
+
+    from rfc import native
+    from rfc.experiments import MARKER_KERNELS, cold_kernels, simulate
+
+    env = {**__import__("os").environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache"), "PYTHONPATH": str(ROOT)}
+    ask = "from rfc.experiments import cold_kernels; print(cold_kernels('pinocchio', 'auto', markers=3))"
+    o = subprocess.run([sys.executable, "-c", ask], capture_output=True, text=True, env=env, timeout=300)
+    assert o.returncode == 0, o.stderr
+    cold_m = o.stdout.strip()
+    for name in MARKER_KERNELS:  # all cold before the first run (_gn_chains only with the native build)
+        assert (name in cold_m) or name == "rfc.design._gn_chains", (name, cold_m)
+    assert "rfc.simulation._sense_and_pre" not in cold_m and "rfc.compiled.loop_kernel" not in cold_m
+    simulate(str(MARKERS_TOML), duration=0.01, quiet=True)
+    for name in MARKER_KERNELS:
+        if name == "rfc.design._gn_chains" and native.cached_library() is None:
+            continue  # the pre-flight's P2 chains run only with the native build
+        mname, attr = name.rsplit(".", 1)
+        assert getattr(importlib.import_module(mname), attr).signatures, f"{name}: a markers run never called it"
+    assert cold_kernels("pinocchio", "auto", markers=3) == []
+
+
+def test_check_says_when_runs_would_take_the_python_loop(monkeypatch, tmp_path, capsys):
+    """rfc check without a C++ compiler (and no library built before) said nothing, while rfc run warns
+    (NativeUnavailable); now it prints the run's warning text in one line, and with sim.loop = "compiled" and an
+    ineligible run LoopFallback's. With the native build there, or sim.loop = "python", no such line."""
+    import warnings
+
+    from rfc import native
+    from rfc import simulation as sim_mod
+    from rfc.experiments import paper_config, simulate
+    from rfc.native import _build as nbuild
+
+    cfg = short_config(tmp_path, duration=0.05)
+    lines = lambda err: [x for x in err.splitlines() if "Python loop" in x or "Python path" in x]  # noqa: E731
+    monkeypatch.setattr(native, "_tried", False)  # as in a fresh process with no library loaded
+    monkeypatch.setattr(native, "_lib", None)
+    if native.cached_library() is not None:  # the build is there: the compiled loop runs, nothing to say
+        assert cli.main(["check", str(cfg)]) == 0
+        assert lines(capsys.readouterr().err) == []
+    monkeypatch.setattr(native, "_tried", False)  # (the pre-flight's P2 loaded the library there)
+    monkeypatch.setattr(native, "_lib", None)
+    monkeypatch.setattr(nbuild, "cache_root", lambda: tmp_path / "no-cache")  # no library built before ...
+    (tmp_path / "no-cache").mkdir()
+    monkeypatch.setenv("CXX", "/nonexistent/g++")  # ... and no compiler
+    assert cli.main(["check", str(cfg)]) == 0
+    said = lines(capsys.readouterr().err)
+    assert len(said) == 1 and said[0].startswith("[rfc] NativeUnavailable: "), said
+    assert "no working C++ compiler '/nonexistent/g++'" in said[0]
+    monkeypatch.setattr(nbuild, "_warned", False)
+    with warnings.catch_warnings(record=True) as w:  # the run's own warning: the same text
+        warnings.simplefilter("always")
+        simulate(paper_config(), duration=0.01, quiet=True)
+    run_said = [str(x.message) for x in w if issubclass(x.category, native.NativeUnavailable)]
+    assert run_said == [said[0][len("[rfc] NativeUnavailable: "):]], (run_said, said)
+    python = short_config(tmp_path, duration=0.05).read_text().replace('qr_dd = "filtered"', 'loop = "python"\nqr_dd = "filtered"')
+    (tmp_path / "python.toml").write_text(python)
+    assert cli.main(["check", str(tmp_path / "python.toml")]) == 0
+    assert lines(capsys.readouterr().err) == []  # it never asks for the native build
+    exact = short_config(tmp_path, duration=0.05).read_text().replace('qr_dd = "filtered"', 'loop = "compiled"\nqr_dd = "exact"')
+    (tmp_path / "exact.toml").write_text(exact)
+    assert cli.main(["check", str(tmp_path / "exact.toml")]) == 0
+    said = lines(capsys.readouterr().err)
+    assert said == ["[rfc] LoopFallback: " + sim_mod.fallback_text("sim.qr_dd = 'exact'")], said
 
 
 @pytest.mark.parametrize("extra, key, value", [
