@@ -283,6 +283,12 @@ SCHEMA: dict[str, Any] = {
         # issue #18: the mirror guard delta of the stacked law (m >= 3; rfc.markers.mirror_factor): theta_k's and
         # theta_z's rates times smoothstep((A/A_d)/delta) of the signed areas of markers 1, 2, 3; 0: off (bit for bit)
         "mirror_guard": _f(0.0, 0.0, 1.0),
+        # issue #18: eps_s of the stacked law's Jacobian projection, lambda_min(sym(J_hat J_hat_0^+)) >= eps_s with every
+        # marker seen (m > 1; rfc.markers.MarkerProjection.stacked); "auto": rfc.markers.STACKED_MARGIN x
+        # adaptation.jacobian_margin (0.2 x 0.1 = 0.02 by default, as before the key); 0: off
+        "stacked_margin": Field("float_or_auto", "auto", "a finite number >= 0 and < 1 (0: off), or \"auto\": "
+                                "rfc.markers.STACKED_MARGIN x adaptation.jacobian_margin",
+                                lambda v: v == "auto" or (math.isfinite(v) and 0 <= v < 1), auto=True),
     },
     # the union of the keys of every kind (rfc.trajectory.KIND_KEYS says which kind uses which; a key that
     # the kind does not use, or a missing one it needs, is refused by validate())

@@ -244,6 +244,11 @@ DOCS: dict[str, Doc] = {
                                         "the seen and the desired image triangle of markers 1 → 2 → 3 (ρ = 1 unless all "
                                         "three are seen), so Ĵ does not adapt while the pattern is seen mirrored "
                                         "(rfc.markers.mirror_factor; logged as adapt_factor; docs/theory.md)"),
+    "adaptation.stacked_margin": Doc("1", "ε_s of the stacked law's Jacobian projection (m > 1 markers only): with every "
+                                          "marker seen, θ̂_k is kept on λ_min(sym(Ĵ Ĵ₀⁺)) ≥ ε_s, so the stacked Ĵ stays "
+                                          "away from rank loss relative to the nominal (rfc.markers.MarkerProjection."
+                                          "stacked); \"auto\": rfc.markers.STACKED_MARGIN × adaptation.jacobian_margin "
+                                          "(0.02 by default); 0: off (docs/experiments/markers.md)"),
     "adaptation.rate_conditioning": Doc("—", "true: a step of θ̂_k that lowers Ĵ's conditioning is bounded by "
                                              "r̄ σ_min/σ_max(Ĵ) instead of r̄, so r̄ bounds the relative rate of Ĵ⁺ "
                                              "(≈ σ_max/σ_min × θ̂_k's) on the way to rank loss (the fault set's "

@@ -301,6 +301,10 @@ def build(cfg: dict, trajectory=None) -> Setup:
     if cfg["adaptation"]["mirror_guard"] != 0:  # issue #18: the mirror guard reads markers 1, 2, 3 (rfc.markers)
         raise ConfigError("adaptation.mirror_guard", cfg["adaptation"]["mirror_guard"], "0 with one feature point (the "
                           "mirror guard needs m >= 3 markers, tool.true_markers; rfc.markers.mirror_factor)")
+    if cfg["adaptation"]["stacked_margin"] != "auto":  # issue #18: the stacked projection is the stacked law's only
+        raise ConfigError("adaptation.stacked_margin", cfg["adaptation"]["stacked_margin"], "\"auto\" with one "
+                          "feature point (the stacked Jacobian projection is the m > 1 markers law's, tool.true_markers; "
+                          "rfc.markers.MarkerProjection.stacked)")
     if cfg["gains"]["weak_gain"] != 0:  # issue #18: the weak-direction metric is the stacked law's only (rfc.markers)
         raise ConfigError("gains.weak_gain", cfg["gains"]["weak_gain"], "0 with one feature point (the weak-direction "
                           "metric W is implemented for m > 1 markers, tool.true_markers; rfc.markers)")
@@ -546,7 +550,9 @@ def _build_markers(cfg: dict, known: RobotModel, traj: CompiledTrajectory, m: in
                                   null_space_band=cfg["controller"]["null_space_band"])
     if ad["projection"]:
         controller.projection = MarkerProjection(theta_k0, theta_z0, controller.L_k, controller.L_z,
-                                                 depth_floor=ad["depth_floor"], jacobian_margin=ad["jacobian_margin"])
+                                                 depth_floor=ad["depth_floor"], jacobian_margin=ad["jacobian_margin"],
+                                                 stacked_margin=(None if ad["stacked_margin"] == "auto"
+                                                                 else ad["stacked_margin"]))
     controller.set_mirror_guard(ad["mirror_guard"])  # issue #18 (0: off; refused for m < 3)
     if g["weak_gain"] != 0:  # issue #18: the weak-direction metric, nominal knowledge only (rfc.markers.weak_gain_design)
         from .markers import weak_gain_design
