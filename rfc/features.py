@@ -11,7 +11,10 @@ for m = 1 they are today's (N, 2). These helpers compute what the summary report
   at the end of the run, once w has reached 1 with the feature(s) seen before it), or None;
 * :func:`feature_summary` – the summary's keys ``rms_error_last_period_per_feature`` (a list of m RMS
   values, image units) and, for m >= 2, ``orientation_error_deg_last_period`` (``{"rms": …, "max": …}``,
-  deg), so that :mod:`rfc.outcome` / :mod:`rfc.results` need only a call.
+  deg), so that :mod:`rfc.outcome` / :mod:`rfc.results` need only a call;
+* :func:`seen_fractions` – the summary's ``seen_fraction_per_feature``: the fraction of the logged steps at
+  which each marker was seen (measured and inside the external region, the log's ``seen_markers``), so
+  that an outcome can name a marker never or rarely seen (:data:`rfc.outcome.RARELY_SEEN`).
 
 Samples where a value is not finite (a marker behind the camera) are left out of an RMS or a maximum;
 a window without any finite sample gives None.
@@ -24,7 +27,7 @@ import math
 import numpy as np
 
 __all__ = ["feature_errors", "orientation", "orientation_error_deg", "last_period_window", "feature_summary",
-           "rms_per_feature", "orientation_error_stats"]
+           "rms_per_feature", "orientation_error_stats", "seen_fractions"]
 
 
 def _points(x) -> np.ndarray:
@@ -110,6 +113,17 @@ def feature_summary(t, x, x_d, seen, w, period: float) -> dict:
     if m >= 2:
         out["orientation_error_deg_last_period"] = None if idx is None else orientation_error_stats(x, x_d, idx)
     return out
+
+
+def seen_fractions(seen_markers) -> list | None:
+    """The fraction (0..1) of the logged steps at which each marker was seen, from ``seen_markers`` (N, m):
+    a list of m numbers, or None without a step."""
+    s = np.asarray(seen_markers, float)
+    if s.ndim == 1:
+        s = s[:, None]
+    if s.ndim != 2 or not len(s):
+        return None
+    return [float(v) for v in np.mean(s > 0, axis=0)]
 
 
 # --------------------------------------------------------------------------- a synthetic run of m markers

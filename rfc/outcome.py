@@ -14,7 +14,9 @@ Every run ends with one of
   (``rms_error_last_period_per_feature``) must be within the bound, not only marker 1's (the tip's);
 * ``diverged``: the simulator stopped it (NaN or a joint speed above the bound);
 * ``stopped``: the controller stopped it (a guard: det B of the paper's law, a
-  near-singular Ĵ or a non-positive Ẑ);
+  near-singular Ĵ or a non-positive Ẑ); its time is said once, and with m > 1 the markers seen at fewer
+  than :data:`RARELY_SEEN` of the logged steps are named first (a near-singular Ĵ of the others is then
+  the seen subset's, :func:`_stopped_text`);
 * ``torque_limit``: a commanded torque was not finite or above ``sim.torque_limit_factor`` × the
   URDF's effort limit; the step was refused (issue #16);
 * ``never_entered``: the camera never saw the tip;
@@ -36,6 +38,8 @@ tracked, out of view at the end, too short, stalled.
 """
 
 from __future__ import annotations
+
+import re
 
 import numpy as np
 
@@ -59,6 +63,9 @@ ON_TARGET_FRACTION = 0.5
 TRACKED_FRACTION = 0.25
 #: The stalled tip's "where it sits": within this of its final image position (V; × the image scale)
 SETTLED_V = 0.05
+#: m > 1 markers: a marker seen (measured and inside the external region) at fewer than this fraction of the logged
+#: steps is "rarely seen" and named in a stopped or not-tracked run's sentence (``seen_fraction_per_feature``)
+RARELY_SEEN = 0.05
 
 
 def image_unit(setup) -> tuple[str, float]:
@@ -266,6 +273,58 @@ def _worst_feature(summary: dict) -> tuple[int, float] | None:
     return a, vals[a]
 
 
+def rarely_seen(summary: dict) -> list[tuple[int, float]]:
+    """(index, fraction) of every marker seen at fewer than :data:`RARELY_SEEN` of the logged steps (m > 1, from
+    ``seen_fraction_per_feature``), [] for one point or when every marker was seen often enough."""
+    fr = summary.get("seen_fraction_per_feature")
+    if not isinstance(fr, (list, tuple)) or len(fr) < 2:
+        return []
+    return [(a, float(f)) for a, f in enumerate(fr) if f is not None and float(f) < RARELY_SEEN]
+
+
+def _marker_list(idx) -> str:
+    idx = [int(a) + 1 for a in idx]
+    return ("marker " if len(idx) == 1 else "markers ") + ", ".join(map(str, idx))
+
+
+def _rarely_seen_words(rare: list[tuple[int, float]]) -> str:
+    """"marker 3 was never seen (0 % of the run)" / "markers 2, 3 were seen only 1 %, 0 % of the run" ..."""
+    never = all(f == 0.0 for _, f in rare)
+    verb = "was" if len(rare) == 1 else "were"
+    pct = ", ".join(f"{100 * f:.2g} %" for _, f in rare)
+    if never:
+        return f"{_marker_list([a for a, _ in rare])} {verb} never seen (0 % of the run)"
+    return (f"{_marker_list([a for a, _ in rare])} {verb} seen only {pct} of the run (< {100 * RARELY_SEEN:g} %, "
+            "rfc.outcome.RARELY_SEEN)")
+
+
+_DOUBLE_TIME = re.compile(r"^(controller stopped at t = ([0-9.eE+-]+) s): t = \2 s: ")
+_SINGULAR_SET = re.compile(r"image Jacobian of markers? ([0-9, ]+) is near-singular")
+
+
+def _stopped_text(err: str, summary: dict) -> str:
+    """The sentence of a stopped run: the controller's error, its time said once ("controller stopped at t = 14.2120
+    s: t = 14.2120 s: ..." of rfc.simulation's wrapper and the law's own prefix), and with m > 1 markers first the
+    markers never or rarely seen (:func:`rarely_seen`): a near-singular Ĵ of the other markers is then the Ĵ of
+    the seen subset, which the stacked projection (it acts with every marker seen) does not keep from rank loss."""
+    err = _DOUBLE_TIME.sub(r"\1: ", err)
+    rare = rarely_seen(summary)
+    if not rare:
+        return err
+    cause = _rarely_seen_words(rare)
+    m = _SINGULAR_SET.search(err)
+    if m:
+        P = [int(a) - 1 for a in m.group(1).replace(" ", "").split(",") if a]
+        rare_idx = {a for a, _ in rare}
+        if not rare_idx & set(P):
+            cause += (f", so the law ran on {_marker_list(P)} alone and it is the Ĵ of that seen subset that lost "
+                      "rank (the stacked projection keeps Ĵ from rank loss only while every marker is seen): check "
+                      f"{_marker_list(sorted(rare_idx))}'s offset in tool.true_markers / tool.nominal_markers "
+                      "against the camera's view")
+    head, sep, rest = err.partition(": ")
+    return f"{head}: {cause}; {rest}" if sep and head.startswith("controller stopped at") else f"{cause}; {err}"
+
+
 def _classify(result, summary: dict) -> tuple[str, float | None, str]:
     """(outcome, time in s or None, one sentence) of :func:`classify`, without the losses."""
     log = result.log
@@ -277,7 +336,7 @@ def _classify(result, summary: dict) -> tuple[str, float | None, str]:
     if err.startswith("torque_limit"):
         return "torque_limit", t_end, err
     if err:
-        return "stopped", t_end, err
+        return "stopped", t_end, _stopped_text(err, summary)
     seen = log["seen"] > 0
     if not seen.any():
         d = summary.get("start_distance_outside_fov_m")

@@ -236,6 +236,10 @@ def summarize(result) -> dict:
         seen = log["seen"] > 0
         # the same window as rms_error_last_period (the tip seen with w = 1 before the last period starts)
         per_feature = feature_summary(t, log["x_markers"], log["x_d_markers"], seen, log["w"], s.trajectory.period)
+        if "seen_markers" in log:  # which marker the camera saw how often (a marker never seen: rfc.outcome)
+            from .features import seen_fractions
+
+            per_feature["seen_fraction_per_feature"] = seen_fractions(log["seen_markers"])
     err = np.linalg.norm(log["x"] - log["x_d"], axis=1)
     period = s.trajectory.period
     full = np.flatnonzero(seen & (log["w"] >= 1.0 - 1e-12))

@@ -1,0 +1,121 @@
+"""Issue #18, the newcomer's findings on the outcomes, the summaries and the figures of m-marker runs
+(brief nc18b): a marker never seen, the failing marker named first, the loss behind an occluder said."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+
+from rfc import config
+from rfc.experiments import simulate
+from rfc.outcome import RARELY_SEEN, _stopped_text, rarely_seen
+
+# the newcomer's ur10 task with a pixel camera and 3 markers (its my/ur10_px_markers.toml)
+UR10_PX = """
+name = "ur10_px_markers"
+[robot]
+example_robot_data = "ur10"
+[tool]
+true_offset = [0.01, 0.0, 0.1]
+nominal_offset = [0.0, 0.0, 0.07]
+true_mass = 0.1
+true_markers = [[0.01, 0.0, 0.1], [0.06, 0.05, -0.04], [%(m3)s]]
+nominal_markers = [[0.0, 0.0, 0.07], [0.05, 0.045, -0.05], [-0.045, 0.06, 0.01]]
+[camera.true]
+kind = "pinhole"
+target = [0.62, 0.22]
+height = 1.0
+tilt_deg = 5.0
+[camera.true.intrinsics]
+fx = 1200.0
+fy = 1200.0
+cx = 320.0
+cy = 240.0
+width = 640
+height = 480
+[camera.nominal]
+kind = "pinhole"
+target = [0.6, 0.2]
+height = 1.2
+[camera.nominal.intrinsics]
+fx = 1300.0
+fy = 1300.0
+cx = 330.0
+cy = 250.0
+width = 640
+height = 480
+%(sensor)s
+[cartesian]
+half_width = [0.06, 0.06, 0.06]
+constrain = [true, true, true]
+seek = false
+[controller]
+hold_s = 0.0
+[gains]
+L_k = 0.5
+L_z = 0.002
+weak_gain = 100.0
+weak_damping = 0.1
+[adaptation]
+mirror_guard = 0.2
+rate_limit = 0.0
+[trajectory]
+kind = "pattern"
+path = "circle"
+centre = [340.0, 250.0]
+radius = 8.0
+omega = 0.2
+rotation_deg = 4.0
+scale_amplitude = 0.05
+[sim]
+duration = 60.0
+"""
+
+
+def _cfg(m3="-0.05, 0.07, 0.02", sensor=""):
+    return config.loads(UR10_PX % {"m3": m3, "sensor": sensor})
+
+
+# ---------------------------------------------------------------------------- 1. a marker never seen
+SINGULAR = ("controller stopped at t = 14.2120 s: t = 14.2120 s: the estimated image Jacobian of markers 1, 2 is "
+            "near-singular (sigma_min^2/sigma_max^2 = 8.83e-09 <= jacobian_tol = 1e-08); precondition P4 fails. "
+            "Spread the markers (not on one line through the tip) or keep the arm off its singularities.")
+
+
+def test_the_stopped_sentence_says_its_time_once_and_names_a_marker_never_seen():
+    s = {"seen_fraction_per_feature": [0.85, 0.83, 0.0]}
+    why = _stopped_text(SINGULAR, s)
+    assert why.count("t = 14.2120 s") == 1, why
+    assert why.startswith("controller stopped at t = 14.2120 s: marker 3 was never seen (0 % of the run)"), why
+    assert "markers 1, 2 alone and it is the Ĵ of that seen subset that lost rank" in why, why
+    assert "sigma_min^2/sigma_max^2 = 8.83e-09" in why  # the controller's numbers are kept
+    # every marker seen often enough: only the doubled time goes
+    why = _stopped_text(SINGULAR, {"seen_fraction_per_feature": [0.85, 0.83, 0.5]})
+    assert why == SINGULAR.replace("t = 14.2120 s: t = 14.2120 s:", "t = 14.2120 s:")
+    # rarely (not never) seen, at the stated fraction's edge: named with its fraction; a marker at RARELY_SEEN is not
+    assert rarely_seen({"seen_fraction_per_feature": [0.9, RARELY_SEEN, 0.5 * RARELY_SEEN]}) == [
+        (2, 0.5 * RARELY_SEEN)]
+    why = _stopped_text(SINGULAR, {"seen_fraction_per_feature": [0.9, 0.5, 0.01]})
+    assert "marker 3 was seen only 1 % of the run (< 5 %" in why, why
+    # the rarely seen marker is in the singular set itself: no claim about "the seen subset"
+    why = _stopped_text(SINGULAR, {"seen_fraction_per_feature": [0.9, 0.01, 0.5]})
+    assert "marker 2 was seen only 1 %" in why and "seen subset" not in why, why
+    assert rarely_seen({"seen_fraction_per_feature": [0.0]}) == []  # one point: never named this way
+
+
+def test_a_marker_off_the_sensor_all_run_ends_in_a_sentence_that_names_it():
+    """The newcomer's c2b: the true marker 3 at (-0.3, 0.3) m in the flange, off the sensor all run: the run stops
+    at 14.2 s on the seen markers' Ĵ, and the outcome names marker 3 (seen at 0 % of the logged steps, recomputed
+    here from the log's seen_markers), with the stop's time once."""
+    result, s = simulate(_cfg(m3="-0.3, 0.3, 0.02"), duration=16.0, quiet=True)
+    assert s["outcome"] == "stopped", s["outcome_reason"]
+    seen = np.asarray(result.log["seen_markers"]) > 0
+    frac = seen.mean(axis=0)
+    assert frac[2] == 0.0 and frac[0] > 0.5 and frac[1] > 0.5, frac
+    assert s["seen_fraction_per_feature"] == pytest.approx(frac.tolist())
+    why = s["outcome_reason"]
+    assert "marker 3 was never seen (0 % of the run)" in why, why
+    stamp = re.match(r"controller stopped at (t = [0-9.]+ s):", why)
+    assert stamp and why.count(stamp.group(1)) == 1, why
