@@ -325,6 +325,16 @@ def _stopped_text(err: str, summary: dict) -> str:
     return f"{head}: {cause}; {rest}" if sep and head.startswith("controller stopped at") else f"{cause}; {err}"
 
 
+def _failing_markers(summary: dict, thr: float) -> list[tuple[int, float]]:
+    """(index, RMS) of every marker whose RMS over the last period is above ``thr`` (m > 1; a marker without a
+    finite value counts as infinite), [] for one point or without per-feature values."""
+    per = summary.get("rms_error_last_period_per_feature")
+    if not isinstance(per, (list, tuple)) or len(per) < 2:
+        return []
+    vals = [float(v) if v is not None and np.isfinite(v) else np.inf for v in per]
+    return [(a, v) for a, v in enumerate(vals) if v > thr]
+
+
 def _classify(result, summary: dict) -> tuple[str, float | None, str]:
     """(outcome, time in s or None, one sentence) of :func:`classify`, without the losses."""
     log = result.log
@@ -404,11 +414,21 @@ def _classify(result, summary: dict) -> tuple[str, float | None, str]:
         short = (f" The weight w never reached 1 in the {t_end - since_t:.3g} s since the tip entered the view: "
                  f"{window.replace('one whole ', 'no whole ', 1)} of tracking to judge.")
     else:
+        marker_only = rms is not None and rms <= thr and worst is not None and worst[1] > thr
+        failing = _failing_markers(summary, thr)
+        held = ("the tip off its target" if not marker_only else
+                f"{_marker_list([a for a, _ in failing])} off {'its' if len(failing) < 2 else 'their'} target")
         terms = {0: "no feedback term acts (the tip sits where every potential is flat)",
                  1: "only the Cartesian term acts",
-                 2: "only the image term acts, and it holds the tip off its target",
+                 2: f"only the image term acts, and it holds {held}",
                  3: "the Cartesian and the image pulls balance"}[mode]
-        marker_only = rms is not None and rms <= thr and worst is not None and worst[1] > thr
+        if failing:  # m > 1: the markers that do not track first (issue #18, the newcomer's c1), then the tip
+            vals = ", ".join(f"{v:.3g}" for _, v in failing)
+            pl = len(failing) > 1
+            lead = (f"{_marker_list([a for a, _ in failing])} {'are' if pl else 'is'} off {'their' if pl else 'its'} "
+                    f"target{'s' if pl else ''} (RMS error {over} {vals} {unit} > {thr:.3g} {unit})")
+            lead += ", not the tip (marker 1): " if marker_only else ": "
+            where = lead + where.replace("the tip is", "the tip (marker 1) is", 1)
         if marker_only:  # marker 1 tracks, another marker does not
             short = (f" RMS error {over}: marker 1's {rms:.3g} {unit} ≤ {thr:.3g} {unit}, but marker {worst[0] + 1}'s "
                      f"{worst[1]:.3g} {unit} > {thr:.3g} {unit}" + (ended + "." if ended else "."))

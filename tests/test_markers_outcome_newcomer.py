@@ -119,3 +119,36 @@ def test_a_marker_off_the_sensor_all_run_ends_in_a_sentence_that_names_it():
     assert "marker 3 was never seen (0 % of the run)" in why, why
     stamp = re.match(r"controller stopped at (t = [0-9.]+ s):", why)
     assert stamp and why.count(stamp.group(1)) == 1, why
+
+
+# ---------------------------------------------------------------------------- 2. the failing marker named first
+@pytest.fixture(scope="module")
+def ur10_run():
+    """12 s of the newcomer's ur10 task: the tip in view at the end, the law at work (one run for the tests below,
+    which give the classifier summaries made to be stalled)."""
+    from rfc.markers import tip_view
+
+    result, s = simulate(_cfg(), duration=12.0, quiet=True)
+    return tip_view(result), s  # what rfc.results.summarize classifies for m > 1
+
+
+def test_a_stalled_sentence_names_the_failing_marker_before_the_tip(ur10_run):
+    from rfc.outcome import classify, tracked_rms
+
+    result, s = ur10_run
+    thr = tracked_rms(result.setup)
+    base = dict(s, rms_error_last_period=0.1 * thr, w_reached_1_s=5.0)
+    out, _, why = classify(result, dict(base, rms_error_last_period_per_feature=[0.1 * thr, 0.2 * thr, 2.0 * thr]))
+    assert out == "stalled", why
+    assert why.startswith(f"marker 3 is off its target (RMS error over the last period {2.0 * thr:.3g} px > "
+                          f"{thr:.3g} px), not the tip (marker 1): at the end the tip (marker 1) is "), why
+    assert "holds the tip off its target" not in why, why  # the tip is within the bound: it is marker 3 held off
+    # two markers fail, the tip among them: both named first, the tip's sentence after
+    out, _, why = classify(result, dict(base, rms_error_last_period=1.5 * thr,
+                                        rms_error_last_period_per_feature=[1.5 * thr, 0.2 * thr, 2.0 * thr]))
+    assert out == "stalled" and why.startswith(
+        f"markers 1, 3 are off their targets (RMS error over the last period {1.5 * thr:.3g}, {2.0 * thr:.3g} px > "
+        f"{thr:.3g} px): at the end the tip (marker 1) is "), why
+    # one point (no per-feature values): the sentence as before
+    out, _, why = classify(result, dict(base, rms_error_last_period=1.5 * thr, rms_error_last_period_per_feature=None))
+    assert out == "stalled" and why.startswith("at the end the tip is "), why
