@@ -121,6 +121,7 @@ def summary_text(summary: dict) -> str:
     lines.append("image error: RMS over the first full period " + _num(summary.get("rms_error_first_period"),
                  ".3g", unit) + ", over the last period " + _num(summary.get("rms_error_last_period"), ".3g", unit)
                  + ", final |x - x_d| " + _num(summary.get("final_error"), ".3g", unit))
+    lines.extend(_marker_lines(summary, unit))
     tr = summary.get("trajectory")
     if tr:  # issue #15: the trajectory as the kernel ran it, and how well its table fits it
         span = (f"period {_num(tr.get('span_s'), '.4g', 's')}" if tr.get("periodic") else
@@ -168,6 +169,35 @@ def summary_text(summary: dict) -> str:
         if not all(pre.values()):
             lines.append("  (a false precondition means the proof does not cover this run, not that it failed)")
     return "\n".join(lines)
+
+
+def _marker_lines(summary: dict, unit: str) -> list[str]:
+    """m > 1 markers (issue #18): the per-marker RMS over the last period (with the bound and how often each marker
+    was seen), the orientation of marker 1 -> 2 in the image, and the markers on the sensor but not measured (the
+    steps the proof does not cover); [] for one point."""
+    m = summary.get("markers")
+    if not isinstance(m, int) or m < 2:
+        return []
+    per = summary.get("rms_error_last_period_per_feature")
+    seen = summary.get("seen_fraction_per_feature")
+    rms = ", ".join(f"{a + 1}: {_num(v, '.3g', unit)}" for a, v in enumerate(per)) if per else "n/a (no whole last period)"
+    bound = summary.get("tracked_rms")
+    out = [f"markers: {m}; RMS over the last period per marker {rms}"
+           + (f" (tracked needs every one ≤ {_num(bound, '.3g', unit)})" if bound is not None and per else "")
+           + (("; seen " + ", ".join(f"{100 * f:.0f} %" for f in seen) + " of the run") if seen else "")]
+    o = summary.get("orientation_error_deg_last_period")
+    out.append("orientation (the image angle of marker 1 -> 2 against x_d's): "
+               + (f"error over the last period RMS {_num(o.get('rms'), '.3g', 'deg')}, max {_num(o.get('max'), '.3g', 'deg')}"
+                  if isinstance(o, dict) else "n/a (no whole last period)"))
+    unc = [(a, u) for a, u in enumerate(summary.get("uncovered_per_feature") or [])
+           if isinstance(u, dict) and u.get("s", 0.0) > 0.0]
+    if unc:
+        out.append("not covered by the proof (a marker on the sensor but not measured): "
+                   + ", ".join(f"marker {a + 1} for {_num(u['s'], '.3g', 's')} from t = {_num(u.get('from_s'), '.3g', 's')}"
+                               f" ({u.get('why')})" for a, u in unc)
+                   + f"; {summary.get('uncovered_steps', 'n/a')} steps, their energy residual "
+                   f"{_num(summary.get('uncovered_energy'))} apart (uncovered_energy)")
+    return out
 
 
 def _print_summary(summary: dict, quiet: bool) -> None:

@@ -14,7 +14,10 @@ for m = 1 they are today's (N, 2). These helpers compute what the summary report
   deg), so that :mod:`rfc.outcome` / :mod:`rfc.results` need only a call;
 * :func:`seen_fractions` – the summary's ``seen_fraction_per_feature``: the fraction of the logged steps at
   which each marker was seen (measured and inside the external region, the log's ``seen_markers``), so
-  that an outcome can name a marker never or rarely seen (:data:`rfc.outcome.RARELY_SEEN`).
+  that an outcome can name a marker never or rarely seen (:data:`rfc.outcome.RARELY_SEEN`);
+* :func:`uncovered_per_feature` – the summary's ``uncovered_per_feature``: per marker, how long it was on the
+  sensor without being measured (the steps the proof does not cover, :func:`rfc.monitor.uncovered_markers`),
+  from when, and why (the sensor's most frequent reason over those steps).
 
 Samples where a value is not finite (a marker behind the camera) are left out of an RMS or a maximum;
 a window without any finite sample gives None.
@@ -27,7 +30,8 @@ import math
 import numpy as np
 
 __all__ = ["feature_errors", "orientation", "orientation_error_deg", "last_period_window", "feature_summary",
-           "rms_per_feature", "orientation_error_stats", "seen_fractions"]
+           "rms_per_feature", "orientation_error_stats", "seen_fractions",
+           "uncovered_per_feature"]
 
 
 def _points(x) -> np.ndarray:
@@ -124,6 +128,27 @@ def seen_fractions(seen_markers) -> list | None:
     if s.ndim != 2 or not len(s):
         return None
     return [float(v) for v in np.mean(s > 0, axis=0)]
+
+
+def uncovered_per_feature(t, unc, why, dt: float) -> list:
+    """Per marker a: {"s": the time (s) of the steps where ``unc[:, a]`` (n_log, m) holds (each ``dt``, the
+    logged step), "from_s": the first such step's t (None without one), "why": the most frequent name of
+    :data:`rfc.sensor.WHY_NAMES` in ``why[:, a]`` (the sensor's why-not code) over them, or None}."""
+    from .sensor import WHY_NAMES
+
+    t = np.asarray(t, float)
+    unc = np.asarray(unc, bool)
+    why = np.asarray(why, float).reshape(len(t), -1) if len(t) else np.zeros((0, unc.shape[1]))
+    out = []
+    for a in range(unc.shape[1]):
+        k = np.flatnonzero(unc[:, a])
+        name = None
+        if k.size:
+            codes, counts = np.unique(why[k, a].astype(int), return_counts=True)
+            c = int(codes[np.argmax(counts)])
+            name = WHY_NAMES[c] if 0 <= c < len(WHY_NAMES) else f"why {c}"
+        out.append({"s": float(k.size * dt), "from_s": float(t[k[0]]) if k.size else None, "why": name})
+    return out
 
 
 # --------------------------------------------------------------------------- a synthetic run of m markers

@@ -521,16 +521,33 @@ def uncovered_steps(result) -> np.ndarray:
         return np.zeros(n, bool)
     x = log["x"]
     u0, u1, v0, v1 = result.setup.camera.sensor
-    if x.shape[1] > 2:  # m markers: a step is uncovered when a marker not measured is on the sensor
-        used = log["seen_used"] > 0
-        unc = np.zeros(n, bool)
-        for a in range(x.shape[1] // 2):
-            xa = x[:, 2 * a:2 * a + 2]
-            on = (xa[:, 0] >= u0) & (xa[:, 0] <= u1) & (xa[:, 1] >= v0) & (xa[:, 1] <= v1) & (log["Z"][:, a] > 0)
-            unc |= ~used[:, a] & on
-        return unc | (log["prediction_s"] > 0)
+    per = uncovered_markers(result) if x.shape[1] > 2 else None
+    if per is not None:  # m markers: a step is uncovered when a marker not measured is on the sensor
+        return per.any(axis=1) | (log["prediction_s"] > 0)
     on_sensor = (x[:, 0] >= u0) & (x[:, 0] <= u1) & (x[:, 1] >= v0) & (x[:, 1] <= v1) & (log["Z"] > 0)
     return ~seen & ((log["prediction_s"] > 0) | on_sensor)
+
+
+def uncovered_markers(result) -> np.ndarray | None:
+    """m > 1 markers: (n_log, m), True where marker a was not measured (``seen_used``) while its true image was on
+    the sensor (with a positive depth): the markers that make a step uncovered in :func:`uncovered_steps` (which
+    adds the steps on a prediction). The sensor's rectangle, not the external region: a conservative superset, since
+    P_E and P_T are flat outside the external region. None for one point. Reads the stacked columns (``x_markers``,
+    ``Z_markers`` after :func:`rfc.markers.tip_view`, else ``x``, ``Z``)."""
+    log = result.log
+    x = log.get("x_markers", log["x"]) if hasattr(log, "get") else log["x"]
+    if "seen_used" not in log or x.ndim != 2 or x.shape[1] <= 2 or not len(x):
+        return None
+    Z = log["Z_markers"] if "Z_markers" in log else log["Z"]
+    u0, u1, v0, v1 = result.setup.camera.sensor
+    used = log["seen_used"] > 0
+    m = x.shape[1] // 2
+    out = np.zeros((len(x), m), bool)
+    for a in range(m):
+        xa = x[:, 2 * a:2 * a + 2]
+        on = (xa[:, 0] >= u0) & (xa[:, 0] <= u1) & (xa[:, 1] >= v0) & (xa[:, 1] <= v1) & (Z[:, a] > 0)
+        out[:, a] = ~used[:, a] & on
+    return out
 
 
 def _quadratic_rows(d: np.ndarray, A: np.ndarray) -> np.ndarray:

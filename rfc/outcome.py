@@ -172,7 +172,26 @@ def classify(result, summary: dict) -> tuple[str, float | None, str]:
         first = occluded_text(result)
         if first:  # the cause first, then the symptoms (issue #16)
             reason = first + "; " + reason
-    return outcome, when, reason
+    return outcome, when, join_clause(reason, uncovered_text(summary))
+
+
+def uncovered_text(summary: dict) -> str:
+    """m > 1 markers: the clause naming each marker that was on the sensor without being measured, for how long,
+    from when and why (``uncovered_per_feature``), the steps the convergence proof does not cover with a partial
+    view (spec section 9, docs/theory.md), with their Σρ (``uncovered_energy``); "" when there are none."""
+    per = summary.get("uncovered_per_feature")
+    if not isinstance(per, (list, tuple)):
+        return ""
+    parts = [f"marker {a + 1} for {u['s']:.3g} s from t = {u['from_s']:.3g} s ({u['why']})"
+             for a, u in enumerate(per) if isinstance(u, dict) and u.get("s", 0.0) > 0.0 and u.get("from_s") is not None]
+    if not parts:
+        return ""
+    steps = summary.get("uncovered_steps")
+    energy = summary.get("uncovered_energy")
+    tail = "" if steps is None else (f": {steps} steps" + (f" (their energy residual {energy:.3g} is reported apart "
+                                                            "as uncovered_energy)" if energy is not None else ""))
+    return ("; the proof does not cover the steps with a marker on the sensor but not measured, "
+            + ", ".join(parts) + tail)
 
 
 def join_clause(reason: str, clause: str) -> str:

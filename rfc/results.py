@@ -228,8 +228,13 @@ def summarize(result) -> dict:
     eb = energy_balance(result, V)
     markers = getattr(s, "markers", 1)
     if markers > 1:  # issue #18: the one-point keys below are marker 1's (the tip's); the per-feature ones are added
-        from .features import feature_summary
+        from .features import feature_summary, uncovered_per_feature
         from .markers import tip_view
+        from .monitor import uncovered_markers
+
+        unc_m = uncovered_markers(result)  # on the stacked log, before tip_view keeps marker 1's columns only
+        unc_per = (None if unc_m is None or "sensor_why" not in log else
+                   uncovered_per_feature(t, unc_m, log["sensor_why"], cfg["sim"]["dt"] * cfg["sim"]["log_every"]))
 
         result = tip_view(result)
         log = result.log
@@ -240,6 +245,8 @@ def summarize(result) -> dict:
             from .features import seen_fractions
 
             per_feature["seen_fraction_per_feature"] = seen_fractions(log["seen_markers"])
+        if unc_per is not None:  # which marker made the steps the proof does not cover (spec section 9)
+            per_feature["uncovered_per_feature"] = unc_per
     err = np.linalg.norm(log["x"] - log["x_d"], axis=1)
     period = s.trajectory.period
     full = np.flatnonzero(seen & (log["w"] >= 1.0 - 1e-12))

@@ -152,3 +152,57 @@ def test_a_stalled_sentence_names_the_failing_marker_before_the_tip(ur10_run):
     # one point (no per-feature values): the sentence as before
     out, _, why = classify(result, dict(base, rms_error_last_period=1.5 * thr, rms_error_last_period_per_feature=None))
     assert out == "stalled" and why.startswith("at the end the tip is "), why
+
+
+# ---------------------------------------------------------------------------- 2. the summary per marker, the loss said
+OCCLUDER = "[camera.sensor]\noccluders = [[240.0, 175.0, 300.0, 235.0, 8.0, 12.0]]"  # over marker 3's x_d, 8-12 s
+
+
+@pytest.fixture(scope="module")
+def occluded_run():
+    """The newcomer's c2 (an occluder over marker 3's x_d), made shorter: occluded from 8 to 12 s, 14 s run."""
+    return simulate(_cfg(sensor=OCCLUDER), duration=14.0, quiet=True)
+
+
+def test_a_marker_lost_behind_an_occluder_is_named_with_its_uncovered_time(occluded_run):
+    result, s = occluded_run
+    log = result.log
+    t = np.asarray(log["t"])
+    # independently: marker 3's true image inside the occluder's rectangle during its 8-12 s, and on the sensor
+    x3 = np.asarray(log["x"])[:, 4:6]
+    inside = (x3[:, 0] >= 240) & (x3[:, 0] <= 300) & (x3[:, 1] >= 175) & (x3[:, 1] <= 235) & (t >= 8) & (t < 12)
+    dt = result.setup.cfg["sim"]["dt"] * result.setup.cfg["sim"]["log_every"]
+    assert inside.sum() * dt > 3.0  # the occluder holds marker 3 for most of its window
+    per = s["uncovered_per_feature"]
+    assert [u["s"] for u in per[:2]] == [0.0, 0.0], per
+    assert per[2]["why"] == "occluded" and per[2]["from_s"] == pytest.approx(t[inside][0], abs=2 * dt)
+    assert per[2]["s"] == pytest.approx(inside.sum() * dt, abs=0.05), per
+    assert s["uncovered_steps"] == int(round(sum(u["s"] for u in per) / dt))  # only marker 3 made steps uncovered
+    why = s["outcome_reason"]
+    assert (f"the proof does not cover the steps with a marker on the sensor but not measured, marker 3 for "
+            f"{per[2]['s']:.3g} s from t = {per[2]['from_s']:.3g} s (occluded): {s['uncovered_steps']} steps") in why, why
+    from rfc.cli import summary_text
+
+    text = summary_text(s)
+    assert f"marker 3 for {per[2]['s']:.3g} s from t = {per[2]['from_s']:.3g} s (occluded)" in text, text
+    # without the occluder: nothing uncovered, nothing said
+    _, s0 = simulate(_cfg(), duration=14.0, quiet=True)
+    assert s0["uncovered_steps"] == 0 and "does not cover" not in s0["outcome_reason"]
+    assert "not covered by the proof" not in summary_text(s0)
+
+
+def test_the_printed_summary_has_the_per_marker_rms_and_the_orientation():
+    """The terminal summary of an m-marker run (the newcomer's c2 numbers): every marker's RMS over the last period,
+    how often each was seen, the orientation of marker 1 -> 2; a one-point run prints none of these lines."""
+    from rfc.cli import summary_text
+
+    s = {"outcome": "stalled", "outcome_reason": "...", "unit": "px", "markers": 3, "tracked_rms": 0.64,
+         "rms_error_last_period_per_feature": [0.8065678, 0.6870020, 0.9330566],
+         "seen_fraction_per_feature": [0.98, 0.97, 0.812],
+         "orientation_error_deg_last_period": {"rms": 0.2124806, "max": 1.1603543}}
+    text = summary_text(s)
+    assert ("markers: 3; RMS over the last period per marker 1: 0.807 px, 2: 0.687 px, 3: 0.933 px (tracked needs "
+            "every one ≤ 0.64 px); seen 98 %, 97 %, 81 % of the run") in text, text
+    assert "error over the last period RMS 0.212 deg, max 1.16 deg" in text, text
+    one = summary_text({"outcome": "tracked", "outcome_reason": "...", "unit": "V", "rms_error_last_period": 0.001})
+    assert "markers:" not in one and "orientation" not in one
