@@ -206,3 +206,31 @@ def test_the_printed_summary_has_the_per_marker_rms_and_the_orientation():
     assert "error over the last period RMS 0.212 deg, max 1.16 deg" in text, text
     one = summary_text({"outcome": "tracked", "outcome_reason": "...", "unit": "V", "rms_error_last_period": 0.001})
     assert "markers:" not in one and "orientation" not in one
+
+
+# ---------------------------------------------------------------------------- 3. what the residual counts
+def test_the_covered_residual_after_a_re_entry_is_the_echo_of_the_uncovered_jump(occluded_run):
+    """The newcomer's c2 had energy_residual -3.3 % with the occluder against 0.19 % without, close to
+    -uncovered_energy / energy_dissipated: the uncovered steps are not counted, but marker 3's return at the
+    occluder's end makes q̂˙_r jump in that (uncovered) step, ½ŝᵀMŝ rises by ρ there, and the filtered q̂¨_r
+    (sim.qr_dd_filter_s) carries the jump into the next covered steps, which give it back without D accounting
+    for it (docs/theory.md, "What the residual counts with partial views")."""
+    from rfc.monitor import energy_balance, lyapunov, uncovered_steps
+
+    result, s = occluded_run
+    V, terms = lyapunov(result)
+    eb = energy_balance(result, V)
+    rho, unc = eb["rho"], uncovered_steps(result)[:-1]
+    t = np.asarray(result.log["t"])[:-1]
+    ends = np.flatnonzero(unc[:-1] & ~unc[1:])  # the last uncovered step of each stretch: marker 3 measured after it
+    assert len(ends) == 1 and t[ends[0]] == pytest.approx(12.0, abs=0.01), t[ends]
+    k = ends[0]
+    jump = float(np.diff(terms[:, 0])[k])  # the kinetic term's rise in that step
+    assert jump > 0.5 * s["uncovered_energy"] and rho[k] == pytest.approx(jump, rel=0.01)
+    tau = result.setup.cfg["sim"]["qr_dd_filter_s"]
+    echo = (t > t[k]) & (t <= t[k] + 4 * tau) & ~unc
+    assert rho[echo].sum() == pytest.approx(-rho[k], rel=0.05)  # given back within 4 filter time constants
+    cov = ~unc & ~echo
+    dtD = np.diff(result.log["t"]) * result.log["dissipation"][:-1]
+    rest = rho[cov].sum() / dtD[cov].sum()
+    assert abs(rest) < 0.02 < abs(s["energy_residual"]), (rest, s["energy_residual"])
