@@ -117,6 +117,34 @@ def bin_rates(success, realised, groups):
     return xs, rate, lo, hi, ns, sk
 
 
+def key_distribution(spec, key: str):
+    """The distribution a swept ``key`` was drawn from: its own, or for a sub-key of a compound draw
+    ("tool.true_markers:rotate_deg" of an ``about_nominal`` draw) its parent's (a continuous draw: the sub-key's
+    values are binned like a uniform's); None for a grid axis."""
+    dist = spec.distributions.get(key)
+    if dist is None and ":" in key:
+        dist = spec.distributions.get(key.split(":", 1)[0])
+    return dist
+
+
+def axis_groups(raw, dist):
+    """(groups [(centre, mask)], bar width or None for points, tick labels or None) of one panel of
+    :func:`success_by_axis`: a continuous draw's numbers in equal-width bins (about √n of them, 2 to 10); a grid
+    axis of numbers one point per value; anything else (a choice, text) one bar per distinct value."""
+    x = _numeric(raw)
+    distinct = sorted(set(map(str, raw)))
+    continuous = dist is not None and next(iter(dist)) != "choice"
+    if x is not None and continuous and np.nanmax(x) > np.nanmin(x):
+        nb = int(np.clip(round(math.sqrt(len(x))), 2, 10))  # equal-width bins of the drawn values
+        edges = np.linspace(np.nanmin(x), np.nanmax(x), nb + 1)
+        idx = np.clip(np.digitize(x, edges[1:-1]), 0, nb - 1)
+        centres = 0.5 * (edges[:-1] + edges[1:])
+        return [(centres[b], idx == b) for b in range(nb)], (edges[1] - edges[0]) * 0.85, None
+    if x is not None and dist is None:  # a grid axis of numbers: one point per value
+        return [(v, x == v) for v in sorted(set(x.tolist()))], None, None
+    return ([(i, np.array([str(r) == d for r in raw])) for i, d in enumerate(distinct)], 0.6, distinct)
+
+
 def success_by_axis(table, spec, path: Path) -> Path:
     keys = [k for k in spec.swept if k in table.columns]
     n = max(1, len(keys))
@@ -130,25 +158,9 @@ def success_by_axis(table, spec, path: Path) -> Path:
     label = " or ".join(spec.success)
     for ax, key in zip(axes.flat, keys):
         raw = table[key].tolist()
-        x = _numeric(raw)
-        distinct = sorted(set(raw), key=str)
-        dist = spec.distributions.get(key)
-        continuous = dist is not None and next(iter(dist)) != "choice"
-        if x is not None and continuous and np.nanmax(x) > np.nanmin(x):
-            nb = int(np.clip(round(math.sqrt(len(x))), 2, 10))  # equal-width bins of the drawn values
-            edges = np.linspace(np.nanmin(x), np.nanmax(x), nb + 1)
-            idx = np.clip(np.digitize(x, edges[1:-1]), 0, nb - 1)
-            centres = 0.5 * (edges[:-1] + edges[1:])
-            groups = [(centres[b], idx == b) for b in range(nb)]
-            width = (edges[1] - edges[0]) * 0.85
-        elif x is not None and dist is None:  # a grid axis of numbers: one point per value
-            vals = sorted(set(x.tolist()))
-            groups = [(v, x == v) for v in vals]
-            width = None
-        else:
-            groups = [(i, np.array([str(r) == str(d) for r in raw])) for i, d in enumerate(distinct)]
-            ax.set_xticks(range(len(distinct)), [str(d) for d in distinct], rotation=30, fontsize=7)
-            width = 0.6
+        groups, width, ticks = axis_groups(raw, key_distribution(spec, key))
+        if ticks is not None:
+            ax.set_xticks(range(len(ticks)), ticks, rotation=30, fontsize=7)
         xs, rate, lo, hi, ns, sk = bin_rates(success, realised, groups)
         if width is None:
             ax.errorbar(xs, rate, yerr=[lo, hi], fmt="o-", color="#1b9e77", ms=4, capsize=3, lw=1.0)

@@ -234,3 +234,35 @@ def test_the_covered_residual_after_a_re_entry_is_the_echo_of_the_uncovered_jump
     dtD = np.diff(result.log["t"]) * result.log["dissipation"][:-1]
     rest = rho[cov].sum() / dtD[cov].sum()
     assert abs(rest) < 0.02 < abs(s["energy_residual"]), (rest, s["energy_residual"])
+
+
+# ---------------------------------------------------------------------------- 4. the figures
+def test_a_sub_key_of_an_about_nominal_draw_is_binned_in_the_rate_figure(tmp_path):
+    """success_by_axis.png drew "tool.true_markers:rotate_deg" (an about_nominal draw's sub-key, no distribution of
+    its own) as one point per value, n = 1 each; it is a continuous draw: binned as docs/sweeps.md says."""
+    import pandas as pd
+
+    from rfc import sweep, sweep_plots
+    from rfc.experiments import shipped
+
+    spec = sweep.load_spec(shipped("ur5_markers_robustness"))
+    key = "tool.true_markers:rotate_deg"
+    assert key in spec.swept and key not in spec.distributions
+    assert sweep_plots.key_distribution(spec, key) == spec.distributions["tool.true_markers"]
+    rows = [r.values for r in sweep.plan(spec)[:12]]
+    raw = [v[key] for v in rows]
+    assert len(set(raw)) == 12
+    groups, width, ticks = sweep_plots.axis_groups(raw, sweep_plots.key_distribution(spec, key))
+    assert len(groups) == 3 and width is not None and ticks is None  # round(√12) = 3 equal-width bins
+    masks = np.array([m for _, m in groups])
+    assert (masks.sum(axis=0) == 1).all()  # each draw in exactly one bin
+    lo, hi = min(raw), max(raw)
+    for (c, m), b in zip(groups, range(3)):
+        assert c == pytest.approx(lo + (b + 0.5) * (hi - lo) / 3)
+        assert all(lo + b * (hi - lo) / 3 - 1e-9 <= v <= lo + (b + 1) * (hi - lo) / 3 + 1e-9
+                   for v in np.asarray(raw)[m])
+    # a grid axis of numbers keeps one point per value
+    g, w, _ = sweep_plots.axis_groups([1.0, 2.0, 2.0], None)
+    assert [c for c, _ in g] == [1.0, 2.0] and w is None
+    table = pd.DataFrame([{**v, "outcome": "tracked"} for v in rows])
+    assert sweep_plots.success_by_axis(table, spec, tmp_path / "rates.png").stat().st_size > 10_000
