@@ -1158,11 +1158,17 @@ class _CameraView:
                                   zorder=6)
         (self.tip_mark,) = ax.plot([], [], marker="o", ms=4.5, mfc="k", mec="white", mew=0.6, ls="none", zorder=7)
         (self.ghost,) = ax.plot([], [], marker="o", ms=4.5, mfc="none", mec=_UNSEEN, mew=1.0, ls="none", zorder=7)
-        # m > 1 (issue #18): the other markers and the pattern's outline (true, and desired)
-        (self.others,) = ax.plot([], [], marker="s", ms=4.0, mfc=style.MARKERS[0], mec="white", mew=0.5, ls="none",
-                                 zorder=7)
-        (self.others_ghost,) = ax.plot([], [], marker="s", ms=4.0, mfc="none", mec=_UNSEEN, mew=1.0, ls="none",
-                                       zorder=7)
+        # m > 1 (issue #18): the other markers, each in its colour and symbol (style.MARKERS, MARKER_SHAPES, as in
+        # the other figures; a ring of its symbol where not seen), and the pattern's outline (true, and desired)
+        self.others, self.others_ghost = [], []
+        for i in range(1, r.m):
+            shape = style.MARKER_SHAPES[i % len(style.MARKER_SHAPES)]
+            self.others.append(ax.plot([], [], marker=shape, ms=4.5, mfc=_marker_colour(i), mec="white", mew=0.5,
+                                       ls="none", zorder=7)[0])
+            self.others_ghost.append(ax.plot([], [], marker=shape, ms=4.5, mfc="none", mec=_UNSEEN, mew=1.0,
+                                             ls="none", zorder=7)[0])
+        if r.m > 1:  # the tip's dot in marker 1's colour
+            self.tip_mark.set_markerfacecolor(_marker_colour(0))
         (self.outline,) = ax.plot([], [], color="k", lw=0.7, zorder=6)
         (self.outline_d,) = ax.plot([], [], color=style.DESIRED, lw=0.7, ls=":", zorder=5)
         # time stamp and status sit in the margin between the axes' edge and the sensor bounds
@@ -1177,6 +1183,9 @@ class _CameraView:
                    Line2D([], [], color=style.REFERENCE, lw=0.9, label="reference")]
         handles += [Line2D([], [], color=c, lw=1.6, label=lab.replace(" feedback", "")) for lab, c in
                     (style.MODES[1], style.MODES[3], style.MODES[2])]
+        handles += [Line2D([], [], marker=style.MARKER_SHAPES[i % len(style.MARKER_SHAPES)], ms=4.5,
+                           mfc=_marker_colour(i), mec="white", mew=0.5, ls="none", label=_marker_label(i))
+                    for i in range(r.m if r.m > 1 else 0)]
         self.fig.legend(handles=handles, loc="outside lower center", ncol=3, fontsize=6, frameon=False,
                         handlelength=1.5, columnspacing=1.0)
         ax.set_title(f"camera view: {r.name}", fontsize=8.5)
@@ -1188,8 +1197,8 @@ class _CameraView:
         self.fig.canvas.draw()
         self.fig.set_layout_engine("none")
         self.view = _image_view(s, self.margin)
-        self.dynamic = (self.trail, self.xd_mark, self.tip_mark, self.ghost, self.stamp, self.status, self.others,
-                        self.others_ghost, self.outline, self.outline_d)
+        self.dynamic = (self.trail, self.xd_mark, self.tip_mark, self.ghost, self.stamp, self.status, *self.others,
+                        *self.others_ghost, self.outline, self.outline_d)
         self.blit = blit
         if blit:  # draw the static layers once; frames redraw only the moving artists over them
             for a in self.dynamic:
@@ -1236,8 +1245,11 @@ class _CameraView:
             sm = r.seen_m[k]
             pts = self.xm[k].reshape(-1, 2)
             tru = self.x[k].reshape(-1, 2)
-            self.others.set_data(pts[1:][sm[1:], 0], pts[1:][sm[1:], 1])
-            self.others_ghost.set_data(np.clip(tru[1:][~sm[1:], 0], ul, uh), np.clip(tru[1:][~sm[1:], 1], vl, vh))
+            for i in range(1, r.m):
+                seen_i = bool(sm[i])
+                self.others[i - 1].set_data(pts[i:i + 1, 0] if seen_i else [], pts[i:i + 1, 1] if seen_i else [])
+                self.others_ghost[i - 1].set_data(np.clip(tru[i:i + 1, 0], ul, uh) if not seen_i else [],
+                                                  np.clip(tru[i:i + 1, 1], vl, vh) if not seen_i else [])
             loop = np.vstack([np.where(sm[:, None], pts, tru), np.where(sm[:1, None], pts[:1], tru[:1])])
             self.outline.set_data(np.clip(loop[:, 0], ul, uh), np.clip(loop[:, 1], vl, vh))
             dl = np.vstack([xd.reshape(-1, 2), xd[:2]])

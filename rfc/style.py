@@ -25,8 +25,11 @@ REFERENCE = "#e377c2"  # reference region (11)
 TASK = "#bcbd22"  # task region (13)
 BOX = "#17becf"  # Cartesian box (19)
 CAMERA = "#444444"
-#: the feature points (markers) of a tool with m > 1 (issue #18): marker i has MARKERS[i % len(MARKERS)]
-MARKERS = ("#08519c", "#006d2c", "#b8860b", "#54278f", "#7f2704", "#0a7c8c", "#4d4d4d")
+#: the feature points (markers) of a tool with m > 1 (issue #18): marker i has MARKERS[i % len(MARKERS)]; marker 2's
+#: dark magenta was a dark green (#006d2c) too close to "vision feedback only" in paths.png (the newcomer of #18)
+MARKERS = ("#08519c", "#c51b7d", "#b8860b", "#54278f", "#7f2704", "#0a7c8c", "#4d4d4d")
+#: and its symbol in the camera view (marker 1, the tip, a dot as for one point)
+MARKER_SHAPES = ("o", "s", "^", "D", "v", "P", "X")
 
 
 def hex_to_rgb(h: str) -> tuple[float, float, float]:

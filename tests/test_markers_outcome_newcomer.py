@@ -266,3 +266,33 @@ def test_a_sub_key_of_an_about_nominal_draw_is_binned_in_the_rate_figure(tmp_pat
     assert [c for c, _ in g] == [1.0, 2.0] and w is None
     table = pd.DataFrame([{**v, "outcome": "tracked"} for v in rows])
     assert sweep_plots.success_by_axis(table, spec, tmp_path / "rates.png").stat().st_size > 10_000
+
+
+def test_each_marker_has_its_own_colour_and_symbol_in_the_camera_view_and_none_looks_like_a_mode():
+    """The camera view drew markers 2 and 3 as identical blue squares, and paths.png's marker 2 (dark green
+    #006d2c, 0.26 from "vision feedback only" #2ca02c in RGB) read as the tip's vision-only path."""
+    from matplotlib.colors import to_rgb
+
+    from rfc import plots, style
+    from rfc.experiments import paper_config
+    from rfc.features import synthetic_run
+    from rfc.trajectory import PatternTrajectory, compile_trajectory
+
+    def dist(a, b):
+        return float(np.linalg.norm(np.subtract(to_rgb(a), to_rgb(b))))
+
+    for i in range(1, 3):  # markers 2 and 3, drawn beside the tip's mode-coloured path
+        for _, mode_colour in style.MODES.values():
+            assert dist(style.MARKERS[i], mode_colour) >= 0.4, (i, style.MARKERS[i], mode_colour)
+    assert dist(style.MARKERS[1], "#006d2c") > 0.3  # not the old green
+    run, _ = simulate(paper_config(), duration=1.0, quiet=True)
+    tr = run.setup.trajectory
+    offsets = np.array([[0.0, 0.0], [0.3, 0.0], [0.0, 0.3]])  # a pattern of 3 markers about the tip (V)
+    syn = synthetic_run(run, compile_trajectory(PatternTrajectory(offsets + np.asarray(tr.centre), tr.source)))
+    view = plots._CameraView(syn)
+    view.update(float(syn.log["t"][-1]))
+    assert len(view.others) == 2 == len(view.others_ghost)
+    looks = [(to_rgb(ln.get_markerfacecolor()), ln.get_marker()) for ln in view.others]
+    looks.append((to_rgb(view.tip_mark.get_markerfacecolor()), view.tip_mark.get_marker()))
+    assert len(set(looks)) == 3, looks  # three markers, three looks
+    assert [c for c, _ in looks] == [to_rgb(style.MARKERS[1]), to_rgb(style.MARKERS[2]), to_rgb(style.MARKERS[0])]

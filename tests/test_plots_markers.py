@@ -113,7 +113,7 @@ def test_camera_view_shows_every_marker_and_its_x_d(runs):
     k = int(np.searchsorted(syn.log["t"], t + 1e-9, side="right") - 1)
     xd = syn.log["x_d"][k]
     np.testing.assert_allclose(np.c_[view.xd_mark.get_xdata(), view.xd_mark.get_ydata()], xd.reshape(3, 2))
-    others = np.c_[view.others.get_xdata(), view.others.get_ydata()]
+    others = np.vstack([np.c_[ln.get_xdata(), ln.get_ydata()] for ln in view.others])  # markers 2, 3 in order
     np.testing.assert_allclose(others, syn.log["x"][k, 2:].reshape(2, 2))  # both seen at 12 s
     assert "3 of 3 markers" in view.status.get_text()
 
