@@ -146,8 +146,14 @@ def summary_text(summary: dict) -> str:
                  f"limit{sat}")
     if "energy_residual" in summary:
         note = summary.get("energy_residual_note")
+        unc = summary.get("uncovered_steps") or 0
         lines.append(f"energy residual: {note}" if summary.get("energy_residual") is None and note else
-                     f"energy residual: {_num(summary.get('energy_residual'))}")
+                     f"energy residual: {_num(summary.get('energy_residual'))}"
+                     + (f" over the covered steps ({unc} uncovered left out; after a re-entry the covered steps give "
+                        "back the uncovered jump, about -uncovered_energy / energy_dissipated = "
+                        f"{_num(-summary['uncovered_energy'] / summary['energy_dissipated'])}: docs/theory.md)"
+                        if unc and summary.get("uncovered_energy") is not None and summary.get("energy_dissipated")
+                        else ""))
     lines.append(f"time: {_num(summary.get('sim_seconds'), '.2f', 's')} simulated in "
                  f"{_num(summary.get('wall_seconds'), '.1f', 's')} of wall time ({summary.get('steps', 'n/a')} steps"
                  + (f", the {summary['loop']} loop" if summary.get("loop") else "") + ")")
