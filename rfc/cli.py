@@ -150,7 +150,8 @@ def summary_text(summary: dict) -> str:
         lines.append(f"energy residual: {note}" if summary.get("energy_residual") is None and note else
                      f"energy residual: {_num(summary.get('energy_residual'))}"
                      + (f" over the covered steps ({unc} uncovered left out; after a re-entry the covered steps give "
-                        "back the uncovered jump, about -uncovered_energy / energy_dissipated = "
+                        "back a jump of q̂˙_r made in an uncovered step, which can pull the residual towards -uncovered_energy / "
+                        "energy_dissipated = "
                         f"{_num(-summary['uncovered_energy'] / summary['energy_dissipated'])}: docs/theory.md)"
                         if unc and summary.get("uncovered_energy") is not None and summary.get("energy_dissipated")
                         else ""))

@@ -187,8 +187,8 @@ def test_a_marker_lost_behind_an_occluder_is_named_with_its_uncovered_time(occlu
     assert f"marker 3 for {per[2]['s']:.3g} s from t = {per[2]['from_s']:.3g} s (occluded)" in text, text
     bound = -s["uncovered_energy"] / s["energy_dissipated"]
     assert (f"energy residual: {s['energy_residual']:.3g} over the covered steps ({s['uncovered_steps']} uncovered "
-            f"left out; after a re-entry the covered steps give back the uncovered jump, about -uncovered_energy / "
-            f"energy_dissipated = {bound:.3g}") in text, text
+            f"left out; after a re-entry the covered steps give back a jump of q̂˙_r made in an uncovered step, which can "
+            f"pull the residual towards -uncovered_energy / energy_dissipated = {bound:.3g}") in text, text
     # without the occluder: nothing uncovered, nothing said
     _, s0 = simulate(_cfg(), duration=14.0, quiet=True)
     assert s0["uncovered_steps"] == 0 and "does not cover" not in s0["outcome_reason"]
