@@ -14,7 +14,9 @@ Every run ends with one of
   (``rms_error_last_period_per_feature``) must be within the bound, not only marker 1's (the tip's);
 * ``diverged``: the simulator stopped it (NaN or a joint speed above the bound);
 * ``stopped``: the controller stopped it (a guard: det B of the paper's law, a
-  near-singular Ĵ or a non-positive Ẑ);
+  near-singular Ĵ or a non-positive Ẑ); its time is said once, and with m > 1 the markers seen at fewer
+  than :data:`RARELY_SEEN` of the logged steps are named first (a near-singular Ĵ of the others is then
+  the seen subset's, :func:`_stopped_text`);
 * ``torque_limit``: a commanded torque was not finite or above ``sim.torque_limit_factor`` × the
   URDF's effort limit; the step was refused (issue #16);
 * ``never_entered``: the camera never saw the tip;
@@ -36,6 +38,8 @@ tracked, out of view at the end, too short, stalled.
 """
 
 from __future__ import annotations
+
+import re
 
 import numpy as np
 
@@ -59,6 +63,9 @@ ON_TARGET_FRACTION = 0.5
 TRACKED_FRACTION = 0.25
 #: The stalled tip's "where it sits": within this of its final image position (V; × the image scale)
 SETTLED_V = 0.05
+#: m > 1 markers: a marker seen (measured and inside the external region) at fewer than this fraction of the logged
+#: steps is "rarely seen" and named in a stopped or not-tracked run's sentence (``seen_fraction_per_feature``)
+RARELY_SEEN = 0.05
 
 
 def image_unit(setup) -> tuple[str, float]:
@@ -165,7 +172,26 @@ def classify(result, summary: dict) -> tuple[str, float | None, str]:
         first = occluded_text(result)
         if first:  # the cause first, then the symptoms (issue #16)
             reason = first + "; " + reason
-    return outcome, when, reason
+    return outcome, when, join_clause(reason, uncovered_text(summary))
+
+
+def uncovered_text(summary: dict) -> str:
+    """m > 1 markers: the clause naming each marker that was on the sensor without being measured, for how long,
+    from when and why (``uncovered_per_feature``), the steps the convergence proof does not cover with a partial
+    view (spec section 9, docs/theory.md), with their Σρ (``uncovered_energy``); "" when there are none."""
+    per = summary.get("uncovered_per_feature")
+    if not isinstance(per, (list, tuple)):
+        return ""
+    parts = [f"marker {a + 1} for {u['s']:.3g} s from t = {u['from_s']:.3g} s ({u['why']})"
+             for a, u in enumerate(per) if isinstance(u, dict) and u.get("s", 0.0) > 0.0 and u.get("from_s") is not None]
+    if not parts:
+        return ""
+    steps = summary.get("uncovered_steps")
+    energy = summary.get("uncovered_energy")
+    tail = "" if steps is None else (f": {steps} steps" + (f" (their energy residual {energy:.3g} is reported apart "
+                                                            "as uncovered_energy)" if energy is not None else ""))
+    return ("; the proof does not cover the steps with a marker on the sensor but not measured, "
+            + ", ".join(parts) + tail)
 
 
 def join_clause(reason: str, clause: str) -> str:
@@ -266,6 +292,68 @@ def _worst_feature(summary: dict) -> tuple[int, float] | None:
     return a, vals[a]
 
 
+def rarely_seen(summary: dict) -> list[tuple[int, float]]:
+    """(index, fraction) of every marker seen at fewer than :data:`RARELY_SEEN` of the logged steps (m > 1, from
+    ``seen_fraction_per_feature``), [] for one point or when every marker was seen often enough."""
+    fr = summary.get("seen_fraction_per_feature")
+    if not isinstance(fr, (list, tuple)) or len(fr) < 2:
+        return []
+    return [(a, float(f)) for a, f in enumerate(fr) if f is not None and float(f) < RARELY_SEEN]
+
+
+def _marker_list(idx) -> str:
+    idx = [int(a) + 1 for a in idx]
+    return ("marker " if len(idx) == 1 else "markers ") + ", ".join(map(str, idx))
+
+
+def _rarely_seen_words(rare: list[tuple[int, float]]) -> str:
+    """"marker 3 was never seen (0 % of the run)" / "markers 2, 3 were seen only 1 %, 0 % of the run" ..."""
+    never = all(f == 0.0 for _, f in rare)
+    verb = "was" if len(rare) == 1 else "were"
+    pct = ", ".join(f"{100 * f:.2g} %" for _, f in rare)
+    if never:
+        return f"{_marker_list([a for a, _ in rare])} {verb} never seen (0 % of the run)"
+    return (f"{_marker_list([a for a, _ in rare])} {verb} seen only {pct} of the run (< {100 * RARELY_SEEN:g} %, "
+            "rfc.outcome.RARELY_SEEN)")
+
+
+_DOUBLE_TIME = re.compile(r"^(controller stopped at t = ([0-9.eE+-]+) s): t = \2 s: ")
+_SINGULAR_SET = re.compile(r"image Jacobian of markers? ([0-9, ]+) is near-singular")
+
+
+def _stopped_text(err: str, summary: dict) -> str:
+    """The sentence of a stopped run: the controller's error, its time said once ("controller stopped at t = 14.2120
+    s: t = 14.2120 s: ..." of rfc.simulation's wrapper and the law's own prefix), and with m > 1 markers first the
+    markers never or rarely seen (:func:`rarely_seen`): a near-singular Ĵ of the other markers is then the Ĵ of
+    the seen subset, which the stacked projection (it acts with every marker seen) does not keep from rank loss."""
+    err = _DOUBLE_TIME.sub(r"\1: ", err)
+    rare = rarely_seen(summary)
+    if not rare:
+        return err
+    cause = _rarely_seen_words(rare)
+    m = _SINGULAR_SET.search(err)
+    if m:
+        P = [int(a) - 1 for a in m.group(1).replace(" ", "").split(",") if a]
+        rare_idx = {a for a, _ in rare}
+        if not rare_idx & set(P):
+            cause += (f", so the law ran on {_marker_list(P)} alone and it is the Ĵ of that seen subset that lost "
+                      "rank (the stacked projection keeps Ĵ from rank loss only while every marker is seen): check "
+                      f"{_marker_list(sorted(rare_idx))}'s offset in tool.true_markers / tool.nominal_markers "
+                      "against the camera's view")
+    head, sep, rest = err.partition(": ")
+    return f"{head}: {cause}; {rest}" if sep and head.startswith("controller stopped at") else f"{cause}; {err}"
+
+
+def _failing_markers(summary: dict, thr: float) -> list[tuple[int, float]]:
+    """(index, RMS) of every marker whose RMS over the last period is above ``thr`` (m > 1; a marker without a
+    finite value counts as infinite), [] for one point or without per-feature values."""
+    per = summary.get("rms_error_last_period_per_feature")
+    if not isinstance(per, (list, tuple)) or len(per) < 2:
+        return []
+    vals = [float(v) if v is not None and np.isfinite(v) else np.inf for v in per]
+    return [(a, v) for a, v in enumerate(vals) if v > thr]
+
+
 def _classify(result, summary: dict) -> tuple[str, float | None, str]:
     """(outcome, time in s or None, one sentence) of :func:`classify`, without the losses."""
     log = result.log
@@ -277,7 +365,7 @@ def _classify(result, summary: dict) -> tuple[str, float | None, str]:
     if err.startswith("torque_limit"):
         return "torque_limit", t_end, err
     if err:
-        return "stopped", t_end, err
+        return "stopped", t_end, _stopped_text(err, summary)
     seen = log["seen"] > 0
     if not seen.any():
         d = summary.get("start_distance_outside_fov_m")
@@ -345,11 +433,21 @@ def _classify(result, summary: dict) -> tuple[str, float | None, str]:
         short = (f" The weight w never reached 1 in the {t_end - since_t:.3g} s since the tip entered the view: "
                  f"{window.replace('one whole ', 'no whole ', 1)} of tracking to judge.")
     else:
+        marker_only = rms is not None and rms <= thr and worst is not None and worst[1] > thr
+        failing = _failing_markers(summary, thr)
+        held = ("the tip off its target" if not marker_only else
+                f"{_marker_list([a for a, _ in failing])} off {'its' if len(failing) < 2 else 'their'} target")
         terms = {0: "no feedback term acts (the tip sits where every potential is flat)",
                  1: "only the Cartesian term acts",
-                 2: "only the image term acts, and it holds the tip off its target",
+                 2: f"only the image term acts, and it holds {held}",
                  3: "the Cartesian and the image pulls balance"}[mode]
-        marker_only = rms is not None and rms <= thr and worst is not None and worst[1] > thr
+        if failing:  # m > 1: the markers that do not track first (issue #18, the newcomer's c1), then the tip
+            vals = ", ".join(f"{v:.3g}" for _, v in failing)
+            pl = len(failing) > 1
+            lead = (f"{_marker_list([a for a, _ in failing])} {'are' if pl else 'is'} off {'their' if pl else 'its'} "
+                    f"target{'s' if pl else ''} (RMS error {over} {vals} {unit} > {thr:.3g} {unit})")
+            lead += ", not the tip (marker 1): " if marker_only else ": "
+            where = lead + where.replace("the tip is", "the tip (marker 1) is", 1)
         if marker_only:  # marker 1 tracks, another marker does not
             short = (f" RMS error {over}: marker 1's {rms:.3g} {unit} ≤ {thr:.3g} {unit}, but marker {worst[0] + 1}'s "
                      f"{worst[1]:.3g} {unit} > {thr:.3g} {unit}" + (ended + "." if ended else "."))
