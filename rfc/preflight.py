@@ -197,8 +197,10 @@ def check(cfg: dict, trajectory=None) -> Report:
 
     known = known_arm(cfg)
     _plant(cfg, known)
-    from .setup import trajectory_of
+    from .setup import keep_pattern_centre, pattern_config, trajectory_of
 
+    if trajectory is None:  # kind = "pattern": the nominal pattern kept in the config the run builds (and saves)
+        cfg = pattern_config(cfg, known)
     traj = trajectory_of(cfg, known, trajectory)  # kind = "pattern": with the nominal pattern's image
     full = traj
     m = len(cfg["tool"]["true_markers"]) or 1
@@ -215,6 +217,7 @@ def check(cfg: dict, trajectory=None) -> Report:
                               f"(2m = {2 * m} image coordinates), as tool.true_markers has {m} markers")
         traj = _design_proxy(traj)
     rcfg, designed = design.resolve(cfg, known, make_camera, traj)
+    rcfg = keep_pattern_centre(cfg, rcfg)  # the design's proxy centre (marker 1's) not written over the user's
     rep = Report(rcfg, designed)
     rep.trajectory = full
     if m > 1:

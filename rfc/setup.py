@@ -284,13 +284,8 @@ def build(cfg: dict, trajectory=None) -> Setup:
     ``setup.trajectory`` is the compiled table the controller runs.
     """
     known = known_arm(cfg)
-    if trajectory is None and cfg["trajectory"].get("kind") == "pattern" and not cfg["trajectory"].get("pattern"):
-        # the nominal pattern this run moves, kept in the effective config with the other designed values (a run
-        # folder's config.toml): it is taken at the design of marker 1's path, which the resolved values (the box,
-        # the regions, the plane) would not give again
-        P = nominal_pattern(cfg, known).tolist()
-        cfg = dict(cfg, trajectory=dict(cfg["trajectory"], pattern=P),
-                   _design={**cfg.get("_design", {}), "trajectory.pattern": P})
+    if trajectory is None:
+        cfg = pattern_config(cfg, known)
     traj = trajectory_of(cfg, known, trajectory)
     m = len(cfg["tool"]["true_markers"]) or 1
     if m > 1:
@@ -398,6 +393,33 @@ def build(cfg: dict, trajectory=None) -> Setup:
                  q0, qd0, np.array([0.0, 0.0, h]), np.array([0.0, 0.0, 1.0]), scales, physics=physics)
 
 
+def pattern_config(cfg: dict, known: RobotModel) -> dict:
+    """``cfg`` with ``trajectory.pattern`` filled for ``kind = "pattern"`` (issue #18): the nominal pattern this run
+    moves (:func:`nominal_pattern`), kept in the effective config with the other designed values (a run folder's
+    config.toml), so that the folder rebuilds its run: the pattern is taken at the design of marker 1's path, which
+    the resolved values (the box, the regions, the plane) would not give again. Called by the pre-flight
+    (:func:`rfc.preflight.check`, whose config the run builds) and by :func:`build`; any other config as it is."""
+    if cfg["trajectory"].get("kind") != "pattern" or cfg["trajectory"].get("pattern"):
+        return cfg
+    P = nominal_pattern(cfg, known).tolist()
+    return dict(cfg, trajectory=dict(cfg["trajectory"], pattern=P),
+                _design={**cfg.get("_design", {}), "trajectory.pattern": P})
+
+
+def keep_pattern_centre(given: dict, resolved: dict) -> dict:
+    """``resolved`` (the design of an m-marker config through :func:`_design_proxy`) with the user's
+    ``trajectory.centre`` of ``kind = "pattern"`` put back: the design writes the proxy's centre, marker 1's x_c,
+    which for ``pivot = "centroid"`` is not the path's centre, and a run folder's config.toml holding it moved the
+    pattern on rebuild (the design's values, the regions and the box, are made and kept; only the key is restored)."""
+    tr = given["trajectory"]
+    if tr.get("kind") != "pattern" or tr.get("centre") is None:
+        return resolved
+    out = dict(resolved, trajectory=dict(resolved["trajectory"], centre=list(tr["centre"])))
+    if "_design" in out and "trajectory.centre" in out["_design"] and "trajectory.centre" not in given.get("_design", {}):
+        out["_design"] = {k: v for k, v in out["_design"].items() if k != "trajectory.centre"}
+    return out
+
+
 def trajectory_of(cfg: dict, known: RobotModel, trajectory=None) -> CompiledTrajectory:
     """The compiled trajectory of a config (:func:`rfc.trajectory.for_config`); for ``kind = "pattern"`` (issue #18)
     with the nominal pattern's image at rest, :func:`nominal_pattern`, from nominal knowledge only."""
@@ -479,7 +501,9 @@ def _build_markers(cfg: dict, known: RobotModel, traj: CompiledTrajectory, m: in
         raise ConfigError("trajectory", f"{traj.kind} of width {traj.width}", f"a trajectory of {m} feature points "
                           f"(2m = {2 * m} image coordinates: kind = \"points\" or a Python object of width {2 * m}), as "
                           f"tool.true_markers has {m} markers")
+    given = cfg
     cfg, _ = resolve(cfg, known, make_camera, _design_proxy(traj))
+    cfg = keep_pattern_centre(given, cfg)
 
     tc = cfg["tool"]
     plant_xml = attach_tool(known.urdf_xml, np.array(tc["true_offset"]), parent=known.model.frames[known.flange_id].name,
