@@ -518,6 +518,12 @@ def design_regions(sensor, x_c, radius, kappa, size_key: str = "trajectory.radiu
     """
     u_min, u_max, v_min, v_max = sensor
     x_c = np.asarray(x_c, float)
+    if x_c.shape != (2,):  # an m-point trajectory (kind = "markers", "points") on a one-marker tool (issue #18)
+        k = x_c.size // 2 if x_c.ndim == 1 and x_c.size % 2 == 0 else None
+        raise ConfigError("trajectory", f"{k} feature points (x_c = {np.round(x_c, 6).tolist()})" if k else
+                          x_c.tolist(), "a trajectory of 1 feature point (2 image coordinates: a one-point kind, "
+                          "setpoint, circle, ...), as the tool has 1 marker (tool.true_markers not given); for m "
+                          "points give m markers in tool.true_markers and tool.nominal_markers")
     room = np.array([min(u_max - x_c[0], x_c[0] - u_min), min(v_max - x_c[1], x_c[1] - v_min)])
     if np.any(room <= 0):
         raise ConfigError("trajectory.centre", x_c.tolist(), f"a point on the sensor [{u_min:g}, {u_max:g}] × "

@@ -93,3 +93,60 @@ def test_a_centroid_pivot_run_folder_rebuilds_its_run_bit_for_bit(tmp_path, caps
     with np.load(first / "log.npz") as a:  # x_d at t = 0 is the pattern at rest, its centroid the user's centre
         np.testing.assert_allclose(np.asarray(a["x_d"][0], float).reshape(3, 2).mean(axis=0), [0.5, 0.0],
                                    atol=1e-9)
+
+
+#: the newcomer's ur10_px_markers.toml without markers: a UR10, a pixel camera, one feature point (the tip)
+UR10_PX = """\
+name = "ur10_px"
+robot = { example_robot_data = "ur10" }
+[tool]
+true_offset = [0.01, 0.0, 0.1]
+nominal_offset = [0.0, 0.0, 0.07]
+true_mass = 0.1
+[camera.true]
+kind = "pinhole"
+target = [0.62, 0.22]
+height = 1.0
+tilt_deg = 5.0
+intrinsics = { fx = 1200.0, fy = 1200.0, cx = 320.0, cy = 240.0, width = 640, height = 480 }
+[camera.nominal]
+kind = "pinhole"
+target = [0.6, 0.2]
+height = 1.2
+intrinsics = { fx = 1300.0, fy = 1300.0, cx = 330.0, cy = 250.0, width = 640, height = 480 }
+[cartesian]
+half_width = [0.06, 0.06, 0.06]
+constrain = [true, true, true]
+seek = false
+[sim]
+duration = 60.0
+"""
+
+
+@pytest.mark.parametrize("trajectory", [
+    '[trajectory]\nkind = "markers"\n[[trajectory.markers]]\nkind = "circle"\ncentre = [340.0, 250.0]\nradius = 8.0\n'
+    'omega = 0.2\n[[trajectory.markers]]\nkind = "setpoint"\ncentre = [300.0, 310.0]\n',
+    '[trajectory]\nkind = "points"\npoints = [[340.0, 250.0], [300.0, 300.0]]\n',
+])
+def test_an_m_point_kind_on_a_one_marker_tool_is_a_config_error(tmp_path, capsys, trajectory):
+    """kind = "markers" or "points" of 2 points with no tool.true_markers: exit 2 with the ConfigError naming the
+    trajectory, its 2 points and the 1 feature point the tool has (it was a ValueError, broadcast (4,) (2,), in
+    rfc.design.design_regions, exit 1)."""
+    path = tmp_path / "m1.toml"
+    path.write_text(UR10_PX + trajectory)
+    code = cli.main(["check", str(path)])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert "config key 'trajectory'" in err and "2 feature points" in err, err
+    assert "a trajectory of 1 feature point" in err and "tool.true_markers" in err, err
+    assert "Traceback" not in err and "broadcast" not in err, err
+
+
+def test_design_regions_refuses_a_stacked_centre_by_name():
+    from rfc.design import design_regions
+
+    with pytest.raises(ConfigError) as e:
+        design_regions((0.0, 640.0, 0.0, 480.0), [340.0, 250.0, 300.0, 310.0], 8.0, 0.6, "trajectory.radius", "px")
+    assert e.value.key == "trajectory" and "1 feature point" in str(e.value)
+    assert design_regions((0.0, 640.0, 0.0, 480.0), [340.0, 250.0], 8.0, 0.6, "trajectory.radius", "px")["x_E"] \
+        == [340.0, 250.0]  # one point as before
