@@ -509,12 +509,16 @@ def flange_configuration(known, r, q0, mask):
 
 
 # ---------------------------------------------------------------------------- regions
-def design_regions(sensor, x_c, radius, kappa, size_key: str = "trajectory.radius", unit: str = "V") -> dict:
+def design_regions(sensor, x_c, radius, kappa, size_key: str = "trajectory.radius", unit: str = "V",
+                   extent_hv=None, advice: str = "") -> dict:
     """x_E, a, xb_plus, xb_minus of ``regions = "auto"`` (image units: the nominal camera's ``unit``).
 
-    ``radius`` is the trajectory's extent max|x_v| (a circle's radius). Raises ConfigError
-    (key ``size_key``, the trajectory's size key) when the trajectory does not fit in the
-    reference region that the sensor allows.
+    ``radius`` is the trajectory's extent max|x_v| (a circle's radius); ``extent_hv`` its extent per image axis
+    (max|x_v,u|, max|x_v,v|), when known. The trajectory fits when the disc of ``radius`` lies in the reference
+    region's inscribed circle (radius < kappa a_min), or, per axis, when the box ±extent_hv lies in the ellipse of
+    semi-axes kappa a (which the superellipse of n_E >= 2 holds): a pattern spread along u is not refused by the
+    semi-axis along v. Raises ConfigError (key ``size_key``, the trajectory's size key) when neither holds, with
+    ``advice`` (the kind's, CompiledTrajectory.size_advice) or "move trajectory.centre ... or shrink it".
     """
     u_min, u_max, v_min, v_max = sensor
     x_c = np.asarray(x_c, float)
@@ -529,11 +533,26 @@ def design_regions(sensor, x_c, radius, kappa, size_key: str = "trajectory.radiu
         raise ConfigError("trajectory.centre", x_c.tolist(), f"a point on the sensor [{u_min:g}, {u_max:g}] × "
                           f"[{v_min:g}, {v_max:g}] {unit}")
     a = REGION_ROOM * room
-    if radius >= kappa * a.min():
+    fits = radius < kappa * a.min()
+    if not fits and extent_hv is not None:
+        hv = np.abs(np.asarray(extent_hv, float).reshape(2))
+        fits = bool(np.all(np.isfinite(hv)) and float(np.sum((hv / (kappa * a)) ** 2)) < 1.0)
+    if not fits:
+        what = advice or f"move trajectory.centre towards the sensor's centre or shrink {size_key}"
+        if extent_hv is None:
+            raise ConfigError(size_key, radius,
+                              f"a trajectory inside the reference region the sensor allows: its extent max|x_v| < kappa "
+                              f"a_min = {kappa:g} x {a.min():.4g} = {kappa * a.min():.4g} {unit} (x_c is {room.min():.4g} "
+                              f"{unit} from the sensor's edge); {what}")
+        hv = np.asarray(extent_hv, float).reshape(2)
+        ka = kappa * a
         raise ConfigError(size_key, radius,
-                          f"a trajectory inside the reference region the sensor allows: its extent max|x_v| < kappa "
-                          f"a_min = {kappa:g} x {a.min():.4g} = {kappa * a.min():.4g} {unit} (x_c is {room.min():.4g} {unit} from "
-                          f"the sensor's edge); move trajectory.centre towards the sensor's centre or shrink it")
+                          f"a trajectory inside the reference region the sensor allows: its extent max|x_v| = "
+                          f"{radius:.4g} {unit} ({hv[0]:.4g} along u, {hv[1]:.4g} along v) inside the reference region "
+                          f"about x_c = {np.round(x_c, 4).tolist()}, of semi-axes kappa a = {kappa:g} x "
+                          f"[{a[0]:.4g}, {a[1]:.4g}] = [{ka[0]:.4g}, {ka[1]:.4g}] {unit} along (u, v): (u/{ka[0]:.4g})² + "
+                          f"(v/{ka[1]:.4g})² = {float(np.sum((hv / ka) ** 2)):.3g}, needs < 1 (x_c is {room[0]:.4g} "
+                          f"{unit} along u and {room[1]:.4g} {unit} along v from the sensor's edges); {what}")
     return {"x_E": x_c.tolist(), "a": a.tolist(), "xb_plus": (x_c + TASK_FRACTION * a).tolist(),
             "xb_minus": (x_c - TASK_FRACTION * a).tolist()}
 
@@ -1193,7 +1212,8 @@ def _resolve(cfg: dict, known, make_camera, trajectory=None) -> tuple[dict, dict
     if tr["centre"] is None or list(tr["centre"]) != list(traj.centre):  # waypoints/table: their first point
         designed["trajectory.centre"] = tr["centre"] = list(traj.centre)
     if "auto" in (rg["x_E"], rg["a"], rg["xb_plus"], rg["xb_minus"]):
-        reg = design_regions(cam_nom.sensor, tr["centre"], traj.extent, rg["kappa"], traj.size_key, cam_nom.unit)
+        reg = design_regions(cam_nom.sensor, tr["centre"], traj.extent, rg["kappa"], traj.size_key, cam_nom.unit,
+                             traj.extent_hv, getattr(traj, "size_advice", ""))
         for k, v in reg.items():
             if rg[k] == "auto":
                 designed[f"regions.{k}"] = rg[k] = v

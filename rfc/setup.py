@@ -425,8 +425,31 @@ def trajectory_of(cfg: dict, known: RobotModel, trajectory=None) -> CompiledTraj
     with the nominal pattern's image at rest, :func:`nominal_pattern`, from nominal knowledge only."""
     if trajectory is None and cfg["trajectory"].get("kind") == "pattern":
         given = cfg["trajectory"].get("pattern")  # a run folder's config.toml holds the one its run used
-        return for_config(cfg, None, pattern=np.asarray(given, float) if given else nominal_pattern(cfg, known))
+        traj = for_config(cfg, None, pattern=np.asarray(given, float) if given else nominal_pattern(cfg, known))
+        _pattern_on_sensor(cfg, traj, given)
+        return traj
     return for_config(cfg, trajectory)
+
+
+def _pattern_on_sensor(cfg: dict, traj: CompiledTrajectory, given) -> None:
+    """Every marker's x_c of ``kind = "pattern"`` (the pattern at rest moved to trajectory.centre) on the nominal
+    camera's sensor, else a ConfigError naming the marker and its point (before the design, whose message would
+    give the pattern's reach alone)."""
+    h = cfg["robot"]["plane_height"]
+    cam = make_camera(cfg["camera"]["nominal"], 0.0 if h == "auto" else h, "camera.nominal")
+    u0, u1, v0, v1 = (float(b) for b in cam.sensor)
+    c = np.asarray(traj.centre, float).reshape(-1, 2)
+    for i, (u, v) in enumerate(c):
+        if not (u0 < u < u1 and v0 < v < v1):
+            src = (f"trajectory.pattern's point {i + 1}, {np.round(np.asarray(given, float)[i], 4).tolist()}" if given
+                   else f"the nominal image of tool.nominal_markers[{i}] at the design's reference pose")
+            raise ConfigError("trajectory.pattern" if given else "tool.nominal_markers",
+                              f"marker {i + 1} at x_c = {np.round(c[i], 4).tolist()} {cam.unit} ({src}, moved to "
+                              f"trajectory.centre)", f"every marker's x_c on the nominal camera's sensor [{u0:g}, {u1:g}] "
+                              f"x [{v0:g}, {v1:g}] {cam.unit}: "
+                              + (f"correct point {i + 1} of trajectory.pattern (or leave the key out: the setup "
+                                 "takes the nominal pattern's image) or move trajectory.centre" if given else
+                                 "bring the markers closer together (tool.nominal_markers) or move trajectory.centre"))
 
 
 def nominal_pattern(cfg: dict, known: RobotModel) -> np.ndarray:
@@ -457,9 +480,14 @@ def nominal_pattern(cfg: dict, known: RobotModel) -> np.ndarray:
     r, R, _, _ = known.kinematics(q)
     cam_nom = make_camera(rcfg["camera"]["nominal"], rcfg["robot"]["plane_height"], "camera.nominal")
     x, Z = cam_nom.project_each(r + P @ R.T)
-    if not np.all(np.asarray(Z) > 0):
+    Z = np.asarray(Z, float).reshape(-1)
+    if not np.all(Z > 0):
+        bad = [i + 1 for i in range(m) if not Z[i] > 0]
         raise ConfigError("tool.nominal_markers", tc["nominal_markers"], "markers in front of the nominal camera at the "
-                          "design's reference pose (trajectory.kind = 'pattern')")
+                          f"design's reference pose (trajectory.kind = 'pattern'): marker{'s' if len(bad) > 1 else ''} "
+                          f"{', '.join(map(str, bad))} (tool.nominal_markers[{', '.join(str(b - 1) for b in bad)}] = "
+                          f"{[P[b - 1].tolist() for b in bad]} m in the flange frame) at depth "
+                          f"{', '.join(f'{Z[b - 1]:.3g}' for b in bad)} m, behind the camera")
     return np.asarray(x, float).reshape(m, 2)
 
 
@@ -481,7 +509,7 @@ def _design_proxy(traj: CompiledTrajectory) -> CompiledTrajectory:
                                extent=float(traj.extent) + spread,
                                extent_hv=(float(traj.extent_hv[0] + hv[0]), float(traj.extent_hv[1] + hv[1])),
                                peak_speed=float(traj.peak_speed), periodic=traj.periodic, span=traj.span,
-                               duration=traj.duration, size_key=traj.size_key)
+                               duration=traj.duration, size_key=traj.size_key, size_advice=traj.size_advice)
 
 
 def _build_markers(cfg: dict, known: RobotModel, traj: CompiledTrajectory, m: int) -> Setup:

@@ -758,6 +758,21 @@ class PatternTrajectory(_Analytic):
         d = self.offsets[(...,) + (None,) * s.ndim]
         return self._stack(T, sg * Rd - d)
 
+    @property
+    def size_advice(self) -> str:
+        """What to shrink when the pattern's reach does not fit (rfc.design): the parts of it that are on."""
+        parts = []
+        if self.scale_amplitude > 0:
+            parts.append(f"trajectory.scale_amplitude = {self.scale_amplitude:g} (the pattern grows to "
+                         f"{1 + self.scale_amplitude:g} times its size)")
+        if self.rotation_deg > 0 or self.spin_deg_s != 0:
+            parts.append("the rotation (trajectory.rotation_deg, spin_deg_s: marker i sweeps its distance to the pivot)")
+        parts.append("the path's size (trajectory.radius, .amplitude, .points)")
+        parts.append("the markers' spread in the image (tool.nominal_markers, or the points of trajectory.pattern)")
+        return ("shrink the pattern's reach from marker 1's x_c: " + "; ".join(parts)
+                + "; or move trajectory.centre towards the sensor's centre")
+
+
     def dx_v(self, s):
         s = np.asarray(s, float)
         T = _part_eval(self.path, "dx_v", s, self._vectorised)
@@ -791,7 +806,7 @@ class MarkersTrajectory(_Analytic):
                               "(marker 1 first)")
         spans, centres = [], []
         for i, p in enumerate(parts):
-            c, span = _part(p, f"trajectory.markers[{i}]")
+            c, span = _part(p, f"trajectory.markers[{i}] (marker {i + 1})")
             centres.append(c)
             spans.append(span)
         self.parts = parts
@@ -811,13 +826,18 @@ class MarkersTrajectory(_Analytic):
     def points(self) -> int:
         return self.points_count
 
+    @property
+    def size_advice(self) -> str:
+        """What to change when the markers' set-points and paths do not fit about marker 1's (rfc.design)."""
+        return ("bring the markers' set-points (trajectory.markers[i].centre, marker i + 1) closer to marker 1's and to "
+                "the sensor's centre, or shrink their paths (trajectory.markers[i].radius, .amplitude)")
+
     def _eval(self, name, s):
         s = np.asarray(s, float)
         return np.concatenate([_part_eval(p, name, s, b) for p, b in zip(self.parts, self._each)], axis=0)
 
     def x_v(self, s):
         return self._eval("x_v", s)
-
     def dx_v(self, s):
         return self._eval("dx_v", s)
 
@@ -970,6 +990,7 @@ class CompiledTrajectory:
     peak_speed: float  # max |ẋ_v| of any feature point (image units/s)
     size_key: str = "trajectory"
     open_ended: bool = False  # neither a period nor a duration: the table spans the run
+    size_advice: str = ""  # what to shrink or move when it does not fit (the object's size_advice; rfc.design)
 
     @property
     def period(self) -> float:
@@ -1090,7 +1111,7 @@ def compile_trajectory(obj, run_s: float | None = None, centre=None) -> Compiled
         ext = float(np.linalg.norm(P0, axis=1).max())
         return CompiledTrajectory(obj, kind, c, False, 0.0, 0.0, table, 0.0, 0.0, ext,
                                   (float(P0[:, 0].max()), float(P0[:, 1].max())), 0.0,
-                                  getattr(obj, "size_key", "trajectory"))
+                                  getattr(obj, "size_key", "trajectory"), size_advice=_advice(obj))
     n = int(min(MAX_SEGMENTS, max(MIN_SEGMENTS, math.ceil(span / SEGMENT_S))))
     h = span / n
     s = np.linspace(0.0, span, n + 1)
@@ -1177,7 +1198,13 @@ def compile_trajectory(obj, run_s: float | None = None, centre=None) -> Compiled
     peak = _declared(obj, "peak_speed", float(np.linalg.norm(allV, axis=1).max()))
     return CompiledTrajectory(obj, kind, c, periodic, span, None if periodic else span, table, fit, fit_rate,
                               extent, (float(ext_hv[0]), float(ext_hv[1])), peak,
-                              getattr(obj, "size_key", "trajectory"), open_ended)
+                              getattr(obj, "size_key", "trajectory"), open_ended, size_advice=_advice(obj))
+
+
+def _advice(obj) -> str:
+    """An object's ``size_advice`` (what to shrink or move when it does not fit), "" when it has none."""
+    a = getattr(obj, "size_advice", "")
+    return a if isinstance(a, str) else ""
 
 
 def _declared(obj, name: str, sampled: float) -> float:
@@ -1281,7 +1308,7 @@ def check_keys(tr: dict, prefix: str = "trajectory") -> None:
         schema = {k: v for k, v in SCHEMA["trajectory"].items() if k in ONE_POINT_SCHEMA_KEYS}
         checked = []
         for i, sub in enumerate(subs):
-            where = f"{prefix}.markers[{i}]"
+            where = f"{prefix}.markers[{i}] (marker {i + 1})"  # 0-based in the file, 1-based like every marker
             if not isinstance(sub, dict):
                 raise ConfigError(where, sub, "a table: one marker's trajectory (kind and its keys)")
             out = {k: v for k, v in _validate(schema, sub, where + ".").items() if v is not None}

@@ -150,3 +150,105 @@ def test_design_regions_refuses_a_stacked_centre_by_name():
     assert e.value.key == "trajectory" and "1 feature point" in str(e.value)
     assert design_regions((0.0, 640.0, 0.0, 480.0), [340.0, 250.0], 8.0, 0.6, "trajectory.radius", "px")["x_E"] \
         == [340.0, 250.0]  # one point as before
+
+
+#: the newcomer's ur10_px_markers.toml: UR10_PX with 3 markers and a spinning, breathing pattern
+MARKERS = """\
+true_markers = [[0.01, 0.0, 0.1], [0.06, 0.05, -0.04], [-0.05, 0.07, 0.02]]
+nominal_markers = [[0.0, 0.0, 0.07], [0.05, 0.045, -0.05], [-0.045, 0.06, 0.01]]
+"""
+M3 = """\
+[controller]
+hold_s = 0.0
+[gains]
+L_k = 0.5
+L_z = 0.002
+weak_gain = 100.0
+weak_damping = 0.1
+[adaptation]
+mirror_guard = 0.2
+rate_limit = 0.0
+"""
+PATTERN = """\
+[trajectory]
+kind = "pattern"
+path = "circle"
+centre = [340.0, 250.0]
+radius = 8.0
+omega = 0.2
+rotation_deg = 4.0
+"""
+
+
+def _ur10_markers(tmp_path, trajectory=PATTERN + "scale_amplitude = 0.05\n", markers=MARKERS) -> Path:
+    text = UR10_PX.replace("true_mass = 0.1\n", "true_mass = 0.1\n" + markers) + M3 + trajectory
+    path = tmp_path / "m3.toml"
+    path.write_text(text)
+    return path
+
+
+def _check_error(path, capsys) -> str:
+    code = cli.main(["check", str(path)])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert "Traceback" not in err, err
+    return err
+
+
+def test_a_markers_table_is_named_by_its_marker_number(tmp_path, capsys):
+    """trajectory.markers[2] is marker 3 (the file's index is 0-based; every other message counts markers from 1):
+    the key names both."""
+    subs = "".join(f'[[trajectory.markers]]\nkind = "setpoint"\ncentre = [{u}, 250.0]\n' for u in (340.0, 300.0))
+    subs += '[[trajectory.markers]]\nkind = "circle"\ncentre = [380.0, 250.0]\nradius = -1.0\nomega = 0.2\n'
+    err = _check_error(_ur10_markers(tmp_path, '[trajectory]\nkind = "markers"\n' + subs), capsys)
+    assert "'trajectory.markers[2] (marker 3).radius' = -1.0" in err, err
+
+
+def test_the_regions_fit_a_spread_along_u_by_the_semi_axis_along_u():
+    """Markers' set-points ±140 px along u about marker 1's (the newcomer's c1d_unreachable.toml) fit the reference
+    region reaching kappa a_u = 172.8 px along u (they were refused by the vertical semi-axis, 132.5 px); ±180 px is
+    refused, per axis, with the kind's advice (not "move trajectory.centre", which kind = "markers" lacks)."""
+    from rfc.design import design_regions
+
+    sensor = (0.0, 640.0, 0.0, 480.0)
+    advice = "bring the markers' set-points closer"
+    reg = design_regions(sensor, [340.0, 250.0], 140.0, 0.6, "trajectory.markers", "px", (140.0, 0.0), advice)
+    np.testing.assert_allclose(reg["a"], [288.0, 220.8])
+    with pytest.raises(ConfigError):  # the scalar test alone (no per-axis extent) refuses it, as before
+        design_regions(sensor, [340.0, 250.0], 140.0, 0.6, "trajectory.markers", "px")
+    with pytest.raises(ConfigError) as e:
+        design_regions(sensor, [340.0, 250.0], 180.0, 0.6, "trajectory.markers", "px", (180.0, 0.0), advice)
+    msg = str(e.value)
+    assert e.value.key == "trajectory.markers" and "180 along u, 0 along v" in msg and "[172.8, 132.5]" in msg, msg
+    assert msg.endswith(advice) and "move trajectory.centre" not in msg, msg
+    with pytest.raises(ConfigError):  # a box corner outside the ellipse, each axis inside its own semi-axis
+        design_regions(sensor, [340.0, 250.0], 180.0, 0.6, "trajectory.markers", "px", (150.0, 110.0), advice)
+
+
+def test_a_markers_task_spread_along_u_passes_the_pre_flight(tmp_path, capsys):
+    subs = "".join(f'[[trajectory.markers]]\nkind = "setpoint"\ncentre = [{u}, 250.0]\n' for u in (340.0, 480.0, 200.0))
+    code = cli.main(["check", str(_ur10_markers(tmp_path, '[trajectory]\nkind = "markers"\n' + subs))])
+    out = capsys.readouterr()
+    assert code == 0, out.err
+    assert "path (marker 2): its x_d lies inside the reference region" in out.out, out.out
+
+
+def test_a_pattern_point_off_the_sensor_is_named(tmp_path, capsys):
+    err = _check_error(_ur10_markers(tmp_path, PATTERN + "pattern = [[340.0, 250.0], [700.0, 300.0], [268.0, 203.0]]\n"),
+                       capsys)
+    assert "'trajectory.pattern'" in err and "marker 2 at x_c = [700.0, 300.0] px" in err, err
+    assert "point 2 of trajectory.pattern" in err and "[0, 640] x [0, 480] px" in err, err
+
+
+def test_a_pattern_too_big_by_its_scale_names_the_scale(tmp_path, capsys):
+    err = _check_error(_ur10_markers(tmp_path, PATTERN + "scale_amplitude = 0.9\n"), capsys)
+    assert "'trajectory.pattern'" in err and "trajectory.scale_amplitude = 0.9" in err, err
+    assert "shrink the pattern's reach" in err and "the markers' spread" in err and "shrink it" not in err, err
+
+
+def test_a_nominal_marker_behind_the_camera_is_named(tmp_path, capsys):
+    behind = MARKERS.replace("[-0.045, 0.06, 0.01]]", "[0.0, 0.0, -1.5]]")
+    assert behind != MARKERS
+    err = _check_error(_ur10_markers(tmp_path, markers=behind), capsys)
+    assert "'tool.nominal_markers'" in err and "marker 3 (tool.nominal_markers[2] = [[0.0, 0.0, -1.5]]" in err, err
+    assert "behind the camera" in err, err

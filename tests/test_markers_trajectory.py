@@ -207,7 +207,7 @@ def test_a_users_part_is_checked_like_a_users_trajectory():
         compile_trajectory(MarkersTrajectory([CircleTrajectory(XC, 0.3, 0.4), _ScalarPoint()]), run_s=20.0)
     with pytest.raises(ConfigError) as e:
         MarkersTrajectory([CircleTrajectory(XC, 0.3, 0.4), compile_trajectory(SetpointTrajectory(XC))])
-    assert e.value.key == "trajectory.markers[1]"
+    assert e.value.key == "trajectory.markers[1] (marker 2)"
     with pytest.raises(ConfigError) as e:
         MarkersTrajectory([])
     assert e.value.key == "trajectory.markers"
@@ -304,13 +304,13 @@ def test_markers_from_the_config():
 
 
 @pytest.mark.parametrize("subs, key, words", [
-    ([{"kind": "circle", "centre": [3.0, 1.5], "radius": 0.3}], "trajectory.markers[0].omega", "required"),
+    ([{"kind": "circle", "centre": [3.0, 1.5], "radius": 0.3}], "trajectory.markers[0] (marker 1).omega", "required"),
     ([{"kind": "setpoint", "centre": [3.0, 1.5]}, {"kind": "setpoint", "centre": [3.0, 1.5], "radius": 0.3}],
-     "trajectory.markers[1].radius", "not used by it"),
-    ([{"kind": "pattern"}], "trajectory.markers[0].kind", "of one point"),
-    ([{"kind": "setpoint", "centre": [3.0, 1.5], "rotation_deg": 3.0}], "trajectory.markers[0].rotation_deg",
+     "trajectory.markers[1] (marker 2).radius", "not used by it"),
+    ([{"kind": "pattern"}], "trajectory.markers[0] (marker 1).kind", "of one point"),
+    ([{"kind": "setpoint", "centre": [3.0, 1.5], "rotation_deg": 3.0}], "trajectory.markers[0] (marker 1).rotation_deg",
      "unknown key"),
-    ([{"kind": "circle", "centre": [3.0, 1.5], "radius": -1.0, "omega": 0.4}], "trajectory.markers[0].radius", ">= 0"),
+    ([{"kind": "circle", "centre": [3.0, 1.5], "radius": -1.0, "omega": 0.4}], "trajectory.markers[0] (marker 1).radius", ">= 0"),
     ([], "trajectory.markers", "non-empty"),
 ])
 def test_bad_marker_tables_are_refused_by_name(subs, key, words):
