@@ -309,6 +309,7 @@ def check(cfg: dict, trajectory=None) -> Report:
     if m > 1:
         per_marker(rep, known, np.asarray(rcfg["tool"]["nominal_markers"], float), full, regions, cam_nom, cameras,
                    q_c, q0, configs[:-1], float(nom["sim"]["jacobian_tol"]))
+        along_path(rep, nom, known, np.asarray(rcfg["tool"]["nominal_markers"], float), full, cam_nom, q_c)
     _name_the_table(rep, unc, designed)
     _first_torque(rep)
     return rep
@@ -692,6 +693,98 @@ def per_marker(rep, known, P, traj, regions, cam_nom, cameras, q_c, q0, box_conf
                 "(the feedback needs no inverse; a moving pattern's feed-forward stops the run there)")
     else:
         rep.add("P4 (markers)", "ok", msg)
+
+
+#: σ²_min/σ²_max of the stacked nominal Ĵ₀ below which "P4 (path)" warns: docs/quirks.md ("Three markers on a tool:
+#: the stacked Ĵ is ill-conditioned") finds the UR5's 3-marker pattern at about 5e-5 (markers 4 cm apart) slow to
+#: converge in its weak directions and stalling; the newcomer's spinning Kinova pattern went from 2.7e-5 at the
+#: design's pose to a stop on P4 at 13.4 s
+PATH_COND_WARN = 5e-5
+#: the path points "P4 (path)" reaches by the nominal IK (times spread over the trajectory's span, at w = 1)
+PATH_POINTS = 24
+
+
+def along_path(rep, nom, known, P, traj, cam_nom, q_c) -> None:
+    """Issue #18 item 3 (reachability along the path) and item 4 (the posture term), for m > 1 markers, nominal
+    knowledge only:
+
+    * "P4 (path)": the nominal arm's IK of :data:`PATH_POINTS` points of the pattern's path (x_c + x_v(t), t over its
+      span, in time order, each from the last, the first from the design's pose q_c): damped Gauss–Newton steps on
+      the stacked nominal image of the nominal markers P (m, 3). At each point reached, σ²_min/σ²_max of the stacked
+      Ĵ₀ (2m × n): infeasible where it is ≤ sim.jacobian_tol (rank lost: the pattern is not locally reachable there,
+      and the feed-forward's Ĵ⁺ blows up), a warning below :data:`PATH_COND_WARN` or where the IK does not reach a
+      point (the nominal model cannot make that image: the run stalls or leaves the path there), else ok with the
+      smallest value and where;
+    * "posture": the null-space posture term on (controller.null_space_gain > 0) or off, and the dimension n − 2m of
+      the stacked Ĵ's null space at full rank; on with 2m = n is a warning: that null space is {0} once every marker
+      is inside its external region (rfc.redundancy's N^⊕ annihilates every active row), so the term acts only
+      during the reach and cannot keep the arm from its limits while it tracks. A warning, not a refusal: there it
+      still acts, and the proof does not need it (N^⊕ u = 0)."""
+    import pinocchio as pin
+
+    m, n = len(P), known.nv
+    unit = cam_nom.unit
+    k_null = float(nom["controller"]["null_space_gain"])
+    dim = n - 2 * m
+    state = f"on (controller.null_space_gain = {k_null:g} rad/s)" if k_null > 0 else "off (controller.null_space_gain = 0)"
+    if k_null > 0 and dim == 0:
+        rep.add("posture", "warning", f"the null-space posture term is {state}, but 2m = n = {n}: the stacked Ĵ "
+                f"({2 * m} × {n}) is square, its null space {{0}} once every marker is inside its external region, so "
+                "the term acts only during the reach and does not keep the arm from its joint limits while it tracks "
+                "(it needs 2m < n: rfc.redundancy)", "set controller.null_space_gain = 0, or use fewer markers")
+    else:
+        rep.add("posture", "ok", f"the null-space posture term is {state}; the stacked Ĵ ({2 * m} × {n}) leaves a null "
+                f"space of dimension n − 2m = {dim} at full rank" + ("" if dim > 0 else " (2m = n: no self-motion "
+                "while every marker is inside its external region)"))
+    tol = float(nom["sim"]["jacobian_tol"])
+    span = float(getattr(traj, "span", None) or traj.period)
+    periodic = bool(getattr(traj, "periodic", True))
+    t = np.linspace(0.0, span, PATH_POINTS, endpoint=not periodic) if span > 0 else np.zeros(1)
+    X = np.asarray(traj.sample(t, 1.0), float).reshape(len(t), m, 2)
+    scale = float(max(np.ptp(np.asarray(cam_nom.sensor, float)[:2]), np.ptp(np.asarray(cam_nom.sensor, float)[2:])))
+    q = np.asarray(q_c, float).copy()
+    worst, worst_t, missed = np.inf, 0.0, []
+    for k in range(len(t)):
+        err = np.inf
+        for _ in range(60):
+            r, R, _, _ = known.kinematics(q)
+            x, Z = cam_nom.project_each(r + P @ R.T)
+            if not np.all(Z > 0):
+                break
+            e = (X[k] - x).reshape(-1)
+            err = float(np.max(np.abs(e)))
+            if err < 1e-7 * scale:
+                break
+            J, _ = _marker_jacobian(known, q, P, cam_nom)
+            lam = 1e-6 * float(np.linalg.norm(J, 2)) ** 2
+            dq = J.T @ np.linalg.solve(J @ J.T + lam * np.eye(2 * m), e)
+            step = float(np.max(np.abs(dq)))
+            if step > 0.2:
+                dq *= 0.2 / step
+            q = pin.integrate(known.model, q, dq)
+        J, Z = _marker_jacobian(known, q, P, cam_nom)
+        c = _cond(J) if np.all(Z > 0) else 0.0
+        if c < worst:
+            worst, worst_t = c, float(t[k])
+        if not err < 1e-4 * scale:
+            missed.append((float(t[k]), err))
+    where = f"at t = {worst_t:.3g} s of {span:.3g} s"
+    msg = (f"the stacked nominal Ĵ₀ ({2 * m} × {n}) along the pattern's path ({len(t)} points by the nominal IK from "
+           f"the design's pose): σ²_min/σ²_max ≥ {worst:.3g} ({where})")
+    if not worst > tol:
+        rep.add("P4 (path)", "infeasible", msg + f": rank lost (≤ sim.jacobian_tol = {tol:g}), so the pattern is not "
+                "reachable there and the feed-forward's Ĵ⁺ blows up", "shrink the pattern's rotation or motion "
+                "(trajectory.spin_deg_s, rotation_deg, scale_amplitude, the path's size), or spread the markers")
+    elif missed:
+        rep.add("P4 (path)", "warning", msg + f"; the nominal IK does not reach {len(missed)} of the {len(t)} points "
+                f"(first at t = {missed[0][0]:.3g} s, {missed[0][1]:.3g} {unit} off): the nominal arm does not make "
+                "that image of the markers", "shrink the pattern's rotation or motion, or spread the markers")
+    elif worst < PATH_COND_WARN:
+        rep.add("P4 (path)", "warning", msg + f": below {PATH_COND_WARN:g}, where the stacked law stalls in its weak "
+                "directions (docs/quirks.md, \"Three markers on a tool\")", "spread the markers (farther apart, not in "
+                "a plane facing the camera), or shrink the pattern's rotation (trajectory.spin_deg_s, rotation_deg)")
+    else:
+        rep.add("P4 (path)", "ok", msg)
 
 
 def desired_positions_of(traj, n: int = 90) -> np.ndarray:

@@ -252,3 +252,45 @@ def test_a_nominal_marker_behind_the_camera_is_named(tmp_path, capsys):
     err = _check_error(_ur10_markers(tmp_path, markers=behind), capsys)
     assert "'tool.nominal_markers'" in err and "marker 3 (tool.nominal_markers[2] = [[0.0, 0.0, -1.5]]" in err, err
     assert "behind the camera" in err, err
+
+
+def _findings(path, check=None):
+    from rfc.config import load
+    from rfc.preflight import check as preflight
+
+    rep = preflight(load(path))
+    return {f.check: f for f in rep.findings if check is None or f.check == check}
+
+
+def test_the_posture_term_with_2m_equal_n_is_a_warning_and_its_null_space_is_stated(tmp_path):
+    """controller.null_space_gain > 0 with 3 markers on the 6-joint UR10 (2m = n): the pre-flight warns that the term
+    acts only during the reach (the newcomer's q_null_space_m_eq.toml was accepted silently); off, one ok line with
+    the null space's dimension n − 2m = 0."""
+    on = _ur10_markers(tmp_path, trajectory=PATTERN.replace("[trajectory]", "[trajectory]") + "scale_amplitude = 0.05\n")
+    text = on.read_text().replace("hold_s = 0.0\n", "hold_s = 0.0\nnull_space_gain = 0.5\n")
+    assert "null_space_gain = 0.5" in text
+    on.write_text(text)
+    f = _findings(on)["posture"]
+    assert f.level == "warning" and "2m = n = 6" in f.message and "on (controller.null_space_gain = 0.5" in f.message
+    assert "null_space_gain = 0" in f.fix
+    off = _findings(_ur10_markers(tmp_path))["posture"]
+    assert off.level == "ok" and "off" in off.message and "dimension n − 2m = 0" in off.message, off.message
+
+
+def test_the_pre_flight_checks_the_stacked_jacobian_along_the_pattern_path(tmp_path, monkeypatch):
+    """"P4 (path)": the nominal IK of points of the pattern's path from the design's pose and the stacked Ĵ₀'s
+    σ²_min/σ²_max there. The newcomer's Kinova pattern spinning about its centroid (every line ok, then a stop on P4
+    at 13.4 s) is infeasible: it loses rank along the spin; the UR10's breathing pattern is ok, and a warning once
+    the threshold is above the value found (the threshold is the one used)."""
+    from rfc import preflight
+
+    spin = _findings(_centroid_spin(tmp_path))
+    assert spin["P4 (markers)"].level == "ok"  # the design's pose alone passes, as the newcomer saw
+    assert spin["P4 (path)"].level == "infeasible" and "rank lost" in spin["P4 (path)"].message
+    ok = _findings(_ur10_markers(tmp_path))["P4 (path)"]
+    assert ok.level == "ok", ok.message
+    value = float(ok.message.split("≥ ")[1].split(" ")[0])
+    assert preflight.PATH_COND_WARN < value < 1.0
+    monkeypatch.setattr(preflight, "PATH_COND_WARN", value * 2)
+    warned = _findings(_ur10_markers(tmp_path))["P4 (path)"]
+    assert warned.level == "warning" and "docs/quirks.md" in warned.message, warned.message
