@@ -163,7 +163,8 @@ DOCS: dict[str, Doc] = {
     "cartesian.reach_speed": Doc("m/s", "the flange speed the saturated pull asks for: what gains.alpha_r = "
                                         "\"auto\" is designed from"),
     "cartesian.seek": Doc("—", "the seek (spec 8.5 e): while the tip is not yet in the reference region, a "
-                               "settled flange moves the box through the positions the [uncertainty] bounds allow"),
+                               "settled flange moves the box through the positions the [uncertainty] bounds allow; "
+                               "m > 1 markers (tool.true_markers) require false: the default true is refused there"),
     "cartesian.seek_speed": Doc("m/s", "how fast the seek moves the box centre"),
     "cartesian.settle_speed": Doc("m/s", "the seek counts the flange as settled below this speed ..."),
     "cartesian.settle_s": Doc("s", "... held for this long"),
@@ -197,7 +198,8 @@ DOCS: dict[str, Doc] = {
                                            "plus the observer's lag e r|ω| T (1 − K)/K (rfc.design.observer_gain)"),
     "controller.hold_s": Doc("s", "t_h (spec 9.1): after a lost measurement the image terms act on the observer's "
                                   "prediction x̂ at full weight for t_h, then fade out over another t_h (0: no hold); "
-                                  "\"auto\" = max(0.05 s, 3 / camera.sensor.rate_hz), from the declared camera rate"),
+                                  "\"auto\" = max(0.05 s, 3 / camera.sensor.rate_hz), from the declared camera rate; "
+                                  "m > 1 markers (tool.true_markers) require 0: the default \"auto\" is refused there"),
     "controller.reentry_s": Doc("s", "after a loss that faded the image terms, the time over which they come back "
                                      "on the measurement"),
     "controller.latency_s": Doc("s", "the declared delivery latency d of the measurements (spec 9.2): each frame "
@@ -238,7 +240,8 @@ DOCS: dict[str, Doc] = {
     "adaptation.rate_limit": Doc("1/s", "r̄: the steps of (30)–(31) are scaled so that no base parameter of θ̂_k moves "
                                       "faster than r̄ s_i per second (s_i its nominal magnitude; 0: no bound); "
                                       "a tip entering the view fast moved θ̂_k at 450 s_i/s and Ĵ toward rank loss "
-                                      "(rfc.adaptation._rate_factor)"),
+                                      "(rfc.adaptation._rate_factor); m > 1 markers (tool.true_markers) require 0: the "
+                                      "default 30 is refused there"),
     "adaptation.mirror_guard": Doc("1", "δ of the mirror guard (m ≥ 3 markers only; 0: off): θ̂˙_k and θ̂˙_z are "
                                         "scaled by ρ = smoothstep((A/A_d)/δ) ∈ [0, 1], A and A_d the signed areas of "
                                         "the seen and the desired image triangle of markers 1 → 2 → 3 (ρ = 1 unless all "

@@ -134,15 +134,22 @@ class Report:
             raise InfeasibleError([(f.check, f.message, f.fix) for f in bad])
 
 
-def _trajectory(rep, traj, unit="V") -> None:
+def _trajectory(rep, traj, unit="V", proxy=None) -> None:
     """The kernel's table of the trajectory (rfc.trajectory): its fit error, extent, speed and span, in the
-    nominal camera's image unit ``unit`` (V or px)."""
+    nominal camera's image unit ``unit`` (V or px). ``proxy``: for m > 1 markers, the one-point stand-in the design
+    was made for (rfc.setup._design_proxy), named after the task's own numbers."""
     span = (f"period {traj.span:.4g} s" if traj.periodic else f"open-ended (neither a period nor a duration): over "
             f"the run's {traj.span:.4g} s" if traj.open_ended else f"duration {traj.span:.4g} s, then its end held")
-    rep.add("trajectory", "ok", f"{traj.kind}: {span}, last period {traj.period:.4g} s; extent max|x_v| "
-            f"{traj.extent:.4g} {unit}, peak speed max|x_v'| {traj.peak_speed:.4g} {unit}/s; the kernel's table "
-            f"({traj.n_segments} quintic segments) fits it to {traj.fit_error:.2e} {unit} (its derivative to "
-            f"{traj.fit_error_rate:.2e} {unit}/s)")
+    segs = traj.n_segments
+    m = len(traj.centre) // 2
+    what = f"{traj.kind} of {m} points" if m > 1 else traj.kind
+    rep.add("trajectory", "ok", f"{what}: {span}, last period {traj.period:.4g} s; extent max|x_v| "
+            f"{traj.extent:.4g} {unit}, peak speed max|x_v'| {traj.peak_speed:.4g} {unit}/s"
+            f"{' (of any marker)' if m > 1 else ''}; the kernel's table ({segs} quintic segment{'s' if segs != 1 else ''}) "
+            f"fits it to {traj.fit_error:.2e} {unit} (its derivative to {traj.fit_error_rate:.2e} {unit}/s)"
+            + ("" if proxy is None else f"; the design (regions, box, start) and the checks below without a marker are "
+               f"made for marker 1 alone, at its x_c {_fmt(proxy.centre[:2])} {unit} with the extent grown by the "
+               f"pattern's reach from it to {proxy.extent:.4g} {unit}"))
 
 
 def min_adaptive_extent(image_scale: float = 1.0) -> float:
@@ -223,8 +230,9 @@ def check(cfg: dict, trajectory=None) -> Report:
     if m > 1:
         rep.add("markers", "warning", f"{m} markers (the stacked law, rfc/markers.py): the checks below without a marker "
                 "are marker 1's (the tip's), with the regions grown by the pattern's reach (the design's stand-in); "
-                "each marker's own are the lines '(marker i)': path, P0, P1, view, start, P4, P3 (P2 and the seek are "
-                "the tip's: the clock, the fade and the box follow marker 1); a marker counts as seen when measured and "
+                "each marker's own are the lines '(marker i)': path, P0, P1, view, start, P4, P3, and 'P4 (markers)', "
+                "'P4 (path)', 'posture' the stacked ones (P2 is the tip's: the clock, the fade and the box follow "
+                "marker 1; the seek is off, cartesian.seek = false, for m > 1); a marker counts as seen when measured and "
                 "acts only inside the external region, so V̇ = −D holds with any subset seen while each unseen marker's "
                 "true image is outside the external region; not covered: a marker lost (occluded, dropped) inside it "
                 "(docs/theory.md, \"m feature points\")", "")
@@ -235,7 +243,7 @@ def check(cfg: dict, trajectory=None) -> Report:
     h = rc["plane_height"]
     plane_point, plane_normal = np.array([0.0, 0.0, h]), np.array([0.0, 0.0, 1.0])
     cam_nom = make_camera(nom["camera"]["nominal"], h, "camera.nominal")
-    _trajectory(rep, traj, cam_nom.unit)
+    _trajectory(rep, full, cam_nom.unit, traj if m > 1 else None)  # the task's own numbers (m > 1: not the proxy's)
     mask = [float(b) for b in cc["constrain"]]
     p_nom = np.asarray(nom["tool"]["nominal_offset"], float)
     sensor = cam_nom.sensor

@@ -294,3 +294,29 @@ def test_the_pre_flight_checks_the_stacked_jacobian_along_the_pattern_path(tmp_p
     monkeypatch.setattr(preflight, "PATH_COND_WARN", value * 2)
     warned = _findings(_ur10_markers(tmp_path))["P4 (path)"]
     assert warned.level == "warning" and "docs/quirks.md" in warned.message, warned.message
+
+
+def test_the_config_doc_rows_say_what_m_markers_require():
+    """controller.hold_s, adaptation.rate_limit, cartesian.seek: their rows (docs/config.md) name what m > 1 requires,
+    which rfc.markers.unsupported refuses otherwise (the newcomer needed three edit rounds)."""
+    from rfc.config_doc import DOCS
+
+    for key, need in (("controller.hold_s", "require 0"), ("adaptation.rate_limit", "require 0"),
+                      ("cartesian.seek", "require false")):
+        text = DOCS[key].meaning
+        assert "m > 1 markers" in text and need in text, (key, text)
+    doc = (Path(__file__).resolve().parent.parent / "docs" / "config.md").read_text()
+    assert doc.count("m > 1 markers (tool.true_markers) require") >= 3
+    md = (Path(__file__).resolve().parent.parent / "docs" / "experiments" / "markers.md").read_text()
+    assert "| `points` |" in md and "P2 and the seek stay the tip's" not in md
+
+
+def test_the_trajectory_line_gives_the_tasks_numbers_and_names_the_stand_in(tmp_path):
+    """For m > 1 the pre-flight's trajectory line is the task's own (the kind, its m points, 1 segment for a
+    set-point, in the singular), then the design's one-point stand-in said plainly (not "design proxy")."""
+    subs = "".join(f'[[trajectory.markers]]\nkind = "setpoint"\ncentre = [{u}, 250.0]\n' for u in (340.0, 400.0, 280.0))
+    f = _findings(_ur10_markers(tmp_path, '[trajectory]\nkind = "markers"\n' + subs))
+    msg = f["trajectory"].message
+    assert msg.startswith("markers of 3 points:") and "(1 quintic segment)" in msg and "design proxy" not in msg, msg
+    assert "made for marker 1 alone, at its x_c [340.0, 250.0] px" in msg and "to 60 px" in msg, msg
+    assert "the seek is off, cartesian.seek = false, for m > 1" in f["markers"].message
