@@ -225,6 +225,7 @@ def check(cfg: dict, trajectory=None) -> Report:
         traj = _design_proxy(traj)
     rcfg, designed = design.resolve(cfg, known, make_camera, traj)
     rcfg = keep_pattern_centre(cfg, rcfg)  # the design's proxy centre (marker 1's) not written over the user's
+    designed = {k: v for k, v in designed.items() if k != "trajectory.centre" or k in rcfg.get("_design", {})}
     rep = Report(rcfg, designed)
     rep.trajectory = full
     if m > 1:

@@ -80,7 +80,8 @@ def test_a_centroid_pivot_run_folder_rebuilds_its_run_bit_for_bit(tmp_path, caps
     assert saved["trajectory"]["centre"] == [0.5, 0.0]  # the user's, not marker 1's
     P = np.asarray(saved["trajectory"]["pattern"], float)
     assert P.shape == (3, 2) and np.all(np.isfinite(P))
-    assert "trajectory.pattern" in (first / "config.toml").read_text().splitlines()[1]  # named as designed
+    head = (first / "config.toml").read_text().splitlines()[1]
+    assert "trajectory.pattern" in head and "trajectory.centre" not in head, head  # named as designed; the centre not
     code = cli.main(["run", str(first / "config.toml"), "--out", str(again), "--quiet", "--duration", "0.3",
                      "--no-scene", "--full-log"])
     assert code in (cli.EXIT_NOT_TRACKED, 0), capsys.readouterr().err
