@@ -59,20 +59,25 @@ duration = 60.0
 """
 
 
-def _centroid_spin(tmp_path: Path) -> Path:
+def _centroid_spin(tmp_path: Path, text: str = SPIN) -> Path:
     path = tmp_path / "spin.toml"
-    path.write_text(SPIN)
+    path.write_text(text)
     return path
 
 
+#: the same pattern turned ±5° about its centroid instead of spinning (the spin is refused by "P4 (path)" now)
+TURN = SPIN.replace("spin_deg_s = 12.0\n", "rotation_deg = 5.0\nrotation_omega = 0.3\n")
+
+
 def test_a_centroid_pivot_run_folder_rebuilds_its_run_bit_for_bit(tmp_path, capsys):
-    """`rfc run` of a pivot = "centroid" pattern, then `rfc run` of its folder's config.toml: the folder holds the
+    """`rfc run` of a pivot = "centroid" pattern (the newcomer's Kinova pattern, turned ±5° about its centroid), then `rfc run` of its folder's config.toml: the folder holds the
     user's trajectory.centre (the design wrote marker 1's x_c over it, and the rebuild moved the pattern by 0.39 V)
     and trajectory.pattern (docs/experiments/markers.md says it does), and the rebuild's x_d is the same, bit for
     bit."""
     import tomllib
 
-    src = _centroid_spin(tmp_path)
+    assert TURN != SPIN
+    src = _centroid_spin(tmp_path, TURN)
     first, again = tmp_path / "k1", tmp_path / "k1_rebuild"
     code = cli.main(["run", str(src), "--out", str(first), "--quiet", "--duration", "0.3", "--no-scene", "--full-log"])
     assert code in (cli.EXIT_NOT_TRACKED, 0), capsys.readouterr().err
