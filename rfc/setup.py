@@ -428,7 +428,14 @@ def trajectory_of(cfg: dict, known: RobotModel, trajectory=None) -> CompiledTraj
         traj = for_config(cfg, None, pattern=np.asarray(given, float) if given else nominal_pattern(cfg, known))
         _pattern_on_sensor(cfg, traj, given)
         return traj
-    return for_config(cfg, trajectory)
+    traj = for_config(cfg, trajectory)
+    if not cfg["tool"].get("true_markers") and traj.width != 2:  # kind = "markers" / "points" on a one-marker tool
+        c = np.asarray(traj.centre, float)
+        raise ConfigError("trajectory", f"{traj.kind} of {traj.width // 2} feature points (x_c = "
+                          f"{np.round(c, 6).tolist()})", "a trajectory of 1 feature point (2 image coordinates: a "
+                          "one-point kind, setpoint, circle, ...), as the tool has 1 marker (tool.true_markers not "
+                          "given); for m points give m markers in tool.true_markers and tool.nominal_markers")
+    return traj
 
 
 def _pattern_on_sensor(cfg: dict, traj: CompiledTrajectory, given) -> None:

@@ -146,6 +146,12 @@ def test_an_m_point_kind_on_a_one_marker_tool_is_a_config_error(tmp_path, capsys
     assert "config key 'trajectory'" in err and "2 feature points" in err, err
     assert "a trajectory of 1 feature point" in err and "tool.true_markers" in err, err
     assert "Traceback" not in err and "broadcast" not in err, err
+    with_regions = path.read_text().replace("[sim]", "[regions]\nx_E = [330.0, 250.0]\na = [280.0, 200.0]\n"
+                                            "xb_plus = [500.0, 400.0]\nxb_minus = [150.0, 100.0]\n[sim]")
+    path.write_text(with_regions)  # regions given: no design_regions; the same refusal ('x' of shape (4,) before)
+    code = cli.main(["check", str(path)])
+    err = capsys.readouterr().err
+    assert code == 2 and "config key 'trajectory'" in err and "a trajectory of 1 feature point" in err, err
 
 
 def test_design_regions_refuses_a_stacked_centre_by_name():
