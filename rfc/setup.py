@@ -284,13 +284,8 @@ def build(cfg: dict, trajectory=None) -> Setup:
     ``setup.trajectory`` is the compiled table the controller runs.
     """
     known = known_arm(cfg)
-    if trajectory is None and cfg["trajectory"].get("kind") == "pattern" and not cfg["trajectory"].get("pattern"):
-        # the nominal pattern this run moves, kept in the effective config with the other designed values (a run
-        # folder's config.toml): it is taken at the design of marker 1's path, which the resolved values (the box,
-        # the regions, the plane) would not give again
-        P = nominal_pattern(cfg, known).tolist()
-        cfg = dict(cfg, trajectory=dict(cfg["trajectory"], pattern=P),
-                   _design={**cfg.get("_design", {}), "trajectory.pattern": P})
+    if trajectory is None:
+        cfg = pattern_config(cfg, known)
     traj = trajectory_of(cfg, known, trajectory)
     m = len(cfg["tool"]["true_markers"]) or 1
     if m > 1:
@@ -402,13 +397,70 @@ def build(cfg: dict, trajectory=None) -> Setup:
                  q0, qd0, np.array([0.0, 0.0, h]), np.array([0.0, 0.0, 1.0]), scales, physics=physics)
 
 
+def pattern_config(cfg: dict, known: RobotModel) -> dict:
+    """``cfg`` with ``trajectory.pattern`` filled for ``kind = "pattern"`` (issue #18): the nominal pattern this run
+    moves (:func:`nominal_pattern`), kept in the effective config with the other designed values (a run folder's
+    config.toml), so that the folder rebuilds its run: the pattern is taken at the design of marker 1's path, which
+    the resolved values (the box, the regions, the plane) would not give again. Called by the pre-flight
+    (:func:`rfc.preflight.check`, whose config the run builds) and by :func:`build`; any other config as it is."""
+    if cfg["trajectory"].get("kind") != "pattern" or cfg["trajectory"].get("pattern"):
+        return cfg
+    P = nominal_pattern(cfg, known).tolist()
+    return dict(cfg, trajectory=dict(cfg["trajectory"], pattern=P),
+                _design={**cfg.get("_design", {}), "trajectory.pattern": P})
+
+
+def keep_pattern_centre(given: dict, resolved: dict) -> dict:
+    """``resolved`` (the design of an m-marker config through :func:`_design_proxy`) with the user's
+    ``trajectory.centre`` of ``kind = "pattern"`` put back: the design writes the proxy's centre, marker 1's x_c,
+    which for ``pivot = "centroid"`` is not the path's centre, and a run folder's config.toml holding it moved the
+    pattern on rebuild (the design's values, the regions and the box, are made and kept; only the key is restored)."""
+    tr = given["trajectory"]
+    if tr.get("kind") != "pattern" or tr.get("centre") is None:
+        return resolved
+    out = dict(resolved, trajectory=dict(resolved["trajectory"], centre=list(tr["centre"])))
+    if "_design" in out and "trajectory.centre" in out["_design"] and "trajectory.centre" not in given.get("_design", {}):
+        out["_design"] = {k: v for k, v in out["_design"].items() if k != "trajectory.centre"}
+    return out
+
+
 def trajectory_of(cfg: dict, known: RobotModel, trajectory=None) -> CompiledTrajectory:
     """The compiled trajectory of a config (:func:`rfc.trajectory.for_config`); for ``kind = "pattern"`` (issue #18)
     with the nominal pattern's image at rest, :func:`nominal_pattern`, from nominal knowledge only."""
     if trajectory is None and cfg["trajectory"].get("kind") == "pattern":
         given = cfg["trajectory"].get("pattern")  # a run folder's config.toml holds the one its run used
-        return for_config(cfg, None, pattern=np.asarray(given, float) if given else nominal_pattern(cfg, known))
-    return for_config(cfg, trajectory)
+        traj = for_config(cfg, None, pattern=np.asarray(given, float) if given else nominal_pattern(cfg, known))
+        _pattern_on_sensor(cfg, traj, given)
+        return traj
+    traj = for_config(cfg, trajectory)
+    if not cfg["tool"].get("true_markers") and traj.width != 2:  # kind = "markers" / "points" on a one-marker tool
+        c = np.asarray(traj.centre, float)
+        raise ConfigError("trajectory", f"{traj.kind} of {traj.width // 2} feature points (x_c = "
+                          f"{np.round(c, 6).tolist()})", "a trajectory of 1 feature point (2 image coordinates: a "
+                          "one-point kind, setpoint, circle, ...), as the tool has 1 marker (tool.true_markers not "
+                          "given); for m points give m markers in tool.true_markers and tool.nominal_markers")
+    return traj
+
+
+def _pattern_on_sensor(cfg: dict, traj: CompiledTrajectory, given) -> None:
+    """Every marker's x_c of ``kind = "pattern"`` (the pattern at rest moved to trajectory.centre) on the nominal
+    camera's sensor, else a ConfigError naming the marker and its point (before the design, whose message would
+    give the pattern's reach alone)."""
+    h = cfg["robot"]["plane_height"]
+    cam = make_camera(cfg["camera"]["nominal"], 0.0 if h == "auto" else h, "camera.nominal")
+    u0, u1, v0, v1 = (float(b) for b in cam.sensor)
+    c = np.asarray(traj.centre, float).reshape(-1, 2)
+    for i, (u, v) in enumerate(c):
+        if not (u0 < u < u1 and v0 < v < v1):
+            src = (f"trajectory.pattern's point {i + 1}, {np.round(np.asarray(given, float)[i], 4).tolist()}" if given
+                   else f"the nominal image of tool.nominal_markers[{i}] at the design's reference pose")
+            raise ConfigError("trajectory.pattern" if given else "tool.nominal_markers",
+                              f"marker {i + 1} at x_c = {np.round(c[i], 4).tolist()} {cam.unit} ({src}, moved to "
+                              f"trajectory.centre)", f"every marker's x_c on the nominal camera's sensor [{u0:g}, {u1:g}] "
+                              f"x [{v0:g}, {v1:g}] {cam.unit}: "
+                              + (f"correct point {i + 1} of trajectory.pattern (or leave the key out: the setup "
+                                 "takes the nominal pattern's image) or move trajectory.centre" if given else
+                                 "bring the markers closer together (tool.nominal_markers) or move trajectory.centre"))
 
 
 def nominal_pattern(cfg: dict, known: RobotModel) -> np.ndarray:
@@ -439,9 +491,14 @@ def nominal_pattern(cfg: dict, known: RobotModel) -> np.ndarray:
     r, R, _, _ = known.kinematics(q)
     cam_nom = make_camera(rcfg["camera"]["nominal"], rcfg["robot"]["plane_height"], "camera.nominal")
     x, Z = cam_nom.project_each(r + P @ R.T)
-    if not np.all(np.asarray(Z) > 0):
+    Z = np.asarray(Z, float).reshape(-1)
+    if not np.all(Z > 0):
+        bad = [i + 1 for i in range(m) if not Z[i] > 0]
         raise ConfigError("tool.nominal_markers", tc["nominal_markers"], "markers in front of the nominal camera at the "
-                          "design's reference pose (trajectory.kind = 'pattern')")
+                          f"design's reference pose (trajectory.kind = 'pattern'): marker{'s' if len(bad) > 1 else ''} "
+                          f"{', '.join(map(str, bad))} (tool.nominal_markers[{', '.join(str(b - 1) for b in bad)}] = "
+                          f"{[P[b - 1].tolist() for b in bad]} m in the flange frame) at depth "
+                          f"{', '.join(f'{Z[b - 1]:.3g}' for b in bad)} m, behind the camera")
     return np.asarray(x, float).reshape(m, 2)
 
 
@@ -463,7 +520,7 @@ def _design_proxy(traj: CompiledTrajectory) -> CompiledTrajectory:
                                extent=float(traj.extent) + spread,
                                extent_hv=(float(traj.extent_hv[0] + hv[0]), float(traj.extent_hv[1] + hv[1])),
                                peak_speed=float(traj.peak_speed), periodic=traj.periodic, span=traj.span,
-                               duration=traj.duration, size_key=traj.size_key)
+                               duration=traj.duration, size_key=traj.size_key, size_advice=traj.size_advice)
 
 
 def _build_markers(cfg: dict, known: RobotModel, traj: CompiledTrajectory, m: int) -> Setup:
@@ -483,7 +540,9 @@ def _build_markers(cfg: dict, known: RobotModel, traj: CompiledTrajectory, m: in
         raise ConfigError("trajectory", f"{traj.kind} of width {traj.width}", f"a trajectory of {m} feature points "
                           f"(2m = {2 * m} image coordinates: kind = \"points\" or a Python object of width {2 * m}), as "
                           f"tool.true_markers has {m} markers")
+    given = cfg
     cfg, _ = resolve(cfg, known, make_camera, _design_proxy(traj))
+    cfg = keep_pattern_centre(given, cfg)
 
     tc = cfg["tool"]
     plant_xml = attach_tool(known.urdf_xml, np.array(tc["true_offset"]), parent=known.model.frames[known.flange_id].name,
