@@ -106,6 +106,21 @@ def _range(lo=None, hi=None, unit=""):
                  auto=True)
 
 
+#: the allowed ranges of uncertainty.marker_scale and uncertainty.marker_rotate_deg
+MARKER_SCALE_LIMITS = (0.01, 100.0)
+MARKER_ROTATE_LIMITS = (-180.0, 180.0)
+
+
+def _marker_range(lims, what: str):
+    """A declared marker bound [low, high] (issue #18 item 3; rfc.reach.marker_hypotheses): [] (the default, absent:
+    no marker hypotheses, the nominal markers alone) or [low, high] within ``lims``, low <= high; only with m > 1
+    markers (rfc.config.check_marker_bounds)."""
+    lo, hi = lims
+    return Field("floats", [], f"[] (absent: the nominal markers alone) or [low, high] within [{lo:g}, {hi:g}], "
+                 f"low <= high ({what}; only with m > 1 markers)",
+                 lambda v: len(v) == 0 or (len(v) == 2 and all(map(math.isfinite, v)) and lo <= v[0] <= v[1] <= hi))
+
+
 def _px(what: str, positive: bool = True):
     """An optional pixel quantity of ``[camera.*.intrinsics]`` (absent unless written; kind = "pinhole" needs it)."""
     return Field("float", None, (f"a finite number > 0 (px; {what})" if positive else f"a finite number (px; {what})"),
@@ -391,6 +406,11 @@ SCHEMA: dict[str, Any] = {
         "camera_focal_scale": _range(1e-3, 1e3),
         "camera_target_x_m": _range(None, None, " (m)"),
         "camera_target_y_m": _range(None, None, " (m)"),
+        # issue #18 item 3: the markers' declared bounds (rfc.reach; the model of rfc.sweep.about_nominal), m > 1 only
+        "marker_scale": _marker_range(MARKER_SCALE_LIMITS, "a factor on each coordinate of a nominal marker's offset "
+                                      "from the nominal tip"),
+        "marker_rotate_deg": _marker_range(MARKER_ROTATE_LIMITS, "deg, the pattern turned about the flange z through "
+                                           "the tip"),
     },
     "paper": Field("table", {}),
 }
@@ -543,7 +563,7 @@ def validate(data: dict) -> dict:
         ang = math.radians(tool["true_angle_deg"] or 0.0)
         tool["true_offset"] = [tool["true_length"] * math.cos(ang), tool["true_length"] * math.sin(ang),
                                tool["true_offset"][2]]
-    check_markers(tool)
+    check_marker_bounds(cfg["uncertainty"], check_markers(tool))
     for which in ("true", "nominal"):
         cam = cfg["camera"][which]
         if cam["tilt_azimuth_deg"] is not None:
@@ -618,6 +638,16 @@ def check_markers(tool: dict) -> int:
     if len(tm) != len(nm):
         raise ConfigError("tool.nominal_markers", nm, f"as many markers as tool.true_markers ({len(tm)}), got {len(nm)}")
     return len(tm)
+
+
+def check_marker_bounds(unc: dict, m: int) -> None:
+    """``uncertainty.marker_scale`` / ``marker_rotate_deg`` declared with m = 1 (no markers beyond the tip): a
+    ConfigError naming the key (the tip's own bounds are tool_length_m and tool_angle_deg)."""
+    for key in ("marker_scale", "marker_rotate_deg"):
+        if m < 2 and unc.get(key):
+            raise ConfigError(f"uncertainty.{key}", unc[key], "[] with one marker (m = 1): the marker bounds need "
+                              "m > 1 markers (tool.true_markers / tool.nominal_markers); the tip's own bounds are "
+                              "uncertainty.tool_length_m and uncertainty.tool_angle_deg")
 
 
 #: ``controller.prediction_noise``'s default for the PSD (V/√s); × :func:`image_scale` for another camera.

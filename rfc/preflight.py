@@ -306,6 +306,8 @@ def check(cfg: dict, trajectory=None) -> Report:
     if m > 1:
         per_marker(rep, known, np.asarray(rcfg["tool"]["nominal_markers"], float), full, regions, cam_nom, cameras,
                    q_c, q0, configs[:-1], float(nom["sim"]["jacobian_tol"]))
+        reach_pattern(rep, known, np.asarray(rcfg["tool"]["nominal_markers"], float), full, cam_nom, cameras,
+                      box.centre, mask, design.reference_q(known, dict(st, q="auto")), unc)
     _name_the_table(rep, unc, designed)
     _first_torque(rep)
     return rep
@@ -689,6 +691,46 @@ def per_marker(rep, known, P, traj, regions, cam_nom, cameras, q_c, q0, box_conf
                 "(the feedback needs no inverse; a moving pattern's feed-forward stops the run there)")
     else:
         rep.add("P4 (markers)", "ok", msg)
+
+
+def reach_pattern(rep, known, P, traj, cam_nom, cameras, box_centre, mask, q_ref, unc) -> None:
+    """Issue #18 item 3: the line "reach (pattern)". For every camera hypothesis of the bounds × marker hypothesis
+    of the declared marker bounds (rfc.reach.marker_hypotheses: the nominal markers alone without them), a pose
+    within the joint limits that images that hypothesis' markers at the pattern's x_d (w = 1; every point of a
+    moving pattern's path, rfc.reach.path_points) through that camera, from the design's pose (the flange at the box
+    centre reached from start.q_ref, as rfc.setup.nominal_pattern takes it: never the start, so a sweep's draws
+    share the study, rfc.reach.reach_study).
+    A warning naming how many of how many fail (residual above rfc.reach.REACH_TOL × the image scale, σ_min of the
+    6 × n frame Jacobian below rfc.reach.SINGULAR_FRACTION of its value at start.q_ref, or a joint within
+    rfc.reach.LIMIT_FRACTION of its range of a limit) and the worst; ok when none fails. Nominal knowledge only."""
+    from . import reach
+
+    hyps = reach.marker_hypotheses(P, unc)
+    m = len(P)
+    q_c = design.flange_configuration(known, box_centre, q_ref, mask)
+    if q_c is None:  # the view and P4 lines say why
+        rep.add("reach (pattern)", "infeasible", "the design's pose (the flange at the box centre) is not reachable",
+                "check cartesian.centre")
+        return
+    recs = reach.reach_study(known, cameras, hyps, reach.path_points(traj, m), q_c, q_ref, cam_nom.image_scale)
+    s = reach.summary(recs)
+    what = (f"camera × marker hypotheses ({len(cameras)} × {len(hyps)}: " + (
+        "the declared marker bounds" if reach.declared(unc) else "no marker bounds declared: the nominal markers") + ")")
+    tol = reach.REACH_TOL * cam_nom.image_scale
+    w = s["worst"]
+    worst = (f"the worst: camera hypothesis {w['camera'] + 1}, marker hypothesis {w['markers'] + 1}, residual "
+             f"{w['residual']:.3g} {cam_nom.unit}, σ_min ratio {w['sigma']:.3g}, joint-limit margin {w['limit']:.3g}")
+    if s["failed"]:
+        rep.add("reach (pattern)", "warning", f"{s['failed']} of {s['total']} {what} have no pose within the joint limits "
+                f"that images their markers at the pattern's x_d (residual ≤ {tol:g} {cam_nom.unit}) away from a "
+                f"singularity (σ_min of the frame Jacobian ≥ {reach.SINGULAR_FRACTION:g} × its value at start.q_ref) "
+                f"and the limits (≥ {reach.LIMIT_FRACTION:g} of each range); {worst}",
+                "narrow the marker bounds, spread the nominal markers, or leave robot.plane_height \"auto\" with the "
+                "marker bounds declared (the design then picks the height that reaches the most)")
+    else:
+        rep.add("reach (pattern)", "ok", f"all {s['total']} {what} have a pose within the joint limits that images "
+                f"their markers at the pattern's x_d (residual ≤ {tol:g} {cam_nom.unit}), σ_min ratio ≥ "
+                f"{min(r['sigma'] for r in recs):.3g}, joint-limit margin ≥ {min(r['limit'] for r in recs):.3g}")
 
 
 def desired_positions_of(traj, n: int = 90) -> np.ndarray:
