@@ -165,7 +165,9 @@ SCHEMA: dict[str, Any] = {
         "flange": Field("str", "", "a frame name, or empty: the example-robot-data robot's own (tool0, panda_hand, "
                         "...: rfc.robot.EXAMPLE_ROBOTS), else the frame named 'flange'"),
         "plane_height": Field("float_or_auto", "auto", "the height of the motion plane (m), or \"auto\": the "
-                              "height of the nominal tool tip at the reference configuration (rfc.design)",
+                              "height of the nominal tool tip at the reference configuration (rfc.design; with m > 1 "
+                              "markers, declared marker bounds and kind = \"pattern\": the height within +-0.14 m of "
+                              "it that reaches the most marker hypotheses, rfc.reach)",
                               lambda v: v == "auto" or math.isfinite(v), auto=True),
         "lock_joints": Field("strs", [], "a list of joint names, each locked at its neutral position"),
     },

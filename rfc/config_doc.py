@@ -361,6 +361,14 @@ DOCS: dict[str, Doc] = {
                                               "Δc_x / f_x × the camera's height"),
     "uncertainty.camera_target_y_m": Doc("m", "the y of the true optical axis's target lies in [low, high]; likewise "
                                               "Δc_y / f_y × the height for the principal point's c_y"),
+    "uncertainty.marker_scale": Doc("1", "each coordinate of a true marker's offset from the tip is its nominal "
+                                         "one's times a factor in [low, high] (m > 1 markers; the model of the sweep's "
+                                         "about_nominal; rfc.reach: the marker hypotheses of the pre-flight line "
+                                         "'reach (pattern)' and of robot.plane_height = \"auto\"); absent: the nominal "
+                                         "markers alone"),
+    "uncertainty.marker_rotate_deg": Doc("deg", "the true pattern is the nominal one turned by an angle in [low, high] "
+                                                "about the flange z through the tip (m > 1 markers; with "
+                                                "uncertainty.marker_scale); absent: not turned"),
     # [sim]
     "sim.duration": Doc("s", "the simulated time", ">= sim.dt, and at most 1e9 steps of sim.dt"),
     "sim.dt": Doc("s", "the integration and control step"),

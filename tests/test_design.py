@@ -58,7 +58,8 @@ def test_the_design_never_reads_the_truth():
     assert designed2 == designed
     assert not any("true" in k for k in design.NOMINAL_KEYS)
     view = design._nominal_view(cfg)
-    assert "true" not in view["camera"] and set(view["tool"]) == {"nominal_offset"}
+    # the nominal markers too (issue #18 item 3: the height rule over the marker bounds, rfc.reach); never true_*
+    assert "true" not in view["camera"] and set(view["tool"]) == {"nominal_offset", "nominal_markers"}
     assert set(view["camera"]["sensor"]) == {"rate_hz"}  # never noise_std
     seek1 = design.seek_positions(_resolve(cfg)[0], known_arm(cfg), make_camera)
     seek2 = design.seek_positions(_resolve(other)[0], known_arm(other), make_camera)
@@ -207,7 +208,10 @@ def test_hypotheses_span_the_declared_bounds():
 def _no_uncertainty() -> dict:
     """The paper config as a user writes it: no [uncertainty] table, the start designed."""
     cfg = paper_config()
-    assert all(v == "auto" for v in cfg["uncertainty"].values())  # absent keys read "auto"
+    assert all(cfg["uncertainty"][k] == "auto" for k in design.DEFAULT_BOUNDS)  # absent keys read "auto"
+    # the marker bounds (issue #18 item 3) read [] when absent: no marker hypotheses, no default about the nominal
+    assert set(cfg["uncertainty"]) - set(design.DEFAULT_BOUNDS) == {"marker_scale", "marker_rotate_deg"}
+    assert cfg["uncertainty"]["marker_scale"] == [] and cfg["uncertainty"]["marker_rotate_deg"] == []
     cfg["start"]["q"] = "auto"
     cfg["start"]["side_deg"] = 100.0
     cfg["start"]["outside_m"] = 0.107
