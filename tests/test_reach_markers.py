@@ -120,8 +120,10 @@ def test_without_marker_bounds_the_height_is_the_ready_one(base):
 
 def test_the_height_rule_never_reads_the_truth(base, monkeypatch):
     """With the marker bounds declared the rule runs (its sentence in the notes); changing every tool.true_* and
-    camera.true.* key moves nothing designed, nor the pattern. Three candidate heights keep the test short."""
-    monkeypatch.setenv("RFC_CACHE", "0")
+    camera.true.* key moves nothing designed, nor the pattern. Three candidate heights keep the test short; the
+    per-process cache is emptied before each config."""
+    from rfc import cache
+
     monkeypatch.setattr(reach, "HEIGHT_STEPS", 1)
     cfg = _with(base, **CAMERA_BOUNDS, **MARKER_BOUNDS)
     other = copy.deepcopy(cfg)
@@ -131,6 +133,7 @@ def test_the_height_rule_never_reads_the_truth(base, monkeypatch):
                                    focal_scale=0.95, roll_deg=15.0)
     out = []
     for c in (cfg, other):
+        cache.clear()  # each config's design computed afresh (kept within one config's three calls)
         known = known_arm(c)
         rcfg, d = design.resolve(c, known, make_camera, _design_proxy(trajectory_of(c, known)))
         out.append((d, rcfg["_design_notes"]["robot.plane_height"], nominal_pattern(c, known)))
@@ -141,3 +144,11 @@ def test_the_height_rule_never_reads_the_truth(base, monkeypatch):
     h0 = design.plane_height(known, np.asarray(cfg["tool"]["nominal_offset"], float),
                              design.reference_q(known, {"q": "auto", "q_ref": d1["start.q_ref"]}))
     assert min(abs(d1["robot.plane_height"] - h0 - k * reach.HEIGHT_STEP_M) for k in (-1, 0, 1)) < 1e-6
+
+
+def test_the_plane_height_carries_the_cameras(base):
+    """docs/quirks.md: camera.*.height is above the motion plane, so robot.plane_height moves the camera too."""
+    cam_table = dict(base["camera"]["nominal"], tilt_deg=0.0)
+    for h in (0.44, 0.516):
+        cam = make_camera(cam_table, h, "camera.nominal")
+        assert cam.position == pytest.approx([cam_table["target"][0], cam_table["target"][1], h + cam_table["height"]])
