@@ -152,3 +152,46 @@ def test_the_plane_height_carries_the_cameras(base):
     for h in (0.44, 0.516):
         cam = make_camera(cam_table, h, "camera.nominal")
         assert cam.position == pytest.approx([cam_table["target"][0], cam_table["target"][1], h + cam_table["height"]])
+
+
+def test_the_rule_takes_the_height_that_reaches_the_most(base, monkeypatch):
+    """choose_plane_height's selection, with the study replaced by a count that peaks two steps below the ready
+    height (read from the cameras' own heights, which the plane carries): that candidate is taken, and on a tie the
+    larger worst σ ratio wins."""
+    from rfc import cache
+
+    monkeypatch.setattr(reach, "HEIGHT_STEPS", 2)
+    cfg = _with(base, **CAMERA_BOUNDS, **MARKER_BOUNDS)
+    known = known_arm(cfg)
+    cache.clear()
+    _, d0 = design.resolve(with_changes(cfg, {"uncertainty": {"marker_scale": [], "marker_rotate_deg": []}}), known,
+                           make_camera, _design_proxy(trajectory_of(base, known)))
+    h0 = d0["robot.plane_height"]
+    peak = h0 - 2 * reach.HEIGHT_STEP_M
+
+    def fake(known_, cams, hyps, xds, q, q_ref, scale, sigma=lambda h: 0.5):
+        h = cams[0].position[2] - 1.2  # the middle camera: 1.2 m above the plane
+        n = 10 - int(round(abs(h - peak) / reach.HEIGHT_STEP_M))
+        return [{"ok": i < n, "sigma": sigma(h), "residual": 0.0, "limit": 0.3, "camera": 0, "markers": i}
+                for i in range(10)]
+
+    monkeypatch.setattr(reach, "reach_study", fake)
+    nom = design._nominal_view(cfg)
+    q_ref = design.reference_q(known, {"q": "auto", "q_ref": d0["start.q_ref"]})
+    h, note = reach.choose_plane_height(cfg, nom, known, make_camera, h0, q_ref, [1.0, 1.0, 1.0])
+    assert h == pytest.approx(peak, abs=1e-6) and "10 of 10" in note
+    # a flat count: the worst σ ratio decides (largest at the highest candidate)
+    monkeypatch.setattr(reach, "reach_study", lambda *a: [{"ok": True, "sigma": a[1][0].position[2], "residual": 0.0,
+                                                           "limit": 0.3, "camera": 0, "markers": 0}])
+    cache.clear()
+    h, _ = reach.choose_plane_height(cfg, nom, known, make_camera, h0, q_ref, [1.0, 1.0, 1.0])
+    assert h == pytest.approx(h0 + 2 * reach.HEIGHT_STEP_M, abs=1e-6)
+
+
+def test_a_moving_pattern_is_checked_along_its_path():
+    cfg = load(shipped("ur5_markers_moving"))
+    known = known_arm(cfg)
+    xds = reach.path_points(trajectory_of(cfg, known), 3)
+    assert xds.shape == (reach.PATH_POINTS, 3, 2) and np.ptp(xds[:, 0, 0]) > 0.1  # marker 1 on its circle
+    f = _find(preflight.check(cfg), "reach (pattern)")
+    assert f.level == "ok" and "all 15" in f.message
