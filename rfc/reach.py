@@ -46,7 +46,6 @@ HEIGHT_STEP_M = 0.02
 HEIGHT_STEPS = 7
 #: the points of a moving pattern's path at w = 1 the study visits (a held pattern: one)
 PATH_POINTS = 8
-_DEBUG = False  # prints each candidate height's score (a diagnosis aid)
 
 
 def declared(unc: dict) -> bool:
@@ -342,8 +341,6 @@ def _choose(cfg, nom, known, make_camera, h0, q_ref, mask, design):
         n_ok = sum(r["ok"] for r in recs)
         sig = min((r["sigma"] for r in recs if r["ok"]), default=0.0)  # the reachable ones' worst σ ratio
         scored.append((n_ok, sig, -abs(k), h, len(recs)))
-        if _DEBUG:
-            print("height", h, n_ok, len(recs), sig, flush=True)
     if not scored:
         return float(h0), (f"the ready height {h0:.3g} m: no candidate height (±{HEIGHT_STEPS * HEIGHT_STEP_M:g} m) "
                            "holds the nominal pattern in the reference region")
