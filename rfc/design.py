@@ -15,9 +15,7 @@ What ``"auto"`` means, key by key:
   such posture.
 * ``robot.plane_height``: the height of the nominal tool tip at the reference
   configuration q_ref (``start.q`` when given, else ``start.q_ref``): the ready posture's
-  tip height. With m > 1 markers, declared marker bounds (``uncertainty.marker_scale``,
-  ``uncertainty.marker_rotate_deg``) and a ``kind = "pattern"`` task: the height near it that
-  makes the most camera × marker hypotheses' pattern reachable (:func:`rfc.reach.choose_plane_height`). :func:`workspace_findings` checks, for the pre-flight,
+  tip height. :func:`workspace_findings` checks, for the pre-flight,
   that the plane and the box lie above the arm's mounting surface, clear of its base and
   inside its reach.
 
@@ -66,7 +64,7 @@ from numba import njit
 from .errors import ConfigError
 
 #: The config keys the design may read (everything else, above all tool.true_* and camera.true.*, it never sees).
-NOMINAL_KEYS = ("robot", "tool.nominal_offset", "tool.nominal_markers", "dynamics", "camera.nominal", "regions",
+NOMINAL_KEYS = ("robot", "tool.nominal_offset", "dynamics", "camera.nominal", "regions",
                 "cartesian", "controller", "trajectory", "gains", "start", "sim.dt", "sim.jacobian_tol", "uncertainty",
                 "adaptation.noise_level", "adaptation.jacobian_ceiling", "camera.sensor.rate_hz")
 
@@ -1179,15 +1177,8 @@ def _resolve(cfg: dict, known, make_camera, trajectory=None) -> tuple[dict, dict
     for key in defaulted:
         designed[f"uncertainty.{key}"] = nom["uncertainty"][key]
     q_ref = reference_q(known, st)
-    height_note = None
     if rc["plane_height"] == "auto":
-        h0 = plane_height(known, p_nom, q_ref)
-        if _reach_rule_applies(nom):  # issue #18 item 3: the height that makes the most marker hypotheses reachable
-            from . import reach
-
-            h0, height_note = reach.choose_plane_height(cfg, nom, known, make_camera, h0,
-                                                        reference_q(known, dict(st, q="auto")), mask)
-        designed["robot.plane_height"] = rc["plane_height"] = h0
+        designed["robot.plane_height"] = rc["plane_height"] = plane_height(known, p_nom, q_ref)
     h = rc["plane_height"]
     plane_point, plane_normal = np.array([0.0, 0.0, h]), np.array([0.0, 0.0, 1.0])
     cam_nom = make_camera(nom["camera"]["nominal"], h, "camera.nominal")
@@ -1223,7 +1214,7 @@ def _resolve(cfg: dict, known, make_camera, trajectory=None) -> tuple[dict, dict
     if g["alpha_r"] == "auto":
         designed["gains.alpha_r"] = g["alpha_r"] = reach_alpha_r(known, box, q_centre, cc["reach_speed"],
                                                                  known.q_from_angles(st["q"], "start.q"))
-    notes: dict = {} if height_note is None else {"robot.plane_height": height_note}
+    notes: dict = {}
     if nom["adaptation"]["jacobian_ceiling"] == "auto":  # from the bounds' hypotheses (issue #16)
         from .regions import ImageRegions
 
@@ -1251,17 +1242,6 @@ def _resolve(cfg: dict, known, make_camera, trajectory=None) -> tuple[dict, dict
     out["_design"] = {**cfg.get("_design", {}), **designed}  # what was designed, also in an earlier pass
     out["_design_notes"] = {**cfg.get("_design_notes", {}), **notes}  # how (a sentence per key, for rfc check)
     return out, designed
-
-
-def _reach_rule_applies(nom: dict) -> bool:
-    """``robot.plane_height = "auto"`` follows rfc.reach.choose_plane_height (issue #18 item 3) when there are m > 1
-    nominal markers, declared marker bounds (uncertainty.marker_scale / marker_rotate_deg) and a ``kind = "pattern"``
-    task whose pattern is designed (not given as trajectory.pattern); otherwise the ready posture's tip height."""
-    from .reach import declared
-
-    tr = nom["trajectory"]
-    return (len(nom["tool"].get("nominal_markers") or []) > 1 and declared(nom["uncertainty"])
-            and tr.get("kind") == "pattern" and not tr.get("pattern"))
 
 
 def seek_positions(cfg: dict, known, make_camera) -> list[np.ndarray]:

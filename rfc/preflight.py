@@ -307,8 +307,7 @@ def check(cfg: dict, trajectory=None) -> Report:
         per_marker(rep, known, np.asarray(rcfg["tool"]["nominal_markers"], float), full, regions, cam_nom, cameras,
                    q_c, q0, configs[:-1], float(nom["sim"]["jacobian_tol"]))
         reach_pattern(rep, known, np.asarray(rcfg["tool"]["nominal_markers"], float), full, cam_nom, cameras,
-                      box.centre, mask, design.reference_q(known, dict(st, q="auto")), unc,
-                      rcfg.get("_design_notes", {}).get("robot.plane_height"))
+                      box.centre, mask, design.reference_q(known, dict(st, q="auto")), unc)
     _name_the_table(rep, unc, designed)
     _first_torque(rep)
     return rep
@@ -694,7 +693,7 @@ def per_marker(rep, known, P, traj, regions, cam_nom, cameras, q_c, q0, box_conf
         rep.add("P4 (markers)", "ok", msg)
 
 
-def reach_pattern(rep, known, P, traj, cam_nom, cameras, box_centre, mask, q_ref, unc, height_note=None) -> None:
+def reach_pattern(rep, known, P, traj, cam_nom, cameras, box_centre, mask, q_ref, unc) -> None:
     """Issue #18 item 3: the line "reach (pattern)". For every camera hypothesis of the bounds × marker hypothesis
     of the declared marker bounds (rfc.reach.marker_hypotheses: the nominal markers alone without them), a pose
     within the joint limits that images that hypothesis' markers at the pattern's x_d (w = 1; every point of a
@@ -719,8 +718,6 @@ def reach_pattern(rep, known, P, traj, cam_nom, cameras, box_centre, mask, q_ref
         "the declared marker bounds" if reach.declared(unc) else "no marker bounds declared: the nominal markers") + ")")
     tol = reach.REACH_TOL * cam_nom.image_scale
     w = s["worst"]
-    if height_note:  # the design's height rule ran (rfc.reach.choose_plane_height)
-        what += f"; robot.plane_height = \"auto\" chose {height_note}"
     worst = (f"the worst: camera hypothesis {w['camera'] + 1}, marker hypothesis {w['markers'] + 1}, residual "
              f"{w['residual']:.3g} {cam_nom.unit}, σ_min ratio {w['sigma']:.3g}, joint-limit margin {w['limit']:.3g}")
     if s["failed"]:
@@ -728,8 +725,9 @@ def reach_pattern(rep, known, P, traj, cam_nom, cameras, box_centre, mask, q_ref
                 f"that images their markers at the pattern's x_d (residual ≤ {tol:g} {cam_nom.unit}) away from a "
                 f"singularity (σ_min of the frame Jacobian ≥ {reach.SINGULAR_FRACTION:g} × its value at start.q_ref) "
                 f"and the limits (≥ {reach.LIMIT_FRACTION:g} of each range); {worst}",
-                "narrow the marker bounds, spread the nominal markers, or leave robot.plane_height \"auto\" with the "
-                "marker bounds declared (the design then picks the height that reaches the most)")
+                "narrow the marker bounds, spread the nominal markers, or place the task where the arm has room to "
+                "move the tool towards and away from the camera (the camera and the design's pose; a smaller "
+                "pattern or a farther camera needs the tool closer to the camera)")
     else:
         rep.add("reach (pattern)", "ok", f"all {s['total']} {what} have a pose within the joint limits that images "
                 f"their markers at the pattern's x_d (residual ≤ {tol:g} {cam_nom.unit}), σ_min ratio ≥ "

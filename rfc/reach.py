@@ -18,9 +18,11 @@ whether such a pose exists:
   at the design's reference posture (``start.q_ref``, the ready posture), or a joint within :data:`LIMIT_FRACTION`
   of its range of a limit. Kept per process (rfc.cache) under a key of every number it reads (the sweep's draws
   share their nominal config, so they share the study).
-* :func:`choose_plane_height`: ``robot.plane_height = "auto"`` with declared marker bounds (rfc.design): among the
-  heights :data:`HEIGHT_STEPS` from the ready height (steps of :data:`HEIGHT_STEP_M`) whose nominal pattern fits the
-  reference region, the one with the most hypotheses reachable (ties: the largest worst-case σ_min).
+
+The design does not choose ``robot.plane_height`` from this study: ``camera.*.height`` is measured above the motion
+plane (docs/quirks.md), so a different plane height moves the cameras, the true one included, with it: it places the
+whole task elsewhere in the arm's workspace (as mounting the arm at another height would) instead of designing within
+the given one. A rule that did so was built and measured (docs/experiments/markers.md) and is not shipped.
 
 Nothing here reads ``tool.true_*`` or ``camera.true.*``.
 """
@@ -41,9 +43,6 @@ SINGULAR_FRACTION = 0.25
 LIMIT_FRACTION = 0.02
 #: the seeded draws of the marker box added to its middle and its four ends (seed 0)
 SEEDED_DRAWS = 4
-#: candidate heights of the design's rule: the ready height + k × HEIGHT_STEP_M, |k| <= HEIGHT_STEPS
-HEIGHT_STEP_M = 0.02
-HEIGHT_STEPS = 7
 #: the points of a moving pattern's path at w = 1 the study visits (a held pattern: one)
 PATH_POINTS = 8
 
@@ -237,116 +236,3 @@ def summary(records: list[dict]) -> dict:
     if bad:
         worst = max(bad, key=lambda r: (r["residual"], -r["sigma"]))
     return {"failed": len(bad), "total": len(records), "worst": worst}
-
-
-# ---------------------------------------------------------------------------- the design's height rule
-def pattern_at_height(cfg: dict, nom: dict, known, make_camera, h: float, q_ref, mask):
-    """(pattern (m, 2), q, cameras-independent data) of the nominal pattern at plane height ``h``: the nominal
-    markers through the nominal camera with the flange at the box centre the design gives at that height
-    (:func:`rfc.design.nominal_box_centre` for ``cartesian.centre = "auto"``), reached from q_ref; None when the
-    design has no such pose there."""
-    from . import design
-
-    P = np.asarray(nom["tool"]["nominal_markers"], float)
-    p_nom = np.asarray(nom["tool"]["nominal_offset"], float)
-    unc = nom["uncertainty"]
-    plane_point, plane_normal = np.array([0.0, 0.0, h]), np.array([0.0, 0.0, 1.0])
-    cc = nom["cartesian"]
-    from .trajectory import from_config
-
-    m = len(P)
-    dummy = np.c_[np.arange(m, dtype=float), np.zeros(m)]
-    x_c1 = np.asarray(from_config(cfg["trajectory"], cfg.get("_source", ""), dummy).path.centre, float)
-    try:
-        cam_nom = make_camera(nom["camera"]["nominal"], h, "camera.nominal")
-        if cc["centre"] == "auto":
-            cam_mid = make_camera(design.camera_hypotheses(nom["camera"]["nominal"], unc)[0], h, "camera.nominal")
-            centre = design.nominal_box_centre(known, cam_mid, design.middle_tool(p_nom, unc), x_c1, plane_point,
-                                               plane_normal, q_ref, mask=mask)
-        else:
-            centre = np.asarray(cc["centre"], float)
-    except ConfigError:
-        return None
-    q = design.flange_configuration(known, centre, q_ref, mask)
-    if q is None:
-        return None
-    r, R, _, _ = known.kinematics(q)
-    x, Z = _image(cam_nom, r, R, P)
-    if not np.all(Z > 0):
-        return None
-    return x, q, cam_nom
-
-
-def _fits(cfg, nom, traj, cam_nom, m) -> bool:
-    """The nominal pattern's path (every x_d at w = 1) inside the reference region the design gives (or the
-    regions given), as rfc.setup._build_markers demands of x_c."""
-    from . import design
-    from .setup import _design_proxy
-
-    rg = nom["regions"]
-    reg = {k: rg[k] for k in ("x_E", "a")}
-    if "auto" in (rg["x_E"], rg["a"]):
-        proxy = _design_proxy(traj)
-        try:
-            d = design.design_regions(cam_nom.sensor, list(proxy.centre), proxy.extent, rg["kappa"], proxy.size_key,
-                                      cam_nom.unit)
-        except ConfigError:
-            return False
-        reg = {k: (d[k] if rg[k] == "auto" else rg[k]) for k in ("x_E", "a")}
-    x_E, a = np.asarray(reg["x_E"], float), np.asarray(reg["a"], float)
-    xs = path_points(traj, m).reshape(-1, 2)
-    f = np.sum(np.abs((xs - x_E) / (rg["kappa"] * a)) ** rg["n_E"], axis=-1) - 1.0
-    return bool(np.all(f < 0.0))
-
-
-def choose_plane_height(cfg: dict, nom: dict, known, make_camera, h0: float, q_ref, mask) -> tuple[float, str]:
-    """``robot.plane_height = "auto"`` with m > 1, kind = "pattern" and declared marker bounds: (the height, a
-    sentence). The candidates are h0 + k × :data:`HEIGHT_STEP_M` (|k| <= :data:`HEIGHT_STEPS`); a candidate whose
-    nominal pattern has no pose or does not fit the reference region is skipped; of the others the one that makes
-    the most camera × marker hypotheses reachable (:func:`reach_study`), ties to the largest worst σ ratio of
-    the reachable ones, then to the nearest to h0. Kept per process under a key of the nominal inputs it reads (never the start's drawn
-    side or distance)."""
-    from . import cache, design
-
-    keep = {k: nom[k] for k in ("tool", "camera", "regions", "cartesian", "uncertainty")}
-    key = (keep, cfg["trajectory"], float(cfg["sim"]["duration"]), cfg.get("_source", ""), float(h0),
-           np.asarray(q_ref, float), list(mask), known.model.saveToString(), int(known.flange_id),
-           REACH_TOL, SINGULAR_FRACTION, LIMIT_FRACTION, HEIGHT_STEP_M, HEIGHT_STEPS)
-    compute = lambda: _choose(cfg, nom, known, make_camera, h0, q_ref, mask, design)  # noqa: E731
-    if getattr(make_camera, "__module__", None) != "rfc.setup" or getattr(make_camera, "__qualname__", None) \
-            != "make_camera":
-        return compute()
-    return cache.memo("plane_height_reach", key, compute, copy=None)
-
-
-def _choose(cfg, nom, known, make_camera, h0, q_ref, mask, design):
-    from .trajectory import for_config
-
-    P = np.asarray(nom["tool"]["nominal_markers"], float)
-    m = len(P)
-    unc = nom["uncertainty"]
-    hyps = marker_hypotheses(P, unc)
-    scored = []
-    for k in sorted(range(-HEIGHT_STEPS, HEIGHT_STEPS + 1), key=abs):
-        h = round(h0 + k * HEIGHT_STEP_M, 6)
-        got = pattern_at_height(cfg, nom, known, make_camera, h, q_ref, mask)
-        if got is None:
-            continue
-        x, q, cam_nom = got
-        traj = for_config(cfg, None, pattern=x)
-        if not _fits(cfg, nom, traj, cam_nom, m):
-            continue
-        cams = [make_camera(c, h, "camera.nominal") for c in design.camera_hypotheses(nom["camera"]["nominal"], unc)]
-        recs = reach_study(known, cams, hyps, path_points(traj, m), q, q_ref, cam_nom.image_scale)
-        n_ok = sum(r["ok"] for r in recs)
-        sig = min((r["sigma"] for r in recs if r["ok"]), default=0.0)  # the reachable ones' worst σ ratio
-        scored.append((n_ok, sig, -abs(k), h, len(recs)))
-    if not scored:
-        return float(h0), (f"the ready height {h0:.3g} m: no candidate height (±{HEIGHT_STEPS * HEIGHT_STEP_M:g} m) "
-                           "holds the nominal pattern in the reference region")
-    n_ok, sig, _, h, total = max(scored)
-    at0 = [s for s in scored if s[2] == 0]
-    was = f"; at the ready height {h0:.3g} m {at0[0][0]} of {at0[0][4]}" if at0 else ""
-    return float(h), (f"{h:.3g} m: {n_ok} of {total} camera × marker hypotheses of the declared bounds reachable "
-                      f"(their worst σ_min ratio {sig:.3g}){was}; {len(scored)} of {2 * HEIGHT_STEPS + 1} candidate heights "
-                      "hold the nominal pattern in the reference region")

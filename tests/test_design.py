@@ -58,8 +58,7 @@ def test_the_design_never_reads_the_truth():
     assert designed2 == designed
     assert not any("true" in k for k in design.NOMINAL_KEYS)
     view = design._nominal_view(cfg)
-    # the nominal markers too (issue #18 item 3: the height rule over the marker bounds, rfc.reach); never true_*
-    assert "true" not in view["camera"] and set(view["tool"]) == {"nominal_offset", "nominal_markers"}
+    assert "true" not in view["camera"] and set(view["tool"]) == {"nominal_offset"}
     assert set(view["camera"]["sensor"]) == {"rate_hz"}  # never noise_std
     seek1 = design.seek_positions(_resolve(cfg)[0], known_arm(cfg), make_camera)
     seek2 = design.seek_positions(_resolve(other)[0], known_arm(other), make_camera)

@@ -1,5 +1,5 @@
 """Issue #18 item 3: the pattern's reach over the declared marker bounds (rfc.reach), the pre-flight line
-"reach (pattern)" and the design's height rule (robot.plane_height = "auto" with marker bounds declared).
+"reach (pattern)", and that the marker bounds never move robot.plane_height (it carries the cameras).
 Every case is rfc/experiments/ur5_markers.toml with some keys changed."""
 
 from __future__ import annotations
@@ -109,41 +109,28 @@ def test_the_preflight_line_fails_for_an_unreachable_pattern(base):
     assert f.level == "warning" and "camera hypothesis" in f.message
 
 
-def test_without_marker_bounds_the_height_is_the_ready_one(base):
-    """Bit for bit the rule before issue #18 item 3: the nominal tip's height at the reference posture."""
+def test_marker_bounds_leave_the_height_the_ready_one(base):
+    """The design does not move robot.plane_height for declared marker bounds (it would move the cameras, the true one
+    included: test below): with and without them, the nominal tip's height at the reference posture, and nothing
+    designed differs; changing every tool.true_* and camera.true.* key moves neither the design nor the pattern."""
     known = known_arm(base)
     rcfg, d = design.resolve(base, known, make_camera, _design_proxy(trajectory_of(base, known)))
     q_ref = design.reference_q(known, rcfg["start"] | {"q": "auto"})
     assert d["robot.plane_height"] == design.plane_height(known, np.asarray(base["tool"]["nominal_offset"]), q_ref)
-    assert "robot.plane_height" not in rcfg.get("_design_notes", {})
-
-
-def test_the_height_rule_never_reads_the_truth(base, monkeypatch):
-    """With the marker bounds declared the rule runs (its sentence in the notes); changing every tool.true_* and
-    camera.true.* key moves nothing designed, nor the pattern. Three candidate heights keep the test short; the
-    per-process cache is emptied before each config."""
-    from rfc import cache
-
-    monkeypatch.setattr(reach, "HEIGHT_STEPS", 1)
-    cfg = _with(base, **CAMERA_BOUNDS, **MARKER_BOUNDS)
+    cfg = _with(base, **MARKER_BOUNDS)
+    _, d2 = design.resolve(cfg, known, make_camera, _design_proxy(trajectory_of(cfg, known)))
+    assert d2["robot.plane_height"] == d["robot.plane_height"]
     other = copy.deepcopy(cfg)
     other["tool"].update(true_offset=[0.02, 0.01, 0.12], true_mass=0.5,
                          true_markers=[[0.02, 0.01, 0.12], [0.06, -0.04, -0.03], [0.12, 0.05, 0.03]])
     other["camera"]["true"].update(target=[0.2, 0.2], height=1.3, tilt_deg=9.0, tilt_axis=[0.0, 1.0, 0.0],
                                    focal_scale=0.95, roll_deg=15.0)
-    out = []
-    for c in (cfg, other):
-        cache.clear()  # each config's design computed afresh (kept within one config's three calls)
-        known = known_arm(c)
-        rcfg, d = design.resolve(c, known, make_camera, _design_proxy(trajectory_of(c, known)))
-        out.append((d, rcfg["_design_notes"]["robot.plane_height"], nominal_pattern(c, known)))
-    (d1, n1, x1), (d2, n2, x2) = out
-    assert d1 == d2 and n1 == n2 and np.array_equal(x1, x2)
-    assert "hypotheses of the declared bounds reachable" in n1
-    known = known_arm(cfg)
-    h0 = design.plane_height(known, np.asarray(cfg["tool"]["nominal_offset"], float),
-                             design.reference_q(known, {"q": "auto", "q_ref": d1["start.q_ref"]}))
-    assert min(abs(d1["robot.plane_height"] - h0 - k * reach.HEIGHT_STEP_M) for k in (-1, 0, 1)) < 1e-6
+    _, d3 = design.resolve(other, known, make_camera, _design_proxy(trajectory_of(other, known)))
+    assert d3 == d2 and np.array_equal(nominal_pattern(cfg, known), nominal_pattern(other, known))
+    from rfc import preflight  # the pre-flight line reads no truth either: the same message for both
+
+    f1, f2 = (_find(preflight.check(c), "reach (pattern)") for c in (cfg, other))
+    assert (f1.level, f1.message) == (f2.level, f2.message)
 
 
 def test_the_plane_height_carries_the_cameras(base):
@@ -152,40 +139,6 @@ def test_the_plane_height_carries_the_cameras(base):
     for h in (0.44, 0.516):
         cam = make_camera(cam_table, h, "camera.nominal")
         assert cam.position == pytest.approx([cam_table["target"][0], cam_table["target"][1], h + cam_table["height"]])
-
-
-def test_the_rule_takes_the_height_that_reaches_the_most(base, monkeypatch):
-    """choose_plane_height's selection, with the study replaced by a count that peaks two steps below the ready
-    height (read from the cameras' own heights, which the plane carries): that candidate is taken, and on a tie the
-    larger worst σ ratio wins."""
-    from rfc import cache
-
-    monkeypatch.setattr(reach, "HEIGHT_STEPS", 2)
-    cfg = _with(base, **CAMERA_BOUNDS, **MARKER_BOUNDS)
-    known = known_arm(cfg)
-    cache.clear()
-    _, d0 = design.resolve(with_changes(cfg, {"uncertainty": {"marker_scale": [], "marker_rotate_deg": []}}), known,
-                           make_camera, _design_proxy(trajectory_of(base, known)))
-    h0 = d0["robot.plane_height"]
-    peak = h0 - 2 * reach.HEIGHT_STEP_M
-
-    def fake(known_, cams, hyps, xds, q, q_ref, scale, sigma=lambda h: 0.5):
-        h = cams[0].position[2] - 1.2  # the middle camera: 1.2 m above the plane
-        n = 10 - int(round(abs(h - peak) / reach.HEIGHT_STEP_M))
-        return [{"ok": i < n, "sigma": sigma(h), "residual": 0.0, "limit": 0.3, "camera": 0, "markers": i}
-                for i in range(10)]
-
-    monkeypatch.setattr(reach, "reach_study", fake)
-    nom = design._nominal_view(cfg)
-    q_ref = design.reference_q(known, {"q": "auto", "q_ref": d0["start.q_ref"]})
-    h, note = reach.choose_plane_height(cfg, nom, known, make_camera, h0, q_ref, [1.0, 1.0, 1.0])
-    assert h == pytest.approx(peak, abs=1e-6) and "10 of 10" in note
-    # a flat count: the worst σ ratio decides (largest at the highest candidate)
-    monkeypatch.setattr(reach, "reach_study", lambda *a: [{"ok": True, "sigma": a[1][0].position[2], "residual": 0.0,
-                                                           "limit": 0.3, "camera": 0, "markers": 0}])
-    cache.clear()
-    h, _ = reach.choose_plane_height(cfg, nom, known, make_camera, h0, q_ref, [1.0, 1.0, 1.0])
-    assert h == pytest.approx(h0 + 2 * reach.HEIGHT_STEP_M, abs=1e-6)
 
 
 def test_a_moving_pattern_is_checked_along_its_path():
