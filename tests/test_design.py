@@ -207,7 +207,10 @@ def test_hypotheses_span_the_declared_bounds():
 def _no_uncertainty() -> dict:
     """The paper config as a user writes it: no [uncertainty] table, the start designed."""
     cfg = paper_config()
-    assert all(v == "auto" for v in cfg["uncertainty"].values())  # absent keys read "auto"
+    assert all(cfg["uncertainty"][k] == "auto" for k in design.DEFAULT_BOUNDS)  # absent keys read "auto"
+    # the marker bounds (issue #18 item 3) read [] when absent: no marker hypotheses, no default about the nominal
+    assert set(cfg["uncertainty"]) - set(design.DEFAULT_BOUNDS) == {"marker_scale", "marker_rotate_deg"}
+    assert cfg["uncertainty"]["marker_scale"] == [] and cfg["uncertainty"]["marker_rotate_deg"] == []
     cfg["start"]["q"] = "auto"
     cfg["start"]["side_deg"] = 100.0
     cfg["start"]["outside_m"] = 0.107
