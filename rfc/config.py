@@ -344,6 +344,9 @@ SCHEMA: dict[str, Any] = {
         # nominal Z0^-1 J0 at the design's pose; 0: off (W = I, the law as before, bit for bit)
         "weak_gain": _f(0.0, 0.0, 1e6),
         "weak_damping": _f(1.0, 0.0, 1e6, lo_open=True),
+        # issue #18 (branch chatter20): which J-tilde W is built from at each step: "estimate" (Z^-1 J of the
+        # adapted estimate, as before) or "nominal" (Z0^-1 J0 of the nominal markers and camera at the same q and x)
+        "weak_basis": _choice("estimate", "estimate", "nominal"),
     },
     "start": {
         "q": Field("floats_or_auto", "auto", "joint positions (rad), one angle per joint (continuous ones too), or \"auto\": the nominal tool "

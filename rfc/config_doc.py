@@ -330,6 +330,13 @@ DOCS: dict[str, Doc] = {
                            "m > 1 markers only (the stacked law); with one point any value but 0 is refused"),
     "gains.weak_damping": Doc("1", "l of the weak-direction metric: λ = l σ²_min of the nominal Ẑ₀⁻¹Ĵ₀ at the design's "
                                    "pose; W ≤ (1 + b/(4l)) I, and directions of Ĵ with σ² ≪ λ are not sped up"),
+    "gains.weak_basis": Doc("-", "which J̃ the weak-direction metric W is built from at each step: \"estimate\" the "
+                                 "adapted Ẑ⁻¹Ĵ (as before), \"nominal\" the nominal Ẑ₀⁻¹Ĵ₀ (θ̂_k(0), θ̂_z(0)) at the "
+                                 "same q and measured x, so W's boosted directions do not follow an estimate the "
+                                 "stacked projection holds near-singular (issue #18: the torque_limit chatter of the "
+                                 "sweep's draws 27, 31; docs/theory.md \"A weak-direction gain\"); V̇ = −D holds "
+                                 "either way (W symmetric, ≥ I)",
+                            "with gains.weak_gain = 0 it has no effect"),
     # [start]
     "start.q": Doc("rad", "the start configuration, one angle per joint (nv entries, m for a prismatic joint; a "
                           "continuous joint's angle too, converted to Pinocchio's cos, sin)",

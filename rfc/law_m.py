@@ -67,6 +67,7 @@ PAR_M = Layout("markers P", [
     ("stacked_margin", 1, False, "1", "ε_s of the stacked Jacobian projection (0: off)"),
     ("weak_beta", 1, False, "(image/rad)²", "β of the weak-direction metric W (0: off, W = I)"),
     ("weak_lambda", 1, False, "(image/rad)²", "λ of the weak-direction metric W"),
+    ("weak_nominal", 1, False, "-", "1: W from the nominal Ẑ₀⁻¹Ĵ₀ at (q, x) (gains.weak_basis = \"nominal\"), 0: the estimate's"),
     ("mirror_delta", 1, False, "1", "δ of the mirror guard of θ̂˙_k, θ̂˙_z (0: off; rfc.markers.mirror_factor)"),
     ("proj_iterations", 1, False, "-", "the projections' iterations"),
     ("L_k_diag", 1, False, "-", "1 when L_k is diagonal (its products skip the zeros: the same sums)"),
@@ -88,6 +89,8 @@ PMAT_M = Layout("markers P matrices", [
     ("proj_L_k", "nk*nk", False, "1", "the projection's metric L_k"),
     ("proj_L_z", "nz*nz", False, "1", "the projection's metric L_z"),
     ("traj", "n_traj", False, "image", "the trajectory's compiled table (rfc.trajectory)"),
+    ("weak_theta_k0_full", "nkf", False, "1", "θ̂_k(0) in the full stacked coordinates (W's nominal basis)"),
+    ("weak_theta_z0", "nz", False, "1", "θ̂_z(0) (base coordinates; W's nominal basis)"),
 ])
 #: the marker controller's state record: sizes in the dims m (markers), n, nd, nk, nz, nkf (9 + 27 m); "pre" logged
 #: before a step, "post" after it (the log's names, shapes (N, size)); the rest is the kernels' own
@@ -236,6 +239,7 @@ def pack(ctrl):
         "depth_floor": pr.depth_floor if on else 0.0, "proj_eps": pr.eps if on else 0.0,
         "stacked_margin": pr.stacked_margin if on else 0.0, "proj_iterations": pr.iterations if on else 0,
         "weak_beta": ctrl.weak_beta, "weak_lambda": ctrl.weak_lambda, "mirror_delta": ctrl.mirror_delta,
+        "weak_nominal": float(ctrl.weak_nominal),
         "L_k_diag": _is_diag(ctrl.L_k), "L_z_diag": _is_diag(ctrl.L_z), "L_d_diag": _is_diag(ctrl.L_d),
         "proj_L_k_diag": _is_diag(pr.L_k) if on else 1.0, "proj_L_z_diag": _is_diag(pr.L_z) if on else 1.0,
     })
@@ -246,6 +250,7 @@ def pack(ctrl):
         "proj_L_k": pr.L_k if on else np.zeros((kin.n_k, kin.n_k)),
         "proj_L_z": pr.L_z if on else np.zeros((kin.n_z, kin.n_z)),
         "traj": table,
+        "weak_theta_k0_full": kin.embed_k(ctrl.theta_k0), "weak_theta_z0": ctrl.theta_z0,
     }, dims, start=NP)
     I = np.zeros(N_I + 5 * kin.n_k + 3 * kin.n_z + len(ctrl.idx_d), dtype=np.int64)  # noqa: E741
     DIMS_M.pack(I, {"m": m, "n": n, "nd": dims["nd"], "nk": kin.n_k, "nz": kin.n_z, "nkf": dims["nkf"],
@@ -720,11 +725,46 @@ def markers_pre(P, I, S, t, q, qd, J6, H, meas, seen, ns_qi, ns_lo, ns_hi, ns_pr
         beta = par(P, "weak_beta") * w  # faded in with x_d's ramp w (MarkerController.step_markers_reference)
         if beta > 0.0:  # q̂˙_r −= (W − I) u = β w J̃ᵀ A⁻² J̃ u, A = J̃J̃ᵀ + λI (MarkerController.weak_metric)
             Jt = np.empty((w2, n))
-            for a in range(m):
-                f = gw[a] / Zh[a] if seen[a] else 0.0
-                for j in range(2):
+            if par(P, "weak_nominal") > 0.0:  # gains.weak_basis = "nominal": J̃ from Ĵ₀, Ẑ₀ at the same q and x
+                thk0 = mat(P, I, "weak_theta_k0_full")
+                thz0 = mat(P, I, "weak_theta_z0")
+                for a in range(m):
+                    f = 0.0
+                    if seen[a]:
+                        Z0a = 0.0
+                        for c in range(nz):
+                            Z0a += phi[a, c] * thz0[c]
+                        f = gw[a] / Z0a if Z0a > 0.0 else 0.0
+                    if f == 0.0:
+                        for j in range(2):
+                            for c in range(n):
+                                Jt[2 * a + j, c] = 0.0
+                        continue
+                    x0 = x[2 * a]
+                    x1 = x[2 * a + 1]
+                    thk0_a = thk0[9 + 27 * a:9 + 27 * (a + 1)]
                     for c in range(n):
-                        Jt[2 * a + j, c] = J[2 * a + j, c] * f
+                        M0 = 0.0
+                        M1 = 0.0
+                        M2 = 0.0
+                        for j in range(3):
+                            g0 = Gam[0, j, c]
+                            M0 += thk0[j] * g0
+                            M1 += thk0[3 + j] * g0
+                            M2 += thk0[6 + j] * g0
+                            for k in range(3):
+                                gk = Gam[k + 1, j, c]
+                                M0 += thk0_a[j * 3 + k] * gk
+                                M1 += thk0_a[9 + j * 3 + k] * gk
+                                M2 += thk0_a[18 + j * 3 + k] * gk
+                        Jt[2 * a, c] = (M0 - x0 * M2) * f
+                        Jt[2 * a + 1, c] = (M1 - x1 * M2) * f
+            else:
+                for a in range(m):
+                    f = gw[a] / Zh[a] if seen[a] else 0.0
+                    for j in range(2):
+                        for c in range(n):
+                            Jt[2 * a + j, c] = J[2 * a + j, c] * f
             lam = par(P, "weak_lambda")
             A = np.empty((w2, w2))
             yv = np.empty(w2)

@@ -342,16 +342,22 @@ class MarkerController:
         self.posture_cost = 0.0
         self._kernel = None  # the compiled law's closure holds the constants: built again at the next step
 
-    def set_weak_gain(self, beta: float, lam: float = 1.0) -> None:
+    def set_weak_gain(self, beta: float, lam: float = 1.0, basis: str = "estimate") -> None:
         """The weak-direction metric W = I + β J̃ᵀ(J̃J̃ᵀ + λI)⁻²J̃ of the reference velocity (q̂˙_r = Ĵ^⊕Ẑẋ_a − W u;
         J̃ the seen rows of Ẑ⁻¹Ĵ, marker a's weighted by its region weight g_a; β = 0: off, W = I). β, λ in the
-        units of (Ẑ⁻¹Ĵ)², from nominal knowledge (:func:`weak_gain_design`; docs/theory.md "A weak-direction gain")."""
+        units of (Ẑ⁻¹Ĵ)², from nominal knowledge (:func:`weak_gain_design`; docs/theory.md "A weak-direction gain").
+        ``basis`` (``gains.weak_basis``): "estimate" builds J̃ from the adapted Ĵ, Ẑ; "nominal" from the nominal
+        Ĵ₀ = Ĵ(x, q; θ̂_k(0)), Ẑ₀ = Ẑ(q; θ̂_z(0)) at the same q and x (W then never follows the estimate)."""
         beta, lam = float(beta), float(lam)
         if not (np.isfinite(beta) and beta >= 0.0):
             raise ConfigError("gains.weak_gain", beta, "β a finite number >= 0 (0: off)")
         if not (np.isfinite(lam) and lam > 0.0):
             raise ConfigError("gains.weak_damping", lam, "λ a finite number > 0")
+        if basis not in ("estimate", "nominal"):
+            raise ConfigError("gains.weak_basis", basis, "one of 'estimate', 'nominal'")
         self.weak_beta, self.weak_lambda = beta, lam
+        self.weak_nominal = basis == "nominal"
+        self._thk0_full = self.kin.embed_k(self.theta_k0)
         self._kernel = None  # packed again at the next step
 
     def set_mirror_guard(self, delta: float) -> None:
@@ -373,6 +379,19 @@ class MarkerController:
         fac = np.repeat(np.where(seen, np.where(seen, gw, 0.0) / np.where(seen, Zh, 1.0), 0.0), 2)
         Jt = J * fac[:, None]
         return Jt, Jt @ Jt.T + self.weak_lambda * np.eye(J.shape[0])
+
+    def weak_nominal_rows(self, x, Gam, phi, gw, seen):
+        """(Ĵ₀ (2m × n), Ẑ₀ (m,), g) of W's nominal basis (``gains.weak_basis = "nominal"``): marker a's rows of Ĵ at
+        θ̂_k(0) and the measured x, its depth at θ̂_z(0) (φ_a the step's depth regressor), for :meth:`weak_metric`;
+        a marker not seen, or one the nominal puts at a depth ≤ 0, has weight 0 (and depth 1)."""
+        m, n = self.m, self.n
+        J0 = np.zeros((2 * m, n))
+        Z0 = np.ones(m)
+        for a in np.flatnonzero(seen):
+            J0[2 * a:2 * a + 2] = self.kin.jacobian_rows(self._thk0_full, x, Gam, a)
+            Z0[a] = float(phi[a] @ self.theta_z0)
+        ok = Z0 > 0.0
+        return J0, np.where(ok, Z0, 1.0), np.where(ok, gw, 0.0)
 
     def weak_term(self, J, Zh, gw, seen, u, beta) -> tuple[np.ndarray, float]:
         """((W − I) u (n,), uᵀ(W − I)u) of the weak-direction metric at the step's β (= β w, the trajectory's ramp
@@ -738,7 +757,11 @@ class MarkerController:
             # the weak-direction metric, faded in with x_d's ramp w (W = I through the entry and the fade):
             # q̂˙_r −= (W − I) u = β w J̃ᵀ A⁻² J̃ u; uᵀ(W − I)u = β w |A⁻¹ J̃ u|² into D
             if self.weak_beta * w > 0.0:
-                dW, weak_D = self.weak_term(J, Zh, gw, seen, u, self.weak_beta * w)
+                if self.weak_nominal:  # gains.weak_basis = "nominal": J̃ from Ĵ₀, Ẑ₀ at the same q and x
+                    J0, Z0, g0 = self.weak_nominal_rows(x, Gam, phi, gw, seen)
+                    dW, weak_D = self.weak_term(J0, Z0, g0, seen, u, self.weak_beta * w)
+                else:
+                    dW, weak_D = self.weak_term(J, Zh, gw, seen, u, self.weak_beta * w)
                 qr = qr - dW
             if np.any(dex != 0.0):
                 mode += 2.0
