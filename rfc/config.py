@@ -347,6 +347,9 @@ SCHEMA: dict[str, Any] = {
         # issue #18 (branch chatter20): which J-tilde W is built from at each step: "estimate" (Z^-1 J of the
         # adapted estimate, as before) or "nominal" (Z0^-1 J0 of the nominal markers and camera at the same q and x)
         "weak_basis": _choice("estimate", "estimate", "nominal"),
+        # issue #18 (branch chatter20): how W's rows are activated as markers enter: "per_marker" (marker a's rows
+        # x g_a, as before) or "all_markers" (the unweighted rows of every marker, W - I x the product of every g_a)
+        "weak_activation": _choice("per_marker", "per_marker", "all_markers"),
     },
     "start": {
         "q": Field("floats_or_auto", "auto", "joint positions (rad), one angle per joint (continuous ones too), or \"auto\": the nominal tool "

@@ -337,6 +337,14 @@ DOCS: dict[str, Doc] = {
                                  "sweep's draws 27, 31; docs/theory.md \"A weak-direction gain\"); V̇ = −D holds "
                                  "either way (W symmetric, ≥ I)",
                             "with gains.weak_gain = 0 it has no effect"),
+    "gains.weak_activation": Doc("-", "how the weak-direction metric's rows enter as markers reach their reference "
+                                      "regions: \"per_marker\" marker a's rows of J̃ × g_a (as before: a marker "
+                                      "partly in, small g_a, makes a weak direction of its own that W boosts up to "
+                                      "1 + b/(4l) along a direction its image moves fast in), \"all_markers\" the "
+                                      "unweighted rows of every marker and β × Π_a g_a (W = I unless every marker is "
+                                      "seen inside its reference region; issue #18, docs/theory.md \"A weak-direction "
+                                      "gain\"); V̇ = −D holds either way",
+                                 "with gains.weak_gain = 0 it has no effect"),
     # [start]
     "start.q": Doc("rad", "the start configuration, one angle per joint (nv entries, m for a prismatic joint; a "
                           "continuous joint's angle too, converted to Pinocchio's cos, sin)",

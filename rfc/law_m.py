@@ -67,6 +67,7 @@ PAR_M = Layout("markers P", [
     ("stacked_margin", 1, False, "1", "ε_s of the stacked Jacobian projection (0: off)"),
     ("weak_beta", 1, False, "(image/rad)²", "β of the weak-direction metric W (0: off, W = I)"),
     ("weak_lambda", 1, False, "(image/rad)²", "λ of the weak-direction metric W"),
+    ("weak_all", 1, False, "-", "1: W's rows unweighted and β × Π_a g_a (gains.weak_activation = \"all_markers\")"),
     ("weak_nominal", 1, False, "-", "1: W from the nominal Ẑ₀⁻¹Ĵ₀ at (q, x) (gains.weak_basis = \"nominal\"), 0: the estimate's"),
     ("mirror_delta", 1, False, "1", "δ of the mirror guard of θ̂˙_k, θ̂˙_z (0: off; rfc.markers.mirror_factor)"),
     ("proj_iterations", 1, False, "-", "the projections' iterations"),
@@ -239,7 +240,7 @@ def pack(ctrl):
         "depth_floor": pr.depth_floor if on else 0.0, "proj_eps": pr.eps if on else 0.0,
         "stacked_margin": pr.stacked_margin if on else 0.0, "proj_iterations": pr.iterations if on else 0,
         "weak_beta": ctrl.weak_beta, "weak_lambda": ctrl.weak_lambda, "mirror_delta": ctrl.mirror_delta,
-        "weak_nominal": float(ctrl.weak_nominal),
+        "weak_nominal": float(ctrl.weak_nominal), "weak_all": float(ctrl.weak_all),
         "L_k_diag": _is_diag(ctrl.L_k), "L_z_diag": _is_diag(ctrl.L_z), "L_d_diag": _is_diag(ctrl.L_d),
         "proj_L_k_diag": _is_diag(pr.L_k) if on else 1.0, "proj_L_z_diag": _is_diag(pr.L_z) if on else 1.0,
     })
@@ -723,6 +724,12 @@ def markers_pre(P, I, S, t, q, qd, J6, H, meas, seen, ns_qi, ns_lo, ns_hi, ns_pr
             u[c] = ax * acc + ar * jd
             qr[c] = -ax * acc - ar * jd
         beta = par(P, "weak_beta") * w  # faded in with x_d's ramp w (MarkerController.step_markers_reference)
+        wall = par(P, "weak_all") > 0.0  # gains.weak_activation = "all_markers": β w Π_a g_a, rows unweighted
+        if wall and beta > 0.0:
+            gp = 1.0
+            for a in range(m):
+                gp *= gw[a] if seen[a] else 0.0
+            beta = beta * gp
         if beta > 0.0:  # q̂˙_r −= (W − I) u = β w J̃ᵀ A⁻² J̃ u, A = J̃J̃ᵀ + λI (MarkerController.weak_metric)
             Jt = np.empty((w2, n))
             if par(P, "weak_nominal") > 0.0:  # gains.weak_basis = "nominal": J̃ from Ĵ₀, Ẑ₀ at the same q and x
@@ -734,7 +741,7 @@ def markers_pre(P, I, S, t, q, qd, J6, H, meas, seen, ns_qi, ns_lo, ns_hi, ns_pr
                         Z0a = 0.0
                         for c in range(nz):
                             Z0a += phi[a, c] * thz0[c]
-                        f = gw[a] / Z0a if Z0a > 0.0 else 0.0
+                        f = (1.0 if wall else gw[a]) / Z0a if Z0a > 0.0 else 0.0
                     if f == 0.0:
                         for j in range(2):
                             for c in range(n):
@@ -761,7 +768,7 @@ def markers_pre(P, I, S, t, q, qd, J6, H, meas, seen, ns_qi, ns_lo, ns_hi, ns_pr
                         Jt[2 * a + 1, c] = (M1 - x1 * M2) * f
             else:
                 for a in range(m):
-                    f = gw[a] / Zh[a] if seen[a] else 0.0
+                    f = (1.0 if wall else gw[a]) / Zh[a] if seen[a] else 0.0
                     for j in range(2):
                         for c in range(n):
                             Jt[2 * a + j, c] = J[2 * a + j, c] * f

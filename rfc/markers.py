@@ -342,12 +342,15 @@ class MarkerController:
         self.posture_cost = 0.0
         self._kernel = None  # the compiled law's closure holds the constants: built again at the next step
 
-    def set_weak_gain(self, beta: float, lam: float = 1.0, basis: str = "estimate") -> None:
+    def set_weak_gain(self, beta: float, lam: float = 1.0, basis: str = "estimate",
+                      activation: str = "per_marker") -> None:
         """The weak-direction metric W = I + β J̃ᵀ(J̃J̃ᵀ + λI)⁻²J̃ of the reference velocity (q̂˙_r = Ĵ^⊕Ẑẋ_a − W u;
         J̃ the seen rows of Ẑ⁻¹Ĵ, marker a's weighted by its region weight g_a; β = 0: off, W = I). β, λ in the
         units of (Ẑ⁻¹Ĵ)², from nominal knowledge (:func:`weak_gain_design`; docs/theory.md "A weak-direction gain").
         ``basis`` (``gains.weak_basis``): "estimate" builds J̃ from the adapted Ĵ, Ẑ; "nominal" from the nominal
-        Ĵ₀ = Ĵ(x, q; θ̂_k(0)), Ẑ₀ = Ẑ(q; θ̂_z(0)) at the same q and x (W then never follows the estimate)."""
+        Ĵ₀ = Ĵ(x, q; θ̂_k(0)), Ẑ₀ = Ẑ(q; θ̂_z(0)) at the same q and x (W then never follows the estimate).
+        ``activation`` (``gains.weak_activation``): "per_marker" weights marker a's rows by g_a; "all_markers" takes
+        every marker's rows unweighted and scales β by Π_a g_a (0 unless every marker is seen: W = I)."""
         beta, lam = float(beta), float(lam)
         if not (np.isfinite(beta) and beta >= 0.0):
             raise ConfigError("gains.weak_gain", beta, "β a finite number >= 0 (0: off)")
@@ -356,7 +359,10 @@ class MarkerController:
         if basis not in ("estimate", "nominal"):
             raise ConfigError("gains.weak_basis", basis, "one of 'estimate', 'nominal'")
         self.weak_beta, self.weak_lambda = beta, lam
+        if activation not in ("per_marker", "all_markers"):
+            raise ConfigError("gains.weak_activation", activation, "one of 'per_marker', 'all_markers'")
         self.weak_nominal = basis == "nominal"
+        self.weak_all = activation == "all_markers"
         self._thk0_full = self.kin.embed_k(self.theta_k0)
         self._kernel = None  # packed again at the next step
 
@@ -379,6 +385,17 @@ class MarkerController:
         fac = np.repeat(np.where(seen, np.where(seen, gw, 0.0) / np.where(seen, Zh, 1.0), 0.0), 2)
         Jt = J * fac[:, None]
         return Jt, Jt @ Jt.T + self.weak_lambda * np.eye(J.shape[0])
+
+    def weak_activation(self, beta, gw, seen):
+        """(β of the step, the row weights of :meth:`weak_metric`) from β w and the markers' region weights g_a:
+        "per_marker" (``gains.weak_activation``) (β w, g); "all_markers" (β w Π_a g_a, 1 for every marker), the
+        product 0 unless every marker is seen, so W = I until all are inside their reference regions."""
+        if not self.weak_all:
+            return beta, gw
+        gp = 1.0
+        for a in range(self.m):
+            gp *= gw[a] if seen[a] else 0.0
+        return beta * gp, np.ones(self.m)
 
     def weak_nominal_rows(self, x, Gam, phi, gw, seen):
         """(Ĵ₀ (2m × n), Ẑ₀ (m,), g) of W's nominal basis (``gains.weak_basis = "nominal"``): marker a's rows of Ĵ at
@@ -756,12 +773,13 @@ class MarkerController:
             qr = -ax * JT_e - ar * JrT_dEr
             # the weak-direction metric, faded in with x_d's ramp w (W = I through the entry and the fade):
             # q̂˙_r −= (W − I) u = β w J̃ᵀ A⁻² J̃ u; uᵀ(W − I)u = β w |A⁻¹ J̃ u|² into D
-            if self.weak_beta * w > 0.0:
+            bw, gr = self.weak_activation(self.weak_beta * w, gw, seen)
+            if bw > 0.0:
                 if self.weak_nominal:  # gains.weak_basis = "nominal": J̃ from Ĵ₀, Ẑ₀ at the same q and x
-                    J0, Z0, g0 = self.weak_nominal_rows(x, Gam, phi, gw, seen)
-                    dW, weak_D = self.weak_term(J0, Z0, g0, seen, u, self.weak_beta * w)
+                    J0, Z0, g0 = self.weak_nominal_rows(x, Gam, phi, gr, seen)
+                    dW, weak_D = self.weak_term(J0, Z0, g0, seen, u, bw)
                 else:
-                    dW, weak_D = self.weak_term(J, Zh, gw, seen, u, self.weak_beta * w)
+                    dW, weak_D = self.weak_term(J, Zh, gr, seen, u, bw)
                 qr = qr - dW
             if np.any(dex != 0.0):
                 mode += 2.0

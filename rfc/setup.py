@@ -552,7 +552,7 @@ def _build_markers(cfg: dict, known: RobotModel, traj: CompiledTrajectory, m: in
         from .markers import weak_gain_design
 
         wd = weak_gain_design(cfg, known, kin, cam_nom, theta_k0, theta_z0)
-        controller.set_weak_gain(wd["beta"], wd["lambda"], g["weak_basis"])  # basis: issue #18, branch chatter20
+        controller.set_weak_gain(wd["beta"], wd["lambda"], g["weak_basis"], g["weak_activation"])  # chatter20
     th_k, th_z = kin.parameters(cam.projection_matrix, np.array(tc["true_markers"], float))
     truth = Truth(base_d.reduce_parameters(plant.dynamic_parameters()), th_k, th_z, np.array(tc["true_offset"]))
     return Setup(cfg, known, plant, cam, cam_nom, sensor, kin, regions, box, traj, gains, controller, truth,
