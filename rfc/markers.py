@@ -602,6 +602,8 @@ class MarkerController:
         cls = type(self)
         if (cls.feature_error is not _ORIGINAL["feature_error"] or cls.feed_forward is not _ORIGINAL["feed_forward"]
                 or cls.weak_term is not _ORIGINAL["weak_term"] or cls.weak_metric is not _ORIGINAL["weak_metric"]
+                or cls.weak_activation is not _ORIGINAL["weak_activation"]
+                or cls.weak_nominal_rows is not _ORIGINAL["weak_nominal_rows"]
                 or cls.step_markers_reference is not _ORIGINAL["step_markers_reference"]
                 or MarkerRegressors.jacobian_rows is not _ORIGINAL["jacobian_rows"]):
             return False
@@ -1097,5 +1099,7 @@ def tip_view(result):
 _ORIGINAL = {"feature_error": MarkerController.feature_error, "feed_forward": MarkerController.feed_forward,
              "step_markers_reference": MarkerController.step_markers_reference,
              "weak_term": MarkerController.weak_term, "weak_metric": MarkerController.weak_metric,
+             "weak_activation": MarkerController.weak_activation,
+             "weak_nominal_rows": MarkerController.weak_nominal_rows,
              "jacobian_rows": MarkerRegressors.jacobian_rows,
              **{"projection." + k: getattr(MarkerProjection, k) for k in ("depth", "jacobian", "stacked")}}

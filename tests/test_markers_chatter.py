@@ -57,6 +57,22 @@ def test_the_key_is_checked_and_off_by_default():
         MarkerController.set_weak_gain(object.__new__(MarkerController), 1.0, 1.0, "nominal", "any")
 
 
+def test_a_replaced_activation_or_basis_takes_the_reference_path(monkeypatch):
+    """The kernel does not call weak_activation / weak_nominal_rows: a test that replaces them must get the
+    reference path (MarkerController.uses_kernel), or the replacement would be ignored."""
+    from rfc.markers import MarkerController
+    from rfc.setup import build
+
+    s = build(_cfg(30.0, 1.0, "nominal", "all_markers"))
+    assert s.controller.uses_kernel()
+    for name in ("weak_activation", "weak_nominal_rows"):
+        with monkeypatch.context() as mp:
+            orig = getattr(MarkerController, name)
+            mp.setattr(MarkerController, name, lambda self, *a, _o=orig: _o(self, *a))
+            assert not s.controller.uses_kernel(), name
+    assert s.controller.uses_kernel()
+
+
 @pytest.fixture(scope="module")
 def nominal_setup():
     from rfc.setup import build
