@@ -333,9 +333,10 @@ DOCS: dict[str, Doc] = {
     "gains.weak_basis": Doc("-", "which J̃ the weak-direction metric W is built from at each step: \"estimate\" the "
                                  "adapted Ẑ⁻¹Ĵ (as before), \"nominal\" the nominal Ẑ₀⁻¹Ĵ₀ (θ̂_k(0), θ̂_z(0)) at the "
                                  "same q and measured x, so W's boosted directions do not follow an estimate the "
-                                 "stacked projection holds near-singular (issue #18: the torque_limit chatter of the "
-                                 "sweep's draws 27, 31; docs/theory.md \"A weak-direction gain\"); V̇ = −D holds "
-                                 "either way (W symmetric, ≥ I)",
+                                 "stacked projection holds near-singular (issue #18: it removes the torque_limit "
+                                 "chatter of draw 27 of the plane_height 0.44 sweep, not draw 31's, which "
+                                 "gains.weak_activation does; docs/theory.md \"A weak-direction gain\"); V̇ = −D "
+                                 "holds either way (W symmetric, ≥ I)",
                             "with gains.weak_gain = 0 it has no effect"),
     "gains.weak_activation": Doc("-", "how the weak-direction metric's rows enter as markers reach their reference "
                                       "regions: \"per_marker\" marker a's rows of J̃ × g_a (as before: a marker "
