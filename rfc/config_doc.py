@@ -338,6 +338,22 @@ DOCS: dict[str, Doc] = {
                            "m > 1 markers only (the stacked law); with one point any value but 0 is refused"),
     "gains.weak_damping": Doc("1", "l of the weak-direction metric: λ = l σ²_min of the nominal Ẑ₀⁻¹Ĵ₀ at the design's "
                                    "pose; W ≤ (1 + b/(4l)) I, and directions of Ĵ with σ² ≪ λ are not sped up"),
+    "gains.weak_basis": Doc("-", "which J̃ the weak-direction metric W is built from at each step: \"estimate\" the "
+                                 "adapted Ẑ⁻¹Ĵ (as before), \"nominal\" the nominal Ẑ₀⁻¹Ĵ₀ (θ̂_k(0), θ̂_z(0)) at the "
+                                 "same q and measured x, so W's boosted directions do not follow an estimate the "
+                                 "stacked projection holds near-singular (issue #18: it removes the torque_limit "
+                                 "chatter of draw 27 of the plane_height 0.44 sweep, not draw 31's, which "
+                                 "gains.weak_activation does; docs/theory.md \"A weak-direction gain\"); V̇ = −D "
+                                 "holds either way (W symmetric, ≥ I)",
+                            "with gains.weak_gain = 0 it has no effect"),
+    "gains.weak_activation": Doc("-", "how the weak-direction metric's rows enter as markers reach their reference "
+                                      "regions: \"per_marker\" marker a's rows of J̃ × g_a (as before: a marker "
+                                      "partly in, small g_a, makes a weak direction of its own that W boosts up to "
+                                      "1 + b/(4l) along a direction its image moves fast in), \"all_markers\" the "
+                                      "unweighted rows of every marker and β × Π_a g_a (W = I unless every marker is "
+                                      "seen inside its reference region; issue #18, docs/theory.md \"A weak-direction "
+                                      "gain\"); V̇ = −D holds either way",
+                                 "with gains.weak_gain = 0 it has no effect"),
     # [start]
     "start.q": Doc("rad", "the start configuration, one angle per joint (nv entries, m for a prismatic joint; a "
                           "continuous joint's angle too, converted to Pinocchio's cos, sin)",

@@ -342,16 +342,28 @@ class MarkerController:
         self.posture_cost = 0.0
         self._kernel = None  # the compiled law's closure holds the constants: built again at the next step
 
-    def set_weak_gain(self, beta: float, lam: float = 1.0) -> None:
+    def set_weak_gain(self, beta: float, lam: float = 1.0, basis: str = "estimate",
+                      activation: str = "per_marker") -> None:
         """The weak-direction metric W = I + β J̃ᵀ(J̃J̃ᵀ + λI)⁻²J̃ of the reference velocity (q̂˙_r = Ĵ^⊕Ẑẋ_a − W u;
         J̃ the seen rows of Ẑ⁻¹Ĵ, marker a's weighted by its region weight g_a; β = 0: off, W = I). β, λ in the
-        units of (Ẑ⁻¹Ĵ)², from nominal knowledge (:func:`weak_gain_design`; docs/theory.md "A weak-direction gain")."""
+        units of (Ẑ⁻¹Ĵ)², from nominal knowledge (:func:`weak_gain_design`; docs/theory.md "A weak-direction gain").
+        ``basis`` (``gains.weak_basis``): "estimate" builds J̃ from the adapted Ĵ, Ẑ; "nominal" from the nominal
+        Ĵ₀ = Ĵ(x, q; θ̂_k(0)), Ẑ₀ = Ẑ(q; θ̂_z(0)) at the same q and x (W then never follows the estimate).
+        ``activation`` (``gains.weak_activation``): "per_marker" weights marker a's rows by g_a; "all_markers" takes
+        every marker's rows unweighted and scales β by Π_a g_a (0 unless every marker is seen: W = I)."""
         beta, lam = float(beta), float(lam)
         if not (np.isfinite(beta) and beta >= 0.0):
             raise ConfigError("gains.weak_gain", beta, "β a finite number >= 0 (0: off)")
         if not (np.isfinite(lam) and lam > 0.0):
             raise ConfigError("gains.weak_damping", lam, "λ a finite number > 0")
+        if basis not in ("estimate", "nominal"):
+            raise ConfigError("gains.weak_basis", basis, "one of 'estimate', 'nominal'")
         self.weak_beta, self.weak_lambda = beta, lam
+        if activation not in ("per_marker", "all_markers"):
+            raise ConfigError("gains.weak_activation", activation, "one of 'per_marker', 'all_markers'")
+        self.weak_nominal = basis == "nominal"
+        self.weak_all = activation == "all_markers"
+        self._thk0_full = self.kin.embed_k(self.theta_k0)
         self._kernel = None  # packed again at the next step
 
     def set_mirror_guard(self, delta: float) -> None:
@@ -373,6 +385,30 @@ class MarkerController:
         fac = np.repeat(np.where(seen, np.where(seen, gw, 0.0) / np.where(seen, Zh, 1.0), 0.0), 2)
         Jt = J * fac[:, None]
         return Jt, Jt @ Jt.T + self.weak_lambda * np.eye(J.shape[0])
+
+    def weak_activation(self, beta, gw, seen):
+        """(β of the step, the row weights of :meth:`weak_metric`) from β w and the markers' region weights g_a:
+        "per_marker" (``gains.weak_activation``) (β w, g); "all_markers" (β w Π_a g_a, 1 for every marker), the
+        product 0 unless every marker is seen, so W = I until all are inside their reference regions."""
+        if not self.weak_all:
+            return beta, gw
+        gp = 1.0
+        for a in range(self.m):
+            gp *= gw[a] if seen[a] else 0.0
+        return beta * gp, np.ones(self.m)
+
+    def weak_nominal_rows(self, x, Gam, phi, gw, seen):
+        """(Ĵ₀ (2m × n), Ẑ₀ (m,), g) of W's nominal basis (``gains.weak_basis = "nominal"``): marker a's rows of Ĵ at
+        θ̂_k(0) and the measured x, its depth at θ̂_z(0) (φ_a the step's depth regressor), for :meth:`weak_metric`;
+        a marker not seen, or one the nominal puts at a depth ≤ 0, has weight 0 (and depth 1)."""
+        m, n = self.m, self.n
+        J0 = np.zeros((2 * m, n))
+        Z0 = np.ones(m)
+        for a in np.flatnonzero(seen):
+            J0[2 * a:2 * a + 2] = self.kin.jacobian_rows(self._thk0_full, x, Gam, a)
+            Z0[a] = float(phi[a] @ self.theta_z0)
+        ok = Z0 > 0.0
+        return J0, np.where(ok, Z0, 1.0), np.where(ok, gw, 0.0)
 
     def weak_term(self, J, Zh, gw, seen, u, beta) -> tuple[np.ndarray, float]:
         """((W − I) u (n,), uᵀ(W − I)u) of the weak-direction metric at the step's β (= β w, the trajectory's ramp
@@ -566,6 +602,8 @@ class MarkerController:
         cls = type(self)
         if (cls.feature_error is not _ORIGINAL["feature_error"] or cls.feed_forward is not _ORIGINAL["feed_forward"]
                 or cls.weak_term is not _ORIGINAL["weak_term"] or cls.weak_metric is not _ORIGINAL["weak_metric"]
+                or cls.weak_activation is not _ORIGINAL["weak_activation"]
+                or cls.weak_nominal_rows is not _ORIGINAL["weak_nominal_rows"]
                 or cls.step_markers_reference is not _ORIGINAL["step_markers_reference"]
                 or MarkerRegressors.jacobian_rows is not _ORIGINAL["jacobian_rows"]):
             return False
@@ -737,8 +775,13 @@ class MarkerController:
             qr = -ax * JT_e - ar * JrT_dEr
             # the weak-direction metric, faded in with x_d's ramp w (W = I through the entry and the fade):
             # q̂˙_r −= (W − I) u = β w J̃ᵀ A⁻² J̃ u; uᵀ(W − I)u = β w |A⁻¹ J̃ u|² into D
-            if self.weak_beta * w > 0.0:
-                dW, weak_D = self.weak_term(J, Zh, gw, seen, u, self.weak_beta * w)
+            bw, gr = self.weak_activation(self.weak_beta * w, gw, seen)
+            if bw > 0.0:
+                if self.weak_nominal:  # gains.weak_basis = "nominal": J̃ from Ĵ₀, Ẑ₀ at the same q and x
+                    J0, Z0, g0 = self.weak_nominal_rows(x, Gam, phi, gr, seen)
+                    dW, weak_D = self.weak_term(J0, Z0, g0, seen, u, bw)
+                else:
+                    dW, weak_D = self.weak_term(J, Zh, gr, seen, u, bw)
                 qr = qr - dW
             if np.any(dex != 0.0):
                 mode += 2.0
@@ -1056,5 +1099,7 @@ def tip_view(result):
 _ORIGINAL = {"feature_error": MarkerController.feature_error, "feed_forward": MarkerController.feed_forward,
              "step_markers_reference": MarkerController.step_markers_reference,
              "weak_term": MarkerController.weak_term, "weak_metric": MarkerController.weak_metric,
+             "weak_activation": MarkerController.weak_activation,
+             "weak_nominal_rows": MarkerController.weak_nominal_rows,
              "jacobian_rows": MarkerRegressors.jacobian_rows,
              **{"projection." + k: getattr(MarkerProjection, k) for k in ("depth", "jacobian", "stacked")}}
