@@ -104,6 +104,9 @@ def test_the_shipped_markers_sweep_draws_its_tools_about_the_nominal():
     d = spec.distributions["tool.true_markers"]
     assert d == {"about_nominal": {"scale": [0.7, 1.3], "rotate_deg": [-20.0, 20.0], "axis": "flange_z", "pivot": "tip"}}
     assert "choice" not in (EXP / "ur5_markers_robustness.toml").read_text()
+    # the design's declared marker bounds are the drawn ranges (the pre-flight's "reach (pattern)" checks them)
+    assert spec.overrides["uncertainty.marker_scale"] == d["about_nominal"]["scale"]
+    assert spec.overrides["uncertainty.marker_rotate_deg"] == d["about_nominal"]["rotate_deg"]
     runs = sweep.plan(spec)
     assert len(runs) == 100 and len({r.key for r in runs}) == 100
     # the figures plot success against the draw's angle (a number), not the list of markers
