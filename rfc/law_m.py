@@ -206,6 +206,28 @@ def _is_diag(L) -> float:
 
 
 @njit(cache=True, inline="always")
+def _marker_rows(thk, a, Gam, x0, x1, J, row, scale, n):
+    """Rows ``row``, ``row + 1`` of J = scale × Ĵ_a, Ĵ_a = E(x_a) Σ_k Θ̂_a,k Γ_k (rfc.markers.MarkerRegressors.
+    jacobian_rows) from the full stacked θ_k ``thk`` (9 shared camera entries, then 27 per marker)."""
+    for c in range(n):
+        M0 = 0.0
+        M1 = 0.0
+        M2 = 0.0
+        for j in range(3):
+            g0 = Gam[0, j, c]
+            M0 += thk[j] * g0
+            M1 += thk[3 + j] * g0
+            M2 += thk[6 + j] * g0
+            for k in range(3):
+                gk = Gam[k + 1, j, c]
+                M0 += thk[9 + 27 * a + j * 3 + k] * gk
+                M1 += thk[9 + 27 * a + 9 + j * 3 + k] * gk
+                M2 += thk[9 + 27 * a + 18 + j * 3 + k] * gk
+        J[row, c] = (M0 - x0 * M2) * scale
+        J[row + 1, c] = (M1 - x1 * M2) * scale
+
+
+@njit(cache=True, inline="always")
 def _matvec(L, y, out, diag):
     """out = L y (L square); for a diagonal L (``diag``) only its diagonal: the sums without their zero terms."""
     k = y.shape[0]
@@ -641,7 +663,6 @@ def markers_pre(P, I, S, t, q, qd, J6, H, meas, seen, ns_qi, ns_lo, ns_hi, ns_pr
         for a in range(m):
             gw[a] = 0.0
         g1 = 0.0
-        thk_s = thk[:9]
         for a in range(m):
             if not seen[a]:
                 continue
@@ -657,24 +678,7 @@ def markers_pre(P, I, S, t, q, qd, J6, H, meas, seen, ns_qi, ns_lo, ns_hi, ns_pr
                 S[soff(I, "err_a")] = a
                 S[soff(I, "err_v")] = Za
                 return STATUS_DEPTH
-            # Ĵ_a = E(x_a) Σ_k Θ̂_a,k Γ_k (rfc.markers.MarkerRegressors.jacobian_rows)
-            thk_a = thk[9 + 27 * a:9 + 27 * (a + 1)]
-            for c in range(n):
-                M0 = 0.0
-                M1 = 0.0
-                M2 = 0.0
-                for j in range(3):
-                    g0 = Gam[0, j, c]
-                    M0 += thk_s[j] * g0
-                    M1 += thk_s[3 + j] * g0
-                    M2 += thk_s[6 + j] * g0
-                    for k in range(3):
-                        gk = Gam[k + 1, j, c]
-                        M0 += thk_a[j * 3 + k] * gk
-                        M1 += thk_a[9 + j * 3 + k] * gk
-                        M2 += thk_a[18 + j * 3 + k] * gk
-                J[2 * a, c] = M0 - x0 * M2
-                J[2 * a + 1, c] = M1 - x1 * M2
+            _marker_rows(thk, a, Gam, x0, x1, J, 2 * a, 1.0, n)  # Ĵ_a = E(x_a) Σ_k Θ̂_a,k Γ_k
             ga, _c0, _c1 = weight_s(x0, x1, parv(P, "x_E")[0], parv(P, "x_E")[1], parv(P, "a")[0], parv(P, "a")[1],
                                     nE, par(P, "kappa"), par(P, "delta"))
             gw[a] = ga
@@ -749,23 +753,7 @@ def markers_pre(P, I, S, t, q, qd, J6, H, meas, seen, ns_qi, ns_lo, ns_hi, ns_pr
                         continue
                     x0 = x[2 * a]
                     x1 = x[2 * a + 1]
-                    thk0_a = thk0[9 + 27 * a:9 + 27 * (a + 1)]
-                    for c in range(n):
-                        M0 = 0.0
-                        M1 = 0.0
-                        M2 = 0.0
-                        for j in range(3):
-                            g0 = Gam[0, j, c]
-                            M0 += thk0[j] * g0
-                            M1 += thk0[3 + j] * g0
-                            M2 += thk0[6 + j] * g0
-                            for k in range(3):
-                                gk = Gam[k + 1, j, c]
-                                M0 += thk0_a[j * 3 + k] * gk
-                                M1 += thk0_a[9 + j * 3 + k] * gk
-                                M2 += thk0_a[18 + j * 3 + k] * gk
-                        Jt[2 * a, c] = (M0 - x0 * M2) * f
-                        Jt[2 * a + 1, c] = (M1 - x1 * M2) * f
+                    _marker_rows(thk0, a, Gam, x0, x1, Jt, 2 * a, f, n)  # the nominal Ĵ₀,a × f
             else:
                 for a in range(m):
                     f = (1.0 if wall else gw[a]) / Zh[a] if seen[a] else 0.0
