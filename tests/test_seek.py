@@ -127,7 +127,11 @@ def test_the_paper_config_without_bounds_tracks_from_a_start_above_the_view():
     0 positions to visit (left_view). Now it tracks.
     """
     cfg = with_changes(paper_config(), {"start": {"q": "auto", "side_deg": 100.0, "outside_m": 0.107}})
-    assert all(v == "auto" for v in cfg["uncertainty"].values())
+    from rfc.design import DEFAULT_BOUNDS
+
+    assert all(cfg["uncertainty"][k] == "auto" for k in DEFAULT_BOUNDS)  # the defaults about the nominal values
+    assert set(cfg["uncertainty"]) - set(DEFAULT_BOUNDS) == {"marker_scale", "marker_rotate_deg"}  # m > 1 only ...
+    assert cfg["uncertainty"]["marker_scale"] == [] == cfg["uncertainty"]["marker_rotate_deg"]  # ... and absent: []
     res, s = simulate(cfg, duration=40.0)
     assert s["seek"]["positions"] > 1
     assert s["start_distance_outside_fov_m"] > 0.0  # the true tip starts outside the true view
